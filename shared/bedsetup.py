@@ -1,0 +1,454 @@
+"""The per-bed setup: the paper's initial configuration, as a validated TOML file.
+
+The file is what a physiotherapist measures with a ruler (millimetres, degrees, kilograms); this
+module converts it once to SI and checks it, naming every field that is wrong. Format (all sections
+documented in docs/setup-format.md; ``examples/bed.toml`` is a complete example)::
+
+    format_version = 1            # optional, this module reads version 1
+
+    [geometry]                    # millimetres, as measured (Fig. 3)
+    S1_mm = 1080
+    S2_mm = 1384
+    L1_mm = 270
+    L2_mm = 304
+    L0_mm = 870
+    H_mm = 230
+
+    [band]                        # Fig. 4 calibration points: [length change in mm, force in N]
+    calibration = [[0.0, 0.0], [40.0, 5.1], [80.0, 9.8]]
+    fit_degree = 3                # optional; chosen by cross-validation when absent
+    # [band.fit] is written by `musclemon calibrate band` (coefficients of eq. 1)
+
+    [loadcell]                    # optional until `musclemon calibrate loadcell` has run
+    offset_counts = 8388608.0     # ADC counts with the band slack (tare)
+    scale_counts_per_N = 21000.0  # ADC counts per newton
+
+    [patient]
+    body_mass_kg = 70.0
+    side = "right"                # "right" | "left"
+    forearm_rotation_deg = 0.0    # optional; 0 = neutral, + supination, − pronation
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import math
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import tomli_w
+from musclemon.ejaem.geometry import (
+    MAX_ANGLE_RAD,
+    BedGeometry,
+    band_length_m,
+    min_length_angle_rad,
+    taut_angle_rad,
+)
+from musclemon.errors import SetupError
+
+FORMAT_VERSION = 1
+MIN_CALIBRATION_POINTS = 4
+_MM = 1e-3
+
+_TOP_KEYS = {"format_version", "geometry", "band", "loadcell", "patient", "notes"}
+_GEOMETRY_KEYS = ("S1_mm", "S2_mm", "L1_mm", "L2_mm", "L0_mm", "H_mm")
+_BAND_KEYS = {"calibration", "fit_degree", "fit"}
+_FIT_KEYS = {"degree", "coefficients", "force_min_N", "force_max_N", "rms_residual_mm"}
+_LOADCELL_KEYS = {"offset_counts", "scale_counts_per_N", "tare_utc", "known_mass_kg"}
+_PATIENT_KEYS = {"body_mass_kg", "side", "forearm_rotation_deg", "height_m"}
+
+
+@dataclass(frozen=True)
+class BandFit:
+    """Ψ1 of eq. (1) as fitted: band length change ``ΔL(F) = Σ_k c_k F^k`` (metres, newtons).
+
+    ``coefficients`` are ascending powers in SI (c_k in m / N^k). ``force_min_n``/``force_max_n`` is
+    the calibrated range; forces outside it are flagged, never silently extrapolated.
+    """
+
+    degree: int
+    coefficients: tuple[float, ...]
+    force_min_n: float
+    force_max_n: float
+    rms_residual_m: float = float("nan")
+
+
+@dataclass(frozen=True)
+class BandCalibration:
+    """Calibration points of Fig. 4, sorted by length: (length change in m, force in N)."""
+
+    points: tuple[tuple[float, float], ...]
+    fit_degree: int | None = None
+    fit: BandFit | None = None
+
+
+@dataclass(frozen=True)
+class LoadCellCalibration:
+    """Raw ADC counts → newtons: ``force_n = (counts − offset_counts) / scale_counts_per_n``."""
+
+    offset_counts: float
+    scale_counts_per_n: float
+    tare_utc: str | None = None
+    known_mass_kg: float | None = None
+
+    def counts_to_newton(self, counts: Any) -> Any:
+        return (counts - self.offset_counts) / self.scale_counts_per_n
+
+
+@dataclass(frozen=True)
+class Patient:
+    body_mass_kg: float
+    side: str
+    forearm_rotation_rad: float = 0.0
+    height_m: float | None = None
+
+
+@dataclass(frozen=True)
+class BedSetup:
+    """One bed's validated setup in SI. ``text`` is the TOML it was read from (carried on the bus)."""
+
+    geometry: BedGeometry
+    band: BandCalibration
+    patient: Patient
+    loadcell: LoadCellCalibration | None = None
+    notes: str = ""
+    warnings: tuple[str, ...] = field(default=(), compare=False)
+
+    @property
+    def taut_angle_rad(self) -> float:
+        """θ0, where the band becomes taut (validated to exist)."""
+        theta0 = taut_angle_rad(self.geometry)
+        assert theta0 is not None  # guaranteed by validation
+        return theta0
+
+    def to_toml(self) -> str:
+        return setup_to_toml(self)
+
+    def digest(self) -> str:
+        """SHA-256 of the canonical TOML: equal setups have equal digests."""
+        return hashlib.sha256(self.to_toml().encode()).hexdigest()
+
+
+# ---- reading -------------------------------------------------------------------------------------
+
+
+def load_setup(path: str | Path) -> BedSetup:
+    """Read and validate a setup file; raise :class:`SetupError` naming the file and every problem."""
+    p = Path(path)
+    try:
+        text = p.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise SetupError(f"setup file {str(p)!r} does not exist") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SetupError(f"setup file {str(p)!r} cannot be read: {exc}") from None
+    return parse_setup(text, source=str(p))
+
+
+def parse_setup(text: str, *, source: str = "<setup>") -> BedSetup:
+    """Parse and validate setup TOML text (see the module docstring for the format)."""
+    try:
+        doc = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise SetupError(f"not valid TOML: {exc}", source=source) from None
+    return setup_from_dict(doc, source=source)
+
+
+def _num(section: dict, key: str, where: str, problems: list[str], *, required: bool = True) -> float | None:
+    if key not in section:
+        if required:
+            problems.append(f"{where}.{key} is missing")
+        return None
+    v = section[key]
+    if isinstance(v, bool) or not isinstance(v, int | float):
+        problems.append(f"{where}.{key} must be a number, got {v!r}")
+        return None
+    if not math.isfinite(v):
+        problems.append(f"{where}.{key} must be finite, got {v!r}")
+        return None
+    return float(v)
+
+
+def _unknown(section: dict, allowed: set[str] | tuple[str, ...], where: str, problems: list[str]) -> None:
+    for k in section:
+        if k not in allowed:
+            problems.append(f"unknown key {where}.{k} (allowed: {', '.join(sorted(allowed))})")
+
+
+def _table(doc: dict, key: str, problems: list[str], *, required: bool) -> dict | None:
+    if key not in doc:
+        if required:
+            problems.append(f"section [{key}] is missing")
+        return None
+    if not isinstance(doc[key], dict):
+        problems.append(f"{key} must be a table [{key}], got {doc[key]!r}")
+        return None
+    return doc[key]
+
+
+def setup_from_dict(doc: dict, *, source: str = "<setup>") -> BedSetup:
+    problems: list[str] = []
+    warnings: list[str] = []
+    _unknown(doc, _TOP_KEYS, "", problems)
+    problems[:] = [p.replace("unknown key .", "unknown top-level key ") for p in problems]
+    version = doc.get("format_version", FORMAT_VERSION)
+    if version != FORMAT_VERSION:
+        problems.append(f"format_version is {version!r}; this musclemon reads version {FORMAT_VERSION}")
+
+    geometry = _parse_geometry(_table(doc, "geometry", problems, required=True), problems, warnings)
+    band = _parse_band(_table(doc, "band", problems, required=True), problems)
+    patient = _parse_patient(_table(doc, "patient", problems, required=True), problems)
+    lc_doc = _table(doc, "loadcell", problems, required=False)
+    loadcell = _parse_loadcell(lc_doc, problems) if lc_doc is not None else None
+    notes = doc.get("notes", "")
+    if not isinstance(notes, str):
+        problems.append(f"notes must be a string, got {notes!r}")
+    if problems:
+        raise SetupError(problems, source=source)
+    assert geometry is not None and band is not None and patient is not None
+    return BedSetup(geometry, band, patient, loadcell, str(notes), tuple(warnings))
+
+
+def _parse_geometry(sec: dict | None, problems: list[str], warnings: list[str]) -> BedGeometry | None:
+    if sec is None:
+        return None
+    _unknown(sec, _GEOMETRY_KEYS, "geometry", problems)
+    vals: dict[str, float] = {}
+    for key in _GEOMETRY_KEYS:
+        v = _num(sec, key, "geometry", problems)
+        if v is None:
+            continue
+        if v <= 0:
+            problems.append(f"geometry.{key} must be a positive length in millimetres, got {v:g}")
+            continue
+        if v > 5000:
+            problems.append(f"geometry.{key} = {v:g} mm is longer than 5 m; is it in millimetres?")
+            continue
+        vals[key] = v
+    if len(vals) < len(_GEOMETRY_KEYS):
+        return None
+    g = BedGeometry(
+        s1_m=vals["S1_mm"] * _MM,
+        s2_m=vals["S2_mm"] * _MM,
+        l1_m=vals["L1_mm"] * _MM,
+        l2_m=vals["L2_mm"] * _MM,
+        l0_m=vals["L0_mm"] * _MM,
+        h_m=vals["H_mm"] * _MM,
+    )
+    mismatch_mm = (vals["S2_mm"] - vals["S1_mm"]) - vals["L2_mm"]
+    if abs(mismatch_mm) > 30.0:
+        warnings.append(
+            f"geometry: S2_mm − S1_mm = {vals['S2_mm'] - vals['S1_mm']:g} mm but L2_mm = {vals['L2_mm']:g} mm;"
+            " with the upper arm along the bed they should agree"
+        )
+    theta_star = min_length_angle_rad(g)
+    theta0 = taut_angle_rad(g)
+    l_max = float(band_length_m(MAX_ANGLE_RAD, g))
+    if theta0 is None:
+        problems.append(
+            f"geometry: the band never becomes taut over 0-150 degrees (L0_mm = {vals['L0_mm']:g} but the"
+            f" band reaches only {l_max * 1e3:.1f} mm at 150 degrees)"
+        )
+    elif float(band_length_m(theta_star, g)) >= g.l0_m:
+        problems.append(
+            f"geometry: the band is taut at every angle (L0_mm = {vals['L0_mm']:g} is shorter than the"
+            f" shortest hand-to-anchor distance {float(band_length_m(theta_star, g)) * 1e3:.1f} mm at"
+            f" {math.degrees(theta_star):.1f} degrees), so the angle below"
+            f" {math.degrees(theta_star):.1f} degrees is ambiguous"
+        )
+    return g
+
+
+def _parse_band(sec: dict | None, problems: list[str]) -> BandCalibration | None:
+    if sec is None:
+        return None
+    _unknown(sec, _BAND_KEYS, "band", problems)
+    pts = sec.get("calibration")
+    if pts is None:
+        problems.append("band.calibration is missing (a list of [length change in mm, force in N])")
+        return None
+    if not isinstance(pts, list):
+        problems.append(f"band.calibration must be a list of [mm, N] pairs, got {pts!r}")
+        return None
+    parsed: list[tuple[float, float]] = []
+    for i, p in enumerate(pts):
+        ok = (
+            isinstance(p, list)
+            and len(p) == 2
+            and all(isinstance(x, int | float) and not isinstance(x, bool) and math.isfinite(x) for x in p)
+        )
+        if not ok:
+            problems.append(f"band.calibration[{i}] must be [length change in mm, force in N], got {p!r}")
+            continue
+        if p[0] < 0 or p[1] < 0:
+            problems.append(f"band.calibration[{i}] = {p!r} has a negative length change or force")
+            continue
+        parsed.append((float(p[0]) * _MM, float(p[1])))
+    if len(parsed) < len(pts):
+        return None
+    if len(parsed) < MIN_CALIBRATION_POINTS:
+        problems.append(
+            f"band.calibration has {len(parsed)} points; at least {MIN_CALIBRATION_POINTS} are needed to fit eq. 1"
+        )
+        return None
+    parsed.sort()
+    for (l_a, f_a), (l_b, f_b) in itertools.pairwise(parsed):
+        if l_a == l_b:
+            problems.append(f"band.calibration has two points at length change {l_a / _MM:g} mm")
+        elif f_b <= f_a:
+            problems.append(
+                "band.calibration is not monotonic: force falls from"
+                f" {f_a:g} N at {l_a / _MM:g} mm to {f_b:g} N at {l_b / _MM:g} mm"
+            )
+    degree = sec.get("fit_degree")
+    if degree is not None and (isinstance(degree, bool) or not isinstance(degree, int) or not 1 <= degree <= 6):
+        problems.append(f"band.fit_degree must be a whole number from 1 to 6, got {degree!r}")
+        degree = None
+    fit = None
+    if "fit" in sec:
+        fit = _parse_fit(sec["fit"], problems)
+    return BandCalibration(tuple(parsed), degree, fit)
+
+
+def _parse_fit(sec: Any, problems: list[str]) -> BandFit | None:
+    if not isinstance(sec, dict):
+        problems.append(f"band.fit must be a table, got {sec!r}")
+        return None
+    _unknown(sec, _FIT_KEYS, "band.fit", problems)
+    coeffs = sec.get("coefficients")
+    if not (
+        isinstance(coeffs, list)
+        and coeffs
+        and all(isinstance(c, int | float) and not isinstance(c, bool) and math.isfinite(c) for c in coeffs)
+    ):
+        problems.append(f"band.fit.coefficients must be a non-empty list of numbers, got {coeffs!r}")
+        return None
+    degree = sec.get("degree", len(coeffs) - 1)
+    if degree != len(coeffs) - 1:
+        problems.append(f"band.fit.degree is {degree!r} but there are {len(coeffs)} coefficients")
+    fmin = _num(sec, "force_min_N", "band.fit", problems)
+    fmax = _num(sec, "force_max_N", "band.fit", problems)
+    rms = _num(sec, "rms_residual_mm", "band.fit", problems, required=False)
+    if fmin is None or fmax is None:
+        return None
+    if not fmin < fmax:
+        problems.append(f"band.fit force range [{fmin:g}, {fmax:g}] N is empty")
+    return BandFit(
+        int(degree),
+        tuple(float(c) for c in coeffs),
+        fmin,
+        fmax,
+        float("nan") if rms is None else rms * _MM,
+    )
+
+
+def _parse_loadcell(sec: dict, problems: list[str]) -> LoadCellCalibration | None:
+    _unknown(sec, _LOADCELL_KEYS, "loadcell", problems)
+    off = _num(sec, "offset_counts", "loadcell", problems)
+    scale = _num(sec, "scale_counts_per_N", "loadcell", problems)
+    mass = _num(sec, "known_mass_kg", "loadcell", problems, required=False)
+    tare = sec.get("tare_utc")
+    if tare is not None and not isinstance(tare, str):
+        problems.append(f"loadcell.tare_utc must be a string (ISO 8601 UTC), got {tare!r}")
+    if scale is not None and scale == 0:
+        problems.append("loadcell.scale_counts_per_N must not be zero")
+        return None
+    if off is None or scale is None:
+        return None
+    return LoadCellCalibration(off, scale, tare if isinstance(tare, str) else None, mass)
+
+
+def _parse_patient(sec: dict | None, problems: list[str]) -> Patient | None:
+    if sec is None:
+        return None
+    _unknown(sec, _PATIENT_KEYS, "patient", problems)
+    mass = _num(sec, "body_mass_kg", "patient", problems)
+    if mass is not None and not 20.0 <= mass <= 350.0:
+        problems.append(f"patient.body_mass_kg = {mass:g} is outside 20-350 kg")
+        mass = None
+    side = sec.get("side")
+    if side not in ("right", "left"):
+        problems.append(f"patient.side must be \"right\" or \"left\", got {side!r}")
+        side = None
+    rot = _num(sec, "forearm_rotation_deg", "patient", problems, required=False)
+    if rot is not None and not -90.0 <= rot <= 90.0:
+        problems.append(f"patient.forearm_rotation_deg = {rot:g} is outside -90..90 (0 = neutral)")
+        rot = None
+    height = _num(sec, "height_m", "patient", problems, required=False)
+    if height is not None and not 0.5 <= height <= 2.5:
+        problems.append(f"patient.height_m = {height:g} is outside 0.5-2.5 m")
+    if mass is None or side is None:
+        return None
+    return Patient(mass, str(side), math.radians(rot or 0.0), height)
+
+
+# ---- writing -------------------------------------------------------------------------------------
+
+
+def setup_to_dict(s: BedSetup) -> dict[str, Any]:
+    """The setup in the file's units (mm, degrees), the inverse of :func:`setup_from_dict`."""
+    g = s.geometry
+    doc: dict[str, Any] = {
+        "format_version": FORMAT_VERSION,
+        "geometry": {
+            "S1_mm": _round_mm(g.s1_m),
+            "S2_mm": _round_mm(g.s2_m),
+            "L1_mm": _round_mm(g.l1_m),
+            "L2_mm": _round_mm(g.l2_m),
+            "L0_mm": _round_mm(g.l0_m),
+            "H_mm": _round_mm(g.h_m),
+        },
+        "band": {"calibration": [[_round_mm(dl), f] for dl, f in s.band.points]},
+        "patient": {
+            "body_mass_kg": s.patient.body_mass_kg,
+            "side": s.patient.side,
+            "forearm_rotation_deg": round(math.degrees(s.patient.forearm_rotation_rad), 9),
+        },
+    }
+    if s.patient.height_m is not None:
+        doc["patient"]["height_m"] = s.patient.height_m
+    if s.band.fit_degree is not None:
+        doc["band"]["fit_degree"] = s.band.fit_degree
+    if s.band.fit is not None:
+        f = s.band.fit
+        fit: dict[str, Any] = {
+            "degree": f.degree,
+            "coefficients": list(f.coefficients),
+            "force_min_N": f.force_min_n,
+            "force_max_N": f.force_max_n,
+        }
+        if math.isfinite(f.rms_residual_m):
+            fit["rms_residual_mm"] = f.rms_residual_m / _MM
+        doc["band"]["fit"] = fit
+    if s.loadcell is not None:
+        lc: dict[str, Any] = {
+            "offset_counts": s.loadcell.offset_counts,
+            "scale_counts_per_N": s.loadcell.scale_counts_per_n,
+        }
+        if s.loadcell.tare_utc:
+            lc["tare_utc"] = s.loadcell.tare_utc
+        if s.loadcell.known_mass_kg is not None:
+            lc["known_mass_kg"] = s.loadcell.known_mass_kg
+        doc["loadcell"] = lc
+    if s.notes:
+        doc["notes"] = s.notes
+    return doc
+
+
+def _round_mm(x_m: float) -> float:
+    # Values were typed in mm: undo the float noise of the m conversion.
+    return round(x_m / _MM, 9)
+
+
+def setup_to_toml(s: BedSetup) -> str:
+    return tomli_w.dumps(setup_to_dict(s))
+
+
+def save_setup(s: BedSetup, path: str | Path) -> None:
+    """Write atomically (temp file + rename), so a crash never leaves half a setup on disk."""
+    p = Path(path)
+    tmp = p.with_name(p.name + ".tmp")
+    tmp.write_text(setup_to_toml(s), encoding="utf-8")
+    tmp.replace(p)

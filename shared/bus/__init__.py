@@ -1,0 +1,1 @@
+"""Zenoh plumbing shared by every service: command-line flags, configuration layering, sessions."""

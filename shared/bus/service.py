@@ -1,0 +1,122 @@
+"""What every long-running service shares: signal handling, counters, status reports, liveliness.
+
+Shutdown: SIGINT and SIGTERM set one :class:`threading.Event`; loops wait on it with a timeout and
+leave their ``with`` blocks, which undeclares everything and closes the session (exit code 0).
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import signal
+import socket
+import threading
+import time
+from collections.abc import Callable
+from typing import Any
+
+from musclemon.messages import codec
+from musclemon.messages import musclemon_pb2 as pb
+
+log = logging.getLogger(__name__)
+
+
+def default_instance() -> str:
+    """An instance id unique per host and process: ``<host>-<pid>`` (valid as a key chunk)."""
+    host = "".join(c if c.isalnum() or c in "-_" else "-" for c in socket.gethostname())[:40] or "host"
+    return f"{host}-{os.getpid()}"
+
+
+def install_stop_handlers(stop: threading.Event) -> None:
+    """SIGINT and SIGTERM set ``stop`` (only from the main thread; elsewhere, callers own stop)."""
+    if threading.current_thread() is not threading.main_thread():
+        return
+
+    def _handler(signum: int, _frame: Any) -> None:
+        log.info("signal %s: stopping", signal.Signals(signum).name)
+        stop.set()
+
+    signal.signal(signal.SIGINT, _handler)
+    signal.signal(signal.SIGTERM, _handler)
+
+
+class Counters:
+    """Thread-safe monotonic counters and gauges, reported in :class:`pb.Status` messages."""
+
+    def __init__(self) -> None:
+        self._lock = threading.Lock()
+        self._counts: dict[str, int] = {}
+        self._gauges: dict[str, float] = {}
+
+    def add(self, name: str, n: int = 1) -> None:
+        with self._lock:
+            self._counts[name] = self._counts.get(name, 0) + n
+
+    def set_gauge(self, name: str, value: float) -> None:
+        with self._lock:
+            self._gauges[name] = float(value)
+
+    def get(self, name: str) -> int:
+        with self._lock:
+            return self._counts.get(name, 0)
+
+    def snapshot(self) -> tuple[dict[str, int], dict[str, float]]:
+        with self._lock:
+            return dict(self._counts), dict(self._gauges)
+
+
+def make_status(
+    *,
+    ward: str,
+    bed: str = "",
+    service: str,
+    instance: str,
+    counters: Counters,
+    started_ns: int,
+    level: int = pb.LEVEL_INFO,
+    text: str = "",
+    beds: list[str] | None = None,
+    batch_seq: int = 0,
+    mode: int = pb.GENERATION_MODE_LIVE,
+) -> pb.Status:
+    counts, gauges = counters.snapshot()
+    msg = pb.Status(
+        header=codec.make_header(
+            pb.Status, ward=ward, bed=bed, source=f"{service}/{instance}", batch_seq=batch_seq, mode=mode
+        ),
+        service=service,
+        instance=instance,
+        level=level,
+        text=text,
+        uptime_ns=time.monotonic_ns() - started_ns,
+        beds=beds or [],
+    )
+    msg.counters.update(counts)
+    msg.gauges.update(gauges)
+    return msg
+
+
+class Periodic:
+    """Call ``fn`` every ``period_s`` on a daemon thread until ``stop`` is set (exceptions counted)."""
+
+    def __init__(self, period_s: float, fn: Callable[[], None], stop: threading.Event, counters: Counters) -> None:
+        self._period_s = period_s
+        self._fn = fn
+        self._stop = stop
+        self._counters = counters
+        self._thread = threading.Thread(target=self._run, daemon=True, name=f"periodic-{fn.__name__}")
+
+    def start(self) -> Periodic:
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        while not self._stop.wait(self._period_s):
+            try:
+                self._fn()
+            except Exception:
+                self._counters.add("periodic_errors")
+                log.exception("periodic task %s failed", self._fn.__name__)
+
+    def join(self, timeout: float = 2.0) -> None:
+        self._thread.join(timeout)

@@ -1,0 +1,141 @@
+"""Encoding and validating decoding of musclemon messages.
+
+Every decode failure, whatever its cause, is one :class:`musclemon.errors.DecodeError` that names the
+key, the expected type and the reason; services count it and go on.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from typing import TypeVar
+
+from google.protobuf.message import DecodeError as _PbDecodeError
+from google.protobuf.message import Message
+from musclemon.errors import DecodeError
+from musclemon.messages import musclemon_pb2 as pb
+
+SCHEMA_VERSION = 1
+MAX_PAYLOAD_BYTES = 16 * 1024 * 1024
+"""Refuse anything larger before parsing: a batch of 1 s at 1 kHz is about 100 kB."""
+
+M = TypeVar("M", bound=Message)
+
+_BATCH_ARRAYS: dict[str, tuple[str, ...]] = {
+    "RawBatch": ("seq", "t_device_ns", "t_host_ns", "adc_counts", "force_n", "flags"),
+    "KinematicsBatch": (
+        "seq",
+        "t_device_ns",
+        "t_host_ns",
+        "theta_rad",
+        "omega_rad_s",
+        "alpha_rad_s2",
+        "band_length_m",
+        "band_rate_m_s",
+        "rope_force_n",
+        "rope_power_w",
+        "flags",
+    ),
+    "MuscleBatch": ("seq", "t_device_ns", "t_host_ns", "solver_status", "moment_residual_nm", "flags"),
+}
+_SERIES_ARRAYS = tuple(
+    f.name for f in pb.MuscleSeries.DESCRIPTOR.fields if f.label == f.LABEL_REPEATED
+)
+
+
+def message_types() -> list[type[Message]]:
+    """Every top-level message type of the contract (those that carry a Header)."""
+    out = []
+    for name in pb.DESCRIPTOR.message_types_by_name:
+        cls = getattr(pb, name)
+        if "header" in cls.DESCRIPTOR.fields_by_name and name != "Header":
+            out.append(cls)
+    return out
+
+
+def make_header(
+    cls: type[Message],
+    *,
+    ward: str,
+    bed: str = "",
+    source: str = "",
+    mode: int = pb.GENERATION_MODE_LIVE,
+    batch_seq: int = 0,
+    publish_time_ns: int | None = None,
+) -> pb.Header:
+    """A filled Header for a message of type ``cls``."""
+    return pb.Header(
+        schema_version=SCHEMA_VERSION,
+        message_type=cls.DESCRIPTOR.full_name,
+        ward=ward,
+        bed=bed,
+        source=source,
+        publish_time_ns=time.time_ns() if publish_time_ns is None else publish_time_ns,
+        mode=mode,
+        batch_seq=batch_seq,
+    )
+
+
+def encode(msg: Message) -> bytes:
+    """Serialize ``msg``; its header must already name its own type (see :func:`make_header`).
+
+    ``deterministic=True`` orders map fields, so equal messages give equal bytes (exact replay).
+    """
+    header = getattr(msg, "header", None)
+    if header is None or header.message_type != msg.DESCRIPTOR.full_name:
+        got = None if header is None else header.message_type
+        raise DecodeError(f"header.message_type is {got!r}", expected=msg.DESCRIPTOR.full_name)
+    return msg.SerializeToString(deterministic=True)
+
+
+def decode(payload: bytes | bytearray | memoryview, cls: type[M], *, key: str | None = None) -> M:
+    """Parse and validate a payload as ``cls``; raise :class:`DecodeError` on any problem."""
+    expected = cls.DESCRIPTOR.full_name
+    data = bytes(payload)
+    if len(data) == 0:
+        raise DecodeError("empty payload", key=key, expected=expected)
+    if len(data) > MAX_PAYLOAD_BYTES:
+        raise DecodeError(f"payload of {len(data)} bytes exceeds {MAX_PAYLOAD_BYTES}", key=key, expected=expected)
+    msg = cls()
+    try:
+        msg.ParseFromString(data)
+    except (_PbDecodeError, RuntimeError, ValueError) as exc:
+        raise DecodeError(f"malformed or truncated protobuf ({exc})", key=key, expected=expected) from None
+    if not msg.HasField("header"):
+        raise DecodeError("no header (not a musclemon message, or truncated)", key=key, expected=expected)
+    h = msg.header
+    if h.message_type != expected:
+        raise DecodeError(f"payload is a {h.message_type or 'message of unknown type'!s}", key=key, expected=expected)
+    if h.schema_version != SCHEMA_VERSION:
+        raise DecodeError(
+            f"schema version {h.schema_version}, this musclemon reads {SCHEMA_VERSION}", key=key, expected=expected
+        )
+    _check_arrays(msg, key=key, expected=expected)
+    return msg
+
+
+def _check_arrays(msg: Message, *, key: str | None, expected: str) -> None:
+    name = msg.DESCRIPTOR.name
+    fields = _BATCH_ARRAYS.get(name)
+    if fields is None:
+        return
+    n = len(msg.seq)  # type: ignore[attr-defined]
+    for f in fields:
+        m = len(getattr(msg, f))
+        if m != n:
+            raise DecodeError(f"array {f} has {m} elements but seq has {n} (truncated?)", key=key, expected=expected)
+    if name == "MuscleBatch":
+        for s in msg.muscles:  # type: ignore[attr-defined]
+            for f in _SERIES_ARRAYS:
+                m = len(getattr(s, f))
+                if m != n:
+                    raise DecodeError(
+                        f"muscle {s.name!r} array {f} has {m} elements but seq has {n}", key=key, expected=expected
+                    )
+    if name == "RawBatch":
+        for i, t in enumerate(msg.t_host_ns):  # type: ignore[attr-defined]
+            if t <= 0:
+                raise DecodeError(f"sample {i} has host time {t} ns", key=key, expected=expected)
+        for i, f_n in enumerate(msg.force_n):  # type: ignore[attr-defined]
+            if math.isinf(f_n):
+                raise DecodeError(f"sample {i} has infinite force", key=key, expected=expected)
