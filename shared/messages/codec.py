@@ -39,7 +39,7 @@ _BATCH_ARRAYS: dict[str, tuple[str, ...]] = {
     "MuscleBatch": ("seq", "t_device_ns", "t_host_ns", "solver_status", "moment_residual_nm", "flags"),
 }
 _SERIES_ARRAYS = tuple(
-    f.name for f in pb.MuscleSeries.DESCRIPTOR.fields if f.label == f.LABEL_REPEATED
+    f.name for f in pb.MuscleSeries.DESCRIPTOR.fields if f.is_repeated
 )
 
 
@@ -48,7 +48,7 @@ def message_types() -> list[type[Message]]:
     out = []
     for name in pb.DESCRIPTOR.message_types_by_name:
         cls = getattr(pb, name)
-        if "header" in cls.DESCRIPTOR.fields_by_name and name != "Header":
+        if "header" in cls.DESCRIPTOR.fields_by_name and name != "Envelope":
             out.append(cls)
     return out
 
@@ -96,6 +96,21 @@ def decode(payload: bytes | bytearray | memoryview, cls: type[M], *, key: str | 
         raise DecodeError("empty payload", key=key, expected=expected)
     if len(data) > MAX_PAYLOAD_BYTES:
         raise DecodeError(f"payload of {len(data)} bytes exceeds {MAX_PAYLOAD_BYTES}", key=key, expected=expected)
+    env = pb.Envelope()
+    try:
+        env.ParseFromString(data)
+    except (_PbDecodeError, RuntimeError, ValueError):
+        env = None  # the body parse below names the problem
+    if env is not None and env.HasField("header"):
+        h = env.header
+        if h.message_type != expected:
+            raise DecodeError(
+                f"payload is a {h.message_type or 'message of unknown type'!s}", key=key, expected=expected
+            )
+        if h.schema_version != SCHEMA_VERSION:
+            raise DecodeError(
+                f"schema version {h.schema_version}, this musclemon reads {SCHEMA_VERSION}", key=key, expected=expected
+            )
     msg = cls()
     try:
         msg.ParseFromString(data)
@@ -103,13 +118,6 @@ def decode(payload: bytes | bytearray | memoryview, cls: type[M], *, key: str | 
         raise DecodeError(f"malformed or truncated protobuf ({exc})", key=key, expected=expected) from None
     if not msg.HasField("header"):
         raise DecodeError("no header (not a musclemon message, or truncated)", key=key, expected=expected)
-    h = msg.header
-    if h.message_type != expected:
-        raise DecodeError(f"payload is a {h.message_type or 'message of unknown type'!s}", key=key, expected=expected)
-    if h.schema_version != SCHEMA_VERSION:
-        raise DecodeError(
-            f"schema version {h.schema_version}, this musclemon reads {SCHEMA_VERSION}", key=key, expected=expected
-        )
     _check_arrays(msg, key=key, expected=expected)
     return msg
 
@@ -120,6 +128,9 @@ def _check_arrays(msg: Message, *, key: str | None, expected: str) -> None:
     if fields is None:
         return
     n = len(msg.seq)  # type: ignore[attr-defined]
+    if n == 0:
+        # An empty batch is never published; a payload cut at a field boundary looks like one.
+        raise DecodeError("batch has no samples (truncated?)", key=key, expected=expected)
     for f in fields:
         m = len(getattr(msg, f))
         if m != n:

@@ -120,6 +120,12 @@ class Header(_message.Message):
     batch_seq: int
     def __init__(self, schema_version: _Optional[int] = ..., message_type: _Optional[str] = ..., ward: _Optional[str] = ..., bed: _Optional[str] = ..., source: _Optional[str] = ..., publish_time_ns: _Optional[int] = ..., mode: _Optional[_Union[GenerationMode, str]] = ..., batch_seq: _Optional[int] = ...) -> None: ...
 
+class Envelope(_message.Message):
+    __slots__ = ("header",)
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ...) -> None: ...
+
 class RawBatch(_message.Message):
     __slots__ = ("header", "device_id", "nominal_rate_hz", "device_session", "seq", "t_device_ns", "t_host_ns", "adc_counts", "force_n", "flags")
     HEADER_FIELD_NUMBER: _ClassVar[int]

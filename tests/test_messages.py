@@ -1,0 +1,184 @@
+"""Messages: round trip of every type, schema validity, generated code up to date, bad payloads."""
+
+from __future__ import annotations
+
+import filecmp
+import math
+import sys
+from pathlib import Path
+
+import pytest
+from google.protobuf import descriptor_pb2
+
+from musclemon import contract, keys
+from musclemon.errors import DecodeError
+from musclemon.messages import codec
+from musclemon.messages import musclemon_pb2 as pb
+
+REPO = Path(__file__).resolve().parent.parent
+
+
+def _sample(cls):
+    """A message of type ``cls`` with every kind of field filled."""
+    h = codec.make_header(cls, ward="w1", bed="3", source="test/1", mode=pb.GENERATION_MODE_TEST, batch_seq=7)
+    if cls is pb.RawBatch:
+        return pb.RawBatch(
+            header=h, device_id="hx-1", nominal_rate_hz=80.0, device_session=2, seq=[10, 11],
+            t_device_ns=[1_000, 13_500_000], t_host_ns=[1_700_000_000_000_000_000, 1_700_000_000_012_500_000],
+            adc_counts=[-5, 123456], force_n=[0.0, 12.5], flags=[0, pb.RAW_FLAG_GAP_BEFORE],
+        )
+    if cls is pb.KinematicsBatch:
+        return pb.KinematicsBatch(
+            header=h, seq=[1], t_device_ns=[2], t_host_ns=[3], theta_rad=[0.7], omega_rad_s=[0.8],
+            alpha_rad_s2=[0.1], band_length_m=[0.9], band_rate_m_s=[0.05], rope_force_n=[12.0],
+            rope_power_w=[-0.6], flags=[pb.ESTIMATE_FLAG_SLACK],
+        )
+    if cls is pb.MuscleBatch:
+        m = pb.MuscleBatch(header=h, seq=[1, 2], t_device_ns=[1, 2], t_host_ns=[1, 2], solver_status=[1, 2],
+                           moment_residual_nm=[0.0, 1e-9], flags=[0, 0])
+        s = m.muscles.add(name="BRA")
+        for f in codec._SERIES_ARRAYS:
+            getattr(s, f).extend([0.5, 0.25])
+        return m
+    if cls is pb.Summary:
+        return pb.Summary(header=h, repetition=pb.RepetitionSummary(set_index=1, rep_index=2, velocity_loss_pct=12.5,
+                                                                     loads=[pb.LoadStats(name="rope", work_j=-6.2)]))
+    if cls is pb.Setup:
+        return pb.Setup(header=h, toml="[geometry]\n", sha256="ab", revision=3, origin="test")
+    if cls is pb.Status:
+        st = pb.Status(header=h, service="estimator", instance="i", level=pb.LEVEL_WARNING, text="ok", beds=["3"])
+        st.counters["samples"] = 10
+        st.gauges["samples_per_s"] = 99.5
+        return st
+    if cls is pb.Alarm:
+        return pb.Alarm(header=h, condition="bed_offline", kind=pb.ALARM_KIND_TECHNICAL,
+                        priority=pb.ALARM_PRIORITY_HIGH, active=True, text="bed 3 offline", since_ns=5)
+    if cls is pb.Event:
+        return pb.Event(header=h, kind="gap", key="musclemon/w1/bed/3/raw", first_seq=5, last_seq=9)
+    if cls is pb.CommandRequest:
+        return pb.CommandRequest(header=h, verb="retare")
+    if cls is pb.CommandReply:
+        return pb.CommandReply(header=h, ok=False, error="setup rejected: geometry.L1_mm is missing")
+    raise AssertionError(f"no sample for {cls}")
+
+
+ALL = codec.message_types()
+
+
+def test_every_contract_message_type_is_covered() -> None:
+    names = {c.DESCRIPTOR.name for c in ALL}
+    assert names == {"RawBatch", "KinematicsBatch", "MuscleBatch", "Summary", "Setup", "Status", "Alarm",
+                     "Event", "CommandRequest", "CommandReply"}
+    assert {t.message for t in contract.all_topics()} == set(ALL)
+
+
+@pytest.mark.parametrize("cls", ALL, ids=lambda c: c.DESCRIPTOR.name)
+def test_round_trip(cls) -> None:
+    msg = _sample(cls)
+    data = codec.encode(msg)
+    back = codec.decode(data, cls, key="k")
+    assert back == msg
+    assert codec.encode(back) == data, "encoding must be deterministic for exact replay"
+
+
+@pytest.mark.parametrize("cls", ALL, ids=lambda c: c.DESCRIPTOR.name)
+def test_wrong_type_is_refused(cls) -> None:
+    other = pb.Alarm if cls is not pb.Alarm else pb.Event
+    with pytest.raises(DecodeError, match=f"payload is a {other.DESCRIPTOR.full_name}"):
+        codec.decode(codec.encode(_sample(other)), cls, key="k")
+
+
+def test_wrong_version_is_refused() -> None:
+    msg = _sample(pb.RawBatch)
+    msg.header.schema_version = 2
+    with pytest.raises(DecodeError, match="schema version 2"):
+        codec.decode(msg.SerializeToString(), pb.RawBatch)
+
+
+def test_truncated_payloads_are_refused_or_caught_by_the_array_check() -> None:
+    data = codec.encode(_sample(pb.RawBatch))
+    refused = 0
+    for cut in range(1, len(data)):
+        try:
+            codec.decode(data[:cut], pb.RawBatch, key="musclemon/w1/bed/3/raw")
+        except DecodeError as exc:
+            assert "musclemon/w1/bed/3/raw" in str(exc)
+            refused += 1
+    assert refused == len(data) - 1, "every strict prefix of a batch must be refused"
+
+
+@pytest.mark.parametrize(
+    ("payload", "why"),
+    [
+        (b"", "empty payload"),
+        (b"\xff\xff\xff\xff", "malformed or truncated"),
+        (b"garbage that is not protobuf at all \x00\x01", "malformed|no header"),
+        (pb.RawBatch(seq=[1]).SerializeToString(), "no header"),
+    ],
+)
+def test_malformed_payloads_raise_one_error_type(payload: bytes, why: str) -> None:
+    with pytest.raises(DecodeError, match=why):
+        codec.decode(payload, pb.RawBatch)
+
+
+def test_inconsistent_arrays_are_refused() -> None:
+    msg = _sample(pb.RawBatch)
+    msg.force_n.append(1.0)
+    with pytest.raises(DecodeError, match="force_n has 3 elements but seq has 2"):
+        codec.decode(msg.SerializeToString(), pb.RawBatch)
+    mb = _sample(pb.MuscleBatch)
+    mb.muscles[0].activation.append(0.1)
+    with pytest.raises(DecodeError, match="muscle 'BRA' array activation"):
+        codec.decode(mb.SerializeToString(), pb.MuscleBatch)
+
+
+def test_infinite_force_is_refused() -> None:
+    msg = _sample(pb.RawBatch)
+    msg.force_n[0] = math.inf
+    with pytest.raises(DecodeError, match="infinite force"):
+        codec.decode(msg.SerializeToString(), pb.RawBatch)
+
+
+def test_encode_refuses_a_header_of_another_type() -> None:
+    msg = _sample(pb.RawBatch)
+    msg.header.message_type = "musclemon.v1.Alarm"
+    with pytest.raises(DecodeError, match="header.message_type"):
+        codec.encode(msg)
+
+
+def test_decode_for_key_uses_the_contract_table() -> None:
+    k = keys.raw_key("w1", "3")
+    assert contract.topic_for_key(k).encoding == "application/protobuf;musclemon.v1.RawBatch"
+    msg = contract.decode_for_key(k, codec.encode(_sample(pb.RawBatch)))
+    assert isinstance(msg, pb.RawBatch)
+    with pytest.raises(DecodeError, match="payload is a musclemon.v1.Alarm"):
+        contract.decode_for_key(k, codec.encode(_sample(pb.Alarm)))
+    with pytest.raises(DecodeError, match="not in the musclemon"):
+        contract.decode_for_key("elsewhere/x", b"x")
+
+
+def test_schemas_are_valid_file_descriptor_sets() -> None:
+    """What the logger registers as MCAP schema must be a parseable, self-contained descriptor set."""
+    from mcap_protobuf.schema import build_file_descriptor_set
+
+    for cls in ALL:
+        fds = build_file_descriptor_set(cls)
+        data = fds.SerializeToString()
+        back = descriptor_pb2.FileDescriptorSet.FromString(data)
+        names = {m.name for f in back.file for m in f.message_type}
+        assert cls.DESCRIPTOR.name in names
+        assert all(f.package == "musclemon.v1" for f in back.file)
+
+
+def test_generated_code_is_up_to_date(tmp_path: Path) -> None:
+    pytest.importorskip("grpc_tools")
+    sys.path.insert(0, str(REPO / "tools"))
+    try:
+        import gen_messages
+    finally:
+        sys.path.pop(0)
+    gen_messages.generate(tmp_path)
+    for name in ("musclemon_pb2.py", "musclemon_pb2.pyi"):
+        assert filecmp.cmp(tmp_path / name, REPO / "shared" / "messages" / name, shallow=False), (
+            f"{name} is stale: run .venv/bin/python tools/gen_messages.py"
+        )
