@@ -1,0 +1,87 @@
+"""The layout rules of STYLE.md: services never import one another, shared code never imports a
+service, a bed host loads no model/solver/viewer code, and only musclemon.keys names keys."""
+
+from __future__ import annotations
+
+import ast
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parent.parent
+SERVICES = ("acquisition", "estimator", "logger", "viewer")
+
+
+def _imports(path: Path) -> set[str]:
+    tree = ast.parse(path.read_text(encoding="utf-8"), filename=str(path))
+    out: set[str] = set()
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Import):
+            out.update(a.name for a in node.names)
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            out.add(node.module)
+            out.update(f"{node.module}.{a.name}" for a in node.names)
+    # string targets of importlib.import_module("musclemon.x")
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value.startswith("musclemon."):
+            if " " not in node.value and path.name != "cli.py" and path.name != "bench.py":
+                out.add(node.value)
+    return out
+
+
+def _py_files(root: Path) -> list[Path]:
+    return [p for p in root.rglob("*.py") if "_pb2" not in p.name]
+
+
+@pytest.mark.parametrize("service", SERVICES)
+def test_services_never_import_one_another(service: str) -> None:
+    others = [s for s in SERVICES if s != service]
+    for path in _py_files(REPO / "services" / service):
+        for mod in _imports(path):
+            for other in others:
+                assert not (mod == f"musclemon.{other}" or mod.startswith(f"musclemon.{other}.")), (
+                    f"{path.relative_to(REPO)} imports {mod}: services talk over the bus, not by import"
+                )
+
+
+def test_shared_code_never_imports_a_service() -> None:
+    for path in _py_files(REPO / "shared"):
+        if path.name in ("cli.py",):
+            continue  # the dispatcher names service modules as strings and imports the chosen one at call time
+        for mod in _imports(path):
+            for svc in SERVICES:
+                assert not (mod == f"musclemon.{svc}" or mod.startswith(f"musclemon.{svc}.")), (
+                    f"{path.relative_to(REPO)} imports {mod}: shared code must not depend on a service"
+                )
+
+
+def test_bed_host_loads_no_model_solver_or_viewer() -> None:
+    if not (REPO / "services" / "acquisition" / "main.py").exists():
+        pytest.skip("acquisition service not built yet")
+    code = (
+        "import sys, musclemon.acquisition.main as m\n"
+        "m.build_parser()\n"
+        "bad = sorted(n for n in ('scipy', 'piqp', 'rerun', 'matplotlib', 'mujoco', 'musclemon.model') if n in sys.modules)\n"
+        "print(','.join(bad))\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "", f"musclemon.acquisition loaded {out}: a bed host must carry only what it runs"
+
+
+def test_only_the_keys_module_spells_keys() -> None:
+    offenders = []
+    for root in (REPO / "shared", REPO / "services"):
+        for path in _py_files(root):
+            if path.name == "keys.py" and path.parent.name == "shared":
+                continue
+            tree = ast.parse(path.read_text(encoding="utf-8"))
+            for node in ast.walk(tree):
+                if isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value.startswith("musclemon/"):
+                    offenders.append(f"{path.relative_to(REPO)}:{node.lineno}: {node.value!r}")
+                if isinstance(node, ast.JoinedStr):
+                    first = node.values[0] if node.values else None
+                    if isinstance(first, ast.Constant) and str(first.value).startswith("musclemon/"):
+                        offenders.append(f"{path.relative_to(REPO)}:{node.lineno}: f-string key")
+    assert not offenders, "keys must be built by musclemon.keys only:\n" + "\n".join(offenders)
