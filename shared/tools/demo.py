@@ -1,0 +1,294 @@
+"""``musclemon demo``: a simulated ward on loopback, in one command.
+
+Starts, each as its own process talking over zenoh: one virtual Arduino and one acquisition per
+simulated bed, the estimator, the logger and the viewer (whichever of them this build has). The demo
+process itself is the ward's rendezvous peer on ``tcp/127.0.0.1:<port>``; the services find each other
+through it and then talk directly (gossip). It prints where to look, counts what flows on the bus, and
+on Ctrl-C (or after ``--duration``) stops everything in order — producers first so that the logger
+records all they sent — leaving no process behind: each child also gets SIGTERM if the demo dies.
+"""
+
+from __future__ import annotations
+
+import argparse
+import ctypes
+import importlib.util
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from musclemon.bus.service import install_stop_handlers
+from musclemon.errors import InvalidIdError
+from musclemon.ids import validate_id
+
+_PR_SET_PDEATHSIG = 1
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    proc: subprocess.Popen | None = None
+    lines: list[str] = field(default_factory=list)
+    ready: threading.Event = field(default_factory=threading.Event)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="musclemon demo",
+        description="Run simulated beds, the estimator, the logger and the viewer over zenoh on loopback. "
+        "Ctrl-C stops everything cleanly.",
+    )
+    p.add_argument("--beds", type=int, default=3, help="number of simulated beds (default 3)")
+    p.add_argument("--ward", default="demo", help="ward id (default demo)")
+    p.add_argument("--out", default="musclemon-demo", help="folder for the logger's MCAP files (default ./musclemon-demo)")
+    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop cleanly after S seconds")
+    p.add_argument("--port", type=int, default=7447, help="loopback port of the rendezvous peer (default 7447)")
+    p.add_argument("--web-port", type=int, default=9090, help="port of the Rerun web viewer (default 9090)")
+    p.add_argument("--grpc-port", type=int, default=9876, help="port of the Rerun gRPC server (default 9876)")
+    p.add_argument("--rate-hz", type=float, default=80.0, help="sample rate of the simulated load cells (default 80)")
+    p.add_argument("--no-viewer", action="store_true", help="do not start the viewer")
+    p.add_argument("--no-logger", action="store_true", help="do not start the logger")
+    p.add_argument("--no-estimator", action="store_true", help="do not start the estimator")
+    p.add_argument("--report-every-s", type=float, default=5.0, help="seconds between traffic summaries")
+    p.add_argument("--quiet", action="store_true", help="do not echo the services' output")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not 1 <= args.beds <= 200:
+        parser.error(f"--beds must be between 1 and 200, got {args.beds}")
+    if args.duration is not None and args.duration <= 0:
+        parser.error(f"--duration must be positive, got {args.duration}")
+    for name in ("port", "web_port", "grpc_port"):
+        v = getattr(args, name)
+        if not 1 <= v <= 65535:
+            parser.error(f"--{name.replace('_', '-')} must be a TCP port, got {v}")
+    try:
+        validate_id(args.ward, what="ward")
+    except InvalidIdError as exc:
+        parser.error(str(exc))
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    return run(args, stop)
+
+
+def _available(module: str) -> bool:
+    try:
+        return importlib.util.find_spec(module) is not None
+    except ModuleNotFoundError:
+        return False
+
+
+def _cmd(*args: str) -> list[str]:
+    return [sys.executable, "-m", "musclemon.cli", *args]
+
+
+def plan_children(args: argparse.Namespace, run_dir: Path, out_dir: Path) -> tuple[list[Child], list[str]]:
+    """The processes to start, in start order, and the parts this build does not have yet."""
+    from musclemon.data import default_setup_path
+
+    bus = ["--connect", f"tcp/127.0.0.1:{args.port}", "--listen", "tcp/127.0.0.1:0"]
+    children: list[Child] = []
+    missing: list[str] = []
+    have_arduino = _available("musclemon.simulate.arduino")
+    have_acq = _available("musclemon.acquisition.main")
+    for i in range(1, args.beds + 1):
+        bed = str(i)
+        setup = run_dir / f"bed-{bed}.toml"
+        shutil.copyfile(default_setup_path(), setup)
+        tty = run_dir / f"bed-{bed}.tty"
+        if have_arduino and have_acq:
+            children.append(
+                Child(f"arduino-{bed}", _cmd("simulate", "arduino", "--setup", str(setup), "--link", str(tty),
+                                             "--seed", bed, "--rate-hz", f"{args.rate_hz:g}"))
+            )
+            children.append(
+                Child(f"acquisition-{bed}", _cmd("acquisition", "--ward", args.ward, "--bed", bed, "--port", str(tty),
+                                                 "--setup", str(setup), *bus))
+            )
+    if not (have_arduino and have_acq):
+        missing.append("simulated beds (virtual Arduino + acquisition)")
+    if not args.no_estimator:
+        if _available("musclemon.estimator.main"):
+            children.append(Child("estimator", _cmd("estimator", "--ward", args.ward, *bus)))
+        else:
+            missing.append("estimator")
+    if not args.no_logger:
+        if _available("musclemon.logger.main"):
+            children.append(Child("logger", _cmd("logger", "--ward", args.ward, "--out", str(out_dir), *bus)))
+        else:
+            missing.append("logger")
+    if not args.no_viewer:
+        if _available("musclemon.viewer.main"):
+            children.append(
+                Child("viewer", _cmd("viewer", "--ward", args.ward, "--serve-web", "--bind", "127.0.0.1",
+                                     "--web-port", str(args.web_port), "--grpc-port", str(args.grpc_port), *bus))
+            )
+        else:
+            missing.append("viewer")
+    return children, missing
+
+
+def _set_pdeathsig() -> None:  # runs in the child between fork and exec
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM)
+    except OSError:
+        pass
+
+
+def _start(child: Child, quiet: bool) -> None:
+    child.proc = subprocess.Popen(
+        child.argv,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        start_new_session=True,  # the demo, not the terminal, decides when each one stops
+        preexec_fn=_set_pdeathsig,
+        env={**os.environ, "PYTHONUNBUFFERED": "1"},
+    )
+
+    def pump() -> None:
+        assert child.proc is not None and child.proc.stdout is not None
+        for line in child.proc.stdout:
+            line = line.rstrip("\n")
+            child.lines.append(line)
+            del child.lines[:-200]
+            if "ready" in line:
+                child.ready.set()
+            if not quiet:
+                print(f"[{child.name}] {line}", flush=True)
+
+    threading.Thread(target=pump, daemon=True, name=f"pump-{child.name}").start()
+
+
+def _stop_all(children: list[Child], timeout_s: float = 15.0) -> dict[str, int | None]:
+    """SIGTERM in stages: beds first, then the estimator, then logger and viewer; SIGKILL stragglers."""
+    stages = [
+        [c for c in children if c.name.startswith("arduino-")],
+        [c for c in children if c.name.startswith("acquisition-")],
+        [c for c in children if c.name == "estimator"],
+        [c for c in children if c.name in ("logger", "viewer")],
+    ]
+    codes: dict[str, int | None] = {}
+    for stage in stages:
+        for c in stage:
+            if c.proc is not None and c.proc.poll() is None:
+                try:
+                    os.killpg(c.proc.pid, signal.SIGTERM)
+                except ProcessLookupError:
+                    pass
+        deadline = time.monotonic() + timeout_s
+        for c in stage:
+            if c.proc is None:
+                continue
+            try:
+                codes[c.name] = c.proc.wait(max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                print(f"musclemon demo: {c.name} did not stop in {timeout_s:g} s; killing it", flush=True)
+                codes[c.name] = None
+            finally:
+                try:
+                    os.killpg(c.proc.pid, signal.SIGKILL)  # anything it left in its group
+                except ProcessLookupError:
+                    pass
+                c.proc.wait(5)
+    return codes
+
+
+def run(args: argparse.Namespace, stop: threading.Event) -> int:
+    import zenoh
+
+    from musclemon import keys
+    from musclemon.keys import ParsedKey, parse_key
+
+    out_dir = Path(args.out).resolve()
+    out_dir.mkdir(parents=True, exist_ok=True)
+    run_dir = Path(tempfile.mkdtemp(prefix="musclemon-demo-"))
+    conf = zenoh.Config()
+    for k, v in (
+        ("mode", '"peer"'),
+        ("listen/endpoints", f'["tcp/127.0.0.1:{args.port}"]'),
+        ("connect/endpoints", "[]"),
+        ("scouting/multicast/enabled", "false"),
+    ):
+        conf.insert_json5(k, v)
+    try:
+        session = zenoh.open(conf)
+    except Exception as exc:
+        print(
+            f"musclemon demo: cannot listen on tcp/127.0.0.1:{args.port} ({exc}); is another demo or router"
+            " running? Choose another port with --port.",
+            file=sys.stderr,
+        )
+        return 1
+    traffic: Counter[str] = Counter()
+    lock = threading.Lock()
+
+    def on_sample(sample: zenoh.Sample) -> None:  # counts only; never blocks
+        try:
+            p: ParsedKey = parse_key(str(sample.key_expr))
+            name = p.stream.value if p.stream else p.kind
+        except Exception:
+            name = "foreign"
+        with lock:
+            traffic[name] += 1
+
+    children, missing = plan_children(args, run_dir, out_dir)
+    rc = 0
+    with session, session.declare_subscriber(keys.ward_expr(args.ward), on_sample):
+        for c in children:
+            _start(c, args.quiet)
+        print(f"musclemon demo: ward {args.ward!r}, {args.beds} simulated beds, rendezvous tcp/127.0.0.1:{args.port}")
+        if any(c.name == "viewer" for c in children):
+            print(
+                f"musclemon demo: Rerun web viewer at http://127.0.0.1:{args.web_port}/?url=rerun%2Bhttp%3A%2F%2F"
+                f"127.0.0.1%3A{args.grpc_port}%2Fproxy"
+            )
+        if any(c.name == "logger" for c in children):
+            print(f"musclemon demo: MCAP files in {out_dir}")
+        if missing:
+            print(f"musclemon demo: not in this build yet: {', '.join(missing)}")
+        print("musclemon demo: ready; Ctrl-C stops everything", flush=True)
+        t_end = None if args.duration is None else time.monotonic() + args.duration
+        next_report = time.monotonic() + args.report_every_s
+        exited: set[str] = set()
+        while not stop.is_set():
+            now = time.monotonic()
+            if t_end is not None and now >= t_end:
+                print(f"musclemon demo: {args.duration:g} s elapsed, stopping", flush=True)
+                break
+            for c in children:
+                if c.proc is not None and c.proc.poll() is not None and c.name not in exited:
+                    exited.add(c.name)
+                    rc = 1
+                    tail = "\n".join(c.lines[-5:])
+                    print(f"musclemon demo: {c.name} exited with code {c.proc.returncode}:\n{tail}", flush=True)
+            if now >= next_report:
+                with lock:
+                    snap = dict(traffic)
+                print("musclemon demo: messages so far: " + (", ".join(f"{k} {v}" for k, v in sorted(snap.items())) or "none"),
+                      flush=True)
+                next_report = now + args.report_every_s
+            stop.wait(0.2)
+        codes = _stop_all(children)
+    with lock:
+        snap = dict(traffic)
+    print("musclemon demo: messages in all: " + (", ".join(f"{k} {v}" for k, v in sorted(snap.items())) or "none"))
+    bad = {n: c for n, c in codes.items() if c != 0}
+    if bad:
+        print(f"musclemon demo: exit codes not 0: {bad}", flush=True)
+        rc = 1
+    shutil.rmtree(run_dir, ignore_errors=True)
+    print("musclemon demo: stopped", flush=True)
+    return rc
