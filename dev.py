@@ -27,7 +27,7 @@ def _run(*cmd: str | Path) -> int:
 
 
 def ensure_env() -> None:
-    if sys.version_info[:2] < (3, 11):
+    if sys.version_info < (3, 11):  # noqa: UP036 - the bootstrap may be started by an older python3
         raise SystemExit(f"musclemon needs Python 3.11 or newer, this is {sys.version.split()[0]}")
     if not (BIN / "python").exists():
         print("dev.py: creating .venv", flush=True)

@@ -40,6 +40,7 @@ from pathlib import Path
 from typing import Any
 
 import tomli_w
+
 from musclemon.ejaem.geometry import (
     MAX_ANGLE_RAD,
     BedGeometry,

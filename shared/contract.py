@@ -9,6 +9,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from google.protobuf.message import Message
+
 from musclemon.errors import DecodeError, KeyParseError
 from musclemon.keys import ParsedKey, Stream, parse_key
 from musclemon.messages import codec

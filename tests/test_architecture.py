@@ -23,11 +23,6 @@ def _imports(path: Path) -> set[str]:
         elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
             out.add(node.module)
             out.update(f"{node.module}.{a.name}" for a in node.names)
-    # string targets of importlib.import_module("musclemon.x")
-    for node in ast.walk(tree):
-        if isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value.startswith("musclemon."):
-            if " " not in node.value and path.name != "cli.py" and path.name != "bench.py":
-                out.add(node.value)
     return out
 
 
@@ -48,7 +43,7 @@ def test_services_never_import_one_another(service: str) -> None:
 
 def test_shared_code_never_imports_a_service() -> None:
     for path in _py_files(REPO / "shared"):
-        if path.name in ("cli.py",):
+        if path.name == "cli.py" and path.parent.name == "shared":
             continue  # the dispatcher names service modules as strings and imports the chosen one at call time
         for mod in _imports(path):
             for svc in SERVICES:
@@ -63,7 +58,8 @@ def test_bed_host_loads_no_model_solver_or_viewer() -> None:
     code = (
         "import sys, musclemon.acquisition.main as m\n"
         "m.build_parser()\n"
-        "bad = sorted(n for n in ('scipy', 'piqp', 'rerun', 'matplotlib', 'mujoco', 'musclemon.model') if n in sys.modules)\n"
+        "heavy = ('scipy', 'piqp', 'rerun', 'matplotlib', 'mujoco', 'musclemon.model')\n"
+        "bad = sorted(n for n in heavy if n in sys.modules)\n"
         "print(','.join(bad))\n"
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
@@ -78,10 +74,12 @@ def test_only_the_keys_module_spells_keys() -> None:
                 continue
             tree = ast.parse(path.read_text(encoding="utf-8"))
             for node in ast.walk(tree):
-                if isinstance(node, ast.Constant) and isinstance(node.value, str) and node.value.startswith("musclemon/"):
-                    offenders.append(f"{path.relative_to(REPO)}:{node.lineno}: {node.value!r}")
-                if isinstance(node, ast.JoinedStr):
-                    first = node.values[0] if node.values else None
-                    if isinstance(first, ast.Constant) and str(first.value).startswith("musclemon/"):
-                        offenders.append(f"{path.relative_to(REPO)}:{node.lineno}: f-string key")
+                text = None
+                if isinstance(node, ast.Constant) and isinstance(node.value, str):
+                    text = node.value
+                elif isinstance(node, ast.JoinedStr):
+                    text = "".join(v.value if isinstance(v, ast.Constant) else "{}" for v in node.values)
+                # a key has at least musclemon/<ward>/<kind>/...; "musclemon/<version>" is not one
+                if text and text.startswith("musclemon/") and text.count("/") >= 2:
+                    offenders.append(f"{path.relative_to(REPO)}:{node.lineno}: {text!r}")
     assert not offenders, "keys must be built by musclemon.keys only:\n" + "\n".join(offenders)

@@ -60,7 +60,7 @@ def _with(text: str, old: str, new: str) -> str:
     ("edit", "why"),
     [
         (("L1_mm = 270", "L1_mm = -270"), "geometry.L1_mm must be a positive length"),
-        (("L1_mm = 270", "L1_mm = \"long\""), "geometry.L1_mm must be a number"),
+        (("L1_mm = 270", 'L1_mm = "long"'), "geometry.L1_mm must be a number"),
         (("H_mm = 230\n", ""), "geometry.H_mm is missing"),
         (("L0_mm = 870", "L0_mm = 1500"), "never becomes taut over 0-150 degrees"),
         (("L0_mm = 870", "L0_mm = 500"), "taut at every angle"),
@@ -69,9 +69,9 @@ def _with(text: str, old: str, new: str) -> str:
         (("[80.0, 9.8]", "[80.0, 4.0]"), "not monotonic: force falls from 5.1 N at 40 mm to 4 N at 80 mm"),
         (("[80.0, 9.8]", "[80.0]"), r"band.calibration\[2\] must be \[length change in mm, force in N\]"),
         (("[80.0, 9.8]", "[-80.0, 9.8]"), "negative length change"),
-        (("side = \"right\"", "side = \"up\""), "patient.side must be \"right\" or \"left\""),
+        (('side = "right"', 'side = "up"'), 'patient.side must be "right" or "left"'),
         (("body_mass_kg = 70.0", "body_mass_kg = 7.0"), "outside 20-350 kg"),
-        (("[patient]", "[patient]\ncolour = \"red\""), "unknown key patient.colour"),
+        (("[patient]", '[patient]\ncolour = "red"'), "unknown key patient.colour"),
         (("[geometry]", "wheels = 4\n[geometry]"), "unknown top-level key wheels"),
         (("[geometry]", "format_version = 9\n[geometry]"), "format_version is 9"),
     ],
@@ -82,7 +82,7 @@ def test_bad_setups_name_the_field_and_the_problem(edit: tuple[str, str], why: s
 
 
 def test_every_problem_is_reported_at_once() -> None:
-    text = _with(_with(MINIMAL, "L1_mm = 270", "L1_mm = 0"), "side = \"right\"", "side = 3")
+    text = _with(_with(MINIMAL, "L1_mm = 270", "L1_mm = 0"), 'side = "right"', "side = 3")
     with pytest.raises(SetupError) as info:
         parse_setup(text)
     assert len(info.value.problems) == 2, info.value.problems

@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pytest
 import zenoh
+from test_messages import ALL, _sample
 
 from musclemon import contract, keys
 from musclemon.bus.config import DEFAULT_LISTEN, DEFAULT_RENDEZVOUS, add_bus_args, build_config_dict, make_zenoh_config
@@ -16,7 +17,6 @@ from musclemon.errors import ConfigError
 from musclemon.messages import codec
 
 from conftest import wait_for
-from test_messages import ALL, _sample
 
 
 def _parse(*argv: str) -> argparse.Namespace:
@@ -36,7 +36,9 @@ def test_embedded_defaults_are_a_loopback_peer_without_multicast() -> None:
 
 def test_flags_override_defaults() -> None:
     conf = build_config_dict(
-        _parse("--mode", "client", "-e", "tcp/10.0.0.1:7447", "-e", "tcp/10.0.0.2:7447", "--cfg", "adminspace/enabled:true")
+        _parse(
+            "--mode", "client", "-e", "tcp/10.0.0.1:7447", "-e", "tcp/10.0.0.2:7447", "--cfg", "adminspace/enabled:true"
+        )
     )
     assert conf["mode"] == "client"
     assert conf["connect/endpoints"] == ["tcp/10.0.0.1:7447", "tcp/10.0.0.2:7447"]

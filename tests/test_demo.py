@@ -25,12 +25,25 @@ def test_demo_produces_data_and_stops_cleanly_on_sigint(service, tmp_path) -> No
     port, web, grpc = free_port(), free_port(), free_port()
     out = tmp_path / "mcap"
     demo = service(
-        "demo", "--beds", "2", "--port", str(port), "--web-port", str(web), "--grpc-port", str(grpc),
-        "--out", str(out), "--report-every-s", "1", "--quiet",
+        "demo",
+        "--beds",
+        "2",
+        "--port",
+        str(port),
+        "--web-port",
+        str(web),
+        "--grpc-port",
+        str(grpc),
+        "--out",
+        str(out),
+        "--report-every-s",
+        "1",
+        "--quiet",
     )
     demo.wait_line("musclemon demo: ready", timeout_s=30)
     me = psutil.Process(demo.proc.pid)
     if HAVE_BEDS:
+
         def raw_flowing():
             for line in reversed(demo.lines):
                 if line.startswith("musclemon demo: messages so far:"):

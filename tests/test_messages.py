@@ -23,26 +23,53 @@ def _sample(cls):
     h = codec.make_header(cls, ward="w1", bed="3", source="test/1", mode=pb.GENERATION_MODE_TEST, batch_seq=7)
     if cls is pb.RawBatch:
         return pb.RawBatch(
-            header=h, device_id="hx-1", nominal_rate_hz=80.0, device_session=2, seq=[10, 11],
-            t_device_ns=[1_000, 13_500_000], t_host_ns=[1_700_000_000_000_000_000, 1_700_000_000_012_500_000],
-            adc_counts=[-5, 123456], force_n=[0.0, 12.5], flags=[0, pb.RAW_FLAG_GAP_BEFORE],
+            header=h,
+            device_id="hx-1",
+            nominal_rate_hz=80.0,
+            device_session=2,
+            seq=[10, 11],
+            t_device_ns=[1_000, 13_500_000],
+            t_host_ns=[1_700_000_000_000_000_000, 1_700_000_000_012_500_000],
+            adc_counts=[-5, 123456],
+            force_n=[0.0, 12.5],
+            flags=[0, pb.RAW_FLAG_GAP_BEFORE],
         )
     if cls is pb.KinematicsBatch:
         return pb.KinematicsBatch(
-            header=h, seq=[1], t_device_ns=[2], t_host_ns=[3], theta_rad=[0.7], omega_rad_s=[0.8],
-            alpha_rad_s2=[0.1], band_length_m=[0.9], band_rate_m_s=[0.05], rope_force_n=[12.0],
-            rope_power_w=[-0.6], flags=[pb.ESTIMATE_FLAG_SLACK],
+            header=h,
+            seq=[1],
+            t_device_ns=[2],
+            t_host_ns=[3],
+            theta_rad=[0.7],
+            omega_rad_s=[0.8],
+            alpha_rad_s2=[0.1],
+            band_length_m=[0.9],
+            band_rate_m_s=[0.05],
+            rope_force_n=[12.0],
+            rope_power_w=[-0.6],
+            flags=[pb.ESTIMATE_FLAG_SLACK],
         )
     if cls is pb.MuscleBatch:
-        m = pb.MuscleBatch(header=h, seq=[1, 2], t_device_ns=[1, 2], t_host_ns=[1, 2], solver_status=[1, 2],
-                           moment_residual_nm=[0.0, 1e-9], flags=[0, 0])
+        m = pb.MuscleBatch(
+            header=h,
+            seq=[1, 2],
+            t_device_ns=[1, 2],
+            t_host_ns=[1, 2],
+            solver_status=[1, 2],
+            moment_residual_nm=[0.0, 1e-9],
+            flags=[0, 0],
+        )
         s = m.muscles.add(name="BRA")
         for f in codec._SERIES_ARRAYS:
             getattr(s, f).extend([0.5, 0.25])
         return m
     if cls is pb.Summary:
-        return pb.Summary(header=h, repetition=pb.RepetitionSummary(set_index=1, rep_index=2, velocity_loss_pct=12.5,
-                                                                     loads=[pb.LoadStats(name="rope", work_j=-6.2)]))
+        return pb.Summary(
+            header=h,
+            repetition=pb.RepetitionSummary(
+                set_index=1, rep_index=2, velocity_loss_pct=12.5, loads=[pb.LoadStats(name="rope", work_j=-6.2)]
+            ),
+        )
     if cls is pb.Setup:
         return pb.Setup(header=h, toml="[geometry]\n", sha256="ab", revision=3, origin="test")
     if cls is pb.Status:
@@ -51,8 +78,15 @@ def _sample(cls):
         st.gauges["samples_per_s"] = 99.5
         return st
     if cls is pb.Alarm:
-        return pb.Alarm(header=h, condition="bed_offline", kind=pb.ALARM_KIND_TECHNICAL,
-                        priority=pb.ALARM_PRIORITY_HIGH, active=True, text="bed 3 offline", since_ns=5)
+        return pb.Alarm(
+            header=h,
+            condition="bed_offline",
+            kind=pb.ALARM_KIND_TECHNICAL,
+            priority=pb.ALARM_PRIORITY_HIGH,
+            active=True,
+            text="bed 3 offline",
+            since_ns=5,
+        )
     if cls is pb.Event:
         return pb.Event(header=h, kind="gap", key="musclemon/w1/bed/3/raw", first_seq=5, last_seq=9)
     if cls is pb.CommandRequest:
@@ -67,8 +101,18 @@ ALL = codec.message_types()
 
 def test_every_contract_message_type_is_covered() -> None:
     names = {c.DESCRIPTOR.name for c in ALL}
-    assert names == {"RawBatch", "KinematicsBatch", "MuscleBatch", "Summary", "Setup", "Status", "Alarm",
-                     "Event", "CommandRequest", "CommandReply"}
+    assert names == {
+        "RawBatch",
+        "KinematicsBatch",
+        "MuscleBatch",
+        "Summary",
+        "Setup",
+        "Status",
+        "Alarm",
+        "Event",
+        "CommandRequest",
+        "CommandReply",
+    }
     assert {t.message for t in contract.all_topics()} == set(ALL)
 
 
@@ -142,7 +186,7 @@ def test_infinite_force_is_refused() -> None:
 def test_encode_refuses_a_header_of_another_type() -> None:
     msg = _sample(pb.RawBatch)
     msg.header.message_type = "musclemon.v1.Alarm"
-    with pytest.raises(DecodeError, match="header.message_type"):
+    with pytest.raises(DecodeError, match=r"header\.message_type"):
         codec.encode(msg)
 
 
@@ -151,7 +195,7 @@ def test_decode_for_key_uses_the_contract_table() -> None:
     assert contract.topic_for_key(k).encoding == "application/protobuf;musclemon.v1.RawBatch"
     msg = contract.decode_for_key(k, codec.encode(_sample(pb.RawBatch)))
     assert isinstance(msg, pb.RawBatch)
-    with pytest.raises(DecodeError, match="payload is a musclemon.v1.Alarm"):
+    with pytest.raises(DecodeError, match=r"payload is a musclemon\.v1\.Alarm"):
         contract.decode_for_key(k, codec.encode(_sample(pb.Alarm)))
     with pytest.raises(DecodeError, match="not in the musclemon"):
         contract.decode_for_key("elsewhere/x", b"x")

@@ -43,7 +43,18 @@ def test_every_folder_with_an_init_is_a_listed_package() -> None:
 @pytest.mark.slow
 def test_wheel_holds_every_module_and_data_file(tmp_path: Path) -> None:
     r = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(tmp_path), str(REPO)],
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(tmp_path),
+            str(REPO),
+        ],
         capture_output=True,
         text=True,
     )
@@ -52,10 +63,22 @@ def test_wheel_holds_every_module_and_data_file(tmp_path: Path) -> None:
     names = set(zipfile.ZipFile(wheel).namelist())
     for pkg in LISTED:
         folder = REPO / MAPPING[max((p for p in MAPPING if pkg == p or pkg.startswith(p + ".")), key=len)]
-        sub = pkg.split(".")[len(max((p for p in MAPPING if pkg == p or pkg.startswith(p + ".")), key=len).split(".")) :]
+        sub = pkg.split(".")[
+            len(max((p for p in MAPPING if pkg == p or pkg.startswith(p + ".")), key=len).split(".")) :
+        ]
         src = folder.joinpath(*sub)
         for f in src.iterdir():
-            if f.suffix in (".py", ".proto", ".json", ".csv", ".toml", ".ino", ".h", ".cpp", ".json5") or f.name.endswith(".pyi"):
+            if f.suffix in (
+                ".py",
+                ".proto",
+                ".json",
+                ".csv",
+                ".toml",
+                ".ino",
+                ".h",
+                ".cpp",
+                ".json5",
+            ) or f.name.endswith(".pyi"):
                 arc = "/".join([*pkg.split("."), f.name])
                 assert arc in names, f"{arc} missing from the wheel"
         for data_dir in ("data",):

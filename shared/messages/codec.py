@@ -12,6 +12,7 @@ from typing import TypeVar
 
 from google.protobuf.message import DecodeError as _PbDecodeError
 from google.protobuf.message import Message
+
 from musclemon.errors import DecodeError
 from musclemon.messages import musclemon_pb2 as pb
 

@@ -49,7 +49,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--beds", type=int, default=3, help="number of simulated beds (default 3)")
     p.add_argument("--ward", default="demo", help="ward id (default demo)")
-    p.add_argument("--out", default="musclemon-demo", help="folder for the logger's MCAP files (default ./musclemon-demo)")
+    p.add_argument(
+        "--out", default="musclemon-demo", help="folder for the logger's MCAP files (default ./musclemon-demo)"
+    )
     p.add_argument("--duration", type=float, default=None, metavar="S", help="stop cleanly after S seconds")
     p.add_argument("--port", type=int, default=7447, help="loopback port of the rendezvous peer (default 7447)")
     p.add_argument("--web-port", type=int, default=9090, help="port of the Rerun web viewer (default 9090)")
@@ -110,12 +112,38 @@ def plan_children(args: argparse.Namespace, run_dir: Path, out_dir: Path) -> tup
         tty = run_dir / f"bed-{bed}.tty"
         if have_arduino and have_acq:
             children.append(
-                Child(f"arduino-{bed}", _cmd("simulate", "arduino", "--setup", str(setup), "--link", str(tty),
-                                             "--seed", bed, "--rate-hz", f"{args.rate_hz:g}"))
+                Child(
+                    f"arduino-{bed}",
+                    _cmd(
+                        "simulate",
+                        "arduino",
+                        "--setup",
+                        str(setup),
+                        "--link",
+                        str(tty),
+                        "--seed",
+                        bed,
+                        "--rate-hz",
+                        f"{args.rate_hz:g}",
+                    ),
+                )
             )
             children.append(
-                Child(f"acquisition-{bed}", _cmd("acquisition", "--ward", args.ward, "--bed", bed, "--port", str(tty),
-                                                 "--setup", str(setup), *bus))
+                Child(
+                    f"acquisition-{bed}",
+                    _cmd(
+                        "acquisition",
+                        "--ward",
+                        args.ward,
+                        "--bed",
+                        bed,
+                        "--port",
+                        str(tty),
+                        "--setup",
+                        str(setup),
+                        *bus,
+                    ),
+                )
             )
     if not (have_arduino and have_acq):
         missing.append("simulated beds (virtual Arduino + acquisition)")
@@ -132,8 +160,22 @@ def plan_children(args: argparse.Namespace, run_dir: Path, out_dir: Path) -> tup
     if not args.no_viewer:
         if _available("musclemon.viewer.main"):
             children.append(
-                Child("viewer", _cmd("viewer", "--ward", args.ward, "--serve-web", "--bind", "127.0.0.1",
-                                     "--web-port", str(args.web_port), "--grpc-port", str(args.grpc_port), *bus))
+                Child(
+                    "viewer",
+                    _cmd(
+                        "viewer",
+                        "--ward",
+                        args.ward,
+                        "--serve-web",
+                        "--bind",
+                        "127.0.0.1",
+                        "--web-port",
+                        str(args.web_port),
+                        "--grpc-port",
+                        str(args.grpc_port),
+                        *bus,
+                    ),
+                )
             )
         else:
             missing.append("viewer")
@@ -277,8 +319,11 @@ def run(args: argparse.Namespace, stop: threading.Event) -> int:
             if now >= next_report:
                 with lock:
                     snap = dict(traffic)
-                print("musclemon demo: messages so far: " + (", ".join(f"{k} {v}" for k, v in sorted(snap.items())) or "none"),
-                      flush=True)
+                print(
+                    "musclemon demo: messages so far: "
+                    + (", ".join(f"{k} {v}" for k, v in sorted(snap.items())) or "none"),
+                    flush=True,
+                )
                 next_report = now + args.report_every_s
             stop.wait(0.2)
         codes = _stop_all(children)

@@ -16,8 +16,8 @@ import time
 
 from musclemon.bus.config import add_bus_args, config_from_parsed
 from musclemon.bus.service import Counters, default_instance, install_stop_handlers, make_status
-from musclemon.ids import validate_id
 from musclemon.errors import InvalidIdError
+from musclemon.ids import validate_id
 
 log = logging.getLogger("musclemon.router")
 
@@ -80,8 +80,15 @@ def run(conf, stop: threading.Event, *, ward: str | None, instance: str, period_
             counters.set_gauge("peers", peers)
             counters.set_gauge("routers", routers)
             if ward:
-                msg = make_status(ward=ward, service="router", instance=instance, counters=counters,
-                                  started_ns=started, text=f"{peers} peers, {routers} routers", batch_seq=n)
+                msg = make_status(
+                    ward=ward,
+                    service="router",
+                    instance=instance,
+                    counters=counters,
+                    started_ns=started,
+                    text=f"{peers} peers, {routers} routers",
+                    batch_seq=n,
+                )
                 key = keys.service_status_key(ward, "router", instance)
                 session.put(key, codec.encode(msg), encoding=zenoh.Encoding(contract.topic_for_key(key).encoding))
                 n += 1
