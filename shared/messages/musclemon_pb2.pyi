@@ -34,6 +34,10 @@ class EstimateFlag(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     ESTIMATE_FLAG_WARMUP: _ClassVar[EstimateFlag]
     ESTIMATE_FLAG_INVALID_INPUT: _ClassVar[EstimateFlag]
     ESTIMATE_FLAG_SOLVER_FAILED: _ClassVar[EstimateFlag]
+    ESTIMATE_FLAG_ACTIVATION_CLIPPED: _ClassVar[EstimateFlag]
+    ESTIMATE_FLAG_ANGLE_OUT_OF_RANGE: _ClassVar[EstimateFlag]
+    ESTIMATE_FLAG_LOAD_EXCEEDS_CAPACITY: _ClassVar[EstimateFlag]
+    ESTIMATE_FLAG_FIBER_LENGTH_INVALID: _ClassVar[EstimateFlag]
 
 class SolverStatus(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
@@ -82,6 +86,10 @@ ESTIMATE_FLAG_TIME_INVALID: EstimateFlag
 ESTIMATE_FLAG_WARMUP: EstimateFlag
 ESTIMATE_FLAG_INVALID_INPUT: EstimateFlag
 ESTIMATE_FLAG_SOLVER_FAILED: EstimateFlag
+ESTIMATE_FLAG_ACTIVATION_CLIPPED: EstimateFlag
+ESTIMATE_FLAG_ANGLE_OUT_OF_RANGE: EstimateFlag
+ESTIMATE_FLAG_LOAD_EXCEEDS_CAPACITY: EstimateFlag
+ESTIMATE_FLAG_FIBER_LENGTH_INVALID: EstimateFlag
 SOLVER_STATUS_UNSPECIFIED: SolverStatus
 SOLVER_STATUS_SOLVED: SolverStatus
 SOLVER_STATUS_LEAST_VIOLATION: SolverStatus
@@ -181,7 +189,7 @@ class KinematicsBatch(_message.Message):
     def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., device_session: _Optional[int] = ..., seq: _Optional[_Iterable[int]] = ..., t_device_ns: _Optional[_Iterable[int]] = ..., t_host_ns: _Optional[_Iterable[int]] = ..., theta_rad: _Optional[_Iterable[float]] = ..., omega_rad_s: _Optional[_Iterable[float]] = ..., alpha_rad_s2: _Optional[_Iterable[float]] = ..., band_length_m: _Optional[_Iterable[float]] = ..., band_rate_m_s: _Optional[_Iterable[float]] = ..., rope_force_n: _Optional[_Iterable[float]] = ..., rope_power_w: _Optional[_Iterable[float]] = ..., flags: _Optional[_Iterable[int]] = ...) -> None: ...
 
 class MuscleSeries(_message.Message):
-    __slots__ = ("name", "mt_length_m", "moment_arm_m", "force_n", "active_n", "passive_n", "fiber_length_m", "fiber_velocity_m_s", "activation", "active_power_w", "passive_power_w", "work_j")
+    __slots__ = ("name", "mt_length_m", "moment_arm_m", "force_n", "active_n", "passive_n", "fiber_length_m", "fiber_velocity_m_s", "activation", "active_power_w", "passive_power_w", "work_j", "fiber_length_change_m")
     NAME_FIELD_NUMBER: _ClassVar[int]
     MT_LENGTH_M_FIELD_NUMBER: _ClassVar[int]
     MOMENT_ARM_M_FIELD_NUMBER: _ClassVar[int]
@@ -194,6 +202,7 @@ class MuscleSeries(_message.Message):
     ACTIVE_POWER_W_FIELD_NUMBER: _ClassVar[int]
     PASSIVE_POWER_W_FIELD_NUMBER: _ClassVar[int]
     WORK_J_FIELD_NUMBER: _ClassVar[int]
+    FIBER_LENGTH_CHANGE_M_FIELD_NUMBER: _ClassVar[int]
     name: str
     mt_length_m: _containers.RepeatedScalarFieldContainer[float]
     moment_arm_m: _containers.RepeatedScalarFieldContainer[float]
@@ -206,7 +215,8 @@ class MuscleSeries(_message.Message):
     active_power_w: _containers.RepeatedScalarFieldContainer[float]
     passive_power_w: _containers.RepeatedScalarFieldContainer[float]
     work_j: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, name: _Optional[str] = ..., mt_length_m: _Optional[_Iterable[float]] = ..., moment_arm_m: _Optional[_Iterable[float]] = ..., force_n: _Optional[_Iterable[float]] = ..., active_n: _Optional[_Iterable[float]] = ..., passive_n: _Optional[_Iterable[float]] = ..., fiber_length_m: _Optional[_Iterable[float]] = ..., fiber_velocity_m_s: _Optional[_Iterable[float]] = ..., activation: _Optional[_Iterable[float]] = ..., active_power_w: _Optional[_Iterable[float]] = ..., passive_power_w: _Optional[_Iterable[float]] = ..., work_j: _Optional[_Iterable[float]] = ...) -> None: ...
+    fiber_length_change_m: _containers.RepeatedScalarFieldContainer[float]
+    def __init__(self, name: _Optional[str] = ..., mt_length_m: _Optional[_Iterable[float]] = ..., moment_arm_m: _Optional[_Iterable[float]] = ..., force_n: _Optional[_Iterable[float]] = ..., active_n: _Optional[_Iterable[float]] = ..., passive_n: _Optional[_Iterable[float]] = ..., fiber_length_m: _Optional[_Iterable[float]] = ..., fiber_velocity_m_s: _Optional[_Iterable[float]] = ..., activation: _Optional[_Iterable[float]] = ..., active_power_w: _Optional[_Iterable[float]] = ..., passive_power_w: _Optional[_Iterable[float]] = ..., work_j: _Optional[_Iterable[float]] = ..., fiber_length_change_m: _Optional[_Iterable[float]] = ...) -> None: ...
 
 class MuscleBatch(_message.Message):
     __slots__ = ("header", "device_session", "seq", "t_device_ns", "t_host_ns", "muscles", "solver_status", "moment_residual_nm", "flags")
@@ -231,7 +241,7 @@ class MuscleBatch(_message.Message):
     def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., device_session: _Optional[int] = ..., seq: _Optional[_Iterable[int]] = ..., t_device_ns: _Optional[_Iterable[int]] = ..., t_host_ns: _Optional[_Iterable[int]] = ..., muscles: _Optional[_Iterable[_Union[MuscleSeries, _Mapping]]] = ..., solver_status: _Optional[_Iterable[int]] = ..., moment_residual_nm: _Optional[_Iterable[float]] = ..., flags: _Optional[_Iterable[int]] = ...) -> None: ...
 
 class LoadStats(_message.Message):
-    __slots__ = ("name", "work_j", "max_length_change_m", "mean_force_n", "max_force_n", "concentric_work_j", "eccentric_work_j")
+    __slots__ = ("name", "work_j", "max_length_change_m", "mean_force_n", "max_force_n", "concentric_work_j", "eccentric_work_j", "net_work_j")
     NAME_FIELD_NUMBER: _ClassVar[int]
     WORK_J_FIELD_NUMBER: _ClassVar[int]
     MAX_LENGTH_CHANGE_M_FIELD_NUMBER: _ClassVar[int]
@@ -239,6 +249,7 @@ class LoadStats(_message.Message):
     MAX_FORCE_N_FIELD_NUMBER: _ClassVar[int]
     CONCENTRIC_WORK_J_FIELD_NUMBER: _ClassVar[int]
     ECCENTRIC_WORK_J_FIELD_NUMBER: _ClassVar[int]
+    NET_WORK_J_FIELD_NUMBER: _ClassVar[int]
     name: str
     work_j: float
     max_length_change_m: float
@@ -246,7 +257,8 @@ class LoadStats(_message.Message):
     max_force_n: float
     concentric_work_j: float
     eccentric_work_j: float
-    def __init__(self, name: _Optional[str] = ..., work_j: _Optional[float] = ..., max_length_change_m: _Optional[float] = ..., mean_force_n: _Optional[float] = ..., max_force_n: _Optional[float] = ..., concentric_work_j: _Optional[float] = ..., eccentric_work_j: _Optional[float] = ...) -> None: ...
+    net_work_j: float
+    def __init__(self, name: _Optional[str] = ..., work_j: _Optional[float] = ..., max_length_change_m: _Optional[float] = ..., mean_force_n: _Optional[float] = ..., max_force_n: _Optional[float] = ..., concentric_work_j: _Optional[float] = ..., eccentric_work_j: _Optional[float] = ..., net_work_j: _Optional[float] = ...) -> None: ...
 
 class GroupVelocity(_message.Message):
     __slots__ = ("group", "mean_fiber_velocity_m_s", "peak_shortening_velocity_m_s")
@@ -259,7 +271,7 @@ class GroupVelocity(_message.Message):
     def __init__(self, group: _Optional[int] = ..., mean_fiber_velocity_m_s: _Optional[float] = ..., peak_shortening_velocity_m_s: _Optional[float] = ...) -> None: ...
 
 class RepetitionSummary(_message.Message):
-    __slots__ = ("set_index", "rep_index", "t_start_device_ns", "t_end_device_ns", "range_of_motion_rad", "peak_concentric_omega_rad_s", "mean_concentric_omega_rad_s", "velocity_loss_pct", "time_under_tension_s", "peak_rope_force_n", "concentric_duration_s", "eccentric_duration_s", "loads")
+    __slots__ = ("set_index", "rep_index", "t_start_device_ns", "t_end_device_ns", "range_of_motion_rad", "peak_concentric_omega_rad_s", "mean_concentric_omega_rad_s", "velocity_loss_pct", "time_under_tension_s", "peak_rope_force_n", "concentric_duration_s", "eccentric_duration_s", "loads", "theta_min_rad", "theta_max_rad", "mean_rope_force_n")
     SET_INDEX_FIELD_NUMBER: _ClassVar[int]
     REP_INDEX_FIELD_NUMBER: _ClassVar[int]
     T_START_DEVICE_NS_FIELD_NUMBER: _ClassVar[int]
@@ -273,6 +285,9 @@ class RepetitionSummary(_message.Message):
     CONCENTRIC_DURATION_S_FIELD_NUMBER: _ClassVar[int]
     ECCENTRIC_DURATION_S_FIELD_NUMBER: _ClassVar[int]
     LOADS_FIELD_NUMBER: _ClassVar[int]
+    THETA_MIN_RAD_FIELD_NUMBER: _ClassVar[int]
+    THETA_MAX_RAD_FIELD_NUMBER: _ClassVar[int]
+    MEAN_ROPE_FORCE_N_FIELD_NUMBER: _ClassVar[int]
     set_index: int
     rep_index: int
     t_start_device_ns: int
@@ -286,7 +301,10 @@ class RepetitionSummary(_message.Message):
     concentric_duration_s: float
     eccentric_duration_s: float
     loads: _containers.RepeatedCompositeFieldContainer[LoadStats]
-    def __init__(self, set_index: _Optional[int] = ..., rep_index: _Optional[int] = ..., t_start_device_ns: _Optional[int] = ..., t_end_device_ns: _Optional[int] = ..., range_of_motion_rad: _Optional[float] = ..., peak_concentric_omega_rad_s: _Optional[float] = ..., mean_concentric_omega_rad_s: _Optional[float] = ..., velocity_loss_pct: _Optional[float] = ..., time_under_tension_s: _Optional[float] = ..., peak_rope_force_n: _Optional[float] = ..., concentric_duration_s: _Optional[float] = ..., eccentric_duration_s: _Optional[float] = ..., loads: _Optional[_Iterable[_Union[LoadStats, _Mapping]]] = ...) -> None: ...
+    theta_min_rad: float
+    theta_max_rad: float
+    mean_rope_force_n: float
+    def __init__(self, set_index: _Optional[int] = ..., rep_index: _Optional[int] = ..., t_start_device_ns: _Optional[int] = ..., t_end_device_ns: _Optional[int] = ..., range_of_motion_rad: _Optional[float] = ..., peak_concentric_omega_rad_s: _Optional[float] = ..., mean_concentric_omega_rad_s: _Optional[float] = ..., velocity_loss_pct: _Optional[float] = ..., time_under_tension_s: _Optional[float] = ..., peak_rope_force_n: _Optional[float] = ..., concentric_duration_s: _Optional[float] = ..., eccentric_duration_s: _Optional[float] = ..., loads: _Optional[_Iterable[_Union[LoadStats, _Mapping]]] = ..., theta_min_rad: _Optional[float] = ..., theta_max_rad: _Optional[float] = ..., mean_rope_force_n: _Optional[float] = ...) -> None: ...
 
 class SetSummary(_message.Message):
     __slots__ = ("set_index", "t_start_device_ns", "t_end_device_ns", "repetitions", "loads", "groups", "peak_omega_rad_s", "max_velocity_loss_pct")
