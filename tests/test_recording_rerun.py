@@ -1,0 +1,42 @@
+"""Rerun decodes our MCAP files: `rerun FILE.mcap --save x.rrd`, then read x.rrd back."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from pathlib import Path
+
+from musclemon import keys
+from musclemon.messages import codec
+from musclemon.messages import musclemon_pb2 as pb
+from musclemon.recording import RecordingWriter
+from tests.test_recording import raw_batch
+
+
+def test_rerun_decodes_protobuf_channels_field_by_field(tmp_path: Path) -> None:
+    import rerun.chunk as rrc
+
+    mcap = tmp_path / "session.mcap"
+    raw = keys.raw_key("w1", "3")
+    with RecordingWriter(mcap) as w:
+        for i in range(20):
+            w.write(raw, pb.RawBatch, codec.encode(raw_batch(i)), log_time_ns=10**18 + i * 10**8,
+                    publish_time_ns=10**18 + i * 10**8)
+    rrd = tmp_path / "x.rrd"
+    rerun = Path(sys.executable).with_name("rerun")
+    # --bind/--port: the importer's gRPC server must not listen on every interface nor on a fixed port
+    out = subprocess.run(
+        [str(rerun), str(mcap), "--save", str(rrd), "--bind", "127.0.0.1", "--port", "0"],
+        capture_output=True, text=True, timeout=60,
+    )
+    assert out.returncode == 0 and rrd.exists(), out.stderr
+    store = rrc.RrdReader(rrd).stream().collect()
+    rows = []
+    for ch in store.stream():
+        if str(ch.entity_path) == f"/{raw}" and not ch.is_static:
+            rb = ch.to_record_batch()
+            rows += rb.column(rb.schema.get_field_index("musclemon.v1.RawBatch:message")).to_pylist()
+    assert len(rows) == 20, "Rerun must import one row per recorded RawBatch"
+    msg = rows[7][0]
+    assert msg["header"]["batch_seq"] == 7, "Rerun must decode the header through the registered schema"
+    assert msg["seq"] == list(range(70, 80)) and msg["force_n"][2] == 1.0, "Rerun must decode the arrays"
