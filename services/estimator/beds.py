@@ -1,0 +1,363 @@
+"""One bed as the estimator sees it: a small state machine around that bed's model chain.
+
+::
+
+    WAITING_SETUP ──valid setup──► SERVING ──invalid setup──► SETUP_INVALID
+          ▲  │                      │   ▲                         │
+          │  └──────invalid setup───┼───┼─────────────────────────┘ (a later valid setup serves again)
+          │                         ▼   │
+          └───────────────────── OFFLINE (acquisition's liveliness token gone; data still served)
+
+A bed never gets a guessed setup: until a valid one arrives its raw batches wait in a bounded buffer
+(the oldest dropped and counted beyond ``max_pending_batches``) and its status says why it is not
+served. A chain that raises is replaced by a fresh one and the failure is counted and reported on the
+bed's status; nothing of it reaches another bed (docs/adr/0070-estimator-bed-lifecycle.md).
+
+Everything here is a pure function of the messages handed in (no clock, no zenoh), which is what makes
+the estimator's outputs reproducible.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import logging
+from collections import deque
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from enum import StrEnum
+from typing import Any, Protocol
+
+import numpy as np
+from google.protobuf.message import Message
+
+from musclemon.bedsetup import BedSetup, parse_setup
+from musclemon.bus.service import Counters
+from musclemon.errors import SetupError
+from musclemon.estimator import outputs
+from musclemon.estimator.sequence import SequenceTracker
+from musclemon.keys import Stream
+from musclemon.messages import musclemon_pb2 as pb
+
+log = logging.getLogger(__name__)
+
+GAP_FLAG = int(pb.ESTIMATE_FLAG_GAP_BEFORE)
+
+
+class Chain(Protocol):
+    """What the estimator needs of a bed's model chain (``musclemon.model.chain.BedChain``)."""
+
+    def process(
+        self, seq: np.ndarray, t_device_ns: np.ndarray, force_n: np.ndarray, gap_before: np.ndarray | None = None
+    ) -> Any: ...
+
+
+ChainFactory = Callable[[BedSetup], Chain]
+
+
+class BedPhase(StrEnum):
+    WAITING_SETUP = "waiting_setup"
+    SERVING = "serving"
+    SETUP_INVALID = "setup_invalid"
+    OFFLINE = "offline"
+
+
+@dataclass(frozen=True)
+class Output:
+    """One message to publish on one of the bed's output streams (header time and source unset)."""
+
+    stream: Stream
+    message: Message
+    input_publish_time_ns: int = 0
+
+
+@dataclass
+class BedStatus:
+    level: int
+    text: str
+    counters: dict[str, int] = field(default_factory=dict)
+
+
+class BedState:
+    """State of one bed: setup, chain, sequence tracking, pending batches and status.
+
+    Parameters
+    ----------
+    ward, bed : str
+        Ids of the bed.
+    chain_factory : callable
+        ``BedSetup -> Chain``; the service passes ``musclemon.model.chain.BedChain``.
+    counters : Counters
+        The service's counters; this bed adds to them (samples_in, gaps, solver_failures, ...).
+    max_pending_batches : int
+        Raw batches kept while the bed has no usable setup; older ones are dropped and counted
+        (``unserved_batches``).
+    """
+
+    def __init__(
+        self,
+        ward: str,
+        bed: str,
+        chain_factory: ChainFactory,
+        counters: Counters,
+        *,
+        max_pending_batches: int = 50,
+    ) -> None:
+        self.ward = ward
+        self.bed = bed
+        self._factory = chain_factory
+        self._counters = counters
+        self._pending: deque[pb.RawBatch] = deque()
+        self._max_pending = max(0, int(max_pending_batches))
+        self._tracker = SequenceTracker()
+        self._out_seq = {s: 0 for s in outputs.OUTPUT_STREAMS}
+        self.phase = BedPhase.WAITING_SETUP
+        self.setup: BedSetup | None = None
+        self.setup_revision: int | None = None
+        self._setup_sha: str | None = None
+        self._revision_floor = 0
+        self.chain: Chain | None = None
+        self.alive: bool | None = None
+        self._offline_seen = False
+        self.counts: dict[str, int] = {
+            "samples_in": 0,
+            "samples_out": 0,
+            "gaps": 0,
+            "duplicate_samples": 0,
+            "chain_errors": 0,
+            "solver_failures": 0,
+            "unserved_batches": 0,
+            "setups_rejected": 0,
+        }
+        self._chain_error_text = ""
+        self._uncalibrated = False
+        self.status = BedStatus(pb.LEVEL_WARNING, f"bed {bed}: no setup yet, waiting for the acquisition's answer")
+        self.status_changed = True
+
+    # ---- status ----------------------------------------------------------------------------------
+
+    def _set_status(self, level: int, text: str) -> None:
+        if level != self.status.level or text != self.status.text:
+            self.status = BedStatus(level, text)
+            self.status_changed = True
+
+    def _count(self, name: str, n: int = 1) -> None:
+        if n:
+            self.counts[name] = self.counts.get(name, 0) + n
+            self._counters.add(name, n)
+
+    def _serving_status(self) -> None:
+        rev = self.setup_revision
+        sha = (self._setup_sha or "")[:12]
+        text = f"serving: setup revision {rev} (sha256 {sha}…)"
+        level = pb.LEVEL_INFO
+        if self._uncalibrated:
+            level = pb.LEVEL_WARNING
+            text = (
+                "force is NaN: the bed's load cell is not calibrated (run `musclemon calibrate loadcell`);"
+                f" samples are published flagged, without estimates; setup revision {rev}"
+            )
+        if self.alive is False:
+            text += "; acquisition offline (liveliness token gone)"
+        if self.counts["chain_errors"]:
+            text += f"; {self.counts['chain_errors']} estimation failures so far (last: {self._chain_error_text})"
+        self._set_status(level, text)
+
+    # ---- events ----------------------------------------------------------------------------------
+
+    def on_alive(self, alive: bool) -> None:
+        """The acquisition's liveliness token appeared (True) or went away (False)."""
+        if alive and self._offline_seen:
+            # The acquisition came back: its sequence numbers and device session may start again at 0.
+            self._tracker.reset()
+            self._tracker.mark_gap()
+            self._revision_floor = 0
+            self._offline_seen = False
+        if not alive:
+            self._offline_seen = True
+        self.alive = alive
+        if self.phase in (BedPhase.SERVING, BedPhase.OFFLINE):
+            self.phase = BedPhase.SERVING if alive else BedPhase.OFFLINE
+            self._serving_status()
+        elif not alive:
+            self._set_status(self.status.level, f"{self.status.text}; acquisition offline (liveliness token gone)")
+
+    def on_setup_unavailable(self, reason: str) -> None:
+        """A setup query ended without a usable answer (``reason`` says why, for the status)."""
+        if self.phase == BedPhase.WAITING_SETUP:
+            self._set_status(pb.LEVEL_WARNING, f"not estimated: no setup ({reason})")
+
+    def on_setup(self, msg: pb.Setup, *, via: str) -> list[Output]:
+        """Take a Setup message (query reply or update); returns outputs of any pending batches."""
+        text = msg.toml
+        sha = hashlib.sha256(text.encode("utf-8")).hexdigest()
+        rev = int(msg.revision)
+        if msg.sha256 and msg.sha256 != sha:
+            # not recorded as seen: the same TOML with a correct digest must still be taken
+            self._reject(rev, None, f"its sha256 {msg.sha256[:12]}… does not match its TOML ({sha[:12]}…)", via)
+            return []
+        if sha == self._setup_sha:
+            return []  # the same setup again (a query reply and an update crossing)
+        if rev < self._revision_floor:
+            self._counters.add("stale_setups")
+            return []
+        try:
+            setup = parse_setup(text, source=f"setup revision {rev} of bed {self.bed}")
+        except SetupError as exc:
+            self._reject(rev, sha, str(exc), via)
+            return []
+        try:
+            chain = self._factory(setup)
+        except Exception as exc:  # any failure to build the model is this bed's problem only
+            self._reject(rev, sha, f"the model cannot be built for it: {type(exc).__name__}: {exc}", via)
+            return []
+        if self.chain is not None:
+            self._tracker.mark_gap()  # estimates restart with the new setup
+        self.chain = chain
+        self.setup = setup
+        self.setup_revision = rev
+        self._setup_sha = sha
+        self._revision_floor = rev
+        self.phase = BedPhase.OFFLINE if self.alive is False else BedPhase.SERVING
+        self._serving_status()
+        out: list[Output] = []
+        while self._pending:
+            out.extend(self._estimate(self._pending.popleft()))
+        return out
+
+    def _reject(self, rev: int, sha: str | None, why: str, via: str) -> None:
+        self._count("setups_rejected")
+        self.phase = BedPhase.SETUP_INVALID
+        self.chain = None
+        self.setup = None
+        self.setup_revision = rev
+        self._setup_sha = sha
+        self._revision_floor = rev
+        self._tracker.mark_gap()
+        self._set_status(pb.LEVEL_ERROR, f"not estimated: setup revision {rev} ({via}) is not usable: {why}")
+
+    def on_raw(self, msg: pb.RawBatch) -> list[Output]:
+        """Take one raw batch; returns the messages to publish (empty while there is no setup)."""
+        self._count("samples_in", len(msg.seq))
+        if self.chain is None:
+            self._pending.append(msg)
+            while len(self._pending) > self._max_pending:
+                self._pending.popleft()
+                self._count("unserved_batches")
+                self._tracker.mark_gap()
+            return []
+        return self._estimate(msg)
+
+    def mark_gap(self) -> None:
+        """A batch of this bed was lost before it reached us (queue overflow): flag the next sample."""
+        self._tracker.mark_gap()
+
+    # ---- estimation ------------------------------------------------------------------------------
+
+    def _estimate(self, msg: pb.RawBatch) -> list[Output]:
+        n = len(msg.seq)
+        if n == 0:
+            self._counters.add("empty_batches")
+            return []
+        seq = np.array(msg.seq, dtype=np.uint64)
+        raw_flags = np.array(msg.flags, dtype=np.uint32)
+        seg = self._tracker.split(int(msg.device_session), seq, raw_flags)
+        self._count("duplicate_samples", seg.n_duplicates)
+        if not seg.keep.any():
+            return []
+        self._count("gaps", seg.n_gaps)
+        keep = seg.keep
+        seq_k = seq[keep]
+        t_dev = np.array(msg.t_device_ns, dtype=np.int64)[keep]
+        t_host = np.array(msg.t_host_ns, dtype=np.int64)[keep]
+        force = np.array(msg.force_n, dtype=float)[keep]
+        gap = seg.gap_before[keep]
+        self._uncalibrated = bool(np.all((raw_flags[keep] & pb.RAW_FLAG_UNCALIBRATED) != 0))
+        assert self.chain is not None
+        try:
+            result = self.chain.process(seq_k, t_dev, force, gap_before=gap)
+            built = self._messages(msg, seq_k, t_dev, t_host, gap, result)
+        except Exception as exc:  # isolation: this bed's failure is counted, reported and contained
+            self._chain_failed(int(seq_k[0]), exc)
+            return []
+        self._count("samples_out", int(seq_k.shape[0]))
+        if self.phase in (BedPhase.SERVING, BedPhase.OFFLINE):
+            self._serving_status()
+        return built
+
+    def _messages(
+        self,
+        msg: pb.RawBatch,
+        seq: np.ndarray,
+        t_dev: np.ndarray,
+        t_host: np.ndarray,
+        gap: np.ndarray,
+        result: Any,
+    ) -> list[Output]:
+        gap_bits = np.where(gap, GAP_FLAG, 0).astype(np.uint32)
+        kin = result.kinematics
+        mus = result.muscles
+        kin_flags = np.asarray(kin.flags, dtype=np.uint32) | gap_bits
+        mus_flags = np.asarray(mus.flags, dtype=np.uint32) | gap_bits
+        mode = int(msg.header.mode)
+        t_pub = int(msg.header.publish_time_ns)
+        common = {
+            "ward": self.ward,
+            "bed": self.bed,
+            "mode": mode,
+            "device_session": int(msg.device_session),
+            "seq": seq,
+            "t_device_ns": t_dev,
+            "t_host_ns": t_host,
+        }
+        k_msg = outputs.kinematics_batch(
+            batch_seq=self._out_seq[Stream.KINEMATICS], kinematics=kin, flags=kin_flags, **common
+        )
+        names = tuple(getattr(mus, "names", outputs.MUSCLE_NAMES))
+        m_msg = outputs.muscle_batch(
+            batch_seq=self._out_seq[Stream.MUSCLES], muscles=mus, flags=mus_flags, names=names, **common
+        )
+        s_msgs = outputs.summary_messages(
+            ward=self.ward,
+            bed=self.bed,
+            mode=mode,
+            first_batch_seq=self._out_seq[Stream.SUMMARY],
+            summaries=getattr(result, "summaries", ()) or (),
+        )
+        failed = int(np.count_nonzero(np.asarray(mus.solver_status) == pb.SOLVER_STATUS_FAILED))
+        # Only now, when every message is built, advance the counters (a failure above publishes nothing).
+        self._out_seq[Stream.KINEMATICS] += 1
+        self._out_seq[Stream.MUSCLES] += 1
+        self._out_seq[Stream.SUMMARY] += len(s_msgs)
+        self._count("solver_failures", failed)
+        out = [Output(Stream.KINEMATICS, k_msg, t_pub), Output(Stream.MUSCLES, m_msg, t_pub)]
+        out += [Output(Stream.SUMMARY, s, t_pub) for s in s_msgs]
+        return out
+
+    def _chain_failed(self, seq0: int, exc: Exception) -> None:
+        self._count("chain_errors")
+        self._chain_error_text = f"batch from seq {seq0}: {type(exc).__name__}: {exc}"[:300]
+        log.warning("bed %s: estimation failed on %s; restarting its chain", self.bed, self._chain_error_text)
+        self._tracker.mark_gap()
+        assert self.setup is not None
+        try:
+            self.chain = self._factory(self.setup)
+        except Exception as exc2:
+            self._reject(
+                self.setup_revision or 0, self._setup_sha or "", f"the model cannot be rebuilt: {exc2}", "restart"
+            )
+            return
+        self._set_status(
+            pb.LEVEL_ERROR,
+            f"estimation failed on {self._chain_error_text}; chain restarted"
+            f" ({self.counts['chain_errors']} failures so far)",
+        )
+
+    # ---- reporting -------------------------------------------------------------------------------
+
+    @property
+    def pending_batches(self) -> int:
+        return len(self._pending)
+
+    @property
+    def served(self) -> bool:
+        return self.chain is not None

@@ -1,0 +1,161 @@
+"""``musclemon estimator``: the full muscle model, live, for every bed of a ward (or a shard of it).
+
+See services/estimator/README.md for the flags, the keys read and written, and the behaviour on
+restarts, gaps and bad setups.
+"""
+
+from __future__ import annotations
+
+import argparse
+import logging
+import sys
+import threading
+from contextlib import ExitStack
+from typing import Any
+
+from musclemon.bus.config import add_bus_args, config_from_parsed
+from musclemon.bus.service import default_instance, install_stop_handlers
+from musclemon.errors import InvalidIdError
+from musclemon.ids import parse_bed_selection, validate_id
+
+log = logging.getLogger("musclemon.estimator")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(
+        prog="musclemon estimator",
+        description="Run the muscle model (EJAEM → musculoskeletal model → static optimization → Hill model)"
+        " live for every bed of a ward, or for a shard of its beds, and publish kinematics, muscle states"
+        " and repetition/set summaries per bed.",
+    )
+    p.add_argument("--ward", default="demo", help="ward id (default demo)")
+    p.add_argument(
+        "--beds",
+        default=None,
+        metavar="SELECTION",
+        help="serve only these beds, e.g. 1-20,31 (default: every bed of the ward); lets several estimators"
+        " split a hospital",
+    )
+    p.add_argument("--instance", default=None, help="instance id in status keys (default: <host>-<pid>)")
+    p.add_argument("--status-period-s", type=float, default=2.0, help="seconds between status messages (default 2)")
+    p.add_argument(
+        "--history-batches",
+        type=int,
+        default=5,
+        help="raw batches per bed fetched from the acquisition's cache on start (warms the filters; default 5,"
+        " 0 = none)",
+    )
+    p.add_argument(
+        "--queue-max-batches",
+        type=int,
+        default=20_000,
+        help="input queue bound in raw batches; beyond it batches are dropped, counted and flagged as gaps"
+        " (default 20000)",
+    )
+    p.add_argument(
+        "--max-pending-batches",
+        type=int,
+        default=50,
+        help="raw batches kept per bed while it has no usable setup (default 50)",
+    )
+    p.add_argument("--setup-timeout-s", type=float, default=2.0, help="timeout of a setup query (default 2 s)")
+    p.add_argument(
+        "--setup-retry-s",
+        type=float,
+        default=5.0,
+        help="seconds between setup queries of a bed without one (default 5)",
+    )
+    p.add_argument(
+        "--forget-after-s",
+        type=float,
+        default=300.0,
+        help="forget a bed this many seconds after its acquisition's liveliness token went (default 300)",
+    )
+    p.add_argument(
+        "--cache-batches",
+        type=int,
+        default=100,
+        help="output messages kept per key for subscribers that recover after a blip (default 100, 0 = no cache)",
+    )
+    p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
+    add_bus_args(p)
+    return p
+
+
+def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Any:
+    """Validate the flags (``parser.error`` naming the value on a bad one) and build the config."""
+    from musclemon.estimator.service import EstimatorConfig
+
+    try:
+        validate_id(args.ward, what="ward")
+        beds = parse_bed_selection(args.beds) if args.beds is not None else None
+        instance = validate_id(args.instance, what="instance") if args.instance else default_instance()
+    except InvalidIdError as exc:
+        parser.error(str(exc))
+    for name in ("status_period_s", "setup_timeout_s", "setup_retry_s", "forget_after_s"):
+        if getattr(args, name) <= 0:
+            parser.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
+    for name in ("history_batches", "max_pending_batches", "cache_batches"):
+        if getattr(args, name) < 0:
+            parser.error(f"--{name.replace('_', '-')} must not be negative, got {getattr(args, name)}")
+    if args.queue_max_batches < 1:
+        parser.error(f"--queue-max-batches must be at least 1, got {args.queue_max_batches}")
+    conf = config_from_parsed(parser, args)
+    return EstimatorConfig(
+        ward=args.ward,
+        zenoh_config=conf,
+        instance=instance,
+        beds=beds,
+        status_period_s=args.status_period_s,
+        history_batches=args.history_batches,
+        queue_max_batches=args.queue_max_batches,
+        max_pending_batches=args.max_pending_batches,
+        setup_timeout_s=args.setup_timeout_s,
+        setup_retry_s=args.setup_retry_s,
+        forget_after_s=args.forget_after_s,
+        cache_batches=args.cache_batches,
+    )
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    config = config_from_args(parser, args)
+    logging.basicConfig(level=args.log_level, format="%(asctime)s estimator %(levelname)s %(message)s")
+    stop = threading.Event()
+    install_stop_handlers(stop)
+    return run(config, stop)
+
+
+def run(config: Any, stop: threading.Event) -> int:
+    """Serve until ``stop`` is set; 0 on a clean stop, 1 if the session or the model cannot start."""
+    import zenoh
+
+    from musclemon.estimator.service import Estimator
+
+    if config.chain_factory is None:
+        try:
+            import musclemon.model.chain  # noqa: F401  (fail now, not on the first bed)
+        except ImportError as exc:
+            print(f"musclemon estimator: the model chain is not available: {exc}", file=sys.stderr)
+            return 1
+    try:
+        session = zenoh.open(config.zenoh_config)
+    except Exception as exc:  # zenoh.ZError: e.g. a listen port is taken
+        print(f"musclemon estimator: cannot open the zenoh session: {exc}", file=sys.stderr)
+        return 1
+    with session, ExitStack() as stack:
+        est = Estimator(session, config, stop)
+        est.declare(stack)
+        shard = "every bed" if config.beds is None else f"beds {','.join(config.beds)}"
+        print(
+            f"musclemon estimator ready: ward {config.ward}, {shard}, instance {config.instance}",
+            flush=True,
+        )
+        est.work()
+    print("musclemon estimator stopped", flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,184 @@
+"""Turn one chain result into the bus messages of a bed: KinematicsBatch, MuscleBatch and Summary.
+
+Pure functions of the raw batch and the chain's result (no clock, no randomness), so that a replay of
+the same raw stream gives byte-identical bodies; the header's ``publish_time_ns`` and ``source`` are
+provenance and filled in by the publisher (:mod:`musclemon.estimator.publishing`).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Sequence
+from typing import Any
+
+import numpy as np
+from google.protobuf.message import Message
+
+from musclemon.errors import MusclemonError
+from musclemon.keys import Stream
+from musclemon.messages import codec
+from musclemon.messages import musclemon_pb2 as pb
+
+MUSCLE_NAMES: tuple[str, ...] = ("TRClg", "TRClt", "TRCm", "BRA", "BRD", "BICl", "BICs")
+"""The paper's seven muscle parts (Table 1), in the order of the chain's (n, 7) arrays."""
+
+KINEMATICS_FIELDS: tuple[str, ...] = (
+    "theta_rad",
+    "omega_rad_s",
+    "alpha_rad_s2",
+    "band_length_m",
+    "band_rate_m_s",
+    "rope_force_n",
+    "rope_power_w",
+)
+MUSCLE_FIELDS: tuple[str, ...] = (
+    "mt_length_m",
+    "moment_arm_m",
+    "force_n",
+    "active_n",
+    "passive_n",
+    "fiber_length_m",
+    "fiber_velocity_m_s",
+    "activation",
+    "active_power_w",
+    "passive_power_w",
+    "work_j",
+)
+OPTIONAL_MUSCLE_FIELDS: tuple[str, ...] = ("fiber_length_change_m",)
+"""NaN when the chain does not provide them (every MuscleSeries array has one element per sample)."""
+
+
+class ChainOutputError(MusclemonError):
+    """The chain returned arrays of the wrong shape (names the field and the shapes)."""
+
+
+def _column(obj: Any, name: str, n: int) -> np.ndarray:
+    a = np.asarray(getattr(obj, name))
+    if a.shape[0] != n:
+        raise ChainOutputError(f"chain result {name} has {a.shape[0]} samples, the batch {n}")
+    return a
+
+
+def _header(cls: type[Message], ward: str, bed: str, mode: int, batch_seq: int) -> pb.Header:
+    # publish_time_ns 0 and source "" here: the publisher stamps both (provenance, not data).
+    return codec.make_header(cls, ward=ward, bed=bed, source="", mode=mode, batch_seq=batch_seq, publish_time_ns=0)
+
+
+def kinematics_batch(
+    *,
+    ward: str,
+    bed: str,
+    mode: int,
+    batch_seq: int,
+    device_session: int,
+    seq: np.ndarray,
+    t_device_ns: np.ndarray,
+    t_host_ns: np.ndarray,
+    kinematics: Any,
+    flags: np.ndarray,
+) -> pb.KinematicsBatch:
+    """The KinematicsBatch of n samples from the EJAEM part of a chain result.
+
+    Parameters
+    ----------
+    seq, t_device_ns, t_host_ns : (n,) int ndarray
+        The raw samples the estimates derive from.
+    kinematics : EjaemResult
+        Has the (n,) arrays of :data:`KINEMATICS_FIELDS` (SI units, names say which).
+    flags : (n,) uint32 ndarray
+        ``EstimateFlag`` bits (the chain's, with the service's gap flags or-ed in).
+    """
+    n = int(seq.shape[0])
+    msg = pb.KinematicsBatch(
+        header=_header(pb.KinematicsBatch, ward, bed, mode, batch_seq),
+        device_session=int(device_session),
+    )
+    msg.seq.extend(seq.tolist())
+    msg.t_device_ns.extend(t_device_ns.tolist())
+    msg.t_host_ns.extend(t_host_ns.tolist())
+    for name in KINEMATICS_FIELDS:
+        getattr(msg, name).extend(_column(kinematics, name, n).astype(float, copy=False).tolist())
+    msg.flags.extend(flags.tolist())
+    return msg
+
+
+def muscle_batch(
+    *,
+    ward: str,
+    bed: str,
+    mode: int,
+    batch_seq: int,
+    device_session: int,
+    seq: np.ndarray,
+    t_device_ns: np.ndarray,
+    t_host_ns: np.ndarray,
+    muscles: Any,
+    flags: np.ndarray,
+    names: Sequence[str] = MUSCLE_NAMES,
+) -> pb.MuscleBatch:
+    """The MuscleBatch of n samples: one :class:`pb.MuscleSeries` per muscle, in ``names`` order.
+
+    Parameters
+    ----------
+    muscles : MuscleStates
+        Has the (n, 7) arrays of :data:`MUSCLE_FIELDS` and the (n,) arrays ``solver_status``
+        (``SolverStatus``) and ``moment_residual_nm`` (N·m).
+    flags : (n,) uint32 ndarray
+        ``EstimateFlag`` bits.
+    """
+    n = int(seq.shape[0])
+    m = len(names)
+    msg = pb.MuscleBatch(
+        header=_header(pb.MuscleBatch, ward, bed, mode, batch_seq),
+        device_session=int(device_session),
+    )
+    msg.seq.extend(seq.tolist())
+    msg.t_device_ns.extend(t_device_ns.tolist())
+    msg.t_host_ns.extend(t_host_ns.tolist())
+    columns = {}
+    for name in MUSCLE_FIELDS + OPTIONAL_MUSCLE_FIELDS:
+        if getattr(muscles, name, None) is None and name in OPTIONAL_MUSCLE_FIELDS:
+            columns[name] = [[math.nan] * n for _ in range(m)]
+            continue
+        a = _column(muscles, name, n)
+        if a.ndim != 2 or a.shape[1] != m:
+            raise ChainOutputError(f"chain result {name} has shape {a.shape}, expected ({n}, {m})")
+        columns[name] = a.astype(float, copy=False).T.tolist()
+    series = [pb.MuscleSeries(name=names[j]) for j in range(m)]
+    for name, per_muscle in columns.items():
+        for j in range(m):
+            getattr(series[j], name).extend(per_muscle[j])
+    msg.muscles.extend(series)
+    msg.solver_status.extend(_column(muscles, "solver_status", n).astype(np.uint32, copy=False).tolist())
+    msg.moment_residual_nm.extend(_column(muscles, "moment_residual_nm", n).astype(float, copy=False).tolist())
+    msg.flags.extend(flags.tolist())
+    return msg
+
+
+def summary_messages(
+    *, ward: str, bed: str, mode: int, first_batch_seq: int, summaries: Iterable[Any]
+) -> list[pb.Summary]:
+    """One :class:`pb.Summary` per completed repetition or set, in the chain's order.
+
+    Accepts ``pb.RepetitionSummary``/``pb.SetSummary`` messages, ``pb.Summary`` messages, or objects
+    with a ``to_pb()`` method returning one of those.
+    """
+    out: list[pb.Summary] = []
+    for k, s in enumerate(summaries):
+        item = s.to_pb() if hasattr(s, "to_pb") else s
+        msg = pb.Summary(header=_header(pb.Summary, ward, bed, mode, first_batch_seq + k))
+        if isinstance(item, pb.Summary):
+            msg.MergeFrom(item)
+            msg.header.CopyFrom(_header(pb.Summary, ward, bed, mode, first_batch_seq + k))
+        elif isinstance(item, pb.RepetitionSummary):
+            msg.repetition.CopyFrom(item)
+        elif isinstance(item, pb.SetSummary):
+            msg.set.CopyFrom(item)
+        else:
+            raise ChainOutputError(f"chain summary of type {type(item).__name__} is neither a repetition nor a set")
+        out.append(msg)
+    return out
+
+
+OUTPUT_STREAMS: tuple[Stream, ...] = (Stream.KINEMATICS, Stream.MUSCLES, Stream.SUMMARY)
+"""What the estimator publishes per bed."""

@@ -1,0 +1,420 @@
+"""The estimator's runtime: zenoh declarations, the input queue and the worker thread.
+
+Callbacks (raw batches, setup updates, setup query replies, liveliness) only copy the payload into one
+FIFO queue and return; raw batches are refused, counted (``dropped_batches``) and later seen as a gap
+when the queue holds ``queue_max_batches`` events. One worker thread takes the events in order, runs the
+bed's state machine (:mod:`musclemon.estimator.beds`) and publishes; it alone calls zenoh after start-up.
+"""
+
+from __future__ import annotations
+
+import logging
+import queue
+import threading
+import time
+from contextlib import ExitStack
+from dataclasses import dataclass, field
+from typing import Any
+
+from musclemon import keys
+from musclemon.bus.service import Counters
+from musclemon.errors import DecodeError, KeyParseError
+from musclemon.estimator.beds import BedPhase, BedState, ChainFactory
+from musclemon.estimator.health import SERVICE, Health
+from musclemon.estimator.publishing import BedPublishers, declare_publisher, stamp_and_put
+from musclemon.keys import Stream
+from musclemon.messages import codec
+from musclemon.messages import musclemon_pb2 as pb
+
+log = logging.getLogger("musclemon.estimator")
+
+ACQUISITION = "acquisition"
+
+
+def real_chain_factory(setup: Any) -> Any:
+    """The model chain of one bed: ``musclemon.model.chain.BedChain(setup)``."""
+    from musclemon.model.chain import BedChain
+
+    return BedChain(setup)
+
+
+@dataclass
+class EstimatorConfig:
+    """Everything :func:`run` needs (times in seconds, sizes in messages).
+
+    ``beds`` None serves every bed of the ward; a list serves only those (a shard).
+    ``chain_factory`` None uses :func:`real_chain_factory`.
+    """
+
+    ward: str
+    zenoh_config: Any
+    instance: str
+    beds: list[str] | None = None
+    status_period_s: float = 2.0
+    history_batches: int = 5
+    queue_max_batches: int = 20_000
+    max_pending_batches: int = 50
+    setup_timeout_s: float = 2.0
+    setup_retry_s: float = 5.0
+    forget_after_s: float = 300.0
+    cache_batches: int = 100
+    chain_factory: ChainFactory | None = field(default=None, repr=False)
+
+
+@dataclass
+class _BedSlot:
+    state: BedState
+    pubs: BedPublishers
+    query_in_flight: bool = False
+    got_setup: bool = False
+    next_query_t: float = 0.0
+    last_data_t: float = 0.0
+    query_attempts: int = 0
+
+
+class Estimator:
+    """The service object: call :meth:`declare` inside an ExitStack, then :meth:`work` until stop."""
+
+    def __init__(self, session: Any, config: EstimatorConfig, stop: threading.Event) -> None:
+        self.session = session
+        self.cfg = config
+        self.stop = stop
+        self.ward = config.ward
+        self.source = f"{SERVICE}/{config.instance}"
+        self.shard = set(config.beds) if config.beds is not None else None
+        self.counters = Counters()
+        self.health = Health(ward=config.ward, instance=config.instance, counters=self.counters)
+        self.factory: ChainFactory = config.chain_factory or real_chain_factory
+        self.q: queue.Queue[tuple] = queue.Queue()
+        self.beds: dict[str, _BedSlot] = {}
+        self._key_bed: dict[str, str | None] = {}
+        self._status_pub: Any = None
+        self._decode_logged: set[str] = set()
+
+    # ---- callbacks: enqueue only -----------------------------------------------------------------
+
+    def _on_raw(self, sample: Any) -> None:
+        try:
+            if self.q.qsize() >= self.cfg.queue_max_batches:
+                self.counters.add("dropped_batches")
+                return
+            self.q.put_nowait(("raw", str(sample.key_expr), sample.payload.to_bytes()))
+        except Exception:
+            self.counters.add("callback_errors")
+
+    def _on_setup(self, sample: Any) -> None:
+        try:
+            import zenoh
+
+            if sample.kind == zenoh.SampleKind.PUT:
+                self.q.put_nowait(("setup", str(sample.key_expr), sample.payload.to_bytes()))
+        except Exception:
+            self.counters.add("callback_errors")
+
+    def _on_alive(self, sample: Any) -> None:
+        try:
+            import zenoh
+
+            self.q.put_nowait(("alive", str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+        except Exception:
+            self.counters.add("callback_errors")
+
+    def _reply_handler(self, bed: str) -> Any:
+        import zenoh
+
+        def on_reply(reply: Any) -> None:
+            try:
+                if reply.ok is not None:
+                    self.q.put_nowait(("setup_reply", bed, reply.ok.payload.to_bytes(), ""))
+                else:
+                    self.q.put_nowait(("setup_reply", bed, None, reply.err.payload.to_string()))
+            except Exception:
+                self.counters.add("callback_errors")
+
+        def on_done() -> None:
+            try:
+                self.q.put_nowait(("setup_done", bed))
+            except Exception:
+                self.counters.add("callback_errors")
+
+        return zenoh.handlers.Callback(on_reply, on_done)
+
+    # ---- declarations ----------------------------------------------------------------------------
+
+    def declare(self, stack: ExitStack) -> None:
+        """Declare subscribers, liveliness token and status publisher; undeclared when ``stack`` closes."""
+        import zenoh.ext as zx
+
+        w = self.ward
+        history = None
+        if self.cfg.history_batches > 0:
+            history = zx.HistoryConfig(detect_late_publishers=True, max_samples=self.cfg.history_batches)
+        recovery = zx.RecoveryConfig(heartbeat=True)
+        exprs = (
+            [keys.stream_expr(w, Stream.RAW)]
+            if self.shard is None
+            else [keys.stream_expr(w, Stream.RAW, b) for b in sorted(self.shard)]
+        )
+        setup_exprs = (
+            [keys.stream_expr(w, Stream.SETUP)]
+            if self.shard is None
+            else [keys.stream_expr(w, Stream.SETUP, b) for b in sorted(self.shard)]
+        )
+        for e in setup_exprs:
+            stack.enter_context(self.session.declare_subscriber(e, self._on_setup))
+        stack.enter_context(
+            self.session.liveliness().declare_subscriber(
+                keys.bed_alive_expr(w, ACQUISITION), self._on_alive, history=True
+            )
+        )
+        for e in exprs:
+            stack.enter_context(
+                zx.declare_advanced_subscriber(
+                    self.session, e, self._on_raw, history=history, recovery=recovery, subscriber_detection=True
+                )
+            )
+        self._status_pub = stack.enter_context(
+            declare_publisher(self.session, keys.service_status_key(w, SERVICE, self.cfg.instance), cache_messages=1)
+        )
+        stack.enter_context(
+            self.session.liveliness().declare_token(keys.service_alive_key(w, SERVICE, self.cfg.instance))
+        )
+        stack.callback(self._close_beds)
+
+    def _close_beds(self) -> None:
+        for slot in self.beds.values():
+            slot.pubs.close()
+        self.beds.clear()
+
+    # ---- worker ----------------------------------------------------------------------------------
+
+    def work(self) -> None:
+        """Process events until ``stop`` is set; publish status every ``status_period_s``."""
+        next_status = time.monotonic() + min(0.5, self.cfg.status_period_s)
+        while not self.stop.is_set():
+            try:
+                ev = self.q.get(timeout=0.05)
+            except queue.Empty:
+                ev = None
+            if ev is not None:
+                self._handle(ev)
+                # drain without waiting, but come back to the clock at least every 1000 events
+                for _ in range(1000):
+                    try:
+                        ev = self.q.get_nowait()
+                    except queue.Empty:
+                        break
+                    self._handle(ev)
+            now = time.monotonic()
+            self._retry_queries(now)
+            if now >= next_status:
+                self._publish_status(now)
+                next_status = now + self.cfg.status_period_s
+        self._publish_status(time.monotonic(), final=True)
+
+    def _handle(self, ev: tuple) -> None:
+        try:
+            kind = ev[0]
+            if kind == "raw":
+                self._handle_raw(ev[1], ev[2])
+            elif kind == "setup":
+                self._handle_setup_update(ev[1], ev[2])
+            elif kind == "setup_reply":
+                self._handle_setup_reply(ev[1], ev[2], ev[3])
+            elif kind == "setup_done":
+                self._handle_setup_done(ev[1])
+            elif kind == "alive":
+                self._handle_alive(ev[1], ev[2])
+        except Exception:  # never let one event stop the worker
+            self.counters.add("worker_errors")
+            log.exception("estimator: event %s failed", ev[0])
+
+    def _bed_of(self, key: str, stream: Stream) -> str | None:
+        """The bed of a concrete key, if it is this stream of a bed in the shard (cached per key)."""
+        cache_key = f"{stream}|{key}"
+        if cache_key in self._key_bed:
+            return self._key_bed[cache_key]
+        bed: str | None = None
+        try:
+            p = keys.parse_key(key)
+            if p.kind == "stream" and p.stream == stream and p.ward == self.ward:
+                bed = p.bed
+        except KeyParseError:
+            bed = None
+        if bed is not None and self.shard is not None and bed not in self.shard:
+            bed = None
+        if len(self._key_bed) < 100_000:
+            self._key_bed[cache_key] = bed
+        return bed
+
+    def _slot(self, bed: str) -> _BedSlot:
+        slot = self.beds.get(bed)
+        if slot is None:
+            state = BedState(
+                self.ward, bed, self.factory, self.counters, max_pending_batches=self.cfg.max_pending_batches
+            )
+            pubs = BedPublishers(self.session, self.ward, bed, source=self.source, cache_batches=self.cfg.cache_batches)
+            slot = _BedSlot(state, pubs, last_data_t=time.monotonic())
+            self.beds[bed] = slot
+            log.info("bed %s appeared", bed)
+            self._query_setup(slot)
+        return slot
+
+    def _decode_error(self, key: str, exc: Exception) -> None:
+        self.counters.add("decode_errors")
+        if key not in self._decode_logged and len(self._decode_logged) < 1000:
+            self._decode_logged.add(key)
+            log.warning("estimator: %s (further errors on this key are only counted)", exc)
+
+    def _handle_raw(self, key: str, payload: bytes) -> None:
+        bed = self._bed_of(key, Stream.RAW)
+        if bed is None:
+            self.counters.add("foreign_batches")
+            return
+        try:
+            msg = codec.decode(payload, pb.RawBatch, key=key)
+            if msg.header.bed and msg.header.bed != bed:
+                raise DecodeError(f"header names bed {msg.header.bed!r}, the key bed {bed!r}", key=key)
+        except DecodeError as exc:
+            self._decode_error(key, exc)
+            if bed in self.beds:
+                self.beds[bed].state.mark_gap()
+            return
+        slot = self._slot(bed)
+        slot.last_data_t = time.monotonic()
+        self.counters.add("batches_in")
+        self._publish(slot, slot.state.on_raw(msg))
+
+    def _publish(self, slot: _BedSlot, outs: list) -> None:
+        t_last = 0
+        for out in outs:
+            t_last = slot.pubs.publish(out)
+            self.counters.add("messages_out")
+        if outs:
+            t_in = outs[-1].input_publish_time_ns
+            if t_in > 0:
+                self.health.record_latency(t_last - t_in)
+        if slot.state.status_changed:
+            self._publish_bed_status(slot)
+
+    def _publish_bed_status(self, slot: _BedSlot) -> None:
+        st = slot.state
+        msg = pb.Status(
+            header=codec.make_header(pb.Status, ward=self.ward, bed=st.bed, source=self.source),
+            service=SERVICE,
+            instance=self.cfg.instance,
+            level=st.status.level,
+            text=f"bed {st.bed}: {st.status.text}",
+            beds=[st.bed],
+        )
+        msg.counters.update(st.counts)
+        msg.counters["pending_batches"] = st.pending_batches
+        slot.pubs.publish_status(msg)
+        st.status_changed = False
+
+    def _handle_setup_update(self, key: str, payload: bytes) -> None:
+        bed = self._bed_of(key, Stream.SETUP)
+        if bed is None:
+            return
+        try:
+            msg = codec.decode(payload, pb.Setup, key=key)
+        except DecodeError as exc:
+            self._decode_error(key, exc)
+            return
+        slot = self._slot(bed)
+        slot.got_setup = True
+        self._publish(slot, slot.state.on_setup(msg, via="update"))
+
+    def _handle_setup_reply(self, bed: str, payload: bytes | None, err: str) -> None:
+        slot = self.beds.get(bed)
+        if slot is None:
+            return
+        key = keys.setup_key(self.ward, bed)
+        if payload is None:
+            slot.state.on_setup_unavailable(f"the acquisition refused the query on {key}: {err}")
+            return
+        try:
+            msg = codec.decode(payload, pb.Setup, key=key)
+        except DecodeError as exc:
+            self._decode_error(key, exc)
+            slot.state.on_setup_unavailable(f"the reply on {key} is not a Setup: {exc.reason}")
+            return
+        slot.got_setup = True
+        self._publish(slot, slot.state.on_setup(msg, via="query"))
+
+    def _handle_setup_done(self, bed: str) -> None:
+        slot = self.beds.get(bed)
+        if slot is None:
+            return
+        slot.query_in_flight = False
+        if not slot.got_setup:
+            key = keys.setup_key(self.ward, bed)
+            slot.state.on_setup_unavailable(
+                f"no acquisition answered the query on {key} within {self.cfg.setup_timeout_s:g} s"
+                f" (attempt {slot.query_attempts}; retrying every {self.cfg.setup_retry_s:g} s)"
+            )
+            slot.next_query_t = time.monotonic() + self.cfg.setup_retry_s
+            if slot.state.status_changed:
+                self._publish_bed_status(slot)
+
+    def _handle_alive(self, key: str, alive: bool) -> None:
+        try:
+            p = keys.parse_key(key)
+        except KeyParseError:
+            return
+        bed = p.bed
+        if p.kind != "bed_alive" or bed is None or (self.shard is not None and bed not in self.shard):
+            return
+        if not alive and bed not in self.beds:
+            return
+        slot = self._slot(bed)
+        was_offline = slot.state.alive is False
+        slot.state.on_alive(alive)
+        if alive and was_offline:
+            slot.got_setup = False
+            self._query_setup(slot)  # a restarted acquisition may hold a new setup
+        if not alive:
+            slot.last_data_t = time.monotonic()
+        if slot.state.status_changed:
+            self._publish_bed_status(slot)
+
+    def _query_setup(self, slot: _BedSlot) -> None:
+        if slot.query_in_flight:
+            return
+        slot.query_in_flight = True
+        slot.query_attempts += 1
+        key = keys.setup_key(self.ward, slot.state.bed)
+        try:
+            self.session.get(key, self._reply_handler(slot.state.bed), timeout=self.cfg.setup_timeout_s)
+        except Exception as exc:
+            slot.query_in_flight = False
+            slot.next_query_t = time.monotonic() + self.cfg.setup_retry_s
+            slot.state.on_setup_unavailable(f"the query on {key} failed: {exc}")
+
+    def _retry_queries(self, now: float) -> None:
+        for bed, slot in list(self.beds.items()):
+            st = slot.state
+            if st.phase == BedPhase.WAITING_SETUP and not slot.query_in_flight and now >= slot.next_query_t:
+                self._query_setup(slot)
+            if st.alive is False and now - slot.last_data_t > self.cfg.forget_after_s:
+                log.info("bed %s forgotten (acquisition gone for %.0f s)", bed, now - slot.last_data_t)
+                slot.pubs.close()
+                del self.beds[bed]
+
+    def _publish_status(self, now: float, *, final: bool = False) -> None:
+        served = [b for b, s in self.beds.items() if s.state.served]
+        pending = sum(s.state.pending_batches for s in self.beds.values())
+        msg = self.health.status(beds_total=len(self.beds), beds_served=served, backlog=self.q.qsize(), pending=pending)
+        if final:
+            msg.text = "stopping: " + msg.text
+        if self._status_pub is not None:
+            try:
+                stamp_and_put(self._status_pub, msg, self.source)
+            except Exception:
+                self.counters.add("status_errors")
+        if not final:
+            for slot in self.beds.values():
+                try:
+                    self._publish_bed_status(slot)
+                except Exception:
+                    self.counters.add("status_errors")

@@ -1,0 +1,307 @@
+"""The estimator's per-bed logic without a bus: sequence tracking, the bed state machine, outputs.
+
+Failure injection uses a chain that raises on a marked force (defined here, in the test file only);
+everything else runs the real model chain.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import math
+
+import numpy as np
+import pytest
+from musclemon.bedsetup import load_setup
+from musclemon.bus.service import Counters
+from musclemon.estimator.beds import BedPhase, BedState
+from musclemon.estimator.outputs import MUSCLE_NAMES, ChainOutputError, muscle_batch, summary_messages
+from musclemon.estimator.sequence import SequenceTracker
+from musclemon.keys import Stream
+from musclemon.messages import codec
+from musclemon.messages import musclemon_pb2 as pb
+
+from tests.conftest import EXAMPLE_SETUP
+
+RATE_HZ = 100.0
+BOOM_N = 777.0  # a force the failing chain below refuses
+
+
+def _setup_msg(text: str, revision: int = 1, *, sha: str | None = None) -> pb.Setup:
+    return pb.Setup(
+        header=codec.make_header(pb.Setup, ward="w", bed="1", source="acquisition/t"),
+        toml=text,
+        sha256=hashlib.sha256(text.encode()).hexdigest() if sha is None else sha,
+        revision=revision,
+        origin="test",
+    )
+
+
+def _force(n: int, start: int = 0) -> np.ndarray:
+    """A taut band: a smooth force between 8 and 20 N."""
+    k = np.arange(start, start + n)
+    return 14.0 + 6.0 * np.sin(2 * math.pi * 0.5 * k / RATE_HZ)
+
+
+def _raw(seq0: int, n: int, *, session: int = 0, force: np.ndarray | None = None, flags=None) -> pb.RawBatch:
+    seq = np.arange(seq0, seq0 + n)
+    t_dev = (seq * 1e9 / RATE_HZ).astype(np.int64) + 1_000_000_000
+    msg = pb.RawBatch(
+        header=codec.make_header(pb.RawBatch, ward="w", bed="1", source="acquisition/t", mode=pb.GENERATION_MODE_TEST),
+        device_id="dev",
+        nominal_rate_hz=RATE_HZ,
+        device_session=session,
+    )
+    msg.seq.extend(seq.tolist())
+    msg.t_device_ns.extend(t_dev.tolist())
+    msg.t_host_ns.extend((t_dev + 5).tolist())
+    msg.adc_counts.extend([0] * n)
+    msg.force_n.extend((_force(n, seq0) if force is None else force).tolist())
+    msg.flags.extend([0] * n if flags is None else flags)
+    return msg
+
+
+@pytest.fixture(scope="module")
+def setup_text() -> str:
+    return EXAMPLE_SETUP.read_text()
+
+
+class _EjaemOnlyChain:
+    """TEMPORARY stand-in until musclemon.model.chain exists: the real EJAEM, muscles from a formula."""
+
+    def __init__(self, setup) -> None:
+        from musclemon.ejaem.stream import EjaemStream
+
+        self.ejaem = EjaemStream(setup, nominal_rate_hz=RATE_HZ)
+
+    def process(self, seq, t_device_ns, force_n, gap_before=None):
+        from types import SimpleNamespace
+
+        kin = self.ejaem.process(seq, t_device_ns, force_n, gap_before=gap_before)
+        n = len(seq)
+        mus = _Muscles(n)
+        mus.force_n = np.outer(np.nan_to_num(kin.rope_force_n), np.arange(1, 8.0))
+        mus.flags = kin.flags.copy()
+        return SimpleNamespace(kinematics=kin, muscles=mus, summaries=[])
+
+
+def real_factory(setup):
+    try:
+        from musclemon.estimator.service import real_chain_factory
+
+        return real_chain_factory(setup)
+    except ImportError:
+        return _EjaemOnlyChain(setup)
+
+
+class _FailingChain:
+    """Wraps the real chain; raises on a batch containing BOOM_N (a bug triggered by bad data)."""
+
+    def __init__(self, setup) -> None:
+        self.inner = real_factory(setup)
+
+    def process(self, seq, t_device_ns, force_n, gap_before=None):
+        if np.any(force_n == BOOM_N):
+            raise FloatingPointError("injected failure")
+        return self.inner.process(seq, t_device_ns, force_n, gap_before=gap_before)
+
+
+# ---- sequence tracking ---------------------------------------------------------------------------
+
+
+def test_sequence_tracker_flags_gaps_duplicates_and_session_changes():
+    t = SequenceTracker()
+    z = np.zeros(4, np.uint32)
+    s = t.split(0, np.array([5, 6, 7, 8], np.uint64), z)
+    assert s.keep.all() and not s.gap_before.any()
+    s = t.split(0, np.array([7, 8, 9, 11], np.uint64), z)  # overlap (recovery) and one missing sample
+    assert s.keep.tolist() == [False, False, True, True]
+    assert s.gap_before.tolist() == [False, False, False, True]
+    assert (s.n_duplicates, s.n_gaps) == (2, 1)
+    s = t.split(1, np.array([0, 1, 2, 3], np.uint64), z)  # device reset: new session
+    assert s.session_changed and s.keep.all() and s.gap_before.tolist() == [True, False, False, False]
+    s = t.split(1, np.array([4, 5, 6, 7], np.uint64), np.array([0, pb.RAW_FLAG_GAP_BEFORE, 0, 0], np.uint32))
+    assert s.gap_before.tolist() == [False, True, False, False]
+    t.mark_gap()
+    s = t.split(1, np.array([8, 9, 10, 11], np.uint64), z)
+    assert s.gap_before.tolist() == [True, False, False, False]
+    s = t.split(1, np.array([3, 2, 12, 12], np.uint64), z)  # backwards and repeated
+    assert s.keep.tolist() == [False, False, True, False]
+
+
+# ---- the state machine ---------------------------------------------------------------------------
+
+
+def test_batches_wait_for_the_setup_then_are_estimated_in_order(setup_text):
+    c = Counters()
+    bed = BedState("w", "1", real_factory, c)
+    assert bed.phase == BedPhase.WAITING_SETUP and bed.status.level == pb.LEVEL_WARNING
+    assert bed.on_raw(_raw(0, 10)) == [] and bed.on_raw(_raw(10, 10)) == []
+    outs = bed.on_setup(_setup_msg(setup_text), via="query")
+    assert bed.phase == BedPhase.SERVING and bed.status.level == pb.LEVEL_INFO
+    kin = [o.message for o in outs if o.stream == Stream.KINEMATICS]
+    mus = [o.message for o in outs if o.stream == Stream.MUSCLES]
+    assert [list(k.seq) for k in kin] == [list(range(10)), list(range(10, 20))]
+    assert [k.header.batch_seq for k in kin] == [0, 1]
+    assert all(k.header.mode == pb.GENERATION_MODE_TEST for k in kin)
+    assert [m.name for m in mus[0].muscles] == list(MUSCLE_NAMES)
+    assert len(mus[0].muscles[0].force_n) == 10
+    theta = np.array(kin[1].theta_rad)
+    assert np.all(np.isfinite(theta)) and np.all((theta > 0.5) & (theta < 2.7)), theta
+    assert c.get("samples_out") == 20
+    # the same setup again (query reply crossing an update) changes nothing
+    assert bed.on_setup(_setup_msg(setup_text), via="update") == []
+
+
+def test_invalid_setup_gives_an_error_status_and_no_estimates(setup_text):
+    bed = BedState("w", "1", real_factory, Counters())
+    bad = setup_text.replace("L0_mm = 870", "L0_mm = -870")
+    assert bed.on_setup(_setup_msg(bad, 1), via="query") == []
+    assert bed.phase == BedPhase.SETUP_INVALID
+    assert bed.status.level == pb.LEVEL_ERROR and "L0_mm" in bed.status.text, bed.status.text
+    assert bed.on_raw(_raw(0, 10)) == []
+    # a corrupted message (sha256 does not match) is refused, naming why
+    outs = bed.on_setup(_setup_msg(setup_text, 2, sha="0" * 64), via="update")
+    assert outs == [] and "sha256" in bed.status.text
+    # a later valid setup serves the batches that waited
+    outs = bed.on_setup(_setup_msg(setup_text, 3), via="update")
+    assert bed.phase == BedPhase.SERVING
+    assert [list(o.message.seq) for o in outs if o.stream == Stream.KINEMATICS] == [list(range(10))]
+
+
+def test_pending_buffer_is_bounded_and_counts_what_it_drops(setup_text):
+    c = Counters()
+    bed = BedState("w", "1", real_factory, c, max_pending_batches=3)
+    for k in range(5):
+        bed.on_raw(_raw(10 * k, 10))
+    assert bed.pending_batches == 3 and c.get("unserved_batches") == 2
+    outs = bed.on_setup(_setup_msg(setup_text), via="query")
+    kin = [o.message for o in outs if o.stream == Stream.KINEMATICS]
+    assert [k.seq[0] for k in kin] == [20, 30, 40]
+    assert kin[0].flags[0] & pb.ESTIMATE_FLAG_GAP_BEFORE, "dropped batches leave a flagged gap"
+
+
+def test_gap_in_raw_stream_is_flagged_not_differentiated_across(setup_text):
+    bed = BedState("w", "1", real_factory, Counters())
+    bed.on_setup(_setup_msg(setup_text), via="query")
+    for k in range(5):
+        bed.on_raw(_raw(10 * k, 10))
+    outs = bed.on_raw(_raw(80, 10))  # samples 50..79 lost
+    kin = next(o.message for o in outs if o.stream == Stream.KINEMATICS)
+    assert kin.flags[0] & pb.ESTIMATE_FLAG_GAP_BEFORE
+    assert not kin.flags[5] & pb.ESTIMATE_FLAG_GAP_BEFORE
+    # right after the gap the derivative restarts: warm-up, and no velocity from across the gap
+    assert kin.flags[1] & pb.ESTIMATE_FLAG_WARMUP
+    assert bed.counts["gaps"] == 1
+    # a device reset (new session, seq from 0) is a gap too
+    outs = bed.on_raw(_raw(0, 10, session=1))
+    kin = next(o.message for o in outs if o.stream == Stream.KINEMATICS)
+    assert kin.flags[0] & pb.ESTIMATE_FLAG_GAP_BEFORE and kin.device_session == 1
+    # a batch delivered twice (recovery overlap) is not estimated twice
+    assert bed.on_raw(_raw(0, 10, session=1)) == []
+    assert bed.counts["duplicate_samples"] == 10
+
+
+def test_chain_failure_is_contained_counted_and_reported(setup_text):
+    c = Counters()
+    bed = BedState("w", "1", _FailingChain, c)
+    bed.on_setup(_setup_msg(setup_text), via="query")
+    assert bed.on_raw(_raw(0, 10))
+    f = _force(10, 10)
+    f[3] = BOOM_N
+    assert bed.on_raw(_raw(10, 10, force=f)) == []
+    assert bed.status.level == pb.LEVEL_ERROR and "injected failure" in bed.status.text
+    assert c.get("chain_errors") == 1
+    outs = bed.on_raw(_raw(20, 10))
+    kin = next(o.message for o in outs if o.stream == Stream.KINEMATICS)
+    assert kin.header.batch_seq == 1, "batch_seq counts published messages only"
+    assert kin.flags[0] & pb.ESTIMATE_FLAG_GAP_BEFORE
+    assert bed.status.level == pb.LEVEL_INFO and "1 estimation failures" in bed.status.text
+
+
+def test_bad_samples_are_flagged_not_raised(setup_text):
+    bed = BedState("w", "1", real_factory, Counters())
+    bed.on_setup(_setup_msg(setup_text), via="query")
+    f = _force(10)
+    f[2] = np.nan
+    f[4] = -50.0
+    f[6] = 0.0  # slack band
+    outs = bed.on_raw(_raw(0, 10, force=f))
+    kin = next(o.message for o in outs if o.stream == Stream.KINEMATICS)
+    assert kin.flags[2] & pb.ESTIMATE_FLAG_INVALID_INPUT and kin.flags[4] & pb.ESTIMATE_FLAG_INVALID_INPUT
+    assert kin.flags[6] & pb.ESTIMATE_FLAG_SLACK
+    assert bed.status.level == pb.LEVEL_INFO
+
+
+def test_uncalibrated_load_cell_is_a_warning(setup_text):
+    bed = BedState("w", "1", real_factory, Counters())
+    bed.on_setup(_setup_msg(setup_text), via="query")
+    outs = bed.on_raw(_raw(0, 10, force=np.full(10, np.nan), flags=[pb.RAW_FLAG_UNCALIBRATED] * 10))
+    assert outs, "samples are still published, flagged"
+    assert bed.status.level == pb.LEVEL_WARNING and "not calibrated" in bed.status.text
+
+
+def test_liveliness_return_resets_sequence_tracking(setup_text):
+    bed = BedState("w", "1", real_factory, Counters())
+    bed.on_alive(True)
+    bed.on_setup(_setup_msg(setup_text, 4), via="query")
+    bed.on_raw(_raw(0, 50))
+    bed.on_alive(False)
+    assert bed.phase == BedPhase.OFFLINE and "offline" in bed.status.text
+    bed.on_alive(True)  # restarted acquisition: seq from 0 again, same session number
+    outs = bed.on_raw(_raw(0, 10))
+    kin = next(o.message for o in outs if o.stream == Stream.KINEMATICS)
+    assert list(kin.seq) == list(range(10)) and kin.flags[0] & pb.ESTIMATE_FLAG_GAP_BEFORE
+    # and a restarted acquisition may number its setup from 0 again
+    other = setup_text.replace("body_mass_kg = 70.0", "body_mass_kg = 80.0")
+    bed.on_setup(_setup_msg(other, 0), via="query")
+    assert bed.setup is not None and bed.setup.patient.body_mass_kg == 80.0
+
+
+# ---- output messages -----------------------------------------------------------------------------
+
+
+class _Muscles:
+    def __init__(self, n: int, m: int = 7) -> None:
+        for name in (
+            "mt_length_m",
+            "moment_arm_m",
+            "force_n",
+            "active_n",
+            "passive_n",
+            "fiber_length_m",
+            "fiber_velocity_m_s",
+            "activation",
+            "active_power_w",
+            "passive_power_w",
+            "work_j",
+        ):
+            setattr(self, name, np.arange(n * m, dtype=float).reshape(n, m))
+        self.solver_status = np.ones(n, np.uint32)
+        self.moment_residual_nm = np.zeros(n)
+        self.flags = np.zeros(n, np.uint32)
+
+
+def test_muscle_batch_layout_and_shape_errors():
+    seq = np.arange(3, dtype=np.uint64)
+    t = np.arange(3, dtype=np.int64) + 1
+    kw = dict(ward="w", bed="1", mode=1, batch_seq=0, device_session=0, seq=seq, t_device_ns=t, t_host_ns=t)
+    msg = muscle_batch(muscles=_Muscles(3), flags=np.zeros(3, np.uint32), **kw)
+    codec.decode(codec.encode(msg), pb.MuscleBatch)  # arrays consistent
+    assert list(msg.muscles[3].force_n) == [3.0, 10.0, 17.0], "column j of the (n, 7) arrays is muscle j"
+    with pytest.raises(ChainOutputError, match=r"mt_length_m has shape \(3, 6\), expected \(3, 7\)"):
+        bad = _Muscles(3, 6)
+        muscle_batch(muscles=bad, flags=np.zeros(3, np.uint32), **kw)
+
+
+def test_summary_messages_accept_repetitions_and_sets_only():
+    rep = pb.RepetitionSummary(set_index=1, rep_index=2, peak_rope_force_n=12.5)
+    st = pb.SetSummary(set_index=1, repetitions=8)
+    msgs = summary_messages(ward="w", bed="1", mode=2, first_batch_seq=5, summaries=[rep, st])
+    assert [m.WhichOneof("kind") for m in msgs] == ["repetition", "set"]
+    assert [m.header.batch_seq for m in msgs] == [5, 6] and msgs[0].header.mode == 2
+    with pytest.raises(ChainOutputError, match="dict"):
+        summary_messages(ward="w", bed="1", mode=2, first_batch_seq=0, summaries=[{"rep": 1}])
+
+
+def test_example_setup_is_usable():
+    assert load_setup(EXAMPLE_SETUP).patient.side == "right"
