@@ -11,6 +11,7 @@ import math
 
 import numpy as np
 import pytest
+
 from musclemon.bedsetup import load_setup
 from musclemon.bus.service import Counters
 from musclemon.estimator.beds import BedPhase, BedState
@@ -20,7 +21,7 @@ from musclemon.keys import Stream
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 
-from tests.conftest import EXAMPLE_SETUP
+from conftest import EXAMPLE_SETUP
 
 RATE_HZ = 100.0
 BOOM_N = 777.0  # a force the failing chain below refuses
