@@ -1,0 +1,427 @@
+"""The estimator service over real zenoh sessions on loopback, with the real model chain.
+
+Beds are simulated here the way the acquisition publishes them: RawBatch messages on an
+AdvancedPublisher (cache, sample-miss detection, publisher detection), the setup answered on a
+queryable, a liveliness token. The estimator runs in-process (``run(config, stop)`` on a thread) or,
+for the command line, as a subprocess.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import math
+import signal
+import threading
+import time
+from collections import defaultdict
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+import zenoh.ext as zx
+
+from musclemon import keys
+from musclemon.contract import STREAM_TOPICS, decode_for_key
+from musclemon.estimator import main as est_main
+from musclemon.keys import Stream
+from musclemon.messages import codec
+from musclemon.messages import musclemon_pb2 as pb
+
+from conftest import EXAMPLE_SETUP, wait_for
+
+RATE_HZ = 100.0
+BATCH = 10
+WARD = "wt"
+
+
+# ---- simulated beds ------------------------------------------------------------------------------
+
+
+def patient_force(setup_text: str, n: int, seed: int) -> np.ndarray:
+    """Band force (N) of a simulated patient doing repetitions (the EJAEM engineer's simulator)."""
+    try:
+        from musclemon.bedsetup import parse_setup
+        from musclemon.simulate.patient import ExercisePlan, PatientSimulator
+    except ImportError:  # TEMPORARY until musclemon.simulate.patient lands: a taut, smooth force
+        k = np.arange(n)
+        return 12.0 + 8.0 * np.sin(2 * math.pi * 0.4 * k / RATE_HZ + seed)
+    sim = PatientSimulator(parse_setup(setup_text), ExercisePlan(), rate_hz=RATE_HZ, seed=seed)
+    block = sim.block(n)
+    return np.asarray(getattr(block, "force_n", block), dtype=float)
+
+
+def raw_batch(bed: str, seq0: int, force: np.ndarray, *, mode: int, session: int = 0, skip: int = 0) -> pb.RawBatch:
+    seq = np.arange(seq0, seq0 + len(force)) + skip
+    t_dev = (seq * (1e9 / RATE_HZ)).astype(np.int64) + 10**9
+    msg = pb.RawBatch(
+        header=codec.make_header(pb.RawBatch, ward=WARD, bed=bed, source="acquisition/test", mode=mode),
+        device_id=f"sim-{bed}",
+        nominal_rate_hz=RATE_HZ,
+        device_session=session,
+    )
+    msg.seq.extend(seq.tolist())
+    msg.t_device_ns.extend(t_dev.tolist())
+    msg.t_host_ns.extend((t_dev + 1_700_000_000 * 10**9).tolist())
+    msg.adc_counts.extend([0] * len(force))
+    msg.force_n.extend(force.tolist())
+    msg.flags.extend([0] * len(force))
+    return msg
+
+
+def setup_message(bed: str, text: str, revision: int = 1) -> pb.Setup:
+    return pb.Setup(
+        header=codec.make_header(pb.Setup, ward=WARD, bed=bed, source="acquisition/test"),
+        toml=text,
+        sha256=hashlib.sha256(text.encode()).hexdigest(),
+        revision=revision,
+        origin="test",
+    )
+
+
+class SimBed:
+    """One bed's acquisition as the estimator sees it on the bus."""
+
+    def __init__(self, session: Any, bed: str, setup_text: str | None, *, alive: bool = True) -> None:
+        self.session = session
+        self.bed = bed
+        self.setup_text = setup_text
+        self._stop = threading.Event()
+        self.pub = zx.declare_advanced_publisher(
+            session,
+            keys.raw_key(WARD, bed),
+            encoding=STREAM_TOPICS[Stream.RAW].encoding,
+            congestion_control=zenoh.CongestionControl.BLOCK,
+            cache=zx.CacheConfig(max_samples=200),
+            sample_miss_detection=zx.MissDetectionConfig(heartbeat=0.5),
+            publisher_detection=True,
+        )
+        self._queries = None
+        self._thread = None
+        if setup_text is not None:
+            self._queries = session.declare_queryable(keys.setup_key(WARD, bed), zenoh.handlers.FifoChannel(16))
+            self._thread = threading.Thread(target=self._serve, daemon=True)
+            self._thread.start()
+        self.token = session.liveliness().declare_token(keys.bed_alive_key(WARD, bed, "acquisition")) if alive else None
+        self.seq = 0
+
+    def _serve(self) -> None:
+        while not self._stop.is_set():
+            q = self._queries.try_recv()
+            if q is None:
+                time.sleep(0.005)
+                continue
+            q.reply(keys.setup_key(WARD, self.bed), codec.encode(setup_message(self.bed, self.setup_text)))
+
+    def publish(self, force: np.ndarray, *, mode: int = pb.GENERATION_MODE_TEST, skip: int = 0) -> None:
+        for k in range(0, len(force), BATCH):
+            part = force[k : k + BATCH]
+            self.pub.put(codec.encode(raw_batch(self.bed, self.seq, part, mode=mode, skip=skip)))
+            self.seq += len(part) + skip
+            skip = 0
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread:
+            self._thread.join(2)
+        for d in (self.token, self._queries, self.pub):
+            if d is not None:
+                d.undeclare()
+
+
+class Collector:
+    """Everything the estimator publishes on the ward, decoded, per key."""
+
+    def __init__(self, session: Any) -> None:
+        self.lock = threading.Lock()
+        self.raw: dict[str, list[bytes]] = defaultdict(list)
+        self.subs = [
+            session.declare_subscriber(keys.stream_expr(WARD, s), self._on)
+            for s in (Stream.KINEMATICS, Stream.MUSCLES, Stream.SUMMARY)
+        ]
+        self.subs.append(session.declare_subscriber(keys.bed_status_expr(WARD, "estimator"), self._on))
+        self.subs.append(session.declare_subscriber(keys.service_status_expr(WARD, "estimator"), self._on))
+
+    def _on(self, sample: Any) -> None:
+        with self.lock:
+            self.raw[str(sample.key_expr)].append(sample.payload.to_bytes())
+
+    def messages(self, key: str) -> list:
+        with self.lock:
+            payloads = list(self.raw.get(key, []))
+        return [decode_for_key(key, p) for p in payloads]
+
+    def samples(self, bed: str, stream: Stream = Stream.KINEMATICS) -> list[int]:
+        return [s for m in self.messages(keys.bed_stream_key(WARD, bed, stream)) for s in m.seq]
+
+    def last_status(self, bed: str) -> pb.Status | None:
+        msgs = self.messages(keys.bed_status_key(WARD, bed, "estimator"))
+        return msgs[-1] if msgs else None
+
+    def service_status(self) -> pb.Status | None:
+        with self.lock:
+            ks = [k for k in self.raw if k.endswith("/status") and "/svc/" in k]
+        return self.messages(ks[-1])[-1] if ks else None
+
+    def clear(self) -> None:
+        with self.lock:
+            self.raw.clear()
+
+    def close(self) -> None:
+        for s in self.subs:
+            s.undeclare()
+
+
+class Running:
+    """The estimator's ``run`` on a thread, stopped and joined in teardown."""
+
+    def __init__(self, argv: list[str]) -> None:
+        parser = est_main.build_parser()
+        self.config = est_main.config_from_args(parser, parser.parse_args(argv))
+        if importlib.util.find_spec("musclemon.model.chain") is None:  # TEMPORARY until chain.py lands
+            from test_estimator_beds import real_factory
+
+            self.config.chain_factory = real_factory
+        self.stop = threading.Event()
+        self.rc: int | None = None
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        self.rc = est_main.run(self.config, self.stop)
+
+    def wait_ready(self, session: Any, timeout_s: float = 15.0) -> None:
+        key = keys.service_alive_key(WARD, "estimator", self.config.instance)
+
+        def alive() -> bool:
+            return any(r.ok is not None for r in session.liveliness().get(key, timeout=0.5))
+
+        wait_for(alive, timeout_s, what="the estimator's liveliness token")
+
+    def close(self) -> int | None:
+        self.stop.set()
+        self.thread.join(15)
+        assert not self.thread.is_alive(), "estimator did not stop"
+        return self.rc
+
+
+def wait_matched(session: Any, key: str, timeout_s: float = 10.0) -> None:
+    """Wait until a subscriber for ``key`` is known to ``session`` (the estimator has declared it)."""
+    pub = session.declare_publisher(key)
+    try:
+        wait_for(lambda: pub.matching_status.matching, timeout_s, what=f"a subscriber on {key}")
+    finally:
+        pub.undeclare()
+
+
+@pytest.fixture
+def setup_text() -> str:
+    return EXAMPLE_SETUP.read_text()
+
+
+@pytest.fixture
+def bus(rendezvous, peer_factory, bus_args):
+    """(test session, collector, function starting estimators); everything closed in teardown."""
+    s = peer_factory()
+    col = Collector(s)
+    running: list[Running] = []
+
+    def start(*extra: str, instance: str = "t1") -> Running:
+        r = Running(["--ward", WARD, "--instance", instance, "--status-period-s", "0.2", *extra, *bus_args])
+        running.append(r)
+        r.wait_ready(s)
+        return r
+
+    yield s, col, start
+    for r in running:
+        r.close()
+    col.close()
+
+
+# ---- tests -------------------------------------------------------------------------------------
+
+
+def test_serves_several_beds_and_isolates_the_bad_ones(bus, setup_text):
+    s, col, start = bus
+    est = start("--setup-timeout-s", "0.5", "--setup-retry-s", "0.5")
+    good = SimBed(s, "1", setup_text)
+    replayed = SimBed(s, "2", setup_text)
+    invalid = SimBed(s, "3", setup_text.replace("L0_mm = 870", "L0_mm = 5"))
+    nosetup = SimBed(s, "4", None)
+    beds = [good, replayed, invalid, nosetup]
+    wait_matched(s, keys.raw_key(WARD, "1"))
+    n = 300
+    good.publish(patient_force(setup_text, n, 1))
+    replayed.publish(patient_force(setup_text, n, 2), mode=pb.GENERATION_MODE_REPLAY)
+    invalid.publish(patient_force(setup_text, n, 3))
+    nosetup.publish(patient_force(setup_text, n, 4))
+    s.put(keys.raw_key(WARD, "5"), b"\x08garbage")  # not a RawBatch: counted, nothing else happens
+    try:
+        wait_for(lambda: len(col.samples("1", Stream.MUSCLES)) >= n, 20, what="bed 1 muscles")
+        wait_for(lambda: len(col.samples("2", Stream.MUSCLES)) >= n, 20, what="bed 2 muscles")
+        assert col.samples("1") == list(range(n)), "every sample once, in order"
+        assert col.samples("1", Stream.MUSCLES) == list(range(n))
+        kin = col.messages(keys.kinematics_key(WARD, "1"))
+        assert {m.header.mode for m in kin} == {pb.GENERATION_MODE_TEST}
+        assert {m.header.source for m in kin} == {"estimator/t1"}
+        assert [m.header.batch_seq for m in kin] == list(range(len(kin)))
+        assert {m.header.mode for m in col.messages(keys.kinematics_key(WARD, "2"))} == {pb.GENERATION_MODE_REPLAY}
+        mus = col.messages(keys.muscles_key(WARD, "1"))[-1]
+        assert [m.name for m in mus.muscles] == ["TRClg", "TRClt", "TRCm", "BRA", "BRD", "BICl", "BICs"]
+        theta = np.concatenate([np.array(m.theta_rad) for m in kin])
+        assert np.nanmax(theta) - np.nanmin(theta) > 0.2, "the elbow moves"
+        # the bad beds: a clear status, no guessed outputs
+        wait_for(lambda: (col.last_status("3") or pb.Status()).level == pb.LEVEL_ERROR, 10, what="bed 3 error")
+        assert "L0_mm" in col.last_status("3").text
+        wait_for(lambda: (col.last_status("4") or pb.Status()).level == pb.LEVEL_WARNING, 10, what="bed 4 warning")
+        wait_for(lambda: "no acquisition answered" in col.last_status("4").text, 10, what="bed 4 reason")
+        assert col.samples("3") == [] and col.samples("4") == []
+        assert col.last_status("1").level == pb.LEVEL_INFO
+
+        # health
+        def health_ok():
+            st = col.service_status()
+            return st is not None and st.counters.get("decode_errors", 0) >= 1 and st.gauges["beds_served"] >= 2
+
+        wait_for(health_ok, 10, what="service status with the decode error")
+        st = col.service_status()
+        for k in ("dropped_batches", "solver_failures", "decode_errors"):
+            assert k in st.counters
+        for k in ("samples_per_s", "input_backlog", "beds_served"):
+            assert k in st.gauges
+        assert {"1", "2"} <= set(st.beds) and "3" not in st.beds
+    finally:
+        for b in beds:
+            b.close()
+    assert est.close() == 0
+
+
+def _body(msg) -> bytes:
+    m = type(msg)()
+    m.CopyFrom(msg)
+    m.header.publish_time_ns = 0
+    m.header.source = ""
+    return codec.encode(m)
+
+
+def _bodies(col: Collector, bed: str) -> dict[str, list[bytes]]:
+    return {
+        s.value: [_body(m) for m in col.messages(keys.bed_stream_key(WARD, bed, s))]
+        for s in (Stream.KINEMATICS, Stream.MUSCLES, Stream.SUMMARY)
+    }
+
+
+def test_replaying_the_same_raw_stream_gives_byte_identical_outputs(bus, setup_text):
+    s, col, start = bus
+    n = 400
+    force = patient_force(setup_text, n, 7)
+    force[123] = np.nan  # a bad sample
+    force[200:215] = 0.0  # slack band
+    runs = []
+    for k in range(2):
+        est = start("--history-batches", "0", instance=f"run{k}")
+        bed = SimBed(s, "9", setup_text)
+        wait_matched(s, keys.raw_key(WARD, "9"))
+        bed.publish(force[:250], mode=pb.GENERATION_MODE_REPLAY)
+        bed.publish(force[250:], mode=pb.GENERATION_MODE_REPLAY, skip=3)  # a gap of 3 samples
+        wait_for(lambda: len(col.samples("9", Stream.MUSCLES)) >= n, 20, what="all muscle samples")
+        runs.append(_bodies(col, "9"))
+        kin = col.messages(keys.kinematics_key(WARD, "9"))
+        bed.close()
+        assert est.close() == 0
+        col.clear()
+    assert runs[0] == runs[1]
+    assert len(runs[0]["kinematics"]) == n // BATCH
+    flags = np.concatenate([np.array(m.flags) for m in kin])
+    seqs = np.concatenate([np.array(m.seq) for m in kin])
+    assert flags[seqs == 253][0] & pb.ESTIMATE_FLAG_GAP_BEFORE, "the gap is flagged where it is"
+    assert flags[seqs == 123][0] & pb.ESTIMATE_FLAG_INVALID_INPUT
+    assert {m.header.mode for m in kin} == {pb.GENERATION_MODE_REPLAY}
+
+
+def test_restart_serves_the_next_batch_warm_from_the_acquisition_cache(bus, setup_text):
+    s, col, start = bus
+    force = patient_force(setup_text, 310, 3)
+    bed = SimBed(s, "1", setup_text)
+    try:
+        est = start(instance="first")
+        wait_matched(s, keys.raw_key(WARD, "1"))
+        bed.publish(force[:300])
+        wait_for(lambda: len(col.samples("1")) >= 300, 20, what="first estimator's outputs")
+        assert est.close() == 0
+        col.clear()
+        start("--history-batches", "5", instance="second")
+        # on start it takes the last 5 batches from the acquisition's cache ...
+        wait_for(lambda: len(col.samples("1")) >= 50, 20, what="history estimates")
+        assert col.samples("1") == list(range(250, 300))
+        bed.publish(force[300:310])
+        # ... so the very next batch is served at once, with settled derivatives (no warm-up)
+        wait_for(lambda: len(col.samples("1")) >= 60, 10, what="the next batch")
+        last = col.messages(keys.kinematics_key(WARD, "1"))[-1]
+        assert list(last.seq) == list(range(300, 310))
+        assert not any(f & pb.ESTIMATE_FLAG_WARMUP for f in last.flags)
+        assert all(math.isfinite(w) for w in last.omega_rad_s)
+    finally:
+        bed.close()
+
+
+def test_shard_serves_only_its_beds_and_follows_setup_updates(bus, setup_text):
+    s, col, start = bus
+    start("--beds", "2-3")
+    b1, b2 = SimBed(s, "1", setup_text), SimBed(s, "2", setup_text)
+    try:
+        wait_matched(s, keys.raw_key(WARD, "2"))
+        b1.publish(patient_force(setup_text, 50, 1))
+        b2.publish(patient_force(setup_text, 50, 2))
+        wait_for(lambda: len(col.samples("2")) >= 50, 10, what="bed 2")
+        assert col.samples("1") == []
+        # a setup update (the acquisition's put after `musclemon setup push`) is followed
+        heavier = setup_text.replace("body_mass_kg = 70.0", "body_mass_kg = 95.0")
+        s.put(keys.setup_key(WARD, "2"), codec.encode(setup_message("2", heavier, revision=2)))
+        wait_for(lambda: "revision 2" in col.last_status("2").text, 10, what="setup revision 2 in the status")
+        b2.publish(patient_force(setup_text, 20, 2))
+        wait_for(lambda: len(col.samples("2")) >= 70, 10, what="bed 2 after the update")
+        kin = col.messages(keys.kinematics_key(WARD, "2"))
+        assert kin[-2].flags[0] & pb.ESTIMATE_FLAG_GAP_BEFORE, "estimates restart with the new setup"
+    finally:
+        b1.close()
+        b2.close()
+
+
+def test_bed_leaving_is_reported(bus, setup_text):
+    s, col, start = bus
+    start()
+    bed = SimBed(s, "7", setup_text)
+    wait_for(lambda: col.last_status("7") is not None and "serving" in col.last_status("7").text, 10, what="served")
+    bed.token.undeclare()
+    bed.token = None
+    wait_for(lambda: "offline" in col.last_status("7").text, 10, what="offline status")
+    bed.close()
+
+
+def test_command_line_starts_says_ready_and_stops_cleanly(service, bus_args):
+    if importlib.util.find_spec("musclemon.model.chain") is None:
+        pytest.skip("TEMPORARY: musclemon.model.chain not there yet")
+    for sig in (signal.SIGTERM, signal.SIGINT):
+        p = service("estimator", "--ward", WARD, "--beds", "1-3,icu-a", *bus_args)
+        line = p.wait_line("ready")
+        assert "beds 1,2,3,icu-a" in line
+        assert p.stop(sig) == 0, p.output
+        assert "stopped" in p.output
+
+
+@pytest.mark.parametrize(
+    ("argv", "why"),
+    [
+        (["--beds", "9-1"], "runs backwards"),
+        (["--ward", "a/b"], "'/'"),
+        (["--status-period-s", "0"], "must be positive"),
+        (["--queue-max-batches", "0"], "at least 1"),
+    ],
+)
+def test_bad_flags_are_refused_naming_the_value(argv, why, capsys):
+    with pytest.raises(SystemExit) as e:
+        est_main.main(argv)
+    assert e.value.code == 2
+    assert why in capsys.readouterr().err
