@@ -1,0 +1,409 @@
+"""The logger's file side: received samples → MCAP files, rotation, gap events, disk errors.
+
+No zenoh here: :mod:`musclemon.logger.main` hands every sample over as ``(key, bytes, log_time_ns)``
+from one thread. The bytes are stored unchanged; only the header is parsed (to check the type, take
+the publish time and count gaps).
+
+Failure of the file system (full disk, folder not writable) never ends the service: the file is
+abandoned (it stays recoverable), the status turns ERROR naming path and reason, a ``disk_error``
+event goes on the bus, messages wait in a bounded buffer, and a new file is tried every
+``retry_s``. Messages that overflow the buffer are counted; when writing resumes, the jump in their
+``batch_seq`` becomes a ``gap`` event in the new file and a ``dropped`` event gives the count.
+"""
+
+from __future__ import annotations
+
+import collections
+import logging
+import socket
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from google.protobuf.message import Message
+
+from musclemon import keys
+from musclemon._version import __version__
+from musclemon.bus.service import Counters
+from musclemon.contract import topic_for_key
+from musclemon.errors import DecodeError, KeyParseError, RecordingError
+from musclemon.logger.gaps import Gap, GapTracker, peek_header, tracked
+from musclemon.messages import SCHEMA_VERSION, codec
+from musclemon.messages import musclemon_pb2 as pb
+from musclemon.recording import METADATA_NAME, SETUP_METADATA_PREFIX, RecordingWriter
+from musclemon.recording.naming import unused_path
+
+log = logging.getLogger(__name__)
+SERVICE = "logger"
+
+
+def model_version() -> str:
+    """The muscle model's version if the model package says one, else ``"unknown"``."""
+    try:
+        import musclemon.model as model
+
+        return str(getattr(model, "MODEL_VERSION", getattr(model, "__version__", "unknown")))
+    except Exception:  # the model package is optional on a logger host
+        return "unknown"
+
+
+@dataclass
+class RecorderSettings:
+    """What the recorder needs; sizes in bytes, durations in seconds."""
+
+    out_dir: Path
+    ward: str
+    instance: str
+    keys_expr: str
+    rotate_bytes: int = 256 * 1024 * 1024
+    rotate_s: float = 3600.0
+    chunk_size_bytes: int = 256 * 1024
+    chunk_duration_s: float = 0.5
+    retry_s: float = 5.0
+    buffer_messages: int = 200_000
+    resume: bool = True
+    extra_metadata: dict[str, str] = field(default_factory=dict)
+
+
+class Recorder:
+    """Writes what the bus delivers into rotating MCAP files; see the module docstring."""
+
+    def __init__(
+        self,
+        settings: RecorderSettings,
+        counters: Counters,
+        *,
+        publish_event: Callable[[pb.Event], None] | None = None,
+        mono_ns: Callable[[], int] = time.monotonic_ns,
+        utc_ns: Callable[[], int] = time.time_ns,
+    ) -> None:
+        self.s = settings
+        self.counters = counters
+        self._publish_event = publish_event
+        self._mono = mono_ns
+        self._utc = utc_ns
+        self.source = f"{SERVICE}/{settings.instance}"
+        self.status_key = keys.service_status_key(settings.ward, SERVICE, settings.instance)
+        self.event_key = keys.service_event_key(settings.ward, SERVICE, settings.instance)
+        self.writer: RecordingWriter | None = None
+        self.files: list[Path] = []
+        self.error: str = ""
+        self._file_started_mono = 0
+        self._next_retry_mono = 0
+        self._buffer: collections.deque[tuple[str, bytes, int]] = collections.deque()
+        self._dropped = 0
+        self._event_seq = 0
+        self._gaps = GapTracker()
+        self._setups: dict[str, pb.Setup] = {}
+        self._warned_keys: set[str] = set()
+        self.resumed_from: Path | None = None
+
+    # ---- lifecycle ----------------------------------------------------------------------------
+
+    def start(self) -> None:
+        """Seed the gap tracker from the previous recording, then open the first file."""
+        if self.s.resume and self.s.out_dir.is_dir():
+            self.resumed_from = self._gaps.seed_from_folder(self.s.out_dir, self.s.ward)
+        self._open_file()
+
+    def close(self) -> None:
+        """Write what is buffered (if the disk allows) and finish the file."""
+        if self.writer is None and self._buffer:
+            self._open_file()
+        if self.writer is not None:
+            self._drain_buffer()
+        w = self.writer
+        if w is None:
+            return
+        self._record_event("file_closed", text=f"{w.path.name}: {w.message_count} messages, shutdown")
+        try:
+            w.close()
+        except RecordingError as exc:
+            self._fail(exc)
+        self.writer = None
+
+    # ---- input --------------------------------------------------------------------------------
+
+    def handle(self, key: str, data: bytes, log_time_ns: int) -> None:
+        """One sample from the bus. Never raises: problems are counted and recorded as events."""
+        if key == self.status_key or key == self.event_key:
+            return  # written directly by write_own(); the bus echo is not stored twice
+        self.counters.add("messages_received")
+        if self.writer is None:
+            self._buffer_or_drop(key, data, log_time_ns)
+            return
+        self._write_sample(key, data, log_time_ns)
+
+    def handle_miss(self, source: str, nb: int, key: str, log_time_ns: int) -> None:
+        """Zenoh's sample-miss listener: ``nb`` samples of publisher ``source`` are lost for good."""
+        self.counters.add("zenoh_missed_samples", nb)
+        self._record_event(
+            "miss",
+            key=key,
+            text=f"zenoh: {nb} samples of publisher {source} could not be recovered",
+            log_ns=log_time_ns,
+        )
+
+    def write_own(self, key: str, msg: Message) -> None:
+        """A message the logger itself publishes (its status), written straight into the file."""
+        if self.writer is None:
+            return
+        try:
+            self.writer.write_message(key, msg, log_time_ns=self._utc())
+        except RecordingError as exc:
+            self._fail(exc)
+
+    def tick(self) -> None:
+        """Called often (each loop turn): close old chunks, rotate by time, retry after an error."""
+        now = self._mono()
+        if self.writer is None:
+            if now >= self._next_retry_mono:
+                self._open_file()
+                if self.writer is not None:
+                    self._drain_buffer()
+            return
+        try:
+            self.writer.maybe_flush(now)
+        except RecordingError as exc:
+            self._fail(exc)
+            return
+        if now - self._file_started_mono >= self.s.rotate_s * 1e9:
+            self._rotate("duration")
+
+    # ---- status -------------------------------------------------------------------------------
+
+    @property
+    def level(self) -> int:
+        return pb.LEVEL_ERROR if self.error else pb.LEVEL_INFO
+
+    @property
+    def text(self) -> str:
+        if self.error:
+            return f"{self.error}; retrying every {self.s.retry_s:g} s, {len(self._buffer)} messages waiting"
+        w = self.writer
+        return f"recording {w.path}" if w is not None else "not recording"
+
+    def gauges(self) -> dict[str, float]:
+        w = self.writer
+        return {
+            "buffered_messages": float(len(self._buffer)),
+            "file_bytes": float(w.bytes_written if w else 0),
+            "file_messages": float(w.message_count if w else 0),
+        }
+
+    # ---- internals ----------------------------------------------------------------------------
+
+    def _write_sample(self, key: str, data: bytes, log_time_ns: int) -> None:
+        try:
+            topic = topic_for_key(key)
+        except KeyParseError as exc:
+            self.counters.add("unknown_keys")
+            if key not in self._warned_keys:
+                self._warned_keys.add(key)
+                self._record_event("unknown_key", key=key, text=str(exc), log_ns=log_time_ns)
+            return
+        header = peek_header(data)
+        problem = _header_problem(header, topic.schema_name)
+        if problem:
+            self.counters.add("decode_errors")
+            if key not in self._warned_keys:
+                self._warned_keys.add(key)
+                self._record_event(
+                    "decode_error",
+                    key=key,
+                    text=f"{problem} ({len(data)} bytes); later ones are only counted",
+                    log_ns=log_time_ns,
+                )
+            return
+        assert header is not None
+        if tracked(key):
+            gap = self._gaps.see(key, header.source, header.batch_seq)
+            if gap is not None:
+                self._record_gap(gap, log_time_ns)
+        if topic.message is pb.Setup:
+            self._remember_setup(key, data)
+        w = self.writer
+        if w is None:  # a gap event's write failed just now
+            self._buffer_or_drop(key, data, log_time_ns)
+            return
+        try:
+            w.write(
+                key,
+                topic.message,
+                data,
+                log_time_ns=log_time_ns,
+                publish_time_ns=header.publish_time_ns or log_time_ns,
+                sequence=header.batch_seq,
+            )
+        except RecordingError as exc:
+            self._fail(exc)
+            self._buffer_or_drop(key, data, log_time_ns)
+            return
+        self.counters.add("messages_written")
+        self.counters.add("bytes_written", len(data))
+        if w.bytes_written >= self.s.rotate_bytes:
+            self._rotate("size")
+
+    def _remember_setup(self, key: str, data: bytes) -> None:
+        try:
+            msg = codec.decode(data, pb.Setup, key=key)
+        except DecodeError:
+            return
+        bed = keys.parse_key(key).bed or ""
+        old = self._setups.get(bed)
+        self._setups[bed] = msg
+        if old is None or old.sha256 != msg.sha256 or old.revision != msg.revision:
+            self._write_setup_metadata(bed, msg)
+
+    def _write_setup_metadata(self, bed: str, msg: pb.Setup) -> None:
+        if self.writer is None:
+            return
+        try:
+            self.writer.add_metadata(
+                SETUP_METADATA_PREFIX + bed,
+                {"toml": msg.toml, "sha256": msg.sha256, "revision": str(msg.revision), "origin": msg.origin},
+            )
+        except RecordingError as exc:
+            self._fail(exc)
+
+    def _buffer_or_drop(self, key: str, data: bytes, log_time_ns: int) -> None:
+        if len(self._buffer) < self.s.buffer_messages:
+            self._buffer.append((key, data, log_time_ns))
+        else:
+            self._dropped += 1
+            self.counters.add("messages_dropped")
+
+    def _drain_buffer(self) -> None:
+        if self._dropped:
+            n, self._dropped = self._dropped, 0
+            self._record_event("dropped", text=f"{n} messages dropped while the disk could not be written")
+        while self._buffer and self.writer is not None:
+            key, data, t = self._buffer.popleft()
+            self._write_sample(key, data, t)
+
+    def _open_file(self) -> None:
+        start = self._utc()
+        try:
+            try:
+                self.s.out_dir.mkdir(parents=True, exist_ok=True)
+            except OSError as exc:
+                raise RecordingError(f"cannot create folder {self.s.out_dir}: {exc.strerror or exc}") from None
+            path = unused_path(self.s.out_dir, self.s.ward, start)
+            w = RecordingWriter(
+                path, chunk_size_bytes=self.s.chunk_size_bytes, chunk_duration_s=self.s.chunk_duration_s
+            )
+            self.writer = w
+            w.add_metadata(METADATA_NAME, self._file_metadata(start))
+            for bed, msg in sorted(self._setups.items()):
+                self._write_setup_metadata(bed, msg)
+        except RecordingError as exc:
+            self._fail(exc)
+            return
+        if self.writer is None:
+            return
+        self._file_started_mono = self._mono()
+        self.files.append(self.writer.path)
+        self.counters.add("files_opened")
+        if self.error:
+            log.warning("writing again: %s", self.writer.path)
+        self.error = ""
+        prev = self.files[-2].name if len(self.files) > 1 else (self.resumed_from.name if self.resumed_from else "")
+        self._record_event("file_opened", text=f"{self.writer.path.name}" + (f" after {prev}" if prev else ""))
+
+    def _rotate(self, why: str) -> None:
+        w = self.writer
+        if w is None:
+            return
+        self._record_event("file_closed", text=f"{w.path.name}: {w.message_count} messages, rotation by {why}")
+        try:
+            w.close()
+        except RecordingError as exc:
+            self._fail(exc)
+            return
+        self.writer = None
+        self.counters.add("rotations")
+        self._open_file()
+
+    def _fail(self, exc: RecordingError) -> None:
+        msg = str(exc)
+        first = not self.error
+        self.error = msg
+        self.counters.add("write_errors")
+        if self.writer is not None:
+            self.writer.abandon()
+            self.writer = None
+        self._next_retry_mono = self._mono() + int(self.s.retry_s * 1e9)
+        if first:
+            log.error("%s", msg)
+            print(f"logger: ERROR {msg}; retrying every {self.s.retry_s:g} s", flush=True)
+        self._record_event("disk_error", text=msg)
+
+    def _file_metadata(self, start_ns: int) -> dict[str, str]:
+        return {
+            "ward": self.s.ward,
+            "software_version": __version__,
+            "model_version": model_version(),
+            "schema_version": str(SCHEMA_VERSION),
+            "logger": self.source,
+            "host": socket.gethostname(),
+            "keys": self.s.keys_expr,
+            "start_utc_ns": str(start_ns),
+            "previous_file": self.files[-1].name if self.files else "",
+            **self.s.extra_metadata,
+        }
+
+    def _record_gap(self, gap: Gap, log_ns: int) -> None:
+        self.counters.add("gaps")
+        self.counters.add("gap_messages", gap.count)
+        self._record_event(
+            "gap",
+            key=gap.key,
+            first_seq=gap.first_seq,
+            last_seq=gap.last_seq,
+            text=f"{gap.count} messages of {gap.source} lost for good (batch_seq {gap.first_seq}..{gap.last_seq})",
+            log_ns=log_ns,
+        )
+
+    def _record_event(
+        self,
+        kind: str,
+        *,
+        key: str = "",
+        first_seq: int = 0,
+        last_seq: int = 0,
+        text: str = "",
+        log_ns: int | None = None,
+    ) -> None:
+        ev = pb.Event(
+            header=codec.make_header(pb.Event, ward=self.s.ward, source=self.source, batch_seq=self._event_seq),
+            kind=kind,
+            key=key,
+            first_seq=first_seq,
+            last_seq=last_seq,
+            text=text,
+        )
+        self._event_seq += 1
+        if self._publish_event is not None:
+            try:
+                self._publish_event(ev)
+            except Exception:  # the bus is best effort here; the file is the record
+                self.counters.add("event_publish_errors")
+        w = self.writer
+        if w is None:
+            return
+        try:
+            w.write_message(self.event_key, ev, log_time_ns=log_ns if log_ns is not None else self._utc())
+        except RecordingError as exc:
+            self.writer = w
+            self._fail(exc)
+
+
+def _header_problem(header: pb.Header | None, expected: str) -> str:
+    if header is None:
+        return f"not a musclemon message (no header), expected {expected}"
+    if header.message_type != expected:
+        return f"payload is a {header.message_type or 'message of unknown type'}, expected {expected}"
+    if header.schema_version != SCHEMA_VERSION:
+        return f"schema version {header.schema_version}, this logger reads {SCHEMA_VERSION}"
+    return ""

@@ -1,0 +1,412 @@
+"""The logger service as a subprocess on real zenoh sessions: every stream recorded unchanged, clean
+stops (SIGTERM, SIGINT), SIGKILL loses at most the open chunk, rotation, and bad folders."""
+
+from __future__ import annotations
+
+import itertools
+import signal
+import threading
+import time
+from pathlib import Path
+
+import pytest
+import zenoh
+import zenoh.ext as zext
+
+from musclemon import keys
+from musclemon.contract import topic_for_key
+from musclemon.messages import codec
+from musclemon.messages import musclemon_pb2 as pb
+from musclemon.recording import METADATA_NAME, parse_recording_name, read_messages, scan
+from musclemon.recording.naming import recordings_of
+from tests.conftest import musclemon_cmd, wait_for
+
+WARD = "w1"
+SETUP_TOML = (Path(__file__).resolve().parent.parent / "examples" / "bed.toml").read_text()
+
+
+# ---- helpers shared by the logger, replay and compare tests ------------------------------------
+
+
+def raw_msg(i: int, bed: str = "3", *, n: int = 8, source: str = "acquisition/test", ward: str = WARD) -> pb.RawBatch:
+    """Batch ``i`` of a simulated bed: ``n`` samples at 80 Hz, force following a slow sine."""
+    import math
+
+    seq = list(range(i * n, i * n + n))
+    t0 = 1_797_000_000_000_000_000
+    force = [max(0.0, 20.0 * math.sin(2 * math.pi * s / 240.0)) for s in seq]
+    return pb.RawBatch(
+        header=codec.make_header(pb.RawBatch, ward=ward, bed=bed, source=source, batch_seq=i),
+        device_id=f"dev-{bed}",
+        nominal_rate_hz=80.0,
+        device_session=1,
+        seq=seq,
+        t_device_ns=[s * 12_500_000 for s in seq],
+        t_host_ns=[t0 + s * 12_500_000 for s in seq],
+        adc_counts=[83000 + int(2280 * f) for f in force],
+        force_n=force,
+        flags=[0] * n,
+    )
+
+
+def setup_msg(bed: str = "3", ward: str = WARD) -> pb.Setup:
+    import hashlib
+
+    return pb.Setup(
+        header=codec.make_header(pb.Setup, ward=ward, bed=bed, source="acquisition/test"),
+        toml=SETUP_TOML,
+        sha256=hashlib.sha256(SETUP_TOML.encode()).hexdigest(),
+        revision=1,
+        origin="examples/bed.toml",
+    )
+
+
+def other_msgs(bed: str = "3") -> dict[str, pb.Message]:
+    """One message of every other stream of a bed and of the ward, keyed by its key."""
+    h = codec.make_header
+    return {
+        keys.kinematics_key(WARD, bed): pb.KinematicsBatch(
+            header=h(pb.KinematicsBatch, ward=WARD, bed=bed, source="estimator/t"),
+            seq=[1, 2],
+            t_device_ns=[1, 2],
+            t_host_ns=[1, 2],
+            theta_rad=[0.1, 0.2],
+            omega_rad_s=[0.0, 1.0],
+            alpha_rad_s2=[0, 0],
+            band_length_m=[0.9, 0.91],
+            band_rate_m_s=[0, 0],
+            rope_force_n=[1, 2],
+            rope_power_w=[0, 0],
+            flags=[0, 0],
+        ),
+        keys.muscles_key(WARD, bed): pb.MuscleBatch(
+            header=h(pb.MuscleBatch, ward=WARD, bed=bed, source="estimator/t"),
+            seq=[1],
+            t_device_ns=[1],
+            t_host_ns=[1],
+            solver_status=[1],
+            moment_residual_nm=[0.0],
+            flags=[0],
+        ),
+        keys.summary_key(WARD, bed): pb.Summary(
+            header=h(pb.Summary, ward=WARD, bed=bed, source="estimator/t"),
+            set=pb.SetSummary(set_index=1, repetitions=3),
+        ),
+        keys.alarm_key(WARD, bed): pb.Alarm(
+            header=h(pb.Alarm, ward=WARD, bed=bed, source="viewer/t"), condition="no_data", active=True
+        ),
+        keys.bed_status_key(WARD, bed, "acquisition"): pb.Status(
+            header=h(pb.Status, ward=WARD, bed=bed, source="acquisition/t"), service="acquisition", instance="t"
+        ),
+        keys.service_status_key(WARD, "estimator", "e1"): pb.Status(
+            header=h(pb.Status, ward=WARD, source="estimator/e1"), service="estimator", instance="e1"
+        ),
+    }
+
+
+def adv_publisher(session, key: str, cache: int = 1000):
+    """A raw-stream publisher as the acquisition declares it: cache, miss detection, reliable, blocking."""
+    return zext.declare_advanced_publisher(
+        session,
+        key,
+        encoding=zenoh.Encoding(topic_for_key(key).encoding),
+        cache=zext.CacheConfig(max_samples=cache),
+        sample_miss_detection=zext.MissDetectionConfig(heartbeat=0.1),
+        publisher_detection=True,
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        reliability=zenoh.Reliability.RELIABLE,
+    )
+
+
+class StatusWatch:
+    """The latest Status of the logger(s) of a ward, received on a real subscriber."""
+
+    def __init__(self, session) -> None:
+        self.latest: pb.Status | None = None
+        self.all: list[pb.Status] = []
+        self._lock = threading.Lock()
+        self._sub = session.declare_subscriber(keys.service_status_expr(WARD, "logger"), self._on)
+
+    def _on(self, sample) -> None:
+        try:
+            msg = codec.decode(sample.payload.to_bytes(), pb.Status)
+        except Exception:
+            return
+        with self._lock:
+            self.latest = msg
+            self.all.append(msg)
+
+    def counter(self, name: str) -> int:
+        with self._lock:
+            return int(self.latest.counters.get(name, 0)) if self.latest else -1
+
+    def wait_counter(self, name: str, at_least: int, timeout_s: float = 15.0) -> None:
+        wait_for(lambda: self.counter(name) >= at_least, timeout_s, what=f"logger status {name} >= {at_least}")
+
+    def undeclare(self) -> None:
+        self._sub.undeclare()
+
+
+def start_logger(service, out: Path, bus_args: list[str], *extra: str):
+    p = service("logger", "--out", str(out), "--ward", WARD, "--status-period-s", "0.2", *extra, *bus_args)
+    p.wait_line("ready", 20)
+    return p
+
+
+def wait_subscribed(pub_session, key: str, timeout_s: float = 10.0) -> None:
+    """Wait until a subscriber (the logger) matches ``key``."""
+    probe = pub_session.declare_publisher(key)
+    try:
+        wait_for(lambda: probe.matching_status.matching, timeout_s, what=f"a subscriber on {key}")
+    finally:
+        probe.undeclare()
+
+
+def batch_seqs(paths, key: str) -> list[int]:
+    return [m.decode().header.batch_seq for m in read_messages(paths, topic_filter=lambda t: t == key)]
+
+
+def events(paths, kind: str | None = None) -> list[pb.Event]:
+    out = []
+    for m in read_messages(paths):
+        if m.schema_name == "musclemon.v1.Event":
+            ev = m.decode()
+            if kind is None or ev.kind == kind:
+                out.append(ev)
+    return out
+
+
+# ---- tests ----------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
+def test_records_every_stream_unchanged_and_stops_cleanly(service, bus_args, peer_factory, tmp_path, sig) -> None:
+    peer = peer_factory()
+    watch = StatusWatch(peer)
+    log = start_logger(service, tmp_path, bus_args)
+    raw_key = keys.raw_key(WARD, "3")
+    pub = adv_publisher(peer, raw_key)
+    wait_subscribed(peer, raw_key)
+    sent: dict[str, list[bytes]] = {raw_key: []}
+    setup = codec.encode(setup_msg())
+    peer.put(keys.setup_key(WARD, "3"), setup)
+    for i in range(40):
+        data = codec.encode(raw_msg(i))
+        pub.put(data)
+        sent[raw_key].append(data)
+    for key, msg in other_msgs().items():
+        data = codec.encode(msg)
+        peer.put(key, data)
+        sent[key] = [data]
+    total = 1 + sum(len(v) for v in sent.values())
+    watch.wait_counter("messages_written", total)
+    rc = log.stop(sig)
+    assert rc == 0, log.output
+    assert "logger stopped" in log.output
+    (path,) = recordings_of(tmp_path, WARD)
+    info = scan(path)
+    assert info.complete, "SIGTERM/SIGINT must finish the file (summary, index, footer)"
+    got: dict[str, list[bytes]] = {}
+    for m in read_messages(path, recover=False):
+        got.setdefault(m.topic, []).append(m.data)
+    for key, datas in sent.items():
+        assert got.get(key) == datas, f"{key}: stored bytes must equal the published bytes"
+    assert got[keys.setup_key(WARD, "3")] == [setup]
+    schema = {t: s for t, (s, _) in info.topics.items()}
+    assert schema[raw_key] == "musclemon.v1.RawBatch" and schema[keys.alarm_key(WARD, "3")] == "musclemon.v1.Alarm"
+    meta = dict(info.metadata)
+    assert meta[METADATA_NAME]["ward"] == WARD and meta[METADATA_NAME]["software_version"]
+    assert "model_version" in meta[METADATA_NAME]
+    assert meta["setup/3"]["toml"] == SETUP_TOML and meta["setup/3"]["revision"] == "1"
+    kinds = [e.kind for e in events(path)]
+    assert kinds[0] == "file_opened" and kinds[-1] == "file_closed" and "gap" not in kinds
+    ward, start = parse_recording_name(path)
+    assert ward == WARD and abs(start.timestamp() - time.time()) < 120
+    watch.undeclare()
+
+
+def test_setups_served_before_the_logger_started_are_recorded(service, bus_args, peer_factory, tmp_path) -> None:
+    peer = peer_factory()
+    setup_key = keys.setup_key(WARD, "5")
+    data = codec.encode(setup_msg("5"))
+
+    def answer(query) -> None:
+        query.reply(setup_key, data)
+
+    q = peer.declare_queryable(keys.stream_expr(WARD, keys.Stream.SETUP, "5"), answer)
+    log = start_logger(service, tmp_path, bus_args)
+    watch = StatusWatch(peer)
+    watch.wait_counter("messages_written", 1)
+    assert log.stop() == 0
+    (path,) = recordings_of(tmp_path, WARD)
+    assert [m.data for m in read_messages(path) if m.topic == setup_key] == [data]
+    assert dict(scan(path).metadata)["setup/5"]["sha256"] == setup_msg("5").sha256
+    q.undeclare()
+
+
+def _kill_and_recover(service, bus_args, peer_factory, tmp_path, n: int, *flags: str, settle_s: float = 0.0):
+    import subprocess
+
+    peer = peer_factory()
+    watch = StatusWatch(peer)
+    log = start_logger(service, tmp_path, bus_args, *flags)
+    raw_key = keys.raw_key(WARD, "3")
+    pub = adv_publisher(peer, raw_key)
+    wait_subscribed(peer, raw_key)
+    for i in range(n):
+        pub.put(codec.encode(raw_msg(i)))
+    watch.wait_counter("messages_written", n)  # all received and handed to the writer...
+    if settle_s:
+        t_end = time.monotonic() + settle_s
+        wait_for(lambda: time.monotonic() > t_end, settle_s + 1)
+    log.stop(signal.SIGKILL)  # ...and the process dies without finish()
+    watch.undeclare()
+    (path,) = recordings_of(tmp_path, WARD)
+    assert not scan(path).complete
+    fixed = tmp_path / "fixed.mcap"
+    out = subprocess.run(musclemon_cmd("mcap", "recover", str(path), "-o", str(fixed)), capture_output=True, text=True)
+    assert out.returncode == 0, out.stdout + out.stderr
+    seqs = batch_seqs(fixed, raw_key)
+    assert seqs == list(range(len(seqs))), "what is recovered is everything before the open chunk, in order"
+    assert f"recovered {scan(fixed).message_count} messages" in out.stdout
+    return n - len(seqs)
+
+
+def test_sigkill_loses_at_most_the_open_chunk_size_bound(service, bus_args, peer_factory, tmp_path) -> None:
+    """Chunks closed at 8 KiB only (the time bound set to 30 s): kill -9 loses the open chunk, no more."""
+    n = 300
+    lost = _kill_and_recover(service, bus_args, peer_factory, tmp_path, n, "--chunk-kb", "8", "--chunk-s", "30")
+    per_chunk = 8 * 1024 // len(codec.encode(raw_msg(0))) + 1
+    print(f"SIGKILL, 8 KiB chunks: {n - lost} of {n} raw batches recovered, {lost} lost (<= {per_chunk} per chunk)")
+    assert 0 < lost <= per_chunk, f"lost {lost}; the open chunk holds at most {per_chunk} batches"
+
+
+def test_sigkill_after_a_quiet_chunk_s_loses_nothing(service, bus_args, peer_factory, tmp_path) -> None:
+    """The time bound closes the open chunk even when no more messages come."""
+    lost = _kill_and_recover(service, bus_args, peer_factory, tmp_path, 200, "--chunk-s", "0.2", settle_s=0.6)
+    assert lost == 0, f"lost {lost}: a chunk older than --chunk-s must be on disk"
+
+
+def test_rotation_by_size_keeps_every_message_in_named_complete_files(
+    service, bus_args, peer_factory, tmp_path
+) -> None:
+    peer = peer_factory()
+    watch = StatusWatch(peer)
+    log = start_logger(service, tmp_path, bus_args, "--rotate-mb", "0.02", "--chunk-kb", "4")
+    raw_key = keys.raw_key(WARD, "3")
+    pub = adv_publisher(peer, raw_key)
+    wait_subscribed(peer, raw_key)
+    n = 600
+    for i in range(n):
+        pub.put(codec.encode(raw_msg(i)))
+    watch.wait_counter("messages_written", n)
+    assert log.stop() == 0
+    files = recordings_of(tmp_path, WARD)
+    assert len(files) >= 3, f"{len(files)} files for ~{n * 250 // 1024} KiB at a 20 KiB rotation"
+    for f in files:
+        info = scan(f)
+        assert info.complete and dict(info.metadata)[METADATA_NAME]["ward"] == WARD
+        # the data section ends past the bound by at most one chunk; the summary repeats schemas and indexes
+        assert info.file_bytes < 0.02 * 1024 * 1024 + 4 * 1024 + 24 * 1024, f"{f.name} is {info.file_bytes} bytes"
+    assert batch_seqs(files, raw_key) == list(range(n)), "rotation must not lose or duplicate a message"
+    opened = events(files, "file_opened")
+    assert any("after" in e.text for e in opened), "a new file names the one before it"
+
+
+def test_rotation_by_duration(service, bus_args, peer_factory, tmp_path) -> None:
+    peer = peer_factory()
+    watch = StatusWatch(peer)
+    log = start_logger(service, tmp_path, bus_args, "--rotate-s", "0.4")
+    watch.wait_counter("rotations", 2)
+    assert log.stop() == 0
+    files = recordings_of(tmp_path, WARD)
+    assert len(files) >= 3 and all(scan(f).complete for f in files)
+    starts = [parse_recording_name(f)[1].timestamp() for f in files]
+    assert all(0.2 < b - a < 5 for a, b in itertools.pairwise(starts)), starts
+
+
+def test_unwritable_folder_is_an_error_status_not_a_crash(service, bus_args, peer_factory, tmp_path) -> None:
+    blocker = tmp_path / "not-a-folder"
+    blocker.write_text("")
+    peer = peer_factory()
+    watch = StatusWatch(peer)
+    log = service(
+        "logger",
+        "--out",
+        str(blocker / "rec"),
+        "--ward",
+        WARD,
+        "--status-period-s",
+        "0.2",
+        "--retry-s",
+        "0.3",
+        *bus_args,
+    )
+    log.wait_line("ready", 20)
+    wait_for(lambda: watch.latest is not None and watch.latest.level == pb.LEVEL_ERROR, 10, what="ERROR status")
+    assert "cannot create folder" in watch.latest.text and "not-a-folder" in watch.latest.text
+    assert "Not a directory" in watch.latest.text and "retrying" in watch.latest.text
+    watch.wait_counter("write_errors", 3)  # it keeps retrying, it does not exit
+    assert log.proc.poll() is None, "an unwritable folder must not end the service (no crash loop)"
+    assert "ERROR cannot create folder" in log.output
+    assert log.stop() == 0
+    watch.undeclare()
+
+
+def test_full_disk_is_an_error_status_and_writing_resumes_in_a_new_file(bus_args, peer_factory, tmp_path) -> None:
+    """RLIMIT_FSIZE (prlimit) makes the kernel refuse writes past 64 KiB with EFBIG, as a full disk
+    refuses them with ENOSPC: the logger turns ERROR, keeps the messages, and retries."""
+    import shutil
+    import subprocess
+
+    if shutil.which("prlimit") is None:
+        pytest.skip("prlimit (util-linux) is missing")
+    peer = peer_factory()
+    watch = StatusWatch(peer)
+
+    cmd = [
+        "prlimit",
+        "--fsize=65536",
+        *musclemon_cmd(
+            "logger",
+            "--out",
+            str(tmp_path),
+            "--ward",
+            WARD,
+            "--status-period-s",
+            "0.2",
+            "--retry-s",
+            "0.3",
+            "--chunk-kb",
+            "4",
+            *bus_args,
+        ),
+    ]
+    proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True)
+    lines: list[str] = []
+    reader = threading.Thread(target=lambda: lines.extend(line.rstrip() for line in proc.stdout), daemon=True)
+    reader.start()
+    try:
+        wait_for(lambda: any("ready" in ln for ln in lines), 20, what="logger ready")
+        raw_key = keys.raw_key(WARD, "3")
+        pub = adv_publisher(peer, raw_key)
+        wait_subscribed(peer, raw_key)
+        for i in range(600):  # ~150 KiB: more than the limit
+            pub.put(codec.encode(raw_msg(i)))
+        wait_for(lambda: watch.latest is not None and watch.latest.level == pb.LEVEL_ERROR, 15, what="ERROR status")
+        assert "File too large" in watch.latest.text and "disk full" in watch.latest.text, watch.latest.text
+        assert proc.poll() is None, "a full disk must not end the service"
+        wait_for(lambda: watch.counter("files_opened") >= 2, 10, what="a retry that opens a new file")
+    finally:
+        import os
+
+        os.killpg(proc.pid, signal.SIGTERM)
+        rc = proc.wait(15)
+        reader.join(2)
+    assert rc == 0, "\n".join(lines)
+    files = recordings_of(tmp_path, WARD)
+    assert len(files) >= 2
+    # every file is readable (the torn ones by recovery); what is in them is in order without duplicates
+    seqs = batch_seqs(files, raw_key)
+    assert seqs == sorted(set(seqs)) and seqs[0] == 0
+    watch.undeclare()
