@@ -1,0 +1,214 @@
+"""The whole model chain of one bed: force → EJAEM (θ, ω, α) → muscle states → repetition/set summaries.
+
+:class:`BedChain` is the live, causal, stateful chain the estimator service runs per bed;
+:func:`run_offline` is the same chain over a whole recorded trial (zero-phase derivatives when the
+EJAEM's offline estimator is available), used by ``musclemon estimate``. Both are vectorized over the
+samples of a batch and deterministic: the same input gives the same output, whatever the batching
+(tests/test_states_chain.py).
+
+Per sample, the muscle part (:func:`musclemon.model.states.muscle_states`) needs θ, ω, α and |F|. Where
+the EJAEM gives θ but no derivative (its very first sample, a repeated timestamp) the muscles are
+estimated with ω = α = 0 and the EJAEM's flag (WARMUP, TIME_INVALID) stays on the sample; where θ is
+unknown (invalid force) the sample is SKIPPED.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from musclemon.ejaem.stream import EjaemResult, EjaemStream
+from musclemon.errors import ModelError
+from musclemon.messages import musclemon_pb2 as pb
+from musclemon.model.states import ModelOptions, MuscleStates, PreparedModel, WorkIntegrator, muscle_states
+from musclemon.model.summary import Records, Segmenter, SegmenterOptions
+
+DEFAULT_RATE_HZ = 80.0
+"""Device sample rate assumed when the caller does not give one (the HX711's 80 SPS, docs/serial-protocol.md)."""
+
+_NO_INCREMENT = int(pb.ESTIMATE_FLAG_GAP_BEFORE | pb.ESTIMATE_FLAG_TIME_INVALID)
+
+
+@dataclass(frozen=True)
+class ChainOptions:
+    """Options of the chain: the muscle model's and the segmentation's (see their classes)."""
+
+    model: ModelOptions = field(default_factory=ModelOptions)
+    segmenter: SegmenterOptions = field(default_factory=SegmenterOptions)
+
+
+@dataclass
+class ChainResult:
+    """What one batch gives.
+
+    Attributes
+    ----------
+    kinematics : EjaemResult
+        (n,) arrays: theta_rad, omega_rad_s, alpha_rad_s2, band_length_m, band_rate_m_s, rope_force_n,
+        rope_power_w, flags.
+    muscles : MuscleStates
+        (n, 7) arrays (mt_length_m, moment_arm_m, force_n, active_n, passive_n, fiber_length_m,
+        fiber_velocity_m_s, activation, active_power_w, passive_power_w, work_j, fiber_length_change_m),
+        (n,) solver_status, moment_residual_nm and flags (the EJAEM's flags or-ed in).
+    summaries : list
+        ``pb.RepetitionSummary`` / ``pb.SetSummary`` messages completed in this batch, in order.
+    """
+
+    kinematics: EjaemResult
+    muscles: MuscleStates
+    summaries: list = field(default_factory=list)
+
+
+def prepare_model(setup, *, curves=None) -> PreparedModel:
+    """The patient model of ``setup`` (``musclemon.model.patient_model.build_patient_model``), prepared once."""
+    from musclemon.model.patient_model import build_patient_model
+
+    return PreparedModel.from_model(build_patient_model(setup), setup.geometry, curves)
+
+
+class _MusclePipeline:
+    """Kinematics → muscle states → summaries, stateful (integrals and segmentation carry over)."""
+
+    def __init__(self, prep: PreparedModel, options: ChainOptions) -> None:
+        self.prep = prep
+        self.options = options
+        self.segmenter = Segmenter(prep.params.names, options.segmenter)
+        self.integrator = WorkIntegrator(len(prep.params.names))
+
+    def run(self, t_device_ns: np.ndarray, kin: EjaemResult) -> tuple[MuscleStates, list]:
+        theta = np.asarray(kin.theta_rad, float)
+        have_theta = np.isfinite(theta)
+        omega = np.where(have_theta & ~np.isfinite(kin.omega_rad_s), 0.0, kin.omega_rad_s)
+        alpha = np.where(have_theta & ~np.isfinite(kin.alpha_rad_s2), 0.0, kin.alpha_rad_s2)
+        states = muscle_states(
+            self.prep,
+            theta_rad=theta,
+            omega_rad_s=omega,
+            alpha_rad_s2=alpha,
+            rope_force_n=kin.rope_force_n,
+            options=self.options.model,
+        )
+        states.flags |= np.asarray(kin.flags, dtype=np.uint32)
+        rec = Records(
+            t_device_ns=np.asarray(t_device_ns, np.int64),
+            theta_rad=theta,
+            omega_rad_s=np.asarray(kin.omega_rad_s, float),
+            rope_force_n=np.asarray(kin.rope_force_n, float),
+            band_length_m=np.asarray(kin.band_length_m, float),
+            force_n=states.force_n,
+            fiber_length_m=states.fiber_length_m,
+            fiber_velocity_m_s=states.fiber_velocity_m_s,
+            power_w=states.active_power_w + states.passive_power_w,
+        )
+        starts, summaries = self.segmenter.feed(rec)
+        no_inc = (np.asarray(kin.flags, dtype=np.uint32) & _NO_INCREMENT) != 0
+        self.integrator.update(np.asarray(t_device_ns, np.int64) * 1e-9, states, reset=starts, no_increment=no_inc)
+        return states, summaries
+
+
+class BedChain:
+    """The live chain of one bed: causal, stateful, deterministic, vectorized over each batch.
+
+    Parameters
+    ----------
+    setup : BedSetup
+        The bed's validated setup (geometry, band calibration, patient).
+    options : ChainOptions, optional
+        Model and segmentation options.
+    nominal_rate_hz : float
+        The device's sample rate (sets the EJAEM's derivative window and gap threshold).
+
+    Raises
+    ------
+    ModelError
+        When the patient's model cannot be built (bad architecture, zero PCSA, unobservable angle).
+    """
+
+    def __init__(self, setup, *, options: ChainOptions | None = None, nominal_rate_hz: float = DEFAULT_RATE_HZ) -> None:
+        self.setup = setup
+        self.options = options or ChainOptions()
+        self.prep = prepare_model(setup)
+        self.ejaem = EjaemStream(setup, nominal_rate_hz=nominal_rate_hz)
+        self._pipe = _MusclePipeline(self.prep, self.options)
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return self.prep.params.names
+
+    def process(
+        self,
+        seq: np.ndarray,
+        t_device_ns: np.ndarray,
+        force_n: np.ndarray,
+        gap_before: np.ndarray | None = None,
+    ) -> ChainResult:
+        """Estimate the next batch (one output element per input sample; problems are flags).
+
+        Parameters
+        ----------
+        seq : (n,) uint64 device sequence numbers.
+        t_device_ns : (n,) int64 device times, ns.
+        force_n : (n,) band force |F_rope|, N.
+        gap_before : (n,) bool, optional: samples were lost before this one.
+        """
+        kin = self.ejaem.process(seq, t_device_ns, force_n, gap_before)
+        states, summaries = self._pipe.run(np.asarray(t_device_ns, np.int64), kin)
+        return ChainResult(kin, states, summaries)
+
+    def flush(self) -> list:
+        """End of the stream (bed going offline): close the open set and return its summaries."""
+        return self._pipe.segmenter.flush()
+
+
+@dataclass
+class OfflineResult:
+    """A whole trial: (n,) time, the EJAEM result, the muscle states and every summary."""
+
+    t_s: np.ndarray
+    kinematics: EjaemResult
+    muscles: MuscleStates
+    summaries: list
+
+
+def _offline_kinematics(setup, t_s: np.ndarray, force_n: np.ndarray) -> EjaemResult:
+    try:
+        from musclemon.ejaem.offline import estimate_kinematics
+    except ImportError:  # the EJAEM's offline estimator is optional: fall back to the causal stream
+        dt = np.diff(t_s)
+        dt = dt[np.isfinite(dt) & (dt > 0)]
+        rate = 1.0 / float(np.median(dt)) if dt.size else DEFAULT_RATE_HZ
+        stream = EjaemStream(setup, nominal_rate_hz=rate)
+        return stream.process(np.arange(t_s.size, dtype=np.uint64), np.round(t_s * 1e9).astype(np.int64), force_n)
+    return estimate_kinematics(setup, t_s, force_n)
+
+
+def run_offline(setup, t_s: np.ndarray, force_n: np.ndarray, *, options: ChainOptions | None = None) -> OfflineResult:
+    """The chain over a recorded trial at once.
+
+    Parameters
+    ----------
+    setup : BedSetup
+    t_s : (n,) sample times, s (strictly increasing; a time that is not is flagged TIME_INVALID by the EJAEM).
+    force_n : (n,) band force, N.
+
+    Raises
+    ------
+    ModelError
+        For arrays of different lengths or not 1-D.
+    """
+    t = np.asarray(t_s, dtype=float)
+    f = np.asarray(force_n, dtype=float)
+    if t.ndim != 1 or f.shape != t.shape:
+        raise ModelError(f"t_s and force_n must be 1-D arrays of equal length, got {t.shape} and {f.shape}")
+    if not np.isfinite(t).all():
+        bad = int(np.flatnonzero(~np.isfinite(t))[0])
+        raise ModelError(f"t_s[{bad}] = {t[bad]!r} is not a finite time")
+    opts = options or ChainOptions()
+    prep = prepare_model(setup)
+    kin = _offline_kinematics(setup, t, f)
+    pipe = _MusclePipeline(prep, opts)
+    t_ns = np.round(t * 1e9).astype(np.int64)
+    states, summaries = pipe.run(t_ns, kin)
+    summaries = list(summaries) + pipe.segmenter.flush()
+    return OfflineResult(t, kin, states, summaries)

@@ -1,0 +1,167 @@
+"""Hill-type muscle-tendon model with a rigid tendon and constant pennation (paper §2.4, eq. 6-9).
+
+Per muscle i and sample (arrays of shape (n, m), SI)::
+
+    l_m = (l_mt − l_ts) / cos φ                      eq. (8), rigid tendon: l_t = l_ts (tendon slack)
+    v_m = −(dl_mt/dt) / cos φ                        eq. (9), v_m > 0 shortening
+    F_P = f_P(l_m / l0) F0                           passive fibre force, eq. (6)
+    F_A = f_A(l_m / l0) f(v_m / v0) a F0             active fibre force, eq. (6)
+    F_mt = (F_A + F_P) cos φ
+
+Activation follows from the active force static optimization assigns:
+``a = F_A / (f_A f(v) F0)``, clipped to [0, 1] (and flagged when clipping changed it).
+
+Guard values (documented as OpenSim's ``Millard2012EquilibriumMuscle.h`` documents its own):
+``MIN_FIBER_LENGTH_NORM`` = 0.01: a fibre shorter than 1 % of l0 (the path is shorter than the tendon
+slack length, an inconsistent model) is evaluated at 0.01 l0 and flagged; ``MIN_CAPACITY`` = 1e-9:
+capacities f_A f(v) below it give activation 1 when any active force is asked for (flagged).
+
+References
+----------
+Li et al. (2019), doi:10.1155/2019/8963289, eq. (6)-(9).
+Zajac (1989), Crit Rev Biomed Eng 17:359 (rigid-tendon, constant-pennation Hill model).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from musclemon.errors import ModelError
+from musclemon.model.curves import HillCurves, default_curves
+
+MIN_FIBER_LENGTH_NORM = 0.01
+MIN_CAPACITY = 1e-9
+
+
+@dataclass(frozen=True)
+class MuscleParameters:
+    """Architecture of m muscles as (m,) arrays, SI (paper Table 1).
+
+    Attributes
+    ----------
+    names : muscle names, in the model's order.
+    pcsa_m2, f0_n, l0_m, v0_m_s, tendon_slack_m, pennation_rad : (m,) ndarray
+    """
+
+    names: tuple[str, ...]
+    pcsa_m2: np.ndarray
+    f0_n: np.ndarray
+    l0_m: np.ndarray
+    v0_m_s: np.ndarray
+    tendon_slack_m: np.ndarray
+    pennation_rad: np.ndarray
+
+    @property
+    def cos_pennation(self) -> np.ndarray:
+        return np.cos(self.pennation_rad)
+
+    @classmethod
+    def from_architectures(cls, muscles: Sequence) -> MuscleParameters:
+        """From ``MuscleArchitecture`` records; raises :class:`ModelError` naming the muscle and the value."""
+        names = tuple(str(m.name) for m in muscles)
+        cols = {
+            k: np.array([float(getattr(m, k)) for m in muscles])
+            for k in ("pcsa_m2", "f0_n", "l0_m", "v0_m_s", "tendon_slack_m", "pennation_rad")
+        }
+        for k in ("pcsa_m2", "f0_n", "l0_m", "v0_m_s"):
+            bad = np.flatnonzero(~(np.isfinite(cols[k]) & (cols[k] > 0)))
+            if bad.size:
+                i = int(bad[0])
+                raise ModelError(f"muscle {names[i]}: {k} must be positive and finite, got {cols[k][i]!r}")
+        bad = np.flatnonzero(~(np.isfinite(cols["tendon_slack_m"]) & (cols["tendon_slack_m"] >= 0)))
+        if bad.size:
+            i = int(bad[0])
+            raise ModelError(f"muscle {names[i]}: tendon_slack_m must be >= 0, got {cols['tendon_slack_m'][i]!r}")
+        pen = cols["pennation_rad"]
+        bad = np.flatnonzero(~(np.isfinite(pen) & (pen >= 0) & (pen < np.pi / 2)))
+        if bad.size:
+            i = int(bad[0])
+            raise ModelError(f"muscle {names[i]}: pennation_rad must be in [0, π/2), got {pen[i]!r}")
+        return cls(names, **cols)
+
+
+@dataclass(frozen=True)
+class FiberState:
+    """Fibre kinematics and force capacities, (n, m) arrays.
+
+    Attributes
+    ----------
+    fiber_length_m : l_m (eq. 8), m.
+    fiber_velocity_m_s : v_m (eq. 9), m/s, + shortening.
+    f_active_length, f_passive_length, f_velocity : the normalised curve values (dimensionless).
+    passive_fiber_n : F_P = f_P F0, N (along the fibre).
+    active_capacity_n : f_A f(v) F0, N: the active fibre force at full activation.
+    fiber_length_invalid : bool, l_mt − l_ts ≤ MIN_FIBER_LENGTH_NORM l0 cos φ.
+    """
+
+    fiber_length_m: np.ndarray
+    fiber_velocity_m_s: np.ndarray
+    f_active_length: np.ndarray
+    f_passive_length: np.ndarray
+    f_velocity: np.ndarray
+    passive_fiber_n: np.ndarray
+    active_capacity_n: np.ndarray
+    fiber_length_invalid: np.ndarray
+
+
+def fiber_length_m(mt_length_m: np.ndarray, params: MuscleParameters) -> np.ndarray:
+    """l_m = (l_mt − l_ts) / cos φ, eq. (8) with a rigid tendon; (n, m) in, (n, m) out, m."""
+    return (np.asarray(mt_length_m, float) - params.tendon_slack_m) / params.cos_pennation
+
+
+def fiber_velocity_m_s(mt_velocity_m_s: np.ndarray, params: MuscleParameters) -> np.ndarray:
+    """v_m = −(dl_mt/dt) / cos φ, eq. (9): + = shortening; (n, m) in, (n, m) out, m/s."""
+    return -np.asarray(mt_velocity_m_s, float) / params.cos_pennation
+
+
+def fiber_state(
+    mt_length_m: np.ndarray,
+    mt_velocity_m_s: np.ndarray,
+    params: MuscleParameters,
+    curves: HillCurves | None = None,
+) -> FiberState:
+    """Fibre length, velocity and force capacities from the muscle-tendon kinematics (eq. 6, 8, 9).
+
+    Parameters
+    ----------
+    mt_length_m : (n, m) ndarray, muscle-tendon length l_mt, m.
+    mt_velocity_m_s : (n, m) ndarray, dl_mt/dt, m/s (+ lengthening).
+    params : the muscles' architecture.
+    curves : the Hill curves (default :func:`musclemon.model.curves.default_curves`).
+    """
+    curves = curves or default_curves()
+    lm = fiber_length_m(mt_length_m, params)
+    vm = fiber_velocity_m_s(mt_velocity_m_s, params)
+    l_norm = lm / params.l0_m
+    invalid = l_norm <= MIN_FIBER_LENGTH_NORM
+    l_eval = np.maximum(l_norm, MIN_FIBER_LENGTH_NORM)
+    fa = curves.active_force_length(l_eval)
+    fp = curves.passive_force_length(l_eval)
+    fv = curves.force_velocity(vm / params.v0_m_s)
+    return FiberState(
+        fiber_length_m=lm,
+        fiber_velocity_m_s=vm,
+        f_active_length=fa,
+        f_passive_length=fp,
+        f_velocity=fv,
+        passive_fiber_n=fp * params.f0_n,
+        active_capacity_n=fa * fv * params.f0_n,
+        fiber_length_invalid=invalid,
+    )
+
+
+def activation(active_fiber_n: np.ndarray, active_capacity_n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """a = F_A / (f_A f(v) F0), eq. (6) solved for a; returns (a clipped to [0, 1], clipped mask), (n, m).
+
+    A sample is "clipped" when the unclipped value was outside [0, 1] by more than 1e-9 (the paper's
+    bounds 0 ≤ F ≤ F0 allow more active force than the curves can give at that length and velocity).
+    """
+    f = np.asarray(active_fiber_n, float)
+    cap = np.asarray(active_capacity_n, float)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        raw = np.where(cap > MIN_CAPACITY, f / np.where(cap > MIN_CAPACITY, cap, 1.0), np.where(f > 0, np.inf, 0.0))
+    clipped = (raw > 1.0 + 1e-9) | (raw < -1e-9)
+    return np.clip(raw, 0.0, 1.0), clipped

@@ -1,0 +1,323 @@
+"""Per-sample muscle states: geometry → passive forces → static optimization (eq. 5) → Hill model (eq. 6-9).
+
+:func:`muscle_states` is pure and vectorized over a batch; :class:`WorkIntegrator` carries the running
+work and fibre length change across batches (reset at the start of each set). Sign conventions
+(docs/muscle-model.md):
+
+- moments and moment arms: + flexion; forces ≥ 0 (magnitudes, as eq. 5);
+- v_m > 0 shortening (eq. 9); power ``P = F v_m`` > 0 when the fibre shortens under load (it delivers
+  work, concentric), < 0 when it is stretched (eccentric);
+- cumulative work ``W = ∫ (P_A + P_P) dt``; fibre length change ``Δl_m = l_m − l_m(set start)``, + elongation.
+  Table 2 uses "elongation positive" for force, length change and work, so a muscle force there is
+  −F and Table-2 work is −∫F dl_m = ∫ F v_m dt = W: the same number.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+import numpy as np
+
+from musclemon.ejaem.geometry import BedGeometry, band_moment_nm
+from musclemon.errors import ModelError
+from musclemon.messages import musclemon_pb2 as pb
+from musclemon.model import static_opt as so
+from musclemon.model.curves import HillCurves, default_curves
+from musclemon.model.hill import MuscleParameters, activation, fiber_state
+
+FLAG_ACTIVATION_CLIPPED = int(pb.ESTIMATE_FLAG_ACTIVATION_CLIPPED)
+FLAG_ANGLE_OUT_OF_RANGE = int(pb.ESTIMATE_FLAG_ANGLE_OUT_OF_RANGE)
+FLAG_LOAD_EXCEEDS_CAPACITY = int(pb.ESTIMATE_FLAG_LOAD_EXCEEDS_CAPACITY)
+FLAG_FIBER_LENGTH_INVALID = int(pb.ESTIMATE_FLAG_FIBER_LENGTH_INVALID)
+FLAG_SOLVER_FAILED = int(pb.ESTIMATE_FLAG_SOLVER_FAILED)
+FLAG_INVALID_INPUT = int(pb.ESTIMATE_FLAG_INVALID_INPUT)
+
+SERIES_FIELDS: tuple[str, ...] = (
+    "mt_length_m",
+    "moment_arm_m",
+    "force_n",
+    "active_n",
+    "passive_n",
+    "fiber_length_m",
+    "fiber_velocity_m_s",
+    "activation",
+    "active_power_w",
+    "passive_power_w",
+    "work_j",
+    "fiber_length_change_m",
+)
+"""The (n, m) arrays of :class:`MuscleStates`, named as the fields of ``musclemon.v1.MuscleSeries``."""
+
+
+@dataclass(frozen=True)
+class ModelOptions:
+    """Choices of the muscle model (docs/adr/0030-static-optimization-reading.md).
+
+    Attributes
+    ----------
+    solver : "waterfill" (exact closed form, default) or "piqp" (solver of record, ~20 µs per sample).
+    bounds : "paper" (0 ≤ F_A cos φ ≤ F0, eq. 5) or "physiological" (≤ f_A(l) f(v) F0 cos φ, as OpenSim).
+    cost : "total" (Σ (F_mt / A)², the paper's eq. 5) or "active" (Σ (F_A cos φ / A)²).
+    inertia : include [I]·α (True) or use the paper's α = 0 (False).
+    moment_arm : "paper" (sagittal projection, Fig. 6b) or "excursion" (−dl/dθ) in the moment balance.
+    """
+
+    solver: Literal["waterfill", "piqp"] = "waterfill"
+    bounds: Literal["paper", "physiological"] = "paper"
+    cost: Literal["total", "active"] = "total"
+    inertia: bool = True
+    moment_arm: Literal["paper", "excursion"] = "paper"
+
+    def __post_init__(self) -> None:
+        allowed = {
+            "solver": ("waterfill", "piqp"),
+            "bounds": ("paper", "physiological"),
+            "cost": ("total", "active"),
+            "moment_arm": ("paper", "excursion"),
+        }
+        for name, values in allowed.items():
+            if getattr(self, name) not in values:
+                raise ModelError(f"model option {name}={getattr(self, name)!r} is not one of {values}")
+
+
+@dataclass
+class MuscleStates:
+    """Muscle states of a batch: (n, m) arrays in SI (see :data:`SERIES_FIELDS`) plus per-sample status.
+
+    Attributes
+    ----------
+    names : muscle names (columns).
+    mt_length_m, moment_arm_m : geometry (moment arm: paper's definition, + flexion).
+    mt_velocity_m_s : dl_mt/dt, m/s.
+    force_n : muscle-tendon force F_mt, N.
+    active_n, passive_n : fibre forces F_A, F_P, N.
+    fiber_length_m, fiber_velocity_m_s : l_m (eq. 8), v_m (eq. 9, + shortening).
+    activation : a in [0, 1].
+    active_power_w, passive_power_w : F_A v_m, F_P v_m, W.
+    work_j, fiber_length_change_m : running sums, filled by :class:`WorkIntegrator` (zeros before).
+    solver_status : (n,) ``SolverStatus``; moment_residual_nm : (n,); flags : (n,) ``EstimateFlag`` bits.
+    """
+
+    names: tuple[str, ...]
+    mt_length_m: np.ndarray
+    moment_arm_m: np.ndarray
+    mt_velocity_m_s: np.ndarray
+    force_n: np.ndarray
+    active_n: np.ndarray
+    passive_n: np.ndarray
+    fiber_length_m: np.ndarray
+    fiber_velocity_m_s: np.ndarray
+    activation: np.ndarray
+    active_power_w: np.ndarray
+    passive_power_w: np.ndarray
+    work_j: np.ndarray
+    fiber_length_change_m: np.ndarray
+    solver_status: np.ndarray
+    moment_residual_nm: np.ndarray
+    flags: np.ndarray
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.force_n.shape[0])
+
+    def series(self, name: str) -> dict[str, np.ndarray]:
+        """One muscle's (n,) arrays by MuscleSeries field name."""
+        j = self.names.index(name)
+        return {f: getattr(self, f)[:, j] for f in SERIES_FIELDS}
+
+
+@dataclass
+class PreparedModel:
+    """What :func:`muscle_states` needs from a patient model, extracted once per bed."""
+
+    model: object
+    params: MuscleParameters
+    bed: BedGeometry
+    mass_kg: float
+    com_m: float
+    inertia_kg_m2: float
+    curves: HillCurves = field(default_factory=default_curves)
+
+    @classmethod
+    def from_model(cls, model, bed: BedGeometry, curves: HillCurves | None = None) -> PreparedModel:
+        """From a ``PatientModel`` (``.muscles``, ``.forearm``, ``.geometry``); validates the architecture."""
+        params = MuscleParameters.from_architectures(model.muscles)
+        fa = model.forearm
+        return cls(
+            model,
+            params,
+            bed,
+            float(fa.mass_kg),
+            float(fa.com_from_elbow_m),
+            float(fa.inertia_about_elbow_kg_m2),
+            curves or default_curves(),
+        )
+
+
+def _geometry(prep: PreparedModel, theta: np.ndarray) -> tuple[np.ndarray, object]:
+    """Model geometry where θ is inside the model's range; returns (in-range mask, GeometrySample at clamped θ)."""
+    mdl = prep.model
+    finite = np.isfinite(theta)
+    inside = finite & (theta >= mdl.theta_min_rad) & (theta <= mdl.theta_max_rad)
+    th = np.where(inside, theta, 0.5 * (mdl.theta_min_rad + mdl.theta_max_rad))
+    return inside, mdl.geometry(th)
+
+
+def muscle_states(
+    prep: PreparedModel,
+    *,
+    theta_rad: np.ndarray,
+    omega_rad_s: np.ndarray,
+    alpha_rad_s2: np.ndarray,
+    rope_force_n: np.ndarray,
+    options: ModelOptions | None = None,
+) -> MuscleStates:
+    """Muscle states of a batch of n samples (vectorized; one bad sample never fails the batch).
+
+    Parameters
+    ----------
+    prep : the patient's model and bed.
+    theta_rad, omega_rad_s, alpha_rad_s2 : (n,) elbow angle, velocity, acceleration from the EJAEM.
+    rope_force_n : (n,) band force |F_rope|, N.
+    options : model choices (default :class:`ModelOptions`).
+
+    Returns
+    -------
+    MuscleStates
+        ``work_j`` and ``fiber_length_change_m`` are zero; :class:`WorkIntegrator` fills them.
+        Samples with a non-finite input are ``SKIPPED`` with flag INVALID_INPUT; samples with θ outside the
+        model's range are ``SKIPPED`` with flag ANGLE_OUT_OF_RANGE; their muscle values are NaN.
+    """
+    opt = options or ModelOptions()
+    theta = np.asarray(theta_rad, float).reshape(-1)
+    n = theta.shape[0]
+    omega, alpha, force = (np.asarray(a, float).reshape(-1) for a in (omega_rad_s, alpha_rad_s2, rope_force_n))
+    for name, a in (("omega_rad_s", omega), ("alpha_rad_s2", alpha), ("rope_force_n", force)):
+        if a.shape != (n,):
+            raise ModelError(f"{name} has shape {a.shape}, expected ({n},) like theta_rad")
+    p = prep.params
+    m = len(p.names)
+    inputs_ok = np.isfinite(theta) & np.isfinite(omega) & np.isfinite(force) & np.isfinite(alpha)
+    inside, geo = _geometry(prep, theta)
+    ok = inputs_ok & inside
+    flags = np.zeros(n, dtype=np.uint32)
+    flags[~inputs_ok] |= FLAG_INVALID_INPUT
+    flags[inputs_ok & ~inside] |= FLAG_ANGLE_OUT_OF_RANGE
+
+    l_mt = np.asarray(geo.mt_length_m, float)
+    r_paper = np.asarray(geo.moment_arm_m, float)
+    r_eq = r_paper if opt.moment_arm == "paper" else np.asarray(geo.excursion_moment_arm_m, float)
+    v_mt = np.asarray(geo.dl_dtheta_m, float) * np.where(ok, omega, 0.0)[:, None]
+    fs = fiber_state(l_mt, v_mt, p, prep.curves)
+    cos_p = p.cos_pennation
+    passive_mt = fs.passive_fiber_n * cos_p
+
+    th_ok = np.where(ok, theta, 0.0)
+    b = so.required_active_moment_nm(
+        inertia_kg_m2=prep.inertia_kg_m2 if opt.inertia else 0.0,
+        alpha_rad_s2=np.where(ok, alpha, 0.0),
+        band_moment_nm=band_moment_nm(th_ok, np.where(ok, force, 0.0), prep.bed),
+        gravity_moment_nm=so.gravity_moment_nm(th_ok, mass_kg=prep.mass_kg, com_from_elbow_m=prep.com_m),
+        passive_force_n=passive_mt,
+        moment_arm_m=r_eq,
+    )
+    b = np.where(ok, b, np.nan)
+    upper = p.f0_n * cos_p if opt.bounds == "paper" else fs.active_capacity_n * cos_p
+    upper = np.broadcast_to(upper, (n, m))
+    problem = so.make_problem(r_eq, b, p.pcsa_m2, upper, offset_n=passive_mt if opt.cost == "total" else None)
+    sol = so.solve_waterfill(problem) if opt.solver == "waterfill" else so.solve_piqp(problem)
+
+    x = sol.force_n  # active contribution to F_mt
+    active_fiber = x / cos_p
+    a, clipped = activation(active_fiber, fs.active_capacity_n)
+    force_mt = x + passive_mt
+    nanrow = ~ok[:, None]
+
+    def _mask(arr: np.ndarray) -> np.ndarray:
+        return np.where(nanrow, np.nan, arr)
+
+    flags[(sol.status == so.LEAST_VIOLATION)] |= FLAG_LOAD_EXCEEDS_CAPACITY
+    flags[(sol.status == so.FAILED)] |= FLAG_SOLVER_FAILED
+    flags[ok & clipped.any(axis=1)] |= FLAG_ACTIVATION_CLIPPED
+    flags[ok & fs.fiber_length_invalid.any(axis=1)] |= FLAG_FIBER_LENGTH_INVALID
+    status = np.where(ok, sol.status, so.SKIPPED).astype(np.int32)
+    resid = np.where(ok, sol.moment_residual_nm, np.nan)
+    passive_fiber = _mask(fs.passive_fiber_n)
+    vm = _mask(fs.fiber_velocity_m_s)
+    active_fiber = _mask(active_fiber)
+    return MuscleStates(
+        names=p.names,
+        mt_length_m=_mask(l_mt),
+        moment_arm_m=_mask(r_paper),
+        mt_velocity_m_s=_mask(v_mt),
+        force_n=_mask(force_mt),
+        active_n=active_fiber,
+        passive_n=passive_fiber,
+        fiber_length_m=_mask(fs.fiber_length_m),
+        fiber_velocity_m_s=vm,
+        activation=_mask(a),
+        active_power_w=active_fiber * vm,
+        passive_power_w=passive_fiber * vm,
+        work_j=np.zeros((n, m)),
+        fiber_length_change_m=np.zeros((n, m)),
+        solver_status=status,
+        moment_residual_nm=resid,
+        flags=flags,
+    )
+
+
+class WorkIntegrator:
+    """Running fibre work and length change per muscle, carried across batches (causal).
+
+    ``work_j[k] = work_j[k−1] + ½ (P[k−1] + P[k]) (t[k] − t[k−1])`` with P = P_A + P_P (trapezoid);
+    no increment across a gap, a restart or a skipped sample (the sum holds its value). ``reset`` marks
+    samples where a new set starts: there the work is 0 and the length reference is taken.
+    """
+
+    def __init__(self, n_muscles: int) -> None:
+        self._m = n_muscles
+        self._work = np.zeros(n_muscles)
+        self._last_power: np.ndarray | None = None
+        self._last_t: float | None = None
+        self._ref_length = np.full(n_muscles, np.nan)
+
+    def update(self, t_s: np.ndarray, states: MuscleStates, *, reset: np.ndarray, no_increment: np.ndarray) -> None:
+        """Fill ``states.work_j`` and ``states.fiber_length_change_m`` in place.
+
+        Parameters
+        ----------
+        t_s : (n,) sample times, s.
+        states : the batch's states (from :func:`muscle_states`).
+        reset : (n,) bool, a set starts at this sample.
+        no_increment : (n,) bool, do not integrate from the previous sample (gap, restart, bad time).
+        """
+        t = np.asarray(t_s, float)
+        n = t.shape[0]
+        if n == 0:
+            return
+        power = states.active_power_w + states.passive_power_w
+        p_prev = np.vstack([self._last_power if self._last_power is not None else power[:1], power[:-1]])
+        t_prev = np.concatenate([[self._last_t if self._last_t is not None else t[0]], t[:-1]])
+        dt = t - t_prev
+        inc = 0.5 * (p_prev + power) * dt[:, None]
+        bad = no_increment | reset | ~(dt > 0) | ~np.isfinite(inc).all(axis=1)
+        inc[bad] = 0.0
+        cs = np.cumsum(inc, axis=0)
+        idx = np.where(reset, np.arange(n), -1)
+        last_reset = np.maximum.accumulate(idx)
+        base_cs = np.where(last_reset[:, None] >= 0, cs[np.maximum(last_reset, 0)], 0.0)
+        base_work = np.where(last_reset[:, None] >= 0, 0.0, self._work[None, :])
+        work = base_work + cs - base_cs
+        # length reference: the fibre length at the last reset (or carried)
+        lm = states.fiber_length_m
+        ref = np.where(last_reset[:, None] >= 0, lm[np.maximum(last_reset, 0)], self._ref_length[None, :])
+        change = lm - ref
+        states.work_j = work
+        states.fiber_length_change_m = change
+        self._work = work[-1].copy()
+        if np.isfinite(power[-1]).all():
+            self._last_power, self._last_t = power[-1].copy(), float(t[-1])
+        else:
+            self._last_power, self._last_t = None, None
+        self._ref_length = ref[-1].copy()

@@ -1,0 +1,442 @@
+"""Static optimization of eq. (5): share the elbow moment among the muscles, sample by sample.
+
+For each sample the muscles' **active** contributions to the muscle-tendon force, ``x_i = F_A,i cos φ_i``,
+solve (docs/adr/0030-static-optimization-reading.md gives the reading of eq. 5 this implements)::
+
+    minimize    Σ_i w_i (x_i + p_i)²            w_i = 1 / A_i²  (A: PCSA);  p_i = F_P,i cos φ_i or 0
+    subject to  Σ_i r_i x_i = b                 r: moment arm (+ flexion), b: moment the active forces owe
+                lo_i ≤ x_i ≤ hi_i               paper: 0 ≤ x ≤ F0;  physiological: hi = f_A f(v) F0 cos φ
+
+so the muscle-tendon force is ``F_mt,i = x_i + p_i`` and the cost is the paper's Σ (F_mt / A)² when
+``p`` is the passive force ("total" cost, the default) or OpenSim's activation-like Σ (x / A)² when it
+is zero ("active" cost). ``b = [I]·α − M_band − M_gravity − Σ r_i p_i`` collects eq. (5)'s M'
+(:func:`required_active_moment_nm`; the band's moment is
+:func:`musclemon.ejaem.geometry.band_moment_nm`).
+
+Two solvers give the same answer:
+
+- :func:`solve_piqp` — piqp (dense interior point), the solver of record; a loop over samples with one
+  solver set up once and updated in place.
+- :func:`solve_waterfill` — exact closed form of the KKT conditions for one equality and box bounds,
+  vectorized over samples. With multiplier λ the stationarity condition gives
+  ``x_i(λ) = clip(λ r_i / (2 w_i) − p_i, lo_i, hi_i)``; ``g(λ) = Σ r_i x_i(λ)`` is continuous,
+  piecewise linear and non-decreasing, with breakpoints where a muscle reaches a bound, so λ follows
+  from evaluating g at the 2m breakpoints and interpolating linearly on the bracketing piece.
+  tests/test_static_opt.py checks it against piqp to 1e-6 relative on thousands of random problems.
+
+A moment the muscles cannot supply (b outside [Σ min(r lo, r hi), Σ max(r lo, r hi)]) is solved for the
+closest achievable moment, with status ``LEAST_VIOLATION`` and the residual reported; never an exception.
+Samples with non-finite inputs get status ``SKIPPED`` and NaN forces.
+
+References
+----------
+Li et al. (2019), BioMed Res Int, doi:10.1155/2019/8963289, eq. (5).
+Crowninshield & Brand (1981), J Biomech 14:793, doi:10.1016/0021-9290(81)90035-X (stress-squared cost).
+Anderson & Pandy (2001), J Biomech 34:153, doi:10.1016/S0021-9290(00)00155-X (static optimization).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from musclemon.errors import ModelError
+from musclemon.messages import musclemon_pb2 as pb
+
+SOLVED = int(pb.SOLVER_STATUS_SOLVED)
+LEAST_VIOLATION = int(pb.SOLVER_STATUS_LEAST_VIOLATION)
+FAILED = int(pb.SOLVER_STATUS_FAILED)
+SKIPPED = int(pb.SOLVER_STATUS_SKIPPED)
+
+GRAVITY_M_S2 = 9.80665
+"""Standard gravity; the patient lies supine, so gravity is −y in the EJAEM's sagittal plane."""
+
+FEASIBILITY_TOL_NM = 1e-9
+"""A required moment within this of the muscles' capacity counts as feasible (then solved at the bound)."""
+
+PIQP_EPS = 1e-15
+"""piqp's absolute/relative residual and duality-gap tolerance (in the scaled problem): tight enough that piqp
+and the closed form agree to 1e-6 relative (tests/test_static_opt.py); piqp converges in about 16 iterations."""
+
+_FORCE_SCALE_N = 1000.0  # piqp works on x / 1 kN and weights / max(weight): well-conditioned KKT systems
+
+
+@dataclass(frozen=True)
+class Problem:
+    """A batch of eq.-(5) problems, one per sample.
+
+    Attributes
+    ----------
+    moment_arm_m : (n, m) ndarray
+        Moment arm of each muscle about the elbow axis, m; + = flexion.
+    required_moment_nm : (n,) ndarray
+        b: the moment the active forces must produce, N·m (:func:`required_active_moment_nm`).
+    weight : (m,) ndarray
+        w_i = 1 / A_i² (1/m⁴); only ratios matter.
+    lower_n, upper_n : (n, m) ndarray
+        Bounds of the active force contribution x, N.
+    offset_n : (n, m) ndarray
+        p in the cost Σ w (x + p)², N (the passive muscle-tendon force, or zeros).
+    """
+
+    moment_arm_m: np.ndarray
+    required_moment_nm: np.ndarray
+    weight: np.ndarray
+    lower_n: np.ndarray
+    upper_n: np.ndarray
+    offset_n: np.ndarray
+
+    @property
+    def n_samples(self) -> int:
+        return int(self.moment_arm_m.shape[0])
+
+    @property
+    def n_muscles(self) -> int:
+        return int(self.moment_arm_m.shape[1])
+
+
+@dataclass(frozen=True)
+class Solution:
+    """Per-sample answers of a :class:`Problem` batch.
+
+    Attributes
+    ----------
+    force_n : (n, m) ndarray
+        x, the active contribution to each muscle-tendon force, N (NaN where SKIPPED).
+    status : (n,) ndarray of int
+        ``musclemon_pb2.SolverStatus`` values.
+    moment_residual_nm : (n,) ndarray
+        Σ r x − b, N·m (0 when solved; the unmet moment when LEAST_VIOLATION).
+    """
+
+    force_n: np.ndarray
+    status: np.ndarray
+    moment_residual_nm: np.ndarray
+
+
+def weights_from_pcsa(pcsa_m2: np.ndarray) -> np.ndarray:
+    """w_i = 1 / A_i² for eq. (5)'s stress cost; raises :class:`ModelError` naming a non-positive PCSA."""
+    a = np.asarray(pcsa_m2, dtype=float)
+    bad = np.flatnonzero(~(np.isfinite(a) & (a > 0)))
+    if bad.size:
+        raise ModelError(f"PCSA must be positive and finite, got {a[bad[0]]!r} m² for muscle index {bad[0]}")
+    return 1.0 / a**2
+
+
+def make_problem(
+    moment_arm_m: np.ndarray,
+    required_moment_nm: np.ndarray,
+    pcsa_m2: np.ndarray,
+    upper_n: np.ndarray,
+    *,
+    lower_n: np.ndarray | None = None,
+    offset_n: np.ndarray | None = None,
+) -> Problem:
+    """Validate shapes and build a :class:`Problem` (bounds and offsets broadcast to (n, m))."""
+    r = np.atleast_2d(np.asarray(moment_arm_m, dtype=float))
+    n, m = r.shape
+    b = np.asarray(required_moment_nm, dtype=float).reshape(-1)
+    if b.shape != (n,):
+        raise ModelError(f"required_moment_nm has shape {b.shape}, expected ({n},) to match moment_arm_m {r.shape}")
+    w = weights_from_pcsa(pcsa_m2)
+    if w.shape != (m,):
+        raise ModelError(f"pcsa_m2 has shape {w.shape}, expected ({m},)")
+
+    def _full(v: np.ndarray | None, name: str) -> np.ndarray:
+        if v is None:
+            return np.zeros((n, m))
+        try:
+            return np.broadcast_to(np.asarray(v, dtype=float), (n, m))
+        except ValueError as exc:
+            raise ModelError(f"{name} has shape {np.shape(v)}, cannot broadcast to {(n, m)}") from exc
+
+    return Problem(r, b, w, _full(lower_n, "lower_n"), _full(upper_n, "upper_n"), _full(offset_n, "offset_n"))
+
+
+# ---- moments of eq. (5) ---------------------------------------------------------------------------------
+
+
+def gravity_moment_nm(theta_rad: np.ndarray, *, mass_kg: float, com_from_elbow_m: float) -> np.ndarray:
+    """Moment of forearm-hand gravity about the elbow, supine (gravity −y): ``−m g d cos θ``, N·m, + = flexion."""
+    return -mass_kg * GRAVITY_M_S2 * com_from_elbow_m * np.cos(np.asarray(theta_rad, dtype=float))
+
+
+def required_active_moment_nm(
+    *,
+    inertia_kg_m2: float,
+    alpha_rad_s2: np.ndarray,
+    band_moment_nm: np.ndarray,
+    gravity_moment_nm: np.ndarray,
+    passive_force_n: np.ndarray,
+    moment_arm_m: np.ndarray,
+) -> np.ndarray:
+    """b of eq. (5): ``[I]·α − M_band − M_gravity − Σ_i r_i p_i`` (N·m), the moment the active forces owe.
+
+    ``passive_force_n`` (n, m) is the passive muscle-tendon force F_P cos φ, which eq. (5) counts in M'.
+    """
+    passive_moment = np.einsum("nm,nm->n", np.asarray(moment_arm_m, float), np.asarray(passive_force_n, float))
+    return inertia_kg_m2 * np.asarray(alpha_rad_s2, float) - band_moment_nm - gravity_moment_nm - passive_moment
+
+
+# ---- the closed-form (water-filling) solver -------------------------------------------------------------
+
+
+def _valid_rows(p: Problem) -> np.ndarray:
+    ok = np.isfinite(p.required_moment_nm)
+    for a in (p.moment_arm_m, p.lower_n, p.upper_n, p.offset_n):
+        ok &= np.isfinite(a).all(axis=1)
+    return ok
+
+
+def moment_capacity_nm(p: Problem) -> tuple[np.ndarray, np.ndarray]:
+    """(n,) lowest and highest moment Σ r x the box allows, N·m."""
+    lo_m = p.moment_arm_m * p.lower_n
+    hi_m = p.moment_arm_m * p.upper_n
+    return np.minimum(lo_m, hi_m).sum(axis=1), np.maximum(lo_m, hi_m).sum(axis=1)
+
+
+def _extreme_forces(p: Problem, direction: np.ndarray) -> np.ndarray:
+    """Forces at λ → ±∞ (direction ±1 per row): the box corner that maximises ±Σ r x at least cost."""
+    r = p.moment_arm_m
+    d = direction[:, None]
+    at_zero_arm = np.clip(-p.offset_n, p.lower_n, p.upper_n)
+    return np.where(r * d > 0, p.upper_n, np.where(r * d < 0, p.lower_n, at_zero_arm))
+
+
+def solve_waterfill(p: Problem) -> Solution:
+    """Exact solution of every problem in the batch from the KKT conditions (vectorized, no iterations).
+
+    Notes
+    -----
+    Work is O(n m²) with m = 7 muscles: g(λ) is evaluated at all 2m breakpoints of every sample.
+    Rows with non-finite input are ``SKIPPED`` (NaN forces, NaN residual).
+    """
+    n, m = p.n_samples, p.n_muscles
+    ok = _valid_rows(p)
+    r = np.where(ok[:, None], p.moment_arm_m, 0.0)
+    lo = np.where(ok[:, None], p.lower_n, 0.0)
+    hi = np.where(ok[:, None], np.maximum(p.upper_n, p.lower_n), 0.0)
+    off = np.where(ok[:, None], p.offset_n, 0.0)
+    b = np.where(ok, p.required_moment_nm, 0.0)
+
+    slope = r * (0.5 / p.weight)[None, :]  # dx_i/dλ where free
+    nz = slope != 0.0
+    safe = np.where(nz, slope, 1.0)
+    brk = np.concatenate([np.where(nz, (lo + off) / safe, 0.0), np.where(nz, (hi + off) / safe, 0.0)], axis=1)
+    brk.sort(axis=1)  # (n, 2m)
+    x_at = np.clip(brk[:, :, None] * slope[:, None, :] - off[:, None, :], lo[:, None, :], hi[:, None, :])
+    g_at = np.einsum("nkm,nm->nk", x_at, r)  # (n, 2m), non-decreasing along k
+
+    g_lo = np.minimum(r * lo, r * hi).sum(axis=1)
+    g_hi = np.maximum(r * lo, r * hi).sum(axis=1)
+    tol = FEASIBILITY_TOL_NM * (1.0 + np.abs(b))
+    above = b > g_hi + tol
+    below = b < g_lo - tol
+    bt = np.clip(b, g_lo, g_hi)
+
+    k = (g_at < bt[:, None]).sum(axis=1)  # first breakpoint with g >= b
+    k1 = np.clip(k, 1, 2 * m - 1)
+    rows = np.arange(n)
+    b0, b1 = brk[rows, k1 - 1], brk[rows, k1]
+    g0, g1 = g_at[rows, k1 - 1], g_at[rows, k1]
+    dg = g1 - g0
+    frac = np.where(dg > 0, (bt - g0) / np.where(dg > 0, dg, 1.0), 0.0)
+    lam = np.where(k <= 0, brk[:, 0], np.where(k >= 2 * m, brk[:, -1], b0 + np.clip(frac, 0.0, 1.0) * (b1 - b0)))
+    x = np.clip(lam[:, None] * slope - off, lo, hi)
+
+    infeasible = above | below
+    if infeasible.any():
+        x = np.where(infeasible[:, None], _extreme_forces(p, np.where(above, 1.0, -1.0)), x)
+    # polish: on the bracketing piece the free muscles carry exactly the remaining moment
+    x = _polish(x, r, lo, hi, slope, off, bt, infeasible)
+
+    status = np.full(n, SOLVED, dtype=np.int32)
+    status[infeasible] = LEAST_VIOLATION
+    status[~ok] = SKIPPED
+    x[~ok] = np.nan
+    resid = np.einsum("nm,nm->n", x, r) - b
+    resid[~ok] = np.nan
+    return Solution(x, status, resid)
+
+
+def _polish(x, r, lo, hi, slope, off, b, infeasible) -> np.ndarray:
+    """One exact re-solve of λ on the active set found, removing interpolation round-off."""
+    free = (x > lo) & (x < hi) & (slope != 0.0)
+    denom = np.where(free, r * slope, 0.0).sum(axis=1)
+    fixed = np.where(free, 0.0, r * x).sum(axis=1) + np.where(free, -r * off, 0.0).sum(axis=1)
+    use = (denom > 0) & ~infeasible
+    lam = np.where(use, (b - fixed) / np.where(use, denom, 1.0), 0.0)
+    x_new = np.clip(lam[:, None] * slope - off, lo, hi)
+    same_set = ((x_new > lo) & (x_new < hi) & (slope != 0.0)) == free
+    keep = use & same_set.all(axis=1)
+    return np.where(keep[:, None] & free, x_new, x)
+
+
+# ---- piqp, the solver of record -------------------------------------------------------------------------
+
+
+def _new_piqp(eps: float):
+    import piqp
+
+    solver = piqp.DenseSolver()
+    st = solver.settings
+    st.verbose = False
+    st.eps_abs = st.eps_rel = eps
+    # the duality-gap test decides when bound-touching forces are exact: piqp's defaults (1e-8/1e-9) leave
+    # errors of ~1e-2 N on muscles with near-zero moment arm
+    st.eps_duality_gap_abs = st.eps_duality_gap_rel = eps
+    st.max_iter = 200
+    return piqp, solver
+
+
+def solve_piqp(
+    p: Problem,
+    *,
+    extra_moment_arm_m: np.ndarray | None = None,
+    extra_moment_nm: np.ndarray | None = None,
+    eps: float = PIQP_EPS,
+) -> Solution:
+    """Solve each sample with piqp (dense), the solver of record. A loop: about 20 µs per sample.
+
+    Parameters
+    ----------
+    p : the batch.
+    extra_moment_arm_m : (n, k, m) ndarray, optional
+        Further equilibrium rows ``Σ_i R_ji x_i = c_j``: eq. (5)'s second component (moments about the axes
+        perpendicular to the elbow axis, "along the rotation axis" in §2.3.2) when the joint reaction moment
+        is assumed zero. Off by default (docs/adr/0030-static-optimization-reading.md).
+    extra_moment_nm : (n, k) ndarray, optional
+        Right-hand sides c of those rows, N·m.
+    eps : piqp's absolute and relative tolerance.
+
+    Notes
+    -----
+    The moment is clipped to the muscles' capacity first, so an impossible load is solved as the closest
+    possible one (``LEAST_VIOLATION``). With extra rows, a problem piqp finds infeasible is re-solved with
+    penalised slacks on all rows (also ``LEAST_VIOLATION``).
+    """
+    n, m = p.n_samples, p.n_muscles
+    ok = _valid_rows(p)
+    k = 0
+    if extra_moment_arm_m is not None:
+        extra_moment_arm_m = np.asarray(extra_moment_arm_m, dtype=float)
+        extra_moment_nm = np.asarray(extra_moment_nm, dtype=float)
+        k = extra_moment_arm_m.shape[1]
+        if extra_moment_arm_m.shape != (n, k, m) or extra_moment_nm.shape != (n, k):
+            raise ModelError(
+                f"extra rows have shapes {extra_moment_arm_m.shape} and {extra_moment_nm.shape},"
+                f" expected ({n}, k, {m}) and ({n}, k)"
+            )
+        ok &= np.isfinite(extra_moment_arm_m).all(axis=(1, 2)) & np.isfinite(extra_moment_nm).all(axis=1)
+    piqp, solver = _new_piqp(eps)
+    s = _FORCE_SCALE_N
+    w = p.weight / p.weight.max()
+    P = np.asfortranarray(np.diag(2.0 * w))
+    g_lo, g_hi = moment_capacity_nm(p)
+    x_out = np.full((n, m), np.nan)
+    status = np.full(n, SKIPPED, dtype=np.int32)
+    is_setup = False
+    for i in np.flatnonzero(ok):
+        c = 2.0 * w * p.offset_n[i] / s
+        lo = p.lower_n[i] / s
+        hi = np.maximum(p.upper_n[i], p.lower_n[i]) / s
+        b_i = p.required_moment_nm[i]
+        least = False
+        if k == 0:
+            bt = min(max(b_i, g_lo[i]), g_hi[i])
+            least = abs(bt - b_i) > FEASIBILITY_TOL_NM * (1.0 + abs(b_i))
+            A = np.asfortranarray(p.moment_arm_m[i][None, :])
+            rhs = np.array([bt / s])
+        else:
+            A = np.asfortranarray(np.vstack([p.moment_arm_m[i][None, :], extra_moment_arm_m[i]]))
+            rhs = np.concatenate([[b_i], extra_moment_nm[i]]) / s
+        if least:  # the unique least-violation point is the box corner that pushes hardest towards b
+            x_out[i] = _extreme_forces(_row(p, i), np.array([1.0 if b_i > bt else -1.0]))[0]
+            status[i] = LEAST_VIOLATION
+            continue
+        if not is_setup:
+            solver.setup(P, c, A, rhs, None, None, None, lo, hi)
+            is_setup = True
+        else:
+            solver.update(c=c, A=A, b=rhs, x_l=lo, x_u=hi)
+        st = solver.solve()
+        if st == piqp.PIQP_SOLVED:
+            x_out[i] = solver.result.x * s
+            status[i] = LEAST_VIOLATION if least else SOLVED
+        elif st == piqp.PIQP_PRIMAL_INFEASIBLE and k > 0:
+            x_out[i] = _piqp_penalised(piqp, P, c, A, rhs, lo, hi, eps) * s
+            status[i] = LEAST_VIOLATION
+        else:
+            x_out[i] = solver.result.x * s
+            status[i] = FAILED
+    resid = np.einsum("nm,nm->n", np.where(ok[:, None], x_out, 0.0), p.moment_arm_m) - p.required_moment_nm
+    resid[~ok] = np.nan
+    return Solution(x_out, status, resid)
+
+
+def _row(p: Problem, i: int) -> Problem:
+    sl = slice(i, i + 1)
+    return Problem(p.moment_arm_m[sl], p.required_moment_nm[sl], p.weight, p.lower_n[sl], p.upper_n[sl], p.offset_n[sl])
+
+
+def _piqp_penalised(piqp, P, c, A, rhs, lo, hi, eps, rho: float = 1e6) -> np.ndarray:
+    """min cost + ρ‖s‖² subject to A x + s = rhs, box on x: least violation of several equality rows."""
+    m, k = P.shape[0], A.shape[0]
+    P2 = np.zeros((m + k, m + k))
+    P2[:m, :m] = P
+    P2[m:, m:] = 2.0 * rho * np.eye(k)
+    A2 = np.hstack([A, np.eye(k)])
+    _, solver = _new_piqp(eps)
+    big = np.full(k, np.inf)
+    solver.setup(
+        np.asfortranarray(P2),
+        np.concatenate([c, np.zeros(k)]),
+        np.asfortranarray(A2),
+        rhs,
+        None,
+        None,
+        None,
+        np.concatenate([lo, -big]),
+        np.concatenate([hi, big]),
+    )
+    solver.solve()
+    return solver.result.x[:m]
+
+
+# ---- the naive baseline (benchmark and cross-check only) -----------------------------------------------
+
+
+def solve_slsqp(p: Problem) -> Solution:
+    """Per-sample scipy SLSQP with analytic gradients: the naive baseline of ``musclemon bench model``."""
+    from scipy.optimize import minimize
+
+    n, m = p.n_samples, p.n_muscles
+    ok = _valid_rows(p)
+    w = p.weight / p.weight.max()
+    s = _FORCE_SCALE_N
+    x_out = np.full((n, m), np.nan)
+    status = np.full(n, SKIPPED, dtype=np.int32)
+    g_lo, g_hi = moment_capacity_nm(p)
+    for i in np.flatnonzero(ok):
+        off = p.offset_n[i] / s
+        r = p.moment_arm_m[i]
+        b_i = p.required_moment_nm[i]
+        bt = min(max(b_i, g_lo[i]), g_hi[i])
+        hi = np.maximum(p.upper_n[i], p.lower_n[i]) / s
+        bounds = list(zip(p.lower_n[i] / s, hi, strict=True))
+        res = minimize(
+            lambda u, off=off: float(np.sum(w * (u + off) ** 2)),
+            np.clip(np.zeros(m), p.lower_n[i] / s, hi),
+            jac=lambda u, off=off: 2.0 * w * (u + off),
+            method="SLSQP",
+            bounds=bounds,
+            constraints=[{"type": "eq", "fun": lambda u, r=r, bt=bt: r @ u - bt / s, "jac": lambda u, r=r: r}],
+            options={"ftol": 1e-12, "maxiter": 200},
+        )
+        x_out[i] = res.x * s
+        least = abs(bt - b_i) > FEASIBILITY_TOL_NM * (1.0 + abs(b_i))
+        status[i] = (LEAST_VIOLATION if least else SOLVED) if res.success else FAILED
+    resid = np.einsum("nm,nm->n", np.where(ok[:, None], x_out, 0.0), p.moment_arm_m) - p.required_moment_nm
+    resid[~ok] = np.nan
+    return Solution(x_out, status, resid)

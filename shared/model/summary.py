@@ -1,0 +1,421 @@
+"""Sets, repetitions and concentric/eccentric phases; Table-2 statistics per set and per repetition.
+
+A causal, stateful :class:`Segmenter` per bed consumes batches of per-sample records and returns the
+``musclemon.v1.RepetitionSummary`` / ``SetSummary`` messages that completed in the batch.
+
+Definitions (docs/muscle-model.md, "Summaries"):
+
+- **Set**: starts at the first sample with the band under tension (|F| > ``tension_threshold_n``) after
+  a rest; ends when the band has been slack for ``rest_s``. Its end time is the end of its last
+  repetition; a set without a complete repetition is dropped (counted in ``Segmenter.dropped_sets``).
+- **Repetition**: from a valley of θ over a peak to the next valley, valleys and peaks confirmed by a
+  hysteresis of ``hysteresis_rad`` (or, for a valley, by the band going slack, where θ cannot fall
+  further), with at least ``min_rom_rad`` up and down. It starts at the last sample of the valley
+  plateau (pauses at the bottom are not part of it) and ends at the first sample of the next valley.
+- **Phases**: concentric from the repetition's start to its peak (θ rising, flexors shortening),
+  eccentric from the peak to its end.
+- **Velocity loss**: ``100 (1 − ω̄ / ω̄_best)`` with ω̄ the mean concentric angular velocity and
+  ω̄_best the highest of the set so far (González-Badillo & Sánchez-Medina 2011, the paper's ref. 36).
+
+Table 2's sign convention: elongation along the rope or the path is positive, so forces (which pull
+towards shortening) are negative, a length change is the signed extreme of ``l − l(start)``, and work is
+the signed extreme of the running sum of ``F·dl`` (rope) or ``∫ (F_A + F_P) v_m dt`` (fibres); the
+concentric and eccentric parts of the sum and the net sum are reported as well.
+
+References
+----------
+González-Badillo & Sánchez-Medina (2011), Int J Sports Med 32:340, doi:10.1055/s-0031-1271788.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from musclemon.messages import musclemon_pb2 as pb
+
+GROUPS: dict[int, tuple[str, ...]] = {1: ("BICs", "BICl"), 2: ("TRClg", "TRClt", "TRCm"), 3: ("BRD",), 4: ("BRA",)}
+"""Fig. 13's muscle groups (1 BIC, 2 TRC, 3 BRD, 4 BRA)."""
+
+RECORD_FIELDS = ("t_device_ns", "theta_rad", "omega_rad_s", "rope_force_n", "band_length_m")
+MUSCLE_FIELDS = ("force_n", "fiber_length_m", "fiber_velocity_m_s", "power_w")
+
+
+@dataclass(frozen=True)
+class SegmenterOptions:
+    """Thresholds of the segmentation (SI)."""
+
+    tension_threshold_n: float = 1.0
+    min_rom_rad: float = math.radians(15.0)
+    hysteresis_rad: float = math.radians(3.0)
+    rest_s: float = 4.0
+    plateau_tol_rad: float = math.radians(0.5)
+    max_set_s: float = 900.0
+
+
+@dataclass
+class Records:
+    """Per-sample inputs of the segmenter; (n,) arrays and (n, m) muscle arrays (NaN where unknown)."""
+
+    t_device_ns: np.ndarray
+    theta_rad: np.ndarray
+    omega_rad_s: np.ndarray
+    rope_force_n: np.ndarray
+    band_length_m: np.ndarray
+    force_n: np.ndarray
+    fiber_length_m: np.ndarray
+    fiber_velocity_m_s: np.ndarray
+    power_w: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t_device_ns.shape[0])
+
+    def slice(self, a: int, b: int) -> Records:
+        return Records(**{k: getattr(self, k)[a:b] for k in (*RECORD_FIELDS, *MUSCLE_FIELDS)})
+
+    @staticmethod
+    def concat(parts: list[Records]) -> Records:
+        if len(parts) == 1:
+            return parts[0]
+        return Records(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in (*RECORD_FIELDS, *MUSCLE_FIELDS)})
+
+
+# ---- statistics of a span ------------------------------------------------------------------------------
+
+
+def _signed_extreme(x: np.ndarray) -> float:
+    """The value of largest magnitude, with its sign (0 for an empty or all-NaN array)."""
+    if x.size == 0 or not np.isfinite(x).any():
+        return 0.0
+    xi = np.where(np.isfinite(x), x, 0.0)
+    return float(xi[int(np.argmax(np.abs(xi)))]) + 0.0
+
+
+def _increments(values: np.ndarray, length_or_time: np.ndarray, *, rope: bool) -> np.ndarray:
+    """Per-sample increments of Table 2's work, sample k from k−1 to k (first = 0); NaNs give 0."""
+    if rope:
+        # −F·dL: force (magnitude) pulls towards shortening; elongation positive
+        inc = -0.5 * (values[1:] + values[:-1]) * np.diff(length_or_time, axis=0)
+    else:
+        # ∫ P dt with P = (F_A + F_P) v_m ; length_or_time is t in s
+        dt = np.diff(length_or_time)
+        inc = 0.5 * (values[1:] + values[:-1]) * (dt[:, None] if values.ndim == 2 else dt)
+    inc = np.where(np.isfinite(inc), inc, 0.0)
+    pad = np.zeros((1, *inc.shape[1:]))
+    return np.concatenate([pad, inc])
+
+
+def load_stats(rec: Records, names: tuple[str, ...], peak_index: int | None) -> list[pb.LoadStats]:
+    """Table-2 statistics of a span: the rope first, then each muscle (signs as Table 2).
+
+    ``peak_index`` splits the span into concentric (samples ≤ peak) and eccentric parts; None (a whole set)
+    attributes each increment by the sign of ω instead.
+    """
+    n = len(rec)
+    t_s = rec.t_device_ns.astype(float) * 1e-9
+    conc = np.nan_to_num(rec.omega_rad_s) > 0 if peak_index is None else np.arange(n) <= peak_index
+    out = []
+    f = rec.rope_force_n
+    inc = _increments(f, rec.band_length_m, rope=True)
+    out.append(_stats("rope", inc, rec.band_length_m, f, conc))
+    inc_m = _increments(rec.power_w, t_s, rope=False)
+    for j, name in enumerate(names):
+        out.append(_stats(name, inc_m[:, j], rec.fiber_length_m[:, j], rec.force_n[:, j], conc))
+    return out
+
+
+def _stats(name: str, inc: np.ndarray, length: np.ndarray, force: np.ndarray, conc: np.ndarray) -> pb.LoadStats:
+    running = np.cumsum(inc)
+    finite = length[np.isfinite(length)]
+    change = length - (finite[0] if finite.size else np.nan)
+    fin_f = force[np.isfinite(force)]
+    return pb.LoadStats(
+        name=name,
+        work_j=_signed_extreme(running),
+        max_length_change_m=_signed_extreme(change),
+        mean_force_n=-float(fin_f.mean()) + 0.0 if fin_f.size else 0.0,
+        max_force_n=-float(fin_f.max()) + 0.0 if fin_f.size else 0.0,
+        concentric_work_j=float(inc[conc].sum()) + 0.0,
+        eccentric_work_j=float(inc[~conc].sum()) + 0.0,
+        net_work_j=float(inc.sum()) + 0.0,
+    )
+
+
+def group_velocities(rec: Records, names: tuple[str, ...]) -> list[pb.GroupVelocity]:
+    """Fig. 13: per group, the mean over the span of the group-mean fibre velocity and its peak (+ shortening)."""
+    out = []
+    for g, members in GROUPS.items():
+        cols = [names.index(m) for m in members if m in names]
+        if not cols:
+            continue
+        v = rec.fiber_velocity_m_s[:, cols]
+        gm = v.mean(axis=1)
+        gm = gm[np.isfinite(gm)]
+        out.append(
+            pb.GroupVelocity(
+                group=g,
+                mean_fiber_velocity_m_s=float(gm.mean()) if gm.size else 0.0,
+                peak_shortening_velocity_m_s=float(max(gm.max(), 0.0)) if gm.size else 0.0,
+            )
+        )
+    return out
+
+
+# ---- the segmenter ---------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Pending:
+    start: int  # rep start index (in the set buffer)
+    start_theta: float = math.inf
+    peak: int = -1
+    peak_theta: float = -math.inf
+    valley: int = -1
+    valley_theta: float = math.inf
+    valley_end: int = -1
+
+
+@dataclass
+class _SetState:
+    index: int
+    start_ns: int
+    parts: list[Records] = field(default_factory=list)
+    length: int = 0
+    reps: list[pb.RepetitionSummary] = field(default_factory=list)
+    rep_spans: list[tuple[int, int]] = field(default_factory=list)
+    best_mean_omega: float = 0.0
+    mode: str = "peak"  # looking for a peak, or for a valley
+    pending: _Pending | None = None
+    last_tense_ns: int = 0
+    _cache: Records | None = None
+
+    def records(self) -> Records:
+        if self._cache is None or len(self._cache) != self.length:
+            self._cache = Records.concat(self.parts)
+            self.parts = [self._cache]
+        return self._cache
+
+
+class Segmenter:
+    """Causal set/repetition segmentation and summaries for one bed.
+
+    Parameters
+    ----------
+    names : muscle names (columns of the muscle arrays).
+    options : thresholds.
+    """
+
+    def __init__(self, names: tuple[str, ...], options: SegmenterOptions | None = None) -> None:
+        self.names = tuple(names)
+        self.opt = options or SegmenterOptions()
+        self._set: _SetState | None = None
+        self._next_set_index = 0
+        self._last_theta = math.nan
+        self.dropped_sets = 0
+
+    @property
+    def in_set(self) -> bool:
+        return self._set is not None
+
+    def feed(self, rec: Records) -> tuple[np.ndarray, list]:
+        """Consume a batch; return (set-start mask (n,), completed summaries in order).
+
+        Summaries are ``pb.RepetitionSummary`` and ``pb.SetSummary`` messages.
+        """
+        n = len(rec)
+        starts = np.zeros(n, dtype=bool)
+        out: list = []
+        theta = self._ffill(rec.theta_rad)
+        tense = np.nan_to_num(rec.rope_force_n) > self.opt.tension_threshold_n
+        i = 0
+        rest_ns = int(self.opt.rest_s * 1e9)
+        while i < n:
+            if self._set is None:
+                nxt = np.flatnonzero(tense[i:])
+                if nxt.size == 0:
+                    break
+                i += int(nxt[0])
+                self._open_set(int(rec.t_device_ns[i]))
+                starts[i] = True
+            s = self._set
+            assert s is not None
+            # where does this set end inside the batch? first sample slack for rest_s after the last tense one
+            t = rec.t_device_ns[i:]
+            last_tense = np.maximum.accumulate(np.where(tense[i:], t, s.last_tense_ns))
+            over = (t - last_tense) >= rest_ns
+            too_long = (t - s.start_ns) >= int(self.opt.max_set_s * 1e9)
+            end_rel = np.flatnonzero(over | too_long)
+            stop = i + (int(end_rel[0]) if end_rel.size else n - i)
+            if stop > i:
+                self._append(rec.slice(i, stop), theta[i:stop], tense[i:stop], out)
+                s.last_tense_ns = int(last_tense[stop - i - 1])
+            if end_rel.size:
+                self._close_set(out)
+                i = stop
+            else:
+                i = n
+        return starts, out
+
+    def flush(self) -> list:
+        """End of stream: close the open set (and its pending repetition)."""
+        out: list = []
+        if self._set is not None:
+            self._close_set(out)
+        return out
+
+    # ---- internals ----
+
+    def _ffill(self, theta: np.ndarray) -> np.ndarray:
+        th = np.asarray(theta, float).copy()
+        bad = ~np.isfinite(th)
+        if bad.any():
+            idx = np.where(~bad, np.arange(th.size), -1)
+            idx = np.maximum.accumulate(idx)
+            th = np.where(idx >= 0, th[np.maximum(idx, 0)], self._last_theta)
+        if th.size and np.isfinite(th[-1]):
+            self._last_theta = float(th[-1])
+        return th
+
+    def _open_set(self, t_ns: int) -> None:
+        self._set = _SetState(index=self._next_set_index, start_ns=t_ns, last_tense_ns=t_ns)
+        self._next_set_index += 1
+
+    def _append(self, part: Records, theta: np.ndarray, tense: np.ndarray, out: list) -> None:
+        s = self._set
+        assert s is not None
+        base = s.length
+        s.parts.append(part)
+        s.length += len(part)
+        if s.pending is None:
+            th0 = float(theta[0]) if np.isfinite(theta[0]) else math.inf
+            s.pending = _Pending(start=base, start_theta=th0, peak=base, peak_theta=th0)
+            s.mode = "peak"
+        h = self.opt.hysteresis_rad
+        j = 0
+        n = theta.size
+        while j < n:
+            p = s.pending
+            if s.mode == "peak":
+                seg = theta[j:]
+                run = np.maximum.accumulate(np.maximum(seg, p.peak_theta))
+                hit = np.flatnonzero(seg < run - h)
+                upto = int(hit[0]) if hit.size else n - j
+                if upto > 0:
+                    k = int(np.argmax(seg[:upto]))
+                    if seg[k] > p.peak_theta:
+                        p.peak_theta, p.peak = float(seg[k]), base + j + k
+                        # the repetition starts at the last sample of the bottom plateau before this peak
+                        before = seg[: k + 1]
+                        p.start_theta = min(p.start_theta, float(before.min()))
+                        cand = np.flatnonzero(before <= p.start_theta + self.opt.plateau_tol_rad)
+                        if cand.size:
+                            p.start = max(p.start, base + j + int(cand[-1]))
+                if not hit.size:
+                    break
+                j += upto
+                s.mode = "valley"
+                p.valley_theta, p.valley, p.valley_end = math.inf, -1, -1
+            else:
+                seg = theta[j:]
+                run = np.minimum.accumulate(np.minimum(seg, p.valley_theta))
+                slack = ~tense[j:]
+                hit = np.flatnonzero((seg > run + h) | slack)
+                upto = (int(hit[0]) + (1 if hit.size and slack[int(hit[0])] else 0)) if hit.size else n - j
+                upto = min(upto, n - j)
+                if upto > 0:
+                    k = int(np.argmin(seg[:upto]))
+                    if seg[k] < p.valley_theta:
+                        p.valley_theta, p.valley = float(seg[k]), base + j + k
+                    near = np.flatnonzero(seg[:upto] <= p.valley_theta + self.opt.plateau_tol_rad)
+                    if near.size:
+                        p.valley_end = max(p.valley_end, base + j + int(near[-1]))
+                if not hit.size:
+                    break
+                j += max(upto, 1)
+                self._close_rep(out)
+        return
+
+    def _close_rep(self, out: list) -> None:
+        """A valley is confirmed: close the pending repetition if it qualifies, and start the next one."""
+        s = self._set
+        assert s is not None and s.pending is not None
+        p = s.pending
+        rec = s.records()
+        up = p.peak_theta - p.start_theta
+        down = p.peak_theta - p.valley_theta
+        if down < self.opt.min_rom_rad and p.valley_theta >= p.start_theta:
+            s.mode = "peak"  # a small dip on the way: the same repetition goes on
+            return
+        if p.peak > p.start and p.valley > p.peak and up >= self.opt.min_rom_rad:
+            rep = self._rep_summary(rec, p.start, p.peak, p.valley)
+            s.reps.append(rep)
+            s.rep_spans.append((p.start, p.valley))
+            out.append(rep)
+        nxt = max(p.valley_end, p.valley)
+        s.pending = _Pending(start=nxt, start_theta=p.valley_theta, peak=nxt, peak_theta=p.valley_theta)
+        s.mode = "peak"
+
+    def _rep_summary(self, rec: Records, a: int, peak: int, b: int) -> pb.RepetitionSummary:
+        s = self._set
+        assert s is not None
+        span = rec.slice(a, b + 1)
+        t_s = span.t_device_ns.astype(float) * 1e-9
+        th, om, f = span.theta_rad, span.omega_rad_s, span.rope_force_n
+        k_peak = peak - a
+        conc = om[: k_peak + 1]
+        conc = conc[np.isfinite(conc)]
+        mean_conc = float(conc.mean()) if conc.size else 0.0
+        s.best_mean_omega = max(s.best_mean_omega, mean_conc)
+        loss = 100.0 * (1.0 - mean_conc / s.best_mean_omega) if s.best_mean_omega > 0 else 0.0
+        dt = np.diff(t_s)
+        taut = np.nan_to_num(f) > self.opt.tension_threshold_n
+        tense = taut[1:] | taut[:-1]
+        fin_f = f[np.isfinite(f)]
+        return pb.RepetitionSummary(
+            set_index=s.index,
+            rep_index=len(s.reps),
+            t_start_device_ns=int(span.t_device_ns[0]),
+            t_end_device_ns=int(span.t_device_ns[-1]),
+            range_of_motion_rad=float(np.nanmax(th) - np.nanmin(th)),
+            peak_concentric_omega_rad_s=float(conc.max()) if conc.size else 0.0,
+            mean_concentric_omega_rad_s=mean_conc,
+            velocity_loss_pct=max(loss, 0.0),
+            time_under_tension_s=float(dt[tense].sum()),
+            peak_rope_force_n=float(fin_f.max()) if fin_f.size else 0.0,
+            concentric_duration_s=float(t_s[k_peak] - t_s[0]),
+            eccentric_duration_s=float(t_s[-1] - t_s[k_peak]),
+            loads=load_stats(span, self.names, k_peak),
+            theta_min_rad=float(np.nanmin(th)),
+            theta_max_rad=float(np.nanmax(th)),
+            mean_rope_force_n=float(fin_f.mean()) if fin_f.size else 0.0,
+        )
+
+    def _close_set(self, out: list) -> None:
+        s = self._set
+        assert s is not None
+        self._set = None
+        if s.pending is not None and s.mode == "valley" and s.pending.valley >= 0:
+            self._set = s  # close the pending repetition at its lowest point so far
+            self._close_rep(out)
+            self._set = None
+        if not s.reps:
+            self.dropped_sets += 1
+            return
+        rec = s.records()
+        end = s.rep_spans[-1][1]
+        span = rec.slice(0, end + 1)
+        om = span.omega_rad_s[np.isfinite(span.omega_rad_s)]
+        out.append(
+            pb.SetSummary(
+                set_index=s.index,
+                t_start_device_ns=int(span.t_device_ns[0]),
+                t_end_device_ns=int(span.t_device_ns[-1]),
+                repetitions=len(s.reps),
+                loads=load_stats(span, self.names, None),
+                groups=group_velocities(span, self.names),
+                peak_omega_rad_s=float(om.max()) if om.size else 0.0,
+                max_velocity_loss_pct=max(r.velocity_loss_pct for r in s.reps),
+            )
+        )
