@@ -123,6 +123,7 @@ class StatusWatch:
 
     def __init__(self, session) -> None:
         self.latest: pb.Status | None = None
+        self.by_instance: dict[str, pb.Status] = {}
         self.all: list[pb.Status] = []
         self._lock = threading.Lock()
         self._sub = session.declare_subscriber(keys.service_status_expr(WARD, "logger"), self._on)
@@ -134,14 +135,20 @@ class StatusWatch:
             return
         with self._lock:
             self.latest = msg
+            self.by_instance[msg.instance] = msg
             self.all.append(msg)
 
-    def counter(self, name: str) -> int:
+    def counter(self, name: str, instance: str | None = None) -> int:
         with self._lock:
-            return int(self.latest.counters.get(name, 0)) if self.latest else -1
+            st = self.latest if instance is None else self.by_instance.get(instance)
+            return int(st.counters.get(name, 0)) if st else -1
 
-    def wait_counter(self, name: str, at_least: int, timeout_s: float = 15.0) -> None:
-        wait_for(lambda: self.counter(name) >= at_least, timeout_s, what=f"logger status {name} >= {at_least}")
+    def wait_counter(self, name: str, at_least: int, timeout_s: float = 15.0, instance: str | None = None) -> None:
+        wait_for(
+            lambda: self.counter(name, instance) >= at_least,
+            timeout_s,
+            what=f"logger {instance or ''} status {name} >= {at_least}",
+        )
 
     def undeclare(self) -> None:
         self._sub.undeclare()
