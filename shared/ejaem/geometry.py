@@ -75,3 +75,21 @@ def taut_angle_rad(g: BedGeometry) -> float | None:
         return None
     theta = math.atan2(a, b) + math.acos(c / r)
     return theta if theta <= MAX_ANGLE_RAD else None
+
+
+def length_slope_m_per_rad(theta_rad: np.ndarray | float, g: BedGeometry) -> np.ndarray:
+    """dL/dθ of eq. (2) in m/rad: ``L1 (S1 sin θ − H cos θ) / L``; positive above θ*.
+
+    The band's elongation rate is ``dL/dt = (dL/dθ) ω``.
+    """
+    th = np.asarray(theta_rad, dtype=float)
+    return g.l1_m * (g.s1_m * np.sin(th) - g.h_m * np.cos(th)) / band_length_m(th, g)
+
+
+def band_moment_nm(theta_rad: np.ndarray | float, force_n: np.ndarray | float, g: BedGeometry) -> np.ndarray:
+    """Moment of the band force about the elbow (N·m), + flexion: ``|F| L1 (H cos θ − S1 sin θ) / L``.
+
+    The force pulls the hand C towards the anchor D; its moment is ``−|F| dL/dθ`` (virtual work),
+    so it extends the elbow (negative) for θ > θ*.
+    """
+    return -np.asarray(force_n, dtype=float) * length_slope_m_per_rad(theta_rad, g)
