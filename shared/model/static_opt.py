@@ -191,8 +191,9 @@ def _valid_rows(p: Problem) -> np.ndarray:
 
 def moment_capacity_nm(p: Problem) -> tuple[np.ndarray, np.ndarray]:
     """(n,) lowest and highest moment Σ r x the box allows, N·m."""
-    lo_m = p.moment_arm_m * p.lower_n
-    hi_m = p.moment_arm_m * p.upper_n
+    with np.errstate(invalid="ignore"):  # rows with inf/NaN are skipped by the solvers
+        lo_m = p.moment_arm_m * p.lower_n
+        hi_m = p.moment_arm_m * p.upper_n
     return np.minimum(lo_m, hi_m).sum(axis=1), np.maximum(lo_m, hi_m).sum(axis=1)
 
 
@@ -351,9 +352,12 @@ def solve_piqp(
         else:
             A = np.asfortranarray(np.vstack([p.moment_arm_m[i][None, :], extra_moment_arm_m[i]]))
             rhs = np.concatenate([[b_i], extra_moment_nm[i]]) / s
-        if least:  # the unique least-violation point is the box corner that pushes hardest towards b
-            x_out[i] = _extreme_forces(_row(p, i), np.array([1.0 if b_i > bt else -1.0]))[0]
-            status[i] = LEAST_VIOLATION
+        tol = FEASIBILITY_TOL_NM * (1.0 + abs(b_i))
+        if k == 0 and (least or bt >= g_hi[i] - tol or bt <= g_lo[i] + tol):
+            # at or beyond the muscles' capacity the answer is the box corner that pushes hardest towards b
+            # (unique; an interior-point method has no interior to work in there)
+            x_out[i] = _extreme_forces(_row(p, i), np.array([1.0 if bt >= g_hi[i] - tol else -1.0]))[0]
+            status[i] = LEAST_VIOLATION if least else SOLVED
             continue
         if not is_setup:
             solver.setup(P, c, A, rhs, None, None, None, lo, hi)
