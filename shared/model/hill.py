@@ -70,16 +70,18 @@ class MuscleParameters:
             bad = np.flatnonzero(~(np.isfinite(cols[k]) & (cols[k] > 0)))
             if bad.size:
                 i = int(bad[0])
-                raise ModelError(f"muscle {names[i]}: {k} must be positive and finite, got {cols[k][i]!r}")
+                raise ModelError(f"muscle {names[i]}: {k} must be positive and finite, got {float(cols[k][i])!r}")
         bad = np.flatnonzero(~(np.isfinite(cols["tendon_slack_m"]) & (cols["tendon_slack_m"] >= 0)))
         if bad.size:
             i = int(bad[0])
-            raise ModelError(f"muscle {names[i]}: tendon_slack_m must be >= 0, got {cols['tendon_slack_m'][i]!r}")
+            raise ModelError(
+                f"muscle {names[i]}: tendon_slack_m must be >= 0, got {float(cols['tendon_slack_m'][i])!r}"
+            )
         pen = cols["pennation_rad"]
         bad = np.flatnonzero(~(np.isfinite(pen) & (pen >= 0) & (pen < np.pi / 2)))
         if bad.size:
             i = int(bad[0])
-            raise ModelError(f"muscle {names[i]}: pennation_rad must be in [0, π/2), got {pen[i]!r}")
+            raise ModelError(f"muscle {names[i]}: pennation_rad must be in [0, π/2), got {float(pen[i])!r}")
         return cls(names, **cols)
 
 

@@ -1,52 +1,65 @@
-"""The patient's musculoskeletal model as the estimator sees it (interface; geometry being filled in).
+"""The patient's musculoskeletal model as the estimator sees it: architecture, forearm segment, geometry.
 
-FIRST VERSION: the geometry below is a placeholder (linear l_mt(θ), constant moment arms of the right
-size and sign) so that the static optimization can be written against the interface. The names,
-shapes and units are final; the numbers will be replaced by the obstacle-set geometry of MyoArm.
+``build_patient_model(setup)`` loads the model file, scales it to the setup's L1/L2 (docs/adr/0021),
+sets the forearm rotation from the setup, re-derives the tendon slack lengths Table 1 cannot give on
+these paths (docs/adr/0022), computes the forearm segment from the body mass (Winter 2009) and
+tabulates Ψ4 (eq. 7). ``PatientModel.geometry`` is the fast path (piecewise cubics, microseconds);
+``exact_geometry`` recomputes the obstacle-set paths.
+
+Frames (docs/model.md, "Frames"): the model's thorax frame is MoBL's (x anterior, y superior, z to the
+right). The EJAEM's sagittal frame (paper Fig. 3; x along the bed towards the feet, y up, origin at the
+elbow) is the thorax frame turned so that its z is the elbow axis and its x the forearm's long axis at
+full extension; for a supine patient thorax +x (anterior) is up, so sagittal y ≈ thorax x and
+sagittal x ≈ −thorax y. ``thorax_to_sagittal`` returns the rotation and origin.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from functools import lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
+
 from musclemon.errors import ModelError
+from musclemon.model.anthropometry import GENERIC_BODY_MASS_KG, ForearmSegment, forearm_segment
+from musclemon.model.architecture import MuscleArchitecture, rederive_slack, table1_si, validate
+from musclemon.model.geometry_table import GeometryTable, build_table, max_table_error
+from musclemon.model.moment_arms import moment_arms
+from musclemon.model.msm import MUSCLES, THETA_MAX_RAD, ElbowModel, load_model
+from musclemon.model.paths import path_geometry, polylines, pose
+from musclemon.model.scaling import REFERENCE_POSTURE_RAD, scale_architecture, scale_model
 
 if TYPE_CHECKING:
     from musclemon.bedsetup import BedSetup
 
-MUSCLES: tuple[str, ...] = ("TRClg", "TRClt", "TRCm", "BRA", "BRD", "BICl", "BICs")
+__all__ = [
+    "GROUPS",
+    "MUSCLES",
+    "ForearmSegment",
+    "GeometrySample",
+    "MuscleArchitecture",
+    "PatientModel",
+    "build_patient_model",
+]
+
 GROUPS: dict[int, tuple[str, ...]] = {1: ("BICs", "BICl"), 2: ("TRClg", "TRClt", "TRCm"), 3: ("BRD",), 4: ("BRA",)}
-
-
-@dataclass(frozen=True)
-class MuscleArchitecture:
-    """One muscle part's Hill-model parameters in SI (paper Table 1)."""
-
-    name: str
-    pcsa_m2: float
-    f0_n: float
-    l0_m: float
-    v0_m_s: float
-    tendon_slack_m: float
-    pennation_rad: float
-
-
-@dataclass(frozen=True)
-class ForearmSegment:
-    """Forearm + hand as one rigid body rotating about the elbow axis."""
-
-    mass_kg: float
-    com_from_elbow_m: float
-    inertia_about_elbow_kg_m2: float
+"""Muscle groups of the paper's Fig. 13 (fibre-velocity group means)."""
 
 
 @dataclass(frozen=True)
 class GeometrySample:
-    """Muscle geometry at n samples of θ; every array has shape (n_samples, 7), SI, MUSCLES order."""
+    """Muscle geometry at n samples of θ; every array has shape (n_samples, 7), SI, MUSCLES order.
+
+    Attributes
+    ----------
+    mt_length_m : muscle-tendon length l_mt (m), eq. (7).
+    moment_arm_m : the paper's moment arm (m): distance between the sagittally projected line of
+        action and the elbow axis (Fig. 6b), + flexion.
+    excursion_moment_arm_m : tendon-excursion moment arm −dl_mt/dθ (m), + flexion.
+    dl_dtheta_m : dl_mt/dθ (m/rad); with ω gives dl_mt/dt of eq. (9).
+    """
 
     mt_length_m: np.ndarray
     moment_arm_m: np.ndarray
@@ -54,68 +67,178 @@ class GeometrySample:
     dl_dtheta_m: np.ndarray
 
 
-# Placeholder numbers (l_mt at θ = 0, m; moment arm, m, + flexion).
-_L_AT_0 = np.array([0.30, 0.20, 0.19, 0.14, 0.32, 0.45, 0.42])
-_R = np.array([-0.020, -0.020, -0.020, 0.015, 0.050, 0.035, 0.035])
-_TABLE1 = (
-    # name, PCSA cm², l0 cm, slack cm, F0 N, pennation deg
-    ("TRClg", 19.07, 15.24, 19.05, 629.21, 15.0),
-    ("TRClt", 38.45, 6.17, 19.64, 1268.87, 15.0),
-    ("TRCm", 18.78, 4.90, 12.19, 619.67, 15.0),
-    ("BRA", 25.88, 10.28, 1.75, 853.90, 15.0),
-    ("BRD", 3.08, 27.03, 6.04, 101.58, 5.0),
-    ("BICl", 11.91, 15.36, 22.93, 392.91, 10.0),
-    ("BICs", 13.99, 13.07, 22.98, 461.76, 10.0),
-)
+def myoarm_pro_sup_rad(forearm_rotation_rad: float) -> float:
+    """MyoArm's ``pro_sup`` for the setup's forearm rotation (+ supination): MyoArm's sign is the opposite.
+
+    Evidence (tests/test_model_geometry.py): both biceps heads, which supinate, shorten as pro_sup falls.
+    """
+    return -float(forearm_rotation_rad)
 
 
 class PatientModel:
-    """Muscle geometry and architecture of one patient (scaled model)."""
+    """Muscle geometry and architecture of one (scaled) patient. Build it with :func:`build_patient_model`."""
 
-    def __init__(self, muscles: tuple[MuscleArchitecture, ...], forearm: ForearmSegment) -> None:
+    def __init__(
+        self,
+        model: ElbowModel,
+        muscles: tuple[MuscleArchitecture, ...],
+        forearm: ForearmSegment,
+        *,
+        forearm_rotation_rad: float = 0.0,
+        side: str = "right",
+        slack_rederived: tuple[str, ...] = (),
+        table_step_deg: float = 0.25,
+    ) -> None:
+        validate(muscles)
+        self.model = model
         self.muscles = muscles
         self.forearm = forearm
+        self.forearm_rotation_rad = float(forearm_rotation_rad)
+        self.side = side
+        self.slack_rederived = slack_rederived
         self.theta_min_rad = 0.0
-        self.theta_max_rad = math.radians(150.0)
+        self.theta_max_rad = THETA_MAX_RAD
+        self._psi = myoarm_pro_sup_rad(forearm_rotation_rad)
+        self._centre = model.elbow_centre_humerus_m
+        self._axis = model.elbow_axis_humerus
+        self.table: GeometryTable = build_table(
+            self._exact3, self.theta_min_rad, self.theta_max_rad, step_deg=table_step_deg
+        )
+        self.table_error: dict[str, object] = max_table_error(self.table, self._exact3)
 
-    def _check(self, theta_rad: np.ndarray) -> np.ndarray:
+    # ---- inputs ----------------------------------------------------------------------------------
+
+    def check_theta(self, theta_rad: np.ndarray) -> np.ndarray:
+        """θ as a float (n,) array; ModelError naming the first bad value (NaN, inf, out of range)."""
         th = np.asarray(theta_rad, dtype=float).reshape(-1)
-        if not np.all(np.isfinite(th)):
-            raise ModelError(f"elbow angle must be finite, got {th[~np.isfinite(th)][0]!r} rad")
-        bad = (th < self.theta_min_rad - 1e-9) | (th > self.theta_max_rad + 1e-9)
-        if np.any(bad):
-            raise ModelError(f"elbow angle {th[bad][0]!r} rad is outside the model's range 0..{self.theta_max_rad:.4f}")
+        if th.size and not (th.min() >= self.theta_min_rad and th.max() <= self.theta_max_rad):
+            bad = th[~np.isfinite(th)]
+            if bad.size:
+                raise ModelError(f"elbow angle must be a finite number, got {bad[0]!r} rad")
+            out = th[(th < self.theta_min_rad) | (th > self.theta_max_rad)][0]
+            raise ModelError(
+                f"elbow angle {out!r} rad ({math.degrees(out):.2f} deg) is outside the model's range"
+                f" {self.theta_min_rad:g}..{self.theta_max_rad:.6f} rad (0-150 deg)"
+            )
         return th
 
+    # ---- geometry --------------------------------------------------------------------------------
+
     def geometry(self, theta_rad: np.ndarray) -> GeometrySample:
-        th = self._check(theta_rad)
-        n = th.shape[0]
-        length = _L_AT_0[None, :] - _R[None, :] * th[:, None]
-        r = np.broadcast_to(_R, (n, 7)).copy()
-        return GeometrySample(length, r, r.copy(), -r)
+        """Ψ4 tables at θ (n,) rad: fast, vectorized; errors against the exact geometry in ``table_error``."""
+        v = self.table.evaluate(self.check_theta(theta_rad))
+        return GeometrySample(v[:, 0:7], v[:, 7:14], v[:, 14:21], v[:, 21:28])
 
     def exact_geometry(self, theta_rad: np.ndarray) -> GeometrySample:
-        return self.geometry(theta_rad)
+        """The obstacle-set geometry computed from the model at θ (n,) rad."""
+        th = self.check_theta(theta_rad)
+        length, paper, exc = self._exact3(th)
+        return GeometrySample(length, paper, exc, -exc)
 
-    def arm_polylines(self, theta_rad: float) -> dict[str, np.ndarray]:
-        th = float(self._check(np.array([theta_rad]))[0])
-        hum = np.array([[0.0, 0.0, 0.0], [0.0, -0.29, 0.0]])
-        fore = np.array([[0.0, -0.29, 0.0], [0.25 * math.sin(th), -0.29 - 0.25 * math.cos(th), 0.0]])
-        out = {"humerus": hum, "ulna": fore, "radius": fore + np.array([0.0, 0.0, 0.02])}
-        for name in MUSCLES:
-            out[name] = np.array([[0.0, -0.1, 0.0], fore[1] * 0.2 + fore[0] * 0.8])
+    def axial_fraction(self, theta_rad: np.ndarray) -> np.ndarray:
+        """Component of each muscle's unit line of action along the elbow axis (the paper's e''), (n, 7)."""
+        g = path_geometry(self.model, self.check_theta(theta_rad), self._psi)
+        return moment_arms(g.a_m, g.b_m, self._centre, self._axis).axial_fraction
+
+    def _exact3(self, th: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        g = path_geometry(self.model, th, self._psi)
+        ma = moment_arms(g.a_m, g.b_m, self._centre, self._axis)
+        return g.mt_length_m, ma.paper_m, ma.excursion_m
+
+    # ---- frames and drawing ------------------------------------------------------------------------
+
+    def thorax_to_sagittal(self) -> tuple[np.ndarray, np.ndarray]:
+        """(R, o): a thorax-frame point p (m) is ``R @ (p − o)`` in the EJAEM's sagittal frame.
+
+        Sagittal z = elbow axis, x = elbow→wrist direction at θ = 0 projected normal to z, y = z × x
+        (up for the supine patient); o = elbow centre. For a left arm the thorax z is mirrored first.
+        """
+        rh, oh = self.model.bodies["humerus"].rot, self.model.bodies["humerus"].pos_m
+        z = rh @ self._axis
+        wrist0 = pose(self.model, np.zeros(1), self._psi).point("ulna", self.model.wrist_m)[0]
+        x = rh @ (wrist0 - self._centre)
+        x = x - (x @ z) * z
+        x /= np.linalg.norm(x)
+        rot = np.stack([x, np.cross(z, x), z])
+        origin = rh @ self._centre + oh
+        if self.side == "left":
+            m = np.diag([1.0, 1.0, -1.0])
+            rot, origin = m @ rot @ m, m @ origin
+        return rot, origin
+
+    def arm_polylines(self, theta_rad: float, *, frame: str = "thorax") -> dict[str, np.ndarray]:
+        """Bones (``humerus``, ``ulna``, ``radius``) and the 7 muscle paths at one angle.
+
+        Returns name → (k, 3) points in metres, in the thorax frame (``frame="thorax"``; a left arm is
+        mirrored in z) or the EJAEM's sagittal frame (``frame="sagittal"``).
+        """
+        th = float(self.check_theta(np.array([theta_rad]))[0])
+        rh, oh = self.model.bodies["humerus"].rot, self.model.bodies["humerus"].pos_m
+        mirror = np.array([1.0, 1.0, -1.0 if self.side == "left" else 1.0])
+        out = {k: ((v @ rh.T) + oh) * mirror for k, v in polylines(self.model, th, self._psi).items()}
+        if frame == "sagittal":
+            rot, origin = self.thorax_to_sagittal()
+            return {k: (v - origin) @ rot.T for k, v in out.items()}
+        if frame != "thorax":
+            raise ModelError(f"frame must be 'thorax' or 'sagittal', got {frame!r}")
         return out
 
+    def __repr__(self) -> str:
+        su, sf = self.model.scale
+        return (
+            f"PatientModel(scale humerus {su:.3f}, forearm {sf:.3f}, rotation"
+            f" {math.degrees(self.forearm_rotation_rad):.1f} deg, forearm {self.forearm.mass_kg:.2f} kg)"
+        )
 
-@lru_cache(maxsize=512)
+
+@lru_cache(maxsize=1)
+def _generic() -> tuple[ElbowModel, tuple[MuscleArchitecture, ...], tuple[str, ...], np.ndarray]:
+    """Generic model, Table 1 with the slack rule applied (neutral rotation), l_mt at the reference posture."""
+    model = load_model()
+    th = np.radians(np.arange(0.0, 150.0 + 1e-9, 0.5))
+    lmt = path_geometry(model, th, 0.0).mt_length_m
+    arch, changed = rederive_slack(lmt, table1_si())
+    ref = path_geometry(model, np.array([REFERENCE_POSTURE_RAD]), 0.0).mt_length_m[0]
+    return model, arch, tuple(changed), ref
+
+
+@lru_cache(maxsize=256)
+def _build(l1_m: float | None, l2_m: float | None, mass_kg: float, rotation_rad: float, side: str) -> PatientModel:
+    model, arch, changed, ref = _generic()
+    if l1_m is not None and l2_m is not None:
+        model = scale_model(model, humerus_length_m=l2_m, forearm_length_m=l1_m)
+        scaled = path_geometry(model, np.array([REFERENCE_POSTURE_RAD]), 0.0).mt_length_m[0]
+        arch = scale_architecture(arch, ref, scaled)
+    forearm = forearm_segment(mass_kg, model.forearm_length_m)
+    return PatientModel(model, arch, forearm, forearm_rotation_rad=rotation_rad, side=side, slack_rederived=changed)
+
+
 def build_patient_model(setup: BedSetup | None = None) -> PatientModel:
-    """The model of one patient (None = the generic model). Cached: equal setups share one model."""
-    muscles = tuple(
-        MuscleArchitecture(n, a * 1e-4, f0, l0 * 1e-2, 10 * l0 * 1e-2, lts * 1e-2, math.radians(p))
-        for n, a, l0, lts, f0, p in _TABLE1
+    """The model of one patient; ``None`` gives the generic model (MyoArm size, 70 kg, neutral rotation).
+
+    Models are cached by (L1, L2, body mass, forearm rotation, side): beds with equal patients share one.
+    """
+    if setup is None:
+        return _build(None, None, GENERIC_BODY_MASS_KG, 0.0, "right")
+    g, p = setup.geometry, setup.patient
+    return _build(float(g.l1_m), float(g.l2_m), float(p.body_mass_kg), float(p.forearm_rotation_rad), p.side)
+
+
+def with_architecture(pm: PatientModel, **changes: float) -> PatientModel:
+    """A copy of ``pm`` whose muscle ``name`` gets ``field=value`` changes, e.g. for tests of bad input.
+
+    Keys are ``"<muscle>__<field>"``, e.g. ``with_architecture(pm, BRA__pcsa_m2=0.0)`` (raises ModelError).
+    """
+    muscles = list(pm.muscles)
+    for key, value in changes.items():
+        name, field = key.split("__")
+        k = MUSCLES.index(name)
+        muscles[k] = replace(muscles[k], **{field: value})
+    return PatientModel(
+        pm.model,
+        tuple(muscles),
+        pm.forearm,
+        forearm_rotation_rad=pm.forearm_rotation_rad,
+        side=pm.side,
+        slack_rederived=pm.slack_rederived,
     )
-    mass = 70.0 if setup is None else setup.patient.body_mass_kg
-    l1 = 0.27 if setup is None else setup.geometry.l1_m
-    m = 0.022 * mass
-    forearm = ForearmSegment(m, 0.682 * l1, m * (0.827 * l1) ** 2)
-    return PatientModel(muscles, forearm)

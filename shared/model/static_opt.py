@@ -120,7 +120,7 @@ def weights_from_pcsa(pcsa_m2: np.ndarray) -> np.ndarray:
     a = np.asarray(pcsa_m2, dtype=float)
     bad = np.flatnonzero(~(np.isfinite(a) & (a > 0)))
     if bad.size:
-        raise ModelError(f"PCSA must be positive and finite, got {a[bad[0]]!r} m² for muscle index {bad[0]}")
+        raise ModelError(f"PCSA must be positive and finite, got {float(a[bad[0]])!r} m² for muscle index {bad[0]}")
     return 1.0 / a**2
 
 

@@ -1,0 +1,131 @@
+"""Ψ4 of eq. (7): l_mt(θ), moment arms and dl_mt/dθ as piecewise cubics on a fine grid of θ.
+
+The exact obstacle-set geometry costs about a millisecond per batch; the estimator needs microseconds.
+So every patient model tabulates the exact geometry once, on a uniform grid of ``step`` (default 0.25°)
+over the model's range, and evaluates piecewise cubics:
+
+* l_mt: cubic Hermite through the exact lengths *and* their exact slopes dl/dθ = −r_exc, so
+  ``dl_dtheta_m`` (its derivative) and ``excursion_moment_arm_m = −dl_dtheta_m`` are consistent with
+  the length itself (fibre velocity from eq. 9 integrates back to the length change);
+* the paper's moment arm: a modified Akima cubic (scipy ``Akima1DInterpolator``, ``method="makima"``)
+  through the exact values; being local, it does not ring at the kinks where a cable starts or stops
+  touching an obstacle.
+
+:func:`max_table_error` measures the error against the exact geometry at the interval midpoints (where
+it is largest); the numbers are stored with the table, reported by ``musclemon model curves`` and
+documented in docs/model.md (tests bound them: length < 1 µm, moment arms < 0.02 mm outside the intervals where a wrap changes side).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.interpolate import Akima1DInterpolator
+
+N_MUSCLES = 7
+
+
+@dataclass(frozen=True)
+class GeometryTable:
+    """Piecewise-cubic coefficients: ``coef`` (n_intervals, 4, 28), highest power first.
+
+    Columns 0-6 l_mt (m), 7-13 the paper's moment arm (m), 14-20 the excursion moment arm (m),
+    21-27 dl_mt/dθ (m/rad), muscles in MUSCLES order.
+    """
+
+    theta0_rad: float
+    step_rad: float
+    coef: np.ndarray
+
+    @property
+    def n_intervals(self) -> int:
+        return int(self.coef.shape[0])
+
+    def evaluate(self, theta_rad: np.ndarray) -> np.ndarray:
+        """All 28 quantities at θ (n,) → (n, 28); θ is assumed inside the table's range."""
+        x = (theta_rad - self.theta0_rad) * (1.0 / self.step_rad)
+        i = np.minimum(x.astype(np.intp), self.n_intervals - 1)
+        t = (x - i)[:, None] * self.step_rad
+        c = self.coef[i]
+        return ((c[:, 0] * t + c[:, 1]) * t + c[:, 2]) * t + c[:, 3]
+
+
+def build_table(
+    exact: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]],
+    theta_min_rad: float,
+    theta_max_rad: float,
+    *,
+    step_deg: float = 0.25,
+) -> GeometryTable:
+    """Tabulate ``exact(θ) -> (l_mt, r_paper, r_exc)`` (each (n, 7)) on a uniform grid.
+
+    Parameters
+    ----------
+    exact : callable
+        The exact geometry; must accept a (n,) array of angles in rad.
+    theta_min_rad, theta_max_rad : float
+        Range of the table.
+    step_deg : float
+        Grid step in degrees (the range is split into a whole number of equal steps no longer than this).
+    """
+    n_int = max(1, math.ceil((theta_max_rad - theta_min_rad) / math.radians(step_deg) - 1e-9))
+    h = (theta_max_rad - theta_min_rad) / n_int
+    knots = theta_min_rad + h * np.arange(n_int + 1)
+    length, r_paper, r_exc = exact(knots)
+    slope = -r_exc
+    y0, y1 = length[:-1], length[1:]
+    m0, m1 = slope[:-1], slope[1:]
+    d = (y1 - y0) / h
+    c2 = (3 * d - 2 * m0 - m1) / h
+    c3 = (m0 + m1 - 2 * d) / (h * h)
+    coef = np.zeros((n_int, 4, 4 * N_MUSCLES))
+    coef[:, 0, 0:7], coef[:, 1, 0:7], coef[:, 2, 0:7], coef[:, 3, 0:7] = c3, c2, m0, y0
+    cs = Akima1DInterpolator(knots, r_paper, axis=0, method="makima")
+    coef[:, :, 7:14] = np.transpose(cs.c, (1, 0, 2))
+    # dl/dθ = derivative of the Hermite cubic; excursion moment arm = −dl/dθ
+    coef[:, 1, 21:28], coef[:, 2, 21:28], coef[:, 3, 21:28] = 3 * c3, 2 * c2, m0
+    coef[:, :, 14:21] = -coef[:, :, 21:28]
+    coef.setflags(write=False)
+    return GeometryTable(float(theta_min_rad), float(h), coef)
+
+
+def switch_intervals(table: GeometryTable, *, tol_m: float = 1e-4) -> np.ndarray:
+    """Intervals (k,) where a muscle's exact path jumps (a wrap changes side between two knots).
+
+    Detected as a length change between knots that the knots' slopes cannot explain (trapezoid rule
+    off by more than ``tol_m``). Inside such an interval the table bridges the jump with a cubic.
+    """
+    h = table.step_rad
+    y0 = table.coef[:, 3, 0:7]
+    m0 = table.coef[:, 2, 0:7]
+    y1 = np.vstack([y0[1:], table.evaluate(np.array([table.theta0_rad + h * table.n_intervals]))[:, 0:7]])
+    m1 = np.vstack([m0[1:], table.evaluate(np.array([table.theta0_rad + h * table.n_intervals]))[:, 21:28]])
+    bad = np.abs(y1 - y0 - 0.5 * h * (m0 + m1)) > tol_m
+    return np.flatnonzero(bad.any(axis=1))
+
+
+def max_table_error(
+    table: GeometryTable, exact: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
+) -> dict[str, object]:
+    """Largest |table − exact| at the interval midpoints, outside :func:`switch_intervals`.
+
+    Keys: length_m, moment_arm_m, excursion_moment_arm_m (m), and switch_deg, the start angles (deg) of
+    the excluded intervals (where the exact geometry itself is discontinuous).
+    """
+    mids = table.theta0_rad + table.step_rad * (np.arange(table.n_intervals) + 0.5)
+    got = table.evaluate(mids)
+    length, r_paper, r_exc = exact(mids)
+    sw = switch_intervals(table)
+    keep = np.ones(table.n_intervals, dtype=bool)
+    keep[sw] = False
+    keep[np.clip(sw - 1, 0, None)] = False  # the spline's neighbour interval rings too
+    keep[np.clip(sw + 1, None, table.n_intervals - 1)] = False
+    return {
+        "length_m": float(np.abs(got[keep, 0:7] - length[keep]).max()),
+        "moment_arm_m": float(np.abs(got[keep, 7:14] - r_paper[keep]).max()),
+        "excursion_moment_arm_m": float(np.abs(got[keep, 14:21] - r_exc[keep]).max()),
+        "switch_deg": [round(math.degrees(table.theta0_rad + table.step_rad * k), 4) for k in sw],
+    }
