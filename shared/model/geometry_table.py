@@ -13,7 +13,8 @@ over the model's range, and evaluates piecewise cubics:
 
 :func:`max_table_error` measures the error against the exact geometry at the interval midpoints (where
 it is largest); the numbers are stored with the table, reported by ``musclemon model curves`` and
-documented in docs/model.md (tests bound them: length < 1 µm, moment arms < 0.02 mm outside the intervals where a wrap changes side).
+documented in docs/model.md (tests bound them: length < 1 µm, moment arms < 0.02 mm, outside the
+intervals where a wrap changes side).
 """
 
 from __future__ import annotations
