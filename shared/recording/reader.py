@@ -269,6 +269,23 @@ def scan(path: str | Path) -> RecordingInfo:
     return info
 
 
+def overview(path: str | Path) -> tuple[int | None, int | None, set[str]]:
+    """(first log time, last log time, topics) of a file: from its summary when finished (no data read),
+    else by :func:`scan`."""
+    p = Path(path)
+    if is_complete(p):
+        with _open(p) as f:
+            summary = make_reader(f).get_summary()
+        if summary is not None and summary.statistics is not None:
+            st = summary.statistics
+            topics = {c.topic for c in summary.channels.values()}
+            if st.message_count == 0:
+                return None, None, topics
+            return st.message_start_time, st.message_end_time, topics
+    info = scan(p)
+    return info.start_log_time_ns, info.end_log_time_ns, set(info.topics)
+
+
 def recover(src: str | Path, dst: str | Path) -> RecordingInfo:
     """Write a finished copy of ``src`` (torn or not) to ``dst``: every readable message and metadata
     record, with the same topics and schemas. Returns :func:`scan` of ``dst``."""
