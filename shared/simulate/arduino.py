@@ -218,6 +218,7 @@ class VirtualArduino:
         self.lock = threading.Lock()
         # What happened (tests read these).
         self.sent_seq: list[int] = []
+        self.sent_counts: list[int] = []
         self.write_ns: dict[int, int] = {}
         self.commands: list[str] = []
         self.counters: dict[str, int] = {
@@ -484,6 +485,7 @@ class VirtualArduino:
             if ok:
                 self.counters["samples_sent"] += int(seq_s.size)
                 self.sent_seq.extend((seq_s % U32).tolist())
+                self.sent_counts.extend(c_s.tolist())
                 if self.record_write_times:
                     t = time.monotonic_ns()
                     for s in seq_s.tolist():

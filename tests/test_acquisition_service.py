@@ -1,0 +1,338 @@
+"""The acquisition service in-process against a virtual Arduino on a real pty, over real zenoh.
+
+The harness (also used by tests/test_acquisition_faults.py) runs :func:`musclemon.acquisition.main.run`
+in a thread, the virtual Arduino in another, and reads the bus with an AdvancedSubscriber (history
+and recovery, as the logger does) on the test's rendezvous session.
+"""
+
+from __future__ import annotations
+
+import shutil
+import threading
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import zenoh
+import zenoh.ext
+
+from musclemon import keys
+from musclemon.acquisition.main import AcquisitionConfig, run
+from musclemon.bedsetup import load_setup, parse_setup
+from musclemon.messages import codec
+from musclemon.messages import musclemon_pb2 as pb
+from musclemon.simulate.arduino import VirtualArduino
+from tests.conftest import EXAMPLE_SETUP, wait_for, zenoh_config
+
+WARD, BED = "w1", "b1"
+
+
+class AcqHarness:
+    """A virtual Arduino + the acquisition service + a subscriber, all torn down by :meth:`close`."""
+
+    def __init__(self, tmp_path: Path, rendezvous: tuple[int, Any], *, setup_text: str | None = None,
+                 dev: dict | None = None, **cfg: Any) -> None:
+        self.tmp = tmp_path
+        port, self.session = rendezvous
+        self.setup_path = tmp_path / "bed.toml"
+        if setup_text is None:
+            shutil.copyfile(EXAMPLE_SETUP, self.setup_path)
+        else:
+            self.setup_path.write_text(setup_text)
+        self.link = tmp_path / "arduino.tty"
+        dev_kw = {"rate_hz": 80.0, "time_scale": 10.0, "device_id": "virt-1", "link": self.link, "autostart": False}
+        dev_kw.update(dev or {})
+        setup = parse_setup(self.setup_path.read_text()) if "loadcell" in self.setup_path.read_text() else None
+        self.dev = VirtualArduino(setup or load_setup(self.setup_path), **dev_kw)
+        cfg_kw: dict[str, Any] = {
+            "status_period_s": 0.1,
+            "stall_s": 0.4,
+            "garbage_timeout_s": 0.6,
+            "backoff_max_s": 0.2,
+            "retare_window_s": 0.3,
+        }
+        cfg_kw.update(cfg)
+        self.cfg = AcquisitionConfig(
+            ward=WARD,
+            bed=BED,
+            port=cfg_kw.pop("port", str(self.link)),
+            setup_path=self.setup_path,
+            zenoh_config=zenoh_config(listen=["tcp/127.0.0.1:0"], connect=[f"tcp/127.0.0.1:{port}"]),
+            **cfg_kw,
+        )
+        self.batches: list[pb.RawBatch] = []
+        self.statuses: list[pb.Status] = []
+        self.setups: list[pb.Setup] = []
+        self.raw_sub = zenoh.ext.declare_advanced_subscriber(
+            self.session,
+            keys.raw_key(WARD, BED),
+            zenoh.handlers.FifoChannel(1_000_000),
+            history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
+            recovery=zenoh.ext.RecoveryConfig(heartbeat=True),
+        )
+        self.status_sub = self.session.declare_subscriber(
+            keys.bed_status_key(WARD, BED, "acquisition"), zenoh.handlers.FifoChannel(100_000)
+        )
+        self.setup_sub = self.session.declare_subscriber(keys.setup_key(WARD, BED), zenoh.handlers.FifoChannel(1000))
+        self.stop_event = threading.Event()
+        self.rc: int | None = None
+        self.closed = False
+        self.thread: threading.Thread | None = None
+
+    def start(self, *, device: bool = True) -> AcqHarness:
+        if device:
+            self.dev.start()
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+        alive = keys.bed_alive_key(WARD, BED, "acquisition")
+        wait_for(lambda: list(self.session.liveliness().get(alive, timeout=1.0)), 15, what="acquisition token")
+        return self
+
+    def _run(self) -> None:
+        self.rc = run(self.cfg, self.stop_event)
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        self.stop_event.set()
+        if self.thread is not None:
+            self.thread.join(15)
+        self.dev.close()
+        for s in (self.raw_sub, self.status_sub, self.setup_sub):
+            s.undeclare()
+
+    # ---- reading the bus -------------------------------------------------------------------------
+
+    def drain(self) -> None:
+        while (s := self.raw_sub.try_recv()) is not None:
+            self.batches.append(codec.decode(s.payload.to_bytes(), pb.RawBatch, key=str(s.key_expr)))
+        while (s := self.status_sub.try_recv()) is not None:
+            self.statuses.append(codec.decode(s.payload.to_bytes(), pb.Status))
+        while (s := self.setup_sub.try_recv()) is not None:
+            self.setups.append(codec.decode(s.payload.to_bytes(), pb.Setup))
+
+    def samples(self) -> dict[str, np.ndarray]:
+        self.drain()
+        cols: dict[str, list] = {k: [] for k in ("seq", "session", "counts", "force", "flags", "t_host", "t_dev")}
+        for b in self.batches:
+            cols["seq"].extend(b.seq)
+            cols["session"].extend([b.device_session] * len(b.seq))
+            cols["counts"].extend(b.adc_counts)
+            cols["force"].extend(b.force_n)
+            cols["flags"].extend(b.flags)
+            cols["t_host"].extend(b.t_host_ns)
+            cols["t_dev"].extend(b.t_device_ns)
+        return {k: np.array(v) for k, v in cols.items()}
+
+    def n_samples(self) -> int:
+        self.drain()
+        return sum(len(b.seq) for b in self.batches)
+
+    def counter(self, name: str) -> int:
+        self.drain()
+        return int(self.statuses[-1].counters.get(name, 0)) if self.statuses else 0
+
+    def wait_counter(self, name: str, at_least: int = 1, timeout_s: float = 10.0) -> int:
+        wait_for(lambda: self.counter(name) >= at_least, timeout_s, what=f"status counter {name} >= {at_least}")
+        return self.counter(name)
+
+    def wait_samples(self, n: int, timeout_s: float = 15.0) -> None:
+        wait_for(lambda: self.n_samples() >= n, timeout_s, what=f"{n} samples on the bus")
+
+    def assert_clean(self) -> None:
+        """Nothing published twice, nothing published that the device did not send, times monotonic."""
+        s = self.samples()
+        pairs = list(zip(s["session"].tolist(), s["seq"].tolist(), strict=True))
+        assert len(pairs) == len(set(pairs)), "a sample was published twice"
+        sent = set(zip(self.dev.sent_seq, self.dev.sent_counts, strict=True))
+        published = set(zip((s["seq"] % (1 << 32)).tolist(), s["counts"].tolist(), strict=True))
+        assert published <= sent, f"published samples the device never sent: {list(published - sent)[:5]}"
+        assert np.all(np.diff(s["t_host"]) > 0), "host times must increase strictly"
+
+
+@pytest.fixture
+def harness(tmp_path, rendezvous):
+    made: list[AcqHarness] = []
+
+    def make(**kw: Any) -> AcqHarness:
+        h = AcqHarness(tmp_path, rendezvous, **kw)
+        made.append(h)
+        return h
+
+    yield make
+    for h in made:
+        h.close()
+
+
+# ---- tests ---------------------------------------------------------------------------------------
+
+
+def test_an_hour_at_80_hz_time_compressed_loses_and_duplicates_nothing(harness):
+    n = 80 * 3600
+    h = harness(dev={"time_scale": 0, "max_samples": n, "t0_us": (1 << 32) - 5_000_000}, batch_max_samples=80)
+    h.start()
+    assert h.dev.wait_done(60), "the virtual Arduino did not finish the hour"
+    h.wait_samples(n, timeout_s=30)
+    s = h.samples()
+    assert s["seq"].tolist() == list(range(n)), "lost, duplicated or reordered samples"
+    assert len(set(s["session"].tolist())) == 1
+    assert np.all(np.diff(s["t_dev"]) == 12_500_000), "device time (micros() wrapped after 5 s) not unwrapped"
+    assert np.all(np.diff(s["t_host"]) > 0)
+    lc = load_setup(h.setup_path).loadcell
+    np.testing.assert_allclose(s["force"], (s["counts"] - lc.offset_counts) / lc.scale_counts_per_n)
+    assert s["flags"][0] == pb.RAW_FLAG_DEVICE_RESET | pb.RAW_FLAG_CLOCK_STEP and not s["flags"][1:].any()
+    h.wait_counter("samples", n)
+    assert h.counter("gaps") == 0 and h.counter("checksum_errors") == 0 and h.counter("garbage_bytes") == 0
+    h.assert_clean()
+
+
+def test_batches_follow_size_and_latency_limits(harness):
+    h = harness(dev={"rate_hz": 80.0, "time_scale": 1.0}, batch_max_samples=10, batch_max_latency_s=0.05)
+    h.start()
+    h.wait_samples(40)
+    sizes = [len(b.seq) for b in h.batches[1:]]
+    assert max(sizes) <= 10
+    # At 80 Hz a 50 ms latency bound closes a batch after about 4 samples, long before 10.
+    assert np.median(sizes) <= 6, sizes
+    b = h.batches[-1]
+    assert b.device_id == "virt-1" and b.nominal_rate_hz == 80.0
+    assert b.header.mode == pb.GENERATION_MODE_DEMO, "a simulated device must never be published as live"
+    assert [x.header.batch_seq for x in h.batches] == list(range(len(h.batches)))
+
+
+def test_ready_line_token_setup_queryable_and_status(harness, capsys):
+    h = harness().start()
+    assert "acquisition ready" in capsys.readouterr().out
+    h.wait_samples(10)
+    replies = list(h.session.get(keys.setup_key(WARD, BED), timeout=5))
+    msg = codec.decode(replies[0].ok.payload.to_bytes(), pb.Setup)
+    assert msg.toml == h.setup_path.read_text() and msg.revision == 0
+    assert load_setup(h.setup_path) == parse_setup(msg.toml)
+    h.wait_counter("samples", 10)
+    st = h.statuses[-1]
+    assert st.service == "acquisition" and st.level == pb.LEVEL_INFO and "virt-1" in st.text
+    assert st.gauges["connected"] == 1.0
+
+
+def test_uncalibrated_setup_publishes_nan_with_flag_and_warns(harness):
+    text = EXAMPLE_SETUP.read_text()
+    start = text.index("[loadcell]")
+    end = text.index("[patient]")
+    h = harness(setup_text=text[:start] + text[end:]).start()
+    h.wait_samples(10)
+    s = h.samples()
+    assert np.isnan(s["force"]).all()
+    assert np.all(s["flags"] & pb.RAW_FLAG_UNCALIBRATED)
+    wait_for(lambda: h.counter("samples") > 0 and h.statuses[-1].level == pb.LEVEL_WARNING, 5, what="warning")
+    assert "no load-cell calibration" in h.statuses[-1].text
+
+
+def test_late_subscriber_recovers_history_from_the_publisher_cache(harness):
+    h = harness(dev={"time_scale": 0, "max_samples": 800}, batch_max_samples=10).start()
+    assert h.dev.wait_done(20)
+    h.wait_samples(800)
+    got: list[int] = []
+    late = zenoh.ext.declare_advanced_subscriber(
+        h.session,
+        keys.raw_key(WARD, BED),
+        zenoh.handlers.FifoChannel(100_000),
+        history=zenoh.ext.HistoryConfig(detect_late_publishers=True),
+    )
+    try:
+
+        def drained() -> bool:
+            while (s := late.try_recv()) is not None:
+                got.extend(codec.decode(s.payload.to_bytes(), pb.RawBatch).seq)
+            return len(got) >= 800
+
+        wait_for(drained, 10, what="history from the cache")
+    finally:
+        late.undeclare()
+    assert sorted(got) == list(range(800))
+
+
+def _request(h: AcqHarness, verb: keys.Verb, toml: str = "") -> pb.CommandReply:
+    req = pb.CommandRequest(
+        header=codec.make_header(pb.CommandRequest, ward=WARD, bed=BED, source="test/1"), verb=verb.value,
+        setup_toml=toml,
+    )
+    replies = list(h.session.get(keys.command_key(WARD, BED, verb), payload=codec.encode(req), timeout=10))
+    assert len(replies) == 1
+    return codec.decode(replies[0].ok.payload.to_bytes(), pb.CommandReply)
+
+
+def test_setup_push_accepted_is_saved_announced_and_survives_restart(harness, tmp_path):
+    h = harness().start()
+    h.wait_samples(5)
+    new = EXAMPLE_SETUP.read_text().replace("body_mass_kg = 70.0", "body_mass_kg = 81.5")
+    rep = _request(h, keys.Verb.SETUP, new)
+    assert rep.ok, rep.error
+    assert "revision 1" in rep.detail
+    assert h.setup_path.read_text() == new
+    wait_for(lambda: (h.drain(), any(s.revision == 1 for s in h.setups))[1], 5, what="setup announcement")
+    ann = [s for s in h.setups if s.revision == 1][0]
+    assert parse_setup(ann.toml).patient.body_mass_kg == 81.5 and ann.origin == "push from test/1"
+    # A restart keeps it, with its revision.
+    h.close()
+    from musclemon.acquisition.setup_store import SetupStore
+
+    store = SetupStore(h.setup_path)
+    assert store.revision == 1 and store.setup.patient.body_mass_kg == 81.5
+
+
+def test_setup_push_rejected_changes_nothing_and_says_why(harness):
+    h = harness().start()
+    before = h.setup_path.read_text()
+    bad = before.replace("body_mass_kg = 70.0", "body_mass_kg = 7.0").replace('side = "right"', 'side = "up"')
+    rep = _request(h, keys.Verb.SETUP, bad)
+    assert not rep.ok
+    assert "patient.body_mass_kg" in rep.error and "patient.side" in rep.error
+    assert h.setup_path.read_text() == before
+    replies = list(h.session.get(keys.setup_key(WARD, BED), timeout=5))
+    assert codec.decode(replies[0].ok.payload.to_bytes(), pb.Setup).revision == 0
+    h.wait_counter("setups_rejected")
+
+
+def test_garbage_command_payload_is_counted_and_answered(harness):
+    h = harness().start()
+    replies = list(h.session.get(keys.command_key(WARD, BED, keys.Verb.RETARE), payload=b"\x01\x02", timeout=5))
+    rep = codec.decode(replies[0].ok.payload.to_bytes(), pb.CommandReply)
+    assert not rep.ok and "malformed" in rep.error
+    h.wait_counter("decode_errors")
+
+
+def test_retare_with_slack_band(harness, tmp_path):
+    trial = tmp_path / "slack.csv"
+    trial.write_text("t_s,force_N\n0,0\n10,0\n")
+    h = harness(dev={"trial": trial, "noise_counts": 3.0, "time_scale": 1.0}).start()
+    h.wait_samples(5)
+    rep = _request(h, keys.Verb.RETARE)
+    assert rep.ok, rep.error
+    new = load_setup(h.setup_path).loadcell
+    assert new.offset_counts == pytest.approx(83000.0, abs=3.0)
+    assert new.scale_counts_per_n == 2280.0
+    assert "revision 1" in rep.detail
+    wait_for(lambda: (h.drain(), any(s.revision == 1 for s in h.setups))[1], 5, what="setup announcement")
+
+
+def test_retare_refused_when_the_band_moves(harness, tmp_path):
+    trial = tmp_path / "moving.csv"
+    trial.write_text("t_s,force_N\n0,0\n0.5,20\n1,0\n")
+    h = harness(dev={"trial": trial, "time_scale": 1.0}).start()
+    h.wait_samples(5)
+    before = h.setup_path.read_text()
+    rep = _request(h, keys.Verb.RETARE)
+    assert not rep.ok and "band not at rest" in rep.error
+    assert h.setup_path.read_text() == before
+
+
+def test_stop_publishes_a_final_status_and_returns_zero(harness):
+    h = harness().start()
+    h.wait_samples(5)
+    h.stop_event.set()
+    h.thread.join(10)
+    assert h.rc == 0
+    alive = keys.bed_alive_key(WARD, BED, "acquisition")
+    wait_for(lambda: not list(h.session.liveliness().get(alive, timeout=1.0)), 5, what="token gone")
