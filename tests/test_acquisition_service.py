@@ -272,7 +272,7 @@ def test_setup_push_accepted_is_saved_announced_and_survives_restart(harness, tm
     assert "revision 1" in rep.detail
     assert h.setup_path.read_text() == new
     wait_for(lambda: (h.drain(), any(s.revision == 1 for s in h.setups))[1], 5, what="setup announcement")
-    ann = [s for s in h.setups if s.revision == 1][0]
+    ann = next(s for s in h.setups if s.revision == 1)
     assert parse_setup(ann.toml).patient.body_mass_kg == 81.5 and ann.origin == "push from test/1"
     # A restart keeps it, with its revision.
     h.close()
