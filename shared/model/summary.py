@@ -168,13 +168,11 @@ def group_velocities(rec: Records, names: tuple[str, ...]) -> list[pb.GroupVeloc
 
 @dataclass
 class _Pending:
-    start: int  # rep start index (in the set buffer)
-    start_theta: float = math.inf
+    start: int  # index (in the set buffer) of the previous valley: the repetition starts at or after it
     peak: int = -1
     peak_theta: float = -math.inf
     valley: int = -1
     valley_theta: float = math.inf
-    valley_end: int = -1
 
 
 @dataclass
@@ -290,7 +288,7 @@ class Segmenter:
         s.length += len(part)
         if s.pending is None:
             th0 = float(theta[0]) if np.isfinite(theta[0]) else math.inf
-            s.pending = _Pending(start=base, start_theta=th0, peak=base, peak_theta=th0)
+            s.pending = _Pending(start=base, peak=base, peak_theta=th0)
             s.mode = "peak"
         h = self.opt.hysteresis_rad
         j = 0
@@ -306,17 +304,11 @@ class Segmenter:
                     k = int(np.argmax(seg[:upto]))
                     if seg[k] > p.peak_theta:
                         p.peak_theta, p.peak = float(seg[k]), base + j + k
-                        # the repetition starts at the last sample of the bottom plateau before this peak
-                        before = seg[: k + 1]
-                        p.start_theta = min(p.start_theta, float(before.min()))
-                        cand = np.flatnonzero(before <= p.start_theta + self.opt.plateau_tol_rad)
-                        if cand.size:
-                            p.start = max(p.start, base + j + int(cand[-1]))
                 if not hit.size:
                     break
                 j += upto
                 s.mode = "valley"
-                p.valley_theta, p.valley, p.valley_end = math.inf, -1, -1
+                p.valley_theta, p.valley = math.inf, -1
             else:
                 seg = theta[j:]
                 run = np.minimum.accumulate(np.minimum(seg, p.valley_theta))
@@ -328,9 +320,6 @@ class Segmenter:
                     k = int(np.argmin(seg[:upto]))
                     if seg[k] < p.valley_theta:
                         p.valley_theta, p.valley = float(seg[k]), base + j + k
-                    near = np.flatnonzero(seg[:upto] <= p.valley_theta + self.opt.plateau_tol_rad)
-                    if near.size:
-                        p.valley_end = max(p.valley_end, base + j + int(near[-1]))
                 if not hit.size:
                     break
                 j += max(upto, 1)
@@ -338,23 +327,28 @@ class Segmenter:
         return
 
     def _close_rep(self, out: list) -> None:
-        """A valley is confirmed: close the pending repetition if it qualifies, and start the next one."""
+        """A valley is confirmed: close the pending repetition if it qualifies, and start the next one.
+
+        Decided on the set's buffer, so batch boundaries never move a repetition's start.
+        """
         s = self._set
         assert s is not None and s.pending is not None
         p = s.pending
-        rec = s.records()
-        up = p.peak_theta - p.start_theta
+        th = s.records().theta_rad
         down = p.peak_theta - p.valley_theta
-        if down < self.opt.min_rom_rad and p.valley_theta >= p.start_theta:
-            s.mode = "peak"  # a small dip on the way: the same repetition goes on
+        before = th[p.start : p.peak + 1]
+        low = float(np.nanmin(before)) if np.isfinite(before).any() else p.peak_theta
+        if down < self.opt.min_rom_rad and p.valley_theta >= low:
+            s.mode = "peak"  # a small dip on the way up: the same repetition goes on
             return
-        if p.peak > p.start and p.valley > p.peak and up >= self.opt.min_rom_rad:
-            rep = self._rep_summary(rec, p.start, p.peak, p.valley)
+        if p.peak > p.start and p.valley > p.peak and p.peak_theta - low >= self.opt.min_rom_rad:
+            # it starts at the last sample of the bottom plateau (pauses at the bottom are not part of it)
+            start = p.start + int(np.flatnonzero(before <= low + self.opt.plateau_tol_rad)[-1])
+            rep = self._rep_summary(s.records(), start, p.peak, p.valley)
             s.reps.append(rep)
-            s.rep_spans.append((p.start, p.valley))
+            s.rep_spans.append((start, p.valley))
             out.append(rep)
-        nxt = max(p.valley_end, p.valley)
-        s.pending = _Pending(start=nxt, start_theta=p.valley_theta, peak=nxt, peak_theta=p.valley_theta)
+        s.pending = _Pending(start=p.valley, peak=p.valley, peak_theta=p.valley_theta)
         s.mode = "peak"
 
     def _rep_summary(self, rec: Records, a: int, peak: int, b: int) -> pb.RepetitionSummary:

@@ -1,0 +1,181 @@
+"""Per-sample muscle states: energy and sign conventions, options, flags for bad samples, running work."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from _muscle_fixtures import NAMES, SyntheticModel
+
+from musclemon.ejaem.geometry import BedGeometry, band_moment_nm
+from musclemon.errors import ModelError
+from musclemon.model import states as st
+from musclemon.model import static_opt as so
+
+BED = BedGeometry(s1_m=1.08, s2_m=1.384, l1_m=0.27, l2_m=0.304, l0_m=0.87, h_m=0.23)
+
+
+@pytest.fixture(scope="module")
+def prep() -> st.PreparedModel:
+    return st.PreparedModel.from_model(SyntheticModel(), BED)
+
+
+def _motion(n: int = 400, seed: int = 0):
+    rng = np.random.default_rng(seed)
+    t = np.arange(n) / 80.0
+    theta = np.radians(80 + 40 * np.sin(1.3 * t))
+    omega = np.radians(40 * 1.3 * np.cos(1.3 * t))
+    alpha = -np.radians(40 * 1.3**2 * np.sin(1.3 * t))
+    force = 15 + 10 * np.sin(1.3 * t) + rng.normal(0, 0.2, n)
+    return t, theta, omega, alpha, force
+
+
+def _run(prep, theta, omega, alpha, force, **opts):
+    return st.muscle_states(
+        prep,
+        theta_rad=theta,
+        omega_rad_s=omega,
+        alpha_rad_s2=alpha,
+        rope_force_n=force,
+        options=st.ModelOptions(**opts),
+    )
+
+
+def test_muscle_power_equals_the_external_power_with_excursion_moment_arms(prep):
+    """Σ F_mt (−dl_mt/dt) = (I α − M_band − M_gravity) ω: virtual work with r = −dl/dθ, exact when solved."""
+    _, theta, omega, alpha, force = _motion()
+    s = _run(prep, theta, omega, alpha, force, moment_arm="excursion")
+    ok = s.solver_status == so.SOLVED
+    assert ok.mean() > 0.95
+    muscle_power = np.einsum("nm,nm->n", s.force_n, -s.mt_velocity_m_s)
+    ext = (
+        prep.inertia_kg_m2 * alpha
+        - band_moment_nm(theta, force, BED)
+        - so.gravity_moment_nm(theta, mass_kg=prep.mass_kg, com_from_elbow_m=prep.com_m)
+    ) * omega
+    np.testing.assert_allclose(muscle_power[ok], ext[ok], rtol=1e-9, atol=1e-9)
+    # fibre powers (eq. 9, constant pennation): F_m v_m cos²φ = F_mt (−dl_mt/dt)
+    cos2 = np.cos([m.pennation_rad for m in prep.model.muscles]) ** 2
+    fibre = np.einsum("nm,m->n", s.active_power_w + s.passive_power_w, cos2)
+    np.testing.assert_allclose(fibre[ok], muscle_power[ok], rtol=1e-9, atol=1e-9)
+
+
+def test_signs_flexors_shorten_and_work_when_the_elbow_flexes(prep):
+    theta = np.radians([60.0, 60.0])
+    omega = np.radians([50.0, -50.0])  # flexing, extending
+    s = _run(prep, theta, omega, np.zeros(2), np.array([20.0, 20.0]))
+    flex = [NAMES.index(m) for m in ("BRA", "BRD", "BICl", "BICs")]
+    ext = [NAMES.index(m) for m in ("TRClg", "TRClt", "TRCm")]
+    assert (s.fiber_velocity_m_s[0, flex] > 0).all(), "flexors shorten (v > 0, eq. 9) while the elbow flexes"
+    assert (s.fiber_velocity_m_s[0, ext] < 0).all()
+    assert (s.moment_arm_m[0, flex] > 0).all() and (s.moment_arm_m[0, ext] < 0).all()
+    assert (s.active_power_w[0, flex] > 0).all(), "concentric: positive fibre power"
+    assert (s.active_power_w[1, flex] < 0).all(), "eccentric: negative fibre power"
+    assert (s.force_n >= 0).all() and (s.activation >= 0).all() and (s.activation <= 1).all()
+    np.testing.assert_allclose(
+        s.force_n, (s.active_n + s.passive_n) * np.cos([m.pennation_rad for m in prep.model.muscles])
+    )
+
+
+def test_bad_samples_are_flagged_and_skipped_without_touching_the_others(prep):
+    _, theta, omega, alpha, force = _motion(20)
+    theta = theta.copy()
+    theta[3] = np.nan
+    theta[5] = math.radians(170.0)  # beyond the model's 150°
+    theta[6] = -0.2
+    force = force.copy()
+    force[9] = np.inf
+    s = _run(prep, theta, omega, alpha, force)
+    for i, flag in (
+        (3, st.FLAG_INVALID_INPUT),
+        (5, st.FLAG_ANGLE_OUT_OF_RANGE),
+        (6, st.FLAG_ANGLE_OUT_OF_RANGE),
+        (9, st.FLAG_INVALID_INPUT),
+    ):
+        assert s.solver_status[i] == so.SKIPPED, i
+        assert s.flags[i] & flag, i
+        assert np.isnan(s.force_n[i]).all() and np.isnan(s.moment_residual_nm[i])
+    good = np.setdiff1d(np.arange(20), [3, 5, 6, 9])
+    assert (s.solver_status[good] == so.SOLVED).all()
+    clean = _run(
+        prep,
+        np.delete(theta, [3, 5, 6, 9]),
+        np.delete(omega, [3, 5, 6, 9]),
+        np.delete(alpha, [3, 5, 6, 9]),
+        np.delete(force, [3, 5, 6, 9]),
+    )
+    np.testing.assert_array_equal(s.force_n[good], clean.force_n)  # one bad sample never changes another
+
+
+def test_a_load_beyond_the_muscles_is_least_violation_with_a_flag(prep):
+    s = _run(prep, np.radians([90.0, 90.0]), np.zeros(2), np.zeros(2), np.array([20.0, 5000.0]))
+    assert s.solver_status.tolist() == [so.SOLVED, so.LEAST_VIOLATION]
+    assert s.flags[1] & st.FLAG_LOAD_EXCEEDS_CAPACITY and not s.flags[0] & st.FLAG_LOAD_EXCEEDS_CAPACITY
+    assert s.moment_residual_nm[1] < -100.0  # the unmet (extending) band moment, N·m
+    flex = [NAMES.index(m) for m in ("BRA", "BRD", "BICl", "BICs")]
+    np.testing.assert_allclose(s.active_n[1, flex], [m.f0_n for m in np.array(prep.model.muscles)[flex]])
+
+
+def test_physiological_bounds_keep_activation_feasible_paper_bounds_clip_it(prep):
+    theta = np.radians([100.0])
+    omega = np.radians([150.0])  # fast flexion: f(v) well below 1
+    force = np.array([120.0])
+    paper = _run(prep, theta, omega, np.zeros(1), force)
+    phys = _run(prep, theta, omega, np.zeros(1), force, bounds="physiological")
+    assert paper.flags[0] & st.FLAG_ACTIVATION_CLIPPED
+    assert (paper.activation[0] <= 1).all()
+    assert phys.solver_status[0] == so.LEAST_VIOLATION or not phys.flags[0] & st.FLAG_ACTIVATION_CLIPPED
+    light = _run(prep, theta, omega, np.zeros(1), np.array([10.0]), bounds="physiological")
+    assert light.solver_status[0] == so.SOLVED and not light.flags[0] & st.FLAG_ACTIVATION_CLIPPED
+
+
+def test_options_inertia_cost_and_solver(prep):
+    _, theta, omega, alpha, force = _motion(200)
+    base = _run(prep, theta, omega, alpha, force)
+    no_inertia = _run(prep, theta, omega, alpha, force, inertia=False)
+    r = base.moment_arm_m
+    d = np.einsum("nm,nm->n", base.force_n - no_inertia.force_n, r)
+    np.testing.assert_allclose(d, prep.inertia_kg_m2 * alpha, atol=1e-9)  # the [I]·α term of eq. 5
+    piqp = _run(prep, theta, omega, alpha, force, solver="piqp")
+    np.testing.assert_allclose(piqp.force_n, base.force_n, rtol=1e-6, atol=1e-6)
+    assert (piqp.solver_status == base.solver_status).all()
+    active = _run(prep, theta, omega, alpha, force, cost="active")
+    assert np.allclose(np.einsum("nm,nm->n", active.force_n, r), np.einsum("nm,nm->n", base.force_n, r))
+    with pytest.raises(ModelError, match="model option solver='osqp'"):
+        st.ModelOptions(solver="osqp")
+
+
+def test_zero_pcsa_in_the_model_is_a_model_error():
+    from dataclasses import replace
+
+    mdl = SyntheticModel()
+    mdl.muscles = (*mdl.muscles[:3], replace(mdl.muscles[3], pcsa_m2=0.0), *mdl.muscles[4:])
+    with pytest.raises(ModelError, match="muscle BRA: pcsa_m2 must be positive"):
+        st.PreparedModel.from_model(mdl, BED)
+
+
+def test_work_integrator_is_the_trapezoid_and_batch_invariant(prep):
+    t, theta, omega, alpha, force = _motion(300)
+    whole = _run(prep, theta, omega, alpha, force)
+    reset = np.zeros(300, bool)
+    reset[[0, 150]] = True
+    no_inc = np.zeros(300, bool)
+    no_inc[200] = True  # a gap before sample 200
+    st.WorkIntegrator(7).update(t, whole, reset=reset, no_increment=no_inc)
+    p = whole.active_power_w + whole.passive_power_w
+    inc = 0.5 * (p[1:] + p[:-1]) * np.diff(t)[:, None]
+    inc[[149, 199]] = 0.0  # no increment into a reset or across the gap
+    expected = np.vstack([np.zeros(7), np.cumsum(inc, axis=0)])
+    expected[150:] -= expected[150]
+    np.testing.assert_allclose(whole.work_j, expected, atol=1e-12)
+    np.testing.assert_allclose(
+        whole.fiber_length_change_m[150:], whole.fiber_length_m[150:] - whole.fiber_length_m[150]
+    )
+    integ = st.WorkIntegrator(7)
+    parts = []
+    for a, b in ((0, 7), (7, 150), (150, 151), (151, 299), (299, 300)):
+        part = _run(prep, theta[a:b], omega[a:b], alpha[a:b], force[a:b])
+        integ.update(t[a:b], part, reset=reset[a:b], no_increment=no_inc[a:b])
+        parts.append(part.work_j)
+    np.testing.assert_allclose(np.vstack(parts), whole.work_j, atol=1e-12)

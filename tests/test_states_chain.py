@@ -1,0 +1,112 @@
+"""The bed chain (force → θ → muscle states → summaries): batching never changes a result, bad samples are flags."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from _muscle_fixtures import cosine_trial
+
+from musclemon.bedsetup import load_setup
+from musclemon.messages import musclemon_pb2 as pb
+from musclemon.model import static_opt as so
+from musclemon.model.chain import BedChain, ChainOptions, run_offline
+from musclemon.model.states import SERIES_FIELDS, ModelOptions
+
+from conftest import EXAMPLE_SETUP
+
+
+@pytest.fixture(scope="module")
+def setup():
+    return load_setup(EXAMPLE_SETUP)
+
+
+@pytest.fixture(scope="module")
+def trial(setup):
+    return cosine_trial(setup, reps=3, slow_down=0.15)
+
+
+def _live(setup, t, f, sizes, *, gap_at: int | None = None):
+    chain = BedChain(setup, nominal_rate_hz=80.0)
+    results, summaries = [], []
+    a = 0
+    k = 0
+    while a < t.size:
+        b = min(t.size, a + sizes[k % len(sizes)])
+        gap = None
+        if gap_at is not None and a <= gap_at < b:
+            gap = np.zeros(b - a, bool)
+            gap[gap_at - a] = True
+        r = chain.process(np.arange(a, b, dtype=np.uint64), np.round(t[a:b] * 1e9).astype(np.int64), f[a:b], gap)
+        results.append(r)
+        summaries += r.summaries
+        a = b
+        k += 1
+    summaries += chain.flush()
+    return results, summaries
+
+
+def _stack(results, name):
+    return np.concatenate([getattr(r.muscles, name) for r in results])
+
+
+def test_batching_never_changes_a_result(setup, trial):
+    t, _, f = trial
+    one, s_one = _live(setup, t, f, [t.size])
+    many, s_many = _live(setup, t, f, [1, 7, 64, 3, 100])
+    for name in (*SERIES_FIELDS, "solver_status", "moment_residual_nm", "flags"):
+        np.testing.assert_allclose(_stack(many, name), _stack(one, name), rtol=0, atol=1e-9, err_msg=name)
+    assert [m.SerializeToString() for m in s_many] == [m.SerializeToString() for m in s_one]
+    assert [type(m).__name__ for m in s_one] == ["RepetitionSummary"] * 3 + ["SetSummary"]
+
+
+def test_chain_results_have_the_documented_shapes_and_statuses(setup, trial):
+    t, theta, f = trial
+    (r,), _ = _live(setup, t, f, [t.size])
+    n = t.size
+    for name in SERIES_FIELDS:
+        assert getattr(r.muscles, name).shape == (n, 7), name
+    assert r.muscles.names == ("TRClg", "TRClt", "TRCm", "BRA", "BRD", "BICl", "BICs")
+    assert r.kinematics.theta_rad.shape == (n,)
+    taut = f > 0.5
+    assert (r.muscles.solver_status[taut] == so.SOLVED).mean() > 0.99
+    assert np.nanmax(np.abs(r.muscles.moment_residual_nm[r.muscles.solver_status == so.SOLVED])) < 1e-6
+    # θ from the EJAEM follows the trial where the band is taut
+    assert np.abs(np.degrees(r.kinematics.theta_rad[taut] - theta[taut])).max() < 0.5
+    # cumulative work restarts at the set start and the flexors deliver energy over the concentric phases
+    bra = r.muscles.names.index("BRA")
+    assert np.nanmax(r.muscles.work_j[:, bra]) > 1.0
+
+
+def test_bad_force_samples_are_skipped_and_flagged_never_raised(setup, trial):
+    t, _, f = trial
+    f = f.copy()
+    f[[300, 301]] = np.nan
+    f[400] = -50.0
+    results, _ = _live(setup, t, f, [50])
+    status = _stack(results, "solver_status")
+    flags = _stack(results, "flags")
+    assert (status[[300, 301, 400]] == so.SKIPPED).all()
+    assert (flags[[300, 301, 400]] & pb.ESTIMATE_FLAG_INVALID_INPUT).all()
+    assert (status[[299, 302, 399, 401]] == so.SOLVED).all()
+
+
+def test_a_gap_stops_the_work_integral_for_one_step(setup, trial):
+    t, _, f = trial
+    results, _ = _live(setup, t, f, [40], gap_at=500)
+    work = _stack(results, "work_j")
+    flags = _stack(results, "flags")
+    assert flags[500] & pb.ESTIMATE_FLAG_GAP_BEFORE
+    np.testing.assert_allclose(work[500], work[499])
+
+
+def test_offline_run_matches_live_summaries_and_piqp_matches_the_closed_form(setup, trial):
+    t, _, f = trial
+    off = run_offline(setup, t, f)
+    kinds = [type(m).__name__ for m in off.summaries]
+    assert kinds == ["RepetitionSummary"] * 3 + ["SetSummary"]
+    loss = [m.velocity_loss_pct for m in off.summaries[:3]]
+    assert loss[0] == 0.0 and loss[1] > 5.0 and loss[2] > loss[1]  # the trial slows by 15 % per rep
+    sl = slice(0, 600)
+    piqp = run_offline(setup, t[sl], f[sl], options=ChainOptions(model=ModelOptions(solver="piqp")))
+    wf = run_offline(setup, t[sl], f[sl])
+    np.testing.assert_allclose(piqp.muscles.force_n, wf.muscles.force_n, rtol=1e-6, atol=1e-5)
