@@ -114,8 +114,8 @@ class PatientModel:
         if th.size and not (th.min() >= self.theta_min_rad and th.max() <= self.theta_max_rad):
             bad = th[~np.isfinite(th)]
             if bad.size:
-                raise ModelError(f"elbow angle must be a finite number, got {bad[0]!r} rad")
-            out = th[(th < self.theta_min_rad) | (th > self.theta_max_rad)][0]
+                raise ModelError(f"elbow angle must be a finite number, got {float(bad[0])!r} rad")
+            out = float(th[(th < self.theta_min_rad) | (th > self.theta_max_rad)][0])
             raise ModelError(
                 f"elbow angle {out!r} rad ({math.degrees(out):.2f} deg) is outside the model's range"
                 f" {self.theta_min_rad:g}..{self.theta_max_rad:.6f} rad (0-150 deg)"
