@@ -1,0 +1,150 @@
+"""``musclemon estimate``: CSV in, CSV and JSON out; bad input is a clear message and exit status 2."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import pty
+import subprocess
+
+import numpy as np
+import pytest
+from _muscle_fixtures import NAMES, cosine_trial
+
+from musclemon.bedsetup import load_setup
+from musclemon.tools import estimate
+
+from conftest import EXAMPLE_SETUP, musclemon_cmd
+
+EXPECTED_MUSCLE_SUFFIXES = (
+    "mt_length_m",
+    "moment_arm_m",
+    "force_N",
+    "active_N",
+    "passive_N",
+    "fiber_length_m",
+    "fiber_velocity_m_s",
+    "activation",
+)
+
+
+@pytest.fixture(scope="module")
+def trial_csv(tmp_path_factory):
+    setup = load_setup(EXAMPLE_SETUP)
+    t, _, f = cosine_trial(setup, reps=3)
+    path = tmp_path_factory.mktemp("trial") / "trial.csv"
+    with path.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t_s", "video_angle_deg", "force_N"])  # an extra column, ignored
+        for a, b in zip(t, f, strict=True):
+            w.writerow([f"{a:.4f}", "12.5", f"{b:.5f}"])
+    return path, t, f
+
+
+def test_states_csv_has_exactly_the_documented_columns_and_one_row_per_sample(trial_csv, tmp_path, capsys):
+    path, t, f = trial_csv
+    out, summ = tmp_path / "states.csv", tmp_path / "summary.json"
+    rc = estimate.main(["--setup", str(EXAMPLE_SETUP), "--input", str(path), "--out", str(out), "--summary", str(summ)])
+    assert rc == 0
+    err = capsys.readouterr().err
+    assert "writing states [" not in err, "no progress bar when stderr is not a terminal"
+    assert f"{t.size} samples" in err and "1 sets, 3 repetitions" in err
+    with out.open() as fh:
+        rows = list(csv.reader(fh))
+    header = rows[0]
+    expected = ["t_s", "theta_deg", "omega_deg_s", "rope_length_m"]
+    for m in NAMES:
+        expected += [f"{m}_{s}" for s in EXPECTED_MUSCLE_SUFFIXES]
+    expected += ["solver_status", "moment_residual_Nm"]
+    assert header == expected
+    assert len(rows) == t.size + 1
+    data = np.array([[float(x) for x in r[:-2]] for r in rows[1:]])
+    np.testing.assert_allclose(data[:, 0], np.round(t, 4), atol=1e-9)
+    taut = f > 1.0
+    assert data[taut, 1].max() == pytest.approx(125.0, abs=0.5)  # θ in degrees
+    assert {r[-2] for r in rows[1:]} == {"SOLVED"}
+    bra_force = data[:, header.index("BRA_force_N")]
+    assert bra_force.max() > 50.0
+    doc = json.loads(summ.read_text())
+    assert doc["samples"] == t.size and doc["solver_status"] == {"SOLVER_STATUS_SOLVED": t.size}
+    assert len(doc["sets"]) == 1 and len(doc["repetitions"]) == 3
+    s = doc["sets"][0]
+    assert s["set_index"] == 0 and s["repetitions"] == 3
+    assert [x["name"] for x in s["loads"]] == ["rope", *NAMES]
+    assert [g["group"] for g in s["groups"]] == [1, 2, 3, 4]
+
+
+def test_unreadable_force_cells_are_flagged_samples_not_a_failure(tmp_path, capsys):
+    path = tmp_path / "t.csv"
+    path.write_text("t_s,force_N\n0.0,0\n0.0125,bad\n0.025,\n0.0375,3.0\n")
+    out = tmp_path / "s.csv"
+    assert estimate.main(["--setup", str(EXAMPLE_SETUP), "--input", str(path), "--out", str(out)]) == 0
+    rows = list(csv.reader(out.open()))
+    assert [r[-2] for r in rows[1:]] == ["SOLVED", "SKIPPED", "SKIPPED", "SOLVED"]
+    assert "2 skipped" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("text", "match"),
+    [
+        ("time,force_N\n0,1\n", "column 't_s' is missing"),
+        ("t_s,force\n0,1\n", "column 'force_N' is missing"),
+        ("t_s,force_N\n0,1\nabc,2\n", r":3: t_s 'abc' is not a number"),
+        ("t_s,force_N\n0,1\n0,2\n", "t_s must increase, but sample 2"),
+        ("t_s,force_N\n", "no samples after the header"),
+        ("", "the file is empty"),
+    ],
+)
+def test_bad_input_files_give_exit_2_and_a_message_naming_the_problem(tmp_path, capsys, text, match):
+    path = tmp_path / "bad.csv"
+    path.write_text(text)
+    rc = estimate.main(["--setup", str(EXAMPLE_SETUP), "--input", str(path), "--out", str(tmp_path / "o.csv")])
+    assert rc == 2
+    assert match in capsys.readouterr().err
+    assert not (tmp_path / "o.csv").exists()
+
+
+def test_missing_input_and_bad_setup(tmp_path, capsys):
+    rc = estimate.main(["--setup", str(EXAMPLE_SETUP), "--input", str(tmp_path / "nope.csv"), "--out", "x.csv"])
+    assert rc == 2 and "cannot open" in capsys.readouterr().err
+    bad = tmp_path / "bed.toml"
+    bad.write_text("[geometry]\nS1_mm = -3\n")
+    trial = tmp_path / "t.csv"
+    trial.write_text("t_s,force_N\n0,1\n")
+    rc = estimate.main(["--setup", str(bad), "--input", str(trial), "--out", str(tmp_path / "o.csv")])
+    assert rc == 2 and "S1_mm" in capsys.readouterr().err
+
+
+def test_console_script_draws_a_progress_bar_on_a_terminal(trial_csv, tmp_path):
+    path, t, _ = trial_csv
+    out = tmp_path / "states.csv"
+    master, slave = pty.openpty()
+    try:
+        proc = subprocess.run(
+            musclemon_cmd("estimate", "--setup", str(EXAMPLE_SETUP), "--input", str(path), "--out", str(out)),
+            stdin=subprocess.DEVNULL,
+            stdout=subprocess.PIPE,
+            stderr=slave,
+            timeout=60,
+            check=False,
+        )
+        os.close(slave)
+        slave = -1
+        chunks = []
+        while True:
+            try:
+                data = os.read(master, 65536)
+            except OSError:
+                break
+            if not data:
+                break
+            chunks.append(data)
+    finally:
+        if slave >= 0:
+            os.close(slave)
+        os.close(master)
+    text = b"".join(chunks).decode()
+    assert proc.returncode == 0, text
+    assert "writing states [" in text and "100%" in text
+    assert sum(1 for _ in out.open()) == t.size + 1
