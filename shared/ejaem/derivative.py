@@ -104,7 +104,9 @@ def local_quadratic(
         grid &= inside.all(axis=1)
     if grid.all():
         step_s = step_ns * 1e-9
-        return (dy * h1).sum(axis=1) / step_s, (dy * h2).sum(axis=1) / (step_s * step_s), np.full(len(out_idx), len(offsets))
+        d1 = (dy * h1).sum(axis=1) / step_s
+        d2 = (dy * h2).sum(axis=1) / (step_s * step_s)
+        return d1, d2, np.full(len(out_idx), len(offsets))
     u = tau_ns * (1e-9 / scale_s)
     v = np.empty((5, *u.shape))  # w τ^k, k = 0..4, contiguous per power
     if full:

@@ -236,7 +236,7 @@ class EjaemStream:
                 gb = None
         theta, length, flags = self.angle(f)
         if n == 0:
-            return self._result(theta, np.empty(0), np.empty(0), length, f, flags)
+            return self.assemble(theta, np.empty(0), np.empty(0), length, f, flags)
         if gb is None and self._fast_ok(seq, t, flags):
             return self._fast(t, theta, length, f, flags)
         if gb is None:
@@ -318,7 +318,7 @@ class EjaemStream:
             self._hist_theta = all_th[keep_from:]
         elif event.any():
             self._pending_restart = self._pending_gap = True
-        return self._result(theta, omega, alpha, length, f, flags)
+        return self.assemble(theta, omega, alpha, length, f, flags)
 
     def _fast_ok(self, seq: np.ndarray, t: np.ndarray, flags: np.ndarray) -> bool:
         """True for the common batch: in order, no gap, no invalid sample, warm-up over, no slack change."""
@@ -351,9 +351,9 @@ class EjaemStream:
         self._last_seq += k
         self._hist_t = all_t[-(self.n_window - 1) :]
         self._hist_theta = all_th[-(self.n_window - 1) :]
-        return self._result(theta, omega, alpha, length, f, flags)
+        return self.assemble(theta, omega, alpha, length, f, flags)
 
-    def _result(
+    def assemble(
         self,
         theta: np.ndarray,
         omega: np.ndarray,
@@ -362,6 +362,7 @@ class EjaemStream:
         f: np.ndarray,
         flags: np.ndarray,
     ) -> EjaemResult:
+        """The result from θ, ω, α (rad…), L (m), measured force (N) and flags: adds dL/dt and power."""
         g = self.setup.geometry
         rate = g.l1_m * (g.s1_m * np.sin(theta) - g.h_m * np.cos(theta)) / length * omega  # dL/dθ · ω
         force = np.maximum(f, 0.0)

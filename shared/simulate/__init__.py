@@ -1,1 +1,1 @@
-"""TODO"""
+"""Simulated patients and devices: the forward model of the EJAEM (patient) and the virtual Arduino."""
