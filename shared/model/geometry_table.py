@@ -46,12 +46,20 @@ class GeometryTable:
         return int(self.coef.shape[0])
 
     def evaluate(self, theta_rad: np.ndarray) -> np.ndarray:
-        """All 28 quantities at θ (n,) → (n, 28); θ is assumed inside the table's range."""
+        """All 28 quantities at θ (n,) → (n, 28); θ is assumed inside the table's range.
+
+        One gather of the interval coefficients and one batched (1×4)·(4×28) product per sample.
+        """
         x = (theta_rad - self.theta0_rad) * (1.0 / self.step_rad)
-        i = np.minimum(x.astype(np.intp), self.n_intervals - 1)
-        t = (x - i)[:, None] * self.step_rad
-        c = self.coef[i]
-        return ((c[:, 0] * t + c[:, 1]) * t + c[:, 2]) * t + c[:, 3]
+        i = x.astype(np.intp)
+        np.minimum(i, self.n_intervals - 1, out=i)
+        t = (x - i) * self.step_rad
+        p = np.empty((t.shape[0], 1, 4))
+        p[:, 0, 3] = 1.0
+        p[:, 0, 2] = t
+        p[:, 0, 1] = t * t
+        p[:, 0, 0] = p[:, 0, 1] * t
+        return np.matmul(p, self.coef[i])[:, 0]
 
 
 def build_table(
