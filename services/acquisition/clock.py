@@ -66,10 +66,14 @@ class ClockMapper:
         self.max_drift = max_drift_ppm * 1e-6
         self._minima: deque[tuple[float, float]] = deque(maxlen=int(n_windows))
         self.drift_clamped = 0
+        self._last_host_ns: int | None = None  # kept across restarts: host time never goes back
         self.restart()
 
     def restart(self) -> None:
-        """Forget everything (new device session): the next sample is a clock step."""
+        """Forget the estimate (new device session): the next sample is a clock step.
+
+        The last host time is kept, so host times stay strictly increasing across sessions.
+        """
         self._minima.clear()
         self._win_start: int | None = None
         self._win_index = 0
@@ -77,7 +81,6 @@ class ClockMapper:
         self._win_min_d = float("inf")
         self.offset_ns = float("nan")
         self.drift = 0.0
-        self._last_host_ns: int | None = None
         self.step_pending = True
 
     @property

@@ -214,6 +214,7 @@ class VirtualArduino:
         self._drop_next = 0
         self._bad_crc_next = 0
         self._stall_until = 0.0
+        self._stalled = False
         self._baud_noise_until = 0.0
         self.lock = threading.Lock()
         # What happened (tests read these).
@@ -346,7 +347,7 @@ class VirtualArduino:
         self._do(f)
 
     def stall(self, seconds: float) -> None:
-        """Send nothing for ``seconds`` of wall time (samples of that time are lost, as on a hung device)."""
+        """Send nothing for ``seconds`` of wall time, as a hung firmware: the clock runs on, the sequence not."""
 
         def f() -> None:
             self._stall_until = time.monotonic() + seconds
@@ -405,8 +406,11 @@ class VirtualArduino:
                     continue
                 now = time.monotonic()
                 if now < self._stall_until:
+                    self._stalled = True
                     self._stop.wait(min(0.005, self._stall_until - now))
                     continue
+                if self._stalled:
+                    self._end_stall(now)
                 if now < self._baud_noise_until:
                     self._write(_baud_noise(self._rng, 32))
                     self._stop.wait(0.003)
@@ -419,6 +423,14 @@ class VirtualArduino:
         except Exception as exc:  # the device thread must report, not vanish silently
             print(f"virtual arduino {self.device_id}: {exc!r}", file=sys.stderr, flush=True)
             raise
+
+    def _end_stall(self, now: float) -> None:
+        """A hung firmware sent nothing; its clock ran on, its sequence did not (no seq gap)."""
+        self._stalled = False
+        if self.time_scale > 0:
+            missed = max(0, int((now - self._pace_start) * self.time_scale * self.rate_hz) - self._emitted)
+            self._k += missed
+            self._emitted += missed
 
     def _due(self, now: float) -> int:
         if self.time_scale <= 0:
