@@ -60,7 +60,7 @@ def run(seg: Segmenter, rec: Records, sizes=(10_000,)) -> tuple[list, np.ndarray
 
 
 def test_two_sets_with_their_repetitions_and_phases(setup):
-    t, th, f = cosine_trial(setup, reps=3, sets=2, rest_s=8.0, up_s=1.5, down_s=2.0)
+    t, th, f = cosine_trial(setup, reps=3, sets=2, rest_s=12.0, up_s=1.5, down_s=2.0)
     out, starts = run(Segmenter(NAMES), records(setup, t, th, f))
     kinds = [type(m).__name__ for m in out]
     assert kinds == ["RepetitionSummary"] * 3 + ["SetSummary"] + ["RepetitionSummary"] * 3 + ["SetSummary"]
@@ -70,11 +70,14 @@ def test_two_sets_with_their_repetitions_and_phases(setup):
     for r in reps:
         # the band is slack below θ0: the EJAEM clamps there, and so the ROM is top − θ at the start
         assert math.degrees(r.theta_max_rad) == pytest.approx(125.0, abs=0.01)
-        # from θ0 (where the band gets taut) to the top of the cosine, then down to θ0 again
-        lo, top = setup.taut_angle_rad - math.radians(8.0), math.radians(125.0)
-        u0 = math.acos(1 - 2 * (setup.taut_angle_rad - lo) / (top - lo)) / math.pi
-        assert r.concentric_duration_s == pytest.approx(1.5 * (1 - u0), abs=0.06)  # plateau tolerance 0.5°
-        assert r.eccentric_duration_s == pytest.approx(0.3 + 2.0 * (1 - u0), abs=0.06)
+        # the concentric phase runs from the last sample within 0.5° of θ0 (where the band gets taut) to the
+        # first within 0.5° of the top; the eccentric one from there to the first within 0.5° of θ0 again
+        lo, top, tol = setup.taut_angle_rad - math.radians(8.0), math.radians(125.0), math.radians(0.5)
+        u_start = math.acos(1 - 2 * (setup.taut_angle_rad + tol - lo) / (top - lo)) / math.pi
+        u_top = math.acos(2 * tol / (top - lo) - 1) / math.pi
+        u_end = math.acos(1 - 2 * (top - setup.taut_angle_rad - tol) / (top - lo)) / math.pi
+        assert r.concentric_duration_s == pytest.approx(1.5 * (u_top - u_start), abs=0.03)
+        assert r.eccentric_duration_s == pytest.approx(1.5 * (1 - u_top) + 0.3 + 2.0 * u_end, abs=0.03)
         assert 0 < r.time_under_tension_s <= r.concentric_duration_s + r.eccentric_duration_s + 1e-9
         assert r.peak_rope_force_n == pytest.approx(f.max(), rel=1e-9)
         assert r.velocity_loss_pct < 1.0  # all repetitions equally fast

@@ -50,7 +50,7 @@ class SegmenterOptions:
     tension_threshold_n: float = 1.0
     min_rom_rad: float = math.radians(15.0)
     hysteresis_rad: float = math.radians(3.0)
-    rest_s: float = 4.0
+    rest_s: float = 10.0
     plateau_tol_rad: float = math.radians(0.5)
     max_set_s: float = 900.0
 
@@ -343,10 +343,16 @@ class Segmenter:
             return
         if p.peak > p.start and p.valley > p.peak and p.peak_theta - low >= self.opt.min_rom_rad:
             # it starts at the last sample of the bottom plateau (pauses at the bottom are not part of it)
-            start = p.start + int(np.flatnonzero(before <= low + self.opt.plateau_tol_rad)[-1])
-            rep = self._rep_summary(s.records(), start, p.peak, p.valley)
+            tol = self.opt.plateau_tol_rad
+            start = p.start + int(np.flatnonzero(before <= low + tol)[-1])
+            # the phases turn where θ first comes within the plateau tolerance of the peak / the valley
+            # (a hold with tremor at the top must not move the turn around)
+            peak = start + int(np.flatnonzero(th[start : p.peak + 1] >= p.peak_theta - tol)[0])
+            after = th[p.peak : p.valley + 1]
+            end = p.peak + int(np.flatnonzero(after <= p.valley_theta + tol)[0])
+            rep = self._rep_summary(s.records(), start, peak, end)
             s.reps.append(rep)
-            s.rep_spans.append((start, p.valley))
+            s.rep_spans.append((start, end))
             out.append(rep)
         s.pending = _Pending(start=p.valley, peak=p.valley, peak_theta=p.valley_theta)
         s.mode = "peak"
