@@ -71,13 +71,15 @@ def test_two_sets_with_their_repetitions_and_phases(setup):
         # the band is slack below θ0: the EJAEM clamps there, and so the ROM is top − θ at the start
         assert math.degrees(r.theta_max_rad) == pytest.approx(125.0, abs=0.01)
         # the concentric phase runs from the last sample within 0.5° of θ0 (where the band gets taut) to the
-        # first within 0.5° of the top; the eccentric one from there to the first within 0.5° of θ0 again
+        # first within 0.5° of the top; the eccentric one from there until the band goes slack (|F| ≤ 1 N)
         lo, top, tol = setup.taut_angle_rad - math.radians(8.0), math.radians(125.0), math.radians(0.5)
         u_start = math.acos(1 - 2 * (setup.taut_angle_rad + tol - lo) / (top - lo)) / math.pi
         u_top = math.acos(2 * tol / (top - lo) - 1) / math.pi
-        u_end = math.acos(1 - 2 * (top - setup.taut_angle_rad - tol) / (top - lo)) / math.pi
         assert r.concentric_duration_s == pytest.approx(1.5 * (u_top - u_start), abs=0.03)
-        assert r.eccentric_duration_s == pytest.approx(1.5 * (1 - u_top) + 0.3 + 2.0 * u_end, abs=0.03)
+        t_peak = r.t_start_device_ns * 1e-9 + r.concentric_duration_s
+        t_slack = t[(t > t_peak) & (f <= 1.0)][0]
+        assert r.eccentric_duration_s == pytest.approx(t_slack - t_peak, abs=1e-6)
+        assert r.eccentric_duration_s == pytest.approx(1.5 * (1 - u_top) + 0.3 + 2.0, abs=0.3)
         assert 0 < r.time_under_tension_s <= r.concentric_duration_s + r.eccentric_duration_s + 1e-9
         assert r.peak_rope_force_n == pytest.approx(f.max(), rel=1e-9)
         assert r.velocity_loss_pct < 1.0  # all repetitions equally fast

@@ -9,11 +9,13 @@ Definitions (docs/muscle-model.md, "Summaries"):
   a rest; ends when the band has been slack for ``rest_s``. Its end time is the end of its last
   repetition; a set without a complete repetition is dropped (counted in ``Segmenter.dropped_sets``).
 - **Repetition**: from a valley of θ over a peak to the next valley, valleys and peaks confirmed by a
-  hysteresis of ``hysteresis_rad`` (or, for a valley, by the band going slack, where θ cannot fall
-  further), with at least ``min_rom_rad`` up and down. It starts at the last sample of the valley
-  plateau (pauses at the bottom are not part of it) and ends at the first sample of the next valley.
-- **Phases**: concentric from the repetition's start to its peak (θ rising, flexors shortening),
-  eccentric from the peak to its end.
+  hysteresis of ``hysteresis_rad`` (or, for a valley, by the band going slack: |F| ≤
+  ``tension_threshold_n``), with at least ``min_rom_rad`` up and down. It starts at the last sample
+  within ``plateau_tol_rad`` of the bottom before the peak (pauses at the bottom are not part of it) and
+  ends at the first sample within ``plateau_tol_rad`` of the valley — or where the band went slack.
+- **Phases**: concentric from the repetition's start to the first sample within ``plateau_tol_rad`` of
+  its peak (θ rising, flexors shortening; a hold at the top with tremor does not move it), eccentric
+  from there to the repetition's end.
 - **Velocity loss**: ``100 (1 − ω̄ / ω̄_best)`` with ω̄ the mean concentric angular velocity and
   ω̄_best the highest of the set so far (González-Badillo & Sánchez-Medina 2011, the paper's ref. 36).
 
