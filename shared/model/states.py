@@ -14,6 +14,7 @@ work and fibre length change across batches (reset at the start of each set). Si
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -303,12 +304,21 @@ class WorkIntegrator:
         inc = 0.5 * (p_prev + power) * dt[:, None]
         bad = no_increment | reset | ~(dt > 0) | ~np.isfinite(inc).all(axis=1)
         inc[bad] = 0.0
-        cs = np.cumsum(inc, axis=0)
         idx = np.where(reset, np.arange(n), -1)
         last_reset = np.maximum.accumulate(idx)
-        base_cs = np.where(last_reset[:, None] >= 0, cs[np.maximum(last_reset, 0)], 0.0)
-        base_work = np.where(last_reset[:, None] >= 0, 0.0, self._work[None, :])
-        work = base_work + cs - base_cs
+        # Sequential running sum from the carried value (np.cumsum adds in order), so that the result is
+        # bit-identical however the stream is cut into batches (the estimator coalesces batches).
+        work = np.empty_like(inc)
+        acc = self._work
+        bounds = [0, *np.flatnonzero(reset).tolist(), n]
+        for a, b in itertools.pairwise(bounds):
+            if a == b:
+                continue
+            if reset[a]:
+                acc = np.zeros(self._m)
+            seg = np.cumsum(np.vstack([acc[None, :], inc[a:b]]), axis=0)[1:]
+            work[a:b] = seg
+            acc = seg[-1]
         # length reference: the fibre length at the last reset (or carried)
         lm = states.fiber_length_m
         ref = np.where(last_reset[:, None] >= 0, lm[np.maximum(last_reset, 0)], self._ref_length[None, :])
