@@ -66,39 +66,17 @@ def setup_text() -> str:
     return EXAMPLE_SETUP.read_text()
 
 
-class _EjaemOnlyChain:
-    """TEMPORARY stand-in until musclemon.model.chain exists: the real EJAEM, muscles from a formula."""
+def real_factory(setup, rate_hz=None):
+    from musclemon.estimator.service import real_chain_factory
 
-    def __init__(self, setup) -> None:
-        from musclemon.ejaem.stream import EjaemStream
-
-        self.ejaem = EjaemStream(setup, nominal_rate_hz=RATE_HZ)
-
-    def process(self, seq, t_device_ns, force_n, gap_before=None):
-        from types import SimpleNamespace
-
-        kin = self.ejaem.process(seq, t_device_ns, force_n, gap_before=gap_before)
-        n = len(seq)
-        mus = _Muscles(n)
-        mus.force_n = np.outer(np.nan_to_num(kin.rope_force_n), np.arange(1, 8.0))
-        mus.flags = kin.flags.copy()
-        return SimpleNamespace(kinematics=kin, muscles=mus, summaries=[])
-
-
-def real_factory(setup):
-    try:
-        from musclemon.estimator.service import real_chain_factory
-
-        return real_chain_factory(setup)
-    except ImportError:
-        return _EjaemOnlyChain(setup)
+    return real_chain_factory(setup, rate_hz)
 
 
 class _FailingChain:
     """Wraps the real chain; raises on a batch containing BOOM_N (a bug triggered by bad data)."""
 
-    def __init__(self, setup) -> None:
-        self.inner = real_factory(setup)
+    def __init__(self, setup, rate_hz=None) -> None:
+        self.inner = real_factory(setup, rate_hz)
 
     def process(self, seq, t_device_ns, force_n, gap_before=None):
         if np.any(force_n == BOOM_N):
@@ -306,3 +284,47 @@ def test_summary_messages_accept_repetitions_and_sets_only():
 
 def test_example_setup_is_usable():
     assert load_setup(EXAMPLE_SETUP).patient.side == "right"
+
+
+# ---- coalescing and end of set -------------------------------------------------------------------
+
+
+def _trial_batches(setup_text: str, n: int) -> list[pb.RawBatch]:
+    from musclemon.bedsetup import parse_setup
+    from musclemon.simulate.patient import ExercisePlan, PatientSimulator
+
+    plan = ExercisePlan(sets=1, reps_per_set=2, lead_in_s=0.3, rest_between_sets_s=3.0, pause_between_reps_s=0.5)
+    force = PatientSimulator(parse_setup(setup_text), plan, rate_hz=RATE_HZ, seed=5).block(n).force_n
+    return [_raw(k, 10, force=force[k : k + 10]) for k in range(0, n, 10)]
+
+
+def _by_stream(outs) -> dict[Stream, list[bytes]]:
+    d: dict[Stream, list[bytes]] = {}
+    for o in outs:
+        d.setdefault(o.stream, []).append(codec.encode(o.message))
+    return d
+
+
+def test_coalesced_batches_publish_exactly_what_single_batches_do(setup_text):
+    batches = _trial_batches(setup_text, 1200)
+    one = BedState("w", "1", real_factory, Counters())
+    many = BedState("w", "1", real_factory, Counters())
+    for b in (one, many):
+        b.on_setup(_setup_msg(setup_text), via="query")
+    single = [o for m in batches for o in one.on_raw(m)]
+    grouped = [o for k in range(0, len(batches), 7) for o in many.on_raw_batches(batches[k : k + 7])]
+    a, b = _by_stream(single), _by_stream(grouped)
+    assert len(a[Stream.KINEMATICS]) == len(batches), "one output message per raw batch, whatever the grouping"
+    assert a[Stream.SUMMARY], "the trial completes a repetition"
+    assert a == b
+
+
+def test_bed_going_offline_closes_its_set(setup_text):
+    bed = BedState("w", "1", real_factory, Counters())
+    bed.on_alive(True)
+    bed.on_setup(_setup_msg(setup_text), via="query")
+    bed.on_raw_batches(_trial_batches(setup_text, 1200))
+    outs = bed.on_alive(False)
+    kinds = [o.message.WhichOneof("kind") for o in outs if o.stream == Stream.SUMMARY]
+    assert kinds[-1] == "set", kinds
+    assert bed.on_alive(False) == [], "the set is closed once"

@@ -9,7 +9,6 @@ for the command line, as a subprocess.
 from __future__ import annotations
 
 import hashlib
-import importlib.util
 import math
 import signal
 import threading
@@ -23,11 +22,13 @@ import zenoh
 import zenoh.ext as zx
 
 from musclemon import keys
+from musclemon.bedsetup import parse_setup
 from musclemon.contract import STREAM_TOPICS, decode_for_key
 from musclemon.estimator import main as est_main
 from musclemon.keys import Stream
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
+from musclemon.simulate.patient import ExercisePlan, PatientSimulator
 
 from conftest import EXAMPLE_SETUP, wait_for
 
@@ -40,16 +41,9 @@ WARD = "wt"
 
 
 def patient_force(setup_text: str, n: int, seed: int) -> np.ndarray:
-    """Band force (N) of a simulated patient doing repetitions (the EJAEM engineer's simulator)."""
-    try:
-        from musclemon.bedsetup import parse_setup
-        from musclemon.simulate.patient import ExercisePlan, PatientSimulator
-    except ImportError:  # TEMPORARY until musclemon.simulate.patient lands: a taut, smooth force
-        k = np.arange(n)
-        return 12.0 + 8.0 * np.sin(2 * math.pi * 0.4 * k / RATE_HZ + seed)
-    sim = PatientSimulator(parse_setup(setup_text), ExercisePlan(), rate_hz=RATE_HZ, seed=seed)
-    block = sim.block(n)
-    return np.asarray(getattr(block, "force_n", block), dtype=float)
+    """Band force (N) of a simulated patient doing repetitions from the start (short lead-in)."""
+    sim = PatientSimulator(parse_setup(setup_text), ExercisePlan(lead_in_s=0.3), rate_hz=RATE_HZ, seed=seed)
+    return np.asarray(sim.block(n).force_n, dtype=float)
 
 
 def raw_batch(bed: str, seq0: int, force: np.ndarray, *, mode: int, session: int = 0, skip: int = 0) -> pb.RawBatch:
@@ -136,8 +130,16 @@ class Collector:
     def __init__(self, session: Any) -> None:
         self.lock = threading.Lock()
         self.raw: dict[str, list[bytes]] = defaultdict(list)
+        # as the logger does: history from the estimator's caches and recovery of anything missed
         self.subs = [
-            session.declare_subscriber(keys.stream_expr(WARD, s), self._on)
+            zx.declare_advanced_subscriber(
+                session,
+                keys.stream_expr(WARD, s),
+                self._on,
+                history=zx.HistoryConfig(detect_late_publishers=True),
+                recovery=zx.RecoveryConfig(heartbeat=True),
+                subscriber_detection=True,
+            )
             for s in (Stream.KINEMATICS, Stream.MUSCLES, Stream.SUMMARY)
         ]
         self.subs.append(session.declare_subscriber(keys.bed_status_expr(WARD, "estimator"), self._on))
@@ -179,10 +181,6 @@ class Running:
     def __init__(self, argv: list[str]) -> None:
         parser = est_main.build_parser()
         self.config = est_main.config_from_args(parser, parser.parse_args(argv))
-        if importlib.util.find_spec("musclemon.model.chain") is None:  # TEMPORARY until chain.py lands
-            from test_estimator_beds import real_factory
-
-            self.config.chain_factory = real_factory
         self.stop = threading.Event()
         self.rc: int | None = None
         self.thread = threading.Thread(target=self._run, daemon=True)
@@ -206,11 +204,11 @@ class Running:
         return self.rc
 
 
-def wait_matched(session: Any, key: str, timeout_s: float = 10.0) -> None:
-    """Wait until a subscriber for ``key`` is known to ``session`` (the estimator has declared it)."""
+def wait_matched(session: Any, key: str, timeout_s: float = 10.0, *, matching: bool = True) -> None:
+    """Wait until a subscriber for ``key`` is known to ``session`` (or, ``matching=False``, none is)."""
     pub = session.declare_publisher(key)
     try:
-        wait_for(lambda: pub.matching_status.matching, timeout_s, what=f"a subscriber on {key}")
+        wait_for(lambda: pub.matching_status.matching == matching, timeout_s, what=f"matching={matching} on {key}")
     finally:
         pub.undeclare()
 
@@ -330,6 +328,7 @@ def test_replaying_the_same_raw_stream_gives_byte_identical_outputs(bus, setup_t
         kin = col.messages(keys.kinematics_key(WARD, "9"))
         bed.close()
         assert est.close() == 0
+        wait_matched(s, keys.raw_key(WARD, "9"), matching=False)  # the first estimator is gone
         col.clear()
     assert runs[0] == runs[1]
     assert len(runs[0]["kinematics"]) == n // BATCH
@@ -401,8 +400,6 @@ def test_bed_leaving_is_reported(bus, setup_text):
 
 
 def test_command_line_starts_says_ready_and_stops_cleanly(service, bus_args):
-    if importlib.util.find_spec("musclemon.model.chain") is None:
-        pytest.skip("TEMPORARY: musclemon.model.chain not there yet")
     for sig in (signal.SIGTERM, signal.SIGINT):
         p = service("estimator", "--ward", WARD, "--beds", "1-3,icu-a", *bus_args)
         line = p.wait_line("ready")

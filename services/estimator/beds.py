@@ -51,7 +51,8 @@ class Chain(Protocol):
     ) -> Any: ...
 
 
-ChainFactory = Callable[[BedSetup], Chain]
+ChainFactory = Callable[[BedSetup, float | None], Chain]
+"""``(setup, nominal_rate_hz) -> Chain``; the rate is None before the bed's first raw batch."""
 
 
 class BedPhase(StrEnum):
@@ -68,6 +69,18 @@ class Output:
     stream: Stream
     message: Message
     input_publish_time_ns: int = 0
+
+
+@dataclass(frozen=True)
+class _Kept:
+    """The new samples of one raw batch (duplicates removed), with their gap flags."""
+
+    seq: np.ndarray
+    t_device_ns: np.ndarray
+    t_host_ns: np.ndarray
+    force_n: np.ndarray
+    gap_before: np.ndarray
+    uncalibrated: bool
 
 
 @dataclass
@@ -116,6 +129,9 @@ class BedState:
         self._setup_sha: str | None = None
         self._revision_floor = 0
         self.chain: Chain | None = None
+        self._chain_rate: float | None = None
+        self._chain_used = False
+        self._last_mode = int(pb.GENERATION_MODE_UNSPECIFIED)
         self.alive: bool | None = None
         self._offline_seen = False
         self.counts: dict[str, int] = {
@@ -127,6 +143,7 @@ class BedState:
             "solver_failures": 0,
             "unserved_batches": 0,
             "setups_rejected": 0,
+            "summaries": 0,
         }
         self._chain_error_text = ""
         self._uncalibrated = False
@@ -164,8 +181,12 @@ class BedState:
 
     # ---- events ----------------------------------------------------------------------------------
 
-    def on_alive(self, alive: bool) -> None:
-        """The acquisition's liveliness token appeared (True) or went away (False)."""
+    def on_alive(self, alive: bool) -> list[Output]:
+        """The acquisition's liveliness token appeared (True) or went away (False).
+
+        Going away closes the bed's open set: its summary is returned for publication.
+        """
+        out = self.flush() if (not alive and self.alive is not False) else []
         if alive and self._offline_seen:
             # The acquisition came back: its sequence numbers and device session may start again at 0.
             self._tracker.reset()
@@ -180,6 +201,7 @@ class BedState:
             self._serving_status()
         elif not alive:
             self._set_status(self.status.level, f"{self.status.text}; acquisition offline (liveliness token gone)")
+        return out
 
     def on_setup_unavailable(self, reason: str) -> None:
         """A setup query ended without a usable answer (``reason`` says why, for the status)."""
@@ -205,24 +227,28 @@ class BedState:
         except SetupError as exc:
             self._reject(rev, sha, str(exc), via)
             return []
+        rate = self._chain_rate
+        if rate is None and self._pending:
+            rate = float(self._pending[-1].nominal_rate_hz) or None
         try:
-            chain = self._factory(setup)
+            chain = self._factory(setup, rate)
         except Exception as exc:  # any failure to build the model is this bed's problem only
             self._reject(rev, sha, f"the model cannot be built for it: {type(exc).__name__}: {exc}", via)
             return []
-        if self.chain is not None:
+        if self.chain is not None and self._chain_used:
             self._tracker.mark_gap()  # estimates restart with the new setup
         self.chain = chain
+        self._chain_rate = rate
+        self._chain_used = False
         self.setup = setup
         self.setup_revision = rev
         self._setup_sha = sha
         self._revision_floor = rev
         self.phase = BedPhase.OFFLINE if self.alive is False else BedPhase.SERVING
         self._serving_status()
-        out: list[Output] = []
-        while self._pending:
-            out.extend(self._estimate(self._pending.popleft()))
-        return out
+        pending = list(self._pending)
+        self._pending.clear()
+        return self._estimate(pending)
 
     def _reject(self, rev: int, sha: str | None, why: str, via: str) -> None:
         self._count("setups_rejected")
@@ -237,114 +263,203 @@ class BedState:
 
     def on_raw(self, msg: pb.RawBatch) -> list[Output]:
         """Take one raw batch; returns the messages to publish (empty while there is no setup)."""
-        self._count("samples_in", len(msg.seq))
+        return self.on_raw_batches([msg])
+
+    def on_raw_batches(self, msgs: list[pb.RawBatch]) -> list[Output]:
+        """Take consecutive raw batches of this bed, estimated in as few chain calls as possible.
+
+        The chain is batch-invariant, and one output message is still built per input batch, so what
+        is published does not depend on how many batches a busy worker hands in at once.
+        """
+        for m in msgs:
+            self._count("samples_in", len(m.seq))
         if self.chain is None:
-            self._pending.append(msg)
+            for m in msgs:
+                self._pending.append(m)
             while len(self._pending) > self._max_pending:
                 self._pending.popleft()
                 self._count("unserved_batches")
                 self._tracker.mark_gap()
             return []
-        return self._estimate(msg)
+        return self._estimate(msgs)
 
     def mark_gap(self) -> None:
         """A batch of this bed was lost before it reached us (queue overflow): flag the next sample."""
         self._tracker.mark_gap()
 
+    def flush(self) -> list[Output]:
+        """The bed went offline: close its open set (the chain's ``flush``) and return those summaries."""
+        if self.chain is None or not hasattr(self.chain, "flush"):
+            return []
+        try:
+            summaries = self.chain.flush()
+            return self._summaries(summaries, mode=self._last_mode, t_pub=0)
+        except Exception as exc:
+            self._chain_failed(-1, exc)
+            return []
+
     # ---- estimation ------------------------------------------------------------------------------
 
-    def _estimate(self, msg: pb.RawBatch) -> list[Output]:
-        n = len(msg.seq)
-        if n == 0:
-            self._counters.add("empty_batches")
-            return []
+    def _ensure_chain_rate(self, rate_hz: float) -> bool:
+        """Rebuild the chain for the batch's nominal rate if it differs; False if that fails."""
+        if self._chain_rate == rate_hz:
+            return True
+        assert self.setup is not None
+        try:
+            self.chain = self._factory(self.setup, rate_hz)
+        except Exception as exc:
+            self._reject(self.setup_revision or 0, self._setup_sha, f"no model at {rate_hz:g} Hz: {exc}", "rate")
+            return False
+        if self._chain_rate is not None and self._chain_used:
+            self._tracker.mark_gap()
+        self._chain_rate = rate_hz
+        self._chain_used = False
+        return True
+
+    def _estimate(self, msgs: list[pb.RawBatch]) -> list[Output]:
+        out: list[Output] = []
+        group: list[tuple[pb.RawBatch, _Kept]] = []
+        rate: float | None = None
+        for msg in msgs:
+            if len(msg.seq) == 0:
+                self._counters.add("empty_batches")
+                continue
+            r = float(msg.nominal_rate_hz) if msg.nominal_rate_hz > 0 else None
+            if group and r is not None and r != rate:
+                out.extend(self._run_group(group, rate))
+                group = []
+            if r is not None:
+                rate = r
+            elif rate is None:
+                rate = self._chain_rate
+            kept = self._split(msg)
+            if kept is not None:
+                group.append((msg, kept))
+        if group:
+            out.extend(self._run_group(group, rate))
+        return out
+
+    def _split(self, msg: pb.RawBatch) -> _Kept | None:
         seq = np.array(msg.seq, dtype=np.uint64)
         raw_flags = np.array(msg.flags, dtype=np.uint32)
         seg = self._tracker.split(int(msg.device_session), seq, raw_flags)
         self._count("duplicate_samples", seg.n_duplicates)
         if not seg.keep.any():
-            return []
+            return None
         self._count("gaps", seg.n_gaps)
         keep = seg.keep
-        seq_k = seq[keep]
-        t_dev = np.array(msg.t_device_ns, dtype=np.int64)[keep]
-        t_host = np.array(msg.t_host_ns, dtype=np.int64)[keep]
-        force = np.array(msg.force_n, dtype=float)[keep]
-        gap = seg.gap_before[keep]
-        self._uncalibrated = bool(np.all((raw_flags[keep] & pb.RAW_FLAG_UNCALIBRATED) != 0))
-        assert self.chain is not None
-        try:
-            result = self.chain.process(seq_k, t_dev, force, gap_before=gap)
-            built = self._messages(msg, seq_k, t_dev, t_host, gap, result)
-        except Exception as exc:  # isolation: this bed's failure is counted, reported and contained
-            self._chain_failed(int(seq_k[0]), exc)
+        return _Kept(
+            seq=seq[keep],
+            t_device_ns=np.array(msg.t_device_ns, dtype=np.int64)[keep],
+            t_host_ns=np.array(msg.t_host_ns, dtype=np.int64)[keep],
+            force_n=np.array(msg.force_n, dtype=float)[keep],
+            gap_before=seg.gap_before[keep],
+            uncalibrated=bool(np.all((raw_flags[keep] & pb.RAW_FLAG_UNCALIBRATED) != 0)),
+        )
+
+    def _run_group(self, group: list[tuple[pb.RawBatch, _Kept]], rate: float | None) -> list[Output]:
+        if rate is not None and not self._ensure_chain_rate(rate):
             return []
-        self._count("samples_out", int(seq_k.shape[0]))
+        if self.chain is None:
+            return []
+        parts = [k for _, k in group]
+        seq = np.concatenate([k.seq for k in parts])
+        gap = np.concatenate([k.gap_before for k in parts])
+        try:
+            result = self.chain.process(
+                seq,
+                np.concatenate([k.t_device_ns for k in parts]),
+                np.concatenate([k.force_n for k in parts]),
+                gap_before=gap,
+            )
+            self._chain_used = True
+            built = self._messages(group, result)
+        except Exception as exc:  # isolation: this bed's failure is counted, reported and contained
+            self._chain_failed(int(seq[0]), exc)
+            return []
+        self._uncalibrated = parts[-1].uncalibrated
+        self._count("samples_out", int(seq.shape[0]))
         if self.phase in (BedPhase.SERVING, BedPhase.OFFLINE):
             self._serving_status()
         return built
 
-    def _messages(
-        self,
-        msg: pb.RawBatch,
-        seq: np.ndarray,
-        t_dev: np.ndarray,
-        t_host: np.ndarray,
-        gap: np.ndarray,
-        result: Any,
-    ) -> list[Output]:
-        gap_bits = np.where(gap, GAP_FLAG, 0).astype(np.uint32)
+    def _messages(self, group: list[tuple[pb.RawBatch, _Kept]], result: Any) -> list[Output]:
         kin = result.kinematics
         mus = result.muscles
+        gap_all = np.concatenate([k.gap_before for _, k in group])
+        gap_bits = np.where(gap_all, GAP_FLAG, 0).astype(np.uint32)
         kin_flags = np.asarray(kin.flags, dtype=np.uint32) | gap_bits
         mus_flags = np.asarray(mus.flags, dtype=np.uint32) | gap_bits
-        mode = int(msg.header.mode)
-        t_pub = int(msg.header.publish_time_ns)
-        common = {
-            "ward": self.ward,
-            "bed": self.bed,
-            "mode": mode,
-            "device_session": int(msg.device_session),
-            "seq": seq,
-            "t_device_ns": t_dev,
-            "t_host_ns": t_host,
-        }
-        k_msg = outputs.kinematics_batch(
-            batch_seq=self._out_seq[Stream.KINEMATICS], kinematics=kin, flags=kin_flags, **common
-        )
-        names = tuple(getattr(mus, "names", outputs.MUSCLE_NAMES))
-        m_msg = outputs.muscle_batch(
-            batch_seq=self._out_seq[Stream.MUSCLES], muscles=mus, flags=mus_flags, names=names, **common
-        )
-        s_msgs = outputs.summary_messages(
-            ward=self.ward,
-            bed=self.bed,
-            mode=mode,
-            first_batch_seq=self._out_seq[Stream.SUMMARY],
-            summaries=getattr(result, "summaries", ()) or (),
+        names = tuple(getattr(self.chain, "names", None) or getattr(mus, "names", None) or outputs.MUSCLE_NAMES)
+        k_seq = self._out_seq[Stream.KINEMATICS]
+        m_seq = self._out_seq[Stream.MUSCLES]
+        out: list[Output] = []
+        lo = 0
+        for i, (msg, kept) in enumerate(group):
+            n = int(kept.seq.shape[0])
+            rows = slice(lo, lo + n)
+            mode = int(msg.header.mode)
+            t_pub = int(msg.header.publish_time_ns)
+            common = {
+                "ward": self.ward,
+                "bed": self.bed,
+                "mode": mode,
+                "device_session": int(msg.device_session),
+                "seq": kept.seq,
+                "t_device_ns": kept.t_device_ns,
+                "t_host_ns": kept.t_host_ns,
+                "rows": rows,
+            }
+            out.append(
+                Output(
+                    Stream.KINEMATICS,
+                    outputs.kinematics_batch(batch_seq=k_seq + i, kinematics=kin, flags=kin_flags[rows], **common),
+                    t_pub,
+                )
+            )
+            out.append(
+                Output(
+                    Stream.MUSCLES,
+                    outputs.muscle_batch(
+                        batch_seq=m_seq + i, muscles=mus, flags=mus_flags[rows], names=names, **common
+                    ),
+                    t_pub,
+                )
+            )
+            lo += n
+        last = group[-1][0]
+        self._last_mode = int(last.header.mode)
+        summaries = self._summaries(
+            getattr(result, "summaries", ()) or (), mode=self._last_mode, t_pub=int(last.header.publish_time_ns)
         )
         failed = int(np.count_nonzero(np.asarray(mus.solver_status) == pb.SOLVER_STATUS_FAILED))
         # Only now, when every message is built, advance the counters (a failure above publishes nothing).
-        self._out_seq[Stream.KINEMATICS] += 1
-        self._out_seq[Stream.MUSCLES] += 1
-        self._out_seq[Stream.SUMMARY] += len(s_msgs)
+        self._out_seq[Stream.KINEMATICS] += len(group)
+        self._out_seq[Stream.MUSCLES] += len(group)
         self._count("solver_failures", failed)
-        out = [Output(Stream.KINEMATICS, k_msg, t_pub), Output(Stream.MUSCLES, m_msg, t_pub)]
-        out += [Output(Stream.SUMMARY, s, t_pub) for s in s_msgs]
-        return out
+        return out + summaries
+
+    def _summaries(self, summaries: Any, *, mode: int, t_pub: int) -> list[Output]:
+        msgs = outputs.summary_messages(
+            ward=self.ward, bed=self.bed, mode=mode, first_batch_seq=self._out_seq[Stream.SUMMARY], summaries=summaries
+        )
+        self._out_seq[Stream.SUMMARY] += len(msgs)
+        self._count("summaries", len(msgs))
+        return [Output(Stream.SUMMARY, m, t_pub) for m in msgs]
 
     def _chain_failed(self, seq0: int, exc: Exception) -> None:
         self._count("chain_errors")
-        self._chain_error_text = f"batch from seq {seq0}: {type(exc).__name__}: {exc}"[:300]
+        where = f"batch from seq {seq0}" if seq0 >= 0 else "closing the set"
+        self._chain_error_text = f"{where}: {type(exc).__name__}: {exc}"[:300]
         log.warning("bed %s: estimation failed on %s; restarting its chain", self.bed, self._chain_error_text)
         self._tracker.mark_gap()
         assert self.setup is not None
         try:
-            self.chain = self._factory(self.setup)
+            self.chain = self._factory(self.setup, self._chain_rate)
+            self._chain_used = False
         except Exception as exc2:
-            self._reject(
-                self.setup_revision or 0, self._setup_sha or "", f"the model cannot be rebuilt: {exc2}", "restart"
-            )
+            why = f"the model cannot be rebuilt: {exc2}"
+            self._reject(self.setup_revision or 0, self._setup_sha, why, "restart")
             return
         self._set_status(
             pb.LEVEL_ERROR,

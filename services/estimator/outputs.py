@@ -52,8 +52,8 @@ class ChainOutputError(MusclemonError):
     """The chain returned arrays of the wrong shape (names the field and the shapes)."""
 
 
-def _column(obj: Any, name: str, n: int) -> np.ndarray:
-    a = np.asarray(getattr(obj, name))
+def _column(obj: Any, name: str, n: int, sl: slice) -> np.ndarray:
+    a = np.asarray(getattr(obj, name))[sl]
     if a.shape[0] != n:
         raise ChainOutputError(f"chain result {name} has {a.shape[0]} samples, the batch {n}")
     return a
@@ -76,6 +76,7 @@ def kinematics_batch(
     t_host_ns: np.ndarray,
     kinematics: Any,
     flags: np.ndarray,
+    rows: slice = slice(None),
 ) -> pb.KinematicsBatch:
     """The KinematicsBatch of n samples from the EJAEM part of a chain result.
 
@@ -84,9 +85,12 @@ def kinematics_batch(
     seq, t_device_ns, t_host_ns : (n,) int ndarray
         The raw samples the estimates derive from.
     kinematics : EjaemResult
-        Has the (n,) arrays of :data:`KINEMATICS_FIELDS` (SI units, names say which).
+        Has the arrays of :data:`KINEMATICS_FIELDS` (SI units, names say which); ``rows`` of them
+        (n of them) belong to this batch.
     flags : (n,) uint32 ndarray
         ``EstimateFlag`` bits (the chain's, with the service's gap flags or-ed in).
+    rows : slice
+        The rows of the chain's arrays that belong to this batch (several batches may share one call).
     """
     n = int(seq.shape[0])
     msg = pb.KinematicsBatch(
@@ -97,7 +101,7 @@ def kinematics_batch(
     msg.t_device_ns.extend(t_device_ns.tolist())
     msg.t_host_ns.extend(t_host_ns.tolist())
     for name in KINEMATICS_FIELDS:
-        getattr(msg, name).extend(_column(kinematics, name, n).astype(float, copy=False).tolist())
+        getattr(msg, name).extend(_column(kinematics, name, n, rows).astype(float, copy=False).tolist())
     msg.flags.extend(flags.tolist())
     return msg
 
@@ -115,6 +119,7 @@ def muscle_batch(
     muscles: Any,
     flags: np.ndarray,
     names: Sequence[str] = MUSCLE_NAMES,
+    rows: slice = slice(None),
 ) -> pb.MuscleBatch:
     """The MuscleBatch of n samples: one :class:`pb.MuscleSeries` per muscle, in ``names`` order.
 
@@ -122,9 +127,11 @@ def muscle_batch(
     ----------
     muscles : MuscleStates
         Has the (n, 7) arrays of :data:`MUSCLE_FIELDS` and the (n,) arrays ``solver_status``
-        (``SolverStatus``) and ``moment_residual_nm`` (N·m).
+        (``SolverStatus``) and ``moment_residual_nm`` (N·m); ``rows`` of them belong to this batch.
     flags : (n,) uint32 ndarray
         ``EstimateFlag`` bits.
+    rows : slice
+        As for :func:`kinematics_batch`.
     """
     n = int(seq.shape[0])
     m = len(names)
@@ -140,7 +147,7 @@ def muscle_batch(
         if getattr(muscles, name, None) is None and name in OPTIONAL_MUSCLE_FIELDS:
             columns[name] = [[math.nan] * n for _ in range(m)]
             continue
-        a = _column(muscles, name, n)
+        a = _column(muscles, name, n, rows)
         if a.ndim != 2 or a.shape[1] != m:
             raise ChainOutputError(f"chain result {name} has shape {a.shape}, expected ({n}, {m})")
         columns[name] = a.astype(float, copy=False).T.tolist()
@@ -149,8 +156,8 @@ def muscle_batch(
         for j in range(m):
             getattr(series[j], name).extend(per_muscle[j])
     msg.muscles.extend(series)
-    msg.solver_status.extend(_column(muscles, "solver_status", n).astype(np.uint32, copy=False).tolist())
-    msg.moment_residual_nm.extend(_column(muscles, "moment_residual_nm", n).astype(float, copy=False).tolist())
+    msg.solver_status.extend(_column(muscles, "solver_status", n, rows).astype(np.uint32, copy=False).tolist())
+    msg.moment_residual_nm.extend(_column(muscles, "moment_residual_nm", n, rows).astype(float, copy=False).tolist())
     msg.flags.extend(flags.tolist())
     return msg
 

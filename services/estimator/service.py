@@ -29,13 +29,21 @@ from musclemon.messages import musclemon_pb2 as pb
 log = logging.getLogger("musclemon.estimator")
 
 ACQUISITION = "acquisition"
+MAX_EVENTS_PER_ROUND = 2000
+"""Events taken from the queue per round of the worker (bounds the time before status and retries)."""
 
 
-def real_chain_factory(setup: Any) -> Any:
-    """The model chain of one bed: ``musclemon.model.chain.BedChain(setup)``."""
+def real_chain_factory(setup: Any, nominal_rate_hz: float | None = None) -> Any:
+    """The model chain of one bed: ``musclemon.model.chain.BedChain`` at the device's nominal rate.
+
+    ``nominal_rate_hz`` None (no raw batch seen yet) builds it at the chain's default rate; the bed
+    rebuilds it when the first batch tells the real rate.
+    """
     from musclemon.model.chain import BedChain
 
-    return BedChain(setup)
+    if nominal_rate_hz is None:
+        return BedChain(setup)
+    return BedChain(setup, nominal_rate_hz=nominal_rate_hz)
 
 
 @dataclass
@@ -193,18 +201,18 @@ class Estimator:
         next_status = time.monotonic() + min(0.5, self.cfg.status_period_s)
         while not self.stop.is_set():
             try:
-                ev = self.q.get(timeout=0.05)
+                first = self.q.get(timeout=0.05)
             except queue.Empty:
-                ev = None
-            if ev is not None:
-                self._handle(ev)
-                # drain without waiting, but come back to the clock at least every 1000 events
-                for _ in range(1000):
+                first = None
+            if first is not None:
+                events = [first]
+                # take what else is waiting (up to a bound), so a busy worker coalesces each bed's batches
+                while len(events) < MAX_EVENTS_PER_ROUND:
                     try:
-                        ev = self.q.get_nowait()
+                        events.append(self.q.get_nowait())
                     except queue.Empty:
                         break
-                    self._handle(ev)
+                self._handle_round(events)
             now = time.monotonic()
             self._retry_queries(now)
             if now >= next_status:
@@ -212,12 +220,44 @@ class Estimator:
                 next_status = now + self.cfg.status_period_s
         self._publish_status(time.monotonic(), final=True)
 
+    def _handle_round(self, events: list[tuple]) -> None:
+        """Handle events in order; consecutive raw batches are grouped per bed (one chain call each)."""
+        raw: dict[str, list[pb.RawBatch]] = {}
+        for ev in events:
+            if ev[0] == "raw":
+                try:
+                    got = self._decode_raw(ev[1], ev[2])
+                except Exception:
+                    self.counters.add("worker_errors")
+                    log.exception("estimator: raw batch on %s failed", ev[1])
+                    continue
+                if got is not None:
+                    raw.setdefault(got[0], []).append(got[1])
+                continue
+            if raw:
+                self._estimate_round(raw)
+                raw = {}
+            self._handle(ev)
+        if raw:
+            self._estimate_round(raw)
+
+    def _estimate_round(self, raw: dict[str, list[pb.RawBatch]]) -> None:
+        for bed, msgs in raw.items():
+            try:
+                slot = self._slot(bed)
+                slot.last_data_t = time.monotonic()
+                self.counters.add("batches_in", len(msgs))
+                if len(msgs) > 1:
+                    self.counters.add("coalesced_batches", len(msgs) - 1)
+                self._publish(slot, slot.state.on_raw_batches(msgs))
+            except Exception:  # never let one bed stop the worker
+                self.counters.add("worker_errors")
+                log.exception("estimator: bed %s failed", bed)
+
     def _handle(self, ev: tuple) -> None:
         try:
             kind = ev[0]
-            if kind == "raw":
-                self._handle_raw(ev[1], ev[2])
-            elif kind == "setup":
+            if kind == "setup":
                 self._handle_setup_update(ev[1], ev[2])
             elif kind == "setup_reply":
                 self._handle_setup_reply(ev[1], ev[2], ev[3])
@@ -266,11 +306,11 @@ class Estimator:
             self._decode_logged.add(key)
             log.warning("estimator: %s (further errors on this key are only counted)", exc)
 
-    def _handle_raw(self, key: str, payload: bytes) -> None:
+    def _decode_raw(self, key: str, payload: bytes) -> tuple[str, pb.RawBatch] | None:
         bed = self._bed_of(key, Stream.RAW)
         if bed is None:
             self.counters.add("foreign_batches")
-            return
+            return None
         try:
             msg = codec.decode(payload, pb.RawBatch, key=key)
             if msg.header.bed and msg.header.bed != bed:
@@ -279,11 +319,8 @@ class Estimator:
             self._decode_error(key, exc)
             if bed in self.beds:
                 self.beds[bed].state.mark_gap()
-            return
-        slot = self._slot(bed)
-        slot.last_data_t = time.monotonic()
-        self.counters.add("batches_in")
-        self._publish(slot, slot.state.on_raw(msg))
+            return None
+        return bed, msg
 
     def _publish(self, slot: _BedSlot, outs: list) -> None:
         t_last = 0
@@ -369,7 +406,7 @@ class Estimator:
             return
         slot = self._slot(bed)
         was_offline = slot.state.alive is False
-        slot.state.on_alive(alive)
+        self._publish(slot, slot.state.on_alive(alive))
         if alive and was_offline:
             slot.got_setup = False
             self._query_setup(slot)  # a restarted acquisition may hold a new setup
