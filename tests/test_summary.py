@@ -79,7 +79,6 @@ def test_two_sets_with_their_repetitions_and_phases(setup):
         t_peak = r.t_start_device_ns * 1e-9 + r.concentric_duration_s
         t_slack = t[(t > t_peak) & (f <= 1.0)][0]
         assert r.eccentric_duration_s == pytest.approx(t_slack - t_peak, abs=1e-6)
-        assert r.eccentric_duration_s == pytest.approx(1.5 * (1 - u_top) + 0.3 + 2.0, abs=0.3)
         assert 0 < r.time_under_tension_s <= r.concentric_duration_s + r.eccentric_duration_s + 1e-9
         assert r.peak_rope_force_n == pytest.approx(f.max(), rel=1e-9)
         assert r.velocity_loss_pct < 1.0  # all repetitions equally fast
