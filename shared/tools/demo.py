@@ -215,10 +215,11 @@ def _start(child: Child, quiet: bool) -> None:
 
 
 def _stop_all(children: list[Child], timeout_s: float = 15.0) -> dict[str, int | None]:
-    """SIGTERM in stages: beds first, then the estimator, then logger and viewer; SIGKILL stragglers."""
+    """SIGTERM in stages: acquisitions (they flush their last batch), their virtual Arduinos, the estimator,
+    then logger and viewer, so that the logger records everything the others sent; SIGKILL stragglers."""
     stages = [
-        [c for c in children if c.name.startswith("arduino-")],
         [c for c in children if c.name.startswith("acquisition-")],
+        [c for c in children if c.name.startswith("arduino-")],
         [c for c in children if c.name == "estimator"],
         [c for c in children if c.name in ("logger", "viewer")],
     ]
