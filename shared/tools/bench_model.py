@@ -1,0 +1,215 @@
+"""``musclemon bench model``: the whole chain force → θ → muscle states, on one core, against a naive baseline.
+
+Usage::
+
+    musclemon bench model [--batch 80] [--seconds 600] [--baseline-samples 400] [--json]
+
+Input: a simulated trial (``musclemon.simulate.patient``, the paper's plan on the packaged example bed)
+at ``--rate-hz``. Candidate: :class:`musclemon.model.chain.BedChain` fed ``--batch`` samples at a time
+(80 = one second of the HX711, what the estimator gets per message), everything included: the EJAEM
+(eq. 1-4), the geometry tables, static optimization in closed form, the Hill model, the work integrals
+and the segmentation. Baseline, in the same run: the naive per-sample chain, one sample at a time through
+the EJAEM and the muscle states with scipy's SLSQP for eq. (5). The process is pinned to one CPU.
+
+Reported: samples/s of each (from the median batch time), the ratio, the median and p99 batch latency
+(``perf_counter_ns``, after a warm-up), machine and versions. ``--json`` prints one JSON object with at
+least ``samples_per_s`` and ``baseline_samples_per_s``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import sys
+import time
+
+import numpy as np
+
+MIN_SAMPLES_PER_S = 50_000
+MIN_RATIO = 20.0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="musclemon bench model", description=__doc__.split("\n")[0])
+    p.add_argument("--batch", type=int, default=80, help="samples per chain call (default 80 = 1 s at 80 Hz)")
+    p.add_argument("--seconds", type=float, default=600.0, help="length of the simulated trial, s (default 600)")
+    p.add_argument("--rate-hz", type=float, default=80.0, help="sample rate of the simulated trial, Hz")
+    p.add_argument("--baseline-samples", type=int, default=400, help="samples the slow baseline runs (default 400)")
+    p.add_argument("--warmup-batches", type=int, default=20, help="batches run before timing")
+    p.add_argument("--cpu", type=int, default=None, help="CPU to pin to (default: the first one allowed)")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    return p
+
+
+def _pin(cpu: int | None) -> int | None:
+    if not hasattr(os, "sched_setaffinity"):
+        return None
+    allowed = sorted(os.sched_getaffinity(0))
+    target = allowed[0] if cpu is None else cpu
+    os.sched_setaffinity(0, {target})
+    return target
+
+
+def _trial(rate_hz: float, seconds: float):
+    from musclemon.bedsetup import load_setup
+    from musclemon.data import default_setup_path
+    from musclemon.simulate.patient import ExercisePlan, simulate_trial
+
+    setup = load_setup(default_setup_path())
+    tr = simulate_trial(setup, ExercisePlan(), rate_hz=rate_hz, seed=0, duration_s=seconds)
+    t_ns = np.round(tr.t_s * 1e9).astype(np.int64)
+    return setup, t_ns, np.asarray(tr.force_n, float)
+
+
+def _candidate(setup, t_ns, force, *, batch: int, rate_hz: float, warmup: int) -> tuple[np.ndarray, dict]:
+    from musclemon.model.chain import BedChain
+
+    chain = BedChain(setup, nominal_rate_hz=rate_hz)
+    n = t_ns.size
+    seq = np.arange(n, dtype=np.uint64)
+    times = []
+    statuses = []
+    summaries = 0
+    for k, a in enumerate(range(0, n - batch + 1, batch)):
+        b = a + batch
+        t0 = time.perf_counter_ns()
+        r = chain.process(seq[a:b], t_ns[a:b], force[a:b])
+        dt = time.perf_counter_ns() - t0
+        if k >= warmup:
+            times.append(dt)
+            statuses.append(r.muscles.solver_status)
+        summaries += len(r.summaries)
+    st = np.concatenate(statuses)
+    return np.array(times, dtype=np.int64), {"statuses": st, "summaries": summaries}
+
+
+def _baseline(setup, t_ns, force, *, samples: int, rate_hz: float) -> np.ndarray:
+    """Per-sample: EJAEM on one sample, then muscle states with SLSQP (the naive way)."""
+    from musclemon.ejaem.stream import EjaemStream
+    from musclemon.model import static_opt as so
+    from musclemon.model.chain import prepare_model
+    from musclemon.model.hill import activation, fiber_state
+    from musclemon.model.states import _geometry
+
+    prep = prepare_model(setup)
+    stream = EjaemStream(setup, nominal_rate_hz=rate_hz)
+    p = prep.params
+    times = []
+    start = max(0, t_ns.size // 3)  # a stretch of exercise, not the lead-in
+    for i in range(start, min(t_ns.size, start + samples)):
+        t0 = time.perf_counter_ns()
+        kin = stream.process(np.array([i], np.uint64), t_ns[i : i + 1], force[i : i + 1])
+        theta = kin.theta_rad
+        omega = np.nan_to_num(kin.omega_rad_s)
+        alpha = np.nan_to_num(kin.alpha_rad_s2)
+        if np.isfinite(theta[0]):
+            _, geo = _geometry(prep, theta)
+            fs = fiber_state(geo.mt_length_m, geo.dl_dtheta_m * omega[:, None], p, prep.curves)
+            passive = fs.passive_fiber_n * p.cos_pennation
+            from musclemon.ejaem.geometry import band_moment_nm
+
+            b = so.required_active_moment_nm(
+                inertia_kg_m2=prep.inertia_kg_m2,
+                alpha_rad_s2=alpha,
+                band_moment_nm=band_moment_nm(theta, kin.rope_force_n, prep.bed),
+                gravity_moment_nm=so.gravity_moment_nm(theta, mass_kg=prep.mass_kg, com_from_elbow_m=prep.com_m),
+                passive_force_n=passive,
+                moment_arm_m=geo.moment_arm_m,
+            )
+            prob = so.make_problem(
+                geo.moment_arm_m, b, p.pcsa_m2, np.broadcast_to(p.f0_n * p.cos_pennation, (1, 7)), offset_n=passive
+            )
+            sol = so.solve_slsqp(prob)
+            activation(sol.force_n / p.cos_pennation, fs.active_capacity_n)
+        times.append(time.perf_counter_ns() - t0)
+    return np.array(times, dtype=np.int64)
+
+
+def _versions() -> dict:
+    out = {"python": platform.python_version(), "numpy": np.__version__}
+    for mod in ("scipy", "piqp"):
+        try:
+            out[mod] = __import__(mod).__version__
+        except Exception:  # pragma: no cover - reporting only
+            out[mod] = "?"
+    from musclemon._version import __version__
+
+    out["musclemon"] = __version__
+    return out
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as f:
+            for line in f:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def run(args: argparse.Namespace) -> dict:
+    cpu = _pin(args.cpu)
+    setup, t_ns, force = _trial(args.rate_hz, args.seconds)
+    times, info = _candidate(setup, t_ns, force, batch=args.batch, rate_hz=args.rate_hz, warmup=args.warmup_batches)
+    base = _baseline(setup, t_ns, force, samples=args.baseline_samples, rate_hz=args.rate_hz)
+    med = float(np.median(times))
+    base_med = float(np.median(base))
+    sps = args.batch / (med * 1e-9)
+    base_sps = 1.0 / (base_med * 1e-9)
+    st = info["statuses"]
+    return {
+        "benchmark": "model",
+        "samples_per_s": sps,
+        "baseline_samples_per_s": base_sps,
+        "ratio": sps / base_sps,
+        "mean_samples_per_s": args.batch * len(times) / (times.sum() * 1e-9),
+        "batch": args.batch,
+        "batches_timed": len(times),
+        "batch_latency_median_ms": med * 1e-6,
+        "batch_latency_p99_ms": float(np.percentile(times, 99)) * 1e-6,
+        "baseline_latency_median_ms": base_med * 1e-6,
+        "baseline_latency_p99_ms": float(np.percentile(base, 99)) * 1e-6,
+        "baseline_samples": int(base.size),
+        "solved_fraction": float(np.mean(st == 1)),
+        "summaries": int(info["summaries"]),
+        "rate_hz": args.rate_hz,
+        "trial_s": args.seconds,
+        "cpu_pinned": cpu,
+        "cpu": _cpu_model(),
+        "cores_available": os.cpu_count(),
+        "versions": _versions(),
+        "targets": {"samples_per_s": MIN_SAMPLES_PER_S, "ratio": MIN_RATIO},
+        "meets_targets": sps >= MIN_SAMPLES_PER_S and sps / base_sps >= MIN_RATIO,
+        "command": "musclemon bench model " + " ".join(sys.argv[3:] if sys.argv[1:3] == ["bench", "model"] else []),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    if args.batch < 1 or args.baseline_samples < 1 or args.seconds <= 0:
+        build_parser().error("--batch, --baseline-samples and --seconds must be positive")
+    res = run(args)
+    if args.json:
+        print(json.dumps(res))
+        return 0
+    print(f"model chain (force → θ → muscle states), one core (CPU {res['cpu_pinned']}: {res['cpu']})")
+    print(
+        f"  candidate: BedChain, batches of {res['batch']}: {res['samples_per_s']:,.0f} samples/s"
+        f" (batch median {res['batch_latency_median_ms']:.3f} ms, p99 {res['batch_latency_p99_ms']:.3f} ms,"
+        f" {res['batches_timed']} batches)"
+    )
+    print(
+        f"  baseline: per sample with SLSQP: {res['baseline_samples_per_s']:,.0f} samples/s"
+        f" (median {res['baseline_latency_median_ms']:.3f} ms, p99 {res['baseline_latency_p99_ms']:.3f} ms,"
+        f" {res['baseline_samples']} samples)"
+    )
+    print(
+        f"  ratio {res['ratio']:.0f}x; targets ≥ {MIN_SAMPLES_PER_S:,} samples/s and ≥ {MIN_RATIO:.0f}x:"
+        f" {'met' if res['meets_targets'] else 'NOT met'}"
+    )
+    print(f"  versions: {res['versions']}")
+    return 0
