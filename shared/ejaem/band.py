@@ -30,7 +30,9 @@ MAX_DEGREE = 6
 """Highest polynomial degree tried or accepted (bedsetup's ``band.fit_degree`` allows 1-6)."""
 
 CV_TOLERANCE = 1.10
-"""Cross-validation picks the lowest degree whose LOO RMS error is within 10 % of the best one."""
+CV_ABS_TOLERANCE_M = 1e-5
+"""Cross-validation picks the lowest degree whose leave-one-out RMS error is within 10 % (or 10 µm,
+well below a ruler's resolution) of the best one: a higher degree must earn its keep."""
 
 _MONOTONIC_GRID = 2001  # slope checked at this many forces over [0, F_max]
 _INVERSE_TABLE = 4097  # knots of the force(length) lookup table before Newton refinement
@@ -137,7 +139,7 @@ def cross_validate(points_m_n: object, degrees: tuple[int, ...] | None = None) -
             " check the calibration points"
         )
     best = min(r for r, _ in eligible)
-    chosen = min(d for r, d in eligible if r <= CV_TOLERANCE * best)
+    chosen = min(d for r, d in eligible if r <= max(CV_TOLERANCE * best, best + CV_ABS_TOLERANCE_M))
     return CrossValidation(tuple(degrees), tuple(rms), tuple(mono), chosen)
 
 

@@ -156,7 +156,7 @@ class EjaemStream:
         self._hist_theta = np.empty(0, float)
         self._seg_count = 0  # accepted samples since the last restart
         self._last_t: int | None = None  # last time-accepted device time (ns)
-        self._last_seq: int | None = None  # seq of the last time-accepted sample
+        self._last_seq: int | None = None  # highest seq received
         self._pending_restart = True  # the next accepted sample starts a segment
         self._pending_gap = False  # ... and was preceded by a gap (not just a reset)
         self._last_slack = False  # slack state of the last accepted sample
@@ -254,20 +254,24 @@ class EjaemStream:
 
         # Events that restart the derivatives: acquisition's gap flag, a seq jump, a long time step.
         event = gb.copy()
+        # A seq jump: above the highest seq received so far + 1 (duplicates and late resends are not gaps).
+        first = self._last_seq is None
+        max_before = np.empty(n, np.uint64)
+        max_before[0] = 0 if first else self._last_seq
+        if n > 1:
+            np.maximum.accumulate(seq[:-1], out=max_before[1:])
+            np.maximum(max_before[1:], max_before[0], out=max_before[1:])
+        seq_jump = seq != max_before + np.uint64(1)
+        if first:
+            seq_jump[0] = False
+        self._last_seq = int(max(max_before[-1], seq[-1]))
         if ok_idx.size:
-            seq_ok = seq[ok_idx]
             t_ok = t[ok_idx]
-            prev_seq = np.empty(ok_idx.size, np.uint64)
             prev_t = np.empty(ok_idx.size, np.int64)
-            prev_seq[1:], prev_t[1:] = seq_ok[:-1], t_ok[:-1]
-            first = self._last_seq is None
-            prev_seq[0] = 0 if first else self._last_seq
-            prev_t[0] = t_ok[0] if first else self._last_t
-            jump = (seq_ok - prev_seq != np.uint64(1)) | (t_ok - prev_t > self._gap_ns)
-            if first:
-                jump[0] = False
+            prev_t[1:] = t_ok[:-1]
+            prev_t[0] = t_ok[0] if self._last_t is None else self._last_t
+            jump = seq_jump[ok_idx] | (t_ok - prev_t > self._gap_ns)
             event[ok_idx[jump]] = True
-            self._last_seq = int(seq_ok[-1])
             self._last_t = int(t_ok[-1])
         flags[event] |= GAP_BEFORE
 
@@ -325,6 +329,8 @@ class EjaemStream:
         if self._pending_restart or self._seg_count < self.n_window or self._last_t is None:
             return False
         if int(seq[0]) != self._last_seq + 1 or int(seq[-1]) - int(seq[0]) != len(seq) - 1:
+            return False
+        if len(seq) > 2 and not bool((seq[1:] - seq[:-1] == 1).all()):
             return False
         if not int(t[0]) - self._last_t <= self._gap_ns:
             return False

@@ -1,0 +1,276 @@
+"""The live EJAEM: exact angles, causal derivatives, batching, and one flag for every kind of bad input."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from musclemon.bedsetup import load_setup
+from musclemon.ejaem.band import BandModel
+from musclemon.ejaem.derivative import filter_weights, frequency_response, local_quadratic, noise_gain
+from musclemon.ejaem.geometry import band_length_m
+from musclemon.ejaem.stream import (
+    FORCE_OUT_OF_RANGE,
+    GAP_BEFORE,
+    INVALID_INPUT,
+    SLACK,
+    TIME_INVALID,
+    WARMUP,
+    EjaemResult,
+    EjaemStream,
+)
+from musclemon.errors import ModelError, SetupError
+from musclemon.messages.musclemon_pb2 import EstimateFlag
+
+EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "bed.toml"
+RATE = 100.0
+DT_NS = 10_000_000
+
+
+@pytest.fixture(scope="module")
+def setup():
+    return load_setup(EXAMPLE)
+
+
+def _force_for(setup, theta_rad):
+    return BandModel.from_setup(setup).force_n(band_length_m(theta_rad, setup.geometry))
+
+
+def _run(stream, force, *, t_ns=None, seq=None, gap=None, batch=None):
+    n = len(force)
+    t_ns = np.arange(n, dtype=np.int64) * DT_NS if t_ns is None else t_ns
+    seq = np.arange(n, dtype=np.uint64) if seq is None else seq
+    if batch is None:
+        return stream.process(seq, t_ns, force, gap)
+    parts = []
+    for i in range(0, n, batch):
+        g = None if gap is None else gap[i : i + batch]
+        parts.append(stream.process(seq[i : i + batch], t_ns[i : i + batch], force[i : i + batch], g))
+    return EjaemResult.concatenate(parts)
+
+
+def test_flag_values_are_the_contract():
+    assert (SLACK, FORCE_OUT_OF_RANGE, GAP_BEFORE, TIME_INVALID, WARMUP, INVALID_INPUT) == (
+        EstimateFlag.ESTIMATE_FLAG_SLACK,
+        EstimateFlag.ESTIMATE_FLAG_FORCE_OUT_OF_RANGE,
+        EstimateFlag.ESTIMATE_FLAG_GAP_BEFORE,
+        EstimateFlag.ESTIMATE_FLAG_TIME_INVALID,
+        EstimateFlag.ESTIMATE_FLAG_WARMUP,
+        EstimateFlag.ESTIMATE_FLAG_INVALID_INPUT,
+    )
+
+
+def test_quadratic_motion_is_reproduced_exactly(setup):
+    # θ(t) quadratic in time while taut: the local quadratic fit is exact, so ω and α are too.
+    t = np.arange(300) / RATE
+    theta = np.radians(50.0) + 0.3 * t - 0.05 * t**2  # 50° → 76°, all taut and in range
+    res = _run(EjaemStream(setup, nominal_rate_hz=RATE), _force_for(setup, theta))
+    np.testing.assert_allclose(res.theta_rad, theta, rtol=0, atol=1e-12)
+    warm = res.has(WARMUP)
+    assert warm[:20].all() and not warm[20:].any()  # a 21-sample window: 0.2 s at 100 Hz
+    np.testing.assert_allclose(res.omega_rad_s[20:], 0.3 - 0.1 * t[20:], rtol=0, atol=1e-8)
+    np.testing.assert_allclose(res.alpha_rad_s2[20:], -0.1, rtol=0, atol=1e-6)
+    assert np.isnan(res.omega_rad_s[0]) and np.isnan(res.alpha_rad_s2[:2]).all()
+    assert (res.flags[20:] == 0).all()
+
+
+def test_jittered_timestamps_use_the_actual_times(setup):
+    rng = np.random.default_rng(5)
+    t_ns = np.arange(300, dtype=np.int64) * DT_NS + rng.integers(-2_000_000, 2_000_000, 300)  # ±2 ms
+    t = t_ns * 1e-9
+    theta = np.radians(60.0) + 0.5 * t - 0.1 * t**2
+    res = _run(EjaemStream(setup, nominal_rate_hz=RATE), _force_for(setup, theta), t_ns=t_ns)
+    np.testing.assert_allclose(res.omega_rad_s[20:], 0.5 - 0.2 * t[20:], rtol=0, atol=1e-7)
+
+
+def test_local_quadratic_matches_polyfit():
+    rng = np.random.default_rng(1)
+    t_ns = np.cumsum(rng.integers(8_000_000, 12_000_000, 60)).astype(np.int64)
+    y = np.sin(3e-9 * t_ns)
+    out = np.arange(60)
+    d1, d2, count = local_quadratic(t_ns, y, out, np.zeros(60, int), out, np.arange(-20, 1), 0.2)
+    for i in (5, 30, 59):
+        lo = max(0, i - 20)
+        p = np.polyfit((t_ns[lo : i + 1] - t_ns[i]) * 1e-9, y[lo : i + 1], 2)
+        assert d1[i] == pytest.approx(p[1], rel=1e-9)
+        assert d2[i] == pytest.approx(2 * p[0], rel=1e-7)
+    assert count[:3].tolist() == [1, 2, 3] and np.isnan(d1[0]) and np.isnan(d2[1])
+
+
+def test_differentiator_lag_and_noise_gain_as_documented():
+    # docs/ejaem.md states these for the default 21-sample window at 100 Hz.
+    live = np.arange(-20, 1)
+    g_omega, g_alpha = noise_gain(live, RATE)
+    assert g_omega == pytest.approx(13.8, abs=0.1)
+    assert g_alpha == pytest.approx(134.0, abs=1.0)
+    for f_hz, g_doc, delay_ms in ((0.25, 1.010, 0.7), (0.5, 1.037, 2.8), (1.0, 1.135, 9.8), (2.0, 1.390, 26.5)):
+        gain, delay = frequency_response(live, RATE, f_hz)
+        assert gain == pytest.approx(g_doc, abs=1e-3) and delay * 1e3 == pytest.approx(delay_ms, abs=0.1)
+    centred = np.arange(-10, 11)
+    assert noise_gain(centred, RATE)[0] == pytest.approx(3.6, abs=0.01)
+    assert frequency_response(centred, RATE, 1.0)[0] == pytest.approx(0.957, abs=1e-3)
+    assert frequency_response(centred, RATE, 2.0)[1] == pytest.approx(0.0, abs=1e-12)
+    h1, _ = filter_weights(live, RATE)
+    assert h1.sum() == pytest.approx(0.0, abs=1e-9)
+
+
+def test_batches_of_any_size_equal_one_call(setup):
+    n = 1500
+    t = np.arange(n) / RATE
+    theta = np.radians(70.0 + 45.0 * np.sin(2 * math.pi * 0.25 * t))  # dips below θ0: slack periods
+    force = _force_for(setup, theta) + np.random.default_rng(0).normal(0, 0.03, n)
+    force[300] = np.nan
+    force[301] = -3.0
+    force[900] = 80.0
+    t_ns = np.arange(n, dtype=np.int64) * DT_NS
+    t_ns[500] = t_ns[499]  # repeated time
+    t_ns[700:] += 5 * DT_NS  # a time gap
+    seq = np.arange(n, dtype=np.uint64)
+    seq[1100:] += 3  # lost samples
+    gap = np.zeros(n, bool)
+    gap[1300] = True
+    whole = _run(EjaemStream(setup, nominal_rate_hz=RATE), force, t_ns=t_ns, seq=seq, gap=gap)
+    for batch in (1, 7, 10, 64):
+        parts = _run(EjaemStream(setup, nominal_rate_hz=RATE), force, t_ns=t_ns, seq=seq, gap=gap, batch=batch)
+        for f in dataclasses.fields(EjaemResult):
+            np.testing.assert_array_equal(
+                getattr(parts, f.name), getattr(whole, f.name), err_msg=f"{f.name}, batch {batch}"
+            )
+
+
+def test_one_batch_yields_every_flag(setup):
+    stream = EjaemStream(setup, nominal_rate_hz=RATE)
+    warm = _force_for(setup, np.radians(np.linspace(60, 62, 40)))
+    first = stream.process(np.arange(40, dtype=np.uint64), np.arange(40, dtype=np.int64) * DT_NS, warm)
+    assert first.has(WARMUP)[:20].all() and not first.has(WARMUP)[20:].any()
+    force = np.array([15.0, 0.0, -0.2, np.nan, np.inf, -3.0, 50.0, 500.0, 15.0, 15.1, 15.2, 15.3])
+    seq = np.arange(40, 52, dtype=np.uint64)
+    seq[9:] += 5  # samples lost before index 9
+    t_ns = (np.arange(40, 52) * DT_NS).astype(np.int64)
+    t_ns[8] = t_ns[7]  # repeated device time
+    t_ns[9:] += 0
+    res = stream.process(seq, t_ns, force)
+    fl = res.flags
+    assert fl.dtype == np.uint32
+    assert fl[0] == 0
+    assert fl[1] & SLACK and fl[2] & SLACK  # zero and slightly negative: a slack band, not bad input
+    assert not fl[2] & INVALID_INPUT
+    assert all(fl[i] & INVALID_INPUT for i in (3, 4, 5, 7))  # NaN, inf, −3 N, a length no angle reaches
+    assert fl[6] & FORCE_OUT_OF_RANGE and not fl[6] & INVALID_INPUT
+    assert fl[7] & FORCE_OUT_OF_RANGE
+    assert fl[8] & TIME_INVALID
+    assert fl[9] & GAP_BEFORE and fl[9] & WARMUP
+    # Values: slack is the θ0 clamp, invalid input is NaN everywhere, a time fault keeps its angle.
+    assert res.theta_rad[1] == res.theta_rad[2] == pytest.approx(stream.theta0_rad)
+    assert res.band_length_m[1] == pytest.approx(setup.geometry.l0_m)
+    for i in (3, 4, 5, 7):
+        assert np.isnan([res.theta_rad[i], res.omega_rad_s[i], res.band_length_m[i], res.rope_force_n[i]]).all()
+    assert np.isfinite(res.theta_rad[8]) and np.isnan(res.omega_rad_s[8])
+    assert res.rope_force_n[2] == 0.0  # slightly negative reads as a slack band: no tension
+    assert math.degrees(res.theta_rad[6]) > 121.0  # beyond calibration: tangent continuation, flagged
+    assert np.isnan(res.omega_rad_s[9])  # derivatives restart after the gap
+
+
+def test_gap_flag_from_acquisition_restarts_derivatives(setup):
+    stream = EjaemStream(setup, nominal_rate_hz=RATE)
+    force = _force_for(setup, np.radians(np.linspace(60, 80, 100)))
+    gap = np.zeros(100, bool)
+    gap[50] = True
+    res = _run(stream, force, gap=gap)
+    assert res.has(GAP_BEFORE).nonzero()[0].tolist() == [50]
+    assert res.has(WARMUP)[50:70].all() and not res.has(WARMUP)[70:].any()
+    assert np.isnan(res.omega_rad_s[50])
+
+
+def test_long_time_step_is_a_gap(setup):
+    stream = EjaemStream(setup, nominal_rate_hz=RATE)
+    t_ns = np.arange(60, dtype=np.int64) * DT_NS
+    t_ns[30:] += 2 * DT_NS  # 30 ms step: 3 periods > 2.5
+    res = _run(stream, _force_for(setup, np.radians(np.full(60, 70.0))), t_ns=t_ns)
+    assert res.has(GAP_BEFORE).nonzero()[0].tolist() == [30]
+
+
+def test_out_of_order_time_is_flagged_and_skipped(setup):
+    stream = EjaemStream(setup, nominal_rate_hz=RATE)
+    theta = np.radians(50.0) + 0.3 * np.arange(80) / RATE
+    t_ns = np.arange(80, dtype=np.int64) * DT_NS
+    t_ns[40] = t_ns[35]  # from the past
+    res = _run(stream, _force_for(setup, theta), t_ns=t_ns)
+    assert res.has(TIME_INVALID).nonzero()[0].tolist() == [40]
+    ok = np.arange(80) >= 21
+    ok[40] = False
+    np.testing.assert_allclose(res.omega_rad_s[ok], 0.3, atol=1e-8)  # the window just leaves it out
+
+
+def test_slack_and_taut_are_never_mixed_in_a_window(setup):
+    t = np.arange(400) / RATE
+    theta = np.radians(30.0) + 0.6 * t  # crosses θ0 = 38.2° at t ≈ 0.24 s, then constant 0.6 rad/s
+    res = _run(EjaemStream(setup, nominal_rate_hz=RATE), _force_for(setup, theta))
+    slack = res.has(SLACK)
+    first_taut = int(np.argmax(~slack))
+    assert slack[:first_taut].all() and not slack[first_taut:].any()
+    assert res.omega_rad_s[25:first_taut].tolist() == [0.0] * (first_taut - 25)  # the clamp does not move
+    assert res.has(WARMUP)[first_taut : first_taut + 20].all()
+    np.testing.assert_allclose(res.omega_rad_s[first_taut + 2 :], 0.6, atol=1e-8)
+
+
+def test_rope_power_and_band_rate_follow_the_paper_convention(setup):
+    t = np.arange(600) / RATE
+    theta = np.radians(80.0 + 30.0 * np.sin(2 * math.pi * 0.5 * t))
+    res = _run(EjaemStream(setup, nominal_rate_hz=RATE), _force_for(setup, theta))
+    ok = ~res.has(WARMUP)
+    numeric = np.gradient(res.band_length_m, t)  # dL/dt, up to the differentiator's ~4 % gain at 0.5 Hz
+    np.testing.assert_allclose(res.band_rate_m_s[ok][5:-5], numeric[ok][5:-5], rtol=0.06, atol=0.02)
+    g = setup.geometry
+    chain = g.l1_m * (g.s1_m * np.sin(res.theta_rad) - g.h_m * np.cos(res.theta_rad)) / res.band_length_m
+    np.testing.assert_allclose(res.band_rate_m_s[ok], chain[ok] * res.omega_rad_s[ok], rtol=1e-12)
+    flexing = ok & (res.omega_rad_s > 0.05)
+    extending = ok & (res.omega_rad_s < -0.05)
+    assert (res.band_rate_m_s[flexing] > 0).all() and (res.rope_power_w[flexing] < 0).all()  # stretching
+    assert (res.rope_power_w[extending] > 0).all()  # the band pulls the hand back
+    np.testing.assert_allclose(res.rope_power_w, -res.rope_force_n * res.band_rate_m_s)
+
+
+def test_reset_starts_over(setup):
+    force = _force_for(setup, np.radians(np.linspace(60, 90, 120)))
+    stream = EjaemStream(setup, nominal_rate_hz=RATE)
+    a = _run(stream, force)
+    stream.reset()
+    b = _run(stream, force)  # same seq and times again: fine after a reset
+    for f in dataclasses.fields(EjaemResult):
+        np.testing.assert_array_equal(getattr(a, f.name), getattr(b, f.name))
+    c = _run(stream, force)  # without a reset: every time is in the past
+    assert c.has(TIME_INVALID).all()
+
+
+def test_inputs_are_not_mutated_and_output_is_deterministic(setup):
+    force = _force_for(setup, np.radians(np.linspace(40, 100, 200)))
+    force[10] = np.nan
+    before = force.copy()
+    t_ns = np.arange(200, dtype=np.int64) * DT_NS
+    a = _run(EjaemStream(setup, nominal_rate_hz=RATE), force, t_ns=t_ns, batch=10)
+    b = _run(EjaemStream(setup, nominal_rate_hz=RATE), force, t_ns=t_ns, batch=10)
+    np.testing.assert_array_equal(force, before)
+    np.testing.assert_array_equal(a.omega_rad_s, b.omega_rad_s)
+
+
+def test_malformed_batches_and_options_raise(setup):
+    stream = EjaemStream(setup, nominal_rate_hz=RATE)
+    with pytest.raises(ModelError, match=r"equal length: seq \(2,\), t_device_ns \(3,\)"):
+        stream.process(np.arange(2), np.arange(3), np.ones(3))
+    with pytest.raises(ModelError, match=r"gap_before has shape \(2,\)"):
+        stream.process(np.arange(3), np.arange(3), np.ones(3), np.zeros(2, bool))
+    with pytest.raises(ModelError, match="nominal_rate_hz must be a positive rate, got 0"):
+        EjaemStream(setup, nominal_rate_hz=0)
+    empty = stream.process(np.array([], np.uint64), np.array([], np.int64), np.array([]))
+    assert len(empty) == 0
+
+
+def test_unobservable_setup_is_refused(setup):
+    g = dataclasses.replace(setup.geometry, l0_m=0.6)
+    with pytest.raises(SetupError, match="taut at every angle"):
+        EjaemStream(dataclasses.replace(setup, geometry=g), nominal_rate_hz=RATE)
