@@ -91,7 +91,7 @@ def test_non_monotonic_fit_is_rejected_but_a_lower_degree_is_chosen():
     pts = np.array([[0, 0], [1, 5], [2, 10], [3, 15], [150, 16], [300, 17], [301, 30], [302, 40]], float)
     pts[:, 0] *= 1e-3
     with pytest.raises(
-        CalibrationError, match="degree-3 fit of eq. 1 is not monotonic over the calibrated range 0-40 N"
+        CalibrationError, match=r"degree-3 fit of eq\. 1 is not monotonic over the calibrated range 0-40 N"
     ):
         fit_band(pts, 3)
     cv = cross_validate(pts)

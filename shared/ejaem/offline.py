@@ -3,10 +3,10 @@
 Same per-sample map and flags as the live :class:`~musclemon.ejaem.stream.EjaemStream`; the only
 difference is the differentiator. With ``zero_phase=True`` (default) ω and α come from a local
 quadratic fit over a window *centred* on each sample (Savitzky-Golay on the actual timestamps): no
-lag and a quarter of the live filter's noise gain (3.6 against 13.8 s⁻¹ at 100 Hz). Windows stop at gaps and at slack/taut changes,
-exactly where the live stream restarts (samples with a time fault or an invalid force are left out
-of them); a sample whose centred window is cut short by such a boundary is ``WARMUP`` (its fit is
-one-sided, noisier). ``zero_phase=False`` runs the live stream.
+lag and a quarter of the live filter's noise gain (3.6 against 13.8 s⁻¹ at 100 Hz). Windows stop at
+gaps and at slack/taut changes, exactly where the live stream restarts (samples with a time fault
+or an invalid force are left out of them); a sample whose centred window is cut short by such a
+boundary is ``WARMUP`` (its fit is one-sided, noisier). ``zero_phase=False`` runs the live stream.
 """
 
 from __future__ import annotations
