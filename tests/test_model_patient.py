@@ -227,3 +227,14 @@ def test_model_file_cites_source_and_licence():
     assert "MyoHub/myo_sim" in src["repository"] and src["licence"].startswith("Apache-2.0")
     text = " ".join(src["citations"])
     assert "Saul" in text and "Holzbaur" in text
+
+
+def test_lines_of_action_in_the_sagittal_frame(generic):
+    th = np.radians(np.array([40.0, 90.0, 130.3]))
+    u = generic.line_of_action(th)
+    exact = generic.line_of_action(th, exact=True)
+    np.testing.assert_allclose(u, exact, atol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(u, axis=-1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(exact[..., 2], generic.axial_fraction(th), atol=1e-12)
+    # at 90° (forearm up) every muscle pulls its insertion back towards the humerus (−x)
+    assert np.all(exact[1, :, 0] < -0.3)

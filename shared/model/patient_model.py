@@ -21,6 +21,7 @@ from functools import lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
+from scipy.interpolate import Akima1DInterpolator
 
 from musclemon.errors import ModelError
 from musclemon.model.anthropometry import GENERIC_BODY_MASS_KG, ForearmSegment, forearm_segment
@@ -105,6 +106,7 @@ class PatientModel:
             self._exact3, self.theta_min_rad, self.theta_max_rad, step_deg=table_step_deg
         )
         self.table_error: dict[str, object] = max_table_error(self.table, self._exact3)
+        self._loa: Akima1DInterpolator | None = None
 
     # ---- inputs ----------------------------------------------------------------------------------
 
@@ -139,6 +141,28 @@ class PatientModel:
         """Component of each muscle's unit line of action along the elbow axis (the paper's e''), (n, 7)."""
         g = path_geometry(self.model, self.check_theta(theta_rad), self._psi)
         return moment_arms(g.a_m, g.b_m, self._centre, self._axis).axial_fraction
+
+    def line_of_action(self, theta_rad: np.ndarray, *, exact: bool = False) -> np.ndarray:
+        """Unit lines of action (n, 7, 3) in the EJAEM's sagittal frame: the pull on the forearm at its
+        first forearm path point (x along the bed, y up, z the elbow axis; z is the paper's e'' part).
+
+        Tabulated like Ψ4 (modified Akima cubics on the 0.25° grid, renormalized) unless ``exact``.
+        """
+        th = self.check_theta(theta_rad)
+        if exact:
+            return self._loa_exact(th)
+        if self._loa is None:
+            knots = self.table.theta0_rad + self.table.step_rad * np.arange(self.table.n_intervals + 1)
+            self._loa = Akima1DInterpolator(knots, self._loa_exact(knots).reshape(-1, 21), method="makima")
+        u = self._loa(th).reshape(-1, 7, 3)
+        return u / np.linalg.norm(u, axis=-1, keepdims=True)
+
+    def _loa_exact(self, th: np.ndarray) -> np.ndarray:
+        g = path_geometry(self.model, th, self._psi)
+        u = g.a_m - g.b_m
+        u /= np.linalg.norm(u, axis=-1, keepdims=True)
+        rot, _ = self.thorax_to_sagittal()
+        return u @ (rot @ self.model.bodies["humerus"].rot).T
 
     def _exact3(self, th: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         g = path_geometry(self.model, th, self._psi)
