@@ -75,7 +75,7 @@ def _counts(counts: object) -> np.ndarray:
         raise CalibrationError(f"ADC counts must be a 1-D series, got shape {c.shape}")
     if not np.isfinite(c).all():
         i = int(np.flatnonzero(~np.isfinite(c))[0])
-        raise CalibrationError(f"ADC count {i} is {c[i]!r}, not a finite number")
+        raise CalibrationError(f"ADC count {i} is {float(c[i])!r}, not a finite number")
     return c
 
 
