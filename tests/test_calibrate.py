@@ -8,12 +8,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import wait_for
 
 from musclemon.bedsetup import load_setup
 from musclemon.ejaem.loadcell import calibrate_loadcell, find_plateaus, noise_sigma_counts, retare, tare
 from musclemon.errors import CalibrationError
 from musclemon.tools import calibrate
+
+from conftest import wait_for
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "bed.toml"
 G = 9.80665

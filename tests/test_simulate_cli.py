@@ -8,11 +8,12 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import musclemon_cmd
 
 from musclemon.bedsetup import load_setup
 from musclemon.simulate.patient import ExercisePlan, simulate_trial
 from musclemon.tools import simulate
+
+from conftest import musclemon_cmd
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "bed.toml"
 SHORT = ["--sets", "1", "--reps-per-set", "2", "--rest-between-sets-s", "1"]
