@@ -127,6 +127,63 @@ def _baseline(setup, t_ns, force, *, samples: int, rate_hz: float) -> np.ndarray
     return np.array(times, dtype=np.int64)
 
 
+def _solvers(setup, t_ns, force, *, rate_hz: float, n: int = 2000) -> dict:
+    """µs per sample of each eq.-(5) solver on the trial's own problems (same problems for all three)."""
+    from musclemon.ejaem.geometry import band_moment_nm
+    from musclemon.ejaem.offline import estimate_kinematics
+    from musclemon.model import static_opt as so
+    from musclemon.model.chain import prepare_model
+    from musclemon.model.hill import fiber_state
+    from musclemon.model.states import _geometry
+
+    prep = prepare_model(setup)
+    p = prep.params
+    kin = estimate_kinematics(setup, t_ns[:n] * 1e-9 + 0.0, force[:n], nominal_rate_hz=rate_hz)
+    theta = kin.theta_rad
+    ok = np.isfinite(theta)
+    theta, omega, alpha, f = (
+        theta[ok],
+        np.nan_to_num(kin.omega_rad_s[ok]),
+        np.nan_to_num(kin.alpha_rad_s2[ok]),
+        kin.rope_force_n[ok],
+    )
+    _, geo = _geometry(prep, theta)
+    fs = fiber_state(geo.mt_length_m, geo.dl_dtheta_m * omega[:, None], p, prep.curves)
+    passive = fs.passive_fiber_n * p.cos_pennation
+    b = so.required_active_moment_nm(
+        inertia_kg_m2=prep.inertia_kg_m2,
+        alpha_rad_s2=alpha,
+        band_moment_nm=band_moment_nm(theta, f, prep.bed),
+        gravity_moment_nm=so.gravity_moment_nm(theta, mass_kg=prep.mass_kg, com_from_elbow_m=prep.com_m),
+        passive_force_n=passive,
+        moment_arm_m=geo.moment_arm_m,
+    )
+    upper = np.broadcast_to(p.f0_n * p.cos_pennation, geo.moment_arm_m.shape)
+    prob = so.make_problem(geo.moment_arm_m, b, p.pcsa_m2, upper, offset_n=passive)
+    out = {"problems": prob.n_samples}
+    for name, fn, rows in (
+        ("waterfill", so.solve_waterfill, None),
+        ("piqp", so.solve_piqp, None),
+        ("slsqp", so.solve_slsqp, 200),
+    ):
+        sub = (
+            prob
+            if rows is None
+            else so.Problem(
+                prob.moment_arm_m[:rows],
+                prob.required_moment_nm[:rows],
+                prob.weight,
+                prob.lower_n[:rows],
+                prob.upper_n[:rows],
+                prob.offset_n[:rows],
+            )
+        )
+        t0 = time.perf_counter_ns()
+        fn(sub)
+        out[f"{name}_us_per_sample"] = (time.perf_counter_ns() - t0) * 1e-3 / sub.n_samples
+    return out
+
+
 def _versions() -> dict:
     out = {"python": platform.python_version(), "numpy": np.__version__}
     for mod in ("scipy", "piqp"):
@@ -156,6 +213,7 @@ def run(args: argparse.Namespace) -> dict:
     setup, t_ns, force = _trial(args.rate_hz, args.seconds)
     times, info = _candidate(setup, t_ns, force, batch=args.batch, rate_hz=args.rate_hz, warmup=args.warmup_batches)
     base = _baseline(setup, t_ns, force, samples=args.baseline_samples, rate_hz=args.rate_hz)
+    solvers = _solvers(setup, t_ns[t_ns.size // 3 :], force[t_ns.size // 3 :], rate_hz=args.rate_hz)
     med = float(np.median(times))
     base_med = float(np.median(base))
     sps = args.batch / (med * 1e-9)
@@ -175,6 +233,7 @@ def run(args: argparse.Namespace) -> dict:
         "baseline_latency_p99_ms": float(np.percentile(base, 99)) * 1e-6,
         "baseline_samples": int(base.size),
         "solved_fraction": float(np.mean(st == 1)),
+        "static_opt": solvers,
         "summaries": int(info["summaries"]),
         "rate_hz": args.rate_hz,
         "trial_s": args.seconds,
@@ -210,6 +269,12 @@ def main(argv: list[str] | None = None) -> int:
     print(
         f"  ratio {res['ratio']:.0f}x; targets ≥ {MIN_SAMPLES_PER_S:,} samples/s and ≥ {MIN_RATIO:.0f}x:"
         f" {'met' if res['meets_targets'] else 'NOT met'}"
+    )
+    so_ = res["static_opt"]
+    print(
+        f"  eq. 5 alone, µs per sample on {so_['problems']} of the trial's problems: closed form"
+        f" {so_['waterfill_us_per_sample']:.2f}, piqp {so_['piqp_us_per_sample']:.1f},"
+        f" SLSQP {so_['slsqp_us_per_sample']:.0f}"
     )
     print(f"  versions: {res['versions']}")
     return 0
