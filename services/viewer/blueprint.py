@@ -1,0 +1,165 @@
+"""The dashboard's layout: a pure function of the ward and its beds (rerun ``generate_blueprint`` style).
+
+One tab holds the ward overview, a grid with one tile per bed (status, elbow angle, band force, fibre
+velocity of the paper's four groups, alarms); then one tab per bed with the detail view: the time series
+of the paper's Figs. 11 and 12 and the 3-D arm of Figs. 5b and 13. Beds are sorted so that the same bed
+list always gives the same layout; the viewer sends a new blueprint whenever the list changes.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import rerun.blueprint as rrb
+
+from musclemon.ids import validate_id
+from musclemon.viewer import paths
+
+OVERVIEW_WINDOW_S = 120.0
+"""Time shown in an overview tile, seconds before the time cursor."""
+DETAIL_WINDOW_S = 30.0
+"""Time shown in a detail plot: a few repetitions (the paper's reps last 2-4 s)."""
+
+MODE_LABELS = {"live": "", "replay": " · REPLAYED", "demo": " · simulated", "test": " · test data", "unknown": ""}
+
+
+@dataclass(frozen=True)
+class BedView:
+    """What the blueprint needs to know of one bed: its id and how its data came to be."""
+
+    bed: str
+    mode: str = "live"  # a key of MODE_LABELS
+
+
+def bed_sort_key(bed: str) -> tuple[int, int, str]:
+    """Numeric ids in numeric order (2 before 10), then the others alphabetically."""
+    return (0, int(bed), "") if bed.isdigit() else (1, 0, bed)
+
+
+def tile_title(view: BedView) -> str:
+    """The tile's title, e.g. ``Bed 3 · REPLAYED``: replayed data is never mistaken for a patient now."""
+    return f"Bed {view.bed}{MODE_LABELS.get(view.mode, '')}"
+
+
+def _window(seconds: float) -> rrb.VisibleTimeRange:
+    return rrb.VisibleTimeRange(
+        paths.TIMELINE,
+        start=rrb.TimeRangeBoundary.cursor_relative(seconds=-seconds),
+        end=rrb.TimeRangeBoundary.cursor_relative(),
+    )
+
+
+def _series(origin: str, name: str, window_s: float) -> rrb.TimeSeriesView:
+    return rrb.TimeSeriesView(origin=origin, name=name, time_ranges=_window(window_s))
+
+
+def bed_tile(ward: str, view: BedView, *, window_s: float = OVERVIEW_WINDOW_S) -> rrb.Vertical:
+    """One bed's tile on the ward overview."""
+    w, b = ward, view.bed
+    return rrb.Vertical(
+        rrb.TextDocumentView(origin=paths.status_path(w, b), name=tile_title(view)),
+        _series(paths.overview_path(w, b, "theta_deg"), "elbow angle (deg)", window_s),
+        _series(paths.overview_path(w, b, "rope_force_n"), "band force (N)", window_s),
+        _series(paths.overview_path(w, b, "group_velocity"), "fibre velocity by group (m/s)", window_s),
+        rrb.TextLogView(origin=paths.alarms_path(w, b), name="alarms"),
+        row_shares=[1.2, 2.0, 2.0, 2.0, 1.0],
+        name=tile_title(view),
+    )
+
+
+def bed_detail(ward: str, view: BedView, *, window_s: float = DETAIL_WINDOW_S) -> rrb.Horizontal:
+    """One bed's detail tab: Fig. 11 (kinematics, powers), Fig. 12 (fibre states), 3-D arm and alarms."""
+    w, b = ward, view.bed
+    fig11 = rrb.Vertical(
+        *[
+            _series(paths.kinematics_path(w, b, leaf), title, window_s)
+            for leaf, _, _, title, _ in paths.KINEMATICS_SERIES
+        ],
+        rrb.TimeSeriesView(
+            origin=paths.bed_root(w, b),
+            contents=[paths.power_path(w, b), paths.muscle_path(w, b, "group_power_w")],
+            name="power (W): band, flexors, extensors",
+            time_ranges=_window(window_s),
+        ),
+        name="Fig. 11: joint and band",
+    )
+    fig12 = rrb.Vertical(
+        *[
+            _series(paths.muscle_path(w, b, leaf), title, window_s)
+            for leaf, _, title in paths.MUSCLE_SERIES
+            if leaf not in ("force", "activation")
+        ],
+        name="Fig. 12: muscle fibres",
+    )
+    right = rrb.Vertical(
+        rrb.Spatial3DView(origin=paths.arm_path(w, b), name="arm (muscles coloured by activation)"),
+        _series(paths.muscle_path(w, b, "force"), "muscle-tendon force F_mt (N)", window_s),
+        _series(paths.muscle_path(w, b, "activation"), "activation a (0-1)", window_s),
+        rrb.TimeSeriesView(origin=paths.velocity_loss_path(w, b), name="velocity loss per rep (%)"),
+        rrb.TextLogView(origin=paths.alarms_path(w, b), name="alarms"),
+        row_shares=[3.0, 2.0, 2.0, 1.5, 1.5],
+        name="arm, forces, alarms",
+    )
+    return rrb.Horizontal(fig11, fig12, right, column_shares=[1.0, 1.0, 1.2], name=tile_title(view))
+
+
+def build_blueprint(
+    ward: str,
+    beds: Sequence[str | BedView],
+    *,
+    modes: Mapping[str, str] | None = None,
+    overview_window_s: float = OVERVIEW_WINDOW_S,
+    detail_window_s: float = DETAIL_WINDOW_S,
+) -> rrb.Blueprint:
+    """The whole dashboard for ``beds`` of ``ward``.
+
+    Parameters
+    ----------
+    ward : ward id.
+    beds : bed ids (or :class:`BedView`); duplicates are ignored, the order is :func:`bed_sort_key`.
+    modes : bed id → mode (``"live"``, ``"replay"``, ``"demo"``, ``"test"``) for plain ids.
+    overview_window_s, detail_window_s : seconds of history shown in the tiles and in the detail plots.
+
+    Returns
+    -------
+    rerun.blueprint.Blueprint
+        Tabs: ``Ward <ward>`` (a grid of :func:`bed_tile`, about square), then ``Bed <id>`` per bed.
+    """
+    validate_id(ward, what="ward")
+    views: dict[str, BedView] = {}
+    for item in beds:
+        v = item if isinstance(item, BedView) else BedView(item, (modes or {}).get(item, "live"))
+        validate_id(v.bed, what="bed")
+        views.setdefault(v.bed, v)
+    ordered = [views[b] for b in sorted(views, key=bed_sort_key)]
+    if ordered:
+        columns = max(1, math.ceil(math.sqrt(len(ordered))))
+        overview: rrb.Container | rrb.View = rrb.Grid(
+            *[bed_tile(ward, v, window_s=overview_window_s) for v in ordered],
+            grid_columns=columns,
+            name=f"Ward {ward}",
+        )
+    else:
+        overview = rrb.TextLogView(origin=paths.ward_log_path(ward), name=f"Ward {ward}: waiting for beds")
+    tabs = [overview, *[bed_detail(ward, v, window_s=detail_window_s) for v in ordered]]
+    return rrb.Blueprint(rrb.Tabs(*tabs, active_tab=0), collapse_panels=True)
+
+
+def describe(node: object) -> object:
+    """A plain, comparable description of a blueprint (tests, ``--print-blueprint``).
+
+    Containers become ``{"kind", "name", "contents"}``; views ``{"view", "name", "origin"}``.
+    """
+    if isinstance(node, rrb.Blueprint):
+        return describe(node.root_container)
+    if isinstance(node, rrb.Container):
+        return {
+            "kind": type(node).__name__,
+            "name": node.name,
+            "contents": [describe(c) for c in node.contents],
+        }
+    if isinstance(node, rrb.View):
+        return {"view": type(node).__name__, "name": node.name, "origin": str(node.origin)}
+    raise TypeError(f"not a blueprint node: {node!r}")

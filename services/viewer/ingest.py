@@ -1,0 +1,456 @@
+"""Decoded bus messages → Rerun: one :class:`WardRecorder` per ward, writing to an explicit recording.
+
+Batches are buffered per bed and sent with ``send_columns`` every ``flush_period_s`` (one time column
+shared by every entity of a bed), so the cost per message stays small when 40 beds stream at once
+(docs/benchmarks.md, viewer section). Styling (series names and colours) is logged once per bed as
+static data. The overview series and the 3-D arm are decimated on a time grid (:mod:`.downsample`);
+the detail series keep ``detail_rate_hz`` (default: every sample).
+
+Replayed data (header.mode == GENERATION_MODE_REPLAY) is shifted onto the present on the ``time``
+timeline, so it plays alongside live beds, and keeps its recorded host time on ``recorded_time``
+(ADR 0061); its tile says REPLAYED.
+"""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+import rerun as rr
+
+from musclemon.bedsetup import BedSetup
+from musclemon.messages import musclemon_pb2 as pb
+from musclemon.viewer import paths
+from musclemon.viewer.alarms import AlarmChange
+from musclemon.viewer.arm import ArmDrawer, activation_colors
+from musclemon.viewer.downsample import Decimator
+
+log = logging.getLogger(__name__)
+
+_N_MUSCLES = len(paths.MUSCLES)
+_MUSCLE_INDEX = {m: i for i, m in enumerate(paths.MUSCLES)}
+_FLEXOR_MASK = np.array([m in paths.FLEXORS for m in paths.MUSCLES])
+_EXTENSOR_MASK = np.array([m in paths.EXTENSORS for m in paths.MUSCLES])
+_GROUP_MASKS = [np.array([m in paths.GROUPS[g] for m in paths.MUSCLES]) for g in sorted(paths.GROUPS)]
+_KIN_FIELDS = [f for _, f, _, _, _ in paths.KINEMATICS_SERIES]
+_MUSCLE_FIELDS = [f for _, f, _ in paths.MUSCLE_SERIES]
+
+MODE_NAMES = {
+    pb.GENERATION_MODE_UNSPECIFIED: "unknown",
+    pb.GENERATION_MODE_LIVE: "live",
+    pb.GENERATION_MODE_REPLAY: "replay",
+    pb.GENERATION_MODE_DEMO: "demo",
+    pb.GENERATION_MODE_TEST: "test",
+}
+
+
+@dataclass(frozen=True)
+class RecorderSettings:
+    """Rates in Hz (≤ 0: every sample), periods in seconds."""
+
+    overview_rate_hz: float = 5.0
+    detail_rate_hz: float = 0.0
+    arm_rate_hz: float = 5.0
+    flush_period_s: float = 0.25
+
+
+@dataclass
+class _BedState:
+    bed: str
+    mode: int = pb.GENERATION_MODE_UNSPECIFIED
+    kin: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)  # (t_ns, values, power)
+    mus: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)  # (t_ns, (fields, 7, n))
+    kin_detail: Decimator = field(default_factory=lambda: Decimator(0))
+    mus_detail: Decimator = field(default_factory=lambda: Decimator(0))
+    kin_overview: Decimator = field(default_factory=lambda: Decimator(0))
+    mus_overview: Decimator = field(default_factory=lambda: Decimator(0))
+    arm_decimator: Decimator = field(default_factory=lambda: Decimator(0))
+    last_theta: tuple[int, float] | None = None  # (t_ns, θ rad)
+    last_activation: np.ndarray = field(default_factory=lambda: np.full(_N_MUSCLES, np.nan))
+    host_minus_device_ns: int | None = None
+    arm: ArmDrawer | None = None
+    setup_digest: str = ""
+    last_rep: pb.RepetitionSummary | None = None
+    last_set: pb.SetSummary | None = None
+    status_text: str = ""
+    samples: int = 0
+    offset_ns: int = 0  # display time − recorded host time (0 unless replayed)
+
+
+RECORDED_TIMELINE = "recorded_time"
+"""Second timeline of replayed beds: the host time the data was recorded at."""
+REPLAY_RESYNC_NS = 30_000_000_000
+"""A replayed stream whose shifted time strays this far from now (seek, loop, new file) is re-shifted."""
+
+
+def _times(t_ns: np.ndarray) -> rr.TimeColumn:
+    return rr.TimeColumn(paths.TIMELINE, timestamp=np.asarray(t_ns, dtype=np.int64).astype("datetime64[ns]"))
+
+
+def _indexes(t_ns: np.ndarray, offset_ns: int) -> list[rr.TimeColumn]:
+    """``time`` (display) and, for shifted (replayed) data, ``recorded_time``."""
+    idx = [_times(t_ns)]
+    if offset_ns:
+        idx.append(rr.TimeColumn(RECORDED_TIMELINE, timestamp=(t_ns - offset_ns).astype("datetime64[ns]")))
+    return idx
+
+
+class WardRecorder:
+    """Writes one ward's beds into ``rec`` (an explicit ``rr.RecordingStream``, never the global one).
+
+    Not thread-safe: call it from the viewer's one processing thread.
+    """
+
+    def __init__(self, rec: rr.RecordingStream, ward: str, settings: RecorderSettings | None = None) -> None:
+        self.rec = rec
+        self.ward = ward
+        self.settings = settings or RecorderSettings()
+        self._beds: dict[str, _BedState] = {}
+        self.rows_sent = 0
+
+    # ---- beds ------------------------------------------------------------------------------------
+
+    @property
+    def beds(self) -> list[str]:
+        return list(self._beds)
+
+    def has_bed(self, bed: str) -> bool:
+        return bed in self._beds
+
+    def mode_name(self, bed: str) -> str:
+        b = self._beds.get(bed)
+        return MODE_NAMES.get(b.mode, "unknown") if b else "unknown"
+
+    def add_bed(self, bed: str) -> bool:
+        """Start showing ``bed``: log its styling (static). Returns True if it is new."""
+        if bed in self._beds:
+            return False
+        s = self.settings
+        st = _BedState(
+            bed=bed,
+            kin_detail=Decimator.from_rate(s.detail_rate_hz),
+            mus_detail=Decimator.from_rate(s.detail_rate_hz),
+            kin_overview=Decimator.from_rate(s.overview_rate_hz),
+            mus_overview=Decimator.from_rate(s.overview_rate_hz),
+            arm_decimator=Decimator.from_rate(s.arm_rate_hz),
+        )
+        self._beds[bed] = st
+        self._log_styling(bed)
+        return True
+
+    def remove_bed(self, bed: str) -> None:
+        """Stop showing ``bed`` (its recorded data stays in the recording)."""
+        self.flush_bed(bed)
+        self._beds.pop(bed, None)
+
+    def _log_styling(self, bed: str) -> None:
+        w, rec = self.ward, self.rec
+        muscle_style = rr.SeriesLines(names=list(paths.MUSCLES), colors=list(paths.MUSCLE_COLORS))
+        for leaf, _, _, title, color in paths.KINEMATICS_SERIES:
+            rec.log(paths.kinematics_path(w, bed, leaf), rr.SeriesLines(names=[title], colors=[color]), static=True)
+        rec.log(paths.power_path(w, bed), rr.SeriesLines(names=["band"], colors=[paths.POWER_COLORS[0]]), static=True)
+        rec.log(
+            paths.muscle_path(w, bed, "group_power_w"),
+            rr.SeriesLines(names=list(paths.POWER_NAMES[1:]), colors=list(paths.POWER_COLORS[1:])),
+            static=True,
+        )
+        for leaf, _, _ in paths.MUSCLE_SERIES:
+            rec.log(paths.muscle_path(w, bed, leaf), muscle_style, static=True)
+        rec.log(
+            paths.overview_path(w, bed, "theta_deg"),
+            rr.SeriesLines(names=["θ (deg)"], colors=[paths.ANGLE_COLOR], widths=[2.0]),
+            static=True,
+        )
+        rec.log(
+            paths.overview_path(w, bed, "rope_force_n"),
+            rr.SeriesLines(names=["|F| (N)"], colors=[paths.FORCE_COLOR], widths=[2.0]),
+            static=True,
+        )
+        groups = sorted(paths.GROUPS)
+        rec.log(
+            paths.overview_path(w, bed, "group_velocity"),
+            rr.SeriesLines(
+                names=[paths.GROUP_NAMES[g] for g in groups], colors=[paths.GROUP_COLORS[g] for g in groups]
+            ),
+            static=True,
+        )
+        rec.log(
+            paths.velocity_loss_path(w, bed),
+            rr.SeriesPoints(names=["velocity loss (%)"], colors=[paths.VELOCITY_LOSS_COLOR], marker_sizes=[4.0]),
+            static=True,
+        )
+
+    def _state(self, bed: str) -> _BedState:
+        st = self._beds.get(bed)
+        if st is None:
+            self.add_bed(bed)
+            st = self._beds[bed]
+        return st
+
+    def note_mode(self, bed: str, mode: int) -> bool:
+        """Record the generation mode of the bed's latest message; True if it changed."""
+        st = self._state(bed)
+        if st.mode == mode:
+            return False
+        st.mode = int(mode)
+        return True
+
+    # ---- messages --------------------------------------------------------------------------------
+
+    def display_offset_ns(self, bed: str) -> int:
+        st = self._beds.get(bed)
+        return st.offset_ns if st else 0
+
+    def _shift(self, st: _BedState, t_host: np.ndarray, now_ns: int | None) -> np.ndarray:
+        if st.mode != pb.GENERATION_MODE_REPLAY or now_ns is None:
+            st.offset_ns = 0
+            return t_host
+        if st.offset_ns == 0 or abs(int(t_host[-1]) + st.offset_ns - now_ns) > REPLAY_RESYNC_NS:
+            st.offset_ns = now_ns - int(t_host[-1])
+            for d in (st.kin_detail, st.mus_detail, st.kin_overview, st.mus_overview, st.arm_decimator):
+                d.reset()
+        return t_host + st.offset_ns
+
+    def add_kinematics(self, bed: str, msg: pb.KinematicsBatch, now_ns: int | None = None) -> int:
+        """Buffer a kinematics batch; returns its number of samples.
+
+        ``now_ns`` (UTC ns) is needed for replayed data only: it anchors the shift onto the present.
+        """
+        st = self._state(bed)
+        n = len(msg.seq)
+        if n == 0:
+            return 0
+        t = self._shift(st, np.asarray(msg.t_host_ns, dtype=np.int64), now_ns)
+        vals = np.empty((len(_KIN_FIELDS), n))
+        for i, (f, (_, _, scale, _, _)) in enumerate(zip(_KIN_FIELDS, paths.KINEMATICS_SERIES, strict=True)):
+            vals[i] = np.asarray(getattr(msg, f), dtype=float) * scale
+        power = np.asarray(msg.rope_power_w, dtype=float)
+        st.kin.append((t, vals, power))
+        st.last_theta = (int(t[-1]), float(msg.theta_rad[-1]))
+        st.host_minus_device_ns = int(t[-1]) - int(msg.t_device_ns[-1])
+        st.samples += n
+        return n
+
+    def add_muscles(self, bed: str, msg: pb.MuscleBatch, now_ns: int | None = None) -> int:
+        """Buffer a muscle batch (muscles matched by name; a missing muscle is NaN)."""
+        st = self._state(bed)
+        n = len(msg.seq)
+        if n == 0:
+            return 0
+        t = self._shift(st, np.asarray(msg.t_host_ns, dtype=np.int64), now_ns)
+        vals = np.full((len(_MUSCLE_FIELDS), _N_MUSCLES, n), np.nan)
+        for s in msg.muscles:
+            j = _MUSCLE_INDEX.get(s.name)
+            if j is None:
+                continue
+            for i, f in enumerate(_MUSCLE_FIELDS):
+                vals[i, j] = getattr(s, f)
+        st.mus.append((t, vals))
+        act = vals[_MUSCLE_FIELDS.index("activation"), :, -1]
+        st.last_activation = np.where(np.isfinite(act), act, st.last_activation)
+        return n
+
+    def add_summary(self, bed: str, msg: pb.Summary) -> None:
+        """A repetition's velocity loss goes to its series at the rep's end (host time)."""
+        st = self._state(bed)
+        kind = msg.WhichOneof("kind")
+        if kind == "repetition":
+            rep = msg.repetition
+            st.last_rep = rep
+            if st.host_minus_device_ns is not None:
+                t_ns = rep.t_end_device_ns + st.host_minus_device_ns
+            else:
+                t_ns = msg.header.publish_time_ns + st.offset_ns
+            self.rec.send_columns(
+                paths.velocity_loss_path(self.ward, bed),
+                indexes=[_times(np.array([t_ns]))],
+                columns=rr.Scalars.columns(scalars=np.array([rep.velocity_loss_pct])),
+            )
+            self.rows_sent += 1
+        elif kind == "set":
+            st.last_set = msg.set
+
+    def set_setup(self, bed: str, setup: BedSetup | None, digest: str = "") -> None:
+        """The bed's setup (for the 3-D arm's geometry); a new digest rebuilds the arm."""
+        st = self._state(bed)
+        if st.arm is None or digest != st.setup_digest:
+            st.arm = ArmDrawer(setup)
+            st.setup_digest = digest
+
+    def arm_source(self, bed: str) -> str:
+        st = self._beds.get(bed)
+        return st.arm.source if st and st.arm else ""
+
+    def log_alarm(self, change: AlarmChange, t_ns: int) -> None:
+        """One alarm change as a TextLog row (level by priority) on the bed's alarm entity."""
+        self.rec.send_columns(
+            paths.alarms_path(self.ward, change.bed),
+            indexes=[_times(np.array([t_ns]))],
+            columns=rr.TextLog.columns(text=[change.log_line()], level=[change.level]),
+        )
+        self.rows_sent += 1
+
+    def log_ward(self, text: str, level: str, t_ns: int) -> None:
+        self.rec.send_columns(
+            paths.ward_log_path(self.ward),
+            indexes=[_times(np.array([t_ns]))],
+            columns=rr.TextLog.columns(text=[text], level=[level]),
+        )
+
+    def set_status(self, bed: str, markdown: str, t_ns: int) -> bool:
+        """Write the tile's status document if its text changed; True if written."""
+        st = self._state(bed)
+        if markdown == st.status_text:
+            return False
+        st.status_text = markdown
+        self.rec.set_time(paths.TIMELINE, timestamp=np.datetime64(int(t_ns), "ns"))
+        self.rec.log(paths.status_path(self.ward, bed), rr.TextDocument(markdown, media_type="text/markdown"))
+        return True
+
+    def last_rep(self, bed: str) -> pb.RepetitionSummary | None:
+        st = self._beds.get(bed)
+        return st.last_rep if st else None
+
+    def last_set(self, bed: str) -> pb.SetSummary | None:
+        st = self._beds.get(bed)
+        return st.last_set if st else None
+
+    # ---- flushing --------------------------------------------------------------------------------
+
+    def flush(self) -> None:
+        for bed in list(self._beds):
+            self.flush_bed(bed)
+
+    def flush_bed(self, bed: str) -> None:
+        st = self._beds.get(bed)
+        if st is None:
+            return
+        if st.kin:
+            self._flush_kinematics(bed, st)
+        if st.mus:
+            self._flush_muscles(bed, st)
+        self._draw_arm(bed, st)
+
+    def _flush_kinematics(self, bed: str, st: _BedState) -> None:
+        t = np.concatenate([k[0] for k in st.kin])
+        vals = np.concatenate([k[1] for k in st.kin], axis=1)
+        power = np.concatenate([k[2] for k in st.kin])
+        st.kin.clear()
+        w, rec = self.ward, self.rec
+        keep = st.kin_detail.select(t)
+        if keep.size:
+            idx = _indexes(t[keep], st.offset_ns)
+            for i, (leaf, _, _, _, _) in enumerate(paths.KINEMATICS_SERIES):
+                rec.send_columns(paths.kinematics_path(w, bed, leaf), indexes=idx,
+                                 columns=rr.Scalars.columns(scalars=vals[i, keep]))
+            rec.send_columns(paths.power_path(w, bed), indexes=idx, columns=rr.Scalars.columns(scalars=power[keep]))
+            self.rows_sent += int(keep.size)
+        ov = st.kin_overview.select(t)
+        if ov.size:
+            idx = _indexes(t[ov], st.offset_ns)
+            rec.send_columns(paths.overview_path(w, bed, "theta_deg"), indexes=idx,
+                             columns=rr.Scalars.columns(scalars=vals[0, ov]))
+            rec.send_columns(paths.overview_path(w, bed, "rope_force_n"), indexes=idx,
+                             columns=rr.Scalars.columns(scalars=vals[2, ov]))
+
+    def _flush_muscles(self, bed: str, st: _BedState) -> None:
+        t = np.concatenate([m[0] for m in st.mus])
+        vals = np.concatenate([m[1] for m in st.mus], axis=2)  # (fields, 7, n)
+        st.mus.clear()
+        w, rec = self.ward, self.rec
+        keep = st.mus_detail.select(t)
+        if keep.size:
+            idx = _indexes(t[keep], st.offset_ns)
+            for i, (leaf, _, _) in enumerate(paths.MUSCLE_SERIES):
+                rec.send_columns(paths.muscle_path(w, bed, leaf), indexes=idx,
+                                 columns=rr.Scalars.columns(scalars=vals[i][:, keep].T))
+            p = vals[_MUSCLE_FIELDS.index("active_power_w")] + vals[_MUSCLE_FIELDS.index("passive_power_w")]
+            gp = np.stack([np.nansum(p[_FLEXOR_MASK][:, keep], axis=0), np.nansum(p[_EXTENSOR_MASK][:, keep], axis=0)])
+            rec.send_columns(paths.muscle_path(w, bed, "group_power_w"), indexes=idx,
+                             columns=rr.Scalars.columns(scalars=gp.T))
+            self.rows_sent += int(keep.size)
+        ov = st.mus_overview.select(t)
+        if ov.size:
+            v = vals[_MUSCLE_FIELDS.index("fiber_velocity_m_s")][:, ov]
+            groups = np.stack([group_mean(v, m) for m in _GROUP_MASKS])  # (4, k)
+            rec.send_columns(paths.overview_path(w, bed, "group_velocity"), indexes=_indexes(t[ov], st.offset_ns),
+                             columns=rr.Scalars.columns(scalars=groups.T))
+
+    def _draw_arm(self, bed: str, st: _BedState) -> None:
+        if st.last_theta is None:
+            return
+        t_ns, theta = st.last_theta
+        if st.arm_decimator.select(np.array([t_ns])).size == 0:
+            return
+        if st.arm is None:
+            st.arm = ArmDrawer(None)
+        frame = st.arm.frame(theta)
+        rec = self.rec
+        rec.set_time(paths.TIMELINE, timestamp=np.datetime64(t_ns, "ns"))
+        rec.log(paths.arm_path(self.ward, bed, "bones"),
+                rr.LineStrips3D(frame.bones, colors=[paths.BONE_COLOR], radii=[0.006], labels=frame.bone_names))
+        act = np.array([st.last_activation[_MUSCLE_INDEX[n]] for n in frame.muscle_names])
+        rec.log(paths.arm_path(self.ward, bed, "muscles"),
+                rr.LineStrips3D(frame.muscles, colors=activation_colors(act), radii=[0.004], labels=frame.muscle_names))
+        rec.log(paths.arm_path(self.ward, bed, "band"),
+                rr.LineStrips3D([frame.band], colors=[paths.BAND_COLOR], radii=[0.003]))
+
+
+def group_mean(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    """Mean over the muscles of ``mask`` (Fig. 13: a group's velocity is its muscles' average).
+
+    Parameters
+    ----------
+    values : (7, n) ndarray in MUSCLES order; NaN for a muscle the batch lacked.
+    mask : (7,) bool ndarray selecting the group.
+
+    Returns
+    -------
+    (n,) ndarray; NaN where every muscle of the group is NaN.
+    """
+    sel = values[mask]
+    ok = np.isfinite(sel)
+    cnt = ok.sum(axis=0)
+    total = np.where(ok, sel, 0.0).sum(axis=0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(cnt > 0, total / np.maximum(cnt, 1), np.nan)
+
+
+def status_markdown(
+    bed: str,
+    *,
+    mode: str,
+    alarms: Sequence[tuple[str, str, str]],
+    rep: pb.RepetitionSummary | None,
+    set_summary: pb.SetSummary | None,
+    online: bool | None,
+) -> str:
+    """The tile's text. ``alarms``: (priority name, title, text), highest first."""
+    banner = {
+        "replay": "⏪ **REPLAYED DATA**, not a patient now",
+        "demo": "🧪 simulated patient (demo)",
+        "test": "🧪 test data",
+    }.get(mode, "● live" if online else ("○ offline" if online is False else "… waiting for the bed"))
+    lines = [f"### Bed {bed}", banner, ""]
+    if alarms:
+        icon = {"HIGH": "🔴", "MEDIUM": "🟠", "LOW": "🟡"}
+        lines += [f"- {icon.get(p, '•')} **{p}** {title}: {text}" for p, title, text in alarms]
+    else:
+        lines.append("no active alarms")
+    lines.append("")
+    if rep is not None:
+        lines.append(
+            f"**Latest rep** {rep.rep_index} (set {rep.set_index}): velocity loss **{rep.velocity_loss_pct:.1f} %**, "
+            f"peak ω {np.degrees(rep.peak_concentric_omega_rad_s):.0f} deg/s, "
+            f"range {np.degrees(rep.range_of_motion_rad):.0f} deg"
+        )
+    else:
+        lines.append("no repetition completed yet")
+    if set_summary is not None:
+        lines.append(
+            f"**Set {set_summary.set_index}**: {set_summary.repetitions} reps, "
+            f"max velocity loss {set_summary.max_velocity_loss_pct:.1f} %"
+        )
+    return "\n".join(lines)
