@@ -21,6 +21,7 @@ from __future__ import annotations
 import re
 from binascii import crc_hqx
 from dataclasses import dataclass, field
+from itertools import repeat
 
 import numpy as np
 
@@ -51,6 +52,8 @@ COMMANDS = ("START", "STOP", "RATE", "TARE", "HELLO")
 _ID_RE = re.compile(r"[A-Za-z0-9_.\-]{1,32}")
 _FW_RE = re.compile(r"[A-Za-z0-9_.+\-]{1,16}")
 _SAMPLE_RE = re.compile(rb"(S,(\d{1,10}),(\d{1,10}),(-?\d{1,10}))\*([0-9A-F]{4})\r?")
+# The same, for a whole chunk at once: when every line matches, one C-level findall replaces the loop.
+_SAMPLE_LINES_RE = re.compile(rb"^(S,(\d{1,10}),(\d{1,10}),(-?\d{1,10}))\*([0-9A-F]{4})\r?$", re.M)
 _FRAME_RE = re.compile(rb"([HAE](?:,[\x20-\x29\x2b-\x7e]*)?)\*([0-9A-F]{4})\r?")
 _COMMAND_RE = re.compile(rb"(C,([A-Z]{1,8})(?:,([0-9.]{1,10}))?)(?:\*([0-9A-F]{4}))?\r?")
 # Printable ASCII plus TAB and CR: anything else marks a line as non-ASCII (wrong baud, noise).
@@ -242,8 +245,9 @@ class LineParser:
 
     Notes
     -----
-    The fast path is one compiled ``fullmatch`` and one C CRC per line; numbers are converted to
-    integers in bulk with numpy. A partial line at the start of a connection (the port was opened
+    Fast path: when every line of a chunk is a sample, one multi-line ``findall`` (in C) extracts
+    all fields and the CRCs are checked with ``map``; otherwise each line goes through one compiled
+    ``fullmatch`` and one C CRC, and anything else is classified and counted. A partial line at the start of a connection (the port was opened
     mid-line) is counted as ``partial_lines``, not as an error of the device.
     """
 
@@ -293,8 +297,12 @@ class LineParser:
         t_b: list[bytes] = []
         cnt_b: list[bytes] = []
         events: list[tuple[int, Hello | Ack | DeviceError]] = []
-        match = _SAMPLE_RE.fullmatch
         c.lines += len(lines)
+        fast = self._all_samples(lines)
+        if fast is not None:
+            seq_b, t_b, cnt_b = fast
+            lines = []
+        match = _SAMPLE_RE.fullmatch
         for line in lines:
             m = match(line)
             if m is not None:
@@ -314,11 +322,14 @@ class LineParser:
         if not seq_b:
             return ParseResult(_EMPTY, _EMPTY, _EMPTY, events)
         self._fresh = False
-        seq = np.array(seq_b).astype(np.int64)
-        t_us = np.array(t_b).astype(np.int64)
-        counts = np.array(cnt_b).astype(np.int64)
-        ok = (seq < U32) & (t_us < U32) & (counts >= self._lo) & (counts <= self._hi)
-        if not ok.all():
+        seq_l = list(map(int, seq_b))
+        t_l = list(map(int, t_b))
+        cnt_l = list(map(int, cnt_b))
+        seq = np.array(seq_l, dtype=np.int64)
+        t_us = np.array(t_l, dtype=np.int64)
+        counts = np.array(cnt_l, dtype=np.int64)
+        if max(seq_l) >= U32 or max(t_l) >= U32 or min(cnt_l) < self._lo or max(cnt_l) > self._hi:
+            ok = (seq < U32) & (t_us < U32) & (counts >= self._lo) & (counts <= self._hi)
             bad = np.flatnonzero(~ok)
             c.out_of_range += int(bad.size)
             c.garbage_bytes += int(bad.size) * 24  # approximate: the lines are gone
@@ -329,6 +340,19 @@ class LineParser:
             seq, t_us, counts = seq[ok], t_us[ok], counts[ok]
         c.samples += int(seq.size)
         return ParseResult(seq, t_us, counts, events)
+
+    @staticmethod
+    def _all_samples(lines: list[bytes]) -> tuple[list[bytes], list[bytes], list[bytes]] | None:
+        """Fast path: if every line is a sample with a good checksum, their fields; else None."""
+        if len(lines) < 4:
+            return None
+        found = _SAMPLE_LINES_RE.findall(b"\n".join(lines))
+        if len(found) != len(lines):
+            return None
+        bodies, seq_b, t_b, cnt_b, crcs = zip(*found, strict=True)
+        if list(map(crc_hqx, bodies, repeat(0))) != list(map(int, crcs, repeat(16))):
+            return None  # a bad checksum somewhere: the per-line loop finds and counts it
+        return list(seq_b), list(t_b), list(cnt_b)
 
     def _other(self, line: bytes) -> Hello | Ack | DeviceError | None:
         """Anything but a valid sample: another frame, a comment, or a counted drop."""
