@@ -238,3 +238,9 @@ def test_lines_of_action_in_the_sagittal_frame(generic):
     np.testing.assert_allclose(exact[..., 2], generic.axial_fraction(th), atol=1e-12)
     # at 90° (forearm up) every muscle pulls its insertion back towards the humerus (−x)
     assert np.all(exact[1, :, 0] < -0.3)
+
+
+def test_implausible_segment_lengths_are_rejected(setup):
+    bad = dataclasses.replace(setup, geometry=dataclasses.replace(setup.geometry, l1_m=1.2))
+    with pytest.raises(ModelError, match=r"forearm \(L1\) length must be 0\.1-0\.6 m.*1\.2"):
+        build_patient_model(bad)
