@@ -87,7 +87,7 @@ class ExercisePlan:
     hold_top_s: float = 0.3
     pause_between_reps_s: float = 1.0
     rest_between_sets_s: float = 30.0
-    lead_in_s: float = 2.0
+    lead_in_s: float = 1.0
     fatigue_velocity_loss_pct: float = 15.0
     tremor_amplitude_deg: float = 0.03
     tremor_frequency_hz: float = 8.0
