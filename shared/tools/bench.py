@@ -10,6 +10,7 @@ import importlib
 import sys
 
 BENCHES: dict[str, tuple[str, str]] = {
+    "ejaem": ("musclemon.tools.bench_ejaem", "EjaemStream cost per 10-sample batch, against a per-sample loop"),
     "model": ("musclemon.tools.bench_model", "force → θ → muscle states, batched, against per-sample SLSQP"),
     "estimator": ("musclemon.tools.bench_estimator", "N simulated beds over real zenoh: throughput, latency, RSS"),
     "acquisition": ("musclemon.tools.bench_acquisition", "serial parser lines/s and serial-to-bus latency"),
