@@ -17,7 +17,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -96,9 +96,6 @@ class ElbowModel:
     check: dict[str, Any] = field(default_factory=dict)
     scale: tuple[float, float] = (1.0, 1.0)  # (humerus, forearm) scale factors applied
 
-    def with_(self, **kw: Any) -> ElbowModel:
-        return replace(self, **kw)
-
     @property
     def humerus_length_m(self) -> float:
         """Shoulder (glenohumeral centre = humerus origin) to elbow centre, m (the setup's L2)."""
@@ -166,6 +163,13 @@ def load_model(path: str | Path | None = None) -> ElbowModel:
 
 
 def model_from_dict(doc: Any) -> ElbowModel:
+    """Build and check an :class:`ElbowModel` from the parsed JSON (format in docs/model.md).
+
+    Raises
+    ------
+    ModelError
+        Naming the first missing or malformed field.
+    """
     if not isinstance(doc, dict) or doc.get("format") != "musclemon-elbow-model":
         raise ModelError("not a musclemon elbow model (format must be 'musclemon-elbow-model')")
     if doc.get("format_version") != 1:
