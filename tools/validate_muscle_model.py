@@ -51,7 +51,12 @@ def trial(seed: int = 1):
 def table(set_summary: pb.SetSummary) -> dict[str, tuple[float, float, float, float]]:
     loads = {x.name: x for x in set_summary.loads}
     return {
-        name: (loads[name].work_j, loads[name].max_length_change_m * 1e3, loads[name].mean_force_n, loads[name].max_force_n)
+        name: (
+            loads[name].work_j,
+            loads[name].max_length_change_m * 1e3,
+            loads[name].mean_force_n,
+            loads[name].max_force_n,
+        )
         for name in ORDER
     }
 
