@@ -110,3 +110,39 @@ def test_offline_run_matches_live_summaries_and_piqp_matches_the_closed_form(set
     piqp = run_offline(setup, t[sl], f[sl], options=ChainOptions(model=ModelOptions(solver="piqp")))
     wf = run_offline(setup, t[sl], f[sl])
     np.testing.assert_allclose(piqp.muscles.force_n, wf.muscles.force_n, rtol=1e-6, atol=1e-5)
+
+
+def test_chain_results_map_onto_the_bus_messages(setup, trial):
+    """The estimator's output functions turn a chain result into valid MuscleBatch and Summary messages."""
+    outputs = pytest.importorskip("musclemon.estimator.outputs")
+    from musclemon.messages import codec
+
+    t, _, f = trial
+    (r,), summaries = _live(setup, t, f, [t.size])
+    n = t.size
+    seq = np.arange(n, dtype=np.uint64)
+    t_ns = np.round(t * 1e9).astype(np.int64)
+    common = {
+        "ward": "w1",
+        "bed": "b1",
+        "mode": pb.GENERATION_MODE_TEST,
+        "batch_seq": 0,
+        "device_session": 1,
+        "seq": seq,
+        "t_device_ns": t_ns,
+        "t_host_ns": t_ns,
+    }
+    mb = outputs.muscle_batch(muscles=r.muscles, flags=r.muscles.flags, names=r.muscles.names, **common)
+    back = codec.decode(codec.encode(mb), pb.MuscleBatch)
+    assert [s.name for s in back.muscles] == list(r.muscles.names)
+    bra = back.muscles[r.muscles.names.index("BRA")]
+    np.testing.assert_allclose(np.array(bra.force_n), r.muscles.force_n[:, 3])
+    np.testing.assert_allclose(np.array(bra.fiber_length_change_m), r.muscles.fiber_length_change_m[:, 3])
+    assert list(back.solver_status) == r.muscles.solver_status.tolist()
+    kb = outputs.kinematics_batch(kinematics=r.kinematics, flags=r.kinematics.flags, **common)
+    codec.decode(codec.encode(kb), pb.KinematicsBatch)
+    msgs = outputs.summary_messages(
+        ward="w1", bed="b1", mode=pb.GENERATION_MODE_TEST, first_batch_seq=0, summaries=summaries
+    )
+    kinds = [codec.decode(codec.encode(m), pb.Summary).WhichOneof("kind") for m in msgs]
+    assert kinds == ["repetition"] * 3 + ["set"]
