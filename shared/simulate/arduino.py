@@ -75,35 +75,46 @@ class _FallbackPatient:
 
 
 class _PatientSource:
-    """Band force from musclemon.simulate.patient if available, else a fallback curl pattern."""
+    """ADC counts from musclemon.simulate.patient (its own noise, offset drift and 24-bit clamp), or
+    from a trial file / the fallback curl pattern through the load-cell calibration plus ADC noise."""
 
-    def __init__(self, setup: BedSetup | None, rate_hz: float, seed: int, trial: Path | None) -> None:
+    def __init__(
+        self, setup: BedSetup | None, rate_hz: float, seed: int, trial: Path | None, *, offset_counts: float,
+        scale_counts_per_n: float, noise_counts: float,
+    ) -> None:
         self._trial: np.ndarray | None = None
         self._k = 0
         self._sim = None
         self._fallback: _FallbackPatient | None = None
+        self._offset = offset_counts
+        self._scale = scale_counts_per_n
+        self._noise = noise_counts
+        self._rng = np.random.default_rng(seed + 1)
         if trial is not None:
             self._trial = _load_trial_force(trial, rate_hz)
             return
         try:
             from musclemon.simulate.patient import ExercisePlan, PatientSimulator
         except ImportError:
-            self._fallback = _FallbackPatient(rate_hz, seed)
-            return
-        if setup is None:
+            PatientSimulator = None  # this build has no patient simulator
+        if setup is None or setup.loadcell is None or PatientSimulator is None:
             self._fallback = _FallbackPatient(rate_hz, seed)
             return
         self._sim = PatientSimulator(setup, ExercisePlan(), rate_hz=rate_hz, seed=seed)
 
-    def force_n(self, n: int) -> np.ndarray:
+    def counts(self, n: int) -> np.ndarray:
+        """The next ``n`` samples as int64 HX711 counts."""
+        if self._sim is not None:
+            return np.asarray(self._sim.block(n).adc_counts, dtype=np.int64)
         if self._trial is not None:
             idx = (self._k + np.arange(n)) % self._trial.shape[0]
             self._k += n
-            return self._trial[idx]
-        if self._sim is not None:
-            return np.asarray(self._sim.block(n).force_n, dtype=np.float64)
-        assert self._fallback is not None
-        return self._fallback.force_n(n)
+            force = self._trial[idx]
+        else:
+            assert self._fallback is not None
+            force = self._fallback.force_n(n)
+        c = self._offset + force * self._scale + self._rng.normal(0.0, self._noise, n)
+        return np.clip(np.rint(c), -(1 << 23), (1 << 23) - 1).astype(np.int64)
 
 
 def _load_trial_force(path: Path, rate_hz: float) -> np.ndarray:
@@ -154,7 +165,8 @@ class VirtualArduino:
     trial : Path or None
         Play a trial CSV (``t_s,force_N``) in a loop instead of the patient simulator.
     noise_counts : float
-        Standard deviation of the ADC noise, counts.
+        Standard deviation of the ADC noise, counts (trial file and fallback only; the patient
+        simulator adds its own load-cell noise).
     """
 
     def __init__(
@@ -190,8 +202,9 @@ class VirtualArduino:
         lc = setup.loadcell if setup is not None else None
         self.offset_counts = lc.offset_counts if lc else DEFAULT_OFFSET_COUNTS
         self.scale_counts_per_n = lc.scale_counts_per_n if lc else DEFAULT_SCALE_COUNTS_PER_N
-        self._source = _PatientSource(setup, self.rate_hz, self.seed, trial)
-        self._rng = np.random.default_rng(self.seed + 1)
+        self._trial_path = trial
+        self._source = self._make_source()
+        self._rng = np.random.default_rng(self.seed + 2)
         self._actions: queue.Queue[Callable[[], None]] = queue.Queue()
         self._stop = threading.Event()
         self._done = threading.Event()
@@ -226,6 +239,12 @@ class VirtualArduino:
             "samples_sent": 0, "samples_dropped": 0, "resets": 0, "unplugs": 0, "garbage_bytes": 0,
             "unread_drops": 0,
         }
+
+    def _make_source(self) -> _PatientSource:
+        return _PatientSource(
+            self.setup, self.rate_hz, self.seed, self._trial_path, offset_counts=self.offset_counts,
+            scale_counts_per_n=self.scale_counts_per_n, noise_counts=self.noise_counts,
+        )
 
     # ---- lifecycle -------------------------------------------------------------------------------
 
@@ -452,11 +471,7 @@ class VirtualArduino:
         return max(0.0, min(0.01, t_next - now))
 
     def _emit(self, n: int) -> None:
-        force = self._source.force_n(n)
-        counts = np.rint(
-            self.offset_counts + force * self.scale_counts_per_n + self._rng.normal(0.0, self.noise_counts, n)
-        ).astype(np.int64)
-        counts = np.clip(counts, -(1 << 23), (1 << 23) - 1)
+        counts = self._source.counts(n)
         k = self._k + np.arange(n)
         t_us = self.t0_us + np.rint(k * (1e6 / self.rate_hz) * (1.0 + self.drift_ppm * 1e-6)).astype(np.int64)
         seq = self.seq + np.arange(n, dtype=np.int64)
@@ -569,6 +584,7 @@ class VirtualArduino:
             self.t0_us = int(self.t0_us + self._k * 1e6 / self.rate_hz)
             self._k = 0
             self.rate_hz = float(cmd.arg)
+            self._source = self._make_source()  # the patient restarts at the new rate
             self._pace_start = time.monotonic()
             self._emitted = 0
             self._write(Ack("RATE", True, f"{self.rate_hz:g}").to_line())
