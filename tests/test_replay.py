@@ -59,6 +59,7 @@ def run_replay(session, cfg: rp.ReplayConfig) -> rp.ReplayStats:
     cfg.progress = False
     cfg.keyboard = False
     cfg.linger_s = 0.0
+    cfg.preroll_s = 0.0
     return rp.replay(cfg, threading.Event(), session)
 
 

@@ -57,7 +57,9 @@ class ReplayConfig:
     as_fast_as_possible: bool = False
     all_streams: bool = False
     wait_subscribers_s: float = 0.0
-    linger_s: float = 0.5
+    wait_alive: list[str] = field(default_factory=list)  # services whose liveliness token must be up first
+    linger_s: float = 1.0
+    preroll_s: float = 0.5
     progress: bool | None = None  # None: when stderr is a terminal
     keyboard: bool | None = None  # None: when stdin is a terminal
     raw_cache: int = 1000
@@ -316,6 +318,17 @@ def _wait_for_subscribers(session: Any, key_list: list[str], timeout_s: float, s
             p.undeclare()
 
 
+def _wait_alive(session: Any, expr: str, cfg: ReplayConfig, stop: threading.Event) -> bool:
+    """Wait until a liveliness token matches ``expr`` (its service declared its subscribers before it)."""
+    deadline = time.monotonic() + max(cfg.wait_subscribers_s, 1.0)
+    while not stop.is_set() and time.monotonic() < deadline:
+        replies = list(session.liveliness().get(expr, timeout=0.5))
+        if any(r.ok is not None for r in replies):
+            return True
+        time.sleep(0.05)
+    return False
+
+
 def _sleep_until(due_ns: int, stop: threading.Event, on_idle) -> None:
     """Sleep to 1 ms before ``due_ns`` (monotonic), in slices that let ``on_idle`` run, then spin."""
     while True:
@@ -364,16 +377,33 @@ def replay(cfg: ReplayConfig, stop: threading.Event, session: Any) -> ReplayStat
         )
     try:
         waited = cfg.wait_subscribers_s > 0 and raw_keys
-        if waited and not _wait_for_subscribers(session, raw_keys, cfg.wait_subscribers_s, stop):
+        wanted = raw_keys + sorted(setups)
+        if waited and not _wait_for_subscribers(session, wanted, cfg.wait_subscribers_s, stop):
             print(
-                f"replay: no subscriber on {raw_keys[0]} after {cfg.wait_subscribers_s:g} s; replaying anyway",
+                f"replay: no subscriber on every one of {', '.join(wanted)} after {cfg.wait_subscribers_s:g} s;"
+                " replaying anyway",
                 file=sys.stderr,
             )
+        for service in cfg.wait_alive:
+            ward = cfg.remap_ward or next(iter(sorted(keys.parse_key(t).ward for t in topics)), None)
+            if ward is not None and not _wait_alive(session, keys.service_alive_expr(ward, service), cfg, stop):
+                print(
+                    f"replay: no {service} alive after {cfg.wait_subscribers_s:g} s; replaying anyway", file=sys.stderr
+                )
+        for t in sorted(topics):  # declared before the clock starts: a declaration takes milliseconds
+            with contextlib.suppress(KeyParseError):
+                pubs.get(remap_key(t, ward=cfg.remap_ward, beds=cfg.remap_beds))
         for key, data in preroll:
             pubs.get(key).put(data)
             stats.messages += 1
             stats.topics[key] = stats.topics.get(key, 0) + 1
         preroll_pending = set(setups)
+        if preroll and not cfg.as_fast_as_possible:
+            # let subscribers take the setups before the first raw batch (an estimator holds a bed's
+            # batches only up to a bound while it has no setup)
+            _sleep_until(
+                time.monotonic_ns() + int(cfg.preroll_s * 1e9), stop, lambda: _serve_setup_queries(queryable, setups)
+            )
 
         def idle() -> None:
             if queryable is not None:
@@ -490,7 +520,21 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="wait up to S seconds for a subscriber of the raw keys before starting",
     )
-    p.add_argument("--linger-s", type=float, default=0.5, metavar="S", help="keep serving setups S s after the end")
+    p.add_argument(
+        "--wait-alive",
+        action="append",
+        default=[],
+        metavar="SERVICE",
+        help="wait (up to --wait-subscribers-s) until a SERVICE of the ward is alive, e.g. estimator",
+    )
+    p.add_argument("--linger-s", type=float, default=1.0, metavar="S", help="keep serving setups S s after the end")
+    p.add_argument(
+        "--preroll-s",
+        type=float,
+        default=0.5,
+        metavar="S",
+        help="publish the setups S seconds before the first recorded message (default 0.5)",
+    )
     p.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
     add_bus_args(p)
     return p
@@ -501,6 +545,8 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         parser.error(f"--rate must be a positive number, got {args.rate}")
     if args.start_offset < 0:
         parser.error(f"--start-offset must be >= 0 s, got {args.start_offset}")
+    if args.linger_s < 0 or args.preroll_s < 0 or args.wait_subscribers_s < 0:
+        parser.error("--linger-s, --preroll-s and --wait-subscribers-s must be >= 0")
     if args.duration is not None and not args.duration > 0:
         parser.error(f"--duration must be positive, got {args.duration}")
     files = [Path(f) for f in args.files]
@@ -510,6 +556,7 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     try:
         ward = validate_id(args.remap_ward, what="ward") if args.remap_ward else None
         beds = _parse_bed_map(args.remap_bed)
+        alive = [validate_id(x, what="service") for x in args.wait_alive]
     except InvalidIdError as exc:
         parser.error(str(exc))
     if args.keys:
@@ -532,7 +579,9 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         as_fast_as_possible=args.as_fast_as_possible,
         all_streams=args.all,
         wait_subscribers_s=args.wait_subscribers_s,
+        wait_alive=alive,
         linger_s=args.linger_s,
+        preroll_s=args.preroll_s,
         progress=False if args.no_progress else None,
     )
 
