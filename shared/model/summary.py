@@ -289,7 +289,7 @@ class Segmenter:
         s.parts.append(part)
         s.length += len(part)
         if s.pending is None:
-            th0 = float(theta[0]) if np.isfinite(theta[0]) else math.inf
+            th0 = float(theta[0]) if np.isfinite(theta[0]) else -math.inf
             s.pending = _Pending(start=base, peak=base, peak_theta=th0)
             s.mode = "peak"
         h = self.opt.hysteresis_rad
