@@ -76,6 +76,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds between sends to Rerun (batches are coalesced; default 0.25)")
     r.add_argument("--forget-after-s", type=float, default=600.0,
                    help="drop a bed from the dashboard this long after it went offline and silent (default 600)")
+    r.add_argument("--blueprint-debounce-s", type=float, default=1.0,
+                   help="seconds to gather beds joining or leaving before sending a new layout (default 1)")
     r.add_argument("--status-period-s", type=float, default=2.0, help="seconds between status messages (default 2)")
     r.add_argument("--queue-max", type=int, default=50_000, help="input queue bound in messages (default 50000)")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
@@ -121,7 +123,7 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         v = getattr(args, name)
         if not 0 <= v <= 65535:
             parser.error(f"--{name.replace('_', '-')} {v} is not a TCP port (0-65535)")
-    for name in ("status_period_s", "forget_after_s", "flush_period_s"):
+    for name in ("status_period_s", "forget_after_s", "flush_period_s", "blueprint_debounce_s"):
         if not getattr(args, name) > 0:
             parser.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
     if args.queue_max < 1:
@@ -173,6 +175,7 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         ),
         status_period_s=args.status_period_s,
         forget_after_s=args.forget_after_s,
+        blueprint_debounce_s=args.blueprint_debounce_s,
         queue_max=args.queue_max,
         publish_alarms=not args.no_publish_alarms,
     )
