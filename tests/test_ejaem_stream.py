@@ -3,11 +3,14 @@
 from __future__ import annotations
 
 import dataclasses
+import itertools
 import math
 from pathlib import Path
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from musclemon.bedsetup import load_setup
 from musclemon.ejaem.band import BandModel
@@ -274,3 +277,40 @@ def test_unobservable_setup_is_refused(setup):
     g = dataclasses.replace(setup.geometry, l0_m=0.6)
     with pytest.raises(SetupError, match="taut at every angle"):
         EjaemStream(dataclasses.replace(setup, geometry=g), nominal_rate_hz=RATE)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    cuts=st.lists(st.integers(1, 399), max_size=12),
+    faults=st.lists(
+        st.tuples(st.integers(0, 399), st.sampled_from(["nan", "neg", "big", "dup", "back", "skip"])), max_size=8
+    ),
+)
+def test_any_batching_of_any_faulty_stream_is_identical(cuts, faults):
+    setup = load_setup(EXAMPLE)
+    n = 400
+    t = np.arange(n) / RATE
+    force = _force_for(setup, np.radians(65.0 + 40.0 * np.sin(2 * math.pi * 0.4 * t)))
+    t_ns = np.arange(n, dtype=np.int64) * DT_NS
+    seq = np.arange(n, dtype=np.uint64)
+    for i, kind in faults:
+        if kind == "nan":
+            force[i] = np.nan
+        elif kind == "neg":
+            force[i] = -2.0
+        elif kind == "big":
+            force[i] = 60.0
+        elif kind == "dup" and i > 0:
+            t_ns[i] = t_ns[i - 1]
+        elif kind == "back" and i > 5:
+            t_ns[i] = t_ns[i - 5]
+        elif kind == "skip":
+            seq[i:] += 2
+    whole = EjaemStream(setup, nominal_rate_hz=RATE).process(seq, t_ns, force)
+    stream = EjaemStream(setup, nominal_rate_hz=RATE)
+    bounds = [0, *sorted(set(cuts)), n]
+    parts = [stream.process(seq[a:b], t_ns[a:b], force[a:b]) for a, b in itertools.pairwise(bounds) if b > a]
+    joined = EjaemResult.concatenate(parts)
+    for f in dataclasses.fields(EjaemResult):
+        np.testing.assert_array_equal(getattr(joined, f.name), getattr(whole, f.name), err_msg=f.name)
+    assert np.isnan(whole.theta_rad[whole.has(INVALID_INPUT)]).all()

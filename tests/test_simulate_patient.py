@@ -152,3 +152,15 @@ def test_round_trip_meets_the_targets(setup):
     err_n = np.degrees(noisy.theta_rad - tr.theta_rad)[taut_n]
     assert np.sqrt(np.mean(err_n**2)) < 0.5
     assert ((tr.force_true_n > 0.5) & noisy.has(SLACK)).sum() == 0
+
+
+def test_a_plan_beyond_the_calibration_is_flagged_not_extrapolated_silently(setup):
+    from musclemon.ejaem.stream import FORCE_OUT_OF_RANGE
+
+    plan = dataclasses.replace(SHORT, theta_max_deg=130.0, force_noise_n=0.0, tremor_amplitude_deg=0.0)
+    tr = simulate_trial(setup, plan, rate_hz=RATE, seed=0)
+    assert tr.force_true_n.max() > 35.0  # the example band is calibrated to 35 N (121.2°)
+    res = _estimate(setup, tr, tr.force_true_n)
+    beyond = tr.force_true_n > 35.0
+    assert res.has(FORCE_OUT_OF_RANGE)[beyond].all() and not res.has(FORCE_OUT_OF_RANGE)[~beyond].any()
+    np.testing.assert_allclose(res.theta_rad[beyond], tr.theta_rad[beyond], atol=1e-9)  # same tangent both ways
