@@ -340,20 +340,25 @@ class BedState:
         return out
 
     def _split(self, msg: pb.RawBatch) -> _Kept | None:
-        seq = np.array(msg.seq, dtype=np.uint64)
-        raw_flags = np.array(msg.flags, dtype=np.uint32)
+        n = len(msg.seq)
+        seq = np.fromiter(msg.seq, dtype=np.uint64, count=n)
+        raw_flags = np.fromiter(msg.flags, dtype=np.uint32, count=n)
         seg = self._tracker.split(int(msg.device_session), seq, raw_flags)
         self._count("duplicate_samples", seg.n_duplicates)
         if not seg.keep.any():
             return None
         self._count("gaps", seg.n_gaps)
         keep = seg.keep
+        every = seg.n_duplicates == 0
+        t_dev = np.fromiter(msg.t_device_ns, dtype=np.int64, count=n)
+        t_host = np.fromiter(msg.t_host_ns, dtype=np.int64, count=n)
+        force = np.fromiter(msg.force_n, dtype=float, count=n)
         return _Kept(
-            seq=seq[keep],
-            t_device_ns=np.array(msg.t_device_ns, dtype=np.int64)[keep],
-            t_host_ns=np.array(msg.t_host_ns, dtype=np.int64)[keep],
-            force_n=np.array(msg.force_n, dtype=float)[keep],
-            gap_before=seg.gap_before[keep],
+            seq=seq if every else seq[keep],
+            t_device_ns=t_dev if every else t_dev[keep],
+            t_host_ns=t_host if every else t_host[keep],
+            force_n=force if every else force[keep],
+            gap_before=seg.gap_before if every else seg.gap_before[keep],
             uncalibrated=bool(np.all((raw_flags[keep] & pb.RAW_FLAG_UNCALIBRATED) != 0)),
         )
 

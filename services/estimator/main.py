@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import logging
+import os
 import sys
 import threading
 from contextlib import ExitStack
@@ -77,6 +78,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=100,
         help="output messages kept per key for subscribers that recover after a blip (default 100, 0 = no cache)",
     )
+    p.add_argument(
+        "--gil-switch-interval-ms",
+        type=float,
+        default=float(os.environ.get("MUSCLEMON_GIL_SWITCH_MS", "1.0")),
+        help="Python's thread switch interval: how long a zenoh callback may wait for the interpreter while the"
+        " worker computes (default 1 ms; Python's own default is 5 ms)",
+    )
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     add_bus_args(p)
     return p
@@ -98,6 +106,8 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     for name in ("history_batches", "max_pending_batches", "cache_batches"):
         if getattr(args, name) < 0:
             parser.error(f"--{name.replace('_', '-')} must not be negative, got {getattr(args, name)}")
+    if args.gil_switch_interval_ms <= 0:
+        parser.error(f"--gil-switch-interval-ms must be positive, got {args.gil_switch_interval_ms}")
     if args.queue_max_batches < 1:
         parser.error(f"--queue-max-batches must be at least 1, got {args.queue_max_batches}")
     conf = config_from_parsed(parser, args)
@@ -114,6 +124,7 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         setup_retry_s=args.setup_retry_s,
         forget_after_s=args.forget_after_s,
         cache_batches=args.cache_batches,
+        gil_switch_interval_s=args.gil_switch_interval_ms / 1e3,
     )
 
 
@@ -144,6 +155,8 @@ def run(config: Any, stop: threading.Event) -> int:
     except Exception as exc:  # zenoh.ZError: e.g. a listen port is taken
         print(f"musclemon estimator: cannot open the zenoh session: {exc}", file=sys.stderr)
         return 1
+    if config.gil_switch_interval_s:
+        sys.setswitchinterval(config.gil_switch_interval_s)
     with session, ExitStack() as stack:
         est = Estimator(session, config, stop)
         est.declare(stack)

@@ -142,20 +142,19 @@ def muscle_batch(
     msg.seq.extend(seq.tolist())
     msg.t_device_ns.extend(t_device_ns.tolist())
     msg.t_host_ns.extend(t_host_ns.tolist())
-    columns = {}
-    for name in MUSCLE_FIELDS + OPTIONAL_MUSCLE_FIELDS:
+    fields = MUSCLE_FIELDS + OPTIONAL_MUSCLE_FIELDS
+    stack = np.empty((len(fields), n, m))
+    for k, name in enumerate(fields):
         if getattr(muscles, name, None) is None and name in OPTIONAL_MUSCLE_FIELDS:
-            columns[name] = [[math.nan] * n for _ in range(m)]
+            stack[k] = math.nan
             continue
         a = _column(muscles, name, n, rows)
         if a.ndim != 2 or a.shape[1] != m:
             raise ChainOutputError(f"chain result {name} has shape {a.shape}, expected ({n}, {m})")
-        columns[name] = a.astype(float, copy=False).T.tolist()
-    series = [pb.MuscleSeries(name=names[j]) for j in range(m)]
-    for name, per_muscle in columns.items():
-        for j in range(m):
-            getattr(series[j], name).extend(per_muscle[j])
-    msg.muscles.extend(series)
+        stack[k] = a
+    per_muscle = stack.transpose(2, 0, 1).tolist()  # [muscle][field][sample]
+    for j in range(m):
+        msg.muscles.add(name=names[j], **dict(zip(fields, per_muscle[j], strict=True)))
     msg.solver_status.extend(_column(muscles, "solver_status", n, rows).astype(np.uint32, copy=False).tolist())
     msg.moment_residual_nm.extend(_column(muscles, "moment_residual_nm", n, rows).astype(float, copy=False).tolist())
     msg.flags.extend(flags.tolist())

@@ -66,6 +66,7 @@ class EstimatorConfig:
     setup_retry_s: float = 5.0
     forget_after_s: float = 300.0
     cache_batches: int = 100
+    gil_switch_interval_s: float | None = None
     chain_factory: ChainFactory | None = field(default=None, repr=False)
 
 

@@ -51,6 +51,7 @@ N_SEEDS = 8
 class StepResult:
     beds: int
     offered_samples_per_s: float
+    sent_samples_per_s: float
     samples_per_s: float
     latency_p50_ms: float
     latency_p99_ms: float
@@ -62,6 +63,7 @@ class StepResult:
     rss_slope_mib_per_min: float
     dropped_batches: int
     coalesced_batches: int
+    bench_cpu_pct: float
     keeps_up: bool
     meets_latency_target: bool
     duration_s: float
@@ -367,7 +369,9 @@ def run_step(n: int, args: argparse.Namespace, session: Any, port: int, setup_te
             time.sleep(0.1)
         time.sleep(args.warmup_s)
         p = psutil.Process(proc.pid)
+        me = psutil.Process()
         p.cpu_percent(None)
+        me.cpu_percent(None)
         drop0 = int(outs.status.counters.get("dropped_batches", 0)) if outs.status else 0
         coal0 = int(outs.status.counters.get("coalesced_batches", 0)) if outs.status else 0
         outs.start_measuring()
@@ -379,6 +383,9 @@ def run_step(n: int, args: argparse.Namespace, session: Any, port: int, setup_te
             over_time.append((time.monotonic() - t_start, p.cpu_percent(None), p.memory_info().rss / 2**20))
         elapsed = time.monotonic() - t_start
         sent = beds.samples_sent - sent0
+        bench_cpu = me.cpu_percent(None)
+        if os.environ.get("MUSCLEMON_BENCH_DEBUG") and outs.status is not None:
+            print(dict(outs.status.counters), dict(outs.status.gauges), flush=True)
         with outs.lock:
             lat = np.asarray(outs.latencies_ns, float) * 1e-6
             got = outs.samples
@@ -410,6 +417,7 @@ def run_step(n: int, args: argparse.Namespace, session: Any, port: int, setup_te
     return StepResult(
         beds=n,
         offered_samples_per_s=offered,
+        sent_samples_per_s=sent / elapsed,
         samples_per_s=rate_out,
         latency_p50_ms=p50,
         latency_p99_ms=p99,
@@ -421,6 +429,7 @@ def run_step(n: int, args: argparse.Namespace, session: Any, port: int, setup_te
         rss_slope_mib_per_min=slope,
         dropped_batches=dropped,
         coalesced_batches=coalesced,
+        bench_cpu_pct=bench_cpu,
         keeps_up=bool(keeps),
         meets_latency_target=bool(keeps and p99 < args.latency_target_ms),
         duration_s=elapsed,
@@ -492,10 +501,11 @@ def _print_step(r: StepResult, target_ms: float) -> None:
     if r.keeps_up:
         verdict = f"keeps up, p99 < {target_ms:g} ms" if r.meets_latency_target else "keeps up, p99 above target"
     print(
-        f"N={r.beds:5d}  offered {r.offered_samples_per_s:8.0f}/s  out {r.samples_per_s:8.0f}/s  "
+        f"N={r.beds:5d}  offered {r.offered_samples_per_s:8.0f}/s  sent {r.sent_samples_per_s:8.0f}/s  "
+        f"out {r.samples_per_s:8.0f}/s  "
         f"latency p50 {r.latency_p50_ms:7.2f} ms p99 {r.latency_p99_ms:8.2f} ms  "
         f"CPU {r.cpu_pct_mean:5.1f}% (max {r.cpu_pct_max:5.1f})  RSS {r.rss_mib_start:6.1f}→{r.rss_mib_end:6.1f} MiB  "
-        f"dropped {r.dropped_batches}  coalesced {r.coalesced_batches}  "
+        f"dropped {r.dropped_batches}  coalesced {r.coalesced_batches}  bench CPU {r.bench_cpu_pct:.0f}%  "
         f"{verdict}",
         flush=True,
     )
