@@ -13,7 +13,7 @@
 
 #define MM_PROTOCOL_VERSION 1
 #define MM_MAX_LINE 96         // longest line, terminator included
-#define MM_MAX_SAMPLE_LINE 38  // "S,4294967295,4294967295,-8388608*FFFF\n"
+#define MM_MAX_SAMPLE_LINE 38  // "S,4294967295,4294967295,-8388608*1630\n"
 #define MM_MIN_RATE_HZ 1
 #define MM_MAX_RATE_HZ 1000
 
