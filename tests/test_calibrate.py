@@ -229,3 +229,15 @@ def test_loadcell_live_from_the_bus(bed, bus_args, peer_factory):
     lc = load_setup(bed).loadcell
     assert lc.offset_counts == pytest.approx(84000.0, abs=5)
     assert lc.scale_counts_per_n == pytest.approx(2250.0, rel=2e-3)
+
+
+def test_the_documented_band_output_is_what_the_command_prints(capsys):
+    # docs/ejaem.md quotes `musclemon calibrate band --setup examples/bed.toml --dry-run`: keep it true.
+    doc = (Path(__file__).resolve().parent.parent / "docs" / "ejaem.md").read_text(encoding="utf-8")
+    block = doc.split("On the example setup", 1)[1].split("```", 2)[1]
+    quoted = [line.strip() for line in block.splitlines() if line.strip()]
+    assert len(quoted) >= 8
+    assert calibrate.main(["band", "--setup", str(EXAMPLE), "--dry-run"]) == 0
+    printed = [line.strip() for line in capsys.readouterr().out.splitlines()]
+    for line in quoted:
+        assert line in printed, f"docs/ejaem.md quotes {line!r}, the command no longer prints it"
