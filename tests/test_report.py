@@ -1,0 +1,256 @@
+"""musclemon report: Table 2, repetitions and Figs. 11-12 in one self-contained HTML file, rendered by a
+real headless Chromium and checked pixel by pixel."""
+
+from __future__ import annotations
+
+import math
+import re
+import shutil
+import subprocess
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from musclemon import keys
+from musclemon.messages import codec
+from musclemon.messages import musclemon_pb2 as pb
+from musclemon.recording import METADATA_NAME, RecordingWriter
+from musclemon.tools import report
+from tests.test_logger import WARD
+
+BED = "3"
+RATE = 80.0
+MUSCLES = ("TRClg", "TRClt", "TRCm", "BICs", "BICl", "BRA", "BRD")
+# Table 2 of the paper: work (J), max change (mm), mean force (N), max force (N)
+TABLE2 = {
+    "rope": (-6.24, 316.04, -17.34, -31.27),
+    "TRClg": (0.0, 31.61, 0.0, 0.0),
+    "TRCm": (-0.105, 30.13, -4.98, -26.21),
+    "TRClt": (-0.502, 31.34, -20.19, -82.76),
+    "BICs": (3.06, -55.08, -49.58, -74.13),
+    "BICl": (2.02, -52.99, -36.62, -52.42),
+    "BRA": (4.03, -34.89, -109.12, -171.93),
+    "BRD": (0.308, -78.10, -3.43, -5.94),
+}
+
+
+def _h(cls, i: int = 0):
+    return codec.make_header(cls, ward=WARD, bed=BED, source="estimator/t", mode=pb.GENERATION_MODE_DEMO, batch_seq=i)
+
+
+def write_estimates(path: Path, *, n_batches: int = 60, batch: int = 8) -> Path:
+    """Two repetitions (θ 20°→100°→20°, 3 s each) as the estimator would publish them, and their summaries."""
+    t0 = 1_797_000_000_000_000_000
+    with RecordingWriter(path) as w:
+        w.add_metadata(METADATA_NAME, {"ward": WARD, "software_version": "0.1.0", "model_version": "test-model"})
+        w.add_metadata("setup/3", {"toml": "", "sha256": "ab" * 32, "revision": "1", "origin": "test"})
+        for b in range(n_batches):
+            seq = np.arange(b * batch, (b + 1) * batch)
+            t = seq / RATE
+            theta = np.radians(20 + 40 * (1 - np.cos(2 * np.pi * t / 3.0)))
+            omega = np.radians(40 * 2 * np.pi / 3.0 * np.sin(2 * np.pi * t / 3.0))
+            force = 30 * np.sin(np.pi * np.clip(t % 3.0, 0, 3) / 3.0)
+            tdev = (t * 1e9).astype(np.int64)
+            kin = pb.KinematicsBatch(
+                header=_h(pb.KinematicsBatch, b),
+                device_session=1,
+                seq=seq.tolist(),
+                t_device_ns=tdev.tolist(),
+                t_host_ns=(tdev + t0).tolist(),
+                theta_rad=theta.tolist(),
+                omega_rad_s=omega.tolist(),
+                alpha_rad_s2=[0.0] * batch,
+                band_length_m=(0.87 + 0.3 * force / 30).tolist(),
+                band_rate_m_s=(0.1 * np.cos(t)).tolist(),
+                rope_force_n=force.tolist(),
+                rope_power_w=(-force * 0.1 * np.cos(t)).tolist(),
+                flags=[0] * batch,
+            )
+            w.write_message(keys.kinematics_key(WARD, BED), kin, log_time_ns=t0 + int(tdev[0]))
+            mus = pb.MuscleBatch(
+                header=_h(pb.MuscleBatch, b),
+                device_session=1,
+                seq=seq.tolist(),
+                t_device_ns=tdev.tolist(),
+                t_host_ns=(tdev + t0).tolist(),
+                solver_status=[1] * batch,
+                moment_residual_nm=[0.0] * batch,
+                flags=[0] * batch,
+            )
+            for k, name in enumerate(MUSCLES):
+                f = (k + 1) * 10 * (1 + np.sin(2 * np.pi * t / 3.0))
+                mus.muscles.add(
+                    name=name,
+                    mt_length_m=[0.3] * batch,
+                    moment_arm_m=[0.02] * batch,
+                    force_n=f.tolist(),
+                    active_n=(0.8 * f).tolist(),
+                    passive_n=(0.2 * f).tolist(),
+                    fiber_length_m=[0.1] * batch,
+                    fiber_velocity_m_s=(0.01 * np.cos(t + k)).tolist(),
+                    activation=[0.3] * batch,
+                    active_power_w=(0.8 * f * 0.01).tolist(),
+                    passive_power_w=(0.2 * f * 0.01).tolist(),
+                    work_j=[0.0] * batch,
+                    fiber_length_change_m=(0.01 * np.sin(t + k)).tolist(),
+                )
+            w.write_message(keys.muscles_key(WARD, BED), mus, log_time_ns=t0 + int(tdev[0]) + 1)
+        end = int(n_batches * batch / RATE * 1e9)
+        for r in (1, 2):
+            rep = pb.Summary(header=_h(pb.Summary, r - 1))
+            rep.repetition.CopyFrom(
+                pb.RepetitionSummary(
+                    set_index=1,
+                    rep_index=r,
+                    t_start_device_ns=(r - 1) * 3 * 10**9,
+                    t_end_device_ns=r * 3 * 10**9,
+                    range_of_motion_rad=math.radians(80),
+                    peak_concentric_omega_rad_s=math.radians(84 - 8 * r),
+                    mean_concentric_omega_rad_s=math.radians(50),
+                    velocity_loss_pct=0.0 if r == 1 else 9.5,
+                    time_under_tension_s=2.9,
+                    peak_rope_force_n=30.0,
+                    concentric_duration_s=1.5,
+                    eccentric_duration_s=1.4,
+                    loads=[pb.LoadStats(name="rope", work_j=-3.12 * r)],
+                )
+            )
+            w.write_message(keys.summary_key(WARD, BED), rep, log_time_ns=t0 + r * 3 * 10**9)
+        st = pb.Summary(header=_h(pb.Summary, 2))
+        st.set.CopyFrom(
+            pb.SetSummary(
+                set_index=1,
+                t_start_device_ns=0,
+                t_end_device_ns=end,
+                repetitions=2,
+                peak_omega_rad_s=math.radians(76),
+                max_velocity_loss_pct=9.5,
+            )
+        )
+        for name, (work, dl_mm, mean_f, max_f) in TABLE2.items():
+            st.set.loads.add(
+                name=name,
+                work_j=work,
+                max_length_change_m=dl_mm / 1e3,
+                mean_force_n=mean_f,
+                max_force_n=max_f,
+                concentric_work_j=max(work, 0),
+                eccentric_work_j=min(work, 0),
+            )
+        w.write_message(keys.summary_key(WARD, BED), st, log_time_ns=t0 + end + 1)
+        gap = pb.Event(
+            header=codec.make_header(pb.Event, ward=WARD, source="logger/x"),
+            kind="gap",
+            key=keys.raw_key(WARD, BED),
+            first_seq=4,
+            last_seq=6,
+            text="3 messages lost for good",
+        )
+        w.write_message(keys.service_event_key(WARD, "logger", "x"), gap, log_time_ns=t0 + 5)
+    return path
+
+
+def test_report_holds_table2_reps_and_embedded_plots(tmp_path) -> None:
+    rec = write_estimates(tmp_path / "s.mcap")
+    out = tmp_path / "report.html"
+    assert report.main([str(rec), "--out", str(out)]) == 0
+    text = out.read_text()
+    assert "<script" not in text and not re.search(r"""(src|href)=["']?(https?:|file:|//)""", text), (
+        "the report must be self-contained"
+    )
+    assert len(re.findall(r'src="data:image/png;base64,', text)) == 2, "Figs. 11 and 12 of the one set"
+    assert "SIMULATED PATIENT" in text, "demo data must say so"
+    assert "Set 1: 2 repetitions" in text and "max velocity loss 9.5 %" in text
+    t2 = text[text.index('<table class="t2">') : text.index("</table>", text.index('<table class="t2">'))]
+    cells = re.findall(r"<td>([^<]*)</td>", t2)
+    # rope, TRClg, TRCm, TRClt, BICs, BICl, BRA, BRD: the paper's column order and values
+    assert cells[:8] == ["-6.240", "0.000", "-0.105", "-0.502", "3.060", "2.020", "4.030", "0.308"]
+    assert cells[8:16] == ["316.04", "31.61", "30.13", "31.34", "-55.08", "-52.99", "-34.89", "-78.10"]
+    assert "<td>2</td><td>80.0</td><td>68.0</td><td>50.0</td><td>9.5</td>" in text, "rep 2 row in degrees"
+    assert "gap musclemon/w1/bed/3/raw: 3 messages lost for good" in text
+    assert "test-model" in text
+
+
+def test_report_without_sets_shows_the_whole_recording(tmp_path) -> None:
+    rec = tmp_path / "k.mcap"
+    with RecordingWriter(rec) as w:
+        kin = pb.KinematicsBatch(
+            header=_h(pb.KinematicsBatch),
+            seq=[0, 1],
+            t_device_ns=[0, 10**7],
+            t_host_ns=[1, 2],
+            theta_rad=[0.1, 0.2],
+            omega_rad_s=[0, 0],
+            alpha_rad_s2=[0, 0],
+            band_length_m=[0.9, 0.9],
+            band_rate_m_s=[0, 0],
+            rope_force_n=[1, 2],
+            rope_power_w=[0, 0],
+            flags=[0, 0],
+        )
+        w.write_message(keys.kinematics_key(WARD, BED), kin, log_time_ns=10**18)
+    s = report.load_session([rec])
+    text = report.render_html(s)
+    assert "No completed set" in text and text.count("data:image/png") == 1
+
+
+def test_report_bad_input(tmp_path, capsys) -> None:
+    with pytest.raises(SystemExit) as e:
+        report.main([str(tmp_path / "none.mcap"), "--out", str(tmp_path / "r.html")])
+    assert e.value.code == 2 and "none.mcap: no such file" in capsys.readouterr().err
+    bad = tmp_path / "bad.mcap"
+    bad.write_text("not mcap")
+    assert report.main([str(bad), "--out", str(tmp_path / "r.html")]) == 1
+    assert "is not an MCAP file" in capsys.readouterr().err
+
+
+def _chromium() -> str | None:
+    return shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.mark.browser
+def test_report_renders_in_headless_chromium(tmp_path) -> None:
+    exe = _chromium()
+    if exe is None:
+        pytest.skip("chromium is not installed (tools/ensure_test_deps.py installs it during `make test`)")
+    import matplotlib.image as mpimg
+
+    rec = write_estimates(tmp_path / "s.mcap")
+    html_path = tmp_path / "report.html"
+    assert report.main([str(rec), "--out", str(html_path)]) == 0
+    png = tmp_path / "shot.png"
+    profile = tmp_path / "chromium-profile"
+    cmd = [
+        exe,
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--disable-quic",
+        "--no-first-run",
+        "--hide-scrollbars",
+        f"--user-data-dir={profile}",
+        "--window-size=1000,2400",
+        f"--screenshot={png}",
+        html_path.as_uri(),
+    ]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=90)
+    assert png.exists(), f"chromium wrote no screenshot (rc {proc.returncode}): {proc.stderr[-2000:]}"
+    img = mpimg.imread(png)[..., :3]
+    rgb = (img * 255).astype(int) if img.dtype != np.uint8 else img.astype(int)
+    h, w, _ = rgb.shape
+    assert (h, w) == (2400, 1000), f"viewport {w}x{h}"
+
+    def count(color: str, tol: int = 30) -> int:
+        c = np.array([int(color[i : i + 2], 16) for i in (1, 3, 5)])
+        return int((np.abs(rgb - c).sum(axis=2) < tol).sum())
+
+    assert count("#ffd400") > 5000, "the yellow 'simulated patient' banner must be on screen"
+    theta = count(report.THETA_COLOR)
+    assert theta > 300, f"the θ curve of Fig. 11 must be drawn ({theta} pixels of its colour)"
+    assert count("#ff7f0e", 40) > 100, "BRA (and the flexor power) must be drawn"
+    white = count("#ffffff", 3)
+    assert white < 0.97 * h * w, "the page must not be blank"
