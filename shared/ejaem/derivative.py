@@ -56,6 +56,7 @@ def local_quadratic(
     scale_s: float,
     *,
     grid_tol: float = GRID_TOL,
+    min_quadratic: int = 3,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """First and second derivatives of ``y`` at samples ``out_idx`` from local quadratic fits.
 
@@ -78,11 +79,15 @@ def local_quadratic(
         A full window whose times lie on a uniform grid to within ``grid_tol`` of its step uses the
         precomputed Savitzky-Golay weights for that grid (the same least-squares answer, fewer
         operations); 0 demands an exact grid.
+    min_quadratic : int
+        Windows holding fewer samples take ω from a straight-line fit instead (far less noise on a
+        short window, at a lag of half the window); α still comes from the quadratic (≥ 3 samples).
 
     Returns
     -------
     d1 : (k,) ndarray
-        dy/dt (units of y per s); NaN where the window holds one sample.
+        dy/dt (units of y per s); NaN where the window holds one sample; from a line below
+        ``min_quadratic`` samples.
     d2 : (k,) ndarray
         d²y/dt² (per s²); NaN where it holds fewer than three.
     count : (k,) int ndarray
@@ -132,10 +137,10 @@ def local_quadratic(
         p1 = (s0 * (y1 * s4 - s3 * y2) - y0 * m01 + s2 * c12) / det
         p2 = (s0 * (s2 * y2 - y1 * s3) - s1 * c12 + y0 * m02) / det
     count = s0.astype(np.int64)
-    if not full and np.any(count < 3):
+    if not full and np.any(count < max(3, min_quadratic)):
         with np.errstate(invalid="ignore", divide="ignore"):
             lin = (s0 * y1 - s1 * y0) / (s0 * s2 - s1 * s1)
-        p1 = np.where(count >= 3, p1, np.where(count == 2, lin, np.nan))
+        p1 = np.where(count >= max(3, min_quadratic), p1, np.where(count >= 2, lin, np.nan))
         p2 = np.where(count >= 3, p2, np.nan)
     d1 = p1 / scale_s
     d2 = 2.0 * p2 / (scale_s * scale_s)

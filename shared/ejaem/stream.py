@@ -63,6 +63,10 @@ DEFAULT_WINDOW_S = 0.2
 DEFAULT_GAP_FACTOR = 2.5
 """A time step above this many nominal periods is a gap."""
 
+WARMUP_LINEAR_FRACTION = 0.55
+"""During warm-up, ω comes from a straight line until the window holds 55 % of its samples (12 of 21):
+a quadratic endpoint fit over 3-11 samples has 35-350 s⁻¹ of noise gain, a line 9.5-71 s⁻¹."""
+
 
 @dataclass(frozen=True)
 class EjaemResult:
@@ -146,6 +150,7 @@ class EjaemStream:
         self.negative_tolerance_n = float(negative_tolerance_n)
         self.n_window = window_samples(window_s, nominal_rate_hz)
         self._offsets = np.arange(-self.n_window + 1, 1)
+        self._min_quadratic = max(3, round(WARMUP_LINEAR_FRACTION * self.n_window))
         self._scale_s = (self.n_window - 1) / self.nominal_rate_hz
         self._gap_ns = round(gap_factor * 1e9 / self.nominal_rate_hz)
         self.reset()
@@ -313,7 +318,9 @@ class EjaemStream:
                 lo = np.zeros(k, np.int64)
                 seg_n = self._seg_count + pos - h + 1
             self._seg_count = int(seg_n[-1])
-            om, al, _ = local_quadratic(all_t, all_th, pos, lo, pos, self._offsets, self._scale_s)
+            om, al, _ = local_quadratic(
+                all_t, all_th, pos, lo, pos, self._offsets, self._scale_s, min_quadratic=self._min_quadratic
+            )
             omega[acc_idx] = om
             alpha[acc_idx] = al
             flags[acc_idx[seg_n < self.n_window]] |= WARMUP
