@@ -314,3 +314,16 @@ def test_any_batching_of_any_faulty_stream_is_identical(cuts, faults):
     for f in dataclasses.fields(EjaemResult):
         np.testing.assert_array_equal(getattr(joined, f.name), getattr(whole, f.name), err_msg=f.name)
     assert np.isnan(whole.theta_rad[whole.has(INVALID_INPUT)]).all()
+
+
+def test_warm_up_takes_omega_from_a_line_then_the_quadratic(setup):
+    # For θ quadratic in time a least-squares line over k samples has the slope at the window's centre.
+    t = np.arange(60) / RATE
+    theta = np.radians(50.0) + 0.3 * t + 0.5 * t**2
+    res = _run(EjaemStream(setup, nominal_rate_hz=RATE), _force_for(setup, theta))
+    for i in (1, 4, 10):  # windows of 2, 5 and 11 samples: a line
+        centre = t[i] - i / (2 * RATE)
+        assert res.omega_rad_s[i] == pytest.approx(0.3 + 1.0 * centre, abs=1e-9)
+    for i in (11, 15, 30):  # 12 samples and more: the quadratic, exact at the newest sample
+        assert res.omega_rad_s[i] == pytest.approx(0.3 + 1.0 * t[i], abs=1e-8)
+    assert res.has(WARMUP)[:20].all()
