@@ -241,3 +241,14 @@ def test_the_documented_band_output_is_what_the_command_prints(capsys):
     printed = [line.strip() for line in capsys.readouterr().out.splitlines()]
     for line in quoted:
         assert line in printed, f"docs/ejaem.md quotes {line!r}, the command no longer prints it"
+
+
+def test_loadcell_live_without_samples_is_refused(bed, bus_args, capsys):
+    before = bed.read_text()
+    argv = ["loadcell", "--setup", str(bed), "--ward", "wc", "--bed", "b2", "--known-mass-kg", "2", "--wait-s", "0.5"]
+    assert calibrate.main([*argv, *bus_args]) == 1
+    assert "no samples on musclemon/wc/bed/b2/raw within 0.5 s" in capsys.readouterr().err
+    assert bed.read_text() == before
+    with pytest.raises(SystemExit) as e:
+        calibrate.main([*argv[:-2], "--duration-s", "-1", *bus_args])
+    assert e.value.code == 2

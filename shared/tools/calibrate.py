@@ -235,6 +235,10 @@ def _loadcell_main(args: argparse.Namespace, parser: argparse.ArgumentParser) ->
         parser.error("give either --from-csv FILE or --ward W --bed B")
     if args.ward is not None and args.bed is None:
         parser.error("--ward needs --bed")
+    for name in ("duration_s", "wait_s"):
+        v = getattr(args, name)
+        if v is not None and not (math.isfinite(v) and 0 < v <= 3600):
+            parser.error(f"--{name.replace('_', '-')} must be within 0-3600 s, got {v:g}")
     if not args.tare_only and args.known_mass_kg is None:
         parser.error("--known-mass-kg is required (or --tare-only to re-tare)")
     setup = load_setup(args.setup)
@@ -259,7 +263,11 @@ def _loadcell_main(args: argparse.Namespace, parser: argparse.ArgumentParser) ->
                 f" mass from the load cell and keep it still; collecting {duration:g} s ...",
                 flush=True,
             )
-        counts = collect_live_counts(args, duration)
+        try:
+            counts = collect_live_counts(args, duration, first_sample_timeout_s=args.wait_s)
+        except CalibrationError as exc:
+            print(f"musclemon calibrate loadcell: refused: {exc}", file=sys.stderr)
+            return 1
     try:
         if args.tare_only:
             assert setup.loadcell is not None
@@ -313,6 +321,9 @@ def build_parser() -> argparse.ArgumentParser:
     lc.add_argument("--known-mass-kg", type=float, default=None, help="calibration mass, kg")
     lc.add_argument("--tare-only", action="store_true", help="re-tare: new offset with the band slack, keep the scale")
     lc.add_argument("--duration-s", type=float, default=None, help="live: seconds to collect (default 15, re-tare 3)")
+    lc.add_argument(
+        "--wait-s", type=float, default=10.0, help="live: give up if no sample comes within this (default 10)"
+    )
     lc.add_argument(
         "--gravity-m-s2",
         type=float,
