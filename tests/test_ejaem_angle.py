@@ -79,3 +79,14 @@ def test_length_slope_and_moment(geometry):
     expected = 20.0 * g.l1_m * (g.h_m * np.cos(th) - g.s1_m * np.sin(th)) / band_length_m(th, g)
     np.testing.assert_allclose(m, expected, rtol=1e-12)
     assert (m < 0).all()  # above θ* the band extends the elbow
+
+
+def test_closed_form_agrees_with_a_root_finder(geometry):
+    # Cross-check eq. 2's closed form against scipy's bracketing solver on the branch [θ*, 150°].
+    from scipy.optimize import brentq
+
+    solver = AngleSolver(geometry)
+    ts = min_length_angle_rad(geometry)
+    for length in np.linspace(geometry.l0_m, float(band_length_m(MAX_ANGLE_RAD, geometry)), 25):
+        root = brentq(lambda th, ell=length: float(band_length_m(th, geometry)) - ell, ts, MAX_ANGLE_RAD, xtol=1e-14)
+        assert float(solver.theta_rad(length)[0]) == pytest.approx(root, abs=1e-11)

@@ -89,3 +89,17 @@ def test_nan_times_in_causal_mode(setup):
 def test_shapes_are_checked(setup):
     with pytest.raises(ModelError, match=r"equal length, got \(3,\) and \(2,\)"):
         estimate_kinematics(setup, np.arange(3.0), np.ones(2))
+
+
+def test_zero_phase_equals_savitzky_golay_on_uniform_samples(setup):
+    # Cross-check against scipy.signal.savgol_filter (21 samples, order 2) away from the ends.
+    from scipy.signal import savgol_filter
+
+    t = np.arange(800) / 100.0
+    theta = np.radians(75.0 + 30.0 * np.sin(2 * math.pi * 0.4 * t)) + np.random.default_rng(9).normal(0, 1e-3, 800)
+    force = _force(setup, theta)
+    res = estimate_kinematics(setup, t, force)
+    ref_w = savgol_filter(res.theta_rad, 21, 2, deriv=1, delta=0.01)
+    ref_a = savgol_filter(res.theta_rad, 21, 2, deriv=2, delta=0.01)
+    np.testing.assert_allclose(res.omega_rad_s[10:-10], ref_w[10:-10], rtol=0, atol=1e-9)
+    np.testing.assert_allclose(res.alpha_rad_s2[10:-10], ref_a[10:-10], rtol=0, atol=1e-6)
