@@ -57,7 +57,7 @@ class ModelOptions:
 
     Attributes
     ----------
-    solver : "waterfill" (exact closed form, default) or "piqp" (solver of record, ~20 µs per sample).
+    solver : "waterfill" (exact closed form, default) or "piqp" (solver of record, a loop; docs/benchmarks.md).
     bounds : "paper" (0 ≤ F_A cos φ ≤ F0, eq. 5) or "physiological" (≤ f_A(l) f(v) F0 cos φ, as OpenSim).
     cost : "total" (Σ (F_mt / A)², the paper's eq. 5) or "active" (Σ (F_A cos φ / A)²).
     inertia : include [I]·α (True) or use the paper's α = 0 (False).

@@ -298,7 +298,7 @@ def solve_piqp(
     extra_moment_nm: np.ndarray | None = None,
     eps: float = PIQP_EPS,
 ) -> Solution:
-    """Solve each sample with piqp (dense), the solver of record. A loop: about 20 µs per sample.
+    """Solve each sample with piqp (dense), the solver of record: a loop over samples (docs/benchmarks.md).
 
     Parameters
     ----------
