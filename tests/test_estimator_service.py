@@ -9,6 +9,7 @@ for the command line, as a subprocess.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import math
 import signal
 import threading
@@ -422,3 +423,42 @@ def test_bad_flags_are_refused_naming_the_value(argv, why, capsys):
         est_main.main(argv)
     assert e.value.code == 2
     assert why in capsys.readouterr().err
+
+
+def test_a_full_input_queue_drops_counted_and_flagged_batches(bus, setup_text):
+    s, col, start = bus
+    start("--queue-max-batches", "2", "--history-batches", "0", instance="small")
+    bed = SimBed(s, "1", setup_text)
+    try:
+        wait_matched(s, keys.raw_key(WARD, "1"))
+        bed.publish(patient_force(setup_text, 10, 1))  # the setup is in place before the burst
+        wait_for(lambda: len(col.samples("1")) == 10, 10, what="first batch")
+        bed.publish(patient_force(setup_text, 2000, 1)[10:])  # 199 batches as fast as zenoh takes them
+
+        def accounted():
+            st = col.service_status()
+            if st is None or st.header.source != "estimator/small":
+                return None
+            dropped = st.counters.get("dropped_batches", 0)
+            return dropped > 0 and len(col.samples("1")) + BATCH * dropped == 2000 and st
+
+        st = wait_for(accounted, 20, what="every batch either estimated or counted as dropped")
+        assert st.counters["dropped_batches"] > 0
+        statuses = col.messages(keys.service_status_key(WARD, "estimator", "small"))
+        assert any(m.level == pb.LEVEL_WARNING and "dropped" in m.text for m in statuses)
+        kin = col.messages(keys.kinematics_key(WARD, "1"))
+        for prev, cur in itertools.pairwise(kin):
+            if cur.seq[0] != prev.seq[-1] + 1:
+                assert cur.flags[0] & pb.ESTIMATE_FLAG_GAP_BEFORE, f"no gap flag after a drop at seq {cur.seq[0]}"
+    finally:
+        bed.close()
+
+
+def test_readme_documents_every_flag():
+    from pathlib import Path
+
+    readme = (Path(est_main.__file__).parent / "README.md").read_text()
+    for action in est_main.build_parser()._actions:
+        for opt in action.option_strings:
+            if opt.startswith("--") and opt != "--help":
+                assert f"`{opt}`" in readme, f"{opt} is not in services/estimator/README.md"
