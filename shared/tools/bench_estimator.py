@@ -490,9 +490,10 @@ def _machine() -> str:
         from importlib.metadata import version
 
         zv = version("eclipse-zenoh")
+    load = ", ".join(f"{x:.1f}" for x in os.getloadavg()) if hasattr(os, "getloadavg") else "?"
     return (
         f"{os.cpu_count()} CPUs ({cpu}), {mem}; Python {platform.python_version()}, eclipse-zenoh {zv},"
-        f" numpy {np.__version__}"
+        f" numpy {np.__version__}; load average {load}"
     )
 
 
