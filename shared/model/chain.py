@@ -191,6 +191,8 @@ def run_offline(setup, t_s: np.ndarray, force_n: np.ndarray, *, options: ChainOp
     setup : BedSetup
     t_s : (n,) sample times, s (strictly increasing; a time that is not is flagged TIME_INVALID by the EJAEM).
     force_n : (n,) band force, N.
+    options : ChainOptions, optional
+        Model and segmentation options (default :class:`ChainOptions`).
 
     Raises
     ------

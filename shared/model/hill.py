@@ -158,6 +158,13 @@ def fiber_state(
 def activation(active_fiber_n: np.ndarray, active_capacity_n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """a = F_A / (f_A f(v) F0), eq. (6) solved for a; returns (a clipped to [0, 1], clipped mask), (n, m).
 
+    Parameters
+    ----------
+    active_fiber_n : (n, m) array_like
+        Active fibre force F_A, N.
+    active_capacity_n : (n, m) array_like
+        f_A(l) f(v) F0, N.
+
     A sample is "clipped" when the unclipped value was outside [0, 1] by more than 1e-9 (the paper's
     bounds 0 ≤ F ≤ F0 allow more active force than the curves can give at that length and velocity).
     """

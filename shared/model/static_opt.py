@@ -133,7 +133,23 @@ def make_problem(
     lower_n: np.ndarray | None = None,
     offset_n: np.ndarray | None = None,
 ) -> Problem:
-    """Validate shapes and build a :class:`Problem` (bounds and offsets broadcast to (n, m))."""
+    """Validate shapes and build a :class:`Problem` (bounds and offsets broadcast to (n, m)).
+
+    Parameters
+    ----------
+    moment_arm_m : (n, m) array_like
+        Moment arms, m, + flexion.
+    required_moment_nm : (n,) array_like
+        b, N·m.
+    pcsa_m2 : (m,) array_like
+        Physiological cross-sectional areas, m² (must be > 0: :class:`ModelError` otherwise).
+    upper_n : array_like, broadcastable to (n, m)
+        Upper bounds of x, N.
+    lower_n : array_like, broadcastable to (n, m), optional
+        Lower bounds of x, N (default 0).
+    offset_n : array_like, broadcastable to (n, m), optional
+        p of the cost, N (default 0).
+    """
     r = np.atleast_2d(np.asarray(moment_arm_m, dtype=float))
     n, m = r.shape
     b = np.asarray(required_moment_nm, dtype=float).reshape(-1)
@@ -158,7 +174,17 @@ def make_problem(
 
 
 def gravity_moment_nm(theta_rad: np.ndarray, *, mass_kg: float, com_from_elbow_m: float) -> np.ndarray:
-    """Moment of forearm-hand gravity about the elbow, supine (gravity −y): ``−m g d cos θ``, N·m, + = flexion."""
+    """Moment of forearm-hand gravity about the elbow, supine (gravity −y): ``−m g d cos θ``, N·m, + = flexion.
+
+    Parameters
+    ----------
+    theta_rad : (n,) array_like
+        Elbow angle, rad.
+    mass_kg : float
+        Forearm-hand mass m.
+    com_from_elbow_m : float
+        Distance d of its centre of mass from the elbow axis, m.
+    """
     return -mass_kg * GRAVITY_M_S2 * com_from_elbow_m * np.cos(np.asarray(theta_rad, dtype=float))
 
 
@@ -173,7 +199,18 @@ def required_active_moment_nm(
 ) -> np.ndarray:
     """b of eq. (5): ``[I]·α − M_band − M_gravity − Σ_i r_i p_i`` (N·m), the moment the active forces owe.
 
-    ``passive_force_n`` (n, m) is the passive muscle-tendon force F_P cos φ, which eq. (5) counts in M'.
+    Parameters
+    ----------
+    inertia_kg_m2 : float
+        [I], the forearm-hand moment of inertia about the elbow axis (0 for the paper's α = 0).
+    alpha_rad_s2 : (n,) array_like
+        Angular acceleration α, rad/s².
+    band_moment_nm, gravity_moment_nm : (n,) array_like
+        Moments of the band and of gravity, N·m, + flexion.
+    passive_force_n : (n, m) array_like
+        Passive muscle-tendon force F_P cos φ, N, which eq. (5) counts in M'.
+    moment_arm_m : (n, m) array_like
+        Moment arms used in the balance, m.
     """
     passive_moment = np.einsum("nm,nm->n", np.asarray(moment_arm_m, float), np.asarray(passive_force_n, float))
     return inertia_kg_m2 * np.asarray(alpha_rad_s2, float) - band_moment_nm - gravity_moment_nm - passive_moment
