@@ -1,0 +1,365 @@
+"""``musclemon bench logger``: messages/s and MB/s the logger records with zero loss; MCAP bytes per bed-hour.
+
+1. **Baseline** (same run): :class:`musclemon.recording.RecordingWriter` alone, in process, no bus: the
+   ceiling of the file side.
+2. **Logger over zenoh**: the real ``musclemon logger`` as a subprocess on loopback; this process
+   publishes RawBatch messages (8 samples, ~250 bytes, as the acquisition does: AdvancedPublisher with a
+   cache, reliable, blocking) at each target rate for ``--seconds``; then the logger is stopped with
+   SIGTERM and its file is read back. *Zero loss* means every batch_seq is in the file, in order, and
+   the file holds no gap event. The figures are the rate the logger received at (first to last log
+   time), MB/s of payload, and the bus-to-file latency (log time − publish time) median and p99.
+3. **Bytes per bed-hour**: one bed's streams at the acquisition's 80 Hz in batches of 8 (raw,
+   kinematics, muscles with 7 series, a status per second), written for ``--bed-seconds`` and scaled
+   to one hour. Values carry full-mantissa noise, as model outputs do, so zstd is not flattered.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import platform
+import signal
+import socket
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from musclemon import keys
+from musclemon._version import __version__
+from musclemon.contract import topic_for_key
+from musclemon.messages import codec
+from musclemon.messages import musclemon_pb2 as pb
+from musclemon.recording import RecordingWriter, read_messages
+from musclemon.recording.naming import recordings_of
+
+WARD = "bench"
+MUSCLES = ("TRClg", "TRClt", "TRCm", "BICs", "BICl", "BRA", "BRD")
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def raw_payload(i: int, bed: str = "1", n: int = 8, rng: np.random.Generator | None = None) -> bytes:
+    rng = rng or np.random.default_rng(i)
+    seq = list(range(i * n, i * n + n))
+    force = (10 + rng.standard_normal(n)).tolist()
+    msg = pb.RawBatch(
+        header=codec.make_header(pb.RawBatch, ward=WARD, bed=bed, source="acquisition/bench", batch_seq=i),
+        device_id="bench",
+        nominal_rate_hz=80.0,
+        device_session=1,
+        seq=seq,
+        t_device_ns=[s * 12_500_000 for s in seq],
+        t_host_ns=[1_797_000_000_000_000_000 + s * 12_500_000 for s in seq],
+        adc_counts=[83000 + int(2280 * f) for f in force],
+        force_n=force,
+        flags=[0] * n,
+    )
+    return codec.encode(msg)
+
+
+def bench_writer_baseline(n: int, tmp: Path) -> dict:
+    payloads = [raw_payload(i) for i in range(1000)]
+    key = keys.raw_key(WARD, "1")
+    p = tmp / "baseline.mcap"
+    t0 = time.perf_counter_ns()
+    with RecordingWriter(p) as w:
+        for i in range(n):
+            w.write(key, pb.RawBatch, payloads[i % 1000], log_time_ns=10**18 + i, publish_time_ns=10**18 + i)
+    dt = (time.perf_counter_ns() - t0) / 1e9
+    return {"messages": n, "seconds": dt, "msg_per_s": n / dt, "mb_per_s": n * len(payloads[0]) / dt / 1e6}
+
+
+def _zenoh_conf(listen: list[str], connect: list[str]):
+    import zenoh
+
+    c = zenoh.Config()
+    c.insert_json5("mode", '"peer"')
+    c.insert_json5("listen/endpoints", json.dumps(listen))
+    c.insert_json5("connect/endpoints", json.dumps(connect))
+    c.insert_json5("scouting/multicast/enabled", "false")
+    return c
+
+
+def _logger_cmd(out: Path, port: int) -> list[str]:
+    exe = Path(sys.executable).with_name("musclemon")
+    base = [str(exe)] if exe.exists() else [sys.executable, "-m", "musclemon.cli"]
+    return [
+        *base,
+        "logger",
+        "--out",
+        str(out),
+        "--ward",
+        WARD,
+        "--no-resume",
+        "--connect",
+        f"tcp/127.0.0.1:{port}",
+        "--listen",
+        "tcp/127.0.0.1:0",
+    ]
+
+
+def bench_logger_rate(rate_hz: float | None, seconds: float, tmp: Path) -> dict:
+    """Publish at ``rate_hz`` (None: as fast as possible) for ``seconds``; read the logger's file back."""
+    import zenoh
+    import zenoh.ext as zext
+
+    out = Path(tempfile.mkdtemp(dir=tmp))
+    port = _free_port()
+    key = keys.raw_key(WARD, "1")
+    payloads = [raw_payload(i) for i in range(2000)]
+    with zenoh.open(_zenoh_conf([f"tcp/127.0.0.1:{port}"], [])) as session:
+        proc = subprocess.Popen(
+            _logger_cmd(out, port), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
+        )
+        try:
+            assert proc.stdout is not None
+            for line in proc.stdout:
+                if "ready" in line:
+                    break
+            pub = zext.declare_advanced_publisher(
+                session,
+                key,
+                encoding=zenoh.Encoding(topic_for_key(key).encoding),
+                cache=zext.CacheConfig(max_samples=100),
+                sample_miss_detection=zext.MissDetectionConfig(heartbeat=0.5),
+                publisher_detection=True,
+                congestion_control=zenoh.CongestionControl.BLOCK,
+                reliability=zenoh.Reliability.RELIABLE,
+            )
+            probe = session.declare_publisher(key)
+            deadline = time.monotonic() + 20
+            while not probe.matching_status.matching and time.monotonic() < deadline:
+                time.sleep(0.01)
+            probe.undeclare()
+            n = 0
+            t0 = time.perf_counter()
+            n_target = int(rate_hz * seconds) if rate_hz else None
+            while True:
+                now = time.perf_counter() - t0
+                if n_target is not None:
+                    if n >= n_target:
+                        break
+                    due = int(now * rate_hz) + 1
+                    while n < min(due, n_target):
+                        msg = pb.RawBatch.FromString(payloads[n % 2000])
+                        msg.header.batch_seq = n
+                        msg.header.publish_time_ns = time.time_ns()
+                        pub.put(msg.SerializeToString(deterministic=True))
+                        n += 1
+                    if n < n_target:
+                        time.sleep(0.0005)
+                else:
+                    if now >= seconds:
+                        break
+                    for _ in range(100):
+                        msg = pb.RawBatch.FromString(payloads[n % 2000])
+                        msg.header.batch_seq = n
+                        msg.header.publish_time_ns = time.time_ns()
+                        pub.put(msg.SerializeToString(deterministic=True))
+                        n += 1
+            pub_s = time.perf_counter() - t0
+            # wait for the logger to write everything: its status counts messages_written
+            import threading
+
+            written = [-1]
+
+            def on_status(sample) -> None:
+                try:
+                    st = codec.decode(sample.payload.to_bytes(), pb.Status)
+                    written[0] = max(written[0], int(st.counters.get("messages_written", 0)))
+                except Exception:
+                    pass
+
+            sub = session.declare_subscriber(keys.service_status_expr(WARD, "logger"), on_status)
+            last_change, last = time.monotonic(), -1
+            while written[0] < n and time.monotonic() - last_change < 10:
+                if written[0] != last:
+                    last, last_change = written[0], time.monotonic()
+                time.sleep(0.05)
+            sub.undeclare()
+            _ = threading
+            pub.undeclare()
+        finally:
+            os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait(30)
+    files = recordings_of(out, WARD)
+    seqs, lat, log_times, payload_bytes, gaps = [], [], [], 0, 0
+    for m in read_messages(files):
+        if m.topic == key:
+            h = pb.RawBatch.FromString(m.data).header
+            seqs.append(h.batch_seq)
+            lat.append(m.log_time_ns - h.publish_time_ns)
+            log_times.append(m.log_time_ns)
+            payload_bytes += len(m.data)
+        elif m.schema_name == "musclemon.v1.Event" and pb.Event.FromString(m.data).kind in ("gap", "miss", "dropped"):
+            gaps += 1
+    lost = n - len(seqs)
+    in_order = seqs == list(range(len(seqs)))
+    span = (max(log_times) - min(log_times)) / 1e9 if len(log_times) > 1 else float("nan")
+    lat_ms = np.array(lat) / 1e6 if lat else np.array([np.nan])
+    return {
+        "target_msg_per_s": rate_hz,
+        "published": n,
+        "publish_msg_per_s": n / pub_s,
+        "recorded": len(seqs),
+        "lost": lost,
+        "in_order": in_order,
+        "gap_events": gaps,
+        "logger_msg_per_s": len(seqs) / span if span == span and span > 0 else float("nan"),
+        "logger_mb_per_s": payload_bytes / span / 1e6 if span == span and span > 0 else float("nan"),
+        "latency_ms_p50": float(np.percentile(lat_ms, 50)),
+        "latency_ms_p99": float(np.percentile(lat_ms, 99)),
+        "file_bytes": sum(f.stat().st_size for f in files),
+    }
+
+
+def bench_bytes_per_bed_hour(seconds: float, tmp: Path) -> dict:
+    rng = np.random.default_rng(1)
+    p = tmp / "bed.mcap"
+    rate, n = 80.0, 8
+    batches = int(seconds * rate / n)
+    t0 = 1_797_000_000_000_000_000
+    per_stream: dict[str, int] = {}
+    with RecordingWriter(p) as w:
+        for b in range(batches):
+            seq = list(range(b * n, b * n + n))
+            tdev = [int(s / rate * 1e9) for s in seq]
+            thost = [t0 + t for t in tdev]
+            t_log = thost[-1] + 2_000_000
+            raw = raw_payload(b, rng=rng)
+            w.write(keys.raw_key(WARD, "1"), pb.RawBatch, raw, log_time_ns=t_log, publish_time_ns=t_log)
+            noise = lambda: (rng.standard_normal(n) * 0.1 + 1.0).tolist()  # noqa: E731
+            kin = pb.KinematicsBatch(
+                header=codec.make_header(pb.KinematicsBatch, ward=WARD, bed="1", source="estimator/b", batch_seq=b),
+                device_session=1,
+                seq=seq,
+                t_device_ns=tdev,
+                t_host_ns=thost,
+                theta_rad=noise(),
+                omega_rad_s=noise(),
+                alpha_rad_s2=noise(),
+                band_length_m=noise(),
+                band_rate_m_s=noise(),
+                rope_force_n=noise(),
+                rope_power_w=noise(),
+                flags=[0] * n,
+            )
+            mus = pb.MuscleBatch(
+                header=codec.make_header(pb.MuscleBatch, ward=WARD, bed="1", source="estimator/b", batch_seq=b),
+                device_session=1,
+                seq=seq,
+                t_device_ns=tdev,
+                t_host_ns=thost,
+                solver_status=[1] * n,
+                moment_residual_nm=noise(),
+                flags=[0] * n,
+            )
+            for name in MUSCLES:
+                mus.muscles.add(
+                    name=name,
+                    mt_length_m=noise(),
+                    moment_arm_m=noise(),
+                    force_n=noise(),
+                    active_n=noise(),
+                    passive_n=noise(),
+                    fiber_length_m=noise(),
+                    fiber_velocity_m_s=noise(),
+                    activation=noise(),
+                    active_power_w=noise(),
+                    passive_power_w=noise(),
+                    work_j=noise(),
+                    fiber_length_change_m=noise(),
+                )
+            for key, msg in ((keys.kinematics_key(WARD, "1"), kin), (keys.muscles_key(WARD, "1"), mus)):
+                data = codec.encode(msg)
+                per_stream[key.rsplit("/", 1)[-1]] = per_stream.get(key.rsplit("/", 1)[-1], 0) + len(data)
+                w.write(key, type(msg), data, log_time_ns=t_log + 3_000_000, publish_time_ns=t_log + 3_000_000)
+            per_stream["raw"] = per_stream.get("raw", 0) + len(raw)
+            if b % 10 == 0:
+                st = pb.Status(
+                    header=codec.make_header(pb.Status, ward=WARD, bed="1", source="estimator/b"),
+                    service="estimator",
+                    instance="b",
+                    text="serving",
+                )
+                st.counters.update({"samples_in": b * n, "batches_in": b})
+                w.write_message(keys.bed_status_key(WARD, "1", "estimator"), st, log_time_ns=t_log + 4_000_000)
+    size = p.stat().st_size
+    payload = sum(per_stream.values())
+    return {
+        "seconds_written": seconds,
+        "file_bytes": size,
+        "mb_per_bed_hour": size * 3600 / seconds / 1e6,
+        "payload_mb_per_bed_hour": payload * 3600 / seconds / 1e6,
+        "compression_ratio": payload / size,
+        "payload_share": {k: v / payload for k, v in per_stream.items()},
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="musclemon bench logger", description=__doc__.splitlines()[0])
+    p.add_argument("--rates", default="5000,20000,30000", help="target messages/s, comma separated")
+    p.add_argument("--max", action="store_true", help="also publish as fast as possible")
+    p.add_argument("--seconds", type=float, default=5.0, help="seconds per rate (default 5)")
+    p.add_argument("--repeat", type=int, default=3, help="runs per rate; the median run is reported")
+    p.add_argument("--bed-seconds", type=float, default=120.0, help="seconds of one bed for bytes per bed-hour")
+    p.add_argument("--json", default=None, metavar="FILE", help="write all results as JSON")
+    args = p.parse_args(argv)
+    import zenoh
+
+    print(
+        f"musclemon {__version__}, zenoh {zenoh.__version__ if hasattr(zenoh, '__version__') else '?'}, "
+        f"python {platform.python_version()}, {platform.machine()}, {os.cpu_count()} cores,"
+        f" load average {os.getloadavg()[0]:.2f}"
+    )
+    results: dict = {"command": "musclemon bench logger " + " ".join(argv or sys.argv[1:])}
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        base = bench_writer_baseline(200_000, tmp)
+        results["baseline_writer"] = base
+        print(f"baseline RecordingWriter in process: {base['msg_per_s']:.0f} msg/s, {base['mb_per_s']:.1f} MB/s")
+        rates: list[float | None] = [float(r) for r in args.rates.split(",") if r.strip()]
+        if args.max:
+            rates.append(None)
+        results["logger"] = []
+        print("| target msg/s | published msg/s | logger msg/s (median) | MB/s | lost | gaps | latency p50/p99 ms |")
+        print("|---|---|---|---|---|---|---|")
+        for r in rates:
+            runs = [bench_logger_rate(r, args.seconds, tmp) for _ in range(args.repeat)]
+            runs.sort(key=lambda x: x["logger_msg_per_s"])
+            med = runs[len(runs) // 2]
+            results["logger"].append({"target": r, "runs": runs})
+            lost = max(x["lost"] for x in runs)
+            gaps = max(x["gap_events"] for x in runs)
+            order = all(x["in_order"] for x in runs)
+            print(
+                f"| {'max' if r is None else f'{r:.0f}'} | {med['publish_msg_per_s']:.0f} | "
+                f"{med['logger_msg_per_s']:.0f} | {med['logger_mb_per_s']:.2f} | {lost} (worst of {len(runs)}) | "
+                f"{gaps} | {med['latency_ms_p50']:.2f} / {med['latency_ms_p99']:.2f} |"
+                + ("" if order else " OUT OF ORDER")
+            )
+        bed = bench_bytes_per_bed_hour(args.bed_seconds, tmp)
+        results["bed_hour"] = bed
+        print(
+            f"one bed, 80 Hz, all streams: {bed['mb_per_bed_hour']:.1f} MB per bed-hour in MCAP "
+            f"(payload {bed['payload_mb_per_bed_hour']:.1f} MB, zstd ratio {bed['compression_ratio']:.2f}; "
+            + ", ".join(f"{k} {v * 100:.0f}%" for k, v in bed["payload_share"].items())
+            + ")"
+        )
+    print(f"load average at the end {os.getloadavg()[0]:.2f} (other processes on the machine disturb timing)")
+    if args.json:
+        Path(args.json).write_text(json.dumps(results, indent=1, default=str))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
