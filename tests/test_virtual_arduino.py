@@ -135,8 +135,9 @@ def test_unplug_makes_the_port_vanish_and_replug_gives_a_new_name(device, tmp_pa
     r.until(lambda: len(r.seq) >= 5)
     dev.unplug()
     with pytest.raises(serial.SerialException):
-        for _ in range(100):
-            r.ser.read(100)
+        end = time.monotonic() + 5  # what was buffered reads out first, then the read fails
+        while time.monotonic() < end:
+            r.ser.read(65536)
     r.close()
     wait_for(lambda: not os.path.exists(old), 5, what="pty gone")
     assert not dev.link.exists()

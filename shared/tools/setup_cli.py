@@ -353,8 +353,18 @@ def cmd_push(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
         verb=keys.Verb.SETUP.value,
         setup_toml=text,
     )
+    import time
+
+    deadline = time.monotonic() + args.timeout_s
     with zenoh.open(conf) as session:
-        replies = list(session.get(key, payload=codec.encode(req), timeout=args.timeout_s))
+        # A new session learns the bus's queryables asynchronously: a query sent before that reaches
+        # nobody and ends at once with no reply, so ask again (only then) until the deadline.
+        while True:
+            left = max(0.1, deadline - time.monotonic())
+            replies = list(session.get(key, payload=codec.encode(req), timeout=left))
+            if replies or time.monotonic() >= deadline:
+                break
+            time.sleep(min(0.2, max(0.0, deadline - time.monotonic())))
     for r in replies:
         if r.ok is None:
             print(f"musclemon setup push: error reply: {r.err.payload.to_string() if r.err else '?'}", file=sys.stderr)
