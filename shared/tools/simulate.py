@@ -123,6 +123,8 @@ def roundtrip(setup, plan, *, rate_hz: float = 100.0, seed: int = 0) -> dict[str
             "omega_offline_rms_deg_s": float(np.sqrt(np.mean(e_om_off**2))),
             "omega_offline_max_deg_s": float(np.max(np.abs(e_om_off))),
             "omega_lag_ms": _lag_ms(tr.t_s, tr.omega_rad_s, live.omega_rad_s, ok_live),
+            "alpha_rms_deg_s2": _rms_deg(live.alpha_rad_s2 - tr.alpha_rad_s2, ok_live),
+            "alpha_offline_rms_deg_s2": _rms_deg(off.alpha_rad_s2 - tr.alpha_rad_s2, ok_off),
             "peak_force_n": float(np.max(tr.force_true_n)),
             "peak_omega_deg_s": float(np.degrees(np.max(tr.omega_rad_s))),
             "slack_misclassified": float(np.sum((tr.force_true_n > 0.5) & live.has(SLACK))),
@@ -142,6 +144,10 @@ class EjaemResultBatches:
             for i in range(0, len(seq), batch)
         ]
         return EjaemResult.concatenate(parts)
+
+
+def _rms_deg(err_rad: np.ndarray, mask: np.ndarray) -> float:
+    return float(np.degrees(np.sqrt(np.mean(err_rad[mask] ** 2))))
 
 
 def _lag_ms(t_s: np.ndarray, truth: np.ndarray, est: np.ndarray, mask: np.ndarray) -> float:
@@ -205,6 +211,8 @@ def format_roundtrip(metrics: dict[str, dict[str, float]]) -> str:
         ("ω RMS error, offline zero-phase (deg/s)", "omega_offline_rms_deg_s", "{:.2f}"),
         ("ω max error, offline zero-phase (deg/s)", "omega_offline_max_deg_s", "{:.2f}"),
         ("ω lag, live, best alignment (ms)", "omega_lag_ms", "{:.0f}"),
+        ("α RMS error, live causal (deg/s²)", "alpha_rms_deg_s2", "{:.1f}"),
+        ("α RMS error, offline zero-phase (deg/s²)", "alpha_offline_rms_deg_s2", "{:.1f}"),
         ("taut fraction of samples", "taut_fraction", "{:.3f}"),
         ("peak rope force (N)", "peak_force_n", "{:.2f}"),
         ("peak true ω (deg/s)", "peak_omega_deg_s", "{:.1f}"),
