@@ -146,3 +146,28 @@ def test_chain_results_map_onto_the_bus_messages(setup, trial):
     )
     kinds = [codec.decode(codec.encode(m), pb.Summary).WhichOneof("kind") for m in msgs]
     assert kinds == ["repetition"] * 3 + ["set"]
+
+
+def test_simulated_patient_sets_repetitions_and_fatigue(setup):
+    """The simulated patient's plan (2 sets × 6, 15 % velocity loss by the last repetition) is recovered."""
+    sim = pytest.importorskip("musclemon.simulate.patient")
+    plan = sim.ExercisePlan(rest_between_sets_s=15.0)
+    tr = sim.simulate_trial(setup, plan, rate_hz=80.0, seed=3)
+    res = run_offline(setup, tr.t_s, tr.force_n)
+    sets = [m for m in res.summaries if isinstance(m, pb.SetSummary)]
+    reps = [m for m in res.summaries if isinstance(m, pb.RepetitionSummary)]
+    assert [s.repetitions for s in sets] == [6, 6]
+    assert [(r.set_index, r.rep_index) for r in reps] == [(s, k) for s in range(2) for k in range(6)]
+    for r in reps:
+        assert np.degrees(r.theta_max_rad) == pytest.approx(plan.theta_max_deg, abs=1.0)
+        assert np.degrees(r.theta_min_rad) == pytest.approx(np.degrees(setup.taut_angle_rad), abs=1.0)
+    firsts = [r for r in reps if r.rep_index == 0]
+    lasts = [r for r in reps if r.rep_index == 5]
+    for r in firsts:
+        assert np.degrees(r.peak_concentric_omega_rad_s) == pytest.approx(plan.peak_omega_deg_s, abs=2.0)
+        assert r.velocity_loss_pct == 0.0
+    for r in lasts:
+        assert 10.0 < r.velocity_loss_pct < 22.0  # planned: peak velocity down 15 % by the last repetition
+    loss = [r.velocity_loss_pct for r in reps[:6]]
+    assert loss == sorted(loss)
+    assert all(s.loads[0].max_force_n == pytest.approx(-31.3, abs=0.5) for s in sets)

@@ -6,7 +6,9 @@ A causal, stateful :class:`Segmenter` per bed consumes batches of per-sample rec
 Definitions (docs/muscle-model.md, "Summaries"):
 
 - **Set**: starts at the first sample with the band under tension (|F| > ``tension_threshold_n``) after
-  a rest; ends when the band has been slack for ``rest_s``. Its end time is the end of its last
+  a rest, and its summary begins at the last sample of the bottom plateau before that (up to
+  ``PREROLL_S`` earlier, so the first repetition starts like every later one); it ends when the band has
+  been slack for ``rest_s``. Its end time is the end of its last
   repetition; a set without a complete repetition is dropped (counted in ``Segmenter.dropped_sets``).
 - **Repetition**: from a valley of θ over a peak to the next valley, valleys and peaks confirmed by a
   hysteresis of ``hysteresis_rad`` (or, for a valley, by the band going slack: |F| ≤
@@ -43,6 +45,9 @@ GROUPS: dict[int, tuple[str, ...]] = {1: ("BICs", "BICl"), 2: ("TRClg", "TRClt",
 
 RECORD_FIELDS = ("t_device_ns", "theta_rad", "omega_rad_s", "rope_force_n", "band_length_m")
 MUSCLE_FIELDS = ("force_n", "fiber_length_m", "fiber_velocity_m_s", "power_w")
+PREROLL_S = 2.0
+"""Idle samples kept before a set opens: the set (and its first repetition) begins on the bottom plateau
+they contain, not at the first sample above the tension threshold."""
 
 
 @dataclass(frozen=True)
@@ -213,6 +218,7 @@ class Segmenter:
         self._set: _SetState | None = None
         self._next_set_index = 0
         self._last_theta = math.nan
+        self._idle: tuple[Records, np.ndarray] | None = None  # the last PREROLL_S of samples outside a set
         self.dropped_sets = 0
 
     @property
@@ -234,11 +240,16 @@ class Segmenter:
         while i < n:
             if self._set is None:
                 nxt = np.flatnonzero(tense[i:])
+                j = i + (int(nxt[0]) if nxt.size else n - i)
+                self._remember_idle(rec.slice(i, j), theta[i:j])
                 if nxt.size == 0:
                     break
-                i += int(nxt[0])
+                i = j
                 self._open_set(int(rec.t_device_ns[i]))
                 starts[i] = True
+                pre = self._take_preroll()
+                if pre is not None:
+                    self._append(pre[0], pre[1], np.zeros(len(pre[0]), bool), out)
             s = self._set
             assert s is not None
             # where does this set end inside the batch? first sample slack for rest_s after the last tense one
@@ -266,6 +277,28 @@ class Segmenter:
         return out
 
     # ---- internals ----
+
+    def _remember_idle(self, part: Records, theta: np.ndarray) -> None:
+        if len(part) == 0:
+            return
+        if self._idle is not None:
+            part = Records.concat([self._idle[0], part])
+            theta = np.concatenate([self._idle[1], theta])
+        keep = part.t_device_ns >= part.t_device_ns[-1] - int(PREROLL_S * 1e9)
+        k = int(np.argmax(keep))
+        self._idle = (part.slice(k, len(part)), theta[k:])
+
+    def _take_preroll(self) -> tuple[Records, np.ndarray] | None:
+        """The idle samples since the arm left the bottom plateau: they start the set's first repetition."""
+        if self._idle is None:
+            return None
+        part, theta = self._idle
+        self._idle = None
+        if not np.isfinite(theta).any():
+            return None
+        low = float(np.nanmin(theta))
+        k = int(np.flatnonzero(theta <= low + self.opt.plateau_tol_rad)[-1])
+        return part.slice(k, len(part)), theta[k:]
 
     def _ffill(self, theta: np.ndarray) -> np.ndarray:
         th = np.asarray(theta, float).copy()
