@@ -269,6 +269,12 @@ def test_malformed_batches_and_options_raise(setup):
         stream.process(np.arange(3), np.arange(3), np.ones(3), np.zeros(2, bool))
     with pytest.raises(ModelError, match="nominal_rate_hz must be a positive rate, got 0"):
         EjaemStream(setup, nominal_rate_hz=0)
+    with pytest.raises(ModelError, match=r"1-D and of equal length: seq \(\)"):
+        stream.process(1, 2, 3.0)
+    with pytest.raises(ModelError, match="must be numeric arrays"):
+        stream.process(np.arange(2), np.arange(2), ["a", "b"])
+    with pytest.raises(ModelError, match="window_s"):
+        EjaemStream(setup, nominal_rate_hz=RATE, window_s=-1.0)
     empty = stream.process(np.array([], np.uint64), np.array([], np.int64), np.array([]))
     assert len(empty) == 0
 

@@ -137,6 +137,8 @@ class EjaemStream:
     ) -> None:
         if not (np.isfinite(nominal_rate_hz) and nominal_rate_hz > 0):
             raise ModelError(f"nominal_rate_hz must be a positive rate, got {nominal_rate_hz!r}")
+        if not (np.isfinite(window_s) and window_s > 0 and np.isfinite(gap_factor) and gap_factor > 1):
+            raise ModelError(f"window_s ({window_s!r}) must be > 0 s and gap_factor ({gap_factor!r}) > 1 period")
         if not slack_force_n >= 0 or not negative_tolerance_n >= 0:
             raise ModelError(
                 f"slack_force_n ({slack_force_n!r}) and negative_tolerance_n ({negative_tolerance_n!r}) must be ≥ 0"
@@ -223,15 +225,18 @@ class EjaemStream:
         ModelError
             Only for a malformed batch (arrays of different lengths or not 1-D).
         """
-        seq = np.asarray(seq, dtype=np.uint64)
-        t = np.asarray(t_device_ns, dtype=np.int64)
-        f = np.asarray(force_n, dtype=float)
-        n = len(f)
+        try:
+            seq = np.asarray(seq, dtype=np.uint64)
+            t = np.asarray(t_device_ns, dtype=np.int64)
+            f = np.asarray(force_n, dtype=float)
+        except (TypeError, ValueError, OverflowError) as exc:
+            raise ModelError(f"EJAEM batch: seq, t_device_ns and force_n must be numeric arrays: {exc}") from None
         if f.ndim != 1 or seq.shape != f.shape or t.shape != f.shape:
             raise ModelError(
                 f"EJAEM batch arrays must be 1-D and of equal length: seq {seq.shape}, t_device_ns {t.shape},"
                 f" force_n {f.shape}"
             )
+        n = len(f)
         gb = None
         if gap_before is not None:
             gb = np.asarray(gap_before, dtype=bool)
