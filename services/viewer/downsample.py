@@ -53,12 +53,9 @@ class Decimator:
         if self.period_ns == 0:
             return np.arange(t.size, dtype=np.intp)
         bucket = t // self.period_ns
-        # Running maximum: a sample out of order never opens an earlier bucket again.
-        running = np.maximum.accumulate(bucket)
-        prev = np.empty_like(running)
-        prev[0] = self._last_bucket if self._last_bucket is not None else running[0] - 1
-        prev[1:] = running[:-1]
-        keep = (bucket == running) & (running > prev)
-        idx = np.flatnonzero(keep)
-        self._last_bucket = int(max(running[-1], prev[0]))
+        start = self._last_bucket if self._last_bucket is not None else int(bucket[0]) - 1
+        # Highest bucket seen before each sample: a sample out of order never opens an earlier bucket.
+        seen = np.maximum.accumulate(np.concatenate([np.array([start], dtype=np.int64), bucket]))
+        idx = np.flatnonzero(bucket > seen[:-1])
+        self._last_bucket = int(seen[-1])
         return idx

@@ -1,0 +1,231 @@
+"""The viewer's pure parts: blueprint, decimation, alarm logic, arm geometry, group means, tile text."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from musclemon.errors import InvalidIdError
+from musclemon.messages import codec
+from musclemon.messages import musclemon_pb2 as pb
+from musclemon.viewer import blueprint as bp
+from musclemon.viewer import paths
+from musclemon.viewer.alarms import AlarmMonitor, AlarmSettings, Priority, is_serial_fault_counter
+from musclemon.viewer.arm import ArmDrawer, activation_colors
+from musclemon.viewer.downsample import Decimator
+from musclemon.viewer.ingest import group_mean, status_markdown
+
+S = 1_000_000_000  # ns per s
+F0 = {"BRA": 853.9, "BICl": 392.91}
+
+
+# ---- blueprint -----------------------------------------------------------------------------------
+
+
+def _views(node) -> list[dict]:
+    if "view" in node:
+        return [node]
+    return [v for c in node["contents"] for v in _views(c)]
+
+
+def test_blueprint_has_a_tile_per_bed_and_a_detail_tab_per_bed():
+    d = bp.describe(bp.build_blueprint("w1", ["10", "2", "icu-a", "2"], modes={"2": "replay"}))
+    assert d["kind"] == "Tabs"
+    overview, *details = d["contents"]
+    assert overview["kind"] == "Grid" and overview["name"] == "Ward w1"
+    tiles = overview["contents"]
+    assert [t["name"] for t in tiles] == ["Bed 2 · REPLAYED", "Bed 10", "Bed icu-a"], \
+        "one tile per bed, duplicates ignored, numeric ids in numeric order, replayed beds labelled"
+    origins = [v["origin"] for v in _views(tiles[1])]
+    assert origins == [
+        "/w1/10/status", "/w1/10/overview/theta_deg", "/w1/10/overview/rope_force_n",
+        "/w1/10/overview/group_velocity", "/w1/10/alarms",
+    ], "a tile: status, elbow angle, band force, fibre velocity by group, alarms"
+    assert [t["name"] for t in details] == ["Bed 2 · REPLAYED", "Bed 10", "Bed icu-a"]
+    detail = {v["origin"]: v["view"] for v in _views(details[1])}
+    for leaf in ("active_force", "passive_force", "fiber_velocity", "active_power", "passive_power",
+                 "fiber_length_change", "force", "activation"):
+        assert f"/w1/10/muscles/{leaf}" in detail, f"Figs. 11-12: the detail tab plots muscles/{leaf}"
+    for leaf in ("theta_deg", "omega_deg_s", "rope_force_n", "band_rate_m_s"):
+        assert f"/w1/10/kinematics/{leaf}" in detail, f"Fig. 11: the detail tab plots kinematics/{leaf}"
+    assert detail["/w1/10/arm"] == "Spatial3DView", "the detail tab shows the 3-D arm"
+
+
+def test_blueprint_is_a_function_of_the_bed_set_only():
+    a = bp.describe(bp.build_blueprint("w1", ["3", "1", "2"]))
+    b = bp.describe(bp.build_blueprint("w1", ["1", "2", "3"]))
+    assert a == b, "the same beds give the same layout, whatever their order of arrival"
+    empty = bp.describe(bp.build_blueprint("w1", []))
+    assert empty["contents"][0]["origin"] == "/w1/viewer_log", "with no beds the ward log is shown"
+    grid = bp.describe(bp.build_blueprint("w1", [str(i) for i in range(1, 41)]))["contents"][0]
+    assert len(grid["contents"]) == 40 and len(_views(grid)) == 200, "40 beds: 40 tiles of 5 views"
+    with pytest.raises(InvalidIdError, match="'b/1'"):
+        bp.build_blueprint("w1", ["b/1"])
+
+
+# ---- decimation ----------------------------------------------------------------------------------
+
+
+def test_decimation_is_independent_of_batching_and_keeps_one_sample_per_period():
+    t = np.arange(0, 10 * S, 10_000_000, dtype=np.int64)  # 100 Hz for 10 s
+    whole = Decimator.from_rate(5.0)
+    ref = t[whole.select(t)]
+    assert len(ref) == 50 and np.all(np.diff(ref) == S // 5), "5 Hz from 100 Hz: every 20th sample"
+    for n_parts in (3, 17, 999):
+        d = Decimator.from_rate(5.0)
+        got = np.concatenate([p[d.select(p)] for p in np.array_split(t, n_parts)])
+        assert np.array_equal(got, ref), f"split into {n_parts} batches, the kept samples must not change"
+    d = Decimator.from_rate(5.0)
+    d.select(np.array([10 * S]))
+    assert d.select(np.array([9 * S, 10 * S + 1])).size == 0, "samples back in time or in a kept period are dropped"
+    assert Decimator.from_rate(0).select(t[:7]).tolist() == list(range(7)), "rate 0 keeps every sample"
+    with pytest.raises(ValueError, match="-5 ns"):
+        Decimator(-5)
+
+
+# ---- alarms --------------------------------------------------------------------------------------
+
+
+def _monitor(**kw) -> AlarmMonitor:
+    wall = iter(range(1000, 10**9))
+    return AlarmMonitor(AlarmSettings(**kw), F0, wall_ns=lambda: next(wall))
+
+
+def test_bed_offline_when_liveliness_goes_and_cleared_when_back():
+    m = _monitor()
+    m.on_alive("1", True, 0)
+    assert m.evaluate(1 * S) == []
+    m.on_alive("1", False, 2 * S)
+    (ch,) = m.evaluate(2 * S)
+    assert (ch.condition, ch.active, ch.priority, ch.level) == ("bed_offline", True, Priority.HIGH, "ERROR")
+    m.on_alive("1", True, 3 * S)
+    m.on_data("1", 3 * S)
+    (ch,) = m.evaluate(3 * S)
+    assert (ch.condition, ch.active, ch.level) == ("bed_offline", False, "DEBUG"), "cleared when the token is back"
+
+
+def test_no_data_and_estimator_not_serving_name_one_root_cause():
+    m = _monitor(no_data_s=5, estimator_grace_s=2)
+    m.on_alive("1", True, 0)
+    m.on_estimator_status("e1", ["1"], 0)
+    m.on_data("1", 0)
+    assert m.evaluate(4 * S) == []
+    assert [c.condition for c in m.evaluate(6 * S)] == ["no_data"], "served but silent: no data"
+    m.on_estimator_status("e1", [], 6 * S)
+    assert m.evaluate(7 * S) == [], "the estimator grace has not passed yet"
+    changes = {(c.condition, c.active) for c in m.evaluate(9 * S)}
+    assert changes == {("no_data", False), ("estimator_not_serving", True)}, \
+        "an unserved silent bed raises estimator_not_serving instead of no_data"
+
+
+def test_listed_bed_never_seen_is_offline_after_the_grace():
+    m = _monitor(offline_grace_s=10)
+    m.add_bed("7", 0, expected=True)
+    assert m.evaluate(9 * S) == []
+    (ch,) = m.evaluate(11 * S)
+    assert ch.condition == "bed_offline" and "no acquisition seen" in ch.text
+
+
+def test_limit_alarms_from_flags_and_forces():
+    m = _monitor(limit_hold_s=3, near_max_fraction=0.9)
+    flags = np.array([0, pb.ESTIMATE_FLAG_FORCE_OUT_OF_RANGE | pb.ESTIMATE_FLAG_SLACK, 0], dtype=np.uint32)
+    m.on_kinematics("1", flags, 0)
+    force = np.array([[100.0, 780.0, 200.0], [10.0, 20.0, np.nan]])  # BRA at 91 % of 853.9 N
+    m.on_muscles("1", ["BRA", "BICl"], force, np.array([1, 1, 1]), 0)
+    changes = {c.condition: c for c in m.evaluate(1 * S)}
+    assert set(changes) == {"force_out_of_range", "muscle_near_max"}
+    assert "BRA at 91 %" in changes["muscle_near_max"].text
+    assert changes["force_out_of_range"].spec.kind == pb.ALARM_KIND_LIMIT
+    assert {c.condition for c in m.evaluate(4 * S)} == {"force_out_of_range", "muscle_near_max"}, \
+        "limit alarms clear after the hold time"
+    m.on_muscles("1", ["BRA"], np.array([[10.0]]), np.array([pb.SOLVER_STATUS_LEAST_VIOLATION]), 5 * S)
+    (ch,) = m.evaluate(5 * S)
+    assert ch.condition == "muscle_near_max" and "capacity" in ch.text, "a load beyond capacity is near max too"
+
+
+def test_serial_faults_from_counters_that_grow():
+    m = _monitor(serial_fault_window_s=60)
+    status = pb.Status()
+    status.counters.update({"checksum_errors": 2, "lines": 1000, "parse.malformed_lines": 1})
+    m.on_bed_status("1", status, 0)
+    assert m.evaluate(1 * S) == [], "the first status is the baseline"
+    status.counters["checksum_errors"] = 5
+    m.on_bed_status("1", status, 2 * S)
+    (ch,) = m.evaluate(2 * S)
+    assert ch.condition == "serial_faults" and ch.priority == Priority.LOW and "3 new" in ch.text
+    assert [c.active for c in m.evaluate(63 * S)] == [False], "cleared when no fault came within the window"
+    assert is_serial_fault_counter("serial_reopen") and not is_serial_fault_counter("lines")
+
+
+def test_replayed_beds_raise_no_liveliness_alarms_and_say_replayed():
+    m = _monitor(no_data_s=1, limit_hold_s=3)
+    m.on_mode("1", pb.GENERATION_MODE_REPLAY, 0)
+    m.on_alive("1", False, 0)
+    m.on_kinematics("1", np.array([pb.ESTIMATE_FLAG_FORCE_OUT_OF_RANGE]), 0)
+    changes = {c.condition: c for c in m.evaluate(0)}
+    assert set(changes) == {"force_out_of_range"}, "a replayed bed has no live acquisition to be offline"
+    assert "replayed" in changes["force_out_of_range"].text
+    assert changes["force_out_of_range"].mode == pb.GENERATION_MODE_REPLAY
+
+
+def test_alarm_message_is_a_valid_contract_message():
+    m = _monitor()
+    m.on_alive("1", False, 0)
+    (ch,) = m.evaluate(0)
+    msg = ch.to_message(ward="w1", source="viewer/x", batch_seq=4)
+    back = codec.decode(codec.encode(msg), pb.Alarm)
+    assert (back.condition, back.kind, back.priority, back.active) == (
+        "bed_offline", pb.ALARM_KIND_TECHNICAL, pb.ALARM_PRIORITY_HIGH, True)
+    assert back.header.bed == "1" and back.header.batch_seq == 4 and back.since_ns == ch.since_ns
+    removed = m.remove_bed("1")
+    assert [(c.condition, c.active) for c in removed] == [("bed_offline", False)], "removing a bed clears its alarms"
+
+
+@pytest.mark.parametrize("field", ["no_data_s", "limit_hold_s"])
+def test_alarm_settings_refuse_non_positive_times(field):
+    with pytest.raises(ValueError, match=field):
+        AlarmSettings(**{field: -1.0})
+
+
+# ---- arm, groups, colours, tile text -------------------------------------------------------------
+
+
+def test_arm_frames_follow_the_elbow_angle():
+    from musclemon.bedsetup import load_setup
+    from musclemon.data import default_setup_path
+
+    arm = ArmDrawer(load_setup(default_setup_path()))
+    f0, f90 = arm.frame(0.0), arm.frame(math.pi / 2)
+    assert f0.muscle_names == list(paths.MUSCLES), "seven muscle paths"
+    assert f0.bones and all(b.shape[1] == 3 for b in f0.bones), "bones are 3-D polylines"
+    hand0, hand90, anchor = f0.band[0], f90.band[0], f0.band[1]
+    assert np.allclose(f0.band[1], f90.band[1]), "the band's anchor D does not move with the arm"
+    assert not np.allclose(hand0, hand90), "the hand end of the band moves with θ"
+    g = arm.setup.geometry
+    length0 = np.linalg.norm(anchor - arm.frame(0.0).band[0])
+    assert length0 == pytest.approx(g.s1_m - g.l1_m, rel=0.05), \
+        "at full extension the band runs along the forearm: L(0) = S1 − L1 (eq. 2 with θ = 0, H small)"
+
+
+def test_group_means_and_activation_colours():
+    v = np.arange(7 * 2, dtype=float).reshape(7, 2)
+    v[paths.MUSCLES.index("BICl"), 1] = np.nan
+    g1 = np.array([m in paths.GROUPS[1] for m in paths.MUSCLES])
+    bics = paths.MUSCLES.index("BICs")
+    bicl = paths.MUSCLES.index("BICl")
+    np.testing.assert_allclose(group_mean(v, g1), [(v[bics, 0] + v[bicl, 0]) / 2, v[bics, 1]],
+                               err_msg="a group's velocity is its muscles' mean (Fig. 13), NaN muscles left out")
+    c = activation_colors(np.array([0.0, 1.0, 2.0, np.nan]))
+    assert c[0].tolist() == [90, 90, 160] and c[1].tolist() == [235, 20, 20] and c[2].tolist() == c[1].tolist()
+    assert c[3].tolist() == [128, 128, 128], "an unknown activation is grey"
+
+
+def test_tile_text_shows_mode_alarms_and_velocity_loss():
+    rep = pb.RepetitionSummary(rep_index=4, set_index=2, velocity_loss_pct=23.4)
+    md = status_markdown("5", mode="replay", alarms=[("HIGH", "bed offline", "gone")], rep=rep,
+                         set_summary=None, online=False)
+    assert "REPLAYED" in md and "**HIGH** bed offline" in md and "23.4 %" in md
+    md = status_markdown("5", mode="live", alarms=[], rep=None, set_summary=None, online=True)
+    assert "live" in md and "no active alarms" in md and "no repetition" in md
