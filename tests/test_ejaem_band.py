@@ -66,7 +66,7 @@ def test_points_order_does_not_matter():
         ([[0, 0], [0.01, float("nan")], [0.02, 2], [0.03, 3]], "calibration point 1 .* is not finite"),
         ([[0, 0], [-0.01, 1], [0.02, 2], [0.03, 3]], "negative length change or force"),
         ([[0, 0, 0], [1, 1, 1]], r"shape \(n, 2\)"),
-        ([[0, 0], [0.01, 0], [0.02, 0], [0.03, 0]], "force falls"),
+        ([[0, 0], [0.01, 0], [0.02, 1], [0.03, 2]], "force stays at 0 N from 0 mm to 10 mm"),
     ],
 )
 def test_bad_points_are_refused(points, match):

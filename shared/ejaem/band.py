@@ -76,7 +76,12 @@ def _as_points(points_m_n: object) -> tuple[np.ndarray, np.ndarray]:
                 f"two calibration points at length change {dl[i] * 1e3:g} mm"
                 f" (forces {f[i - 1]:g} N and {f[i]:g} N): remove the duplicate"
             )
-        if f[i] <= f[i - 1]:
+        if f[i] == f[i - 1]:
+            raise CalibrationError(
+                f"calibration points are not monotonic: force stays at {f[i]:g} N from {dl[i - 1] * 1e3:g} mm"
+                f" to {dl[i] * 1e3:g} mm (a slack stretch belongs in L0, not in the curve)"
+            )
+        if f[i] < f[i - 1]:
             raise CalibrationError(
                 f"calibration points are not monotonic: force falls from {f[i - 1]:g} N at {dl[i - 1] * 1e3:g} mm"
                 f" to {f[i]:g} N at {dl[i] * 1e3:g} mm"
