@@ -186,3 +186,23 @@ def test_missing_port_is_retried_until_it_appears(harness):
     h.dev.start()
     _streaming(h)
     h.assert_clean()
+
+
+def test_random_drops_and_garbage_together_every_sent_sample_published_once(harness):
+    h = harness(dev={"time_scale": 10.0, "max_samples": 1600})
+    h.dev.drop_prob = 0.01
+    h.dev.garbage_prob = 0.01
+    h.start()
+    assert h.dev.wait_done(20)
+    sent = h.dev.counters["samples_sent"]
+    dropped = h.dev.counters["samples_dropped"]
+    assert dropped > 0 and h.dev.counters["garbage_bytes"] > 0, f"the faults did not happen: {h.dev.counters}"
+    h.wait_samples(sent)
+    s = h.samples()
+    assert sorted(s["seq"].tolist()) == sorted(h.dev.sent_seq), "a sent sample was lost or one was invented"
+    # Drops before the first and after the last sample are invisible to the host; all others are counted.
+    first, last = min(h.dev.sent_seq), max(h.dev.sent_seq)
+    inner_dropped = (last - first + 1) - sent
+    assert h.wait_counter("missing_samples", inner_dropped) == inner_dropped
+    assert h.counter("garbage_bytes") > 0
+    h.assert_clean()

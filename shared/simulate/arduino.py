@@ -458,10 +458,12 @@ class VirtualArduino:
             target = int((now - self._pace_start) * self.time_scale * self.rate_hz) + 1
             n = min(max(0, target - self._emitted), 4 * _BLOCK)
         if self.max_samples is not None:
-            n = min(n, self.max_samples - self.counters["samples_sent"] - self.counters["samples_dropped"])
-            if n <= 0:
+            left = self.max_samples - self.counters["samples_sent"] - self.counters["samples_dropped"]
+            left -= self.counters["unread_drops"]
+            if left <= 0:
                 self._done.set()
                 return 0
+            n = min(n, left)
         return n
 
     def _next_due_s(self, now: float) -> float:
