@@ -148,3 +148,16 @@ def test_console_script_draws_a_progress_bar_on_a_terminal(trial_csv, tmp_path):
     assert proc.returncode == 0, text
     assert "writing states [" in text and "100%" in text
     assert sum(1 for _ in out.open()) == t.size + 1
+
+
+def test_piqp_solver_option_gives_the_same_states(trial_csv, tmp_path):
+    path = trial_csv[0]
+    outs = {}
+    for solver in ("waterfill", "piqp"):
+        out = tmp_path / f"{solver}.csv"
+        args = ["--setup", str(EXAMPLE_SETUP), "--input", str(path), "--out", str(out), "--solver", solver]
+        assert estimate.main(args) == 0
+        rows = list(csv.reader(out.open()))
+        cols = [i for i, c in enumerate(rows[0]) if c.endswith("_force_N")]
+        outs[solver] = np.array([[float(r[i]) for i in cols] for r in rows[1:]])
+    np.testing.assert_allclose(outs["piqp"], outs["waterfill"], rtol=1e-6, atol=1e-5)

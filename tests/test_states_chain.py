@@ -171,3 +171,12 @@ def test_simulated_patient_sets_repetitions_and_fatigue(setup):
     loss = [r.velocity_loss_pct for r in reps[:6]]
     assert loss == sorted(loss)
     assert all(s.loads[0].max_force_n == pytest.approx(-31.3, abs=0.5) for s in sets)
+
+
+def test_empty_and_single_sample_batches(setup):
+    chain = BedChain(setup, nominal_rate_hz=80.0)
+    r = chain.process(np.array([], np.uint64), np.array([], np.int64), np.array([]))
+    assert r.muscles.force_n.shape == (0, 7) and r.muscles.solver_status.shape == (0,) and r.summaries == []
+    r = chain.process(np.array([0], np.uint64), np.array([0], np.int64), np.array([5.0]))
+    assert r.muscles.solver_status.tolist() == [so.SOLVED]  # θ known, no derivative yet: ω = α = 0, flagged
+    assert r.muscles.flags[0] & pb.ESTIMATE_FLAG_WARMUP
