@@ -294,6 +294,11 @@ class BandModel:
 
         Used by the simulated patient. Above the calibrated range it follows the same tangent as
         :meth:`length_m`, so the two are inverse everywhere.
+
+        Parameters
+        ----------
+        length_m : (n,) array_like
+            Band length L (m).
         """
         dl = np.asarray(length_m, dtype=float) - self.l0_m
         f = np.interp(dl, self._dl_tab, self._f_tab)

@@ -135,6 +135,13 @@ def find_plateaus(counts: object, *, min_samples: int = MIN_PLATEAU_SAMPLES) -> 
 def tare(counts: object, *, min_samples: int = MIN_PLATEAU_SAMPLES) -> Plateau:
     """The zero level from counts taken with the band slack and still.
 
+    Parameters
+    ----------
+    counts : (n,) array_like
+        Raw ADC counts.
+    min_samples : int
+        Fewest samples accepted.
+
     Raises
     ------
     CalibrationError
@@ -183,7 +190,11 @@ def calibrate_loadcell(
     phase : (n,) array_like of str, optional
         ``"tare"`` / ``"load"`` (anything else ignored) per sample; found automatically when None.
     gravity_m_s2 : float
-        Local gravity.
+        Local gravity (m/s²).
+    min_samples : int
+        Shortest steady level accepted (samples).
+    tare_utc : str, optional
+        ISO 8601 UTC time stamp stored with the calibration.
 
     Raises
     ------
@@ -239,7 +250,19 @@ def retare(
     min_samples: int = MIN_PLATEAU_SAMPLES,
     tare_utc: str | None = None,
 ) -> LoadCellFit:
-    """A new offset from counts with the band slack; the scale of ``old`` is kept (drift handling)."""
+    """A new offset from counts with the band slack; the scale of ``old`` is kept (drift handling).
+
+    Parameters
+    ----------
+    old : LoadCellCalibration
+        The current calibration (its scale and known mass are kept).
+    counts : (n,) array_like
+        Raw ADC counts taken with the band slack and still.
+    min_samples : int
+        Fewest samples accepted.
+    tare_utc : str, optional
+        ISO 8601 UTC time stamp of the new tare.
+    """
     pl = tare(counts, min_samples=min_samples)
     cal = LoadCellCalibration(pl.median_counts, old.scale_counts_per_n, tare_utc, old.known_mass_kg)
     return LoadCellFit(cal, pl, None, noise_sigma_counts(counts))

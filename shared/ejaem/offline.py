@@ -66,7 +66,7 @@ def estimate_kinematics(
         Sample rate (Hz); the median of the time steps when None.
     window_s, gap_factor : float
         Derivative window (s) and gap threshold (nominal periods), as in the live stream.
-    **stream_options
+    **stream_options : float
         ``slack_force_n``, ``negative_tolerance_n`` of :class:`EjaemStream`.
 
     Returns

@@ -269,7 +269,13 @@ class PatientSimulator:
         return theta, omega, alpha, tl.phase[i], set_index.astype(np.int64), tl.rep_index[i].astype(np.int64)
 
     def block(self, n: int) -> Trial:
-        """The next ``n`` samples (continuing where the previous call stopped)."""
+        """The next ``n`` samples (continuing where the previous call stopped).
+
+        Parameters
+        ----------
+        n : int
+            Number of samples (≥ 0).
+        """
         if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 0:
             raise ModelError(f"block size must be a whole number ≥ 0, got {n!r}")
         k = self._k + np.arange(n, dtype=np.int64)
@@ -297,6 +303,24 @@ def simulate_trial(
     """One trial: a single pass of ``plan`` (or ``duration_s`` of it, repeating if longer).
 
     Same seed, same output; equal to the first samples of a :class:`PatientSimulator` with that seed.
+
+    Parameters
+    ----------
+    setup : BedSetup
+        Geometry, band and load cell of the bed.
+    plan : ExercisePlan
+        The exercise and the sensor's noise.
+    rate_hz : float
+        Sample rate (Hz).
+    seed : int
+        Seeds the tremor phase and the noise.
+    duration_s : float, optional
+        Length (s); one pass of the plan when None.
+
+    Returns
+    -------
+    Trial
+        ``ceil(duration_s · rate_hz)`` samples.
     """
     sim = PatientSimulator(setup, plan, rate_hz=rate_hz, seed=seed)
     if duration_s is None:
