@@ -92,6 +92,10 @@ class Recorder:
         self._file_started_mono = 0
         self._next_retry_mono = 0
         self._buffer: collections.deque[tuple[str, bytes, int]] = collections.deque()
+        # samples in the open chunk: on a write error they go back to the buffer, so a failing disk
+        # loses nothing that the buffer can hold
+        self._unflushed: list[tuple[str, bytes, int]] = []
+        self._chunks_seen = 0
         self._dropped = 0
         self._event_seq = 0
         self._gaps = GapTracker()
@@ -164,7 +168,9 @@ class Recorder:
                     self._drain_buffer()
             return
         try:
-            self.writer.maybe_flush(now)
+            if self.writer.maybe_flush(now):
+                self._chunks_seen = self.writer.chunks_closed
+                self._unflushed.clear()
         except RecordingError as exc:
             self._fail(exc)
             return
@@ -237,9 +243,14 @@ class Recorder:
                 sequence=header.batch_seq,
             )
         except RecordingError as exc:
+            self._unflushed.append((key, data, log_time_ns))
             self._fail(exc)
-            self._buffer_or_drop(key, data, log_time_ns)
             return
+        if w.chunks_closed != self._chunks_seen:
+            self._chunks_seen = w.chunks_closed
+            self._unflushed.clear()
+        else:
+            self._unflushed.append((key, data, log_time_ns))
         self.counters.add("messages_written")
         self.counters.add("bytes_written", len(data))
         if w.bytes_written >= self.s.rotate_bytes:
@@ -294,6 +305,8 @@ class Recorder:
                 path, chunk_size_bytes=self.s.chunk_size_bytes, chunk_duration_s=self.s.chunk_duration_s
             )
             self.writer = w
+            self._chunks_seen = 0
+            self._unflushed.clear()
             w.add_metadata(METADATA_NAME, self._file_metadata(start))
             for bed, msg in sorted(self._setups.items()):
                 self._write_setup_metadata(bed, msg)
@@ -321,6 +334,7 @@ class Recorder:
         except RecordingError as exc:
             self._fail(exc)
             return
+        self._unflushed.clear()
         self.writer = None
         self.counters.add("rotations")
         self._open_file()
@@ -333,6 +347,11 @@ class Recorder:
         if self.writer is not None:
             self.writer.abandon()
             self.writer = None
+        if self._unflushed:  # the open chunk never reached the disk: write it again later
+            self.counters.add("messages_rewritten", len(self._unflushed))
+            self._buffer.extendleft(reversed(self._unflushed))
+            self._unflushed.clear()
+        self._chunks_seen = 0
         self._next_retry_mono = self._mono() + int(self.s.retry_s * 1e9)
         if first:
             log.error("%s", msg)

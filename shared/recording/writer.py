@@ -41,6 +41,7 @@ LIBRARY = f"musclemon/{__version__}"
 MESSAGE_ENCODING = "protobuf"
 
 DEFAULT_CHUNK_SIZE_BYTES = 256 * 1024
+_MESSAGE_RECORD_OVERHEAD = 31  # opcode, length, channel id, sequence, log and publish time
 DEFAULT_CHUNK_DURATION_S = 0.5
 
 
@@ -81,7 +82,12 @@ class RecordingWriter:
             self._file = open(self.path, "xb")  # noqa: SIM115 (closed in close())
         except OSError as exc:
             raise _os_error(self.path, "cannot create", exc) from None
-        self._writer = Writer(self._file, chunk_size=chunk_size_bytes, compression=comp)
+        # the size bound is kept here, not by mcap's writer, so every chunk closes through flush()
+        # and ``chunks_closed`` tells callers which messages are on disk
+        self._chunk_size = int(chunk_size_bytes)
+        self._open_bytes = 0
+        self.chunks_closed = 0
+        self._writer = Writer(self._file, chunk_size=1 << 62, compression=comp)
         self._schemas: dict[str, int] = {}
         self._channels: dict[str, tuple[int, str]] = {}
         self._chunk_open_since_ns: int | None = None
@@ -160,7 +166,11 @@ class RecordingWriter:
         now = time.monotonic_ns() if now_ns is None else now_ns
         if self._chunk_open_since_ns is None:
             self._chunk_open_since_ns = now
-        self.maybe_flush(now)
+        self._open_bytes += len(data) + _MESSAGE_RECORD_OVERHEAD
+        if self._open_bytes >= self._chunk_size:
+            self.flush()
+        else:
+            self.maybe_flush(now)
 
     def write_message(
         self, topic: str, msg: Message, *, log_time_ns: int, publish_time_ns: int | None = None, sequence: int = 0
@@ -198,7 +208,10 @@ class RecordingWriter:
     def flush(self) -> None:
         """Close the open chunk and hand everything to the operating system (no fsync)."""
         self._guard(self._writer.flush)
+        if self._chunk_open_since_ns is not None:
+            self.chunks_closed += 1
         self._chunk_open_since_ns = None
+        self._open_bytes = 0
 
     @property
     def bytes_written(self) -> int:

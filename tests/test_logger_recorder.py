@@ -1,0 +1,169 @@
+"""The logger's file side without a bus: bad input is counted and recorded, gaps are exact, setups
+describe every file, and a failing disk buffers, counts and resumes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from musclemon import keys
+from musclemon.bus.service import Counters
+from musclemon.errors import RecordingError
+from musclemon.logger.gaps import GapTracker, peek_header, tracked
+from musclemon.logger.recorder import Recorder, RecorderSettings
+from musclemon.messages import codec
+from musclemon.messages import musclemon_pb2 as pb
+from musclemon.recording import read_messages, scan
+from musclemon.recording.naming import recordings_of
+from tests.test_logger import WARD, events, raw_msg, setup_msg
+
+RAW = keys.raw_key(WARD, "3")
+
+
+def make(tmp_path: Path, **kw) -> tuple[Recorder, Counters, list[pb.Event]]:
+    counters = Counters()
+    published: list[pb.Event] = []
+    s = RecorderSettings(out_dir=tmp_path, ward=WARD, instance="t", keys_expr=keys.ward_expr(WARD), **kw)
+    rec = Recorder(s, counters, publish_event=published.append)
+    rec.start()
+    return rec, counters, published
+
+
+def test_peek_header_reads_only_the_header() -> None:
+    data = codec.encode(raw_msg(42))
+    h = peek_header(data)
+    assert h is not None and h.batch_seq == 42 and h.message_type == "musclemon.v1.RawBatch"
+    assert peek_header(b"") is None and peek_header(b"\x12\x00") is None
+    assert peek_header(b"\x0a\xff\xff\xff\xff\xff\xff") is None, "an endless varint is no header"
+    assert peek_header(b"\x0a\x10abc") is None, "a length beyond the payload is no header"
+
+
+def test_gap_tracker_ranges_and_resets() -> None:
+    g = GapTracker()
+    assert g.see(RAW, "a", 0) is None and g.see(RAW, "a", 1) is None
+    gap = g.see(RAW, "a", 5)
+    assert (gap.first_seq, gap.last_seq, gap.count) == (2, 4, 3)
+    assert g.see(RAW, "a", 0) is None, "a restarted count is no gap"
+    assert g.see(RAW, "b", 7) is None, "the first message of a source is no gap"
+    g.seed(RAW, "c", 9)
+    assert g.see(RAW, "c", 12).first_seq == 10
+    assert tracked(RAW) and not tracked(keys.setup_key(WARD, "3")) and not tracked("x/y")
+
+
+def test_bad_payloads_and_unknown_keys_are_counted_and_recorded(tmp_path) -> None:
+    rec, counters, published = make(tmp_path)
+    rec.handle(RAW, b"\xff\xfe", 10**18)  # not protobuf
+    rec.handle(RAW, codec.encode(setup_msg()), 10**18 + 1)  # a Setup on the raw key
+    rec.handle(RAW, b"\xff", 10**18 + 2)  # second bad one on the key: counted only
+    rec.handle(keys.bed_alive_key(WARD, "3", "acquisition"), b"x", 10**18 + 3)
+    rec.handle(RAW, codec.encode(raw_msg(0)), 10**18 + 4)
+    rec.close()
+    assert counters.get("decode_errors") == 3 and counters.get("unknown_keys") == 1
+    assert counters.get("messages_written") == 1
+    (f,) = recordings_of(tmp_path, WARD)
+    errs = events(f, "decode_error")
+    assert len(errs) == 1 and errs[0].key == RAW and "no header" in errs[0].text
+    unknown = events(f, "unknown_key")
+    assert unknown and "no message is published on bed_alive keys" in unknown[0].text
+    assert [m.topic for m in read_messages(f) if m.schema_name == "musclemon.v1.RawBatch"] == [RAW]
+    assert {e.kind for e in published} >= {"file_opened", "decode_error", "unknown_key", "file_closed"}
+
+
+def test_wrong_schema_version_is_refused_by_name(tmp_path) -> None:
+    rec, _, _ = make(tmp_path)
+    msg = raw_msg(0)
+    msg.header.schema_version = 2
+    rec.handle(RAW, msg.SerializeToString(), 10**18)
+    rec.close()
+    (f,) = recordings_of(tmp_path, WARD)
+    assert "schema version 2, this logger reads 1" in events(f, "decode_error")[0].text
+
+
+def test_every_file_carries_the_setups_known_so_far(tmp_path) -> None:
+    rec, _, _ = make(tmp_path, rotate_bytes=3000, chunk_size_bytes=1000)
+    rec.handle(keys.setup_key(WARD, "3"), codec.encode(setup_msg("3")), 10**18)
+    for i in range(40):
+        rec.handle(RAW, codec.encode(raw_msg(i)), 10**18 + i + 1)
+    rec.close()
+    files = recordings_of(tmp_path, WARD)
+    assert len(files) >= 3
+    for f in files:
+        meta = dict(scan(f).metadata)
+        assert meta["setup/3"]["sha256"] == setup_msg().sha256, f"{f.name} must describe bed 3's setup"
+        assert meta["musclemon"]["ward"] == WARD
+    assert dict(scan(files[1]).metadata)["musclemon"]["previous_file"] == files[0].name
+
+
+def test_a_failing_disk_buffers_then_resumes_with_gap_and_drop_events(tmp_path, monkeypatch) -> None:
+    now = [0]
+    counters = Counters()
+    s = RecorderSettings(out_dir=tmp_path, ward=WARD, instance="t", keys_expr="x", retry_s=1.0, buffer_messages=5)
+    rec = Recorder(s, counters, mono_ns=lambda: now[0])
+    rec.start()
+    for i in range(3):
+        rec.handle(RAW, codec.encode(raw_msg(i)), 10**18 + i)
+    w = rec.writer
+    real_write = w.write
+
+    def broken(*a, **kw):
+        raise RecordingError(f"cannot write {w.path}: No space left on device (disk full or file size limit reached)")
+
+    monkeypatch.setattr(w, "write", broken)
+    rec.handle(RAW, codec.encode(raw_msg(3)), 10**18 + 3)
+    assert rec.level == pb.LEVEL_ERROR and "No space left on device" in rec.text and "retrying every 1 s" in rec.text
+    assert rec.writer is None and counters.get("write_errors") >= 1
+    # the open chunk (0, 1, 2) and the failed 3 wait in the buffer; 4 fills it to 5; 5..11 are dropped
+    assert counters.get("messages_rewritten") == 4
+    for i in range(4, 12):
+        rec.handle(RAW, codec.encode(raw_msg(i)), 10**18 + i)
+    assert counters.get("messages_dropped") == 7
+    rec.tick()  # too early to retry
+    assert rec.writer is None
+    now[0] = 2 * 10**9
+    rec.tick()
+    assert rec.writer is not None and rec.level == pb.LEVEL_INFO
+    assert real_write is not None
+    rec.handle(RAW, codec.encode(raw_msg(12)), 10**18 + 12)
+    rec.close()
+    files = recordings_of(tmp_path, WARD)
+    assert len(files) == 2
+    assert not scan(files[0]).complete, "the broken file was abandoned, not finished"
+    seqs = [m.decode().header.batch_seq for m in read_messages(files) if m.topic == RAW]
+    assert seqs == [0, 1, 2, 3, 4, 12], "the open chunk and the buffer are written after the disk recovers"
+    (dropped,) = events(files[1], "dropped")
+    assert "7 messages dropped" in dropped.text
+    (gap,) = events(files[1], "gap")
+    assert (gap.key, gap.first_seq, gap.last_seq) == (RAW, 5, 11), "the dropped ones are a gap with their range"
+
+
+def test_start_reads_the_previous_file_to_find_gaps_across_a_restart(tmp_path) -> None:
+    rec, _, _ = make(tmp_path)
+    for i in range(5):
+        rec.handle(RAW, codec.encode(raw_msg(i)), 10**18 + i)
+    rec.close()
+    rec2, counters, _ = make(tmp_path)
+    assert rec2.resumed_from == recordings_of(tmp_path, WARD)[0]
+    rec2.handle(RAW, codec.encode(raw_msg(9)), 10**18 + 100)
+    rec2.close()
+    (gap,) = events(recordings_of(tmp_path, WARD)[-1], "gap")
+    assert (gap.key, gap.first_seq, gap.last_seq) == (RAW, 5, 8) and counters.get("gap_messages") == 4
+
+
+@pytest.mark.parametrize("bad", ["", "a b", "x/y"])
+def test_cli_rejects_bad_ward_ids(bad, capsys) -> None:
+    from musclemon.logger.main import build_parser, config_from_args
+
+    parser = build_parser()
+    with pytest.raises(SystemExit) as e:
+        config_from_args(parser, parser.parse_args(["--out", "/tmp/x", "--ward", bad]))
+    assert e.value.code == 2 and "ward id" in capsys.readouterr().err
+
+
+def test_cli_rejects_non_positive_sizes(capsys) -> None:
+    from musclemon.logger.main import build_parser, config_from_args
+
+    parser = build_parser()
+    with pytest.raises(SystemExit):
+        config_from_args(parser, parser.parse_args(["--out", "/tmp/x", "--rotate-mb", "0"]))
+    assert "--rotate-mb must be positive, got 0.0" in capsys.readouterr().err
