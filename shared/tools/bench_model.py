@@ -251,6 +251,12 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     if args.batch < 1 or args.baseline_samples < 1 or args.seconds <= 0:
         build_parser().error("--batch, --baseline-samples and --seconds must be positive")
+    batches = int(args.seconds * args.rate_hz) // args.batch
+    if batches <= args.warmup_batches:
+        build_parser().error(
+            f"--seconds {args.seconds:g} at {args.rate_hz:g} Hz gives {batches} batches of {args.batch};"
+            f" more than --warmup-batches {args.warmup_batches} are needed"
+        )
     res = run(args)
     if args.json:
         print(json.dumps(res))
