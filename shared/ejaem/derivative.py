@@ -28,6 +28,8 @@ GRID_TOL = 2e-3
 """Timestamps within 0.2 % of a step of a uniform grid count as uniform (20 µs at 100 Hz, above the
 4 µs resolution of an Arduino's ``micros()``); the resulting ω error is of that relative order."""
 
+_CHUNK = 20_000  # outputs per vectorized pass: ≤ 20 MB of work arrays for a 21-sample window
+
 _GRIDS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, int, float, np.ndarray]] = {}
 
 
@@ -93,6 +95,22 @@ def local_quadratic(
     count : (k,) int ndarray
         Samples used by each fit.
     """
+    if len(out_idx) > _CHUNK:  # bound the (5, k, n) work arrays; rows are independent
+        parts = [
+            local_quadratic(
+                t_ns,
+                y,
+                out_idx[a : a + _CHUNK],
+                lo[a : a + _CHUNK],
+                hi[a : a + _CHUNK],
+                offsets,
+                scale_s,
+                grid_tol=grid_tol,
+                min_quadratic=min_quadratic,
+            )
+            for a in range(0, len(out_idx), _CHUNK)
+        ]
+        return tuple(np.concatenate([p[i] for p in parts]) for i in range(3))  # type: ignore[return-value]
     idx = out_idx[:, None] + offsets[None, :]
     full = bool((out_idx + offsets[0] >= lo).all() and (out_idx + offsets[-1] <= hi).all())
     if not full:
