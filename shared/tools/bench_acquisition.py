@@ -7,7 +7,8 @@
    a subscriber on a real zenoh session; each sample's latency is the time from the write of its line
    to the pty until its batch arrives on the bus (both clocks are this process's monotonic clock).
    Run once with one sample per batch (the pipeline itself) and once with the service's defaults
-   (10 samples or 50 ms per batch, so a sample also waits for its batch to fill).
+   (10 samples or 50 ms per batch, so a sample also waits for its batch to fill), and once with a
+   bare reader that only puts the sequence numbers (the floor: pty, scheduling and zenoh).
 
 ``--write`` replaces the Acquisition section of docs/benchmarks.md with the figures.
 """
@@ -132,7 +133,35 @@ def _free_port() -> int:
         return int(s.getsockname()[1])
 
 
-def bench_latency(rate_hz: float, seconds: float, batch_args: list[str], warmup_s: float = 1.0) -> dict:
+_ECHO_SCRIPT = r"""
+import json, sys
+import serial, zenoh
+port, endpoint, key = sys.argv[1:4]
+conf = zenoh.Config()
+for k, v in (("mode", "peer"), ("connect/endpoints", [endpoint]), ("listen/endpoints", ["tcp/127.0.0.1:0"]),
+             ("scouting/multicast/enabled", False)):
+    conf.insert_json5(k, json.dumps(v))
+ser = serial.Serial(port, 115200, timeout=0.01)
+ser.write(b"C,START\n")
+with zenoh.open(conf) as session:
+    pub = session.declare_publisher(key)
+    tail = b""
+    while True:
+        data = ser.read(max(1, ser.in_waiting))
+        if not data:
+            continue
+        lines = (tail + data).split(b"\n")
+        tail = lines.pop()
+        seqs = [ln.split(b",")[1] for ln in lines if ln.startswith(b"S,")]
+        if seqs:
+            pub.put(b",".join(seqs))
+"""
+"""The floor: read the pty and put the sequence numbers, nothing else (no checks, no protobuf)."""
+
+
+def bench_latency(
+    rate_hz: float, seconds: float, batch_args: list[str], warmup_s: float = 1.0, *, baseline: bool = False
+) -> dict:
     import zenoh
 
     from musclemon import keys
@@ -146,13 +175,28 @@ def bench_latency(rate_hz: float, seconds: float, batch_args: list[str], warmup_
     shutil.copyfile(Path(__file__).resolve().parents[2] / "examples" / "bed.toml", setup_path)
     port = _free_port()
     conf = zenoh.Config()
-    for k, v in (("mode", "peer"), ("listen/endpoints", [f"tcp/127.0.0.1:{port}"]), ("connect/endpoints", []),
-                 ("scouting/multicast/enabled", False)):
+    for k, v in (
+        ("mode", "peer"),
+        ("listen/endpoints", [f"tcp/127.0.0.1:{port}"]),
+        ("connect/endpoints", []),
+        ("scouting/multicast/enabled", False),
+    ):
         conf.insert_json5(k, json.dumps(v))
     arrivals: list[tuple[int, list[int]]] = []
     proc = None
-    dev = VirtualArduino(load_setup(setup_path), rate_hz=rate_hz, time_scale=1.0, device_id="bench-1",
-                         link=tmp / "tty", autostart=False, record_write_times=True)
+    # This process runs the device thread and the subscriber callback: let them hand over the GIL
+    # within 0.5 ms instead of the default 5 ms, so the measurement does not add its own delay.
+    switch = sys.getswitchinterval()
+    sys.setswitchinterval(0.0005)
+    dev = VirtualArduino(
+        load_setup(setup_path),
+        rate_hz=rate_hz,
+        time_scale=1.0,
+        device_id="bench-1",
+        link=tmp / "tty",
+        autostart=False,
+        record_write_times=True,
+    )
     try:
         with zenoh.open(conf) as session:
             ready = threading.Event()
@@ -160,20 +204,44 @@ def bench_latency(rate_hz: float, seconds: float, batch_args: list[str], warmup_
             def on_sample(s: zenoh.Sample) -> None:  # only records: no zenoh call, no blocking
                 t = time.monotonic_ns()
                 try:
-                    msg = codec.decode(s.payload.to_bytes(), pb.RawBatch)
-                    arrivals.append((t, list(msg.seq)))
+                    if baseline:
+                        seqs = [int(x) for x in s.payload.to_bytes().split(b",")]
+                    else:
+                        seqs = list(codec.decode(s.payload.to_bytes(), pb.RawBatch).seq)
+                    arrivals.append((t, seqs))
                     ready.set()
                 except Exception:
                     pass
 
             with session.declare_subscriber(keys.raw_key("bench", "1"), on_sample):
                 dev.start()
-                cmd = [sys.executable, "-m", "musclemon.cli", "acquisition", "--ward", "bench", "--bed", "1",
-                       "--port", str(tmp / "tty"), "--setup", str(setup_path), "--connect",
-                       f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0", "--log-level", "WARNING",
-                       *batch_args]
-                proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
-                                        start_new_session=True)
+                cmd = [
+                    sys.executable,
+                    "-m",
+                    "musclemon.cli",
+                    "acquisition",
+                    "--ward",
+                    "bench",
+                    "--bed",
+                    "1",
+                    "--port",
+                    str(tmp / "tty"),
+                    "--setup",
+                    str(setup_path),
+                    "--connect",
+                    f"tcp/127.0.0.1:{port}",
+                    "--listen",
+                    "tcp/127.0.0.1:0",
+                    "--log-level",
+                    "WARNING",
+                    *batch_args,
+                ]
+                if baseline:
+                    key = keys.raw_key("bench", "1")
+                    cmd = [sys.executable, "-c", _ECHO_SCRIPT, str(tmp / "tty"), f"tcp/127.0.0.1:{port}", key]
+                proc = subprocess.Popen(
+                    cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True
+                )
                 if not ready.wait(30):
                     raise RuntimeError("no samples from the acquisition within 30 s")
                 time.sleep(warmup_s)
@@ -182,6 +250,7 @@ def bench_latency(rate_hz: float, seconds: float, batch_args: list[str], warmup_
                 time.sleep(seconds)
                 got = list(arrivals)
     finally:
+        sys.setswitchinterval(switch)
         if proc is not None:
             os.killpg(proc.pid, signal.SIGTERM)
             proc.wait(15)
@@ -199,7 +268,7 @@ def bench_latency(rate_hz: float, seconds: float, batch_args: list[str], warmup_
     return {
         "rate_hz": rate_hz,
         "seconds": seconds,
-        "batch_args": " ".join(batch_args) or "(defaults)",
+        "batch_args": "baseline: read + put, no checks" if baseline else (" ".join(batch_args) or "(defaults)"),
         "samples": int(a.size),
         "p50_ms": float(np.percentile(a, 50)),
         "p99_ms": float(np.percentile(a, 99)),
@@ -267,7 +336,9 @@ def render(parser: dict, lat: list[dict], command: str) -> str:
         "",
         "Targets: parser ≥ 200,000 lines/s; p99 < 5 ms at 1 kHz. With the default batching a sample also"
         " waits for its batch (up to 10 samples = 9 ms at 1 kHz), which the second row shows; the first row"
-        " is the pipeline itself (`--batch-max-samples 1`).",
+        " is the pipeline itself (`--batch-max-samples 1`). The last row is the floor of this machine in the same"
+        " run: a bare process that reads the pty and puts the sequence numbers (no parsing checks, no clock"
+        " mapping, no protobuf), through the same pty, zenoh and subscriber.",
         "",
     ]
     return "\n".join(lines)
@@ -296,8 +367,9 @@ def main(argv: list[str] | None = None) -> int:
     print(json.dumps({"parser": parser}, indent=2))
     lat: list[dict] = []
     if not args.skip_latency:
-        for batch in (["--batch-max-samples", "1"], []):
-            r = bench_latency(args.rate_hz, args.latency_s, batch)
+        runs = [(["--batch-max-samples", "1"], False), ([], False), ([], True)]
+        for batch, base in runs:
+            r = bench_latency(args.rate_hz, args.latency_s, batch, baseline=base)
             print(json.dumps({"latency": r}, indent=2))
             lat.append(r)
     text = render(parser, lat, command.strip())
