@@ -22,7 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-EXAMPLE = Path(__file__).resolve().parents[2] / "examples" / "bed.toml"
+DEFAULT_SETUP = Path("examples/bed.toml")
 
 
 def _stats_us(samples_ns: list[int]) -> tuple[float, float]:
@@ -75,11 +75,11 @@ def _baseline(setup, seq, t_ns, force, batch: int) -> list[int]:
     return times
 
 
-def run(batches: int, batch: int) -> list[tuple[str, float, float]]:
+def run(batches: int, batch: int, setup_path: Path = DEFAULT_SETUP) -> list[tuple[str, float, float]]:
     from musclemon.bedsetup import load_setup
     from musclemon.ejaem.stream import EjaemStream
 
-    setup = load_setup(EXAMPLE)
+    setup = load_setup(setup_path)
     rng = np.random.default_rng(0)
     rows = []
     warm = 50
@@ -105,10 +105,17 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="musclemon bench ejaem", description=__doc__.splitlines()[0])
     p.add_argument("--batches", type=int, default=3000, help="timed batches per case (default 3000)")
     p.add_argument("--batch", type=int, default=10, help="samples per batch (default 10)")
+    p.add_argument("--setup", type=Path, default=DEFAULT_SETUP, help=f"bed setup (default {DEFAULT_SETUP})")
     args = p.parse_args(argv)
     if args.batches < 10 or args.batch < 1:
         p.error("--batches must be ≥ 10 and --batch ≥ 1")
-    rows = run(args.batches, args.batch)
+    from musclemon.errors import MusclemonError
+
+    try:
+        rows = run(args.batches, args.batch, args.setup)
+    except MusclemonError as exc:
+        print(f"musclemon bench ejaem: {exc}", file=sys.stderr)
+        return 2
     import numpy
 
     print(f"# musclemon bench ejaem --batches {args.batches} --batch {args.batch}")
