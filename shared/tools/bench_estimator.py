@@ -83,7 +83,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--duration-s", type=float, default=20.0, help="measurement window per N (default 20 s)")
     p.add_argument("--warmup-s", type=float, default=5.0, help="run before measuring, after every bed is served")
-    p.add_argument("--cpu", type=int, default=0, help="CPU the estimator is pinned to (default 0)")
+    p.add_argument(
+        "--cpu", type=int, default=0, help="CPU the estimator is pinned to (default 0; -1: not pinned, the OS decides)"
+    )
     p.add_argument("--latency-target-ms", type=float, default=20.0, help="p99 latency target (default 20 ms)")
     p.add_argument("--json", default=None, metavar="FILE", help="write all results as JSON")
     p.add_argument("--baseline-batches", type=int, default=2000, help="chain calls of the in-process baseline")
@@ -345,7 +347,7 @@ def run_step(n: int, args: argparse.Namespace, session: Any, port: int, setup_te
         stderr=subprocess.STDOUT,
         text=True,
         start_new_session=True,
-        preexec_fn=(lambda: _pin(args.cpu)) if hasattr(os, "sched_setaffinity") else None,
+        preexec_fn=(lambda: _pin(args.cpu)) if hasattr(os, "sched_setaffinity") and args.cpu >= 0 else None,
         env={**os.environ, "PYTHONUNBUFFERED": "1"},
     )
     lines: list[str] = []
@@ -529,7 +531,7 @@ def main(argv: list[str] | None = None) -> int:
     ramp = [] if (args.no_ramp or args.beds) else [n for n in RAMP_AFTER if n <= args.max_beds]
     total_s = args.duration_s + args.warmup_s + 60
     forces = _forces(setup, int(total_s * args.rate_hz) + 10 * args.batch_samples + 10_000, args.rate_hz)
-    if hasattr(os, "sched_setaffinity") and (os.cpu_count() or 1) > 1:
+    if hasattr(os, "sched_setaffinity") and (os.cpu_count() or 1) > 1 and args.cpu >= 0:
         others = set(range(os.cpu_count() or 1)) - {args.cpu}
         os.sched_setaffinity(0, others)
     base = baseline(setup, forces, args)
