@@ -57,7 +57,7 @@ def build_parser() -> argparse.ArgumentParser:
         "a network cut; what cannot be recovered is recorded as a gap event.",
     )
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the MCAP files (created if missing)")
-    p.add_argument("--ward", default="w1", help="ward id (default: w1)")
+    p.add_argument("--ward", default="demo", help="ward id (default: demo, as the other services)")
     p.add_argument(
         "--keys", default=None, metavar="EXPR", help="zenoh key expression to record (default: musclemon/<ward>/**)"
     )
