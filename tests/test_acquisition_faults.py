@@ -168,7 +168,8 @@ def test_port_auto_ignores_a_port_that_is_not_our_device(harness, tmp_path):
     master, slave = pty.openpty()
     try:
         os.symlink(os.ttyname(slave), tmp_path / "ttyMM0")
-        h = harness(dev={"link": tmp_path / "ttyMM5"}, port="auto", port_globs=(str(tmp_path / "ttyMM*"),))
+        h = harness(dev={"link": tmp_path / "ttyMM5"}, port="auto", port_globs=(str(tmp_path / "ttyMM*"),),
+                    probe_timeout_s=0.5)
         h.start()
         _streaming(h)
         assert h.wait_counter("probe_failures") >= 1

@@ -274,12 +274,12 @@ def test_setup_push_accepted_is_saved_announced_and_survives_restart(harness, tm
     wait_for(lambda: (h.drain(), any(s.revision == 1 for s in h.setups))[1], 5, what="setup announcement")
     ann = next(s for s in h.setups if s.revision == 1)
     assert parse_setup(ann.toml).patient.body_mass_kg == 81.5 and ann.origin == "push from test/1"
-    # A restart keeps it, with its revision.
+    # A restart keeps it, with its revision: a new service on the same file serves it.
     h.close()
-    from musclemon.acquisition.setup_store import SetupStore
-
-    store = SetupStore(h.setup_path)
-    assert store.revision == 1 and store.setup.patient.body_mass_kg == 81.5
+    h2 = harness(setup_text=h.setup_path.read_text()).start()
+    replies = list(h2.session.get(keys.setup_key(WARD, BED), timeout=5))
+    served = codec.decode(replies[0].ok.payload.to_bytes(), pb.Setup)
+    assert served.revision == 1 and parse_setup(served.toml).patient.body_mass_kg == 81.5
 
 
 def test_setup_push_rejected_changes_nothing_and_says_why(harness):

@@ -75,6 +75,7 @@ class AcquisitionConfig:
     backoff_max_s: float = 2.0
     port_globs: tuple[str, ...] = DEFAULT_PORT_GLOBS
     device_id: str | None = None
+    probe_timeout_s: float = 2.5
     instance: str = field(default_factory=default_instance)
     mode: str = "live"
     expected_rate_hz: float = 80.0
@@ -139,6 +140,12 @@ def build_parser() -> argparse.ArgumentParser:
         help=f"with --port auto: paths to probe, repeatable (default {' '.join(DEFAULT_PORT_GLOBS)})",
     )
     p.add_argument("--device-id", default=None, help="with --port auto: accept only this device id")
+    p.add_argument(
+        "--probe-timeout-s",
+        type=float,
+        default=2.5,
+        help="with --port auto: wait this long for a candidate's hello (an Uno reboots on open), s (default 2.5)",
+    )
     p.add_argument("--instance", default=None, help="instance id in message sources (default <host>-<pid>)")
     p.add_argument(
         "--data-mode",
@@ -169,7 +176,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.batch_max_samples < 1:
         parser.error(f"--batch-max-samples must be at least 1, got {args.batch_max_samples}")
     for name in ("batch_max_latency_ms", "cache_s", "heartbeat_s", "status_period_s", "retare_window_s", "stall_s",
-                 "garbage_timeout_s", "backoff_max_s"):
+                 "garbage_timeout_s", "backoff_max_s", "probe_timeout_s"):
         if not getattr(args, name) > 0:
             parser.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)!r}")
     conf = config_from_parsed(parser, args)
@@ -198,6 +205,7 @@ def main(argv: list[str] | None = None) -> int:
         backoff_max_s=args.backoff_max_s,
         port_globs=tuple(args.port_glob) if args.port_glob else DEFAULT_PORT_GLOBS,
         device_id=args.device_id,
+        probe_timeout_s=args.probe_timeout_s,
         instance=args.instance or default_instance(),
         mode=args.data_mode,
     )
@@ -259,6 +267,7 @@ class _Acquisition:
             backoff_max_s=config.backoff_max_s,
             port_globs=config.port_globs,
             device_id=config.device_id,
+            probe_timeout_s=config.probe_timeout_s,
         )
         self.bus: BedBus | None = None
         self.mode = _MODES[config.mode]

@@ -113,7 +113,7 @@ class SerialLink:
         backoff_max_s: float = 2.0,
         port_globs: tuple[str, ...] | list[str] = DEFAULT_PORT_GLOBS,
         device_id: str | None = None,
-        probe_timeout_s: float = 1.0,
+        probe_timeout_s: float = 2.5,
     ) -> None:
         self.port = port
         self.baud = int(baud)
