@@ -333,3 +333,23 @@ def test_warm_up_takes_omega_from_a_line_then_the_quadratic(setup):
     for i in (11, 15, 30):  # 12 samples and more: the quadratic, exact at the newest sample
         assert res.omega_rad_s[i] == pytest.approx(0.3 + 1.0 * t[i], abs=1e-8)
     assert res.has(WARMUP)[:20].all()
+
+
+def test_device_reset_with_the_gap_flag_restarts_time_and_seq(setup):
+    # After a device reset both seq and the device clock start again near 0; acquisition flags it.
+    force = _force_for(setup, np.radians(np.linspace(60, 90, 200)))
+    seq = np.concatenate([np.arange(100), np.arange(100)]).astype(np.uint64)
+    t_ns = np.concatenate([np.arange(100), np.arange(100)]).astype(np.int64) * DT_NS
+    gap = np.zeros(200, bool)
+    gap[100] = True
+    res = _run(EjaemStream(setup, nominal_rate_hz=RATE), force, t_ns=t_ns, seq=seq, gap=gap)
+    assert not res.has(TIME_INVALID).any()
+    assert res.has(GAP_BEFORE).nonzero()[0].tolist() == [100]
+    assert res.has(WARMUP)[100:120].all() and not res.has(WARMUP)[120:].any()
+    assert np.isfinite(res.omega_rad_s[101:]).all()
+    for batch in (1, 10, 64):
+        again = _run(EjaemStream(setup, nominal_rate_hz=RATE), force, t_ns=t_ns, seq=seq, gap=gap, batch=batch)
+        np.testing.assert_array_equal(again.omega_rad_s, res.omega_rad_s)
+    # Without the flag the old clock is still the reference: every sample after the reset is in the past.
+    blind = _run(EjaemStream(setup, nominal_rate_hz=RATE), force, t_ns=t_ns, seq=seq)
+    assert blind.has(TIME_INVALID)[100:].all()

@@ -18,6 +18,8 @@ Rules, each sample flagged with :class:`musclemon.messages.musclemon_pb2.Estimat
 - **Gaps** (``gap_before`` from acquisition, a jump in ``seq``, or a time step above
   ``gap_factor`` nominal periods): the derivative restarts, ``GAP_BEFORE`` on that sample; the first
   N − 1 samples of every (re)start are ``WARMUP`` (fits over fewer samples; ω NaN on the very first).
+  A ``gap_before`` sample also restarts the time and seq references (a device reset or clock step
+  starts both again), as :meth:`EjaemStream.reset` does.
 
 Sign conventions (the paper's Table 2: elongation along the rope is positive): ``rope_force_n`` is
 |F_rope| ≥ 0; the band force on the hand, in that convention, is −|F_rope|; ``band_rate_m_s`` is
@@ -31,6 +33,7 @@ Li et al. (2019), BioMed Research International, doi:10.1155/2019/8963289, eq. (
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass, fields
 
 import numpy as np
@@ -213,7 +216,8 @@ class EjaemStream:
         force_n : (n,) float ndarray
             Band force |F_rope| (N) from the load-cell calibration.
         gap_before : (n,) bool ndarray, optional
-            Acquisition's RAW_FLAG_GAP_BEFORE per sample.
+            A discontinuity before the sample: acquisition's RAW_FLAG_GAP_BEFORE, DEVICE_RESET or
+            CLOCK_STEP. Derivatives, time and seq references restart there.
 
         Returns
         -------
@@ -244,13 +248,34 @@ class EjaemStream:
                 raise ModelError(f"gap_before has shape {gb.shape}, expected {f.shape}")
             if not gb.any():
                 gb = None
+        if gb is not None:
+            # A gap from acquisition (lost samples, device reset, clock step) is a discontinuity: the
+            # derivatives restart and so do the time and seq references (after a device reset both
+            # start again near 0). Each piece is processed on its own, so batching cannot matter.
+            bounds = [0, *np.flatnonzero(gb).tolist(), n]
+            parts = []
+            for a, b in itertools.pairwise(bounds):
+                if b > a:
+                    if gb[a]:
+                        self._discontinuity()
+                    part = self._process(seq[a:b], t[a:b], f[a:b])
+                    if gb[a]:
+                        part.flags[0] |= GAP_BEFORE
+                    parts.append(part)
+            return EjaemResult.concatenate(parts)
+        return self._process(seq, t, f)
+
+    def _discontinuity(self) -> None:
+        self.reset()
+        self._pending_gap = True
+
+    def _process(self, seq: np.ndarray, t: np.ndarray, f: np.ndarray) -> EjaemResult:
+        n = len(f)
         theta, length, flags = self.angle(f)
         if n == 0:
             return self.assemble(theta, np.empty(0), np.empty(0), length, f, flags)
-        if gb is None and self._fast_ok(seq, t, flags):
+        if self._fast_ok(seq, t, flags):
             return self._fast(t, theta, length, f, flags)
-        if gb is None:
-            gb = np.zeros(n, bool)
 
         # Time order: a sample is usable only if its time is after every earlier one.
         prev_max = np.empty(n, np.int64)
@@ -262,8 +287,8 @@ class EjaemStream:
         flags[~time_ok] |= TIME_INVALID
         ok_idx = np.flatnonzero(time_ok)
 
-        # Events that restart the derivatives: acquisition's gap flag, a seq jump, a long time step.
-        event = gb.copy()
+        # Events that restart the derivatives (besides acquisition's gap flag): a seq jump, a long time step.
+        event = np.zeros(n, bool)
         # A seq jump: above the highest seq received so far + 1 (duplicates and late resends are not gaps).
         first = self._last_seq is None
         max_before = np.empty(n, np.uint64)
