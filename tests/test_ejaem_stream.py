@@ -289,7 +289,8 @@ def test_unobservable_setup_is_refused(setup):
 @given(
     cuts=st.lists(st.integers(1, 399), max_size=12),
     faults=st.lists(
-        st.tuples(st.integers(0, 399), st.sampled_from(["nan", "neg", "big", "dup", "back", "skip"])), max_size=8
+        st.tuples(st.integers(0, 399), st.sampled_from(["nan", "neg", "big", "dup", "back", "skip", "gap", "reset"])),
+        max_size=8,
     ),
 )
 def test_any_batching_of_any_faulty_stream_is_identical(cuts, faults):
@@ -299,6 +300,7 @@ def test_any_batching_of_any_faulty_stream_is_identical(cuts, faults):
     force = _force_for(setup, np.radians(65.0 + 40.0 * np.sin(2 * math.pi * 0.4 * t)))
     t_ns = np.arange(n, dtype=np.int64) * DT_NS
     seq = np.arange(n, dtype=np.uint64)
+    gap = np.zeros(n, bool)
     for i, kind in faults:
         if kind == "nan":
             force[i] = np.nan
@@ -312,10 +314,16 @@ def test_any_batching_of_any_faulty_stream_is_identical(cuts, faults):
             t_ns[i] = t_ns[i - 5]
         elif kind == "skip":
             seq[i:] += 2
-    whole = EjaemStream(setup, nominal_rate_hz=RATE).process(seq, t_ns, force)
+        elif kind == "gap":
+            gap[i] = True
+        elif kind == "reset":  # device restarted: seq and clock start again, acquisition flags it
+            seq[i:] -= seq[i]
+            t_ns[i:] -= t_ns[i]
+            gap[i] = True
+    whole = EjaemStream(setup, nominal_rate_hz=RATE).process(seq, t_ns, force, gap)
     stream = EjaemStream(setup, nominal_rate_hz=RATE)
     bounds = [0, *sorted(set(cuts)), n]
-    parts = [stream.process(seq[a:b], t_ns[a:b], force[a:b]) for a, b in itertools.pairwise(bounds) if b > a]
+    parts = [stream.process(seq[a:b], t_ns[a:b], force[a:b], gap[a:b]) for a, b in itertools.pairwise(bounds) if b > a]
     joined = EjaemResult.concatenate(parts)
     for f in dataclasses.fields(EjaemResult):
         np.testing.assert_array_equal(getattr(joined, f.name), getattr(whole, f.name), err_msg=f.name)
