@@ -16,6 +16,7 @@
 from __future__ import annotations
 
 import argparse
+import importlib.metadata
 import json
 import os
 import platform
@@ -125,6 +126,10 @@ def bench_logger_rate(rate_hz: float | None, seconds: float, tmp: Path) -> dict:
             for line in proc.stdout:
                 if "ready" in line:
                     break
+            import threading
+
+            # keep reading the logger's output so that it can never block on a full pipe
+            threading.Thread(target=lambda: [None for _ in proc.stdout], daemon=True).start()
             pub = zext.declare_advanced_publisher(
                 session,
                 key,
@@ -168,8 +173,6 @@ def bench_logger_rate(rate_hz: float | None, seconds: float, tmp: Path) -> dict:
                         n += 1
             pub_s = time.perf_counter() - t0
             # wait for the logger to write everything: its status counts messages_written
-            import threading
-
             written = [-1]
 
             def on_status(sample) -> None:
@@ -186,11 +189,10 @@ def bench_logger_rate(rate_hz: float | None, seconds: float, tmp: Path) -> dict:
                     last, last_change = written[0], time.monotonic()
                 time.sleep(0.05)
             sub.undeclare()
-            _ = threading
             pub.undeclare()
         finally:
             os.killpg(proc.pid, signal.SIGTERM)
-            proc.wait(30)
+            proc.wait(300)  # it writes what it still has queued, then finishes the file
     files = recordings_of(out, WARD)
     seqs, lat, log_times, payload_bytes, gaps = [], [], [], 0, 0
     for m in read_messages(files):
@@ -314,10 +316,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--bed-seconds", type=float, default=120.0, help="seconds of one bed for bytes per bed-hour")
     p.add_argument("--json", default=None, metavar="FILE", help="write all results as JSON")
     args = p.parse_args(argv)
-    import zenoh
 
     print(
-        f"musclemon {__version__}, zenoh {zenoh.__version__ if hasattr(zenoh, '__version__') else '?'}, "
+        f"musclemon {__version__}, eclipse-zenoh {importlib.metadata.version('eclipse-zenoh')}, "
         f"python {platform.python_version()}, {platform.machine()}, {os.cpu_count()} cores,"
         f" load average {os.getloadavg()[0]:.2f}"
     )
