@@ -252,3 +252,11 @@ def test_loadcell_live_without_samples_is_refused(bed, bus_args, capsys):
     with pytest.raises(SystemExit) as e:
         calibrate.main([*argv[:-2], "--duration-s", "-1", *bus_args])
     assert e.value.code == 2
+
+
+def test_band_uses_the_setups_fit_degree_when_no_degree_is_given(bed, capsys):
+    bed.write_text(bed.read_text().replace("[band]\n", "[band]\nfit_degree = 3\n"), encoding="utf-8")
+    assert calibrate.main(["band", "--setup", str(bed)]) == 0
+    assert "degree 3 (given)" in capsys.readouterr().out
+    s = load_setup(bed)
+    assert s.band.fit.degree == 3 and s.band.fit_degree == 3

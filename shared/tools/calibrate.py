@@ -145,7 +145,9 @@ def _band_main(args: argparse.Namespace) -> int:
     setup = load_setup(args.setup)
     points = read_band_points_csv(args.points) if args.points else np.array(setup.band.points, dtype=float)
     try:
-        fit, report = band_report(setup, points, args.degree)
+        # --degree, else the setup's band.fit_degree, else cross-validation.
+        degree = args.degree if args.degree is not None else setup.band.fit_degree
+        fit, report = band_report(setup, points, degree)
     except CalibrationError as exc:
         print(f"musclemon calibrate band: refused: {exc}", file=sys.stderr)
         return 1
@@ -156,7 +158,7 @@ def _band_main(args: argparse.Namespace) -> int:
     if args.dry_run:
         print("dry run: setup not changed")
         return 0
-    new = _with_band(setup, points, fit, args.degree)
+    new = _with_band(setup, points, fit, degree)
     save_setup(new, args.setup)
     print(f"[band.fit] written to {args.setup}")
     return 0
