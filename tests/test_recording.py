@@ -264,3 +264,22 @@ def test_names_carry_ward_and_utc_start(tmp_path: Path) -> None:
         parse_recording_name("x.mcap")
     with pytest.raises(ValueError, match="contains '/'"):
         recording_name("a/b", t)
+
+
+def test_unique_drops_a_cache_delivered_twice_across_files(tmp_path: Path) -> None:
+    """A logger restarted within the cache window writes the end of the previous file again."""
+    from musclemon.recording.reader import unique
+
+    a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
+    sent = [codec.encode(raw_batch(i)) for i in range(30)]
+    with RecordingWriter(a) as w:
+        for i in range(20):
+            w.write(RAW, pb.RawBatch, sent[i], log_time_ns=1000 + i, publish_time_ns=1000 + i)
+    with RecordingWriter(b) as w:
+        for i in range(10, 30):  # 10..19 again, from the publisher's cache
+            w.write(RAW, pb.RawBatch, sent[i], log_time_ns=2000 + i, publish_time_ns=1000 + i)
+    merged = list(read_messages([a, b]))
+    assert len(merged) == 40
+    assert [m.data for m in unique(merged)] == sent, "each message once, in order"
+    assert len(list(unique(merged, window=10))) == 30, "a window as long as the overlap is enough"
+    assert len(list(unique(merged, window=5))) == 40, "the window bounds the memory, and the look-back"

@@ -11,6 +11,7 @@ Several files are merged by log time (each file in its own order), so rotated fi
 
 from __future__ import annotations
 
+import collections
 import heapq
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
@@ -219,6 +220,29 @@ def read_messages(
     if len(ps) == 1:
         return _iter_file(ps[0], topic_filter, recover)
     return heapq.merge(*(_iter_file(p, topic_filter, recover) for p in ps), key=lambda m: m.log_time_ns)
+
+
+def unique(messages: Iterable[RecordedMessage], *, window: int = 100_000) -> Iterator[RecordedMessage]:
+    """``messages`` without exact repeats (same topic, same bytes) among the last ``window`` of a topic.
+
+    A logger restarted within a publisher's cache window receives the cache again, so the end of one
+    file reappears at the start of the next; every musclemon message carries its publish time and
+    ``batch_seq``, so equal bytes on a topic are the same message delivered twice.
+    """
+    seen: dict[str, tuple[collections.deque, set]] = {}
+    for m in messages:
+        d = seen.get(m.topic)
+        if d is None:
+            d = seen[m.topic] = (collections.deque(), set())
+        order, keys_ = d
+        h = hash(m.data)
+        if h in keys_:
+            continue
+        order.append(h)
+        keys_.add(h)
+        if len(order) > window:
+            keys_.discard(order.popleft())
+        yield m
 
 
 def read_metadata(path: str | Path) -> list[tuple[str, dict[str, str]]]:

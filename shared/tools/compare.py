@@ -24,6 +24,7 @@ from google.protobuf.message import Message
 from musclemon import keys
 from musclemon.errors import DecodeError, KeyParseError, MusclemonError
 from musclemon.recording import read_messages
+from musclemon.recording.reader import unique
 
 PROVENANCE_FIELDS = ("publish_time_ns", "source", "mode")
 
@@ -72,7 +73,7 @@ def _load(paths: Iterable[Path], include_status: bool, topics: set[str] | None) 
             return False
         return include_status or not _is_status(t)
 
-    for m in read_messages(list(paths), topic_filter=keep):
+    for m in unique(read_messages(list(paths), topic_filter=keep)):
         try:
             out.setdefault(m.topic, []).append(m.decode())
         except DecodeError:

@@ -32,6 +32,7 @@ from musclemon import keys
 from musclemon.errors import DecodeError, KeyParseError, MusclemonError
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.recording import METADATA_NAME, SETUP_METADATA_PREFIX, read_messages, read_metadata
+from musclemon.recording.reader import unique
 
 TABLE2_ORDER = ("rope", "TRClg", "TRCm", "TRClt", "BICs", "BICl", "BRA", "BRD")
 EXTENSORS = ("TRClg", "TRClt", "TRCm")
@@ -103,7 +104,7 @@ def load_session(files: list[Path]) -> Session:
     for name, data in s.metadata:
         if name == METADATA_NAME and data.get("ward"):
             s.ward = s.ward or data["ward"]
-    for m in read_messages(files):
+    for m in unique(read_messages(files)):
         try:
             p = keys.parse_key(m.topic)
         except KeyParseError:
