@@ -56,3 +56,30 @@ def test_parameters_section_matches_signature(qualname, func, doc):
         if p.name not in ("self", "cls") and p.kind is not inspect.Parameter.VAR_POSITIONAL
     }
     assert documented == params, f"{qualname}: documented {sorted(documented)} vs signature {sorted(params)}"
+
+
+def test_validation_numbers_are_what_the_roundtrip_computes():
+    # docs/validation.md's movement-only table comes from `musclemon simulate roundtrip --tremor-amplitude-deg 0`.
+    import dataclasses
+    from pathlib import Path
+
+    from musclemon.bedsetup import load_setup
+    from musclemon.simulate.patient import ExercisePlan
+
+    repo = Path(__file__).resolve().parent.parent
+    doc = (repo / "docs" / "validation.md").read_text(encoding="utf-8")
+    m = simulate.roundtrip(
+        load_setup(repo / "examples" / "bed.toml"), dataclasses.replace(ExercisePlan(), tremor_amplitude_deg=0.0)
+    )
+    clean, noisy = m["noise-free"], m["realistic noise"]
+    rows = [
+        f"| θ RMS error, taut part (deg) | {clean['theta_rms_deg']:.1e} | {noisy['theta_rms_deg']:.3f} |",
+        f"| θ max error, taut part (deg) | {clean['theta_max_deg']:.1e} | {noisy['theta_max_deg']:.2f} |",
+        f"| ω RMS error, live causal (deg/s) | {clean['omega_rms_deg_s']:.2f} | {noisy['omega_rms_deg_s']:.2f} |",
+        f"| ω RMS error, offline zero-phase (deg/s) | {clean['omega_offline_rms_deg_s']:.2f}"
+        f" | {noisy['omega_offline_rms_deg_s']:.2f} |",
+        f"| ω lag, live (ms) | {clean['omega_lag_ms']:.0f} | {noisy['omega_lag_ms']:.0f} |",
+    ]
+    for row in rows:
+        assert row in doc, f"docs/validation.md should contain {row!r}"
+    assert clean["theta_max_deg"] < 0.01 and noisy["theta_rms_deg"] < 0.5
