@@ -472,6 +472,15 @@ def build_parser() -> argparse.ArgumentParser:
         help="folder of these files on the hosts, written into the configurations (default: --dir, absolute)",
     )
 
+    rc = sub.add_parser("router-config", help="print (or write) a router's zenoh configuration, no secrets in it")
+    rc.add_argument("--ward", required=True, help="ward id")
+    rc.add_argument("--beds", required=True, help="bed selection, e.g. 1-20,31")
+    rc.add_argument("--pki-path", required=True, help="folder of the PKI files on the router host")
+    rc.add_argument("--listen", action="append", required=True, help="listen endpoint (repeatable)")
+    rc.add_argument("--no-acl", action="store_true", help="TLS, mutual TLS and passwords, but no access control")
+    rc.add_argument("--plain", action="store_true", help="clear-text TCP: a closed lab bench only")
+    rc.add_argument("--out", default=None, help="file to write (default: standard output)")
+
     ss = sub.add_parser("selfsigned", help="a self-signed certificate (what an impostor can make; for tests)")
     ss.add_argument("--dir", required=True)
     ss.add_argument("--name", required=True)
@@ -514,6 +523,25 @@ def main(argv: list[str] | None = None) -> int:
             print(f"ward {args.ward}: {len(issued)} certificates, passwords and zenoh configurations in {args.dir}")
             for n in issued:
                 print(f"  {n}")
+        elif args.cmd == "router-config":
+            from musclemon.tools import ward_config
+
+            conf = ward_config.router_config(
+                args.ward,
+                parse_bed_selection(args.beds),
+                pki_path=args.pki_path,
+                listen=args.listen,
+                tls=not args.plain,
+                acl=not (args.no_acl or args.plain),
+            )
+            made_by = ["musclemon", "pki", "router-config", "--ward", args.ward, "--beds", args.beds]
+            made_by += ["--pki-path", args.pki_path, *[f"--listen {e}" for e in args.listen]]
+            made_by += ["--no-acl"] * args.no_acl + ["--plain"] * args.plain
+            text = ward_config.dumps(conf, command=made_by)
+            if args.out:
+                Path(args.out).write_text(text)
+            else:
+                sys.stdout.write(text)
         elif args.cmd == "selfsigned":
             out = self_signed(Path(args.dir), args.name)
             print(f"{out.name} (self-signed): {out.cert}")
