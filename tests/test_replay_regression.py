@@ -234,6 +234,14 @@ def test_replayed_raw_stream_gives_the_same_estimates(service, bus_args, peer_fa
     c = cmp.compare([file_a], [file_b], topics={keys.kinematics_key(WARD, BED), keys.muscles_key(WARD, BED)})
     assert c.equal and all(t.count_a > 0 for t in c.topics)
     assert all(t.provenance_differences.get("mode", 0) == t.count_a for t in c.topics), "B is marked REPLAY"
+    # the physiotherapist's report reads the real estimator's output
+    from musclemon.tools import report
+
+    html_path = tmp_path / "report.html"
+    assert report.main([str(file_a), "--out", str(html_path)]) == 0
+    page = html_path.read_text()
+    assert "Bed 3" in page and page.count("data:image/png;base64,") >= 2 and "SIMULATED PATIENT" in page
+    assert "Repetitions" in page, "the two simulated repetitions must be in the report"
     # and the raw streams differ only in provenance (mode), never in data
     raw = cmp.compare([file_a], [file_b], topics={keys.raw_key(WARD, BED)})
     assert raw.equal and raw.topics[0].provenance_differences == {"mode": len(batches)}
