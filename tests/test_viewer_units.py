@@ -229,3 +229,11 @@ def test_tile_text_shows_mode_alarms_and_velocity_loss():
     assert "REPLAYED" in md and "**HIGH** bed offline" in md and "23.4 %" in md
     md = status_markdown("5", mode="live", alarms=[], rep=None, set_summary=None, online=True)
     assert "live" in md and "no active alarms" in md and "no repetition" in md
+
+
+def test_a_limit_crossing_is_raised_once_even_when_evaluated_late():
+    m = _monitor(limit_hold_s=1)
+    m.on_kinematics("1", np.array([pb.ESTIMATE_FLAG_FORCE_OUT_OF_RANGE]), 0)
+    assert [(c.condition, c.active) for c in m.evaluate(10 * S)] == [("force_out_of_range", True)], \
+        "a loaded station evaluating late must still show the crossing"
+    assert [(c.condition, c.active) for c in m.evaluate(11 * S)] == [("force_out_of_range", False)]

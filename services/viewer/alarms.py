@@ -23,6 +23,9 @@ Conditions (``condition`` id, kind, priority):
                                                  ``limit_hold_s``
 ==========================  =========  ========  ==============================================================
 
+An event older than its hold time when first evaluated (a loaded station) is still raised once: a
+limit crossing is never lost, it is only shown for less long.
+
 Replayed beds (header.mode == GENERATION_MODE_REPLAY) have no live acquisition: their liveliness, serial
 and estimator alarms are not raised; limit alarms and ``no_data`` are, with "replayed" in the text.
 """
@@ -182,6 +185,7 @@ class _Bed:
     near_max_text: str = ""
     unserved_since_ns: int | None = None
     active: dict[str, tuple[str, int]] = field(default_factory=dict)  # condition -> (text, since wall ns)
+    latched: set[str] = field(default_factory=set)  # limit events not yet raised (shown at least once)
 
 
 class AlarmMonitor:
@@ -206,6 +210,14 @@ class AlarmMonitor:
         self._wall_ns = wall_ns
         self._beds: dict[str, _Bed] = {}
         self._estimators: dict[str, tuple[int, frozenset[str]]] = {}
+        self._f0_cache: dict[tuple[str, ...], np.ndarray] = {}
+
+    def _f0_for(self, names: tuple[str, ...]) -> np.ndarray:
+        """F0 (N) per name; a muscle without F0 gets inf (never near its maximum)."""
+        f0 = self._f0_cache.get(names)
+        if f0 is None:
+            f0 = self._f0_cache[names] = np.array([self.max_force_n.get(n) or np.inf for n in names], dtype=float)
+        return f0
 
     # ---- beds ------------------------------------------------------------------------------------
 
@@ -276,6 +288,7 @@ class AlarmMonitor:
         if n:
             b.oor_ns = now_ns
             b.oor_count = n
+            b.latched.add("force_out_of_range")
 
     def on_muscles(
         self,
@@ -288,24 +301,25 @@ class AlarmMonitor:
         """A muscle batch: ``force_n`` (n_muscles, n) in the order of ``names``; SolverStatus (n,)."""
         b = self._bed(bed, now_ns)
         b.last_data_ns = now_ns
-        names = list(names)
+        names = tuple(names)
         f = np.asarray(force_n, dtype=float).reshape(len(names), -1)
         worst_name, worst_frac = "", 0.0
-        for i, name in enumerate(names):
-            f0 = self.max_force_n.get(name)
-            if not f0 or f.shape[1] == 0:
-                continue
-            with np.errstate(invalid="ignore"):
-                peak = np.nanmax(f[i]) if np.any(np.isfinite(f[i])) else np.nan
-            if np.isfinite(peak) and peak / f0 > worst_frac:
-                worst_name, worst_frac = name, float(peak / f0)
+        if f.shape[1]:
+            f0 = self._f0_for(names)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                frac = np.where(np.isfinite(f), f, -np.inf).max(axis=1) / f0  # (n_muscles,)
+            i = int(np.argmax(frac))
+            if np.isfinite(frac[i]) and frac[i] > 0:
+                worst_name, worst_frac = names[i], float(frac[i])
         capacity = int(np.count_nonzero(np.asarray(solver_status) == pb.SOLVER_STATUS_LEAST_VIOLATION))
         if worst_frac >= self.settings.near_max_fraction:
             b.near_max_ns = now_ns
             b.near_max_text = f"{worst_name} at {100 * worst_frac:.0f} % of its maximum force"
+            b.latched.add("muscle_near_max")
         elif capacity:
             b.near_max_ns = now_ns
             b.near_max_text = f"load beyond the muscles' capacity in {capacity} samples"
+            b.latched.add("muscle_near_max")
 
     def on_bed_status(self, bed: str, status: pb.Status, now_ns: int) -> None:
         """The acquisition's per-bed status: serial fault counters (monotonic)."""
@@ -314,6 +328,7 @@ class AlarmMonitor:
         total = sum(faults.values())
         if b.serial_total is not None and total > b.serial_total:
             b.serial_increase_ns = now_ns
+            b.latched.add("serial_faults")
             grown = [k for k, v in sorted(faults.items()) if v]
             b.serial_detail = f"{total - b.serial_total} new ({', '.join(f'{k}={faults[k]}' for k in grown)})"
         elif b.serial_total is not None and total < b.serial_total:
@@ -342,6 +357,7 @@ class AlarmMonitor:
                 if cond not in wanted:
                     text, since = b.active.pop(cond)
                     changes.append(AlarmChange(bed, cond, False, f"ended ({text})", since, b.mode))
+            b.latched.clear()
             for cond, text in wanted.items():
                 if cond not in b.active:
                     since = self._wall_ns()
@@ -370,14 +386,16 @@ class AlarmMonitor:
                     out["estimator_not_serving"] = f"bed {bed}: acquisition alive, no estimator lists the bed"
             else:
                 b.unserved_since_ns = None
-            if b.serial_increase_ns is not None and (now - b.serial_increase_ns) / 1e9 <= s.serial_fault_window_s:
+            recent = b.serial_increase_ns is not None and (now - b.serial_increase_ns) / 1e9 <= s.serial_fault_window_s
+            if recent or "serial_faults" in b.latched:
                 out["serial_faults"] = f"bed {bed}: {b.serial_detail}"
         known = b.last_data_ns is not None or b.alive is True
         if known and no_data and "bed_offline" not in out and "estimator_not_serving" not in out:
             out["no_data"] = f"bed {bed}: no data for {silent_s:.0f} s{tag}"
-        if b.oor_ns is not None and (now - b.oor_ns) / 1e9 <= s.limit_hold_s:
+        if "force_out_of_range" in b.latched or (b.oor_ns is not None and (now - b.oor_ns) / 1e9 <= s.limit_hold_s):
             out["force_out_of_range"] = f"bed {bed}: {b.oor_count} samples beyond the band's calibration{tag}"
-        if b.near_max_ns is not None and (now - b.near_max_ns) / 1e9 <= s.limit_hold_s:
+        recent = b.near_max_ns is not None and (now - b.near_max_ns) / 1e9 <= s.limit_hold_s
+        if "muscle_near_max" in b.latched or recent:
             out["muscle_near_max"] = f"bed {bed}: {b.near_max_text}{tag}"
         return out
 

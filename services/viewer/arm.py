@@ -25,6 +25,8 @@ log = logging.getLogger(__name__)
 REST_COLOR = np.array([90, 90, 160], dtype=float)
 """Muscle colour at activation 0 (a muted blue); activation 1 is full red, as the paper's red muscles."""
 FULL_COLOR = np.array([235, 20, 20], dtype=float)
+ANGLE_STEP_RAD = math.radians(0.5)
+"""Resolution of the drawn arm: half a degree, below what a screen shows."""
 
 
 def activation_colors(activation: np.ndarray) -> np.ndarray:
@@ -58,6 +60,7 @@ class ArmDrawer:
 
     def __init__(self, setup: BedSetup | None) -> None:
         self.setup = setup
+        self._cache: dict[int, ArmFrame] = {}
         self._model = None
         self.source = "2-link arm from the setup geometry (no musculoskeletal model available)"
         try:
@@ -100,7 +103,22 @@ class ArmDrawer:
         return None
 
     def frame(self, theta_rad: float) -> ArmFrame:
-        """The arm at elbow angle ``theta_rad`` (0 = full extension)."""
+        """The arm at elbow angle ``theta_rad`` (0 = full extension), to :data:`ANGLE_STEP_RAD`.
+
+        Frames are cached per step: the model's obstacle-set wrapping takes milliseconds per angle,
+        and a 40-bed ward draws 200 frames a second.
+        """
+        if not math.isfinite(theta_rad):
+            theta_rad = 0.0
+        key = round(float(theta_rad) / ANGLE_STEP_RAD)
+        hit = self._cache.get(key)
+        if hit is None:
+            hit = self._frame_at(key * ANGLE_STEP_RAD)
+            if len(self._cache) < 4096:
+                self._cache[key] = hit
+        return hit
+
+    def _frame_at(self, theta_rad: float) -> ArmFrame:
         th = float(theta_rad)
         hand = self._elbow + self._l1 * (math.cos(th) * self._u0 + math.sin(th) * self._u90)
         anchor = self._elbow + self._s1 * self._u0 + self._h * self._u90

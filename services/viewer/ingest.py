@@ -18,6 +18,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 
 from musclemon.bedsetup import BedSetup
@@ -36,6 +37,9 @@ _EXTENSOR_MASK = np.array([m in paths.EXTENSORS for m in paths.MUSCLES])
 _GROUP_MASKS = [np.array([m in paths.GROUPS[g] for m in paths.MUSCLES]) for g in sorted(paths.GROUPS)]
 _KIN_FIELDS = [f for _, f, _, _, _ in paths.KINEMATICS_SERIES]
 _MUSCLE_FIELDS = [f for _, f, _ in paths.MUSCLE_SERIES]
+_ACTIVATION = _MUSCLE_FIELDS.index("activation")
+MUSCLE_FORCE_ROW = _MUSCLE_FIELDS.index("force_n")
+"""Row of :attr:`WardRecorder.last_muscle_values` holding F_mt, (7, n) in MUSCLES order."""
 
 MODE_NAMES = {
     pb.GENERATION_MODE_UNSPECIFIED: "unknown",
@@ -53,7 +57,7 @@ class RecorderSettings:
     overview_rate_hz: float = 5.0
     detail_rate_hz: float = 0.0
     arm_rate_hz: float = 5.0
-    flush_period_s: float = 0.25
+    flush_period_s: float = 0.5
 
 
 @dataclass
@@ -77,12 +81,57 @@ class _BedState:
     status_text: str = ""
     samples: int = 0
     offset_ns: int = 0  # display time − recorded host time (0 unless replayed)
+    path: dict[str, str] = field(default_factory=dict)  # entity paths of this bed, built once
 
 
 RECORDED_TIMELINE = "recorded_time"
 """Second timeline of replayed beds: the host time the data was recorded at."""
 REPLAY_RESYNC_NS = 30_000_000_000
 """A replayed stream whose shifted time strays this far from now (seek, loop, new file) is re-shifted."""
+
+
+class _ArrowBatch:
+    """A ready arrow array with its component descriptor (rerun's ComponentBatchLike protocol)."""
+
+    __slots__ = ("_array", "_descriptor")
+
+    def __init__(self, descriptor: object, array: pa.Array) -> None:
+        self._descriptor = descriptor
+        self._array = array
+
+    def as_arrow_array(self) -> pa.Array:
+        return self._array
+
+    def component_descriptor(self) -> object:
+        return self._descriptor
+
+
+_SCALARS_DESCRIPTOR = next(iter(rr.Scalars.columns(scalars=np.zeros(1)))).component_descriptor()
+
+
+def scalar_columns(values: np.ndarray) -> list[rr.ComponentColumn]:
+    """``rr.Scalars.columns(scalars=values)`` for (n,) or (n, k) float arrays, without its per-call checks.
+
+    Same arrow layout (one row of k float64 per sample); about 10x cheaper, which matters at 40 beds
+    (docs/benchmarks.md, viewer section). tests/test_viewer_units.py checks it against rerun's own.
+    """
+    v = np.ascontiguousarray(values, dtype=np.float64)
+    n = v.shape[0]
+    k = 1 if v.ndim == 1 else int(np.prod(v.shape[1:]))
+    offsets = np.arange(0, n * k + 1, k, dtype=np.int32)
+    return [rr.ComponentColumn(_SCALARS_DESCRIPTOR, _ArrowBatch(_SCALARS_DESCRIPTOR, pa.array(v.reshape(-1))),
+                               offsets=offsets)]
+
+
+def _bed_paths(ward: str, bed: str) -> dict[str, str]:
+    p = {"power": paths.power_path(ward, bed)}
+    p.update({f"kin/{leaf}": paths.kinematics_path(ward, bed, leaf) for leaf, *_ in paths.KINEMATICS_SERIES})
+    p.update({f"mus/{leaf}": paths.muscle_path(ward, bed, leaf) for leaf, *_ in paths.MUSCLE_SERIES})
+    p["mus/group_power_w"] = paths.muscle_path(ward, bed, "group_power_w")
+    p.update({f"ov/{leaf}": paths.overview_path(ward, bed, leaf) for leaf in ("theta_deg", "rope_force_n",
+                                                                             "group_velocity")})
+    p.update({f"arm/{part}": paths.arm_path(ward, bed, part) for part in ("bones", "muscles", "band")})
+    return p
 
 
 def _times(t_ns: np.ndarray) -> rr.TimeColumn:
@@ -109,6 +158,8 @@ class WardRecorder:
         self.settings = settings or RecorderSettings()
         self._beds: dict[str, _BedState] = {}
         self.rows_sent = 0
+        self.last_muscle_values = np.zeros((len(_MUSCLE_FIELDS), _N_MUSCLES, 0))
+        """(fields, 7, n) values of the latest muscle batch (fields in MUSCLE_SERIES order)."""
 
     # ---- beds ------------------------------------------------------------------------------------
 
@@ -136,6 +187,7 @@ class WardRecorder:
             mus_overview=Decimator.from_rate(s.overview_rate_hz),
             arm_decimator=Decimator.from_rate(s.arm_rate_hz),
         )
+        st.path = _bed_paths(self.ward, bed)
         self._beds[bed] = st
         self._log_styling(bed)
         return True
@@ -225,8 +277,8 @@ class WardRecorder:
         t = self._shift(st, np.asarray(msg.t_host_ns, dtype=np.int64), now_ns)
         vals = np.empty((len(_KIN_FIELDS), n))
         for i, (f, (_, _, scale, _, _)) in enumerate(zip(_KIN_FIELDS, paths.KINEMATICS_SERIES, strict=True)):
-            vals[i] = np.asarray(getattr(msg, f), dtype=float) * scale
-        power = np.asarray(msg.rope_power_w, dtype=float)
+            vals[i] = np.fromiter(getattr(msg, f), dtype=float, count=n) * scale
+        power = np.fromiter(msg.rope_power_w, dtype=float, count=n)
         st.kin.append((t, vals, power))
         st.last_theta = (int(t[-1]), float(msg.theta_rad[-1]))
         st.host_minus_device_ns = int(t[-1]) - int(msg.t_device_ns[-1])
@@ -246,9 +298,10 @@ class WardRecorder:
             if j is None:
                 continue
             for i, f in enumerate(_MUSCLE_FIELDS):
-                vals[i, j] = getattr(s, f)
+                vals[i, j] = np.fromiter(getattr(s, f), dtype=float, count=n)
         st.mus.append((t, vals))
-        act = vals[_MUSCLE_FIELDS.index("activation"), :, -1]
+        self.last_muscle_values = vals
+        act = vals[_ACTIVATION, :, -1]
         st.last_activation = np.where(np.isfinite(act), act, st.last_activation)
         return n
 
@@ -266,7 +319,7 @@ class WardRecorder:
             self.rec.send_columns(
                 paths.velocity_loss_path(self.ward, bed),
                 indexes=[_times(np.array([t_ns]))],
-                columns=rr.Scalars.columns(scalars=np.array([rep.velocity_loss_pct])),
+                columns=scalar_columns(np.array([rep.velocity_loss_pct])),
             )
             self.rows_sent += 1
         elif kind == "set":
@@ -276,7 +329,7 @@ class WardRecorder:
         """The bed's setup (for the 3-D arm's geometry); a new digest rebuilds the arm."""
         st = self._state(bed)
         if st.arm is None or digest != st.setup_digest:
-            st.arm = ArmDrawer(setup)
+            st.arm = _arm_for(setup, digest)
             st.setup_digest = digest
 
     def arm_source(self, bed: str) -> str:
@@ -338,45 +391,45 @@ class WardRecorder:
         vals = np.concatenate([k[1] for k in st.kin], axis=1)
         power = np.concatenate([k[2] for k in st.kin])
         st.kin.clear()
-        w, rec = self.ward, self.rec
+        rec = self.rec
         keep = st.kin_detail.select(t)
         if keep.size:
             idx = _indexes(t[keep], st.offset_ns)
             for i, (leaf, _, _, _, _) in enumerate(paths.KINEMATICS_SERIES):
-                rec.send_columns(paths.kinematics_path(w, bed, leaf), indexes=idx,
-                                 columns=rr.Scalars.columns(scalars=vals[i, keep]))
-            rec.send_columns(paths.power_path(w, bed), indexes=idx, columns=rr.Scalars.columns(scalars=power[keep]))
+                rec.send_columns(st.path["kin/" + leaf], indexes=idx,
+                                 columns=scalar_columns(vals[i, keep]))
+            rec.send_columns(st.path["power"], indexes=idx, columns=scalar_columns(power[keep]))
             self.rows_sent += int(keep.size)
         ov = st.kin_overview.select(t)
         if ov.size:
             idx = _indexes(t[ov], st.offset_ns)
-            rec.send_columns(paths.overview_path(w, bed, "theta_deg"), indexes=idx,
-                             columns=rr.Scalars.columns(scalars=vals[0, ov]))
-            rec.send_columns(paths.overview_path(w, bed, "rope_force_n"), indexes=idx,
-                             columns=rr.Scalars.columns(scalars=vals[2, ov]))
+            rec.send_columns(st.path["ov/theta_deg"], indexes=idx,
+                             columns=scalar_columns(vals[0, ov]))
+            rec.send_columns(st.path["ov/rope_force_n"], indexes=idx,
+                             columns=scalar_columns(vals[2, ov]))
 
     def _flush_muscles(self, bed: str, st: _BedState) -> None:
         t = np.concatenate([m[0] for m in st.mus])
         vals = np.concatenate([m[1] for m in st.mus], axis=2)  # (fields, 7, n)
         st.mus.clear()
-        w, rec = self.ward, self.rec
+        rec = self.rec
         keep = st.mus_detail.select(t)
         if keep.size:
             idx = _indexes(t[keep], st.offset_ns)
             for i, (leaf, _, _) in enumerate(paths.MUSCLE_SERIES):
-                rec.send_columns(paths.muscle_path(w, bed, leaf), indexes=idx,
-                                 columns=rr.Scalars.columns(scalars=vals[i][:, keep].T))
+                rec.send_columns(st.path["mus/" + leaf], indexes=idx,
+                                 columns=scalar_columns(vals[i][:, keep].T))
             p = vals[_MUSCLE_FIELDS.index("active_power_w")] + vals[_MUSCLE_FIELDS.index("passive_power_w")]
             gp = np.stack([np.nansum(p[_FLEXOR_MASK][:, keep], axis=0), np.nansum(p[_EXTENSOR_MASK][:, keep], axis=0)])
-            rec.send_columns(paths.muscle_path(w, bed, "group_power_w"), indexes=idx,
-                             columns=rr.Scalars.columns(scalars=gp.T))
+            rec.send_columns(st.path["mus/group_power_w"], indexes=idx,
+                             columns=scalar_columns(gp.T))
             self.rows_sent += int(keep.size)
         ov = st.mus_overview.select(t)
         if ov.size:
             v = vals[_MUSCLE_FIELDS.index("fiber_velocity_m_s")][:, ov]
             groups = np.stack([group_mean(v, m) for m in _GROUP_MASKS])  # (4, k)
-            rec.send_columns(paths.overview_path(w, bed, "group_velocity"), indexes=_indexes(t[ov], st.offset_ns),
-                             columns=rr.Scalars.columns(scalars=groups.T))
+            rec.send_columns(st.path["ov/group_velocity"], indexes=_indexes(t[ov], st.offset_ns),
+                             columns=scalar_columns(groups.T))
 
     def _draw_arm(self, bed: str, st: _BedState) -> None:
         if st.last_theta is None:
@@ -385,17 +438,30 @@ class WardRecorder:
         if st.arm_decimator.select(np.array([t_ns])).size == 0:
             return
         if st.arm is None:
-            st.arm = ArmDrawer(None)
+            st.arm = _arm_for(None, "")
         frame = st.arm.frame(theta)
         rec = self.rec
         rec.set_time(paths.TIMELINE, timestamp=np.datetime64(t_ns, "ns"))
-        rec.log(paths.arm_path(self.ward, bed, "bones"),
+        rec.log(st.path["arm/bones"],
                 rr.LineStrips3D(frame.bones, colors=[paths.BONE_COLOR], radii=[0.006], labels=frame.bone_names))
         act = np.array([st.last_activation[_MUSCLE_INDEX[n]] for n in frame.muscle_names])
-        rec.log(paths.arm_path(self.ward, bed, "muscles"),
+        rec.log(st.path["arm/muscles"],
                 rr.LineStrips3D(frame.muscles, colors=activation_colors(act), radii=[0.004], labels=frame.muscle_names))
-        rec.log(paths.arm_path(self.ward, bed, "band"),
+        rec.log(st.path["arm/band"],
                 rr.LineStrips3D([frame.band], colors=[paths.BAND_COLOR], radii=[0.003]))
+
+
+_ARMS: dict[str, ArmDrawer] = {}
+
+
+def _arm_for(setup: BedSetup | None, digest: str) -> ArmDrawer:
+    """One drawer (and its frame cache) per distinct setup: beds with equal setups share it."""
+    arm = _ARMS.get(digest)
+    if arm is None:
+        if len(_ARMS) > 256:
+            _ARMS.clear()
+        arm = _ARMS[digest] = ArmDrawer(setup)
+    return arm
 
 
 def group_mean(values: np.ndarray, mask: np.ndarray) -> np.ndarray:

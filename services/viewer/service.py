@@ -27,9 +27,10 @@ from musclemon.errors import DecodeError, KeyParseError, SetupError
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.viewer import blueprint as bp
+from musclemon.viewer import paths
 from musclemon.viewer.alarms import AlarmChange, AlarmMonitor
 from musclemon.viewer.config import ViewerConfig
-from musclemon.viewer.ingest import WardRecorder, status_markdown
+from musclemon.viewer.ingest import MUSCLE_FORCE_ROW, WardRecorder, status_markdown
 from musclemon.viewer.sinks import Sinks
 
 log = logging.getLogger("musclemon.viewer")
@@ -221,10 +222,9 @@ class ViewerService:
             self.monitor.on_kinematics(bed, np.asarray(msg.flags, dtype=np.uint32), t_recv)
             self._last_seen[bed] = t_recv
         elif parsed.stream == keys.Stream.MUSCLES:
-            self.recorder.add_muscles(bed, msg, now_wall)
-            names = [s.name for s in msg.muscles]
-            force = np.array([list(s.force_n) for s in msg.muscles], dtype=float).reshape(len(names), -1)
-            self.monitor.on_muscles(bed, names, force, np.asarray(msg.solver_status), t_recv)
+            if self.recorder.add_muscles(bed, msg, now_wall):
+                force = self.recorder.last_muscle_values[MUSCLE_FORCE_ROW]
+                self.monitor.on_muscles(bed, paths.MUSCLES, force, np.asarray(msg.solver_status), t_recv)
             self._last_seen[bed] = t_recv
         elif parsed.stream == keys.Stream.SUMMARY:
             self.recorder.add_summary(bed, msg)
