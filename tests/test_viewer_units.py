@@ -232,7 +232,7 @@ def test_tile_text_shows_mode_alarms_and_velocity_loss():
 
 
 def test_a_limit_crossing_is_raised_once_even_when_evaluated_late():
-    m = _monitor(limit_hold_s=1)
+    m = _monitor(limit_hold_s=1, no_data_s=60)
     m.on_kinematics("1", np.array([pb.ESTIMATE_FLAG_FORCE_OUT_OF_RANGE]), 0)
     assert [(c.condition, c.active) for c in m.evaluate(10 * S)] == [("force_out_of_range", True)], \
         "a loaded station evaluating late must still show the crossing"
