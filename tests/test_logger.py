@@ -223,7 +223,9 @@ def test_records_every_stream_unchanged_and_stops_cleanly(service, bus_args, pee
     assert schema[raw_key] == "musclemon.v1.RawBatch" and schema[keys.alarm_key(WARD, "3")] == "musclemon.v1.Alarm"
     meta = dict(info.metadata)
     assert meta[METADATA_NAME]["ward"] == WARD and meta[METADATA_NAME]["software_version"]
-    assert "model_version" in meta[METADATA_NAME]
+    from musclemon.logger.recorder import model_version
+
+    assert meta[METADATA_NAME]["model_version"] == model_version() != "unknown"
     assert meta["setup/3"]["toml"] == SETUP_TOML and meta["setup/3"]["revision"] == "1"
     kinds = [e.kind for e in events(path)]
     assert kinds[0] == "file_opened" and kinds[-1] == "file_closed" and "gap" not in kinds
