@@ -103,3 +103,12 @@ def test_zero_phase_equals_savitzky_golay_on_uniform_samples(setup):
     ref_a = savgol_filter(res.theta_rad, 21, 2, deriv=2, delta=0.01)
     np.testing.assert_allclose(res.omega_rad_s[10:-10], ref_w[10:-10], rtol=0, atol=1e-9)
     np.testing.assert_allclose(res.alpha_rad_s2[10:-10], ref_a[10:-10], rtol=0, atol=1e-6)
+
+
+def test_an_unflagged_clock_step_back_is_accepted_after_a_window_of_faults(setup):
+    t = np.concatenate([np.arange(200), np.arange(200)]) / 100.0  # the recorder's clock restarted
+    force = _force(setup, np.radians(np.linspace(60, 90, 400)))
+    for zero_phase in (True, False):
+        res = estimate_kinematics(setup, t, force, zero_phase=zero_phase)
+        assert res.has(TIME_INVALID)[200:220].all() and not res.has(TIME_INVALID)[220:].any()
+        assert res.has(GAP_BEFORE)[220] and np.isfinite(res.omega_rad_s[230:]).all()

@@ -246,8 +246,8 @@ def test_reset_starts_over(setup):
     b = _run(stream, force)  # same seq and times again: fine after a reset
     for f in dataclasses.fields(EjaemResult):
         np.testing.assert_array_equal(getattr(a, f.name), getattr(b, f.name))
-    c = _run(stream, force)  # without a reset: every time is in the past
-    assert c.has(TIME_INVALID).all()
+    c = _run(stream, force)  # without a reset: in the past, until 21 in a row make it a clock step
+    assert c.has(TIME_INVALID)[:20].all() and not c.has(TIME_INVALID)[20:].any()
 
 
 def test_inputs_are_not_mutated_and_output_is_deterministic(setup):
@@ -358,6 +358,11 @@ def test_device_reset_with_the_gap_flag_restarts_time_and_seq(setup):
     for batch in (1, 10, 64):
         again = _run(EjaemStream(setup, nominal_rate_hz=RATE), force, t_ns=t_ns, seq=seq, gap=gap, batch=batch)
         np.testing.assert_array_equal(again.omega_rad_s, res.omega_rad_s)
-    # Without the flag the old clock is still the reference: every sample after the reset is in the past.
+    # Without the flag: refused as in the past until 21 in a row say the clock stepped back, then accepted.
     blind = _run(EjaemStream(setup, nominal_rate_hz=RATE), force, t_ns=t_ns, seq=seq)
-    assert blind.has(TIME_INVALID)[100:].all()
+    assert blind.has(TIME_INVALID)[100:120].all() and not blind.has(TIME_INVALID)[120:].any()
+    assert blind.has(GAP_BEFORE).nonzero()[0].tolist() == [120]
+    for batch in (1, 7, 64):
+        again = _run(EjaemStream(setup, nominal_rate_hz=RATE), force, t_ns=t_ns, seq=seq, batch=batch)
+        np.testing.assert_array_equal(again.flags, blind.flags)
+        np.testing.assert_array_equal(again.omega_rad_s, blind.omega_rad_s)

@@ -24,6 +24,7 @@ from musclemon.ejaem.stream import (
     WARMUP,
     EjaemResult,
     EjaemStream,
+    run_lengths,
 )
 from musclemon.errors import ModelError
 
@@ -108,11 +109,11 @@ def estimate_kinematics(
         return _finish(stream, out, f)
 
     theta, length, flags = stream.angle(f)
-    # Time order, as in the live stream: usable only if after every earlier (finite) time.
-    tt = np.where(finite_t, t_ns, np.iinfo(np.int64).min)
-    prev_max = np.concatenate(([np.iinfo(np.int64).min], np.maximum.accumulate(tt)[:-1]))
-    time_ok = finite_t & (tt > prev_max)
+    # Time order, as in the live stream: usable only if after every earlier (finite) time, until a run
+    # of window-length time faults says the clock stepped back (then a new reference, a boundary).
+    time_ok, clock_step = _time_order(t_ns, finite_t, stream.n_window)
     flags[~time_ok] |= TIME_INVALID
+    flags[clock_step] |= GAP_BEFORE
     acc = np.flatnonzero(time_ok & np.isfinite(theta))
     omega = np.full(n, np.nan)
     alpha = np.full(n, np.nan)
@@ -120,7 +121,7 @@ def estimate_kinematics(
         gap_ns = round(gap_factor * 1e9 / rate)
         ta = t_ns[acc]
         slack = (flags[acc] & SLACK) != 0
-        step_gap = np.concatenate(([False], np.diff(ta) > gap_ns))
+        step_gap = np.concatenate(([False], np.diff(ta) > gap_ns)) | clock_step[acc]
         flags[acc[step_gap]] |= GAP_BEFORE
         boundary = step_gap | np.concatenate(([True], slack[1:] != slack[:-1]))
         pos = np.arange(acc.size)
@@ -139,6 +140,30 @@ def estimate_kinematics(
             flags[acc[sl][count < len(offsets)]] |= WARMUP
     out = EjaemResult(theta, omega, alpha, length, np.empty(n), np.empty(n), np.empty(n), flags)
     return _finish(stream, out, f)
+
+
+def _time_order(t_ns: np.ndarray, finite: np.ndarray, run_limit: int) -> tuple[np.ndarray, np.ndarray]:
+    """(time_ok, clock_step) per sample: after every earlier time, with the live stream's clock-step rule."""
+    n = len(t_ns)
+    tt = np.where(finite, t_ns, np.iinfo(np.int64).min)
+    time_ok = np.zeros(n, bool)
+    clock_step = np.zeros(n, bool)
+    ref = np.iinfo(np.int64).min
+    start = 0
+    while start < n:
+        seg = tt[start:]
+        prev_max = np.maximum.accumulate(np.concatenate(([ref], seg)))[:-1]
+        ok = finite[start:] & (seg > prev_max)
+        hit = np.flatnonzero(run_lengths(~ok & finite[start:], 0) >= run_limit)
+        if not hit.size:
+            time_ok[start:] = ok
+            break
+        j = start + int(hit[0])
+        time_ok[start:j] = ok[: j - start]
+        time_ok[j] = clock_step[j] = True
+        ref = int(tt[j])
+        start = j + 1
+    return time_ok, clock_step
 
 
 def _empty(n: int) -> EjaemResult:

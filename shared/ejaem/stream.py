@@ -14,7 +14,8 @@ Rules, each sample flagged with :class:`musclemon.messages.musclemon_pb2.Estimat
 - **Out of range** (F above the band's calibrated range): θ from the tangent continuation of the fit,
   ``FORCE_OUT_OF_RANGE``; a length no angle reaches gives NaN with ``INVALID_INPUT`` as well.
 - **Time**: a device time not after the last accepted one (repeated, out of order) is
-  ``TIME_INVALID``: θ is reported, ω/α are NaN, the sample is left out of the window.
+  ``TIME_INVALID``: θ is reported, ω/α are NaN, the sample is left out of the window. After N such
+  samples in a row the clock is taken to have stepped back unflagged: a discontinuity, ``GAP_BEFORE``.
 - **Gaps** (``gap_before`` from acquisition, a jump in ``seq``, or a time step above
   ``gap_factor`` nominal periods): the derivative restarts, ``GAP_BEFORE`` on that sample; the first
   N − 1 samples of every (re)start are ``WARMUP`` (fits over fewer samples; ω NaN on the very first).
@@ -111,6 +112,22 @@ class EjaemResult:
         return (self.flags & flag) != 0
 
 
+def run_lengths(mask: np.ndarray, carry: int) -> np.ndarray:
+    """Length of the run of True ending at each element (0 where False).
+
+    Parameters
+    ----------
+    mask : (n,) bool ndarray
+        The condition per sample.
+    carry : int
+        Length of the run that ended just before ``mask[0]`` (continued by leading True values).
+    """
+    idx = np.arange(len(mask))
+    last_false = np.maximum.accumulate(np.where(mask, -1, idx))
+    run = idx - last_false
+    return np.where(last_false < 0, run + carry, run) * mask
+
+
 class EjaemStream:
     """Causal, stateful EJAEM of one bed (deterministic; batches of any size give the same output).
 
@@ -170,6 +187,7 @@ class EjaemStream:
         self._pending_restart = True  # the next accepted sample starts a segment
         self._pending_gap = False  # ... and was preceded by a gap (not just a reset)
         self._last_slack = False  # slack state of the last accepted sample
+        self._time_fault_run = 0  # consecutive time-invalid samples up to the last one processed
 
     # ---- per-sample maps, no state -----------------------------------------------------------
 
@@ -284,6 +302,22 @@ class EjaemStream:
             np.maximum.accumulate(t[:-1], out=prev_max[1:])
             np.maximum(prev_max[1:], prev_max[0], out=prev_max[1:])
         time_ok = t > prev_max
+        if not time_ok.all():
+            # A run of n_window time faults in a row: the device clock stepped back and acquisition did
+            # not flag it. Accept the new clock there (a discontinuity) rather than refuse it for ever.
+            bad = ~time_ok
+            run = run_lengths(bad, self._time_fault_run)
+            hit = np.flatnonzero(run >= self.n_window)
+            if hit.size:
+                j = int(hit[0])
+                head = self._process(seq[:j], t[:j], f[:j]) if j else None
+                self._discontinuity()
+                tail = self._process(seq[j:], t[j:], f[j:])
+                tail.flags[0] |= GAP_BEFORE
+                return EjaemResult.concatenate([head, tail] if head is not None else [tail])
+            self._time_fault_run = int(run[-1])
+        else:
+            self._time_fault_run = 0
         flags[~time_ok] |= TIME_INVALID
         ok_idx = np.flatnonzero(time_ok)
 
@@ -390,6 +424,7 @@ class EjaemStream:
         lo = np.zeros(k, np.int64)
         omega, alpha, _ = local_quadratic(all_t, all_th, pos, lo, pos, self._offsets, self._scale_s)
         self._seg_count += k
+        self._time_fault_run = 0
         self._last_t = int(t[-1])
         self._last_seq += k
         self._hist_t = all_t[-(self.n_window - 1) :]
