@@ -210,6 +210,7 @@ def run(config: LoggerConfig, stop: threading.Event) -> int:
                 if now >= next_status:
                     next_status = now + config.status_period_s
                     status_seq += 1
+                    counters.set_gauge("queued_messages", q.qsize())  # received, not yet handed to the writer
                     _publish_status(rec, counters, status_pub, started, status_seq)
                 for ev in pending_events:
                     event_pub.put(codec.encode(ev))
