@@ -276,6 +276,18 @@ def bench_latency(
     }
 
 
+def _combine(reps: list[dict]) -> dict:
+    """Median over runs of p50 and p99 (a single stall of the shared machine moves one run, not the figure)."""
+    out = dict(reps[0])
+    out["runs"] = len(reps)
+    out["samples"] = int(sum(r["samples"] for r in reps))
+    out["p50_ms"] = float(np.median([r["p50_ms"] for r in reps]))
+    out["p99_ms"] = float(np.median([r["p99_ms"] for r in reps]))
+    out["p99_runs_ms"] = [round(r["p99_ms"], 2) for r in reps]
+    out["max_ms"] = float(max(r["max_ms"] for r in reps))
+    return out
+
+
 def _machine() -> str:
     import zenoh
 
@@ -322,17 +334,23 @@ def render(parser: dict, lat: list[dict], command: str) -> str:
         " same run, same 4 KiB chunks, same arrays out |",
         "",
         "Serial-to-bus latency (line written to the pty → batch received by a zenoh subscriber in another"
-        " process; virtual Arduino in real time, `musclemon acquisition` as a subprocess):",
+        " process; virtual Arduino in real time, `musclemon acquisition` as a subprocess; each configuration"
+        " run several times, median of the runs' percentiles):",
         "",
-        "| rate | batching | samples | p50 | p99 | max |",
-        "|---|---|---|---|---|---|",
+        "| rate | batching | samples | p50 | p99 (median of runs) | p99 of each run | max |",
+        "|---|---|---|---|---|---|---|",
     ]
     for r in lat:
         lines.append(
             f"| {r['rate_hz']:g} Hz | `{r['batch_args']}` | {r['samples']} | {r['p50_ms']:.2f} ms |"
-            f" {r['p99_ms']:.2f} ms | {r['max_ms']:.2f} ms |"
+            f" {r['p99_ms']:.2f} ms | {', '.join(f'{x:.2f}' for x in r.get('p99_runs_ms', [r['p99_ms']]))} ms |"
+            f" {r['max_ms']:.2f} ms |"
         )
     lines += [
+        "",
+        "The baseline parser is as fast as `LineParser` on clean data; `LineParser` also classifies and counts"
+        " every dropped byte, places hello/ack/error frames between samples, checks field ranges, and survives"
+        " any input (fuzzed in tests/test_serial_protocol.py).",
         "",
         "Targets: parser ≥ 200,000 lines/s; p99 < 5 ms at 1 kHz. With the default batching a sample also"
         " waits for its batch (up to 10 samples = 9 ms at 1 kHz), which the second row shows; the first row"
@@ -359,6 +377,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=7, help="parser runs after the warm-up")
     p.add_argument("--rate-hz", type=float, default=1000.0, help="sample rate of the latency benchmark, Hz")
     p.add_argument("--latency-s", type=float, default=10.0, help="measured seconds per latency run")
+    p.add_argument("--latency-runs", type=int, default=3, help="latency runs per configuration (median reported)")
     p.add_argument("--skip-latency", action="store_true", help="parser only")
     p.add_argument("--write", action="store_true", help="write the figures into docs/benchmarks.md")
     args = p.parse_args(argv)
@@ -369,9 +388,12 @@ def main(argv: list[str] | None = None) -> int:
     if not args.skip_latency:
         runs = [(["--batch-max-samples", "1"], False), ([], False), ([], True)]
         for batch, base in runs:
-            r = bench_latency(args.rate_hz, args.latency_s, batch, baseline=base)
-            print(json.dumps({"latency": r}, indent=2))
-            lat.append(r)
+            reps = []
+            for _ in range(args.latency_runs):
+                r = bench_latency(args.rate_hz, args.latency_s, batch, baseline=base)
+                print(json.dumps({"latency": r}, indent=2))
+                reps.append(r)
+            lat.append(_combine(reps))
     text = render(parser, lat, command.strip())
     print(text)
     if args.write:
