@@ -25,7 +25,6 @@ import errno
 import os
 import queue
 import select
-import signal
 import sys
 import threading
 import time
@@ -36,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from musclemon.bedsetup import BedSetup, load_setup
+from musclemon.bus.service import install_stop_handlers
 from musclemon.errors import MusclemonError, SerialProtocolError
 from musclemon.serial_protocol import (
     DEFAULT_RATE_HZ,
@@ -642,8 +642,7 @@ def main(argv: list[str] | None = None) -> int:
         print(f"musclemon simulate arduino: {exc}", file=sys.stderr)
         return 2
     stop = threading.Event()
-    for sig in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(sig, lambda *_: stop.set())
+    install_stop_handlers(stop)
     try:
         dev = VirtualArduino(
             setup,
