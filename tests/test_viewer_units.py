@@ -237,3 +237,40 @@ def test_a_limit_crossing_is_raised_once_even_when_evaluated_late():
     assert [(c.condition, c.active) for c in m.evaluate(10 * S)] == [("force_out_of_range", True)], \
         "a loaded station evaluating late must still show the crossing"
     assert [(c.condition, c.active) for c in m.evaluate(11 * S)] == [("force_out_of_range", False)]
+
+
+def test_scalar_columns_match_rerun_own(tmp_path):
+    import rerun as rr
+    import rerun.chunk as rc
+
+    from musclemon.viewer.ingest import scalar_columns
+
+    values = np.arange(12, dtype=float).reshape(4, 3)
+    t = rr.TimeColumn("time", timestamp=np.arange(4, dtype=np.int64).astype("datetime64[ns]"))
+    rec = rr.RecordingStream("test-scalar-columns")
+    rec.save(tmp_path / "c.rrd")
+    rec.send_columns("/ours", indexes=[t], columns=scalar_columns(values))
+    rec.send_columns("/theirs", indexes=[t], columns=rr.Scalars.columns(scalars=values))
+    rec.disconnect()
+    got = {c.entity_path: c.to_record_batch() for c in rc.RrdReader(str(tmp_path / "c.rrd")).stream()
+           if c.entity_path in ("/ours", "/theirs")}
+    ours, theirs = got["/ours"], got["/theirs"]
+    assert ours.column("Scalars:scalars").to_pylist() == theirs.column("Scalars:scalars").to_pylist(), \
+        "the fast column builder must write exactly what rr.Scalars.columns writes"
+    assert ours.schema.field("Scalars:scalars").type == theirs.schema.field("Scalars:scalars").type
+
+
+def test_readme_documents_exactly_the_flags_the_parser_has():
+    import re
+    from pathlib import Path
+
+    from musclemon.viewer import main as viewer_main
+
+    readme = (Path(__file__).resolve().parent.parent / "services" / "viewer" / "README.md").read_text()
+    documented = set(re.findall(r"^\| `(--[a-z0-9-]+)", readme, flags=re.M))
+    parser = viewer_main.build_parser()
+    own = {o for a in parser._actions for o in a.option_strings if o.startswith("--")}
+    bus = {"--mode", "--listen", "--config", "--no-multicast-scouting", "--multicast-scouting", "--cfg",
+           "--print-config", "--help", "--log-level"}
+    assert documented <= own, f"README documents flags the viewer does not have: {documented - own}"
+    assert own - bus <= documented, f"flags missing from services/viewer/README.md: {own - bus - documented}"

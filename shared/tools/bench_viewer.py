@@ -10,9 +10,10 @@ in-process ``GrpcServerSink`` on 127.0.0.1, the ``--serve-web`` sink):
 
 1. ingest (one core): pre-encoded batches of ``--ingest-beds`` beds (``--batch`` samples at 100 Hz) fed
    through the viewer's message handler as fast as it goes. Candidate: batches coalesced and sent every
-   0.25 s of data time (the viewer's default ``--flush-period-s``). Baseline in the same run: every
+   0.5 s of data time (the viewer's default ``--flush-period-s``). Baseline in the same run: every
    message sent on arrival (a naive viewer). Reported: messages/s from the median time per round of
-   one message per bed and stream, and the p99 round.
+   one message per bed and stream (mean), the median and p99 round, and the process CPU (rerun's
+   encoder and server threads included) as a share of one core at 100 Hz.
 2. live (real zenoh, real time): ``musclemon viewer --serve-web`` as a subprocess; this process
    publishes ``--live-beds`` beds at 100 Hz for ``--live-s`` s. Reported: the viewer's CPU (its process
    and the web-viewer file server) as a share of one core, CPU per bed, whether it kept up (samples it
@@ -38,6 +39,7 @@ from pathlib import Path
 import numpy as np
 
 RATE_HZ = 100.0
+FLUSH_PERIOD_S = 0.5  # the viewer's default --flush-period-s
 WARD = "bench"
 
 
@@ -63,20 +65,43 @@ def _rss_mib(pid: int | None = None) -> float:
     return psutil.Process(pid or os.getpid()).memory_info().rss / 2**20
 
 
+_TEMPLATES: dict[tuple[str, int, int], tuple[object, object]] = {}
+
+
 def _messages(beds: list[str], round_index: int, batch: int, t0_ns: int) -> list[tuple[str, str, bytes]]:
+    """Encoded kinematics and muscle batches of every bed for one round (``batch`` samples each).
+
+    The synthetic motion repeats every 3 s, so one message per bed and phase is built once and then
+    only its sequence numbers and times are rewritten (building them anew would dominate the run).
+    """
     from musclemon import keys
     from musclemon.messages import codec
     from musclemon.viewer import synthetic as syn
 
     dt_ns = round(1e9 / RATE_HZ)
-    out = []
+    period = max(1, round(syn.REP_PERIOD_S * RATE_HZ / batch))
+    phase = round_index % period
     seq0 = round_index * batch
     t_ns = t0_ns + seq0 * dt_ns
+    seq = list(range(seq0, seq0 + batch))
+    t_host = (t_ns + dt_ns * np.arange(batch, dtype=np.int64)).tolist()
+    t_dev = [t - 1_000_000_000 for t in t_host]
+    out = []
     for b in beds:
-        k = syn.kinematics(WARD, b, seq0=seq0, n=batch, t0_ns=t_ns, mode=1, batch_seq=round_index)
-        m = syn.muscles(WARD, b, seq0=seq0, n=batch, t0_ns=t_ns, mode=1, batch_seq=round_index)
-        out.append(("data", keys.kinematics_key(WARD, b), codec.encode(k)))
-        out.append(("data", keys.muscles_key(WARD, b), codec.encode(m)))
+        tpl = _TEMPLATES.get((b, batch, phase))
+        if tpl is None:
+            tpl = _TEMPLATES[(b, batch, phase)] = (
+                syn.kinematics(WARD, b, seq0=phase * batch, n=batch, t0_ns=0, mode=1),
+                syn.muscles(WARD, b, seq0=phase * batch, n=batch, t0_ns=0, mode=1),
+            )
+        for msg, key in ((tpl[0], keys.kinematics_key(WARD, b)), (tpl[1], keys.muscles_key(WARD, b))):
+            msg.header.batch_seq = round_index
+            msg.header.publish_time_ns = t_host[-1]
+            del msg.seq[:], msg.t_host_ns[:], msg.t_device_ns[:]
+            msg.seq.extend(seq)
+            msg.t_host_ns.extend(t_host)
+            msg.t_device_ns.extend(t_dev)
+            out.append(("data", key, codec.encode(msg)))
     return out
 
 
@@ -112,11 +137,13 @@ def ingest(args: argparse.Namespace) -> dict:
     data_s_per_round = args.batch / RATE_HZ
     out = {}
     for name, coalesce in (("candidate", True), ("baseline", False)):
-        svc = _service(args.server_memory_limit, 0.25)
-        flush_every = max(1, round(0.25 / data_s_per_round)) if coalesce else 0
+        svc = _service(args.server_memory_limit, FLUSH_PERIOD_S)
+        flush_every = max(1, round(FLUSH_PERIOD_S / data_s_per_round)) if coalesce else 0
         times = []
+        cpu_times = []
         for i, msgs in enumerate(rounds):
             t_start = time.perf_counter_ns()
+            c_start = time.process_time_ns()
             if coalesce:
                 _feed(svc, msgs, time.monotonic_ns())
                 if (i + 1) % flush_every == 0:
@@ -127,16 +154,22 @@ def ingest(args: argparse.Namespace) -> dict:
                     svc.recorder.flush()
             if i >= warm:
                 times.append(time.perf_counter_ns() - t_start)
-        svc.rec.flush()
+                cpu_times.append(time.process_time_ns() - c_start)
+        c_flush = time.process_time_ns()
+        svc.rec.flush()  # the batcher's and server's remaining work, counted in the CPU total
+        cpu_total = (sum(cpu_times) + time.process_time_ns() - c_flush) / 1e9
         svc.rec.disconnect()
         t = np.array(times) / 1e9
         med, p99 = float(np.median(t)), float(np.percentile(t, 99))
+        cpu_per_round = cpu_total / len(cpu_times)
+        mean = float(t.mean())  # flush rounds are the costly ones: throughput from the mean, not the median
         out[name] = {
-            "messages_per_s": per_round / med,
-            "samples_per_s": per_round / 2 * args.batch / med,
+            "messages_per_s": per_round / mean,
+            "samples_per_s": per_round / 2 * args.batch / mean,
             "round_median_ms": med * 1e3,
             "round_p99_ms": p99 * 1e3,
-            "cpu_share_at_real_time": med / data_s_per_round,
+            "cpu_share_at_real_time": cpu_per_round / data_s_per_round,
+            "cpu_messages_per_s": per_round / cpu_per_round,
         }
     out["beds"] = len(beds)
     out["messages_per_round"] = per_round
@@ -238,7 +271,7 @@ def live(args: argparse.Namespace) -> dict:
 def shift(args: argparse.Namespace) -> dict:
     """RSS over a time-compressed shift: ``--shift-beds`` at 100 Hz for ``--shift-hours``, 1 s batches."""
     beds = [str(i) for i in range(1, args.shift_beds + 1)]
-    svc = _service(args.server_memory_limit, 0.25)
+    svc = _service(args.server_memory_limit, FLUSH_PERIOD_S)
     batch = int(RATE_HZ)  # 1 s per message: same data, fewer messages, so an hour fits in minutes
     seconds = int(args.shift_hours * 3600)
     t0 = time.time_ns() - seconds * 1_000_000_000
@@ -337,7 +370,8 @@ def _print(r: dict) -> None:
             c = i[name]
             print(f"ingest {name:9s} ({i['beds']} beds, one core): {c['messages_per_s']:8.0f} messages/s,"
                   f" {c['samples_per_s']:9.0f} samples/s; round median {c['round_median_ms']:.2f} ms,"
-                  f" p99 {c['round_p99_ms']:.2f} ms; {100 * c['cpu_share_at_real_time']:.0f} % of a core at 100 Hz")
+                  f" p99 {c['round_p99_ms']:.2f} ms; process CPU {c['cpu_messages_per_s']:.0f} messages/s ="
+                  f" {100 * c['cpu_share_at_real_time']:.0f} % of a core at 100 Hz")
         print(f"ingest ratio candidate/baseline: {i['ratio']:.1f}x")
     if "live" in r:
         lv = r["live"]
