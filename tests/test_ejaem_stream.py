@@ -155,7 +155,6 @@ def test_one_batch_yields_every_flag(setup):
     seq[9:] += 5  # samples lost before index 9
     t_ns = (np.arange(40, 52) * DT_NS).astype(np.int64)
     t_ns[8] = t_ns[7]  # repeated device time
-    t_ns[9:] += 0
     res = stream.process(seq, t_ns, force)
     fl = res.flags
     assert fl.dtype == np.uint32
