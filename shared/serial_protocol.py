@@ -247,8 +247,9 @@ class LineParser:
     -----
     Fast path: when every line of a chunk is a sample, one multi-line ``findall`` (in C) extracts
     all fields and the CRCs are checked with ``map``; otherwise each line goes through one compiled
-    ``fullmatch`` and one C CRC, and anything else is classified and counted. A partial line at the start of a connection (the port was opened
-    mid-line) is counted as ``partial_lines``, not as an error of the device.
+    ``fullmatch`` and one C CRC, and anything else is classified and counted. A partial line at
+    the start of a connection (the port was opened mid-line) is counted as ``partial_lines``, not
+    as an error of the device.
     """
 
     def __init__(self, *, adc: str = "HX711", max_line_bytes: int = MAX_LINE_BYTES) -> None:
