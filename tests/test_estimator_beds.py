@@ -328,3 +328,21 @@ def test_bed_going_offline_closes_its_set(setup_text):
     kinds = [o.message.WhichOneof("kind") for o in outs if o.stream == Stream.SUMMARY]
     assert kinds[-1] == "set", kinds
     assert bed.on_alive(False) == [], "the set is closed once"
+
+
+def test_a_load_beyond_the_muscles_is_flagged_and_counted_not_raised(setup_text):
+    c = Counters()
+    bed = BedState("w", "1", real_factory, c)
+    other = BedState("w", "2", real_factory, c)
+    for b in (bed, other):
+        b.on_setup(_setup_msg(setup_text), via="query")
+    outs = bed.on_raw(_raw(0, 10, force=np.full(10, 5000.0)))  # far beyond the band's range and the muscles
+    kin = next(o.message for o in outs if o.stream == Stream.KINEMATICS)
+    mus = next(o.message for o in outs if o.stream == Stream.MUSCLES)
+    assert all(f & pb.ESTIMATE_FLAG_FORCE_OUT_OF_RANGE for f in kin.flags)
+    assert all(s != pb.SOLVER_STATUS_SOLVED for s in mus.solver_status) or all(
+        f & (pb.ESTIMATE_FLAG_INVALID_INPUT | pb.ESTIMATE_FLAG_LOAD_EXCEEDS_CAPACITY) for f in mus.flags
+    )
+    good = other.on_raw(_raw(0, 10))
+    gm = next(o.message for o in good if o.stream == Stream.MUSCLES)
+    assert list(gm.solver_status) == [pb.SOLVER_STATUS_SOLVED] * 10, "the other bed is untouched"

@@ -7,6 +7,7 @@ restarts, gaps and bad setups.
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import os
 import sys
@@ -160,6 +161,8 @@ def run(config: Any, stop: threading.Event) -> int:
     with session, ExitStack() as stack:
         est = Estimator(session, config, stop)
         est.declare(stack)
+        gc.collect()
+        gc.freeze()  # start-up objects never need collecting again: shorter GC pauses in the worker
         shard = "every bed" if config.beds is None else f"beds {','.join(config.beds)}"
         print(
             f"musclemon estimator ready: ward {config.ward}, {shard}, instance {config.instance}",
