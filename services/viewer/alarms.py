@@ -94,6 +94,12 @@ SERIAL_FAULT_COUNTERS = frozenset(
         "resets",
         "device_errors",
         "reconnects",
+        "disconnects",
+        "open_failures",
+        "write_failures",
+        "stalls",
+        "protocol_mismatches",
+        "wrong_baud_suspected",
     }
 )
 """Counters of the acquisition's bed status that count serial faults. A counter also counts when its
