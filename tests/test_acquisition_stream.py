@@ -58,6 +58,25 @@ def test_duplicates_and_stale_samples_are_dropped_never_published_twice():
     assert tr.counters.seq_errors == 3 and tr.counters.resets == 0
 
 
+def test_a_long_step_back_is_a_reset_even_past_the_small_numbers():
+    tr = SequenceTracker(first_session=1)
+    _proc(tr, [5000, 5001])
+    runs = _proc(tr, [150, 151])  # rebooted while the host was away; counted past 64 meanwhile
+    assert [r.session for r in runs] == [2] and runs[0].seq.tolist() == [150, 151]
+    assert tr.counters.resets == 1 and tr.counters.seq_errors == 0
+
+
+def test_after_a_reconnect_any_step_back_is_a_reset():
+    tr = SequenceTracker(first_session=1)
+    _proc(tr, [100, 101])
+    tr.expect_reset()
+    (run,) = _proc(tr, [90, 91])
+    assert run.session == 2 and run.flags[0] & RESET
+    tr.expect_reset()  # a hello, then the device simply continues: no reset
+    (run,) = _proc(tr, [92])
+    assert run.session == 2 and tr.counters.resets == 1
+
+
 def test_32_bit_wrap_of_sequence_and_clock_is_unwrapped():
     tr = SequenceTracker(first_session=1)
     seq = [U32 - 2, U32 - 1, 0, 1]

@@ -327,6 +327,7 @@ class _Acquisition:
     def _on_connect(self, link: SerialLink) -> None:
         self._epoch = link.epoch
         self.parser.reset()
+        self.tracker.expect_reset()
         now = time.monotonic_ns()
         self._last_byte_ns = self._last_valid_ns = now
         self._poked = False
@@ -370,6 +371,8 @@ class _Acquisition:
                 # Another device on this port: a new session.
                 self.flush()
                 self.tracker.new_session()
+            else:
+                self.tracker.expect_reset()  # a boot hello: a step back after it is a reset
             self.hello = ev
             self.device_id = ev.device_id
             self.rate_hz = ev.rate_hz

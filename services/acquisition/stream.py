@@ -8,8 +8,10 @@ number) or a different device appears on the port. Each session gets a new ``dev
 (docs/adr/0040-serial-protocol.md).
 
 Within a session: a forward jump of the sequence is a gap (missing samples counted, next sample
-flagged ``RAW_FLAG_GAP_BEFORE``); a backward step to a large number, or a repeated number, is a
-sample out of order and is dropped (counted ``seq_errors``), so no sample is ever published twice.
+flagged ``RAW_FLAG_GAP_BEFORE``); a short backward step (at most DUPLICATE_WINDOW, to a number not
+below RESET_SEQ_LIMIT), or a repeated number, is a sample out of order and is dropped (counted
+``seq_errors``), so no sample is ever published twice. Right after a (re)connection or a hello line
+(:meth:`SequenceTracker.expect_reset`) any backward step is a reset.
 """
 
 from __future__ import annotations
@@ -26,6 +28,10 @@ _HALF = 1 << 31
 RESET_SEQ_LIMIT = 64
 """A backward step of the sequence to a number below this is a device reset (the firmware restarts
 at 0, and a few samples may be lost while the host notices)."""
+DUPLICATE_WINDOW = 64
+"""A backward step of at most this many numbers (to a number not below RESET_SEQ_LIMIT) is a stale or
+repeated sample and is dropped; a longer one is a reset (the device rebooted while the host was away
+and has counted past RESET_SEQ_LIMIT)."""
 
 
 @dataclass
@@ -70,6 +76,11 @@ class SequenceTracker:
         self._last_t32: int | None = None
         self._t_epoch = 0
         self._pending_flags = int(pb.RAW_FLAG_DEVICE_RESET | pb.RAW_FLAG_CLOCK_STEP)
+        self._maybe_reset = False
+
+    def expect_reset(self) -> None:
+        """The next sample follows a (re)connection or a hello: if it goes backwards, it is a reset."""
+        self._maybe_reset = True
 
     @property
     def last_seq(self) -> int | None:
@@ -118,7 +129,11 @@ class SequenceTracker:
             d = np.diff(seq32, prepend=prev)
         d = np.where(d < -_HALF, d + U32, d)  # a wrap of the 32-bit counter is a step forward
         back = d <= 0
-        reset_at = np.flatnonzero(back & (seq32 < RESET_SEQ_LIMIT))
+        is_reset = back & ((seq32 < RESET_SEQ_LIMIT) | (d < -DUPLICATE_WINDOW))
+        if self._maybe_reset:
+            is_reset[0] |= bool(back[0])
+            self._maybe_reset = False
+        reset_at = np.flatnonzero(is_reset)
         end = int(reset_at[0]) if reset_at.size else seq32.shape[0]
         if end == 0:
             self.new_session()
