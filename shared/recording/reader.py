@@ -18,7 +18,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from google.protobuf.message import Message
-from mcap.reader import make_reader
+from mcap.reader import NonSeekingReader, make_reader
 from mcap.records import Channel, Header, Metadata, Schema
 from mcap.records import Message as McapMessage
 from mcap.stream_reader import StreamReader
@@ -138,28 +138,24 @@ class _Stream:
             yield rec
 
 
-def _iter_stream(
-    path: Path, topic_filter: TopicFilter | None, stream: _Stream | None = None
-) -> Iterator[RecordedMessage]:
-    s = stream or _Stream(path)
-    schemas: dict[int, Schema] = {}
-    channels: dict[int, Channel] = {}
+def _iter_stream(path: Path, topic_filter: TopicFilter | None) -> Iterator[RecordedMessage]:
+    """Messages of a file without its summary: mcap's non-seeking reader with ``log_time_order=False``
+    (file order), which yields every complete chunk; the torn tail ends the iteration."""
     with _open(path) as f:
-        for rec in s.records(f):
-            if isinstance(rec, Schema):
-                schemas[rec.id] = rec
-            elif isinstance(rec, Channel):
-                channels[rec.id] = rec
-            elif isinstance(rec, McapMessage):
-                ch = channels.get(rec.channel_id)
-                if ch is None:
-                    continue
-                if topic_filter is not None and not topic_filter(ch.topic):
-                    continue
-                sc = schemas.get(ch.schema_id)
-                yield RecordedMessage(
-                    ch.topic, sc.name if sc else "", rec.log_time, rec.publish_time, rec.sequence, bytes(rec.data)
-                )
+        _check_magic(path, f)
+        it = iter(NonSeekingReader(f, validate_crcs=True).iter_messages(log_time_order=False))
+        while True:
+            try:
+                sc, ch, rec = next(it)
+            except StopIteration:
+                return
+            except Exception:  # EndOfFile, CRC, struct errors: the torn tail of a killed writer
+                return
+            if topic_filter is not None and not topic_filter(ch.topic):
+                continue
+            yield RecordedMessage(
+                ch.topic, sc.name if sc else "", rec.log_time, rec.publish_time, rec.sequence, bytes(rec.data)
+            )
 
 
 def _iter_seeking(path: Path, topic_filter: TopicFilter | None) -> Iterator[RecordedMessage]:
