@@ -17,6 +17,7 @@ BENCHES: dict[str, tuple[str, str]] = {
     "logger": ("musclemon.tools.bench_logger", "logger messages/s with zero loss; MCAP bytes per bed-hour"),
     "replay": ("musclemon.tools.bench_replay", "replay timing error against schedule"),
     "viewer": ("musclemon.tools.bench_viewer", "viewer ingest rate, CPU per bed, RSS over a shift"),
+    "ward": ("musclemon.tools.bench_ward", "N beds through the secured router for S seconds: nothing lost?"),
 }
 
 
