@@ -186,3 +186,48 @@ def test_the_compose_ward_runs_as_processes(tmp_path):
             for name in group:
                 codes[name] = procs[name].wait(timeout_s=20)
     assert codes == {name: 0 for name in codes}, {n: procs[n].output for n, c in codes.items() if c != 0}
+
+
+# ---- the systemd units of docs/deployment.md -------------------------------------------------------
+
+SYSTEMD = COMPOSE_DIR / "systemd"
+
+
+def _units() -> list[Path]:
+    return sorted(SYSTEMD.glob("*.service"))
+
+
+def _env() -> dict[str, str]:
+    out = {}
+    for line in (SYSTEMD / "musclemon.env").read_text().splitlines():
+        if line and not line.startswith("#"):
+            k, _, v = line.partition("=")
+            out[k] = v
+    return out
+
+
+@pytest.mark.parametrize("unit", _units(), ids=[u.name for u in _units()])
+def test_every_systemd_unit_runs_a_command_that_parses(unit, capsys):
+    import shlex
+
+    text = unit.read_text()
+    fields = dict(line.split("=", 1) for line in text.splitlines() if "=" in line and not line.startswith("#"))
+    assert fields["User"] == "musclemon" and fields["Restart"] == "always", f"{unit.name}: not hardened as the others"
+    assert fields["KillSignal"] == "SIGTERM"
+    cmd = fields["ExecStart"].replace("%I", "1-20")
+    for k, v in _env().items():
+        cmd = cmd.replace("${" + k + "}", v)
+    assert "${" not in cmd, f"{unit.name}: a variable musclemon.env does not set: {cmd}"
+    argv = shlex.split(cmd)
+    assert argv[0] == "/opt/musclemon/bin/musclemon"
+    _parse(unit.name, argv[1:], capsys)
+    assert "--config" in argv and argv[argv.index("--config") + 1].startswith("/etc/musclemon/pki/")
+
+
+def _parse(name: str, args: list[str], capsys) -> None:
+    module_name, _ = cli.COMMANDS[args[0]]
+    module = importlib.import_module(module_name)
+    try:
+        module.build_parser().parse_args(args[1:])
+    except SystemExit as exc:
+        pytest.fail(f"{name}: musclemon {' '.join(args)} does not parse ({exc}): {capsys.readouterr().err}")
