@@ -204,7 +204,10 @@ def test_batches_follow_size_and_latency_limits(harness):
 
 def test_ready_line_token_setup_queryable_and_status(harness, capsys):
     h = harness().start()
-    assert "acquisition ready" in capsys.readouterr().out
+    out: list[str] = []
+    # The token is declared just before the line is printed: wait for the line itself.
+    wait_for(lambda: (out.append(capsys.readouterr().out), "acquisition ready" in "".join(out))[1], 5,
+             what="the ready line")
     h.wait_samples(10)
     replies = list(h.session.get(keys.setup_key(WARD, BED), timeout=5))
     msg = codec.decode(replies[0].ok.payload.to_bytes(), pb.Setup)
@@ -214,6 +217,8 @@ def test_ready_line_token_setup_queryable_and_status(harness, capsys):
     st = h.statuses[-1]
     assert st.service == "acquisition" and st.level == pb.LEVEL_INFO and "virt-1" in st.text
     assert st.gauges["connected"] == 1.0
+    # At 80 Hz × 10 a sample waits for its batch at most the 50 ms latency bound (plus processing).
+    assert 0.0 <= st.gauges["latency_p50_ms"] <= st.gauges["latency_p99_ms"] < 250.0
 
 
 def test_uncalibrated_setup_publishes_nan_with_flag_and_warns(harness):

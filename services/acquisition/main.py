@@ -14,6 +14,7 @@ import logging
 import sys
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -278,6 +279,9 @@ class _Acquisition:
         self._epoch = 0
         self._batch: list[Processed] = []
         self._batch_host: list[np.ndarray] = []
+        self._batch_arrival: list[np.ndarray] = []
+        # Host latency of recent samples: line read from the port → batch handed to zenoh, ns.
+        self._latency_ns: deque[np.ndarray] = deque(maxlen=256)
         self._batch_n = 0
         self._batch_first_ns = 0
         self._last_byte_ns = time.monotonic_ns()
@@ -409,6 +413,7 @@ class _Acquisition:
                 self._batch_first_ns = t_arr
             self._batch.append(run)
             self._batch_host.append(host)
+            self._batch_arrival.append(np.full(len(run), t_arr, dtype=np.int64))
             self._batch_n += len(run)
             if self._batch_n >= self.cfg.batch_max_samples:
                 self.flush()
@@ -422,6 +427,8 @@ class _Acquisition:
         counts = np.concatenate([r.counts for r in self._batch])
         flags = np.concatenate([r.flags for r in self._batch])
         host = np.concatenate(self._batch_host)
+        arrival = np.concatenate(self._batch_arrival)
+        self._batch_arrival = []
         session = self._batch[0].session
         self._batch, self._batch_host, self._batch_n = [], [], 0
         force, flags = convert_counts(counts, flags, self.store.setup.loadcell, adc=self.adc)
@@ -440,6 +447,7 @@ class _Acquisition:
             msg.force_n.extend(force[sl].tolist())
             msg.flags.extend(flags[sl].tolist())
             self.bus.publish_raw(msg)
+            self._latency_ns.append(time.monotonic_ns() - arrival[sl])
             self.counters.add("batches")
             self.counters.add("samples", int(msg.seq.__len__()))
 
@@ -623,6 +631,10 @@ class _Acquisition:
         c.set_gauge("connected", 1.0 if self.link.connected else 0.0)
         c.set_gauge("nominal_rate_hz", self.rate_hz)
         c.set_gauge("clock_drift_ppm", self.clock.drift * 1e6)
+        if self._latency_ns:
+            lat = np.concatenate(list(self._latency_ns)) / 1e6
+            c.set_gauge("latency_p50_ms", float(np.percentile(lat, 50)))
+            c.set_gauge("latency_p99_ms", float(np.percentile(lat, 99)))
         level, text = self._health()
         msg = make_status(
             ward=self.cfg.ward, bed=self.cfg.bed, service=SERVICE, instance=self.cfg.instance, counters=c,
