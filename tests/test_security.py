@@ -411,3 +411,43 @@ def test_pki_refuses_bad_input(tmp_path, capsys):
     assert pki.main(["ward", "--dir", str(tmp_path / "w"), "--ward", "w*", "--beds", "1"]) == 1
     assert pki.main(["show", str(tmp_path / "ca.key")]) == 1
     assert "not a PEM certificate" in capsys.readouterr().err
+
+
+# ---- musclemon router with the generated configuration ---------------------------------------------
+
+
+def test_musclemon_router_serves_the_secured_ward(ward_dir, service):
+    port = free_port()
+    router = service(
+        "router",
+        "--ward",
+        WARD,
+        "--config",
+        str(ward_dir / "router.json5"),
+        "--listen",
+        f"tls/127.0.0.1:{port}",
+        "--status-period-s",
+        "0.2",
+    )
+    router.wait_line("musclemon router ready")
+    line = router.wait_line("musclemon router security:")
+    assert "mutual TLS" in line and "user/password required" in line and "default deny" in line, line
+    c = Clients(ward_dir, port)
+    try:
+        logger = c.identity(pki.service_name(WARD, "logger"))
+        rec = Recorder(logger, keys.service_status_expr(WARD, "router"))
+        wait_for(lambda: rec.until_now(), 10, what="the router's status through its own access control")
+        assert all(k.startswith(f"musclemon/{WARD}/svc/router/") for k, _ in rec.until_now())
+    finally:
+        c.close()
+    assert router.stop() == 0
+
+
+def test_the_router_warns_of_clear_text_off_loopback():
+    from musclemon.tools.router import security_summary
+
+    plain = zenoh.Config.from_file(str(Path(__file__).parent.parent / "compose" / "router.json5"))
+    text, clear = security_summary(plain)
+    assert clear == ["tcp/0.0.0.0:7447"] and "access control off" in text
+    plain.insert_json5("listen/endpoints", '["tcp/127.0.0.1:7447"]')
+    assert security_summary(plain)[1] == []

@@ -53,6 +53,40 @@ def main(argv: list[str] | None = None) -> int:
     return run(conf, stop, ward=args.ward, instance=args.instance or default_instance(), period_s=args.status_period_s)
 
 
+def security_summary(conf) -> tuple[str, list[str]]:
+    """One line on the router's TLS, authentication and access control, and its clear-text listeners
+    on addresses other than loopback (which a ward must not have: docs/adr/0080-ward-security.md)."""
+
+    def get(key: str):
+        try:
+            return json.loads(conf.get_json(key))
+        except Exception:  # a key this zenoh does not know: report it as unset
+            return None
+
+    listen = get("listen/endpoints") or []
+    protocols = get("transport/link/protocols")
+    mtls = bool(get("transport/link/tls/enable_mtls"))
+    usrpwd = bool(get("transport/auth/usrpwd/dictionary_file"))
+    acl = get("access_control") or {}
+    clear = [
+        ep
+        for ep in listen
+        if not str(ep).startswith(("tls/", "quic/"))
+        and not any(h in str(ep) for h in ("/127.", "/localhost:", "/[::1]:", "unixsock"))
+    ]
+    parts = [
+        f"protocols {protocols if protocols else 'any'}",
+        "mutual TLS" if mtls else "no client certificates",
+        "user/password required" if usrpwd else "no passwords",
+    ]
+    if acl.get("enabled"):
+        n_subjects = len(acl.get("subjects") or [])
+        parts.append(f"access control on (default {acl.get('default_permission')}, {n_subjects} identities)")
+    else:
+        parts.append("access control off")
+    return ", ".join(parts), clear
+
+
 def run(conf, stop: threading.Event, *, ward: str | None, instance: str, period_s: float = 5.0) -> int:
     import zenoh
 
@@ -70,6 +104,10 @@ def run(conf, stop: threading.Event, *, ward: str | None, instance: str, period_
     with session:
         listen = json.loads(conf.get_json("listen/endpoints"))
         print(f"musclemon router ready: zid {session.info.zid()} listening on {listen}", flush=True)
+        text, clear = security_summary(conf)
+        print(f"musclemon router security: {text}", flush=True)
+        if clear:
+            log.warning("clear-text listener(s) %s off loopback: patient data readable on the network", clear)
         token = None
         if ward:
             token = session.liveliness().declare_token(keys.service_alive_key(ward, "router", instance))
