@@ -166,3 +166,11 @@ def test_push_bad_id_is_a_usage_error(capsys):
         setup_cli.main(["push", str(EXAMPLE_SETUP), "--ward", "w/1", "--bed", "1"])
     assert e.value.code == 2
     assert "ward id 'w/1'" in capsys.readouterr().err
+
+
+def test_new_with_defaults_from_an_existing_file_reproduces_it(tmp_path):
+    answers = "\n" * 6 + "\n" + "\n" + "\n" + "\n\n" + "\n\n\n"  # geometry, file?, keep points?, done, lc, patient
+    rc, text, out = _new(tmp_path, answers, "--defaults", str(EXAMPLE_SETUP))
+    assert rc == 0, text
+    assert "Keep the 15 points" in text
+    assert load_setup(out) == load_setup(EXAMPLE_SETUP)

@@ -10,6 +10,7 @@ commands). Flags, units and keys: services/acquisition/README.md.
 from __future__ import annotations
 
 import argparse
+import gc
 import logging
 import sys
 import threading
@@ -212,6 +213,10 @@ def main(argv: list[str] | None = None) -> int:
     )
     stop = threading.Event()
     install_stop_handlers(stop)
+    # Everything allocated so far lives as long as the process: keep the collector off it, so a
+    # full collection in the loop costs less (tail latency, docs/benchmarks.md).
+    gc.collect()
+    gc.freeze()
     return run(cfg, stop)
 
 
