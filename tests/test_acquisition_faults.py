@@ -114,6 +114,7 @@ def test_wrong_baud_noise_makes_the_service_reconnect(harness):
     h.dev.wrong_baud(1.5)
     h.wait_counter("wrong_baud_suspected", 1, timeout_s=10)
     assert h.wait_counter("reconnects") >= 1
+    wait_for(lambda: (h.drain(), h.statuses[-1].gauges["baud"] != 115200)[1], 5, what="autobaud to the next rate")
     _resumes(h, n0)
     assert h.counter("non_ascii_lines") > 0
     h.assert_clean()

@@ -78,6 +78,7 @@ class AcquisitionConfig:
     port_globs: tuple[str, ...] = DEFAULT_PORT_GLOBS
     device_id: str | None = None
     probe_timeout_s: float = 2.5
+    autobaud: bool = True
     instance: str = field(default_factory=default_instance)
     mode: str = "live"
     expected_rate_hz: float = 80.0
@@ -95,6 +96,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--setup", required=True, type=Path, help="the bed's setup TOML (kept up to date by push/retare)")
     p.add_argument("--baud", type=int, default=DEFAULT_BAUD, help=f"baud rate, bit/s (default {DEFAULT_BAUD})")
+    p.add_argument(
+        "--no-autobaud",
+        action="store_true",
+        help="keep --baud even when the port yields only garbage (default: try common rates in turn)",
+    )
     p.add_argument(
         "--rate-hz", type=float, default=None, help="ask the device for this sample rate, Hz (default: keep its own)"
     )
@@ -208,6 +214,7 @@ def main(argv: list[str] | None = None) -> int:
         port_globs=tuple(args.port_glob) if args.port_glob else DEFAULT_PORT_GLOBS,
         device_id=args.device_id,
         probe_timeout_s=args.probe_timeout_s,
+        autobaud=not args.no_autobaud,
         instance=args.instance or default_instance(),
         mode=args.data_mode,
     )
@@ -274,6 +281,7 @@ class _Acquisition:
             port_globs=config.port_globs,
             device_id=config.device_id,
             probe_timeout_s=config.probe_timeout_s,
+            autobaud=config.autobaud,
         )
         self.bus: BedBus | None = None
         self.mode = _MODES[config.mode]
@@ -323,7 +331,7 @@ class _Acquisition:
             self._check_stall(link, now)
         if link.connected and data and now - self._last_valid_ns > self.cfg.garbage_timeout_s * 1e9:
             self.counters.add("wrong_baud_suspected")
-            link.drop(f"only invalid bytes for {self.cfg.garbage_timeout_s:g} s (wrong baud rate?)")
+            link.drop(f"only invalid bytes for {self.cfg.garbage_timeout_s:g} s (wrong baud rate?)", next_baud=True)
             self._last_valid_ns = now
         if self._batch_n and (
             self._batch_n >= self.cfg.batch_max_samples
@@ -635,6 +643,7 @@ class _Acquisition:
         c.set_gauge("samples_per_s", rate)
         c.set_gauge("connected", 1.0 if self.link.connected else 0.0)
         c.set_gauge("nominal_rate_hz", self.rate_hz)
+        c.set_gauge("baud", self.link.current_baud)
         c.set_gauge("clock_drift_ppm", self.clock.drift * 1e6)
         if self._latency_ns:
             lat = np.concatenate(list(self._latency_ns)) / 1e6
@@ -651,7 +660,10 @@ class _Acquisition:
     def _health(self) -> tuple[int, str]:
         if not self.link.connected:
             return pb.LEVEL_ERROR, f"serial disconnected: {self.link.last_error or 'connecting'}"
-        parts = [f"streaming from {self.device_id or 'unknown device'} on {self.link.port_name} at {self.rate_hz:g} Hz"]
+        parts = [
+            f"streaming from {self.device_id or 'unknown device'} on {self.link.port_name} at {self.rate_hz:g} Hz"
+            f" ({self.link.current_baud} baud)"
+        ]
         level = pb.LEVEL_INFO
         if self.store.setup.loadcell is None:
             level = pb.LEVEL_WARNING

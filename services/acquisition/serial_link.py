@@ -35,6 +35,8 @@ KNOWN_VID_PIDS: dict[tuple[int, int | None], str] = {
 }
 """USB vendor (and product) ids probed first by ``--port auto``; None matches any product."""
 DEFAULT_PORT_GLOBS = ("/dev/ttyACM*", "/dev/ttyUSB*", "/dev/serial/by-id/*")
+COMMON_BAUDS = (115200, 57600, 230400, 250000, 500000, 1000000, 38400, 9600)
+"""Tried in turn after the configured rate when the port yields only garbage (autobaud)."""
 
 
 @dataclass
@@ -100,6 +102,8 @@ class SerialLink:
         With ``--port auto``, accept only the device whose hello carries this id.
     probe_timeout_s : float
         How long ``--port auto`` waits for a candidate's hello, s.
+    autobaud : bool
+        After a wrong-baud drop, reopen at the next of :data:`COMMON_BAUDS`.
     """
 
     def __init__(
@@ -114,9 +118,12 @@ class SerialLink:
         port_globs: tuple[str, ...] | list[str] = DEFAULT_PORT_GLOBS,
         device_id: str | None = None,
         probe_timeout_s: float = 2.5,
+        autobaud: bool = True,
     ) -> None:
         self.port = port
         self.baud = int(baud)
+        self.bauds = [self.baud] + ([b for b in COMMON_BAUDS if b != self.baud] if autobaud else [])
+        self._baud_i = 0
         self.stop = stop
         self.read_timeout_s = float(read_timeout_s)
         self.backoff_initial_s = float(backoff_initial_s)
@@ -151,8 +158,18 @@ class SerialLink:
                 pass
         self._ser = None
 
-    def drop(self, reason: str) -> None:
-        """Close the port on purpose (wrong baud, stall) and reconnect after the backoff."""
+    @property
+    def current_baud(self) -> int:
+        return self.bauds[self._baud_i % len(self.bauds)]
+
+    def drop(self, reason: str, *, next_baud: bool = False) -> None:
+        """Close the port on purpose (wrong baud, stall) and reconnect after the backoff.
+
+        ``next_baud`` reopens at the next rate of :data:`COMMON_BAUDS` (when autobaud is on).
+        """
+        if next_baud and len(self.bauds) > 1:
+            self._baud_i = (self._baud_i + 1) % len(self.bauds)
+            log.warning("serial %s: trying %d baud next", self.port_name, self.current_baud)
         if self._ser is not None:
             log.warning("serial %s: %s; reconnecting", self.port_name, reason)
             self.last_error = reason
@@ -167,7 +184,7 @@ class SerialLink:
     def _open(self, path: str) -> serial.Serial:
         ser = serial.Serial()
         ser.port = path
-        ser.baudrate = self.baud
+        ser.baudrate = self.current_baud
         ser.timeout = self.read_timeout_s
         ser.write_timeout = 0.5
         ser.exclusive = True
