@@ -89,3 +89,12 @@ def test_a_taken_port_is_refused_with_its_number():
         port = s.getsockname()[1]
         with pytest.raises(SinkError, match=f"port {port}"):
             pick_port("127.0.0.1", port)
+
+
+def test_spawn_without_a_display_fails_at_start_with_the_reason(service, bus_args):
+    env = {k: v for k, v in __import__("os").environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+    env["DISPLAY"] = ""
+    v = service("viewer", "--ward", "ws", "--spawn", *bus_args, env=env)
+    assert v.proc.wait(30) == 1, f"a sink that cannot start is exit code 1:\n{v.output}"
+    v._reader.join(5)
+    assert "--spawn needs a display" in v.output, v.output

@@ -17,10 +17,12 @@ Several at once are allowed; the recording is an explicit ``rr.RecordingStream``
 
 from __future__ import annotations
 
+import logging
 import os
 import signal
 import socket
 import subprocess
+import sys
 import time
 import urllib.error
 import urllib.request
@@ -31,6 +33,8 @@ from urllib.parse import quote
 import rerun as rr
 
 from musclemon.errors import MusclemonError
+
+log = logging.getLogger(__name__)
 
 
 class SinkError(MusclemonError):
@@ -101,9 +105,22 @@ class Sinks:
         self.web_url: str | None = None
         self.grpc_url: str | None = None
         self._procs: list[subprocess.Popen] = []
+        self._reported: set[int] = set()
 
     def open(self, default_blueprint: object | None = None, *, timeout_s: float = 20.0) -> list[str]:
-        """Start everything; returns one line per sink for the "ready" message."""
+        """Start everything; returns one line per sink for the "ready" message.
+
+        On :class:`SinkError` every subprocess started so far is stopped again.
+        """
+        try:
+            return self._open(default_blueprint, timeout_s)
+        except BaseException:
+            for proc in self._procs:
+                _stop(proc)
+            self._procs.clear()
+            raise
+
+    def _open(self, default_blueprint: object | None, timeout_s: float) -> list[str]:
         p = self.plan
         sinks: list[object] = []
         lines: list[str] = []
@@ -119,10 +136,18 @@ class Sinks:
             lines.append(f"web viewer {self.web_url}")
             lines.append(f"gRPC {self.grpc_url} (server memory limit {p.server_memory_limit})")
         if p.spawn:
+            headless = not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+            if sys.platform.startswith("linux") and headless:
+                raise SinkError("--spawn needs a display (DISPLAY or WAYLAND_DISPLAY is not set); use --serve-web")
             port = pick_port(p.bind, p.spawn_port)
             self._start([rerun_binary(), "--bind", p.bind, "--port", str(port), "--memory-limit",
                          p.viewer_memory_limit, "--expect-data-soon"])
             _wait_listening(p.bind, port, timeout_s, self._procs[-1], "native viewer")
+            try:  # it listens before it opens its window: give a failing window a moment to show
+                self._procs[-1].wait(1.0)
+                raise SinkError(f"the native viewer exited with {self._procs[-1].returncode} (is there a display?)")
+            except subprocess.TimeoutExpired:
+                pass
             url = f"rerun+http://{url_host(p.bind)}:{port}/proxy"
             sinks.append(rr.GrpcSink(url))
             lines.append(f"native viewer {url}")
@@ -156,22 +181,25 @@ class Sinks:
         self._procs.append(proc)
 
     def check(self) -> str | None:
-        """A line saying which viewer subprocess died, or None while all run."""
+        """A line saying which viewer subprocess died (once per death), or None."""
         for proc in self._procs:
-            if proc.poll() is not None:
-                return f"viewer subprocess {proc.args[1:3]} exited with {proc.returncode}"
+            if proc.poll() is not None and proc.pid not in self._reported:
+                self._reported.add(proc.pid)
+                return f"viewer subprocess {' '.join(map(str, proc.args[1:3]))} exited with {proc.returncode}"
         return None
 
     def close(self) -> None:
+        """Flush and disconnect (a sink that cannot take the last data is logged, not raised), stop children."""
         try:
-            self.rec.flush()
+            for step in (self.rec.flush, self.rec.disconnect):
+                try:
+                    step()
+                except RuntimeError as exc:  # e.g. a GrpcSink whose viewer went away
+                    log.warning("rerun %s: %s", step.__name__, exc)
         finally:
-            try:
-                self.rec.disconnect()
-            finally:
-                for proc in self._procs:
-                    _stop(proc)
-                self._procs.clear()
+            for proc in self._procs:
+                _stop(proc)
+            self._procs.clear()
 
 
 def _stop(proc: subprocess.Popen, timeout_s: float = 5.0) -> None:
