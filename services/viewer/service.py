@@ -13,6 +13,7 @@ import logging
 import queue
 import threading
 import time
+from collections import deque
 from contextlib import ExitStack
 from typing import Any
 
@@ -66,7 +67,7 @@ class ViewerService:
         self._setup_asked: dict[str, float] = {}
         self._status_seq = 0
         self._alarm_seq = 0
-        self.alarm_log: list[AlarmChange] = []  # every change, for tests and the final report
+        self.alarm_log: deque[AlarmChange] = deque(maxlen=1000)  # the latest changes (bounded over a shift)
         self._dirty_tiles: set[str] = set()
         if config.beds is not None:
             now = time.monotonic_ns()
