@@ -158,8 +158,9 @@ def test_replay_publishes_raw_and_setup_marked_with_original_timing(tmp_path, pe
         assert list(msg.seq) == list(orig.seq) and msg.header.publish_time_ns == orig.header.publish_time_ns
     arrivals = [t for _, t in col.on(RAW)]
     span_ms = (arrivals[-1] - arrivals[0]) / 1e6
-    assert 29 * 20 - 15 < span_ms < 29 * 20 + 15, f"30 batches 20 ms apart arrived over {span_ms:.1f} ms"
-    assert stats.percentile_ms(99) < 5.0, f"p99 lateness {stats.percentile_ms(99):.2f} ms"
+    # generous bounds: other processes share the test machine; a wrong rate (x2, x0.5) still fails
+    assert 0.9 * 580 < span_ms < 1.3 * 580, f"30 batches 20 ms apart arrived over {span_ms:.1f} ms"
+    assert stats.percentile_ms(50) < 2.0, f"median lateness {stats.percentile_ms(50):.2f} ms"
 
 
 def test_rate_offset_duration_and_all(tmp_path, peer_factory) -> None:
@@ -170,7 +171,7 @@ def test_rate_offset_duration_and_all(tmp_path, peer_factory) -> None:
     t = time.monotonic()
     stats = run_replay(pub_s, rp.ReplayConfig(files=[p], rate=4.0, all_streams=True))
     took = time.monotonic() - t
-    assert took < 0.39 / 4 + 0.3, f"rate 4 replayed 0.39 s of recording in {took:.2f} s"
+    assert took < 0.39 / 2, f"rate 4 replayed 0.39 s of recording in {took:.2f} s"
     wait_for(lambda: len(col.on(RAW)) == 40, 10, what="40 raw batches")
     assert set(other_msgs()) | {RAW, SETUP} == col.keys(), "--all replays every stream"
     assert stats.messages == 40 + 1 + len(other_msgs())

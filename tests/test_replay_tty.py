@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import os
 import pty
 import select
@@ -80,8 +81,8 @@ def test_space_pauses_and_resumes_with_a_progress_bar(tmp_path, bus_args, peer_f
         paused_s = time.monotonic() - t_pause
         wait_for(lambda: len(col.on(RAW)) == 60, 10, what="every batch after resuming")
         arrivals = [t for _, t in col.on(RAW)]
-        span_s = (arrivals[-1] - arrivals[0]) / 1e9
-        assert span_s > 1.18 + 0.2, f"the pause must shift the rest of the timeline (span {span_s:.2f} s)"
+        hole_s = max(b - a for a, b in itertools.pairwise(arrivals)) / 1e9
+        assert hole_s > 0.2, f"the pause must hold the rest of the timeline back (largest gap {hole_s:.2f} s)"
         assert paused_s > 0.2
     finally:
         term.close()

@@ -178,6 +178,68 @@ def _timeline(cfg: ReplayConfig, topic_filter, start: int, end: int | None) -> I
         yield m
 
 
+_END = object()
+
+
+class _Prefetch:
+    """Reads and marks the timeline on a thread, ahead of the clock: mcap parses a whole chunk at once
+    (milliseconds), which must not happen while a message is due. Items: (log_time_ns, key, payload)."""
+
+    def __init__(self, cfg: ReplayConfig, topic_filter, start: int, end: int | None, stop: threading.Event) -> None:
+        import queue
+
+        self.q: queue.Queue = queue.Queue(maxsize=4096)
+        self.skipped = 0
+        self.error: BaseException | None = None
+        self._stop = stop
+        self._args = (cfg, topic_filter, start, end)
+        self._thread = threading.Thread(target=self._run, daemon=True, name="replay-read")
+        self._thread.start()
+
+    def _run(self) -> None:
+        cfg, topic_filter, start, end = self._args
+        try:
+            for m in _timeline(cfg, topic_filter, start, end):
+                try:
+                    key, data = mark_replayed(m, ward=cfg.remap_ward, beds=cfg.remap_beds)
+                except (DecodeError, KeyParseError):
+                    self.skipped += 1
+                    continue
+                if not self._put((m.log_time_ns, key, data)):
+                    return
+        except BaseException as exc:  # a damaged file: re-raised in the publishing thread
+            self.error = exc
+        self._put(_END)
+
+    def _put(self, item: object) -> bool:
+        """Queue ``item``, waiting while the queue is full; False if ``stop`` came first."""
+        import queue
+
+        while not self._stop.is_set():
+            try:
+                self.q.put(item, timeout=0.1)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def __iter__(self):
+        import queue
+
+        while True:
+            try:
+                item = self.q.get(timeout=0.2)
+            except queue.Empty:
+                if self._stop.is_set():
+                    return
+                continue
+            if item is _END:
+                if self.error is not None:
+                    raise self.error
+                return
+            yield item
+
+
 class _Keyboard:
     """Space pauses and resumes, q stops: cbreak mode on a terminal, restored on exit."""
 
@@ -414,28 +476,28 @@ def replay(cfg: ReplayConfig, stop: threading.Event, session: Any) -> ReplayStat
         use_keys = sys.stdin.isatty() if cfg.keyboard is None else cfg.keyboard
         kb_cm = _Keyboard(stop) if use_keys else contextlib.nullcontext()
         t_begin = time.monotonic()
-        with kb_cm as kb:
+        # the reading thread holds the GIL at most 0.5 ms at a time (default 5 ms) while a message is due
+        switch = sys.getswitchinterval()
+        sys.setswitchinterval(0.0005)
+        with contextlib.ExitStack() as es, kb_cm as kb:
+            es.callback(sys.setswitchinterval, switch)
             while not stop.is_set():
                 stats.loops += 1
                 t0 = time.monotonic_ns()
                 first: int | None = None
-                for m in _timeline(cfg, topic_filter, start, end):
+                reader = _Prefetch(cfg, topic_filter, start, end, stop)
+                for log_time_ns, key, data in reader:
                     if stop.is_set():
                         break
-                    try:
-                        key, data = mark_replayed(m, ward=cfg.remap_ward, beds=cfg.remap_beds)
-                    except (DecodeError, KeyParseError):
-                        stats.skipped_decode_errors += 1
-                        continue
                     if first is None:
-                        first = m.log_time_ns
+                        first = log_time_ns
                     if key in preroll_pending:
                         preroll_pending.discard(key)
                         if setups.get(key) == data:
                             continue  # the pre-roll published this very setup already
                     pub = pubs.get(key)
                     if not cfg.as_fast_as_possible:
-                        due = t0 + int((m.log_time_ns - first) / cfg.rate)
+                        due = t0 + int((log_time_ns - first) / cfg.rate)
                         if kb is not None and kb.paused.is_set():
                             paused_at = time.monotonic_ns()
                             while kb.paused.is_set() and not stop.is_set():
@@ -459,6 +521,7 @@ def replay(cfg: ReplayConfig, stop: threading.Event, session: Any) -> ReplayStat
                     progress.show((time.monotonic_ns() - t0) / 1e9, stats.messages, False)
                     if stats.messages % 256 == 0:
                         idle()
+                stats.skipped_decode_errors += reader.skipped
                 if not cfg.loop:
                     break
             progress.show(total_s, stats.messages, False, force=True)
