@@ -128,7 +128,16 @@ class ClockMapper:
         # Feed the window minima; a chunk may span window boundaries.
         win = (t_dev - self._win_start) // self.window_ns
         changed = False
-        for w in np.unique(win).tolist():
+        w_first, w_last = int(win[0]), int(win[-1])
+        if w_first == w_last == self._win_index:
+            # Common case (a few lines of one read): all in the open window.
+            i = int(np.argmin(d))
+            if float(d[i]) < self._win_min_d:
+                self._win_min_d, self._win_min_t = float(d[i]), float(t_dev[i])
+            windows: list[int] = []
+        else:
+            windows = np.unique(win).tolist()
+        for w in windows:
             if w > self._win_index:
                 self._close_window()
                 self._win_index = w
