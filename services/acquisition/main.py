@@ -243,7 +243,12 @@ def run(config: AcquisitionConfig, stop: threading.Event) -> int:
         )
         try:
             while not stop.is_set():
-                acq.step(link)
+                try:
+                    acq.step(link)
+                except Exception:  # a bug must not take the bed off the bus: count, log, go on
+                    acq.counters.add("loop_errors")
+                    log.exception("acquisition loop step failed")
+                    stop.wait(0.05)
         finally:
             acq.flush()
             periodic.join()
