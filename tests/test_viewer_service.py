@@ -98,3 +98,14 @@ def test_spawn_without_a_display_fails_at_start_with_the_reason(service, bus_arg
     assert v.proc.wait(30) == 1, f"a sink that cannot start is exit code 1:\n{v.output}"
     v._reader.join(5)
     assert "--spawn needs a display" in v.output, v.output
+
+
+def test_parsing_the_flags_loads_no_rerun():
+    import subprocess
+    import sys
+
+    code = ("import sys, musclemon.viewer.main as m\n"
+            "p = m.build_parser(); m.config_from_args(p, p.parse_args(['--save', 'x.rrd']))\n"
+            "print('rerun' in sys.modules)")
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
+    assert out == "False", "nothing heavy happens before parsing: the flags are read without loading rerun"

@@ -1,13 +1,52 @@
-"""The viewer's settings, built from the flags by :func:`musclemon.viewer.main.config_from_args`."""
+"""The viewer's settings, built from the flags by :func:`musclemon.viewer.main.config_from_args`.
+
+Plain dataclasses, importable without rerun or zenoh (``musclemon viewer --help`` loads neither).
+"""
 
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 from musclemon.viewer.alarms import AlarmSettings
-from musclemon.viewer.ingest import RecorderSettings
-from musclemon.viewer.sinks import SinkPlan
+
+DEFAULT_WEB_PORT = 9090
+DEFAULT_GRPC_PORT = 9876
+DEFAULT_BIND = "127.0.0.1"
+
+
+@dataclass(frozen=True)
+class RecorderSettings:
+    """Rates in Hz (≤ 0: every sample), periods in seconds."""
+
+    overview_rate_hz: float = 5.0
+    detail_rate_hz: float = 0.0
+    arm_rate_hz: float = 5.0
+    flush_period_s: float = 0.5
+
+
+@dataclass(frozen=True)
+class SinkPlan:
+    """The sinks the flags ask for. Memory limits in rerun's syntax (``1GiB``, ``25%``)."""
+
+    serve_web: bool = False
+    bind: str = DEFAULT_BIND
+    web_port: int = DEFAULT_WEB_PORT
+    grpc_port: int = DEFAULT_GRPC_PORT
+    server_memory_limit: str = "1GiB"
+    spawn: bool = False
+    spawn_port: int = 0
+    viewer_memory_limit: str = "2GiB"
+    connect: str | None = None
+    save: Path | None = None
+    save_footer: bool = True
+
+    @property
+    def any(self) -> bool:
+        return self.serve_web or self.spawn or self.connect is not None or self.save is not None
+
+
 
 
 @dataclass

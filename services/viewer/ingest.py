@@ -26,6 +26,7 @@ from musclemon.messages import musclemon_pb2 as pb
 from musclemon.viewer import paths
 from musclemon.viewer.alarms import AlarmChange
 from musclemon.viewer.arm import ArmDrawer, activation_colors
+from musclemon.viewer.config import RecorderSettings
 from musclemon.viewer.downsample import Decimator
 
 log = logging.getLogger(__name__)
@@ -48,16 +49,6 @@ MODE_NAMES = {
     pb.GENERATION_MODE_DEMO: "demo",
     pb.GENERATION_MODE_TEST: "test",
 }
-
-
-@dataclass(frozen=True)
-class RecorderSettings:
-    """Rates in Hz (≤ 0: every sample), periods in seconds."""
-
-    overview_rate_hz: float = 5.0
-    detail_rate_hz: float = 0.0
-    arm_rate_hz: float = 5.0
-    flush_period_s: float = 0.5
 
 
 @dataclass

@@ -25,7 +25,7 @@ log = logging.getLogger("musclemon.viewer")
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from musclemon.viewer.sinks import DEFAULT_BIND, DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT
+    from musclemon.viewer.config import DEFAULT_BIND, DEFAULT_GRPC_PORT, DEFAULT_WEB_PORT
 
     p = argparse.ArgumentParser(
         prog="musclemon viewer",
@@ -106,8 +106,7 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     import ipaddress
 
     from musclemon.viewer.alarms import AlarmSettings
-    from musclemon.viewer.ingest import RecorderSettings
-    from musclemon.viewer.sinks import SinkPlan
+    from musclemon.viewer.config import RecorderSettings, SinkPlan
 
     try:
         validate_id(args.ward, what="ward")

@@ -26,24 +26,19 @@ import sys
 import time
 import urllib.error
 import urllib.request
-from dataclasses import dataclass
 from pathlib import Path
 from urllib.parse import quote
 
 import rerun as rr
 
 from musclemon.errors import MusclemonError
+from musclemon.viewer.config import SinkPlan
 
 log = logging.getLogger(__name__)
 
 
 class SinkError(MusclemonError):
     """A sink that cannot start (port taken, viewer binary missing or exiting at once)."""
-
-
-DEFAULT_WEB_PORT = 9090
-DEFAULT_GRPC_PORT = 9876
-DEFAULT_BIND = "127.0.0.1"
 
 
 def rerun_binary() -> str:
@@ -73,27 +68,6 @@ def pick_port(bind: str, port: int) -> int:
         except OSError as exc:
             raise SinkError(f"cannot listen on {bind} port {port}: {exc.strerror or exc}") from None
         return int(s.getsockname()[1])
-
-
-@dataclass(frozen=True)
-class SinkPlan:
-    """The sinks the flags ask for. Memory limits in rerun's syntax (``1GiB``, ``25%``)."""
-
-    serve_web: bool = False
-    bind: str = DEFAULT_BIND
-    web_port: int = DEFAULT_WEB_PORT
-    grpc_port: int = DEFAULT_GRPC_PORT
-    server_memory_limit: str = "1GiB"
-    spawn: bool = False
-    spawn_port: int = 0
-    viewer_memory_limit: str = "2GiB"
-    connect: str | None = None
-    save: Path | None = None
-    save_footer: bool = True
-
-    @property
-    def any(self) -> bool:
-        return self.serve_web or self.spawn or self.connect is not None or self.save is not None
 
 
 class Sinks:
