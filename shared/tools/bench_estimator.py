@@ -64,6 +64,8 @@ class StepResult:
     dropped_batches: int
     coalesced_batches: int
     bench_cpu_pct: float
+    cpu_ms_per_batch: float
+    capacity_beds_per_core: float
     keeps_up: bool
     meets_latency_target: bool
     duration_s: float
@@ -377,6 +379,7 @@ def run_step(n: int, args: argparse.Namespace, session: Any, port: int, setup_te
         drop0 = int(outs.status.counters.get("dropped_batches", 0)) if outs.status else 0
         coal0 = int(outs.status.counters.get("coalesced_batches", 0)) if outs.status else 0
         outs.start_measuring()
+        ct0 = p.cpu_times()
         sent0 = beds.samples_sent
         t_start = time.monotonic()
         over_time: list[tuple[float, float, float]] = []
@@ -384,6 +387,8 @@ def run_step(n: int, args: argparse.Namespace, session: Any, port: int, setup_te
             time.sleep(min(1.0, args.duration_s - el))
             over_time.append((time.monotonic() - t_start, p.cpu_percent(None), p.memory_info().rss / 2**20))
         elapsed = time.monotonic() - t_start
+        ct1 = p.cpu_times()
+        cpu_s = (ct1.user + ct1.system) - (ct0.user + ct0.system)
         sent = beds.samples_sent - sent0
         bench_cpu = me.cpu_percent(None)
         if os.environ.get("MUSCLEMON_BENCH_DEBUG") and outs.status is not None:
@@ -408,6 +413,10 @@ def run_step(n: int, args: argparse.Namespace, session: Any, port: int, setup_te
                 proc.wait(5)
     offered = n * args.rate_hz
     rate_out = got / elapsed
+    batches_out = got / args.batch_samples
+    cpu_ms_per_batch = 1e3 * cpu_s / batches_out if batches_out else math.nan
+    # beds one core could serve at this cost: 1 s of CPU per s over (batches per s per bed x CPU per batch)
+    capacity = 1e3 / (cpu_ms_per_batch * args.rate_hz / args.batch_samples) if batches_out else math.nan
     p50 = float(np.percentile(lat, 50)) if lat.size else math.nan
     p99 = float(np.percentile(lat, 99)) if lat.size else math.nan
     cpu = np.array([c for _, c, _ in over_time])
@@ -432,6 +441,8 @@ def run_step(n: int, args: argparse.Namespace, session: Any, port: int, setup_te
         dropped_batches=dropped,
         coalesced_batches=coalesced,
         bench_cpu_pct=bench_cpu,
+        cpu_ms_per_batch=cpu_ms_per_batch,
+        capacity_beds_per_core=capacity,
         keeps_up=bool(keeps),
         meets_latency_target=bool(keeps and p99 < args.latency_target_ms),
         duration_s=elapsed,
@@ -509,6 +520,7 @@ def _print_step(r: StepResult, target_ms: float) -> None:
         f"latency p50 {r.latency_p50_ms:7.2f} ms p99 {r.latency_p99_ms:8.2f} ms  "
         f"CPU {r.cpu_pct_mean:5.1f}% (max {r.cpu_pct_max:5.1f})  RSS {r.rss_mib_start:6.1f}→{r.rss_mib_end:6.1f} MiB  "
         f"dropped {r.dropped_batches}  coalesced {r.coalesced_batches}  bench CPU {r.bench_cpu_pct:.0f}%  "
+        f"CPU/batch {r.cpu_ms_per_batch:.2f} ms (≈{r.capacity_beds_per_core:.0f} beds/core)  "
         f"{verdict}",
         flush=True,
     )
