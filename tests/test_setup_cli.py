@@ -174,3 +174,13 @@ def test_new_with_defaults_from_an_existing_file_reproduces_it(tmp_path):
     assert rc == 0, text
     assert "Keep the 15 points" in text
     assert load_setup(out) == load_setup(EXAMPLE_SETUP)
+
+
+def test_pull_fetches_what_the_acquisition_serves(harness, tmp_path, rendezvous, capsys):
+    port, _ = rendezvous
+    h = harness().start()
+    out = tmp_path / "pulled.toml"
+    bus = ["--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0"]
+    assert setup_cli.main(["pull", "--ward", _svc.WARD, "--bed", _svc.BED, "--out", str(out), *bus]) == 0
+    assert out.read_text() == h.setup_path.read_text()
+    assert "revision 0" in capsys.readouterr().out

@@ -1,4 +1,4 @@
-"""``musclemon setup new|show|check|push``: a bed's setup file, typed in, inspected, validated, sent.
+"""``musclemon setup new|show|check|push|pull``: a bed's setup file, typed in, inspected, validated, sent.
 
 * ``new FILE`` asks for the ruler measurements (Fig. 3), the band's calibration points (Fig. 4, typed
   or from a file), the load cell (optional) and the patient, one prompt at a time with the unit, a
@@ -6,6 +6,7 @@
   line by line, so it works in a pipe too.
 * ``show FILE`` prints the setup in the file's units with what follows from it (the taut angle θ0).
 * ``check FILE...`` validates and explains every problem (exit 1 if any file is bad).
+* ``pull --ward W --bed B [--out FILE]`` fetches the setup the running acquisition serves.
 * ``push FILE --ward W --bed B`` sends the file to the running acquisition of that bed (a query on
   ``command_key(ward, bed, "setup")``), which checks it, keeps it on disk and announces it; a
   rejected setup changes nothing and the reason is printed (exit 1); no answer is exit 3.
@@ -388,6 +389,45 @@ def cmd_push(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
     return 3
 
 
+def cmd_pull(args: argparse.Namespace, parser: argparse.ArgumentParser) -> int:
+    """Fetch the setup a running acquisition serves (its queryable) and print or write it."""
+    import time
+
+    import zenoh
+
+    from musclemon import keys
+    from musclemon.bus.config import config_from_parsed
+    from musclemon.messages import codec
+    from musclemon.messages import musclemon_pb2 as pb
+
+    try:
+        key = keys.setup_key(args.ward, args.bed)
+    except InvalidIdError as exc:
+        parser.error(str(exc))
+    conf = config_from_parsed(parser, args)
+    deadline = time.monotonic() + args.timeout_s
+    with zenoh.open(conf) as session:
+        while True:
+            replies = [r.ok for r in session.get(key, timeout=max(0.1, deadline - time.monotonic())) if r.ok]
+            if replies or time.monotonic() >= deadline:
+                break
+            time.sleep(0.2)
+    for sample in replies:
+        try:
+            msg = codec.decode(sample.payload.to_bytes(), pb.Setup, key=str(sample.key_expr))
+        except MusclemonError as exc:
+            print(f"musclemon setup pull: unreadable reply: {exc}", file=sys.stderr)
+            continue
+        if args.out is None:
+            sys.stdout.write(msg.toml)
+        else:
+            args.out.write_text(msg.toml, encoding="utf-8")
+            print(f"wrote {args.out} (revision {msg.revision}, from {msg.origin}, sha256 {msg.sha256[:12]}…)")
+        return 0
+    print(f"musclemon setup pull: no acquisition answered for ward {args.ward} bed {args.bed}", file=sys.stderr)
+    return 3
+
+
 def build_parser() -> argparse.ArgumentParser:
     from musclemon.bus.config import add_bus_args
 
@@ -408,6 +448,12 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--timeout-s", type=float, default=10.0, help="how long to wait for the answer, s (default 10)")
     u.add_argument("--no-local-check", action="store_true", help="send without validating here first (tests)")
     add_bus_args(u)
+    g = sub.add_parser("pull", help="fetch the setup a running acquisition serves")
+    g.add_argument("--ward", required=True)
+    g.add_argument("--bed", required=True)
+    g.add_argument("--out", type=Path, default=None, help="write it here (default: print it)")
+    g.add_argument("--timeout-s", type=float, default=10.0, help="how long to wait for the answer, s (default 10)")
+    add_bus_args(g)
     return p
 
 
@@ -424,6 +470,8 @@ def main(argv: list[str] | None = None) -> int:
         return cmd_show(args)
     if args.command == "check":
         return cmd_check(args)
+    if args.command == "pull":
+        return cmd_pull(args, parser)
     return cmd_push(args, parser)
 
 
