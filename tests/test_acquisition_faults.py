@@ -208,3 +208,23 @@ def test_random_drops_and_garbage_together_every_sent_sample_published_once(harn
     assert h.wait_counter("missing_samples", inner_dropped) == inner_dropped
     assert h.counter("garbage_bytes") > 0
     h.assert_clean()
+
+
+def test_an_unexpected_exception_in_the_loop_is_counted_and_the_stream_goes_on(harness, monkeypatch):
+    from musclemon.serial_protocol import LineParser
+
+    real = LineParser.feed
+    calls = {"n": 0}
+
+    def flaky(self, data):
+        calls["n"] += 1
+        if calls["n"] == 5:
+            raise RuntimeError("injected bug")
+        return real(self, data)
+
+    monkeypatch.setattr(LineParser, "feed", flaky)
+    h = harness().start()
+    n0 = _streaming(h)
+    assert h.wait_counter("loop_errors") == 1
+    _resumes(h, n0)
+    h.assert_clean()
