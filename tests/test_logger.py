@@ -415,7 +415,13 @@ def test_full_disk_is_an_error_status_and_writing_resumes_in_a_new_file(bus_args
     assert rc == 0, "\n".join(lines)
     files = recordings_of(tmp_path, WARD)
     assert len(files) >= 2
-    # every file is readable (the torn ones by recovery); what is in them is in order without duplicates
-    seqs = batch_seqs(files, raw_key)
-    assert seqs == sorted(set(seqs)) and seqs[0] == 0
+    # every file is readable (the torn ones by recovery). After a failed write the open chunk is written
+    # again into the next file (at least once): if the failing write had completed it, it is in both files,
+    # and unique() (used by report and compare) drops the repeat.
+    from musclemon.recording.reader import unique
+
+    seqs = [m.decode().header.batch_seq for m in unique(read_messages(files)) if m.topic == raw_key]
+    assert seqs == sorted(set(seqs)) and seqs[0] == 0, "in order, once each, from the first"
+    assert seqs == list(range(len(seqs))), "nothing lost before the last message written"
+    assert len(seqs) >= 300, f"{len(seqs)} of 600 batches written at 64 KiB a file"
     watch.undeclare()

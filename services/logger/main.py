@@ -225,6 +225,9 @@ def run(config: LoggerConfig, stop: threading.Event) -> int:
             status_seq += 1
             _publish_status(rec, counters, status_pub, started, status_seq, final=True)
             token.undeclare()
+    unwritten = rec.gauges()["buffered_messages"]
+    if unwritten:
+        print(f"logger: ERROR {int(unwritten)} received messages could not be written: {rec.error}", flush=True)
     written = counters.get("messages_written")
     print(f"logger stopped: {written} messages in {len(rec.files)} file(s), {counters.get('gaps')} gap(s)", flush=True)
     for f in rec.files:
