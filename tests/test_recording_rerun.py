@@ -18,16 +18,35 @@ def test_rerun_decodes_protobuf_channels_field_by_field(tmp_path: Path) -> None:
 
     mcap = tmp_path / "session.mcap"
     raw = keys.raw_key("w1", "3")
+    mus_key = keys.muscles_key("w1", "3")
     with RecordingWriter(mcap) as w:
+        mus = pb.MuscleBatch(
+            header=codec.make_header(pb.MuscleBatch, ward="w1", bed="3"),
+            seq=[1],
+            t_device_ns=[1],
+            t_host_ns=[1],
+            solver_status=[1],
+            moment_residual_nm=[0.0],
+            flags=[0],
+        )
+        mus.muscles.add(name="BRA", force_n=[171.93], active_n=[150.0])
+        w.write_message(mus_key, mus, log_time_ns=10**18)
         for i in range(20):
-            w.write(raw, pb.RawBatch, codec.encode(raw_batch(i)), log_time_ns=10**18 + i * 10**8,
-                    publish_time_ns=10**18 + i * 10**8)
+            w.write(
+                raw,
+                pb.RawBatch,
+                codec.encode(raw_batch(i)),
+                log_time_ns=10**18 + i * 10**8,
+                publish_time_ns=10**18 + i * 10**8,
+            )
     rrd = tmp_path / "x.rrd"
     rerun = Path(sys.executable).with_name("rerun")
     # --bind/--port: the importer's gRPC server must not listen on every interface nor on a fixed port
     out = subprocess.run(
         [str(rerun), str(mcap), "--save", str(rrd), "--bind", "127.0.0.1", "--port", "0"],
-        capture_output=True, text=True, timeout=60,
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     assert out.returncode == 0 and rrd.exists(), out.stderr
     store = rrc.RrdReader(rrd).stream().collect()
@@ -40,3 +59,10 @@ def test_rerun_decodes_protobuf_channels_field_by_field(tmp_path: Path) -> None:
     msg = rows[7][0]
     assert msg["header"]["batch_seq"] == 7, "Rerun must decode the header through the registered schema"
     assert msg["seq"] == list(range(70, 80)) and msg["force_n"][2] == 1.0, "Rerun must decode the arrays"
+    nested = []
+    for ch in store.stream():
+        if str(ch.entity_path) == f"/{mus_key}" and not ch.is_static:
+            rb = ch.to_record_batch()
+            nested += rb.column(rb.schema.get_field_index("musclemon.v1.MuscleBatch:message")).to_pylist()
+    (series,) = nested[0][0]["muscles"]
+    assert series["name"] == "BRA" and series["force_n"] == [171.93], "nested repeated messages decode too"
