@@ -167,3 +167,18 @@ def test_cli_rejects_non_positive_sizes(capsys) -> None:
     with pytest.raises(SystemExit):
         config_from_args(parser, parser.parse_args(["--out", "/tmp/x", "--rotate-mb", "0"]))
     assert "--rotate-mb must be positive, got 0.0" in capsys.readouterr().err
+
+
+def test_setup_reply_on_the_querys_wildcard_key_is_filed_under_the_beds_key(tmp_path) -> None:
+    """The acquisition answers on the query's own key expression (musclemon/<ward>/bed/*/setup)."""
+    rec, counters, _ = make(tmp_path)
+    wildcard = keys.stream_expr(WARD, keys.Stream.SETUP)
+    rec.handle_setup_reply(wildcard, codec.encode(setup_msg("4")), 10**18)
+    no_bed = setup_msg("4")
+    no_bed.header.bed = ""
+    rec.handle_setup_reply(wildcard, codec.encode(no_bed), 10**18 + 1)
+    rec.close()
+    (f,) = recordings_of(tmp_path, WARD)
+    assert [m.topic for m in read_messages(f) if m.schema_name == "musclemon.v1.Setup"] == [keys.setup_key(WARD, "4")]
+    assert "setup/4" in dict(scan(f).metadata)
+    assert counters.get("unknown_keys") == 1 and "names no bed" in events(f, "unknown_key")[0].text

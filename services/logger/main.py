@@ -34,7 +34,8 @@ from musclemon.messages import musclemon_pb2 as pb
 
 log = logging.getLogger(__name__)
 
-_MISS = "\x00miss"  # queue marker: a sample-miss report, not a sample
+_MISS = "\x00miss"  # queue markers: a sample-miss report, a reply to the setup query
+_SETUP_REPLY = "\x00setup"
 
 
 @dataclass
@@ -174,7 +175,7 @@ def run(config: LoggerConfig, stop: threading.Event) -> int:
         try:
             if reply.ok is not None:
                 sm = reply.ok
-                q.put((str(sm.key_expr), sm.payload.to_bytes(), time.time_ns()))
+                q.put((_SETUP_REPLY, (str(sm.key_expr), sm.payload.to_bytes()), time.time_ns()))
         except Exception:
             counters.add("callback_errors")
 
@@ -249,6 +250,8 @@ def _drain(q: queue.SimpleQueue, rec: Recorder, source_keys: dict[str, str], sto
         if key == _MISS:
             source, nb = data
             rec.handle_miss(source, nb, source_keys.get(source, ""), t)
+        elif key == _SETUP_REPLY:
+            rec.handle_setup_reply(data[0], data[1], t)
         else:
             rec.handle(key, data, t)
         if time.monotonic() > deadline and stop is not None:

@@ -153,6 +153,21 @@ class Recorder:
             return
         self._write_sample(key, data, log_time_ns)
 
+    def handle_setup_reply(self, key: str, data: bytes, log_time_ns: int) -> None:
+        """A reply to the logger's setup query at start. A queryable that answers on the query's own
+        (wildcard) key expression is accepted: the key is rebuilt from the Setup's header."""
+        if "*" in key:
+            h = peek_header(data)
+            try:
+                if h is None or not h.bed:
+                    raise KeyParseError(f"setup reply on {key!r} names no bed in its header")
+                key = keys.setup_key(h.ward or self.s.ward, h.bed)
+            except (KeyParseError, ValueError) as exc:
+                self.counters.add("unknown_keys")
+                self._record_event("unknown_key", key=key, text=str(exc), log_ns=log_time_ns)
+                return
+        self.handle(key, data, log_time_ns)
+
     def handle_miss(self, source: str, nb: int, key: str, log_time_ns: int) -> None:
         """Zenoh's sample-miss listener: ``nb`` samples of publisher ``source`` are lost for good."""
         self.counters.add("zenoh_missed_samples", nb)
