@@ -425,3 +425,29 @@ def test_full_disk_is_an_error_status_and_writing_resumes_in_a_new_file(bus_args
     assert seqs == list(range(len(seqs))), "nothing lost before the last message written"
     assert len(seqs) >= 300, f"{len(seqs)} of 600 batches written at 64 KiB a file"
     watch.undeclare()
+
+
+def test_a_full_receive_queue_drops_with_a_count_and_gap_events(service, bus_args, peer_factory, tmp_path) -> None:
+    """Bounded memory: beyond --max-queue-messages the callback drops, counts, and every hole it leaves is a
+    gap event with its range: nothing disappears silently."""
+    peer = peer_factory()
+    watch = StatusWatch(peer)
+    log = start_logger(service, tmp_path, bus_args, "--max-queue-messages", "3")
+    raw_key = keys.raw_key(WARD, "3")
+    pub = adv_publisher(peer, raw_key, cache=1)
+    wait_subscribed(peer, raw_key)
+    n = 3000
+    for i in range(n):
+        pub.put(codec.encode(raw_msg(i)))
+    pub.put(codec.encode(raw_msg(n)))
+    wait_for(lambda: watch.counter("messages_dropped_queue_full") > 0, 15, what="drops counted in the status")
+    assert log.stop() == 0
+    files = recordings_of(tmp_path, WARD)
+    seqs = batch_seqs(files, raw_key)
+    assert seqs == sorted(seqs) and len(seqs) < n + 1
+    covered = set(seqs)
+    for gap in events(files, "gap"):
+        assert gap.key == raw_key
+        covered |= set(range(gap.first_seq, gap.last_seq + 1))
+    assert covered >= set(range(max(seqs) + 1)), "every missing batch below the last written one is a gap event"
+    watch.undeclare()

@@ -45,6 +45,7 @@ class LoggerConfig:
     zenoh: Any
     settings: RecorderSettings
     status_period_s: float = 1.0
+    max_queue_messages: int = 1_000_000
     history_max_age_s: float | None = None
     setup_query_timeout_s: float = 2.0
     extra: dict[str, Any] = field(default_factory=dict)
@@ -85,6 +86,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--buffer-messages", type=int, default=200_000, metavar="N", help="messages kept while the disk fails"
     )
     p.add_argument(
+        "--max-queue-messages",
+        type=int,
+        default=1_000_000,
+        metavar="N",
+        help="received messages waiting for the writer, at most (default 1000000); beyond, counted drops and a gap",
+    )
+    p.add_argument(
         "--status-period-s", type=float, default=1.0, metavar="S", help="status publication period (default: 1)"
     )
     p.add_argument(
@@ -106,6 +114,8 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         v = getattr(args, name)
         if not v > 0:
             parser.error(f"--{name.replace('_', '-')} must be positive, got {v}")
+    if args.max_queue_messages < 1:
+        parser.error(f"--max-queue-messages must be >= 1, got {args.max_queue_messages}")
     if args.buffer_messages < 0:
         parser.error(f"--buffer-messages must be >= 0, got {args.buffer_messages}")
     expr = args.keys or keys.ward_expr(ward)
@@ -129,7 +139,12 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         buffer_messages=int(args.buffer_messages),
         resume=not args.no_resume,
     )
-    return LoggerConfig(zenoh=zconf, settings=settings, status_period_s=float(args.status_period_s))
+    return LoggerConfig(
+        zenoh=zconf,
+        settings=settings,
+        status_period_s=float(args.status_period_s),
+        max_queue_messages=int(args.max_queue_messages),
+    )
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -153,8 +168,13 @@ def run(config: LoggerConfig, stop: threading.Event) -> int:
     q: queue.SimpleQueue = queue.SimpleQueue()
     source_keys: dict[str, str] = {}
 
+    max_queue = config.max_queue_messages
+
     def on_sample(sample: Any) -> None:
         try:
+            if q.qsize() >= max_queue:  # the writer cannot keep up: bounded memory, counted loss
+                counters.add("messages_dropped_queue_full")
+                return
             key = str(sample.key_expr)
             q.put((key, sample.payload.to_bytes(), time.time_ns()))
             si = sample.source_info
