@@ -79,13 +79,19 @@ class Recording:
             out.setdefault(msg.header.bed, []).extend(int(s) for s in msg.seq)
         return out
 
-    def published_samples(self) -> dict[str, int]:
-        """Each acquisition's own count of published samples, from its last status."""
-        out: dict[str, int] = {}
+    def published_samples(self, after_ns: int) -> dict[str, int]:
+        """Each acquisition's own count of published samples, from its last status sent after ``after_ns``.
+
+        The acquisition publishes one last status after its last batch when it stops, so a status
+        published after the SIGTERM holds the final count.
+        """
+        latest: dict[str, tuple[int, int]] = {}
         for m in self.messages(lambda t: t.endswith("/status/acquisition")):
             msg = m.decode()
-            out[msg.header.bed] = max(out.get(msg.header.bed, 0), int(msg.counters.get("samples", 0)))
-        return out
+            t = msg.header.publish_time_ns
+            if t > after_ns and t >= latest.get(msg.header.bed, (0, 0))[0]:
+                latest[msg.header.bed] = (t, int(msg.counters.get("samples", 0)))
+        return {b: n for b, (_, n) in latest.items()}
 
 
 def _alarm_rows(rrd: Path, ward: str, bed: str) -> list[tuple[int, str]]:
@@ -126,12 +132,13 @@ def test_cut_cable_router_restart_and_killed_services_lose_nothing(tmp_path):
                 print(f"---- {name} (exit {p.proc.poll()})\n{p.output}")
             raise
         # stop: beds first (each flushes its last batch and status), the others once that is recorded
+        stopping = time.time_ns()
         for b in BEDS:
             procs[f"bed-{b}"].send(signal.SIGTERM)
         codes = {f"bed-{b}": procs[f"bed-{b}"].wait() for b in BEDS}
 
         def complete():
-            seqs, published = rec.raw_seqs(), rec.published_samples()
+            seqs, published = rec.raw_seqs(), rec.published_samples(stopping)
             return all(published.get(b) and len(set(seqs[b])) >= published[b] for b in BEDS) and (seqs, published)
 
         seqs, published = wait_until(complete, 20, "every published raw sample in the logger's MCAP", 0.5)
