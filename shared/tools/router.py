@@ -2,7 +2,8 @@
 
 Bed hosts, the estimator, the logger and the station connect to it; several routers mesh for several
 wards (``--connect`` to the other routers). TLS, mutual TLS, user/password and access control are set
-in its zenoh configuration file (``--config compose/router.json5``); see docs/deployment.md.
+in its zenoh configuration file (``--config router.json5`` from ``musclemon pki ward``, or
+compose/router-secure.json5); see docs/deployment.md and docs/adr/0080-ward-security.md.
 """
 
 from __future__ import annotations
