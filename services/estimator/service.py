@@ -29,6 +29,8 @@ from musclemon.messages import musclemon_pb2 as pb
 log = logging.getLogger("musclemon.estimator")
 
 ACQUISITION = "acquisition"
+HOUSEKEEPING_PERIOD_S = 0.1
+"""How often setup retries and forgetting of departed beds are looked at."""
 MAX_EVENTS_PER_ROUND = 2000
 """Events taken from the queue per round of the worker (bounds the time before status and retries)."""
 
@@ -200,6 +202,7 @@ class Estimator:
     def work(self) -> None:
         """Process events until ``stop`` is set; publish status every ``status_period_s``."""
         next_status = time.monotonic() + min(0.5, self.cfg.status_period_s)
+        next_housekeeping = 0.0
         while not self.stop.is_set():
             try:
                 first = self.q.get(timeout=0.05)
@@ -215,7 +218,9 @@ class Estimator:
                         break
                 self._handle_round(events)
             now = time.monotonic()
-            self._retry_queries(now)
+            if now >= next_housekeeping:
+                self._retry_queries(now)
+                next_housekeeping = now + HOUSEKEEPING_PERIOD_S
             if now >= next_status:
                 self._publish_status(now)
                 next_status = now + self.cfg.status_period_s
