@@ -31,6 +31,8 @@ log = logging.getLogger("musclemon.estimator")
 ACQUISITION = "acquisition"
 HOUSEKEEPING_PERIOD_S = 0.1
 """How often setup retries and forgetting of departed beds are looked at."""
+BED_STATUS_ROUNDS = 5
+"""Every bed's status is re-announced once per this many status periods."""
 MAX_EVENTS_PER_ROUND = 2000
 """Events taken from the queue per round of the worker (bounds the time before status and retries)."""
 
@@ -101,6 +103,7 @@ class Estimator:
         self._key_bed: dict[str, str | None] = {}
         self._status_pub: Any = None
         self._decode_logged: set[str] = set()
+        self._status_round = 0
 
     # ---- callbacks: enqueue only -----------------------------------------------------------------
 
@@ -455,8 +458,14 @@ class Estimator:
                 stamp_and_put(self._status_pub, msg, self.source)
             except Exception:
                 self.counters.add("status_errors")
-        if not final:
-            for slot in self.beds.values():
+        if not final and self.beds:
+            # re-announce the bed statuses (changes go out at once), a fifth of the beds per period, so that a
+            # status period never stalls the worker for long (100 beds: 20 messages, well under 1 ms)
+            slots = list(self.beds.values())
+            k = max(1, -(-len(slots) // BED_STATUS_ROUNDS))
+            start = (self._status_round * k) % len(slots)
+            self._status_round += 1
+            for slot in (slots + slots)[start : start + k]:
                 try:
                     self._publish_bed_status(slot)
                 except Exception:
