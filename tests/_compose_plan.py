@@ -99,3 +99,30 @@ def plan(root: Path, compose: dict | None = None) -> dict[str, PlannedService]:
             argv = [command[0], command[1], command[2].replace("musclemon ", f"{exe} ")]
         out[name].argv = argv
     return out
+
+
+def on_loopback(services: dict[str, PlannedService], *, router_port: int, web_port: int, grpc_port: int) -> None:
+    """Where no network namespaces can be made: the same command lines on loopback.
+
+    Only what a container's own network would otherwise provide changes: the router listens on
+    ``tls/127.0.0.1:<router_port>``, every client connects to ``tls/localhost:<router_port>`` (the
+    router's certificate names localhost too), and the viewer binds 127.0.0.1 on free ports.
+    """
+    import json
+
+    exe_args = {"router", "estimator", "logger", "viewer"}
+    for name, s in services.items():
+        if name == "pki":
+            continue
+        endpoint = json.dumps([f"tls/localhost:{router_port}"])
+        if name == "router":
+            s.argv += ["--listen", f"tls/127.0.0.1:{router_port}"]
+        elif name in exe_args:
+            s.argv += ["--cfg", f"connect/endpoints:{endpoint}"]
+        else:  # a bed: sh -c "... exec musclemon acquisition ..."
+            s.argv[2] += f" --cfg 'connect/endpoints:{endpoint}'"
+        if name == "viewer":
+            a = s.argv
+            a[a.index("--bind") + 1] = "127.0.0.1"
+            a[a.index("--web-port") + 1] = str(web_port)
+            a[a.index("--grpc-port") + 1] = str(grpc_port)

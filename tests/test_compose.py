@@ -8,18 +8,22 @@ from __future__ import annotations
 import copy
 import importlib
 import json
+import os
 import re
 import signal
+import subprocess
 from pathlib import Path
 
 import jsonschema
 import pytest
-from _compose_plan import COMPOSE_DIR, REPO, load_compose, musclemon_invocations, plan
+from _compose_plan import COMPOSE_DIR, REPO, load_compose, musclemon_invocations, on_loopback, plan
 from _netns import Ward, netns_available, wait_until
 
 from musclemon import cli, keys
 from musclemon.recording.reader import read_messages
 from musclemon.tools import pki, ward_config
+
+from conftest import free_port
 
 SCHEMA = Path(__file__).parent / "data" / "compose-spec.json"
 
@@ -141,20 +145,47 @@ def _read_topics(mcap_dir: Path) -> dict[str, int]:
     return counts
 
 
+class _Loopback:
+    """The host processes of a ward without namespaces (same interface as tests/_netns.Ward)."""
+
+    def __init__(self) -> None:
+        self.procs: list = []
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for p in self.procs:
+            p.kill()
+
+    def run(self, host: str, name: str, argv: list[str]):
+        from _netns import HostProcess
+
+        p = HostProcess(name, argv)
+        self.procs.append(p)
+        return p
+
+
 @pytest.mark.slow
-@pytest.mark.netns
-@pytest.mark.skipif(_SKIP is not None, reason=_SKIP or "")
-def test_the_compose_ward_runs_as_processes(tmp_path):
+@pytest.mark.parametrize("where", [pytest.param("netns", marks=pytest.mark.netns), "loopback"])
+def test_the_compose_ward_runs_as_processes(tmp_path, where):
+    """One namespace per service where possible (root); else the same command lines on loopback."""
+    forced = os.environ.get("MUSCLEMON_TEST_COMPOSE_LOOPBACK") == "1"
+    if where == "netns" and (_SKIP or forced):
+        pytest.skip(_SKIP or "MUSCLEMON_TEST_COMPOSE_LOOPBACK=1")
+    if where == "loopback" and not (_SKIP or forced):
+        pytest.skip("ran in network namespaces instead")
     compose = load_compose()
     services = plan(tmp_path, compose)
     pki_run = services.pop("pki")
-    import subprocess
+    if where == "loopback":
+        on_loopback(services, router_port=free_port(), web_port=free_port(), grpc_port=free_port())
 
     made = subprocess.run(pki_run.argv, capture_output=True, text=True, timeout=60)
     assert made.returncode == 0, made.stderr
     mcap_dir = services["logger"].mounts["/var/lib/musclemon/mcap"]
     ward_id = "w1"
-    with Ward(list(services)) as ward:
+    with Ward(list(services)) if where == "netns" else _Loopback() as ward:
         procs = {name: ward.run(name, name, s.argv) for name, s in services.items()}
         procs["router"].wait_line("musclemon router ready")
         want = [keys.kinematics_key(ward_id, b) for b in ("1", "2", "3")] + [
@@ -170,9 +201,7 @@ def test_the_compose_ward_runs_as_processes(tmp_path):
             return statuses and all(topics.get(k, 0) >= 3 for k in want) and topics
 
         try:
-            topics = wait_until(
-                all_flowing, 60, "every bed's samples and kinematics, every service's status in the MCAP"
-            )
+            topics = wait_until(all_flowing, 60, "every bed's samples and kinematics, every status in the MCAP")
         except BaseException:
             for name, p in procs.items():
                 print(f"---- {name} (exit {p.proc.poll()})\n{p.output}")
