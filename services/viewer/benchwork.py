@@ -152,8 +152,11 @@ def shift(args: argparse.Namespace) -> dict:
         msgs = _messages(beds, i, batch, t0)
         f0 = time.perf_counter()
         _feed(svc, msgs, time.monotonic_ns())
-        if i % 1 == 0:
-            svc.recorder.flush()
+        svc.recorder.flush()
+        if (i + 1) % 60 == 0:
+            # Time-compressed, the viewer produces faster than rerun's sender drains; in real time it keeps
+            # up (the live part). Drain every simulated minute so RSS measures what is kept, not a backlog.
+            svc.rec.flush()
         feed_s += time.perf_counter() - f0
         if (i + 1) % 600 == 0:
             rss.append(((i + 1) / 60.0, _rss_mib()))
@@ -179,6 +182,7 @@ def publish(args: argparse.Namespace) -> dict:
     """Publish ``--beds`` beds at 100 Hz for ``--seconds`` over zenoh (the live part's load)."""
     import zenoh
 
+    from musclemon import keys
     from musclemon.contract import topic_for_key
 
     conf = zenoh.Config()
@@ -190,7 +194,12 @@ def publish(args: argparse.Namespace) -> dict:
     period = args.batch / RATE_HZ
     late = 0
     with zenoh.open(conf) as session:
-        time.sleep(args.settle_s)
+        # Start when the viewer's status reaches this session: then what it publishes reaches the viewer.
+        seen = threading.Event()
+        sub = session.declare_subscriber(keys.service_status_expr(WARD, "viewer"), lambda _s: seen.set())
+        if not seen.wait(30):
+            raise RuntimeError("no status from the viewer within 30 s")
+        sub.undeclare()
         enc: dict[str, str] = {}
         t0 = time.time_ns()
         start = time.monotonic()
@@ -219,7 +228,6 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--beds", type=int, default=40)
     p.add_argument("--seconds", type=float, default=20.0)
     p.add_argument("--port", type=int, default=7447)
-    p.add_argument("--settle-s", type=float, default=1.0)
     p.add_argument("--cpu", type=int, default=None, help="pin to this CPU")
     args = p.parse_args(argv)
     import logging

@@ -64,7 +64,7 @@ def bed_tile(ward: str, view: BedView, *, window_s: float = OVERVIEW_WINDOW_S) -
         _series(paths.overview_path(w, b, "rope_force_n"), "band force (N)", window_s),
         _series(paths.overview_path(w, b, "group_velocity"), "fibre velocity by group (m/s)", window_s),
         rrb.TextLogView(origin=paths.alarms_path(w, b), name="alarms"),
-        row_shares=[1.2, 2.0, 2.0, 2.0, 1.0],
+        row_shares=[1.6, 2.0, 2.0, 2.0, 1.0],
         name=tile_title(view),
     )
 

@@ -484,30 +484,32 @@ def status_markdown(
     set_summary: pb.SetSummary | None,
     online: bool | None,
 ) -> str:
-    """The tile's text. ``alarms``: (priority name, title, text), highest first."""
+    """The tile's text, compact (the tile is small): mode, alarms by priority, the latest repetition.
+
+    ``alarms``: (priority name, title, text), highest first. The bed id is in the view's title.
+    """
     banner = {
         "replay": "⏪ **REPLAYED DATA**, not a patient now",
         "demo": "🧪 simulated patient (demo)",
         "test": "🧪 test data",
     }.get(mode, "● live" if online else ("○ offline" if online is False else "… waiting for the bed"))
-    lines = [f"### Bed {bed}", banner, ""]
+    lines = [banner + "  "]
     if alarms:
         icon = {"HIGH": "🔴", "MEDIUM": "🟠", "LOW": "🟡"}
-        lines += [f"- {icon.get(p, '•')} **{p}** {title}: {text}" for p, title, text in alarms]
+        lines += [f"{icon.get(p, '•')} **{p}** {title}: {text}  " for p, title, text in alarms]
     else:
-        lines.append("no active alarms")
-    lines.append("")
+        lines.append("no active alarms  ")
     if rep is not None:
         lines.append(
-            f"**Latest rep** {rep.rep_index} (set {rep.set_index}): velocity loss **{rep.velocity_loss_pct:.1f} %**, "
+            f"rep {rep.rep_index} (set {rep.set_index}): velocity loss **{rep.velocity_loss_pct:.1f} %**, "
             f"peak ω {np.degrees(rep.peak_concentric_omega_rad_s):.0f} deg/s, "
-            f"range {np.degrees(rep.range_of_motion_rad):.0f} deg"
+            f"range {np.degrees(rep.range_of_motion_rad):.0f} deg  "
         )
     else:
-        lines.append("no repetition completed yet")
+        lines.append("no repetition completed yet  ")
     if set_summary is not None:
         lines.append(
-            f"**Set {set_summary.set_index}**: {set_summary.repetitions} reps, "
+            f"set {set_summary.set_index}: {set_summary.repetitions} reps, "
             f"max velocity loss {set_summary.max_velocity_loss_pct:.1f} %"
         )
     return "\n".join(lines)
