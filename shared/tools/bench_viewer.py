@@ -123,7 +123,7 @@ def live(args: argparse.Namespace) -> dict:
                  "--seconds", str(args.live_s + 3), "--batch", str(args.batch), "--port", str(port),
                  *(["--cpu", str(pub_cpu)] if pub_cpu is not None else [])],
                 stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-            time.sleep(4.0)  # settle + 3 s of warm-up load
+            time.sleep(4.0)  # the publisher connects, then 3 s of warm-up load
             cpu0 = sum(sum(p.cpu_times()[:2]) for p in procs)
             w0 = time.monotonic()
             out, err = publisher.communicate(timeout=args.live_s + 60)
