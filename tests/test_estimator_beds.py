@@ -346,3 +346,14 @@ def test_a_load_beyond_the_muscles_is_flagged_and_counted_not_raised(setup_text)
     good = other.on_raw(_raw(0, 10))
     gm = next(o.message for o in good if o.stream == Stream.MUSCLES)
     assert list(gm.solver_status) == [pb.SOLVER_STATUS_SOLVED] * 10, "the other bed is untouched"
+
+
+def test_status_of_a_bed_without_setup_follows_its_liveliness():
+    bed = BedState("w", "1", real_factory, Counters())
+    bed.on_setup_unavailable("no acquisition answered")
+    bed.on_alive(False)
+    assert bed.status.text.endswith("acquisition offline (liveliness token gone)")
+    bed.on_alive(False)
+    assert bed.status.text.count("offline") == 1
+    bed.on_alive(True)
+    assert bed.status.text == "not estimated: no setup (no acquisition answered)"

@@ -41,6 +41,7 @@ from musclemon.messages import musclemon_pb2 as pb
 log = logging.getLogger(__name__)
 
 GAP_FLAG = int(pb.ESTIMATE_FLAG_GAP_BEFORE)
+_OFFLINE_SUFFIX = "; acquisition offline (liveliness token gone)"
 
 
 class Chain(Protocol):
@@ -147,7 +148,7 @@ class BedState:
         }
         self._chain_error_text = ""
         self._uncalibrated = False
-        self.status = BedStatus(pb.LEVEL_WARNING, f"bed {bed}: no setup yet, waiting for the acquisition's answer")
+        self.status = BedStatus(pb.LEVEL_WARNING, "not estimated: no setup yet, waiting for the acquisition's answer")
         self.status_changed = True
 
     # ---- status ----------------------------------------------------------------------------------
@@ -174,7 +175,7 @@ class BedState:
                 f" samples are published flagged, without estimates; setup revision {rev}"
             )
         if self.alive is False:
-            text += "; acquisition offline (liveliness token gone)"
+            text += _OFFLINE_SUFFIX
         if self.counts["chain_errors"]:
             text += f"; {self.counts['chain_errors']} estimation failures so far (last: {self._chain_error_text})"
         self._set_status(level, text)
@@ -199,8 +200,9 @@ class BedState:
         if self.phase in (BedPhase.SERVING, BedPhase.OFFLINE):
             self.phase = BedPhase.SERVING if alive else BedPhase.OFFLINE
             self._serving_status()
-        elif not alive:
-            self._set_status(self.status.level, f"{self.status.text}; acquisition offline (liveliness token gone)")
+        else:
+            base = self.status.text.removesuffix(_OFFLINE_SUFFIX)
+            self._set_status(self.status.level, base if alive else base + _OFFLINE_SUFFIX)
         return out
 
     def on_setup_unavailable(self, reason: str) -> None:
