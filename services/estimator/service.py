@@ -104,6 +104,9 @@ class Estimator:
         self._status_pub: Any = None
         self._decode_logged: set[str] = set()
         self._status_round = 0
+        import zenoh
+
+        self._put_kind = zenoh.SampleKind.PUT
 
     # ---- callbacks: enqueue only -----------------------------------------------------------------
 
@@ -118,18 +121,14 @@ class Estimator:
 
     def _on_setup(self, sample: Any) -> None:
         try:
-            import zenoh
-
-            if sample.kind == zenoh.SampleKind.PUT:
+            if sample.kind == self._put_kind:
                 self.q.put_nowait(("setup", str(sample.key_expr), sample.payload.to_bytes()))
         except Exception:
             self.counters.add("callback_errors")
 
     def _on_alive(self, sample: Any) -> None:
         try:
-            import zenoh
-
-            self.q.put_nowait(("alive", str(sample.key_expr), sample.kind == zenoh.SampleKind.PUT))
+            self.q.put_nowait(("alive", str(sample.key_expr), sample.kind == self._put_kind))
         except Exception:
             self.counters.add("callback_errors")
 
