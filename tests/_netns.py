@@ -12,6 +12,7 @@ plug), so the session survives or dies by zenoh's lease, as on a real ward.
 from __future__ import annotations
 
 import os
+import re
 import shutil
 import signal
 import socket
@@ -125,7 +126,7 @@ class Ward:
     """Hosts (namespaces) on one switch. ``hosts`` are names such as ``router``, ``bed-1``, ``station``."""
 
     def __init__(self, hosts: list[str], *, subnet: str = "10.77.0") -> None:
-        self.tag = f"mm{os.getpid() % 100000}"
+        self.tag = f"mm{os.getpid()}"  # interface names below stay within 15 characters
         self.switch = f"{self.tag}-switch"
         self.hosts = list(hosts)
         self.subnet = subnet
@@ -147,6 +148,7 @@ class Ward:
         self.close()
 
     def _build(self) -> None:
+        _sweep_stale()
         _ip("netns", "add", self.switch)
         self._made.append(self.switch)
         _ip("-n", self.switch, "link", "add", "br0", "type", "bridge")
@@ -200,6 +202,17 @@ class Ward:
             subprocess.run(["ip", "netns", "del", ns], capture_output=True)
             shutil.rmtree(NETNS_ETC / ns, ignore_errors=True)
         self._made.clear()
+
+
+def _sweep_stale() -> None:
+    """Delete namespaces this module made for a test process that no longer exists (a killed run)."""
+    listed = subprocess.run(["ip", "netns", "list"], capture_output=True, text=True).stdout
+    for line in listed.splitlines():
+        name = line.split()[0] if line.split() else ""
+        m = re.fullmatch(r"mm(\d+)-[A-Za-z0-9_.-]+", name)
+        if m and not Path(f"/proc/{m.group(1)}").exists():
+            subprocess.run(["ip", "netns", "del", name], capture_output=True)
+            shutil.rmtree(NETNS_ETC / name, ignore_errors=True)
 
 
 def wait_until(cond: Callable[[], object], timeout_s: float, what: str, interval_s: float = 0.05) -> object:
