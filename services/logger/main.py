@@ -18,7 +18,7 @@ import queue
 import sys
 import threading
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -46,9 +46,8 @@ class LoggerConfig:
     settings: RecorderSettings
     status_period_s: float = 1.0
     max_queue_messages: int = 1_000_000
-    history_max_age_s: float | None = None
+    history_max_age_s: float | None = None  # None: the publishers' whole cache
     setup_query_timeout_s: float = 2.0
-    extra: dict[str, Any] = field(default_factory=dict)
 
 
 def build_parser() -> argparse.ArgumentParser:
