@@ -389,8 +389,14 @@ def test_rerunning_ward_keeps_the_ca_and_passwords(ward_dir, tmp_path):
     pki.make_ward(d, WARD, ["1"])
     ca = (d / pki.CA_CERT).read_bytes()
     first = pki.read_passwords(d / pki.PASSWORDS)
+    cert1 = (d / f"{pki.bed_name(WARD, '1')}.pem").read_bytes()
     pki.make_ward(d, WARD, ["1", "2"])
     assert (d / pki.CA_CERT).read_bytes() == ca
+    assert (d / f"{pki.bed_name(WARD, '1')}.pem").read_bytes() == cert1, "bed 1's certificate was replaced"
+    pki.make_ward(d, WARD, ["1", "2"], router_dns=["station-w1"])
+    assert pki.describe(d / f"{pki.router_name(WARD)}.pem")["names"] == ["station-w1", "127.0.0.1"]
+    pki.make_ward(d, WARD, ["1", "2"], reissue=True)
+    assert (d / f"{pki.bed_name(WARD, '1')}.pem").read_bytes() != cert1
     second = pki.read_passwords(d / pki.PASSWORDS)
     assert second[pki.bed_name(WARD, "1")] == first[pki.bed_name(WARD, "1")]
     assert pki.bed_name(WARD, "2") in second

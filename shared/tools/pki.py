@@ -389,12 +389,15 @@ def make_ward(
     listen: list[str] | None = None,
     days: int = DEFAULT_DAYS,
     pki_path: str | None = None,
+    reissue: bool = False,
 ) -> dict[str, Issued]:
     """Everything a secured ward needs, in ``directory``; returns the issued identities by name.
 
-    Keeps an existing CA and existing passwords (re-running adds beds without disturbing the
-    others); re-issues each certificate. Writes ``router.json5`` and ``<identity>.json5`` (zenoh
-    configuration files, see :mod:`musclemon.tools.ward_config`).
+    Re-running adds beds without disturbing the others: the CA, the passwords and every certificate
+    that this CA signed, that has the names asked for and that stays valid for another
+    ``RENEW_BEFORE_DAYS`` are kept; only new, changed or expiring ones are issued (``reissue``
+    forces all). Writes ``router.json5`` and ``<identity>.json5`` (zenoh configuration files, see
+    :mod:`musclemon.tools.ward_config`).
     """
     from musclemon.tools import ward_config
 
@@ -404,16 +407,14 @@ def make_ward(
     passwords = read_passwords(directory / PASSWORDS)
     issued: dict[str, Issued] = {}
     rname = router_name(ward)
-    issued[rname] = issue(
-        directory,
-        rname,
-        dns=list(router_dns if router_dns is not None else ["localhost"]),
-        ips=list(router_ips if router_ips is not None else ["127.0.0.1"]),
-        days=days,
-    )
-    names = [bed_name(ward, b) for b in beds] + [service_name(ward, s) for s in SERVICES]
-    for n in names:
-        issued[n] = issue(directory, n, days=days)
+    dns = list(router_dns if router_dns is not None else ["localhost"])
+    ips = list(router_ips if router_ips is not None else ["127.0.0.1"])
+    wanted = {rname: (dns, ips)} | {n: ([], []) for n in [bed_name(ward, b) for b in beds]}
+    wanted |= {service_name(ward, s): ([], []) for s in SERVICES}
+    for n, (d, i) in wanted.items():
+        kept = None if reissue else _still_good(directory, n, d, i)
+        issued[n] = kept or issue(directory, n, dns=d, ips=i, days=days)
+    names = [n for n in wanted if n != rname]
     for n in [rname, *names]:
         passwords.setdefault(n, new_password())
     write_passwords(directory / PASSWORDS, passwords)
@@ -427,6 +428,35 @@ def make_ward(
         pki_path=pki_path,
     )
     return issued
+
+
+RENEW_BEFORE_DAYS = 30
+
+
+def _still_good(directory: Path, name: str, dns: list[str], ips: list[str]) -> Issued | None:
+    """The existing certificate of ``name`` if this CA signed it for these names and it stays valid."""
+    from cryptography import x509
+    from cryptography.hazmat.primitives.asymmetric import ec
+
+    cert_path, key_path = directory / f"{name}.pem", directory / f"{name}.key"
+    if not cert_path.is_file() or not key_path.is_file():
+        return None
+    try:
+        cert = x509.load_pem_x509_certificate(cert_path.read_bytes())
+        ca = x509.load_pem_x509_certificate((directory / CA_CERT).read_bytes())
+        ca_key = ca.public_key()
+        if not isinstance(ca_key, ec.EllipticCurvePublicKey):
+            return None
+        ca_key.verify(cert.signature, cert.tbs_certificate_bytes, ec.ECDSA(cert.signature_hash_algorithm))
+    except Exception:  # unreadable, or not signed by this CA: issue a new one
+        return None
+    info = describe(cert_path)
+    if info["subject"] != name or sorted(info["names"]) != sorted([*dns, *ips]):
+        return None
+    left = cert.not_valid_after_utc - dt.datetime.now(dt.UTC)
+    if left < dt.timedelta(days=RENEW_BEFORE_DAYS):
+        return None
+    return Issued(name, cert_path, key_path)
 
 
 # ---- command line --------------------------------------------------------------------------------
@@ -471,6 +501,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help="folder of these files on the hosts, written into the configurations (default: --dir, absolute)",
     )
+    ward.add_argument("--reissue", action="store_true", help="issue every certificate again (new keys)")
 
     rc = sub.add_parser("router-config", help="print (or write) a router's zenoh configuration, no secrets in it")
     rc.add_argument("--ward", required=True, help="ward id")
@@ -519,6 +550,7 @@ def main(argv: list[str] | None = None) -> int:
                 listen=args.listen,
                 days=args.days,
                 pki_path=args.pki_path,
+                reissue=args.reissue,
             )
             print(f"ward {args.ward}: {len(issued)} certificates, passwords and zenoh configurations in {args.dir}")
             for n in issued:
