@@ -272,10 +272,10 @@ class ViewerService:
                 log.debug("setup query of bed %s failed: %s", bed, exc)
 
     def _forget(self, now_ns: int) -> None:
+        if self.config.beds is not None:  # a listed bed stays, offline or not
+            return
         limit = self.config.forget_after_s * 1e9
         for bed in list(self._shown):
-            if self.config.beds is not None:
-                return
             if self.monitor.online(bed):
                 continue
             last = self._last_seen.get(bed, self.monitor.added_ns(bed, now_ns))
