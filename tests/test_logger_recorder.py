@@ -182,3 +182,20 @@ def test_setup_reply_on_the_querys_wildcard_key_is_filed_under_the_beds_key(tmp_
     assert [m.topic for m in read_messages(f) if m.schema_name == "musclemon.v1.Setup"] == [keys.setup_key(WARD, "4")]
     assert "setup/4" in dict(scan(f).metadata)
     assert counters.get("unknown_keys") == 1 and "names no bed" in events(f, "unknown_key")[0].text
+
+
+def test_resume_reads_a_torn_previous_file(tmp_path) -> None:
+    """After a SIGKILL the newest file has no summary; the restarted logger still reads its closed chunks."""
+    rec, _, _ = make(tmp_path, chunk_size_bytes=500)
+    for i in range(30):
+        rec.handle(RAW, codec.encode(raw_msg(i)), 10**18 + i)
+    rec.writer.abandon()  # killed: no finish(); the open chunk is lost
+    torn = recordings_of(tmp_path, WARD)[0]
+    last = max(m.decode().header.batch_seq for m in read_messages(torn) if m.topic == RAW)
+    assert not scan(torn).complete and 0 < last < 29
+    rec2, _, _ = make(tmp_path)
+    assert rec2.resumed_from == torn
+    rec2.handle(RAW, codec.encode(raw_msg(40)), 10**18 + 100)
+    rec2.close()
+    (gap,) = events(recordings_of(tmp_path, WARD)[-1], "gap")
+    assert (gap.first_seq, gap.last_seq) == (last + 1, 39), "the lost open chunk and the pause are one gap"
