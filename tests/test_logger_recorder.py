@@ -186,7 +186,7 @@ def test_setup_reply_on_the_querys_wildcard_key_is_filed_under_the_beds_key(tmp_
 
 def test_resume_reads_a_torn_previous_file(tmp_path) -> None:
     """After a SIGKILL the newest file has no summary; the restarted logger still reads its closed chunks."""
-    rec, _, _ = make(tmp_path, chunk_size_bytes=500)
+    rec, _, _ = make(tmp_path, chunk_size_bytes=1200)  # ~4 batches a chunk: 30 leave an open chunk
     for i in range(30):
         rec.handle(RAW, codec.encode(raw_msg(i)), 10**18 + i)
     rec.writer.abandon()  # killed: no finish(); the open chunk is lost
