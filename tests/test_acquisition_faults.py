@@ -228,3 +228,19 @@ def test_an_unexpected_exception_in_the_loop_is_counted_and_the_stream_goes_on(h
     assert h.wait_counter("loop_errors") == 1
     _resumes(h, n0)
     h.assert_clean()
+
+
+def test_port_auto_with_device_id_picks_that_device_among_two(harness, tmp_path):
+    from musclemon.simulate.arduino import VirtualArduino
+
+    other = VirtualArduino(None, device_id="virt-other", link=tmp_path / "ttyMM0", autostart=False).start()
+    try:
+        h = harness(dev={"link": tmp_path / "ttyMM1"}, port="auto", port_globs=(str(tmp_path / "ttyMM*"),),
+                    device_id="virt-1", probe_timeout_s=0.5)
+        h.start()
+        _streaming(h)
+        assert {b.device_id for b in h.batches} == {"virt-1"}
+        assert h.wait_counter("probe_failures") >= 1  # virt-other answered, but is not ours
+        assert other.counters["samples_sent"] == 0
+    finally:
+        other.close()
