@@ -184,3 +184,10 @@ def test_pull_fetches_what_the_acquisition_serves(harness, tmp_path, rendezvous,
     assert setup_cli.main(["pull", "--ward", _svc.WARD, "--bed", _svc.BED, "--out", str(out), *bus]) == 0
     assert out.read_text() == h.setup_path.read_text()
     assert "revision 0" in capsys.readouterr().out
+
+
+def test_new_gives_up_after_three_invalid_rounds_and_writes_nothing(tmp_path):
+    bad_round = "\n\n\n\n3000\n\n" + "\n" + "0,0\n50,7\n100,12\n150,17\n\n" + "\n" + "\n\n\n"
+    rc, text, out = _new(tmp_path, bad_round + ("\n\n\n\n3000\n\n" + "\n" + "y\n\n" + "\n" + "\n\n\n") * 2)
+    assert rc == 1 and not out.exists()
+    assert text.count("The setup is not valid") == 3

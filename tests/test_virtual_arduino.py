@@ -233,3 +233,23 @@ def test_command_line_rejects_a_bad_setup_and_rate(tmp_path):
     p = subprocess.run(musclemon_cmd("simulate", "arduino", "--setup", str(EXAMPLE_SETUP), "--rate-hz", "5000"),
                        capture_output=True, text=True, timeout=60)
     assert p.returncode == 2 and "--rate-hz 5000" in p.stderr
+
+
+def test_command_line_fault_schedule_resets_the_device(tmp_path):
+    link = tmp_path / "faulty.tty"
+    p = subprocess.Popen(
+        musclemon_cmd("simulate", "arduino", "--setup", str(EXAMPLE_SETUP), "--link", str(link), "--rate-hz", "200",
+                      "--reset-every-s", "0.4", "--duration-s", "20"),
+        stdout=subprocess.PIPE, text=True, start_new_session=True,
+    )
+    try:
+        assert "virtual arduino ready" in p.stdout.readline()
+        r = _Reader(str(link))
+        try:
+            r.until(lambda: sum(isinstance(e, sp.Hello) for e in r.events) >= 2, 10, what="a reset's hello")
+            r.until(lambda: any(b < a for a, b in zip(r.seq, r.seq[1:], strict=False)), 10, what="seq restart")
+        finally:
+            r.close()
+    finally:
+        os.killpg(p.pid, 15)
+        assert p.wait(10) == 0
