@@ -341,3 +341,24 @@ def test_stop_publishes_a_final_status_and_returns_zero(harness):
     assert h.rc == 0
     alive = keys.bed_alive_key(WARD, BED, "acquisition")
     wait_for(lambda: not list(h.session.liveliness().get(alive, timeout=1.0)), 5, what="token gone")
+
+
+def test_host_times_follow_the_device_schedule_smoothly(harness):
+    import time as _time
+
+    h = harness(dev={"time_scale": 1.0})
+    h.start()
+    h.wait_samples(240, timeout_s=20)  # 3 s at 80 Hz
+    s = h.samples()
+    offset = _time.time_ns() - _time.monotonic_ns()  # the service's WallAnchor, within microseconds
+    # The virtual device takes sample k at pace_start + k / rate (host monotonic time); it may write
+    # it later (a late thread), which is transport delay, not sampling time.
+    taken = (h.dev._pace_start * 1e9 + s["seq"] * 1e9 / 80.0 + offset).astype(np.int64)
+    late = slice(len(taken) // 2, None)
+    lag_ms = (s["t_host"][late] - taken[late]) / 1e6
+    assert lag_ms.min() > -2.0, f"host time before the sample was taken: {lag_ms.min():.2f} ms"
+    assert np.median(lag_ms) < 20.0, np.median(lag_ms)
+    # Smooth: host times step with the device period, not with the read jitter.
+    steps_ms = np.diff(s["t_host"][late]) / 1e6
+    assert np.median(steps_ms) == pytest.approx(12.5, abs=0.05)
+    assert np.percentile(lag_ms, 95) - np.percentile(lag_ms, 5) < 3.0  # about 0.001 ms on an idle machine
