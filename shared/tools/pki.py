@@ -34,7 +34,7 @@ import sys
 from dataclasses import dataclass
 from pathlib import Path
 
-from musclemon.errors import InvalidIdError, MusclemonError
+from musclemon.errors import ConfigError, InvalidIdError, MusclemonError
 from musclemon.ids import parse_bed_selection, validate_id
 
 CA_CERT = "ca.pem"
@@ -418,6 +418,7 @@ def make_ward(
     for n in [rname, *names]:
         passwords.setdefault(n, new_password())
     write_passwords(directory / PASSWORDS, passwords)
+    before = _ward_file(directory)
     ward_config.write_ward_configs(
         directory,
         ward=ward,
@@ -426,8 +427,67 @@ def make_ward(
         router_endpoints=router_endpoints or ["tls/localhost:7447"],
         listen=listen or ["tls/127.0.0.1:7447"],
         pki_path=pki_path,
+        peers=before.get("peers", []),
+        connect=before.get("connect", []),
     )
     return issued
+
+
+def _ward_file(directory: Path) -> dict:
+    import json
+
+    p = Path(directory) / "ward.json"
+    if not p.is_file():
+        return {}
+    try:
+        return json.loads(p.read_text())
+    except ValueError as exc:
+        raise PkiError(f"{p}: not JSON: {exc}") from None
+
+
+def mesh(dir_a: Path, dir_b: Path, *, connect: str) -> tuple[str, str]:
+    """Mesh two secured wards: A's router connects to B's at ``connect`` (e.g. ``tls/router-w2:7447``).
+
+    Both routers trust both CAs (``cas.pem``), B's password dictionary learns router A's password,
+    each ward's access control names the other's router (:func:`ward_config.access_control`), and
+    both ``router.json5`` files are written again. Returns the two ward ids.
+    """
+    from musclemon.tools import ward_config
+
+    a, b = _ward_file(dir_a), _ward_file(dir_b)
+    for d, w in ((dir_a, a), (dir_b, b)):
+        if not w:
+            raise PkiError(f"{d}: no ward.json; make the ward with `musclemon pki ward` first")
+    if a["ward"] == b["ward"]:
+        raise PkiError(f"both folders hold ward {a['ward']!r}: a ward cannot mesh with itself")
+    ward_config.check_endpoint(connect)
+    for d, w, other_dir, other in ((dir_a, a, dir_b, b), (dir_b, b, dir_a, a)):
+        bundle = Path(d) / ward_config.CA_BUNDLE
+        pems = bundle.read_text() if bundle.is_file() else (Path(d) / CA_CERT).read_text()
+        theirs = (Path(other_dir) / CA_CERT).read_text()
+        if theirs not in pems:
+            pems = pems.rstrip("\n") + "\n" + theirs
+        bundle.write_text(pems)
+        if other["ward"] not in w["peers"]:
+            w["peers"].append(other["ward"])
+    if connect not in a["connect"]:
+        a["connect"].append(connect)
+    pw_a, pw_b = read_passwords(Path(dir_a) / PASSWORDS), read_passwords(Path(dir_b) / PASSWORDS)
+    pw_b[router_name(a["ward"])] = pw_a[router_name(a["ward"])]
+    write_passwords(Path(dir_b) / PASSWORDS, pw_b)
+    for d, w, pw in ((dir_a, a, pw_a), (dir_b, b, pw_b)):
+        ward_config.write_ward_configs(
+            Path(d),
+            ward=w["ward"],
+            beds=w["beds"],
+            passwords=pw,
+            router_endpoints=w["router_endpoints"],
+            listen=w["listen"],
+            pki_path=w["pki_path"],
+            peers=w["peers"],
+            connect=w["connect"],
+        )
+    return a["ward"], b["ward"]
 
 
 RENEW_BEFORE_DAYS = 30
@@ -512,6 +572,11 @@ def build_parser() -> argparse.ArgumentParser:
     rc.add_argument("--plain", action="store_true", help="clear-text TCP: a closed lab bench only")
     rc.add_argument("--out", default=None, help="file to write (default: standard output)")
 
+    me = sub.add_parser("mesh", help="mesh two secured wards' routers (CA bundle, password, access control)")
+    me.add_argument("--dir", required=True, help="PKI folder of the ward whose router connects")
+    me.add_argument("--peer-dir", required=True, help="PKI folder of the ward whose router it connects to")
+    me.add_argument("--connect", required=True, help="the peer router's endpoint, e.g. tls/station-w2:7447")
+
     ss = sub.add_parser("selfsigned", help="a self-signed certificate (what an impostor can make; for tests)")
     ss.add_argument("--dir", required=True)
     ss.add_argument("--name", required=True)
@@ -574,13 +639,16 @@ def main(argv: list[str] | None = None) -> int:
                 Path(args.out).write_text(text)
             else:
                 sys.stdout.write(text)
+        elif args.cmd == "mesh":
+            wa, wb = mesh(Path(args.dir), Path(args.peer_dir), connect=args.connect)
+            print(f"router-{wa} connects to router-{wb} at {args.connect}; restart both routers")
         elif args.cmd == "selfsigned":
             out = self_signed(Path(args.dir), args.name)
             print(f"{out.name} (self-signed): {out.cert}")
         elif args.cmd == "show":
             for k, v in describe(Path(args.cert)).items():
                 print(f"{k}: {v}")
-    except (PkiError, InvalidIdError) as exc:
+    except (PkiError, InvalidIdError, ConfigError) as exc:
         print(f"musclemon pki: {exc}", file=sys.stderr)
         return 1
     return 0
