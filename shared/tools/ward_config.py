@@ -18,6 +18,8 @@ logger-W     read the ward (subscribe, query setups and caches, liveliness); pub
              health keys ``svc/logger/**``
 viewer-W     the same as the logger with ``svc/viewer/**``
 operator-W   read the ward and query the beds' commands ``bed/*/cmd/**`` (setup push, re-tare)
+router-P     (a meshed ward P's router, by certificate only) read this ward as the logger does, bring
+             in ward P's keys, which this ward's logger and viewer may then read; write nothing here
 ===========  ======================================================================================
 
 "Read" allows queries only on ``bed/*/setup`` and on ``@adv`` cache keys: a query on a wider key
