@@ -101,6 +101,7 @@ class BedBus:
                 encoding=STREAM_TOPICS[Stream.RAW].encoding,
                 congestion_control=zenoh.CongestionControl.BLOCK,
                 reliability=zenoh.Reliability.RELIABLE,
+                express=True,  # hand each batch to the link at once: batches are already batches
                 cache=zenoh.ext.CacheConfig(self.cache_samples),
                 sample_miss_detection=zenoh.ext.MissDetectionConfig(heartbeat=self.heartbeat_s),
                 publisher_detection=True,
