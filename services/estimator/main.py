@@ -86,6 +86,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="Python's thread switch interval: how long a zenoh callback may wait for the interpreter while the"
         " worker computes (default 1 ms; Python's own default is 5 ms)",
     )
+    p.add_argument(
+        "--gather-ms",
+        type=float,
+        default=0.0,
+        help="after the first batch of a round, wait this long for others before computing: back-to-back"
+        " chain calls cost less CPU (about 15 %% at 5 ms) for that much added latency (default 0)",
+    )
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     add_bus_args(p)
     return p
@@ -107,6 +114,8 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     for name in ("history_batches", "max_pending_batches", "cache_batches"):
         if getattr(args, name) < 0:
             parser.error(f"--{name.replace('_', '-')} must not be negative, got {getattr(args, name)}")
+    if not 0 <= args.gather_ms <= 1000:
+        parser.error(f"--gather-ms must be between 0 and 1000, got {args.gather_ms}")
     if args.gil_switch_interval_ms <= 0:
         parser.error(f"--gil-switch-interval-ms must be positive, got {args.gil_switch_interval_ms}")
     if args.queue_max_batches < 1:
@@ -126,6 +135,7 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         forget_after_s=args.forget_after_s,
         cache_batches=args.cache_batches,
         gil_switch_interval_s=args.gil_switch_interval_ms / 1e3,
+        gather_s=args.gather_ms / 1e3,
     )
 
 

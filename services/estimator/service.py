@@ -71,6 +71,7 @@ class EstimatorConfig:
     forget_after_s: float = 300.0
     cache_batches: int = 100
     gil_switch_interval_s: float | None = None
+    gather_s: float = 0.0
     chain_factory: ChainFactory | None = field(default=None, repr=False)
 
 
@@ -211,6 +212,10 @@ class Estimator:
             except queue.Empty:
                 first = None
             if first is not None:
+                if self.cfg.gather_s > 0:
+                    # let the batches of other beds arriving meanwhile join this round: back-to-back chain
+                    # calls run on warm caches, which costs far less CPU than waking up for each batch
+                    self.stop.wait(self.cfg.gather_s)
                 events = [first]
                 # take what else is waiting (up to a bound), so a busy worker coalesces each bed's batches
                 while len(events) < MAX_EVENTS_PER_ROUND:
