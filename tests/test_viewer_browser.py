@@ -41,9 +41,7 @@ MIN_SERIES_PIXELS = 150
 class Chromium:
     """Headless Chromium on a DevTools port bound to 127.0.0.1, driven over its websocket."""
 
-    def __init__(self, width: int = 1400, height: int = 900) -> None:
-        from websockets.sync.client import connect
-
+    def __init__(self, url: str, width: int = 1400, height: int = 900) -> None:
         self.profile = tempfile.mkdtemp(prefix="musclemon-chromium-")
         self._stack = ExitStack()
         port = free_port()
@@ -51,23 +49,31 @@ class Chromium:
             [CHROMIUM, "--headless", "--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader",
              "--enable-unsafe-swiftshader", "--disable-background-networking", "--disable-component-update",
              "--disable-sync", "--disable-quic", "--no-first-run", f"--user-data-dir={self.profile}",
-             f"--remote-debugging-port={port}", "--remote-debugging-address=127.0.0.1", "about:blank"],
+             f"--remote-debugging-port={port}", "--remote-debugging-address=127.0.0.1", url],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
         )
+        self.port, self.size = port, (width, height)
         try:
-            page = wait_for(lambda: self._page(port), 15, what="Chromium's DevTools endpoint")
-            self.ws = self._stack.enter_context(connect(page["webSocketDebuggerUrl"], max_size=None, open_timeout=10))
-            self._id = 0
-            self.call("Emulation.setDeviceMetricsOverride", width=width, height=height, deviceScaleFactor=1,
-                      mobile=False)
+            self._attach()
         except BaseException:
             self.close()
             raise
 
+    def _attach(self) -> None:
+        """Connect to the page's current target (a navigation may swap the renderer) and set the viewport."""
+        from websockets.sync.client import connect
+
+        self._stack.close()  # an attached target is listed without its websocket URL
+        page = wait_for(lambda: self._page(self.port), 20, what="Chromium's page target")
+        self.ws = self._stack.enter_context(connect(page["webSocketDebuggerUrl"], max_size=None, open_timeout=10))
+        self._id = 0
+        self.call("Emulation.setDeviceMetricsOverride", width=self.size[0], height=self.size[1],
+                  deviceScaleFactor=1, mobile=False)
+
     def _page(self, port: int) -> dict | None:
         try:
             with urllib.request.urlopen(f"http://127.0.0.1:{port}/json", timeout=1) as r:
-                pages = [t for t in json.load(r) if t.get("type") == "page"]
+                pages = [t for t in json.load(r) if t.get("type") == "page" and "webSocketDebuggerUrl" in t]
         except OSError:
             return None
         return pages[0] if pages else None
@@ -85,7 +91,12 @@ class Chromium:
     def screenshot(self) -> np.ndarray:
         from PIL import Image
 
-        data = base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
+        try:
+            shot = self.call("Page.captureScreenshot", format="png")
+        except (RuntimeError, OSError):  # the target was swapped: attach to the new one, once
+            self._attach()
+            shot = self.call("Page.captureScreenshot", format="png")
+        data = base64.b64decode(shot["data"])
         return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
 
     def close(self) -> None:
@@ -139,8 +150,7 @@ def test_browser_shows_the_ward_with_plotted_data(service, bus_args, peer_factor
     thread.start()
     browser = None
     try:
-        browser = Chromium()
-        browser.call("Page.navigate", url=url)
+        browser = Chromium(url)
         found: dict[str, int] = {}
 
         def plotted() -> bool:
