@@ -41,6 +41,23 @@ def read_rrd(path) -> dict[str, list[tuple[bool, object]]]:
     return out
 
 
+def blueprint_views(path) -> list[list[tuple[str, str]]]:
+    """Each blueprint store of the file, in file order: [(view origin, view name), ...]."""
+    import rerun.chunk as rc
+
+    reader = rc.RrdReader(str(path))
+    out = []
+    for store in reader.blueprints():
+        views: dict[str, dict[str, str]] = defaultdict(dict)
+        for chunk in reader.stream(store=store):
+            rb = chunk.to_record_batch()
+            for col, key in (("ViewBlueprint:space_origin", "origin"), ("ViewBlueprint:display_name", "name")):
+                if col in rb.schema.names:
+                    views[chunk.entity_path][key] = rb.column(col).to_pylist()[-1][0]
+        out.append([(v.get("origin", ""), v.get("name", "")) for v in views.values()])
+    return out
+
+
 def column(batches, name: str, *, static: bool = False) -> list:
     values: list = []
     for is_static, rb in batches:
@@ -262,3 +279,9 @@ def test_replayed_beds_are_shown_as_replayed_and_beds_come_and_go(viewer_factory
     assert recorded_ns == recorded_t0, "the recorded time is the original host time, to the nanosecond"
     assert not any(a.condition == "bed_offline" for a in watch.alarms), \
         "a replayed bed has no acquisition: no bed_offline alarm for it"
+    layouts = blueprint_views(rrd)
+    with_9 = [views for views in layouts if any(o.startswith(f"/{WARD}/9/") for o, _ in views)]
+    assert with_9, "a blueprint with bed 9 was sent when it joined"
+    assert any(name == "Bed 9 · REPLAYED" for o, name in with_9[-1]), "its tile is titled REPLAYED"
+    assert not any(o.startswith(f"/{WARD}/9/") for o, _ in layouts[-1]), \
+        "the last blueprint, sent after bed 9 left, no longer shows it"
