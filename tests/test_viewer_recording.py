@@ -150,8 +150,12 @@ def test_saved_recording_holds_every_stream_with_its_values(viewer_factory, peer
     _put(pub, keys.summary_key(WARD, "4"),
          syn.repetition(WARD, "4", rep_index=3, velocity_loss_pct=17.5, t_end_device_ns=t0))
     pub.put(keys.kinematics_key(WARD, "4"), b"\x08\x01not a batch")  # counted, reported, skipped
-    wait_for(lambda: watch.counter("samples") >= 100 and watch.counter("decode_errors") >= 1, 10,
-             what="viewer status reporting 100 samples and 1 decode error")
+    bad = syn.setup_message(WARD, "4")
+    bad.toml = "[geometry]\nS1_mm = -5\n"
+    _put(pub, keys.setup_key(WARD, "4"), bad)  # refused, counted; the arm keeps the good setup
+    wait_for(lambda: watch.counter("samples") >= 100 and watch.counter("decode_errors") >= 1
+             and watch.counter("bad_setups") >= 1, 10,
+             what="viewer status reporting 100 samples, 1 decode error and 1 refused setup")
     token.undeclare()
     wait_for(lambda: any(a.condition == "bed_offline" and a.active for a in watch.alarms), 10,
              what="bed_offline alarm on the bus after the liveliness token went")
@@ -194,6 +198,8 @@ def test_saved_recording_holds_every_stream_with_its_values(viewer_factory, peer
     assert strips and len(strips[0]) == 7, "seven muscle paths are drawn"
     ward_log = column(rec[paths.ward_log_path(w)], "TextLog:text")
     assert any("decode error" in t[0] for t in ward_log), "a bad payload is reported on the ward log"
+    assert any("setup refused" in t[0] and "S1" in t[0] for t in ward_log), \
+        f"a setup that fails validation is reported with the field it names: {ward_log}"
 
 
 def test_alarms_raise_clear_and_reach_the_bus(viewer_factory, peer_factory, tmp_path):
