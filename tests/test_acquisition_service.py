@@ -362,3 +362,13 @@ def test_host_times_follow_the_device_schedule_smoothly(harness):
     steps_ms = np.diff(s["t_host"][late]) / 1e6
     assert np.median(steps_ms) == pytest.approx(12.5, abs=0.05)
     assert np.percentile(lag_ms, 95) - np.percentile(lag_ms, 5) < 3.0  # about 0.001 ms on an idle machine
+
+
+def test_wildcard_setup_query_is_answered_on_the_beds_own_key(harness):
+    """A station asking every bed for its setup must learn which bed each reply is from."""
+    h = harness().start()
+    h.wait_samples(5)
+    replies = list(h.session.get(keys.stream_expr(WARD, keys.Stream.SETUP), timeout=5))
+    oks = [r.ok for r in replies if r.ok is not None]
+    assert [str(r.key_expr) for r in oks] == [keys.setup_key(WARD, BED)]
+    assert codec.decode(oks[0].payload.to_bytes(), pb.Setup).header.bed == BED

@@ -173,8 +173,18 @@ class BedBus:
         return self._status_seq
 
     def reply(self, query: Any, msg: Any) -> None:
-        """Answer a query with a message on the query's own key."""
-        query.reply(query.key_expr, codec.encode(msg), encoding=_encoding_of(msg))
+        """Answer a query on this bed's own concrete key (a wildcard query such as
+        ``musclemon/w/bed/*/setup`` must get replies that say which bed answered)."""
+        query.reply(self._reply_key(query, msg), codec.encode(msg), encoding=_encoding_of(msg))
+
+    def _reply_key(self, query: Any, msg: Any) -> str:
+        if isinstance(msg, pb.Setup):
+            return self.setup_key
+        asked = zenoh.KeyExpr(str(query.key_expr))
+        for key in (self.setup_cmd_key, self.retare_key):
+            if asked.intersects(zenoh.KeyExpr(key)):
+                return key
+        return str(query.key_expr)
 
     def command_reply(self, *, ok: bool, error: str = "", detail: str = "") -> pb.CommandReply:
         return pb.CommandReply(
