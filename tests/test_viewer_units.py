@@ -274,3 +274,32 @@ def test_readme_documents_exactly_the_flags_the_parser_has():
            "--print-config", "--help", "--log-level"}
     assert documented <= own, f"README documents flags the viewer does not have: {documented - own}"
     assert own - bus <= documented, f"flags missing from services/viewer/README.md: {own - bus - documented}"
+
+
+def test_odd_batches_never_stop_the_viewer(tmp_path, monkeypatch):
+    import threading
+
+    import rerun as rr
+
+    from musclemon import keys
+    from musclemon.viewer import synthetic as syn
+    from musclemon.viewer.config import ViewerConfig
+    from musclemon.viewer.service import ViewerService
+
+    svc = ViewerService(None, ViewerConfig(ward="w1", zenoh_config=None, instance="t"), threading.Event())
+    svc.rec.set_sinks(rr.FileSink(str(tmp_path / "odd.rrd")))
+    k = syn.kinematics("w1", "1", seq0=0, n=5, t0_ns=10**18)
+    k.theta_rad[2] = float("nan")  # an estimate the EJAEM could not make
+    empty = syn.kinematics("w1", "1", seq0=5, n=0, t0_ns=10**18)
+    for msg in (k, empty):
+        svc._handle_safely(("data", keys.kinematics_key("w1", "1"), codec.encode(msg), False, 0))
+    svc.recorder.flush()
+    assert svc.counters.get("handle_errors") == 0 and svc.counters.get("samples") == 5
+
+    def broken(*_a, **_k):
+        raise RuntimeError("boom")
+
+    monkeypatch.setattr(svc.recorder, "add_kinematics", broken)
+    svc._handle_safely(("data", keys.kinematics_key("w1", "1"), codec.encode(k), False, 0))
+    assert svc.counters.get("handle_errors") == 1, "a failure handling one message is counted, not raised"
+    svc.rec.disconnect()

@@ -143,7 +143,7 @@ class ViewerService:
                 item = None
             n = 0
             while item is not None:
-                self._handle(*item)
+                self._handle_safely(item)
                 n += 1
                 if n >= 2000:
                     break
@@ -170,16 +170,15 @@ class ViewerService:
         self.recorder.flush()
         self._evaluate()
 
-    def process_pending(self) -> int:
-        """Handle every queued message now (tests and benchmarks); returns how many."""
-        n = 0
-        while True:
-            try:
-                item = self._q.get_nowait()
-            except queue.Empty:
-                return n
+    def _handle_safely(self, item: tuple) -> None:
+        """One message; a failure is counted and logged (first ten, then every 1000th), never fatal."""
+        try:
             self._handle(*item)
-            n += 1
+        except Exception:
+            n = self.counters.get("handle_errors") + 1
+            self.counters.add("handle_errors")
+            if n <= 10 or n % 1000 == 0:
+                log.exception("message %d on %s could not be shown", n, item[1])
 
     def _handle(self, what: str, key: str, payload: bytes, deleted: bool, t_recv: int) -> None:
         self.counters.add("messages")
