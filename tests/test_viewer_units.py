@@ -303,3 +303,13 @@ def test_odd_batches_never_stop_the_viewer(tmp_path, monkeypatch):
     svc._handle_safely(("data", keys.kinematics_key("w1", "1"), codec.encode(k), False, 0))
     assert svc.counters.get("handle_errors") == 1, "a failure handling one message is counted, not raised"
     svc.rec.disconnect()
+
+
+def test_urls_given_to_browsers():
+    from musclemon.viewer.sinks import url_host
+
+    assert url_host("127.0.0.1") == "127.0.0.1"
+    assert url_host("10.1.2.3") == "10.1.2.3", "a specific bind address is what browsers use"
+    assert url_host("0.0.0.0") == "127.0.0.1", "a wildcard bind (a container) is reached on the host's loopback"
+    assert url_host("0.0.0.0", "station-3.ward") == "station-3.ward"
+    assert url_host("::1") == "[::1]", "IPv6 in brackets"

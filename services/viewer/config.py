@@ -41,6 +41,7 @@ class SinkPlan:
     connect: str | None = None
     save: Path | None = None
     save_footer: bool = True
+    advertise_host: str | None = None  # host browsers use to reach the gRPC port (default: from bind)
 
     @property
     def any(self) -> bool:

@@ -41,6 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--bind", default=DEFAULT_BIND, metavar="ADDR",
                    help=f"address the web viewer and gRPC server listen on (default {DEFAULT_BIND}: this"
                    " host only; 0.0.0.0 serves patient data on every interface)")
+    g.add_argument("--advertise-host", default=None, metavar="HOST",
+                   help="host name or address browsers use to reach the viewer, in the printed URL and the web"
+                   " viewer's default data URL (default: the --bind address; 127.0.0.1 for 0.0.0.0)")
     g.add_argument("--web-port", type=int, default=DEFAULT_WEB_PORT, metavar="P",
                    help=f"HTTP port of the web viewer (default {DEFAULT_WEB_PORT}; 0 = a free port)")
     g.add_argument("--grpc-port", type=int, default=DEFAULT_GRPC_PORT, metavar="P",
@@ -157,6 +160,7 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         connect=rerun_connect,
         save=save,
         save_footer=not args.no_footer,
+        advertise_host=args.advertise_host,
     )
     conf = config_from_parsed(parser, args)
     return ViewerConfig(

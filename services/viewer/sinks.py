@@ -51,10 +51,21 @@ def rerun_binary() -> str:
     return str(path)
 
 
-def url_host(bind: str) -> str:
-    """Host part of a URL for a bind address (a wildcard becomes this host's name; IPv6 in brackets)."""
-    if bind in ("0.0.0.0", "::", ""):
-        return socket.gethostname()
+def url_host(bind: str, advertise: str | None = None) -> str:
+    """Host part of the URLs browsers are given (IPv6 in brackets).
+
+    ``advertise`` when set; else the bind address, except for a wildcard bind (0.0.0.0, ::), which gives
+    127.0.0.1: a wildcard is typical inside a container whose ports the host publishes on its loopback, and
+    a browser on another machine needs ``--advertise-host`` (a name it can resolve) anyway.
+    """
+    host = advertise or ("127.0.0.1" if bind in ("0.0.0.0", "::", "") else bind)
+    return f"[{host}]" if ":" in host else host
+
+
+def _local(bind: str) -> str:
+    """Where this process reaches its own sockets bound to ``bind``."""
+    if bind in ("0.0.0.0", "", "::"):
+        return "127.0.0.1" if bind != "::" else "[::1]"
     return f"[{bind}]" if ":" in bind else bind
 
 
@@ -103,7 +114,7 @@ class Sinks:
             web_port = pick_port(p.bind, p.web_port)
             server = rr.GrpcServerSink(bind_ip=p.bind, port=grpc_port, server_memory_limit=p.server_memory_limit)
             sinks.append(server)
-            host = url_host(p.bind)
+            host = url_host(p.bind, p.advertise_host)
             self.grpc_url = f"rerun+http://{host}:{grpc_port}/proxy"
             self.web_url = f"http://{host}:{web_port}/?url={quote(self.grpc_url, safe='')}"
             self._web_port = web_port
@@ -122,7 +133,7 @@ class Sinks:
                 raise SinkError(f"the native viewer exited with {self._procs[-1].returncode} (is there a display?)")
             except subprocess.TimeoutExpired:
                 pass
-            url = f"rerun+http://{url_host(p.bind)}:{port}/proxy"
+            url = f"rerun+http://{_local(p.bind)}:{port}/proxy"
             sinks.append(rr.GrpcSink(url))
             lines.append(f"native viewer {url}")
         if p.connect is not None:
@@ -141,7 +152,7 @@ class Sinks:
             assert self.grpc_url is not None
             self._start([rerun_binary(), "--serve-web", "--bind", p.bind, "--web-viewer-port",
                          str(self._web_port), self.grpc_url])
-            _wait_http(f"http://{url_host(p.bind)}:{self._web_port}/", timeout_s, self._procs[-1])
+            _wait_http(f"http://{_local(p.bind)}:{self._web_port}/", timeout_s, self._procs[-1])
         return lines
 
     def _start(self, cmd: list[str]) -> None:
