@@ -160,7 +160,7 @@ def test_browser_shows_the_ward_with_plotted_data(service, bus_args, peer_factor
             found["img"] = img  # type: ignore[assignment]
             return found["angle"] >= MIN_SERIES_PIXELS and found["force"] >= MIN_SERIES_PIXELS
 
-        deadline = time.monotonic() + 25
+        deadline = time.monotonic() + 30  # the first plotted frame: 7-9 s here when idle, more under load
         while not plotted():
             if time.monotonic() > deadline:
                 break
