@@ -177,6 +177,7 @@ def _run_faults(ward: Ward, procs: dict, start, rec: Recording, figures: dict[st
     plugged = figures["plugged_ns"] = time.time_ns()
     first = wait_until(lambda: rec.outputs_since(plugged).get("1"), 40, "bed 1 served again after the cut", 0.2)
     figures["cut: plug to bed 1 served s"] = (first - plugged) / 1e9
+    assert first - plugged < 10e9, "bed 1 took longer than a lease to be served again after its cable came back"
 
     # 2. restart the router
     procs["router"].send(signal.SIGTERM)
@@ -186,6 +187,7 @@ def _run_faults(ward: Ward, procs: dict, start, rec: Recording, figures: dict[st
     ready = time.time_ns()
     served = wait_until(lambda: _all(rec.outputs_since(ready)), 40, "every bed served after the router restart", 0.2)
     figures["router restart: ready to all beds served s"] = (max(served.values()) - ready) / 1e9
+    assert max(served.values()) - ready < 10e9, "the ward took longer than a lease to recover from the router restart"
 
     # 3. kill the estimator and the logger, then start them again
     for name in ("estimator", "logger"):
