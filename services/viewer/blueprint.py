@@ -51,8 +51,14 @@ def _window(seconds: float) -> rrb.VisibleTimeRange:
     )
 
 
-def _series(origin: str, name: str, window_s: float) -> rrb.TimeSeriesView:
-    return rrb.TimeSeriesView(origin=origin, name=name, time_ranges=_window(window_s))
+def _series(origin: str, name: str, window_s: float, *, legend: bool = True) -> rrb.TimeSeriesView:
+    return rrb.TimeSeriesView(
+        origin=origin,
+        name=name,
+        time_ranges=_window(window_s),
+        # A one-series tile is named by its title; a legend would hide its newest samples.
+        plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop, visible=legend),
+    )
 
 
 def bed_tile(ward: str, view: BedView, *, window_s: float = OVERVIEW_WINDOW_S) -> rrb.Vertical:
@@ -60,8 +66,8 @@ def bed_tile(ward: str, view: BedView, *, window_s: float = OVERVIEW_WINDOW_S) -
     w, b = ward, view.bed
     return rrb.Vertical(
         rrb.TextDocumentView(origin=paths.status_path(w, b), name=tile_title(view)),
-        _series(paths.overview_path(w, b, "theta_deg"), "elbow angle (deg)", window_s),
-        _series(paths.overview_path(w, b, "rope_force_n"), "band force (N)", window_s),
+        _series(paths.overview_path(w, b, "theta_deg"), "elbow angle (deg)", window_s, legend=False),
+        _series(paths.overview_path(w, b, "rope_force_n"), "band force (N)", window_s, legend=False),
         _series(paths.overview_path(w, b, "group_velocity"), "fibre velocity by group (m/s)", window_s),
         rrb.TextLogView(origin=paths.alarms_path(w, b), name="alarms"),
         row_shares=[1.6, 2.0, 2.0, 2.0, 1.0],
