@@ -213,6 +213,10 @@ def _sweep_stale() -> None:
         if m and not Path(f"/proc/{m.group(1)}").exists():
             subprocess.run(["ip", "netns", "del", name], capture_output=True)
             shutil.rmtree(NETNS_ETC / name, ignore_errors=True)
+    for d in NETNS_ETC.glob("mm*-*") if NETNS_ETC.is_dir() else []:
+        m = re.fullmatch(r"mm(\d+)-[A-Za-z0-9_.-]+", d.name)
+        if m and not Path(f"/proc/{m.group(1)}").exists():
+            shutil.rmtree(d, ignore_errors=True)
 
 
 def wait_until(cond: Callable[[], object], timeout_s: float, what: str, interval_s: float = 0.05) -> object:
