@@ -15,7 +15,7 @@ The run (defaults: 100 beds at 100 Hz for 600 s, the load of docs/reliability.md
    contiguous and as many as published. CPU and RSS of the router and the logger are sampled every
    5 s (psutil).
 
-Results are printed as JSON and as a Markdown table for docs/reliability.md.
+Results are printed as JSON (docs/reliability.md quotes them); the exit code is 0 only when nothing was lost.
 """
 
 from __future__ import annotations
