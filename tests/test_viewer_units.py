@@ -207,6 +207,10 @@ def test_arm_frames_follow_the_elbow_angle():
     length0 = np.linalg.norm(anchor - arm.frame(0.0).band[0])
     assert length0 == pytest.approx(g.s1_m - g.l1_m, rel=0.05), \
         "at full extension the band runs along the forearm: L(0) = S1 − L1 (eq. 2 with θ = 0, H small)"
+    np.testing.assert_allclose(anchor[:2], [g.s1_m, g.h_m], atol=0.02,
+                               err_msg="display frame: the anchor D sits at (S1, H) from the elbow (Fig. 3)")
+    np.testing.assert_allclose(hand90, [0.0, g.l1_m, 0.0], atol=0.02,
+                               err_msg="display frame: the forearm at 90° points along +y")
 
 
 def test_group_means_and_activation_colours():

@@ -6,7 +6,8 @@ The bones and muscle paths come from the musculoskeletal model,
 or an angle outside its range) a plain 2-link arm is drawn from the setup's ruler geometry instead, and
 :attr:`ArmDrawer.source` says which one is shown. The band runs from the hand to the anchor D of Fig. 3,
 placed in the model's frame from the directions of the forearm at θ = 0 and θ = 90° (eq. 2's frame:
-D = S1 along the extended forearm, H across it).
+D = S1 along the extended forearm, H across it). Frames are returned in one display frame whatever the
+source: elbow at the origin, extended forearm along +x, flexed (90°) forearm along +y, metres.
 """
 
 from __future__ import annotations
@@ -78,6 +79,12 @@ class ArmDrawer:
         self._s1 = g.s1_m if g else 1.08
         self._h = g.h_m if g else 0.23
         self._elbow, self._u0, self._u90 = self._frame()
+        # Display frame, the same for the model and the plain arm: elbow at the origin, the extended
+        # forearm along +x, the forearm at 90° along +y, so the sagittal plane is x-y (eq. 2's frame).
+        u0 = self._u0 / np.linalg.norm(self._u0)
+        u90 = self._u90 - np.dot(self._u90, u0) * u0
+        u90 = u90 / np.linalg.norm(u90)
+        self._to_display = np.stack([u0, u90, np.cross(u0, u90)])  # rows: display axes in model coordinates
 
     def _frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Elbow position and unit directions of the forearm at θ = 0 and θ = 90°."""
@@ -119,6 +126,14 @@ class ArmDrawer:
         return hit
 
     def _frame_at(self, theta_rad: float) -> ArmFrame:
+        f = self._model_frame(theta_rad)
+        d = self._display
+        return ArmFrame([d(b) for b in f.bones], f.bone_names, [d(m) for m in f.muscles], f.muscle_names, d(f.band))
+
+    def _display(self, points: np.ndarray) -> np.ndarray:
+        return (np.asarray(points, dtype=float) - self._elbow) @ self._to_display.T
+
+    def _model_frame(self, theta_rad: float) -> ArmFrame:
         th = float(theta_rad)
         hand = self._elbow + self._l1 * (math.cos(th) * self._u0 + math.sin(th) * self._u90)
         anchor = self._elbow + self._s1 * self._u0 + self._h * self._u90

@@ -100,7 +100,12 @@ def bed_detail(ward: str, view: BedView, *, window_s: float = DETAIL_WINDOW_S) -
         name="Fig. 12: muscle fibres",
     )
     right = rrb.Vertical(
-        rrb.Spatial3DView(origin=paths.arm_path(w, b), name="arm (muscles coloured by activation)"),
+        rrb.Spatial3DView(
+            origin=paths.arm_path(w, b),
+            name="arm (muscles coloured by activation)",
+            # From the side, onto the sagittal plane x-y of arm.py's display frame: arm and band in view.
+            eye_controls=rrb.EyeControls3D(position=[0.4, 0.1, 1.7], look_target=[0.4, 0.1, 0.0], eye_up=[0, 1, 0]),
+        ),
         _series(paths.muscle_path(w, b, "force"), "muscle-tendon force F_mt (N)", window_s),
         _series(paths.muscle_path(w, b, "activation"), "activation a (0-1)", window_s),
         rrb.TimeSeriesView(origin=paths.velocity_loss_path(w, b), name="velocity loss per rep (%)"),
