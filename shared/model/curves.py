@@ -57,10 +57,30 @@ class Curve:
     source: str
     _spline: CubicSpline
 
+    def __post_init__(self) -> None:
+        # The spline's piecewise cubic, evaluated here directly (scipy's call overhead is ~20 µs a call,
+        # more than the arithmetic on a batch). Same knots, same coefficients and the same operation order
+        # as scipy's PPoly evaluation, so the values are bit-identical (tests/test_hill.py).
+        sp = self._spline
+        object.__setattr__(self, "_knots", np.ascontiguousarray(sp.x, dtype=float))
+        object.__setattr__(self, "_coef", tuple(np.ascontiguousarray(sp.c[k], dtype=float) for k in range(4)))
+        object.__setattr__(self, "_lo", float(sp.x[0]))
+        object.__setattr__(self, "_hi", float(sp.x[-1]))
+        object.__setattr__(self, "_last", int(sp.x.size - 2))
+
     def __call__(self, x: np.ndarray | float) -> np.ndarray:
         """Evaluate at ``x`` (any shape): clamp to [x_0, x_k], spline, clip at 0."""
-        xc = np.clip(np.asarray(x, dtype=float), self.x[0], self.x[-1])
-        return np.maximum(self._spline(xc), 0.0)
+        xc = np.minimum(np.maximum(np.asarray(x, dtype=float), self._lo), self._hi)
+        # x = x_k (and NaN) fall in the last interval
+        i = np.minimum(np.searchsorted(self._knots, xc, side="right") - 1, self._last)
+        s = xc - self._knots[i]
+        c0, c1, c2, c3 = self._coef
+        s2 = s * s
+        y = c3[i] + c2[i] * s
+        y += c1[i] * s2
+        s2 *= s
+        y += c0[i] * s2
+        return np.maximum(y, 0.0)
 
 
 def _make_curve(name: str, x: np.ndarray, y: np.ndarray, source: str) -> Curve:

@@ -15,6 +15,7 @@ work and fibre length change across batches (reset at the start of each set). Si
 from __future__ import annotations
 
 import itertools
+import math
 from dataclasses import dataclass, field
 from typing import Literal
 
@@ -25,7 +26,7 @@ from musclemon.errors import ModelError
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.model import static_opt as so
 from musclemon.model.curves import HillCurves, default_curves
-from musclemon.model.hill import MuscleParameters, activation, fiber_state
+from musclemon.model.hill import MIN_CAPACITY, MIN_FIBER_LENGTH_NORM, MuscleParameters, activation, fiber_state
 
 FLAG_ACTIVATION_CLIPPED = int(pb.ESTIMATE_FLAG_ACTIVATION_CLIPPED)
 FLAG_ANGLE_OUT_OF_RANGE = int(pb.ESTIMATE_FLAG_ANGLE_OUT_OF_RANGE)
@@ -156,6 +157,54 @@ class PreparedModel:
         )
 
 
+@dataclass(frozen=True)
+class _Constants:
+    """Per-model constants of :func:`muscle_states`, computed once (same values as computed per call)."""
+
+    theta_min_rad: float
+    theta_max_rad: float
+    cos_p: np.ndarray
+    tendon_slack_m: np.ndarray
+    l0_m: np.ndarray
+    v0_m_s: np.ndarray
+    f0_n: np.ndarray
+    upper_paper_n: np.ndarray
+    hi_paper_n: np.ndarray
+    half_inv_weight: np.ndarray
+    gravity_k: float
+    l1_m: float
+    s1_m: float
+    h_m: float
+
+
+def _constants(prep: PreparedModel) -> _Constants:
+    c = prep.__dict__.get("_constants")
+    if c is None:
+        p = prep.params
+        cos_p = p.cos_pennation
+        upper = p.f0_n * cos_p
+        g = prep.bed
+        c = _Constants(
+            float(prep.model.theta_min_rad),
+            float(prep.model.theta_max_rad),
+            cos_p,
+            p.tendon_slack_m,
+            p.l0_m,
+            p.v0_m_s,
+            p.f0_n,
+            upper,
+            np.maximum(upper, 0.0),
+            0.5 / so.weights_from_pcsa(p.pcsa_m2),
+            # the same Python-float product as so.gravity_moment_nm's −m g d
+            -prep.mass_kg * so.GRAVITY_M_S2 * prep.com_m,
+            g.l1_m,
+            g.s1_m,
+            g.h_m,
+        )
+        prep.__dict__["_constants"] = c
+    return c
+
+
 def _geometry(prep: PreparedModel, theta: np.ndarray) -> tuple[np.ndarray, object]:
     """Model geometry where θ is inside the model's range; returns (in-range mask, GeometrySample at clamped θ)."""
     mdl = prep.model
@@ -197,6 +246,10 @@ def muscle_states(
     for name, a in (("omega_rad_s", omega), ("alpha_rad_s2", alpha), ("rope_force_n", force)):
         if a.shape != (n,):
             raise ModelError(f"{name} has shape {a.shape}, expected ({n},) like theta_rad")
+    if opt.solver == "waterfill":
+        fast = _muscle_states_valid(prep, theta, omega, alpha, force, opt)
+        if fast is not None:
+            return fast
     p = prep.params
     m = len(p.names)
     inputs_ok = np.isfinite(theta) & np.isfinite(omega) & np.isfinite(force) & np.isfinite(alpha)
@@ -264,6 +317,106 @@ def muscle_states(
         fiber_length_change_m=np.zeros((n, m)),
         solver_status=status,
         moment_residual_nm=resid,
+        flags=flags,
+    )
+
+
+def _muscle_states_valid(
+    prep: PreparedModel,
+    theta: np.ndarray,
+    omega: np.ndarray,
+    alpha: np.ndarray,
+    force: np.ndarray,
+    opt: ModelOptions,
+) -> MuscleStates | None:
+    """:func:`muscle_states` for a batch whose every sample is usable, or None when one is not.
+
+    The same operations in the same order as the general path (so the same bits), without its masks,
+    wrappers and per-call constants: the estimator calls this ~15 times a second per bed.
+    """
+    c = _constants(prep)
+    n = theta.shape[0]
+    if n == 0:
+        return None
+    # every input finite (a sum of finite values is finite unless it overflows, which only sends the
+    # batch to the general path) and every angle inside the model's range
+    if not (
+        math.isfinite(float(np.add.reduce(theta + omega + alpha + force)))
+        and theta.min() >= c.theta_min_rad
+        and theta.max() <= c.theta_max_rad
+    ):
+        return None
+    p = prep.params
+    m = len(p.names)
+    geo = prep.model.geometry(theta)
+    l_mt = np.asarray(geo.mt_length_m, float)
+    r_paper = np.asarray(geo.moment_arm_m, float)
+    r_eq = r_paper if opt.moment_arm == "paper" else np.asarray(geo.excursion_moment_arm_m, float)
+    v_mt = np.asarray(geo.dl_dtheta_m, float) * omega[:, None]
+
+    # fibre state (hill.fiber_state, eq. 6, 8, 9)
+    cos_p = c.cos_p
+    lm = (l_mt - c.tendon_slack_m) / cos_p
+    vm = -v_mt / cos_p
+    l_norm = lm / c.l0_m
+    length_invalid = l_norm <= MIN_FIBER_LENGTH_NORM
+    l_eval = np.maximum(l_norm, MIN_FIBER_LENGTH_NORM)
+    curves = prep.curves
+    fa = curves.active_force_length(l_eval)
+    fp = curves.passive_force_length(l_eval)
+    fv = curves.force_velocity(vm / c.v0_m_s)
+    passive_fiber = fp * c.f0_n
+    capacity = fa * fv * c.f0_n
+    passive_mt = passive_fiber * cos_p
+
+    # b of eq. (5) (so.required_active_moment_nm with geometry.band_moment_nm and so.gravity_moment_nm)
+    sin_t = np.sin(theta)
+    cos_t = np.cos(theta)
+    slope_l = c.l1_m * (c.s1_m * sin_t - c.h_m * cos_t) / np.hypot(c.h_m - c.l1_m * sin_t, c.s1_m - c.l1_m * cos_t)
+    band = -force * slope_l
+    grav = c.gravity_k * cos_t
+    passive_moment = np.einsum("nm,nm->n", r_eq, passive_mt)
+    b = (prep.inertia_kg_m2 if opt.inertia else 0.0) * alpha - band - grav - passive_moment
+
+    hi = np.broadcast_to(c.hi_paper_n, (n, m)) if opt.bounds == "paper" else np.maximum(capacity * cos_p, 0.0)
+    off = passive_mt if opt.cost == "total" else np.zeros((n, m))
+    if not math.isfinite(float(np.add.reduce(r_eq, axis=None) + np.add.reduce(b) + np.add.reduce(hi, axis=None))):
+        return None  # the solver's finiteness checks, all at once; passive_mt is in b already
+    lo = np.zeros((n, m))
+    sol = so.solve_waterfill_valid(r_eq, b, lo, hi, off, c.half_inv_weight)
+
+    x = sol.force_n  # active contribution to F_mt
+    active_fiber = x / cos_p
+    if capacity.min() > MIN_CAPACITY:
+        raw = active_fiber / capacity  # hill.activation where every capacity is positive
+        clipped = (raw > 1.0 + 1e-9) | (raw < -1e-9)
+        a = np.minimum(np.maximum(raw, 0.0), 1.0)
+    else:
+        a, clipped = activation(active_fiber, capacity)
+    flags = np.zeros(n, dtype=np.uint32)
+    if (sol.status == so.LEAST_VIOLATION).any():
+        flags[(sol.status == so.LEAST_VIOLATION)] |= FLAG_LOAD_EXCEEDS_CAPACITY
+    if clipped.any():
+        flags[clipped.any(axis=1)] |= FLAG_ACTIVATION_CLIPPED
+    if length_invalid.any():
+        flags[length_invalid.any(axis=1)] |= FLAG_FIBER_LENGTH_INVALID
+    return MuscleStates(
+        names=p.names,
+        mt_length_m=l_mt.copy(),
+        moment_arm_m=r_paper.copy(),
+        mt_velocity_m_s=v_mt,
+        force_n=x + passive_mt,
+        active_n=active_fiber,
+        passive_n=passive_fiber,
+        fiber_length_m=lm,
+        fiber_velocity_m_s=vm,
+        activation=a,
+        active_power_w=active_fiber * vm,
+        passive_power_w=passive_fiber * vm,
+        work_j=np.zeros((n, m)),
+        fiber_length_change_m=np.zeros((n, m)),
+        solver_status=sol.status,
+        moment_residual_nm=sol.moment_residual_nm,
         flags=flags,
     )
 

@@ -250,63 +250,124 @@ def solve_waterfill(p: Problem) -> Solution:
     Work is O(n m²) with m = 7 muscles: g(λ) is evaluated at all 2m breakpoints of every sample.
     Rows with non-finite input are ``SKIPPED`` (NaN forces, NaN residual).
     """
-    n, m = p.n_samples, p.n_muscles
     ok = _valid_rows(p)
-    r = np.where(ok[:, None], p.moment_arm_m, 0.0)
-    lo = np.where(ok[:, None], p.lower_n, 0.0)
-    hi = np.where(ok[:, None], np.maximum(p.upper_n, p.lower_n), 0.0)
-    off = np.where(ok[:, None], p.offset_n, 0.0)
-    b = np.where(ok, p.required_moment_nm, 0.0)
+    if ok.all():
+        return solve_waterfill_valid(
+            p.moment_arm_m,
+            p.required_moment_nm,
+            p.lower_n,
+            np.maximum(p.upper_n, p.lower_n),
+            p.offset_n,
+            0.5 / p.weight,
+            problem=p,
+        )
+    okc = ok[:, None]
+    sol = solve_waterfill_valid(
+        np.where(okc, p.moment_arm_m, 0.0),
+        np.where(ok, p.required_moment_nm, 0.0),
+        np.where(okc, p.lower_n, 0.0),
+        np.where(okc, np.maximum(p.upper_n, p.lower_n), 0.0),
+        np.where(okc, p.offset_n, 0.0),
+        0.5 / p.weight,
+        problem=p,
+    )
+    sol.status[~ok] = SKIPPED
+    sol.force_n[~ok] = np.nan
+    sol.moment_residual_nm[~ok] = np.nan
+    return sol
 
-    slope = r * (0.5 / p.weight)[None, :]  # dx_i/dλ where free
+
+def solve_waterfill_valid(
+    r: np.ndarray,
+    b: np.ndarray,
+    lo: np.ndarray,
+    hi: np.ndarray,
+    off: np.ndarray,
+    half_inv_weight: np.ndarray,
+    *,
+    problem: Problem | None = None,
+) -> Solution:
+    """:func:`solve_waterfill` on rows already known to be finite (the estimator's per-batch fast path).
+
+    Parameters
+    ----------
+    r, lo, hi, off : (n, m) ndarray
+        Moment arms (m), bounds with ``hi ≥ lo`` (N) and cost offsets (N), all finite.
+    b : (n,) ndarray
+        Required moments, N·m, finite.
+    half_inv_weight : (m,) ndarray
+        ``0.5 / w`` (w = 1 / A²).
+    problem : Problem, optional
+        The unmasked batch, for the least-violation corner of infeasible rows (built from the arrays if
+        None).
+    """
+    n, m = r.shape
+    slope = r * half_inv_weight[None, :]  # dx_i/dλ where free
     nz = slope != 0.0
     safe = np.where(nz, slope, 1.0)
     brk = np.concatenate([np.where(nz, (lo + off) / safe, 0.0), np.where(nz, (hi + off) / safe, 0.0)], axis=1)
     brk.sort(axis=1)  # (n, 2m)
-    x_at = np.clip(brk[:, :, None] * slope[:, None, :] - off[:, None, :], lo[:, None, :], hi[:, None, :])
+    x_at = brk[:, :, None] * slope[:, None, :]
+    x_at -= off[:, None, :]
+    np.maximum(x_at, lo[:, None, :], out=x_at)  # np.clip without its wrapper (same result)
+    np.minimum(x_at, hi[:, None, :], out=x_at)
     g_at = np.einsum("nkm,nm->nk", x_at, r)  # (n, 2m), non-decreasing along k
 
-    g_lo = np.minimum(r * lo, r * hi).sum(axis=1)
-    g_hi = np.maximum(r * lo, r * hi).sum(axis=1)
+    r_lo = r * lo
+    r_hi = r * hi
+    g_lo = np.minimum(r_lo, r_hi).sum(axis=1)
+    g_hi = np.maximum(r_lo, r_hi).sum(axis=1)
     tol = FEASIBILITY_TOL_NM * (1.0 + np.abs(b))
     above = b > g_hi + tol
     below = b < g_lo - tol
-    bt = np.clip(b, g_lo, g_hi)
+    bt = np.minimum(np.maximum(b, g_lo), g_hi)
 
     k = (g_at < bt[:, None]).sum(axis=1)  # first breakpoint with g >= b
-    k1 = np.clip(k, 1, 2 * m - 1)
+    k1 = np.minimum(np.maximum(k, 1), 2 * m - 1)
     rows = np.arange(n)
     b0, b1 = brk[rows, k1 - 1], brk[rows, k1]
     g0, g1 = g_at[rows, k1 - 1], g_at[rows, k1]
     dg = g1 - g0
-    frac = np.where(dg > 0, (bt - g0) / np.where(dg > 0, dg, 1.0), 0.0)
-    lam = np.where(k <= 0, brk[:, 0], np.where(k >= 2 * m, brk[:, -1], b0 + np.clip(frac, 0.0, 1.0) * (b1 - b0)))
-    x = np.clip(lam[:, None] * slope - off, lo, hi)
+    pos = dg > 0
+    frac = np.where(pos, (bt - g0) / np.where(pos, dg, 1.0), 0.0)
+    lam = np.where(
+        k <= 0, brk[:, 0], np.where(k >= 2 * m, brk[:, -1], b0 + np.minimum(np.maximum(frac, 0.0), 1.0) * (b1 - b0))
+    )
+    x = lam[:, None] * slope
+    x -= off
+    np.maximum(x, lo, out=x)
+    np.minimum(x, hi, out=x)
 
     infeasible = above | below
-    if infeasible.any():
-        x = np.where(infeasible[:, None], _extreme_forces(p, np.where(above, 1.0, -1.0)), x)
+    any_infeasible = bool(infeasible.any())
+    if any_infeasible:
+        if problem is None:
+            problem = Problem(r, b, 0.5 / half_inv_weight, lo, hi, off)
+        x = np.where(infeasible[:, None], _extreme_forces(problem, np.where(above, 1.0, -1.0)), x)
     # polish: on the bracketing piece the free muscles carry exactly the remaining moment
-    x = _polish(x, r, lo, hi, slope, off, bt, infeasible)
+    x = _polish(x, r, lo, hi, slope, off, bt, infeasible, nz)
 
     status = np.full(n, SOLVED, dtype=np.int32)
-    status[infeasible] = LEAST_VIOLATION
-    status[~ok] = SKIPPED
-    x[~ok] = np.nan
+    if any_infeasible:
+        status[infeasible] = LEAST_VIOLATION
     resid = np.einsum("nm,nm->n", x, r) - b
-    resid[~ok] = np.nan
     return Solution(x, status, resid)
 
 
-def _polish(x, r, lo, hi, slope, off, b, infeasible) -> np.ndarray:
+def _polish(x, r, lo, hi, slope, off, b, infeasible, nz=None) -> np.ndarray:
     """One exact re-solve of λ on the active set found, removing interpolation round-off."""
-    free = (x > lo) & (x < hi) & (slope != 0.0)
+    if nz is None:
+        nz = slope != 0.0
+    free = (x > lo) & (x < hi) & nz
     denom = np.where(free, r * slope, 0.0).sum(axis=1)
     fixed = np.where(free, 0.0, r * x).sum(axis=1) + np.where(free, -r * off, 0.0).sum(axis=1)
     use = (denom > 0) & ~infeasible
     lam = np.where(use, (b - fixed) / np.where(use, denom, 1.0), 0.0)
-    x_new = np.clip(lam[:, None] * slope - off, lo, hi)
-    same_set = ((x_new > lo) & (x_new < hi) & (slope != 0.0)) == free
+    x_new = lam[:, None] * slope
+    x_new -= off
+    np.maximum(x_new, lo, out=x_new)
+    np.minimum(x_new, hi, out=x_new)
+    same_set = ((x_new > lo) & (x_new < hi) & nz) == free
     keep = use & same_set.all(axis=1)
     return np.where(keep[:, None] & free, x_new, x)
 
