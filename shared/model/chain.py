@@ -14,6 +14,7 @@ unknown (invalid force) the sample is SKIPPED.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -78,9 +79,12 @@ class _MusclePipeline:
 
     def run(self, t_device_ns: np.ndarray, kin: EjaemResult) -> tuple[MuscleStates, list]:
         theta = np.asarray(kin.theta_rad, float)
-        have_theta = np.isfinite(theta)
-        omega = np.where(have_theta & ~np.isfinite(kin.omega_rad_s), 0.0, kin.omega_rad_s)
-        alpha = np.where(have_theta & ~np.isfinite(kin.alpha_rad_s2), 0.0, kin.alpha_rad_s2)
+        omega = np.asarray(kin.omega_rad_s, float)
+        alpha = np.asarray(kin.alpha_rad_s2, float)
+        if not math.isfinite(float(np.add.reduce(omega + alpha))):  # else nothing to replace
+            have_theta = np.isfinite(theta)
+            omega = np.where(have_theta & ~np.isfinite(omega), 0.0, omega)
+            alpha = np.where(have_theta & ~np.isfinite(alpha), 0.0, alpha)
         states = muscle_states(
             self.prep,
             theta_rad=theta,
@@ -89,9 +93,12 @@ class _MusclePipeline:
             rope_force_n=kin.rope_force_n,
             options=self.options.model,
         )
-        states.flags |= np.asarray(kin.flags, dtype=np.uint32)
+        kin_flags = np.asarray(kin.flags, dtype=np.uint32)
+        states.flags |= kin_flags
+        t_ns = np.asarray(t_device_ns, np.int64)
+        power = states.active_power_w + states.passive_power_w
         rec = Records(
-            t_device_ns=np.asarray(t_device_ns, np.int64),
+            t_device_ns=t_ns,
             theta_rad=theta,
             omega_rad_s=np.asarray(kin.omega_rad_s, float),
             rope_force_n=np.asarray(kin.rope_force_n, float),
@@ -99,11 +106,11 @@ class _MusclePipeline:
             force_n=states.force_n,
             fiber_length_m=states.fiber_length_m,
             fiber_velocity_m_s=states.fiber_velocity_m_s,
-            power_w=states.active_power_w + states.passive_power_w,
+            power_w=power,
         )
         starts, summaries = self.segmenter.feed(rec)
-        no_inc = (np.asarray(kin.flags, dtype=np.uint32) & _NO_INCREMENT) != 0
-        self.integrator.update(np.asarray(t_device_ns, np.int64) * 1e-9, states, reset=starts, no_increment=no_inc)
+        no_inc = (kin_flags & _NO_INCREMENT) != 0
+        self.integrator.update(t_ns * 1e-9, states, reset=starts, no_increment=no_inc, power_w=power)
         return states, summaries
 
 

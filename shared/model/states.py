@@ -436,7 +436,15 @@ class WorkIntegrator:
         self._last_t: float | None = None
         self._ref_length = np.full(n_muscles, np.nan)
 
-    def update(self, t_s: np.ndarray, states: MuscleStates, *, reset: np.ndarray, no_increment: np.ndarray) -> None:
+    def update(
+        self,
+        t_s: np.ndarray,
+        states: MuscleStates,
+        *,
+        reset: np.ndarray,
+        no_increment: np.ndarray,
+        power_w: np.ndarray | None = None,
+    ) -> None:
         """Fill ``states.work_j`` and ``states.fiber_length_change_m`` in place.
 
         Parameters
@@ -445,12 +453,17 @@ class WorkIntegrator:
         states : the batch's states (from :func:`muscle_states`).
         reset : (n,) bool, a set starts at this sample.
         no_increment : (n,) bool, do not integrate from the previous sample (gap, restart, bad time).
+        power_w : (n, m), optional
+            ``states.active_power_w + states.passive_power_w`` when the caller has it already.
         """
         t = np.asarray(t_s, float)
         n = t.shape[0]
         if n == 0:
             return
-        power = states.active_power_w + states.passive_power_w
+        power = states.active_power_w + states.passive_power_w if power_w is None else power_w
+        if self._last_power is not None and not reset.any():
+            self._update_carried(t, states, power, no_increment)
+            return
         p_prev = np.vstack([self._last_power if self._last_power is not None else power[:1], power[:-1]])
         t_prev = np.concatenate([[self._last_t if self._last_t is not None else t[0]], t[:-1]])
         dt = t - t_prev
@@ -484,3 +497,30 @@ class WorkIntegrator:
         else:
             self._last_power, self._last_t = None, None
         self._ref_length = ref[-1].copy()
+
+    def _update_carried(self, t: np.ndarray, states: MuscleStates, power: np.ndarray, no_increment: np.ndarray) -> None:
+        """:meth:`update` of a batch without a set start, after a sample with finite power (same arithmetic)."""
+        p_prev = np.empty_like(power)
+        p_prev[0] = self._last_power
+        p_prev[1:] = power[:-1]
+        t_prev = np.empty_like(t)
+        t_prev[0] = self._last_t
+        t_prev[1:] = t[:-1]
+        dt = t - t_prev
+        p_prev += power
+        p_prev *= 0.5
+        inc = p_prev * dt[:, None]
+        bad = no_increment | ~(dt > 0) | ~np.isfinite(inc).all(axis=1)
+        if bad.any():
+            inc[bad] = 0.0
+        acc_inc = np.empty((inc.shape[0] + 1, inc.shape[1]))
+        acc_inc[0] = self._work
+        acc_inc[1:] = inc
+        work = np.cumsum(acc_inc, axis=0)[1:]
+        states.work_j = work
+        states.fiber_length_change_m = states.fiber_length_m - self._ref_length
+        self._work = work[-1].copy()
+        if np.isfinite(power[-1]).all():
+            self._last_power, self._last_t = power[-1].copy(), float(t[-1])
+        else:
+            self._last_power, self._last_t = None, None
