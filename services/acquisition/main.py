@@ -30,6 +30,7 @@ from musclemon.acquisition.setup_store import SetupStore
 from musclemon.acquisition.stream import Processed, SequenceTracker, convert_counts
 from musclemon.bus.config import add_bus_args, config_from_parsed
 from musclemon.bus.service import Counters, Periodic, default_instance, install_stop_handlers, make_status
+from musclemon.bus.session import open_session
 from musclemon.errors import DecodeError, InvalidIdError, MusclemonError, SetupError
 from musclemon.ids import validate_id
 from musclemon.messages import codec
@@ -229,11 +230,13 @@ def main(argv: list[str] | None = None) -> int:
 
 def run(config: AcquisitionConfig, stop: threading.Event) -> int:
     """Run until ``stop`` is set; returns 0 (every fault on the way is counted, not raised)."""
-    import zenoh
 
     store = SetupStore(config.setup_path)
     acq = _Acquisition(config, store, stop)
-    with zenoh.open(config.zenoh_config) as session, acq.bus_for(session) as bus, acq.link as link:
+    session = open_session(config.zenoh_config, stop, what="musclemon acquisition")
+    if session is None:
+        return 0  # stopped before the router answered
+    with session, acq.bus_for(session) as bus, acq.link as link:
         acq.bus = bus
         acq.announce_setup()
         periodic = Periodic(config.status_period_s, acq.publish_status, stop, acq.counters).start()

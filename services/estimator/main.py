@@ -17,6 +17,7 @@ from typing import Any
 
 from musclemon.bus.config import add_bus_args, config_from_parsed
 from musclemon.bus.service import default_instance, install_stop_handlers
+from musclemon.bus.session import open_session
 from musclemon.errors import InvalidIdError
 from musclemon.ids import parse_bed_selection, validate_id
 
@@ -151,7 +152,6 @@ def main(argv: list[str] | None = None) -> int:
 
 def run(config: Any, stop: threading.Event) -> int:
     """Serve until ``stop`` is set; 0 on a clean stop, 1 if the session or the model cannot start."""
-    import zenoh
 
     from musclemon.estimator.service import Estimator
 
@@ -162,10 +162,12 @@ def run(config: Any, stop: threading.Event) -> int:
             print(f"musclemon estimator: the model chain is not available: {exc}", file=sys.stderr)
             return 1
     try:
-        session = zenoh.open(config.zenoh_config)
+        session = open_session(config.zenoh_config, stop, what="musclemon estimator")
     except Exception as exc:  # zenoh.ZError: e.g. a listen port is taken
         print(f"musclemon estimator: cannot open the zenoh session: {exc}", file=sys.stderr)
         return 1
+    if session is None:
+        return 0  # stopped before the router answered
     if config.gil_switch_interval_s:
         sys.setswitchinterval(config.gil_switch_interval_s)
     with session, ExitStack() as stack:

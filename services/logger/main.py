@@ -25,6 +25,7 @@ from typing import Any
 from musclemon import keys
 from musclemon.bus.config import add_bus_args, config_from_parsed
 from musclemon.bus.service import Counters, default_instance, install_stop_handlers, make_status
+from musclemon.bus.session import open_session
 from musclemon.contract import topic_for_key
 from musclemon.errors import InvalidIdError
 from musclemon.ids import validate_id
@@ -198,7 +199,10 @@ def run(config: LoggerConfig, stop: threading.Event) -> int:
         except Exception:
             counters.add("callback_errors")
 
-    with zenoh.open(config.zenoh) as session:
+    session = open_session(config.zenoh, stop, what="musclemon logger")
+    if session is None:
+        return 0  # stopped before the router answered
+    with session:
         event_key = keys.service_event_key(s.ward, SERVICE, s.instance)
         status_key = keys.service_status_key(s.ward, SERVICE, s.instance)
         event_pub = session.declare_publisher(event_key, encoding=zenoh.Encoding(topic_for_key(event_key).encoding))

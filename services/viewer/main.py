@@ -17,6 +17,7 @@ from pathlib import Path
 
 from musclemon.bus.config import add_bus_args, config_from_parsed
 from musclemon.bus.service import default_instance, install_stop_handlers
+from musclemon.bus.session import open_session
 from musclemon.errors import InvalidIdError
 from musclemon.ids import parse_bed_selection, validate_id
 from musclemon.viewer.config import ViewerConfig
@@ -199,16 +200,17 @@ def run(config: ViewerConfig, stop: threading.Event, *, ready: threading.Event |
 
     ``ready`` (tests) is set once the sinks are open and every subscriber is declared.
     """
-    import zenoh
 
     from musclemon.viewer.service import ViewerService
     from musclemon.viewer.sinks import SinkError
 
     try:
-        session = zenoh.open(config.zenoh_config)
+        session = open_session(config.zenoh_config, stop, what="musclemon viewer")
     except Exception as exc:  # zenoh.ZError: e.g. a listen port is taken
         print(f"musclemon viewer: cannot open the zenoh session: {exc}", file=sys.stderr)
         return 1
+    if session is None:
+        return 0  # stopped before the router answered
     with session, ExitStack() as stack:
         svc = ViewerService(session, config, stop)
         try:

@@ -30,6 +30,7 @@ from typing import Any
 from musclemon import keys
 from musclemon.bus.config import add_bus_args, config_from_parsed
 from musclemon.bus.service import install_stop_handlers
+from musclemon.bus.session import open_session
 from musclemon.contract import topic_for_key
 from musclemon.errors import DecodeError, InvalidIdError, KeyParseError, MusclemonError
 from musclemon.ids import validate_id
@@ -659,10 +660,12 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def run(cfg: ReplayConfig, stop: threading.Event) -> int:
-    import zenoh
 
     try:
-        with zenoh.open(cfg.zenoh) as session:
+        session = open_session(cfg.zenoh, stop, what="musclemon replay")
+        if session is None:
+            return 0
+        with session:
             stats = replay(cfg, stop, session)
     except MusclemonError as exc:
         print(f"musclemon replay: {exc}", file=sys.stderr)
