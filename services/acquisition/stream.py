@@ -200,6 +200,8 @@ def convert_counts(
     loadcell : LoadCellCalibration or None
         ``force_n = (counts − offset_counts) / scale_counts_per_N``; None gives NaN forces flagged
         ``RAW_FLAG_UNCALIBRATED``.
+    adc : str
+        The ADC type of the hello line; its rails (``ADC_RANGES``) mark ``RAW_FLAG_SATURATED``.
 
     Returns
     -------

@@ -82,6 +82,14 @@ def kinematics_batch(
 
     Parameters
     ----------
+    ward, bed : str
+        Ids for the header.
+    mode : int
+        ``GenerationMode`` of the input, carried over (replayed in, replayed out).
+    batch_seq : int
+        This publisher's message counter on the key.
+    device_session : int
+        The raw batch's device session.
     seq, t_device_ns, t_host_ns : (n,) int ndarray
         The raw samples the estimates derive from.
     kinematics : EjaemResult
@@ -125,6 +133,18 @@ def muscle_batch(
 
     Parameters
     ----------
+    ward, bed : str
+        Ids for the header.
+    mode : int
+        ``GenerationMode`` of the input, carried over (replayed in, replayed out).
+    batch_seq : int
+        This publisher's message counter on the key.
+    device_session : int
+        The raw batch's device session.
+    seq, t_device_ns, t_host_ns : (n,) int ndarray
+        The raw samples the estimates derive from.
+    names : sequence of str
+        Muscle names, in the order of the arrays' columns (TRClg … BICs).
     muscles : MuscleStates
         Has the (n, 7) arrays of :data:`MUSCLE_FIELDS` and the (n,) arrays ``solver_status``
         (``SolverStatus``) and ``moment_residual_nm`` (N·m); ``rows`` of them belong to this batch.

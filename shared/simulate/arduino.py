@@ -167,6 +167,9 @@ class VirtualArduino:
     noise_counts : float
         Standard deviation of the ADC noise, counts (trial file and fallback only; the patient
         simulator adds its own load-cell noise).
+    autostart : bool
+        Stream samples from the start, as the firmware does after its hello line; False waits for a
+        ``START`` command.
     """
 
     def __init__(
