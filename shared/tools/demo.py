@@ -331,7 +331,12 @@ def run(args: argparse.Namespace, stop: threading.Event) -> int:
     with lock:
         snap = dict(traffic)
     print("musclemon demo: messages in all: " + (", ".join(f"{k} {v}" for k, v in sorted(snap.items())) or "none"))
-    bad = {n: c for n, c in codes.items() if c != 0}
+    # A service stopped while still starting (before its handlers were installed) dies of the SIGTERM
+    # itself: that is a clean stop of a service that never ran, not a failure.
+    early = {c.name for c in children if codes.get(c.name) == -signal.SIGTERM and not c.ready.is_set()}
+    if early:
+        print(f"musclemon demo: stopped while still starting: {', '.join(sorted(early))}", flush=True)
+    bad = {n: c for n, c in codes.items() if c != 0 and n not in early}
     if bad:
         print(f"musclemon demo: exit codes not 0: {bad}", flush=True)
         rc = 1
