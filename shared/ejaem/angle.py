@@ -96,6 +96,8 @@ class AngleSolver:
         ell = np.asarray(length_m, dtype=float)
         ratio = (self._k - ell * ell) / self._r
         valid = np.abs(ratio) <= 1.0
+        if valid.all():  # nothing for arccos to complain about (np.errstate costs more than the arithmetic)
+            return self.theta_star_rad + np.arccos(ratio), valid
         with np.errstate(invalid="ignore"):
             theta = self.theta_star_rad + np.arccos(ratio)
         return theta, valid

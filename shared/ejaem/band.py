@@ -230,6 +230,7 @@ class BandModel:
         self.fit = fit
         self.l0_m = float(l0_m)
         self._c = np.asarray(fit.coefficients, dtype=float)
+        self._c_horner = tuple(self._c[-2::-1].tolist())  # Python floats: the same values, cheaper to add
         self._dc = np.polynomial.polynomial.polyder(self._c) if len(self._c) > 1 else np.zeros(1)
         self.force_min_n = float(fit.force_min_n)
         self.force_max_n = float(fit.force_max_n)
@@ -263,12 +264,13 @@ class BandModel:
         in_range = (f >= self.force_min_n) & (f <= self.force_max_n)
         fc = np.minimum(f, self.force_max_n)
         dl = np.full(fc.shape, self._c[-1])
-        for c in self._c[-2::-1]:  # Horner
+        for c in self._c_horner:  # Horner
             dl *= fc
             dl += c
-        above = f > self.force_max_n
-        if above.any():
-            dl = np.where(above, self._dl_max + self._slope_max * (f - self.force_max_n), dl)
+        if not (f.size == 0 or f.max() <= self.force_max_n):  # NaN: max is NaN, and NaN > max is False
+            above = f > self.force_max_n
+            if above.any():
+                dl = np.where(above, self._dl_max + self._slope_max * (f - self.force_max_n), dl)
         return dl, in_range
 
     def length_m(self, force_n: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:

@@ -169,6 +169,27 @@ def local_quadratic(
     return d1, d2, count
 
 
+def endpoint_on_grid(
+    t_ns: np.ndarray, y: np.ndarray, out_idx: np.ndarray, idx: np.ndarray, offsets: np.ndarray
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """:func:`local_quadratic` for full windows (``idx = out_idx[:, None] + offsets``, all inside ``y``)
+    when every window is on a uniform grid (same arithmetic, so the same bits); None when one is not.
+
+    The live EJAEM's steady state: every batch after warm-up, without the general function's checks.
+    """
+    tau_ns = t_ns[idx] - t_ns[out_idx][:, None]
+    h1, h2, col, o_ref, off_f = _grid(offsets)
+    step_ns = tau_ns[:, col] / o_ref
+    dev = np.abs(tau_ns - off_f * step_ns[:, None]).max(axis=1)
+    if not (dev <= GRID_TOL * step_ns).all():
+        return None
+    dy = y[idx] - y[out_idx][:, None]
+    step_s = step_ns * 1e-9
+    d1 = (dy * h1).sum(axis=1) / step_s
+    d2 = (dy * h2).sum(axis=1) / (step_s * step_s)
+    return d1, d2
+
+
 def filter_weights(offsets: np.ndarray, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
     """FIR weights (h1, h2) such that ω_i = Σ h1_k θ_{i+offsets_k}, α_i = Σ h2_k θ_{i+offsets_k}.
 

@@ -42,7 +42,7 @@ import numpy as np
 from musclemon.bedsetup import BedSetup
 from musclemon.ejaem.angle import AngleSolver
 from musclemon.ejaem.band import BandModel
-from musclemon.ejaem.derivative import local_quadratic, window_samples
+from musclemon.ejaem.derivative import endpoint_on_grid, local_quadratic, window_samples
 from musclemon.ejaem.geometry import MAX_ANGLE_RAD
 from musclemon.errors import ModelError
 from musclemon.messages.musclemon_pb2 import EstimateFlag
@@ -70,6 +70,9 @@ DEFAULT_GAP_FACTOR = 2.5
 WARMUP_LINEAR_FRACTION = 0.55
 """During warm-up, ω comes from a straight line until the window holds 55 % of its samples (12 of 21):
 a quadratic endpoint fit over 3-11 samples has 35-350 s⁻¹ of noise gain, a line 9.5-71 s⁻¹."""
+
+
+_FAST_IDX_MAX_BATCH = 256  # window indices of batches up to this size are kept (a few kB each)
 
 
 @dataclass(frozen=True)
@@ -175,6 +178,7 @@ class EjaemStream:
         self._min_quadratic = max(3, round(WARMUP_LINEAR_FRACTION * self.n_window))
         self._scale_s = (self.n_window - 1) / self.nominal_rate_hz
         self._gap_ns = round(gap_factor * 1e9 / self.nominal_rate_hz)
+        self._fast_idx: dict[tuple[int, int], tuple[np.ndarray, np.ndarray]] = {}  # (history, batch) → indices
         self.reset()
 
     def reset(self) -> None:
@@ -420,9 +424,21 @@ class EjaemStream:
         h = len(self._hist_t)
         all_t = np.concatenate((self._hist_t, t))
         all_th = np.concatenate((self._hist_theta, theta))
-        pos = np.arange(h, h + k)
-        lo = np.zeros(k, np.int64)
-        omega, alpha, _ = local_quadratic(all_t, all_th, pos, lo, pos, self._offsets, self._scale_s)
+        key = (h, k)
+        cached = self._fast_idx.get(key)
+        if cached is None:
+            pos = np.arange(h, h + k)
+            cached = (pos, pos[:, None] + self._offsets[None, :])
+            if k <= _FAST_IDX_MAX_BATCH:
+                self._fast_idx[key] = cached
+        pos, idx = cached
+        d = endpoint_on_grid(all_t, all_th, pos, idx, self._offsets)
+        if d is None:
+            omega, alpha, _ = local_quadratic(
+                all_t, all_th, pos, np.zeros(k, np.int64), pos, self._offsets, self._scale_s
+            )
+        else:
+            omega, alpha = d
         self._seg_count += k
         self._time_fault_run = 0
         self._last_t = int(t[-1])

@@ -60,26 +60,28 @@ class Curve:
     def __post_init__(self) -> None:
         # The spline's piecewise cubic, evaluated here directly (scipy's call overhead is ~20 µs a call,
         # more than the arithmetic on a batch). Same knots, same coefficients and the same operation order
-        # as scipy's PPoly evaluation, so the values are bit-identical (tests/test_hill.py).
+        # as scipy's PPoly evaluation, so the values are bit-identical (tests/test_hill.py). One row per
+        # interval: (c0, c1, c2, c3, left knot), c0 the cubic coefficient.
         sp = self._spline
-        object.__setattr__(self, "_knots", np.ascontiguousarray(sp.x, dtype=float))
-        object.__setattr__(self, "_coef", tuple(np.ascontiguousarray(sp.c[k], dtype=float) for k in range(4)))
+        rows = np.empty((sp.x.size - 1, 5))
+        rows[:, 0:4] = np.asarray(sp.c, dtype=float).T
+        rows[:, 4] = sp.x[:-1]
+        object.__setattr__(self, "_rows", rows)
+        object.__setattr__(self, "_inner", np.ascontiguousarray(sp.x[1:-1], dtype=float))
         object.__setattr__(self, "_lo", float(sp.x[0]))
         object.__setattr__(self, "_hi", float(sp.x[-1]))
-        object.__setattr__(self, "_last", int(sp.x.size - 2))
 
     def __call__(self, x: np.ndarray | float) -> np.ndarray:
         """Evaluate at ``x`` (any shape): clamp to [x_0, x_k], spline, clip at 0."""
         xc = np.minimum(np.maximum(np.asarray(x, dtype=float), self._lo), self._hi)
-        # x = x_k (and NaN) fall in the last interval
-        i = np.minimum(np.searchsorted(self._knots, xc, side="right") - 1, self._last)
-        s = xc - self._knots[i]
-        c0, c1, c2, c3 = self._coef
+        # interval i with x_i <= x < x_i+1; x = x_k (and NaN) fall in the last one
+        row = self._rows[np.searchsorted(self._inner, xc, side="right")]
+        s = xc - row[..., 4]
         s2 = s * s
-        y = c3[i] + c2[i] * s
-        y += c1[i] * s2
+        y = row[..., 3] + row[..., 2] * s
+        y += row[..., 1] * s2
         s2 *= s
-        y += c0[i] * s2
+        y += row[..., 0] * s2
         return np.maximum(y, 0.0)
 
 
@@ -153,6 +155,53 @@ class HillCurves:
     def force_velocity(self, v_norm: np.ndarray) -> np.ndarray:
         """f(v), v = v_m / v0 with + = shortening (eq. 9): 1 at rest, 0 at v = 1, ≈ 1.77 in fast lengthening."""
         return self.velocity(-np.asarray(v_norm, dtype=float))
+
+    def __post_init__(self) -> None:
+        fused = None
+        if all(type(c) is Curve for c in (self.active, self.passive, self.velocity)):
+            curves = (self.active, self.passive, self.velocity)
+            sizes = [c._rows.shape[0] for c in curves]
+            fused = (
+                np.concatenate([c._rows for c in curves]),
+                np.array([c._lo for c in curves])[:, None, None],
+                np.array([c._hi for c in curves])[:, None, None],
+                sizes[0],
+                sizes[0] + sizes[1],
+            )
+        object.__setattr__(self, "_fused", fused)
+
+    def all_forces(self, l_norm: np.ndarray, v_norm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(f_A(l), f_P(l), f(v)) of (n, m) arrays at once: the same values as the three methods, in one pass.
+
+        Parameters
+        ----------
+        l_norm, v_norm : (n, m) ndarray
+            l_m / l0 and v_m / v0 (+ shortening), as for the methods above.
+        """
+        if self._fused is None or np.ndim(l_norm) != 2 or np.shape(v_norm) != np.shape(l_norm):
+            return self.active_force_length(l_norm), self.passive_force_length(l_norm), self.force_velocity(v_norm)
+        rows, lo, hi, start_p, start_v = self._fused
+        x = np.empty((3, *np.shape(l_norm)))
+        x[0] = l_norm
+        x[1] = l_norm
+        np.negative(v_norm, out=x[2])
+        np.maximum(x, lo, out=x)  # each curve's clamp to its knot range
+        np.minimum(x, hi, out=x)
+        idx = np.empty(x.shape, np.intp)
+        idx[0] = np.searchsorted(self.active._inner, x[0], side="right")
+        idx[1] = np.searchsorted(self.passive._inner, x[1], side="right")
+        idx[2] = np.searchsorted(self.velocity._inner, x[2], side="right")
+        idx[1] += start_p
+        idx[2] += start_v
+        row = rows[idx]
+        s = x - row[..., 4]
+        s2 = s * s
+        y = row[..., 3] + row[..., 2] * s  # Curve.__call__'s arithmetic, in the same order
+        y += row[..., 1] * s2
+        s2 *= s
+        y += row[..., 0] * s2
+        np.maximum(y, 0.0, out=y)
+        return y[0], y[1], y[2]
 
 
 def default_curves(

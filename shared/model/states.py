@@ -175,11 +175,17 @@ class _Constants:
     l1_m: float
     s1_m: float
     h_m: float
+    table: object  # the model's GeometryTable when its geometry() is PatientModel's, else None
 
 
 def _constants(prep: PreparedModel) -> _Constants:
     c = prep.__dict__.get("_constants")
     if c is None:
+        from musclemon.model.patient_model import PatientModel
+
+        table = getattr(prep.model, "table", None)
+        if getattr(type(prep.model), "geometry", None) is not PatientModel.geometry:
+            table = None
         p = prep.params
         cos_p = p.cos_pennation
         upper = p.f0_n * cos_p
@@ -200,6 +206,7 @@ def _constants(prep: PreparedModel) -> _Constants:
             g.l1_m,
             g.s1_m,
             g.h_m,
+            table,
         )
         prep.__dict__["_constants"] = c
     return c
@@ -348,11 +355,17 @@ def _muscle_states_valid(
         return None
     p = prep.params
     m = len(p.names)
-    geo = prep.model.geometry(theta)
-    l_mt = np.asarray(geo.mt_length_m, float)
-    r_paper = np.asarray(geo.moment_arm_m, float)
-    r_eq = r_paper if opt.moment_arm == "paper" else np.asarray(geo.excursion_moment_arm_m, float)
-    v_mt = np.asarray(geo.dl_dtheta_m, float) * omega[:, None]
+    if c.table is not None:  # PatientModel.geometry without its range check (done above) and record
+        v = c.table.evaluate(theta)
+        l_mt, r_paper, r_exc, dl_dtheta = v[:, 0:7], v[:, 7:14], v[:, 14:21], v[:, 21:28]
+    else:
+        geo = prep.model.geometry(theta)
+        l_mt = np.asarray(geo.mt_length_m, float)
+        r_paper = np.asarray(geo.moment_arm_m, float)
+        r_exc = np.asarray(geo.excursion_moment_arm_m, float)
+        dl_dtheta = np.asarray(geo.dl_dtheta_m, float)
+    r_eq = r_paper if opt.moment_arm == "paper" else r_exc
+    v_mt = dl_dtheta * omega[:, None]
 
     # fibre state (hill.fiber_state, eq. 6, 8, 9)
     cos_p = c.cos_p
@@ -362,9 +375,7 @@ def _muscle_states_valid(
     length_invalid = l_norm <= MIN_FIBER_LENGTH_NORM
     l_eval = np.maximum(l_norm, MIN_FIBER_LENGTH_NORM)
     curves = prep.curves
-    fa = curves.active_force_length(l_eval)
-    fp = curves.passive_force_length(l_eval)
-    fv = curves.force_velocity(vm / c.v0_m_s)
+    fa, fp, fv = curves.all_forces(l_eval, vm / c.v0_m_s)
     passive_fiber = fp * c.f0_n
     capacity = fa * fv * c.f0_n
     passive_mt = passive_fiber * cos_p

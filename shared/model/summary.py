@@ -49,6 +49,8 @@ PREROLL_S = 2.0
 """Idle samples kept before a set opens: the set (and its first repetition) begins on the bottom plateau
 they contain, not at the first sample above the tension threshold."""
 
+_MAX_FLOAT = float(np.finfo(float).max)  # what np.nan_to_num makes of +inf
+
 
 @dataclass(frozen=True)
 class SegmenterOptions:
@@ -80,6 +82,8 @@ class Records:
         return int(self.t_device_ns.shape[0])
 
     def slice(self, a: int, b: int) -> Records:
+        if a == 0 and b >= len(self):
+            return self  # the same arrays a full slice would view
         return Records(**{k: getattr(self, k)[a:b] for k in (*RECORD_FIELDS, *MUSCLE_FIELDS)})
 
     @staticmethod
@@ -234,7 +238,11 @@ class Segmenter:
         starts = np.zeros(n, dtype=bool)
         out: list = []
         theta = self._ffill(rec.theta_rad)
-        tense = np.nan_to_num(rec.rope_force_n) > self.opt.tension_threshold_n
+        thr = self.opt.tension_threshold_n
+        if 0.0 <= thr < _MAX_FLOAT:  # then NaN → 0 and ±inf → ±max of nan_to_num compare the same way
+            tense = np.asarray(rec.rope_force_n, float) > thr
+        else:
+            tense = np.nan_to_num(rec.rope_force_n) > thr
         i = 0
         rest_ns = int(self.opt.rest_s * 1e9)
         while i < n:
@@ -302,8 +310,8 @@ class Segmenter:
 
     def _ffill(self, theta: np.ndarray) -> np.ndarray:
         th = np.asarray(theta, float).copy()
-        bad = ~np.isfinite(th)
-        if bad.any():
+        if not math.isfinite(float(np.add.reduce(th))):  # else nothing to fill
+            bad = ~np.isfinite(th)
             idx = np.where(~bad, np.arange(th.size), -1)
             idx = np.maximum.accumulate(idx)
             th = np.where(idx >= 0, th[np.maximum(idx, 0)], self._last_theta)
