@@ -270,6 +270,10 @@ class EjaemStream:
                 raise ModelError(f"gap_before has shape {gb.shape}, expected {f.shape}")
             if not gb.any():
                 gb = None
+        if gb is None and n and not self._pending_restart:
+            steady = self._steady(seq, t, f)
+            if steady is not None:
+                return steady
         if gb is not None:
             # A gap from acquisition (lost samples, device reset, clock step) is a discontinuity: the
             # derivatives restart and so do the time and seq references (after a device reset both
@@ -398,6 +402,62 @@ class EjaemStream:
         elif event.any():
             self._pending_restart = self._pending_gap = True
         return self.assemble(theta, omega, alpha, length, f, flags)
+
+    def _steady(self, seq: np.ndarray, t: np.ndarray, f: np.ndarray) -> EjaemResult | None:
+        """The common batch in one pass, or None (nothing changed) when it is not that batch.
+
+        In order after a finished warm-up, and either taut and in the calibrated range after a taut
+        sample, or slack after a slack one: what :meth:`angle`, :meth:`_fast_ok`, :meth:`_fast` and
+        :meth:`assemble` compute there, with the same arithmetic (so the same bits) and without their
+        per-sample masks.
+        """
+        if self._seg_count < self.n_window or self._last_t is None:
+            return None
+        n = len(f)
+        # _fast_ok's order and gap checks
+        if int(seq[0]) != self._last_seq + 1 or int(seq[-1]) - int(seq[0]) != n - 1:
+            return None
+        if n > 2 and not bool((seq[1:] - seq[:-1] == 1).all()):
+            return None
+        t0 = int(t[0])
+        if not (self._last_t < t0 and t0 - self._last_t <= self._gap_ns):
+            return None
+        if n > 1:
+            dt = t[1:] - t[:-1]
+            if not (dt.min() > 0 and dt.max() <= self._gap_ns):
+                return None
+        f_min = f.min()
+        f_max = f.max()  # NaN makes every comparison below False
+        band = self.band
+        if self._last_slack:
+            if not (f_min >= -self.negative_tolerance_n and f_max <= self.slack_force_n):
+                return None
+            # angle(): every sample slack, θ = θ0 and L = L0
+            theta = np.full(n, self.theta0_rad)
+            length = np.full(n, band.l0_m)
+            flags = np.full(n, SLACK, np.uint32)
+            return self._fast(t, theta, length, f, flags)
+        if not (f_min > self.slack_force_n and f_min >= band.force_min_n and f_max <= band.force_max_n):
+            return None
+        horner = band._c_horner
+        if not horner:
+            return None
+        # BandModel.length_m: its Horner steps (no clamp or tangent below force_max_n)
+        length = f * band._c[-1]
+        length += horner[0]
+        for c in horner[1:]:
+            length *= f
+            length += c
+        length = band.l0_m + length
+        # AngleSolver.theta_rad, every length valid
+        solver = self.solver
+        ratio = (solver._k - length * length) / solver._r
+        if not (ratio.min() >= -1.0 and ratio.max() <= 1.0):
+            return None
+        theta = solver.theta_star_rad + np.arccos(ratio)
+        if theta.max() > MAX_ANGLE_RAD:
+            return None
+        return self._fast(t, theta, length, f, np.zeros(n, np.uint32))
 
     def _fast_ok(self, seq: np.ndarray, t: np.ndarray, flags: np.ndarray) -> bool:
         """True for the common batch: in order, no gap, no invalid sample, warm-up over, no slack change."""

@@ -157,7 +157,7 @@ class PreparedModel:
         )
 
 
-@dataclass(frozen=True)
+@dataclass
 class _Constants:
     """Per-model constants of :func:`muscle_states`, computed once (same values as computed per call)."""
 
@@ -176,6 +176,22 @@ class _Constants:
     s1_m: float
     h_m: float
     table: object  # the model's GeometryTable when its geometry() is PatientModel's, else None
+    bounds_by_n: dict = field(default_factory=dict)
+    last_kinematic: tuple | None = None  # (key, θ/ω-only arrays) of the last batch, see _muscle_states_valid
+
+    def paper_bounds(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """(lo, (lo, hi) stacked) of n samples with the paper's bounds 0 ≤ x ≤ F0 cos φ (read-only, shared)."""
+        got = self.bounds_by_n.get(n)
+        if got is None:
+            m = self.hi_paper_n.shape[0]
+            lo = np.zeros((n, m))
+            lo_hi = np.stack([lo, np.broadcast_to(self.hi_paper_n, (n, m))], axis=1)
+            lo.setflags(write=False)
+            lo_hi.setflags(write=False)
+            got = (lo, lo_hi)
+            if len(self.bounds_by_n) < 64:
+                self.bounds_by_n[n] = got
+        return got
 
 
 def _constants(prep: PreparedModel) -> _Constants:
@@ -355,46 +371,33 @@ def _muscle_states_valid(
         return None
     p = prep.params
     m = len(p.names)
-    if c.table is not None:  # PatientModel.geometry without its range check (done above) and record
-        v = c.table.evaluate(theta)
-        l_mt, r_paper, r_exc, dl_dtheta = v[:, 0:7], v[:, 7:14], v[:, 14:21], v[:, 21:28]
+    # everything that depends on θ and ω only; a resting arm (slack band: θ = θ0, ω = 0) gives the same
+    # batch again and again, and then it is reused (the same inputs, so the same values)
+    key = (opt, theta.tobytes(), omega.tobytes())
+    cached = c.last_kinematic
+    if cached is not None and cached[0] == key:
+        part = cached[1]
+        l_mt, r_paper, v_mt, lm, vm, passive_fiber, length_invalid = (a.copy() for a in part[:7])
+        r_eq, capacity, passive_mt, slope_l, grav, passive_moment, hi, geo_ok = part[7:]
     else:
-        geo = prep.model.geometry(theta)
-        l_mt = np.asarray(geo.mt_length_m, float)
-        r_paper = np.asarray(geo.moment_arm_m, float)
-        r_exc = np.asarray(geo.excursion_moment_arm_m, float)
-        dl_dtheta = np.asarray(geo.dl_dtheta_m, float)
-    r_eq = r_paper if opt.moment_arm == "paper" else r_exc
-    v_mt = dl_dtheta * omega[:, None]
-
-    # fibre state (hill.fiber_state, eq. 6, 8, 9)
-    cos_p = c.cos_p
-    lm = (l_mt - c.tendon_slack_m) / cos_p
-    vm = -v_mt / cos_p
-    l_norm = lm / c.l0_m
-    length_invalid = l_norm <= MIN_FIBER_LENGTH_NORM
-    l_eval = np.maximum(l_norm, MIN_FIBER_LENGTH_NORM)
-    curves = prep.curves
-    fa, fp, fv = curves.all_forces(l_eval, vm / c.v0_m_s)
-    passive_fiber = fp * c.f0_n
-    capacity = fa * fv * c.f0_n
-    passive_mt = passive_fiber * cos_p
-
+        part = _kinematic_part(prep, c, theta, omega, opt)
+        c.last_kinematic = (key, part)
+        l_mt, r_paper, v_mt, lm, vm, passive_fiber, length_invalid = (a.copy() for a in part[:7])
+        r_eq, capacity, passive_mt, slope_l, grav, passive_moment, hi, geo_ok = part[7:]
+    if not geo_ok:
+        return None
     # b of eq. (5) (so.required_active_moment_nm with geometry.band_moment_nm and so.gravity_moment_nm)
-    sin_t = np.sin(theta)
-    cos_t = np.cos(theta)
-    slope_l = c.l1_m * (c.s1_m * sin_t - c.h_m * cos_t) / np.hypot(c.h_m - c.l1_m * sin_t, c.s1_m - c.l1_m * cos_t)
     band = -force * slope_l
-    grav = c.gravity_k * cos_t
-    passive_moment = np.einsum("nm,nm->n", r_eq, passive_mt)
     b = (prep.inertia_kg_m2 if opt.inertia else 0.0) * alpha - band - grav - passive_moment
-
-    hi = np.broadcast_to(c.hi_paper_n, (n, m)) if opt.bounds == "paper" else np.maximum(capacity * cos_p, 0.0)
+    if not math.isfinite(float(np.add.reduce(b))):
+        return None  # the solver's finiteness check of b; passive_mt is in b already
     off = passive_mt if opt.cost == "total" else np.zeros((n, m))
-    if not math.isfinite(float(np.add.reduce(r_eq, axis=None) + np.add.reduce(b) + np.add.reduce(hi, axis=None))):
-        return None  # the solver's finiteness checks, all at once; passive_mt is in b already
-    lo = np.zeros((n, m))
-    sol = so.solve_waterfill_valid(r_eq, b, lo, hi, off, c.half_inv_weight)
+    if opt.bounds == "paper":
+        lo, lo_hi = c.paper_bounds(n)
+        sol = so.solve_waterfill_valid(r_eq, b, lo, hi, off, c.half_inv_weight, lo_hi=lo_hi)
+    else:
+        sol = so.solve_waterfill_valid(r_eq, b, np.zeros((n, m)), hi, off, c.half_inv_weight)
+    cos_p = c.cos_p
 
     x = sol.force_n  # active contribution to F_mt
     active_fiber = x / cos_p
@@ -429,6 +432,65 @@ def _muscle_states_valid(
         solver_status=sol.status,
         moment_residual_nm=sol.moment_residual_nm,
         flags=flags,
+    )
+
+
+def _kinematic_part(prep: PreparedModel, c: _Constants, theta: np.ndarray, omega: np.ndarray, opt: ModelOptions):
+    """The θ- and ω-only part of :func:`_muscle_states_valid`: geometry, fibre state, gravity and passive moments."""
+    n = theta.shape[0]
+    m = len(prep.params.names)
+    if c.table is not None:  # PatientModel.geometry without its range check (done by the caller) and record
+        v = c.table.evaluate(theta)
+        l_mt, r_paper, r_exc, dl_dtheta = v[:, 0:7], v[:, 7:14], v[:, 14:21], v[:, 21:28]
+    else:
+        geo = prep.model.geometry(theta)
+        l_mt = np.asarray(geo.mt_length_m, float)
+        r_paper = np.asarray(geo.moment_arm_m, float)
+        r_exc = np.asarray(geo.excursion_moment_arm_m, float)
+        dl_dtheta = np.asarray(geo.dl_dtheta_m, float)
+    r_eq = r_paper if opt.moment_arm == "paper" else r_exc
+    v_mt = dl_dtheta * omega[:, None]
+
+    # fibre state (hill.fiber_state, eq. 6, 8, 9)
+    cos_p = c.cos_p
+    lm = (l_mt - c.tendon_slack_m) / cos_p
+    vm = -v_mt / cos_p
+    l_norm = lm / c.l0_m
+    length_invalid = l_norm <= MIN_FIBER_LENGTH_NORM
+    l_eval = np.maximum(l_norm, MIN_FIBER_LENGTH_NORM)
+    fa, fp, fv = prep.curves.all_forces(l_eval, vm / c.v0_m_s)
+    passive_fiber = fp * c.f0_n
+    capacity = fa * fv * c.f0_n
+    passive_mt = passive_fiber * cos_p
+
+    # the θ-only terms of b (geometry.band_moment_nm's dL/dθ, so.gravity_moment_nm) and Σ r p
+    sin_t = np.sin(theta)
+    cos_t = np.cos(theta)
+    slope_l = c.l1_m * (c.s1_m * sin_t - c.h_m * cos_t) / np.hypot(c.h_m - c.l1_m * sin_t, c.s1_m - c.l1_m * cos_t)
+    grav = c.gravity_k * cos_t
+    passive_moment = np.einsum("nm,nm->n", r_eq, passive_mt)
+    if opt.bounds == "paper":
+        hi = np.broadcast_to(c.hi_paper_n, (n, m))
+        geo_ok = math.isfinite(float(np.add.reduce(r_eq, axis=None)))  # the solver's finiteness checks
+    else:
+        hi = np.maximum(capacity * cos_p, 0.0)
+        geo_ok = math.isfinite(float(np.add.reduce(r_eq, axis=None) + np.add.reduce(hi, axis=None)))
+    return (
+        l_mt,
+        r_paper,
+        v_mt,
+        lm,
+        vm,
+        passive_fiber,
+        length_invalid,
+        r_eq,
+        capacity,
+        passive_mt,
+        slope_l,
+        grav,
+        passive_moment,
+        hi,
+        geo_ok,
     )
 
 

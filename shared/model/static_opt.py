@@ -286,6 +286,7 @@ def solve_waterfill_valid(
     half_inv_weight: np.ndarray,
     *,
     problem: Problem | None = None,
+    lo_hi: np.ndarray | None = None,
 ) -> Solution:
     """:func:`solve_waterfill` on rows already known to be finite (the estimator's per-batch fast path).
 
@@ -300,12 +301,19 @@ def solve_waterfill_valid(
     problem : Problem, optional
         The unmasked batch, for the least-violation corner of infeasible rows (built from the arrays if
         None).
+    lo_hi : (n, 2, m) ndarray, optional
+        ``lo`` and ``hi`` stacked (built if None; a caller with constant bounds keeps one).
     """
     n, m = r.shape
     slope = r * half_inv_weight[None, :]  # dx_i/dλ where free
     nz = slope != 0.0
     safe = np.where(nz, slope, 1.0)
-    brk = np.concatenate([np.where(nz, (lo + off) / safe, 0.0), np.where(nz, (hi + off) / safe, 0.0)], axis=1)
+    if lo_hi is None:
+        lo_hi = np.stack([lo, hi], axis=1)
+    # breakpoints (lo + off) / slope and (hi + off) / slope, 0 where the slope is 0
+    brk = lo_hi + off[:, None, :]
+    brk /= safe[:, None, :]
+    brk = np.where(nz[:, None, :], brk, 0.0).reshape(n, 2 * m)
     brk.sort(axis=1)  # (n, 2m)
     x_at = brk[:, :, None] * slope[:, None, :]
     x_at -= off[:, None, :]
@@ -324,9 +332,11 @@ def solve_waterfill_valid(
 
     k = (g_at < bt[:, None]).sum(axis=1)  # first breakpoint with g >= b
     k1 = np.minimum(np.maximum(k, 1), 2 * m - 1)
-    rows = np.arange(n)
-    b0, b1 = brk[rows, k1 - 1], brk[rows, k1]
-    g0, g1 = g_at[rows, k1 - 1], g_at[rows, k1]
+    flat = np.arange(0, 2 * m * n, 2 * m)  # row starts in the flattened (n, 2m) arrays
+    flat += k1
+    b1, g1 = brk.take(flat), g_at.take(flat)
+    flat -= 1
+    b0, g0 = brk.take(flat), g_at.take(flat)
     dg = g1 - g0
     pos = dg > 0
     frac = np.where(pos, (bt - g0) / np.where(pos, dg, 1.0), 0.0)
