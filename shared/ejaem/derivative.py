@@ -180,13 +180,13 @@ def endpoint_on_grid(
     tau_ns = t_ns[idx] - t_ns[out_idx][:, None]
     h1, h2, col, o_ref, off_f = _grid(offsets)
     step_ns = tau_ns[:, col] / o_ref
-    dev = np.abs(tau_ns - off_f * step_ns[:, None]).max(axis=1)
-    if not (dev <= GRID_TOL * step_ns).all():
+    dev = np.maximum.reduce(np.abs(tau_ns - off_f * step_ns[:, None]), axis=1)
+    if not np.logical_and.reduce(dev <= GRID_TOL * step_ns):
         return None
     dy = y[idx] - y[out_idx][:, None]
     step_s = step_ns * 1e-9
-    d1 = (dy * h1).sum(axis=1) / step_s
-    d2 = (dy * h2).sum(axis=1) / (step_s * step_s)
+    d1 = np.add.reduce(dy * h1, axis=1) / step_s  # ndarray.sum without its wrapper
+    d2 = np.add.reduce(dy * h2, axis=1) / (step_s * step_s)
     return d1, d2
 
 

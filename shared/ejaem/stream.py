@@ -417,17 +417,17 @@ class EjaemStream:
         # _fast_ok's order and gap checks
         if int(seq[0]) != self._last_seq + 1 or int(seq[-1]) - int(seq[0]) != n - 1:
             return None
-        if n > 2 and not bool((seq[1:] - seq[:-1] == 1).all()):
+        if n > 2 and not np.logical_and.reduce(seq[1:] - seq[:-1] == 1):
             return None
         t0 = int(t[0])
         if not (self._last_t < t0 and t0 - self._last_t <= self._gap_ns):
             return None
         if n > 1:
             dt = t[1:] - t[:-1]
-            if not (dt.min() > 0 and dt.max() <= self._gap_ns):
+            if not (np.minimum.reduce(dt) > 0 and np.maximum.reduce(dt) <= self._gap_ns):
                 return None
-        f_min = f.min()
-        f_max = f.max()  # NaN makes every comparison below False
+        f_min = np.minimum.reduce(f)  # ndarray.min/max without their wrappers
+        f_max = np.maximum.reduce(f)  # NaN makes every comparison below False
         band = self.band
         if self._last_slack:
             if not (f_min >= -self.negative_tolerance_n and f_max <= self.slack_force_n):
@@ -452,10 +452,10 @@ class EjaemStream:
         # AngleSolver.theta_rad, every length valid
         solver = self.solver
         ratio = (solver._k - length * length) / solver._r
-        if not (ratio.min() >= -1.0 and ratio.max() <= 1.0):
+        if not (np.minimum.reduce(ratio) >= -1.0 and np.maximum.reduce(ratio) <= 1.0):
             return None
         theta = solver.theta_star_rad + np.arccos(ratio)
-        if theta.max() > MAX_ANGLE_RAD:
+        if np.maximum.reduce(theta) > MAX_ANGLE_RAD:
             return None
         return self._fast(t, theta, length, f, np.zeros(n, np.uint32))
 

@@ -365,8 +365,8 @@ def _muscle_states_valid(
     # batch to the general path) and every angle inside the model's range
     if not (
         math.isfinite(float(np.add.reduce(theta + omega + alpha + force)))
-        and theta.min() >= c.theta_min_rad
-        and theta.max() <= c.theta_max_rad
+        and np.minimum.reduce(theta) >= c.theta_min_rad
+        and np.maximum.reduce(theta) <= c.theta_max_rad
     ):
         return None
     p = prep.params
@@ -401,23 +401,24 @@ def _muscle_states_valid(
 
     x = sol.force_n  # active contribution to F_mt
     active_fiber = x / cos_p
-    if capacity.min() > MIN_CAPACITY:
+    if np.minimum.reduce(capacity, axis=None) > MIN_CAPACITY:
         raw = active_fiber / capacity  # hill.activation where every capacity is positive
         clipped = (raw > 1.0 + 1e-9) | (raw < -1e-9)
         a = np.minimum(np.maximum(raw, 0.0), 1.0)
     else:
         a, clipped = activation(active_fiber, capacity)
     flags = np.zeros(n, dtype=np.uint32)
-    if (sol.status == so.LEAST_VIOLATION).any():
-        flags[(sol.status == so.LEAST_VIOLATION)] |= FLAG_LOAD_EXCEEDS_CAPACITY
-    if clipped.any():
+    least = sol.status == so.LEAST_VIOLATION
+    if np.logical_or.reduce(least):
+        flags[least] |= FLAG_LOAD_EXCEEDS_CAPACITY
+    if np.logical_or.reduce(clipped, axis=None):
         flags[clipped.any(axis=1)] |= FLAG_ACTIVATION_CLIPPED
-    if length_invalid.any():
+    if np.logical_or.reduce(length_invalid, axis=None):
         flags[length_invalid.any(axis=1)] |= FLAG_FIBER_LENGTH_INVALID
     return MuscleStates(
         names=p.names,
-        mt_length_m=l_mt.copy(),
-        moment_arm_m=r_paper.copy(),
+        mt_length_m=l_mt,
+        moment_arm_m=r_paper,
         mt_velocity_m_s=v_mt,
         force_n=x + passive_mt,
         active_n=active_fiber,

@@ -323,14 +323,14 @@ def solve_waterfill_valid(
 
     r_lo = r * lo
     r_hi = r * hi
-    g_lo = np.minimum(r_lo, r_hi).sum(axis=1)
-    g_hi = np.maximum(r_lo, r_hi).sum(axis=1)
+    g_lo = np.add.reduce(np.minimum(r_lo, r_hi), axis=1)  # ndarray.sum without its wrapper
+    g_hi = np.add.reduce(np.maximum(r_lo, r_hi), axis=1)
     tol = FEASIBILITY_TOL_NM * (1.0 + np.abs(b))
     above = b > g_hi + tol
     below = b < g_lo - tol
     bt = np.minimum(np.maximum(b, g_lo), g_hi)
 
-    k = (g_at < bt[:, None]).sum(axis=1)  # first breakpoint with g >= b
+    k = np.add.reduce(g_at < bt[:, None], axis=1, dtype=np.intp)  # first breakpoint with g >= b
     k1 = np.minimum(np.maximum(k, 1), 2 * m - 1)
     flat = np.arange(0, 2 * m * n, 2 * m)  # row starts in the flattened (n, 2m) arrays
     flat += k1
@@ -357,7 +357,8 @@ def solve_waterfill_valid(
     # polish: on the bracketing piece the free muscles carry exactly the remaining moment
     x = _polish(x, r, lo, hi, slope, off, bt, infeasible, nz)
 
-    status = np.full(n, SOLVED, dtype=np.int32)
+    status = np.empty(n, dtype=np.int32)
+    status.fill(SOLVED)
     if any_infeasible:
         status[infeasible] = LEAST_VIOLATION
     resid = np.einsum("nm,nm->n", x, r) - b
@@ -369,8 +370,8 @@ def _polish(x, r, lo, hi, slope, off, b, infeasible, nz=None) -> np.ndarray:
     if nz is None:
         nz = slope != 0.0
     free = (x > lo) & (x < hi) & nz
-    denom = np.where(free, r * slope, 0.0).sum(axis=1)
-    fixed = np.where(free, 0.0, r * x).sum(axis=1) + np.where(free, -r * off, 0.0).sum(axis=1)
+    denom = np.add.reduce(np.where(free, r * slope, 0.0), axis=1)
+    fixed = np.add.reduce(np.where(free, 0.0, r * x), axis=1) + np.add.reduce(np.where(free, -r * off, 0.0), axis=1)
     use = (denom > 0) & ~infeasible
     lam = np.where(use, (b - fixed) / np.where(use, denom, 1.0), 0.0)
     x_new = lam[:, None] * slope
@@ -378,7 +379,7 @@ def _polish(x, r, lo, hi, slope, off, b, infeasible, nz=None) -> np.ndarray:
     np.maximum(x_new, lo, out=x_new)
     np.minimum(x_new, hi, out=x_new)
     same_set = ((x_new > lo) & (x_new < hi) & nz) == free
-    keep = use & same_set.all(axis=1)
+    keep = use & np.logical_and.reduce(same_set, axis=1)
     return np.where(keep[:, None] & free, x_new, x)
 
 
