@@ -170,12 +170,13 @@ def local_quadratic(
 
 
 def endpoint_on_grid(
-    t_ns: np.ndarray, y: np.ndarray, out_idx: np.ndarray, idx: np.ndarray, offsets: np.ndarray
+    t_ns: np.ndarray, y: np.ndarray, out_idx: np.ndarray | slice, idx: np.ndarray, offsets: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """:func:`local_quadratic` for full windows (``idx = out_idx[:, None] + offsets``, all inside ``y``)
     when every window is on a uniform grid (same arithmetic, so the same bits); None when one is not.
 
     The live EJAEM's steady state: every batch after warm-up, without the general function's checks.
+    ``out_idx`` may be a slice (consecutive outputs: a view instead of a gather).
     """
     tau_ns = t_ns[idx] - t_ns[out_idx][:, None]
     h1, h2, col, o_ref, off_f = _grid(offsets)

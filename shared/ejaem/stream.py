@@ -492,7 +492,7 @@ class EjaemStream:
             if k <= _FAST_IDX_MAX_BATCH:
                 self._fast_idx[key] = cached
         pos, idx = cached
-        d = endpoint_on_grid(all_t, all_th, pos, idx, self._offsets)
+        d = endpoint_on_grid(all_t, all_th, slice(h, h + k), idx, self._offsets)
         if d is None:
             omega, alpha, _ = local_quadratic(
                 all_t, all_th, pos, np.zeros(k, np.int64), pos, self._offsets, self._scale_s

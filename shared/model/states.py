@@ -535,7 +535,7 @@ class WorkIntegrator:
         if n == 0:
             return
         power = states.active_power_w + states.passive_power_w if power_w is None else power_w
-        if self._last_power is not None and not reset.any():
+        if self._last_power is not None and not np.logical_or.reduce(reset):
             self._update_carried(t, states, power, no_increment)
             return
         p_prev = np.vstack([self._last_power if self._last_power is not None else power[:1], power[:-1]])
@@ -584,8 +584,13 @@ class WorkIntegrator:
         p_prev += power
         p_prev *= 0.5
         inc = p_prev * dt[:, None]
-        bad = no_increment | ~(dt > 0) | ~np.isfinite(inc).all(axis=1)
-        if bad.any():
+        # the general test, skipped when it cannot find anything (a finite sum: every increment finite)
+        if not (
+            np.minimum.reduce(dt) > 0
+            and not np.logical_or.reduce(no_increment)
+            and math.isfinite(float(np.add.reduce(inc, axis=None)))
+        ):
+            bad = no_increment | ~(dt > 0) | ~np.isfinite(inc).all(axis=1)
             inc[bad] = 0.0
         acc_inc = np.empty((inc.shape[0] + 1, inc.shape[1]))
         acc_inc[0] = self._work
@@ -594,7 +599,7 @@ class WorkIntegrator:
         states.work_j = work
         states.fiber_length_change_m = states.fiber_length_m - self._ref_length
         self._work = work[-1].copy()
-        if np.isfinite(power[-1]).all():
+        if math.isfinite(float(np.add.reduce(power[-1]))) or np.isfinite(power[-1]).all():
             self._last_power, self._last_t = power[-1].copy(), float(t[-1])
         else:
             self._last_power, self._last_t = None, None
