@@ -222,7 +222,12 @@ class Segmenter:
         self._set: _SetState | None = None
         self._next_set_index = 0
         self._last_theta = math.nan
-        self._idle: tuple[Records, np.ndarray] | None = None  # the last PREROLL_S of samples outside a set
+        # the last PREROLL_S of samples outside a set: its parts (the first one from sample _idle_skip on),
+        # with their times and forward-filled angles concatenated (materialized only when a set opens)
+        self._idle: list[Records] | None = None
+        self._idle_skip = 0
+        self._idle_t = np.empty(0, np.int64)
+        self._idle_theta = np.empty(0)
         self.dropped_sets = 0
 
     @property
@@ -290,17 +295,28 @@ class Segmenter:
         if len(part) == 0:
             return
         if self._idle is not None:
-            part = Records.concat([self._idle[0], part])
-            theta = np.concatenate([self._idle[1], theta])
-        keep = part.t_device_ns >= part.t_device_ns[-1] - int(PREROLL_S * 1e9)
+            t = np.concatenate([self._idle_t, part.t_device_ns])
+            theta = np.concatenate([self._idle_theta, theta])
+            self._idle.append(part)
+        else:
+            t = part.t_device_ns
+            self._idle = [part]
+            self._idle_skip = 0
+        keep = t >= t[-1] - int(PREROLL_S * 1e9)
         k = int(np.argmax(keep))
-        self._idle = (part.slice(k, len(part)), theta[k:])
+        self._idle_t = t[k:]
+        self._idle_theta = theta[k:]
+        skip = self._idle_skip + k
+        while skip >= len(self._idle[0]):  # parts entirely before the window go
+            skip -= len(self._idle.pop(0))
+        self._idle_skip = skip
 
     def _take_preroll(self) -> tuple[Records, np.ndarray] | None:
         """The idle samples since the arm left the bottom plateau: they start the set's first repetition."""
         if self._idle is None:
             return None
-        part, theta = self._idle
+        rec = Records.concat(self._idle)
+        part, theta = rec.slice(self._idle_skip, len(rec)), self._idle_theta
         self._idle = None
         if not np.isfinite(theta).any():
             return None
