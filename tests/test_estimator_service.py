@@ -325,6 +325,9 @@ def test_replaying_the_same_raw_stream_gives_byte_identical_outputs(bus, setup_t
         bed.publish(force[:250], mode=pb.GENERATION_MODE_REPLAY)
         bed.publish(force[250:], mode=pb.GENERATION_MODE_REPLAY, skip=3)  # a gap of 3 samples
         wait_for(lambda: len(col.samples("9", Stream.MUSCLES)) >= n, 20, what="all muscle samples")
+        # a summary is published just after the muscle batch that completes it: wait for it too
+        want = len(runs[0]["summary"]) if runs else 1
+        wait_for(lambda want=want: len(col.messages(keys.summary_key(WARD, "9"))) >= want, 10, what="the summaries")
         runs.append(_bodies(col, "9"))
         kin = col.messages(keys.kinematics_key(WARD, "9"))
         bed.close()
@@ -332,6 +335,7 @@ def test_replaying_the_same_raw_stream_gives_byte_identical_outputs(bus, setup_t
         wait_matched(s, keys.raw_key(WARD, "9"), matching=False)  # the first estimator is gone
         col.clear()
     assert runs[0] == runs[1]
+    assert runs[0]["summary"], "the trial completes at least one repetition"
     assert len(runs[0]["kinematics"]) == n // BATCH
     flags = np.concatenate([np.array(m.flags) for m in kin])
     seqs = np.concatenate([np.array(m.seq) for m in kin])
