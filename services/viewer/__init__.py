@@ -1,1 +1,1 @@
-"""TODO"""
+"""The nurse-station viewer: a live Rerun dashboard with alarms for many beds (README.md)."""
