@@ -145,6 +145,28 @@ def bed_status_expr(ward: str, service: str = "*") -> str:
     return f"{ROOT}/{validate_id(ward, what='ward')}/{_BED}/*/status/{s}"
 
 
+def service_expr(ward: str, service: str) -> str:
+    """Everything of one service in the ward: status, alive and event of every instance."""
+    return f"{ROOT}/{validate_id(ward, what='ward')}/{_SVC}/{validate_id(service, what='service')}/**"
+
+
+def command_expr(ward: str, bed: str | None = None) -> str:
+    """Every command queryable of one bed, or of every bed of the ward when ``bed`` is None."""
+    b = "*" if bed is None else validate_id(bed, what="bed")
+    return f"{ROOT}/{validate_id(ward, what='ward')}/{_BED}/{b}/cmd/**"
+
+
+def adv_expr(expr: str) -> str:
+    """The zenoh ``@adv`` keys (AdvancedPublisher caches, heartbeats, liveliness) under a selector.
+
+    ``**`` does not match chunks that begin with ``@``, so access rules for ``musclemon/w/bed/3/**``
+    need this companion to allow the cache queries that make streams loss-free.
+    """
+    if expr.endswith("/**"):
+        return f"{expr[: -len('/**')]}/**/@adv/**"
+    return f"{expr}/@adv/**"
+
+
 def service_alive_expr(ward: str, service: str = "*") -> str:
     s = service if service == "*" else validate_id(service, what="service")
     return f"{ROOT}/{validate_id(ward, what='ward')}/{_SVC}/{s}/*/alive"

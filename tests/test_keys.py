@@ -102,3 +102,11 @@ def test_bed_selection_expands_ranges_and_ids() -> None:
         parse_bed_selection("5-1")
     with pytest.raises(InvalidIdError, match="empty item"):
         parse_bed_selection("1,,2")
+
+
+def test_selectors_for_access_rules() -> None:
+    assert keys.service_expr("w1", "estimator") == "musclemon/w1/svc/estimator/**"
+    assert keys.command_expr("w1") == "musclemon/w1/bed/*/cmd/**"
+    assert keys.command_expr("w1", "3") == "musclemon/w1/bed/3/cmd/**"
+    assert keys.adv_expr("musclemon/w1/bed/3/**") == "musclemon/w1/bed/3/**/@adv/**"
+    assert keys.adv_expr(keys.raw_key("w1", "3")) == "musclemon/w1/bed/3/raw/@adv/**"

@@ -63,13 +63,8 @@ HEADER = (
 
 
 def _adv(expr: str) -> str:
-    """The ``@adv`` keys (AdvancedPublisher caches, heartbeats, liveliness) under ``expr``'s prefix.
-
-    ``**`` does not match chunks starting with ``@``, so ``musclemon/w/bed/3/**`` alone would deny
-    the cache queries that make the streams loss-free (checked with zenoh 1.10).
-    """
-    base = expr[: -len("/**")] if expr.endswith("/**") else expr
-    return f"{base}/**/@adv/**" if expr.endswith("/**") else f"{base}/@adv/**"
+    """The ``@adv`` keys under ``expr`` (``**`` alone does not match them; checked with zenoh 1.10)."""
+    return keys.adv_expr(expr)
 
 
 def _with_adv(exprs: list[str]) -> list[str]:
@@ -85,9 +80,7 @@ def _bed_exprs(ward: str, bed: str) -> list[str]:
 
 
 def _svc_exprs(ward: str, service: str) -> list[str]:
-    # musclemon/<ward>/svc/<service>/** : status, alive, event of every instance
-    one = keys.service_status_key(ward, service, "x")
-    return [one.rsplit("/", 2)[0] + "/**"]
+    return [keys.service_expr(ward, service)]
 
 
 def _estimator_exprs(ward: str) -> list[str]:
@@ -101,7 +94,7 @@ def _read_query_exprs(ward: str) -> list[str]:
 
 
 def _command_exprs(ward: str) -> list[str]:
-    return [keys.command_key(ward, "B", keys.Verb.RETARE).replace("/bed/B/cmd/retare", "/bed/*/cmd/**")]
+    return [keys.command_expr(ward)]
 
 
 def access_control(ward: str, beds: list[str], peers: list[str] | tuple[str, ...] = ()) -> dict[str, Any]:
