@@ -186,11 +186,18 @@ class _Pending:
     valley_theta: float = math.inf
 
 
+_BUFFER_FIELDS = (*RECORD_FIELDS, *MUSCLE_FIELDS)
+
+
 @dataclass
 class _SetState:
+    """One open set. Its samples live in growable buffers (capacity doubles), so appending a batch costs
+    the batch and reading the set so far costs nothing: a repetition closing late in a long set does not
+    copy the whole set again (it did: milliseconds per repetition, growing with the set)."""
+
     index: int
     start_ns: int
-    parts: list[Records] = field(default_factory=list)
+    _buf: dict[str, np.ndarray] = field(default_factory=dict)
     length: int = 0
     reps: list[pb.RepetitionSummary] = field(default_factory=list)
     rep_spans: list[tuple[int, int]] = field(default_factory=list)
@@ -198,13 +205,27 @@ class _SetState:
     mode: str = "peak"  # looking for a peak, or for a valley
     pending: _Pending | None = None
     last_tense_ns: int = 0
-    _cache: Records | None = None
+
+    def append(self, part: Records) -> None:
+        n = len(part)
+        end = self.length + n
+        if not self._buf or end > self._buf["t_device_ns"].shape[0]:
+            cap = max(1024, 2 * end)
+            grown = {}
+            for k in _BUFFER_FIELDS:
+                src = getattr(part, k)
+                new = np.empty((cap, *src.shape[1:]), dtype=src.dtype)
+                if self._buf:
+                    new[: self.length] = self._buf[k][: self.length]
+                grown[k] = new
+            self._buf = grown
+        for k in _BUFFER_FIELDS:
+            self._buf[k][self.length : end] = getattr(part, k)
+        self.length = end
 
     def records(self) -> Records:
-        if self._cache is None or len(self._cache) != self.length:
-            self._cache = Records.concat(self.parts)
-            self.parts = [self._cache]
-        return self._cache
+        """The set so far, as views of the buffers (valid after later appends: those write beyond them)."""
+        return Records(**{k: self._buf[k][: self.length] for k in _BUFFER_FIELDS})
 
 
 class Segmenter:
@@ -343,8 +364,7 @@ class Segmenter:
         s = self._set
         assert s is not None
         base = s.length
-        s.parts.append(part)
-        s.length += len(part)
+        s.append(part)
         if s.pending is None:
             th0 = float(theta[0]) if np.isfinite(theta[0]) else -math.inf
             s.pending = _Pending(start=base, peak=base, peak_theta=th0)
