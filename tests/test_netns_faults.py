@@ -141,7 +141,20 @@ def test_cut_cable_router_restart_and_killed_services_lose_nothing(tmp_path):
             seqs, published = rec.raw_seqs(), rec.published_samples(stopping)
             return all(published.get(b) and len(set(seqs[b])) >= published[b] for b in BEDS) and (seqs, published)
 
-        seqs, published = wait_until(complete, 20, "every published raw sample in the logger's MCAP", 0.5)
+        def shortfall() -> str:
+            seqs, published = rec.raw_seqs(), rec.published_samples(stopping)
+            return ", ".join(
+                f"bed {b}: {len(set(seqs.get(b, [])))} recorded of {published.get(b)} published" for b in BEDS
+            )
+
+        try:
+            # a loaded machine (the whole suite on 2 cores) needs more than the logger's chunk bound
+            seqs, published = wait_until(complete, 40, "every published raw sample in the logger's MCAP", 0.5)
+        except BaseException:
+            print(f"logger shortfall: {shortfall()}")
+            for name, p in procs.items():
+                print(f"---- {name} (exit {p.proc.poll()})\n{p.output[-3000:]}")
+            raise
         for name in ("estimator", "logger", "viewer", "router"):
             procs[name].send(signal.SIGTERM)
         codes |= {name: procs[name].wait() for name in ("estimator", "logger", "viewer", "router")}
