@@ -110,6 +110,7 @@ class StatusWatch:
 
     def __init__(self, session) -> None:
         self.latest: pb.Status | None = None
+        self.n_status = 0
         self.alarms: list[pb.Alarm] = []
         self._subs = [
             session.declare_subscriber(keys.service_status_expr(WARD, "viewer"), self._on_status),
@@ -118,6 +119,7 @@ class StatusWatch:
 
     def _on_status(self, sample) -> None:
         self.latest = decode_for_key(str(sample.key_expr), sample.payload.to_bytes())
+        self.n_status += 1
 
     def _on_alarm(self, sample) -> None:
         self.alarms.append(decode_for_key(str(sample.key_expr), sample.payload.to_bytes()))
@@ -270,7 +272,10 @@ def test_replayed_beds_are_shown_as_replayed_and_beds_come_and_go(viewer_factory
     wait_for(lambda: watch.latest is not None and "9" in watch.latest.beds, 10, what="bed 9 shown")
     wait_for(lambda: watch.latest is not None and "9" not in watch.latest.beds
              and watch.counter("beds_left") >= 1, 10, what="bed 9 forgotten when silent and offline")
-    wait_for(lambda: watch.counter("blueprints_sent") >= 2, 5,
+    # the blueprint without bed 9 follows its departure after the 0.1 s debounce: three more status
+    # messages (0.2 s apart) are sent after it, whatever the machine's load
+    n_left = watch.n_status
+    wait_for(lambda: watch.n_status >= n_left + 3 and watch.counter("blueprints_sent") >= 2, 10,
              what="the blueprint following the beds: one with bed 9, one without")
     assert v.close() == 0
     rec = read_rrd(rrd)
