@@ -42,20 +42,29 @@ def read_rrd(path) -> dict[str, list[tuple[bool, object]]]:
 
 
 def blueprint_views(path) -> list[list[tuple[str, str]]]:
-    """Each blueprint store of the file, in file order: [(view origin, view name), ...]."""
+    """Each blueprint store of the file, in the order they were sent: [(view origin, view name), ...].
+
+    The reader lists stores by their (random) recording id, so they are ordered here by their first
+    row id (a TUID: time first, big-endian, so bytes compare in time order).
+    """
     import rerun.chunk as rc
 
     reader = rc.RrdReader(str(path))
     out = []
     for store in reader.blueprints():
         views: dict[str, dict[str, str]] = defaultdict(dict)
+        first_row = None
         for chunk in reader.stream(store=store):
             rb = chunk.to_record_batch()
+            if "rerun.controls.RowId" in rb.schema.names:
+                rows = [r for r in rb.column("rerun.controls.RowId").to_pylist() if r is not None]
+                if rows:
+                    first_row = min([*rows, first_row] if first_row is not None else rows)
             for col, key in (("ViewBlueprint:space_origin", "origin"), ("ViewBlueprint:display_name", "name")):
                 if col in rb.schema.names:
                     views[chunk.entity_path][key] = rb.column(col).to_pylist()[-1][0]
-        out.append([(v.get("origin", ""), v.get("name", "")) for v in views.values()])
-    return out
+        out.append((first_row or b"", [(v.get("origin", ""), v.get("name", "")) for v in views.values()]))
+    return [views for _, views in sorted(out, key=lambda item: item[0])]
 
 
 def column(batches, name: str, *, static: bool = False) -> list:
