@@ -209,7 +209,9 @@ def test_the_compose_ward_runs_as_processes(tmp_path, where):
             raise
         assert all(topics[k] >= 3 for k in want), topics
         codes = {}
-        for group in (("bed-1", "bed-2", "bed-3"), ("estimator",), ("logger", "viewer", "router")):
+        # compose stops dependents before what they depend on: the router goes last (a logger whose router
+        # vanishes while it flushes its last chunk and status can take longer than the timeout to leave)
+        for group in (("bed-1", "bed-2", "bed-3"), ("estimator",), ("logger", "viewer"), ("router",)):
             for name in group:
                 procs[name].send(signal.SIGTERM)
             for name in group:
