@@ -18,6 +18,7 @@ from musclemon.errors import MusclemonError
 from musclemon.keys import Stream
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
+from musclemon.model.states import SERIES_FIELDS
 
 MUSCLE_NAMES: tuple[str, ...] = ("TRClg", "TRClt", "TRCm", "BRA", "BRD", "BICl", "BICs")
 """The paper's seven muscle parts (Table 1), in the order of the chain's (n, 7) arrays."""
@@ -31,20 +32,10 @@ KINEMATICS_FIELDS: tuple[str, ...] = (
     "rope_force_n",
     "rope_power_w",
 )
-MUSCLE_FIELDS: tuple[str, ...] = (
-    "mt_length_m",
-    "moment_arm_m",
-    "force_n",
-    "active_n",
-    "passive_n",
-    "fiber_length_m",
-    "fiber_velocity_m_s",
-    "activation",
-    "active_power_w",
-    "passive_power_w",
-    "work_j",
-)
 OPTIONAL_MUSCLE_FIELDS: tuple[str, ...] = ("fiber_length_change_m",)
+MUSCLE_FIELDS: tuple[str, ...] = tuple(f for f in SERIES_FIELDS if f not in OPTIONAL_MUSCLE_FIELDS)
+"""The (n, 7) arrays of a chain result, named as the fields of ``musclemon.v1.MuscleSeries`` (one list,
+kept by the model: :data:`musclemon.model.states.SERIES_FIELDS`)."""
 """NaN when the chain does not provide them (every MuscleSeries array has one element per sample)."""
 
 
