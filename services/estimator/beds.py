@@ -84,6 +84,39 @@ class _Kept:
     uncalibrated: bool
 
 
+@dataclass(frozen=True)
+class _Staged:
+    """The kept samples of consecutive raw batches of one bed, concatenated for one chain call."""
+
+    group: list[tuple[pb.RawBatch, _Kept]]
+    seq: np.ndarray
+    t_device_ns: np.ndarray
+    force_n: np.ndarray
+    gap_before: np.ndarray
+
+    @classmethod
+    def of(cls, group: list[tuple[pb.RawBatch, _Kept]]) -> _Staged:
+        parts = [k for _, k in group]
+        if len(parts) == 1:
+            k = parts[0]
+            return cls(group, k.seq, k.t_device_ns, k.force_n, k.gap_before)
+        if not parts:
+            empty = np.zeros(0)
+            return cls(group, empty.astype(np.uint64), empty.astype(np.int64), empty, empty.astype(bool))
+        return cls(
+            group,
+            np.concatenate([k.seq for k in parts]),
+            np.concatenate([k.t_device_ns for k in parts]),
+            np.concatenate([k.force_n for k in parts]),
+            np.concatenate([k.gap_before for k in parts]),
+        )
+
+    @property
+    def batch(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(seq, t_device_ns, force_n, gap_before), as ``Chain.process`` takes them."""
+        return self.seq, self.t_device_ns, self.force_n, self.gap_before
+
+
 @dataclass
 class BedStatus:
     level: int
@@ -369,23 +402,45 @@ class BedState:
             return []
         if self.chain is None:
             return []
-        parts = [k for _, k in group]
-        seq = np.concatenate([k.seq for k in parts])
-        gap = np.concatenate([k.gap_before for k in parts])
+        staged = _Staged.of(group)
         try:
-            result = self.chain.process(
-                seq,
-                np.concatenate([k.t_device_ns for k in parts]),
-                np.concatenate([k.force_n for k in parts]),
-                gap_before=gap,
-            )
-            self._chain_used = True
-            built = self._messages(group, result)
+            result = self.chain.process(staged.seq, staged.t_device_ns, staged.force_n, gap_before=staged.gap_before)
         except Exception as exc:  # isolation: this bed's failure is counted, reported and contained
-            self._chain_failed(int(seq[0]), exc)
+            return self.finish(staged, exc)
+        return self.finish(staged, result)
+
+    # ---- a round of several beds (the service's stacked chain call) ---------------------------------
+
+    def stage(self, msgs: list[pb.RawBatch]) -> _Staged | None:
+        """Take consecutive raw batches for a chain call shared with other beds (:meth:`finish` completes it).
+
+        None when they need :meth:`on_raw_batches` instead (no chain yet, an empty batch, a new nominal
+        rate): nothing is taken then. A staged bed must be finished, with the chain's result or its error.
+        """
+        if self.chain is None or any(len(m.seq) == 0 for m in msgs):
+            return None
+        if any(m.nominal_rate_hz > 0 and float(m.nominal_rate_hz) != self._chain_rate for m in msgs):
+            return None
+        for m in msgs:
+            self._count("samples_in", len(m.seq))
+        group = [(m, k) for m in msgs if (k := self._split(m)) is not None]
+        return _Staged.of(group)
+
+    def finish(self, staged: _Staged, result: Any) -> list[Output]:
+        """The messages of a staged call from the chain's result, or the failure handling of its exception."""
+        if not staged.group:
             return []
-        self._uncalibrated = parts[-1].uncalibrated
-        self._count("samples_out", int(seq.shape[0]))
+        if isinstance(result, Exception):
+            self._chain_failed(int(staged.seq[0]), result)
+            return []
+        self._chain_used = True
+        try:
+            built = self._messages(staged.group, result)
+        except Exception as exc:  # isolation: this bed's failure is counted, reported and contained
+            self._chain_failed(int(staged.seq[0]), exc)
+            return []
+        self._uncalibrated = staged.group[-1][1].uncalibrated
+        self._count("samples_out", int(staged.seq.shape[0]))
         if self.phase in (BedPhase.SERVING, BedPhase.OFFLINE):
             self._serving_status()
         return built

@@ -94,6 +94,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="after the first batch of a round, wait this long for others before computing: back-to-back"
         " chain calls cost less CPU (about 15 %% at 5 ms) for that much added latency (default 0)",
     )
+    p.add_argument(
+        "--no-stacked",
+        dest="stacked",
+        action="store_false",
+        help="run each bed's muscle model on its own instead of all the round's beds in one stacked pass"
+        " (the same outputs, bit for bit; more CPU: the benchmark's baseline)",
+    )
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     add_bus_args(p)
     return p
@@ -137,6 +144,7 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         cache_batches=args.cache_batches,
         gil_switch_interval_s=args.gil_switch_interval_ms / 1e3,
         gather_s=args.gather_ms / 1e3,
+        stacked=args.stacked,
     )
 
 

@@ -37,6 +37,26 @@ MAX_EVENTS_PER_ROUND = 2000
 """Events taken from the queue per round of the worker (bounds the time before status and retries)."""
 
 
+def run_chains(chains: list[Any], batches: list[tuple]) -> list[Any]:
+    """Each chain's ``process`` of its batch (its result or its exception): the model chains
+    (``BedChain``) in one stacked pass (:func:`musclemon.model.chain.process_many`), others one by one."""
+    from musclemon.model.chain import BedChain, process_many
+
+    out: list[Any] = [None] * len(chains)
+    real = [k for k, c in enumerate(chains) if type(c) is BedChain]
+    if real:
+        for k, r in zip(real, process_many([chains[k] for k in real], [batches[k] for k in real]), strict=True):
+            out[k] = r
+    for k, c in enumerate(chains):
+        if out[k] is None and k not in real:
+            seq, t_ns, force, gap = batches[k]
+            try:
+                out[k] = c.process(seq, t_ns, force, gap_before=gap)
+            except Exception as exc:  # this bed's failure only
+                out[k] = exc
+    return out
+
+
 def real_chain_factory(setup: Any, nominal_rate_hz: float | None = None) -> Any:
     """The model chain of one bed: ``musclemon.model.chain.BedChain`` at the device's nominal rate.
 
@@ -72,6 +92,7 @@ class EstimatorConfig:
     cache_batches: int = 100
     gil_switch_interval_s: float | None = None
     gather_s: float = 0.0
+    stacked: bool = True
     chain_factory: ChainFactory | None = field(default=None, repr=False)
 
 
@@ -255,6 +276,8 @@ class Estimator:
             self._estimate_round(raw)
 
     def _estimate_round(self, raw: dict[str, list[pb.RawBatch]]) -> None:
+        """Estimate a round's raw batches: the beds' model chains in one stacked call, then publish bed by bed."""
+        staged: list[tuple[_BedSlot, Any]] = []
         for bed, msgs in raw.items():
             try:
                 slot = self._slot(bed)
@@ -262,10 +285,27 @@ class Estimator:
                 self.counters.add("batches_in", len(msgs))
                 if len(msgs) > 1:
                     self.counters.add("coalesced_batches", len(msgs) - 1)
-                self._publish(slot, slot.state.on_raw_batches(msgs))
+                st = slot.state.stage(msgs) if self.cfg.stacked else None
+                if st is None:
+                    self._publish(slot, slot.state.on_raw_batches(msgs))
+                elif st.group:
+                    staged.append((slot, st))
+                else:  # every sample a duplicate: nothing to estimate, the counts may have changed
+                    self._publish(slot, [])
             except Exception:  # never let one bed stop the worker
                 self.counters.add("worker_errors")
                 log.exception("estimator: bed %s failed", bed)
+        if not staged:
+            return
+        results = run_chains([slot.state.chain for slot, _ in staged], [st.batch for _, st in staged])
+        if len(staged) > 1:
+            self.counters.add("stacked_batches", len(staged))
+        for (slot, st), result in zip(staged, results, strict=True):
+            try:
+                self._publish(slot, slot.state.finish(st, result))
+            except Exception:
+                self.counters.add("worker_errors")
+                log.exception("estimator: bed %s failed", slot.state.bed)
 
     def _handle(self, ev: tuple) -> None:
         try:

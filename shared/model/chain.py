@@ -15,6 +15,7 @@ unknown (invalid force) the sample is SKIPPED.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -78,6 +79,20 @@ class _MusclePipeline:
         self.integrator = WorkIntegrator(len(prep.params.names))
 
     def run(self, t_device_ns: np.ndarray, kin: EjaemResult) -> tuple[MuscleStates, list]:
+        theta, omega, alpha, force = self.inputs(kin)
+        states = muscle_states(
+            self.prep,
+            theta_rad=theta,
+            omega_rad_s=omega,
+            alpha_rad_s2=alpha,
+            rope_force_n=force,
+            options=self.options.model,
+        )
+        return self.finish(t_device_ns, kin, states)
+
+    @staticmethod
+    def inputs(kin: EjaemResult) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(θ, ω, α, |F|) for the muscle model: ω = α = 0 where the EJAEM gave θ but no derivative."""
         theta = np.asarray(kin.theta_rad, float)
         omega = np.asarray(kin.omega_rad_s, float)
         alpha = np.asarray(kin.alpha_rad_s2, float)
@@ -85,14 +100,11 @@ class _MusclePipeline:
             have_theta = np.isfinite(theta)
             omega = np.where(have_theta & ~np.isfinite(omega), 0.0, omega)
             alpha = np.where(have_theta & ~np.isfinite(alpha), 0.0, alpha)
-        states = muscle_states(
-            self.prep,
-            theta_rad=theta,
-            omega_rad_s=omega,
-            alpha_rad_s2=alpha,
-            rope_force_n=kin.rope_force_n,
-            options=self.options.model,
-        )
+        return theta, omega, alpha, np.asarray(kin.rope_force_n, float)
+
+    def finish(self, t_device_ns: np.ndarray, kin: EjaemResult, states: MuscleStates) -> tuple[MuscleStates, list]:
+        """The stateful rest of :meth:`run` once the batch's muscle states are known: flags, segmentation, work."""
+        theta = np.asarray(kin.theta_rad, float)
         kin_flags = np.asarray(kin.flags, dtype=np.uint32)
         states.flags |= kin_flags
         t_ns = np.asarray(t_device_ns, np.int64)
@@ -166,6 +178,50 @@ class BedChain:
     def flush(self) -> list:
         """End of the stream (bed going offline): close the open set and return its summaries."""
         return self._pipe.segmenter.flush()
+
+
+BatchIn = tuple[np.ndarray, np.ndarray, np.ndarray, "np.ndarray | None"]
+"""(seq, t_device_ns, force_n, gap_before) of one batch, as :meth:`BedChain.process` takes them."""
+
+
+def process_many(chains: Sequence[BedChain], batches: Sequence[BatchIn]) -> list[ChainResult | Exception]:
+    """:meth:`BedChain.process` of one batch per chain, the muscle model of all of them in one pass.
+
+    The same results as calling each chain's ``process`` in turn (bit for bit: the stacked pass is
+    row-wise, :mod:`musclemon.model.stacked`), at a fraction of the cost when the batches are small.
+    A chain that raises gets its exception in its place; the others are unaffected.
+    """
+    from musclemon.model.stacked import muscle_states_many
+
+    out: list[ChainResult | Exception | None] = [None] * len(chains)
+    kins: dict[int, EjaemResult] = {}
+    for k, (chain, (seq, t_ns, force, gap)) in enumerate(zip(chains, batches, strict=True)):
+        try:
+            kins[k] = chain.ejaem.process(seq, t_ns, force, gap)
+        except Exception as exc:  # this bed's failure only
+            out[k] = exc
+    # one stacked pass per set of options (the estimator's chains share theirs)
+    by_options: dict[ModelOptions, list[int]] = {}
+    for k in kins:
+        by_options.setdefault(chains[k].options.model, []).append(k)
+    for opts, idx in by_options.items():
+        try:
+            states = muscle_states_many(
+                [chains[k].prep for k in idx], [_MusclePipeline.inputs(kins[k]) for k in idx], opts
+            )
+        except Exception:  # find the bed it was: each alone (the same values, raised where they belong)
+            states = [None] * len(idx)
+        for k, st in zip(idx, states, strict=True):
+            chain = chains[k]
+            try:
+                if st is None:
+                    st, summaries = chain._pipe.run(np.asarray(batches[k][1], np.int64), kins[k])
+                else:
+                    st, summaries = chain._pipe.finish(np.asarray(batches[k][1], np.int64), kins[k], st)
+                out[k] = ChainResult(kins[k], st, summaries)
+            except Exception as exc:
+                out[k] = exc
+    return out  # type: ignore[return-value]
 
 
 @dataclass

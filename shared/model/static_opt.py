@@ -296,8 +296,9 @@ def solve_waterfill_valid(
         Moment arms (m), bounds with ``hi ≥ lo`` (N) and cost offsets (N), all finite.
     b : (n,) ndarray
         Required moments, N·m, finite.
-    half_inv_weight : (m,) ndarray
-        ``0.5 / w`` (w = 1 / A²).
+    half_inv_weight : (m,) or (n, m) ndarray
+        ``0.5 / w`` (w = 1 / A²); per row when the rows are several beds' samples
+        (:mod:`musclemon.model.stacked`).
     problem : Problem, optional
         The unmasked batch, for the least-violation corner of infeasible rows (built from the arrays if
         None).
@@ -305,7 +306,7 @@ def solve_waterfill_valid(
         ``lo`` and ``hi`` stacked (built if None; a caller with constant bounds keeps one).
     """
     n, m = r.shape
-    slope = r * half_inv_weight[None, :]  # dx_i/dλ where free
+    slope = r * half_inv_weight  # dx_i/dλ where free ((m,) broadcasts as [None, :])
     nz = slope != 0.0
     safe = np.where(nz, slope, 1.0)
     if lo_hi is None:
