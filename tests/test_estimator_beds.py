@@ -319,6 +319,40 @@ def test_coalesced_batches_publish_exactly_what_single_batches_do(setup_text):
     assert a == b
 
 
+def test_a_stacked_round_of_beds_publishes_exactly_what_each_bed_alone_does(setup_text):
+    from musclemon.estimator.service import run_chains
+
+    batches = _trial_batches(setup_text, 1200)
+    beds = [str(k) for k in range(4)]
+    alone = {b: BedState("w", b, real_factory, Counters()) for b in beds}
+    stacked = {b: BedState("w", b, real_factory, Counters()) for b in beds}
+    for b in beds:
+        for st in (alone[b], stacked[b]):
+            st.on_setup(_setup_msg(setup_text), via="query")
+    want: list = []
+    got: list = []
+    n_alone = 0
+    for k in range(0, len(batches) - 8, 2):
+        # each bed its own part of the trial, and bed 3 two batches a round (coalesced)
+        msgs = {b: batches[k + 2 * i : k + 2 * i + (2 if b == "3" else 1)] for i, b in enumerate(beds)}
+        for b in beds:
+            want += alone[b].on_raw_batches(msgs[b])
+        staged = []
+        for b in beds:
+            st = stacked[b].stage(msgs[b])
+            if st is None:  # the first batch tells the nominal rate: the chain is rebuilt, alone
+                n_alone += 1
+                got += stacked[b].on_raw_batches(msgs[b])
+            else:
+                staged.append((b, st))
+        results = run_chains([stacked[b].chain for b, _ in staged], [st.batch for _, st in staged])
+        for (b, st), r in zip(staged, results, strict=True):
+            got += stacked[b].finish(st, r)
+    assert n_alone == len(beds)
+    assert want and _by_stream(want) == _by_stream(got)
+    assert [alone[b].counts for b in beds] == [stacked[b].counts for b in beds]
+
+
 def test_bed_going_offline_closes_its_set(setup_text):
     bed = BedState("w", "1", real_factory, Counters())
     bed.on_alive(True)
