@@ -109,3 +109,63 @@ def test_network_cut_beyond_the_cache_is_a_gap_event(service, tmp_path) -> None:
     assert (gap.key, gap.first_seq, gap.last_seq) == (RAW, 10, 29)
     misses = events(files, "miss")
     assert misses and misses[0].key == RAW and "20 samples" in misses[0].text, [m.text for m in misses]
+
+
+def _cache_only_publisher(session, key: str):
+    """A publisher whose messages reach only its cache (never the wire): what the logger's subscriber
+    missed and zenoh's own recovery does not fetch (the late-publisher race of docs/reliability.md)."""
+    import zenoh.ext as zext
+
+    return zext.declare_advanced_publisher(
+        session,
+        key,
+        cache=zext.CacheConfig(max_samples=100),
+        sample_miss_detection=zext.MissDetectionConfig(),
+        allowed_destination=zenoh.Locality.SESSION_LOCAL,
+    )
+
+
+def test_a_hole_zenoh_did_not_fill_is_fetched_from_the_publishers_cache(service, bus_args, peer_factory, tmp_path):
+    peer = peer_factory()
+    watch = StatusWatch(peer)
+    log = start_logger(service, tmp_path, bus_args, "--instance", "a")
+    wait_subscribed(peer, RAW)
+    live = peer.declare_publisher(RAW)
+    for i in range(5):
+        live.put(codec.encode(raw_msg(i)))
+    watch.wait_counter("messages_written", 5, instance="a")
+    cached = _cache_only_publisher(peer, RAW)  # after the logger's history query: never seen by it
+    for i in range(5, 12):
+        cached.put(codec.encode(raw_msg(i)))
+    live.put(codec.encode(raw_msg(12)))  # batch_seq 12 after 4: the hole 5..11 is asked of the caches
+    watch.wait_counter("messages_recovered", 7, instance="a")
+    live.put(codec.encode(raw_msg(13)))
+    watch.wait_counter("messages_written", 14, instance="a")
+    assert log.stop() == 0
+    watch.undeclare()
+    files = recordings_of(tmp_path, WARD)
+    assert sorted(batch_seqs(files, RAW)) == list(range(14)), "the hole is filled from the cache"
+    assert events(files, "gap") == [], "nothing was lost"
+    (rec,) = events(files, "recovered")
+    assert (rec.key, rec.first_seq, rec.last_seq) == (RAW, 5, 11) and rec.text.startswith("7 of 7")
+
+
+def test_a_hole_no_cache_holds_is_recorded_lost_after_the_query(service, bus_args, peer_factory, tmp_path):
+    peer = peer_factory()
+    watch = StatusWatch(peer)
+    log = start_logger(service, tmp_path, bus_args, "--instance", "a", "--backfill-timeout-s", "1")
+    wait_subscribed(peer, RAW)
+    live = peer.declare_publisher(RAW)
+    cached = _cache_only_publisher(peer, RAW)
+    for i in (0, 1, 2):
+        live.put(codec.encode(raw_msg(i)))
+    cached.put(codec.encode(raw_msg(4)))  # of the hole 3..5 only 4 is in a cache
+    live.put(codec.encode(raw_msg(6)))
+    watch.wait_counter("gaps", 2, instance="a")
+    assert log.stop() == 0
+    watch.undeclare()
+    files = recordings_of(tmp_path, WARD)
+    assert sorted(batch_seqs(files, RAW)) == [0, 1, 2, 4, 6]
+    assert [(g.first_seq, g.last_seq) for g in events(files, "gap")] == [(3, 3), (5, 5)]
+    (rec,) = events(files, "recovered")
+    assert rec.text.startswith("1 of 3")

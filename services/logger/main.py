@@ -35,8 +35,11 @@ from musclemon.messages import musclemon_pb2 as pb
 
 log = logging.getLogger(__name__)
 
-_MISS = "\x00miss"  # queue markers: a sample-miss report, a reply to the setup query
+_MISS = "\x00miss"  # queue markers: a sample-miss report, a reply to the setup query, cache replies
 _SETUP_REPLY = "\x00setup"
+_BACKFILL = "\x00backfill"
+_BACKFILL_DONE = "\x00backfill-done"
+BACKFILL_TIMEOUT_S = 5.0
 
 
 @dataclass
@@ -49,6 +52,7 @@ class LoggerConfig:
     max_queue_messages: int = 1_000_000
     history_max_age_s: float | None = None  # None: the publishers' whole cache
     setup_query_timeout_s: float = 2.0
+    backfill_timeout_s: float = BACKFILL_TIMEOUT_S
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -98,6 +102,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--no-resume", action="store_true", help="do not read the newest earlier file to detect gaps across a restart"
     )
+    p.add_argument(
+        "--no-backfill",
+        action="store_true",
+        help="record a hole in a stream as lost at once, without first asking the publishers' caches for it",
+    )
+    p.add_argument(
+        "--backfill-timeout-s",
+        type=float,
+        default=BACKFILL_TIMEOUT_S,
+        help=f"how long a cache query for a hole may take (default {BACKFILL_TIMEOUT_S:g} s)",
+    )
     p.add_argument("--instance", default=None, help="instance id in the status keys (default: <host>-<pid>)")
     add_bus_args(p)
     return p
@@ -110,7 +125,7 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         keys.service_status_key(ward, SERVICE, instance)
     except InvalidIdError as exc:
         parser.error(str(exc))
-    for name in ("rotate_mb", "rotate_s", "chunk_kb", "chunk_s", "retry_s", "status_period_s"):
+    for name in ("rotate_mb", "rotate_s", "chunk_kb", "chunk_s", "retry_s", "status_period_s", "backfill_timeout_s"):
         v = getattr(args, name)
         if not v > 0:
             parser.error(f"--{name.replace('_', '-')} must be positive, got {v}")
@@ -138,12 +153,14 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         retry_s=float(args.retry_s),
         buffer_messages=int(args.buffer_messages),
         resume=not args.no_resume,
+        backfill=not args.no_backfill,
     )
     return LoggerConfig(
         zenoh=zconf,
         settings=settings,
         status_period_s=float(args.status_period_s),
         max_queue_messages=int(args.max_queue_messages),
+        backfill_timeout_s=float(args.backfill_timeout_s),
     )
 
 
@@ -191,6 +208,34 @@ def run(config: LoggerConfig, stop: threading.Event) -> int:
         except Exception:
             counters.add("callback_errors")
 
+    def backfill_handler(key: str, query: int) -> Any:
+        def on_reply(reply: Any) -> None:
+            try:
+                if reply.ok is not None:
+                    q.put((_BACKFILL, (str(reply.ok.key_expr), reply.ok.payload.to_bytes()), time.time_ns()))
+            except Exception:
+                counters.add("callback_errors")
+
+        def on_done() -> None:
+            q.put((_BACKFILL_DONE, (key, query), time.time_ns()))
+
+        return zenoh.handlers.Callback(on_reply, on_done)
+
+    def ask_caches() -> None:
+        for key, query in rec.backfill_requests():
+            try:
+                session.get(
+                    keys.adv_expr(key),
+                    backfill_handler(key, query),
+                    timeout=config.backfill_timeout_s,
+                    accept_replies=zenoh.ReplyKeyExpr.ANY,  # replies carry the data key, not the @adv one
+                    consolidation=zenoh.ConsolidationMode.NONE,  # every cached message, not the latest
+                )
+            except Exception as exc:  # the gap is then settled as lost, with the reason
+                counters.add("backfill_errors")
+                log.warning("logger: cache query for %s failed: %s", key, exc)
+                rec.backfill_done(key, query, time.time_ns())
+
     def on_setup_reply(reply: Any) -> None:
         try:
             if reply.ok is not None:
@@ -229,6 +274,7 @@ def run(config: LoggerConfig, stop: threading.Event) -> int:
         try:
             while not stop.is_set():
                 _drain(q, rec, source_keys, stop)
+                ask_caches()
                 rec.tick()
                 now = time.monotonic()
                 if now >= next_status:
@@ -275,6 +321,10 @@ def _drain(q: queue.SimpleQueue, rec: Recorder, source_keys: dict[str, str], sto
             rec.handle_miss(source, nb, source_keys.get(source, ""), t)
         elif key == _SETUP_REPLY:
             rec.handle_setup_reply(data[0], data[1], t)
+        elif key == _BACKFILL:
+            rec.handle_backfill(data[0], data[1], t)
+        elif key == _BACKFILL_DONE:
+            rec.backfill_done(data[0], data[1], t)
         else:
             rec.handle(key, data, t)
         if time.monotonic() > deadline and stop is not None:

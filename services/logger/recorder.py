@@ -28,6 +28,7 @@ from musclemon._version import __version__
 from musclemon.bus.service import Counters
 from musclemon.contract import topic_for_key
 from musclemon.errors import DecodeError, KeyParseError, RecordingError
+from musclemon.logger.backfill import BackfillBook, Settled
 from musclemon.logger.gaps import Gap, GapTracker, peek_header, tracked
 from musclemon.messages import SCHEMA_VERSION, codec
 from musclemon.messages import musclemon_pb2 as pb
@@ -77,6 +78,7 @@ class RecorderSettings:
     retry_s: float = 5.0
     buffer_messages: int = 200_000
     resume: bool = True
+    backfill: bool = False  # hold gaps open for a query of the publishers' caches (the service sets it)
     extra_metadata: dict[str, str] = field(default_factory=dict)
 
 
@@ -113,6 +115,7 @@ class Recorder:
         self._dropped = 0
         self._event_seq = 0
         self._gaps = GapTracker()
+        self.backfill = BackfillBook()
         self._setups: dict[str, pb.Setup] = {}
         self._warned_keys: set[str] = set()
         self.resumed_from: Path | None = None
@@ -131,6 +134,8 @@ class Recorder:
             self._open_file()
         if self.writer is not None:
             self._drain_buffer()
+        for settled in self.backfill.settle_all():
+            self._record_settled(settled, self._utc(), why="the logger stopped before its cache query ended")
         w = self.writer
         if w is None:
             return
@@ -177,6 +182,26 @@ class Recorder:
             text=f"zenoh: {nb} samples of publisher {source} could not be recovered",
             log_ns=log_time_ns,
         )
+
+    def backfill_requests(self) -> list[tuple[str, int]]:
+        """(key, query id) of the cache queries to send now (:class:`BackfillBook`)."""
+        reqs = self.backfill.requests()
+        self.counters.add("backfill_queries", len(reqs))
+        return reqs
+
+    def handle_backfill(self, key: str, data: bytes, log_time_ns: int) -> None:
+        """A message from a publisher's cache: written when it fills an open gap, else dropped (already here)."""
+        header = peek_header(data)
+        if header is None or not self.backfill.offer(key, header.source, header.batch_seq):
+            self.counters.add("backfill_unneeded")
+            return
+        self.counters.add("messages_recovered")
+        self._write_sample(key, data, log_time_ns, recovered=True)
+
+    def backfill_done(self, key: str, query: int, log_time_ns: int) -> None:
+        """The cache query ``query`` of ``key`` ended: what is still missing is lost for good."""
+        for settled in self.backfill.settle(key, query):
+            self._record_settled(settled, log_time_ns, why="not in any publisher's cache")
 
     def write_own(self, key: str, msg: Message) -> None:
         """A message the logger itself publishes (its status), written straight into the file."""
@@ -229,7 +254,7 @@ class Recorder:
 
     # ---- internals ----------------------------------------------------------------------------
 
-    def _write_sample(self, key: str, data: bytes, log_time_ns: int) -> None:
+    def _write_sample(self, key: str, data: bytes, log_time_ns: int, *, recovered: bool = False) -> None:
         try:
             topic = topic_for_key(key)
         except KeyParseError as exc:
@@ -252,10 +277,14 @@ class Recorder:
                 )
             return
         assert header is not None
-        if tracked(key):
+        if tracked(key) and not recovered:
             gap = self._gaps.see(key, header.source, header.batch_seq)
             if gap is not None:
-                self._record_gap(gap, log_time_ns)
+                if self.s.backfill:
+                    self.counters.add("gaps_detected")
+                    self.backfill.add(gap)  # settled (recovered or recorded lost) when its cache query ends
+                else:
+                    self._record_gap(gap, log_time_ns)
         if topic.message is pb.Setup:
             self._remember_setup(key, data)
         w = self.writer
@@ -401,7 +430,23 @@ class Recorder:
             **self.s.extra_metadata,
         }
 
-    def _record_gap(self, gap: Gap, log_ns: int) -> None:
+    def _record_settled(self, settled: Settled, log_ns: int, *, why: str) -> None:
+        gap = settled.gap
+        if settled.recovered:
+            self.counters.add("gaps_recovered" if not settled.missing else "gaps_partly_recovered")
+            self._record_event(
+                "recovered",
+                key=gap.key,
+                first_seq=gap.first_seq,
+                last_seq=gap.last_seq,
+                text=f"{settled.recovered} of {gap.count} missing messages of {gap.source} recovered from the"
+                f" publisher's cache (batch_seq {gap.first_seq}..{gap.last_seq})",
+                log_ns=log_ns,
+            )
+        for lost in settled.missing:
+            self._record_gap(lost, log_ns, why=why)
+
+    def _record_gap(self, gap: Gap, log_ns: int, *, why: str = "") -> None:
         self.counters.add("gaps")
         self.counters.add("gap_messages", gap.count)
         self._record_event(
@@ -409,7 +454,8 @@ class Recorder:
             key=gap.key,
             first_seq=gap.first_seq,
             last_seq=gap.last_seq,
-            text=f"{gap.count} messages of {gap.source} lost for good (batch_seq {gap.first_seq}..{gap.last_seq})",
+            text=f"{gap.count} messages of {gap.source} lost for good (batch_seq {gap.first_seq}..{gap.last_seq})"
+            + (f": {why}" if why else ""),
             log_ns=log_ns,
         )
 
