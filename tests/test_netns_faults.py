@@ -111,12 +111,6 @@ def _alarm_rows(rrd: Path, ward: str, bed: str) -> list[tuple[int, str]]:
     return sorted(rows)
 
 
-@pytest.mark.xfail(
-    strict=False,
-    reason="known intermittent loss (issue 9 open): in 2 of 7 full-suite runs on 2 loaded cores the logger did not"
-    " hold every raw sample after the router restart and the logger kill/restart (one run: 45 of 1372 missing"
-    " for one bed); it passes when run alone. Kept running (an XPASS is reported) until the race is found.",
-)
 def test_cut_cable_router_restart_and_killed_services_lose_nothing(tmp_path):
     services = plan(tmp_path)
     made = subprocess.run(services.pop("pki").argv, capture_output=True, text=True, timeout=60)

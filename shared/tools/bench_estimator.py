@@ -69,6 +69,7 @@ class StepResult:
     keeps_up: bool
     meets_latency_target: bool
     duration_s: float
+    stacked: bool = True
     samples_over_time: list[tuple[float, float, float]] = field(default_factory=list)  # (t_s, cpu %, rss MiB)
 
 
@@ -91,6 +92,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--latency-target-ms", type=float, default=20.0, help="p99 latency target (default 20 ms)")
     p.add_argument("--json", default=None, metavar="FILE", help="write all results as JSON")
     p.add_argument("--baseline-batches", type=int, default=2000, help="chain calls of the in-process baseline")
+    p.add_argument(
+        "--compare-unstacked",
+        action="store_true",
+        help="run every N a second time with the estimator's --no-stacked (each bed's model alone): the"
+        " baseline of the stacked round, side by side",
+    )
     return p
 
 
@@ -314,7 +321,7 @@ class _Outputs:
 # ---- one step --------------------------------------------------------------------------------------
 
 
-def _estimator_cmd(port: int) -> list[str]:
+def _estimator_cmd(port: int, *extra: str) -> list[str]:
     return [
         sys.executable,
         "-m",
@@ -332,6 +339,7 @@ def _estimator_cmd(port: int) -> list[str]:
         "tcp/127.0.0.1:0",
         "--log-level",
         "WARNING",
+        *extra,
     ]
 
 
@@ -340,11 +348,13 @@ def _pin(cpu: int) -> None:
         os.sched_setaffinity(0, {cpu})
 
 
-def run_step(n: int, args: argparse.Namespace, session: Any, port: int, setup_text: str, forces) -> StepResult:
+def run_step(
+    n: int, args: argparse.Namespace, session: Any, port: int, setup_text: str, forces, *, stacked: bool = True
+) -> StepResult:
     import psutil
 
     proc = subprocess.Popen(
-        _estimator_cmd(port),
+        _estimator_cmd(port, *(() if stacked else ("--no-stacked",))),
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
@@ -515,7 +525,8 @@ def _print_step(r: StepResult, target_ms: float) -> None:
     if r.keeps_up:
         verdict = f"keeps up, p99 < {target_ms:g} ms" if r.meets_latency_target else "keeps up, p99 above target"
     print(
-        f"N={r.beds:5d}  offered {r.offered_samples_per_s:8.0f}/s  sent {r.sent_samples_per_s:8.0f}/s  "
+        f"N={r.beds:5d} {'stacked  ' if r.stacked else 'unstacked'}  offered {r.offered_samples_per_s:8.0f}/s  "
+        f"sent {r.sent_samples_per_s:8.0f}/s  "
         f"out {r.samples_per_s:8.0f}/s  "
         f"latency p50 {r.latency_p50_ms:7.2f} ms p99 {r.latency_p99_ms:8.2f} ms  "
         f"CPU {r.cpu_pct_mean:5.1f}% (max {r.cpu_pct_max:5.1f})  RSS {r.rss_mib_start:6.1f}→{r.rss_mib_end:6.1f} MiB  "
@@ -566,10 +577,15 @@ def main(argv: list[str] | None = None) -> int:
             r = run_step(n, args, session, port, setup_text, forces)
             results.append(r)
             _print_step(r, args.latency_target_ms)
+            if args.compare_unstacked:
+                b = run_step(n, args, session, port, setup_text, forces, stacked=False)
+                b.stacked = False
+                results.append(b)
+                _print_step(b, args.latency_target_ms)
             if n in ramp and not r.keeps_up:
                 break
-    up = [r.beds for r in results if r.keeps_up]
-    lat_ok = [r.beds for r in results if r.meets_latency_target]
+    up = [r.beds for r in results if r.keeps_up and r.stacked]
+    lat_ok = [r.beds for r in results if r.meets_latency_target and r.stacked]
     print(
         f"largest N that keeps up: {max(up) if up else 0}; largest N with p99 < {args.latency_target_ms:g} ms: "
         f"{max(lat_ok) if lat_ok else 0}"
