@@ -272,6 +272,34 @@ def test_muscle_batch_layout_and_shape_errors():
         muscle_batch(muscles=bad, flags=np.zeros(3, np.uint32), **kw)
 
 
+@pytest.mark.parametrize("n", [0, 1, 10, 17, 300])
+def test_muscle_batch_wire_building_equals_the_protobuf_api(n):
+    """The series are written in wire format and parsed by the library: the same message, the same bytes."""
+    from musclemon.estimator.outputs import MUSCLE_FIELDS, OPTIONAL_MUSCLE_FIELDS
+
+    rng = np.random.default_rng(n)
+    mus = _Muscles(n)
+    for name in MUSCLE_FIELDS:
+        a = rng.normal(size=(n, 7)) * 10.0 ** rng.integers(-6, 4)
+        if n:
+            a[0, 0], a[-1, -1] = np.nan, -0.0  # NaN and signed zero survive
+        setattr(mus, name, a)
+    mus.fiber_length_change_m = rng.normal(size=(n, 7))
+    seq = np.arange(n, dtype=np.uint64)
+    t = np.arange(n, dtype=np.int64) + 1
+    kw = dict(ward="w", bed="1", mode=1, batch_seq=4, device_session=2, seq=seq, t_device_ns=t, t_host_ns=t)
+    got = muscle_batch(muscles=mus, flags=np.zeros(n, np.uint32), **kw)
+    want = pb.MuscleBatch()
+    want.CopyFrom(got)
+    del want.muscles[:]
+    for j, name in enumerate(MUSCLE_NAMES):
+        want.muscles.add(
+            name=name, **{f: getattr(mus, f)[:, j].tolist() for f in MUSCLE_FIELDS + OPTIONAL_MUSCLE_FIELDS}
+        )
+    assert got.SerializeToString(deterministic=True) == want.SerializeToString(deterministic=True)
+    assert [s.name for s in got.muscles] == list(MUSCLE_NAMES)
+
+
 def test_summary_messages_accept_repetitions_and_sets_only():
     rep = pb.RepetitionSummary(set_index=1, rep_index=2, peak_rope_force_n=12.5)
     st = pb.SetSummary(set_index=1, repetitions=8)

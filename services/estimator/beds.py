@@ -380,21 +380,22 @@ class BedState:
         raw_flags = np.fromiter(msg.flags, dtype=np.uint32, count=n)
         seg = self._tracker.split(int(msg.device_session), seq, raw_flags)
         self._count("duplicate_samples", seg.n_duplicates)
-        if not seg.keep.any():
+        every = seg.n_duplicates == 0
+        if not every and not seg.keep.any():
             return None
         self._count("gaps", seg.n_gaps)
         keep = seg.keep
-        every = seg.n_duplicates == 0
         t_dev = np.fromiter(msg.t_device_ns, dtype=np.int64, count=n)
         t_host = np.fromiter(msg.t_host_ns, dtype=np.int64, count=n)
         force = np.fromiter(msg.force_n, dtype=float, count=n)
+        kept_flags = raw_flags if every else raw_flags[keep]
         return _Kept(
             seq=seq if every else seq[keep],
             t_device_ns=t_dev if every else t_dev[keep],
             t_host_ns=t_host if every else t_host[keep],
             force_n=force if every else force[keep],
             gap_before=seg.gap_before if every else seg.gap_before[keep],
-            uncalibrated=bool(np.all((raw_flags[keep] & pb.RAW_FLAG_UNCALIBRATED) != 0)),
+            uncalibrated=bool(np.logical_and.reduce((kept_flags & pb.RAW_FLAG_UNCALIBRATED) != 0)),
         )
 
     def _run_group(self, group: list[tuple[pb.RawBatch, _Kept]], rate: float | None) -> list[Output]:

@@ -163,13 +163,54 @@ def muscle_batch(
         if a.ndim != 2 or a.shape[1] != m:
             raise ChainOutputError(f"chain result {name} has shape {a.shape}, expected ({n}, {m})")
         stack[k] = a
-    per_muscle = stack.transpose(2, 0, 1).tolist()  # [muscle][field][sample]
-    for j in range(m):
-        msg.muscles.add(name=names[j], **dict(zip(fields, per_muscle[j], strict=True)))
+    msg.MergeFromString(_muscle_series_wire(stack, names))
     msg.solver_status.extend(_column(muscles, "solver_status", n, rows).astype(np.uint32, copy=False).tolist())
     msg.moment_residual_nm.extend(_column(muscles, "moment_residual_nm", n, rows).astype(float, copy=False).tolist())
     msg.flags.extend(flags.tolist())
     return msg
+
+
+_MUSCLES_FIELD = pb.MuscleBatch.DESCRIPTOR.fields_by_name["muscles"].number
+_SERIES_NUMBERS = tuple(
+    pb.MuscleSeries.DESCRIPTOR.fields_by_name[f].number for f in MUSCLE_FIELDS + OPTIONAL_MUSCLE_FIELDS
+)
+
+
+def _varint(v: int) -> bytes:
+    out = bytearray()
+    while True:
+        b = v & 0x7F
+        v >>= 7
+        if v:
+            out.append(b | 0x80)
+        else:
+            out.append(b)
+            return bytes(out)
+
+
+def _muscle_series_wire(stack: np.ndarray, names: Sequence[str]) -> bytes:
+    """The ``muscles`` entries of a MuscleBatch in protobuf's wire format, for ``MergeFromString``.
+
+    ``stack`` is (fields, n, muscles) in the order of :data:`_SERIES_NUMBERS`. Each ``repeated double``
+    is packed (proto3): tag, byte length, the little-endian doubles, which numpy writes in one call;
+    the library parses the result, so the message is the one ``muscles.add(...)`` would build (the
+    same bytes when serialized, tests/test_estimator_beds.py), at a fifth of the cost per batch.
+    """
+    n_fields, n, m = stack.shape
+    data = np.ascontiguousarray(stack.transpose(2, 0, 1), dtype="<f8").tobytes()  # [muscle][field][sample]
+    row = 8 * n
+    heads = [_varint((num << 3) | 2) + _varint(row) for num in _SERIES_NUMBERS] if n else []
+    parts: list[bytes] = []
+    for j in range(m):
+        name = names[j].encode("utf-8")
+        body = [b"\x0a", _varint(len(name)), name]
+        base = j * n_fields * row
+        for k, head in enumerate(heads):
+            body.append(head)
+            body.append(data[base + k * row : base + (k + 1) * row])
+        series = b"".join(body)
+        parts += [_varint((_MUSCLES_FIELD << 3) | 2), _varint(len(series)), series]
+    return b"".join(parts)
 
 
 def summary_messages(

@@ -79,6 +79,18 @@ class SequenceTracker:
             ``RawFlag`` bits per sample.
         """
         n = int(seq.shape[0])
+        if n and self.session == int(device_session) and not self._pending_gap and self.last_seq is not None:
+            # the usual batch: the next n numbers of the same session, no flags (the general path below
+            # gives the same Segment, with ten numpy calls more)
+            first = int(seq[0])
+            if (
+                first == self.last_seq + 1
+                and int(seq[-1]) == first + n - 1
+                and (n < 3 or bool(np.logical_and.reduce(np.diff(seq) == 1)))
+                and not bool(np.logical_or.reduce(raw_flags & GAP_RAW_FLAGS))
+            ):
+                self.last_seq = first + n - 1
+                return Segment(np.ones(n, bool), np.zeros(n, bool), 0, 0, False)
         seq_i = seq.astype(np.int64, copy=False)
         session_changed = self.session is not None and int(device_session) != self.session
         prev = -1 if (self.last_seq is None or session_changed) else self.last_seq
