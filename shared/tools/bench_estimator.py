@@ -93,6 +93,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", default=None, metavar="FILE", help="write all results as JSON")
     p.add_argument("--baseline-batches", type=int, default=2000, help="chain calls of the in-process baseline")
     p.add_argument(
+        "--gather-ms",
+        type=float,
+        default=None,
+        help="the estimator's --gather-ms (wait this long after a round's first batch, so more beds share it)",
+    )
+    p.add_argument(
         "--compare-unstacked",
         action="store_true",
         help="run every N a second time with the estimator's --no-stacked (each bed's model alone): the"
@@ -354,7 +360,11 @@ def run_step(
     import psutil
 
     proc = subprocess.Popen(
-        _estimator_cmd(port, *(() if stacked else ("--no-stacked",))),
+        _estimator_cmd(
+            port,
+            *(() if stacked else ("--no-stacked",)),
+            *(() if args.gather_ms is None else ("--gather-ms", f"{args.gather_ms:g}")),
+        ),
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
