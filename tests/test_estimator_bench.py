@@ -38,3 +38,6 @@ def test_bench_estimator_one_bed_short_run(tmp_path, capsys):
     assert step["dropped_batches"] == 0
     assert 0 < step["latency_p50_ms"] < 1000
     assert res["baseline"]["chain_batch_median_us"] > 0
+    assert "baseline (the worker path in-process" in text
+    base = res["baseline"]
+    assert base["round_path_stacked_ms_per_batch"] > 0 and base["round_path_alone_ms_per_batch"] > 0

@@ -500,6 +500,75 @@ def baseline(setup: Any, forces: list[np.ndarray], args: argparse.Namespace) -> 
     }
 
 
+def round_path(setup_text: str, forces: list[np.ndarray], args: argparse.Namespace, *, beds: int = 10) -> dict:
+    """The estimator's worker path in this process, hot: decode, stage, the round's chains, messages, encode.
+
+    ``beds`` beds share each round (stacked) and, in a second pass, each bed is a round of its own:
+    ms of CPU per raw batch for both, the floor the service's own CPU per batch is to be read against.
+    """
+    import hashlib
+
+    from musclemon.bus.service import Counters
+    from musclemon.estimator.beds import BedState
+    from musclemon.estimator.service import real_chain_factory, run_chains
+    from musclemon.messages import codec
+    from musclemon.messages import musclemon_pb2 as pb
+
+    bs = args.batch_samples
+    dt_ns = round(1e9 / args.rate_hz)
+    setup = pb.Setup(
+        header=codec.make_header(pb.Setup, ward=WARD, bed="b", source="acquisition/bench"),
+        toml=setup_text,
+        sha256=hashlib.sha256(setup_text.encode()).hexdigest(),
+        revision=1,
+    )
+
+    def raw(i: int, k: int) -> bytes:
+        f = forces[i % N_SEEDS]
+        off = (i * 997 + k * bs) % (len(f) - bs)
+        seq = list(range(k * bs, k * bs + bs))
+        msg = pb.RawBatch(
+            header=codec.make_header(pb.RawBatch, ward=WARD, bed=f"b{i}", source="acquisition/bench", batch_seq=k),
+            nominal_rate_hz=args.rate_hz,
+            seq=seq,
+            t_device_ns=[q * dt_ns for q in seq],
+            t_host_ns=[1_797_000_000_000_000_000 + q * dt_ns for q in seq],
+            adc_counts=[0] * bs,
+            force_n=f[off : off + bs].tolist(),
+            flags=[0] * bs,
+        )
+        return codec.encode(msg)
+
+    out: dict[str, float] = {}
+    for per_round, name in ((beds, "stacked"), (1, "alone")):
+        states = [BedState(WARD, f"b{i}", real_chain_factory, Counters()) for i in range(beds)]
+        for st in states:
+            st.on_setup(setup, via="bench")
+        rounds = max(20, args.baseline_batches // beds)
+        payloads = [[raw(i, k) for i in range(beds)] for k in range(rounds + 10)]
+        spent = 0.0
+        for k, row in enumerate(payloads):
+            t0 = time.process_time()
+            for g in range(0, beds, per_round):
+                msgs = [codec.decode(p, pb.RawBatch) for p in row[g : g + per_round]]
+                group = states[g : g + per_round]
+                staged = [st.stage([m]) for st, m in zip(group, msgs, strict=True)]
+                todo = [(st, sg) for st, sg, m in zip(group, staged, msgs, strict=True) if sg is not None]
+                for st, sg, m in zip(group, staged, msgs, strict=True):
+                    if sg is None:  # the first batch tells the rate: that bed is served alone
+                        for o in st.on_raw_batches([m]):
+                            codec.encode(o.message)
+                results = run_chains([st.chain for st, _ in todo], [sg.batch for _, sg in todo])
+                for (st, sg), r in zip(todo, results, strict=True):
+                    for o in st.finish(sg, r):
+                        codec.encode(o.message)
+            if k >= 10:
+                spent += time.process_time() - t0
+        out[f"round_path_{name}_ms_per_batch"] = spent / (rounds * beds) * 1e3
+    out["round_path_beds_per_round"] = float(beds)
+    return out
+
+
 # ---- main --------------------------------------------------------------------------------------
 
 
@@ -568,11 +637,18 @@ def main(argv: list[str] | None = None) -> int:
         others = set(range(os.cpu_count() or 1)) - {args.cpu}
         os.sched_setaffinity(0, others)
     base = baseline(setup, forces, args)
+    base |= round_path(setup_text, forces, args)
     print(f"machine: {_machine()}")
     print(
         f"baseline (chain alone, in-process, {args.batch_samples}-sample batches): median "
         f"{base['chain_batch_median_us']:.0f} µs, p99 {base['chain_batch_p99_us']:.0f} µs per batch "
         f"→ at most {base['beds_per_core_chain_only']:.0f} beds at {args.rate_hz:g} Hz per core",
+        flush=True,
+    )
+    print(
+        f"baseline (the worker path in-process, hot, rounds of {base['round_path_beds_per_round']:.0f} beds):"
+        f" {base['round_path_stacked_ms_per_batch']:.2f} ms CPU per batch stacked,"
+        f" {base['round_path_alone_ms_per_batch']:.2f} ms each bed alone",
         flush=True,
     )
     port = _free_port()
