@@ -434,28 +434,24 @@ class Recorder:
         gap = settled.gap
         if settled.recovered:
             self.counters.add("gaps_recovered" if not settled.missing else "gaps_partly_recovered")
-            self._record_event(
-                "recovered",
-                key=gap.key,
-                first_seq=gap.first_seq,
-                last_seq=gap.last_seq,
-                text=f"{settled.recovered} of {gap.count} missing messages of {gap.source} recovered from the"
-                f" publisher's cache (batch_seq {gap.first_seq}..{gap.last_seq})",
-                log_ns=log_ns,
-            )
+            text = f"{settled.recovered} of {gap.count} missing messages of {gap.source} recovered from the"
+            self._record_range("recovered", gap, f"{text} publisher's cache", log_ns)
         for lost in settled.missing:
             self._record_gap(lost, log_ns, why=why)
 
     def _record_gap(self, gap: Gap, log_ns: int, *, why: str = "") -> None:
         self.counters.add("gaps")
         self.counters.add("gap_messages", gap.count)
+        self._record_range("gap", gap, f"{gap.count} messages of {gap.source} lost for good", log_ns, why)
+
+    def _record_range(self, kind: str, gap: Gap, text: str, log_ns: int, why: str = "") -> None:
+        """An event about the batch_seq range of ``gap``: ``text (batch_seq a..b)[: why]``."""
         self._record_event(
-            "gap",
+            kind,
             key=gap.key,
             first_seq=gap.first_seq,
             last_seq=gap.last_seq,
-            text=f"{gap.count} messages of {gap.source} lost for good (batch_seq {gap.first_seq}..{gap.last_seq})"
-            + (f": {why}" if why else ""),
+            text=f"{text} (batch_seq {gap.first_seq}..{gap.last_seq})" + (f": {why}" if why else ""),
             log_ns=log_ns,
         )
 
