@@ -300,6 +300,36 @@ def test_muscle_batch_wire_building_equals_the_protobuf_api(n):
     assert [s.name for s in got.muscles] == list(MUSCLE_NAMES)
 
 
+@pytest.mark.parametrize("n", [0, 1, 10, 300])
+def test_kinematics_batch_wire_building_equals_the_protobuf_api(n):
+    from musclemon.estimator.outputs import KINEMATICS_FIELDS, kinematics_batch
+
+    rng = np.random.default_rng(n)
+
+    class Kin:
+        pass
+
+    kin = Kin()
+    for name in KINEMATICS_FIELDS:
+        a = rng.normal(size=n)
+        if n:
+            a[0] = np.nan
+        setattr(kin, name, a)
+    seq = np.arange(n, dtype=np.uint64)
+    t = np.arange(n, dtype=np.int64) + 1
+    flags = np.arange(n, dtype=np.uint32)
+    kw = dict(ward="w", bed="1", mode=1, batch_seq=4, device_session=2, seq=seq, t_device_ns=t, t_host_ns=t)
+    got = kinematics_batch(kinematics=kin, flags=flags, **kw)
+    want = pb.KinematicsBatch(header=got.header, device_session=2)
+    want.seq.extend(seq.tolist())
+    want.t_device_ns.extend(t.tolist())
+    want.t_host_ns.extend(t.tolist())
+    for name in KINEMATICS_FIELDS:
+        getattr(want, name).extend(getattr(kin, name).tolist())
+    want.flags.extend(flags.tolist())
+    assert got.SerializeToString(deterministic=True) == want.SerializeToString(deterministic=True)
+
+
 def test_summary_messages_accept_repetitions_and_sets_only():
     rep = pb.RepetitionSummary(set_index=1, rep_index=2, peak_rope_force_n=12.5)
     st = pb.SetSummary(set_index=1, repetitions=8)

@@ -188,27 +188,34 @@ def _varint(v: int) -> bytes:
             return bytes(out)
 
 
+def _packed_rows(numbers: Sequence[int], data: bytes, start: int, row_bytes: int) -> list[bytes]:
+    """Fields ``numbers[k]`` (``repeated double``, packed as proto3 packs them) holding the k-th run of
+    ``row_bytes`` little-endian doubles of ``data`` from ``start``: tag, byte length, the bytes."""
+    if row_bytes == 0:
+        return []  # proto3 writes no empty repeated field
+    size = _varint(row_bytes)
+    out: list[bytes] = []
+    for k, num in enumerate(numbers):
+        lo = start + k * row_bytes
+        out += (_varint((num << 3) | 2), size, data[lo : lo + row_bytes])
+    return out
+
+
 def _muscle_series_wire(stack: np.ndarray, names: Sequence[str]) -> bytes:
     """The ``muscles`` entries of a MuscleBatch in protobuf's wire format, for ``MergeFromString``.
 
-    ``stack`` is (fields, n, muscles) in the order of :data:`_SERIES_NUMBERS`. Each ``repeated double``
-    is packed (proto3): tag, byte length, the little-endian doubles, which numpy writes in one call;
-    the library parses the result, so the message is the one ``muscles.add(...)`` would build (the
-    same bytes when serialized, tests/test_estimator_beds.py), at a fifth of the cost per batch.
+    ``stack`` is (fields, n, muscles) in the order of :data:`_SERIES_NUMBERS`. numpy writes every array
+    in one call and the library parses the result, so the message is the one ``muscles.add(...)`` would
+    build (the same bytes when serialized, tests/test_estimator_beds.py), at half the cost per batch.
     """
     n_fields, n, m = stack.shape
     data = np.ascontiguousarray(stack.transpose(2, 0, 1), dtype="<f8").tobytes()  # [muscle][field][sample]
     row = 8 * n
-    heads = [_varint((num << 3) | 2) + _varint(row) for num in _SERIES_NUMBERS] if n else []
     parts: list[bytes] = []
     for j in range(m):
         name = names[j].encode("utf-8")
-        body = [b"\x0a", _varint(len(name)), name]
-        base = j * n_fields * row
-        for k, head in enumerate(heads):
-            body.append(head)
-            body.append(data[base + k * row : base + (k + 1) * row])
-        series = b"".join(body)
+        fields = _packed_rows(_SERIES_NUMBERS, data, j * n_fields * row, row)
+        series = b"".join([b"\x0a", _varint(len(name)), name, *fields])
         parts += [_varint((_MUSCLES_FIELD << 3) | 2), _varint(len(series)), series]
     return b"".join(parts)
 
