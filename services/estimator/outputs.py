@@ -7,6 +7,7 @@ provenance and filled in by the publisher (:mod:`musclemon.estimator.publishing`
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Iterable, Sequence
 from typing import Any
@@ -188,36 +189,42 @@ def _varint(v: int) -> bytes:
             return bytes(out)
 
 
-def _packed_rows(numbers: Sequence[int], data: bytes, start: int, row_bytes: int) -> list[bytes]:
-    """Fields ``numbers[k]`` (``repeated double``, packed as proto3 packs them) holding the k-th run of
-    ``row_bytes`` little-endian doubles of ``data`` from ``start``: tag, byte length, the bytes."""
-    if row_bytes == 0:
-        return []  # proto3 writes no empty repeated field
-    size = _varint(row_bytes)
-    out: list[bytes] = []
-    for k, num in enumerate(numbers):
-        lo = start + k * row_bytes
-        out += (_varint((num << 3) | 2), size, data[lo : lo + row_bytes])
-    return out
+@functools.lru_cache(maxsize=64)
+def _series_layout(names: tuple[str, ...], n: int) -> tuple[np.ndarray, tuple[bytes, ...]]:
+    """For n samples: each field's head (tag and byte length, (fields, h) uint8) and each muscle's prefix
+    (the ``muscles`` tag, the series' length, its ``name``). Every field of a series has the same length,
+    so a series is its prefix and then, per field, the head and the field's 8 n bytes."""
+    row = 8 * n
+    size = _varint(row)
+    heads = np.array([list(_varint((num << 3) | 2) + size) for num in _SERIES_NUMBERS], dtype=np.uint8)
+    body = heads.shape[0] * (heads.shape[1] + row) if n else 0
+    prefixes = []
+    for name in names:
+        raw = name.encode("utf-8")
+        series = len(raw) + len(_varint(len(raw))) + 1 + body
+        prefixes.append(_varint((_MUSCLES_FIELD << 3) | 2) + _varint(series) + b"\x0a" + _varint(len(raw)) + raw)
+    return heads, tuple(prefixes)
 
 
 def _muscle_series_wire(stack: np.ndarray, names: Sequence[str]) -> bytes:
     """The ``muscles`` entries of a MuscleBatch in protobuf's wire format, for ``MergeFromString``.
 
-    ``stack`` is (fields, n, muscles) in the order of :data:`_SERIES_NUMBERS`. numpy writes every array
-    in one call and the library parses the result, so the message is the one ``muscles.add(...)`` would
-    build (the same bytes when serialized, tests/test_estimator_beds.py), at half the cost per batch.
+    ``stack`` is (fields, n, muscles) in the order of :data:`_SERIES_NUMBERS`; every ``repeated double``
+    packed as proto3 packs it (tag, byte length, the little-endian doubles; none when n = 0). numpy
+    lays out all of it in a few calls and the library parses the result, so the message is the one
+    ``muscles.add(...)`` would build (the same bytes when serialized, tests/test_estimator_beds.py).
     """
     n_fields, n, m = stack.shape
-    data = np.ascontiguousarray(stack.transpose(2, 0, 1), dtype="<f8").tobytes()  # [muscle][field][sample]
-    row = 8 * n
-    parts: list[bytes] = []
-    for j in range(m):
-        name = names[j].encode("utf-8")
-        fields = _packed_rows(_SERIES_NUMBERS, data, j * n_fields * row, row)
-        series = b"".join([b"\x0a", _varint(len(name)), name, *fields])
-        parts += [_varint((_MUSCLES_FIELD << 3) | 2), _varint(len(series)), series]
-    return b"".join(parts)
+    heads, prefixes = _series_layout(tuple(names), n)
+    if n == 0:
+        return b"".join(prefixes)
+    h = heads.shape[1]
+    body = np.empty((m, n_fields, h + 8 * n), dtype=np.uint8)
+    body[:, :, :h] = heads
+    body[:, :, h:] = np.ascontiguousarray(stack.transpose(2, 0, 1), dtype="<f8").view(np.uint8).reshape(m, n_fields, -1)
+    flat = body.tobytes()
+    step = n_fields * (h + 8 * n)
+    return b"".join(part for j in range(m) for part in (prefixes[j], flat[j * step : (j + 1) * step]))
 
 
 def summary_messages(
