@@ -500,73 +500,26 @@ def baseline(setup: Any, forces: list[np.ndarray], args: argparse.Namespace) -> 
     }
 
 
-def round_path(setup_text: str, forces: list[np.ndarray], args: argparse.Namespace, *, beds: int = 10) -> dict:
-    """The estimator's worker path in this process, hot: decode, stage, the round's chains, messages, encode.
-
-    ``beds`` beds share each round (stacked) and, in a second pass, each bed is a round of its own:
-    ms of CPU per raw batch for both, the floor the service's own CPU per batch is to be read against.
-    """
-    import hashlib
-
-    from musclemon.bus.service import Counters
-    from musclemon.estimator.beds import BedState
-    from musclemon.estimator.service import real_chain_factory, run_chains
-    from musclemon.messages import codec
-    from musclemon.messages import musclemon_pb2 as pb
-
-    bs = args.batch_samples
-    dt_ns = round(1e9 / args.rate_hz)
-    setup = pb.Setup(
-        header=codec.make_header(pb.Setup, ward=WARD, bed="b", source="acquisition/bench"),
-        toml=setup_text,
-        sha256=hashlib.sha256(setup_text.encode()).hexdigest(),
-        revision=1,
-    )
-
-    def raw(i: int, k: int) -> bytes:
-        f = forces[i % N_SEEDS]
-        off = (i * 997 + k * bs) % (len(f) - bs)
-        seq = list(range(k * bs, k * bs + bs))
-        msg = pb.RawBatch(
-            header=codec.make_header(pb.RawBatch, ward=WARD, bed=f"b{i}", source="acquisition/bench", batch_seq=k),
-            nominal_rate_hz=args.rate_hz,
-            seq=seq,
-            t_device_ns=[q * dt_ns for q in seq],
-            t_host_ns=[1_797_000_000_000_000_000 + q * dt_ns for q in seq],
-            adc_counts=[0] * bs,
-            force_n=f[off : off + bs].tolist(),
-            flags=[0] * bs,
-        )
-        return codec.encode(msg)
-
-    out: dict[str, float] = {}
-    for per_round, name in ((beds, "stacked"), (1, "alone")):
-        states = [BedState(WARD, f"b{i}", real_chain_factory, Counters()) for i in range(beds)]
-        for st in states:
-            st.on_setup(setup, via="bench")
-        rounds = max(20, args.baseline_batches // beds)
-        payloads = [[raw(i, k) for i in range(beds)] for k in range(rounds + 10)]
-        spent = 0.0
-        for k, row in enumerate(payloads):
-            t0 = time.process_time()
-            for g in range(0, beds, per_round):
-                msgs = [codec.decode(p, pb.RawBatch) for p in row[g : g + per_round]]
-                group = states[g : g + per_round]
-                staged = [st.stage([m]) for st, m in zip(group, msgs, strict=True)]
-                todo = [(st, sg) for st, sg, m in zip(group, staged, msgs, strict=True) if sg is not None]
-                for st, sg, m in zip(group, staged, msgs, strict=True):
-                    if sg is None:  # the first batch tells the rate: that bed is served alone
-                        for o in st.on_raw_batches([m]):
-                            codec.encode(o.message)
-                results = run_chains([st.chain for st, _ in todo], [sg.batch for _, sg in todo])
-                for (st, sg), r in zip(todo, results, strict=True):
-                    for o in st.finish(sg, r):
-                        codec.encode(o.message)
-            if k >= 10:
-                spent += time.process_time() - t0
-        out[f"round_path_{name}_ms_per_batch"] = spent / (rounds * beds) * 1e3
-    out["round_path_beds_per_round"] = float(beds)
-    return out
+def round_path(args: argparse.Namespace, *, beds: int = 10) -> dict:
+    """The estimator's worker path run hot in a process of its own (``musclemon.estimator.hot_path``):
+    CPU ms per raw batch in stacked rounds of ``beds`` beds and bed by bed (a service is run, not imported)."""
+    cmd = [
+        sys.executable,
+        "-m",
+        "musclemon.estimator.hot_path",
+        "--beds",
+        str(beds),
+        "--batches",
+        str(args.baseline_batches),
+        "--rate-hz",
+        f"{args.rate_hz:g}",
+        "--batch-samples",
+        str(args.batch_samples),
+    ]
+    done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
+    if done.returncode != 0:
+        raise RuntimeError(f"{' '.join(cmd)} failed: {done.stderr.strip()[-2000:]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 # ---- main --------------------------------------------------------------------------------------
@@ -637,7 +590,7 @@ def main(argv: list[str] | None = None) -> int:
         others = set(range(os.cpu_count() or 1)) - {args.cpu}
         os.sched_setaffinity(0, others)
     base = baseline(setup, forces, args)
-    base |= round_path(setup_text, forces, args)
+    base |= round_path(args)
     print(f"machine: {_machine()}")
     print(
         f"baseline (chain alone, in-process, {args.batch_samples}-sample batches): median "
