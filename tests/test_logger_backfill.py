@@ -43,3 +43,15 @@ def test_stopping_settles_every_open_hole() -> None:
     book.add(Gap(KEY + "x", "s", 7, 7))
     settled = book.settle_all()
     assert sorted(g.first_seq for s in settled for g in s.missing) == [3, 7] and book.open_gaps == 0
+
+
+def test_only_a_few_cache_queries_are_out_at_once() -> None:
+    book = BackfillBook(max_in_flight=2)
+    for b in range(5):
+        book.add(Gap(f"{KEY}{b}", "s", 1, 1))
+    first = book.requests()
+    assert len(first) == 2 and book.requests() == [], "the others wait"
+    book.settle(*first[0])
+    (nxt,) = book.requests()
+    assert nxt[0] not in {k for k, _ in first}
+    assert book.open_gaps == 4

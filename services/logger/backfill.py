@@ -38,25 +38,32 @@ class Settled:
 class BackfillBook:
     """Open gaps by key; each asked for once in a query of its key's caches."""
 
-    def __init__(self) -> None:
+    def __init__(self, *, max_in_flight: int = 4) -> None:
         self._open: dict[str, list[_Open]] = {}
         self._next_query = 0
+        self._in_flight: set[int] = set()
+        self.max_in_flight = max(1, int(max_in_flight))
 
     def add(self, gap: Gap) -> None:
         self._open.setdefault(gap.key, []).append(_Open(gap))
 
     def requests(self) -> list[tuple[str, int]]:
-        """(key, query id) of the queries to send now: one per key with gaps not yet asked for.
+        """(key, query id) of the queries to send now: one per key with gaps not yet asked for, at most
+        ``max_in_flight`` out at once (a router restart can open a hole in every stream of a ward: each
+        query fetches a whole cache, so they go a few at a time; the others wait their turn).
 
         A gap found while its key's query is out waits for the next one: the reply may have been made
         before the gap's messages were in the cache.
         """
         out = []
         for key, gaps in self._open.items():
+            if len(self._in_flight) >= self.max_in_flight:
+                break
             new = [g for g in gaps if g.query is None]
             if new:
                 qid = self._next_query
                 self._next_query += 1
+                self._in_flight.add(qid)
                 for g in new:
                     g.query = qid
                 out.append((key, qid))
@@ -73,6 +80,7 @@ class BackfillBook:
 
     def settle(self, key: str, query: int) -> list[Settled]:
         """The query ``query`` of ``key`` ended: its gaps are closed with what came back."""
+        self._in_flight.discard(query)
         gaps = self._open.get(key, [])
         done = [g for g in gaps if g.query == query]
         rest = [g for g in gaps if g.query != query]
@@ -86,6 +94,7 @@ class BackfillBook:
         """Stopping: every open gap is closed with what came back so far."""
         out = [_settled(g) for gaps in self._open.values() for g in gaps]
         self._open.clear()
+        self._in_flight.clear()
         return out
 
     @property

@@ -113,6 +113,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=BACKFILL_TIMEOUT_S,
         help=f"how long a cache query for a hole may take (default {BACKFILL_TIMEOUT_S:g} s)",
     )
+    p.add_argument(
+        "--backfill-max-queries",
+        type=int,
+        default=4,
+        help="cache queries for holes out at once; the others wait their turn (default 4)",
+    )
     p.add_argument("--instance", default=None, help="instance id in the status keys (default: <host>-<pid>)")
     add_bus_args(p)
     return p
@@ -131,6 +137,8 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
             parser.error(f"--{name.replace('_', '-')} must be positive, got {v}")
     if args.max_queue_messages < 1:
         parser.error(f"--max-queue-messages must be >= 1, got {args.max_queue_messages}")
+    if args.backfill_max_queries < 1:
+        parser.error(f"--backfill-max-queries must be >= 1, got {args.backfill_max_queries}")
     if args.buffer_messages < 0:
         parser.error(f"--buffer-messages must be >= 0, got {args.buffer_messages}")
     expr = args.keys or keys.ward_expr(ward)
@@ -154,6 +162,7 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         buffer_messages=int(args.buffer_messages),
         resume=not args.no_resume,
         backfill=not args.no_backfill,
+        backfill_max_queries=int(args.backfill_max_queries),
     )
     return LoggerConfig(
         zenoh=zconf,

@@ -79,6 +79,7 @@ class RecorderSettings:
     buffer_messages: int = 200_000
     resume: bool = True
     backfill: bool = False  # hold gaps open for a query of the publishers' caches (the service sets it)
+    backfill_max_queries: int = 4  # cache queries out at once
     extra_metadata: dict[str, str] = field(default_factory=dict)
 
 
@@ -115,7 +116,7 @@ class Recorder:
         self._dropped = 0
         self._event_seq = 0
         self._gaps = GapTracker()
-        self.backfill = BackfillBook()
+        self.backfill = BackfillBook(max_in_flight=settings.backfill_max_queries)
         self._setups: dict[str, pb.Setup] = {}
         self._warned_keys: set[str] = set()
         self.resumed_from: Path | None = None
