@@ -199,3 +199,40 @@ def test_resume_reads_a_torn_previous_file(tmp_path) -> None:
     rec2.close()
     (gap,) = events(recordings_of(tmp_path, WARD)[-1], "gap")
     assert (gap.first_seq, gap.last_seq) == (last + 1, 39), "the lost open chunk and the pause are one gap"
+
+
+def test_backfill_fills_a_hole_and_a_rewritten_chunk_does_not_reopen_it(tmp_path, monkeypatch) -> None:
+    """With backfill on, a hole waits for its cache query; what comes back is written once, even when the
+    chunk holding it must be written again after a disk error (it is not seen by the gap tracker twice)."""
+    now = [0]
+    counters = Counters()
+    s = RecorderSettings(out_dir=tmp_path, ward=WARD, instance="t", keys_expr="x", retry_s=1.0, backfill=True)
+    rec = Recorder(s, counters, mono_ns=lambda: now[0])
+    rec.start()
+    for i in (0, 1, 2, 6):  # 3..5 missed
+        rec.handle(RAW, codec.encode(raw_msg(i)), 10**18 + i)
+    ((key, query),) = rec.backfill_requests()
+    assert key == RAW and counters.get("gaps") == 0, "not lost yet: the caches are asked first"
+    for i in (3, 4, 5, 4):  # the cache's copies (4 twice: a second publisher's cache)
+        rec.handle_backfill(RAW, codec.encode(raw_msg(i)), 10**18 + 100 + i)
+    rec.backfill_done(key, query, 10**18 + 200)
+    assert counters.get("messages_recovered") == 3 and counters.get("backfill_unneeded") == 1
+    w = rec.writer
+
+    def broken(*a, **kw):
+        raise RecordingError(f"cannot write {w.path}: No space left on device")
+
+    monkeypatch.setattr(w, "write", broken)
+    rec.handle(RAW, codec.encode(raw_msg(7)), 10**18 + 7)  # fails: the open chunk goes back to the buffer
+    assert rec.writer is None
+    now[0] = 2 * 10**9
+    rec.tick()  # a new file: the open chunk (with the recovered 3..5) is written again
+    rec.handle(RAW, codec.encode(raw_msg(8)), 10**18 + 8)
+    assert rec.backfill_requests() == [], "no hole reopened by the rewrite"
+    rec.close()
+    files = recordings_of(tmp_path, WARD)
+    seqs = sorted({m.decode().header.batch_seq for m in read_messages(files) if m.topic == RAW})
+    assert seqs == list(range(9))
+    assert events(files, "gap") == [] and counters.get("gaps") == 0
+    # (its `recovered` event was in the abandoned file's open chunk: events are published on the bus too)
+    assert counters.get("gaps_recovered") == 1 and counters.get("gaps_detected") == 1

@@ -108,10 +108,11 @@ class Recorder:
         self.error: str = ""
         self._file_started_mono = 0
         self._next_retry_mono = 0
-        self._buffer: collections.deque[tuple[str, bytes, int]] = collections.deque()
+        # (key, payload, log time, seen): seen by the gap tracker already (or recovered from a cache), not again
+        self._buffer: collections.deque[tuple[str, bytes, int, bool]] = collections.deque()
         # samples in the open chunk: on a write error they go back to the buffer, so a failing disk
         # loses nothing that the buffer can hold
-        self._unflushed: list[tuple[str, bytes, int]] = []
+        self._unflushed: list[tuple[str, bytes, int, bool]] = []
         self._chunks_seen = 0
         self._dropped = 0
         self._event_seq = 0
@@ -197,7 +198,9 @@ class Recorder:
             self.counters.add("backfill_unneeded")
             return
         self.counters.add("messages_recovered")
-        self._write_sample(key, data, log_time_ns, recovered=True)
+        # logged at its publish time, so that readers (merging by log time) and replays see the stream in
+        # order; the `recovered` event says when it came
+        self._write_sample(key, data, header.publish_time_ns or log_time_ns, seen=True)
 
     def backfill_done(self, key: str, query: int, log_time_ns: int) -> None:
         """The cache query ``query`` of ``key`` ended: what is still missing is lost for good."""
@@ -255,7 +258,8 @@ class Recorder:
 
     # ---- internals ----------------------------------------------------------------------------
 
-    def _write_sample(self, key: str, data: bytes, log_time_ns: int, *, recovered: bool = False) -> None:
+    def _write_sample(self, key: str, data: bytes, log_time_ns: int, *, seen: bool = False) -> None:
+        """Write one message; ``seen``: the gap tracker has had it already (a rewrite) or must not (recovered)."""
         try:
             topic = topic_for_key(key)
         except KeyParseError as exc:
@@ -278,7 +282,7 @@ class Recorder:
                 )
             return
         assert header is not None
-        if tracked(key) and not recovered:
+        if tracked(key) and not seen:
             gap = self._gaps.see(key, header.source, header.batch_seq)
             if gap is not None:
                 if self.s.backfill:
@@ -290,7 +294,7 @@ class Recorder:
             self._remember_setup(key, data)
         w = self.writer
         if w is None:  # a gap event's write failed just now
-            self._buffer_or_drop(key, data, log_time_ns)
+            self._buffer_or_drop(key, data, log_time_ns, seen=True)
             return
         try:
             w.write(
@@ -302,14 +306,14 @@ class Recorder:
                 sequence=header.batch_seq,
             )
         except RecordingError as exc:
-            self._unflushed.append((key, data, log_time_ns))
+            self._unflushed.append((key, data, log_time_ns, True))
             self._fail(exc)
             return
         if w.chunks_closed != self._chunks_seen:
             self._chunks_seen = w.chunks_closed
             self._unflushed.clear()
         else:
-            self._unflushed.append((key, data, log_time_ns))
+            self._unflushed.append((key, data, log_time_ns, True))
         self.counters.add("messages_written")
         self.counters.add("bytes_written", len(data))
         if w.bytes_written >= self.s.rotate_bytes:
@@ -337,9 +341,9 @@ class Recorder:
         except RecordingError as exc:
             self._fail(exc)
 
-    def _buffer_or_drop(self, key: str, data: bytes, log_time_ns: int) -> None:
+    def _buffer_or_drop(self, key: str, data: bytes, log_time_ns: int, *, seen: bool = False) -> None:
         if len(self._buffer) < self.s.buffer_messages:
-            self._buffer.append((key, data, log_time_ns))
+            self._buffer.append((key, data, log_time_ns, seen))
         else:
             self._dropped += 1
             self.counters.add("messages_dropped")
@@ -349,8 +353,8 @@ class Recorder:
             n, self._dropped = self._dropped, 0
             self._record_event("dropped", text=f"{n} messages dropped while the disk could not be written")
         while self._buffer and self.writer is not None:
-            key, data, t = self._buffer.popleft()
-            self._write_sample(key, data, t)
+            key, data, t, seen = self._buffer.popleft()
+            self._write_sample(key, data, t, seen=seen)
 
     def _open_file(self) -> None:
         start = self._utc()
