@@ -141,3 +141,31 @@ def _drain_for(q: queue.Queue, key: str) -> bool:
         if q.get_nowait()[0] == key:
             found = True
     return found
+
+
+def test_a_shutdown_that_hangs_leaves_every_threads_stack_on_stderr(tmp_path) -> None:
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    code = (
+        "import threading, time\n"
+        "from musclemon.bus.service import install_stop_handlers\n"
+        "stop = threading.Event()\n"
+        "install_stop_handlers(stop, watchdog_s=0.5)\n"
+        "print('up', flush=True)\n"
+        "stop.wait()\n"
+        "def stuck_in_shutdown():\n"
+        "    time.sleep(30)\n"
+        "stuck_in_shutdown()\n"
+    )
+    p = subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        assert p.stdout.readline().strip() == "up"
+        p.send_signal(signal.SIGTERM)
+        time.sleep(2.0)
+    finally:
+        p.kill()
+        _, err = p.communicate(timeout=10)
+    assert "Timeout" in err and "stuck_in_shutdown" in err, err

@@ -444,8 +444,9 @@ def test_a_full_receive_queue_drops_with_a_count_and_gap_events(service, bus_arg
     assert log.stop() == 0
     files = recordings_of(tmp_path, WARD)
     seqs = batch_seqs(files, raw_key)
-    # in order (a recovered one is logged at its publish time), no message twice, and some lost
-    assert seqs == sorted(seqs) and len(seqs) == len(set(seqs)) and len(seqs) < n + 1
+    # no message twice, and some lost (these test messages carry no publish time, so one recovered from
+    # the cache of 1 is logged when it came, after later ones)
+    assert len(seqs) == len(set(seqs)) and len(seqs) < n + 1
     covered = set(seqs)
     for gap in events(files, "gap"):
         assert gap.key == raw_key

@@ -6,6 +6,7 @@ leave their ``with`` blocks, which undeclares everything and closes the session 
 
 from __future__ import annotations
 
+import faulthandler
 import logging
 import os
 import signal
@@ -27,13 +28,25 @@ def default_instance() -> str:
     return f"{host}-{os.getpid()}"
 
 
-def install_stop_handlers(stop: threading.Event) -> None:
-    """SIGINT and SIGTERM set ``stop`` (only from the main thread; elsewhere, callers own stop)."""
+SHUTDOWN_DUMP_S = 8.0
+"""A process still running this long after its stop signal writes every thread's stack to stderr."""
+
+
+def install_stop_handlers(stop: threading.Event, *, watchdog_s: float | None = SHUTDOWN_DUMP_S) -> None:
+    """SIGINT and SIGTERM set ``stop`` (only from the main thread; elsewhere, callers own stop).
+
+    The first signal also arms a watchdog (``faulthandler``, which runs even when a thread holds the
+    interpreter inside native code): a shutdown that hangs leaves the stacks of all threads on stderr
+    after ``watchdog_s`` (None: no watchdog, for supervisors whose orderly stop takes long: the demo),
+    so the supervisor's log says where, instead of only "killed".
+    """
     if threading.current_thread() is not threading.main_thread():
         return
 
     def _handler(signum: int, _frame: Any) -> None:
         log.info("signal %s: stopping", signal.Signals(signum).name)
+        if not stop.is_set() and watchdog_s is not None:
+            faulthandler.dump_traceback_later(watchdog_s, exit=False)
         stop.set()
 
     signal.signal(signal.SIGINT, _handler)

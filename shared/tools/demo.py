@@ -81,7 +81,7 @@ def main(argv: list[str] | None = None) -> int:
     except InvalidIdError as exc:
         parser.error(str(exc))
     stop = threading.Event()
-    install_stop_handlers(stop)
+    install_stop_handlers(stop, watchdog_s=None)  # its orderly stop of the services may take a minute
     return run(args, stop)
 
 
@@ -239,6 +239,8 @@ def _stop_all(children: list[Child], timeout_s: float = 15.0) -> dict[str, int |
                 codes[c.name] = c.proc.wait(max(0.1, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
                 print(f"musclemon demo: {c.name} did not stop in {timeout_s:g} s; killing it", flush=True)
+                for line in c.lines[-60:]:  # its last words (a hung shutdown leaves every thread's stack)
+                    print(f"musclemon demo: [{c.name}] {line}", flush=True)
                 codes[c.name] = None
             finally:
                 try:
