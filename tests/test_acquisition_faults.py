@@ -135,7 +135,9 @@ def test_stall_is_detected_and_the_stream_resumes(harness):
 
 def test_unplug_port_vanishes_then_replug_under_the_same_name(harness):
     h = harness().start()
-    n0 = _streaming(h)
+    # a reboot is recognised by the device's count going back (docs/serial-protocol.md): stream long enough
+    # that the samples the rebooted device sends before the host reopens the port do not outnumber these
+    n0 = _streaming(h, 600)
     old = h.dev.path
     h.dev.unplug()
     wait_for(lambda: not os.path.exists(old), 5, what="the pty to vanish")
@@ -144,7 +146,7 @@ def test_unplug_port_vanishes_then_replug_under_the_same_name(harness):
     assert h.statuses[-1].gauges["connected"] == 0.0 and "disconnected" in h.statuses[-1].text
     h.dev.replug()  # new pty, same symlink, device reboots
     _resumes(h, n0)
-    assert h.wait_counter("reconnects") >= 1 and h.counter("resets") == 1
+    assert h.wait_counter("reconnects") >= 1 and h.wait_counter("resets") == 1
     h.assert_clean()
 
 

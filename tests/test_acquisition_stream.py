@@ -77,6 +77,18 @@ def test_after_a_reconnect_any_step_back_is_a_reset():
     assert run.session == 2 and tr.counters.resets == 1
 
 
+def test_after_a_reconnect_a_clock_that_went_back_is_a_reset_even_if_the_sequence_did_not():
+    tr = SequenceTracker(first_session=1)
+    _proc(tr, [40, 41], [40 * 12500, 41 * 12500])
+    tr.expect_reset()  # the port came back; the device rebooted and sent 60 samples nobody read
+    (run,) = _proc(tr, [60, 61], [60 * 1000, 61 * 1000])  # seq forward, clock far behind
+    assert run.session == 2 and run.flags[0] & RESET and tr.counters.resets == 1
+    assert tr.counters.gaps == 0, "a reboot is a new session, not a gap in the old one"
+    tr.expect_reset()  # a hello, the device simply continues (clock forward): no reset
+    (run,) = _proc(tr, [62], [62 * 1000])
+    assert run.session == 2 and tr.counters.resets == 1
+
+
 def test_32_bit_wrap_of_sequence_and_clock_is_unwrapped():
     tr = SequenceTracker(first_session=1)
     seq = [U32 - 2, U32 - 1, 0, 1]

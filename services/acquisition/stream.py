@@ -131,7 +131,13 @@ class SequenceTracker:
         back = d <= 0
         is_reset = back & ((seq32 < RESET_SEQ_LIMIT) | (d < -DUPLICATE_WINDOW))
         if self._maybe_reset:
-            is_reset[0] |= bool(back[0])
+            # after a reconnect or a hello, a step back of the sequence or of the device clock is a reboot:
+            # the clock restarts at boot even when more samples were lost than the device had sent before
+            clock_back = False
+            if prev is not None and self._last_t32 is not None:
+                dt0 = int(t32[0]) - self._last_t32
+                clock_back = -_HALF <= dt0 < 0  # (a step below -2**31 µs is micros() wrapping forward)
+            is_reset[0] |= bool(back[0]) or clock_back
             self._maybe_reset = False
         reset_at = np.flatnonzero(is_reset)
         end = int(reset_at[0]) if reset_at.size else seq32.shape[0]
