@@ -14,29 +14,15 @@ import hashlib
 import json
 import time
 
-import numpy as np
-
+from musclemon.bedsetup import parse_setup
 from musclemon.bus.service import Counters
 from musclemon.estimator.beds import BedState
 from musclemon.estimator.service import real_chain_factory, run_chains
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
+from musclemon.tools.bench_estimator import N_SEEDS, WARD, simulated_forces
 
-WARD = "bench"
-N_SEEDS = 8
 HOST_T0_NS = 1_797_000_000_000_000_000
-
-
-def _forces(setup_text: str, n_samples: int, rate_hz: float) -> list[np.ndarray]:
-    from musclemon.bedsetup import parse_setup
-    from musclemon.simulate.patient import ExercisePlan, PatientSimulator
-
-    setup = parse_setup(setup_text)
-    plan = ExercisePlan(sets=1000, lead_in_s=0.5, rest_between_sets_s=10.0)
-    return [
-        np.asarray(PatientSimulator(setup, plan, rate_hz=rate_hz, seed=s).block(n_samples).force_n, float)
-        for s in range(N_SEEDS)
-    ]
 
 
 def measure(setup_text: str, *, beds: int, batches: int, rate_hz: float, batch_samples: int) -> dict[str, float]:
@@ -44,7 +30,7 @@ def measure(setup_text: str, *, beds: int, batches: int, rate_hz: float, batch_s
     bs = batch_samples
     dt_ns = round(1e9 / rate_hz)
     rounds = max(20, batches // beds)
-    forces = _forces(setup_text, (rounds + 10) * bs + 2000, rate_hz)
+    forces = simulated_forces(parse_setup(setup_text), (rounds + 10) * bs + 2000, rate_hz)
     setup = pb.Setup(
         header=codec.make_header(pb.Setup, ward=WARD, bed="b", source="acquisition/bench"),
         toml=setup_text,

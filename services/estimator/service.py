@@ -43,17 +43,19 @@ def run_chains(chains: list[Any], batches: list[tuple]) -> list[Any]:
     from musclemon.model.chain import BedChain, process_many
 
     out: list[Any] = [None] * len(chains)
-    real = [k for k, c in enumerate(chains) if type(c) is BedChain]
+    real: list[int] = []
+    for k, c in enumerate(chains):
+        if type(c) is BedChain:
+            real.append(k)
+            continue
+        seq, t_ns, force, gap = batches[k]
+        try:
+            out[k] = c.process(seq, t_ns, force, gap_before=gap)
+        except Exception as exc:  # this bed's failure only
+            out[k] = exc
     if real:
         for k, r in zip(real, process_many([chains[k] for k in real], [batches[k] for k in real]), strict=True):
             out[k] = r
-    for k, c in enumerate(chains):
-        if out[k] is None and k not in real:
-            seq, t_ns, force, gap = batches[k]
-            try:
-                out[k] = c.process(seq, t_ns, force, gap_before=gap)
-            except Exception as exc:  # this bed's failure only
-                out[k] = exc
     return out
 
 

@@ -35,10 +35,14 @@ class Settled:
     missing: list[Gap]
 
 
+MAX_IN_FLIGHT = 4
+"""Cache queries out at once by default (each fetches a whole cache)."""
+
+
 class BackfillBook:
     """Open gaps by key; each asked for once in a query of its key's caches."""
 
-    def __init__(self, *, max_in_flight: int = 4) -> None:
+    def __init__(self, *, max_in_flight: int = MAX_IN_FLIGHT) -> None:
         self._open: dict[str, list[_Open]] = {}
         self._next_query = 0
         self._in_flight: set[int] = set()

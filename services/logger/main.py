@@ -29,6 +29,7 @@ from musclemon.bus.session import open_session
 from musclemon.contract import topic_for_key
 from musclemon.errors import InvalidIdError
 from musclemon.ids import validate_id
+from musclemon.logger.backfill import MAX_IN_FLIGHT
 from musclemon.logger.recorder import SERVICE, Recorder, RecorderSettings
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
@@ -116,8 +117,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--backfill-max-queries",
         type=int,
-        default=4,
-        help="cache queries for holes out at once; the others wait their turn (default 4)",
+        default=MAX_IN_FLIGHT,
+        help=f"cache queries for holes out at once; the others wait their turn (default {MAX_IN_FLIGHT})",
     )
     p.add_argument("--instance", default=None, help="instance id in the status keys (default: <host>-<pid>)")
     add_bus_args(p)

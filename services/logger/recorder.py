@@ -28,7 +28,7 @@ from musclemon._version import __version__
 from musclemon.bus.service import Counters
 from musclemon.contract import topic_for_key
 from musclemon.errors import DecodeError, KeyParseError, RecordingError
-from musclemon.logger.backfill import BackfillBook, Settled
+from musclemon.logger.backfill import MAX_IN_FLIGHT, BackfillBook, Settled
 from musclemon.logger.gaps import Gap, GapTracker, peek_header, tracked
 from musclemon.messages import SCHEMA_VERSION, codec
 from musclemon.messages import musclemon_pb2 as pb
@@ -79,7 +79,7 @@ class RecorderSettings:
     buffer_messages: int = 200_000
     resume: bool = True
     backfill: bool = False  # hold gaps open for a query of the publishers' caches (the service sets it)
-    backfill_max_queries: int = 4  # cache queries out at once
+    backfill_max_queries: int = MAX_IN_FLIGHT  # cache queries out at once
     extra_metadata: dict[str, str] = field(default_factory=dict)
 
 

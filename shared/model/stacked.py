@@ -140,14 +140,12 @@ def _stacked(preps: list[PreparedModel], inputs: list[KinematicsIn], opt: ModelO
     b = inertia * alpha - band - grav - passive_moment
     finite_rows &= np.isfinite(b)
     bed_ok = np.logical_and.reduceat(finite_rows, starts)
-    if not bed_ok.all():
-        # leave the bed to muscle_states; the others' rows are row-wise and unaffected by its values
-        b = np.where(np.repeat(bed_ok, counts), b, 0.0)
-        r_eq = np.where(np.repeat(bed_ok, counts)[:, None], r_eq, 0.0)
-        hi = np.where(np.repeat(bed_ok, counts)[:, None], hi, 0.0)
     off = passive_mt if opt.cost == "total" else np.zeros((n, m))
     if not bed_ok.all():
-        off = np.where(np.repeat(bed_ok, counts)[:, None], off, 0.0)
+        # leave the bed to muscle_states; the others' rows are row-wise and unaffected by its values
+        row_ok = np.repeat(bed_ok, counts)
+        b = np.where(row_ok, b, 0.0)
+        r_eq, hi, off = (np.where(row_ok[:, None], a, 0.0) for a in (r_eq, hi, off))
     lo = np.zeros((n, m))
     sol = so.solve_waterfill_valid(r_eq, b, lo, hi, off, _per_row([c.half_inv_weight for c in cs], counts))
 

@@ -110,7 +110,8 @@ def build_parser() -> argparse.ArgumentParser:
 # ---- simulated beds --------------------------------------------------------------------------------
 
 
-def _forces(setup: Any, n_samples: int, rate_hz: float) -> list[np.ndarray]:
+def simulated_forces(setup: Any, n_samples: int, rate_hz: float) -> list[np.ndarray]:
+    """Band force of :data:`N_SEEDS` simulated patients exercising without end, N (one array per seed)."""
     from musclemon.simulate.patient import ExercisePlan, PatientSimulator
 
     plan = ExercisePlan(sets=1000, lead_in_s=0.5, rest_between_sets_s=10.0)
@@ -585,7 +586,7 @@ def main(argv: list[str] | None = None) -> int:
     steps = [int(x) for x in args.beds.split(",")] if args.beds else list(DEFAULT_STEPS)
     ramp = [] if (args.no_ramp or args.beds) else [n for n in RAMP_AFTER if n <= args.max_beds]
     total_s = args.duration_s + args.warmup_s + 60
-    forces = _forces(setup, int(total_s * args.rate_hz) + 10 * args.batch_samples + 10_000, args.rate_hz)
+    forces = simulated_forces(setup, int(total_s * args.rate_hz) + 10 * args.batch_samples + 10_000, args.rate_hz)
     if hasattr(os, "sched_setaffinity") and (os.cpu_count() or 1) > 1 and args.cpu >= 0:
         others = set(range(os.cpu_count() or 1)) - {args.cpu}
         os.sched_setaffinity(0, others)
