@@ -411,16 +411,11 @@ class EjaemStream:
         :meth:`assemble` compute there, with the same arithmetic (so the same bits) and without their
         per-sample masks.
         """
-        if self._seg_count < self.n_window or self._last_t is None:
+        if not self._steady_follows(seq, t):
             return None
         n = len(f)
-        # _fast_ok's order and gap checks
-        if int(seq[0]) != self._last_seq + 1 or int(seq[-1]) - int(seq[0]) != n - 1:
-            return None
+        # _fast_ok's order and gap checks within the batch
         if n > 2 and not np.logical_and.reduce(seq[1:] - seq[:-1] == 1):
-            return None
-        t0 = int(t[0])
-        if not (self._last_t < t0 and t0 - self._last_t <= self._gap_ns):
             return None
         if n > 1:
             dt = t[1:] - t[:-1]
@@ -458,6 +453,17 @@ class EjaemStream:
         if np.maximum.reduce(theta) > MAX_ANGLE_RAD:
             return None
         return self._fast(t, theta, length, f, np.zeros(n, np.uint32))
+
+    def _steady_follows(self, seq: np.ndarray, t: np.ndarray) -> bool:
+        """:meth:`_steady`'s scalar checks (also :mod:`musclemon.ejaem.stacked`'s): warm-up over, and the
+        non-empty batch continues the last one (next seq, its last seq n − 1 later, a first time step in
+        (0, gap])."""
+        if self._seg_count < self.n_window or self._last_t is None:
+            return False
+        if int(seq[0]) != self._last_seq + 1 or int(seq[-1]) - int(seq[0]) != len(seq) - 1:
+            return False
+        t0 = int(t[0])
+        return self._last_t < t0 and t0 - self._last_t <= self._gap_ns
 
     def _fast_ok(self, seq: np.ndarray, t: np.ndarray, flags: np.ndarray) -> bool:
         """True for the common batch: in order, no gap, no invalid sample, warm-up over, no slack change."""
@@ -499,13 +505,18 @@ class EjaemStream:
             )
         else:
             omega, alpha = d
+        self._advance(k, int(t[-1]), all_t[-(self.n_window - 1) :], all_th[-(self.n_window - 1) :])
+        return self.assemble(theta, omega, alpha, length, f, flags)
+
+    def _advance(self, k: int, last_t_ns: int, hist_t: np.ndarray, hist_theta: np.ndarray) -> None:
+        """The state after a full-window batch of ``k`` samples (:meth:`_fast`, and the stacked pass of
+        :mod:`musclemon.ejaem.stacked`): its last time (ns) and the last N − 1 times (ns) and angles (rad)."""
         self._seg_count += k
         self._time_fault_run = 0
-        self._last_t = int(t[-1])
+        self._last_t = last_t_ns
         self._last_seq += k
-        self._hist_t = all_t[-(self.n_window - 1) :]
-        self._hist_theta = all_th[-(self.n_window - 1) :]
-        return self.assemble(theta, omega, alpha, length, f, flags)
+        self._hist_t = hist_t
+        self._hist_theta = hist_theta
 
     def assemble(
         self,

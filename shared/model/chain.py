@@ -104,26 +104,70 @@ class _MusclePipeline:
 
     def finish(self, t_device_ns: np.ndarray, kin: EjaemResult, states: MuscleStates) -> tuple[MuscleStates, list]:
         """The stateful rest of :meth:`run` once the batch's muscle states are known: flags, segmentation, work."""
-        theta = np.asarray(kin.theta_rad, float)
+        t_ns, power, starts, no_inc, summaries = self._segment(t_device_ns, kin, states)
+        self.integrator.update(t_ns * 1e-9, states, reset=starts, no_increment=no_inc, power_w=power)
+        return states, summaries
+
+    def _segment(
+        self, t_device_ns: np.ndarray, kin: EjaemResult, states: MuscleStates
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list]:
+        """:meth:`finish` up to the work integral: (t_ns, power, set starts, no-increment mask, summaries)."""
         kin_flags = np.asarray(kin.flags, dtype=np.uint32)
         states.flags |= kin_flags
         t_ns = np.asarray(t_device_ns, np.int64)
         power = states.active_power_w + states.passive_power_w
         rec = Records(
-            t_device_ns=t_ns,
-            theta_rad=theta,
-            omega_rad_s=np.asarray(kin.omega_rad_s, float),
-            rope_force_n=np.asarray(kin.rope_force_n, float),
-            band_length_m=np.asarray(kin.band_length_m, float),
-            force_n=states.force_n,
-            fiber_length_m=states.fiber_length_m,
-            fiber_velocity_m_s=states.fiber_velocity_m_s,
-            power_w=power,
+            t_ns,
+            np.asarray(kin.theta_rad, float),
+            np.asarray(kin.omega_rad_s, float),
+            np.asarray(kin.rope_force_n, float),
+            np.asarray(kin.band_length_m, float),
+            states.force_n,
+            states.fiber_length_m,
+            states.fiber_velocity_m_s,
+            power,
         )
         starts, summaries = self.segmenter.feed(rec)
         no_inc = (kin_flags & _NO_INCREMENT) != 0
-        self.integrator.update(t_ns * 1e-9, states, reset=starts, no_increment=no_inc, power_w=power)
-        return states, summaries
+        return t_ns, power, starts, no_inc, summaries
+
+
+def _finish_many(
+    pipes: Sequence[_MusclePipeline],
+    t_device_ns: Sequence[np.ndarray],
+    kins: Sequence[EjaemResult],
+    states: Sequence[MuscleStates],
+) -> list[tuple[MuscleStates, list] | Exception]:
+    """``[pipe.finish(t, kin, st) ...]`` (or the exception each raised), bit for bit, the work integrals of
+    the beds in one stacked pass (:meth:`WorkIntegrator.update_many`)."""
+    if len({id(p) for p in pipes}) < len(pipes):  # a bed twice: its batches in turn
+        out: list[tuple[MuscleStates, list] | Exception] = []
+        for pipe, t, kin, st in zip(pipes, t_device_ns, kins, states, strict=True):
+            try:
+                out.append(pipe.finish(t, kin, st))
+            except Exception as exc:
+                out.append(exc)
+        return out
+    res: list = [None] * len(pipes)
+    ok: list[int] = []
+    parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list]] = []
+    for k, (pipe, t, kin, st) in enumerate(zip(pipes, t_device_ns, kins, states, strict=True)):
+        try:
+            parts.append(pipe._segment(t, kin, st))
+            ok.append(k)
+        except Exception as exc:  # this bed's failure only (no work integral, as in finish)
+            res[k] = exc
+    errors = WorkIntegrator.update_many(
+        [pipes[k].integrator for k in ok],
+        [x[0] * 1e-9 for x in parts],
+        [states[k] for k in ok],
+        reset=[x[2] for x in parts],
+        no_increment=[x[3] for x in parts],
+        power_w=[x[1] for x in parts],
+    )
+    for k, x, err in zip(ok, parts, errors, strict=True):
+        res[k] = err if err is not None else (states[k], x[4])
+    return res
 
 
 class BedChain:
@@ -195,11 +239,14 @@ def process_many(chains: Sequence[BedChain], batches: Sequence[BatchIn]) -> list
 
     out: list[ChainResult | Exception | None] = [None] * len(chains)
     kins: dict[int, EjaemResult] = {}
-    for k, (chain, (seq, t_ns, force, gap)) in enumerate(zip(chains, batches, strict=True)):
-        try:
-            kins[k] = chain.ejaem.process(seq, t_ns, force, gap)
-        except Exception as exc:  # this bed's failure only
-            out[k] = exc
+    # the beds' EJAEM in one stacked pass as well (row-wise too: the same bits, musclemon.ejaem.stacked)
+    from musclemon.ejaem.stacked import process_many as ejaem_many
+
+    for k, kin in enumerate(ejaem_many([chain.ejaem for chain in chains], batches)):
+        if isinstance(kin, Exception):  # this bed's failure only
+            out[k] = kin
+        else:
+            kins[k] = kin
     # one stacked pass per set of options (the estimator's chains share theirs)
     by_options: dict[ModelOptions, list[int]] = {}
     for k in kins:
@@ -211,16 +258,25 @@ def process_many(chains: Sequence[BedChain], batches: Sequence[BatchIn]) -> list
             )
         except Exception:  # find the bed it was: each alone (the same values, raised where they belong)
             states = [None] * len(idx)
+        ready: list[tuple[int, MuscleStates]] = []
         for k, st in zip(idx, states, strict=True):
-            chain = chains[k]
+            if st is not None:
+                ready.append((k, st))
+                continue
             try:
-                if st is None:
-                    st, summaries = chain._pipe.run(np.asarray(batches[k][1], np.int64), kins[k])
-                else:
-                    st, summaries = chain._pipe.finish(np.asarray(batches[k][1], np.int64), kins[k], st)
+                st, summaries = chains[k]._pipe.run(np.asarray(batches[k][1], np.int64), kins[k])
                 out[k] = ChainResult(kins[k], st, summaries)
             except Exception as exc:
                 out[k] = exc
+        # the beds' segmentation, then their work integrals stacked (each bed's own bits)
+        done = _finish_many(
+            [chains[k]._pipe for k, _ in ready],
+            [np.asarray(batches[k][1], np.int64) for k, _ in ready],
+            [kins[k] for k, _ in ready],
+            [st for _, st in ready],
+        )
+        for (k, _), r in zip(ready, done, strict=True):
+            out[k] = r if isinstance(r, Exception) else ChainResult(kins[k], *r)
     return out  # type: ignore[return-value]
 
 

@@ -572,6 +572,132 @@ class WorkIntegrator:
             self._last_power, self._last_t = None, None
         self._ref_length = ref[-1].copy()
 
+    def _carries(self, t: np.ndarray, power: np.ndarray, reset: np.ndarray) -> bool:
+        """Whether :meth:`update` takes :meth:`_update_carried` for these (float64, (n,) and (n, m)) inputs."""
+        return (
+            self._last_power is not None
+            and t.ndim == 1
+            and t.shape[0] > 0
+            and t.dtype == np.float64
+            and power.dtype == np.float64
+            and power.shape == (t.shape[0], self._m)
+            and not np.logical_or.reduce(reset)
+        )
+
+    @staticmethod
+    def update_many(
+        integrators: list[WorkIntegrator],
+        t_s: list[np.ndarray],
+        states: list[MuscleStates],
+        *,
+        reset: list[np.ndarray],
+        no_increment: list[np.ndarray],
+        power_w: list[np.ndarray],
+    ) -> list[Exception | None]:
+        """:meth:`update` of each integrator (distinct ones) with its batch, bit for bit, stacked where it can be.
+
+        The integrators in the carried case (no set start, finite power carried) with the same batch length
+        are done in one pass over a (beds, samples, muscles) stack: every step is elementwise, and the
+        running sum is ``np.cumsum`` along the samples of each bed, which adds in the same order as the
+        bed's own ``np.cumsum(axis=0)``. The others are updated one by one.
+
+        Returns
+        -------
+        list
+            Per integrator, the exception its update raised, or None.
+        """
+        errors: list[Exception | None] = [None] * len(integrators)
+        groups: dict[tuple[int, int], list[int]] = {}
+        alone: list[int] = []
+        for k, it in enumerate(integrators):
+            try:
+                t = np.asarray(t_s[k], float)
+                # the stack's arithmetic is the bed's own only for these dtypes and shapes
+                lm, ni = states[k].fiber_length_m, no_increment[k]
+                if (
+                    it._carries(t, power_w[k], reset[k])
+                    and lm.shape == power_w[k].shape
+                    and lm.dtype == np.float64
+                    and ni.shape == t.shape
+                    and ni.dtype == np.bool_
+                ):
+                    groups.setdefault(power_w[k].shape, []).append(k)
+                else:
+                    alone.append(k)
+            except Exception:  # let its own update raise it
+                alone.append(k)
+        for idx in groups.values():
+            if len(idx) == 1:
+                alone.extend(idx)
+                continue
+            try:
+                WorkIntegrator._update_carried_stacked(
+                    [integrators[k] for k in idx],
+                    [t_s[k] for k in idx],
+                    [states[k] for k in idx],
+                    [no_increment[k] for k in idx],
+                    [power_w[k] for k in idx],
+                )
+            except Exception:  # nothing written yet: each alone (the same values, raised where they belong)
+                alone.extend(idx)
+        for k in alone:
+            try:
+                integrators[k].update(
+                    t_s[k], states[k], reset=reset[k], no_increment=no_increment[k], power_w=power_w[k]
+                )
+            except Exception as exc:
+                errors[k] = exc
+        return errors
+
+    @staticmethod
+    def _update_carried_stacked(
+        integrators: list[WorkIntegrator],
+        t_s: list[np.ndarray],
+        states: list[MuscleStates],
+        no_increment: list[np.ndarray],
+        power_w: list[np.ndarray],
+    ) -> None:
+        """:meth:`_update_carried` of beds with (n,) times and (n, m) powers alike, on (B, n[, m]) stacks."""
+        power = np.stack(power_w)
+        t = np.stack([np.asarray(x, float) for x in t_s])
+        no_inc = np.stack(no_increment)
+        p_prev = np.empty_like(power)
+        p_prev[:, 0] = [it._last_power for it in integrators]
+        p_prev[:, 1:] = power[:, :-1]
+        t_prev = np.empty_like(t)
+        t_prev[:, 0] = [it._last_t for it in integrators]
+        t_prev[:, 1:] = t[:, :-1]
+        dt = t - t_prev
+        p_prev += power
+        p_prev *= 0.5
+        inc = p_prev * dt[:, :, None]
+        # the general test, skipped when it cannot find anything (a finite sum: every increment finite)
+        if not (
+            np.minimum.reduce(dt, axis=None) > 0
+            and not np.logical_or.reduce(no_inc, axis=None)
+            and math.isfinite(float(np.add.reduce(inc, axis=None)))
+        ):
+            bad = no_inc | ~(dt > 0) | ~np.isfinite(inc).all(axis=2)
+            inc[bad] = 0.0
+        acc_inc = np.empty((inc.shape[0], inc.shape[1] + 1, inc.shape[2]))
+        acc_inc[:, 0] = [it._work for it in integrators]
+        acc_inc[:, 1:] = inc
+        work = np.cumsum(acc_inc, axis=1)[:, 1:]  # per bed and muscle, the same additions in the same order
+        change = np.stack([st.fiber_length_m for st in states])
+        change -= np.stack([it._ref_length for it in integrators])[:, None, :]
+        last_work = work[:, -1].copy()
+        last_power = power[:, -1].copy()
+        carry = np.isfinite(last_power).all(axis=1).tolist()
+        last_t = t[:, -1].tolist()
+        for k, (it, st) in enumerate(zip(integrators, states, strict=True)):
+            st.work_j = work[k]
+            st.fiber_length_change_m = change[k]
+            it._work = last_work[k]
+            if carry[k]:
+                it._last_power, it._last_t = last_power[k], last_t[k]
+            else:
+                it._last_power, it._last_t = None, None
+
     def _update_carried(self, t: np.ndarray, states: MuscleStates, power: np.ndarray, no_increment: np.ndarray) -> None:
         """:meth:`update` of a batch without a set start, after a sample with finite power (same arithmetic)."""
         p_prev = np.empty_like(power)

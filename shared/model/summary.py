@@ -34,7 +34,7 @@ González-Badillo & Sánchez-Medina (2011), Int J Sports Med 32:340, doi:10.1055
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 
 import numpy as np
 
@@ -50,6 +50,7 @@ PREROLL_S = 2.0
 they contain, not at the first sample above the tension threshold."""
 
 _MAX_FLOAT = float(np.finfo(float).max)  # what np.nan_to_num makes of +inf
+_SAFE_NS = 2**62  # times and durations within ±this: their int64 differences cannot wrap
 
 
 @dataclass(frozen=True)
@@ -187,6 +188,8 @@ class _Pending:
 
 
 _BUFFER_FIELDS = (*RECORD_FIELDS, *MUSCLE_FIELDS)
+# _SetState.append and .records rely on this order being Records' own
+assert tuple(f.name for f in fields(Records)) == _BUFFER_FIELDS
 
 
 @dataclass
@@ -197,7 +200,8 @@ class _SetState:
 
     index: int
     start_ns: int
-    _buf: dict[str, np.ndarray] = field(default_factory=dict)
+    # one buffer per field of _BUFFER_FIELDS, in that order (a list: fewer lookups per append than a dict)
+    _buf: list[np.ndarray] = field(default_factory=list)
     length: int = 0
     reps: list[pb.RepetitionSummary] = field(default_factory=list)
     rep_spans: list[tuple[int, int]] = field(default_factory=list)
@@ -207,25 +211,35 @@ class _SetState:
     last_tense_ns: int = 0
 
     def append(self, part: Records) -> None:
-        n = len(part)
-        end = self.length + n
-        if not self._buf or end > self._buf["t_device_ns"].shape[0]:
+        a = self.length
+        end = a + part.t_device_ns.shape[0]
+        buf = self._buf
+        if not buf or end > buf[0].shape[0]:
             cap = max(1024, 2 * end)
-            grown = {}
-            for k in _BUFFER_FIELDS:
+            grown = []
+            for j, k in enumerate(_BUFFER_FIELDS):
                 src = getattr(part, k)
                 new = np.empty((cap, *src.shape[1:]), dtype=src.dtype)
-                if self._buf:
-                    new[: self.length] = self._buf[k][: self.length]
-                grown[k] = new
-            self._buf = grown
-        for k in _BUFFER_FIELDS:
-            self._buf[k][self.length : end] = getattr(part, k)
+                if buf:
+                    new[:a] = buf[j][:a]
+                grown.append(new)
+            self._buf = buf = grown
+        # unrolled over _BUFFER_FIELDS: this runs for every batch of every bed in a set
+        buf[0][a:end] = part.t_device_ns
+        buf[1][a:end] = part.theta_rad
+        buf[2][a:end] = part.omega_rad_s
+        buf[3][a:end] = part.rope_force_n
+        buf[4][a:end] = part.band_length_m
+        buf[5][a:end] = part.force_n
+        buf[6][a:end] = part.fiber_length_m
+        buf[7][a:end] = part.fiber_velocity_m_s
+        buf[8][a:end] = part.power_w
         self.length = end
 
     def records(self) -> Records:
         """The set so far, as views of the buffers (valid after later appends: those write beyond them)."""
-        return Records(**{k: self._buf[k][: self.length] for k in _BUFFER_FIELDS})
+        n = self.length
+        return Records(*[b[:n] for b in self._buf])
 
 
 class Segmenter:
@@ -263,12 +277,21 @@ class Segmenter:
         n = len(rec)
         starts = np.zeros(n, dtype=bool)
         out: list = []
-        theta = self._ffill(rec.theta_rad)
+        theta, finite = self._ffill(rec.theta_rad)
         thr = self.opt.tension_threshold_n
         if 0.0 <= thr < _MAX_FLOAT:  # then NaN → 0 and ±inf → ±max of nan_to_num compare the same way
             tense = np.asarray(rec.rope_force_n, float) > thr
         else:
             tense = np.nan_to_num(rec.rope_force_n) > thr
+        if n == 0:
+            return starts, out
+        # fast paths of the common cases (each is what the general loop below does in that case)
+        if self._set is None:
+            if not np.logical_or.reduce(tense):  # idle, nothing opens a set
+                self._remember_idle(rec, theta)
+                return starts, out
+        elif finite and self._feed_in_set(rec, theta, tense, out):
+            return starts, out
         i = 0
         rest_ns = int(self.opt.rest_s * 1e9)
         while i < n:
@@ -302,6 +325,37 @@ class Segmenter:
             else:
                 i = n
         return starts, out
+
+    def _feed_in_set(self, rec: Records, theta: np.ndarray, tense: np.ndarray, out: list) -> bool:
+        """:meth:`feed` of a non-empty batch inside a set when the set cannot end in it; False (and nothing
+        done) otherwise.
+
+        The general loop's end test, decided on Python ints: no sample is ``rest_s`` after the last tense
+        sample before the batch (a lower bound of every sample's last tense time) nor ``max_set_s`` after
+        the set's start. With every time within ±2^62 the loop's int64 differences cannot wrap, so its
+        test finds nothing either.
+        """
+        s = self._set
+        assert s is not None
+        t = rec.t_device_ns
+        if t.dtype != np.int64:
+            return False
+        t_list = t.tolist()
+        t_max = max(t_list)
+        last_ns, start_ns = s.last_tense_ns, s.start_ns
+        rest_ns = int(self.opt.rest_s * 1e9)
+        max_ns = int(self.opt.max_set_s * 1e9)
+        lo = min(min(t_list), last_ns, start_ns, rest_ns, max_ns)
+        hi = max(t_max, last_ns, start_ns, rest_ns, max_ns)
+        if not (lo > -_SAFE_NS and hi < _SAFE_NS) or t_max - last_ns >= rest_ns or t_max - start_ns >= max_ns:
+            return False
+        tense_list = tense.tolist()
+        self._append(rec, theta, tense, out, theta.tolist(), tense_list)
+        # the loop's last entry of maximum.accumulate(where(tense, t, last)): the largest of them
+        tense_t = [x for x, k in zip(t_list, tense_list, strict=True) if k]
+        if tense_t:
+            s.last_tense_ns = max(last_ns, max(tense_t))
+        return True
 
     def flush(self) -> list:
         """End of stream: close the open set (and its pending repetition)."""
@@ -345,22 +399,36 @@ class Segmenter:
         k = int(np.flatnonzero(theta <= low + self.opt.plateau_tol_rad)[-1])
         return part.slice(k, len(part)), theta[k:]
 
-    def _ffill(self, theta: np.ndarray) -> np.ndarray:
+    def _ffill(self, theta: np.ndarray) -> tuple[np.ndarray, bool]:
+        """(θ forward-filled with the last finite angle, whether θ was finite throughout)."""
         th = np.asarray(theta, float).copy()
-        if not math.isfinite(float(np.add.reduce(th))):  # else nothing to fill
+        finite = math.isfinite(float(np.add.reduce(th)))  # a finite sum: every angle finite
+        if not finite:
             bad = ~np.isfinite(th)
             idx = np.where(~bad, np.arange(th.size), -1)
             idx = np.maximum.accumulate(idx)
             th = np.where(idx >= 0, th[np.maximum(idx, 0)], self._last_theta)
         if th.size and np.isfinite(th[-1]):
             self._last_theta = float(th[-1])
-        return th
+        return th, finite
 
     def _open_set(self, t_ns: int) -> None:
         self._set = _SetState(index=self._next_set_index, start_ns=t_ns, last_tense_ns=t_ns)
         self._next_set_index += 1
 
-    def _append(self, part: Records, theta: np.ndarray, tense: np.ndarray, out: list) -> None:
+    def _append(
+        self,
+        part: Records,
+        theta: np.ndarray,
+        tense: np.ndarray,
+        out: list,
+        theta_list: list[float] | None = None,
+        tense_list: list[bool] | None = None,
+    ) -> None:
+        """Append a part to the open set and find its peaks and valleys (closing repetitions on the way).
+
+        ``theta_list``/``tense_list``: ``theta.tolist()``/``tense.tolist()`` when the caller has them.
+        """
         s = self._set
         assert s is not None
         base = s.length
@@ -369,11 +437,79 @@ class Segmenter:
             th0 = float(theta[0]) if np.isfinite(theta[0]) else -math.inf
             s.pending = _Pending(start=base, peak=base, peak_theta=th0)
             s.mode = "peak"
+        if theta_list is None and math.isfinite(float(np.add.reduce(theta))):
+            theta_list, tense_list = theta.tolist(), tense.tolist()
+        if theta_list is not None and tense_list is not None:
+            self._scan_finite(s, base, theta_list, tense_list, out)
+        else:
+            self._scan(s, base, theta, tense, out)
+
+    def _scan_finite(self, s: _SetState, base: int, theta: list[float], tense: list[bool], out: list) -> None:
+        """:meth:`_scan` of a part whose angles are all finite, in Python floats.
+
+        Without NaNs, ``np.maximum``/``np.minimum`` are the comparisons below and ``argmax``/``argmin``
+        the first strict improvement, in the same IEEE doubles; a few samples cost less this way than in
+        a dozen numpy calls.
+        """
+        h = self.opt.hysteresis_rad
+        j = 0
+        n = len(theta)
+        while j < n:
+            p = s.pending
+            assert p is not None
+            hit = -1
+            if s.mode == "peak":
+                run = best = p.peak_theta
+                k_best = -1
+                for i in range(j, n):
+                    x = theta[i]
+                    if x > run:
+                        run = x
+                    if x < run - h:
+                        hit = i
+                        break
+                    if x > best:
+                        best, k_best = x, i
+                if k_best >= 0:
+                    p.peak_theta, p.peak = best, base + k_best
+                if hit < 0:
+                    break
+                j = hit
+                s.mode = "valley"
+                p.valley_theta, p.valley = math.inf, -1
+            else:
+                run = best = p.valley_theta
+                k_best = -1
+                upto = n
+                for i in range(j, n):
+                    x = theta[i]
+                    if x < run:
+                        run = x
+                    if not tense[i]:  # the band went slack: the valley is here at the latest (this sample counts)
+                        if x < best:
+                            best, k_best = x, i
+                        hit, upto = i, i + 1
+                        break
+                    if x > run + h:
+                        hit, upto = i, i
+                        break
+                    if x < best:
+                        best, k_best = x, i
+                if k_best >= 0:
+                    p.valley_theta, p.valley = best, base + k_best
+                if hit < 0:
+                    break
+                j = max(upto, j + 1)
+                self._close_rep(out)
+
+    def _scan(self, s: _SetState, base: int, theta: np.ndarray, tense: np.ndarray, out: list) -> None:
+        """Peaks and valleys of an appended part (``base``: its first index in the set's buffer)."""
         h = self.opt.hysteresis_rad
         j = 0
         n = theta.size
         while j < n:
             p = s.pending
+            assert p is not None
             if s.mode == "peak":
                 seg = theta[j:]
                 run = np.maximum.accumulate(np.maximum(seg, p.peak_theta))
@@ -403,7 +539,6 @@ class Segmenter:
                     break
                 j += max(upto, 1)
                 self._close_rep(out)
-        return
 
     def _close_rep(self, out: list) -> None:
         """A valley is confirmed: close the pending repetition if it qualifies, and start the next one.

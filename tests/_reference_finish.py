@@ -1,0 +1,617 @@
+"""Reference copies of the segmenter, the work integrator and the pipeline's finish as they were before
+their fast paths (shared/model/summary.py, WorkIntegrator of shared/model/states.py and
+_MusclePipeline.finish of shared/model/chain.py, verbatim apart from imports): the current code must give
+their outputs bit for bit (tests/test_finish_fast_paths.py)."""
+
+from __future__ import annotations
+
+import itertools
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from musclemon.messages import musclemon_pb2 as pb
+from musclemon.model.states import MuscleStates
+
+GROUPS: dict[int, tuple[str, ...]] = {1: ("BICs", "BICl"), 2: ("TRClg", "TRClt", "TRCm"), 3: ("BRD",), 4: ("BRA",)}
+"""Fig. 13's muscle groups (1 BIC, 2 TRC, 3 BRD, 4 BRA)."""
+
+RECORD_FIELDS = ("t_device_ns", "theta_rad", "omega_rad_s", "rope_force_n", "band_length_m")
+MUSCLE_FIELDS = ("force_n", "fiber_length_m", "fiber_velocity_m_s", "power_w")
+PREROLL_S = 2.0
+"""Idle samples kept before a set opens: the set (and its first repetition) begins on the bottom plateau
+they contain, not at the first sample above the tension threshold."""
+
+_MAX_FLOAT = float(np.finfo(float).max)  # what np.nan_to_num makes of +inf
+
+
+@dataclass(frozen=True)
+class SegmenterOptions:
+    """Thresholds of the segmentation (SI)."""
+
+    tension_threshold_n: float = 1.0
+    min_rom_rad: float = math.radians(15.0)
+    hysteresis_rad: float = math.radians(3.0)
+    rest_s: float = 10.0
+    plateau_tol_rad: float = math.radians(0.5)
+    max_set_s: float = 900.0
+
+
+@dataclass
+class Records:
+    """Per-sample inputs of the segmenter; (n,) arrays and (n, m) muscle arrays (NaN where unknown)."""
+
+    t_device_ns: np.ndarray
+    theta_rad: np.ndarray
+    omega_rad_s: np.ndarray
+    rope_force_n: np.ndarray
+    band_length_m: np.ndarray
+    force_n: np.ndarray
+    fiber_length_m: np.ndarray
+    fiber_velocity_m_s: np.ndarray
+    power_w: np.ndarray
+
+    def __len__(self) -> int:
+        return int(self.t_device_ns.shape[0])
+
+    def slice(self, a: int, b: int) -> Records:
+        if a == 0 and b >= len(self):
+            return self  # the same arrays a full slice would view
+        return Records(**{k: getattr(self, k)[a:b] for k in (*RECORD_FIELDS, *MUSCLE_FIELDS)})
+
+    @staticmethod
+    def concat(parts: list[Records]) -> Records:
+        if len(parts) == 1:
+            return parts[0]
+        return Records(**{k: np.concatenate([getattr(p, k) for p in parts]) for k in (*RECORD_FIELDS, *MUSCLE_FIELDS)})
+
+
+# ---- statistics of a span ------------------------------------------------------------------------------
+
+
+def _signed_extreme(x: np.ndarray) -> float:
+    """The value of largest magnitude, with its sign (0 for an empty or all-NaN array)."""
+    if x.size == 0 or not np.isfinite(x).any():
+        return 0.0
+    xi = np.where(np.isfinite(x), x, 0.0)
+    return float(xi[int(np.argmax(np.abs(xi)))]) + 0.0
+
+
+def _increments(values: np.ndarray, length_or_time: np.ndarray, *, rope: bool) -> np.ndarray:
+    """Per-sample increments of Table 2's work, sample k from k−1 to k (first = 0); NaNs give 0."""
+    if rope:
+        # −F·dL: force (magnitude) pulls towards shortening; elongation positive
+        inc = -0.5 * (values[1:] + values[:-1]) * np.diff(length_or_time, axis=0)
+    else:
+        # ∫ P dt with P = (F_A + F_P) v_m ; length_or_time is t in s
+        dt = np.diff(length_or_time)
+        inc = 0.5 * (values[1:] + values[:-1]) * (dt[:, None] if values.ndim == 2 else dt)
+    inc = np.where(np.isfinite(inc), inc, 0.0)
+    pad = np.zeros((1, *inc.shape[1:]))
+    return np.concatenate([pad, inc])
+
+
+def load_stats(rec: Records, names: tuple[str, ...], peak_index: int | None) -> list[pb.LoadStats]:
+    """Table-2 statistics of a span: the rope first, then each muscle (signs as Table 2).
+
+    ``peak_index`` splits the span into concentric (samples ≤ peak) and eccentric parts; None (a whole set)
+    attributes each increment by the sign of ω instead.
+    """
+    n = len(rec)
+    t_s = rec.t_device_ns.astype(float) * 1e-9
+    conc = np.nan_to_num(rec.omega_rad_s) > 0 if peak_index is None else np.arange(n) <= peak_index
+    out = []
+    f = rec.rope_force_n
+    inc = _increments(f, rec.band_length_m, rope=True)
+    out.append(_stats("rope", inc, rec.band_length_m, f, conc))
+    inc_m = _increments(rec.power_w, t_s, rope=False)
+    for j, name in enumerate(names):
+        out.append(_stats(name, inc_m[:, j], rec.fiber_length_m[:, j], rec.force_n[:, j], conc))
+    return out
+
+
+def _stats(name: str, inc: np.ndarray, length: np.ndarray, force: np.ndarray, conc: np.ndarray) -> pb.LoadStats:
+    running = np.cumsum(inc)
+    finite = length[np.isfinite(length)]
+    change = length - (finite[0] if finite.size else np.nan)
+    fin_f = force[np.isfinite(force)]
+    return pb.LoadStats(
+        name=name,
+        work_j=_signed_extreme(running),
+        max_length_change_m=_signed_extreme(change),
+        mean_force_n=-float(fin_f.mean()) + 0.0 if fin_f.size else 0.0,
+        max_force_n=-float(fin_f.max()) + 0.0 if fin_f.size else 0.0,
+        concentric_work_j=float(inc[conc].sum()) + 0.0,
+        eccentric_work_j=float(inc[~conc].sum()) + 0.0,
+        net_work_j=float(inc.sum()) + 0.0,
+    )
+
+
+def group_velocities(rec: Records, names: tuple[str, ...]) -> list[pb.GroupVelocity]:
+    """Fig. 13: per group, the mean over the span of the group-mean fibre velocity and its peak (+ shortening)."""
+    out = []
+    for g, members in GROUPS.items():
+        cols = [names.index(m) for m in members if m in names]
+        if not cols:
+            continue
+        v = rec.fiber_velocity_m_s[:, cols]
+        gm = v.mean(axis=1)
+        gm = gm[np.isfinite(gm)]
+        out.append(
+            pb.GroupVelocity(
+                group=g,
+                mean_fiber_velocity_m_s=float(gm.mean()) if gm.size else 0.0,
+                peak_shortening_velocity_m_s=float(max(gm.max(), 0.0)) if gm.size else 0.0,
+            )
+        )
+    return out
+
+
+# ---- the segmenter ---------------------------------------------------------------------------------------
+
+
+@dataclass
+class _Pending:
+    start: int  # index (in the set buffer) of the previous valley: the repetition starts at or after it
+    peak: int = -1
+    peak_theta: float = -math.inf
+    valley: int = -1
+    valley_theta: float = math.inf
+
+
+_BUFFER_FIELDS = (*RECORD_FIELDS, *MUSCLE_FIELDS)
+
+
+@dataclass
+class _SetState:
+    """One open set. Its samples live in growable buffers (capacity doubles), so appending a batch costs
+    the batch and reading the set so far costs nothing: a repetition closing late in a long set does not
+    copy the whole set again (it did: milliseconds per repetition, growing with the set)."""
+
+    index: int
+    start_ns: int
+    _buf: dict[str, np.ndarray] = field(default_factory=dict)
+    length: int = 0
+    reps: list[pb.RepetitionSummary] = field(default_factory=list)
+    rep_spans: list[tuple[int, int]] = field(default_factory=list)
+    best_mean_omega: float = 0.0
+    mode: str = "peak"  # looking for a peak, or for a valley
+    pending: _Pending | None = None
+    last_tense_ns: int = 0
+
+    def append(self, part: Records) -> None:
+        n = len(part)
+        end = self.length + n
+        if not self._buf or end > self._buf["t_device_ns"].shape[0]:
+            cap = max(1024, 2 * end)
+            grown = {}
+            for k in _BUFFER_FIELDS:
+                src = getattr(part, k)
+                new = np.empty((cap, *src.shape[1:]), dtype=src.dtype)
+                if self._buf:
+                    new[: self.length] = self._buf[k][: self.length]
+                grown[k] = new
+            self._buf = grown
+        for k in _BUFFER_FIELDS:
+            self._buf[k][self.length : end] = getattr(part, k)
+        self.length = end
+
+    def records(self) -> Records:
+        """The set so far, as views of the buffers (valid after later appends: those write beyond them)."""
+        return Records(**{k: self._buf[k][: self.length] for k in _BUFFER_FIELDS})
+
+
+class Segmenter:
+    """Causal set/repetition segmentation and summaries for one bed.
+
+    Parameters
+    ----------
+    names : muscle names (columns of the muscle arrays).
+    options : thresholds.
+    """
+
+    def __init__(self, names: tuple[str, ...], options: SegmenterOptions | None = None) -> None:
+        self.names = tuple(names)
+        self.opt = options or SegmenterOptions()
+        self._set: _SetState | None = None
+        self._next_set_index = 0
+        self._last_theta = math.nan
+        # the last PREROLL_S of samples outside a set: its parts (the first one from sample _idle_skip on),
+        # with their times and forward-filled angles concatenated (materialized only when a set opens)
+        self._idle: list[Records] | None = None
+        self._idle_skip = 0
+        self._idle_t = np.empty(0, np.int64)
+        self._idle_theta = np.empty(0)
+        self.dropped_sets = 0
+
+    @property
+    def in_set(self) -> bool:
+        return self._set is not None
+
+    def feed(self, rec: Records) -> tuple[np.ndarray, list]:
+        """Consume a batch; return (set-start mask (n,), completed summaries in order).
+
+        Summaries are ``pb.RepetitionSummary`` and ``pb.SetSummary`` messages.
+        """
+        n = len(rec)
+        starts = np.zeros(n, dtype=bool)
+        out: list = []
+        theta = self._ffill(rec.theta_rad)
+        thr = self.opt.tension_threshold_n
+        if 0.0 <= thr < _MAX_FLOAT:  # then NaN → 0 and ±inf → ±max of nan_to_num compare the same way
+            tense = np.asarray(rec.rope_force_n, float) > thr
+        else:
+            tense = np.nan_to_num(rec.rope_force_n) > thr
+        i = 0
+        rest_ns = int(self.opt.rest_s * 1e9)
+        while i < n:
+            if self._set is None:
+                nxt = np.flatnonzero(tense[i:])
+                j = i + (int(nxt[0]) if nxt.size else n - i)
+                self._remember_idle(rec.slice(i, j), theta[i:j])
+                if nxt.size == 0:
+                    break
+                i = j
+                self._open_set(int(rec.t_device_ns[i]))
+                starts[i] = True
+                pre = self._take_preroll()
+                if pre is not None:
+                    self._append(pre[0], pre[1], np.zeros(len(pre[0]), bool), out)
+            s = self._set
+            assert s is not None
+            # where does this set end inside the batch? first sample slack for rest_s after the last tense one
+            t = rec.t_device_ns[i:]
+            last_tense = np.maximum.accumulate(np.where(tense[i:], t, s.last_tense_ns))
+            over = (t - last_tense) >= rest_ns
+            too_long = (t - s.start_ns) >= int(self.opt.max_set_s * 1e9)
+            end_rel = np.flatnonzero(over | too_long)
+            stop = i + (int(end_rel[0]) if end_rel.size else n - i)
+            if stop > i:
+                self._append(rec.slice(i, stop), theta[i:stop], tense[i:stop], out)
+                s.last_tense_ns = int(last_tense[stop - i - 1])
+            if end_rel.size:
+                self._close_set(out)
+                i = stop
+            else:
+                i = n
+        return starts, out
+
+    def flush(self) -> list:
+        """End of stream: close the open set (and its pending repetition)."""
+        out: list = []
+        if self._set is not None:
+            self._close_set(out)
+        return out
+
+    # ---- internals ----
+
+    def _remember_idle(self, part: Records, theta: np.ndarray) -> None:
+        if len(part) == 0:
+            return
+        if self._idle is not None:
+            t = np.concatenate([self._idle_t, part.t_device_ns])
+            theta = np.concatenate([self._idle_theta, theta])
+            self._idle.append(part)
+        else:
+            t = part.t_device_ns
+            self._idle = [part]
+            self._idle_skip = 0
+        keep = t >= t[-1] - int(PREROLL_S * 1e9)
+        k = int(np.argmax(keep))
+        self._idle_t = t[k:]
+        self._idle_theta = theta[k:]
+        skip = self._idle_skip + k
+        while skip >= len(self._idle[0]):  # parts entirely before the window go
+            skip -= len(self._idle.pop(0))
+        self._idle_skip = skip
+
+    def _take_preroll(self) -> tuple[Records, np.ndarray] | None:
+        """The idle samples since the arm left the bottom plateau: they start the set's first repetition."""
+        if self._idle is None:
+            return None
+        rec = Records.concat(self._idle)
+        part, theta = rec.slice(self._idle_skip, len(rec)), self._idle_theta
+        self._idle = None
+        if not np.isfinite(theta).any():
+            return None
+        low = float(np.nanmin(theta))
+        k = int(np.flatnonzero(theta <= low + self.opt.plateau_tol_rad)[-1])
+        return part.slice(k, len(part)), theta[k:]
+
+    def _ffill(self, theta: np.ndarray) -> np.ndarray:
+        th = np.asarray(theta, float).copy()
+        if not math.isfinite(float(np.add.reduce(th))):  # else nothing to fill
+            bad = ~np.isfinite(th)
+            idx = np.where(~bad, np.arange(th.size), -1)
+            idx = np.maximum.accumulate(idx)
+            th = np.where(idx >= 0, th[np.maximum(idx, 0)], self._last_theta)
+        if th.size and np.isfinite(th[-1]):
+            self._last_theta = float(th[-1])
+        return th
+
+    def _open_set(self, t_ns: int) -> None:
+        self._set = _SetState(index=self._next_set_index, start_ns=t_ns, last_tense_ns=t_ns)
+        self._next_set_index += 1
+
+    def _append(self, part: Records, theta: np.ndarray, tense: np.ndarray, out: list) -> None:
+        s = self._set
+        assert s is not None
+        base = s.length
+        s.append(part)
+        if s.pending is None:
+            th0 = float(theta[0]) if np.isfinite(theta[0]) else -math.inf
+            s.pending = _Pending(start=base, peak=base, peak_theta=th0)
+            s.mode = "peak"
+        h = self.opt.hysteresis_rad
+        j = 0
+        n = theta.size
+        while j < n:
+            p = s.pending
+            if s.mode == "peak":
+                seg = theta[j:]
+                run = np.maximum.accumulate(np.maximum(seg, p.peak_theta))
+                hit = np.flatnonzero(seg < run - h)
+                upto = int(hit[0]) if hit.size else n - j
+                if upto > 0:
+                    k = int(np.argmax(seg[:upto]))
+                    if seg[k] > p.peak_theta:
+                        p.peak_theta, p.peak = float(seg[k]), base + j + k
+                if not hit.size:
+                    break
+                j += upto
+                s.mode = "valley"
+                p.valley_theta, p.valley = math.inf, -1
+            else:
+                seg = theta[j:]
+                run = np.minimum.accumulate(np.minimum(seg, p.valley_theta))
+                slack = ~tense[j:]
+                hit = np.flatnonzero((seg > run + h) | slack)
+                upto = (int(hit[0]) + (1 if hit.size and slack[int(hit[0])] else 0)) if hit.size else n - j
+                upto = min(upto, n - j)
+                if upto > 0:
+                    k = int(np.argmin(seg[:upto]))
+                    if seg[k] < p.valley_theta:
+                        p.valley_theta, p.valley = float(seg[k]), base + j + k
+                if not hit.size:
+                    break
+                j += max(upto, 1)
+                self._close_rep(out)
+        return
+
+    def _close_rep(self, out: list) -> None:
+        """A valley is confirmed: close the pending repetition if it qualifies, and start the next one.
+
+        Decided on the set's buffer, so batch boundaries never move a repetition's start.
+        """
+        s = self._set
+        assert s is not None and s.pending is not None
+        p = s.pending
+        th = s.records().theta_rad
+        down = p.peak_theta - p.valley_theta
+        before = th[p.start : p.peak + 1]
+        low = float(np.nanmin(before)) if np.isfinite(before).any() else p.peak_theta
+        if down < self.opt.min_rom_rad and p.valley_theta >= low:
+            s.mode = "peak"  # a small dip on the way up: the same repetition goes on
+            return
+        if p.peak > p.start and p.valley > p.peak and p.peak_theta - low >= self.opt.min_rom_rad:
+            # it starts at the last sample of the bottom plateau (pauses at the bottom are not part of it)
+            tol = self.opt.plateau_tol_rad
+            start = p.start + int(np.flatnonzero(before <= low + tol)[-1])
+            # the phases turn where θ first comes within the plateau tolerance of the peak / the valley
+            # (a hold with tremor at the top must not move the turn around)
+            peak = start + int(np.flatnonzero(th[start : p.peak + 1] >= p.peak_theta - tol)[0])
+            after = th[p.peak : p.valley + 1]
+            end = p.peak + int(np.flatnonzero(after <= p.valley_theta + tol)[0])
+            rep = self._rep_summary(s.records(), start, peak, end)
+            s.reps.append(rep)
+            s.rep_spans.append((start, end))
+            out.append(rep)
+        s.pending = _Pending(start=p.valley, peak=p.valley, peak_theta=p.valley_theta)
+        s.mode = "peak"
+
+    def _rep_summary(self, rec: Records, a: int, peak: int, b: int) -> pb.RepetitionSummary:
+        s = self._set
+        assert s is not None
+        span = rec.slice(a, b + 1)
+        t_s = span.t_device_ns.astype(float) * 1e-9
+        th, om, f = span.theta_rad, span.omega_rad_s, span.rope_force_n
+        k_peak = peak - a
+        conc = om[: k_peak + 1]
+        conc = conc[np.isfinite(conc)]
+        mean_conc = float(conc.mean()) if conc.size else 0.0
+        s.best_mean_omega = max(s.best_mean_omega, mean_conc)
+        loss = 100.0 * (1.0 - mean_conc / s.best_mean_omega) if s.best_mean_omega > 0 else 0.0
+        dt = np.diff(t_s)
+        taut = np.nan_to_num(f) > self.opt.tension_threshold_n
+        tense = taut[1:] | taut[:-1]
+        fin_f = f[np.isfinite(f)]
+        return pb.RepetitionSummary(
+            set_index=s.index,
+            rep_index=len(s.reps),
+            t_start_device_ns=int(span.t_device_ns[0]),
+            t_end_device_ns=int(span.t_device_ns[-1]),
+            range_of_motion_rad=float(np.nanmax(th) - np.nanmin(th)),
+            peak_concentric_omega_rad_s=float(conc.max()) if conc.size else 0.0,
+            mean_concentric_omega_rad_s=mean_conc,
+            velocity_loss_pct=max(loss, 0.0),
+            time_under_tension_s=float(dt[tense].sum()),
+            peak_rope_force_n=float(fin_f.max()) if fin_f.size else 0.0,
+            concentric_duration_s=float(t_s[k_peak] - t_s[0]),
+            eccentric_duration_s=float(t_s[-1] - t_s[k_peak]),
+            loads=load_stats(span, self.names, k_peak),
+            theta_min_rad=float(np.nanmin(th)),
+            theta_max_rad=float(np.nanmax(th)),
+            mean_rope_force_n=float(fin_f.mean()) if fin_f.size else 0.0,
+        )
+
+    def _close_set(self, out: list) -> None:
+        s = self._set
+        assert s is not None
+        self._set = None
+        if s.pending is not None and s.mode == "valley" and s.pending.valley >= 0:
+            self._set = s  # close the pending repetition at its lowest point so far
+            self._close_rep(out)
+            self._set = None
+        if not s.reps:
+            self.dropped_sets += 1
+            return
+        rec = s.records()
+        end = s.rep_spans[-1][1]
+        span = rec.slice(0, end + 1)
+        om = span.omega_rad_s[np.isfinite(span.omega_rad_s)]
+        out.append(
+            pb.SetSummary(
+                set_index=s.index,
+                t_start_device_ns=int(span.t_device_ns[0]),
+                t_end_device_ns=int(span.t_device_ns[-1]),
+                repetitions=len(s.reps),
+                loads=load_stats(span, self.names, None),
+                groups=group_velocities(span, self.names),
+                peak_omega_rad_s=float(om.max()) if om.size else 0.0,
+                max_velocity_loss_pct=max(r.velocity_loss_pct for r in s.reps),
+            )
+        )
+
+
+class WorkIntegrator:
+    """Running fibre work and length change per muscle, carried across batches (causal).
+
+    ``work_j[k] = work_j[k−1] + ½ (P[k−1] + P[k]) (t[k] − t[k−1])`` with P = P_A + P_P (trapezoid);
+    no increment across a gap, a restart or a skipped sample (the sum holds its value). ``reset`` marks
+    samples where a new set starts: there the work is 0 and the length reference is taken.
+    """
+
+    def __init__(self, n_muscles: int) -> None:
+        self._m = n_muscles
+        self._work = np.zeros(n_muscles)
+        self._last_power: np.ndarray | None = None
+        self._last_t: float | None = None
+        self._ref_length = np.full(n_muscles, np.nan)
+
+    def update(
+        self,
+        t_s: np.ndarray,
+        states: MuscleStates,
+        *,
+        reset: np.ndarray,
+        no_increment: np.ndarray,
+        power_w: np.ndarray | None = None,
+    ) -> None:
+        """Fill ``states.work_j`` and ``states.fiber_length_change_m`` in place.
+
+        Parameters
+        ----------
+        t_s : (n,) sample times, s.
+        states : the batch's states (from :func:`muscle_states`).
+        reset : (n,) bool, a set starts at this sample.
+        no_increment : (n,) bool, do not integrate from the previous sample (gap, restart, bad time).
+        power_w : (n, m), optional
+            ``states.active_power_w + states.passive_power_w`` when the caller has it already.
+        """
+        t = np.asarray(t_s, float)
+        n = t.shape[0]
+        if n == 0:
+            return
+        power = states.active_power_w + states.passive_power_w if power_w is None else power_w
+        if self._last_power is not None and not np.logical_or.reduce(reset):
+            self._update_carried(t, states, power, no_increment)
+            return
+        p_prev = np.vstack([self._last_power if self._last_power is not None else power[:1], power[:-1]])
+        t_prev = np.concatenate([[self._last_t if self._last_t is not None else t[0]], t[:-1]])
+        dt = t - t_prev
+        inc = 0.5 * (p_prev + power) * dt[:, None]
+        bad = no_increment | reset | ~(dt > 0) | ~np.isfinite(inc).all(axis=1)
+        inc[bad] = 0.0
+        idx = np.where(reset, np.arange(n), -1)
+        last_reset = np.maximum.accumulate(idx)
+        # Sequential running sum from the carried value (np.cumsum adds in order), so that the result is
+        # bit-identical however the stream is cut into batches (the estimator coalesces batches).
+        work = np.empty_like(inc)
+        acc = self._work
+        bounds = [0, *np.flatnonzero(reset).tolist(), n]
+        for a, b in itertools.pairwise(bounds):
+            if a == b:
+                continue
+            if reset[a]:
+                acc = np.zeros(self._m)
+            seg = np.cumsum(np.vstack([acc[None, :], inc[a:b]]), axis=0)[1:]
+            work[a:b] = seg
+            acc = seg[-1]
+        # length reference: the fibre length at the last reset (or carried)
+        lm = states.fiber_length_m
+        ref = np.where(last_reset[:, None] >= 0, lm[np.maximum(last_reset, 0)], self._ref_length[None, :])
+        change = lm - ref
+        states.work_j = work
+        states.fiber_length_change_m = change
+        self._work = work[-1].copy()
+        if np.isfinite(power[-1]).all():
+            self._last_power, self._last_t = power[-1].copy(), float(t[-1])
+        else:
+            self._last_power, self._last_t = None, None
+        self._ref_length = ref[-1].copy()
+
+    def _update_carried(self, t: np.ndarray, states: MuscleStates, power: np.ndarray, no_increment: np.ndarray) -> None:
+        """:meth:`update` of a batch without a set start, after a sample with finite power (same arithmetic)."""
+        p_prev = np.empty_like(power)
+        p_prev[0] = self._last_power
+        p_prev[1:] = power[:-1]
+        t_prev = np.empty_like(t)
+        t_prev[0] = self._last_t
+        t_prev[1:] = t[:-1]
+        dt = t - t_prev
+        p_prev += power
+        p_prev *= 0.5
+        inc = p_prev * dt[:, None]
+        # the general test, skipped when it cannot find anything (a finite sum: every increment finite)
+        if not (
+            np.minimum.reduce(dt) > 0
+            and not np.logical_or.reduce(no_increment)
+            and math.isfinite(float(np.add.reduce(inc, axis=None)))
+        ):
+            bad = no_increment | ~(dt > 0) | ~np.isfinite(inc).all(axis=1)
+            inc[bad] = 0.0
+        acc_inc = np.empty((inc.shape[0] + 1, inc.shape[1]))
+        acc_inc[0] = self._work
+        acc_inc[1:] = inc
+        work = np.cumsum(acc_inc, axis=0)[1:]
+        states.work_j = work
+        states.fiber_length_change_m = states.fiber_length_m - self._ref_length
+        self._work = work[-1].copy()
+        if math.isfinite(float(np.add.reduce(power[-1]))) or np.isfinite(power[-1]).all():
+            self._last_power, self._last_t = power[-1].copy(), float(t[-1])
+        else:
+            self._last_power, self._last_t = None, None
+
+
+_NO_INCREMENT = int(pb.ESTIMATE_FLAG_GAP_BEFORE | pb.ESTIMATE_FLAG_TIME_INVALID)
+
+
+class ReferencePipeline:
+    """``_MusclePipeline.finish`` as it was, on the reference segmenter and integrator."""
+
+    def __init__(self, names: tuple[str, ...], options: SegmenterOptions | None = None) -> None:
+        self.segmenter = Segmenter(names, options)
+        self.integrator = WorkIntegrator(len(names))
+
+    def finish(self, t_device_ns: np.ndarray, kin, states: MuscleStates) -> tuple[MuscleStates, list]:
+        theta = np.asarray(kin.theta_rad, float)
+        kin_flags = np.asarray(kin.flags, dtype=np.uint32)
+        states.flags |= kin_flags
+        t_ns = np.asarray(t_device_ns, np.int64)
+        power = states.active_power_w + states.passive_power_w
+        rec = Records(
+            t_device_ns=t_ns,
+            theta_rad=theta,
+            omega_rad_s=np.asarray(kin.omega_rad_s, float),
+            rope_force_n=np.asarray(kin.rope_force_n, float),
+            band_length_m=np.asarray(kin.band_length_m, float),
+            force_n=states.force_n,
+            fiber_length_m=states.fiber_length_m,
+            fiber_velocity_m_s=states.fiber_velocity_m_s,
+            power_w=power,
+        )
+        starts, summaries = self.segmenter.feed(rec)
+        no_inc = (kin_flags & _NO_INCREMENT) != 0
+        self.integrator.update(t_ns * 1e-9, states, reset=starts, no_increment=no_inc, power_w=power)
+        return states, summaries
