@@ -449,3 +449,40 @@ def test_status_of_a_bed_without_setup_follows_its_liveliness():
     assert bed.status.text.count("offline") == 1
     bed.on_alive(True)
     assert bed.status.text == "not estimated: no setup (no acquisition answered)"
+
+
+@pytest.mark.parametrize(
+    ("ward", "bed", "source", "t_ns", "mode", "batch_seq"),
+    [
+        ("w", "1", "estimator/a", 1_797_000_000_123_456_789, 1, 4),
+        ("ward-7", "", "", 0, 0, 0),  # defaults are left out, as proto3 does
+        ("é", "bed b", "s", -5, 2, 2**64 - 1),  # a negative time: ten bytes; the largest uint64
+        ("w", "x" * 200, "y" * 300, 1, 3, 127),  # lengths needing two-byte varints
+    ],
+)
+def test_header_wire_equals_the_protobuf_header(ward, bed, source, t_ns, mode, batch_seq):
+    from musclemon.estimator.outputs import header_wire, message_wire
+
+    for cls in (pb.KinematicsBatch, pb.MuscleBatch, pb.Summary):
+        want = codec.make_header(
+            cls, ward=ward, bed=bed, source=source, mode=mode, batch_seq=batch_seq, publish_time_ns=t_ns
+        )
+        got = header_wire(cls, ward=ward, bed=bed, source=source, publish_time_ns=t_ns, mode=mode, batch_seq=batch_seq)
+        assert got == want.SerializeToString(deterministic=True)
+        assert message_wire(got, b"") == cls(header=want).SerializeToString(deterministic=True)
+
+
+def test_outputs_payload_is_the_message_with_its_header_stamped():
+    """What the publisher puts: the parsed message with source and publish time, the body untouched."""
+    from musclemon.estimator.beds import Output
+
+    msg = pb.Summary(
+        header=codec.make_header(pb.Summary, ward="w", bed="3", mode=2, batch_seq=9, publish_time_ns=0),
+        repetition=pb.RepetitionSummary(set_index=1, rep_index=2, peak_rope_force_n=12.5),
+    )
+    out = Output.of(Stream.SUMMARY, msg, 77)
+    assert (out.ward, out.bed, out.mode, out.batch_seq, out.input_publish_time_ns) == ("w", "3", 2, 9, 77)
+    assert out.message == msg
+    stamped = codec.decode(out.payload(source="estimator/x", publish_time_ns=123), pb.Summary)
+    msg.header.source, msg.header.publish_time_ns = "estimator/x", 123
+    assert stamped.SerializeToString() == msg.SerializeToString()

@@ -47,11 +47,15 @@ def patient_force(setup_text: str, n: int, seed: int) -> np.ndarray:
     return np.asarray(sim.block(n).force_n, dtype=float)
 
 
-def raw_batch(bed: str, seq0: int, force: np.ndarray, *, mode: int, session: int = 0, skip: int = 0) -> pb.RawBatch:
+def raw_batch(
+    bed: str, seq0: int, force: np.ndarray, *, mode: int, session: int = 0, skip: int = 0, batch_seq: int = 0
+) -> pb.RawBatch:
     seq = np.arange(seq0, seq0 + len(force)) + skip
     t_dev = (seq * (1e9 / RATE_HZ)).astype(np.int64) + 10**9
     msg = pb.RawBatch(
-        header=codec.make_header(pb.RawBatch, ward=WARD, bed=bed, source="acquisition/test", mode=mode),
+        header=codec.make_header(
+            pb.RawBatch, ward=WARD, bed=bed, source="acquisition/test", mode=mode, batch_seq=batch_seq
+        ),
         device_id=f"sim-{bed}",
         nominal_rate_hz=RATE_HZ,
         device_session=session,
@@ -100,6 +104,7 @@ class SimBed:
             self._thread.start()
         self.token = session.liveliness().declare_token(keys.bed_alive_key(WARD, bed, "acquisition")) if alive else None
         self.seq = 0
+        self.batch_seq = 0  # counts this bed's raw messages from 0, as the acquisition does
 
     def _serve(self) -> None:
         while not self._stop.is_set():
@@ -112,8 +117,10 @@ class SimBed:
     def publish(self, force: np.ndarray, *, mode: int = pb.GENERATION_MODE_TEST, skip: int = 0) -> None:
         for k in range(0, len(force), BATCH):
             part = force[k : k + BATCH]
-            self.pub.put(codec.encode(raw_batch(self.bed, self.seq, part, mode=mode, skip=skip)))
+            msg = raw_batch(self.bed, self.seq, part, mode=mode, skip=skip, batch_seq=self.batch_seq)
+            self.pub.put(codec.encode(msg))
             self.seq += len(part) + skip
+            self.batch_seq += 1
             skip = 0
 
     def close(self) -> None:
@@ -429,7 +436,7 @@ def test_bad_flags_are_refused_naming_the_value(argv, why, capsys):
     assert why in capsys.readouterr().err
 
 
-def test_a_full_input_queue_drops_counted_and_flagged_batches(bus, setup_text):
+def test_a_full_input_ring_drops_counted_and_flagged_batches(bus, setup_text):
     s, col, start = bus
     start("--queue-max-batches", "2", "--history-batches", "0", instance="small")
     bed = SimBed(s, "1", setup_text)
@@ -466,3 +473,43 @@ def test_readme_documents_every_flag():
         for opt in action.option_strings:
             if opt.startswith("--") and opt != "--help":
                 assert f"`{opt}`" in readme, f"{opt} is not in services/estimator/README.md"
+
+
+def _worker(gather_s: float, rate_hz: float):
+    from musclemon.estimator.service import Estimator, EstimatorConfig
+
+    cfg = EstimatorConfig(ward=WARD, zenoh_config=None, instance="g", gather_s=gather_s)
+    est = Estimator(None, cfg, threading.Event())
+    est._rate_hz, est._rate_t0 = rate_hz, time.monotonic()  # as measured over the last half second
+    return est
+
+
+def _gather_wait_s(est, arrived_s_ago: float, kind: str = "raw") -> float:
+    first = (kind, "k", b"", time.monotonic() - arrived_s_ago) if kind == "raw" else (kind, "k", b"")
+    t0 = time.monotonic()
+    est._gather(first)
+    return time.monotonic() - t0
+
+
+def test_a_busy_worker_gathers_a_round_from_the_first_batchs_arrival():
+    busy = _worker(0.05, rate_hz=1000.0)  # 50 batches expected in the window: worth waiting for
+    assert 0.045 <= _gather_wait_s(busy, 0.0) < 0.2
+    assert 0.015 <= _gather_wait_s(busy, 0.03) < 0.04, "a batch that queued 30 ms waits only the rest"
+    assert _gather_wait_s(busy, 0.08) < 0.01, "a batch that waited longer than the window goes at once"
+    assert _gather_wait_s(busy, 0.0, kind="setup") < 0.01, "only raw batches wait for company"
+
+
+def test_a_quiet_ward_is_not_delayed_and_gather_0_never_waits():
+    assert _gather_wait_s(_worker(0.05, rate_hz=20.0), 0.0) < 0.01, "1 batch expected in 50 ms: no wait"
+    assert _gather_wait_s(_worker(0.0, rate_hz=1e6), 0.0) < 0.01
+
+
+def test_missed_raw_batches_are_counted_from_the_batch_numbers():
+    est = _worker(0.0, rate_hz=0.0)
+    for b in (0, 1, 4, 4, 5):  # 2 and 3 never came; 4 twice is not a loss
+        est._count_missed("1", b)
+    est._count_missed("2", 7)  # a bed's first batch: nothing to compare with
+    assert est.counters.get("dropped_batches") == 2
+    for b in (0, 1, 2):  # the acquisition restarted: its count starts again, nothing lost
+        est._count_missed("1", b)
+    assert est.counters.get("dropped_batches") == 2

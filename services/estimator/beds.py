@@ -32,6 +32,7 @@ from google.protobuf.message import Message
 
 from musclemon.bedsetup import BedSetup, parse_setup
 from musclemon.bus.service import Counters
+from musclemon.contract import STREAM_TOPICS
 from musclemon.errors import SetupError
 from musclemon.estimator import outputs
 from musclemon.estimator.sequence import SequenceTracker
@@ -65,11 +66,47 @@ class BedPhase(StrEnum):
 
 @dataclass(frozen=True)
 class Output:
-    """One message to publish on one of the bed's output streams (header time and source unset)."""
+    """One message to publish on one of the bed's output streams, in wire format but for its header.
+
+    ``body`` is every field but the header (``outputs.kinematics_body`` …); the publisher adds the
+    header with its publish time and source (provenance, so not part of what a replay reproduces).
+    """
 
     stream: Stream
-    message: Message
+    ward: str
+    bed: str
+    mode: int
+    batch_seq: int
+    body: bytes
     input_publish_time_ns: int = 0
+
+    @classmethod
+    def of(cls, stream: Stream, message: Message, input_publish_time_ns: int = 0) -> Output:
+        """An output from a protobuf message (its header gives ward, bed, mode and batch_seq)."""
+        h = message.header  # type: ignore[attr-defined]
+        rest = type(message)()
+        rest.CopyFrom(message)
+        rest.ClearField("header")
+        body = rest.SerializeToString()
+        return cls(stream, h.ward, h.bed, int(h.mode), int(h.batch_seq), body, input_publish_time_ns)
+
+    def payload(self, *, source: str, publish_time_ns: int) -> bytes:
+        """The message's bytes with its header stamped (what goes on the bus)."""
+        head = outputs.header_wire(
+            STREAM_TOPICS[self.stream].message,
+            ward=self.ward,
+            bed=self.bed,
+            source=source,
+            publish_time_ns=publish_time_ns,
+            mode=self.mode,
+            batch_seq=self.batch_seq,
+        )
+        return outputs.message_wire(head, self.body)
+
+    @property
+    def message(self) -> Message:
+        """The message, parsed (publish time 0 and source empty: the publisher stamps those)."""
+        return STREAM_TOPICS[self.stream].message.FromString(self.payload(source="", publish_time_ns=0))
 
 
 @dataclass(frozen=True)
@@ -463,32 +500,13 @@ class BedState:
             rows = slice(lo, lo + n)
             mode = int(msg.header.mode)
             t_pub = int(msg.header.publish_time_ns)
-            common = {
-                "ward": self.ward,
-                "bed": self.bed,
-                "mode": mode,
-                "device_session": int(msg.device_session),
-                "seq": kept.seq,
-                "t_device_ns": kept.t_device_ns,
-                "t_host_ns": kept.t_host_ns,
-                "rows": rows,
-            }
-            out.append(
-                Output(
-                    Stream.KINEMATICS,
-                    outputs.kinematics_batch(batch_seq=k_seq + i, kinematics=kin, flags=kin_flags[rows], **common),
-                    t_pub,
-                )
+            samples = outputs.samples_wire(int(msg.device_session), kept.seq, kept.t_device_ns, kept.t_host_ns)
+            kin_body = outputs.kinematics_body(samples=samples, kinematics=kin, flags=kin_flags[rows], rows=rows, n=n)
+            mus_body = outputs.muscle_body(
+                samples=samples, muscles=mus, flags=mus_flags[rows], names=names, rows=rows, n=n
             )
-            out.append(
-                Output(
-                    Stream.MUSCLES,
-                    outputs.muscle_batch(
-                        batch_seq=m_seq + i, muscles=mus, flags=mus_flags[rows], names=names, **common
-                    ),
-                    t_pub,
-                )
-            )
+            out.append(Output(Stream.KINEMATICS, self.ward, self.bed, mode, k_seq + i, kin_body, t_pub))
+            out.append(Output(Stream.MUSCLES, self.ward, self.bed, mode, m_seq + i, mus_body, t_pub))
             lo += n
         last = group[-1][0]
         self._last_mode = int(last.header.mode)
@@ -508,7 +526,7 @@ class BedState:
         )
         self._out_seq[Stream.SUMMARY] += len(msgs)
         self._count("summaries", len(msgs))
-        return [Output(Stream.SUMMARY, m, t_pub) for m in msgs]
+        return [Output.of(Stream.SUMMARY, m, t_pub) for m in msgs]
 
     def _chain_failed(self, seq0: int, exc: Exception) -> None:
         self._count("chain_errors")

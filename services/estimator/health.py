@@ -48,7 +48,7 @@ class Health:
         c.set_gauge("beds_served", len(beds_served))
         c.set_gauge("beds_known", beds_total)
         c.set_gauge("samples_per_s", sps)
-        c.set_gauge("input_backlog", backlog)
+        c.set_gauge("input_backlog", backlog)  # raw batches of the period's largest worker round
         c.set_gauge("pending_batches", pending)
         if lat.size:
             c.set_gauge("latency_p50_s", float(np.percentile(lat, 50)))
@@ -60,7 +60,10 @@ class Health:
         text = f"serving {len(beds_served)} of {beds_total} beds, {sps:.0f} samples/s, backlog {backlog}"
         if dropped_now:
             level = pb.LEVEL_WARNING
-            text += f"; dropped {dropped_now} batches in the last {dt:.1f} s (input queue full)"
+            text += (
+                f"; dropped {dropped_now} raw batches in the last {dt:.1f} s"
+                " (input ring full, or lost upstream beyond recovery)"
+            )
         msg = make_status(
             ward=self.ward,
             service=SERVICE,

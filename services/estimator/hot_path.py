@@ -79,13 +79,13 @@ def _round(states: list[BedState], payloads: list[bytes]) -> None:
         staged = st.stage([m])
         if staged is None:  # the first batch tells the rate: that bed is served alone
             for o in st.on_raw_batches([m]):
-                codec.encode(o.message)
+                o.payload(source="estimator/bench", publish_time_ns=time.time_ns())
         else:
             todo.append((st, staged))
     results = run_chains([st.chain for st, _ in todo], [sg.batch for _, sg in todo])
     for (st, sg), r in zip(todo, results, strict=True):
         for o in st.finish(sg, r):
-            codec.encode(o.message)
+            o.payload(source="estimator/bench", publish_time_ns=time.time_ns())
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -90,9 +90,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--gather-ms",
         type=float,
-        default=0.0,
-        help="after the first batch of a round, wait this long for others before computing: back-to-back"
-        " chain calls cost less CPU (about 15 %% at 5 ms) for that much added latency (default 0)",
+        default=8.0,
+        help="a round that starts on an idle worker waits this long for other beds' batches, so that they share"
+        " one stacked model pass; only when the input rate promises at least two more in that time, so a quiet"
+        " ward is not delayed (default 8 ms; 0: never wait)",
     )
     p.add_argument(
         "--no-stacked",

@@ -56,6 +56,136 @@ def _header(cls: type[Message], ward: str, bed: str, mode: int, batch_seq: int) 
     return codec.make_header(cls, ward=ward, bed=bed, source="", mode=mode, batch_seq=batch_seq, publish_time_ns=0)
 
 
+# ---- wire format -----------------------------------------------------------------------------------
+# The batches are built as bytes, in field-number order, and handed to zenoh as they are: the packed
+# doubles (most of a batch) laid out by numpy, the varint fields (sequence numbers, times, flags) by
+# protobuf from small messages holding only them, the header by hand. Building whole messages through
+# the protobuf API (``extend(array.tolist())`` per field) and serializing them cost more than the
+# muscle model per bed. Every field is written as proto3 serializes it (a repeated scalar packed, a
+# default left out), so the bytes are those of ``SerializeToString`` (tests/test_estimator_beds.py).
+
+def _varint(v: int) -> bytes:
+    out = bytearray()
+    while True:
+        b = v & 0x7F
+        v >>= 7
+        if v:
+            out.append(b | 0x80)
+        else:
+            out.append(b)
+            return bytes(out)
+
+
+@functools.lru_cache(maxsize=256)
+def _double_heads(numbers: tuple[int, ...], n: int) -> np.ndarray:
+    """(fields, h) uint8: each packed double field's tag and byte length for n values."""
+    size = _varint(8 * n)
+    return np.array([list(_varint((num << 3) | 2) + size) for num in numbers], dtype=np.uint8)
+
+
+def _packed_doubles(numbers: tuple[int, ...], stack: np.ndarray) -> bytes:
+    """Packed ``repeated double`` fields: ``stack`` (fields, n), one row per field of ``numbers``."""
+    n = stack.shape[1]
+    if n == 0:
+        return b""
+    heads = _double_heads(numbers, n)
+    h = heads.shape[1]
+    body = np.empty((len(numbers), h + 8 * n), dtype=np.uint8)
+    body[:, :h] = heads
+    body[:, h:] = np.ascontiguousarray(stack, dtype="<f8").view(np.uint8).reshape(len(numbers), -1)
+    return body.tobytes()
+
+
+@functools.lru_cache(maxsize=4096)
+def _header_prefix(message_type: str, ward: str, bed: str) -> bytes:
+    return b"".join(
+        (
+            _scalar_field(1, codec.SCHEMA_VERSION),
+            _string_field(2, message_type),
+            _string_field(3, ward),
+            _string_field(4, bed),
+        )
+    )
+
+
+def _scalar_field(number: int, value: int) -> bytes:
+    if not value:
+        return b""
+    return _varint(number << 3) + _varint(value & 0xFFFF_FFFF_FFFF_FFFF)  # int64: two's complement
+
+
+def _string_field(number: int, value: str) -> bytes:
+    if not value:
+        return b""
+    raw = value.encode("utf-8")
+    return _varint((number << 3) | 2) + _varint(len(raw)) + raw
+
+
+def header_wire(
+    cls: type[Message], *, ward: str, bed: str, source: str, publish_time_ns: int, mode: int, batch_seq: int
+) -> bytes:
+    """The bytes of ``codec.make_header(cls, ...)`` serialized (without its field tag in the message)."""
+    return b"".join(
+        (
+            _header_prefix(cls.DESCRIPTOR.full_name, ward, bed),
+            _string_field(5, source),
+            _scalar_field(6, publish_time_ns),
+            _scalar_field(7, mode),
+            _scalar_field(8, batch_seq),
+        )
+    )
+
+
+def message_wire(header: bytes, body: bytes) -> bytes:
+    """A whole message: its header (field 1) and the rest of its fields (:func:`kinematics_body` …)."""
+    return b"\x0a" + _varint(len(header)) + header + body
+
+
+def samples_wire(device_session: int, seq: np.ndarray, t_device_ns: np.ndarray, t_host_ns: np.ndarray) -> bytes:
+    """Fields 2-5, the same in both batches: device_session, seq, t_device_ns, t_host_ns."""
+    return pb.KinematicsBatch(
+        device_session=int(device_session),
+        seq=np.asarray(seq, np.uint64).tolist(),
+        t_device_ns=np.asarray(t_device_ns, np.int64).tolist(),
+        t_host_ns=np.asarray(t_host_ns, np.int64).tolist(),
+    ).SerializeToString()
+
+
+_KIN_NUMBERS = tuple(pb.KinematicsBatch.DESCRIPTOR.fields_by_name[f].number for f in KINEMATICS_FIELDS)
+
+
+def kinematics_body(*, samples: bytes, kinematics: Any, flags: np.ndarray, rows: slice, n: int) -> bytes:
+    """A KinematicsBatch without its header, in wire format; ``samples`` from :func:`samples_wire`."""
+    stack = np.empty((len(KINEMATICS_FIELDS), n))
+    for k, name in enumerate(KINEMATICS_FIELDS):
+        stack[k] = _column(kinematics, name, n, rows)
+    tail = pb.KinematicsBatch(flags=np.asarray(flags, np.uint32).tolist()).SerializeToString()  # field 13, last
+    return samples + _packed_doubles(_KIN_NUMBERS, stack) + tail
+
+
+def muscle_body(
+    *, samples: bytes, muscles: Any, flags: np.ndarray, names: Sequence[str], rows: slice, n: int
+) -> bytes:
+    """A MuscleBatch without its header, in wire format; ``samples`` from :func:`samples_wire`."""
+    m = len(names)
+    fields = MUSCLE_FIELDS + OPTIONAL_MUSCLE_FIELDS
+    stack = np.empty((len(fields), n, m))
+    for k, name in enumerate(fields):
+        if getattr(muscles, name, None) is None and name in OPTIONAL_MUSCLE_FIELDS:
+            stack[k] = math.nan
+            continue
+        a = _column(muscles, name, n, rows)
+        if a.ndim != 2 or a.shape[1] != m:
+            raise ChainOutputError(f"chain result {name} has shape {a.shape}, expected ({n}, {m})")
+        stack[k] = a
+    tail = pb.MuscleBatch(  # fields 7-9, after the series (6)
+        solver_status=_column(muscles, "solver_status", n, rows).astype(np.uint32, copy=False).tolist(),
+        moment_residual_nm=_column(muscles, "moment_residual_nm", n, rows).astype(float, copy=False).tolist(),
+        flags=np.asarray(flags, np.uint32).tolist(),
+    ).SerializeToString()
+    return samples + _muscle_series_wire(stack, names) + tail
+
+
 def kinematics_batch(
     *,
     ward: str,
@@ -93,17 +223,17 @@ def kinematics_batch(
         The rows of the chain's arrays that belong to this batch (several batches may share one call).
     """
     n = int(seq.shape[0])
-    msg = pb.KinematicsBatch(
-        header=_header(pb.KinematicsBatch, ward, bed, mode, batch_seq),
-        device_session=int(device_session),
+    body = kinematics_body(
+        samples=samples_wire(device_session, seq, t_device_ns, t_host_ns),
+        kinematics=kinematics,
+        flags=flags,
+        rows=rows,
+        n=n,
     )
-    msg.seq.extend(seq.tolist())
-    msg.t_device_ns.extend(t_device_ns.tolist())
-    msg.t_host_ns.extend(t_host_ns.tolist())
-    for name in KINEMATICS_FIELDS:
-        getattr(msg, name).extend(_column(kinematics, name, n, rows).astype(float, copy=False).tolist())
-    msg.flags.extend(flags.tolist())
-    return msg
+    head = header_wire(
+        pb.KinematicsBatch, ward=ward, bed=bed, source="", publish_time_ns=0, mode=mode, batch_seq=batch_seq
+    )
+    return pb.KinematicsBatch.FromString(message_wire(head, body))
 
 
 def muscle_batch(
@@ -146,47 +276,22 @@ def muscle_batch(
         As for :func:`kinematics_batch`.
     """
     n = int(seq.shape[0])
-    m = len(names)
-    msg = pb.MuscleBatch(
-        header=_header(pb.MuscleBatch, ward, bed, mode, batch_seq),
-        device_session=int(device_session),
+    body = muscle_body(
+        samples=samples_wire(device_session, seq, t_device_ns, t_host_ns),
+        muscles=muscles,
+        flags=flags,
+        names=names,
+        rows=rows,
+        n=n,
     )
-    msg.seq.extend(seq.tolist())
-    msg.t_device_ns.extend(t_device_ns.tolist())
-    msg.t_host_ns.extend(t_host_ns.tolist())
-    fields = MUSCLE_FIELDS + OPTIONAL_MUSCLE_FIELDS
-    stack = np.empty((len(fields), n, m))
-    for k, name in enumerate(fields):
-        if getattr(muscles, name, None) is None and name in OPTIONAL_MUSCLE_FIELDS:
-            stack[k] = math.nan
-            continue
-        a = _column(muscles, name, n, rows)
-        if a.ndim != 2 or a.shape[1] != m:
-            raise ChainOutputError(f"chain result {name} has shape {a.shape}, expected ({n}, {m})")
-        stack[k] = a
-    msg.MergeFromString(_muscle_series_wire(stack, names))
-    msg.solver_status.extend(_column(muscles, "solver_status", n, rows).astype(np.uint32, copy=False).tolist())
-    msg.moment_residual_nm.extend(_column(muscles, "moment_residual_nm", n, rows).astype(float, copy=False).tolist())
-    msg.flags.extend(flags.tolist())
-    return msg
+    head = header_wire(pb.MuscleBatch, ward=ward, bed=bed, source="", publish_time_ns=0, mode=mode, batch_seq=batch_seq)
+    return pb.MuscleBatch.FromString(message_wire(head, body))
 
 
 _MUSCLES_FIELD = pb.MuscleBatch.DESCRIPTOR.fields_by_name["muscles"].number
 _SERIES_NUMBERS = tuple(
     pb.MuscleSeries.DESCRIPTOR.fields_by_name[f].number for f in MUSCLE_FIELDS + OPTIONAL_MUSCLE_FIELDS
 )
-
-
-def _varint(v: int) -> bytes:
-    out = bytearray()
-    while True:
-        b = v & 0x7F
-        v >>= 7
-        if v:
-            out.append(b | 0x80)
-        else:
-            out.append(b)
-            return bytes(out)
 
 
 @functools.lru_cache(maxsize=64)

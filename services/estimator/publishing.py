@@ -17,7 +17,7 @@ from typing import Any
 from google.protobuf.message import Message
 
 from musclemon import keys
-from musclemon.contract import STREAM_TOPICS, topic_for_key
+from musclemon.contract import topic_for_key
 from musclemon.estimator.beds import Output
 from musclemon.keys import Stream
 from musclemon.messages import codec
@@ -55,9 +55,10 @@ class BedPublishers:
         self._status = declare_publisher(session, keys.bed_status_key(ward, bed, "estimator"), cache_messages=1)
 
     def publish(self, out: Output) -> int:
-        """Stamp, encode and put one output; returns its publish time (UTC ns)."""
-        assert STREAM_TOPICS[out.stream].message is type(out.message)
-        return stamp_and_put(self._pubs[out.stream], out.message, self.source)
+        """Stamp and put one output; returns its publish time (UTC ns)."""
+        t = time.time_ns()
+        self._pubs[out.stream].put(out.payload(source=self.source, publish_time_ns=t))
+        return t
 
     def publish_status(self, msg: Message) -> None:
         stamp_and_put(self._status, msg, self.source)

@@ -1,9 +1,13 @@
-"""The estimator's runtime: zenoh declarations, the input queue and the worker thread.
+"""The estimator's runtime: zenoh declarations, the input channels and the worker thread.
 
-Callbacks (raw batches, setup updates, setup query replies, liveliness) only copy the payload into one
-FIFO queue and return; raw batches are refused, counted (``dropped_batches``) and later seen as a gap
-when the queue holds ``queue_max_batches`` events. One worker thread takes the events in order, runs the
-bed's state machine (:mod:`musclemon.estimator.beds`) and publishes; it alone calls zenoh after start-up.
+Raw batches wait in zenoh's own ring channel (``queue_max_batches`` of them), which the worker drains:
+no Python callback, no thread hop and no GIL hand-over per batch, which cost ~15 % of a core at 100 beds
+(docs/benchmarks.md). When the ring is full zenoh drops its oldest batch; the worker sees the hole in
+the bed's ``batch_seq`` and counts it (``dropped_batches``), and the chain sees the gap in the sample
+sequence numbers and flags it. The rarer events (setup updates, setup query replies, liveliness) come
+through callbacks that only copy them into one FIFO queue. One worker thread takes the events in order,
+runs the bed's state machine (:mod:`musclemon.estimator.beds`) and publishes; it alone calls zenoh after
+start-up (docs/adr/0084-estimator-rounds-and-wire-outputs.md).
 """
 
 from __future__ import annotations
@@ -33,6 +37,10 @@ HOUSEKEEPING_PERIOD_S = 0.1
 """How often setup retries and forgetting of departed beds are looked at."""
 BED_STATUS_ROUNDS = 5
 """Every bed's status is re-announced once per this many status periods."""
+GATHER_MIN_EXPECTED = 2.0
+"""A round waits for more batches only when the input rate promises at least this many in the wait."""
+IDLE_POLL_S = 0.002
+"""How often an idle worker looks at the raw ring channels (zenoh's channels cannot wake it)."""
 MAX_EVENTS_PER_ROUND = 2000
 """Events taken from the queue per round of the worker (bounds the time before status and retries)."""
 
@@ -93,7 +101,7 @@ class EstimatorConfig:
     forget_after_s: float = 300.0
     cache_batches: int = 100
     gil_switch_interval_s: float | None = None
-    gather_s: float = 0.0
+    gather_s: float = 0.008
     stacked: bool = True
     chain_factory: ChainFactory | None = field(default=None, repr=False)
 
@@ -128,20 +136,17 @@ class Estimator:
         self._status_pub: Any = None
         self._decode_logged: set[str] = set()
         self._status_round = 0
+        self._raw_subs: list[Any] = []
+        self._raw_batch_seq: dict[str, int] = {}  # per bed, the last raw header.batch_seq seen
+        self._largest_round = 0  # raw batches of the largest round since the last status
+        self._arrivals = 0  # raw batches taken since _rate_t0
+        self._rate_t0 = time.monotonic()
+        self._rate_hz = 0.0  # raw batches per second over the last half second or more
         import zenoh
 
         self._put_kind = zenoh.SampleKind.PUT
 
     # ---- callbacks: enqueue only -----------------------------------------------------------------
-
-    def _on_raw(self, sample: Any) -> None:
-        try:
-            if self.q.qsize() >= self.cfg.queue_max_batches:
-                self.counters.add("dropped_batches")
-                return
-            self.q.put_nowait(("raw", str(sample.key_expr), sample.payload.to_bytes()))
-        except Exception:
-            self.counters.add("callback_errors")
 
     def _on_setup(self, sample: Any) -> None:
         try:
@@ -204,10 +209,15 @@ class Estimator:
                 keys.bed_alive_expr(w, ACQUISITION), self._on_alive, history=True
             )
         )
+        import zenoh
+
         for e in exprs:
-            stack.enter_context(
-                zx.declare_advanced_subscriber(
-                    self.session, e, self._on_raw, history=history, recovery=recovery, subscriber_detection=True
+            ring = zenoh.handlers.RingChannel(self.cfg.queue_max_batches)
+            self._raw_subs.append(
+                stack.enter_context(
+                    zx.declare_advanced_subscriber(
+                        self.session, e, ring, history=history, recovery=recovery, subscriber_detection=True
+                    )
                 )
             )
         self._status_pub = stack.enter_context(
@@ -229,24 +239,25 @@ class Estimator:
         """Process events until ``stop`` is set; publish status every ``status_period_s``."""
         next_status = time.monotonic() + min(0.5, self.cfg.status_period_s)
         next_housekeeping = 0.0
+        fresh = True  # the last look at the rings found nothing: what comes next has just arrived
         while not self.stop.is_set():
-            try:
-                first = self.q.get(timeout=0.05)
-            except queue.Empty:
-                first = None
-            if first is not None:
-                if self.cfg.gather_s > 0:
-                    # let the batches of other beds arriving meanwhile join this round: back-to-back chain
-                    # calls run on warm caches, which costs far less CPU than waking up for each batch
-                    self.stop.wait(self.cfg.gather_s)
-                events = [first]
-                # take what else is waiting (up to a bound), so a busy worker coalesces each bed's batches
-                while len(events) < MAX_EVENTS_PER_ROUND:
-                    try:
-                        events.append(self.q.get_nowait())
-                    except queue.Empty:
-                        break
-                self._handle_round(events)
+            events = self._take_control()
+            raw = self._take_raw(MAX_EVENTS_PER_ROUND)
+            if raw and fresh:
+                # batches found right after a round waited during it: they go at once, and the rounds
+                # of a busy worker grow by themselves; only a round that starts idle waits for company
+                self._gather(raw[0])
+                events += self._take_control()
+                raw += self._take_raw(MAX_EVENTS_PER_ROUND - len(raw))
+                self._largest_round = max(self._largest_round, len(raw))
+            elif not events:
+                try:  # idle: a control event wakes the worker at once, a raw batch within IDLE_POLL_S
+                    events = [self.q.get(timeout=IDLE_POLL_S)]
+                except queue.Empty:
+                    pass
+            fresh = not raw
+            if events or raw:
+                self._handle_round(events + raw)
             now = time.monotonic()
             if now >= next_housekeeping:
                 self._retry_queries(now)
@@ -256,11 +267,58 @@ class Estimator:
                 next_status = now + self.cfg.status_period_s
         self._publish_status(time.monotonic(), final=True)
 
+    def _take_control(self) -> list[tuple]:
+        """The control events waiting (setup, query replies, liveliness), in their order."""
+        out: list[tuple] = []
+        while True:
+            try:
+                out.append(self.q.get_nowait())
+            except queue.Empty:
+                return out
+
+    def _take_raw(self, limit: int) -> list[tuple]:
+        """Up to ``limit`` raw batches from the ring channels, as ``("raw", key, payload, taken_at_s)``."""
+        out: list[tuple] = []
+        now = time.monotonic()
+        for sub in self._raw_subs:
+            while len(out) < limit:
+                try:
+                    sample = sub.try_recv()
+                    if sample is None:
+                        break
+                    out.append(("raw", str(sample.key_expr), sample.payload.to_bytes(), now))
+                except Exception:  # a sample zenoh cannot hand over: counted, the others go on
+                    self.counters.add("callback_errors")
+                    log.exception("estimator: taking a raw batch failed")
+                    break
+        return out
+
+    def _gather(self, first: tuple) -> None:
+        """Let the round wait for more beds' batches, until ``gather_s`` after ``first`` arrived.
+
+        Only when the input rate says at least :data:`GATHER_MIN_EXPECTED` more batches will arrive in
+        that time: then the round's beds share one stacked model pass, which costs far less CPU per
+        batch than a round per batch (docs/benchmarks.md); a quiet ward is not delayed for nothing.
+        The wait counts from when the batch was taken, so a batch taken after a round waits no longer.
+        """
+        now = time.monotonic()
+        if now - self._rate_t0 >= 0.5:
+            self._rate_hz = self._arrivals / (now - self._rate_t0)
+            self._arrivals, self._rate_t0 = 0, now
+        if first[0] != "raw" or self.cfg.gather_s <= 0:
+            return
+        if self._rate_hz * self.cfg.gather_s < GATHER_MIN_EXPECTED:
+            return
+        wait = first[3] + self.cfg.gather_s - now
+        if wait > 0:
+            self.stop.wait(wait)
+
     def _handle_round(self, events: list[tuple]) -> None:
         """Handle events in order; consecutive raw batches are grouped per bed (one chain call each)."""
         raw: dict[str, list[pb.RawBatch]] = {}
         for ev in events:
             if ev[0] == "raw":
+                self._arrivals += 1
                 try:
                     got = self._decode_raw(ev[1], ev[2])
                 except Exception:
@@ -375,7 +433,20 @@ class Estimator:
             if bed in self.beds:
                 self.beds[bed].state.mark_gap()
             return None
+        self._count_missed(bed, int(msg.header.batch_seq))
         return bed, msg
+
+    def _count_missed(self, bed: str, batch_seq: int) -> None:
+        """Count the raw batches of ``bed`` that never arrived (ring overflow, or lost beyond recovery).
+
+        The acquisition numbers its batches on the key from 0; zenoh's recovery delivers them in order.
+        A step back is a restarted acquisition (or a replay), not a loss.
+        """
+        last = self._raw_batch_seq.get(bed)
+        if last is not None and batch_seq > last + 1:
+            self.counters.add("dropped_batches", batch_seq - last - 1)
+        if last is None or batch_seq != last:
+            self._raw_batch_seq[bed] = batch_seq
 
     def _publish(self, slot: _BedSlot, outs: list) -> None:
         t_last = 0
@@ -496,7 +567,10 @@ class Estimator:
     def _publish_status(self, now: float, *, final: bool = False) -> None:
         served = [b for b, s in self.beds.items() if s.state.served]
         pending = sum(s.state.pending_batches for s in self.beds.values())
-        msg = self.health.status(beds_total=len(self.beds), beds_served=served, backlog=self.q.qsize(), pending=pending)
+        msg = self.health.status(
+            beds_total=len(self.beds), beds_served=served, backlog=self._largest_round, pending=pending
+        )
+        self._largest_round = 0
         if final:
             msg.text = "stopping: " + msg.text
         if self._status_pub is not None:
