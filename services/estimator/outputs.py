@@ -64,16 +64,19 @@ def _header(cls: type[Message], ward: str, bed: str, mode: int, batch_seq: int) 
 # muscle model per bed. Every field is written as proto3 serializes it (a repeated scalar packed, a
 # default left out), so the bytes are those of ``SerializeToString`` (tests/test_estimator_beds.py).
 
+_ONE_BYTE = tuple(bytes((v,)) for v in range(0x80))
+
+
 def _varint(v: int) -> bytes:
+    """``v`` (0 ≤ v < 2^64) as a protobuf varint: 7 bits a byte, low first, the top bit set on all but the last."""
+    if v < 0x80:
+        return _ONE_BYTE[v]
     out = bytearray()
-    while True:
-        b = v & 0x7F
+    while v >= 0x80:
+        out.append((v & 0x7F) | 0x80)
         v >>= 7
-        if v:
-            out.append(b | 0x80)
-        else:
-            out.append(b)
-            return bytes(out)
+    out.append(v)
+    return bytes(out)
 
 
 @functools.lru_cache(maxsize=256)
@@ -109,12 +112,15 @@ def _header_prefix(message_type: str, ward: str, bed: str) -> bytes:
 
 
 def _scalar_field(number: int, value: int) -> bytes:
+    """A varint field (uint32/uint64/int64/enum); nothing for 0, as proto3 writes it."""
     if not value:
         return b""
     return _varint(number << 3) + _varint(value & 0xFFFF_FFFF_FFFF_FFFF)  # int64: two's complement
 
 
+@functools.lru_cache(maxsize=4096)
 def _string_field(number: int, value: str) -> bytes:
+    """A string field; nothing for "". Cached: the strings of a header are a few per publisher."""
     if not value:
         return b""
     raw = value.encode("utf-8")

@@ -145,9 +145,12 @@ def _check_arrays(msg: Message, *, key: str | None, expected: str) -> None:
                         f"muscle {s.name!r} array {f} has {m} elements but seq has {n}", key=key, expected=expected
                     )
     if name == "RawBatch":
-        for i, t in enumerate(msg.t_host_ns):  # type: ignore[attr-defined]
-            if t <= 0:
-                raise DecodeError(f"sample {i} has host time {t} ns", key=key, expected=expected)
-        for i, f_n in enumerate(msg.force_n):  # type: ignore[attr-defined]
-            if math.isinf(f_n):
-                raise DecodeError(f"sample {i} has infinite force", key=key, expected=expected)
+        # min() and any(map()) run in C; the loops only name the first bad sample
+        if min(msg.t_host_ns) <= 0:  # type: ignore[attr-defined]
+            for i, t in enumerate(msg.t_host_ns):  # type: ignore[attr-defined]
+                if t <= 0:
+                    raise DecodeError(f"sample {i} has host time {t} ns", key=key, expected=expected)
+        if any(map(math.isinf, msg.force_n)):  # type: ignore[attr-defined]
+            for i, f_n in enumerate(msg.force_n):  # type: ignore[attr-defined]
+                if math.isinf(f_n):
+                    raise DecodeError(f"sample {i} has infinite force", key=key, expected=expected)
