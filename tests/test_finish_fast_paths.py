@@ -13,6 +13,7 @@ import copy
 import _reference_finish as ref
 import numpy as np
 import pytest
+from test_summary import run
 
 from musclemon.bedsetup import load_setup, parse_setup
 from musclemon.messages import musclemon_pb2 as pb
@@ -67,15 +68,8 @@ def session(setup, forces):
 
 
 def _feed(seg, rec: Records, sizes) -> tuple[np.ndarray, list[bytes]]:
-    starts, out, a, k = [], [], 0, 0
-    while a < len(rec):
-        b = min(len(rec), a + sizes[k % len(sizes)])
-        st, s = seg.feed(rec.slice(a, b))
-        starts.append(st)
-        out += s
-        a, k = b, k + 1
-    out += seg.flush()
-    return np.concatenate(starts), [m.SerializeToString() for m in out]
+    out, starts = run(seg, rec, sizes)  # the batches of test_summary, cut by ``sizes`` in turn
+    return starts, [m.SerializeToString() for m in out]
 
 
 @pytest.mark.parametrize("sizes", [(1,), (7,), (10,), (33,), (N_SAMPLES,), (10, 1, 33, 7, 2)])
