@@ -457,6 +457,8 @@ def test_a_full_input_ring_drops_counted_and_flagged_batches(bus, setup_text):
         assert st.counters["dropped_batches"] > 0
         statuses = col.messages(keys.service_status_key(WARD, "estimator", "small"))
         assert any(m.level == pb.LEVEL_WARNING and "dropped" in m.text for m in statuses)
+        # the burst filled the ring (2 batches): some round took both at once
+        assert max(m.gauges["input_backlog"] for m in statuses) >= 2
         kin = col.messages(keys.kinematics_key(WARD, "1"))
         for prev, cur in itertools.pairwise(kin):
             if cur.seq[0] != prev.seq[-1] + 1:
@@ -492,16 +494,17 @@ def _gather_wait_s(est, arrived_s_ago: float, kind: str = "raw") -> float:
 
 
 def test_a_busy_worker_gathers_a_round_from_the_first_batchs_arrival():
-    busy = _worker(0.05, rate_hz=1000.0)  # 50 batches expected in the window: worth waiting for
-    assert 0.045 <= _gather_wait_s(busy, 0.0) < 0.2
-    assert 0.015 <= _gather_wait_s(busy, 0.03) < 0.04, "a batch that queued 30 ms waits only the rest"
-    assert _gather_wait_s(busy, 0.08) < 0.01, "a batch that waited longer than the window goes at once"
-    assert _gather_wait_s(busy, 0.0, kind="setup") < 0.01, "only raw batches wait for company"
+    # (a window of 0.2 s, so that a loaded machine's scheduling delays of tens of ms cannot decide)
+    busy = _worker(0.2, rate_hz=1000.0)  # 200 batches expected in the window: worth waiting for
+    assert 0.19 <= _gather_wait_s(busy, 0.0) < 0.5
+    assert 0.07 <= _gather_wait_s(busy, 0.12) < 0.15, "a batch taken 120 ms ago waits only the rest"
+    assert _gather_wait_s(busy, 0.3) < 0.05, "a batch taken longer ago than the window goes at once"
+    assert _gather_wait_s(busy, 0.0, kind="setup") < 0.05, "only raw batches wait for company"
 
 
 def test_a_quiet_ward_is_not_delayed_and_gather_0_never_waits():
-    assert _gather_wait_s(_worker(0.05, rate_hz=20.0), 0.0) < 0.01, "1 batch expected in 50 ms: no wait"
-    assert _gather_wait_s(_worker(0.0, rate_hz=1e6), 0.0) < 0.01
+    assert _gather_wait_s(_worker(0.2, rate_hz=5.0), 0.0) < 0.05, "1 batch expected in 200 ms: no wait"
+    assert _gather_wait_s(_worker(0.0, rate_hz=1e6), 0.0) < 0.05
 
 
 def test_missed_raw_batches_are_counted_from_the_batch_numbers():

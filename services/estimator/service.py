@@ -249,13 +249,13 @@ class Estimator:
                 self._gather(raw[0])
                 events += self._take_control()
                 raw += self._take_raw(MAX_EVENTS_PER_ROUND - len(raw))
-                self._largest_round = max(self._largest_round, len(raw))
             elif not events:
                 try:  # idle: a control event wakes the worker at once, a raw batch within IDLE_POLL_S
                     events = [self.q.get(timeout=IDLE_POLL_S)]
                 except queue.Empty:
                     pass
             fresh = not raw
+            self._largest_round = max(self._largest_round, len(raw))
             if events or raw:
                 self._handle_round(events + raw)
             now = time.monotonic()
