@@ -147,6 +147,12 @@ def message_wire(header: bytes, body: bytes) -> bytes:
     return b"\x0a" + _varint(len(header)) + header + body
 
 
+def _parsed(cls: type[Message], ward: str, bed: str, mode: int, batch_seq: int, body: bytes) -> Any:
+    """The message of ``body`` with its header (publish time and source unset), parsed by protobuf."""
+    head = header_wire(cls, ward=ward, bed=bed, source="", publish_time_ns=0, mode=mode, batch_seq=batch_seq)
+    return cls.FromString(message_wire(head, body))
+
+
 def samples_wire(device_session: int, seq: np.ndarray, t_device_ns: np.ndarray, t_host_ns: np.ndarray) -> bytes:
     """Fields 2-5, the same in both batches: device_session, seq, t_device_ns, t_host_ns."""
     return pb.KinematicsBatch(
@@ -236,10 +242,7 @@ def kinematics_batch(
         rows=rows,
         n=n,
     )
-    head = header_wire(
-        pb.KinematicsBatch, ward=ward, bed=bed, source="", publish_time_ns=0, mode=mode, batch_seq=batch_seq
-    )
-    return pb.KinematicsBatch.FromString(message_wire(head, body))
+    return _parsed(pb.KinematicsBatch, ward, bed, mode, batch_seq, body)
 
 
 def muscle_batch(
@@ -290,8 +293,7 @@ def muscle_batch(
         rows=rows,
         n=n,
     )
-    head = header_wire(pb.MuscleBatch, ward=ward, bed=bed, source="", publish_time_ns=0, mode=mode, batch_seq=batch_seq)
-    return pb.MuscleBatch.FromString(message_wire(head, body))
+    return _parsed(pb.MuscleBatch, ward, bed, mode, batch_seq, body)
 
 
 _MUSCLES_FIELD = pb.MuscleBatch.DESCRIPTOR.fields_by_name["muscles"].number

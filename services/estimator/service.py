@@ -445,8 +445,7 @@ class Estimator:
         last = self._raw_batch_seq.get(bed)
         if last is not None and batch_seq > last + 1:
             self.counters.add("dropped_batches", batch_seq - last - 1)
-        if last is None or batch_seq != last:
-            self._raw_batch_seq[bed] = batch_seq
+        self._raw_batch_seq[bed] = batch_seq
 
     def _publish(self, slot: _BedSlot, outs: list) -> None:
         t_last = 0
@@ -563,6 +562,7 @@ class Estimator:
                 log.info("bed %s forgotten (acquisition gone for %.0f s)", bed, now - slot.last_data_t)
                 slot.pubs.close()
                 del self.beds[bed]
+                self._raw_batch_seq.pop(bed, None)
 
     def _publish_status(self, now: float, *, final: bool = False) -> None:
         served = [b for b, s in self.beds.items() if s.state.served]
