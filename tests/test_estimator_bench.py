@@ -41,3 +41,18 @@ def test_bench_estimator_one_bed_short_run(tmp_path, capsys):
     assert "baseline (the worker path in-process" in text
     base = res["baseline"]
     assert base["round_path_stacked_ms_per_batch"] > 0 and base["round_path_alone_ms_per_batch"] > 0
+    assert step["latency_windows"], "the latency per window of the run"
+    end_s, p50, p99 = step["latency_windows"][0]
+    assert end_s == bench_estimator.LATENCY_WINDOW_S and 0 < p50 <= p99 < 1000
+
+
+def test_latency_windows_split_the_run_where_the_tail_is():
+    import numpy as np
+
+    at = np.array([0.5, 1.0, 9.9, 10.1, 12.0, 35.0])
+    lat = np.array([1.0, 2.0, 3.0, 100.0, 200.0, 7.0])
+    got = bench_estimator.latency_windows(at, lat, 10.0)
+    assert [w[0] for w in got] == [10.0, 20.0, 40.0], "windows without a measurement are left out"
+    assert got[0][1] == 2.0 and got[0][2] == pytest.approx(np.percentile([1.0, 2.0, 3.0], 99))
+    assert got[1][1] == 150.0 and got[2] == (40.0, 7.0, 7.0)
+    assert bench_estimator.latency_windows(np.array([]), np.array([]), 10.0) == []

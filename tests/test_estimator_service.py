@@ -493,18 +493,62 @@ def _gather_wait_s(est, arrived_s_ago: float, kind: str = "raw") -> float:
     return time.monotonic() - t0
 
 
-def test_a_busy_worker_gathers_a_round_from_the_first_batchs_arrival():
+def test_a_busy_worker_gathers_a_round_from_the_first_batchs_earliest_arrival():
     # (a window of 0.2 s, so that a loaded machine's scheduling delays of tens of ms cannot decide)
     busy = _worker(0.2, rate_hz=1000.0)  # 200 batches expected in the window: worth waiting for
     assert 0.19 <= _gather_wait_s(busy, 0.0) < 0.5
-    assert 0.07 <= _gather_wait_s(busy, 0.12) < 0.15, "a batch taken 120 ms ago waits only the rest"
-    assert _gather_wait_s(busy, 0.3) < 0.05, "a batch taken longer ago than the window goes at once"
+    assert 0.07 <= _gather_wait_s(busy, 0.12) < 0.15, "a batch that can have waited 120 ms waits only the rest"
+    assert _gather_wait_s(busy, 0.3) < 0.05, "a batch that can have waited longer than the window goes at once"
     assert _gather_wait_s(busy, 0.0, kind="setup") < 0.05, "only raw batches wait for company"
 
 
 def test_a_quiet_ward_is_not_delayed_and_gather_0_never_waits():
     assert _gather_wait_s(_worker(0.2, rate_hz=5.0), 0.0) < 0.05, "1 batch expected in 200 ms: no wait"
     assert _gather_wait_s(_worker(0.0, rate_hz=1e6), 0.0) < 0.05
+
+
+class _Ring:
+    """What the worker uses of zenoh's RingChannel subscriber: ``try_recv``, None when empty."""
+
+    def __init__(self) -> None:
+        self.samples: list = []
+
+    def try_recv(self):
+        return self.samples.pop(0) if self.samples else None
+
+
+def _sample(key: str, payload: bytes):
+    from types import SimpleNamespace
+
+    return SimpleNamespace(key_expr=key, payload=SimpleNamespace(to_bytes=lambda: payload))
+
+
+def test_batches_taken_after_a_round_count_their_wait_from_the_previous_drain():
+    # A ring cannot tell when a batch arrived: what is found now arrived after the previous look.
+    # A round found after a 60 ms round therefore waits only the rest of a 200 ms window, not all of it
+    # (a busy worker's rounds stay as large as an idle one's), and one found after a longer round than
+    # the window goes at once.
+    est = _worker(0.2, rate_hz=1000.0)
+    ring = _Ring()
+    est._raw_subs = [ring]
+    before = time.monotonic()
+    assert est._take_raw(10) == []
+    drained = time.monotonic()
+    time.sleep(0.06)  # the round in between
+    ring.samples = [_sample("a", b"x"), _sample("b", b"y")]
+    got = est._take_raw(10)
+    assert [g[:3] for g in got] == [("raw", "a", b"x"), ("raw", "b", b"y")]
+    assert before <= got[0][3] <= drained, "stamped with the previous drain, not with now"
+    t0 = time.monotonic()
+    est._gather(got[0])
+    assert 0.05 <= time.monotonic() - t0 < 0.15, "waits the 200 ms window less the ~60 ms already passed"
+    ring.samples = [_sample("c", b"z")]
+    time.sleep(0.25)
+    t0 = time.monotonic()
+    est._gather(est._take_raw(10)[0])
+    assert time.monotonic() - t0 < 0.05
+    ring.samples = [_sample("d", b"w")] * 3
+    assert len(est._take_raw(2)) == 2, "at most the limit"
 
 
 def test_missed_raw_batches_are_counted_from_the_batch_numbers():

@@ -90,10 +90,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--gather-ms",
         type=float,
-        default=8.0,
-        help="a round that starts on an idle worker waits this long for other beds' batches, so that they share"
-        " one stacked model pass; only when the input rate promises at least two more in that time, so a quiet"
-        " ward is not delayed (default 8 ms; 0: never wait)",
+        default=5.0,
+        help="a round waits for other beds' batches until this long after its oldest batch can have arrived, so"
+        " that they share one stacked model pass; only when the input rate promises at least two more in that"
+        " time, so a quiet ward is not delayed (default 5 ms; 0: never wait)",
     )
     p.add_argument(
         "--no-stacked",

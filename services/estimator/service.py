@@ -101,7 +101,7 @@ class EstimatorConfig:
     forget_after_s: float = 300.0
     cache_batches: int = 100
     gil_switch_interval_s: float | None = None
-    gather_s: float = 0.008
+    gather_s: float = 0.005
     stacked: bool = True
     chain_factory: ChainFactory | None = field(default=None, repr=False)
 
@@ -142,6 +142,7 @@ class Estimator:
         self._arrivals = 0  # raw batches taken since _rate_t0
         self._rate_t0 = time.monotonic()
         self._rate_hz = 0.0  # raw batches per second over the last half second or more
+        self._drained_at = time.monotonic()  # when _take_raw last looked at the rings
         import zenoh
 
         self._put_kind = zenoh.SampleKind.PUT
@@ -239,13 +240,12 @@ class Estimator:
         """Process events until ``stop`` is set; publish status every ``status_period_s``."""
         next_status = time.monotonic() + min(0.5, self.cfg.status_period_s)
         next_housekeeping = 0.0
-        fresh = True  # the last look at the rings found nothing: what comes next has just arrived
         while not self.stop.is_set():
             events = self._take_control()
             raw = self._take_raw(MAX_EVENTS_PER_ROUND)
-            if raw and fresh:
-                # batches found right after a round waited during it: they go at once, and the rounds
-                # of a busy worker grow by themselves; only a round that starts idle waits for company
+            if raw:
+                # every round waits for company until gather_s after its oldest batch can have arrived:
+                # a busy worker's rounds then stay as large as an idle worker's (docs/benchmarks.md)
                 self._gather(raw[0])
                 events += self._take_control()
                 raw += self._take_raw(MAX_EVENTS_PER_ROUND - len(raw))
@@ -254,7 +254,6 @@ class Estimator:
                     events = [self.q.get(timeout=IDLE_POLL_S)]
                 except queue.Empty:
                     pass
-            fresh = not raw
             self._largest_round = max(self._largest_round, len(raw))
             if events or raw:
                 self._handle_round(events + raw)
@@ -277,16 +276,21 @@ class Estimator:
                 return out
 
     def _take_raw(self, limit: int) -> list[tuple]:
-        """Up to ``limit`` raw batches from the ring channels, as ``("raw", key, payload, taken_at_s)``."""
+        """Up to ``limit`` raw batches from the ring channels, as ``("raw", key, payload, arrived_after_s)``.
+
+        ``arrived_after_s`` is when the rings were last drained (monotonic s): each batch taken now
+        arrived after it, and a ring cannot tell when.
+        """
         out: list[tuple] = []
         now = time.monotonic()
+        arrived_after, self._drained_at = self._drained_at, now
         for sub in self._raw_subs:
             while len(out) < limit:
                 try:
                     sample = sub.try_recv()
                     if sample is None:
                         break
-                    out.append(("raw", str(sample.key_expr), sample.payload.to_bytes(), now))
+                    out.append(("raw", str(sample.key_expr), sample.payload.to_bytes(), arrived_after))
                 except Exception:  # a sample zenoh cannot hand over: counted, the others go on
                     self.counters.add("callback_errors")
                     log.exception("estimator: taking a raw batch failed")
@@ -294,12 +298,15 @@ class Estimator:
         return out
 
     def _gather(self, first: tuple) -> None:
-        """Let the round wait for more beds' batches, until ``gather_s`` after ``first`` arrived.
+        """Let the round wait for more beds' batches, until ``gather_s`` after ``first`` can have arrived.
 
         Only when the input rate says at least :data:`GATHER_MIN_EXPECTED` more batches will arrive in
         that time: then the round's beds share one stacked model pass, which costs far less CPU per
-        batch than a round per batch (docs/benchmarks.md); a quiet ward is not delayed for nothing.
-        The wait counts from when the batch was taken, so a batch taken after a round waits no longer.
+        batch than small rounds (docs/benchmarks.md); a quiet ward is not delayed for nothing. The wait
+        counts from the earliest moment ``first`` can have arrived (the rings' previous drain), so no
+        batch waits longer than ``gather_s`` for company: batches found after a long round go at once,
+        those found after a short one wait only for the rest of the window, and a busy worker's rounds
+        stay as large as an idle one's instead of shrinking to one or two batches.
         """
         now = time.monotonic()
         if now - self._rate_t0 >= 0.5:

@@ -71,6 +71,7 @@ class StepResult:
     duration_s: float
     stacked: bool = True
     samples_over_time: list[tuple[float, float, float]] = field(default_factory=list)  # (t_s, cpu %, rss MiB)
+    latency_windows: list[tuple[float, float, float]] = field(default_factory=list)  # (end t_s, p50 ms, p99 ms)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -269,6 +270,7 @@ class _Outputs:
         self._q: queue.Queue = queue.Queue()
         self.lock = threading.Lock()
         self.latencies_ns: list[int] = []
+        self.latency_at_s: list[float] = []  # when each latency was measured (monotonic s)
         self.samples = 0
         self.served: set[str] = set()
         self.measuring = False
@@ -309,10 +311,12 @@ class _Outputs:
                 self.samples += len(m.seq)
                 if t_in is not None:
                     self.latencies_ns.append(m.header.publish_time_ns - t_in)
+                    self.latency_at_s.append(time.monotonic())
 
     def start_measuring(self) -> None:
         with self.lock:
             self.latencies_ns = []
+            self.latency_at_s = []
             self.samples = 0
         for d in self.beds.sent_t:
             d.clear()
@@ -416,6 +420,7 @@ def run_step(
             print(dict(outs.status.counters), dict(outs.status.gauges), flush=True)
         with outs.lock:
             lat = np.asarray(outs.latencies_ns, float) * 1e-6
+            lat_at = np.asarray(outs.latency_at_s, float) - t_start
             got = outs.samples
         st = outs.status
         dropped = (int(st.counters.get("dropped_batches", 0)) - drop0) if st else -1
@@ -468,7 +473,24 @@ def run_step(
         meets_latency_target=bool(keeps and p99 < args.latency_target_ms),
         duration_s=elapsed,
         samples_over_time=over_time,
+        latency_windows=latency_windows(lat_at, lat, LATENCY_WINDOW_S),
     )
+
+
+LATENCY_WINDOW_S = 10.0
+"""The windows of :attr:`StepResult.latency_windows`: where in a long run the tail comes from."""
+
+
+def latency_windows(at_s: np.ndarray, lat_ms: np.ndarray, window_s: float) -> list[tuple[float, float, float]]:
+    """(window end s, p50 ms, p99 ms) of the latencies measured in each ``window_s`` of the run."""
+    out: list[tuple[float, float, float]] = []
+    if not at_s.size:
+        return out
+    k = np.floor(at_s / window_s).astype(np.int64)
+    for w in np.unique(k).tolist():
+        sel = lat_ms[k == w]
+        out.append(((w + 1) * window_s, float(np.percentile(sel, 50)), float(np.percentile(sel, 99))))
+    return out
 
 
 # ---- baseline --------------------------------------------------------------------------------------
@@ -568,6 +590,14 @@ def _print_step(r: StepResult, target_ms: float) -> None:
         f"{verdict}",
         flush=True,
     )
+    if len(r.latency_windows) > 1:
+        p99s = np.array([w[2] for w in r.latency_windows])
+        below = int((p99s < target_ms).sum())
+        print(
+            f"         p99 per {LATENCY_WINDOW_S:g} s window: median {np.median(p99s):.1f} ms,"
+            f" worst {p99s.max():.1f} ms, {below} of {p99s.size} windows below {target_ms:g} ms",
+            flush=True,
+        )
 
 
 def main(argv: list[str] | None = None) -> int:
