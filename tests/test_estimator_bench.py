@@ -42,6 +42,7 @@ def test_bench_estimator_one_bed_short_run(tmp_path, capsys):
     base = res["baseline"]
     assert base["round_path_stacked_ms_per_batch"] > 0 and base["round_path_alone_ms_per_batch"] > 0
     assert step["latency_windows"], "the latency per window of the run"
+    assert 0 < step["worker_busy_pct"] < 100, "the worker's load, from the estimator's status"
     end_s, p50, p99 = step["latency_windows"][0]
     assert end_s == bench_estimator.LATENCY_WINDOW_S and 0 < p50 <= p99 < 1000
 

@@ -296,6 +296,7 @@ def test_serves_several_beds_and_isolates_the_bad_ones(bus, setup_text):
             assert k in st.counters
         for k in ("samples_per_s", "input_backlog", "beds_served"):
             assert k in st.gauges
+        assert 0 <= st.gauges["worker_busy_pct"] < 100
         assert {"1", "2"} <= set(st.beds) and "3" not in st.beds
     finally:
         for b in beds:
@@ -549,6 +550,49 @@ def test_batches_taken_after_a_round_count_their_wait_from_the_previous_drain():
     assert time.monotonic() - t0 < 0.05
     ring.samples = [_sample("d", b"w")] * 3
     assert len(est._take_raw(2)) == 2, "at most the limit"
+
+
+def test_a_busy_worker_spins_through_the_window_an_idle_one_sleeps():
+    # An idle core makes the next round slower on a VM, so a busy worker keeps its core through the
+    # window (yielding it to zenoh's threads); a lightly loaded one sleeps. Both wait the same time.
+    def wait(busy_share: float, spin_busy_share: float = 0.25) -> tuple[float, float]:
+        est = _worker(0.2, rate_hz=1000.0)
+        est.cfg.spin_busy_share = spin_busy_share
+        est._busy_share = busy_share
+        t0, c0 = time.monotonic(), time.thread_time()
+        est._gather(("raw", "k", b"", time.monotonic()))
+        return time.monotonic() - t0, time.thread_time() - c0
+
+    wall, cpu = wait(0.6)
+    assert 0.19 <= wall < 0.5 and cpu > 0.02, f"spun: {cpu:.3f} s of CPU in {wall:.3f} s"
+    wall, cpu = wait(0.1)
+    assert 0.19 <= wall < 0.5 and cpu < 0.01, f"slept: {cpu:.3f} s of CPU in {wall:.3f} s"
+    _, cpu = wait(0.99, spin_busy_share=float("inf"))
+    assert cpu < 0.01, "--spin-busy-pct 100 never spins"
+    est = _worker(0.2, rate_hz=1000.0)
+    est._busy_share = 1.0
+    est.stop.set()
+    t0 = time.monotonic()
+    est._gather(("raw", "k", b"", time.monotonic()))
+    assert time.monotonic() - t0 < 0.05, "a stop ends the spin at once"
+
+
+def test_the_busy_share_is_the_time_in_rounds_over_the_last_half_second():
+    est = _worker(0.0, rate_hz=0.0)
+    est._rate_t0 = time.monotonic() - 1.0
+    est._busy_s = 0.4
+    est._gather(("setup", "k", b""))
+    assert est._busy_share == pytest.approx(0.4, rel=0.05) and est._busy_s == 0.0
+
+
+def test_the_status_reports_the_workers_share_of_the_period_in_rounds():
+    from musclemon.bus.service import Counters
+    from musclemon.estimator.health import Health
+
+    h = Health(ward=WARD, instance="t", counters=Counters())
+    h._last_t = time.monotonic() - 2.0  # a period of 2 s
+    msg = h.status(beds_total=0, beds_served=[], backlog=0, pending=0, busy_s=0.5)
+    assert msg.gauges["worker_busy_pct"] == pytest.approx(25.0, rel=0.05)
 
 
 def test_missed_raw_batches_are_counted_from_the_batch_numbers():

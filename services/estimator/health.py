@@ -33,7 +33,9 @@ class Health:
         if len(self._latency_ns) < MAX_LATENCY_SAMPLES:
             self._latency_ns.append(ns)
 
-    def status(self, *, beds_total: int, beds_served: list[str], backlog: int, pending: int) -> pb.Status:
+    def status(
+        self, *, beds_total: int, beds_served: list[str], backlog: int, pending: int, busy_s: float = 0.0
+    ) -> pb.Status:
         """The Status of the period since the last call (resets the period)."""
         now = time.monotonic()
         dt = max(now - self._last_t, 1e-9)
@@ -50,6 +52,7 @@ class Health:
         c.set_gauge("samples_per_s", sps)
         c.set_gauge("input_backlog", backlog)  # raw batches of the period's largest worker round
         c.set_gauge("pending_batches", pending)
+        c.set_gauge("worker_busy_pct", 100.0 * busy_s / dt)  # the worker's share of the period in rounds
         if lat.size:
             c.set_gauge("latency_p50_s", float(np.percentile(lat, 50)))
             c.set_gauge("latency_p99_s", float(np.percentile(lat, 99)))

@@ -13,6 +13,7 @@ start-up (docs/adr/0084-estimator-rounds-and-wire-outputs.md).
 from __future__ import annotations
 
 import logging
+import os
 import queue
 import threading
 import time
@@ -105,6 +106,7 @@ class EstimatorConfig:
     cache_batches: int = 100
     gil_switch_interval_s: float | None = None
     gather_s: float = 0.005
+    spin_busy_share: float = 0.25
     stacked: bool = True
     chain_factory: ChainFactory | None = field(default=None, repr=False)
 
@@ -146,6 +148,9 @@ class Estimator:
         self._rate_t0 = time.monotonic()
         self._rate_hz = 0.0  # raw batches per second over the last half second or more
         self._drained_at = time.monotonic()  # when _take_raw last looked at the rings
+        self._busy_s = 0.0  # time in rounds since _rate_t0
+        self._busy_share = 0.0  # the worker's share of the last half second or more spent in rounds
+        self._status_busy_s = 0.0  # time in rounds since the last status
         import zenoh
 
         self._put_kind = zenoh.SampleKind.PUT
@@ -259,7 +264,11 @@ class Estimator:
                     pass
             self._largest_round = max(self._largest_round, len(raw))
             if events or raw:
+                t0 = time.monotonic()
                 self._handle_round(events + raw)
+                spent = time.monotonic() - t0
+                self._busy_s += spent
+                self._status_busy_s += spent
             now = time.monotonic()
             if now >= next_housekeeping:
                 self._retry_queries(now)
@@ -314,14 +323,24 @@ class Estimator:
         now = time.monotonic()
         if now - self._rate_t0 >= 0.5:
             self._rate_hz = self._arrivals / (now - self._rate_t0)
-            self._arrivals, self._rate_t0 = 0, now
+            self._busy_share = self._busy_s / (now - self._rate_t0)
+            self._arrivals, self._busy_s, self._rate_t0 = 0, 0.0, now
         if first[0] != "raw" or self.cfg.gather_s <= 0:
             return
         if self._rate_hz * self.cfg.gather_s < GATHER_MIN_EXPECTED:
             return
         wait = first[3] + self.cfg.gather_s - now
-        if wait > 0:
-            self.stop.wait(wait)
+        if wait <= 0:
+            return
+        if self._busy_share >= self.cfg.spin_busy_share:
+            # a busy worker does not let its core go idle for a window: on a VM the idle vCPU halts and
+            # the next round runs 20-40 % slower (cold caches, docs/benchmarks.md); zenoh's threads
+            # still get the core whenever they are ready (each turn yields it)
+            end = now + wait
+            while time.monotonic() < end and not self.stop.is_set():
+                os.sched_yield()
+            return
+        self.stop.wait(wait)
 
     def _handle_round(self, events: list[tuple]) -> None:
         """Handle events in order; consecutive raw batches are grouped per bed (one chain call each)."""
@@ -578,9 +597,13 @@ class Estimator:
         served = [b for b, s in self.beds.items() if s.state.served]
         pending = sum(s.state.pending_batches for s in self.beds.values())
         msg = self.health.status(
-            beds_total=len(self.beds), beds_served=served, backlog=self._largest_round, pending=pending
+            beds_total=len(self.beds),
+            beds_served=served,
+            backlog=self._largest_round,
+            pending=pending,
+            busy_s=self._status_busy_s,
         )
-        self._largest_round = 0
+        self._largest_round, self._status_busy_s = 0, 0.0
         if final:
             msg.text = "stopping: " + msg.text
         if self._status_pub is not None:

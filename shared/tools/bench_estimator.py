@@ -72,6 +72,7 @@ class StepResult:
     stacked: bool = True
     samples_over_time: list[tuple[float, float, float]] = field(default_factory=list)  # (t_s, cpu %, rss MiB)
     latency_windows: list[tuple[float, float, float]] = field(default_factory=list)  # (end t_s, p50 ms, p99 ms)
+    worker_busy_pct: float = math.nan  # the worker's share of the time in rounds (its status), mean
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -98,6 +99,12 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=None,
         help="the estimator's --gather-ms (wait this long after a round's first batch, so more beds share it)",
+    )
+    p.add_argument(
+        "--spin-busy-pct",
+        type=float,
+        default=None,
+        help="the estimator's --spin-busy-pct (100: its gather windows always sleep, the baseline of spinning)",
     )
     p.add_argument(
         "--compare-unstacked",
@@ -271,6 +278,7 @@ class _Outputs:
         self.lock = threading.Lock()
         self.latencies_ns: list[int] = []
         self.latency_at_s: list[float] = []  # when each latency was measured (monotonic s)
+        self.busy_pct: list[float] = []  # the estimator's worker_busy_pct of each status while measuring
         self.samples = 0
         self.served: set[str] = set()
         self.measuring = False
@@ -290,6 +298,8 @@ class _Outputs:
 
         with contextlib.suppress(Exception):
             self.status = codec.decode(sample.payload.to_bytes(), pb.Status)
+            if self.measuring and "worker_busy_pct" in self.status.gauges:
+                self.busy_pct.append(float(self.status.gauges["worker_busy_pct"]))
 
     def _work(self) -> None:
         from musclemon.messages import musclemon_pb2 as pb
@@ -317,6 +327,7 @@ class _Outputs:
         with self.lock:
             self.latencies_ns = []
             self.latency_at_s = []
+            self.busy_pct = []
             self.samples = 0
         for d in self.beds.sent_t:
             d.clear()
@@ -369,6 +380,7 @@ def run_step(
             port,
             *(() if stacked else ("--no-stacked",)),
             *(() if args.gather_ms is None else ("--gather-ms", f"{args.gather_ms:g}")),
+            *(() if args.spin_busy_pct is None else ("--spin-busy-pct", f"{args.spin_busy_pct:g}")),
         ),
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -421,6 +433,7 @@ def run_step(
         with outs.lock:
             lat = np.asarray(outs.latencies_ns, float) * 1e-6
             lat_at = np.asarray(outs.latency_at_s, float) - t_start
+            busy = list(outs.busy_pct)
             got = outs.samples
         st = outs.status
         dropped = (int(st.counters.get("dropped_batches", 0)) - drop0) if st else -1
@@ -474,6 +487,7 @@ def run_step(
         duration_s=elapsed,
         samples_over_time=over_time,
         latency_windows=latency_windows(lat_at, lat, LATENCY_WINDOW_S),
+        worker_busy_pct=float(np.mean(busy)) if busy else math.nan,
     )
 
 
@@ -587,6 +601,7 @@ def _print_step(r: StepResult, target_ms: float) -> None:
         f"CPU {r.cpu_pct_mean:5.1f}% (max {r.cpu_pct_max:5.1f})  RSS {r.rss_mib_start:6.1f}→{r.rss_mib_end:6.1f} MiB  "
         f"dropped {r.dropped_batches}  coalesced {r.coalesced_batches}  bench CPU {r.bench_cpu_pct:.0f}%  "
         f"CPU/batch {r.cpu_ms_per_batch:.2f} ms (≈{r.capacity_beds_per_core:.0f} beds/core)  "
+        f"worker busy {r.worker_busy_pct:.0f}%  "
         f"{verdict}",
         flush=True,
     )
