@@ -98,10 +98,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--spin-busy-pct",
         type=float,
-        default=25.0,
+        default=100.0,
         help="a round's wait for company spins (yielding the core to zenoh's threads) instead of sleeping"
         " when the worker spent at least this share of the last half second in rounds: an idle core makes"
-        " the next round slower, by 20-40 %% on a VM (default 25; 100: always sleep; 0: always spin)",
+        " the next round slower, by 20-40 %% on a VM, but spinning once starved the bus for ~1 s in a"
+        " 10-minute run (default 100: always sleep; 0: always spin)",
     )
     p.add_argument(
         "--no-stacked",

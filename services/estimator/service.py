@@ -13,6 +13,7 @@ start-up (docs/adr/0084-estimator-rounds-and-wire-outputs.md).
 from __future__ import annotations
 
 import logging
+import math
 import os
 import queue
 import threading
@@ -106,7 +107,7 @@ class EstimatorConfig:
     cache_batches: int = 100
     gil_switch_interval_s: float | None = None
     gather_s: float = 0.005
-    spin_busy_share: float = 0.25
+    spin_busy_share: float = math.inf  # never: sleeping is the default (ADR 0085)
     stacked: bool = True
     chain_factory: ChainFactory | None = field(default=None, repr=False)
 
