@@ -14,7 +14,7 @@ import pytest
 
 from musclemon.bedsetup import load_setup
 from musclemon.bus.service import Counters
-from musclemon.estimator.beds import BedPhase, BedState
+from musclemon.estimator.beds import BedPhase, BedState, round_bodies
 from musclemon.estimator.outputs import MUSCLE_NAMES, ChainOutputError, muscle_batch, summary_messages
 from musclemon.estimator.sequence import SequenceTracker
 from musclemon.keys import Stream
@@ -389,7 +389,7 @@ def test_a_stacked_round_of_beds_publishes_exactly_what_each_bed_alone_does(setu
             st.on_setup(_setup_msg(setup_text), via="query")
     want: list = []
     got: list = []
-    n_alone = 0
+    n_alone = n_together = 0
     for k in range(0, len(batches) - 8, 2):
         # each bed its own part of the trial, and bed 3 two batches a round (coalesced)
         msgs = {b: batches[k + 2 * i : k + 2 * i + (2 if b == "3" else 1)] for i, b in enumerate(beds)}
@@ -404,9 +404,12 @@ def test_a_stacked_round_of_beds_publishes_exactly_what_each_bed_alone_does(setu
             else:
                 staged.append((b, st))
         results = run_chains([stacked[b].chain for b, _ in staged], [st.batch for _, st in staged])
-        for (b, st), r in zip(staged, results, strict=True):
-            got += stacked[b].finish(st, r)
+        bodies = round_bodies([(stacked[b], st, r) for (b, st), r in zip(staged, results, strict=True)])
+        n_together += sum(x is not None for x in bodies)
+        for (b, st), r, body in zip(staged, results, bodies, strict=True):
+            got += stacked[b].finish(st, r, body)
     assert n_alone == len(beds)
+    assert n_together > 100, "the one-batch beds' bodies were built together"
     assert want and _by_stream(want) == _by_stream(got)
     assert [alone[b].counts for b in beds] == [stacked[b].counts for b in beds]
 
@@ -509,3 +512,43 @@ def test_a_round_of_one_bed_calls_its_chain_directly(setup_text, monkeypatch):
         got += via_round.finish(st, r)
         want += alone.on_raw_batches([m])
     assert want and _by_stream(got) == _by_stream(want)
+
+
+def test_round_bodies_are_the_bytes_of_each_bed_alone_and_a_bad_result_stays_its_beds(setup_text):
+    """A round's bodies built together equal those built bed by bed (NaN, -0.0, gaps, flags ≥ 128 too);
+    a result of the wrong shape leaves the whole round to ``finish``, where only that bed fails."""
+    from musclemon.estimator.service import run_chains
+
+    rng = np.random.default_rng(7)
+    beds = [BedState("w", str(k), real_factory, Counters()) for k in range(5)]
+    twins = [BedState("w", str(k), real_factory, Counters()) for k in range(5)]
+    for st in beds + twins:
+        st.on_setup(_setup_msg(setup_text), via="query")
+    for st in beds + twins:
+        st.on_raw_batches([_raw(0, 10)])  # the first batch tells the rate: estimated alone
+    seq0 = 10
+    for _ in range(6):
+        msgs = [_raw(seq0 + (20 if k == 2 else 0), 10) for k in range(len(beds))]  # bed 2: a gap
+        staged = [st.stage([m]) for st, m in zip(beds, msgs, strict=True)]
+        twin_staged = [st.stage([m]) for st, m in zip(twins, msgs, strict=True)]
+        results = run_chains([st.chain for st in beds], [sg.batch for sg in staged])
+        for r in results:
+            r.muscles.force_n[0, 0] = np.nan
+            r.muscles.activation[-1, -1] = -0.0
+            r.kinematics.flags[3] |= int(rng.integers(128, 2048))
+        bodies = round_bodies([(st, sg, r) for st, sg, r in zip(beds, staged, results, strict=True)])
+        assert all(b is not None for b in bodies)
+        for st, tw, sg, tsg, r, body in zip(beds, twins, staged, twin_staged, results, bodies, strict=True):
+            assert st.finish(sg, r, body) == tw.finish(tsg, r)
+        seq0 += 10
+    assert [b.counts for b in beds] == [t.counts for t in twins]
+    # a chain result with 9 rows for a batch of 10 in the round: every bed to finish, bed 1 fails alone
+    msgs = [_raw(seq0 + (20 if k == 2 else 0), 10) for k in range(len(beds))]
+    staged = [st.stage([m]) for st, m in zip(beds, msgs, strict=True)]
+    results = run_chains([st.chain for st in beds], [sg.batch for sg in staged])
+    results[1].muscles.force_n = results[1].muscles.force_n[:9]
+    bodies = round_bodies([(st, sg, r) for st, sg, r in zip(beds, staged, results, strict=True)])
+    assert bodies == [None] * len(beds)
+    outs = [st.finish(sg, r, body) for st, sg, r, body in zip(beds, staged, results, bodies, strict=True)]
+    assert [len(o) >= 2 for o in outs] == [True, False, True, True, True]
+    assert beds[1].counts["chain_errors"] == 1 and "force_n has 9 samples" in beds[1].status.text

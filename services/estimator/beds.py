@@ -464,8 +464,12 @@ class BedState:
         group = [(m, k) for m in msgs if (k := self._split(m)) is not None]
         return _Staged.of(group)
 
-    def finish(self, staged: _Staged, result: Any) -> list[Output]:
-        """The messages of a staged call from the chain's result, or the failure handling of its exception."""
+    def finish(self, staged: _Staged, result: Any, bodies: list[tuple[bytes, bytes]] | None = None) -> list[Output]:
+        """The messages of a staged call from the chain's result, or the failure handling of its exception.
+
+        ``bodies``: the messages' bodies when :func:`round_bodies` built them with the other beds' (else
+        built here).
+        """
         if not staged.group:
             return []
         if isinstance(result, Exception):
@@ -473,7 +477,7 @@ class BedState:
             return []
         self._chain_used = True
         try:
-            built = self._messages(staged.group, result)
+            built = self._messages(staged.group, result, bodies)
         except Exception as exc:  # isolation: this bed's failure is counted, reported and contained
             self._chain_failed(int(staged.seq[0]), exc)
             return []
@@ -483,37 +487,64 @@ class BedState:
             self._serving_status()
         return built
 
-    def _messages(self, group: list[tuple[pb.RawBatch, _Kept]], result: Any) -> list[Output]:
+    def _names(self, result: Any) -> tuple[str, ...]:
+        """The muscle names of the chain's (n, 7) arrays, in column order."""
+        return tuple(
+            getattr(self.chain, "names", None) or getattr(result.muscles, "names", None) or outputs.MUSCLE_NAMES
+        )
+
+    @staticmethod
+    def _flags(group: list[tuple[pb.RawBatch, _Kept]], result: Any) -> tuple[np.ndarray, np.ndarray]:
+        """The (n,) flags of the kinematics and the muscles: the chain's, with the service's gap flags."""
+        gap = group[0][1].gap_before if len(group) == 1 else np.concatenate([k.gap_before for _, k in group])
+        gap_bits = np.where(gap, GAP_FLAG, 0).astype(np.uint32)
+        kin_flags = np.asarray(result.kinematics.flags, dtype=np.uint32) | gap_bits
+        mus_flags = np.asarray(result.muscles.flags, dtype=np.uint32) | gap_bits
+        return kin_flags, mus_flags
+
+    @staticmethod
+    def _samples(msg: pb.RawBatch, kept: _Kept) -> bytes:
+        return outputs.samples_wire(int(msg.device_session), kept.seq, kept.t_device_ns, kept.t_host_ns)
+
+    def _bodies(self, group: list[tuple[pb.RawBatch, _Kept]], result: Any) -> list[tuple[bytes, bytes]]:
+        """Each raw batch's (KinematicsBatch, MuscleBatch) body, from its rows of the chain's result."""
         kin = result.kinematics
         mus = result.muscles
-        gap_all = np.concatenate([k.gap_before for _, k in group])
-        gap_bits = np.where(gap_all, GAP_FLAG, 0).astype(np.uint32)
-        kin_flags = np.asarray(kin.flags, dtype=np.uint32) | gap_bits
-        mus_flags = np.asarray(mus.flags, dtype=np.uint32) | gap_bits
-        names = tuple(getattr(self.chain, "names", None) or getattr(mus, "names", None) or outputs.MUSCLE_NAMES)
-        k_seq = self._out_seq[Stream.KINEMATICS]
-        m_seq = self._out_seq[Stream.MUSCLES]
-        out: list[Output] = []
+        kin_flags, mus_flags = self._flags(group, result)
+        names = self._names(result)
+        out: list[tuple[bytes, bytes]] = []
         lo = 0
-        for i, (msg, kept) in enumerate(group):
+        for msg, kept in group:
             n = int(kept.seq.shape[0])
             rows = slice(lo, lo + n)
-            mode = int(msg.header.mode)
-            t_pub = int(msg.header.publish_time_ns)
-            samples = outputs.samples_wire(int(msg.device_session), kept.seq, kept.t_device_ns, kept.t_host_ns)
+            samples = self._samples(msg, kept)
             kin_body = outputs.kinematics_body(samples=samples, kinematics=kin, flags=kin_flags[rows], rows=rows, n=n)
             mus_body = outputs.muscle_body(
                 samples=samples, muscles=mus, flags=mus_flags[rows], names=names, rows=rows, n=n
             )
+            out.append((kin_body, mus_body))
+            lo += n
+        return out
+
+    def _messages(
+        self, group: list[tuple[pb.RawBatch, _Kept]], result: Any, bodies: list[tuple[bytes, bytes]] | None = None
+    ) -> list[Output]:
+        if bodies is None:
+            bodies = self._bodies(group, result)
+        k_seq = self._out_seq[Stream.KINEMATICS]
+        m_seq = self._out_seq[Stream.MUSCLES]
+        out: list[Output] = []
+        for i, ((msg, _), (kin_body, mus_body)) in enumerate(zip(group, bodies, strict=True)):
+            mode = int(msg.header.mode)
+            t_pub = int(msg.header.publish_time_ns)
             out.append(Output(Stream.KINEMATICS, self.ward, self.bed, mode, k_seq + i, kin_body, t_pub))
             out.append(Output(Stream.MUSCLES, self.ward, self.bed, mode, m_seq + i, mus_body, t_pub))
-            lo += n
         last = group[-1][0]
         self._last_mode = int(last.header.mode)
         summaries = self._summaries(
             getattr(result, "summaries", ()) or (), mode=self._last_mode, t_pub=int(last.header.publish_time_ns)
         )
-        failed = int(np.count_nonzero(np.asarray(mus.solver_status) == pb.SOLVER_STATUS_FAILED))
+        failed = int(np.count_nonzero(np.asarray(result.muscles.solver_status) == pb.SOLVER_STATUS_FAILED))
         # Only now, when every message is built, advance the counters (a failure above publishes nothing).
         self._out_seq[Stream.KINEMATICS] += len(group)
         self._out_seq[Stream.MUSCLES] += len(group)
@@ -557,3 +588,43 @@ class BedState:
     @property
     def served(self) -> bool:
         return self.chain is not None
+
+
+def round_bodies(items: list[tuple[BedState, _Staged, Any]]) -> list[list[tuple[bytes, bytes]] | None]:
+    """The message bodies of a round's beds, (bed, staged, chain result or exception) each, built together.
+
+    The beds with one raw batch of the same size and muscles (a round of a ward, nearly always) get their
+    doubles laid out in one array pass for all of them (:func:`outputs.kinematics_bodies`); the bodies are
+    the bytes :meth:`BedState.finish` would build bed by bed. None for a bed left to ``finish``: a failed
+    chain, several batches, or a result that does not fit (its error then raised where it belongs).
+    """
+    out: list[list[tuple[bytes, bytes]] | None] = [None] * len(items)
+    by_layout: dict[tuple[int, tuple[str, ...]], list[int]] = {}
+    for i, (bed, staged, result) in enumerate(items):
+        if isinstance(result, Exception) or len(staged.group) != 1:
+            continue
+        try:
+            by_layout.setdefault((int(staged.seq.shape[0]), bed._names(result)), []).append(i)
+        except Exception:  # e.g. a result without muscles: finish reports it
+            continue
+    for (n, names), idx in by_layout.items():
+        if len(idx) < 2 or n == 0:
+            continue
+        try:
+            flags = [BedState._flags(items[i][1].group, items[i][2]) for i in idx]
+            samples = [BedState._samples(*items[i][1].group[0]) for i in idx]
+            kin = outputs.kinematics_bodies(
+                samples=samples, kinematics=[items[i][2].kinematics for i in idx], flags=[f[0] for f in flags], n=n
+            )
+            mus = outputs.muscle_bodies(
+                samples=samples,
+                muscles=[items[i][2].muscles for i in idx],
+                flags=[f[1] for f in flags],
+                names=names,
+                n=n,
+            )
+        except Exception:  # each bed alone then: its own error, in its own status
+            continue
+        for i, k, m in zip(idx, kin, mus, strict=True):
+            out[i] = [(k, m)]
+    return out

@@ -16,7 +16,7 @@ import time
 
 from musclemon.bedsetup import parse_setup
 from musclemon.bus.service import Counters
-from musclemon.estimator.beds import BedState
+from musclemon.estimator.beds import BedState, round_bodies
 from musclemon.estimator.service import real_chain_factory, run_chains
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
@@ -83,8 +83,9 @@ def _round(states: list[BedState], payloads: list[bytes]) -> None:
         else:
             todo.append((st, staged))
     results = run_chains([st.chain for st, _ in todo], [sg.batch for _, sg in todo])
-    for (st, sg), r in zip(todo, results, strict=True):
-        for o in st.finish(sg, r):
+    bodies = round_bodies([(st, sg, r) for (st, sg), r in zip(todo, results, strict=True)])
+    for (st, sg), r, body in zip(todo, results, bodies, strict=True):
+        for o in st.finish(sg, r, body):
             o.payload(source="estimator/bench", publish_time_ns=time.time_ns())
 
 

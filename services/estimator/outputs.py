@@ -88,15 +88,21 @@ def _double_heads(numbers: tuple[int, ...], n: int) -> np.ndarray:
 
 def _packed_doubles(numbers: tuple[int, ...], stack: np.ndarray) -> bytes:
     """Packed ``repeated double`` fields: ``stack`` (fields, n), one row per field of ``numbers``."""
-    n = stack.shape[1]
-    if n == 0:
+    if stack.shape[1] == 0:
         return b""
+    return _doubles_rows(numbers, stack[None]).tobytes()
+
+
+def _doubles_rows(numbers: tuple[int, ...], stack: np.ndarray) -> np.ndarray:
+    """:func:`_packed_doubles` of several messages at once: ``stack`` (messages, fields, n ≥ 1), one
+    (messages, bytes) uint8 row per message (every message has the same layout: n values per field)."""
+    b, f, n = stack.shape
     heads = _double_heads(numbers, n)
     h = heads.shape[1]
-    body = np.empty((len(numbers), h + 8 * n), dtype=np.uint8)
-    body[:, :h] = heads
-    body[:, h:] = np.ascontiguousarray(stack, dtype="<f8").view(np.uint8).reshape(len(numbers), -1)
-    return body.tobytes()
+    body = np.empty((b, f, h + 8 * n), dtype=np.uint8)
+    body[:, :, :h] = heads
+    body[:, :, h:] = np.ascontiguousarray(stack, dtype="<f8").view(np.uint8).reshape(b, f, -1)
+    return body.reshape(b, -1)
 
 
 @functools.lru_cache(maxsize=4096)
@@ -196,6 +202,52 @@ def muscle_body(
         flags=np.asarray(flags, np.uint32).tolist(),
     ).SerializeToString()
     return samples + _muscle_series_wire(stack, names) + tail
+
+
+def kinematics_bodies(
+    *, samples: Sequence[bytes], kinematics: Sequence[Any], flags: Sequence[np.ndarray], n: int
+) -> list[bytes]:
+    """:func:`kinematics_body` of several one-batch messages of the same n ≥ 1 samples (a round's beds),
+    the doubles of all of them laid out in one pass: the same bytes, at a fraction of the calls.
+
+    Raises ``ChainOutputError`` (or numpy's ``ValueError``) when a result does not have n samples per
+    field: the caller then builds each message alone, so that the error is that bed's.
+    """
+    stack = np.array([[getattr(k, name) for name in KINEMATICS_FIELDS] for k in kinematics], dtype=float)
+    if stack.shape != (len(kinematics), len(KINEMATICS_FIELDS), n) or n == 0:
+        raise ChainOutputError(f"kinematics of shape {stack.shape} for {len(kinematics)} batches of {n} samples")
+    flat = _doubles_rows(_KIN_NUMBERS, stack)
+    size = flat.shape[1]
+    flat_bytes = flat.tobytes()
+    return [
+        smp
+        + flat_bytes[b * size : (b + 1) * size]
+        + pb.KinematicsBatch(flags=np.asarray(fl, np.uint32).tolist()).SerializeToString()
+        for b, (smp, fl) in enumerate(zip(samples, flags, strict=True))
+    ]
+
+
+def muscle_bodies(
+    *, samples: Sequence[bytes], muscles: Sequence[Any], flags: Sequence[np.ndarray], names: Sequence[str], n: int
+) -> list[bytes]:
+    """:func:`muscle_body` of several one-batch messages of the same n ≥ 1 samples and muscles, the
+    series of all of them laid out in one pass (as :func:`kinematics_bodies`; every field present)."""
+    fields = MUSCLE_FIELDS + OPTIONAL_MUSCLE_FIELDS
+    stack = np.array([[getattr(mu, name) for name in fields] for mu in muscles], dtype=float)
+    if stack.shape != (len(muscles), len(fields), n, len(names)) or n == 0:
+        raise ChainOutputError(f"muscle states of shape {stack.shape} for {len(muscles)} batches of {n} samples")
+    flat = _series_rows(stack, names)
+    size = flat.shape[1]
+    flat_bytes = flat.tobytes()
+    out = []
+    for b, (smp, mu, fl) in enumerate(zip(samples, muscles, flags, strict=True)):
+        tail = pb.MuscleBatch(  # fields 7-9, after the series (6)
+            solver_status=_column(mu, "solver_status", n, slice(None)).astype(np.uint32, copy=False).tolist(),
+            moment_residual_nm=_column(mu, "moment_residual_nm", n, slice(None)).astype(float, copy=False).tolist(),
+            flags=np.asarray(fl, np.uint32).tolist(),
+        ).SerializeToString()
+        out.append(smp + flat_bytes[b * size : (b + 1) * size] + tail)
+    return out
 
 
 def kinematics_batch(
@@ -303,20 +355,24 @@ _SERIES_NUMBERS = tuple(
 
 
 @functools.lru_cache(maxsize=64)
-def _series_layout(names: tuple[str, ...], n: int) -> tuple[np.ndarray, tuple[bytes, ...]]:
-    """For n samples: each field's head (tag and byte length, (fields, h) uint8) and each muscle's prefix
-    (the ``muscles`` tag, the series' length, its ``name``). Every field of a series has the same length,
-    so a series is its prefix and then, per field, the head and the field's 8 n bytes."""
+def _series_layout(names: tuple[str, ...], n: int) -> tuple[np.ndarray, np.ndarray, tuple[int, ...], int]:
+    """For n samples: each field's head (tag and byte length, (fields, h) uint8), the ``muscles`` entries
+    with only their prefixes written (the ``muscles`` tag, the series' length, its ``name``; (bytes,)
+    uint8), where each series' fields start in it, and their length. Every field of a series has the
+    same length, so a series is its prefix and then, per field, the head and the field's 8 n bytes."""
     row = 8 * n
     size = _varint(row)
     heads = np.array([list(_varint((num << 3) | 2) + size) for num in _SERIES_NUMBERS], dtype=np.uint8)
     body = heads.shape[0] * (heads.shape[1] + row) if n else 0
-    prefixes = []
+    template = bytearray()
+    starts = []
     for name in names:
         raw = name.encode("utf-8")
         series = len(raw) + len(_varint(len(raw))) + 1 + body
-        prefixes.append(_varint((_MUSCLES_FIELD << 3) | 2) + _varint(series) + b"\x0a" + _varint(len(raw)) + raw)
-    return heads, tuple(prefixes)
+        template += _varint((_MUSCLES_FIELD << 3) | 2) + _varint(series) + b"\x0a" + _varint(len(raw)) + raw
+        starts.append(len(template))
+        template += bytes(body)
+    return heads, np.frombuffer(bytes(template), dtype=np.uint8), tuple(starts), body
 
 
 def _muscle_series_wire(stack: np.ndarray, names: Sequence[str]) -> bytes:
@@ -327,17 +383,27 @@ def _muscle_series_wire(stack: np.ndarray, names: Sequence[str]) -> bytes:
     lays out all of it in a few calls and the library parses the result, so the message is the one
     ``muscles.add(...)`` would build (the same bytes when serialized, tests/test_estimator_beds.py).
     """
-    n_fields, n, m = stack.shape
-    heads, prefixes = _series_layout(tuple(names), n)
+    return _series_rows(stack[None], names)[0].tobytes()
+
+
+def _series_rows(stack: np.ndarray, names: Sequence[str]) -> np.ndarray:
+    """:func:`_muscle_series_wire` of several messages at once: ``stack`` (messages, fields, n, muscles),
+    one (messages, bytes) uint8 row per message."""
+    b, n_fields, n, m = stack.shape
+    heads, template, starts, size = _series_layout(tuple(names), n)
+    out = np.empty((b, template.shape[0]), dtype=np.uint8)
+    out[:] = template
     if n == 0:
-        return b"".join(prefixes)
+        return out
     h = heads.shape[1]
-    body = np.empty((m, n_fields, h + 8 * n), dtype=np.uint8)
-    body[:, :, :h] = heads
-    body[:, :, h:] = np.ascontiguousarray(stack.transpose(2, 0, 1), dtype="<f8").view(np.uint8).reshape(m, n_fields, -1)
-    flat = body.tobytes()
-    step = n_fields * (h + 8 * n)
-    return b"".join(part for j in range(m) for part in (prefixes[j], flat[j * step : (j + 1) * step]))
+    body = np.empty((b, m, n_fields, h + 8 * n), dtype=np.uint8)
+    body[:, :, :, :h] = heads
+    body[:, :, :, h:] = (
+        np.ascontiguousarray(stack.transpose(0, 3, 1, 2), dtype="<f8").view(np.uint8).reshape(b, m, n_fields, -1)
+    )
+    for j, start in enumerate(starts):
+        out[:, start : start + size] = body[:, j].reshape(b, size)
+    return out
 
 
 def summary_messages(

@@ -25,7 +25,7 @@ from typing import Any
 from musclemon import keys
 from musclemon.bus.service import Counters
 from musclemon.errors import DecodeError, KeyParseError
-from musclemon.estimator.beds import BedPhase, BedState, ChainFactory
+from musclemon.estimator.beds import BedPhase, BedState, ChainFactory, round_bodies
 from musclemon.estimator.health import SERVICE, Health
 from musclemon.estimator.publishing import BedPublishers, declare_publisher, stamp_and_put
 from musclemon.keys import Stream
@@ -390,9 +390,11 @@ class Estimator:
         results = run_chains([slot.state.chain for slot, _ in staged], [st.batch for _, st in staged])
         if len(staged) > 1:
             self.counters.add("stacked_batches", len(staged))
-        for (slot, st), result in zip(staged, results, strict=True):
+        # the beds' message bodies in one pass as well, then each bed's messages, published bed by bed
+        bodies = round_bodies([(slot.state, st, r) for (slot, st), r in zip(staged, results, strict=True)])
+        for (slot, st), result, body in zip(staged, results, bodies, strict=True):
             try:
-                self._publish(slot, slot.state.finish(st, result))
+                self._publish(slot, slot.state.finish(st, result, body))
             except Exception:
                 self.counters.add("worker_errors")
                 log.exception("estimator: bed %s failed", slot.state.bed)
