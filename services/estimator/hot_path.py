@@ -2,9 +2,10 @@
 
 ``python -m musclemon.estimator.hot_path --beds 10 --batches 2000`` builds ``--beds`` beds with the
 example setup and simulated patients, feeds them 10-sample raw batches, and times (process CPU) decode,
-:meth:`BedState.stage`, :func:`run_chains`, :meth:`BedState.finish` and encoding, once with the beds
-sharing each round (the stacked pass) and once bed by bed. It prints one JSON object; ``musclemon bench
-estimator`` shows it beside the service's own CPU per batch (docs/benchmarks.md).
+:meth:`BedState.stage`, :func:`run_chains`, :func:`round_bodies`, :meth:`BedState.finish` and encoding,
+once with the beds sharing each round (the stacked pass) and once bed by bed. It prints one JSON
+object; ``musclemon bench estimator`` shows it beside the service's own CPU per batch
+(docs/benchmarks.md).
 """
 
 from __future__ import annotations
