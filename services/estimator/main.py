@@ -101,8 +101,8 @@ def build_parser() -> argparse.ArgumentParser:
         default=100.0,
         help="a round's wait for company spins (yielding the core to zenoh's threads) instead of sleeping"
         " when the worker spent at least this share of the last half second in rounds: an idle core makes"
-        " the next round slower, by 20-40 %% on a VM, but spinning once starved the bus for ~1 s in a"
-        " 10-minute run (default 100: always sleep; 0: always spin)",
+        " the next round slower, by 20-40 %% on a VM, but spinning was not shown to help over 10 minutes"
+        " (default 100: always sleep; 0: always spin)",
     )
     p.add_argument(
         "--no-stacked",

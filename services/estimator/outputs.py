@@ -177,8 +177,12 @@ def kinematics_body(*, samples: bytes, kinematics: Any, flags: np.ndarray, rows:
     stack = np.empty((len(KINEMATICS_FIELDS), n))
     for k, name in enumerate(KINEMATICS_FIELDS):
         stack[k] = _column(kinematics, name, n, rows)
-    tail = pb.KinematicsBatch(flags=np.asarray(flags, np.uint32).tolist()).SerializeToString()  # field 13, last
-    return samples + _packed_doubles(_KIN_NUMBERS, stack) + tail
+    return samples + _packed_doubles(_KIN_NUMBERS, stack) + _kinematics_tail(flags)
+
+
+def _kinematics_tail(flags: np.ndarray) -> bytes:
+    """A KinematicsBatch's last field (13, the flags), after the doubles."""
+    return pb.KinematicsBatch(flags=np.asarray(flags, np.uint32).tolist()).SerializeToString()
 
 
 def muscle_body(
@@ -196,12 +200,16 @@ def muscle_body(
         if a.ndim != 2 or a.shape[1] != m:
             raise ChainOutputError(f"chain result {name} has shape {a.shape}, expected ({n}, {m})")
         stack[k] = a
-    tail = pb.MuscleBatch(  # fields 7-9, after the series (6)
+    return samples + _muscle_series_wire(stack, names) + _muscle_tail(muscles, flags, rows, n)
+
+
+def _muscle_tail(muscles: Any, flags: np.ndarray, rows: slice, n: int) -> bytes:
+    """A MuscleBatch's fields 7-9 (solver status, moment residual, flags), after the series (6)."""
+    return pb.MuscleBatch(
         solver_status=_column(muscles, "solver_status", n, rows).astype(np.uint32, copy=False).tolist(),
         moment_residual_nm=_column(muscles, "moment_residual_nm", n, rows).astype(float, copy=False).tolist(),
         flags=np.asarray(flags, np.uint32).tolist(),
     ).SerializeToString()
-    return samples + _muscle_series_wire(stack, names) + tail
 
 
 def kinematics_bodies(
@@ -220,9 +228,7 @@ def kinematics_bodies(
     size = flat.shape[1]
     flat_bytes = flat.tobytes()
     return [
-        smp
-        + flat_bytes[b * size : (b + 1) * size]
-        + pb.KinematicsBatch(flags=np.asarray(fl, np.uint32).tolist()).SerializeToString()
+        smp + flat_bytes[b * size : (b + 1) * size] + _kinematics_tail(fl)
         for b, (smp, fl) in enumerate(zip(samples, flags, strict=True))
     ]
 
@@ -239,15 +245,10 @@ def muscle_bodies(
     flat = _series_rows(stack, names)
     size = flat.shape[1]
     flat_bytes = flat.tobytes()
-    out = []
-    for b, (smp, mu, fl) in enumerate(zip(samples, muscles, flags, strict=True)):
-        tail = pb.MuscleBatch(  # fields 7-9, after the series (6)
-            solver_status=_column(mu, "solver_status", n, slice(None)).astype(np.uint32, copy=False).tolist(),
-            moment_residual_nm=_column(mu, "moment_residual_nm", n, slice(None)).astype(float, copy=False).tolist(),
-            flags=np.asarray(fl, np.uint32).tolist(),
-        ).SerializeToString()
-        out.append(smp + flat_bytes[b * size : (b + 1) * size] + tail)
-    return out
+    return [
+        smp + flat_bytes[b * size : (b + 1) * size] + _muscle_tail(mu, fl, slice(None), n)
+        for b, (smp, mu, fl) in enumerate(zip(samples, muscles, flags, strict=True))
+    ]
 
 
 def kinematics_batch(
