@@ -61,7 +61,8 @@ class SyntheticModel:
     """PatientModel-like: l_mt(θ) = l_ref − r0 (θ − θ_ref) + r1 (cos θ − cos θ_ref), so −dl/dθ = r0 + r1 sin θ.
 
     Each path is at l0 cos φ + slack (optimal fibre length) at θ_ref = 70°. The paper moment arm is the
-    excursion one times 0.97 (a projection is never longer).
+    excursion one divided by |e'| = 0.97: the distance of the projected line r' = r_exc / |e'| is never
+    shorter than the moment about the axis per newton (docs/model.md).
     """
 
     theta_min_rad = 0.0
@@ -84,7 +85,7 @@ class SyntheticModel:
         th = np.asarray(theta_rad, float).reshape(-1)[:, None]
         length = self._lref - _R0 * (th - self._ref) + _R1 * (np.cos(th) - math.cos(self._ref))
         r = _R0 + _R1 * np.sin(th)
-        return Geometry(length, 0.97 * r, r, -r)
+        return Geometry(length, r / 0.97, r, -r)
 
     exact_geometry = geometry
 

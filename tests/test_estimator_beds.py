@@ -491,29 +491,6 @@ def test_outputs_payload_is_the_message_with_its_header_stamped():
     assert stamped.SerializeToString() == msg.SerializeToString()
 
 
-def test_a_round_of_one_bed_calls_its_chain_directly(setup_text, monkeypatch):
-    import musclemon.model.chain as chain_mod
-    from musclemon.estimator.service import run_chains
-
-    def no_stacked_pass(*_a, **_k):
-        raise AssertionError("a round of one bed went through the stacked pass")
-
-    batches = _trial_batches(setup_text, 600)
-    via_round, alone = (BedState("w", "1", real_factory, Counters()) for _ in range(2))
-    for st in (via_round, alone):
-        st.on_setup(_setup_msg(setup_text), via="query")
-        st.on_raw_batches(batches[:1])  # the first batch tells the rate
-    monkeypatch.setattr(chain_mod, "process_many", no_stacked_pass)
-    got, want = [], []
-    for m in batches[1:]:
-        st = via_round.stage([m])
-        assert st is not None
-        (r,) = run_chains([via_round.chain], [st.batch])
-        got += via_round.finish(st, r)
-        want += alone.on_raw_batches([m])
-    assert want and _by_stream(got) == _by_stream(want)
-
-
 def test_round_bodies_are_the_bytes_of_each_bed_alone_and_a_bad_result_stays_its_beds(setup_text):
     """A round's bodies built together equal those built bed by bed (NaN, -0.0, gaps, flags ≥ 128 too);
     a result of the wrong shape leaves the whole round to ``finish``, where only that bed fails."""

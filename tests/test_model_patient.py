@@ -12,7 +12,7 @@ import pytest
 from musclemon.bedsetup import load_setup
 from musclemon.errors import ModelError
 from musclemon.model.anthropometry import forearm_segment
-from musclemon.model.architecture import L_MAX, L_MIN, check_slack, normalized_fibre_length, table1_si
+from musclemon.model.architecture import L_LONG, L_SHORT, normalized_fibre_length, table1_si
 from musclemon.model.msm import default_model_path, load_model
 from musclemon.model.patient_model import (
     GROUPS,
@@ -55,19 +55,54 @@ def test_table1_in_si():
         assert a.v0_m_s == pytest.approx(10 * a.l0_m)
 
 
-def test_table1_slack_is_detected_impossible_and_rederived(generic):
+def test_architecture_is_fitted_to_the_paths_by_the_written_rule(generic):
+    """ADR 0024: every fibre spans at most [0.6, 1.2] l0 over 0-150° and reaches 1.2 l0 at its longest;
+    l0 is Table 1's unless its path's excursion is longer than that span; PCSA and F0 are always Table 1's."""
     deg = np.arange(0.0, 150.5, 0.5)
     lmt = generic.exact_geometry(np.radians(deg)).mt_length_m
+    t1 = {a.name: a for a in table1_si()}
     before = normalized_fibre_length(lmt, table1_si())
     k = MUSCLES.index("TRClt")
     assert before[:, k].min() < 0, "Table 1's TRClt slack is longer than its MoBL path near extension"
-    flagged = check_slack(lmt, table1_si())
-    assert "TRClt" in flagged and set(flagged) == set(generic.slack_rederived)
     after = normalized_fibre_length(lmt, generic.muscles)
-    assert after.min() >= L_MIN - 1e-9 and after.max() <= L_MAX + 1e-9
-    unchanged = [a for a in generic.muscles if a.name not in generic.slack_rederived]
-    t1 = {a.name: a for a in table1_si()}
-    assert unchanged and all(a.tendon_slack_m == t1[a.name].tendon_slack_m for a in unchanged)
+    np.testing.assert_allclose(after.max(axis=0), L_LONG, atol=0.015)  # the table's max, not the grid's
+    assert after.min() >= L_SHORT - 0.015
+    for a, ch in zip(generic.muscles, generic.fitted, strict=True):
+        assert a.pcsa_m2 == t1[a.name].pcsa_m2 and a.f0_n == t1[a.name].f0_n
+        assert a.v0_m_s == pytest.approx(10 * a.l0_m)
+        assert ch.name == a.name and ch.tendon_slack_table_m == t1[a.name].tendon_slack_m
+        assert ch.tendon_slack_m == a.tendon_slack_m and ch.l0_m == a.l0_m
+    changed_l0 = {ch.name for ch in generic.fitted if ch.l0_changed}
+    # the short-fibred triceps heads cannot span their MoBL excursion with Table 1's l0; TRClg, BRA, BICl can
+    assert {"TRClt", "TRCm"} <= changed_l0 and not changed_l0 & {"TRClg", "BRA", "BICl"}
+    for a in generic.muscles:
+        if a.name not in changed_l0:
+            assert a.l0_m == t1[a.name].l0_m
+
+
+@pytest.mark.parametrize("rotation_deg", [-90.0, -45.0, 0.0, 45.0, 90.0])
+def test_the_relaxed_arm_is_not_a_stiff_spring(rotation_deg):
+    """Passive elbow moment of the relaxed arm: within ±2 N·m over 30-120°, a stiffness (least-squares slope
+    over 30-120°) inside the normal 0.4-1.8 N·m/rad of Wiegner & Watts (1986, J Neurol Neurosurg Psychiatry
+    49:1171), rising only towards the ends: flexion near full extension, extension near full flexion."""
+    from musclemon.bedsetup import parse_setup
+    from musclemon.model.chain import prepare_model
+    from musclemon.model.states import relaxed_arm
+
+    from conftest import EXAMPLE_SETUP
+
+    text = EXAMPLE_SETUP.read_text().replace("forearm_rotation_deg = 0.0", f"forearm_rotation_deg = {rotation_deg}")
+    setup = parse_setup(text)
+    assert math.isclose(math.degrees(setup.patient.forearm_rotation_rad), rotation_deg, abs_tol=1e-9)
+    deg = np.arange(0.0, 150.5, 1.0)
+    arm = relaxed_arm(prepare_model(setup), np.radians(deg))
+    m = arm.passive_moment_nm
+    mid = (deg >= 30) & (deg <= 120)
+    assert np.abs(m[mid]).max() <= 2.0, f"max |M| over 30-120° = {np.abs(m[mid]).max():.2f} N·m"
+    stiffness = -np.polyfit(np.radians(deg[mid]), m[mid], 1)[0]
+    assert 0.4 <= stiffness <= 1.8, f"stiffness {stiffness:.2f} N·m/rad"
+    assert m[deg == 150][0] < -2.0 and m[deg == 150][0] < m[deg == 120][0], "extension moment near full flexion"
+    assert m[deg == 10][0] > 0.5, "flexion moment near full extension"
 
 
 def test_table_matches_exact_geometry(generic):

@@ -42,10 +42,13 @@ def _run(prep, theta, omega, alpha, force, **opts):
     )
 
 
-def test_muscle_power_equals_the_external_power_with_excursion_moment_arms(prep):
-    """Σ F_mt (−dl_mt/dt) = (I α − M_band − M_gravity) ω: virtual work with r = −dl/dθ, exact when solved."""
+def test_muscle_power_equals_the_external_power(prep):
+    """Σ F_mt (−dl_mt/dt) = (I α − M_band − M_gravity) ω: eq. (5) balances the moments about the axis
+    (r' |e'| = −dl/dθ), so virtual work holds exactly for every solved sample."""
     _, theta, omega, alpha, force = _motion()
-    s = _run(prep, theta, omega, alpha, force, moment_arm="excursion")
+    s = _run(prep, theta, omega, alpha, force)
+    np.testing.assert_allclose(s.axis_moment_arm_m, -s.mt_velocity_m_s / omega[:, None], rtol=1e-12)
+    assert (np.abs(s.moment_arm_m) >= np.abs(s.axis_moment_arm_m) - 1e-15).all(), "r' is reported, r'|e'| ≤ r'"
     ok = s.solver_status == so.SOLVED
     assert ok.mean() > 0.95
     muscle_power = np.einsum("nm,nm->n", s.force_n, -s.mt_velocity_m_s)
@@ -114,7 +117,31 @@ def test_a_load_beyond_the_muscles_is_least_violation_with_a_flag(prep):
     assert s.flags[1] & st.FLAG_LOAD_EXCEEDS_CAPACITY and not s.flags[0] & st.FLAG_LOAD_EXCEEDS_CAPACITY
     assert s.moment_residual_nm[1] < -100.0  # the unmet (extending) band moment, N·m
     flex = [NAMES.index(m) for m in ("BRA", "BRD", "BICl", "BICs")]
-    np.testing.assert_allclose(s.active_n[1, flex], [m.f0_n for m in np.array(prep.model.muscles)[flex]])
+    # eq. (5)'s bound holds on the muscle-tendon force: every flexor at F_mt = F0
+    np.testing.assert_allclose(s.force_n[1, flex], [m.f0_n for m in np.array(prep.model.muscles)[flex]])
+
+
+def test_the_force_bound_is_on_the_total_force_and_passive_force_beyond_it_is_flagged():
+    """0 ≤ F_mt ≤ F0 (eq. 5): the active part gets F0 − passive; a muscle whose passive force alone is
+    above F0 is held at its passive force (no active force) and the sample is flagged."""
+    from dataclasses import replace
+
+    mdl = SyntheticModel()
+    # TRCm's tendon shorter: its fibre is about l0 at 40° and 1.55 l0 at 120° (passive force ≈ 1.7 F0)
+    mdl.muscles = (*mdl.muscles[:2], replace(mdl.muscles[2], tendon_slack_m=0.1124), *mdl.muscles[3:])
+    prep = st.PreparedModel.from_model(mdl, BED)
+    s = _run(prep, np.radians([40.0, 120.0]), np.zeros(2), np.zeros(2), np.array([20.0, 20.0]))
+    k = NAMES.index("TRCm")
+    f0 = mdl.muscles[k].f0_n
+    cos_p = math.cos(mdl.muscles[k].pennation_rad)
+    assert s.passive_n[1, k] * cos_p > f0, "the test needs a passive force above the bound"
+    assert s.flags[1] & st.FLAG_PASSIVE_EXCEEDS_BOUND and not s.flags[0] & st.FLAG_PASSIVE_EXCEEDS_BOUND
+    assert s.active_n[1, k] == 0.0
+    np.testing.assert_allclose(s.force_n[1, k], s.passive_n[1, k] * cos_p)
+    big = _run(prep, np.radians([60.0]), np.zeros(1), np.zeros(1), np.array([3000.0]))
+    bra = NAMES.index("BRA")
+    assert big.solver_status[0] == so.LEAST_VIOLATION
+    np.testing.assert_allclose(big.force_n[0, bra], mdl.muscles[bra].f0_n)  # F_mt = F0, active + passive
 
 
 def test_physiological_bounds_keep_activation_feasible_paper_bounds_clip_it(prep):
@@ -134,7 +161,7 @@ def test_options_inertia_cost_and_solver(prep):
     _, theta, omega, alpha, force = _motion(200)
     base = _run(prep, theta, omega, alpha, force)
     no_inertia = _run(prep, theta, omega, alpha, force, inertia=False)
-    r = base.moment_arm_m
+    r = base.axis_moment_arm_m
     d = np.einsum("nm,nm->n", base.force_n - no_inertia.force_n, r)
     np.testing.assert_allclose(d, prep.inertia_kg_m2 * alpha, atol=1e-9)  # the [I]·α term of eq. 5
     piqp = _run(prep, theta, omega, alpha, force, solver="piqp")
@@ -155,27 +182,71 @@ def test_zero_pcsa_in_the_model_is_a_model_error():
         st.PreparedModel.from_model(mdl, BED)
 
 
-def test_work_integrator_is_the_trapezoid_and_batch_invariant(prep):
+def _work(states_list, t_list, reset_list, no_inc_list, carried=None):
+    carried = carried or [st.WorkState.start(7) for _ in states_list]
+    batches = [
+        st.WorkBatch(t, s.active_power_w + s.passive_power_w, s.fiber_length_m, r, ni)
+        for s, t, r, ni in zip(states_list, t_list, reset_list, no_inc_list, strict=True)
+    ]
+    return st.integrate_work(carried, batches)
+
+
+def test_work_integral_is_the_trapezoid_and_batch_invariant(prep):
     t, theta, omega, alpha, force = _motion(300)
     whole = _run(prep, theta, omega, alpha, force)
     reset = np.zeros(300, bool)
     reset[[0, 150]] = True
     no_inc = np.zeros(300, bool)
     no_inc[200] = True  # a gap before sample 200
-    st.WorkIntegrator(7).update(t, whole, reset=reset, no_increment=no_inc)
+    ((work, change),) = _work([whole], [t], [reset], [no_inc])[0]
     p = whole.active_power_w + whole.passive_power_w
     inc = 0.5 * (p[1:] + p[:-1]) * np.diff(t)[:, None]
     inc[[149, 199]] = 0.0  # no increment into a reset or across the gap
     expected = np.vstack([np.zeros(7), np.cumsum(inc, axis=0)])
     expected[150:] -= expected[150]
-    np.testing.assert_allclose(whole.work_j, expected, atol=1e-12)
-    np.testing.assert_allclose(
-        whole.fiber_length_change_m[150:], whole.fiber_length_m[150:] - whole.fiber_length_m[150]
-    )
-    integ = st.WorkIntegrator(7)
+    np.testing.assert_allclose(work, expected, atol=1e-12)
+    np.testing.assert_allclose(change[150:], whole.fiber_length_m[150:] - whole.fiber_length_m[150])
+    carried = [st.WorkState.start(7)]
     parts = []
     for a, b in ((0, 7), (7, 150), (150, 151), (151, 299), (299, 300)):
         part = _run(prep, theta[a:b], omega[a:b], alpha[a:b], force[a:b])
-        integ.update(t[a:b], part, reset=reset[a:b], no_increment=no_inc[a:b])
-        parts.append(part.work_j)
-    np.testing.assert_allclose(np.vstack(parts), whole.work_j, atol=1e-12)
+        res, carried = _work([part], [t[a:b]], [reset[a:b]], [no_inc[a:b]], carried)
+        parts.append(res[0][0])
+    np.testing.assert_array_equal(np.vstack(parts), work)  # the same bits, however the stream is cut
+
+
+def test_a_bed_gets_the_same_bits_whatever_else_shares_its_pass(prep):
+    """Rows of several beds (different architectures) in one pass: each bed's numbers are its own."""
+    other = st.PreparedModel.from_model(SyntheticModel(pcsa_scale=np.linspace(0.7, 1.3, 7)), BED)
+    _, theta, omega, alpha, force = _motion(60)
+    bad_force = force.copy()
+    bad_force[24] = np.nan  # the 5th sample of the second bed
+    alone = [
+        _run(prep, theta[:20], omega[:20], alpha[:20], force[:20]),
+        _run(other, theta[20:], omega[20:], alpha[20:], bad_force[20:]),
+    ]
+    many = st.muscle_states_many(
+        [other, prep, other],
+        [
+            (theta[20:], omega[20:], alpha[20:], bad_force[20:]),
+            (theta[:20], omega[:20], alpha[:20], force[:20]),
+            (theta[20:], omega[20:], alpha[20:], force[20:]),
+        ],
+    )
+    for got, want in ((many[1], alone[0]), (many[0], alone[1])):
+        for name in (*st.SERIES_FIELDS, "solver_status", "flags", "moment_residual_nm"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(want, name), err_msg=name)
+    assert many[0].solver_status[4] == so.SKIPPED and many[2].solver_status[4] == so.SOLVED
+    # several beds' work integrals in one call equal each alone
+    t = np.arange(60) / 80.0
+    reset = np.zeros(60, bool)
+    reset[30] = True
+    res, _ = _work(
+        [alone[0], alone[1]], [t[:20], t[20:]], [reset[:20], reset[20:]], [np.zeros(20, bool), np.zeros(40, bool)]
+    )
+    for k, s in enumerate(alone):
+        ((w1, c1),) = _work(
+            [s], [t[:20], t[20:]][k : k + 1], [[reset[:20], reset[20:]][k]], [np.zeros(s.n_samples, bool)]
+        )[0]
+        np.testing.assert_array_equal(res[k][0], w1)
+        np.testing.assert_array_equal(res[k][1], c1)

@@ -49,14 +49,12 @@ MAX_EVENTS_PER_ROUND = 2000
 
 def run_chains(chains: list[Any], batches: list[tuple]) -> list[Any]:
     """Each chain's ``process`` of its batch (its result or its exception): the model chains
-    (``BedChain``) in one stacked pass (:func:`musclemon.model.chain.process_many`, the same bits) when
-    there are two or more, others one by one."""
+    (``BedChain``) in one pass over all their rows (:func:`musclemon.model.chain.process_many`; a bed's
+    results do not depend on the others), other chains one by one."""
     from musclemon.model.chain import BedChain, process_many
 
     out: list[Any] = [None] * len(chains)
     real = [k for k, c in enumerate(chains) if type(c) is BedChain]
-    if len(real) < 2:  # a round of one bed (a small ward): the stacked pass would only add its overhead
-        real = []
     stacked = set(real)
     for k, c in enumerate(chains):
         if k in stacked:

@@ -38,6 +38,7 @@ class EstimateFlag(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     ESTIMATE_FLAG_ANGLE_OUT_OF_RANGE: _ClassVar[EstimateFlag]
     ESTIMATE_FLAG_LOAD_EXCEEDS_CAPACITY: _ClassVar[EstimateFlag]
     ESTIMATE_FLAG_FIBER_LENGTH_INVALID: _ClassVar[EstimateFlag]
+    ESTIMATE_FLAG_PASSIVE_EXCEEDS_BOUND: _ClassVar[EstimateFlag]
 
 class SolverStatus(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
@@ -90,6 +91,7 @@ ESTIMATE_FLAG_ACTIVATION_CLIPPED: EstimateFlag
 ESTIMATE_FLAG_ANGLE_OUT_OF_RANGE: EstimateFlag
 ESTIMATE_FLAG_LOAD_EXCEEDS_CAPACITY: EstimateFlag
 ESTIMATE_FLAG_FIBER_LENGTH_INVALID: EstimateFlag
+ESTIMATE_FLAG_PASSIVE_EXCEEDS_BOUND: EstimateFlag
 SOLVER_STATUS_UNSPECIFIED: SolverStatus
 SOLVER_STATUS_SOLVED: SolverStatus
 SOLVER_STATUS_LEAST_VIOLATION: SolverStatus

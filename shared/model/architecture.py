@@ -1,22 +1,26 @@
-"""Muscle architecture: the paper's Table 1 in SI, and tendon slack lengths that fit the model's paths.
+"""Muscle architecture: the paper's Table 1 in SI, fitted to the model's paths by one written rule.
 
 Table 1 (Garner & Pandy 2003 via the paper) gives, per muscle part, PCSA (cm²), optimal fibre length
 l0 (cm; the table's header says "(N)", a typo), v0 = 10 l0 (cm/s), tendon slack length (cm), F0 (N)
 and pennation (deg). :data:`TABLE1` holds the numbers exactly as printed; :func:`table1_si` converts
 them once to m, m², m/s, rad.
 
-Table 1's slack lengths belong to Garner & Pandy's Visible-Human paths. On the MoBL/MyoArm paths used
-here some of them give impossible fibre lengths; :func:`check_slack` finds those and
-:func:`rederive_slack` replaces them by a documented rule (docs/adr/0022-tendon-slack-rule.md):
+Table 1's slack lengths (and for short-fibred heads its l0) belong to Garner & Pandy's Visible-Human
+paths. On the MoBL/MyoArm paths used here they stretch some muscles far onto the passive curve (the
+relaxed arm becomes a stiff spring) and squeeze others off the active curve. :func:`fit_to_paths`
+applies the rule of docs/adr/0024-passive-operating-range.md, with a rigid tendon (eq. 8) and the
+normalized fibre length ``l̃ = (l_mt − l_ts) / (l0 cos φ)`` over the model's elbow range (0-150°,
+generic model, neutral rotation):
 
-    a muscle whose normalized fibre length ``l̃ = (l_mt − l_ts) / (l0 cos φ)`` (rigid tendon, eq. 8)
-    leaves [L_MIN, L_MAX] = [0.5, 1.7] anywhere over the model's elbow range gets the slack length
-    nearest to Table 1's that keeps l̃ inside [L_MIN, L_MAX] over the whole range, i.e. Table 1's
-    value clipped to ``[l_mt,max − L_MAX·l0 cos φ, l_mt,min − L_MIN·l0 cos φ]``. If that interval is
-    empty (the path's excursion is too long for l0), the fibre is put at optimal length at the middle
-    of its muscle-tendon length range: ``l_ts = (l_mt,min + l_mt,max)/2 − l0 cos φ``.
+1. **Optimal fibre length.** If the path's excursion is longer than the operating span,
+   ``(l_mt,max − l_mt,min) / (l0 cos φ) > L_LONG − L_SHORT``, l0 is lengthened to
+   ``(l_mt,max − l_mt,min) / ((L_LONG − L_SHORT) cos φ)`` (v0 = 10 l0 follows); otherwise Table 1's l0.
+2. **Tendon slack length.** ``l_ts = l_mt,max − L_LONG · l0 cos φ``: the fibre reaches L_LONG = 1.2 l0
+   at the end of the range where the muscle is longest (full flexion for the triceps, full extension
+   for the flexors), so its passive force (zero up to l0 on the Delp curve) rises only over the last
+   part of the range, and it never gets shorter than L_SHORT = 0.6 l0 (half the active force or more).
 
-PCSA, F0, l0, v0 and pennation are always Table 1's.
+PCSA and F0 are always Table 1's: they are eq. (5)'s cost and bound.
 """
 
 from __future__ import annotations
@@ -38,10 +42,11 @@ TABLE1: tuple[tuple[str, float, float, float, float, float, float], ...] = (
     ("BICl", 11.91, 15.36, 153.6, 22.93, 392.91, 10.00),
     ("BICs", 13.99, 13.07, 130.7, 22.98, 461.76, 10.00),
 )
-L_MIN = 0.5
-"""Shortest plausible normalized fibre length over the range (the Gordon active curve is ~0 below 0.4)."""
-L_MAX = 1.7
-"""Longest plausible normalized fibre length (passive force is already about F0 at 1.6-1.7)."""
+L_SHORT = 0.6
+"""Shortest normalized fibre length over the range: the Gordon active curve gives at least half of F0 above it."""
+L_LONG = 1.2
+"""Longest normalized fibre length over the range, reached at its end: passive force f_P(1.2) = 0.12 F0 there,
+zero below l0 (Delp 1990 curve), so the relaxed arm's passive moment is small through mid-range."""
 
 
 @dataclass(frozen=True)
@@ -96,26 +101,47 @@ def normalized_fibre_length(mt_length_m: np.ndarray, arch: tuple[MuscleArchitect
     return (mt_length_m - lts) / l0c
 
 
-def check_slack(mt_length_m: np.ndarray, arch: tuple[MuscleArchitecture, ...]) -> list[str]:
-    """Names of muscles whose fibre length leaves [L_MIN, L_MAX]·l0 over the sampled l_mt (n, 7)."""
-    lt = normalized_fibre_length(mt_length_m, arch)
-    bad = (lt.min(axis=0) < L_MIN) | (lt.max(axis=0) > L_MAX)
-    return [a.name for a, b in zip(arch, bad, strict=True) if b]
+@dataclass(frozen=True)
+class FitChange:
+    """What :func:`fit_to_paths` changed for one muscle: Table 1's and the fitted l0 and l_ts, m."""
+
+    name: str
+    l0_table_m: float
+    l0_m: float
+    tendon_slack_table_m: float
+    tendon_slack_m: float
+
+    @property
+    def l0_changed(self) -> bool:
+        return self.l0_m != self.l0_table_m
 
 
-def rederive_slack(
+def fit_to_paths(
     mt_length_m: np.ndarray, arch: tuple[MuscleArchitecture, ...]
-) -> tuple[tuple[MuscleArchitecture, ...], list[str]]:
-    """Apply the slack rule of the module docstring; returns the new architecture and the changed names."""
-    bad = set(check_slack(mt_length_m, arch))
-    out = []
+) -> tuple[tuple[MuscleArchitecture, ...], tuple[FitChange, ...]]:
+    """The rule of the module docstring (ADR 0024) applied to every muscle.
+
+    Parameters
+    ----------
+    mt_length_m : (n, m) ndarray
+        l_mt sampled over the model's elbow range (generic model, neutral rotation), m.
+    arch : Table 1 in SI (:func:`table1_si`), MUSCLES order.
+
+    Returns
+    -------
+    (architecture, changes)
+        The fitted architecture (PCSA and F0 unchanged, v0 = 10 l0) and one :class:`FitChange` per muscle.
+    """
+    lmt = np.asarray(mt_length_m, float)
+    out, changes = [], []
+    span = L_LONG - L_SHORT
     for k, a in enumerate(arch):
-        if a.name in bad:
-            lo_mt, hi_mt = float(mt_length_m[:, k].min()), float(mt_length_m[:, k].max())
-            l0c = a.l0_m * math.cos(a.pennation_rad)
-            lo, hi = hi_mt - L_MAX * l0c, lo_mt - L_MIN * l0c
-            lts = min(max(a.tendon_slack_m, lo), hi) if lo <= hi else 0.5 * (lo_mt + hi_mt) - l0c
-            out.append(replace(a, tendon_slack_m=lts))
-        else:
-            out.append(a)
-    return tuple(out), [a.name for a in arch if a.name in bad]
+        lo_mt, hi_mt = float(lmt[:, k].min()), float(lmt[:, k].max())
+        cos_p = math.cos(a.pennation_rad)
+        l0 = a.l0_m
+        if (hi_mt - lo_mt) / (l0 * cos_p) > span:
+            l0 = (hi_mt - lo_mt) / (span * cos_p)
+        lts = hi_mt - L_LONG * l0 * cos_p
+        out.append(replace(a, l0_m=l0, v0_m_s=10.0 * l0, tendon_slack_m=lts))
+        changes.append(FitChange(a.name, a.l0_m, l0, a.tendon_slack_m, lts))
+    return tuple(out), tuple(changes)

@@ -23,7 +23,15 @@ import numpy as np
 from musclemon.ejaem.stream import EjaemResult, EjaemStream
 from musclemon.errors import ModelError
 from musclemon.messages import musclemon_pb2 as pb
-from musclemon.model.states import ModelOptions, MuscleStates, PreparedModel, WorkIntegrator, muscle_states
+from musclemon.model.states import (
+    ModelOptions,
+    MuscleStates,
+    PreparedModel,
+    WorkBatch,
+    WorkState,
+    integrate_work,
+    muscle_states_many,
+)
 from musclemon.model.summary import Records, Segmenter, SegmenterOptions
 
 DEFAULT_RATE_HZ = 80.0
@@ -69,49 +77,29 @@ def prepare_model(setup, *, curves=None) -> PreparedModel:
     return PreparedModel.from_model(build_patient_model(setup), setup.geometry, curves)
 
 
-class _MusclePipeline:
-    """Kinematics → muscle states → summaries, stateful (integrals and segmentation carry over)."""
+def kinematics_inputs(kin: EjaemResult) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """(θ, ω, α, |F|) for the muscle model: ω = α = 0 where the EJAEM gave θ but no derivative."""
+    theta = np.asarray(kin.theta_rad, float)
+    omega = np.asarray(kin.omega_rad_s, float)
+    alpha = np.asarray(kin.alpha_rad_s2, float)
+    if not math.isfinite(float(np.add.reduce(omega + alpha))):  # else nothing to replace
+        have_theta = np.isfinite(theta)
+        omega = np.where(have_theta & ~np.isfinite(omega), 0.0, omega)
+        alpha = np.where(have_theta & ~np.isfinite(alpha), 0.0, alpha)
+    return theta, omega, alpha, np.asarray(kin.rope_force_n, float)
+
+
+class _MuscleState:
+    """What a bed's muscle part carries between batches: its segmentation and its work integral."""
 
     def __init__(self, prep: PreparedModel, options: ChainOptions) -> None:
         self.prep = prep
         self.options = options
         self.segmenter = Segmenter(prep.params.names, options.segmenter)
-        self.integrator = WorkIntegrator(len(prep.params.names))
+        self.work = WorkState.start(len(prep.params.names))
 
-    def run(self, t_device_ns: np.ndarray, kin: EjaemResult) -> tuple[MuscleStates, list]:
-        theta, omega, alpha, force = self.inputs(kin)
-        states = muscle_states(
-            self.prep,
-            theta_rad=theta,
-            omega_rad_s=omega,
-            alpha_rad_s2=alpha,
-            rope_force_n=force,
-            options=self.options.model,
-        )
-        return self.finish(t_device_ns, kin, states)
-
-    @staticmethod
-    def inputs(kin: EjaemResult) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """(θ, ω, α, |F|) for the muscle model: ω = α = 0 where the EJAEM gave θ but no derivative."""
-        theta = np.asarray(kin.theta_rad, float)
-        omega = np.asarray(kin.omega_rad_s, float)
-        alpha = np.asarray(kin.alpha_rad_s2, float)
-        if not math.isfinite(float(np.add.reduce(omega + alpha))):  # else nothing to replace
-            have_theta = np.isfinite(theta)
-            omega = np.where(have_theta & ~np.isfinite(omega), 0.0, omega)
-            alpha = np.where(have_theta & ~np.isfinite(alpha), 0.0, alpha)
-        return theta, omega, alpha, np.asarray(kin.rope_force_n, float)
-
-    def finish(self, t_device_ns: np.ndarray, kin: EjaemResult, states: MuscleStates) -> tuple[MuscleStates, list]:
-        """The stateful rest of :meth:`run` once the batch's muscle states are known: flags, segmentation, work."""
-        t_ns, power, starts, no_inc, summaries = self._segment(t_device_ns, kin, states)
-        self.integrator.update(t_ns * 1e-9, states, reset=starts, no_increment=no_inc, power_w=power)
-        return states, summaries
-
-    def _segment(
-        self, t_device_ns: np.ndarray, kin: EjaemResult, states: MuscleStates
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list]:
-        """:meth:`finish` up to the work integral: (t_ns, power, set starts, no-increment mask, summaries)."""
+    def segment(self, t_device_ns: np.ndarray, kin: EjaemResult, states: MuscleStates) -> tuple[WorkBatch, list]:
+        """The EJAEM's flags onto the states, the segmentation of the batch, and its work-integral input."""
         kin_flags = np.asarray(kin.flags, dtype=np.uint32)
         states.flags |= kin_flags
         t_ns = np.asarray(t_device_ns, np.int64)
@@ -129,45 +117,52 @@ class _MusclePipeline:
         )
         starts, summaries = self.segmenter.feed(rec)
         no_inc = (kin_flags & _NO_INCREMENT) != 0
-        return t_ns, power, starts, no_inc, summaries
+        return WorkBatch(t_ns * 1e-9, power, states.fiber_length_m, starts, no_inc), summaries
 
 
-def _finish_many(
-    pipes: Sequence[_MusclePipeline],
-    t_device_ns: Sequence[np.ndarray],
-    kins: Sequence[EjaemResult],
-    states: Sequence[MuscleStates],
+def _muscles_of_round(
+    muscles: Sequence[_MuscleState], t_device_ns: Sequence[np.ndarray], kins: Sequence[EjaemResult]
 ) -> list[tuple[MuscleStates, list] | Exception]:
-    """``[pipe.finish(t, kin, st) ...]`` (or the exception each raised), bit for bit, the work integrals of
-    the beds in one stacked pass (:meth:`WorkIntegrator.update_many`)."""
-    if len({id(p) for p in pipes}) < len(pipes):  # a bed twice: its batches in turn
-        out: list[tuple[MuscleStates, list] | Exception] = []
-        for pipe, t, kin, st in zip(pipes, t_device_ns, kins, states, strict=True):
+    """Muscle states, segmentation and work of one batch per bed (distinct beds, shared options).
+
+    Eq. (5)-(9) run once over all the beds' rows; if that pass raises, each bed is computed alone so that
+    only the bed at fault gets the exception.
+    """
+    opts = muscles[0].options.model
+    inputs = [kinematics_inputs(kin) for kin in kins]
+    try:
+        states: list[MuscleStates | Exception] = list(muscle_states_many([m.prep for m in muscles], inputs, opts))
+    except Exception:
+        states = []
+        for m, kin_in in zip(muscles, inputs, strict=True):
             try:
-                out.append(pipe.finish(t, kin, st))
+                states.append(muscle_states_many([m.prep], [kin_in], opts)[0])
             except Exception as exc:
-                out.append(exc)
-        return out
-    res: list = [None] * len(pipes)
-    ok: list[int] = []
-    parts: list[tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list]] = []
-    for k, (pipe, t, kin, st) in enumerate(zip(pipes, t_device_ns, kins, states, strict=True)):
+                states.append(exc)
+    out: list[tuple[MuscleStates, list] | Exception | None] = [None] * len(muscles)
+    ready: list[int] = []
+    batches: list[WorkBatch] = []
+    summaries: list[list] = []
+    for k, (m, t, kin, st) in enumerate(zip(muscles, t_device_ns, kins, states, strict=True)):
+        if isinstance(st, Exception):
+            out[k] = st
+            continue
         try:
-            parts.append(pipe._segment(t, kin, st))
-            ok.append(k)
-        except Exception as exc:  # this bed's failure only (no work integral, as in finish)
-            res[k] = exc
-    errors = WorkIntegrator.update_many(
-        [pipes[k].integrator for k in ok],
-        [x[0] * 1e-9 for x in parts],
-        [states[k] for k in ok],
-        reset=[x[2] for x in parts],
-        no_increment=[x[3] for x in parts],
-        power_w=[x[1] for x in parts],
-    )
-    for k, x, err in zip(ok, parts, errors, strict=True):
-        res[k] = err if err is not None else (states[k], x[4])
-    return res
+            batch, summ = m.segment(t, kin, st)
+        except Exception as exc:  # this bed's failure only (no work integral)
+            out[k] = exc
+            continue
+        ready.append(k)
+        batches.append(batch)
+        summaries.append(summ)
+    if ready:
+        work, new = integrate_work([muscles[k].work for k in ready], batches)
+        for j, k in enumerate(ready):
+            st = states[k]
+            st.work_j, st.fiber_length_change_m = work[j]
+            muscles[k].work = new[j]
+            out[k] = (st, summaries[j])
+    return out  # type: ignore[return-value]
 
 
 class BedChain:
@@ -193,7 +188,7 @@ class BedChain:
         self.options = options or ChainOptions()
         self.prep = prepare_model(setup)
         self.ejaem = EjaemStream(setup, nominal_rate_hz=nominal_rate_hz)
-        self._pipe = _MusclePipeline(self.prep, self.options)
+        self.muscles = _MuscleState(self.prep, self.options)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -208,6 +203,8 @@ class BedChain:
     ) -> ChainResult:
         """Estimate the next batch (one output element per input sample; problems are flags).
 
+        The chain of one bed is :func:`process_many` with one bed.
+
         Parameters
         ----------
         seq : (n,) uint64 device sequence numbers.
@@ -215,13 +212,14 @@ class BedChain:
         force_n : (n,) band force |F_rope|, N.
         gap_before : (n,) bool, optional: samples were lost before this one.
         """
-        kin = self.ejaem.process(seq, t_device_ns, force_n, gap_before)
-        states, summaries = self._pipe.run(np.asarray(t_device_ns, np.int64), kin)
-        return ChainResult(kin, states, summaries)
+        r = process_many([self], [(seq, t_device_ns, force_n, gap_before)])[0]
+        if isinstance(r, Exception):
+            raise r
+        return r
 
     def flush(self) -> list:
         """End of the stream (bed going offline): close the open set and return its summaries."""
-        return self._pipe.segmenter.flush()
+        return self.muscles.segmenter.flush()
 
 
 BatchIn = tuple[np.ndarray, np.ndarray, np.ndarray, "np.ndarray | None"]
@@ -229,55 +227,42 @@ BatchIn = tuple[np.ndarray, np.ndarray, np.ndarray, "np.ndarray | None"]
 
 
 def process_many(chains: Sequence[BedChain], batches: Sequence[BatchIn]) -> list[ChainResult | Exception]:
-    """:meth:`BedChain.process` of one batch per chain, the muscle model of all of them in one pass.
+    """One batch per chain through the whole chain, each stage over all the beds at once.
 
-    The same results as calling each chain's ``process`` in turn (bit for bit: the stacked pass is
-    row-wise, :mod:`musclemon.model.stacked`), at a fraction of the cost when the batches are small.
-    A chain that raises gets its exception in its place; the others are unaffected.
+    The EJAEM of every bed in one pass (:func:`musclemon.ejaem.stacked.process_many`), the muscle model
+    of all their samples in one pass (:func:`musclemon.model.states.muscle_states_many`), then each bed's
+    segmentation and all the work integrals in one pass. A bed's results do not depend on the others of
+    the round. A chain that raises gets its exception in its place; the others are unaffected. A chain
+    given twice gets its batches in turn.
     """
-    from musclemon.model.stacked import muscle_states_many
+    if len({id(c) for c in chains}) < len(chains):
+        return [_one(c, b) for c, b in zip(chains, batches, strict=True)]
+    from musclemon.ejaem.stacked import process_many as ejaem_many
 
     out: list[ChainResult | Exception | None] = [None] * len(chains)
     kins: dict[int, EjaemResult] = {}
-    # the beds' EJAEM in one stacked pass as well (row-wise too: the same bits, musclemon.ejaem.stacked)
-    from musclemon.ejaem.stacked import process_many as ejaem_many
-
     for k, kin in enumerate(ejaem_many([chain.ejaem for chain in chains], batches)):
         if isinstance(kin, Exception):  # this bed's failure only
             out[k] = kin
         else:
             kins[k] = kin
-    # one stacked pass per set of options (the estimator's chains share theirs)
     by_options: dict[ModelOptions, list[int]] = {}
     for k in kins:
         by_options.setdefault(chains[k].options.model, []).append(k)
-    for opts, idx in by_options.items():
-        try:
-            states = muscle_states_many(
-                [chains[k].prep for k in idx], [_MusclePipeline.inputs(kins[k]) for k in idx], opts
-            )
-        except Exception:  # find the bed it was: each alone (the same values, raised where they belong)
-            states = [None] * len(idx)
-        ready: list[tuple[int, MuscleStates]] = []
-        for k, st in zip(idx, states, strict=True):
-            if st is not None:
-                ready.append((k, st))
-                continue
-            try:
-                st, summaries = chains[k]._pipe.run(np.asarray(batches[k][1], np.int64), kins[k])
-                out[k] = ChainResult(kins[k], st, summaries)
-            except Exception as exc:
-                out[k] = exc
-        # the beds' segmentation, then their work integrals stacked (each bed's own bits)
-        done = _finish_many(
-            [chains[k]._pipe for k, _ in ready],
-            [np.asarray(batches[k][1], np.int64) for k, _ in ready],
-            [kins[k] for k, _ in ready],
-            [st for _, st in ready],
+    for idx in by_options.values():
+        done = _muscles_of_round(
+            [chains[k].muscles for k in idx], [np.asarray(batches[k][1], np.int64) for k in idx], [kins[k] for k in idx]
         )
-        for (k, _), r in zip(ready, done, strict=True):
+        for k, r in zip(idx, done, strict=True):
             out[k] = r if isinstance(r, Exception) else ChainResult(kins[k], *r)
     return out  # type: ignore[return-value]
+
+
+def _one(chain: BedChain, batch: BatchIn) -> ChainResult | Exception:
+    try:
+        return chain.process(*batch)
+    except Exception as exc:
+        return exc
 
 
 @dataclass
@@ -326,10 +311,12 @@ def run_offline(setup, t_s: np.ndarray, force_n: np.ndarray, *, options: ChainOp
         bad = int(np.flatnonzero(~np.isfinite(t))[0])
         raise ModelError(f"t_s[{bad}] = {t[bad]!r} is not a finite time")
     opts = options or ChainOptions()
-    prep = prepare_model(setup)
     kin = _offline_kinematics(setup, t, f)
-    pipe = _MusclePipeline(prep, opts)
+    muscles = _MuscleState(prepare_model(setup), opts)
     t_ns = np.round(t * 1e9).astype(np.int64)
-    states, summaries = pipe.run(t_ns, kin)
-    summaries = list(summaries) + pipe.segmenter.flush()
+    r = _muscles_of_round([muscles], [t_ns], [kin])[0]
+    if isinstance(r, Exception):
+        raise r
+    states, summaries = r
+    summaries = list(summaries) + muscles.segmenter.flush()
     return OfflineResult(t, kin, states, summaries)

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -38,12 +39,15 @@ MIN_CAPACITY = 1e-9
 
 @dataclass(frozen=True)
 class MuscleParameters:
-    """Architecture of m muscles as (m,) arrays, SI (paper Table 1).
+    """Architecture of m muscles as (m,) arrays, SI (paper Table 1), or as (n, m) rows of several beds.
+
+    The functions of this module broadcast the arrays against (n, m) samples, so one bed's (m,) parameters
+    and a round's per-row (n, m) parameters (:meth:`stack`) go through the same arithmetic.
 
     Attributes
     ----------
     names : muscle names, in the model's order.
-    pcsa_m2, f0_n, l0_m, v0_m_s, tendon_slack_m, pennation_rad : (m,) ndarray
+    pcsa_m2, f0_n, l0_m, v0_m_s, tendon_slack_m, pennation_rad : (m,) or (n, m) ndarray
     """
 
     names: tuple[str, ...]
@@ -54,9 +58,29 @@ class MuscleParameters:
     tendon_slack_m: np.ndarray
     pennation_rad: np.ndarray
 
-    @property
+    @cached_property
     def cos_pennation(self) -> np.ndarray:
+        """cos φ, the constant-pennation factor of eq. (6) and (8)."""
         return np.cos(self.pennation_rad)
+
+    @classmethod
+    def stack(cls, params: Sequence[MuscleParameters], counts: Sequence[int]) -> MuscleParameters:
+        """Per-row parameters: ``params[k]`` repeated ``counts[k]`` times, (sum(counts), m) arrays.
+
+        All must have the same muscles; the values are the beds' own (``np.repeat`` copies them).
+        """
+        names = params[0].names
+        for p in params:
+            if p.names != names:
+                raise ModelError(f"cannot stack muscle sets {names} and {p.names}")
+        reps = np.asarray(counts, dtype=np.intp)
+        cols = {
+            k: np.repeat(np.array([getattr(p, k) for p in params], dtype=float), reps, axis=0)
+            for k in ("pcsa_m2", "f0_n", "l0_m", "v0_m_s", "tendon_slack_m", "pennation_rad")
+        }
+        out = cls(names, **cols)
+        out.__dict__["cos_pennation"] = np.repeat(np.array([p.cos_pennation for p in params]), reps, axis=0)
+        return out
 
     @classmethod
     def from_architectures(cls, muscles: Sequence) -> MuscleParameters:
@@ -140,9 +164,7 @@ def fiber_state(
     l_norm = lm / params.l0_m
     invalid = l_norm <= MIN_FIBER_LENGTH_NORM
     l_eval = np.maximum(l_norm, MIN_FIBER_LENGTH_NORM)
-    fa = curves.active_force_length(l_eval)
-    fp = curves.passive_force_length(l_eval)
-    fv = curves.force_velocity(vm / params.v0_m_s)
+    fa, fp, fv = curves.all_forces(l_eval, vm / params.v0_m_s)
     return FiberState(
         fiber_length_m=lm,
         fiber_velocity_m_s=vm,

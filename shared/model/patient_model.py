@@ -25,7 +25,7 @@ from scipy.interpolate import Akima1DInterpolator
 
 from musclemon.errors import ModelError
 from musclemon.model.anthropometry import GENERIC_BODY_MASS_KG, ForearmSegment, forearm_segment
-from musclemon.model.architecture import MuscleArchitecture, rederive_slack, table1_si, validate
+from musclemon.model.architecture import FitChange, MuscleArchitecture, fit_to_paths, table1_si, validate
 from musclemon.model.geometry_table import GeometryTable, build_table, max_table_error
 from musclemon.model.moment_arms import moment_arms
 from musclemon.model.msm import MUSCLES, THETA_MAX_RAD, ElbowModel, load_model
@@ -87,7 +87,7 @@ class PatientModel:
         *,
         forearm_rotation_rad: float = 0.0,
         side: str = "right",
-        slack_rederived: tuple[str, ...] = (),
+        fitted: tuple[FitChange, ...] = (),
         table_step_deg: float = 0.25,
     ) -> None:
         validate(muscles)
@@ -96,7 +96,7 @@ class PatientModel:
         self.forearm = forearm
         self.forearm_rotation_rad = float(forearm_rotation_rad)
         self.side = side
-        self.slack_rederived = slack_rederived
+        self.fitted = fitted
         self.theta_min_rad = 0.0
         self.theta_max_rad = THETA_MAX_RAD
         self._psi = myoarm_pro_sup_rad(forearm_rotation_rad)
@@ -216,12 +216,12 @@ class PatientModel:
 
 
 @lru_cache(maxsize=1)
-def _generic() -> tuple[ElbowModel, tuple[MuscleArchitecture, ...], tuple[str, ...], np.ndarray]:
-    """Generic model, Table 1 with the slack rule applied (neutral rotation), l_mt at the reference posture."""
+def _generic() -> tuple[ElbowModel, tuple[MuscleArchitecture, ...], tuple[FitChange, ...], np.ndarray]:
+    """Generic model, Table 1 fitted to its paths (ADR 0024, neutral rotation), l_mt at the reference posture."""
     model = load_model()
     th = np.radians(np.arange(0.0, 150.0 + 1e-9, 0.5))
     lmt = path_geometry(model, th, 0.0).mt_length_m
-    arch, changed = rederive_slack(lmt, table1_si())
+    arch, changed = fit_to_paths(lmt, table1_si())
     ref = path_geometry(model, np.array([REFERENCE_POSTURE_RAD]), 0.0).mt_length_m[0]
     return model, arch, tuple(changed), ref
 
@@ -234,7 +234,7 @@ def _build(l1_m: float | None, l2_m: float | None, mass_kg: float, rotation_rad:
         scaled = path_geometry(model, np.array([REFERENCE_POSTURE_RAD]), 0.0).mt_length_m[0]
         arch = scale_architecture(arch, ref, scaled)
     forearm = forearm_segment(mass_kg, model.forearm_length_m)
-    return PatientModel(model, arch, forearm, forearm_rotation_rad=rotation_rad, side=side, slack_rederived=changed)
+    return PatientModel(model, arch, forearm, forearm_rotation_rad=rotation_rad, side=side, fitted=changed)
 
 
 def build_patient_model(setup: BedSetup | None = None) -> PatientModel:
@@ -264,5 +264,5 @@ def with_architecture(pm: PatientModel, **changes: float) -> PatientModel:
         pm.forearm,
         forearm_rotation_rad=pm.forearm_rotation_rad,
         side=pm.side,
-        slack_rederived=pm.slack_rederived,
+        fitted=pm.fitted,
     )

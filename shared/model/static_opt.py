@@ -72,8 +72,8 @@ class Problem:
         Moment arm of each muscle about the elbow axis, m; + = flexion.
     required_moment_nm : (n,) ndarray
         b: the moment the active forces must produce, N·m (:func:`required_active_moment_nm`).
-    weight : (m,) ndarray
-        w_i = 1 / A_i² (1/m⁴); only ratios matter.
+    weight : (m,) or (n, m) ndarray
+        w_i = 1 / A_i² (1/m⁴), for all rows or per row (rows of several beds); only ratios within a row matter.
     lower_n, upper_n : (n, m) ndarray
         Bounds of the active force contribution x, N.
     offset_n : (n, m) ndarray
@@ -286,9 +286,8 @@ def solve_waterfill_valid(
     half_inv_weight: np.ndarray,
     *,
     problem: Problem | None = None,
-    lo_hi: np.ndarray | None = None,
 ) -> Solution:
-    """:func:`solve_waterfill` on rows already known to be finite (the estimator's per-batch fast path).
+    """The closed form of :func:`solve_waterfill` on rows already known to be finite (its kernel).
 
     Parameters
     ----------
@@ -297,35 +296,48 @@ def solve_waterfill_valid(
     b : (n,) ndarray
         Required moments, N·m, finite.
     half_inv_weight : (m,) or (n, m) ndarray
-        ``0.5 / w`` (w = 1 / A²); per row when the rows are several beds' samples
-        (:mod:`musclemon.model.stacked`).
+        ``0.5 / w`` (w = 1 / A²); per row when the rows are several beds' samples.
     problem : Problem, optional
         The unmasked batch, for the least-violation corner of infeasible rows (built from the arrays if
         None).
-    lo_hi : (n, 2, m) ndarray, optional
-        ``lo`` and ``hi`` stacked (built if None; a caller with constant bounds keeps one).
+
+    Notes
+    -----
+    Muscle i is free between its breakpoints (lo_i + p_i)/s_i and (hi_i + p_i)/s_i (s_i = r_i / 2w_i);
+    there ``d(r_i x_i)/dλ = r_i s_i ≥ 0`` and elsewhere 0. So g(λ) = Σ r_i x_i(λ) starts at the smallest
+    moment the box allows, g_lo, at the lowest breakpoint, and its slope between sorted breakpoints is the
+    running sum of +r_i s_i (a muscle becomes free) and −r_i s_i (it reaches its other bound): g at every
+    breakpoint costs one sort and two cumulative sums per row, O(m log m), instead of evaluating every
+    muscle at every breakpoint.
     """
     n, m = r.shape
     slope = r * half_inv_weight  # dx_i/dλ where free ((m,) broadcasts as [None, :])
     nz = slope != 0.0
     safe = np.where(nz, slope, 1.0)
-    if lo_hi is None:
-        lo_hi = np.stack([lo, hi], axis=1)
-    # breakpoints (lo + off) / slope and (hi + off) / slope, 0 where the slope is 0
-    brk = lo_hi + off[:, None, :]
-    brk /= safe[:, None, :]
-    brk = np.where(nz[:, None, :], brk, 0.0).reshape(n, 2 * m)
-    brk.sort(axis=1)  # (n, 2m)
-    x_at = brk[:, :, None] * slope[:, None, :]
-    x_at -= off[:, None, :]
-    np.maximum(x_at, lo[:, None, :], out=x_at)  # np.clip without its wrapper (same result)
-    np.minimum(x_at, hi[:, None, :], out=x_at)
-    g_at = np.einsum("nkm,nm->nk", x_at, r)  # (n, 2m), non-decreasing along k
-
+    # each muscle's breakpoints (lo + p)/s and (hi + p)/s, and the change of g's slope there: +r s where it
+    # becomes free, −r s where it leaves (the first of the two when s > 0, the second when s < 0); a muscle
+    # with r = 0 changes nothing
+    brk = np.concatenate((lo, hi), axis=1)
+    brk[:, :m] += off
+    brk[:, m:] += off
+    brk[:, :m] /= safe
+    brk[:, m:] /= safe
+    d0 = r * np.abs(slope)
+    dslope = np.concatenate((d0, -d0), axis=1)
+    order = brk.argsort(axis=1)
+    order += np.arange(0, 2 * m * n, 2 * m)[:, None]
+    brk = brk.take(order)
+    dslope = dslope.take(order)
     r_lo = r * lo
     r_hi = r * hi
     g_lo = np.add.reduce(np.minimum(r_lo, r_hi), axis=1)  # ndarray.sum without its wrapper
     g_hi = np.add.reduce(np.maximum(r_lo, r_hi), axis=1)
+    np.cumsum(dslope, axis=1, out=dslope)  # the slope of g just above each breakpoint
+    g_at = np.empty((n, 2 * m))
+    g_at[:, 0] = g_lo
+    np.cumsum(dslope[:, :-1] * np.diff(brk, axis=1), axis=1, out=g_at[:, 1:])
+    g_at[:, 1:] += g_lo[:, None]
+
     tol = FEASIBILITY_TOL_NM * (1.0 + np.abs(b))
     above = b > g_hi + tol
     below = b < g_lo - tol
@@ -346,7 +358,7 @@ def solve_waterfill_valid(
     )
     x = lam[:, None] * slope
     x -= off
-    np.maximum(x, lo, out=x)
+    np.maximum(x, lo, out=x)  # np.clip without its wrapper (same result)
     np.minimum(x, hi, out=x)
 
     infeasible = above | below
@@ -442,13 +454,19 @@ def solve_piqp(
         ok &= np.isfinite(extra_moment_arm_m).all(axis=(1, 2)) & np.isfinite(extra_moment_nm).all(axis=1)
     piqp, solver = _new_piqp(eps)
     s = _FORCE_SCALE_N
-    w = p.weight / p.weight.max()
-    P = np.asfortranarray(np.diag(2.0 * w))
+    w_rows = np.broadcast_to(p.weight, (n, m))
+    w_rows = w_rows / w_rows.max(axis=1, keepdims=True)
+    w_now: np.ndarray | None = None
     g_lo, g_hi = moment_capacity_nm(p)
     x_out = np.full((n, m), np.nan)
     status = np.full(n, SKIPPED, dtype=np.int32)
     is_setup = False
     for i in np.flatnonzero(ok):
+        w = w_rows[i]
+        new_weights = w_now is None or not np.array_equal(w, w_now)
+        if new_weights:
+            w_now = w
+            P = np.asfortranarray(np.diag(2.0 * w))
         c = 2.0 * w * p.offset_n[i] / s
         lo = p.lower_n[i] / s
         hi = np.maximum(p.upper_n[i], p.lower_n[i]) / s
@@ -472,6 +490,8 @@ def solve_piqp(
         if not is_setup:
             solver.setup(P, c, A, rhs, None, None, None, lo, hi)
             is_setup = True
+        elif new_weights:
+            solver.update(P=P, c=c, A=A, b=rhs, x_l=lo, x_u=hi)
         else:
             solver.update(c=c, A=A, b=rhs, x_l=lo, x_u=hi)
         st = solver.solve()
@@ -489,9 +509,16 @@ def solve_piqp(
     return Solution(x_out, status, resid)
 
 
+def row_subset(p: Problem, rows: slice) -> Problem:
+    """The problems of ``rows`` (a slice of the batch)."""
+    w = p.weight if p.weight.ndim == 1 else np.broadcast_to(p.weight, p.moment_arm_m.shape)[rows]
+    return Problem(
+        p.moment_arm_m[rows], p.required_moment_nm[rows], w, p.lower_n[rows], p.upper_n[rows], p.offset_n[rows]
+    )
+
+
 def _row(p: Problem, i: int) -> Problem:
-    sl = slice(i, i + 1)
-    return Problem(p.moment_arm_m[sl], p.required_moment_nm[sl], p.weight, p.lower_n[sl], p.upper_n[sl], p.offset_n[sl])
+    return row_subset(p, slice(i, i + 1))
 
 
 def _piqp_penalised(piqp, P, c, A, rhs, lo, hi, eps, rho: float = 1e6) -> np.ndarray:
@@ -527,12 +554,14 @@ def solve_slsqp(p: Problem) -> Solution:
 
     n, m = p.n_samples, p.n_muscles
     ok = _valid_rows(p)
-    w = p.weight / p.weight.max()
+    w_rows = np.broadcast_to(p.weight, (n, m))
+    w_rows = w_rows / w_rows.max(axis=1, keepdims=True)
     s = _FORCE_SCALE_N
     x_out = np.full((n, m), np.nan)
     status = np.full(n, SKIPPED, dtype=np.int32)
     g_lo, g_hi = moment_capacity_nm(p)
     for i in np.flatnonzero(ok):
+        w = w_rows[i]
         off = p.offset_n[i] / s
         r = p.moment_arm_m[i]
         b_i = p.required_moment_nm[i]
@@ -540,9 +569,9 @@ def solve_slsqp(p: Problem) -> Solution:
         hi = np.maximum(p.upper_n[i], p.lower_n[i]) / s
         bounds = list(zip(p.lower_n[i] / s, hi, strict=True))
         res = minimize(
-            lambda u, off=off: float(np.sum(w * (u + off) ** 2)),
+            lambda u, off=off, w=w: float(np.sum(w * (u + off) ** 2)),
             np.clip(np.zeros(m), p.lower_n[i] / s, hi),
-            jac=lambda u, off=off: 2.0 * w * (u + off),
+            jac=lambda u, off=off, w=w: 2.0 * w * (u + off),
             method="SLSQP",
             bounds=bounds,
             constraints=[{"type": "eq", "fun": lambda u, r=r, bt=bt: r @ u - bt / s, "jac": lambda u, r=r: r}],

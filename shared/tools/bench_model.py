@@ -86,98 +86,40 @@ def _candidate(setup, t_ns, force, *, batch: int, rate_hz: float, warmup: int) -
 
 
 def _baseline(setup, t_ns, force, *, samples: int, rate_hz: float) -> np.ndarray:
-    """Per-sample: EJAEM on one sample, then muscle states with SLSQP (the naive way)."""
-    from musclemon.ejaem.stream import EjaemStream
-    from musclemon.model import static_opt as so
-    from musclemon.model.chain import prepare_model
-    from musclemon.model.hill import activation, fiber_state
-    from musclemon.model.states import _geometry
+    """The naive way: the same chain fed one sample at a time, with scipy's SLSQP for eq. (5)."""
+    from musclemon.model.chain import BedChain, ChainOptions
+    from musclemon.model.states import ModelOptions
 
-    prep = prepare_model(setup)
-    stream = EjaemStream(setup, nominal_rate_hz=rate_hz)
-    p = prep.params
+    chain = BedChain(setup, options=ChainOptions(model=ModelOptions(solver="slsqp")), nominal_rate_hz=rate_hz)
+    seq = np.arange(t_ns.size, dtype=np.uint64)
     times = []
     start = max(0, t_ns.size // 3)  # a stretch of exercise, not the lead-in
     for i in range(start, min(t_ns.size, start + samples)):
         t0 = time.perf_counter_ns()
-        kin = stream.process(np.array([i], np.uint64), t_ns[i : i + 1], force[i : i + 1])
-        theta = kin.theta_rad
-        omega = np.nan_to_num(kin.omega_rad_s)
-        alpha = np.nan_to_num(kin.alpha_rad_s2)
-        if np.isfinite(theta[0]):
-            _, geo = _geometry(prep, theta)
-            fs = fiber_state(geo.mt_length_m, geo.dl_dtheta_m * omega[:, None], p, prep.curves)
-            passive = fs.passive_fiber_n * p.cos_pennation
-            from musclemon.ejaem.geometry import band_moment_nm
-
-            b = so.required_active_moment_nm(
-                inertia_kg_m2=prep.inertia_kg_m2,
-                alpha_rad_s2=alpha,
-                band_moment_nm=band_moment_nm(theta, kin.rope_force_n, prep.bed),
-                gravity_moment_nm=so.gravity_moment_nm(theta, mass_kg=prep.mass_kg, com_from_elbow_m=prep.com_m),
-                passive_force_n=passive,
-                moment_arm_m=geo.moment_arm_m,
-            )
-            prob = so.make_problem(
-                geo.moment_arm_m, b, p.pcsa_m2, np.broadcast_to(p.f0_n * p.cos_pennation, (1, 7)), offset_n=passive
-            )
-            sol = so.solve_slsqp(prob)
-            activation(sol.force_n / p.cos_pennation, fs.active_capacity_n)
+        chain.process(seq[i : i + 1], t_ns[i : i + 1], force[i : i + 1])
         times.append(time.perf_counter_ns() - t0)
     return np.array(times, dtype=np.int64)
 
 
 def _solvers(setup, t_ns, force, *, rate_hz: float, n: int = 2000) -> dict:
     """µs per sample of each eq.-(5) solver on the trial's own problems (same problems for all three)."""
-    from musclemon.ejaem.geometry import band_moment_nm
     from musclemon.ejaem.offline import estimate_kinematics
     from musclemon.model import static_opt as so
-    from musclemon.model.chain import prepare_model
-    from musclemon.model.hill import fiber_state
-    from musclemon.model.states import _geometry
+    from musclemon.model.chain import kinematics_inputs, prepare_model
+    from musclemon.model.states import static_optimization_problems
 
     prep = prepare_model(setup)
-    p = prep.params
     kin = estimate_kinematics(setup, t_ns[:n] * 1e-9 + 0.0, force[:n], nominal_rate_hz=rate_hz)
-    theta = kin.theta_rad
+    theta, omega, alpha, f = kinematics_inputs(kin)
     ok = np.isfinite(theta)
-    theta, omega, alpha, f = (
-        theta[ok],
-        np.nan_to_num(kin.omega_rad_s[ok]),
-        np.nan_to_num(kin.alpha_rad_s2[ok]),
-        kin.rope_force_n[ok],
-    )
-    _, geo = _geometry(prep, theta)
-    fs = fiber_state(geo.mt_length_m, geo.dl_dtheta_m * omega[:, None], p, prep.curves)
-    passive = fs.passive_fiber_n * p.cos_pennation
-    b = so.required_active_moment_nm(
-        inertia_kg_m2=prep.inertia_kg_m2,
-        alpha_rad_s2=alpha,
-        band_moment_nm=band_moment_nm(theta, f, prep.bed),
-        gravity_moment_nm=so.gravity_moment_nm(theta, mass_kg=prep.mass_kg, com_from_elbow_m=prep.com_m),
-        passive_force_n=passive,
-        moment_arm_m=geo.moment_arm_m,
-    )
-    upper = np.broadcast_to(p.f0_n * p.cos_pennation, geo.moment_arm_m.shape)
-    prob = so.make_problem(geo.moment_arm_m, b, p.pcsa_m2, upper, offset_n=passive)
+    prob = static_optimization_problems([prep], [(theta[ok], omega[ok], alpha[ok], f[ok])])
     out = {"problems": prob.n_samples}
     for name, fn, rows in (
         ("waterfill", so.solve_waterfill, None),
         ("piqp", so.solve_piqp, None),
         ("slsqp", so.solve_slsqp, 200),
     ):
-        sub = (
-            prob
-            if rows is None
-            else so.Problem(
-                prob.moment_arm_m[:rows],
-                prob.required_moment_nm[:rows],
-                prob.weight,
-                prob.lower_n[:rows],
-                prob.upper_n[:rows],
-                prob.offset_n[:rows],
-            )
-        )
+        sub = prob if rows is None else so.row_subset(prob, slice(0, rows))
         t0 = time.perf_counter_ns()
         fn(sub)
         out[f"{name}_us_per_sample"] = (time.perf_counter_ns() - t0) * 1e-3 / sub.n_samples

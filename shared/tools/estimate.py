@@ -60,7 +60,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bounds", choices=("paper", "physiological"), default="paper", help="upper force bound (ADR 0030)")
     p.add_argument("--cost", choices=("total", "active"), default="total", help="stress of F_mt or of its active part")
     p.add_argument("--no-inertia", action="store_true", help="the paper's α = 0 in eq. 5")
-    p.add_argument("--moment-arm", choices=("paper", "excursion"), default="paper", help="moment arm in eq. 5")
     p.add_argument("--progress", choices=("auto", "always", "never"), default="auto", help="progress bar on stderr")
     return p
 
@@ -230,7 +229,6 @@ def main(argv: list[str] | None = None) -> int:
                 bounds=args.bounds,
                 cost=args.cost,
                 inertia=not args.no_inertia,
-                moment_arm=args.moment_arm,
             )
         )
         res = run_offline(setup, t, force, options=options)
