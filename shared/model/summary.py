@@ -49,8 +49,6 @@ PREROLL_S = 2.0
 """Idle samples kept before a set opens: the set (and its first repetition) begins on the bottom plateau
 they contain, not at the first sample above the tension threshold."""
 
-_MAX_FLOAT = float(np.finfo(float).max)  # what np.nan_to_num makes of +inf
-_SAFE_NS = 2**62  # times and durations within ±this: their int64 differences cannot wrap
 
 
 @dataclass(frozen=True)
@@ -277,20 +275,9 @@ class Segmenter:
         n = len(rec)
         starts = np.zeros(n, dtype=bool)
         out: list = []
-        theta, finite = self._ffill(rec.theta_rad)
-        thr = self.opt.tension_threshold_n
-        if 0.0 <= thr < _MAX_FLOAT:  # then NaN → 0 and ±inf → ±max of nan_to_num compare the same way
-            tense = np.asarray(rec.rope_force_n, float) > thr
-        else:
-            tense = np.nan_to_num(rec.rope_force_n) > thr
+        theta = self._ffill(rec.theta_rad)
+        tense = np.nan_to_num(np.asarray(rec.rope_force_n, float)) > self.opt.tension_threshold_n
         if n == 0:
-            return starts, out
-        # fast paths of the common cases (each is what the general loop below does in that case)
-        if self._set is None:
-            if not np.logical_or.reduce(tense):  # idle, nothing opens a set
-                self._remember_idle(rec, theta)
-                return starts, out
-        elif finite and self._feed_in_set(rec, theta, tense, out):
             return starts, out
         i = 0
         rest_ns = int(self.opt.rest_s * 1e9)
@@ -325,37 +312,6 @@ class Segmenter:
             else:
                 i = n
         return starts, out
-
-    def _feed_in_set(self, rec: Records, theta: np.ndarray, tense: np.ndarray, out: list) -> bool:
-        """:meth:`feed` of a non-empty batch inside a set when the set cannot end in it; False (and nothing
-        done) otherwise.
-
-        The general loop's end test, decided on Python ints: no sample is ``rest_s`` after the last tense
-        sample before the batch (a lower bound of every sample's last tense time) nor ``max_set_s`` after
-        the set's start. With every time within ±2^62 the loop's int64 differences cannot wrap, so its
-        test finds nothing either.
-        """
-        s = self._set
-        assert s is not None
-        t = rec.t_device_ns
-        if t.dtype != np.int64:
-            return False
-        t_list = t.tolist()
-        t_max = max(t_list)
-        last_ns, start_ns = s.last_tense_ns, s.start_ns
-        rest_ns = int(self.opt.rest_s * 1e9)
-        max_ns = int(self.opt.max_set_s * 1e9)
-        lo = min(min(t_list), last_ns, start_ns, rest_ns, max_ns)
-        hi = max(t_max, last_ns, start_ns, rest_ns, max_ns)
-        if not (lo > -_SAFE_NS and hi < _SAFE_NS) or t_max - last_ns >= rest_ns or t_max - start_ns >= max_ns:
-            return False
-        tense_list = tense.tolist()
-        self._append(rec, theta, tense, out, theta.tolist(), tense_list)
-        # the loop's last entry of maximum.accumulate(where(tense, t, last)): the largest of them
-        tense_t = [x for x, k in zip(t_list, tense_list, strict=True) if k]
-        if tense_t:
-            s.last_tense_ns = max(last_ns, max(tense_t))
-        return True
 
     def flush(self) -> list:
         """End of stream: close the open set (and its pending repetition)."""
@@ -399,36 +355,24 @@ class Segmenter:
         k = int(np.flatnonzero(theta <= low + self.opt.plateau_tol_rad)[-1])
         return part.slice(k, len(part)), theta[k:]
 
-    def _ffill(self, theta: np.ndarray) -> tuple[np.ndarray, bool]:
-        """(θ forward-filled with the last finite angle, whether θ was finite throughout)."""
+    def _ffill(self, theta: np.ndarray) -> np.ndarray:
+        """θ forward-filled with the last finite angle (NaN before the first one of the stream)."""
         th = np.asarray(theta, float).copy()
-        finite = math.isfinite(float(np.add.reduce(th)))  # a finite sum: every angle finite
-        if not finite:
+        if not math.isfinite(float(np.add.reduce(th))):  # a finite sum: every angle finite
             bad = ~np.isfinite(th)
             idx = np.where(~bad, np.arange(th.size), -1)
             idx = np.maximum.accumulate(idx)
             th = np.where(idx >= 0, th[np.maximum(idx, 0)], self._last_theta)
         if th.size and np.isfinite(th[-1]):
             self._last_theta = float(th[-1])
-        return th, finite
+        return th
 
     def _open_set(self, t_ns: int) -> None:
         self._set = _SetState(index=self._next_set_index, start_ns=t_ns, last_tense_ns=t_ns)
         self._next_set_index += 1
 
-    def _append(
-        self,
-        part: Records,
-        theta: np.ndarray,
-        tense: np.ndarray,
-        out: list,
-        theta_list: list[float] | None = None,
-        tense_list: list[bool] | None = None,
-    ) -> None:
-        """Append a part to the open set and find its peaks and valleys (closing repetitions on the way).
-
-        ``theta_list``/``tense_list``: ``theta.tolist()``/``tense.tolist()`` when the caller has them.
-        """
+    def _append(self, part: Records, theta: np.ndarray, tense: np.ndarray, out: list) -> None:
+        """Append a part to the open set and find its peaks and valleys (closing repetitions on the way)."""
         s = self._set
         assert s is not None
         base = s.length
@@ -437,19 +381,16 @@ class Segmenter:
             th0 = float(theta[0]) if np.isfinite(theta[0]) else -math.inf
             s.pending = _Pending(start=base, peak=base, peak_theta=th0)
             s.mode = "peak"
-        if theta_list is None and math.isfinite(float(np.add.reduce(theta))):
-            theta_list, tense_list = theta.tolist(), tense.tolist()
-        if theta_list is not None and tense_list is not None:
-            self._scan_finite(s, base, theta_list, tense_list, out)
-        else:
-            self._scan(s, base, theta, tense, out)
+        self._scan(s, base, theta.tolist(), tense.tolist(), out)
 
-    def _scan_finite(self, s: _SetState, base: int, theta: list[float], tense: list[bool], out: list) -> None:
-        """:meth:`_scan` of a part whose angles are all finite, in Python floats.
+    def _scan(self, s: _SetState, base: int, theta: list[float], tense: list[bool], out: list) -> None:
+        """Peaks and valleys of an appended part (``base``: its first index in the set's buffer).
 
-        Without NaNs, ``np.maximum``/``np.minimum`` are the comparisons below and ``argmax``/``argmin``
-        the first strict improvement, in the same IEEE doubles; a few samples cost less this way than in
-        a dozen numpy calls.
+        A peak is confirmed when θ falls ``hysteresis_rad`` below the running maximum, a valley when it
+        rises as much above the running minimum or the band goes slack. In Python floats: a batch is a
+        few samples, which cost less this way than in a dozen numpy calls. An angle that is not finite
+        (only before the first finite one of the stream: :meth:`_ffill` fills the others) fails every
+        comparison and so is passed over.
         """
         h = self.opt.hysteresis_rad
         j = 0
@@ -500,44 +441,6 @@ class Segmenter:
                 if hit < 0:
                     break
                 j = max(upto, j + 1)
-                self._close_rep(out)
-
-    def _scan(self, s: _SetState, base: int, theta: np.ndarray, tense: np.ndarray, out: list) -> None:
-        """Peaks and valleys of an appended part (``base``: its first index in the set's buffer)."""
-        h = self.opt.hysteresis_rad
-        j = 0
-        n = theta.size
-        while j < n:
-            p = s.pending
-            assert p is not None
-            if s.mode == "peak":
-                seg = theta[j:]
-                run = np.maximum.accumulate(np.maximum(seg, p.peak_theta))
-                hit = np.flatnonzero(seg < run - h)
-                upto = int(hit[0]) if hit.size else n - j
-                if upto > 0:
-                    k = int(np.argmax(seg[:upto]))
-                    if seg[k] > p.peak_theta:
-                        p.peak_theta, p.peak = float(seg[k]), base + j + k
-                if not hit.size:
-                    break
-                j += upto
-                s.mode = "valley"
-                p.valley_theta, p.valley = math.inf, -1
-            else:
-                seg = theta[j:]
-                run = np.minimum.accumulate(np.minimum(seg, p.valley_theta))
-                slack = ~tense[j:]
-                hit = np.flatnonzero((seg > run + h) | slack)
-                upto = (int(hit[0]) + (1 if hit.size and slack[int(hit[0])] else 0)) if hit.size else n - j
-                upto = min(upto, n - j)
-                if upto > 0:
-                    k = int(np.argmin(seg[:upto]))
-                    if seg[k] < p.valley_theta:
-                        p.valley_theta, p.valley = float(seg[k]), base + j + k
-                if not hit.size:
-                    break
-                j += max(upto, 1)
                 self._close_rep(out)
 
     def _close_rep(self, out: list) -> None:
