@@ -56,11 +56,26 @@ def test_curves_with_setup_and_plots(tmp_path):
     assert one.read_bytes()[:4] == b"\x89PNG"
 
 
-def test_info_lists_slack_before_and_after(capsys):
+def test_info_lists_l0_and_slack_before_and_after(capsys):
     assert model_cli.main(["info"]) == 0
     text = capsys.readouterr().out
-    assert "TRClt" in text and "(re-derived)" in text and "19.64" in text
-    assert "Ψ4 table max error" in text
+    row = next(line for line in text.splitlines() if line.startswith("TRClt "))
+    # PCSA, F0, l0 Table 1 → used (ADR 0024: 9.41 cm spans the MoBL excursion), slack Table 1 → used
+    assert row.split()[1:5] == ["38.45", "1268.87", "6.17", "9.41"] and "19.64" in row
+    assert "adr/0024" in text and "Ψ4 table max error" in text
+
+
+def test_passive_writes_the_relaxed_arm_and_its_figure(tmp_path, capsys):
+    out, png = tmp_path / "passive.csv", tmp_path / "passive.png"
+    assert model_cli.main(["passive", "--out", str(out), "--plot", str(png)]) == 0
+    err = capsys.readouterr().err
+    assert "stiffness" in err and png.stat().st_size > 20_000
+    rows = list(csv.DictReader(out.open()))
+    assert len(rows) == 151 and rows[0]["angle_deg"] == "0" and rows[-1]["angle_deg"] == "150"
+    moment = np.array([float(r["passive_moment_Nm"]) for r in rows])
+    assert np.abs(moment[30:121]).max() <= 2.0 and moment[150] < -2.0
+    assert float(rows[150]["TRCm_fiber_length_norm"]) == pytest.approx(1.2, abs=0.02)
+    assert float(rows[90]["TRCm_passive_N"]) == 0.0  # below l0 at 90°: no passive force
 
 
 def test_bad_setup_path_is_a_clear_error(tmp_path, capsys):

@@ -61,13 +61,21 @@ def table(set_summary: pb.SetSummary) -> dict[str, tuple[float, float, float, fl
     }
 
 
+def _ratio(ours: float, paper: float) -> str:
+    if paper == 0.0:
+        return "—" if abs(ours) < 1e-9 else "(paper 0)"
+    return f"{ours / paper:.2f}×"
+
+
 def markdown(ours: dict, title: str) -> str:
+    """Table 2's layout: ours, the paper's, and their ratio for every cell (Table 2's signs)."""
     rows = [f"| {title} | " + " | ".join(ORDER) + " |", "|---|" + "---:|" * len(ORDER)]
     labels = ("Work (J)", "Maximal change (mm)", "Average force (N)", "Maximal force (N)")
     fmt = ("{:.3g}", "{:.1f}", "{:.1f}", "{:.1f}")
     for k, label in enumerate(labels):
         rows.append(f"| {label}, ours | " + " | ".join(fmt[k].format(ours[n][k] + 0.0) for n in ORDER) + " |")
         rows.append(f"| {label}, paper | " + " | ".join(fmt[k].format(PAPER[n][k]) for n in ORDER) + " |")
+        rows.append(f"| {label}, ratio | " + " | ".join(_ratio(ours[n][k], PAPER[n][k]) for n in ORDER) + " |")
     return "\n".join(rows)
 
 
