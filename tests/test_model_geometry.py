@@ -7,7 +7,10 @@ and muscle by muscle, wherever the two libraries route the cable over the same s
 
 from __future__ import annotations
 
+import json
 import math
+from dataclasses import replace
+from importlib import resources
 
 import numpy as np
 import pytest
@@ -84,14 +87,29 @@ def test_no_wrap_when_the_line_misses_the_obstacle_on_the_free_side():
 # ---- paths and moment arms -------------------------------------------------------------------------
 
 
+def _as_myoarm(model):
+    """The packaged model with MyoArm's own obstacle types (the converter writes two spheres as cylinders)."""
+    doc = json.loads(resources.files("musclemon.model").joinpath("data/elbow_model.json").read_text("utf-8"))
+    kinds = {n: ob["myoarm_type"] for n, ob in doc["obstacles"].items() if "myoarm_type" in ob}
+    assert set(kinds) == {"Elbow_BIC_BRD_ellipsoid_BIClong", "Elbow_BIC_BRD_ellipsoid_BICshort"}
+    obstacles = {n: replace(ob, kind=kinds.get(n, ob.kind)) for n, ob in model.obstacles.items()}
+    return replace(model, obstacles=obstacles)
+
+
 def test_packaged_model_reproduces_the_converter_check_lengths(model):
     deg = np.array(model.check["elbow_deg"], dtype=float)
+    myoarm = path_geometry(_as_myoarm(model), np.radians(deg)).mt_length_m
     got = path_geometry(model, np.radians(deg)).mt_length_m
     for k, name in enumerate(MUSCLES):
         want = np.array(model.check["mt_length_m"][name])
-        # BIC heads at 0 deg: MuJoCo 4 routes BICs over the other side of the elbow sphere (docs/validation.md)
+        # with MyoArm's spheres: BICs at 0 deg, MuJoCo 4 routes it over the other side (docs/validation.md)
         ok = slice(1, None) if name == "BICs" else slice(None)
-        np.testing.assert_allclose(got[ok, k], want[ok], atol=1e-8, err_msg=name)
+        np.testing.assert_allclose(myoarm[ok, k], want[ok], atol=1e-8, err_msg=name)
+        # the biceps cylinders (docs/adr/0023) touch the cable below 31.75 deg in neutral rotation only
+        same = deg >= 60.0 if name.startswith("BIC") else deg >= 0.0
+        np.testing.assert_allclose(got[same, k], want[same], atol=1e-8, err_msg=name)
+    bic = [MUSCLES.index("BICl"), MUSCLES.index("BICs")]
+    assert np.all(np.abs(got[0, bic] - myoarm[0, bic]) > 1e-3), "the biceps must wrap the cylinders at extension"
 
 
 def test_excursion_moment_arm_equals_minus_dl_dtheta(model):

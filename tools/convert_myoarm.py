@@ -22,7 +22,13 @@ What it does
   side point) in its body's frame. MyoArm's wrap geoms are only spheres and (infinite) cylinders:
   MuJoCo has no ellipsoid wrapping, so the MoBL ellipsoids were turned into spheres by the MyoArm
   converters; the geom names still say "ellipsoid".
-* Records MyoArm's tendon lengths at a few elbow angles as a self-check for the loader.
+* Writes the two biceps elbow obstacles (``Elbow_BIC_BRD_ellipsoid_BIClong`` and ``…_BICshort``) as
+  cylinders about their own frame's z axis, with MyoArm's centre, radius, orientation and side point
+  (``AS_CYLINDER``): MoBL's single elbow ellipsoid for BIC and BRD, which MyoArm itself already wraps
+  as such a cylinder for BRD (``ElbowBICBRD_ellipsoid_wrap``, same frame). On MyoArm's spheres the
+  side point cannot keep a biceps cable on one side continuously (docs/adr/0023).
+* Records MyoArm's tendon lengths at a few elbow angles as a self-check for the loader (MuJoCo's, on
+  MyoArm's spheres: the test compares them where the biceps cylinders do not touch).
 
 Numbers are written with 9 significant digits (sub-nanometre), so the JSON reproduces MuJoCo's
 geometry to far better than the 1 mm validation tolerance.
@@ -50,6 +56,8 @@ MUSCLE_MAP = {
 KEEP_BODIES = {"humerus": "humerus", "scapula": "humerus", "ulna": "ulna", "radius": "radius"}
 CHECK_ANGLES_DEG = (0.0, 30.0, 60.0, 90.0, 120.0, 150.0)
 SOURCE_COMMIT = "2cef885481677742e4d19adb934b1b7be438cf6a"
+AS_CYLINDER = frozenset({"Elbow_BIC_BRD_ellipsoid_BIClong", "Elbow_BIC_BRD_ellipsoid_BICshort"})
+"""MyoArm wrap spheres written as cylinders (axis = the geom frame's z), see docs/adr/0023."""
 
 
 def _r(x: np.ndarray | float) -> list[float] | float:
@@ -136,17 +144,18 @@ def convert(xml: Path) -> dict:
                 body_src = m.body(m.geom_bodyid[obj]).name
                 body = KEEP_BODIES[body_src]
                 gtype = "sphere" if wtype == int(mujoco.mjtWrap.mjWRAP_SPHERE) else "cylinder"
-                obstacles.setdefault(
-                    gname,
-                    {
-                        "type": gtype,
-                        "body": body,
-                        "radius_m": _r(m.geom_size[obj][0]),
-                        "pos_m": _r(_to_body(d.geom_xpos[obj], frames[body])),
-                        "rot": _r(frames[body][1].T @ d.geom_xmat[obj].reshape(3, 3)),
-                        "myoarm_geom": gname,
-                    },
-                )
+                ob = {
+                    "type": "cylinder" if gname in AS_CYLINDER else gtype,
+                    "body": body,
+                    "radius_m": _r(m.geom_size[obj][0]),
+                    "pos_m": _r(_to_body(d.geom_xpos[obj], frames[body])),
+                    "rot": _r(frames[body][1].T @ d.geom_xmat[obj].reshape(3, 3)),
+                    "myoarm_geom": gname,
+                }
+                if gname in AS_CYLINDER:
+                    ob["myoarm_type"] = gtype
+                    ob["note"] = "MyoArm sphere wrapped as a cylinder about its z axis (docs/adr/0023)"
+                obstacles.setdefault(gname, ob)
                 entry: dict = {"type": "wrap", "obstacle": gname, "side_m": None}
                 side = int(prm)
                 if side >= 0:

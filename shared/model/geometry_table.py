@@ -13,8 +13,8 @@ over the model's range, and evaluates piecewise cubics:
 
 :func:`max_table_error` measures the error against the exact geometry at the interval midpoints (where
 it is largest); the numbers are stored with the table, reported by ``musclemon model curves`` and
-documented in docs/model.md (tests bound them: length < 1 µm, moment arms < 0.02 mm, outside the
-intervals where a wrap changes side).
+documented in docs/model.md (tests bound them over the whole range: length < 1 µm, moment arms
+< 0.02 mm).
 """
 
 from __future__ import annotations
@@ -101,40 +101,19 @@ def build_table(
     return GeometryTable(float(theta_min_rad), float(h), coef)
 
 
-def switch_intervals(table: GeometryTable, *, tol_m: float = 1e-4) -> np.ndarray:
-    """Intervals (k,) where a muscle's exact path jumps (a wrap changes side between two knots).
-
-    Detected as a length change between knots that the knots' slopes cannot explain (trapezoid rule
-    off by more than ``tol_m``). Inside such an interval the table bridges the jump with a cubic.
-    """
-    h = table.step_rad
-    y0 = table.coef[:, 3, 0:7]
-    m0 = table.coef[:, 2, 0:7]
-    y1 = np.vstack([y0[1:], table.evaluate(np.array([table.theta0_rad + h * table.n_intervals]))[:, 0:7]])
-    m1 = np.vstack([m0[1:], table.evaluate(np.array([table.theta0_rad + h * table.n_intervals]))[:, 21:28]])
-    bad = np.abs(y1 - y0 - 0.5 * h * (m0 + m1)) > tol_m
-    return np.flatnonzero(bad.any(axis=1))
-
-
 def max_table_error(
     table: GeometryTable, exact: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
-) -> dict[str, object]:
-    """Largest |table − exact| at the interval midpoints, outside :func:`switch_intervals`.
+) -> dict[str, float]:
+    """Largest |table − exact| at the interval midpoints of the whole range, m.
 
-    Keys: length_m, moment_arm_m, excursion_moment_arm_m (m), and switch_deg, the start angles (deg) of
-    the excluded intervals (where the exact geometry itself is discontinuous).
+    Keys: length_m, moment_arm_m, excursion_moment_arm_m. Every interval counts: the exact geometry is
+    continuous over the range (docs/adr/0023), so no interval is excluded.
     """
     mids = table.theta0_rad + table.step_rad * (np.arange(table.n_intervals) + 0.5)
     got = table.evaluate(mids)
     length, r_paper, r_exc = exact(mids)
-    sw = switch_intervals(table)
-    keep = np.ones(table.n_intervals, dtype=bool)
-    keep[sw] = False
-    keep[np.clip(sw - 1, 0, None)] = False  # the spline's neighbour interval rings too
-    keep[np.clip(sw + 1, None, table.n_intervals - 1)] = False
     return {
-        "length_m": float(np.abs(got[keep, 0:7] - length[keep]).max()),
-        "moment_arm_m": float(np.abs(got[keep, 7:14] - r_paper[keep]).max()),
-        "excursion_moment_arm_m": float(np.abs(got[keep, 14:21] - r_exc[keep]).max()),
-        "switch_deg": [round(math.degrees(table.theta0_rad + table.step_rad * k), 4) for k in sw],
+        "length_m": float(np.abs(got[:, 0:7] - length).max()),
+        "moment_arm_m": float(np.abs(got[:, 7:14] - r_paper).max()),
+        "excursion_moment_arm_m": float(np.abs(got[:, 14:21] - r_exc).max()),
     }

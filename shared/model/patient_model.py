@@ -105,7 +105,7 @@ class PatientModel:
         self.table: GeometryTable = build_table(
             self._exact3, self.theta_min_rad, self.theta_max_rad, step_deg=table_step_deg
         )
-        self.table_error: dict[str, object] = max_table_error(self.table, self._exact3)
+        self.table_error: dict[str, float] = max_table_error(self.table, self._exact3)
         self._loa: Akima1DInterpolator | None = None
 
     # ---- inputs ----------------------------------------------------------------------------------
