@@ -148,9 +148,7 @@ def info_text(pm) -> str:
         f"forearm+hand: mass {f.mass_kg:.3f} kg, COM {f.com_from_elbow_m * 100:.2f} cm from the elbow,"
         f" inertia about the elbow {f.inertia_about_elbow_kg_m2:.5f} kg m^2",
         "Ψ4 table max error (interval midpoints): length {length_m:.2e} m, moment arm {moment_arm_m:.2e} m,"
-        " excursion moment arm {excursion_moment_arm_m:.2e} m".format(
-            **pm.table_error
-        ),
+        " excursion moment arm {excursion_moment_arm_m:.2e} m".format(**pm.table_error),
     ]
     return "\n".join(lines)
 
