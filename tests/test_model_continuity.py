@@ -104,6 +104,12 @@ def test_biceps_against_pigeon_1996_near_extension_and_over_the_range():
     """Pigeon et al. (1996), the curve the paper's Fig. 10c compares with: whole-biceps moment arm (cm) =
     1.963 − 1.44a + 3.031a² + 0.887a³ − 1.418a⁴ + 0.285a⁵, a = elbow angle (rad); 19.6 mm at full extension,
     47 mm at 90°. MoBL's heads lie 4-12 mm below it, with the same shape (flat near extension, peak near 110°).
+
+    References
+    ----------
+    Pigeon P, Yahia L, Feldman AG. Moment arms and lengths of human upper limb muscles as functions of joint
+    angles. J Biomech. 1996;29(10):1365-1370. doi:10.1016/0021-9290(96)00031-0 (coefficients as transcribed
+    at http://biomed.bas.bg/en/wp-content/uploads/2012/02/MuscleArms.html)
     """
     pm = build_patient_model()
     deg = np.arange(0.0, 150.0 + 1e-9, 1.0)

@@ -12,8 +12,14 @@ a cylinder). The problem is solved in the plane of the wrap:
 
 The two tangent solutions (either way round the circle) are chosen by the *side point* when the path
 has one (the wrap whose arc midpoint is nearer the side point wins) and by the shorter arc otherwise.
-When the straight line does not touch the obstacle (or passes on the side opposite to the side point
-where the obstacle cannot press the cable), the cable does not wrap and stays straight.
+When the straight line does not touch the obstacle, the cable stays straight, unless it passes on the
+side opposite to the side point: then it wraps round the side-point side.
+
+On a cylinder the side point is a fixed direction of the cross-section, so these rules keep the cable
+in one half-plane (OpenSim's ``quadrant``) and l_mt and the moment arm are continuous in θ. On a sphere
+the wrap plane turns with the cable and a side point can flip the wrap to the other side (a jump); no
+side rule avoids that with great-circle wraps, so a sphere carries a side point only where the cable
+does not move relative to it (docs/adr/0023-continuous-wrapping.md; tests/test_model_continuity.py).
 
 These rules are those of MuJoCo's ``mju_wrap`` (engine_util_misc.c, Apache-2.0), re-implemented here
 with numpy so that the same model file gives the same lengths without MuJoCo; the validation in
