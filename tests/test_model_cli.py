@@ -74,7 +74,7 @@ def test_passive_writes_the_relaxed_arm_and_its_figure(tmp_path, capsys):
     assert len(rows) == 151 and rows[0]["angle_deg"] == "0" and rows[-1]["angle_deg"] == "150"
     moment = np.array([float(r["passive_moment_Nm"]) for r in rows])
     assert np.abs(moment[30:121]).max() <= 2.0 and moment[150] < -2.0
-    assert float(rows[150]["TRCm_fiber_length_norm"]) == pytest.approx(1.2, abs=0.02)
+    assert float(rows[150]["TRCm_fiber_length_norm"]) == pytest.approx(1.17, abs=0.02)  # ADR 0024's L_LONG
     assert float(rows[90]["TRCm_passive_N"]) == 0.0  # below l0 at 90°: no passive force
 
 

@@ -56,7 +56,7 @@ def test_table1_in_si():
 
 
 def test_architecture_is_fitted_to_the_paths_by_the_written_rule(generic):
-    """ADR 0024: every fibre spans at most [0.6, 1.2] l0 over 0-150° and reaches 1.2 l0 at its longest;
+    """ADR 0024: every fibre spans at most [0.57, 1.17] l0 over 0-150° and reaches 1.17 l0 at its longest;
     l0 is Table 1's unless its path's excursion is longer than that span; PCSA and F0 are always Table 1's."""
     deg = np.arange(0.0, 150.5, 0.5)
     lmt = generic.exact_geometry(np.radians(deg)).mt_length_m

@@ -15,10 +15,10 @@ generic model, neutral rotation):
 1. **Optimal fibre length.** If the path's excursion is longer than the operating span,
    ``(l_mt,max − l_mt,min) / (l0 cos φ) > L_LONG − L_SHORT``, l0 is lengthened to
    ``(l_mt,max − l_mt,min) / ((L_LONG − L_SHORT) cos φ)`` (v0 = 10 l0 follows); otherwise Table 1's l0.
-2. **Tendon slack length.** ``l_ts = l_mt,max − L_LONG · l0 cos φ``: the fibre reaches L_LONG = 1.2 l0
+2. **Tendon slack length.** ``l_ts = l_mt,max − L_LONG · l0 cos φ``: the fibre reaches L_LONG = 1.17 l0
    at the end of the range where the muscle is longest (full flexion for the triceps, full extension
-   for the flexors), so its passive force (zero up to l0 on the Delp curve) rises only over the last
-   part of the range, and it never gets shorter than L_SHORT = 0.6 l0 (half the active force or more).
+   for the flexors), so its passive force (zero up to l0 on the Delp curve, 0.09 F0 at 1.17 l0) rises
+   only over the last part of the range, and it never gets shorter than L_SHORT = 0.57 l0.
 
 PCSA and F0 are always Table 1's: they are eq. (5)'s cost and bound.
 """
@@ -42,11 +42,13 @@ TABLE1: tuple[tuple[str, float, float, float, float, float, float], ...] = (
     ("BICl", 11.91, 15.36, 153.6, 22.93, 392.91, 10.00),
     ("BICs", 13.99, 13.07, 130.7, 22.98, 461.76, 10.00),
 )
-L_SHORT = 0.6
-"""Shortest normalized fibre length over the range: the Gordon active curve gives at least half of F0 above it."""
-L_LONG = 1.2
-"""Longest normalized fibre length over the range, reached at its end: passive force f_P(1.2) = 0.12 F0 there,
-zero below l0 (Delp 1990 curve), so the relaxed arm's passive moment is small through mid-range."""
+L_LONG = 1.17
+"""Longest normalized fibre length over the range, reached at its end: passive force f_P(1.17) = 0.09 F0 there
+(less than a tenth of F0), zero below l0 (Delp 1990 curve), so the relaxed arm's passive moment is small through
+mid-range."""
+L_SHORT = 0.57
+"""Shortest normalized fibre length over the range, L_LONG − 0.6: the Gordon active curve gives 0.38 F0 there and
+at least half of F0 from 0.6 l0 on."""
 
 
 @dataclass(frozen=True)
