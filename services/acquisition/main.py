@@ -369,7 +369,8 @@ class _Acquisition:
             link.write(format_command("HELLO"))
             link.write(format_command("START"))
         elif quiet_s > 2 * self.cfg.stall_s:
-            link.drop(f"no data for {quiet_s:.1f} s")
+            # the same words each time, so repeated stalls are summarised, not logged one by one
+            link.drop(f"no data for more than {2 * self.cfg.stall_s:g} s, even after a HELLO")
             self._last_byte_ns = now
 
     def _ingest(self, data: bytes, t_arr: int) -> None:
@@ -667,7 +668,11 @@ class _Acquisition:
 
     def _health(self) -> tuple[int, str]:
         if not self.link.connected:
-            return pb.LEVEL_ERROR, f"serial disconnected: {self.link.last_error or 'connecting'}"
+            text = f"serial disconnected: {self.link.last_error or 'connecting'}"
+            ep = self.link.failures.active("open")
+            if ep is not None and ep.total > 1:
+                text += f" ({ep.total} attempts over {time.monotonic() - ep.first_s:.0f} s)"
+            return pb.LEVEL_ERROR, text
         parts = [
             f"streaming from {self.device_id or 'unknown device'} on {self.link.port_name} at {self.rate_hz:g} Hz"
             f" ({self.link.current_baud} baud)"

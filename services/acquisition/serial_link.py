@@ -6,15 +6,23 @@ closes it, counts a disconnect, and tries again after a backoff that doubles fro
 device is found under a new name too: first USB serial ports whose VID:PID is a known Arduino / USB
 serial bridge, then every port matching the globs; a candidate is accepted when it answers
 ``C,HELLO`` with a valid hello line (and the expected device id, if one is given).
+
+Every failure is logged at once with the port and the operating system's reason ("cannot open
+/dev/ttyACM9: [Errno 2] No such file or directory"), and kept in :attr:`SerialLink.last_error` for the
+status message. The same failure repeated is not logged at every retry: it is logged again after 1 s,
+2 s, 4 s ... (at most every :data:`REPEAT_LOG_MAX_S`) with how many times it happened meanwhile
+(:class:`FailureLog`).
 """
 
 from __future__ import annotations
 
+import errno
 import glob
 import logging
 import os
 import threading
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import serial
@@ -37,6 +45,127 @@ KNOWN_VID_PIDS: dict[tuple[int, int | None], str] = {
 DEFAULT_PORT_GLOBS = ("/dev/ttyACM*", "/dev/ttyUSB*", "/dev/serial/by-id/*")
 COMMON_BAUDS = (115200, 57600, 230400, 250000, 500000, 1000000, 38400, 9600)
 """Tried in turn after the configured rate when the port yields only garbage (autobaud)."""
+REPEAT_LOG_FIRST_S = 1.0
+REPEAT_LOG_MAX_S = 60.0
+"""A repeated failure is logged again after 1 s, then at doubling intervals up to this, s."""
+EPISODE_GAP_S = 60.0
+"""A failure after this long without it starts a new episode (logged at once, count from 1), s."""
+
+_HINTS = {
+    errno.ENOENT: "is the Arduino plugged in? `--port auto` finds it under another name",
+    errno.EACCES: "is this user in the group that owns the port (dialout)?",
+    errno.EPERM: "is this user in the group that owns the port (dialout)?",
+    errno.EBUSY: "another program has the port open",
+    errno.EAGAIN: "another program has the port open",
+    errno.ENOTTY: "that path is not a serial port",
+    errno.EIO: "the device stopped answering (unplugged?)",
+    errno.ENXIO: "the device is gone (unplugged?)",
+    errno.ENODEV: "the device is gone (unplugged?)",
+}
+"""Advice added after the operating system's reason, by errno."""
+
+
+def os_reason(exc: BaseException) -> str:
+    """The operating system's reason behind a pyserial error, e.g. ``[Errno 2] No such file or directory``.
+
+    pyserial wraps the OSError (or termios.error) it caught in a SerialException whose text repeats the
+    port; the original is its ``__context__``. Without one, the exception's own text.
+    """
+    seen: set[int] = set()
+    e: BaseException | None = exc
+    while e is not None and id(e) not in seen:
+        seen.add(id(e))
+        code, text = _errno_text(e)
+        if code is not None:
+            hint = _HINTS.get(code)
+            return f"[Errno {code}] {text}" + (f" ({hint})" if hint else "")
+        e = e.__cause__ or e.__context__
+    return str(exc) or type(exc).__name__
+
+
+def _errno_text(e: BaseException) -> tuple[int | None, str]:
+    if isinstance(e, serial.SerialException) and e.__context__ is not None:
+        return None, ""  # look at what pyserial wrapped
+    if isinstance(e, OSError) and e.errno is not None:
+        return e.errno, e.strerror or os.strerror(e.errno)
+    args = getattr(e, "args", ())
+    if len(args) == 2 and isinstance(args[0], int) and isinstance(args[1], str):  # termios.error
+        return args[0], args[1]
+    return None, ""
+
+
+@dataclass
+class _Episode:
+    text: str
+    first_s: float
+    last_log_s: float
+    last_seen_s: float
+    interval_s: float
+    since_log: int = 0
+    total: int = 1
+
+
+class FailureLog:
+    """Log each kind of failure at once, then its repeats at growing intervals with their count.
+
+    ``report(kind, text)`` logs ``text`` the first time, when the text changes (a new reason is news),
+    and when a kind comes back after ``episode_gap_s`` without it; otherwise it counts, and logs
+    "``text`` [repeated N more times in the last T s, M in all over T2 s]" once the interval since the last line
+    has passed, doubling the interval from ``first_s`` to ``max_s``. ``clear(kind)`` ends the episode
+    and returns it (for a "connected after N failed attempts" line).
+
+    Parameters
+    ----------
+    logger : logging.Logger
+        Where the lines go.
+    first_s, max_s : float
+        First and longest interval between two lines of one repeated failure, s.
+    episode_gap_s : float
+        A failure after this long without it is logged at once again, s.
+    clock : callable
+        Monotonic time in s (tests pass their own).
+    """
+
+    def __init__(
+        self,
+        logger: logging.Logger,
+        *,
+        first_s: float = REPEAT_LOG_FIRST_S,
+        max_s: float = REPEAT_LOG_MAX_S,
+        episode_gap_s: float = EPISODE_GAP_S,
+        clock: Callable[[], float] = time.monotonic,
+    ) -> None:
+        self.logger = logger
+        self.first_s = first_s
+        self.max_s = max_s
+        self.episode_gap_s = episode_gap_s
+        self.clock = clock
+        self._episodes: dict[str, _Episode] = {}
+
+    def report(self, kind: str, text: str, *, level: int = logging.WARNING) -> None:
+        now = self.clock()
+        ep = self._episodes.get(kind)
+        if ep is None or ep.text != text or now - ep.last_seen_s > self.episode_gap_s:
+            self._episodes[kind] = _Episode(text, now, now, now, self.first_s)
+            self.logger.log(level, "%s", text)
+            return
+        ep.since_log += 1
+        ep.total += 1
+        ep.last_seen_s = now
+        if now - ep.last_log_s >= ep.interval_s:
+            self.logger.log(
+                level, "%s [repeated %d more times in the last %.0f s, %d in all over %.0f s]",
+                text, ep.since_log, now - ep.last_log_s, ep.total, now - ep.first_s,
+            )
+            ep.since_log = 0
+            ep.last_log_s = now
+            ep.interval_s = min(2.0 * ep.interval_s, self.max_s)
+
+    def clear(self, kind: str) -> _Episode | None:
+        return self._episodes.pop(kind, None)
+
+    def active(self, kind: str) -> _Episode | None:
+        return self._episodes.get(kind)
 
 
 @dataclass
@@ -137,8 +266,10 @@ class SerialLink:
         self.last_error = ""
         self._ser: serial.Serial | None = None
         self._pending = b""  # bytes read while probing, handed out by the next read()
+        self._probe_error = ""
         self._backoff_s = self.backoff_initial_s
         self._next_attempt = 0.0
+        self.failures = FailureLog(log)
 
     @property
     def connected(self) -> bool:
@@ -171,8 +302,8 @@ class SerialLink:
             self._baud_i = (self._baud_i + 1) % len(self.bauds)
             log.warning("serial %s: trying %d baud next", self.port_name, self.current_baud)
         if self._ser is not None:
-            log.warning("serial %s: %s; reconnecting", self.port_name, reason)
-            self.last_error = reason
+            self.last_error = f"{self.port_name}: {reason}"
+            self.failures.report("drop", f"serial {self.last_error}; reconnecting")
             self.counters.disconnects += 1
             self.close()
             self._schedule_retry()
@@ -199,7 +330,8 @@ class SerialLink:
                 found = self._probe()
                 if found is None:
                     self.counters.open_failures += 1
-                    self.last_error = "no device answered on any candidate port"
+                    self.last_error = self._probe_error
+                    self.failures.report("open", f"serial: {self.last_error}")
                     self._schedule_retry()
                     return False
                 self._ser, self.port_name, self._pending = found
@@ -209,7 +341,8 @@ class SerialLink:
                 self._pending = b""
         except (serial.SerialException, OSError, ValueError) as exc:
             self.counters.open_failures += 1
-            self.last_error = f"cannot open {self.port}: {exc}"
+            self.last_error = f"cannot open {self.port}: {os_reason(exc)}"
+            self.failures.report("open", f"serial: {self.last_error}")
             self._schedule_retry()
             return False
         self.counters.connects += 1
@@ -218,16 +351,33 @@ class SerialLink:
         self.epoch += 1
         self._backoff_s = self.backoff_initial_s
         self.last_error = ""
-        log.info("serial: connected to %s", self.port_name)
+        failed = self.failures.clear("open")
+        if failed is not None:
+            log.info(
+                "serial: connected to %s after %d failed attempts over %.1f s",
+                self.port_name, failed.total, time.monotonic() - failed.first_s,
+            )
+        else:
+            self.failures.report("connect", f"serial: connected to {self.port_name}", level=logging.INFO)
         return True
 
     def _probe(self) -> tuple[serial.Serial, str, bytes] | None:
-        for path in candidate_ports(self.port_globs):
+        ports = candidate_ports(self.port_globs)
+        if not ports:
+            self._probe_error = (
+                f"no candidate serial port (no known USB serial device, nothing matches {' '.join(self.port_globs)})"
+            )
+        else:
+            self._probe_error = f"no device answered on {', '.join(ports)}"
+        reasons: list[str] = []
+        for path in ports:
             if self.stop.is_set():
                 return None
             try:
                 ser = self._open(path)
-            except (serial.SerialException, OSError, ValueError):
+            except (serial.SerialException, OSError, ValueError) as exc:
+                reasons.append(f"cannot open {path}: {os_reason(exc)}")
+                self._probe_error = f"no device answered; {'; '.join(reasons)}"
                 continue
             try:
                 hello, data = _await_hello(ser, self.probe_timeout_s, self.stop)
@@ -260,8 +410,8 @@ class SerialLink:
                 data += ser.read(ser.in_waiting)
         except (serial.SerialException, OSError, TypeError) as exc:
             # TypeError: pyserial's read on a port closed under it. All mean the port is gone.
-            log.warning("serial %s lost: %s", self.port_name, exc)
-            self.last_error = f"{self.port_name} lost: {exc}"
+            self.last_error = f"{self.port_name} lost: {os_reason(exc)}"
+            self.failures.report("lost", f"serial {self.last_error}")
             self.counters.disconnects += 1
             self.close()
             self._schedule_retry()
@@ -279,7 +429,8 @@ class SerialLink:
             return True
         except (serial.SerialException, OSError) as exc:
             self.counters.write_failures += 1
-            self.last_error = f"write to {self.port_name} failed: {exc}"
+            self.last_error = f"write to {self.port_name} failed: {os_reason(exc)}"
+            self.failures.report("write", f"serial: {self.last_error}")
             return False
 
 
