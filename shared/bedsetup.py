@@ -20,8 +20,8 @@ documented in docs/setup-format.md; ``examples/bed.toml`` is a complete example)
     # [band.fit] is written by `musclemon calibrate band` (coefficients of eq. 1)
 
     [loadcell]                    # optional until `musclemon calibrate loadcell` has run
-    offset_counts = 8388608.0     # ADC counts with the band slack (tare)
-    scale_counts_per_N = 21000.0  # ADC counts per newton
+    offset_counts = 83000.0       # ADC counts with the band slack (tare)
+    scale_counts_per_N = 2280.0   # ADC counts per newton
 
     [patient]
     body_mass_kg = 70.0
@@ -36,6 +36,7 @@ import itertools
 import math
 import tomllib
 from dataclasses import dataclass, field
+from datetime import datetime
 from pathlib import Path
 from typing import Any
 
@@ -60,6 +61,56 @@ _BAND_KEYS = {"calibration", "fit_degree", "fit"}
 _FIT_KEYS = {"degree", "coefficients", "force_min_N", "force_max_N", "rms_residual_mm"}
 _LOADCELL_KEYS = {"offset_counts", "scale_counts_per_N", "tare_utc", "known_mass_kg"}
 _PATIENT_KEYS = {"body_mass_kg", "side", "forearm_rotation_deg", "height_m"}
+
+GEOMETRY_RANGES_MM: dict[str, tuple[float, float, str]] = {
+    "S1_mm": (200.0, 3000.0, "S1 (elbow to anchor along the bed"),
+    "S2_mm": (300.0, 3500.0, "S2 (shoulder to anchor along the bed"),
+    "L1_mm": (150.0, 500.0, "L1 (forearm, elbow to the hand holding the band"),
+    "L2_mm": (180.0, 450.0, "L2 (upper arm, shoulder to elbow"),
+    "L0_mm": (100.0, 3000.0, "L0 (band slack length"),
+    "H_mm": (10.0, 1000.0, "H (height of the anchor above the elbow"),
+}
+"""Plausible value of each geometry field, mm: (low, high, what it is). The paper's setup (S1 1080,
+S2 1384, L1 270, L2 304, L0 870, H 230 mm) sits well inside; the arm ranges cover adult
+anthropometry with margin; the bed ranges cover a bed's length. Derivation: docs/setup-format.md."""
+CALIBRATION_MAX_MM = 3000.0
+"""Largest plausible band length change of a calibration point, mm (a band stretched ~3x its length)."""
+CALIBRATION_MIN_SPAN_MM = 5.0
+"""The calibration points must span at least this much length change, mm."""
+BAND_MAX_FORCE_N = 500.0
+"""Largest plausible force of an exercise band, N (a 20 kg load cell reads up to 196 N)."""
+LOADCELL_COUNTS_RANGE = (-(1 << 23), (1 << 23) - 1)
+"""offset_counts must be a 24-bit ADC reading (HX711, ADS1220, ADS1256)."""
+LOADCELL_SCALE_RANGE = (0.5, 1.0e6)
+"""Plausible |scale_counts_per_N|: a 16-bit ADS1115 on a 200 kg cell to an HX711 (gain 128) on a 1 kg cell."""
+KNOWN_MASS_RANGE_KG = (0.05, 100.0)
+"""Plausible calibration mass, kg."""
+BODY_MASS_RANGE_KG = (20.0, 350.0)
+HEIGHT_RANGE_M = (0.5, 2.5)
+
+
+def _unit_hint(v: float, lo: float, hi: float, factors: tuple[tuple[float, str], ...]) -> str:
+    """': was it given in X?' when ``v`` times a factor lands in [lo, hi], else ''."""
+    for factor, unit in factors:
+        if lo <= v * factor <= hi:
+            return f": was it given in {unit}?"
+    return ""
+
+
+def geometry_problem(key: str, v: float) -> str | None:
+    """Why the geometry value ``v`` (mm) of ``key`` is implausible, or None if it is plausible.
+
+    ``geometry_problem("S1_mm", 1.08)`` is "geometry.S1_mm = 1.08 mm is implausible for S1 (elbow to
+    anchor along the bed, expected 200-3000 mm): was it given in metres?" (the hint when the value
+    times 1000, or 10 for centimetres, would be plausible). Ranges: :data:`GEOMETRY_RANGES_MM`.
+    """
+    if v <= 0:
+        return f"geometry.{key} must be a positive length in millimetres, got {v:g}"
+    lo, hi, what = GEOMETRY_RANGES_MM[key]
+    if lo <= v <= hi:
+        return None
+    hint = _unit_hint(v, lo, hi, ((1000.0, "metres"), (10.0, "centimetres")))
+    return f"geometry.{key} = {v:g} mm is implausible for {what}, expected {lo:g}-{hi:g} mm){hint}"
 
 
 @dataclass(frozen=True)
@@ -172,6 +223,11 @@ def _num(section: dict, key: str, where: str, problems: list[str], *, required: 
     return float(v)
 
 
+def _pair(p: list) -> str:
+    """A calibration point as typed, ``[75, 10200]`` (numbers with :g, never a repr)."""
+    return "[" + ", ".join(f"{x:g}" if isinstance(x, int | float) else str(x) for x in p) + "]"
+
+
 def _unknown(section: dict, allowed: set[str] | tuple[str, ...], where: str, problems: list[str]) -> None:
     for k in section:
         if k not in allowed:
@@ -221,11 +277,9 @@ def _parse_geometry(sec: dict | None, problems: list[str], warnings: list[str]) 
         v = _num(sec, key, "geometry", problems)
         if v is None:
             continue
-        if v <= 0:
-            problems.append(f"geometry.{key} must be a positive length in millimetres, got {v:g}")
-            continue
-        if v > 5000:
-            problems.append(f"geometry.{key} = {v:g} mm is longer than 5 m; is it in millimetres?")
+        why = geometry_problem(key, v)
+        if why is not None:
+            problems.append(why)
             continue
         vals[key] = v
     if len(vals) < len(_GEOMETRY_KEYS):
@@ -284,10 +338,33 @@ def _parse_band(sec: dict | None, problems: list[str]) -> BandCalibration | None
             problems.append(f"band.calibration[{i}] must be [length change in mm, force in N], got {p!r}")
             continue
         if p[0] < 0 or p[1] < 0:
-            problems.append(f"band.calibration[{i}] = {p!r} has a negative length change or force")
+            problems.append(f"band.calibration[{i}] = {_pair(p)} has a negative length change or force")
+            continue
+        if p[0] > CALIBRATION_MAX_MM:
+            problems.append(
+                f"band.calibration[{i}] = {_pair(p)}: a length change of {p[0]:g} mm is implausible"
+                f" (expected 0-{CALIBRATION_MAX_MM:g} mm)"
+            )
+            continue
+        if p[1] > BAND_MAX_FORCE_N:
+            hint = _unit_hint(p[1], 0.0, BAND_MAX_FORCE_N, ((1e-3, "mN"),))
+            problems.append(
+                f"band.calibration[{i}] = {_pair(p)}: a force of {p[1]:g} N is implausible for an exercise band"
+                f" (expected 0-{BAND_MAX_FORCE_N:g} N){hint}"
+            )
             continue
         parsed.append((float(p[0]) * _MM, float(p[1])))
     if len(parsed) < len(pts):
+        return None
+    span_mm = (max(x for x, _ in parsed) - min(x for x, _ in parsed)) / _MM
+    if parsed and span_mm < CALIBRATION_MIN_SPAN_MM:
+        hint = _unit_hint(
+            span_mm, CALIBRATION_MIN_SPAN_MM, CALIBRATION_MAX_MM, ((1000.0, "metres"), (10.0, "centimetres"))
+        )
+        problems.append(
+            f"band.calibration spans only {span_mm:g} mm of length change"
+            f" (expected at least {CALIBRATION_MIN_SPAN_MM:g} mm){hint.replace('was it', 'were the lengths')}"
+        )
         return None
     if len(parsed) < MIN_CALIBRATION_POINTS:
         problems.append(
@@ -336,6 +413,11 @@ def _parse_fit(sec: Any, problems: list[str]) -> BandFit | None:
         return None
     if not fmin < fmax:
         problems.append(f"band.fit force range [{fmin:g}, {fmax:g}] N is empty")
+    for key, f in (("force_min_N", fmin), ("force_max_N", fmax)):
+        if not 0.0 <= f <= BAND_MAX_FORCE_N:
+            problems.append(f"band.fit.{key} = {f:g} N is outside 0-{BAND_MAX_FORCE_N:g} N")
+    if rms is not None and not 0.0 <= rms <= CALIBRATION_MAX_MM:
+        problems.append(f"band.fit.rms_residual_mm = {rms:g} is outside 0-{CALIBRATION_MAX_MM:g} mm")
     return BandFit(
         int(degree),
         tuple(float(c) for c in coeffs),
@@ -353,9 +435,31 @@ def _parse_loadcell(sec: dict, problems: list[str]) -> LoadCellCalibration | Non
     tare = sec.get("tare_utc")
     if tare is not None and not isinstance(tare, str):
         problems.append(f"loadcell.tare_utc must be a string (ISO 8601 UTC), got {tare!r}")
+    elif isinstance(tare, str):
+        try:
+            datetime.fromisoformat(tare)
+        except ValueError:
+            problems.append(f"loadcell.tare_utc = {tare!r} is not an ISO 8601 time (e.g. 2026-03-01T09:30:00Z)")
     if scale is not None and scale == 0:
         problems.append("loadcell.scale_counts_per_N must not be zero")
         return None
+    lo, hi = LOADCELL_COUNTS_RANGE
+    if off is not None and not lo <= off <= hi:
+        problems.append(
+            f"loadcell.offset_counts = {off:g} is outside what a 24-bit ADC reads ({lo} to {hi} counts)"
+        )
+        off = None
+    slo, shi = LOADCELL_SCALE_RANGE
+    if scale is not None and not slo <= abs(scale) <= shi:
+        problems.append(
+            f"loadcell.scale_counts_per_N = {scale:g} is implausible (expected a magnitude of {slo:g}-{shi:g}"
+            " counts/N; `musclemon calibrate loadcell` measures it)"
+        )
+        scale = None
+    klo, khi = KNOWN_MASS_RANGE_KG
+    if mass is not None and not klo <= mass <= khi:
+        hint = _unit_hint(mass, klo, khi, ((1e-3, "grams"),))
+        problems.append(f"loadcell.known_mass_kg = {mass:g} is outside {klo:g}-{khi:g} kg{hint}")
     if off is None or scale is None:
         return None
     return LoadCellCalibration(off, scale, tare if isinstance(tare, str) else None, mass)
@@ -366,8 +470,10 @@ def _parse_patient(sec: dict | None, problems: list[str]) -> Patient | None:
         return None
     _unknown(sec, _PATIENT_KEYS, "patient", problems)
     mass = _num(sec, "body_mass_kg", "patient", problems)
-    if mass is not None and not 20.0 <= mass <= 350.0:
-        problems.append(f"patient.body_mass_kg = {mass:g} is outside 20-350 kg")
+    blo, bhi = BODY_MASS_RANGE_KG
+    if mass is not None and not blo <= mass <= bhi:
+        hint = _unit_hint(mass, blo, bhi, ((1e-3, "grams"),))
+        problems.append(f"patient.body_mass_kg = {mass:g} is outside {blo:g}-{bhi:g} kg{hint}")
         mass = None
     side = sec.get("side")
     if side not in ("right", "left"):
@@ -378,8 +484,10 @@ def _parse_patient(sec: dict | None, problems: list[str]) -> Patient | None:
         problems.append(f"patient.forearm_rotation_deg = {rot:g} is outside -90..90 (0 = neutral)")
         rot = None
     height = _num(sec, "height_m", "patient", problems, required=False)
-    if height is not None and not 0.5 <= height <= 2.5:
-        problems.append(f"patient.height_m = {height:g} is outside 0.5-2.5 m")
+    hlo, hhi = HEIGHT_RANGE_M
+    if height is not None and not hlo <= height <= hhi:
+        hint = _unit_hint(height, hlo, hhi, ((1e-2, "centimetres"), (1e-3, "millimetres")))
+        problems.append(f"patient.height_m = {height:g} is outside {hlo:g}-{hhi:g} m{hint}")
     if mass is None or side is None:
         return None
     return Patient(mass, str(side), math.radians(rot or 0.0), height)

@@ -41,11 +41,17 @@ def test_new_with_defaults_typed_points_and_load_cell(tmp_path):
 
 
 def test_new_reprompts_bad_answers_with_the_reason(tmp_path):
-    answers = "abc\n-5\n1080\n" + "\n" * 5 + "\n" + "0,0\n-1,2\n50,7\n100,12\n150,17\n\n" + "\n" + "500\n70\nup\nr\n\n"
+    answers = (
+        "abc\n-5\n1.08\n1080\n" + "\n" * 5 + "\n" + "0,0\n-1,2\n50,7\n100,12\n150,17\n\n" + "\n" + "500\n70\nup\nr\n\n"
+    )
     rc, text, out = _new(tmp_path, answers)
     assert rc == 0, text
     assert "'abc' is not a number; try again" in text
-    assert "S1_mm must be between 1 and 5000, got -5" in text
+    assert "geometry.S1_mm must be a positive length in millimetres, got -5; try again" in text
+    assert (
+        "geometry.S1_mm = 1.08 mm is implausible for S1 (elbow to anchor along the bed, expected 200-3000 mm):"
+        " was it given in metres?; try again"
+    ) in text
     assert "must be finite and not negative" in text
     assert "body mass must be between 20 and 350, got 500" in text
     assert "'up' is neither right nor left" in text

@@ -22,7 +22,14 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TextIO
 
-from musclemon.bedsetup import BedSetup, load_setup, save_setup, setup_from_dict, setup_to_dict
+from musclemon.bedsetup import (
+    BedSetup,
+    geometry_problem,
+    load_setup,
+    save_setup,
+    setup_from_dict,
+    setup_to_dict,
+)
 from musclemon.errors import InvalidIdError, MusclemonError, SetupError
 
 PAPER_GEOMETRY_MM = {"S1_mm": 1080.0, "S2_mm": 1384.0, "L1_mm": 270.0, "L2_mm": 304.0, "L0_mm": 870.0, "H_mm": 230.0}
@@ -97,6 +104,24 @@ def _number(lo: float, hi: float, what: str) -> Callable[[str], float]:
     return parse
 
 
+def _length_mm(key: str) -> Callable[[str], float]:
+    """A geometry answer, checked against the same plausible range as the file (a metre value is refused)."""
+
+    def parse(text: str) -> float:
+        try:
+            v = float(text)
+        except ValueError:
+            raise ValueError(f"{text!r} is not a number") from None
+        if not math.isfinite(v):
+            raise ValueError(f"{key} must be a finite length in mm, got {text}")
+        why = geometry_problem(key, v)
+        if why is not None:
+            raise ValueError(why)
+        return v
+
+    return parse
+
+
 def _side(text: str) -> str:
     t = text.lower()
     if t in ("r", "right"):
@@ -154,7 +179,7 @@ def interview(inp: TextIO, out: TextIO, defaults: dict[str, Any] | None = None) 
     out.write("Bed geometry (Fig. 3), measured with a ruler:\n")
     geo_d = d.get("geometry", PAPER_GEOMETRY_MM)
     geometry = {
-        k: ask(label, _number(1.0, 5000.0, k), unit="mm", default=float(geo_d.get(k, PAPER_GEOMETRY_MM[k])))
+        k: ask(label, _length_mm(k), unit="mm", default=float(geo_d.get(k, PAPER_GEOMETRY_MM[k])))
         for k, label in _GEOMETRY_PROMPTS.items()
     }
     out.write("Band calibration (Fig. 4): points of [length change in mm, force in N], at least 4.\n")
