@@ -13,6 +13,7 @@ import pytest
 from _muscle_fixtures import NAMES, cosine_trial
 
 from musclemon.bedsetup import load_setup
+from musclemon.messages import musclemon_pb2 as pb
 from musclemon.tools import estimate
 
 from conftest import EXAMPLE_SETUP, musclemon_cmd
@@ -45,8 +46,11 @@ def trial_csv(tmp_path_factory):
 def test_states_csv_has_exactly_the_documented_columns_and_one_row_per_sample(trial_csv, tmp_path, capsys):
     path, t, f = trial_csv
     out, summ = tmp_path / "states.csv", tmp_path / "summary.json"
-    rc = estimate.main(["--setup", str(EXAMPLE_SETUP), "--input", str(path), "--out", str(out), "--summary", str(summ)])
-    assert rc == 0
+    # the fixture's 125° top stretches the band past its last calibration point (35 N): flagged rows
+    args = ["--setup", str(EXAMPLE_SETUP), "--input", str(path), "--out", str(out), "--summary", str(summ)]
+    assert estimate.main(args) == 2
+    assert "outside the band's calibrated range 0-35 N" in capsys.readouterr().err and not out.exists()
+    assert estimate.main([*args, "--allow-bad-rows"]) == 0
     err = capsys.readouterr().err
     assert "writing states [" not in err, "no progress bar when stderr is not a terminal"
     assert f"{t.size} samples" in err and "1 sets, 3 repetitions" in err
@@ -56,14 +60,24 @@ def test_states_csv_has_exactly_the_documented_columns_and_one_row_per_sample(tr
     expected = ["t_s", "theta_deg", "omega_deg_s", "rope_length_m"]
     for m in NAMES:
         expected += [f"{m}_{s}" for s in EXPECTED_MUSCLE_SUFFIXES]
-    expected += ["solver_status", "moment_residual_Nm"]
+    expected += ["solver_status", "moment_residual_Nm", "flags"]
     assert header == expected
     assert len(rows) == t.size + 1
-    data = np.array([[float(x) for x in r[:-2]] for r in rows[1:]])
+    data = np.array([[float(x) for x in r[:-3]] for r in rows[1:]])
     np.testing.assert_allclose(data[:, 0], np.round(t, 4), atol=1e-9)
     taut = f > 1.0
     assert data[taut, 1].max() == pytest.approx(125.0, abs=0.5)  # θ in degrees
-    assert {r[-2] for r in rows[1:]} == {"SOLVED"}
+    assert {r[-3] for r in rows[1:]} == {"SOLVED"}
+    flags = [r[-1] for r in rows[1:]]
+    assert "" in flags, "a sample with no flag has an empty flags cell"
+    known = {n.removeprefix("ESTIMATE_FLAG_") for n in pb.EstimateFlag.keys()}  # noqa: SIM118 (an enum wrapper, not a dict)
+    assert {part for cell in flags if cell for part in cell.split("|")} <= known
+    slack = f < 0.05  # the band hangs slack: θ is the clamp θ0 and the row says so
+    assert slack.any() and all("SLACK" in c.split("|") for c, s in zip(flags, slack, strict=True) if s)
+    assert not any("SLACK" in c for c, tt in zip(flags, taut, strict=True) if tt)
+    above = int(np.count_nonzero(np.round(f, 5) > 35.0))
+    assert above > 0 and sum("FORCE_OUT_OF_RANGE" in c.split("|") for c in flags) == above
+    assert f"warning: {path}: {above} of {t.size} samples have unusable forces ({above} outside" in err
     bra_force = data[:, header.index("BRA_force_N")]
     assert bra_force.max() > 50.0
     doc = json.loads(summ.read_text())
@@ -75,14 +89,61 @@ def test_states_csv_has_exactly_the_documented_columns_and_one_row_per_sample(tr
     assert [g["group"] for g in s["groups"]] == [1, 2, 3, 4]
 
 
-def test_unreadable_force_cells_are_flagged_samples_not_a_failure(tmp_path, capsys):
+def test_unreadable_force_cells_fail_naming_file_line_and_column(tmp_path, capsys):
     path = tmp_path / "t.csv"
     path.write_text("t_s,force_N\n0.0,0\n0.0125,bad\n0.025,\n0.0375,3.0\n")
     out = tmp_path / "s.csv"
-    assert estimate.main(["--setup", str(EXAMPLE_SETUP), "--input", str(path), "--out", str(out)]) == 0
+    assert estimate.main(["--setup", str(EXAMPLE_SETUP), "--input", str(path), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert f"musclemon estimate: {path}: 2 of 4 samples have unusable forces (2 unreadable cells); first:" in err
+    assert f"  {path}:3: column force_N: 'bad' is not a number\n  {path}:4: column force_N: empty\n" in err
+    assert "--allow-bad-rows" in err and not out.exists()
+
+
+def test_allow_bad_rows_warns_with_the_lines_and_skips_them(tmp_path, capsys):
+    path = tmp_path / "t.csv"
+    path.write_text("t_s,force_N\n0.0,0\n0.0125,bad\n0.025,\n0.0375,3.0\n")
+    out = tmp_path / "s.csv"
+    args = ["--setup", str(EXAMPLE_SETUP), "--input", str(path), "--out", str(out), "--allow-bad-rows"]
+    assert estimate.main(args) == 0
     rows = list(csv.reader(out.open()))
-    assert [r[-2] for r in rows[1:]] == ["SOLVED", "SKIPPED", "SKIPPED", "SOLVED"]
-    assert "2 skipped" in capsys.readouterr().err
+    assert [r[-3] for r in rows[1:]] == ["SOLVED", "SKIPPED", "SKIPPED", "SOLVED"]
+    assert ["INVALID_INPUT" in r[-1].split("|") for r in rows[1:]] == [False, True, True, False]
+    err = capsys.readouterr().err
+    assert f"musclemon estimate: warning: {path}: 2 of 4 samples have unusable forces" in err
+    assert f"{path}:3: column force_N: 'bad' is not a number" in err and "2 skipped" in err
+
+
+def test_forces_in_millinewtons_fail_with_the_count_the_lines_and_the_unit(trial_csv, tmp_path, capsys):
+    _, t, f = trial_csv
+    mn = tmp_path / "mN.csv"
+    with mn.open("w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["t_s", "force_N"])
+        for a, b in zip(t, f, strict=True):
+            w.writerow([f"{a:.4f}", f"{b * 1000:.2f}"])
+    out = tmp_path / "s.csv"
+    assert estimate.main(["--setup", str(EXAMPLE_SETUP), "--input", str(mn), "--out", str(out)]) == 2
+    err = capsys.readouterr().err
+    hi = max(p[1] for p in load_setup(EXAMPLE_SETUP).band.points)
+    n_out = int(np.count_nonzero(np.round(f * 1000, 2) > hi))
+    assert n_out > 100, "the test needs many forces above the range"
+    assert f"{n_out} outside the band's calibrated range 0-{hi:g} N" in err, err
+    first = int(np.flatnonzero(np.round(f * 1000, 2) > hi)[0])
+    assert f"  {mn}:{first + 2}: column force_N: {float(f'{f[first] * 1000:.2f}'):g} N is outside" in err, err
+    assert "were the forces given in mN?" in err and "nothing written" in err
+    assert not out.exists()
+    args = ["--setup", str(EXAMPLE_SETUP), "--input", str(mn), "--out", str(out), "--allow-bad-rows"]
+    assert estimate.main(args) == 0
+    rows = list(csv.reader(out.open()))
+    flagged = sum("FORCE_OUT_OF_RANGE" in r[-1].split("|") for r in rows[1:])
+    assert flagged == n_out
+    assert "warning:" in capsys.readouterr().err
+
+
+def test_flag_names_join_the_enum_names_in_bit_order():
+    bits = np.array([0, pb.ESTIMATE_FLAG_SLACK | pb.ESTIMATE_FLAG_WARMUP, pb.ESTIMATE_FLAG_INVALID_INPUT, 1 << 20])
+    assert estimate.flag_names(bits).tolist() == ["", "SLACK|WARMUP", "INVALID_INPUT", str(1 << 20)]
 
 
 @pytest.mark.parametrize(
@@ -91,7 +152,7 @@ def test_unreadable_force_cells_are_flagged_samples_not_a_failure(tmp_path, caps
         ("time,force_N\n0,1\n", "column 't_s' is missing"),
         ("t_s,force\n0,1\n", "column 'force_N' is missing"),
         ("t_s,force_N\n0,1\nabc,2\n", r":3: t_s 'abc' is not a number"),
-        ("t_s,force_N\n0,1\n0,2\n", "t_s must increase, but sample 2"),
+        ("t_s,force_N\n0,1\n\n0.5,2\n0.25,2\n", ":5: t_s must increase, but t_s = 0.25 comes after t_s = 0.5 (line 4)"),
         ("t_s,force_N\n", "no samples after the header"),
         ("", "the file is empty"),
     ],
@@ -101,7 +162,8 @@ def test_bad_input_files_give_exit_2_and_a_message_naming_the_problem(tmp_path, 
     path.write_text(text)
     rc = estimate.main(["--setup", str(EXAMPLE_SETUP), "--input", str(path), "--out", str(tmp_path / "o.csv")])
     assert rc == 2
-    assert match in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert match in err and "np.float64" not in err
     assert not (tmp_path / "o.csv").exists()
 
 
@@ -122,7 +184,9 @@ def test_console_script_draws_a_progress_bar_on_a_terminal(trial_csv, tmp_path):
     master, slave = pty.openpty()
     try:
         proc = subprocess.run(
-            musclemon_cmd("estimate", "--setup", str(EXAMPLE_SETUP), "--input", str(path), "--out", str(out)),
+            musclemon_cmd(
+                "estimate", "--setup", str(EXAMPLE_SETUP), "--input", str(path), "--out", str(out), "--allow-bad-rows"
+            ),
             stdin=subprocess.DEVNULL,
             stdout=subprocess.PIPE,
             stderr=slave,
@@ -155,7 +219,8 @@ def test_piqp_solver_option_gives_the_same_states(trial_csv, tmp_path):
     outs = {}
     for solver in ("waterfill", "piqp"):
         out = tmp_path / f"{solver}.csv"
-        args = ["--setup", str(EXAMPLE_SETUP), "--input", str(path), "--out", str(out), "--solver", solver]
+        args = ["--setup", str(EXAMPLE_SETUP), "--input", str(path), "--out", str(out), "--solver", solver,
+                "--allow-bad-rows"]
         assert estimate.main(args) == 0
         rows = list(csv.reader(out.open()))
         cols = [i for i, c in enumerate(rows[0]) if c.endswith("_force_N")]

@@ -5,19 +5,28 @@ Usage::
     musclemon estimate --setup bed.toml --input trial.csv --out states.csv [--summary summary.json]
 
 The input needs the columns ``t_s`` (time, s, increasing) and ``force_N`` (band force |F_rope|, N); any
-other column is ignored. An empty or non-numeric force cell is read as NaN: that sample is flagged and
-skipped, the others are estimated. The output has one row per input sample::
+other column is ignored. The output has one row per input sample::
 
     t_s, theta_deg, omega_deg_s, rope_length_m,
     <M>_mt_length_m, <M>_moment_arm_m, <M>_force_N, <M>_active_N, <M>_passive_N,
     <M>_fiber_length_m, <M>_fiber_velocity_m_s, <M>_activation        (for each muscle M)
-    solver_status, moment_residual_Nm
+    solver_status, moment_residual_Nm, flags
 
 (moment arm: the paper's definition, + flexion; ``<M>_force_N`` is the muscle-tendon force; fibre
-velocity + shortening, eq. 9; ``solver_status`` is ``musclemon.v1.SolverStatus`` by name). With
-``--summary`` the repetitions and sets (Table 2, Fig. 13, repetition statistics) go to a JSON file.
-A progress bar is drawn on stderr when it is a terminal. Exit status 0, or 2 for unusable input
-(the message names the file, line and value).
+velocity + shortening, eq. 9; ``solver_status`` is ``musclemon.v1.SolverStatus`` by name; ``flags`` the
+sample's ``musclemon.v1.EstimateFlag`` names without the ``ESTIMATE_FLAG_`` prefix, joined by ``|``
+in increasing bit order, e.g. ``SLACK|WARMUP``, empty when none). With ``--summary`` the repetitions
+and sets (Table 2, Fig. 13, repetition statistics) go to a JSON file. A progress bar is drawn on
+stderr when it is a terminal.
+
+**Bad rows.** A force cell that is not a number (or empty), a force outside the band's calibrated
+range (the setup's ``[band]`` calibration points, or its ``[band.fit]`` range), and a force the
+model cannot use (negative beyond the load cell's noise, infinite) make the run fail with exit
+status 2 and nothing written: the message gives the count of each kind and the first rows as
+``FILE:LINE`` with the column and the value (and "were the forces given in mN?" when they are a
+thousand times the range). With ``--allow-bad-rows`` the same report is a warning on stderr and the
+trial is estimated: those rows are flagged (``FORCE_OUT_OF_RANGE``, ``INVALID_INPUT``) and unreadable
+ones skipped. Exit status 0, or 2 for unusable input (the message names the file, line and value).
 """
 
 from __future__ import annotations
@@ -27,6 +36,7 @@ import csv
 import json
 import math
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -46,8 +56,37 @@ MUSCLE_COLUMNS: tuple[tuple[str, str], ...] = (
 """(column suffix, MuscleStates field) in output order."""
 
 
+FIRST_BAD_ROWS = 5
+"""How many bad rows the report names (then only the count)."""
+
+
 class InputError(MusclemonError, ValueError):
     """A trial CSV that cannot be read (names the file, line and value)."""
+
+
+@dataclass(frozen=True)
+class Trial:
+    """A trial CSV as read: one element per sample, and where each sample is in the file.
+
+    Attributes
+    ----------
+    path : Path
+        The file.
+    t_s : (n,) float64 ndarray
+        Times, s (strictly increasing).
+    force_n : (n,) float64 ndarray
+        Band force, N; NaN where the cell is not a number.
+    line : (n,) int64 ndarray
+        The file's line of each sample (1 is the header).
+    unreadable : tuple of (int, str)
+        (line, cell text) of every force cell that is not a number, in file order.
+    """
+
+    path: Path
+    t_s: np.ndarray
+    force_n: np.ndarray
+    line: np.ndarray
+    unreadable: tuple[tuple[int, str], ...] = ()
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -62,11 +101,31 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-inertia", action="store_true", help="the paper's α = 0 in eq. 5")
     p.add_argument("--moment-arm", choices=("paper", "excursion"), default="paper", help="moment arm in eq. 5")
     p.add_argument("--progress", choices=("auto", "always", "never"), default="auto", help="progress bar on stderr")
+    p.add_argument(
+        "--allow-bad-rows",
+        action="store_true",
+        help="estimate even when force cells are unreadable or outside the band's calibrated range"
+        " (default: refuse, exit 2); the count and the first lines are still printed, the rows flagged",
+    )
     return p
 
 
 def read_trial(path: Path) -> tuple[np.ndarray, np.ndarray]:
-    """(t_s, force_n) from a CSV with at least the columns ``t_s`` and ``force_N``."""
+    """(t_s, force_n) from a CSV with at least the columns ``t_s`` and ``force_N`` (see :func:`read_trial_rows`)."""
+    trial = read_trial_rows(path)
+    return trial.t_s, trial.force_n
+
+
+def read_trial_rows(path: Path) -> Trial:
+    """The trial with each sample's line and every unreadable force cell.
+
+    Raises
+    ------
+    InputError
+        For a file that is not a CSV, a missing column, no samples, and a time that is not a number,
+        not finite or not increasing (each naming ``FILE:LINE`` and the value). An unreadable force
+        cell is not an error here: it is NaN, listed in :attr:`Trial.unreadable`.
+    """
     try:
         fh = path.open(newline="", encoding="utf-8")
     except OSError as exc:
@@ -86,22 +145,32 @@ def read_trial(path: Path) -> tuple[np.ndarray, np.ndarray]:
         it, jf = names.index("t_s"), names.index("force_N")
         t_list: list[float] = []
         f_list: list[float] = []
+        lines: list[int] = []
+        unreadable: list[tuple[int, str]] = []
         try:
             for lineno, row in enumerate(reader, start=2):
                 if not row or all(not c.strip() for c in row):
                     continue
                 t_list.append(_time(row, it, path, lineno))
-                f_list.append(_force(row, jf))
+                f = _force(row, jf)
+                if math.isnan(f) and (jf >= len(row) or row[jf].strip().lower() != "nan"):
+                    unreadable.append((lineno, row[jf] if jf < len(row) else ""))
+                f_list.append(f)
+                lines.append(lineno)
         except (UnicodeDecodeError, csv.Error) as exc:
             raise InputError(f"{path}: not a text CSV file ({exc})") from exc
     if not t_list:
         raise InputError(f"{path}: no samples after the header")
     t = np.array(t_list)
+    line = np.array(lines, dtype=np.int64)
     bad = np.flatnonzero(np.diff(t) <= 0)
     if bad.size:
         i = int(bad[0])
-        raise InputError(f"{path}: t_s must increase, but sample {i + 2} has t_s={t[i + 1]!r} after {t[i]!r}")
-    return t, np.array(f_list)
+        raise InputError(
+            f"{path}:{line[i + 1]}: t_s must increase, but t_s = {t[i + 1]:g} comes after"
+            f" t_s = {t[i]:g} (line {line[i]})"
+        )
+    return Trial(path, t, np.array(f_list), line, tuple(unreadable))
 
 
 def _time(row: list[str], i: int, path: Path, lineno: int) -> float:
@@ -119,14 +188,128 @@ def _force(row: list[str], j: int) -> float:
     try:
         return float(row[j])
     except (IndexError, ValueError):
-        return math.nan  # flagged INVALID_INPUT downstream and skipped
+        return math.nan  # listed as unreadable, flagged INVALID_INPUT downstream and skipped
+
+
+# ---- bad rows --------------------------------------------------------------------------------------
+
+
+def calibrated_range_n(setup) -> tuple[float, float]:
+    """The band's calibrated force range, N: its ``[band.fit]`` range, else that of its calibration points."""
+    fit = setup.band.fit
+    if fit is not None:
+        return float(fit.force_min_n), float(fit.force_max_n)
+    forces = [f for _, f in setup.band.points]
+    return float(min(forces)), float(max(forces))
+
+
+@dataclass(frozen=True)
+class BadRows:
+    """The trial's rows the model cannot be trusted on, by kind: each a (count, first rows) pair."""
+
+    total: int
+    kinds: tuple[tuple[str, int], ...]  # (what, count), for the kinds that occur
+    first: tuple[str, ...]  # "FILE:LINE: column force_N: ..." of the first rows, in file order
+    hint: str = ""
+
+    def __bool__(self) -> bool:
+        return self.total > 0
+
+    def report(self, n_samples: int) -> str:
+        kinds = ", ".join(f"{n} {what}" for what, n in self.kinds)
+        lines = [f"{self.total} of {n_samples} samples have unusable forces ({kinds}); first:"]
+        lines += [f"  {row}" for row in self.first]
+        if self.total > len(self.first):
+            lines.append(f"  ... and {self.total - len(self.first)} more")
+        if self.hint:
+            lines.append(self.hint)
+        return "\n".join(lines)
+
+
+def find_bad_rows(trial: Trial, flags: np.ndarray, force_range_n: tuple[float, float]) -> BadRows:
+    """The unreadable, out-of-range and unusable force rows of ``trial``.
+
+    Parameters
+    ----------
+    trial : Trial
+        The trial as read (lines and unreadable cells).
+    flags : (n,) uint32 ndarray
+        The chain's per-sample ``EstimateFlag`` bits (``res.muscles.flags``): FORCE_OUT_OF_RANGE and
+        INVALID_INPUT are the model's own verdict, not recomputed here.
+    force_range_n : (float, float)
+        The band's calibrated range, N (for the message).
+    """
+    from musclemon.messages import musclemon_pb2 as pb
+
+    flags = np.asarray(flags, dtype=np.uint32)
+    lo, hi = force_range_n
+    unreadable_lines = {ln for ln, _ in trial.unreadable}
+    readable = ~np.isin(trial.line, list(unreadable_lines)) if unreadable_lines else np.ones(flags.shape, bool)
+    out = ((flags & pb.ESTIMATE_FLAG_FORCE_OUT_OF_RANGE) != 0) & readable
+    invalid = ((flags & pb.ESTIMATE_FLAG_INVALID_INPUT) != 0) & readable & ~out
+    rows: list[tuple[int, str]] = [
+        (ln, f"{trial.path}:{ln}: column force_N: " + (f"{cell!r} is not a number" if cell.strip() else "empty"))
+        for ln, cell in trial.unreadable
+    ]
+    for i in np.flatnonzero(out)[:FIRST_BAD_ROWS]:
+        rows.append((int(trial.line[i]), f"{trial.path}:{trial.line[i]}: column force_N: {trial.force_n[i]:g} N"
+                     f" is outside the band's calibrated range {lo:g}-{hi:g} N"))
+    for i in np.flatnonzero(invalid)[:FIRST_BAD_ROWS]:
+        rows.append((int(trial.line[i]), f"{trial.path}:{trial.line[i]}: column force_N: {trial.force_n[i]:g} N"
+                     " is not a usable force (negative beyond the load cell's noise, or not finite)"))
+    rows.sort()
+    kinds = tuple(
+        (what, n)
+        for what, n in (
+            ("unreadable cells", len(trial.unreadable)),
+            (f"outside the band's calibrated range {lo:g}-{hi:g} N", int(out.sum())),
+            ("not usable", int(invalid.sum())),
+        )
+        if n
+    )
+    hint = ""
+    if out.any():
+        big = float(np.nanmax(np.where(out, trial.force_n, np.nan)))
+        # a thousand times the range, give or take what a strong pull past the last point adds
+        if hi > 0 and 100.0 * hi <= big <= 3000.0 * hi:
+            hint = f"the largest force is {big:g} N, {big / hi:.0f} times the range: were the forces given in mN?"
+    total = len(trial.unreadable) + int(out.sum()) + int(invalid.sum())
+    return BadRows(total, kinds, tuple(r for _, r in rows[:FIRST_BAD_ROWS]), hint)
+
+
+def flag_names(flags: np.ndarray) -> np.ndarray:
+    """Each sample's ``EstimateFlag`` names without the prefix, joined by ``|`` ("" for none).
+
+    Parameters
+    ----------
+    flags : (n,) integer ndarray
+        EstimateFlag bits per sample (``res.muscles.flags``).
+
+    Returns
+    -------
+    (n,) str ndarray
+        e.g. ``"SLACK|WARMUP"``; a bit without a name in the enum is written as its value.
+    """
+    from musclemon.messages import musclemon_pb2 as pb
+
+    flags = np.asarray(flags, dtype=np.int64)
+    bits = sorted(v for v in pb.EstimateFlag.values() if v)
+    names = {v: pb.EstimateFlag.Name(v).removeprefix("ESTIMATE_FLAG_") for v in bits}
+    values, inverse = np.unique(flags, return_inverse=True)
+    text = []
+    for v in values.tolist():
+        parts = [names[b] for b in bits if v & b]
+        rest = v & ~sum(bits)
+        parts += [str(1 << k) for k in range(63) if rest >> k & 1]
+        text.append("|".join(parts))
+    return np.array(text, dtype=object)[inverse.reshape(-1)] if text else np.array([], dtype=object)
 
 
 def output_columns(names: tuple[str, ...]) -> list[str]:
     cols = ["t_s", "theta_deg", "omega_deg_s", "rope_length_m"]
     for m in names:
         cols += [f"{m}_{suffix}" for suffix, _ in MUSCLE_COLUMNS]
-    return [*cols, "solver_status", "moment_residual_Nm"]
+    return [*cols, "solver_status", "moment_residual_Nm", "flags"]
 
 
 def _table(res) -> tuple[list[str], np.ndarray]:
@@ -170,6 +353,7 @@ def write_states(path: Path, res, *, progress: bool = False, chunk: int = 20_000
     status = np.asarray(res.muscles.solver_status)
     status_names = {v: pb.SolverStatus.Name(v).removeprefix("SOLVER_STATUS_") for v in pb.SolverStatus.values()}
     resid = np.asarray(res.muscles.moment_residual_nm, float)
+    names = flag_names(res.muscles.flags)  # the chain's own flags, never recomputed here
     tmp = path.with_name(path.name + ".tmp")
     bar = _Progress(table.shape[0], progress)
     with tmp.open("w", encoding="utf-8", newline="") as f:
@@ -179,7 +363,7 @@ def write_states(path: Path, res, *, progress: bool = False, chunk: int = 20_000
             body = np.char.mod("%.9g", table[a:b])
             st = np.array([status_names.get(int(s), str(int(s))) for s in status[a:b]])
             rs = np.char.mod("%.6g", resid[a:b])
-            rows = np.hstack([body, st[:, None], rs[:, None]])
+            rows = np.hstack([body, st[:, None], rs[:, None], names[a:b, None].astype(str)])
             f.write("\n".join(",".join(r) for r in rows) + "\n")
             bar.update(b)
     bar.close()
@@ -223,7 +407,8 @@ def main(argv: list[str] | None = None) -> int:
 
     try:
         setup = load_setup(args.setup)
-        t, force = read_trial(args.input)
+        trial = read_trial_rows(args.input)
+        t, force = trial.t_s, trial.force_n
         options = ChainOptions(
             model=ModelOptions(
                 solver=args.solver,
@@ -237,6 +422,17 @@ def main(argv: list[str] | None = None) -> int:
     except MusclemonError as exc:
         print(f"musclemon estimate: {exc}", file=sys.stderr)
         return 2
+    bad = find_bad_rows(trial, res.muscles.flags, calibrated_range_n(setup))
+    if bad and not args.allow_bad_rows:
+        print(
+            f"musclemon estimate: {args.input}: {bad.report(t.size)}\n"
+            "nothing written; --allow-bad-rows estimates anyway (those rows flagged in the flags column)",
+            file=sys.stderr,
+        )
+        return 2
+    if bad:
+        print(f"musclemon estimate: warning: {args.input}: {bad.report(t.size)}\n"
+              "estimating anyway (--allow-bad-rows): those rows are flagged in the flags column", file=sys.stderr)
     progress = args.progress == "always" or (args.progress == "auto" and sys.stderr.isatty())
     try:
         write_states(args.out, res, progress=progress)
@@ -250,7 +446,8 @@ def main(argv: list[str] | None = None) -> int:
     n_skipped = int((np.asarray(res.muscles.solver_status) == SKIPPED).sum())
     n_sets = sum(1 for s in res.summaries if type(s).__name__ == "SetSummary")
     print(
-        f"musclemon estimate: {t.size} samples → {args.out} ({n_skipped} skipped); "
+        f"musclemon estimate: {t.size} samples → {args.out} ({n_skipped} skipped"
+        f"{f', {bad.total} bad rows allowed' if bad else ''}); "
         f"{n_sets} sets, {sum(1 for s in res.summaries if type(s).__name__ == 'RepetitionSummary')} repetitions",
         file=sys.stderr,
     )
