@@ -244,3 +244,50 @@ def test_cli_replays_through_the_console_script(tmp_path, service, bus_args, pee
     assert "replayed 11 messages on 2 keys" in proc.output
     assert "p99" in proc.output
     assert message_class_for("musclemon.v1.RawBatch") is pb.RawBatch
+
+
+# ---- unfinished files (issue 19 part 5) ---------------------------------------------------------
+
+
+def make_torn_session(tmp_path: Path, *, n_raw: int = 40) -> tuple[Path, int]:
+    """A recording cut in the middle of its last chunk (a killed writer); returns it and its readable count."""
+    whole = tmp_path / "whole.mcap"
+    with RecordingWriter(whole, chunk_size_bytes=600) as w:
+        w.write_message(SETUP, setup_msg(), log_time_ns=T0)
+        for i in range(n_raw):
+            w.write_message(RAW, raw_msg(i), log_time_ns=T0 + 1_000_000 + i * 5_000_000)
+    from mcap.reader import make_reader
+
+    with whole.open("rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+    assert len(chunks) >= 4, f"the test needs several chunks, got {len(chunks)}"
+    last = max(chunks, key=lambda c: c.chunk_start_offset)
+    torn = tmp_path / "torn.mcap"
+    torn.write_bytes(whole.read_bytes()[: last.chunk_start_offset + last.chunk_length // 2])
+    readable = len(list(read_messages(torn)))
+    assert 0 < readable < n_raw + 1, f"{readable} readable messages: nothing was lost"
+    return torn, readable
+
+
+def test_an_unfinished_file_is_refused_with_exit_2_saying_what_is_readable(tmp_path, capsys) -> None:
+    torn, readable = make_torn_session(tmp_path)
+    cfg = rp.ReplayConfig(files=[make_session(tmp_path / "fine.mcap", n_raw=2), torn])
+    assert rp.run(cfg, threading.Event()) == 2  # refused before any bus is opened (cfg.zenoh is None)
+    err = capsys.readouterr().err
+    size = torn.stat().st_size
+    assert f"musclemon replay: {torn} was not finished (its writer was killed, or the file is cut short):" in err
+    assert f" {readable} messages readable in " in err and f" of {size} bytes, " in err and "EndOfFile" in err
+    assert "nothing replayed" in err and "--allow-truncated" in err and f"musclemon mcap recover {torn}" in err
+
+
+def test_allow_truncated_replays_every_readable_message(tmp_path, service, bus_args, peer_factory) -> None:
+    torn, readable = make_torn_session(tmp_path)
+    col = Collector(peer_factory(), keys.ward_expr(WARD))
+    proc = service("replay", str(torn), "--allow-truncated", "--as-fast-as-possible", "--wait-subscribers-s", "10",
+                   "--linger-s", "0", *bus_args)
+    assert proc.proc.wait(30) == 0, proc.output
+    wait_for(lambda: len(col.on(RAW)) == readable - 1, 10, what=f"{readable - 1} raw batches")
+    assert f"musclemon replay: warning: {torn} was not finished" in proc.output
+    assert "replaying what is readable" in proc.output
+    assert f"replayed {readable} messages on 2 keys" in proc.output
+    assert "(1 unfinished file: its torn tail lost)" in proc.output

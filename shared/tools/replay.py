@@ -12,6 +12,10 @@ the replayer sleeps until 1 ms before, then spins, and records ``actual − due`
 bar pauses and resumes (``q`` stops). Raw streams are published as the acquisition publishes them
 (AdvancedPublisher with a cache and miss detection); setups are also served as a queryable, since a
 fresh estimator queries a bed's setup when it first sees the bed.
+
+An unfinished file (its writer was killed, or the file was cut short: no summary and footer) is
+refused with exit status 2 and what is readable in it; ``--allow-truncated`` replays every complete
+chunk of it (the torn tail is lost) after a warning that says how much.
 """
 
 from __future__ import annotations
@@ -38,7 +42,7 @@ from musclemon.keys import Stream
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.recording import RecordedMessage, read_messages
-from musclemon.recording.reader import overview
+from musclemon.recording.reader import RecordingInfo, is_complete, overview, scan
 
 DEFAULT_STREAMS = (Stream.RAW, Stream.SETUP)
 SPIN_S = 0.001  # spin (instead of sleeping) for the last millisecond before a message is due
@@ -64,6 +68,7 @@ class ReplayConfig:
     progress: bool | None = None  # None: when stderr is a terminal
     keyboard: bool | None = None  # None: when stdin is a terminal
     raw_cache: int = 1000
+    allow_truncated: bool = False  # replay the readable part of an unfinished file instead of refusing it
 
 
 @dataclass
@@ -600,6 +605,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="publish the setups S seconds before the first recorded message (default 0.5)",
     )
     p.add_argument("--no-progress", action="store_true", help="no progress bar even on a terminal")
+    p.add_argument(
+        "--allow-truncated",
+        action="store_true",
+        help="replay the readable part of an unfinished file (its writer was killed) instead of refusing it (exit 2)",
+    )
     add_bus_args(p)
     return p
 
@@ -647,6 +657,7 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         linger_s=args.linger_s,
         preroll_s=args.preroll_s,
         progress=False if args.no_progress else None,
+        allow_truncated=args.allow_truncated,
     )
 
 
@@ -659,8 +670,37 @@ def main(argv: list[str] | None = None) -> int:
     return run(cfg, stop)
 
 
-def run(cfg: ReplayConfig, stop: threading.Event) -> int:
+def truncated_files(files: list[Path]) -> list[RecordingInfo]:
+    """:func:`~musclemon.recording.reader.scan` of each file that was not finished (no summary/footer)."""
+    return [scan(f) for f in files if not is_complete(f)]
 
+
+def describe_truncated(info: RecordingInfo) -> str:
+    """One line on an unfinished file: what is readable, what is lost, why reading stops."""
+    return (
+        f"{info.path} was not finished (its writer was killed, or the file is cut short):"
+        f" {info.message_count} messages readable in {info.readable_bytes} of {info.file_bytes} bytes,"
+        f" {info.lost_bytes} bytes at the end lost ({info.stopped_by or 'no summary or footer'})"
+    )
+
+
+def run(cfg: ReplayConfig, stop: threading.Event) -> int:
+    """Replay ``cfg.files`` until done or ``stop``: 0, 1 for a damaged recording, 2 for an unfinished one
+    (unless ``cfg.allow_truncated``)."""
+    try:
+        torn = truncated_files(cfg.files)
+    except MusclemonError as exc:
+        print(f"musclemon replay: {exc}", file=sys.stderr)
+        return 1
+    for info in torn:
+        if not cfg.allow_truncated:
+            print(
+                f"musclemon replay: {describe_truncated(info)}; nothing replayed. Replay what is readable with"
+                f" --allow-truncated, or write a finished copy with `musclemon mcap recover {info.path}`",
+                file=sys.stderr,
+            )
+            return 2
+        print(f"musclemon replay: warning: {describe_truncated(info)}; replaying what is readable", file=sys.stderr)
     try:
         session = open_session(cfg.zenoh, stop, what="musclemon replay")
         if session is None:
@@ -674,8 +714,10 @@ def run(cfg: ReplayConfig, stop: threading.Event) -> int:
     if stats.lateness_ns:
         late = f"; timing error p50 {stats.percentile_ms(50):.3f} ms, p99 {stats.percentile_ms(99):.3f} ms"
     skipped = f", {stats.skipped_decode_errors} undecodable skipped" if stats.skipped_decode_errors else ""
+    torn_note = f" ({len(torn)} unfinished file{'s' if len(torn) > 1 else ''}: its torn tail lost)" if torn else ""
     print(
-        f"replayed {stats.messages} messages on {len(stats.topics)} keys in {stats.elapsed_s:.2f} s{late}{skipped}",
+        f"replayed {stats.messages} messages on {len(stats.topics)} keys in {stats.elapsed_s:.2f} s"
+        f"{late}{skipped}{torn_note}",
         flush=True,
     )
     return 0
