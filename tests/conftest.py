@@ -23,6 +23,15 @@ EXAMPLE_SETUP = REPO / "examples" / "bed.toml"
 SHARED_REFERENCE = REPO.parent / "shared" / "reference"
 
 
+@pytest.fixture(autouse=True)
+def _state_dir(tmp_path_factory, monkeypatch) -> Path:
+    """Every test's state files (the acquisition's setup revision) in a folder of its own, never in
+    ~/.local/state; subprocess services inherit it through the environment."""
+    d = tmp_path_factory.mktemp("state")
+    monkeypatch.setenv("MUSCLEMON_STATE_DIR", str(d))
+    return d
+
+
 def free_port() -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
         s.bind(("127.0.0.1", 0))

@@ -80,6 +80,7 @@ class AcquisitionConfig:
     device_id: str | None = None
     probe_timeout_s: float = 2.5
     autobaud: bool = True
+    state_dir: Path | None = None  # None: musclemon.acquisition.setup_store.default_state_dir()
     instance: str = field(default_factory=default_instance)
     mode: str = "live"
     expected_rate_hz: float = 80.0
@@ -96,6 +97,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--port", required=True, help="serial device (e.g. /dev/ttyACM0), or 'auto' to find it by USB id / hello line"
     )
     p.add_argument("--setup", required=True, type=Path, help="the bed's setup TOML (kept up to date by push/retare)")
+    p.add_argument(
+        "--state-dir",
+        type=Path,
+        default=None,
+        help="folder of the setup's state file (revision, device sessions); default $MUSCLEMON_STATE_DIR,"
+        " systemd's $STATE_DIRECTORY, $XDG_STATE_HOME/musclemon or ~/.local/state/musclemon",
+    )
     p.add_argument("--baud", type=int, default=DEFAULT_BAUD, help=f"baud rate, bit/s (default {DEFAULT_BAUD})")
     p.add_argument(
         "--no-autobaud",
@@ -190,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
             parser.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)!r}")
     conf = config_from_parsed(parser, args)
     try:
-        SetupStore(args.setup)  # fail early, with every problem, before opening anything
+        SetupStore(args.setup, state_dir=args.state_dir)  # fail early, with every problem, before opening anything
     except SetupError as exc:
         print(f"musclemon acquisition: {exc}", file=sys.stderr)
         return 2
@@ -199,6 +207,7 @@ def main(argv: list[str] | None = None) -> int:
         bed=args.bed,
         port=args.port,
         setup_path=args.setup,
+        state_dir=args.state_dir,
         zenoh_config=conf,
         baud=args.baud,
         rate_hz=args.rate_hz,
@@ -231,7 +240,7 @@ def main(argv: list[str] | None = None) -> int:
 def run(config: AcquisitionConfig, stop: threading.Event) -> int:
     """Run until ``stop`` is set; returns 0 (every fault on the way is counted, not raised)."""
 
-    store = SetupStore(config.setup_path)
+    store = SetupStore(config.setup_path, state_dir=config.state_dir)
     acq = _Acquisition(config, store, stop)
     session = open_session(config.zenoh_config, stop, what="musclemon acquisition")
     if session is None:
