@@ -33,11 +33,23 @@ def _source_packages() -> set[str]:
     return found
 
 
+def _data_packages() -> set[str]:
+    """Listed packages that are data folders (no Python in them), e.g. musclemon.model.data."""
+    out = set()
+    for pkg in LISTED:
+        base = max((p for p in MAPPING if pkg == p or pkg.startswith(p + ".")), key=len)
+        folder = (REPO / MAPPING[base]).joinpath(*pkg.split(".")[len(base.split(".")) :])
+        if folder.is_dir() and not any(folder.glob("*.py")):
+            out.add(pkg)
+    return out
+
+
 def test_every_folder_with_an_init_is_a_listed_package() -> None:
     missing = _source_packages() - LISTED
     assert not missing, f"add to [tool.setuptools] packages in pyproject.toml: {sorted(missing)}"
-    stale = LISTED - _source_packages()
+    stale = LISTED - _source_packages() - _data_packages()
     assert not stale, f"listed but no folder: {sorted(stale)}"
+    assert "musclemon.model.data" in _data_packages(), "the model's data folder is listed (no setuptools warning)"
 
 
 @pytest.mark.slow

@@ -195,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
     for name in ("batch_max_latency_ms", "cache_s", "heartbeat_s", "status_period_s", "retare_window_s", "stall_s",
                  "garbage_timeout_s", "backoff_max_s", "probe_timeout_s"):
         if not getattr(args, name) > 0:
-            parser.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)!r}")
+            parser.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name):g}")
     conf = config_from_parsed(parser, args)
     try:
         SetupStore(args.setup, state_dir=args.state_dir)  # fail early, with every problem, before opening anything
