@@ -76,23 +76,32 @@ def test_failure_log_logs_at_once_then_at_doubling_intervals_with_the_count(capl
     assert ep is not None and ep.total == 1 and flog.active("open") is None
 
 
-def test_a_real_pty_that_vanishes_is_logged_with_its_port(caplog):
+def test_a_real_pty_that_vanishes_is_logged_with_its_port_and_so_is_the_reconnection(tmp_path, caplog):
     master, slave = pty.openpty()
-    path = os.ttyname(slave)
+    path = tmp_path / "ttyACM0"  # a stable name, as /dev/serial/by-id gives one
+    path.symlink_to(os.ttyname(slave))
     stop = threading.Event()
-    link = SerialLink(path, stop=stop, backoff_initial_s=0.01, backoff_max_s=0.02)
+    link = SerialLink(str(path), stop=stop, backoff_initial_s=0.01, backoff_max_s=0.02)
     try:
         with caplog.at_level(logging.INFO, logger=LINK_LOGGER):
             wait_for(lambda: (link.read(), link.connected)[1], 5, what=f"{path} opened")
-            os.close(master)  # the other end goes away: reads fail with EIO
+            os.close(master)  # the other end goes away: reads fail
             os.close(slave)
             wait_for(lambda: (link.read(), link.counters.disconnects)[1], 5, what="the loss noticed")
+            master, slave = pty.openpty()  # replugged: the same name, another pty
+            path.unlink()
+            path.symlink_to(os.ttyname(slave))
+            wait_for(lambda: (link.read(), link.counters.reconnects)[1], 5, what="the reconnection")
         msgs = [r.getMessage() for r in caplog.records]
-        assert f"serial: connected to {path}" in msgs
-        assert any(m.startswith(f"serial {path} lost: ") for m in msgs), msgs
-        assert link.last_error.startswith(f"{path} lost: ")
+        lost = [i for i, m in enumerate(msgs) if m.startswith(f"serial {path} lost: ")]
+        connected = [i for i, m in enumerate(msgs) if m.startswith(f"serial: connected to {path}")]
+        assert len(lost) == 1 and len(connected) == 2, msgs
+        assert connected[0] < lost[0] < connected[1], "connected, lost, connected again: each said at once"
+        assert link.last_error == ""
     finally:
         link.close()
+        os.close(master)
+        os.close(slave)
 
 
 def test_missing_port_is_logged_at_once_summarised_and_carried_by_the_status(harness, tmp_path, caplog):

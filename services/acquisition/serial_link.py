@@ -358,6 +358,11 @@ class SerialLink:
                 self.port_name, failed.total, time.monotonic() - failed.first_s,
             )
         else:
+            # after a loss that was logged, say so at once; while losses are only counted, count these too
+            losses = [ep for k in ("lost", "drop") if (ep := self.failures.active(k)) is not None]
+            latest = max(losses, key=lambda ep: ep.last_seen_s, default=None)
+            if latest is not None and latest.last_log_s == latest.last_seen_s:
+                self.failures.clear("connect")
             self.failures.report("connect", f"serial: connected to {self.port_name}", level=logging.INFO)
         return True
 
