@@ -93,7 +93,13 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="musclemon estimate", description=__doc__.split("\n")[0])
     p.add_argument("--setup", type=Path, required=True, help="bed setup TOML")
     p.add_argument("--input", type=Path, required=True, help="trial CSV with columns t_s,force_N")
-    p.add_argument("--out", type=Path, required=True, help="states CSV to write")
+    p.add_argument(
+        "--out",
+        type=Path,
+        required=True,
+        help="states CSV to write, one row per sample; its last column, flags, holds the sample's EstimateFlag"
+        " names joined by | (e.g. SLACK|WARMUP; empty when none)",
+    )
     p.add_argument("--summary", type=Path, help="JSON file for the repetition and set summaries")
     p.add_argument("--solver", choices=("waterfill", "piqp"), default="waterfill", help="static optimization solver")
     p.add_argument("--bounds", choices=("paper", "physiological"), default="paper", help="upper force bound (ADR 0030)")
