@@ -80,6 +80,7 @@ class AcquisitionConfig:
     device_id: str | None = None
     probe_timeout_s: float = 2.5
     autobaud: bool = True
+    state_dir: Path | None = None  # None: musclemon.acquisition.setup_store.default_state_dir()
     instance: str = field(default_factory=default_instance)
     mode: str = "live"
     expected_rate_hz: float = 80.0
@@ -96,6 +97,13 @@ def build_parser() -> argparse.ArgumentParser:
         "--port", required=True, help="serial device (e.g. /dev/ttyACM0), or 'auto' to find it by USB id / hello line"
     )
     p.add_argument("--setup", required=True, type=Path, help="the bed's setup TOML (kept up to date by push/retare)")
+    p.add_argument(
+        "--state-dir",
+        type=Path,
+        default=None,
+        help="folder of the setup's state file (revision, device sessions); default $MUSCLEMON_STATE_DIR,"
+        " systemd's $STATE_DIRECTORY, $XDG_STATE_HOME/musclemon or ~/.local/state/musclemon",
+    )
     p.add_argument("--baud", type=int, default=DEFAULT_BAUD, help=f"baud rate, bit/s (default {DEFAULT_BAUD})")
     p.add_argument(
         "--no-autobaud",
@@ -187,10 +195,10 @@ def main(argv: list[str] | None = None) -> int:
     for name in ("batch_max_latency_ms", "cache_s", "heartbeat_s", "status_period_s", "retare_window_s", "stall_s",
                  "garbage_timeout_s", "backoff_max_s", "probe_timeout_s"):
         if not getattr(args, name) > 0:
-            parser.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)!r}")
+            parser.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name):g}")
     conf = config_from_parsed(parser, args)
     try:
-        SetupStore(args.setup)  # fail early, with every problem, before opening anything
+        SetupStore(args.setup, state_dir=args.state_dir)  # fail early, with every problem, before opening anything
     except SetupError as exc:
         print(f"musclemon acquisition: {exc}", file=sys.stderr)
         return 2
@@ -199,6 +207,7 @@ def main(argv: list[str] | None = None) -> int:
         bed=args.bed,
         port=args.port,
         setup_path=args.setup,
+        state_dir=args.state_dir,
         zenoh_config=conf,
         baud=args.baud,
         rate_hz=args.rate_hz,
@@ -231,7 +240,7 @@ def main(argv: list[str] | None = None) -> int:
 def run(config: AcquisitionConfig, stop: threading.Event) -> int:
     """Run until ``stop`` is set; returns 0 (every fault on the way is counted, not raised)."""
 
-    store = SetupStore(config.setup_path)
+    store = SetupStore(config.setup_path, state_dir=config.state_dir)
     acq = _Acquisition(config, store, stop)
     session = open_session(config.zenoh_config, stop, what="musclemon acquisition")
     if session is None:
@@ -369,7 +378,8 @@ class _Acquisition:
             link.write(format_command("HELLO"))
             link.write(format_command("START"))
         elif quiet_s > 2 * self.cfg.stall_s:
-            link.drop(f"no data for {quiet_s:.1f} s")
+            # the same words each time, so repeated stalls are summarised, not logged one by one
+            link.drop(f"no data for more than {2 * self.cfg.stall_s:g} s, even after a HELLO")
             self._last_byte_ns = now
 
     def _ingest(self, data: bytes, t_arr: int) -> None:
@@ -667,7 +677,11 @@ class _Acquisition:
 
     def _health(self) -> tuple[int, str]:
         if not self.link.connected:
-            return pb.LEVEL_ERROR, f"serial disconnected: {self.link.last_error or 'connecting'}"
+            text = f"serial disconnected: {self.link.last_error or 'connecting'}"
+            ep = self.link.failures.active("open")
+            if ep is not None and ep.total > 1:
+                text += f" ({ep.total} attempts over {time.monotonic() - ep.first_s:.0f} s)"
+            return pb.LEVEL_ERROR, text
         parts = [
             f"streaming from {self.device_id or 'unknown device'} on {self.link.port_name} at {self.rate_hz:g} Hz"
             f" ({self.link.current_baud} baud)"
