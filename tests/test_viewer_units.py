@@ -159,6 +159,18 @@ def test_serial_faults_from_counters_that_grow():
     assert is_serial_fault_counter("serial_reopen") and not is_serial_fault_counter("lines")
 
 
+def test_serial_fault_alarm_carries_the_bed_hosts_reason():
+    m = _monitor(serial_fault_window_s=60)
+    status = pb.Status(level=pb.LEVEL_ERROR)
+    status.counters.update({"open_failures": 1})
+    m.on_bed_status("2", status, 0)
+    status.counters["open_failures"] = 8
+    status.text = "serial disconnected: cannot open /dev/ttyACM9: [Errno 2] No such file or directory"
+    m.on_bed_status("2", status, 2 * S)
+    (ch,) = m.evaluate(2 * S)
+    assert ch.condition == "serial_faults" and "cannot open /dev/ttyACM9: [Errno 2] No such file" in ch.text, ch.text
+
+
 def test_replayed_beds_raise_no_liveliness_alarms_and_say_replayed():
     m = _monitor(no_data_s=1, limit_hold_s=3)
     m.on_mode("1", pb.GENERATION_MODE_REPLAY, 0)

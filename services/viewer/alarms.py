@@ -337,6 +337,8 @@ class AlarmMonitor:
             b.latched.add("serial_faults")
             grown = [k for k, v in sorted(faults.items()) if v]
             b.serial_detail = f"{total - b.serial_total} new ({', '.join(f'{k}={faults[k]}' for k in grown)})"
+            if status.level >= pb.LEVEL_WARNING and status.text:  # the bed host's own words: port and OS reason
+                b.serial_detail += f": {status.text}"
         elif b.serial_total is not None and total < b.serial_total:
             pass  # the acquisition restarted its counters: a new baseline
         b.serial_total = total
