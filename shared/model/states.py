@@ -478,7 +478,13 @@ def _rows_pass(preps: list[PreparedModel], inputs: list[KinematicsIn], opt: Mode
     sg = _stage(preps, inputs, opt)
     fs = sg.fibre
     cos_p = sg.constants.params.cos_pennation
-    sol = _SOLVERS[opt.solver](sg.problem)
+    pr = sg.problem
+    if opt.solver == "waterfill":  # every row is finite (stand-ins replaced the others): the kernel directly
+        sol = so.solve_waterfill_valid(
+            pr.moment_arm_m, pr.required_moment_nm, pr.lower_n, pr.upper_n, pr.offset_n, 0.5 / pr.weight, problem=pr
+        )
+    else:
+        sol = _SOLVERS[opt.solver](pr)
 
     x = sol.force_n  # active contribution to F_mt
     active_fiber = x / cos_p
@@ -616,7 +622,6 @@ def integrate_work(
     counts = np.array([b.t_s.shape[0] for b in bs], dtype=np.intp)
     first = np.concatenate([[0], np.cumsum(counts)[:-1]])
     last = first + counts - 1
-    n = int(counts.sum())
     t = np.concatenate([np.asarray(b.t_s, float) for b in bs])
     power = np.concatenate([b.power_w for b in bs])
     lm = np.concatenate([b.fiber_length_m for b in bs])
@@ -633,30 +638,33 @@ def integrate_work(
         p_prev[first[k]] = s.last_power_w if have else power[first[k]]
         t_prev[first[k]] = s.last_t_s if have else t[first[k]]
     dt = t - t_prev
-    inc = 0.5 * (p_prev + power) * dt[:, None]
-    bad = no_inc | reset | ~(dt > 0) | ~np.isfinite(inc).all(axis=1)
+    p_prev += power
+    p_prev *= 0.5
+    inc = p_prev * dt[:, None]
+    bad = no_inc | reset | ~(dt > 0)
+    if not np.isfinite(np.add.reduce(inc, axis=1)).all():  # a finite row sum: every increment finite
+        bad |= ~np.isfinite(inc).all(axis=1)
     inc[bad] = 0.0
 
-    # sets: a run of rows of one bed from a set start (or the batch's first row) to the next
-    seg_start = reset.copy()
-    seg_start[first] = True
-    seg_first = np.flatnonzero(seg_start)
-    seg_of_row = np.cumsum(seg_start) - 1
-    pos = np.arange(n) - seg_first[seg_of_row]
-    seg_len = np.diff(np.append(seg_first, n))
-    init = np.zeros((seg_first.size, m))
-    bed_of_row = np.repeat(np.arange(len(bs)), counts)
-    carried_work = np.array([s.work_j for s in cs])
-    continues = ~reset[seg_first]  # a batch's first set continues the carried one
-    init[continues] = carried_work[bed_of_row[seg_first[continues]]]
-    padded = np.zeros((seg_first.size, int(seg_len.max()) + 1, m))
-    padded[:, 0] = init
-    padded[seg_of_row, pos + 1] = inc
-    work = np.cumsum(padded, axis=1)[seg_of_row, pos + 1]  # sequential sums from each set's start value
-
-    carried_ref = np.array([s.ref_length_m for s in cs])
-    ref_at_start = np.where(continues[:, None], carried_ref[bed_of_row[seg_first]], lm[seg_first])
-    ref = ref_at_start[seg_of_row]
+    # a set runs from a set start (or the batch's first row) to the next: its running sum starts from 0 at
+    # a set start and from the bed's carried work otherwise, and adds the increments in order
+    work = np.empty_like(inc)
+    ref = np.empty_like(lm)
+    starts = np.flatnonzero(reset).tolist()
+    for k, s in enumerate(cs):
+        a0, b0 = int(first[k]), int(last[k]) + 1
+        cuts = [a0, *(j for j in starts if a0 < j < b0), b0]
+        for lo_row, hi_row in itertools.pairwise(cuts):
+            if reset[lo_row]:
+                acc, ref_row = np.zeros(m), lm[lo_row]
+            else:
+                acc, ref_row = s.work_j, s.ref_length_m
+            seg = np.empty((hi_row - lo_row + 1, m))
+            seg[0] = acc
+            seg[1:] = inc[lo_row:hi_row]
+            np.cumsum(seg, axis=0, out=seg)
+            work[lo_row:hi_row] = seg[1:]
+            ref[lo_row:hi_row] = ref_row
     change = lm - ref
 
     for k, bed in enumerate(live):

@@ -276,7 +276,8 @@ class Segmenter:
         starts = np.zeros(n, dtype=bool)
         out: list = []
         theta = self._ffill(rec.theta_rad)
-        tense = np.nan_to_num(np.asarray(rec.rope_force_n, float)) > self.opt.tension_threshold_n
+        with np.errstate(invalid="ignore"):  # a NaN force is not tension
+            tense = np.asarray(rec.rope_force_n, float) > self.opt.tension_threshold_n
         if n == 0:
             return starts, out
         i = 0

@@ -70,6 +70,7 @@ class StepResult:
     meets_latency_target: bool
     duration_s: float
     stacked: bool = True
+    estimator: str = "this tree"  # which installation's estimator ran (--compare-python)
     samples_over_time: list[tuple[float, float, float]] = field(default_factory=list)  # (t_s, cpu %, rss MiB)
     latency_windows: list[tuple[float, float, float]] = field(default_factory=list)  # (end t_s, p50 ms, p99 ms)
     worker_busy_pct: float = math.nan  # the worker's share of the time in rounds (its status), mean
@@ -111,6 +112,13 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="run every N a second time with the estimator's --no-stacked (each bed's model alone): the"
         " baseline of the stacked round, side by side",
+    )
+    p.add_argument(
+        "--compare-python",
+        metavar="PYTHON",
+        help="run every N a second time with the estimator of another installation, started by this"
+        " interpreter (e.g. the previous commit: git worktree add /tmp/prev HEAD~1 && python3.11"
+        " /tmp/prev/dev.py env, then --compare-python /tmp/prev/.venv/bin/python): side by side in one run",
     )
     return p
 
@@ -343,9 +351,9 @@ class _Outputs:
 # ---- one step --------------------------------------------------------------------------------------
 
 
-def _estimator_cmd(port: int, *extra: str) -> list[str]:
+def _estimator_cmd(port: int, *extra: str, python: str | None = None) -> list[str]:
     return [
-        sys.executable,
+        python or sys.executable,
         "-m",
         "musclemon.cli",
         "estimator",
@@ -371,7 +379,15 @@ def _pin(cpu: int) -> None:
 
 
 def run_step(
-    n: int, args: argparse.Namespace, session: Any, port: int, setup_text: str, forces, *, stacked: bool = True
+    n: int,
+    args: argparse.Namespace,
+    session: Any,
+    port: int,
+    setup_text: str,
+    forces,
+    *,
+    stacked: bool = True,
+    python: str | None = None,
 ) -> StepResult:
     import psutil
 
@@ -381,6 +397,7 @@ def run_step(
             *(() if stacked else ("--no-stacked",)),
             *(() if args.gather_ms is None else ("--gather-ms", f"{args.gather_ms:g}")),
             *(() if args.spin_busy_pct is None else ("--spin-busy-pct", f"{args.spin_busy_pct:g}")),
+            python=python,
         ),
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
@@ -594,7 +611,8 @@ def _print_step(r: StepResult, target_ms: float) -> None:
     if r.keeps_up:
         verdict = f"keeps up, p99 < {target_ms:g} ms" if r.meets_latency_target else "keeps up, p99 above target"
     print(
-        f"N={r.beds:5d} {'stacked  ' if r.stacked else 'unstacked'}  offered {r.offered_samples_per_s:8.0f}/s  "
+        f"N={r.beds:5d} {'stacked  ' if r.stacked else 'unstacked'} [{r.estimator}]  "
+        f"offered {r.offered_samples_per_s:8.0f}/s  "
         f"sent {r.sent_samples_per_s:8.0f}/s  "
         f"out {r.samples_per_s:8.0f}/s  "
         f"latency p50 {r.latency_p50_ms:7.2f} ms p99 {r.latency_p99_ms:8.2f} ms  "
@@ -667,10 +685,16 @@ def main(argv: list[str] | None = None) -> int:
                 b.stacked = False
                 results.append(b)
                 _print_step(b, args.latency_target_ms)
+            if args.compare_python:
+                b = run_step(n, args, session, port, setup_text, forces, python=args.compare_python)
+                b.estimator = args.compare_python
+                results.append(b)
+                _print_step(b, args.latency_target_ms)
             if n in ramp and not r.keeps_up:
                 break
-    up = [r.beds for r in results if r.keeps_up and r.stacked]
-    lat_ok = [r.beds for r in results if r.meets_latency_target and r.stacked]
+    mine = [r for r in results if r.stacked and r.estimator == "this tree"]
+    up = [r.beds for r in mine if r.keeps_up]
+    lat_ok = [r.beds for r in mine if r.meets_latency_target]
     print(
         f"largest N that keeps up: {max(up) if up else 0}; largest N with p99 < {args.latency_target_ms:g} ms: "
         f"{max(lat_ok) if lat_ok else 0}"
