@@ -45,8 +45,8 @@ class ForearmSegment:
 def forearm_segment(body_mass_kg: float, forearm_length_m: float) -> ForearmSegment:
     """Winter's forearm-and-hand segment for a body mass (kg) and elbow-to-wrist length (m)."""
     if not (math.isfinite(body_mass_kg) and body_mass_kg > 0):
-        raise ModelError(f"body mass must be positive, got {body_mass_kg!r} kg")
+        raise ModelError(f"body mass must be positive, got {float(body_mass_kg):g} kg")
     if not (math.isfinite(forearm_length_m) and 0.1 < forearm_length_m < 0.6):
-        raise ModelError(f"forearm length must be 0.1-0.6 m, got {forearm_length_m!r} m")
+        raise ModelError(f"forearm length must be 0.1-0.6 m, got {float(forearm_length_m):g} m")
     m = MASS_FRACTION * body_mass_kg
     return ForearmSegment(m, COM_FRACTION * forearm_length_m, m * (GYRATION_PROXIMAL_FRACTION * forearm_length_m) ** 2)

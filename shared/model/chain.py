@@ -309,7 +309,7 @@ def run_offline(setup, t_s: np.ndarray, force_n: np.ndarray, *, options: ChainOp
         raise ModelError(f"t_s and force_n must be 1-D arrays of equal length, got {t.shape} and {f.shape}")
     if not np.isfinite(t).all():
         bad = int(np.flatnonzero(~np.isfinite(t))[0])
-        raise ModelError(f"t_s[{bad}] = {t[bad]!r} is not a finite time")
+        raise ModelError(f"t_s[{bad}] = {float(t[bad]):g} is not a finite time")
     opts = options or ChainOptions()
     kin = _offline_kinematics(setup, t, f)
     muscles = _MuscleState(prepare_model(setup), opts)
