@@ -60,13 +60,13 @@ class Curve:
     def __post_init__(self) -> None:
         # The spline's piecewise cubic, evaluated here directly (scipy's call overhead is ~20 µs a call,
         # more than the arithmetic on a batch). Same knots, same coefficients and the same operation order
-        # as scipy's PPoly evaluation, so the values are bit-identical (tests/test_hill.py). One row per
-        # interval: (c0, c1, c2, c3, left knot), c0 the cubic coefficient.
+        # as scipy's PPoly evaluation, so the values are bit-identical (tests/test_hill.py). One column per
+        # interval: rows (c0, c1, c2, c3, left knot), c0 the cubic coefficient.
         sp = self._spline
-        rows = np.empty((sp.x.size - 1, 5))
-        rows[:, 0:4] = np.asarray(sp.c, dtype=float).T
-        rows[:, 4] = sp.x[:-1]
-        object.__setattr__(self, "_rows", rows)
+        cols = np.empty((5, sp.x.size - 1))
+        cols[0:4] = np.asarray(sp.c, dtype=float)
+        cols[4] = sp.x[:-1]
+        object.__setattr__(self, "_cols", cols)
         object.__setattr__(self, "_inner", np.ascontiguousarray(sp.x[1:-1], dtype=float))
         object.__setattr__(self, "_lo", float(sp.x[0]))
         object.__setattr__(self, "_hi", float(sp.x[-1]))
@@ -75,14 +75,29 @@ class Curve:
         """Evaluate at ``x`` (any shape): clamp to [x_0, x_k], spline, clip at 0."""
         xc = np.minimum(np.maximum(np.asarray(x, dtype=float), self._lo), self._hi)
         # interval i with x_i <= x < x_i+1; x = x_k (and NaN) fall in the last one
-        row = self._rows[np.searchsorted(self._inner, xc, side="right")]
-        s = xc - row[..., 4]
-        s2 = s * s
-        y = row[..., 3] + row[..., 2] * s
-        y += row[..., 1] * s2
-        s2 *= s
-        y += row[..., 0] * s2
-        return np.maximum(y, 0.0)
+        return _pieces(self._cols, xc, np.searchsorted(self._inner, xc, side="right"))
+
+
+def _pieces(cols: np.ndarray, x: np.ndarray, interval: np.ndarray) -> np.ndarray:
+    """The piecewise cubic at clamped ``x`` in ``interval`` (same shape), in power form, clipped at 0.
+
+    ``cols`` is (5, k): the cubic, square, linear and constant coefficients and the left knot of each of
+    the k intervals (:class:`Curve`); the operation order is scipy's PPoly evaluation.
+    """
+    s = x - cols[4].take(interval)
+    y = cols[2].take(interval)
+    y *= s
+    y += cols[3].take(interval)
+    s2 = s * s
+    term = cols[1].take(interval)
+    term *= s2
+    y += term
+    s2 *= s
+    term = cols[0].take(interval)
+    term *= s2
+    y += term
+    np.maximum(y, 0.0, out=y)
+    return y
 
 
 def _make_curve(name: str, x: np.ndarray, y: np.ndarray, source: str) -> Curve:
@@ -160,9 +175,9 @@ class HillCurves:
         fused = None
         if all(type(c) is Curve for c in (self.active, self.passive, self.velocity)):
             curves = (self.active, self.passive, self.velocity)
-            sizes = [c._rows.shape[0] for c in curves]
+            sizes = [c._cols.shape[1] for c in curves]
             fused = (
-                np.concatenate([c._rows for c in curves]),
+                np.concatenate([c._cols for c in curves], axis=1),
                 np.array([c._lo for c in curves])[:, None, None],
                 np.array([c._hi for c in curves])[:, None, None],
                 sizes[0],
@@ -193,14 +208,7 @@ class HillCurves:
         idx[2] = np.searchsorted(self.velocity._inner, x[2], side="right")
         idx[1] += start_p
         idx[2] += start_v
-        row = rows[idx]
-        s = x - row[..., 4]
-        s2 = s * s
-        y = row[..., 3] + row[..., 2] * s  # Curve.__call__'s arithmetic, in the same order
-        y += row[..., 1] * s2
-        s2 *= s
-        y += row[..., 0] * s2
-        np.maximum(y, 0.0, out=y)
+        y = _pieces(rows, x, idx)  # the three curves' intervals side by side in one table
         return y[0], y[1], y[2]
 
 

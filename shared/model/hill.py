@@ -192,7 +192,11 @@ def activation(active_fiber_n: np.ndarray, active_capacity_n: np.ndarray) -> tup
     """
     f = np.asarray(active_fiber_n, float)
     cap = np.asarray(active_capacity_n, float)
-    with np.errstate(divide="ignore", invalid="ignore"):
-        raw = np.where(cap > MIN_CAPACITY, f / np.where(cap > MIN_CAPACITY, cap, 1.0), np.where(f > 0, np.inf, 0.0))
+    usable = cap > MIN_CAPACITY
+    raw = f / np.where(usable, cap, 1.0)
+    if not usable.all():
+        raw = np.where(usable, raw, np.where(f > 0, np.inf, 0.0))
     clipped = (raw > 1.0 + 1e-9) | (raw < -1e-9)
-    return np.clip(raw, 0.0, 1.0), clipped
+    np.maximum(raw, 0.0, out=raw)
+    np.minimum(raw, 1.0, out=raw)
+    return raw, clipped

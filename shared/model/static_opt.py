@@ -384,7 +384,8 @@ def _polish(x, r, lo, hi, slope, off, b, infeasible, nz=None) -> np.ndarray:
         nz = slope != 0.0
     free = (x > lo) & (x < hi) & nz
     denom = np.add.reduce(np.where(free, r * slope, 0.0), axis=1)
-    fixed = np.add.reduce(np.where(free, 0.0, r * x), axis=1) + np.add.reduce(np.where(free, -r * off, 0.0), axis=1)
+    # Σ r x of the muscles at a bound, and the offsets' part of the free ones: b − fixed = λ denom
+    fixed = np.add.reduce(np.where(free, -r * off, r * x), axis=1)
     use = (denom > 0) & ~infeasible
     lam = np.where(use, (b - fixed) / np.where(use, denom, 1.0), 0.0)
     x_new = lam[:, None] * slope
