@@ -3,7 +3,10 @@
 // usage: musclemon_fw_host DURATION_US [START_US]
 // stdin: lines "@<us> <text>", delivered to the sketch's Serial once the virtual clock has run <us>
 // microseconds since start. stdout: exactly the bytes the sketch writes to Serial.
-// The loop advances the virtual clock by 100 us per call of loop().
+// The loop advances the virtual clock by 100 us per call of loop(). The HX711 on pins 2 (DOUT) and 3
+// (SCK) is always ready and shifts out, MSB first, an 83000-count offset plus a 4 s curl of up to
+// 15 N at 2280 counts/N (clamped to 24 bits), sampled when its first bit is clocked.
+#include <math.h>
 #include <stdio.h>
 #include <stdlib.h>
 
@@ -18,6 +21,39 @@ static uint64_t g_now_us = 0;
 uint32_t micros() { return (uint32_t)g_now_us; }
 uint32_t millis() { return (uint32_t)(g_now_us / 1000u); }
 void delay(uint32_t ms) { g_now_us += (uint64_t)ms * 1000u; }
+void delayMicroseconds(unsigned int) {}  // the virtual clock moves only between loops
+uint8_t TCCR1B = 0, TCCR2B = 0;
+
+static int g_sck = LOW;
+static int g_pulses = 0;
+static uint32_t g_word = 0;
+static int g_dout = LOW;
+
+static uint32_t hx711_value() {
+  double t = micros() * 1e-6;
+  double f = 15.0 * 0.5 * (1.0 - cos(2.0 * 3.141592653589793 * t / 4.0));
+  long v = 83000L + (long)(f * 2280.0);
+  if (v > 8388607L) v = 8388607L;
+  return (uint32_t)v & 0xFFFFFFu;
+}
+
+void pinMode(uint8_t, uint8_t) {}
+
+void digitalWrite(uint8_t pin, uint8_t value) {
+  if (pin != 3 || value == g_sck) return;
+  g_sck = value;
+  if (value != HIGH) return;
+  if (g_pulses == 0) g_word = hx711_value();
+  g_pulses++;
+  if (g_pulses <= 24) {
+    g_dout = (int)((g_word >> (24 - g_pulses)) & 1u);
+  } else {
+    g_dout = LOW;  // always ready again at once
+    g_pulses = 0;
+  }
+}
+
+int digitalRead(uint8_t pin) { return pin == 2 ? g_dout : LOW; }
 
 struct Scheduled {
   uint64_t at_us;

@@ -1,17 +1,20 @@
 // musclemon bedside firmware: an HX711 load-cell amplifier streamed over USB serial.
 //
 // Speaks docs/serial-protocol.md (version 1) through musclemon_protocol.h. Wiring: HX711 DOUT to
-// pin 2, SCK to pin 3, gain 128 (channel A). Library: bogde/HX711 ("HX711" in the Arduino library
-// manager). At boot it prints a hello line and starts streaming at MM_DEFAULT_RATE_HZ; the host may
-// send C,START / C,STOP / C,RATE,<Hz> / C,TARE / C,HELLO at any time.
+// pin 2, SCK to pin 3, gain 128 (channel A), read by the driver in mm_hx711.h (no library to
+// install). Pin 8 is high while loop() runs (a marker for a logic analyser and for the emulator's
+// timing, docs/serial-protocol.md). At boot it prints a hello line and starts streaming at
+// MM_DEFAULT_RATE_HZ; the host may send C,START / C,STOP / C,RATE,<Hz> / C,TARE / C,HELLO at any
+// time. A sample due while DOUT stays high for MM_ADC_TIMEOUT_US gives E,ADC_TIMEOUT and a power
+// cycle of the HX711; streaming goes on when it converts again (no sequence number is used meanwhile).
 //
 // An HX711 converts at 10 or 80 Hz (its RATE pin); faster rates need a faster ADC behind the same
 // protocol. At 115200 baud a sample line of up to 38 bytes leaves room for about 300 samples/s, so
 // RATE refuses anything the baud rate cannot carry (use 500000 baud or a native-USB board for 1 kHz).
 
 #include <Arduino.h>
-#include <HX711.h>
 
+#include "mm_hx711.h"
 #include "musclemon_protocol.h"
 
 #ifndef MM_BAUD
@@ -25,8 +28,11 @@
 #define MM_TARE_SAMPLES 16
 #define MM_DOUT_PIN 2
 #define MM_SCK_PIN 3
+#define MM_LOOP_PIN 8
+// Longer than the HX711's slowest settling (4 periods at 10 Hz, 400 ms after a reset).
+#define MM_ADC_TIMEOUT_US 500000UL
 
-static HX711 scale;
+static mm_hx711 g_adc;
 static uint32_t g_seq = 0;          // sample sequence number, from 0 at boot (wraps at 2^32)
 static uint16_t g_rate_hz = MM_DEFAULT_RATE_HZ;
 static uint32_t g_period_us = 1000000UL / MM_DEFAULT_RATE_HZ;
@@ -119,22 +125,41 @@ static void finish_tare(int32_t counts) {
 }
 
 void setup() {
+  // The core starts timers 1 and 2 for analogWrite(); nothing here uses PWM, so stop their clocks
+  // (no effect on the stream; under simavr their compare events are the dearest part of the loop).
+  TCCR1B = 0;
+  TCCR2B = 0;
   Serial.begin(MM_BAUD);
-  scale.begin(MM_DOUT_PIN, MM_SCK_PIN, 128);
+  pinMode(MM_LOOP_PIN, OUTPUT);
+  mm_hx711_begin(&g_adc, MM_DOUT_PIN, MM_SCK_PIN);
   send_hello();
   g_next_us = micros();
 }
 
-void loop() {
-  read_commands();
+static void sample_if_due() {
   if (!g_streaming) return;
   uint32_t now = micros();
-  if ((int32_t)(now - g_next_us) < 0 || !scale.is_ready()) return;
+  if ((int32_t)(now - g_next_us) < 0) return;
+  if (!mm_hx711_ready(&g_adc)) {
+    if (now - g_next_us < MM_ADC_TIMEOUT_US) return;
+    // No data-ready for the whole timeout: say so, reset the chip, and wait again from now.
+    send(mm_format_error(g_out, "ADC_TIMEOUT", "no data-ready in 500 ms"));
+    mm_hx711_power_cycle(&g_adc);
+    g_next_us = micros();
+    return;
+  }
   // Schedule from the due time, not from now, so the rate does not drift; if the loop fell more than
-  // a period behind (a long command), resynchronise instead of bursting.
+  // a period behind (a long command, a late ADC), resynchronise instead of bursting.
   g_next_us += g_period_us;
   if ((int32_t)(now - g_next_us) > (int32_t)g_period_us) g_next_us = now + g_period_us;
-  int32_t counts = (int32_t)scale.read();
+  int32_t counts = mm_hx711_read(&g_adc);
   send(mm_format_sample(g_out, g_seq++, now, counts));
   finish_tare(counts);
+}
+
+void loop() {
+  digitalWrite(MM_LOOP_PIN, HIGH);
+  read_commands();
+  sample_if_due();
+  digitalWrite(MM_LOOP_PIN, LOW);
 }
