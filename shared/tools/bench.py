@@ -18,6 +18,7 @@ BENCHES: dict[str, tuple[str, str]] = {
     "replay": ("musclemon.tools.bench_replay", "replay timing error against schedule"),
     "viewer": ("musclemon.tools.bench_viewer", "viewer ingest rate, CPU per bed, RSS over a shift"),
     "ward": ("musclemon.tools.bench_ward", "N beds through the secured router for S seconds: nothing lost?"),
+    "uno": ("musclemon.tools.bench_uno", "the real firmware on an emulated Uno through acquisition: nothing lost?"),
 }
 
 

@@ -1,8 +1,9 @@
-"""``musclemon simulate trial|roundtrip|arduino``: the simulated patient and its checks.
+"""``musclemon simulate trial|roundtrip|arduino|uno``: the simulated patient and its checks.
 
     musclemon simulate trial --setup bed.toml --out trial.csv [--seed 0] [--rate-hz 100] [plan flags]
     musclemon simulate roundtrip --setup bed.toml [--seed 0] [--plot fig8.png]
     musclemon simulate arduino --setup bed.toml ...        (the virtual Arduino, musclemon.simulate.arduino)
+    musclemon simulate uno --setup bed.toml --link PATH    (the firmware on an emulated Uno, musclemon.simulate.uno)
 
 ``trial`` writes ``t_s,force_N,theta_deg,omega_deg_s`` and the extra columns ``alpha_deg_s2,
 force_true_N,adc_counts,set_index,rep_index,phase``; ``force_N`` is what the load cell measures
@@ -245,18 +246,22 @@ def build_parser() -> argparse.ArgumentParser:
     sub.add_parser(
         "arduino", help="virtual Arduino on a pseudo-terminal (musclemon simulate arduino --help)", add_help=False
     )
+    sub.add_parser(
+        "uno", help="the real firmware on an emulated Uno with an HX711 (musclemon simulate uno --help)", add_help=False
+    )
     return p
 
 
-def _arduino(argv: list[str]) -> int:
+_DEVICES = {"arduino": "the virtual Arduino", "uno": "the emulated Uno"}
+
+
+def _device(what: str, argv: list[str]) -> int:
+    name = f"musclemon.simulate.{what}"
     try:
-        mod = importlib.import_module("musclemon.simulate.arduino")
+        mod = importlib.import_module(name)
     except ModuleNotFoundError as exc:
-        if exc.name and "musclemon.simulate.arduino".startswith(exc.name):
-            print(
-                "musclemon simulate arduino: the virtual Arduino (musclemon.simulate.arduino) is not in this build",
-                file=sys.stderr,
-            )
+        if exc.name and name.startswith(exc.name):
+            print(f"musclemon simulate {what}: {_DEVICES[what]} ({name}) is not in this build", file=sys.stderr)
             return 2
         raise
     return int(mod.main(argv) or 0)
@@ -264,8 +269,8 @@ def _arduino(argv: list[str]) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args_in = sys.argv[1:] if argv is None else list(argv)
-    if args_in and args_in[0] == "arduino":
-        return _arduino(args_in[1:])
+    if args_in and args_in[0] in _DEVICES:
+        return _device(args_in[0], args_in[1:])
     parser = build_parser()
     args = parser.parse_args(args_in)
     if not (math.isfinite(args.rate_hz) and 1.0 <= args.rate_hz <= 10_000.0):

@@ -24,6 +24,7 @@
 // stdout (one event per line; simavr's own messages go to stderr):
 //   ready <pty> <link|->
 //   R <conversion> <counts> <cycle>     a conversion clocked out in full (25 pulses)
+//   B <cycle>                            the AVR was reset (the firmware boots again)
 //   stats key=value ...                  on "stats" and at exit
 #include <errno.h>
 #include <fcntl.h>
@@ -58,12 +59,18 @@
 static avr_t* g_avr;
 static FILE* g_events;
 static volatile sig_atomic_t g_quit = 0;
+static int g_reset_pending = 0;
+// avr_reset() sets the AVR's cycle counter back to 0; the board's time goes on.
+static avr_cycle_count_t g_cycle_base = 0;
+
+static avr_cycle_count_t now_cycles(void) { return g_cycle_base + g_avr->cycle; }
 
 // ---- the HX711 ----------------------------------------------------------------------------------
 
 static struct {
   avr_irq_t* dout;
   avr_cycle_count_t period;  // cycles per conversion
+  avr_cycle_count_t next_conv;  // board time of the next conversion (while powered)
   int powered;
   int sck;
   int ready;        // DOUT low: a conversion waits to be read
@@ -103,7 +110,8 @@ static avr_cycle_count_t hx_convert(avr_t* avr, avr_cycle_count_t when, void* pa
   (void)param;
   (void)avr;
   if (!hx.powered) return 0;
-  if (when < hx.stuck_until) {
+  hx.next_conv = g_cycle_base + when + hx.period;
+  if (g_cycle_base + when < hx.stuck_until) {
     hx.stuck_conversions++;
     return when + hx.period;
   }
@@ -141,6 +149,7 @@ static void hx_power_up(avr_t* avr) {
   set_dout(1);
   avr_cycle_timer_cancel(avr, hx_convert, NULL);
   avr_cycle_timer_register(avr, SETTLE_PERIODS * hx.period, hx_convert, NULL);
+  hx.next_conv = now_cycles() + SETTLE_PERIODS * hx.period;
 }
 
 static uint64_t g_loop_reads;  // conversions read since the loop marker last rose
@@ -154,7 +163,8 @@ static void hx_sck(struct avr_irq_t* irq, uint32_t value, void* param) {
   avr_t* avr = g_avr;
   if (level) {
     avr_cycle_timer_register(avr, POWER_DOWN_CYCLES, hx_power_down, NULL);
-    if (!hx.powered || (!hx.ready && hx.pulses == 0)) return;  // no data: the pulse does nothing
+    // No data, or past the 27th pulse: the pulse does nothing.
+    if (!hx.powered || (!hx.ready && (hx.pulses == 0 || hx.pulses >= 27))) return;
     hx.pulses++;
     if (hx.pulses <= 24) {
       set_dout((int)(((uint32_t)hx.value >> (24 - hx.pulses)) & 1u));
@@ -164,7 +174,7 @@ static void hx_sck(struct avr_irq_t* irq, uint32_t value, void* param) {
       hx.reads++;
       g_loop_reads++;
       fprintf(g_events, "R %llu %ld %llu\n", (unsigned long long)(hx.conv - 1), (long)hx.value,
-              (unsigned long long)avr->cycle);
+              (unsigned long long)now_cycles());
     }
   } else {
     avr_cycle_timer_cancel(avr, hx_power_down, NULL);
@@ -188,7 +198,7 @@ static void loop_marker(struct avr_irq_t* irq, uint32_t value, void* param) {
   int level = value & 1;
   if (level == lp.level) return;
   lp.level = level;
-  avr_cycle_count_t now = g_avr->cycle;
+  avr_cycle_count_t now = now_cycles();
   if (level) {
     if (lp.rise) {
       avr_cycle_count_t period = now - lp.rise;
@@ -330,7 +340,7 @@ static unsigned long uart_byte_cycles(void) {
 }
 
 static void print_stats(void) {
-  avr_cycle_count_t now = g_avr->cycle;
+  avr_cycle_count_t now = now_cycles();
   avr_cycle_count_t window = now - g_window_start;
   fprintf(g_events,
           "stats cycles=%llu window_cycles=%llu conversions=%llu reads=%llu overwritten=%llu collisions=%llu "
@@ -358,12 +368,9 @@ static void print_stats(void) {
 static void control_line(char* line) {
   double ms = 0;
   if (sscanf(line, "stuck %lf", &ms) == 1) {
-    hx.stuck_until = g_avr->cycle + (avr_cycle_count_t)(ms * 1e-3 * F_CPU_HZ);
+    hx.stuck_until = now_cycles() + (avr_cycle_count_t)(ms * 1e-3 * F_CPU_HZ);
   } else if (strcmp(line, "reset") == 0) {
-    avr_reset(g_avr);
-    g_resets++;
-    lp.rise = 0;
-    paint_stack();
+    g_reset_pending = 1;  // not inside a cycle timer: avr_run() would restore the old PC after it
   } else if (strcmp(line, "stats") == 0) {
     print_stats();
   } else if (strcmp(line, "quit") == 0) {
@@ -393,6 +400,26 @@ static void control_poll(void) {
   }
 }
 
+static avr_cycle_count_t tick(avr_t* avr, avr_cycle_count_t when, void* param);
+
+// The reset pin: the AVR starts over, the HX711 (another chip) keeps its own schedule.
+static void reset_avr(void) {
+  g_cycle_base += g_avr->cycle;
+  avr_reset(g_avr);  // also clears every cycle timer
+  avr_extint_set_strict_lvl_trig(g_avr, 0, 0);
+  avr_extint_set_strict_lvl_trig(g_avr, 1, 0);
+  up.rx_full = 0;
+  lp.rise = 0;
+  g_resets++;
+  avr_cycle_timer_register(g_avr, TICK_CYCLES, tick, NULL);
+  if (hx.powered) {
+    avr_cycle_count_t now = now_cycles();
+    avr_cycle_timer_register(g_avr, hx.next_conv > now ? hx.next_conv - now : 1, hx_convert, NULL);
+  }
+  paint_stack();
+  fprintf(g_events, "B %llu\n", (unsigned long long)now_cycles());
+}
+
 static double g_speed = 1.0;
 static struct timespec g_wall0;
 
@@ -408,7 +435,7 @@ static avr_cycle_count_t tick(avr_t* avr, avr_cycle_count_t when, void* param) {
   control_poll();
   fflush(g_events);
   if (g_speed > 0) {
-    double ahead_s = (double)(avr->cycle - g_boot_cycle) / F_CPU_HZ / g_speed - wall_s();
+    double ahead_s = (double)(g_cycle_base + avr->cycle - g_boot_cycle) / F_CPU_HZ / g_speed - wall_s();
     if (ahead_s > 0.002) {  // sleep in steps the OS can honour
       struct timespec ts = {(time_t)ahead_s, (long)((ahead_s - (double)(time_t)ahead_s) * 1e9)};
       nanosleep(&ts, NULL);
@@ -506,7 +533,11 @@ int main(int argc, char** argv) {
   int state = cpu_Running;
   while (!g_quit && state != cpu_Done && state != cpu_Crashed) {
     state = avr_run(g_avr);
-    if (end && g_avr->cycle >= end) break;
+    if (g_reset_pending) {
+      g_reset_pending = 0;
+      reset_avr();
+    }
+    if (end && now_cycles() >= end) break;
   }
   pty_flush();
   print_stats();

@@ -4,7 +4,7 @@
 // stdin: lines "@<us> <text>", delivered to the sketch's Serial once the virtual clock has run <us>
 // microseconds since start. stdout: exactly the bytes the sketch writes to Serial.
 // The loop advances the virtual clock by 100 us per call of loop(). The HX711 on pins 2 (DOUT) and 3
-// (SCK) is always ready and shifts out, MSB first, an 83000-count offset plus a 4 s curl of up to
+// (SCK) is always ready (SCK held high over 60 us restarts its word) and shifts out, MSB first, an 83000-count offset plus a 4 s curl of up to
 // 15 N at 2280 counts/N (clamped to 24 bits), sampled when its first bit is clocked.
 #include <math.h>
 #include <stdio.h>
@@ -21,10 +21,14 @@ static uint64_t g_now_us = 0;
 uint32_t micros() { return (uint32_t)g_now_us; }
 uint32_t millis() { return (uint32_t)(g_now_us / 1000u); }
 void delay(uint32_t ms) { g_now_us += (uint64_t)ms * 1000u; }
-void delayMicroseconds(unsigned int) {}  // the virtual clock moves only between loops
+static int g_sck = LOW;
+static unsigned g_sck_high_us = 0;
+// The virtual clock moves only between loops; a delay only counts how long SCK stays high.
+void delayMicroseconds(unsigned int us) {
+  if (g_sck == HIGH) g_sck_high_us += us;
+}
 uint8_t TCCR1B = 0, TCCR2B = 0;
 
-static int g_sck = LOW;
 static int g_pulses = 0;
 static uint32_t g_word = 0;
 static int g_dout = LOW;
@@ -42,7 +46,11 @@ void pinMode(uint8_t, uint8_t) {}
 void digitalWrite(uint8_t pin, uint8_t value) {
   if (pin != 3 || value == g_sck) return;
   g_sck = value;
-  if (value != HIGH) return;
+  if (value != HIGH) {
+    if (g_sck_high_us > 60) g_pulses = 0, g_dout = LOW;  // powered down and up: a fresh word
+    return;
+  }
+  g_sck_high_us = 0;
   if (g_pulses == 0) g_word = hx711_value();
   g_pulses++;
   if (g_pulses <= 24) {

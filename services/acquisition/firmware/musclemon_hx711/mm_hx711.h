@@ -22,12 +22,21 @@ struct mm_hx711 {
   uint8_t sck;
 };
 
+// Power the chip down and up again (a chip that stopped converting gets a reset).
+static inline void mm_hx711_power_cycle(const mm_hx711* h) {
+  digitalWrite(h->sck, HIGH);
+  delayMicroseconds(MM_HX711_POWER_DOWN_US);
+  digitalWrite(h->sck, LOW);
+}
+
 static inline void mm_hx711_begin(mm_hx711* h, uint8_t dout_pin, uint8_t sck_pin) {
   h->dout = dout_pin;
   h->sck = sck_pin;
   pinMode(dout_pin, INPUT);
   pinMode(sck_pin, OUTPUT);
-  digitalWrite(sck_pin, LOW);
+  // A reset of the board (not of the HX711) may have cut a word short: the chip would go on from
+  // the middle of it. A power cycle starts it afresh; data is ready 4 periods later.
+  mm_hx711_power_cycle(h);
 }
 
 // DOUT low: a conversion is waiting to be clocked out.
@@ -57,9 +66,3 @@ static inline int32_t mm_hx711_read(const mm_hx711* h) {
   return mm_hx711_sign_extend(raw);
 }
 
-// Power the chip down and up again (a chip that stopped converting gets a reset).
-static inline void mm_hx711_power_cycle(const mm_hx711* h) {
-  digitalWrite(h->sck, HIGH);
-  delayMicroseconds(MM_HX711_POWER_DOWN_US);
-  digitalWrite(h->sck, LOW);
-}
