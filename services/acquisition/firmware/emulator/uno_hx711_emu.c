@@ -54,6 +54,7 @@
 #define UBRR0H 0xC5
 #define U2X0 1
 #define RAM_START 0x100
+#define PIND_ADDR 0x29
 #define STACK_PAINT 0xA5
 
 static avr_t* g_avr;
@@ -411,6 +412,10 @@ static void reset_avr(void) {
   up.rx_full = 0;
   lp.rise = 0;
   g_resets++;
+  // The reset cleared PIND, but DOUT's IRQ still holds its level (and only notifies on a change):
+  // put the HX711's DOUT back on the pin, or the firmware would read a conversion that is not there.
+  if (hx.dout->value) g_avr->data[PIND_ADDR] |= (1 << 2);
+  else g_avr->data[PIND_ADDR] &= (uint8_t)~(1 << 2);
   avr_cycle_timer_register(g_avr, TICK_CYCLES, tick, NULL);
   if (hx.powered) {
     avr_cycle_count_t now = now_cycles();

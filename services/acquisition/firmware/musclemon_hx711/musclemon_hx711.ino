@@ -132,6 +132,9 @@ void setup() {
   Serial.begin(MM_BAUD);
   pinMode(MM_LOOP_PIN, OUTPUT);
   mm_hx711_begin(&g_adc, MM_DOUT_PIN, MM_SCK_PIN);
+  // A reset can cut the line being sent; this comment ends it, so the hello after it arrives whole
+  // (the host counts one bad line instead of losing the hello).
+  Serial.write((const uint8_t*)"# boot\n", 7);
   send_hello();
   g_next_us = micros();
 }
