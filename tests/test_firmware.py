@@ -46,8 +46,9 @@ def _parse(out: bytes) -> tuple[sp.ParseResult, sp.LineParser]:
 
 def _clean(parser: sp.LineParser) -> None:
     c = parser.counters.as_dict()
-    bad = {k: v for k, v in c.items() if k not in ("lines", "samples") and v}
+    bad = {k: v for k, v in c.items() if k not in ("lines", "samples", "comments") and v}
     assert not bad, f"the Python parser rejected firmware output: {bad}"
+    assert c["comments"] == 1, "one '# boot' line, which ends a line a reset may have cut"
 
 
 def test_boot_hello_and_80_hz_stream_parse_cleanly(firmware_exe):

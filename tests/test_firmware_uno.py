@@ -1,0 +1,431 @@
+"""The bedside firmware built for the Uno (avr-gcc, Arduino core) and run, as the very ELF a hospital
+flashes, on an emulated ATmega328P (simavr) with a modelled HX711 and UART0 on a real pty.
+
+Every assertion compares the firmware's output with what the modelled HX711 handed it, conversion
+by conversion (:attr:`EmulatedUno.read_counts`), or with the Python side of the protocol. Skipped,
+naming the Debian packages, on a machine without the toolchain (tools/ensure_test_deps.py installs
+them when it can). tests/test_firmware.py stays the fast unit test of the framing.
+"""
+
+from __future__ import annotations
+
+import binascii
+import shutil
+
+import numpy as np
+import pytest
+import serial
+
+from musclemon import keys
+from musclemon import serial_protocol as sp
+from musclemon.bedsetup import load_setup
+from musclemon.simulate.uno import FLASH_BYTES, RAM_BYTES, EmulatedUno, build, missing_toolchain, timing_figures
+from tests.conftest import EXAMPLE_SETUP, wait_for
+
+HELLO = sp.Hello(1, "1.0.0", "HX711", 80.0, "ARD-HX711-01")
+
+
+@pytest.fixture(scope="module")
+def built():
+    missing = missing_toolchain()
+    if missing:
+        pytest.skip(f"the AVR toolchain and simavr are not installed (Debian packages {' '.join(missing)})")
+    return build()
+
+
+@pytest.fixture
+def uno(built, tmp_path):
+    made: list[EmulatedUno] = []
+
+    def make(**kw) -> EmulatedUno:
+        kw.setdefault("link", tmp_path / "uno.tty")
+        kw.setdefault("speed", 0.0)  # as fast as this machine goes: the same cycles, sooner
+        u = EmulatedUno(load_setup(EXAMPLE_SETUP), **kw).start()
+        made.append(u)
+        return u
+
+    yield make
+    for u in made:
+        u.close()
+        assert u.returncode == 0, f"the emulator ended with {u.returncode}: {u.stderr_tail()}"
+
+
+class _Host:
+    """The host side: pyserial on the pty, every byte kept, everything parsed with the real parser."""
+
+    def __init__(self, port: str) -> None:
+        self.ser = serial.Serial(port, 115200, timeout=0.02)
+        self.parser = sp.LineParser()
+        self.raw = b""
+        self.seq: list[int] = []
+        self.t_us: list[int] = []
+        self.counts: list[int] = []
+        self.events: list[tuple[int, object]] = []  # (index of the next sample, event)
+
+    def pump(self) -> None:
+        data = self.ser.read(max(1, self.ser.in_waiting))
+        self.raw += data
+        n0 = len(self.seq)
+        r = self.parser.feed(data)
+        self.seq += r.seq.tolist()
+        self.t_us += r.t_us.tolist()
+        self.counts += r.counts.tolist()
+        self.events += [(n0 + pos, ev) for pos, ev in r.events]
+
+    def until(self, cond, timeout_s: float = 20.0, what: str = "") -> None:
+        def ok():
+            self.pump()
+            return cond()
+
+        wait_for(ok, timeout_s, interval_s=0.0, what=what)
+
+    def send(self, line: bytes | str) -> None:
+        self.ser.write(line if isinstance(line, bytes) else line.encode() + b"\n")
+
+    def of(self, kind: type) -> list:
+        return [e for _, e in self.events if isinstance(e, kind)]
+
+    def after_last_hello(self) -> tuple[list[int], list[int], list[int]]:
+        i = max(pos for pos, e in self.events if isinstance(e, sp.Hello))
+        return self.seq[i:], self.t_us[i:], self.counts[i:]
+
+    def complete_lines(self) -> list[bytes]:
+        """Every whole line received after the first newline (the first may have begun before open)."""
+        body = self.raw[self.raw.index(b"\n") + 1 :]
+        return body[: body.rindex(b"\n") + 1].splitlines(keepends=True)
+
+    def assert_clean(self, resets: int = 0) -> None:
+        """Nothing rejected but the line cut by opening the port, and one line cut by each reset
+        (ended by the "# boot" comment that comes first after a boot)."""
+        c = self.parser.counters.as_dict()
+        ok = ("lines", "samples", "partial_lines", "garbage_bytes", "comments", "malformed_lines")
+        bad = {k: v for k, v in c.items() if k not in ok and v}
+        assert not bad, f"the parser rejected firmware output: {bad}"
+        assert c["partial_lines"] <= 1, "only the line cut by opening the port may be partial"
+        assert c["malformed_lines"] <= resets, f"{c['malformed_lines']} malformed lines, {resets} resets"
+
+    def close(self) -> None:
+        self.ser.close()
+
+
+@pytest.fixture
+def host():
+    opened: list[_Host] = []
+
+    def make(port: str) -> _Host:
+        h = _Host(port)
+        opened.append(h)
+        return h
+
+    yield make
+    for h in opened:
+        h.close()
+
+
+def _modelled(u: EmulatedUno, boot: int, seq: list[int]) -> list[int]:
+    base = u.boot_reads[boot]
+    return [u.read_counts[base + s] for s in seq]
+
+
+# ---- the build ------------------------------------------------------------------------------------
+
+
+def test_builds_for_the_uno_with_a_quarter_of_flash_and_ram_left(built, uno, host):
+    assert built.elf.is_file() and built.elf.stat().st_size > 0
+    assert built.flash_bytes <= 0.75 * FLASH_BYTES, f"flash {built.flash_bytes} of {FLASH_BYTES} B"
+    assert built.ram_static_bytes <= 0.75 * RAM_BYTES, f"static RAM {built.ram_static_bytes} of {RAM_BYTES} B"
+    # RAM with the stack at its deepest, measured on the running chip (stack painted at boot).
+    u = uno()
+    h = host(u.port)
+    h.send(sp.format_command("HELLO"))
+    h.send(sp.format_command("TARE"))
+    h.until(lambda: any(isinstance(e, sp.Ack) and e.verb == "TARE" for e in h.of(sp.Ack)), what="a TARE ack")
+    ram = u.request_stats()["ram_used_max_bytes"]
+    assert built.ram_static_bytes < ram <= 0.75 * RAM_BYTES, f"RAM in use at most {ram} of {RAM_BYTES} B"
+    assert u.build_info is not None and u.build_info.elf == built.elf
+
+
+def test_build_outputs_stay_out_of_git(built):
+    import subprocess
+
+    from tests.conftest import REPO
+
+    for path in (built.elf, built.emulator):
+        r = subprocess.run(["git", "-C", str(REPO), "check-ignore", "-q", str(path)], capture_output=True)
+        assert r.returncode == 0, f"{path} is not git-ignored"
+
+
+# ---- the stream -----------------------------------------------------------------------------------
+
+
+def test_boot_hello_then_80_hz_samples_with_the_hx711s_very_counts(uno, host):
+    u = uno()
+    h = host(u.port)
+    u.reset()  # the pty drops what came before the host opened it: reboot to see the boot hello
+    h.until(lambda: h.of(sp.Hello) and len(h.after_last_hello()[0]) >= 240, what="hello and 240 samples")
+    h.assert_clean(resets=1)
+    assert h.of(sp.Hello)[-1] == HELLO
+    seq, t_us, counts = h.after_last_hello()
+    assert seq == list(range(len(seq))), "from 0, every number once"
+    dt = np.diff(t_us)
+    # Each sample within one idle pass of loop() (about 18 us) of its due time, and no drift at all:
+    # the firmware schedules from the due time, not from when it got round to it.
+    assert np.all(np.abs(dt - 12500) <= 16), f"80 Hz: periods {sorted(set(dt.tolist()))} us"
+    assert abs((t_us[-1] - t_us[0]) - 12500 * (len(t_us) - 1)) <= 16
+    assert counts == _modelled(u, 1, seq), "the firmware sends exactly what the HX711 converted"
+    lc = load_setup(EXAMPLE_SETUP).loadcell
+    assert lc is not None and abs(np.median(counts) - lc.offset_counts) < 40 * abs(lc.scale_counts_per_n)
+    st = u.request_stats()
+    assert st["overwritten"] == 0 and st["collisions"] == 0, f"at 80 Hz every conversion is read once: {st}"
+    assert st["other_gain"] == 0, "always 25 pulses: channel A, gain 128"
+
+
+def test_lines_are_byte_identical_to_the_python_formatter_with_a_crc_on_every_line(uno, host):
+    u = uno()
+    h = host(u.port)
+    h.until(lambda: len(h.seq) >= 5, what="samples")  # the first line may have begun before the port was open
+    for cmd in ("HELLO", "TARE"):
+        h.send(sp.format_command(cmd))
+    h.send("C,JUMP")
+    h.until(lambda: h.of(sp.Hello) and h.of(sp.DeviceError) and h.of(sp.Ack) and len(h.seq) > 100,
+            what="a hello, an ack, an error and samples")
+    lines = h.complete_lines()
+    kinds = {ln[:1] for ln in lines}
+    assert {b"S", b"H", b"A", b"E"} <= kinds, kinds
+    for ln in lines:
+        body, star, crc = ln.rstrip(b"\n").rpartition(b"*")
+        assert star and crc == b"%04X" % binascii.crc_hqx(body, 0), f"no valid CRC on {ln!r}"
+        parsed = sp.parse_line(ln)
+        again = sp.format_sample(*parsed) if ln.startswith(b"S,") else parsed.to_line()
+        assert again == ln, f"firmware {ln!r} != Python {again!r}"
+
+
+def test_every_command_answers_as_docs_serial_protocol_says(uno, host):
+    u = uno()
+    h = host(u.port)
+    h.until(lambda: len(h.seq) >= 10, what="samples")
+
+    def answered(n_before: int, kind: type = sp.Ack) -> object:
+        h.until(lambda: len(h.of(kind)) > n_before, what=f"an answer ({kind.__name__})")
+        return h.of(kind)[-1]
+
+    n = len(h.of(sp.Hello))
+    h.send(sp.format_command("HELLO"))
+    assert answered(n, sp.Hello) == HELLO
+    n = len(h.of(sp.Ack))
+    h.send(sp.format_command("RATE", 40))
+    assert answered(n) == sp.Ack("RATE", True, "40")
+    i_rate = len(h.seq)
+    h.until(lambda: len(h.seq) >= i_rate + 20, what="samples at 40 Hz")
+    assert np.all(np.abs(np.diff(h.t_us[i_rate + 1 : i_rate + 20]) - 25000) <= 8)
+    n = len(h.of(sp.Ack))
+    h.send("C,STOP")  # without a checksum, as a person types it
+    assert answered(n) == sp.Ack("STOP", True, "")
+    i_stop = len(h.seq)
+    c0 = u.request_stats()["cycles"]
+    h.until(lambda: u.request_stats()["cycles"] >= c0 + 16_000_000, what="a second of chip time")
+    assert len(h.seq) <= i_stop + 1, "nothing is sampled while stopped"
+    n = len(h.of(sp.Ack))
+    h.send(sp.format_command("START"))
+    assert answered(n) == sp.Ack("START", True, "")
+    h.until(lambda: len(h.seq) >= i_stop + 10, what="samples after START")
+    assert h.seq[i_stop - 1 :] == list(range(h.seq[i_stop - 1], h.seq[i_stop - 1] + len(h.seq) - i_stop + 1)), (
+        "STOP uses no sequence number"
+    )
+    assert max(np.diff(h.t_us[i_stop - 1 :])) >= 1_000_000, "device time shows the stop"
+    n = len(h.of(sp.Ack))
+    h.send(sp.format_command("TARE"))
+    tare = answered(n)
+    pos = next(p for p, e in reversed(h.events) if e == tare)
+    assert tare.verb == "TARE" and tare.ok
+    assert int(tare.detail) == int(sum(h.counts[pos - 16 : pos]) / 16), "the mean of the 16 samples before it"
+    for rate, ack in ((304, sp.Ack("RATE", False, "baud")), (303, sp.Ack("RATE", True, "303")),
+                      (80, sp.Ack("RATE", True, "80"))):
+        n = len(h.of(sp.Ack))
+        h.send(sp.format_command("RATE", rate))
+        assert answered(n) == ack, f"RATE {rate}"
+    for line, text in (("C,START*0000", "checksum"), ("C,JUMP", "unknown"), ("C,RATE,12.5", "argument"),
+                       ("C,RATE,0", "argument"), ("C,STOP,now", "argument")):
+        n = len(h.of(sp.DeviceError))
+        h.send(line)
+        assert answered(n, sp.DeviceError) == sp.DeviceError("BAD_COMMAND", text), line
+    # Longer than the firmware's 96-byte buffer: dropped whole, and the next command still works.
+    n_err, n_ack, n_hello = len(h.of(sp.DeviceError)), len(h.of(sp.Ack)), len(h.of(sp.Hello))
+    h.send("C,RATE," + "9" * 200)
+    h.send(sp.format_command("HELLO"))
+    answered(n_hello, sp.Hello)
+    assert len(h.of(sp.DeviceError)) == n_err and len(h.of(sp.Ack)) == n_ack, "the over-long line got no answer"
+    h.assert_clean()
+    assert h.seq == list(range(h.seq[0], h.seq[0] + len(h.seq))), "no sample lost across all the commands"
+    i0 = h.seq[0]
+    assert h.counts == _modelled(u, 0, list(range(i0, i0 + len(h.seq)))), "and each is the HX711's value"
+
+
+def test_the_sequence_restarts_at_each_reset_and_every_boot_matches_the_hx711(uno, host):
+    u = uno()
+    h = host(u.port)
+    for boot in (1, 2):
+        n = len(h.of(sp.Hello))
+        u.reset()
+        h.until(lambda n=n: len(h.of(sp.Hello)) > n and len(h.after_last_hello()[0]) >= 40, what=f"boot {boot}")
+        seq, t_us, counts = h.after_last_hello()
+        assert seq[0] == 0 and seq == list(range(len(seq))), f"boot {boot} counts from 0"
+        assert t_us[0] < 200_000, f"the clock restarts too: first t_us {t_us[0]}"
+        assert counts == _modelled(u, boot, seq), f"boot {boot}: the HX711's values"
+    h.assert_clean(resets=2)
+    assert u.request_stats()["resets"] == 2
+
+
+def test_a_stuck_hx711_is_reported_power_cycled_and_streaming_recovers(uno, host):
+    u = uno()
+    h = host(u.port)
+    h.until(lambda: len(h.seq) >= 40, what="samples")
+    u.stuck(1.7)
+    i = len(h.seq)
+    h.until(lambda: len(h.of(sp.DeviceError)) >= 3 and len(h.seq) >= i + 40, what="timeouts, then samples")
+    errs = h.of(sp.DeviceError)
+    assert set(errs) == {sp.DeviceError("ADC_TIMEOUT", "no data-ready in 500 ms")}
+    assert 3 <= len(errs) <= 4, f"one per 500 ms of a 1.7 s outage: {len(errs)}"
+    assert h.seq == list(range(h.seq[0], h.seq[0] + len(h.seq))), "a sample not taken uses no number"
+    gap = max(np.diff(h.t_us))
+    assert 1_600_000 <= gap <= 1_900_000, f"device time shows the outage: {gap} us"
+    st = u.request_stats()
+    # 1.7 s at 80 Hz less 4 settling periods after each power cycle; boot + one power cycle per timeout
+    assert st["stuck_conversions"] >= 100 and st["power_downs"] >= 1 + 3, st
+    i0 = h.seq[0]
+    assert h.counts == _modelled(u, 0, list(range(i0, i0 + len(h.seq))))
+    h.assert_clean()
+
+
+def test_an_hx711_at_10_hz_paces_the_stream(uno, host):
+    u = uno(hx711_rate_hz=10.0)
+    h = host(u.port)
+    h.until(lambda: len(h.seq) >= 15, what="samples at 10 Hz")
+    assert np.all(np.abs(np.diff(h.t_us) - 100_000) <= 4_000), sorted(set(np.diff(h.t_us).tolist()))
+    assert not h.of(sp.DeviceError), "waiting for a slow HX711 is no timeout"
+
+
+def test_the_loop_keeps_80_hz_and_303_hz_with_time_and_line_to_spare(uno, host):
+    """The emulator's cycle counts: the worst loop against the sample period, the line's occupancy."""
+    u = uno(hx711_rate_hz=303.0)  # a faster ADC on the same wires: the firmware's own limit
+    h = host(u.port)
+    figures = {}
+    for rate in (80, 303):
+        h.send(sp.format_command("RATE", rate))
+        h.until(lambda rate=rate: sp.Ack("RATE", True, str(rate)) in h.of(sp.Ack), what=f"RATE {rate}")
+        u.request_stats()  # the window starts here
+        i = len(h.seq)
+        h.until(lambda i=i, rate=rate: len(h.seq) >= i + 2 * rate, what=f"2 s at {rate} Hz")
+        f = timing_figures(u.request_stats())
+        period_us = 1e6 / rate
+        dt = np.diff(h.t_us[i + 1 :])
+        assert np.all(np.abs(dt - period_us) <= 0.02 * period_us), f"{rate} Hz kept: {sorted(set(dt.tolist()))}"
+        assert f["sample_loop_busy_max_us"] < 0.5 * period_us, f
+        assert f["loop_period_max_us"] < 0.5 * period_us, f
+        assert f["line_occupancy"] < (0.3 if rate == 80 else 0.95), f
+        figures[rate] = f
+    st = u.request_stats()
+    assert st["uart_tx_dropped"] == 0
+    assert figures[303]["line_occupancy"] > 3 * figures[80]["line_occupancy"]
+    h.assert_clean()
+    assert h.seq == list(range(h.seq[0], h.seq[0] + len(h.seq)))
+
+
+# ---- the command and the whole path ---------------------------------------------------------------
+
+
+def test_simulate_uno_command_serves_a_port_and_stops_cleanly(built, service, tmp_path, host):
+    link = tmp_path / "bed.tty"
+    p = service("simulate", "uno", "--setup", str(EXAMPLE_SETUP), "--link", str(link))
+    line = p.wait_line("emulated uno ready", 60)
+    assert f"link {link}" in line and f"flash {built.flash_bytes} of" in line
+    h = host(str(link))
+    h.until(lambda: len(h.seq) >= 40, what="samples through the command's port")
+    h.assert_clean()
+    assert p.stop() == 0, p.output
+    assert "emulated uno stats:" in p.output
+    assert not link.exists(), "the link goes with the emulator"
+
+
+def test_hx711_rate_other_than_10_or_80_is_refused(built, capsys):
+    from musclemon.simulate import uno as uno_mod
+
+    with pytest.raises(SystemExit) as e:
+        uno_mod.main(["--setup", str(EXAMPLE_SETUP), "--hx711-rate-hz", "50"])
+    assert e.value.code == 2
+    assert "--hx711-rate-hz must be 10 or 80" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_emulated_uno_to_acquisition_estimator_and_logger_every_sample_in_mcap(
+    uno, service, bus_args, peer_factory, tmp_path
+) -> None:
+    from musclemon.recording import read_messages
+    from musclemon.recording.naming import recordings_of
+    from musclemon.recording.reader import unique
+
+    ward = "fw"
+    setup = tmp_path / "bed.toml"
+    shutil.copyfile(EXAMPLE_SETUP, setup)
+    out = tmp_path / "rec"
+    u = uno(speed=1.0)
+    got = _RawWatch(peer_factory(), keys.raw_key(ward, "1"))
+    log = service("logger", "--out", str(out), "--ward", ward, *bus_args)
+    log.wait_line("ready", 30)
+    est = service("estimator", "--ward", ward, "--beds", "1", *bus_args)
+    est.wait_line("ready", 60)
+    acq = service("acquisition", "--ward", ward, "--bed", "1", "--port", u.port, "--setup", str(setup),
+                  "--data-mode", "test", *bus_args)
+    acq.wait_line("acquisition ready", 30)
+    wait_for(lambda: u.reads >= 80, 30, what="the first second of samples")
+    u.reset()  # the session under test: from seq 0, as a Uno reboots when its port opens
+    wait_for(lambda: len(u.boot_reads) == 2 and u.reads - u.boot_reads[1] >= 8 * 80, 60, what="8 s after the reset")
+    u.stuck(3600.0)  # the stream ends here, once the conversion in hand is read
+    c0 = u.request_stats()["cycles"]
+    wait_for(lambda: u.request_stats()["cycles"] >= c0 + 3_200_000, 10, what="0.2 s of chip time")
+    modelled = u.read_counts[u.boot_reads[1] :]
+    wait_for(lambda: len(got.seq_of_last_session()) >= len(modelled), 20, what="every sample on the bus")
+    assert acq.stop() == 0, acq.output
+    assert est.stop() == 0, est.output
+    assert log.stop() == 0, log.output
+    files = recordings_of(out, ward)
+    msgs = list(unique(read_messages(files)))
+    raw = [m.decode() for m in msgs if m.topic == keys.raw_key(ward, "1")]
+    last = max(b.device_session for b in raw)
+    seq = [s for b in raw if b.device_session == last for s in b.seq]
+    counts = [c for b in raw if b.device_session == last for c in b.adc_counts]
+    assert seq == list(range(len(modelled))), f"every sample once, in order: {len(seq)} of {len(modelled)}"
+    assert counts == modelled, "the MCAP file holds the HX711's very counts"
+    kin = [m.decode() for m in msgs if m.topic == keys.kinematics_key(ward, "1")]
+    assert kin, "the estimator ran on the firmware's samples"
+    got.undeclare()
+
+
+class _RawWatch:
+    """The raw batches of one bed, on a real subscriber (the callback only appends)."""
+
+    def __init__(self, session, key: str) -> None:
+        self.payloads: list[bytes] = []
+        self._sub = session.declare_subscriber(key, lambda s: self.payloads.append(s.payload.to_bytes()))
+
+    def seq_of_last_session(self) -> list[int]:
+        from musclemon.messages import codec
+        from musclemon.messages import musclemon_pb2 as pb
+
+        batches = [codec.decode(p, pb.RawBatch) for p in list(self.payloads)]
+        if not batches:
+            return []
+        last = max(b.device_session for b in batches)
+        return [s for b in batches if b.device_session == last for s in b.seq]
+
+    def undeclare(self) -> None:
+        self._sub.undeclare()
+
+
+@pytest.mark.slow
+def test_soak_short_version(built) -> None:
+    from musclemon.tools.bench_uno import run_soak, soak_ok
+
+    r = run_soak(8.0)
+    assert soak_ok(r), r
+    assert r["published"] >= 8 * 80 - 2
