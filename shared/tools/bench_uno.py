@@ -42,7 +42,7 @@ def run_soak(
     duration_s: float, *, rate_hz: float | None = None, hx711_rate_hz: float = 80.0, seed: int = 0,
     setup_path: Path | None = None, progress: bool = False,
 ) -> dict:
-    """Stream for ``duration_s`` (wall = emulated time) and compare; returns the figures.
+    """Stream for ``duration_s`` of emulated time (the wall time it took is reported) and compare.
 
     ``rate_hz`` is sent to the firmware with the acquisition's ``--rate-hz`` (default: keep 80 Hz).
     """
@@ -52,7 +52,7 @@ def run_soak(
     from musclemon.bedsetup import load_setup
     from musclemon.messages import codec
     from musclemon.messages import musclemon_pb2 as pb
-    from musclemon.simulate.uno import EmulatedUno, timing_figures
+    from musclemon.simulate.uno import F_CPU_HZ, EmulatedUno, timing_figures
 
     tmp = Path(tempfile.mkdtemp(prefix="mm-soak-uno-"))
     setup = tmp / "bed.toml"
@@ -89,15 +89,18 @@ def run_soak(
             uno.reset()  # the session under test starts here, at seq 0
             _wait(lambda: len(uno.boot_reads) > 1, 10, "the reset")
             boot = len(uno.boot_reads) - 1
-            uno.request_stats()  # the timing window starts now
+            c0 = uno.request_stats()["cycles"]  # the timing window starts now
             t0 = time.monotonic()
-            while (left := duration_s - (time.monotonic() - t0)) > 0:
+            # Emulated time decides: on a loaded machine the chip may run slower than the wall clock.
+            while (left := duration_s - (uno.request_stats()["cycles"] - c0) / F_CPU_HZ) > 0:
                 time.sleep(min(left, 10.0))
                 if progress:
-                    print(f"soak: {time.monotonic() - t0:.0f} s, {uno.reads} conversions read", file=sys.stderr)
+                    print(f"soak: {time.monotonic() - t0:.0f} s wall, {duration_s - left:.0f} s emulated,"
+                          f" {uno.reads} conversions read", file=sys.stderr)
                 if uno.returncode is not None or proc.poll() is not None:
                     raise RuntimeError(f"a process ended early: emulator {uno.returncode}, acquisition {proc.poll()}")
             stats = uno.request_stats()
+            wall_s = time.monotonic() - t0
             uno.stuck(3600.0)  # no more conversions: the stream ends here
             time.sleep(1.0)  # the acquisition publishes what it holds (batch latency 50 ms)
             with uno._lock:
@@ -113,7 +116,8 @@ def run_soak(
         mismatch = next((i for i, (a, b) in enumerate(zip(counts, modelled, strict=False)) if a != b), None)
         in_order = seq == list(range(len(seq)))
         result = {
-            "duration_s": duration_s,
+            "emulated_s": round(stats["window_cycles"] / F_CPU_HZ, 3),
+            "wall_s": round(wall_s, 3),
             "rate_hz": rate_hz or 80.0,
             "hx711_rate_hz": hx711_rate_hz,
             "conversions_read": len(modelled),
@@ -161,7 +165,7 @@ def main(argv: list[str] | None = None) -> int:
     from musclemon.simulate.uno import missing_toolchain
 
     p = argparse.ArgumentParser(prog="musclemon bench uno", description=__doc__.splitlines()[0])
-    p.add_argument("--duration-s", type=float, default=600.0, help="streamed wall seconds (default 600)")
+    p.add_argument("--duration-s", type=float, default=600.0, help="streamed seconds of chip time (default 600)")
     p.add_argument("--rate-hz", type=float, default=None, help="ask the firmware for this rate, Hz (default 80)")
     p.add_argument("--hx711-rate-hz", type=float, default=80.0, help="the modelled ADC's conversion rate, Hz")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated patient (default 0)")
@@ -173,6 +177,11 @@ def main(argv: list[str] | None = None) -> int:
     if missing:
         print(f"musclemon bench uno: missing Debian packages {' '.join(missing)}", file=sys.stderr)
         return 2
+
+    def _interrupt(signum: int, frame: object) -> None:
+        raise KeyboardInterrupt  # SIGTERM too: the finally blocks stop the emulator and the acquisition
+
+    signal.signal(signal.SIGTERM, _interrupt)
     r = run_soak(args.duration_s, rate_hz=args.rate_hz, hx711_rate_hz=args.hx711_rate_hz, seed=args.seed,
                  progress=True)
     r["command"] = "musclemon bench uno " + " ".join(argv if argv is not None else sys.argv[2:])
