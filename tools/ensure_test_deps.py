@@ -1,5 +1,6 @@
-"""Install the system packages the test suite needs (g++ for the firmware test, chromium for browser
-tests) when they are missing. Runs as part of `make test`; does nothing when all are present."""
+"""Install the system packages the test suite needs (g++ for the firmware's host test, chromium for
+browser tests, the AVR toolchain and simavr for the firmware built for the Uno and run on an emulated
+one) when they are missing. Runs as part of `make test`; does nothing when all are present."""
 
 from __future__ import annotations
 
@@ -8,12 +9,30 @@ import shutil
 import subprocess
 import sys
 
-# executable -> Debian package
-NEEDED = {"g++": "g++", "chromium": "chromium"}
+# executable, or absolute path of a file -> Debian package
+NEEDED = {
+    "g++": "g++",
+    "chromium": "chromium",
+    # services/acquisition/firmware: make builds the sketch for the Uno and the emulator
+    "make": "make",
+    "gcc": "gcc",
+    "pkg-config": "pkg-config",
+    "avr-g++": "gcc-avr",
+    "/usr/lib/avr/include/avr/io.h": "avr-libc",
+    "/usr/share/arduino/hardware/arduino/avr/cores/arduino/Arduino.h": "arduino-core-avr",
+    "/usr/share/arduino/Arduino.mk": "arduino-mk",
+    "simavr": "simavr",
+    "/usr/include/simavr/sim_avr.h": "libsimavr-dev",
+    "/usr/include/libelf.h": "libelf-dev",
+}
+
+
+def _present(what: str) -> bool:
+    return os.path.exists(what) if what.startswith("/") else shutil.which(what) is not None
 
 
 def main() -> int:
-    missing = sorted({pkg for exe, pkg in NEEDED.items() if shutil.which(exe) is None})
+    missing = sorted({pkg for what, pkg in NEEDED.items() if not _present(what)})
     if not missing:
         return 0
     if os.geteuid() != 0 or shutil.which("apt-get") is None:
