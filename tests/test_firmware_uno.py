@@ -223,7 +223,7 @@ def test_every_command_answers_as_docs_serial_protocol_says(uno, host):
     assert answered(n) == sp.Ack("STOP", True, "")
     i_stop = len(h.seq)
     c0 = u.request_stats()["cycles"]
-    h.until(lambda: u.request_stats()["cycles"] >= c0 + 16_000_000, what="a second of chip time")
+    h.until(lambda: u.request_stats(new_window=False)["cycles"] >= c0 + 16_000_000, what="a second of chip time")
     assert len(h.seq) <= i_stop + 1, "nothing is sampled while stopped"
     n = len(h.of(sp.Ack))
     h.send(sp.format_command("START"))
@@ -382,7 +382,7 @@ def test_emulated_uno_to_acquisition_estimator_and_logger_every_sample_in_mcap(
     wait_for(lambda: len(u.boot_reads) == 2 and u.reads - u.boot_reads[1] >= 8 * 80, 60, what="8 s after the reset")
     u.stuck(3600.0)  # the stream ends here, once the conversion in hand is read
     c0 = u.request_stats()["cycles"]
-    wait_for(lambda: u.request_stats()["cycles"] >= c0 + 3_200_000, 10, what="0.2 s of chip time")
+    wait_for(lambda: u.request_stats(new_window=False)["cycles"] >= c0 + 3_200_000, 10, what="0.2 s of chip time")
     modelled = u.read_counts[u.boot_reads[1] :]
     wait_for(lambda: len(got.seq_of_last_session()) >= len(modelled), 20, what="every sample on the bus")
     assert acq.stop() == 0, acq.output

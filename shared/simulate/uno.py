@@ -336,11 +336,12 @@ class EmulatedUno:
         """Pull the AVR's reset line: the firmware starts over (hello, sequence from 0)."""
         self._control("reset")
 
-    def request_stats(self, timeout_s: float = 5.0) -> dict[str, int]:
-        """A fresh stats line from the emulator (and the start of a new window for its maxima)."""
+    def request_stats(self, timeout_s: float = 5.0, *, new_window: bool = True) -> dict[str, int]:
+        """A fresh stats line from the emulator; ``new_window`` starts a new window for its
+        ``window_*`` figures (loop maxima, bytes sent) after this line."""
         with self._lock:
             n = self._stats_n
-        self._control("stats")
+        self._control("stats" if new_window else "peek")
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             with self._lock:

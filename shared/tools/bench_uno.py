@@ -92,7 +92,7 @@ def run_soak(
             c0 = uno.request_stats()["cycles"]  # the timing window starts now
             t0 = time.monotonic()
             # Emulated time decides: on a loaded machine the chip may run slower than the wall clock.
-            while (left := duration_s - (uno.request_stats()["cycles"] - c0) / F_CPU_HZ) > 0:
+            while (left := duration_s - (uno.request_stats(new_window=False)["cycles"] - c0) / F_CPU_HZ) > 0:
                 time.sleep(min(left, 10.0))
                 if progress:
                     print(f"soak: {time.monotonic() - t0:.0f} s wall, {duration_s - left:.0f} s emulated,"

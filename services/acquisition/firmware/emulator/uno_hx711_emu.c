@@ -19,7 +19,8 @@
 // wall second (1 real time, 0 as fast as possible).
 //
 // --control-fd (text lines): "stuck MS" (DOUT never falls for MS emulated ms), "reset" (the AVR's
-// reset pin), "stats" (print a stats line, restart the window maxima), "quit".
+// reset pin), "stats" (print a stats line, restart the window maxima), "peek" (print it, keep the
+// window), "quit".
 //
 // stdout (one event per line; simavr's own messages go to stderr):
 //   ready <pty> <link|->
@@ -340,7 +341,7 @@ static unsigned long uart_byte_cycles(void) {
   return 10UL * (ubrr + 1UL) * div;
 }
 
-static void print_stats(void) {
+static void print_stats(int new_window) {
   avr_cycle_count_t now = now_cycles();
   avr_cycle_count_t window = now - g_window_start;
   fprintf(g_events,
@@ -361,6 +362,7 @@ static void print_stats(void) {
           (unsigned long long)up.window_tx_bytes, uart_byte_cycles(), (unsigned)g_ram_used_static,
           ram_used_max(), (unsigned long long)g_resets);
   fflush(g_events);
+  if (!new_window) return;
   g_window_start = now;
   lp.window_busy_max = lp.window_period_max = lp.window_sample_busy_max = 0;
   up.window_tx_bytes = 0;
@@ -373,7 +375,9 @@ static void control_line(char* line) {
   } else if (strcmp(line, "reset") == 0) {
     g_reset_pending = 1;  // not inside a cycle timer: avr_run() would restore the old PC after it
   } else if (strcmp(line, "stats") == 0) {
-    print_stats();
+    print_stats(1);
+  } else if (strcmp(line, "peek") == 0) {
+    print_stats(0);
   } else if (strcmp(line, "quit") == 0) {
     g_quit = 1;
   } else if (line[0]) {
@@ -545,7 +549,7 @@ int main(int argc, char** argv) {
     if (end && now_cycles() >= end) break;
   }
   pty_flush();
-  print_stats();
+  print_stats(0);
   if (state == cpu_Crashed) fprintf(stderr, "uno_hx711_emu: the firmware crashed at pc 0x%x\n", g_avr->pc);
   if (link) unlink(link);
   return state == cpu_Crashed ? 1 : 0;
