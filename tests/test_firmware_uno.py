@@ -423,6 +423,35 @@ class _RawWatch:
 
 
 @pytest.mark.slow
+def test_acquisition_asks_for_its_rate_again_after_the_device_resets(uno, service, bus_args, peer_factory, tmp_path):
+    from musclemon.messages import codec
+    from musclemon.messages import musclemon_pb2 as pb
+
+    setup = tmp_path / "bed.toml"
+    shutil.copyfile(EXAMPLE_SETUP, setup)
+    u = uno(speed=1.0)
+    got = _RawWatch(peer_factory(), keys.raw_key("fw", "1"))
+    acq = service("acquisition", "--ward", "fw", "--bed", "1", "--port", u.port, "--setup", str(setup),
+                  "--rate-hz", "40", "--data-mode", "test", *bus_args)
+    acq.wait_line("acquisition ready", 30)
+
+    def last_session() -> list[pb.RawBatch]:
+        batches = [codec.decode(p, pb.RawBatch) for p in list(got.payloads)]
+        last = max((b.device_session for b in batches), default=None)
+        return [b for b in batches if b.device_session == last]
+
+    wait_for(lambda: sum(len(b.seq) for b in last_session()) >= 20, 30, what="samples at 40 Hz")
+    session = last_session()[0].device_session
+    u.reset()  # the firmware boots at its own 80 Hz
+    wait_for(lambda: last_session()[0].device_session > session and sum(len(b.seq) for b in last_session()) >= 60,
+             30, what="60 samples after the reset")
+    t = np.array([t for b in last_session() for t in b.t_device_ns])
+    assert np.all(np.abs(np.diff(t[-30:]) - 25_000_000) <= 20_000), "40 Hz again after the reset"
+    assert acq.stop() == 0, acq.output
+    got.undeclare()
+
+
+@pytest.mark.slow
 def test_soak_short_version(built) -> None:
     from musclemon.tools.bench_uno import run_soak, soak_ok
 

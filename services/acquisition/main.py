@@ -308,6 +308,7 @@ class _Acquisition:
         self._last_byte_ns = time.monotonic_ns()
         self._last_valid_ns = time.monotonic_ns()
         self._poked = False
+        self._rate_acked = False  # the device accepted our --rate-hz on this connection
         self._retare: _Retare | None = None
         self._last_status_samples = 0
         self._last_status_ns = time.monotonic_ns()
@@ -356,6 +357,7 @@ class _Acquisition:
         now = time.monotonic_ns()
         self._last_byte_ns = self._last_valid_ns = now
         self._poked = False
+        self._rate_acked = False
         link.write(format_command("HELLO"))
         if self.cfg.rate_hz is not None:
             link.write(format_command("RATE", self.cfg.rate_hz))
@@ -401,6 +403,11 @@ class _Acquisition:
             self.hello = ev
             self.device_id = ev.device_id
             self.rate_hz = ev.rate_hz
+            if self._rate_acked and self.cfg.rate_hz is not None and ev.rate_hz != self.cfg.rate_hz:
+                # It took our rate, and now boots at its own: it was reset. Ask again.
+                self._rate_acked = False
+                self.counters.add("rate_reasserted")
+                self.link.write(format_command("RATE", self.cfg.rate_hz))
             self.adc = ev.adc
             if ev.firmware.startswith("sim") and self.mode == pb.GENERATION_MODE_LIVE:
                 self.mode = pb.GENERATION_MODE_DEMO
@@ -410,6 +417,7 @@ class _Acquisition:
         elif isinstance(ev, Ack):
             self.counters.add("acks" if ev.ok else "nacks")
             if ev.verb == "RATE" and ev.ok:
+                self._rate_acked = True
                 try:
                     self.rate_hz = float(ev.detail)
                 except ValueError:
