@@ -320,8 +320,10 @@ def test_the_loop_keeps_80_hz_and_303_hz_with_time_and_line_to_spare(uno, host):
         period_us = 1e6 / rate
         dt = np.diff(h.t_us[i + 1 :])
         assert np.all(np.abs(dt - period_us) <= 0.02 * period_us), f"{rate} Hz kept: {sorted(set(dt.tolist()))}"
-        assert f["sample_loop_busy_max_us"] < 0.5 * period_us, f
-        assert f["loop_period_max_us"] < 0.5 * period_us, f
+        # 1.65 ms at most over the soak's 10 minutes (docs/serial-protocol.md); the longest lines
+        # (10-digit seq and t_us) add about 0.3 ms: 60 % of 3300 us leaves room for them.
+        assert f["sample_loop_busy_max_us"] < 0.6 * period_us, f
+        assert f["loop_period_max_us"] < 0.6 * period_us, f
         assert f["line_occupancy"] < (0.3 if rate == 80 else 0.95), f
         figures[rate] = f
     st = u.request_stats()
