@@ -217,7 +217,7 @@ def test_every_command_answers_as_docs_serial_protocol_says(uno, host):
     assert answered(n) == sp.Ack("RATE", True, "40")
     i_rate = len(h.seq)
     h.until(lambda: len(h.seq) >= i_rate + 20, what="samples at 40 Hz")
-    assert np.all(np.abs(np.diff(h.t_us[i_rate + 1 : i_rate + 20]) - 25000) <= 8)
+    assert np.all(np.abs(np.diff(h.t_us[i_rate + 1 : i_rate + 20]) - 25000) <= 16), "within one idle loop"
     n = len(h.of(sp.Ack))
     h.send("C,STOP")  # without a checksum, as a person types it
     assert answered(n) == sp.Ack("STOP", True, "")

@@ -293,7 +293,8 @@ class EmulatedUno:
         self._stop.set()
         proc = self._proc
         if proc is not None and proc.poll() is None:
-            self._control("quit")
+            with contextlib.suppress(MusclemonError):  # it may exit on its own meanwhile
+                self._control("quit")
             try:
                 proc.wait(timeout_s)
             except subprocess.TimeoutExpired:

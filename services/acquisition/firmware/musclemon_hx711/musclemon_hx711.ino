@@ -3,7 +3,7 @@
 // Speaks docs/serial-protocol.md (version 1) through musclemon_protocol.h. Wiring: HX711 DOUT to
 // pin 2, SCK to pin 3, gain 128 (channel A), read by the driver in mm_hx711.h (no library to
 // install). Pin 8 is high while loop() runs (a marker for a logic analyser and for the emulator's
-// timing, docs/serial-protocol.md). At boot it prints a hello line and starts streaming at
+// timing, docs/serial-protocol.md). At boot it prints "# boot", a hello line, and streams at
 // MM_DEFAULT_RATE_HZ; the host may send C,START / C,STOP / C,RATE,<Hz> / C,TARE / C,HELLO at any
 // time. A sample due while DOUT stays high for MM_ADC_TIMEOUT_US gives E,ADC_TIMEOUT and a power
 // cycle of the HX711; streaming goes on when it converts again (no sequence number is used meanwhile).
