@@ -314,11 +314,12 @@ def test_the_loop_keeps_80_hz_and_303_hz_with_time_and_line_to_spare(uno, host):
         h.send(sp.format_command("RATE", rate))
         h.until(lambda rate=rate: sp.Ack("RATE", True, str(rate)) in h.of(sp.Ack), what=f"RATE {rate}")
         u.request_stats()  # the window starts here
-        i = len(h.seq)
+        # RATE restarts the schedule where it is handled: count from the second sample after its ack.
+        i = max(pos for pos, e in h.events if e == sp.Ack("RATE", True, str(rate))) + 1
         h.until(lambda i=i, rate=rate: len(h.seq) >= i + 2 * rate, what=f"2 s at {rate} Hz")
         f = timing_figures(u.request_stats())
         period_us = 1e6 / rate
-        dt = np.diff(h.t_us[i + 1 :])
+        dt = np.diff(h.t_us[i:])
         assert np.all(np.abs(dt - period_us) <= 0.02 * period_us), f"{rate} Hz kept: {sorted(set(dt.tolist()))}"
         # 1.65 ms at most over the soak's 10 minutes (docs/serial-protocol.md); the longest lines
         # (10-digit seq and t_us) add about 0.3 ms: 60 % of 3300 us leaves room for them.
