@@ -168,7 +168,7 @@ def test_boot_hello_then_80_hz_samples_with_the_hx711s_very_counts(uno, host):
     seq, t_us, counts = h.after_last_hello()
     assert seq == list(range(len(seq))), "from 0, every number once"
     dt = np.diff(t_us)
-    # Each sample within one idle pass of loop() (about 18 us) of its due time, and no drift at all:
+    # Each sample within one idle pass of loop() of its due time, and no drift at all:
     # the firmware schedules from the due time, not from when it got round to it.
     assert np.all(np.abs(dt - 12500) <= 16), f"80 Hz: periods {sorted(set(dt.tolist()))} us"
     assert abs((t_us[-1] - t_us[0]) - 12500 * (len(t_us) - 1)) <= 16
@@ -321,8 +321,8 @@ def test_the_loop_keeps_80_hz_and_303_hz_with_time_and_line_to_spare(uno, host):
         period_us = 1e6 / rate
         dt = np.diff(h.t_us[i:])
         assert np.all(np.abs(dt - period_us) <= 0.02 * period_us), f"{rate} Hz kept: {sorted(set(dt.tolist()))}"
-        # 1.65 ms at most over the soak's 10 minutes (docs/serial-protocol.md); the longest lines
-        # (10-digit seq and t_us) add about 0.3 ms: 60 % of 3300 us leaves room for them.
+        # Short of the period by enough for the soak's worst loop and the longest lines' extra digits
+        # (docs/serial-protocol.md, "Measured on the chip").
         assert f["sample_loop_busy_max_us"] < 0.6 * period_us, f
         assert f["loop_period_max_us"] < 0.6 * period_us, f
         assert f["line_occupancy"] < (0.3 if rate == 80 else 0.95), f
