@@ -121,6 +121,8 @@ def build(build_dir: Path | None = None, *, timeout_s: float = 600.0) -> Build:
             f"cannot build the Uno firmware: missing Debian packages {' '.join(missing)}"
             f" (apt-get install {' '.join(missing)})"
         )
+    if not (FIRMWARE_DIR / "Makefile").is_file():
+        raise FirmwareBuildError(f"no firmware sources at {FIRMWARE_DIR}: building needs a checkout of musclemon")
     out = Path(build_dir or DEFAULT_BUILD_DIR).resolve()
     with _build_lock:
         try:
