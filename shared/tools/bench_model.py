@@ -27,7 +27,15 @@ import time
 
 import numpy as np
 
-MIN_SAMPLES_PER_S = 50_000
+MIN_SAMPLES_PER_S = 100_000
+"""Minimum for the estimator's 80-sample batches (issue 16): about 1200 beds at 80 Hz per core."""
+MIN_SAMPLES_PER_S_LARGE = 150_000
+"""Minimum from 800-sample batches on (offline estimation amortises the per-call cost)."""
+
+
+def min_samples_per_s(batch: int) -> int:
+    """The samples/s a batch size must reach."""
+    return MIN_SAMPLES_PER_S_LARGE if batch >= 800 else MIN_SAMPLES_PER_S
 MIN_RATIO = 20.0
 
 
@@ -183,8 +191,8 @@ def run(args: argparse.Namespace) -> dict:
         "cpu": _cpu_model(),
         "cores_available": os.cpu_count(),
         "versions": _versions(),
-        "targets": {"samples_per_s": MIN_SAMPLES_PER_S, "ratio": MIN_RATIO},
-        "meets_targets": sps >= MIN_SAMPLES_PER_S and sps / base_sps >= MIN_RATIO,
+        "targets": {"samples_per_s": min_samples_per_s(args.batch), "ratio": MIN_RATIO},
+        "meets_targets": sps >= min_samples_per_s(args.batch) and sps / base_sps >= MIN_RATIO,
         "command": "musclemon bench model " + " ".join(sys.argv[3:] if sys.argv[1:3] == ["bench", "model"] else []),
     }
 
@@ -215,7 +223,7 @@ def main(argv: list[str] | None = None) -> int:
         f" {res['baseline_samples']} samples)"
     )
     print(
-        f"  ratio {res['ratio']:.0f}x; targets ≥ {MIN_SAMPLES_PER_S:,} samples/s and ≥ {MIN_RATIO:.0f}x:"
+        f"  ratio {res['ratio']:.0f}x; targets ≥ {res['targets']['samples_per_s']:,} samples/s and ≥ {MIN_RATIO:.0f}x:"
         f" {'met' if res['meets_targets'] else 'NOT met'}"
     )
     so_ = res["static_opt"]
