@@ -12,10 +12,12 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from musclemon.bedsetup import load_setup
+from musclemon.bedsetup import load_setup, parse_setup
 from musclemon.ejaem.band import BandModel
 from musclemon.ejaem.derivative import filter_weights, frequency_response, local_quadratic, noise_gain
 from musclemon.ejaem.geometry import band_length_m
+from musclemon.ejaem.kernel import INITIAL_STATE, EjaemState
+from musclemon.ejaem.stacked import process_many
 from musclemon.ejaem.stream import (
     FORCE_OUT_OF_RANGE,
     GAP_BEFORE,
@@ -54,6 +56,24 @@ def _run(stream, force, *, t_ns=None, seq=None, gap=None, batch=None):
         g = None if gap is None else gap[i : i + batch]
         parts.append(stream.process(seq[i : i + batch], t_ns[i : i + batch], force[i : i + batch], g))
     return EjaemResult.concatenate(parts)
+
+
+def _assert_same_bits(got: EjaemResult, want: EjaemResult, where: str) -> None:
+    """Every field equal value for value and bit for bit (the sign of a zero too); NaN where NaN."""
+    for f in dataclasses.fields(EjaemResult):
+        x, y = getattr(got, f.name), getattr(want, f.name)
+        assert x.dtype == y.dtype and x.shape == y.shape, f"{where}: {f.name} {x.dtype}{x.shape} vs {y.dtype}{y.shape}"
+        if x.dtype.kind == "f":  # a NaN's sign bit is not a value (numpy's SIMD and scalar loops differ)
+            nan = np.isnan(y)
+            assert np.array_equal(np.isnan(x), nan), f"{where}: {f.name} NaN at other samples"
+            x, y = x[~nan], y[~nan]
+        assert x.tobytes() == y.tobytes(), f"{where}: {f.name} differs"
+
+
+def _assert_same_state(a: EjaemState, b: EjaemState, where: str) -> None:
+    assert a.hist_t_ns.tobytes() == b.hist_t_ns.tobytes(), f"{where}: history times"
+    assert a.hist_theta_rad.tobytes() == b.hist_theta_rad.tobytes(), f"{where}: history angles"
+    assert a[2:] == b[2:], f"{where}: {a[2:]} vs {b[2:]}"
 
 
 def test_flag_values_are_the_contract():
@@ -136,13 +156,14 @@ def test_batches_of_any_size_equal_one_call(setup):
     seq[1100:] += 3  # lost samples
     gap = np.zeros(n, bool)
     gap[1300] = True
-    whole = _run(EjaemStream(setup, nominal_rate_hz=RATE), force, t_ns=t_ns, seq=seq, gap=gap)
+    one = EjaemStream(setup, nominal_rate_hz=RATE)
+    whole = _run(one, force, t_ns=t_ns, seq=seq, gap=gap)
+    assert whole.has(SLACK).any() and whole.has(TIME_INVALID).any() and whole.has(INVALID_INPUT).any()
     for batch in (1, 7, 10, 64):
-        parts = _run(EjaemStream(setup, nominal_rate_hz=RATE), force, t_ns=t_ns, seq=seq, gap=gap, batch=batch)
-        for f in dataclasses.fields(EjaemResult):
-            np.testing.assert_array_equal(
-                getattr(parts, f.name), getattr(whole, f.name), err_msg=f"{f.name}, batch {batch}"
-            )
+        stream = EjaemStream(setup, nominal_rate_hz=RATE)
+        parts = _run(stream, force, t_ns=t_ns, seq=seq, gap=gap, batch=batch)
+        _assert_same_bits(parts, whole, f"batch {batch}")
+        _assert_same_state(stream.state, one.state, f"batch {batch}")  # replay can go on from either
 
 
 def test_one_batch_yields_every_flag(setup):
@@ -323,9 +344,7 @@ def test_any_batching_of_any_faulty_stream_is_identical(cuts, faults):
     stream = EjaemStream(setup, nominal_rate_hz=RATE)
     bounds = [0, *sorted(set(cuts)), n]
     parts = [stream.process(seq[a:b], t_ns[a:b], force[a:b], gap[a:b]) for a, b in itertools.pairwise(bounds) if b > a]
-    joined = EjaemResult.concatenate(parts)
-    for f in dataclasses.fields(EjaemResult):
-        np.testing.assert_array_equal(getattr(joined, f.name), getattr(whole, f.name), err_msg=f.name)
+    _assert_same_bits(EjaemResult.concatenate(parts), whole, f"cuts {bounds}")
     assert np.isnan(whole.theta_rad[whole.has(INVALID_INPUT)]).all()
 
 
@@ -365,3 +384,158 @@ def test_device_reset_with_the_gap_flag_restarts_time_and_seq(setup):
         again = _run(EjaemStream(setup, nominal_rate_hz=RATE), force, t_ns=t_ns, seq=seq, batch=batch)
         np.testing.assert_array_equal(again.flags, blind.flags)
         np.testing.assert_array_equal(again.omega_rad_s, blind.omega_rad_s)
+
+
+def test_the_state_is_a_value_a_stream_can_resume_from(setup):
+    # The kernel takes a state and returns the next one; it never changes the one it was given, so a
+    # saved state replays the rest of the stream exactly (a checkpoint), even into another stream.
+    force = _force_for(setup, np.radians(np.linspace(45, 95, 300)))
+    force[[40, 41, 150]] = [np.nan, 0.0, -3.0]
+    t_ns = np.arange(300, dtype=np.int64) * DT_NS
+    t_ns[200] = t_ns[190]
+    stream = EjaemStream(setup, nominal_rate_hz=RATE)
+    assert stream.state is INITIAL_STATE
+    head = _run(stream, force[:120], t_ns=t_ns[:120])
+    saved = stream.state
+    frozen = (saved.hist_t_ns.copy(), saved.hist_theta_rad.copy(), saved[2:])
+    assert len(saved.hist_t_ns) == stream.n_window - 1 and saved.seg_count > stream.n_window
+    assert saved.last_t_ns == int(t_ns[119]) and saved.last_seq == 119 and not saved.pending_restart
+    tail = _run(stream, force[120:], t_ns=t_ns[120:], seq=np.arange(120, 300, dtype=np.uint64), batch=10)
+    assert np.array_equal(saved.hist_t_ns, frozen[0]) and np.array_equal(saved.hist_theta_rad, frozen[1])
+    assert saved[2:] == frozen[2]
+    other = EjaemStream(setup, nominal_rate_hz=RATE)
+    other.state = saved
+    again = _run(other, force[120:], t_ns=t_ns[120:], seq=np.arange(120, 300, dtype=np.uint64), batch=33)
+    _assert_same_bits(again, tail, "resumed from the saved state")
+    whole = _run(EjaemStream(setup, nominal_rate_hz=RATE), force, t_ns=t_ns)
+    _assert_same_bits(EjaemResult.concatenate([head, tail]), whole, "in two runs")
+    assert tail.has(TIME_INVALID)[80] and tail.has(INVALID_INPUT)[30]
+    # the state shares no memory with the caller's arrays: overwriting inputs and results changes nothing
+    fresh = EjaemStream(setup, nominal_rate_hz=RATE)
+    for a in range(0, 300, 10):
+        f_in, t_in = force[a : a + 10].copy(), t_ns[a : a + 10].copy()
+        res = fresh.process(np.arange(a, a + 10, dtype=np.uint64), t_in, f_in)
+        _assert_same_bits(
+            res, EjaemResult(*(getattr(whole, f.name)[a : a + 10] for f in dataclasses.fields(EjaemResult))), f"at {a}"
+        )
+        for arr in (f_in, t_in, res.theta_rad, res.omega_rad_s, res.band_length_m):
+            arr[:] = 0
+
+
+# (S1 mm, H mm, band): geometry and band differ per bed; band degrees 1-5 and a fit whose top coefficient
+# is −0.0 (zero-padding to the round's highest degree must not change a bit); two rates, two windows
+_BEDS = (
+    (1080, 230, None, 100.0),
+    (1050, 220, "fit_degree = 1", 100.0),
+    (1110, 245, "fit_degree = 2", 100.0),
+    (1080, 260, "fit_degree = 4", 100.0),
+    (1080, 230, "fit", 100.0),
+    (1050, 220, None, 80.0),
+    (1110, 245, "fit_degree = 2", 80.0),
+)
+_FIT = (
+    "[band.fit]\ndegree = 3\ncoefficients = [0.0, 0.0096, 1e-5, -0.0]\nforce_min_N = 0.0\nforce_max_N = 30.0\n"
+    "rms_residual_mm = 1.0\n\n[loadcell]"
+)
+
+
+def _bed_setup(s1_mm: int, h_mm: int, band: str | None):
+    text = EXAMPLE.read_text()
+    text = text.replace("S1_mm = 1080", f"S1_mm = {s1_mm}").replace("H_mm = 230", f"H_mm = {h_mm}")
+    if band == "fit":
+        text = text.replace("[loadcell]", _FIT)
+    elif band is not None:
+        text = text.replace("[band]\n", f"[band]\n{band}\n")
+    return parse_setup(text, source="variant")
+
+
+def _faulty_feed(setup, rate_hz: float, n: int, rng: np.random.Generator) -> tuple:
+    """A bed's samples (seq, t_ns, force, gap): movement through slack and taut with every kind of fault."""
+    t = np.arange(n) / rate_hz
+    f_hz = rng.uniform(0.3, 1.0)
+    force = _force_for(setup, np.radians(60.0 + 45.0 * np.sin(2 * math.pi * f_hz * t))) + rng.normal(0, 0.03, n)
+    dt_ns = round(1e9 / rate_hz)
+    t_ns = np.arange(n, dtype=np.int64) * dt_ns + 5_000_000_000
+    seq = np.arange(n, dtype=np.uint64) + np.uint64(1000)
+    gap = np.zeros(n, bool)
+    for i in rng.choice(np.arange(30, n - 30), 18, replace=False):
+        kind = rng.integers(9)
+        if kind == 0:
+            force[i] = np.nan
+        elif kind == 1:
+            force[i] = 500.0  # beyond calibration and beyond reach
+        elif kind == 2:
+            force[i] = -3.0
+        elif kind == 3:
+            t_ns[i] = t_ns[i - 1]
+        elif kind == 4:
+            t_ns[i:] -= 40 * dt_ns  # back in time: 21 faults in a row, then a new clock
+        elif kind == 5:
+            seq[i:] += np.uint64(5)
+        elif kind == 6:
+            gap[i] = True
+        elif kind == 7:  # a step of 2.2 (no gap), 2.7 or 8 periods: each bed's own threshold
+            t_ns[i:] += round(float(rng.choice([1.2, 1.7, 7.0])) * dt_ns)
+        else:
+            t_ns[i] += dt_ns // 50  # off the grid: the general least squares
+    return seq, t_ns, force, gap
+
+
+def test_a_bed_gets_the_same_bits_whatever_else_is_in_its_round():
+    # One kernel over the rows of a round, each row with its bed's constants: a bed's results and state
+    # depend on its own stream only, not on which beds share its rounds nor on their batch sizes. Each
+    # bed's twin stream below gets the very same batches alone (a round of one bed).
+    rng = np.random.default_rng(7)
+    setups = [_bed_setup(s1, h, band) for s1, h, band, _ in _BEDS]
+    rates = [r for *_, r in _BEDS]
+    feeds = [_faulty_feed(s, r, 900, rng) for s, r in zip(setups, rates, strict=True)]
+    in_rounds = [EjaemStream(s, nominal_rate_hz=r) for s, r in zip(setups, rates, strict=True)]
+    alone = [EjaemStream(s, nominal_rate_hz=r) for s, r in zip(setups, rates, strict=True)]
+    pos = [0] * len(setups)
+    flags_seen = 0
+    mixed_rounds = 0
+    while min(pos) < 900:
+        members, batches = [], []
+        for k, (seq, t_ns, force, gap) in enumerate(feeds):
+            if pos[k] >= 900 or rng.random() < 0.2:  # a bed may sit a round out
+                continue
+            a = pos[k]
+            b = min(900, a + int(rng.choice([10, 10, 10, 1, 2, 7, 13, 25, 0])))
+            batches.append((seq[a:b], t_ns[a:b], force[a:b], gap[a:b] if rng.random() < 0.5 else None))
+            members.append(k)
+            pos[k] = b
+        if members and rng.random() < 0.1 and pos[members[0]] + 5 <= 900:  # a stream twice: in order
+            k = members[0]
+            a, b = pos[k], pos[k] + 5
+            batches.append(tuple(x[a:b] for x in feeds[k]))
+            members.append(k)
+            pos[k] = b
+        got = process_many([in_rounds[k] for k in members], batches)
+        slack_now = {bool(r.has(SLACK)[-1]) for r in got if len(r)}
+        mixed_rounds += len(slack_now) == 2 and len({rates[k] for k in members}) == 2
+        for k, batch, res in zip(members, batches, got, strict=True):
+            want = alone[k].process(*batch)
+            _assert_same_bits(res, want, f"bed {k} at sample {pos[k]}")
+            flags_seen |= int(np.bitwise_or.reduce(want.flags, initial=0))
+    for k in range(len(setups)):
+        _assert_same_state(in_rounds[k].state, alone[k].state, f"bed {k} at the end")
+    # the test means something: every kind of sample came by, in rounds mixing taut and slack beds of two rates
+    for flag in (SLACK, FORCE_OUT_OF_RANGE, GAP_BEFORE, TIME_INVALID, WARMUP, INVALID_INPUT):
+        assert flags_seen & flag, flag
+    assert mixed_rounds > 20
+
+
+def test_many_beds_errors_stay_with_their_bed(setup):
+    streams = [EjaemStream(setup, nominal_rate_hz=RATE) for _ in range(3)]
+    ok = (np.arange(5, dtype=np.uint64), np.arange(5, dtype=np.int64) * DT_NS, np.full(5, 10.0), None)
+    with pytest.raises(ValueError, match="3 streams for 2 batches"):
+        process_many(streams, [ok, ok])
+    assert all(s.state is INITIAL_STATE for s in streams)  # before any stream moved
+    bad = (np.arange(5), np.arange(4), np.ones(5), None)
+    got = process_many(streams, [ok, bad, ok])
+    assert isinstance(got[1], ModelError) and "t_device_ns (4,)" in str(got[1])
+    assert streams[1].state is INITIAL_STATE
+    alone = EjaemStream(setup, nominal_rate_hz=RATE).process(*ok)
+    for res in (got[0], got[2]):
+        _assert_same_bits(res, alone, "the beds beside a malformed batch")
+    assert len(process_many([], [])) == 0

@@ -59,6 +59,31 @@ def check_observable(g: BedGeometry) -> float:
     return theta0
 
 
+def theta_on_branch_rad(
+    length_m: np.ndarray, k_m2: float | np.ndarray, r_m2: float | np.ndarray, theta_star_rad: float | np.ndarray
+) -> np.ndarray:
+    """θ = θ* + acos((k − L²) / R) of eq. (2), k = H² + S1² + L1², R = 2 L1 hypot(H, S1); NaN where |c/R| > 1.
+
+    The one implementation of eq. (2) inverted: :class:`AngleSolver` calls it with its constants, the
+    EJAEM's kernel (:func:`musclemon.ejaem.kernel.sample_map`) with one value per sample.
+
+    Parameters
+    ----------
+    length_m : (n,) float ndarray
+        Band length L (m).
+    k_m2, r_m2, theta_star_rad : float or (n,) ndarray
+        The geometry's k (m²), R (m²) and θ* (rad).
+
+    Returns
+    -------
+    (n,) ndarray
+        θ (rad) on the branch θ ≥ θ*; NaN where no angle gives that length (or L is NaN).
+    """
+    ratio = (k_m2 - length_m * length_m) / r_m2
+    with np.errstate(invalid="ignore"):  # |ratio| > 1: no angle (NaN), reported by the caller
+        return theta_star_rad + np.arccos(ratio)
+
+
 class AngleSolver:
     """θ(L) of eq. (2) for one bed geometry, vectorized over samples.
 
@@ -74,8 +99,8 @@ class AngleSolver:
         self.theta_star_rad = min_length_angle_rad(g)
         a = 2.0 * g.h_m * g.l1_m
         b = 2.0 * g.s1_m * g.l1_m
-        self._k = g.h_m**2 + g.s1_m**2 + g.l1_m**2
-        self._r = math.hypot(a, b)
+        self.k_m2 = g.h_m**2 + g.s1_m**2 + g.l1_m**2
+        self.r_m2 = math.hypot(a, b)
 
     def theta_rad(self, length_m: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
         """Elbow angle (rad, 0 = full extension) for band lengths (m) on the branch θ ≥ θ*.
@@ -93,14 +118,8 @@ class AngleSolver:
             False where ``|c| > R`` (L shorter than the hand can come to D, or longer than it can
             reach) or L is NaN.
         """
-        ell = np.asarray(length_m, dtype=float)
-        ratio = (self._k - ell * ell) / self._r
-        valid = np.abs(ratio) <= 1.0
-        if valid.all():  # nothing for arccos to complain about (np.errstate costs more than the arithmetic)
-            return self.theta_star_rad + np.arccos(ratio), valid
-        with np.errstate(invalid="ignore"):
-            theta = self.theta_star_rad + np.arccos(ratio)
-        return theta, valid
+        theta = theta_on_branch_rad(np.asarray(length_m, dtype=float), self.k_m2, self.r_m2, self.theta_star_rad)
+        return theta, theta == theta
 
     def length_m(self, theta_rad: np.ndarray | float) -> np.ndarray:
         """L(θ) of eq. (2) (m); the forward map the solver inverts."""

@@ -19,6 +19,7 @@ Li et al. (2019), BioMed Research International, doi:10.1155/2019/8963289, eq. (
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -207,6 +208,50 @@ def residuals_m(fit: BandFit, points_m_n: object) -> np.ndarray:
     return np.polynomial.polynomial.polyval(p[:, 1], fit.coefficients) - p[:, 0]
 
 
+def length_change_m(
+    force_n: np.ndarray,
+    coefficients: Sequence[float | np.ndarray],
+    force_max_n: float | np.ndarray,
+    length_change_max_m: float | np.ndarray,
+    slope_max_m_per_n: float | np.ndarray,
+) -> tuple[np.ndarray, np.ndarray | None]:
+    """ΔL = Ψ1(F) of eq. (1) by Horner, along the tangent at ``force_max_n`` above it (ADR 0010).
+
+    The one implementation of eq. (1): :class:`BandModel` calls it with its own constants, the EJAEM's
+    kernel (:func:`musclemon.ejaem.kernel.sample_map`) with one value per sample for every constant.
+
+    Parameters
+    ----------
+    force_n : (n,) float ndarray
+        Band force |F_rope| (N).
+    coefficients : sequence of float or (n,) ndarray
+        c_0 … c_d (m / N^k, ascending), each a number or one per sample; per-sample rows of a band of
+        lower degree are zero-padded (``0 × F + 0 = +0``, then ``+0 × F + c = c`` for finite F: the
+        same bits as without the padding).
+    force_max_n, length_change_max_m, slope_max_m_per_n : float or (n,) ndarray
+        Top of the calibrated range (N), ΔL there (m) and dΔL/dF there (m/N).
+
+    Returns
+    -------
+    length_change_m : (n,) ndarray
+        ΔL (m); NaN where the force is NaN.
+    above : (n,) bool ndarray or None
+        Where the force is above ``force_max_n``; None when no force is.
+    """
+    above = force_n > force_max_n  # NaN: False
+    if not np.logical_or.reduce(above, axis=None):
+        above = None
+    fc = force_n if above is None else np.minimum(force_n, force_max_n)  # the polynomial up to F_max only
+    dl = fc * coefficients[-1]
+    dl += coefficients[-2]
+    for c in coefficients[-3::-1]:
+        dl *= fc
+        dl += c
+    if above is not None:
+        dl = np.where(above, length_change_max_m + slope_max_m_per_n * (force_n - force_max_n), dl)
+    return dl, above
+
+
 class BandModel:
     """The band of one bed: force ↔ band length (eq. 1), vectorized.
 
@@ -230,15 +275,15 @@ class BandModel:
         self.fit = fit
         self.l0_m = float(l0_m)
         self._c = np.asarray(fit.coefficients, dtype=float)
-        self._c_horner = tuple(self._c[-2::-1].tolist())  # Python floats: the same values, cheaper to add
+        self.coefficients = tuple(self._c.tolist())
         self._dc = np.polynomial.polynomial.polyder(self._c) if len(self._c) > 1 else np.zeros(1)
         self.force_min_n = float(fit.force_min_n)
         self.force_max_n = float(fit.force_max_n)
-        self._dl_max = float(np.polynomial.polynomial.polyval(self.force_max_n, self._c))
-        self._slope_max = float(np.polynomial.polynomial.polyval(self.force_max_n, self._dc))
+        self.length_change_max_m = float(np.polynomial.polynomial.polyval(self.force_max_n, self._c))
+        self.slope_max_m_per_n = float(np.polynomial.polynomial.polyval(self.force_max_n, self._dc))
         f_tab = np.linspace(self.force_min_n, self.force_max_n, _INVERSE_TABLE)
         dl_tab = np.polynomial.polynomial.polyval(f_tab, self._c)
-        if not (np.all(np.diff(dl_tab) > 0) and self._slope_max > 0):
+        if not (np.all(np.diff(dl_tab) > 0) and self.slope_max_m_per_n > 0):
             raise CalibrationError(
                 f"band fit {list(fit.coefficients)} is not monotonic over {self.force_min_n:g}-{self.force_max_n:g} N"
             )
@@ -256,21 +301,15 @@ class BandModel:
     @property
     def length_max_m(self) -> float:
         """Band length at the top of the calibrated range (m)."""
-        return self.l0_m + self._dl_max
+        return self.l0_m + self.length_change_max_m
 
     def length_change_m(self, force_n: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
         """ΔL (m) for forces (N), and whether each force is inside the calibrated range."""
         f = np.asarray(force_n, dtype=float)
         in_range = (f >= self.force_min_n) & (f <= self.force_max_n)
-        fc = np.minimum(f, self.force_max_n)
-        dl = np.full(fc.shape, self._c[-1])
-        for c in self._c_horner:  # Horner
-            dl *= fc
-            dl += c
-        if not (f.size == 0 or f.max() <= self.force_max_n):  # NaN: max is NaN, and NaN > max is False
-            above = f > self.force_max_n
-            if above.any():
-                dl = np.where(above, self._dl_max + self._slope_max * (f - self.force_max_n), dl)
+        dl, _ = length_change_m(
+            f, self.coefficients, self.force_max_n, self.length_change_max_m, self.slope_max_m_per_n
+        )
         return dl, in_range
 
     def length_m(self, force_n: np.ndarray | float) -> tuple[np.ndarray, np.ndarray]:
@@ -308,6 +347,6 @@ class BandModel:
             r = np.polynomial.polynomial.polyval(f, self._c) - dl
             f = f - r / np.polynomial.polynomial.polyval(f, self._dc)
         f = np.where(dl <= self._dl_tab[0], self.force_min_n, f)
-        above = dl > self._dl_max
-        f = np.where(above, self.force_max_n + (dl - self._dl_max) / self._slope_max, f)
+        above = dl > self.length_change_max_m
+        f = np.where(above, self.force_max_n + (dl - self.length_change_max_m) / self.slope_max_m_per_n, f)
         return np.where(dl <= 0.0, 0.0, np.clip(f, 0.0, None))

@@ -52,7 +52,7 @@ def local_quadratic(
     t_ns: np.ndarray,
     y: np.ndarray,
     out_idx: np.ndarray,
-    lo: np.ndarray,
+    lo: np.ndarray | None,
     hi: np.ndarray,
     offsets: np.ndarray,
     scale_s: float,
@@ -71,7 +71,8 @@ def local_quadratic(
     out_idx : (k,) int ndarray
         Samples to evaluate at.
     lo, hi : (k,) int ndarray
-        Inclusive index range each output's window may use (its segment).
+        Inclusive index range each output's window may use (its segment). ``lo=None``: every window
+        ``out_idx + offsets`` lies inside its segment (the caller knows; nothing is checked).
     offsets : (n,) int ndarray
         Window offsets relative to the output sample, e.g. ``arange(-N + 1, 1)`` (endpoint) or
         ``arange(-h, h + 1)`` (centred).
@@ -101,7 +102,7 @@ def local_quadratic(
                 t_ns,
                 y,
                 out_idx[a : a + _CHUNK],
-                lo[a : a + _CHUNK],
+                None if lo is None else lo[a : a + _CHUNK],
                 hi[a : a + _CHUNK],
                 offsets,
                 scale_s,
@@ -111,8 +112,13 @@ def local_quadratic(
             for a in range(0, len(out_idx), _CHUNK)
         ]
         return tuple(np.concatenate([p[i] for p in parts]) for i in range(3))  # type: ignore[return-value]
-    idx = out_idx[:, None] + offsets[None, :]
-    full = bool((out_idx + offsets[0] >= lo).all() and (out_idx + offsets[-1] <= hi).all())
+    idx = out_idx[:, None] + offsets
+    # (ufunc reductions rather than ndarray.all/max/sum: the same arithmetic without the wrappers, which
+    # cost as much as the arithmetic on a live batch of 10 samples)
+    full = lo is None or (
+        bool(np.logical_and.reduce(out_idx + offsets[0] >= lo))
+        and ((hi is out_idx and offsets[-1] <= 0) or bool(np.logical_and.reduce(out_idx + offsets[-1] <= hi)))
+    )
     if not full:
         inside = (idx >= lo[:, None]) & (idx <= hi[:, None])
         idx = np.clip(idx, 0, len(y) - 1)
@@ -121,14 +127,14 @@ def local_quadratic(
     # Windows on a uniform grid: Savitzky-Golay weights (exactly the least-squares fit on that grid).
     h1, h2, col, o_ref, off_f = _grid(offsets)
     step_ns = tau_ns[:, col] / o_ref
-    dev = np.abs(tau_ns - off_f * step_ns[:, None]).max(axis=1)
+    dev = np.maximum.reduce(np.abs(tau_ns - off_f * step_ns[:, None]), axis=1)
     grid = dev <= grid_tol * step_ns
     if not full:
-        grid &= inside.all(axis=1)
-    if grid.all():
+        grid &= np.logical_and.reduce(inside, axis=1)
+    if np.logical_and.reduce(grid):
         step_s = step_ns * 1e-9
-        d1 = (dy * h1).sum(axis=1) / step_s
-        d2 = (dy * h2).sum(axis=1) / (step_s * step_s)
+        d1 = np.add.reduce(dy * h1, axis=1) / step_s
+        d2 = np.add.reduce(dy * h2, axis=1) / (step_s * step_s)
         return d1, d2, np.full(len(out_idx), len(offsets))
     u = tau_ns * (1e-9 / scale_s)
     v = np.empty((5, *u.shape))  # w τ^k, k = 0..4, contiguous per power
@@ -162,33 +168,11 @@ def local_quadratic(
         p2 = np.where(count >= 3, p2, np.nan)
     d1 = p1 / scale_s
     d2 = 2.0 * p2 / (scale_s * scale_s)
-    if grid.any():
+    if np.logical_or.reduce(grid):
         step_s = step_ns[grid] * 1e-9
-        d1[grid] = (dy[grid] * h1).sum(axis=1) / step_s
-        d2[grid] = (dy[grid] * h2).sum(axis=1) / (step_s * step_s)
+        d1[grid] = np.add.reduce(dy[grid] * h1, axis=1) / step_s
+        d2[grid] = np.add.reduce(dy[grid] * h2, axis=1) / (step_s * step_s)
     return d1, d2, count
-
-
-def endpoint_on_grid(
-    t_ns: np.ndarray, y: np.ndarray, out_idx: np.ndarray | slice, idx: np.ndarray, offsets: np.ndarray
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """:func:`local_quadratic` for full windows (``idx = out_idx[:, None] + offsets``, all inside ``y``)
-    when every window is on a uniform grid (same arithmetic, so the same bits); None when one is not.
-
-    The live EJAEM's steady state: every batch after warm-up, without the general function's checks.
-    ``out_idx`` may be a slice (consecutive outputs: a view instead of a gather).
-    """
-    tau_ns = t_ns[idx] - t_ns[out_idx][:, None]
-    h1, h2, col, o_ref, off_f = _grid(offsets)
-    step_ns = tau_ns[:, col] / o_ref
-    dev = np.maximum.reduce(np.abs(tau_ns - off_f * step_ns[:, None]), axis=1)
-    if not np.logical_and.reduce(dev <= GRID_TOL * step_ns):
-        return None
-    dy = y[idx] - y[out_idx][:, None]
-    step_s = step_ns * 1e-9
-    d1 = np.add.reduce(dy * h1, axis=1) / step_s  # ndarray.sum without its wrapper
-    d2 = np.add.reduce(dy * h2, axis=1) / (step_s * step_s)
-    return d1, d2
 
 
 def filter_weights(offsets: np.ndarray, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:

@@ -83,7 +83,21 @@ def length_slope_m_per_rad(theta_rad: np.ndarray | float, g: BedGeometry) -> np.
     The band's elongation rate is ``dL/dt = (dL/dθ) ω``.
     """
     th = np.asarray(theta_rad, dtype=float)
-    return g.l1_m * (g.s1_m * np.sin(th) - g.h_m * np.cos(th)) / band_length_m(th, g)
+    return length_slope_at_m_per_rad(th, band_length_m(th, g), g.l1_m, g.s1_m, g.h_m)
+
+
+def length_slope_at_m_per_rad(
+    theta_rad: np.ndarray,
+    length_m: np.ndarray,
+    l1_m: float | np.ndarray,
+    s1_m: float | np.ndarray,
+    h_m: float | np.ndarray,
+) -> np.ndarray:
+    """dL/dθ of eq. (2) at angles θ (rad) whose band length L (m) is known: ``L1 (S1 sin θ − H cos θ) / L``.
+
+    The geometry (m) is a number or one value per sample (the EJAEM's kernel, which has L from eq. 1).
+    """
+    return l1_m * (s1_m * np.sin(theta_rad) - h_m * np.cos(theta_rad)) / length_m
 
 
 def band_moment_nm(theta_rad: np.ndarray | float, force_n: np.ndarray | float, g: BedGeometry) -> np.ndarray:

@@ -1,7 +1,8 @@
 """The EJAEM over a whole recorded trial (offline tools: ``musclemon estimate``, reports, validation).
 
-Same per-sample map and flags as the live :class:`~musclemon.ejaem.stream.EjaemStream`; the only
-difference is the differentiator. With ``zero_phase=True`` (default) ω and α come from a local
+Same per-sample map (:func:`~musclemon.ejaem.kernel.sample_map`, eq. 1-2), flags and outputs
+(:func:`~musclemon.ejaem.kernel.assemble`) as the live :class:`~musclemon.ejaem.stream.EjaemStream`,
+the same code; the only difference is the differentiator. With ``zero_phase=True`` (default) ω and α come from a local
 quadratic fit over a window *centred* on each sample (Savitzky-Golay on the actual timestamps): no
 lag and a quarter of the live filter's noise gain (3.6 against 13.8 s⁻¹ at 100 Hz). Windows stop at
 gaps and at slack/taut changes, exactly where the live stream restarts (samples with a time fault
@@ -15,7 +16,7 @@ import numpy as np
 
 from musclemon.bedsetup import BedSetup
 from musclemon.ejaem.derivative import local_quadratic, window_samples
-from musclemon.ejaem.stream import (
+from musclemon.ejaem.kernel import (
     DEFAULT_GAP_FACTOR,
     DEFAULT_WINDOW_S,
     GAP_BEFORE,
@@ -23,9 +24,11 @@ from musclemon.ejaem.stream import (
     TIME_INVALID,
     WARMUP,
     EjaemResult,
-    EjaemStream,
+    assemble,
     run_lengths,
+    sample_map,
 )
+from musclemon.ejaem.stream import EjaemStream
 from musclemon.errors import ModelError
 
 _CHUNK = 50_000  # outputs per vectorized fit (bounds memory to a few tens of MB)
@@ -103,12 +106,12 @@ def estimate_kinematics(
         out.rope_power_w[ok] = part.rope_power_w
         out.flags[ok] = part.flags
         bad = ~finite_t
-        th, length, fl = stream.angle(f[bad])
+        th, length, fl = sample_map(stream.constants.column, f[bad])
         out.theta_rad[bad], out.band_length_m[bad] = th, length
         out.flags[bad] = fl | TIME_INVALID
         return _finish(stream, out, f)
 
-    theta, length, flags = stream.angle(f)
+    theta, length, flags = sample_map(stream.constants.column, f)
     # Time order, as in the live stream: usable only if after every earlier (finite) time, until a run
     # of window-length time faults says the clock stepped back (then a new reference, a boundary).
     time_ok, clock_step = _time_order(t_ns, finite_t, stream.n_window)
@@ -171,4 +174,6 @@ def _empty(n: int) -> EjaemResult:
 
 
 def _finish(stream: EjaemStream, out: EjaemResult, f: np.ndarray) -> EjaemResult:
-    return stream.assemble(out.theta_rad, out.omega_rad_s, out.alpha_rad_s2, out.band_length_m, f, out.flags)
+    return assemble(
+        stream.constants.column, out.theta_rad, out.omega_rad_s, out.alpha_rad_s2, out.band_length_m, f, out.flags
+    )
