@@ -4,6 +4,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import pytest
+
 from musclemon.tools import bench, bench_ejaem
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "bed.toml"
@@ -11,11 +13,12 @@ EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "bed.toml"
 
 def test_bench_reports_all_cases(capsys):
     assert "ejaem" in bench.BENCHES
-    assert bench.main(["ejaem", "--batches", "10", "--setup", str(EXAMPLE)]) == 0
-    rows = [
-        line for line in capsys.readouterr().out.splitlines() if line.startswith("| EjaemStream") or "baseline" in line
-    ]
-    assert len(rows) == 4
+    assert bench.main(["ejaem", "--batches", "10", "--beds", "3", "--setup", str(EXAMPLE)]) == 0
+    out = capsys.readouterr().out.splitlines()
+    rows = [line for line in out if line.startswith(("| EjaemStream", "| process_many")) or "baseline" in line]
+    assert len(rows) == 6
+    round_, per_bed = (float(r.strip("|").split("|")[1]) for r in rows[3:5])
+    assert "3 beds, one round" in rows[3] and round_ == pytest.approx(3 * per_bed, abs=0.2)
     for row in rows:
         median, p99 = (float(c) for c in row.strip("|").split("|")[1:3])
         assert 0 < median <= p99

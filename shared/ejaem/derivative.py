@@ -136,6 +136,20 @@ def local_quadratic(
         d1 = np.add.reduce(dy * h1, axis=1) / step_s
         d2 = np.add.reduce(dy * h2, axis=1) / (step_s * step_s)
         return d1, d2, np.full(len(out_idx), len(offsets))
+    d1 = np.empty(len(out_idx))
+    d2 = np.empty(len(out_idx))
+    count = np.full(len(out_idx), len(offsets))
+    if np.logical_or.reduce(grid):
+        step_s = step_ns[grid] * 1e-9
+        d1[grid] = np.add.reduce(dy[grid] * h1, axis=1) / step_s
+        d2[grid] = np.add.reduce(dy[grid] * h2, axis=1) / (step_s * step_s)
+        # the other windows alone below: every operation is per window, so the same values
+        rest = np.flatnonzero(~grid)
+        tau_ns, dy = tau_ns[rest], dy[rest]
+        if not full:
+            inside = inside[rest]
+    else:
+        rest = slice(None)
     u = tau_ns * (1e-9 / scale_s)
     v = np.empty((5, *u.shape))  # w τ^k, k = 0..4, contiguous per power
     if full:
@@ -160,18 +174,15 @@ def local_quadratic(
     with np.errstate(invalid="ignore", divide="ignore"):  # det = 0 for windows of < 3 samples
         p1 = (s0 * (y1 * s4 - s3 * y2) - y0 * m01 + s2 * c12) / det
         p2 = (s0 * (s2 * y2 - y1 * s3) - s1 * c12 + y0 * m02) / det
-    count = s0.astype(np.int64)
-    if not full and np.any(count < max(3, min_quadratic)):
+    n_used = s0.astype(np.int64)
+    if not full and np.any(n_used < max(3, min_quadratic)):
         with np.errstate(invalid="ignore", divide="ignore"):
             lin = (s0 * y1 - s1 * y0) / (s0 * s2 - s1 * s1)
-        p1 = np.where(count >= max(3, min_quadratic), p1, np.where(count >= 2, lin, np.nan))
-        p2 = np.where(count >= 3, p2, np.nan)
-    d1 = p1 / scale_s
-    d2 = 2.0 * p2 / (scale_s * scale_s)
-    if np.logical_or.reduce(grid):
-        step_s = step_ns[grid] * 1e-9
-        d1[grid] = np.add.reduce(dy[grid] * h1, axis=1) / step_s
-        d2[grid] = np.add.reduce(dy[grid] * h2, axis=1) / (step_s * step_s)
+        p1 = np.where(n_used >= max(3, min_quadratic), p1, np.where(n_used >= 2, lin, np.nan))
+        p2 = np.where(n_used >= 3, p2, np.nan)
+    d1[rest] = p1 / scale_s
+    d2[rest] = 2.0 * p2 / (scale_s * scale_s)
+    count[rest] = n_used
     return d1, d2, count
 
 

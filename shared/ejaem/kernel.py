@@ -80,6 +80,7 @@ WARMUP_LINEAR_FRACTION = 0.55
 a quadratic endpoint fit over 3-11 samples has 35-350 s⁻¹ of noise gain, a line 9.5-71 s⁻¹."""
 
 _T_NONE = np.iinfo(np.int64).min  # "no accepted time yet": every time is after it
+_ONE = np.uint64(1)
 
 # columns of a constants vector (EjaemConstants.vector); the band's coefficients follow from _COEF
 _SLACK_N, _NEG_N, _FMIN_N, _FMAX_N, _DL_MAX_M, _SLOPE_M_N, _L0_M, _K_M2, _R_M2 = range(9)
@@ -371,6 +372,13 @@ def _map(
     n_coef = rows.shape[0] - _COEF if degree is None else degree + 1
     taut = f > rows[_SLACK_N]  # NaN compares False everywhere
     all_taut = bool(np.logical_and.reduce(taut))
+    if not all_taut and not np.logical_or.reduce(taut):  # no band taut: no eq. 1-2 to evaluate
+        slack = f >= rows[_NEG_N]
+        theta = np.where(slack, rows[_THETA0], np.nan)
+        length = np.where(slack, rows[_L0_M], np.nan)
+        if np.logical_and.reduce(slack):
+            return theta, length, np.full(f.shape, SLACK, np.uint32), _SLACK_ALL
+        return theta, length, slack * np.uint32(SLACK) | ~slack * np.uint32(INVALID_INPUT), None
     # slack and invalid rows are overwritten below: evaluate eq. 1 at 0 N there, not at NaN or -inf
     dl, above = length_change_m(
         f if all_taut else np.where(taut, f, 0.0),
@@ -659,14 +667,14 @@ def step(
         prev_seq = np.empty(n, np.uint64)
         prev_seq[1:] = seq[:-1]
         prev_seq[lay.starts] = last_seq0
-    seq_jump = seq != prev_seq + np.uint64(1)
+    seq_jump = seq != prev_seq + _ONE
     if unseen:
         seq_jump[unseen] = False
     if np.logical_or.reduce(seq_jump) or (
         not np.minimum.reduce(seq) and not set(np.flatnonzero(seq == 0).tolist()) <= set(unseen)
     ):  # not consecutive (or seq 0 after 2⁶⁴ − 1): the running maximum
         max_before, seq_max = _seg_max(seq, lay, last_seq0, 0)
-        seq_jump = seq != max_before + np.uint64(1)
+        seq_jump = seq != max_before + _ONE
         if unseen:
             seq_jump[unseen] = False
     else:
@@ -717,7 +725,7 @@ def step(
         last_i = [*(new_piece[1:] - 1).tolist(), n_acc - 1]
     if n_acc:
         acc_rows = slice(None) if acc is None else acc
-        restart = np.zeros(n_acc, bool)
+        restart = None  # (n_acc,) bool once some accepted sample may restart its segment
         gap_restart = None
         if any_event:  # an event on a sample not accepted carries over to the next accepted one
             ev_cum = np.cumsum(event)
@@ -730,6 +738,8 @@ def step(
             gap_restart = restart.copy()
         pend = [i for i, p in zip(first_i, acc_pieces, strict=True) if p_pending[p]]
         if pend:
+            if restart is None:
+                restart = np.zeros(n_acc, bool)
             restart[pend] = True
             pend_gap = [i for i, p in zip(first_i, acc_pieces, strict=True) if p_pending[p] and p_pending_gap[p]]
             if pend_gap:
@@ -742,12 +752,15 @@ def step(
             prev_slack = np.empty(n_acc, bool)
             prev_slack[1:] = slack_acc[:-1]
             prev_slack[first_i] = [p_last_slack[p] for p in acc_pieces]
-            restart |= slack_acc != prev_slack
+            changes = slack_acc != prev_slack
+            restart = changes if restart is None else restart | changes
             slack_end = slack_acc[last_i].tolist()
         else:  # every row taut, or every row slack: a change only from the state before
             now_slack = kind == _SLACK_ALL
             changed = [i for i, p in zip(first_i, acc_pieces, strict=True) if p_last_slack[p] != now_slack]
             if changed:
+                if restart is None:
+                    restart = np.zeros(n_acc, bool)
                 restart[changed] = True
             slack_end = [now_slack] * len(acc_pieces)
         if gap_restart is not None:
@@ -756,7 +769,7 @@ def step(
                 flags[gap_rows if acc is None else acc[gap_rows]] |= GAP_BEFORE
 
         # each piece's window array: its history (unless it restarts at once), then its accepted samples
-        any_restart = bool(np.logical_or.reduce(restart))
+        any_restart = restart is not None and bool(np.logical_or.reduce(restart))
         restart_first = restart[first_i].tolist() if any_restart else [False] * len(acc_pieces)
         n_a = len(acc_pieces)
         hist_len = [0 if rf else len(p_hist_t[p]) for rf, p in zip(restart_first, acc_pieces, strict=True)]
@@ -847,7 +860,7 @@ def step(
             alpha[acc] = al
 
         # the pieces' new histories (the last N − 1 samples of the segment), counts and slack states
-        z_end = [a + b for a, b in zip(blk_starts, np.add(hist_len, k_p).tolist(), strict=True)]
+        z_end = [a + h + k for a, h, k in zip(blk_starts, hist_len, k_p, strict=True)]
         for i, p in enumerate(acc_pieces):
             keep = max(lo_end[i], z_end[i] - (win[i] - 1))
             p_hist_t[p] = z_t[keep : z_end[i]]
@@ -894,9 +907,13 @@ def step(
     if n_beds == 1:
         results[live[0]] = res
     else:
-        bounds = [0, *np.cumsum(bed_sizes).tolist()]
-        parts = [getattr(res, fl.name) for fl in fields(EjaemResult)]
-        for i, k in enumerate(live):
-            a, b = bounds[i], bounds[i + 1]
-            results[k] = EjaemResult(*(x[a:b] for x in parts))
+        th, om, al, ln, rt, fo, pw, fl = (
+            res.theta_rad, res.omega_rad_s, res.alpha_rad_s2, res.band_length_m,
+            res.band_rate_m_s, res.rope_force_n, res.rope_power_w, res.flags,
+        )  # fmt: skip
+        a = 0
+        for k, size in zip(live, bed_sizes, strict=True):
+            b = a + size
+            results[k] = EjaemResult(th[a:b], om[a:b], al[a:b], ln[a:b], rt[a:b], fo[a:b], pw[a:b], fl[a:b])
+            a = b
     return results, new_states

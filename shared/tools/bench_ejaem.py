@@ -2,9 +2,12 @@
 
 Cases, each a fresh warmed-up stream fed consecutive 10-sample batches of the simulated patient:
 
-- ``uniform``: device times on the nominal grid (the Savitzky-Golay fast path);
-- ``jittered``: ±1 ms timing jitter (general least squares on the actual timestamps);
-- ``slack-edge``: every batch crosses slack ↔ taut (restarts, the general bookkeeping path).
+- ``uniform``: device times on the nominal grid (the Savitzky-Golay weights);
+- ``jittered``: ±1 ms timing jitter (the least squares on the actual timestamps);
+- ``slack-edge``: every batch crosses slack ↔ taut (a restart and a warm-up in every batch);
+- ``ward``: ``--beds`` beds (default 100) of the simulated ward (``simulated_forces``: exercise, rests,
+  slack ↔ taut) in one round of :func:`musclemon.ejaem.stacked.process_many`, the estimator's call;
+  reported per round and per bed. All cases run the one kernel, :func:`musclemon.ejaem.kernel.step`.
 
 Baseline in the same run: a per-sample Python loop (polynomial, acos, a 21-point endpoint fit with
 ``numpy.polyfit``), the obvious scalar implementation. Reports median and p99 per batch from
@@ -75,7 +78,28 @@ def _baseline(setup, seq, t_ns, force, batch: int) -> list[int]:
     return times
 
 
-def run(batches: int, batch: int, setup_path: Path = DEFAULT_SETUP) -> list[tuple[str, float, float]]:
+def _ward(setup, beds: int, rounds: int, batch: int) -> list[int]:
+    """ns per round of ``beds`` simulated beds through ``process_many`` (after 30 rounds of warm-up)."""
+    from musclemon.ejaem.stacked import process_many
+    from musclemon.ejaem.stream import EjaemStream
+    from musclemon.tools.bench_estimator import simulated_forces
+
+    forces = simulated_forces(setup, 4000 + (rounds + 30) * batch, 100.0)
+    streams = [EjaemStream(setup, nominal_rate_hz=100.0) for _ in range(beds)]
+    times = []
+    for r in range(rounds + 30):
+        seq = np.arange(r * batch, (r + 1) * batch, dtype=np.uint64)
+        t_ns = seq.astype(np.int64) * 10_000_000
+        offsets = [(k * 397) % 4000 + r * batch for k in range(beds)]
+        round_ = [(seq, t_ns, forces[k % len(forces)][a : a + batch], None) for k, a in enumerate(offsets)]
+        t0 = time.perf_counter_ns()
+        process_many(streams, round_)
+        if r >= 30:
+            times.append(time.perf_counter_ns() - t0)
+    return times
+
+
+def run(batches: int, batch: int, setup_path: Path = DEFAULT_SETUP, beds: int = 100) -> list[tuple[str, float, float]]:
     from musclemon.bedsetup import load_setup
     from musclemon.ejaem.stream import EjaemStream
 
@@ -95,10 +119,20 @@ def run(batches: int, batch: int, setup_path: Path = DEFAULT_SETUP) -> list[tupl
             if b >= warm:
                 times.append(time.perf_counter_ns() - t0)
         rows.append((f"EjaemStream.process, {case}", *_stats_us(times)))
+    round_us = _ward(setup, beds, min(batches, 500), batch)
+    rows.append((f"process_many, {beds} beds, one round", *_stats_us(round_us)))
+    rows.append((f"process_many, {beds} beds, per bed", *(v / beds for v in _stats_us(round_us))))
     seq, t_ns, force = _case_inputs(setup, "uniform", min(n, 200 * batch), rng)
     base = _baseline(setup, seq, t_ns, force, batch)[warm // 5 :]
     rows.append(("baseline: per-sample loop + np.polyfit, uniform", *_stats_us(base)))
     return rows
+
+
+def _cpuinfo() -> list[str]:
+    try:
+        return Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return []
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -106,20 +140,22 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batches", type=int, default=3000, help="timed batches per case (default 3000)")
     p.add_argument("--batch", type=int, default=10, help="samples per batch (default 10)")
     p.add_argument("--setup", type=Path, default=DEFAULT_SETUP, help=f"bed setup (default {DEFAULT_SETUP})")
+    p.add_argument("--beds", type=int, default=100, help="beds in the ward case's round (default 100)")
     args = p.parse_args(argv)
-    if args.batches < 10 or args.batch < 1:
-        p.error("--batches must be ≥ 10 and --batch ≥ 1")
+    if args.batches < 10 or args.batch < 1 or args.beds < 1:
+        p.error("--batches must be ≥ 10, --batch and --beds ≥ 1")
     from musclemon.errors import MusclemonError
 
     try:
-        rows = run(args.batches, args.batch, args.setup)
+        rows = run(args.batches, args.batch, args.setup, args.beds)
     except MusclemonError as exc:
         print(f"musclemon bench ejaem: {exc}", file=sys.stderr)
         return 2
     import numpy
 
-    print(f"# musclemon bench ejaem --batches {args.batches} --batch {args.batch}")
-    print(f"# python {platform.python_version()}, numpy {numpy.__version__}, {platform.machine()}, {platform.node()}")
+    print(f"# musclemon bench ejaem --batches {args.batches} --batch {args.batch} --beds {args.beds}")
+    cpu = next((ln.split(":", 1)[1].strip() for ln in _cpuinfo() if ln.startswith("model name")), platform.machine())
+    print(f"# python {platform.python_version()}, numpy {numpy.__version__}, {cpu}, {platform.node()}")
     print(f"| case ({args.batch} samples per batch) | median (µs) | p99 (µs) |")
     print("|---|---:|---:|")
     for name, med, p99 in rows:

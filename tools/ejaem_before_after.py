@@ -1,0 +1,144 @@
+"""The EJAEM of an earlier revision against the working tree's, side by side in one process.
+
+Run by hand (the figures of docs/benchmarks.md, "EJAEM stream")::
+
+    .venv/bin/python tools/ejaem_before_after.py --rev cd303b5 [--beds 100] [--blocks 20]
+
+The revision's ``shared/ejaem/{stream,stacked,derivative,band,angle}.py`` are copied out of git into a
+temporary package (imports rewritten to it); both versions then run the same simulated batches
+(``musclemon.tools.bench_estimator.simulated_forces``, 10-sample batches at 100 Hz): one bed through
+``EjaemStream.process`` (on the device grid and with ±1 ms jitter) and a round of ``--beds`` beds through
+``musclemon.ejaem.stacked.process_many``. Blocks of batches alternate between the two versions, so a
+load change on the machine hits both; each case reports the median over blocks of the mean
+``perf_counter_ns`` per call, and the median of the per-block ratios.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import platform
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parent.parent
+MODULES = ("stream", "stacked", "derivative", "band", "angle")
+BATCH = 10
+DT_NS = 10_000_000
+
+
+def _old_package(rev: str, where: Path) -> str:
+    """Copy the revision's EJAEM modules into ``where/ejaem_before``; return the package name."""
+    pkg = where / "ejaem_before"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    for m in MODULES:
+        src = subprocess.run(
+            ["git", "-C", str(ROOT), "show", f"{rev}:shared/ejaem/{m}.py"], check=True, capture_output=True, text=True
+        ).stdout
+        for other in MODULES:
+            src = src.replace(f"from musclemon.ejaem.{other} import", f"from ejaem_before.{other} import")
+        (pkg / f"{m}.py").write_text(src)
+    sys.path.insert(0, str(where))
+    return "ejaem_before"
+
+
+def _cases(setup, beds: int, old_stream, old_many, new_stream, new_many):
+    from musclemon.tools.bench_estimator import simulated_forces
+
+    forces = simulated_forces(setup, 30_000, 100.0)
+
+    def batch(k: int, r: int):
+        f = forces[k % len(forces)]
+        a = ((k * 397) % 4000 + r * BATCH) % (len(f) - BATCH)
+        seq = np.arange(r * BATCH, r * BATCH + BATCH, dtype=np.uint64)
+        return seq, seq.astype(np.int64) * DT_NS, f[a : a + BATCH], None
+
+    def one_bed(cls, jitter: bool):
+        stream = cls(setup, nominal_rate_hz=100.0)
+        rng = np.random.default_rng(0)
+        r = 0
+
+        def run(n: int) -> float:
+            nonlocal r
+            spent = 0
+            for _ in range(n):
+                seq, t, f, g = batch(3, r)
+                r += 1
+                if jitter:
+                    t = t + rng.integers(-1_000_000, 1_000_000, BATCH)
+                t0 = time.perf_counter_ns()
+                stream.process(seq, t, f, g)
+                spent += time.perf_counter_ns() - t0
+            return spent / n / 1e3
+
+        run(60)  # warm-up over, caches filled
+        return run
+
+    def ward(cls, many):
+        streams = [cls(setup, nominal_rate_hz=100.0) for _ in range(beds)]
+        r = 0
+
+        def run(n: int) -> float:
+            nonlocal r
+            spent = 0
+            for _ in range(n):
+                round_ = [batch(k, r) for k in range(beds)]
+                r += 1
+                t0 = time.perf_counter_ns()
+                many(streams, round_)
+                spent += time.perf_counter_ns() - t0
+            return spent / n / 1e3
+
+        run(30)
+        return run
+
+    return {
+        "1 bed, EjaemStream.process, uniform": (one_bed(old_stream, False), one_bed(new_stream, False), 100),
+        "1 bed, EjaemStream.process, jittered": (one_bed(old_stream, True), one_bed(new_stream, True), 100),
+        f"{beds} beds, process_many (one round)": (ward(old_stream, old_many), ward(new_stream, new_many), 20),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--rev", default="cd303b5", help="the earlier revision (default cd303b5, before the one kernel)")
+    p.add_argument("--beds", type=int, default=100, help="beds in the round (default 100)")
+    p.add_argument("--blocks", type=int, default=20, help="alternating blocks per case (default 20)")
+    args = p.parse_args(argv)
+    from musclemon.bedsetup import load_setup
+
+    setup = load_setup(ROOT / "examples" / "bed.toml")
+    with tempfile.TemporaryDirectory() as tmp:
+        name = _old_package(args.rev, Path(tmp))
+        old_stream = importlib.import_module(f"{name}.stream").EjaemStream
+        old_many = importlib.import_module(f"{name}.stacked").process_many
+        from musclemon.ejaem.stacked import process_many as new_many
+        from musclemon.ejaem.stream import EjaemStream
+
+        cases = _cases(setup, args.beds, old_stream, old_many, EjaemStream, new_many)
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+        cpu = next((ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("model name")), "?")
+        print(f"# tools/ejaem_before_after.py --rev {args.rev} --beds {args.beds} --blocks {args.blocks}")
+        print(f"# python {platform.python_version()}, numpy {np.__version__}, {cpu}")
+        print(f"| case (10-sample batches) | {args.rev} (µs) | working tree (µs) | ratio (10-90 % of blocks) |")
+        print("|---|---:|---:|---:|")
+        for case, (before, after, n) in cases.items():
+            b, a = [], []
+            for _ in range(args.blocks):
+                b.append(before(n))
+                a.append(after(n))
+            ratio = np.array(a) / np.array(b)
+            lo, hi = np.percentile(ratio, [10, 90])
+            print(f"| {case} | {np.median(b):.1f} | {np.median(a):.1f} | {np.median(ratio):.2f} ({lo:.2f}-{hi:.2f}) |")
+            sys.stdout.flush()
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
