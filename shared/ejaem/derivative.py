@@ -43,6 +43,12 @@ def _grid(offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, float, np.n
     return _GRIDS[key]
 
 
+def _own_column(offsets: np.ndarray) -> slice | None:
+    """The column of offset 0 in a window (as a one-column slice), or None when the window lacks it."""
+    at = int(-offsets[0])
+    return slice(at, at + 1) if 0 <= at < len(offsets) and offsets[at] == 0 else None
+
+
 def window_samples(window_s: float, rate_hz: float) -> int:
     """Number of samples N of a window of ``window_s`` seconds at ``rate_hz`` (at least 3)."""
     return max(3, round(window_s * rate_hz) + 1)
@@ -122,8 +128,14 @@ def local_quadratic(
     if not full:
         inside = (idx >= lo[:, None]) & (idx <= hi[:, None])
         idx = np.clip(idx, 0, len(y) - 1)
-    tau_ns = t_ns[idx] - t_ns[out_idx][:, None]
-    dy = y[idx] - y[out_idx][:, None]
+    t_win, y_win = t_ns[idx], y[idx]
+    own = _own_column(offsets)  # the output sample's column of its window, if it has one
+    if own is None:
+        tau_ns = t_win - t_ns[out_idx][:, None]
+        dy = y_win - y[out_idx][:, None]
+    else:
+        tau_ns = t_win - t_win[:, own]
+        dy = y_win - y_win[:, own]
     # Windows on a uniform grid: Savitzky-Golay weights (exactly the least-squares fit on that grid).
     h1, h2, col, o_ref, off_f = _grid(offsets)
     step_ns = tau_ns[:, col] / o_ref

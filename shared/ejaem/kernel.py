@@ -624,19 +624,16 @@ def step(
             states[live[lay.bed_of_piece[p]]] if r in lay.bed_first and r not in fresh else _AFTER_GAP
             for p, r in enumerate(lay.starts_l)
         ]
-        last_t0 = np.array([_T_NONE if s.last_t_ns is None else s.last_t_ns for s in p_state], np.int64)
+        last_t0 = [_T_NONE if s.last_t_ns is None else s.last_t_ns for s in p_state]
         # time order: usable only if after every earlier time of the piece and its last accepted one
-        if n_p == 1:
-            prev_max = np.concatenate((last_t0, t[:-1]))
-        else:
-            prev_max = np.empty(n, np.int64)
-            prev_max[1:] = t[:-1]
-            prev_max[lay.starts] = last_t0
+        prev_max = np.empty(n, np.int64)
+        prev_max[1:] = t[:-1]
+        prev_max[lay.starts if n_p > 1 else 0] = last_t0 if n_p > 1 else last_t0[0]
         time_ok = t > prev_max
         all_time_ok = bool(np.logical_and.reduce(time_ok))
         if all_time_ok:  # increasing: the running maximum is the previous time
             break
-        prev_max, _ = _seg_max(t, lay, last_t0, _T_NONE)
+        prev_max, _ = _seg_max(t, lay, np.array(last_t0, np.int64), _T_NONE)
         time_ok = t > prev_max
         bad = ~time_ok
         col = np.arange(n) - np.repeat(lay.starts, lay.sizes)
@@ -661,12 +658,9 @@ def step(
     # seq: above the highest seq received + 1 is a gap (duplicates and late resends are not)
     unseen = [r for r, s in zip(lay.starts_l, p_state, strict=True) if s.last_seq is None]
     last_seq0 = np.array([0 if s.last_seq is None else s.last_seq for s in p_state], np.uint64)
-    if n_p == 1:
-        prev_seq = np.concatenate((last_seq0, seq[:-1]))
-    else:
-        prev_seq = np.empty(n, np.uint64)
-        prev_seq[1:] = seq[:-1]
-        prev_seq[lay.starts] = last_seq0
+    prev_seq = np.empty(n, np.uint64)
+    prev_seq[1:] = seq[:-1]
+    prev_seq[lay.starts if n_p > 1 else 0] = last_seq0 if n_p > 1 else last_seq0[0]
     seq_jump = seq != prev_seq + _ONE
     if unseen:
         seq_jump[unseen] = False
