@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from musclemon.bedsetup import load_setup
-from musclemon.ejaem.angle import AngleSolver, check_observable
+from musclemon.ejaem.angle import AngleSolver, check_observable, theta_on_branch_rad
 from musclemon.ejaem.geometry import (
     MAX_ANGLE_RAD,
     band_length_m,
@@ -90,3 +90,19 @@ def test_closed_form_agrees_with_a_root_finder(geometry):
     for length in np.linspace(geometry.l0_m, float(band_length_m(MAX_ANGLE_RAD, geometry)), 25):
         root = brentq(lambda th, ell=length: float(band_length_m(th, geometry)) - ell, ts, MAX_ANGLE_RAD, xtol=1e-14)
         assert float(solver.theta_rad(length)[0]) == pytest.approx(root, abs=1e-11)
+
+
+def test_one_inverse_for_one_geometry_and_for_rows_of_many(geometry):
+    # theta_on_branch_rad is eq. 2's one inverse: AngleSolver and the EJAEM's kernel (per-row constants).
+    geoms = [geometry, dataclasses.replace(geometry, s1_m=1.05, h_m=0.22), dataclasses.replace(geometry, h_m=0.26)]
+    solvers = [AngleSolver(g) for g in geoms]
+    rng = np.random.default_rng(2)
+    lengths = [np.append(rng.uniform(g.l0_m, 1.35, 30), [5.0, np.nan]) for g in geoms]  # the last two: no angle
+    sizes = [len(x) for x in lengths]
+    k, r, ts = (np.repeat([getattr(s, a) for s in solvers], sizes) for a in ("k_m2", "r_m2", "theta_star_rad"))
+    got = theta_on_branch_rad(np.concatenate(lengths), k, r, ts)
+    want = np.concatenate([s.theta_rad(x)[0] for s, x in zip(solvers, lengths, strict=True)])
+    assert np.array_equal(got, want, equal_nan=True) and np.isnan(got).sum() == 2 * len(geoms)
+    for s, g, x in zip(solvers, geoms, lengths, strict=True):  # and it is the inverse of eq. 2
+        th, ok = s.theta_rad(x[:-2])
+        assert ok.all() and np.allclose(band_length_m(th, g), x[:-2], rtol=0, atol=1e-12)

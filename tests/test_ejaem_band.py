@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from musclemon.bedsetup import BandFit, load_setup
-from musclemon.ejaem.band import BandModel, cross_validate, fit_band, residuals_m
+from musclemon.ejaem.band import BandModel, cross_validate, fit_band, length_change_m, residuals_m
 from musclemon.errors import CalibrationError
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "bed.toml"
@@ -140,3 +140,30 @@ def test_inputs_are_not_mutated():
     before = pts.copy()
     fit_band(pts)
     np.testing.assert_array_equal(pts, before)
+
+
+def test_one_horner_for_one_band_and_for_rows_of_many(setup):
+    # length_change_m is eq. 1's one implementation: BandModel calls it with its numbers, the EJAEM's
+    # kernel with one value per sample (the beds of a round, coefficients zero-padded to the highest
+    # degree). The padding must not change a bit: 0·F + 0 = +0, then +0·F + c = c for finite F ≥ 0.
+    pts = np.array(setup.band.points)
+    bands = [BandModel(fit_band(pts, d), setup.geometry.l0_m) for d in (1, 2, 3, 5)]
+    bands.append(BandModel(BandFit(3, (0.0, 0.0096, 1e-5, -0.0), 0.0, 30.0), setup.geometry.l0_m))  # top −0.0
+    rng = np.random.default_rng(3)
+    f = [np.concatenate([rng.uniform(0.1, 1.3 * b.force_max_n, 40), [b.force_max_n, 1e-3]]) for b in bands]
+    width = max(len(b.coefficients) for b in bands)
+    sizes = [len(x) for x in f]
+    rows = np.repeat(np.array([list(b.coefficients) + [0.0] * (width - len(b.coefficients)) for b in bands]), sizes, 0)
+    per_row = [np.repeat([getattr(b, a) for b in bands], sizes) for a in ("force_max_n", "length_change_max_m")]
+    slope = np.repeat([b.slope_max_m_per_n for b in bands], sizes)
+    got, above = length_change_m(np.concatenate(f), list(rows.T), per_row[0], per_row[1], slope)
+    want = np.concatenate([b.length_change_m(x)[0] for b, x in zip(bands, f, strict=True)])
+    assert got.tobytes() == want.tobytes()
+    assert above is not None and above.sum() == sum(
+        int((x > b.force_max_n).sum()) for b, x in zip(bands, f, strict=True)
+    )
+    # and the tangent above the range is the one of ADR 0010
+    b = bands[-1]
+    dl, _ = b.length_change_m(np.array([b.force_max_n + 5.0]))
+    assert dl[0] == pytest.approx(b.length_change_max_m + 5.0 * b.slope_max_m_per_n, rel=1e-15)
+    assert length_change_m(np.array([1.0, 2.0]), b.coefficients, 30.0, 0.3, 0.01)[1] is None

@@ -177,6 +177,14 @@ class EjaemStream:
         return self.constants.nominal_rate_hz
 
     @property
+    def slack_force_n(self) -> float:
+        return self.constants.slack_force_n
+
+    @property
+    def negative_tolerance_n(self) -> float:
+        return self.constants.negative_tolerance_n
+
+    @property
     def n_window(self) -> int:
         """Samples N of the causal derivative window."""
         return self.constants.n_window
