@@ -12,16 +12,17 @@ bed's constants, each bed's rows kept apart by *pieces* (runs of rows that conti
    zero-padded to the round's highest degree (``0 × F + 0 = +0`` and ``+0 × F + c_d = c_d`` for the
    finite F ≥ 0 a taut row has, so the padded Horner gives the unpadded one's bits; only a
    coefficient −0.0 can change the sign of a zero, which vanishes in ``L0 + ΔL``). Above the
-   calibrated range the tangent at ``F_max`` (ADR 0010).
+   calibrated range the tangent at ``F_max`` (ADR 0010). :func:`~musclemon.ejaem.band.length_change_m`.
 2. **Eq. 2** — ``θ = θ* + acos((H² + S1² + L1² − L²) / R)`` on the physical branch
-   (:class:`~musclemon.ejaem.angle.AngleSolver`); the slack clamp θ0, L0 (ADR 0012).
+   (:func:`~musclemon.ejaem.angle.theta_on_branch_rad`); the slack clamp θ0, L0 (ADR 0012).
 3. **Bookkeeping** — time order and time-fault runs, seq jumps, time gaps, acquisition's gap flag,
    slack ↔ taut restarts, warm-up (module docstring of :mod:`musclemon.ejaem.stream`). A gap flag or
    a run of N time faults starts a new piece from the reset state.
 4. **Eq. 4** — ω, α from the causal local quadratic on device timestamps
    (:func:`~musclemon.ejaem.derivative.local_quadratic`, one call per window length in the round),
    each window inside its piece's segment.
-5. dL/dt = (dL/dθ) ω and ``rope_power_w = −|F| dL/dt`` (Table 2's convention).
+5. dL/dt = (dL/dθ) ω (:func:`~musclemon.ejaem.geometry.length_slope_at_m_per_rad`) and
+   ``rope_power_w = −|F| dL/dt`` (Table 2's convention).
 
 Why a bed's values do not depend on the other beds of its round (tests/test_ejaem_stream.py checks
 them byte for byte): every float operation is element-wise (IEEE +, −, ×, ÷ of the same operands,
