@@ -2,7 +2,7 @@
 
 Run by hand (the figures of docs/benchmarks.md, "EJAEM stream")::
 
-    .venv/bin/python tools/ejaem_before_after.py --rev cd303b5 [--beds 100] [--blocks 20]
+    .venv/bin/python tools/ejaem_before_after.py --rev cd303b5 [--beds 100] [--blocks 20] [--worker-path]
 
 The revision's ``shared/ejaem/{stream,stacked,derivative,band,angle}.py`` are copied out of git into a
 temporary package (imports rewritten to it); both versions then run the same simulated batches
@@ -11,6 +11,11 @@ temporary package (imports rewritten to it); both versions then run the same sim
 ``musclemon.ejaem.stacked.process_many``. Blocks of batches alternate between the two versions, so a
 load change on the machine hits both; each case reports the median over blocks of the mean
 ``perf_counter_ns`` per call, and the median of the per-block ratios.
+
+``--worker-path`` adds the estimator's worker path (the round of ``musclemon.estimator.hot_path``:
+decode, stage, chains, round bodies, finish, encode) for ``--beds`` beds per round, process CPU per raw
+batch: two sets of beds, one whose chains get the revision's ``EjaemStream`` (and, during its rounds, its
+``process_many`` in place of ``musclemon.ejaem.stacked.process_many``), the same alternation.
 """
 
 from __future__ import annotations
@@ -105,11 +110,90 @@ def _cases(setup, beds: int, old_stream, old_many, new_stream, new_many):
     }
 
 
+def _worker_path(beds: int, blocks: int, old_stream, old_many) -> tuple[list[float], list[float]]:
+    """CPU ms per raw batch of the estimator's worker path, per block: (revision's EJAEM, working tree's)."""
+    import hashlib
+    from importlib.resources import files
+
+    import musclemon.ejaem.stacked as stacked
+    from musclemon.bedsetup import parse_setup
+    from musclemon.bus.service import Counters
+    from musclemon.estimator import hot_path
+    from musclemon.estimator.beds import BedState
+    from musclemon.estimator.service import real_chain_factory
+    from musclemon.messages import codec
+    from musclemon.messages import musclemon_pb2 as pb
+
+    per_block = 10
+    rounds = 30 + blocks * per_block
+    text = (files("musclemon") / "data" / "bed.toml").read_text()
+    setup = parse_setup(text)
+    forces = hot_path.simulated_forces(setup, (rounds + 10) * BATCH + 2000, 100.0)
+    msg = pb.Setup(
+        header=codec.make_header(pb.Setup, ward=hot_path.WARD, bed="b", source="acquisition/bench"),
+        toml=text,
+        sha256=hashlib.sha256(text.encode()).hexdigest(),
+        revision=1,
+    )
+
+    def raw(i: int, k: int) -> bytes:
+        f = forces[i % hot_path.N_SEEDS]
+        off = (i * 997 + k * BATCH) % (len(f) - BATCH)
+        seq = list(range(k * BATCH, (k + 1) * BATCH))
+        return codec.encode(
+            pb.RawBatch(
+                header=codec.make_header(
+                    pb.RawBatch, ward=hot_path.WARD, bed=f"b{i}", source="acquisition/bench", batch_seq=k
+                ),
+                nominal_rate_hz=100.0,
+                seq=seq,
+                t_device_ns=[q * DT_NS for q in seq],
+                t_host_ns=[hot_path.HOST_T0_NS + q * DT_NS for q in seq],
+                adc_counts=[0] * BATCH,
+                force_n=f[off : off + BATCH].tolist(),
+                flags=[0] * BATCH,
+            )
+        )
+
+    payloads = [[raw(i, k) for i in range(beds)] for k in range(rounds)]
+    sets = {}
+    for name in ("before", "after"):
+        sets[name] = [BedState(hot_path.WARD, f"b{i}", real_chain_factory, Counters()) for i in range(beds)]
+        for st in sets[name]:
+            st.on_setup(msg, via="bench")
+    new_many = stacked.process_many
+    done = {"before": 0, "after": 0}
+
+    def run(name: str, n: int) -> float:
+        stacked.process_many = old_many if name == "before" else new_many  # chain.process_many imports it per call
+        try:
+            t0 = time.process_time()
+            for _ in range(n):
+                hot_path._round(sets[name], payloads[done[name]])
+                done[name] += 1
+            return (time.process_time() - t0) / (n * beds) * 1e3
+        finally:
+            stacked.process_many = new_many
+
+    for name in sets:  # the first rounds build the chains at the batches' rate
+        run(name, 10)
+    for st in sets["before"]:
+        st.chain.ejaem = old_stream(setup, nominal_rate_hz=100.0)
+    for name in sets:
+        run(name, 10)
+    before, after = [], []
+    for _ in range(blocks):
+        before.append(run("before", per_block))
+        after.append(run("after", per_block))
+    return before, after
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--rev", default="cd303b5", help="the earlier revision (default cd303b5, before the one kernel)")
     p.add_argument("--beds", type=int, default=100, help="beds in the round (default 100)")
     p.add_argument("--blocks", type=int, default=20, help="alternating blocks per case (default 20)")
+    p.add_argument("--worker-path", action="store_true", help="also the estimator's worker path (slow)")
     args = p.parse_args(argv)
     from musclemon.bedsetup import load_setup
 
@@ -137,6 +221,14 @@ def main(argv: list[str] | None = None) -> int:
             lo, hi = np.percentile(ratio, [10, 90])
             print(f"| {case} | {np.median(b):.1f} | {np.median(a):.1f} | {np.median(ratio):.2f} ({lo:.2f}-{hi:.2f}) |")
             sys.stdout.flush()
+        if args.worker_path:
+            b, a = _worker_path(args.beds, args.blocks, old_stream, old_many)
+            ratio = np.array(a) / np.array(b)
+            lo, hi = np.percentile(ratio, [10, 90])
+            print(
+                f"| worker path, {args.beds} beds per round, CPU ms per raw batch | {np.median(b):.3f} |"
+                f" {np.median(a):.3f} | {np.median(ratio):.2f} ({lo:.2f}-{hi:.2f}) |"
+            )
     return 0
 
 
