@@ -452,24 +452,16 @@ def assemble(
     return EjaemResult(theta, omega, alpha, length, rate, force, -force * rate, flags)
 
 
-_TABLES: dict[tuple[EjaemConstants, ...], tuple[np.ndarray, int, bool]] = {}  # a round's beds → table
-
-
-def _table(consts: tuple[EjaemConstants, ...]) -> tuple[np.ndarray, int, bool]:
-    """The beds' constants as a (15 + n_coef, n_beds) table (coefficients zero-padded), the top degree,
-    and whether some bed's calibrated range starts above its slack threshold."""
-    got = _TABLES.get(consts)
-    if got is None:
-        width = max(len(c.vector) for c in consts)
-        table = np.zeros((width, len(consts)))
-        for k, c in enumerate(consts):
-            table[: len(c.vector), k] = c.vector
-        table.flags.writeable = False
-        got = (table, width - _COEF - 1, any(c.band.force_min_n > c.slack_force_n for c in consts))
-        if len(_TABLES) >= 256:  # compositions seen lately; a ward has few
-            _TABLES.clear()
-        _TABLES[consts] = got
-    return got
+def _table(consts: tuple[EjaemConstants, ...]) -> tuple[np.ndarray, int]:
+    """The beds' constants as a (15 + n_coef, n_beds) table (coefficients zero-padded) and the top degree."""
+    width = len(consts[0].vector)
+    if all(len(c.vector) == width for c in consts):  # bands of one degree: one concatenation
+        return np.concatenate([c.vector for c in consts]).reshape(len(consts), width).T, width - _COEF - 1
+    width = max(len(c.vector) for c in consts)
+    table = np.zeros((width, len(consts)))
+    for k, c in enumerate(consts):
+        table[: len(c.vector), k] = c.vector
+    return table, width - _COEF - 1
 
 
 @dataclass(frozen=True)
@@ -601,7 +593,8 @@ def step(
         n_window: int | np.ndarray = c0.n_window
         bed_of_row = None
     else:
-        table, degree, check_min = _table(cs)
+        table, degree = _table(cs)
+        check_min = True  # (whether some bed's range starts above its slack threshold: cheaper to look)
         bed_of_row = np.repeat(np.arange(n_beds), bed_sizes)
         rows = table[:, bed_of_row]
         gap_ns = np.array([c.gap_ns for c in cs], np.int64)[bed_of_row]
