@@ -43,6 +43,12 @@ def _grid(offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, float, np.n
     return _GRIDS[key]
 
 
+def _own_column(offsets: np.ndarray) -> slice | None:
+    """The column of offset 0 in a window (as a one-column slice), or None when the window lacks it."""
+    at = int(-offsets[0])
+    return slice(at, at + 1) if 0 <= at < len(offsets) and offsets[at] == 0 else None
+
+
 def window_samples(window_s: float, rate_hz: float) -> int:
     """Number of samples N of a window of ``window_s`` seconds at ``rate_hz`` (at least 3)."""
     return max(3, round(window_s * rate_hz) + 1)
@@ -52,7 +58,7 @@ def local_quadratic(
     t_ns: np.ndarray,
     y: np.ndarray,
     out_idx: np.ndarray,
-    lo: np.ndarray,
+    lo: np.ndarray | None,
     hi: np.ndarray,
     offsets: np.ndarray,
     scale_s: float,
@@ -71,7 +77,8 @@ def local_quadratic(
     out_idx : (k,) int ndarray
         Samples to evaluate at.
     lo, hi : (k,) int ndarray
-        Inclusive index range each output's window may use (its segment).
+        Inclusive index range each output's window may use (its segment). ``lo=None``: every window
+        ``out_idx + offsets`` lies inside its segment (the caller knows; nothing is checked).
     offsets : (n,) int ndarray
         Window offsets relative to the output sample, e.g. ``arange(-N + 1, 1)`` (endpoint) or
         ``arange(-h, h + 1)`` (centred).
@@ -101,7 +108,7 @@ def local_quadratic(
                 t_ns,
                 y,
                 out_idx[a : a + _CHUNK],
-                lo[a : a + _CHUNK],
+                None if lo is None else lo[a : a + _CHUNK],
                 hi[a : a + _CHUNK],
                 offsets,
                 scale_s,
@@ -111,25 +118,50 @@ def local_quadratic(
             for a in range(0, len(out_idx), _CHUNK)
         ]
         return tuple(np.concatenate([p[i] for p in parts]) for i in range(3))  # type: ignore[return-value]
-    idx = out_idx[:, None] + offsets[None, :]
-    full = bool((out_idx + offsets[0] >= lo).all() and (out_idx + offsets[-1] <= hi).all())
+    idx = out_idx[:, None] + offsets
+    # (ufunc reductions rather than ndarray.all/max/sum: the same arithmetic without the wrappers, which
+    # cost as much as the arithmetic on a live batch of 10 samples)
+    full = lo is None or (
+        bool(np.logical_and.reduce(out_idx + offsets[0] >= lo))
+        and ((hi is out_idx and offsets[-1] <= 0) or bool(np.logical_and.reduce(out_idx + offsets[-1] <= hi)))
+    )
     if not full:
         inside = (idx >= lo[:, None]) & (idx <= hi[:, None])
         idx = np.clip(idx, 0, len(y) - 1)
-    tau_ns = t_ns[idx] - t_ns[out_idx][:, None]
-    dy = y[idx] - y[out_idx][:, None]
+    t_win, y_win = t_ns[idx], y[idx]
+    own = _own_column(offsets)  # the output sample's column of its window, if it has one
+    if own is None:
+        tau_ns = t_win - t_ns[out_idx][:, None]
+        dy = y_win - y[out_idx][:, None]
+    else:
+        tau_ns = t_win - t_win[:, own]
+        dy = y_win - y_win[:, own]
     # Windows on a uniform grid: Savitzky-Golay weights (exactly the least-squares fit on that grid).
     h1, h2, col, o_ref, off_f = _grid(offsets)
     step_ns = tau_ns[:, col] / o_ref
-    dev = np.abs(tau_ns - off_f * step_ns[:, None]).max(axis=1)
+    dev = np.maximum.reduce(np.abs(tau_ns - off_f * step_ns[:, None]), axis=1)
     grid = dev <= grid_tol * step_ns
     if not full:
-        grid &= inside.all(axis=1)
-    if grid.all():
+        grid &= np.logical_and.reduce(inside, axis=1)
+    if np.logical_and.reduce(grid):
         step_s = step_ns * 1e-9
-        d1 = (dy * h1).sum(axis=1) / step_s
-        d2 = (dy * h2).sum(axis=1) / (step_s * step_s)
+        d1 = np.add.reduce(dy * h1, axis=1) / step_s
+        d2 = np.add.reduce(dy * h2, axis=1) / (step_s * step_s)
         return d1, d2, np.full(len(out_idx), len(offsets))
+    d1 = np.empty(len(out_idx))
+    d2 = np.empty(len(out_idx))
+    count = np.full(len(out_idx), len(offsets))
+    if np.logical_or.reduce(grid):
+        step_s = step_ns[grid] * 1e-9
+        d1[grid] = np.add.reduce(dy[grid] * h1, axis=1) / step_s
+        d2[grid] = np.add.reduce(dy[grid] * h2, axis=1) / (step_s * step_s)
+        # the other windows alone below: every operation is per window, so the same values
+        rest = np.flatnonzero(~grid)
+        tau_ns, dy = tau_ns[rest], dy[rest]
+        if not full:
+            inside = inside[rest]
+    else:
+        rest = slice(None)
     u = tau_ns * (1e-9 / scale_s)
     v = np.empty((5, *u.shape))  # w τ^k, k = 0..4, contiguous per power
     if full:
@@ -154,41 +186,16 @@ def local_quadratic(
     with np.errstate(invalid="ignore", divide="ignore"):  # det = 0 for windows of < 3 samples
         p1 = (s0 * (y1 * s4 - s3 * y2) - y0 * m01 + s2 * c12) / det
         p2 = (s0 * (s2 * y2 - y1 * s3) - s1 * c12 + y0 * m02) / det
-    count = s0.astype(np.int64)
-    if not full and np.any(count < max(3, min_quadratic)):
+    n_used = s0.astype(np.int64)
+    if not full and np.any(n_used < max(3, min_quadratic)):
         with np.errstate(invalid="ignore", divide="ignore"):
             lin = (s0 * y1 - s1 * y0) / (s0 * s2 - s1 * s1)
-        p1 = np.where(count >= max(3, min_quadratic), p1, np.where(count >= 2, lin, np.nan))
-        p2 = np.where(count >= 3, p2, np.nan)
-    d1 = p1 / scale_s
-    d2 = 2.0 * p2 / (scale_s * scale_s)
-    if grid.any():
-        step_s = step_ns[grid] * 1e-9
-        d1[grid] = (dy[grid] * h1).sum(axis=1) / step_s
-        d2[grid] = (dy[grid] * h2).sum(axis=1) / (step_s * step_s)
+        p1 = np.where(n_used >= max(3, min_quadratic), p1, np.where(n_used >= 2, lin, np.nan))
+        p2 = np.where(n_used >= 3, p2, np.nan)
+    d1[rest] = p1 / scale_s
+    d2[rest] = 2.0 * p2 / (scale_s * scale_s)
+    count[rest] = n_used
     return d1, d2, count
-
-
-def endpoint_on_grid(
-    t_ns: np.ndarray, y: np.ndarray, out_idx: np.ndarray | slice, idx: np.ndarray, offsets: np.ndarray
-) -> tuple[np.ndarray, np.ndarray] | None:
-    """:func:`local_quadratic` for full windows (``idx = out_idx[:, None] + offsets``, all inside ``y``)
-    when every window is on a uniform grid (same arithmetic, so the same bits); None when one is not.
-
-    The live EJAEM's steady state: every batch after warm-up, without the general function's checks.
-    ``out_idx`` may be a slice (consecutive outputs: a view instead of a gather).
-    """
-    tau_ns = t_ns[idx] - t_ns[out_idx][:, None]
-    h1, h2, col, o_ref, off_f = _grid(offsets)
-    step_ns = tau_ns[:, col] / o_ref
-    dev = np.maximum.reduce(np.abs(tau_ns - off_f * step_ns[:, None]), axis=1)
-    if not np.logical_and.reduce(dev <= GRID_TOL * step_ns):
-        return None
-    dy = y[idx] - y[out_idx][:, None]
-    step_s = step_ns * 1e-9
-    d1 = np.add.reduce(dy * h1, axis=1) / step_s  # ndarray.sum without its wrapper
-    d2 = np.add.reduce(dy * h2, axis=1) / (step_s * step_s)
-    return d1, d2
 
 
 def filter_weights(offsets: np.ndarray, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:
