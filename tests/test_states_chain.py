@@ -180,3 +180,43 @@ def test_empty_and_single_sample_batches(setup):
     r = chain.process(np.array([0], np.uint64), np.array([0], np.int64), np.array([5.0]))
     assert r.muscles.solver_status.tolist() == [so.SOLVED]  # θ known, no derivative yet: ω = α = 0, flagged
     assert r.muscles.flags[0] & pb.ESTIMATE_FLAG_WARMUP
+
+
+def test_a_bed_gets_the_same_bits_whatever_else_shares_its_round(setup, trial):
+    """process_many over rounds of varying composition (two patients, a bad batch in one round) gives each
+    bed exactly what it gets when it is alone: the one round path has no cross-bed arithmetic."""
+    from musclemon.bedsetup import parse_setup
+    from musclemon.model.chain import process_many
+
+    other = parse_setup(
+        EXAMPLE_SETUP.read_text()
+        .replace("body_mass_kg = 70.0", "body_mass_kg = 55.0")
+        .replace("forearm_rotation_deg = 0.0", "forearm_rotation_deg = -40.0")
+    )
+    t, _, f = trial
+    t_ns = np.round(t * 1e9).astype(np.int64)
+    bad = f.copy()
+    bad[100:104] = np.nan
+    streams = [(setup, f), (other, f), (setup, bad)]
+    alone = [BedChain(s, nominal_rate_hz=80.0) for s, _ in streams]
+    shared = [BedChain(s, nominal_rate_hz=80.0) for s, _ in streams]
+    rng = np.random.default_rng(3)
+    a = 0
+    while a < t.size:
+        b = min(t.size, a + int(rng.integers(1, 40)))
+        batches = [(np.arange(a, b, dtype=np.uint64), t_ns[a:b], x[a:b], None) for _, x in streams]
+        members = [k for k in range(3) if rng.random() < 0.7] or [0]
+        want = {k: alone[k].process(*batches[k]) for k in members}
+        got = dict(zip(members, process_many([shared[k] for k in members], [batches[k] for k in members]), strict=True))
+        for k in range(3):
+            if k not in members:  # it sits this round out in both worlds
+                alone[k].process(*batches[k])
+                process_many([shared[k]], [batches[k]])
+        for k in members:
+            for name in (*SERIES_FIELDS, "solver_status", "moment_residual_nm", "flags"):
+                np.testing.assert_array_equal(getattr(got[k].muscles, name), getattr(want[k].muscles, name), name)
+            np.testing.assert_array_equal(got[k].kinematics.theta_rad, want[k].kinematics.theta_rad)
+            assert [m.SerializeToString() for m in got[k].summaries] == [
+                m.SerializeToString() for m in want[k].summaries
+            ]
+        a = b
