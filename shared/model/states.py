@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import itertools
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, fields
 from typing import Literal
 
 import numpy as np
@@ -34,7 +34,7 @@ from musclemon.errors import ModelError
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.model import static_opt as so
 from musclemon.model.curves import HillCurves, default_curves
-from musclemon.model.hill import MuscleParameters, activation, fiber_state
+from musclemon.model.hill import FiberState, MuscleParameters, activation, fiber_state
 
 FLAG_ACTIVATION_CLIPPED = int(pb.ESTIMATE_FLAG_ACTIVATION_CLIPPED)
 FLAG_ANGLE_OUT_OF_RANGE = int(pb.ESTIMATE_FLAG_ANGLE_OUT_OF_RANGE)
@@ -371,7 +371,7 @@ class _Stage:
     inside: np.ndarray
     geometry: np.ndarray
     v_mt: np.ndarray
-    fibre: object
+    fibre: FiberState
     passive_mt: np.ndarray
     passive_over: np.ndarray
     problem: so.Problem
@@ -395,15 +395,8 @@ def _stage(preps: Sequence[PreparedModel], inputs: Sequence[KinematicsIn], opt: 
         theta = np.where(ok, theta, 0.5 * (c.theta_min_rad + c.theta_max_rad))
         omega, alpha, force = (np.where(ok, a, 0.0) for a in (omega, alpha, force))
 
-    # Ψ4 (eq. 7): each bed's own table
-    geo = np.concatenate(
-        [pr.geometry_columns(theta[a:b]) for pr, a, b in zip(preps, bounds[:-1], bounds[1:], strict=True)]
-    )
-    l_mt, r_axis, dl_dtheta = geo[:, 0:7], geo[:, 14:21], geo[:, 21:28]
-    v_mt = dl_dtheta * omega[:, None]  # eq. (9): dl_mt/dt = (dl_mt/dθ) ω
-
-    fs = fiber_state(l_mt, v_mt, p, preps[0].curves)  # eq. (6), (8), (9)
-    passive_mt = fs.passive_fiber_n * cos_p
+    geo, v_mt, fs, passive_mt = _kinematic(preps, c, bounds, theta, omega)
+    l_mt, r_axis = geo[:, 0:7], geo[:, 14:21]
 
     # eq. (5): Σ F_mt,i r'_i |e'_i| + M' = [I] α, i.e. the moments about the elbow axis, with the passive
     # part of F_mt known (ADR 0030)
@@ -426,6 +419,43 @@ def _stage(preps: Sequence[PreparedModel], inputs: Sequence[KinematicsIn], opt: 
     offset = passive_mt if opt.cost == "total" else np.zeros_like(upper)
     problem = so.Problem(r_axis, b, c.weight, np.zeros_like(upper), upper, offset)
     return _Stage(counts, c, ok, inputs_ok, inside, geo, v_mt, fs, passive_mt, passive_over, problem)
+
+
+def _kinematic(
+    preps: Sequence[PreparedModel], c: _Rows, bounds: np.ndarray, theta: np.ndarray, omega: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, FiberState, np.ndarray]:
+    """What depends on θ and ω only: geometry (eq. 7), dl_mt/dt, fibre state (eq. 6, 8, 9), passive F_mt.
+
+    A bed at rest (slack band: θ = θ0, ω = 0) sends the same θ and ω batch after batch; one bed's last
+    result is kept and handed out again (as copies: callers may write into what they get) when its θ and ω
+    are the same bytes.
+    """
+    memo_key = None
+    if len(preps) == 1:
+        memo_key = (theta.tobytes(), omega.tobytes())
+        last = preps[0].__dict__.get("_kinematic_memo")
+        if last is not None and last[0] == memo_key:
+            geo, v_mt, fs, passive_mt = last[1]
+            return geo.copy(), v_mt.copy(), FiberState(*(a.copy() for a in _fibre_arrays(fs))), passive_mt.copy()
+    # Ψ4 (eq. 7): each bed's own table
+    if len(preps) == 1:
+        geo = preps[0].geometry_columns(theta)
+    else:
+        geo = np.concatenate(
+            [pr.geometry_columns(theta[a:b]) for pr, a, b in zip(preps, bounds[:-1], bounds[1:], strict=True)]
+        )
+    v_mt = geo[:, 21:28] * omega[:, None]  # eq. (9): dl_mt/dt = (dl_mt/dθ) ω
+    fs = fiber_state(geo[:, 0:7], v_mt, c.params, preps[0].curves)  # eq. (6), (8), (9)
+    passive_mt = fs.passive_fiber_n * c.params.cos_pennation
+    if memo_key is not None:
+        kept = (geo.copy(), v_mt.copy(), FiberState(*(a.copy() for a in _fibre_arrays(fs))), passive_mt.copy())
+        preps[0].__dict__["_kinematic_memo"] = (memo_key, kept)
+    return geo, v_mt, fs, passive_mt
+
+
+def _fibre_arrays(fs: FiberState) -> tuple[np.ndarray, ...]:
+    """The arrays of a :class:`FiberState`, in field order."""
+    return tuple(getattr(fs, f.name) for f in fields(fs))
 
 
 def static_optimization_problems(
@@ -608,25 +638,32 @@ def integrate_work(
     """
     if len(carried) != len(batches):
         raise ModelError(f"{len(carried)} work states for {len(batches)} batches")
-    live = [k for k, bt in enumerate(batches) if bt.t_s.shape[0]]
-    results: list[tuple[np.ndarray, np.ndarray]] = [
-        (np.zeros((0, carried[k].work_j.shape[0])), np.zeros((0, carried[k].work_j.shape[0])))
-        for k in range(len(batches))
-    ]
+    results: list[tuple[np.ndarray, np.ndarray]] = [None] * len(batches)  # type: ignore[list-item]
     new_states = list(carried)
+    live = []
+    for k, bt in enumerate(batches):
+        if bt.t_s.shape[0]:
+            live.append(k)
+        else:
+            m = carried[k].work_j.shape[0]
+            results[k] = (np.zeros((0, m)), np.zeros((0, m)))
     if not live:
         return results, new_states
     cs = [carried[k] for k in live]
     bs = [batches[k] for k in live]
     m = cs[0].work_j.shape[0]
-    counts = np.array([b.t_s.shape[0] for b in bs], dtype=np.intp)
-    first = np.concatenate([[0], np.cumsum(counts)[:-1]])
-    last = first + counts - 1
-    t = np.concatenate([np.asarray(b.t_s, float) for b in bs])
-    power = np.concatenate([b.power_w for b in bs])
-    lm = np.concatenate([b.fiber_length_m for b in bs])
-    reset = np.concatenate([np.asarray(b.reset, bool) for b in bs])
-    no_inc = np.concatenate([np.asarray(b.no_increment, bool) for b in bs])
+    counts = [b.t_s.shape[0] for b in bs]
+    first = [0, *itertools.accumulate(counts)]
+    if len(bs) == 1:
+        b1 = bs[0]
+        t, power, lm = np.asarray(b1.t_s, float), b1.power_w, b1.fiber_length_m
+        reset, no_inc = np.asarray(b1.reset, bool), np.asarray(b1.no_increment, bool)
+    else:
+        t = np.concatenate([np.asarray(b.t_s, float) for b in bs])
+        power = np.concatenate([b.power_w for b in bs])
+        lm = np.concatenate([b.fiber_length_m for b in bs])
+        reset = np.concatenate([np.asarray(b.reset, bool) for b in bs])
+        no_inc = np.concatenate([np.asarray(b.no_increment, bool) for b in bs])
 
     # the previous sample of each row: the row before, or the bed's carried sample (none: itself, dt = 0)
     p_prev = np.empty_like(power)
@@ -634,9 +671,10 @@ def integrate_work(
     t_prev = np.empty_like(t)
     t_prev[1:] = t[:-1]
     for k, s in enumerate(cs):
+        j = first[k]
         have = s.last_power_w is not None
-        p_prev[first[k]] = s.last_power_w if have else power[first[k]]
-        t_prev[first[k]] = s.last_t_s if have else t[first[k]]
+        p_prev[j] = s.last_power_w if have else power[j]
+        t_prev[j] = s.last_t_s if have else t[j]
     dt = t - t_prev
     p_prev += power
     p_prev *= 0.5
@@ -649,33 +687,30 @@ def integrate_work(
     # a set runs from a set start (or the batch's first row) to the next: its running sum starts from 0 at
     # a set start and from the bed's carried work otherwise, and adds the increments in order
     work = np.empty_like(inc)
-    ref = np.empty_like(lm)
-    starts = np.flatnonzero(reset).tolist()
+    change = np.empty_like(lm)
+    starts = np.flatnonzero(reset).tolist() if reset.any() else []
     for k, s in enumerate(cs):
-        a0, b0 = int(first[k]), int(last[k]) + 1
+        a0, b0 = first[k], first[k + 1]
         cuts = [a0, *(j for j in starts if a0 < j < b0), b0]
+        ref = s.ref_length_m
         for lo_row, hi_row in itertools.pairwise(cuts):
-            if reset[lo_row]:
-                acc, ref_row = np.zeros(m), lm[lo_row]
-            else:
-                acc, ref_row = s.work_j, s.ref_length_m
             seg = np.empty((hi_row - lo_row + 1, m))
-            seg[0] = acc
+            if reset[lo_row]:
+                seg[0] = 0.0
+                ref = lm[lo_row]
+            else:
+                seg[0] = s.work_j
             seg[1:] = inc[lo_row:hi_row]
             np.cumsum(seg, axis=0, out=seg)
             work[lo_row:hi_row] = seg[1:]
-            ref[lo_row:hi_row] = ref_row
-    change = lm - ref
-
-    for k, bed in enumerate(live):
-        rows = slice(int(first[k]), int(last[k]) + 1)
-        results[bed] = (work[rows], change[rows])
-        p_last = power[last[k]]
+            np.subtract(lm[lo_row:hi_row], ref, out=change[lo_row:hi_row])
+        p_last = power[b0 - 1]
         finite = bool(np.isfinite(p_last).all())
-        new_states[bed] = WorkState(
-            work[last[k]].copy(),
+        new_states[live[k]] = WorkState(
+            work[b0 - 1].copy(),
             p_last.copy() if finite else None,
-            float(t[last[k]]) if finite else None,
-            ref[last[k]].copy(),
+            float(t[b0 - 1]) if finite else None,
+            np.array(ref, dtype=float, copy=True),
         )
+        results[live[k]] = (work[a0:b0], change[a0:b0])
     return results, new_states
