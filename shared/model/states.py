@@ -140,34 +140,6 @@ class MuscleStates:
         j = self.names.index(name)
         return {f: getattr(self, f)[:, j] for f in SERIES_FIELDS}
 
-    def rows(self, a: int, b: int) -> MuscleStates:
-        """Samples a..b−1 (views)."""
-        return MuscleStates(
-            self.names,
-            *(getattr(self, f)[a:b] for f in _ARRAY_FIELDS),
-        )
-
-
-_ARRAY_FIELDS = (
-    "mt_length_m",
-    "moment_arm_m",
-    "axis_moment_arm_m",
-    "mt_velocity_m_s",
-    "force_n",
-    "active_n",
-    "passive_n",
-    "fiber_length_m",
-    "fiber_velocity_m_s",
-    "activation",
-    "active_power_w",
-    "passive_power_w",
-    "work_j",
-    "fiber_length_change_m",
-    "solver_status",
-    "moment_residual_nm",
-    "flags",
-)
-
 
 @dataclass
 class PreparedModel:
