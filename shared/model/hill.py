@@ -194,7 +194,7 @@ def activation(active_fiber_n: np.ndarray, active_capacity_n: np.ndarray) -> tup
     cap = np.asarray(active_capacity_n, float)
     usable = cap > MIN_CAPACITY
     raw = f / np.where(usable, cap, 1.0)
-    if not usable.all():
+    if not np.logical_and.reduce(usable, axis=None):
         raw = np.where(usable, raw, np.where(f > 0, np.inf, 0.0))
     clipped = (raw > 1.0 + 1e-9) | (raw < -1e-9)
     np.maximum(raw, 0.0, out=raw)

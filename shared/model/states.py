@@ -269,7 +269,7 @@ def muscle_states_many(
 
 
 def _checked_inputs(k: int, kin: KinematicsIn) -> KinematicsIn:
-    theta, omega, alpha, force = (np.asarray(a, float).reshape(-1) for a in kin)
+    theta, omega, alpha, force = (a if a.ndim == 1 else a.reshape(-1) for a in (np.asarray(x, float) for x in kin))
     n = theta.shape[0]
     for name, a in (("omega_rad_s", omega), ("alpha_rad_s2", alpha), ("rope_force_n", force)):
         if a.shape != (n,):
@@ -352,8 +352,11 @@ class _Stage:
 def _stage(preps: Sequence[PreparedModel], inputs: Sequence[KinematicsIn], opt: ModelOptions) -> _Stage:
     """Geometry (eq. 7), fibre state (eq. 6, 8, 9) and the problem of eq. (5) over the stacked rows."""
     counts = np.array([kin[0].shape[0] for kin in inputs], dtype=np.intp)
-    bounds = np.concatenate([[0], np.cumsum(counts)])
-    theta, omega, alpha, force = (np.concatenate([kin[j] for kin in inputs]) for j in range(4))
+    bounds = np.array([0, *itertools.accumulate(counts.tolist())], dtype=np.intp)
+    if len(inputs) == 1:
+        theta, omega, alpha, force = inputs[0]
+    else:
+        theta, omega, alpha, force = (np.concatenate([kin[j] for kin in inputs]) for j in range(4))
     c = _row_constants(preps, counts)
     p = c.params
     cos_p = p.cos_pennation
@@ -363,7 +366,7 @@ def _stage(preps: Sequence[PreparedModel], inputs: Sequence[KinematicsIn], opt: 
     inputs_ok = np.isfinite(theta + omega + alpha + force)
     inside = (theta >= c.theta_min_rad) & (theta <= c.theta_max_rad)
     ok = inputs_ok & inside
-    if not ok.all():
+    if not np.logical_and.reduce(ok):
         theta = np.where(ok, theta, 0.5 * (c.theta_min_rad + c.theta_max_rad))
         omega, alpha, force = (np.where(ok, a, 0.0) for a in (omega, alpha, force))
 
@@ -492,11 +495,17 @@ def _rows_pass(preps: list[PreparedModel], inputs: list[KinematicsIn], opt: Mode
     active_fiber = x / cos_p
     a, clipped = activation(active_fiber, fs.active_capacity_n)
     flags = np.zeros(sg.ok.shape[0], dtype=np.uint32)
-    flags[sol.status == so.LEAST_VIOLATION] |= FLAG_LOAD_EXCEEDS_CAPACITY
-    flags[sol.status == so.FAILED] |= FLAG_SOLVER_FAILED
-    flags[clipped.any(axis=1)] |= FLAG_ACTIVATION_CLIPPED
-    flags[fs.fiber_length_invalid.any(axis=1)] |= FLAG_FIBER_LENGTH_INVALID
-    flags[sg.passive_over.any(axis=1)] |= FLAG_PASSIVE_EXCEEDS_BOUND
+    if np.logical_or.reduce(sol.status != so.SOLVED):
+        flags[sol.status == so.LEAST_VIOLATION] |= FLAG_LOAD_EXCEEDS_CAPACITY
+        flags[sol.status == so.FAILED] |= FLAG_SOLVER_FAILED
+    for rows_hit, flag in (
+        (clipped, FLAG_ACTIVATION_CLIPPED),
+        (fs.fiber_length_invalid, FLAG_FIBER_LENGTH_INVALID),
+        (sg.passive_over, FLAG_PASSIVE_EXCEEDS_BOUND),
+    ):
+        hit = np.logical_or.reduce(rows_hit, axis=1)
+        if np.logical_or.reduce(hit):
+            flags[hit] |= flag
     geo = sg.geometry
     values = {
         "mt_length_m": geo[:, 0:7],
@@ -514,7 +523,7 @@ def _rows_pass(preps: list[PreparedModel], inputs: list[KinematicsIn], opt: Mode
     }
     status = sol.status.astype(np.int32)
     resid = sol.moment_residual_nm
-    if not sg.ok.all():
+    if not np.logical_and.reduce(sg.ok):
         bad = ~sg.ok
         for arr in values.values():
             arr[bad] = np.nan
@@ -525,7 +534,7 @@ def _rows_pass(preps: list[PreparedModel], inputs: list[KinematicsIn], opt: Mode
         resid = np.where(sg.ok, resid, np.nan)
     m = geo.shape[1] // 4
     result = []
-    for a0, b0 in itertools.pairwise(np.concatenate([[0], np.cumsum(sg.counts)])):
+    for a0, b0 in itertools.pairwise([0, *itertools.accumulate(sg.counts.tolist())]):
         rows = slice(int(a0), int(b0))
         nk = int(b0 - a0)
         result.append(
@@ -652,15 +661,15 @@ def integrate_work(
     p_prev *= 0.5
     inc = p_prev * dt[:, None]
     bad = no_inc | reset | ~(dt > 0)
-    if not np.isfinite(np.add.reduce(inc, axis=1)).all():  # a finite row sum: every increment finite
-        bad |= ~np.isfinite(inc).all(axis=1)
+    if not np.logical_and.reduce(np.isfinite(np.add.reduce(inc, axis=1))):  # a finite row sum: all finite
+        bad |= ~np.logical_and.reduce(np.isfinite(inc), axis=1)
     inc[bad] = 0.0
 
     # a set runs from a set start (or the batch's first row) to the next: its running sum starts from 0 at
     # a set start and from the bed's carried work otherwise, and adds the increments in order
     work = np.empty_like(inc)
     change = np.empty_like(lm)
-    starts = np.flatnonzero(reset).tolist() if reset.any() else []
+    starts = np.flatnonzero(reset).tolist() if np.logical_or.reduce(reset) else []
     for k, s in enumerate(cs):
         a0, b0 = first[k], first[k + 1]
         cuts = [a0, *(j for j in starts if a0 < j < b0), b0]
@@ -677,7 +686,7 @@ def integrate_work(
             work[lo_row:hi_row] = seg[1:]
             np.subtract(lm[lo_row:hi_row], ref, out=change[lo_row:hi_row])
         p_last = power[b0 - 1]
-        finite = bool(np.isfinite(p_last).all())
+        finite = bool(np.logical_and.reduce(np.isfinite(p_last)))
         new_states[live[k]] = WorkState(
             work[b0 - 1].copy(),
             p_last.copy() if finite else None,
