@@ -402,11 +402,11 @@ def _kinematic(
     """What depends on θ and ω only: geometry (eq. 7), dl_mt/dt, fibre state (eq. 6, 8, 9), passive F_mt.
 
     A bed at rest (slack band: θ = θ0, ω = 0) sends the same θ and ω batch after batch; one bed's last
-    result is kept and handed out again (as copies: callers may write into what they get) when its θ and ω
-    are the same bytes.
+    resting result (every ω zero) is kept and handed out again, as copies (callers may write into what
+    they get), when its θ and ω are the same bytes.
     """
     memo_key = None
-    if len(preps) == 1:
+    if len(preps) == 1 and not np.logical_or.reduce(omega):
         memo_key = (theta.tobytes(), omega.tobytes())
         last = preps[0].__dict__.get("_kinematic_memo")
         if last is not None and last[0] == memo_key:
