@@ -250,3 +250,18 @@ def test_a_bed_gets_the_same_bits_whatever_else_shares_its_pass(prep):
         )[0]
         np.testing.assert_array_equal(res[k][0], w1)
         np.testing.assert_array_equal(res[k][1], c1)
+
+
+def test_a_resting_bed_gets_the_same_states_again_and_owns_them(prep):
+    """The rest memo (θ and ω unchanged, every ω zero) gives the values a fresh pass gives, in arrays the
+    caller may change without changing the next batch's."""
+    theta = np.full(10, math.radians(38.0))
+    zero = np.zeros(10)
+    force = np.linspace(0.0, 0.05, 10)
+    first = _run(prep, theta, zero, zero, force)
+    first.mt_length_m[:] = -1.0  # a caller writing into its result
+    first.passive_n[:] = -1.0
+    again = _run(prep, theta, zero, zero, force[::-1].copy())
+    fresh = _run(st.PreparedModel.from_model(prep.model, BED), theta, zero, zero, force[::-1].copy())
+    for name in (*st.SERIES_FIELDS, "solver_status", "flags", "moment_residual_nm"):
+        np.testing.assert_array_equal(getattr(again, name), getattr(fresh, name), err_msg=name)
