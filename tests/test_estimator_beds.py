@@ -14,10 +14,11 @@ import pytest
 
 from musclemon.bedsetup import load_setup
 from musclemon.bus.service import Counters
-from musclemon.estimator.beds import BedPhase, BedState, round_bodies
+from musclemon.estimator.beds import BedPhase, BedState, estimate_round
 from musclemon.estimator.outputs import MUSCLE_NAMES, ChainOutputError, muscle_batch, summary_messages
 from musclemon.estimator.sequence import SequenceTracker
 from musclemon.keys import Stream
+from musclemon.messages import batches as mb
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 
@@ -122,8 +123,8 @@ def test_batches_wait_for_the_setup_then_are_estimated_in_order(setup_text):
     assert [list(k.seq) for k in kin] == [list(range(10)), list(range(10, 20))]
     assert [k.header.batch_seq for k in kin] == [0, 1]
     assert all(k.header.mode == pb.GENERATION_MODE_TEST for k in kin)
-    assert [m.name for m in mus[0].muscles] == list(MUSCLE_NAMES)
-    assert len(mus[0].muscles[0].force_n) == 10
+    assert list(mus[0].muscle_names) == list(MUSCLE_NAMES)
+    assert len(mus[0].force_n) == 7 * 10
     theta = np.array(kin[1].theta_rad)
     assert np.all(np.isfinite(theta)) and np.all((theta > 0.5) & (theta < 2.7)), theta
     assert c.get("samples_out") == 20
@@ -266,42 +267,49 @@ def test_muscle_batch_layout_and_shape_errors():
     kw = dict(ward="w", bed="1", mode=1, batch_seq=0, device_session=0, seq=seq, t_device_ns=t, t_host_ns=t)
     msg = muscle_batch(muscles=_Muscles(3), flags=np.zeros(3, np.uint32), **kw)
     codec.decode(codec.encode(msg), pb.MuscleBatch)  # arrays consistent
-    assert list(msg.muscles[3].force_n) == [3.0, 10.0, 17.0], "column j of the (n, 7) arrays is muscle j"
+    assert list(msg.muscle_names) == list(MUSCLE_NAMES)
+    assert list(mb.muscle_series(msg, "BRA", "force_n")) == [3.0, 10.0, 17.0], "column j of the (n, 7) arrays is muscle j"
+    assert list(msg.force_n[:3]) == [0.0, 7.0, 14.0], "muscle-major: TRClg's three samples come first"
     with pytest.raises(ChainOutputError, match=r"mt_length_m has shape \(3, 6\), expected \(3, 7\)"):
         bad = _Muscles(3, 6)
         muscle_batch(muscles=bad, flags=np.zeros(3, np.uint32), **kw)
 
 
-@pytest.mark.parametrize("n", [0, 1, 10, 17, 300])
-def test_muscle_batch_wire_building_equals_the_protobuf_api(n):
-    """The series are written in wire format and parsed by the library: the same message, the same bytes."""
-    from musclemon.estimator.outputs import MUSCLE_FIELDS, OPTIONAL_MUSCLE_FIELDS
+@pytest.mark.parametrize("n", [1, 10, 17, 300])
+def test_muscle_batch_round_trips_every_array_bit_for_bit(n):
+    """What the estimator builds, encoded and decoded, gives back each (n, 7) array: NaN and -0.0 too."""
+    from musclemon.estimator.outputs import MUSCLE_FIELDS
 
     rng = np.random.default_rng(n)
     mus = _Muscles(n)
     for name in MUSCLE_FIELDS:
         a = rng.normal(size=(n, 7)) * 10.0 ** rng.integers(-6, 4)
-        if n:
-            a[0, 0], a[-1, -1] = np.nan, -0.0  # NaN and signed zero survive
+        a[0, 0], a[-1, -1] = np.nan, -0.0
         setattr(mus, name, a)
-    mus.fiber_length_change_m = rng.normal(size=(n, 7))
+    mus.solver_status = rng.integers(0, 5, n).astype(np.uint32)
     seq = np.arange(n, dtype=np.uint64)
     t = np.arange(n, dtype=np.int64) + 1
+    flags = rng.integers(0, 4096, n).astype(np.uint32)
     kw = dict(ward="w", bed="1", mode=1, batch_seq=4, device_session=2, seq=seq, t_device_ns=t, t_host_ns=t)
-    got = muscle_batch(muscles=mus, flags=np.zeros(n, np.uint32), **kw)
-    want = pb.MuscleBatch()
-    want.CopyFrom(got)
-    del want.muscles[:]
-    for j, name in enumerate(MUSCLE_NAMES):
-        want.muscles.add(
-            name=name, **{f: getattr(mus, f)[:, j].tolist() for f in MUSCLE_FIELDS + OPTIONAL_MUSCLE_FIELDS}
-        )
-    assert got.SerializeToString(deterministic=True) == want.SerializeToString(deterministic=True)
-    assert [s.name for s in got.muscles] == list(MUSCLE_NAMES)
+    got = codec.decode(codec.encode(muscle_batch(muscles=mus, flags=flags, **kw)), pb.MuscleBatch)
+    arrays = mb.muscle_arrays(got)
+    for name in MUSCLE_FIELDS:
+        assert arrays[name].tobytes() == np.asarray(getattr(mus, name), float).tobytes(), name
+    assert list(got.solver_status) == mus.solver_status.tolist() and list(got.flags) == flags.tolist()
+    assert len(got.force_n) == 7 * n
+
+
+def test_a_muscle_batch_without_the_optional_field_has_it_nan():
+    mus = _Muscles(2)
+    seq = np.arange(2, dtype=np.uint64)
+    kw = dict(ward="w", bed="1", mode=1, batch_seq=0, device_session=0, seq=seq, t_device_ns=seq + 1, t_host_ns=seq + 1)
+    msg = muscle_batch(muscles=mus, flags=np.zeros(2, np.uint32), **kw)
+    assert np.isnan(mb.muscle_arrays(msg, ["fiber_length_change_m"])["fiber_length_change_m"]).all()
+    assert len(msg.fiber_length_change_m) == 14
 
 
 @pytest.mark.parametrize("n", [0, 1, 10, 300])
-def test_kinematics_batch_wire_building_equals_the_protobuf_api(n):
+def test_kinematics_batch_holds_each_quantity_in_its_field(n):
     from musclemon.estimator.outputs import KINEMATICS_FIELDS, kinematics_batch
 
     rng = np.random.default_rng(n)
@@ -378,8 +386,6 @@ def test_coalesced_batches_publish_exactly_what_single_batches_do(setup_text):
 
 
 def test_a_stacked_round_of_beds_publishes_exactly_what_each_bed_alone_does(setup_text):
-    from musclemon.estimator.service import run_chains
-
     batches = _trial_batches(setup_text, 1200)
     beds = [str(k) for k in range(4)]
     alone = {b: BedState("w", b, real_factory, Counters()) for b in beds}
@@ -389,29 +395,31 @@ def test_a_stacked_round_of_beds_publishes_exactly_what_each_bed_alone_does(setu
             st.on_setup(_setup_msg(setup_text), via="query")
     want: list = []
     got: list = []
-    n_alone = n_together = 0
     for k in range(0, len(batches) - 8, 2):
         # each bed its own part of the trial, and bed 3 two batches a round (coalesced)
         msgs = {b: batches[k + 2 * i : k + 2 * i + (2 if b == "3" else 1)] for i, b in enumerate(beds)}
         for b in beds:
             want += alone[b].on_raw_batches(msgs[b])
-        staged = []
         for b in beds:
-            st = stacked[b].stage(msgs[b])
-            if st is None:  # the first batch tells the nominal rate: the chain is rebuilt, alone
-                n_alone += 1
-                got += stacked[b].on_raw_batches(msgs[b])
-            else:
-                staged.append((b, st))
-        results = run_chains([stacked[b].chain for b, _ in staged], [st.batch for _, st in staged])
-        bodies = round_bodies([(stacked[b], st, r) for (b, st), r in zip(staged, results, strict=True)])
-        n_together += sum(x is not None for x in bodies)
-        for (b, st), r, body in zip(staged, results, bodies, strict=True):
-            got += stacked[b].finish(st, r, body)
-    assert n_alone == len(beds)
-    assert n_together > 100, "the one-batch beds' bodies were built together"
+            stacked[b].received(msgs[b])
+        done = estimate_round([(stacked[b], msgs[b]) for b in beds])
+        assert not any(isinstance(d, Exception) for d in done)
+        for d in done:
+            got += d
     assert want and _by_stream(want) == _by_stream(got)
     assert [alone[b].counts for b in beds] == [stacked[b].counts for b in beds]
+
+
+def test_a_change_of_nominal_rate_in_a_round_rebuilds_the_chain_between_two_passes(setup_text):
+    bed = BedState("w", "1", real_factory, Counters())
+    bed.on_setup(_setup_msg(setup_text), via="query")
+    slow = _raw(10, 10)
+    slow.nominal_rate_hz = 50.0
+    outs = bed.on_raw_batches([_raw(0, 10), slow])
+    kin = [o.message for o in outs if o.stream == Stream.KINEMATICS]
+    assert [k.seq[0] for k in kin] == [0, 10], "both batches estimated, in order"
+    assert bed._chain_rate == 50.0
+    assert kin[1].flags[0] & pb.ESTIMATE_FLAG_GAP_BEFORE, "a rebuilt chain restarts its derivatives"
 
 
 def test_bed_going_offline_closes_its_set(setup_text):
@@ -454,78 +462,47 @@ def test_status_of_a_bed_without_setup_follows_its_liveliness():
     assert bed.status.text == "not estimated: no setup (no acquisition answered)"
 
 
-@pytest.mark.parametrize(
-    ("ward", "bed", "source", "t_ns", "mode", "batch_seq"),
-    [
-        ("w", "1", "estimator/a", 1_797_000_000_123_456_789, 1, 4),
-        ("ward-7", "", "", 0, 0, 0),  # defaults are left out, as proto3 does
-        ("é", "bed b", "s", -5, 2, 2**64 - 1),  # a negative time: ten bytes; the largest uint64
-        ("w", "x" * 200, "y" * 300, 1, 3, 127),  # lengths needing two-byte varints
-    ],
-)
-def test_header_wire_equals_the_protobuf_header(ward, bed, source, t_ns, mode, batch_seq):
-    from musclemon.estimator.outputs import header_wire, message_wire
-
-    for cls in (pb.KinematicsBatch, pb.MuscleBatch, pb.Summary):
-        want = codec.make_header(
-            cls, ward=ward, bed=bed, source=source, mode=mode, batch_seq=batch_seq, publish_time_ns=t_ns
-        )
-        got = header_wire(cls, ward=ward, bed=bed, source=source, publish_time_ns=t_ns, mode=mode, batch_seq=batch_seq)
-        assert got == want.SerializeToString(deterministic=True)
-        assert message_wire(got, b"") == cls(header=want).SerializeToString(deterministic=True)
-
-
 def test_outputs_payload_is_the_message_with_its_header_stamped():
-    """What the publisher puts: the parsed message with source and publish time, the body untouched."""
+    """What the publisher puts: the message with source and publish time, the rest untouched."""
     from musclemon.estimator.beds import Output
 
     msg = pb.Summary(
         header=codec.make_header(pb.Summary, ward="w", bed="3", mode=2, batch_seq=9, publish_time_ns=0),
         repetition=pb.RepetitionSummary(set_index=1, rep_index=2, peak_rope_force_n=12.5),
     )
-    out = Output.of(Stream.SUMMARY, msg, 77)
-    assert (out.ward, out.bed, out.mode, out.batch_seq, out.input_publish_time_ns) == ("w", "3", 2, 9, 77)
-    assert out.message == msg
+    want = pb.Summary()
+    want.CopyFrom(msg)
+    out = Output(Stream.SUMMARY, msg, 77)
     stamped = codec.decode(out.payload(source="estimator/x", publish_time_ns=123), pb.Summary)
-    msg.header.source, msg.header.publish_time_ns = "estimator/x", 123
-    assert stamped.SerializeToString() == msg.SerializeToString()
+    want.header.source, want.header.publish_time_ns = "estimator/x", 123
+    assert stamped.SerializeToString() == want.SerializeToString()
 
 
-def test_round_bodies_are_the_bytes_of_each_bed_alone_and_a_bad_result_stays_its_beds(setup_text):
-    """A round's bodies built together equal those built bed by bed (NaN, -0.0, gaps, flags ≥ 128 too);
-    a result of the wrong shape leaves the whole round to ``finish``, where only that bed fails."""
-    from musclemon.estimator.service import run_chains
+class _ShortChain:
+    """The real chain, but its muscle forces lose their last row (a chain bug the bed must contain)."""
 
-    rng = np.random.default_rng(7)
-    beds = [BedState("w", str(k), real_factory, Counters()) for k in range(5)]
-    twins = [BedState("w", str(k), real_factory, Counters()) for k in range(5)]
+    def __init__(self, setup, rate_hz=None) -> None:
+        self.inner = real_factory(setup, rate_hz)
+
+    def process(self, seq, t_device_ns, force_n, gap_before=None):
+        r = self.inner.process(seq, t_device_ns, force_n, gap_before=gap_before)
+        r.muscles.force_n = r.muscles.force_n[:-1]
+        return r
+
+
+def test_a_bad_result_in_a_round_stays_its_beds(setup_text):
+    """A chain result of the wrong shape fails that bed of the round only; the others publish as alone."""
+    beds = [BedState("w", str(k), _ShortChain if k == 1 else real_factory, Counters()) for k in range(4)]
+    twins = [BedState("w", str(k), real_factory, Counters()) for k in range(4)]
     for st in beds + twins:
         st.on_setup(_setup_msg(setup_text), via="query")
-    for st in beds + twins:
-        st.on_raw_batches([_raw(0, 10)])  # the first batch tells the rate: estimated alone
-    seq0 = 10
-    for _ in range(6):
-        msgs = [_raw(seq0 + (20 if k == 2 else 0), 10) for k in range(len(beds))]  # bed 2: a gap
-        staged = [st.stage([m]) for st, m in zip(beds, msgs, strict=True)]
-        twin_staged = [st.stage([m]) for st, m in zip(twins, msgs, strict=True)]
-        results = run_chains([st.chain for st in beds], [sg.batch for sg in staged])
-        for r in results:
-            r.muscles.force_n[0, 0] = np.nan
-            r.muscles.activation[-1, -1] = -0.0
-            r.kinematics.flags[3] |= int(rng.integers(128, 2048))
-        bodies = round_bodies([(st, sg, r) for st, sg, r in zip(beds, staged, results, strict=True)])
-        assert all(b is not None for b in bodies)
-        for st, tw, sg, tsg, r, body in zip(beds, twins, staged, twin_staged, results, bodies, strict=True):
-            assert st.finish(sg, r, body) == tw.finish(tsg, r)
-        seq0 += 10
-    assert [b.counts for b in beds] == [t.counts for t in twins]
-    # a chain result with 9 rows for a batch of 10 in the round: every bed to finish, bed 1 fails alone
-    msgs = [_raw(seq0 + (20 if k == 2 else 0), 10) for k in range(len(beds))]
-    staged = [st.stage([m]) for st, m in zip(beds, msgs, strict=True)]
-    results = run_chains([st.chain for st in beds], [sg.batch for sg in staged])
-    results[1].muscles.force_n = results[1].muscles.force_n[:9]
-    bodies = round_bodies([(st, sg, r) for st, sg, r in zip(beds, staged, results, strict=True)])
-    assert bodies == [None] * len(beds)
-    outs = [st.finish(sg, r, body) for st, sg, r, body in zip(beds, staged, results, bodies, strict=True)]
-    assert [len(o) >= 2 for o in outs] == [True, False, True, True, True]
-    assert beds[1].counts["chain_errors"] == 1 and "force_n has 9 samples" in beds[1].status.text
+    for seq0 in (0, 10, 20):
+        msgs = [_raw(seq0, 10) for _ in beds]
+        for st, m in zip(beds, msgs, strict=True):
+            st.received([m])
+        done = estimate_round([(st, [m]) for st, m in zip(beds, msgs, strict=True)])
+        assert done[1] == [], "bed 1's messages are not built"
+        for k in (0, 2, 3):
+            assert _by_stream(done[k]) == _by_stream(twins[k].on_raw(msgs[k]))
+    assert beds[1].counts["chain_errors"] == 3 and "force_n has 9 samples" in beds[1].status.text
+    assert all(b.counts["chain_errors"] == 0 for b in (beds[0], beds[2], beds[3]))

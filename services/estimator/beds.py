@@ -32,11 +32,11 @@ from google.protobuf.message import Message
 
 from musclemon.bedsetup import BedSetup, parse_setup
 from musclemon.bus.service import Counters
-from musclemon.contract import STREAM_TOPICS
 from musclemon.errors import SetupError
 from musclemon.estimator import outputs
 from musclemon.estimator.sequence import SequenceTracker
 from musclemon.keys import Stream
+from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 
 log = logging.getLogger(__name__)
@@ -66,47 +66,23 @@ class BedPhase(StrEnum):
 
 @dataclass(frozen=True)
 class Output:
-    """One message to publish on one of the bed's output streams, in wire format but for its header.
+    """One message to publish on one of the bed's output streams.
 
-    ``body`` is every field but the header (``outputs.kinematics_body`` …); the publisher adds the
-    header with its publish time and source (provenance, so not part of what a replay reproduces).
+    ``message`` has its header filled but for ``publish_time_ns`` and ``source``: the publisher stamps
+    those (provenance, so not part of what a replay reproduces). ``input_publish_time_ns`` is the raw
+    batch's publish time, for the latency figure.
     """
 
     stream: Stream
-    ward: str
-    bed: str
-    mode: int
-    batch_seq: int
-    body: bytes
+    message: Message
     input_publish_time_ns: int = 0
-
-    @classmethod
-    def of(cls, stream: Stream, message: Message, input_publish_time_ns: int = 0) -> Output:
-        """An output from a protobuf message (its header gives ward, bed, mode and batch_seq)."""
-        h = message.header  # type: ignore[attr-defined]
-        rest = type(message)()
-        rest.CopyFrom(message)
-        rest.ClearField("header")
-        body = rest.SerializeToString()
-        return cls(stream, h.ward, h.bed, int(h.mode), int(h.batch_seq), body, input_publish_time_ns)
 
     def payload(self, *, source: str, publish_time_ns: int) -> bytes:
         """The message's bytes with its header stamped (what goes on the bus)."""
-        head = outputs.header_wire(
-            STREAM_TOPICS[self.stream].message,
-            ward=self.ward,
-            bed=self.bed,
-            source=source,
-            publish_time_ns=publish_time_ns,
-            mode=self.mode,
-            batch_seq=self.batch_seq,
-        )
-        return outputs.message_wire(head, self.body)
-
-    @property
-    def message(self) -> Message:
-        """The message, parsed (publish time 0 and source empty: the publisher stamps those)."""
-        return STREAM_TOPICS[self.stream].message.FromString(self.payload(source="", publish_time_ns=0))
+        h = self.message.header  # type: ignore[attr-defined]
+        h.source = source
+        h.publish_time_ns = publish_time_ns
+        return codec.encode(self.message)
 
 
 @dataclass(frozen=True)
@@ -320,7 +296,12 @@ class BedState:
         self._serving_status()
         pending = list(self._pending)
         self._pending.clear()
-        return self._estimate(pending)
+        if not pending:
+            return []
+        got = estimate_round([(self, pending)])[0]  # counted as they arrived
+        if isinstance(got, Exception):
+            raise got
+        return got
 
     def _reject(self, rev: int, sha: str | None, why: str, via: str) -> None:
         self._count("setups_rejected")
@@ -334,26 +315,25 @@ class BedState:
         self._set_status(pb.LEVEL_ERROR, f"not estimated: setup revision {rev} ({via}) is not usable: {why}")
 
     def on_raw(self, msg: pb.RawBatch) -> list[Output]:
-        """Take one raw batch; returns the messages to publish (empty while there is no setup)."""
+        """Take one raw batch: a round of one (:func:`estimate_round`); the messages to publish."""
         return self.on_raw_batches([msg])
 
     def on_raw_batches(self, msgs: list[pb.RawBatch]) -> list[Output]:
-        """Take consecutive raw batches of this bed, estimated in as few chain calls as possible.
+        """Take consecutive raw batches of this bed as a round of one (:func:`estimate_round`).
 
         The chain is batch-invariant, and one output message is still built per input batch, so what
         is published does not depend on how many batches a busy worker hands in at once.
         """
+        self.received(msgs)
+        got = estimate_round([(self, msgs)])[0]
+        if isinstance(got, Exception):
+            raise got
+        return got
+
+    def received(self, msgs: list[pb.RawBatch]) -> None:
+        """Count raw batches as they arrive (``samples_in``), before their round (:func:`estimate_round`)."""
         for m in msgs:
             self._count("samples_in", len(m.seq))
-        if self.chain is None:
-            for m in msgs:
-                self._pending.append(m)
-            while len(self._pending) > self._max_pending:
-                self._pending.popleft()
-                self._count("unserved_batches")
-                self._tracker.mark_gap()
-            return []
-        return self._estimate(msgs)
 
     def mark_gap(self) -> None:
         """A batch of this bed was lost before it reached us (queue overflow): flag the next sample."""
@@ -370,7 +350,7 @@ class BedState:
             self._chain_failed(-1, exc)
             return []
 
-    # ---- estimation ------------------------------------------------------------------------------
+    # ---- estimation: a bed's part of a round (estimate_round) ---------------------------------------
 
     def _ensure_chain_rate(self, rate_hz: float) -> bool:
         """Rebuild the chain for the batch's nominal rate if it differs; False if that fails."""
@@ -388,28 +368,36 @@ class BedState:
         self._chain_used = False
         return True
 
-    def _estimate(self, msgs: list[pb.RawBatch]) -> list[Output]:
-        out: list[Output] = []
+    def stage(self, msgs: list[pb.RawBatch]) -> tuple[_Staged | None, list[pb.RawBatch]]:
+        """Take raw batches for this bed's chain call of a round; :meth:`finish` completes it.
+
+        Returns the call (None: nothing to estimate: no chain yet, so the batches wait; or every sample
+        a duplicate) and the batches left for the next round: those from a change of nominal rate on,
+        which needs the chain rebuilt after this call.
+        """
+        if self.chain is None:
+            self._pending.extend(msgs)
+            while len(self._pending) > self._max_pending:
+                self._pending.popleft()
+                self._count("unserved_batches")
+                self._tracker.mark_gap()
+            return None, []
         group: list[tuple[pb.RawBatch, _Kept]] = []
-        rate: float | None = None
-        for msg in msgs:
-            if len(msg.seq) == 0:
+        for i, m in enumerate(msgs):
+            n = len(m.seq)
+            if n == 0:
                 self._counters.add("empty_batches")
                 continue
-            r = float(msg.nominal_rate_hz) if msg.nominal_rate_hz > 0 else None
-            if group and r is not None and r != rate:
-                out.extend(self._run_group(group, rate))
-                group = []
-            if r is not None:
-                rate = r
-            elif rate is None:
-                rate = self._chain_rate
-            kept = self._split(msg)
+            rate = float(m.nominal_rate_hz)
+            if rate > 0 and rate != self._chain_rate:
+                if group:
+                    return _Staged.of(group), msgs[i:]
+                if not self._ensure_chain_rate(rate):
+                    return None, []
+            kept = self._split(m)
             if kept is not None:
-                group.append((msg, kept))
-        if group:
-            out.extend(self._run_group(group, rate))
-        return out
+                group.append((m, kept))
+        return (_Staged.of(group) if group else None), []
 
     def _split(self, msg: pb.RawBatch) -> _Kept | None:
         n = len(msg.seq)
@@ -435,49 +423,14 @@ class BedState:
             uncalibrated=bool(np.logical_and.reduce((kept_flags & pb.RAW_FLAG_UNCALIBRATED) != 0)),
         )
 
-    def _run_group(self, group: list[tuple[pb.RawBatch, _Kept]], rate: float | None) -> list[Output]:
-        if rate is not None and not self._ensure_chain_rate(rate):
-            return []
-        if self.chain is None:
-            return []
-        staged = _Staged.of(group)
-        try:
-            result = self.chain.process(staged.seq, staged.t_device_ns, staged.force_n, gap_before=staged.gap_before)
-        except Exception as exc:  # isolation: this bed's failure is counted, reported and contained
-            return self.finish(staged, exc)
-        return self.finish(staged, result)
-
-    # ---- a round of several beds (the service's stacked chain call) ---------------------------------
-
-    def stage(self, msgs: list[pb.RawBatch]) -> _Staged | None:
-        """Take consecutive raw batches for a chain call shared with other beds (:meth:`finish` completes it).
-
-        None when they need :meth:`on_raw_batches` instead (no chain yet, an empty batch, a new nominal
-        rate): nothing is taken then. A staged bed must be finished, with the chain's result or its error.
-        """
-        if self.chain is None or any(len(m.seq) == 0 for m in msgs):
-            return None
-        if any(m.nominal_rate_hz > 0 and float(m.nominal_rate_hz) != self._chain_rate for m in msgs):
-            return None
-        for m in msgs:
-            self._count("samples_in", len(m.seq))
-        group = [(m, k) for m in msgs if (k := self._split(m)) is not None]
-        return _Staged.of(group)
-
-    def finish(self, staged: _Staged, result: Any, bodies: list[tuple[bytes, bytes]] | None = None) -> list[Output]:
-        """The messages of a staged call from the chain's result, or the failure handling of its exception.
-
-        ``bodies``: the messages' bodies when :func:`round_bodies` built them with the other beds' (else
-        built here).
-        """
-        if not staged.group:
-            return []
+    def finish(self, staged: _Staged, result: Any) -> list[Output]:
+        """The messages of a staged call from the chain's result, or the failure handling of its exception."""
         if isinstance(result, Exception):
             self._chain_failed(int(staged.seq[0]), result)
             return []
         self._chain_used = True
         try:
-            built = self._messages(staged.group, result, bodies)
+            built = self._messages(staged.group, result)
         except Exception as exc:  # isolation: this bed's failure is counted, reported and contained
             self._chain_failed(int(staged.seq[0]), exc)
             return []
@@ -493,58 +446,43 @@ class BedState:
             getattr(self.chain, "names", None) or getattr(result.muscles, "names", None) or outputs.MUSCLE_NAMES
         )
 
-    @staticmethod
-    def _flags(group: list[tuple[pb.RawBatch, _Kept]], result: Any) -> tuple[np.ndarray, np.ndarray]:
-        """The (n,) flags of the kinematics and the muscles: the chain's, with the service's gap flags."""
+    def _messages(self, group: list[tuple[pb.RawBatch, _Kept]], result: Any) -> list[Output]:
+        """One KinematicsBatch and one MuscleBatch per raw batch of the call, then its summaries."""
+        kin, mus = result.kinematics, result.muscles
         gap = group[0][1].gap_before if len(group) == 1 else np.concatenate([k.gap_before for _, k in group])
         gap_bits = np.where(gap, GAP_FLAG, 0).astype(np.uint32)
-        kin_flags = np.asarray(result.kinematics.flags, dtype=np.uint32) | gap_bits
-        mus_flags = np.asarray(result.muscles.flags, dtype=np.uint32) | gap_bits
-        return kin_flags, mus_flags
-
-    @staticmethod
-    def _samples(msg: pb.RawBatch, kept: _Kept) -> bytes:
-        return outputs.samples_wire(int(msg.device_session), kept.seq, kept.t_device_ns, kept.t_host_ns)
-
-    def _bodies(self, group: list[tuple[pb.RawBatch, _Kept]], result: Any) -> list[tuple[bytes, bytes]]:
-        """Each raw batch's (KinematicsBatch, MuscleBatch) body, from its rows of the chain's result."""
-        kin = result.kinematics
-        mus = result.muscles
-        kin_flags, mus_flags = self._flags(group, result)
+        kin_flags = np.asarray(kin.flags, dtype=np.uint32) | gap_bits
+        mus_flags = np.asarray(mus.flags, dtype=np.uint32) | gap_bits
         names = self._names(result)
-        out: list[tuple[bytes, bytes]] = []
-        lo = 0
-        for msg, kept in group:
-            n = int(kept.seq.shape[0])
-            rows = slice(lo, lo + n)
-            samples = self._samples(msg, kept)
-            kin_body = outputs.kinematics_body(samples=samples, kinematics=kin, flags=kin_flags[rows], rows=rows, n=n)
-            mus_body = outputs.muscle_body(
-                samples=samples, muscles=mus, flags=mus_flags[rows], names=names, rows=rows, n=n
-            )
-            out.append((kin_body, mus_body))
-            lo += n
-        return out
-
-    def _messages(
-        self, group: list[tuple[pb.RawBatch, _Kept]], result: Any, bodies: list[tuple[bytes, bytes]] | None = None
-    ) -> list[Output]:
-        if bodies is None:
-            bodies = self._bodies(group, result)
         k_seq = self._out_seq[Stream.KINEMATICS]
         m_seq = self._out_seq[Stream.MUSCLES]
         out: list[Output] = []
-        for i, ((msg, _), (kin_body, mus_body)) in enumerate(zip(group, bodies, strict=True)):
-            mode = int(msg.header.mode)
+        lo = 0
+        for i, (msg, kept) in enumerate(group):
+            n = int(kept.seq.shape[0])
+            rows = slice(lo, lo + n)
+            lo += n
+            common = dict(
+                ward=self.ward,
+                bed=self.bed,
+                mode=int(msg.header.mode),
+                device_session=int(msg.device_session),
+                seq=kept.seq,
+                t_device_ns=kept.t_device_ns,
+                t_host_ns=kept.t_host_ns,
+                rows=rows,
+            )
             t_pub = int(msg.header.publish_time_ns)
-            out.append(Output(Stream.KINEMATICS, self.ward, self.bed, mode, k_seq + i, kin_body, t_pub))
-            out.append(Output(Stream.MUSCLES, self.ward, self.bed, mode, m_seq + i, mus_body, t_pub))
+            k = outputs.kinematics_batch(batch_seq=k_seq + i, kinematics=kin, flags=kin_flags[rows], **common)
+            m = outputs.muscle_batch(batch_seq=m_seq + i, muscles=mus, flags=mus_flags[rows], names=names, **common)
+            out.append(Output(Stream.KINEMATICS, k, t_pub))
+            out.append(Output(Stream.MUSCLES, m, t_pub))
         last = group[-1][0]
         self._last_mode = int(last.header.mode)
         summaries = self._summaries(
             getattr(result, "summaries", ()) or (), mode=self._last_mode, t_pub=int(last.header.publish_time_ns)
         )
-        failed = int(np.count_nonzero(np.asarray(result.muscles.solver_status) == pb.SOLVER_STATUS_FAILED))
+        failed = int(np.count_nonzero(np.asarray(mus.solver_status) == pb.SOLVER_STATUS_FAILED))
         # Only now, when every message is built, advance the counters (a failure above publishes nothing).
         self._out_seq[Stream.KINEMATICS] += len(group)
         self._out_seq[Stream.MUSCLES] += len(group)
@@ -557,7 +495,7 @@ class BedState:
         )
         self._out_seq[Stream.SUMMARY] += len(msgs)
         self._count("summaries", len(msgs))
-        return [Output.of(Stream.SUMMARY, m, t_pub) for m in msgs]
+        return [Output(Stream.SUMMARY, m, t_pub) for m in msgs]
 
     def _chain_failed(self, seq0: int, exc: Exception) -> None:
         self._count("chain_errors")
@@ -590,41 +528,62 @@ class BedState:
         return self.chain is not None
 
 
-def round_bodies(items: list[tuple[BedState, _Staged, Any]]) -> list[list[tuple[bytes, bytes]] | None]:
-    """The message bodies of a round's beds, (bed, staged, chain result or exception) each, built together.
+def run_chains(chains: list[Any], calls: list[tuple]) -> list[Any]:
+    """Each chain's result of its call, or its exception: the model's chains (``BedChain``) in one
+    :func:`musclemon.model.chain.process_many` (a bed's results do not depend on the others), any other
+    chain (a test's double) by its own ``process``."""
+    from musclemon.model.chain import BedChain, process_many
 
-    The beds with one raw batch of the same size and muscles (a round of a ward, nearly always) get their
-    doubles laid out in one array pass for all of them (:func:`outputs.kinematics_bodies`); the bodies are
-    the bytes :meth:`BedState.finish` would build bed by bed. None for a bed left to ``finish``: a failed
-    chain, several batches, or a result that does not fit (its error then raised where it belongs).
+    out: list[Any] = [None] * len(chains)
+    model = [k for k, c in enumerate(chains) if type(c) is BedChain]
+    if model:
+        for k, r in zip(model, process_many([chains[k] for k in model], [calls[k] for k in model]), strict=True):
+            out[k] = r
+    for k, c in enumerate(chains):
+        if out[k] is None and type(c) is not BedChain:
+            seq, t_ns, force, gap = calls[k]
+            try:
+                out[k] = c.process(seq, t_ns, force, gap_before=gap)
+            except Exception as exc:  # this bed's failure only
+                out[k] = exc
+    return out
+
+
+def estimate_round(work: list[tuple[BedState, list[pb.RawBatch]]]) -> list[list[Output] | Exception]:
+    """The one round path of the estimator: the raw batches of several beds, estimated together.
+
+    Each bed stages its batches (:meth:`BedState.stage`: sequence tracking, duplicates, gaps), the
+    staged beds' chains run in one :func:`run_chains` call, and each bed builds its messages from its
+    result (:meth:`BedState.finish`). A bed whose batches change nominal rate goes on in a next pass
+    with the rest. One bed is a round of one: every estimate goes this way
+    (docs/adr/0087-estimator-one-round-path.md).
+
+    Returns, per bed of ``work``, its messages to publish in order, or the exception that stopped it
+    (that bed only: the others are unaffected).
     """
-    out: list[list[tuple[bytes, bytes]] | None] = [None] * len(items)
-    by_layout: dict[tuple[int, tuple[str, ...]], list[int]] = {}
-    for i, (bed, staged, result) in enumerate(items):
-        if isinstance(result, Exception) or len(staged.group) != 1:
-            continue
-        try:
-            by_layout.setdefault((int(staged.seq.shape[0]), bed._names(result)), []).append(i)
-        except Exception:  # e.g. a result without muscles: finish reports it
-            continue
-    for (n, names), idx in by_layout.items():
-        if len(idx) < 2 or n == 0:
-            continue
-        try:
-            flags = [BedState._flags(items[i][1].group, items[i][2]) for i in idx]
-            samples = [BedState._samples(*items[i][1].group[0]) for i in idx]
-            kin = outputs.kinematics_bodies(
-                samples=samples, kinematics=[items[i][2].kinematics for i in idx], flags=[f[0] for f in flags], n=n
-            )
-            mus = outputs.muscle_bodies(
-                samples=samples,
-                muscles=[items[i][2].muscles for i in idx],
-                flags=[f[1] for f in flags],
-                names=names,
-                n=n,
-            )
-        except Exception:  # each bed alone then: its own error, in its own status
-            continue
-        for i, k, m in zip(idx, kin, mus, strict=True):
-            out[i] = [(k, m)]
+    out: list[list[Output] | Exception] = [[] for _ in work]
+    todo = list(enumerate(work))
+    while todo:
+        calls: list[tuple[int, BedState, _Staged]] = []
+        later: list[tuple[int, tuple[BedState, list[pb.RawBatch]]]] = []
+        for k, (bed, msgs) in todo:
+            try:
+                staged, rest = bed.stage(msgs)
+            except Exception as exc:  # this bed's failure only
+                out[k] = exc
+                continue
+            if staged is not None:
+                calls.append((k, bed, staged))
+            if rest:
+                later.append((k, (bed, rest)))
+        results = run_chains([bed.chain for _, bed, _ in calls], [st.batch for _, _, st in calls])
+        for (k, bed, st), result in zip(calls, results, strict=True):
+            done = out[k]
+            if isinstance(done, Exception):
+                continue
+            try:
+                done.extend(bed.finish(st, result))
+            except Exception as exc:
+                out[k] = exc
+        todo = [(k, w) for k, w in later if not isinstance(out[k], Exception)]
     return out

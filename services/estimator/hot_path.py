@@ -2,8 +2,8 @@
 
 ``python -m musclemon.estimator.hot_path --beds 10 --batches 2000`` builds ``--beds`` beds with the
 example setup and simulated patients, feeds them 10-sample raw batches, and times (process CPU) decode,
-:meth:`BedState.stage`, :func:`run_chains`, :func:`round_bodies`, :meth:`BedState.finish` and encoding,
-once with the beds sharing each round (the stacked pass) and once bed by bed. It prints one JSON
+:func:`estimate_round` (staging, the model's ``process_many``, building the messages) and encoding, once
+with the beds sharing each round (the stacked pass) and once bed by bed (rounds of one). It prints one JSON
 object; ``musclemon bench estimator`` shows it beside the service's own CPU per batch
 (docs/benchmarks.md).
 """
@@ -17,8 +17,8 @@ import time
 
 from musclemon.bedsetup import parse_setup
 from musclemon.bus.service import Counters
-from musclemon.estimator.beds import BedState, round_bodies
-from musclemon.estimator.service import real_chain_factory, run_chains
+from musclemon.estimator.beds import BedState, estimate_round
+from musclemon.estimator.service import real_chain_factory
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.tools.bench_estimator import N_SEEDS, WARD, simulated_forces
@@ -75,18 +75,12 @@ def measure(setup_text: str, *, beds: int, batches: int, rate_hz: float, batch_s
 
 def _round(states: list[BedState], payloads: list[bytes]) -> None:
     msgs = [codec.decode(p, pb.RawBatch) for p in payloads]
-    todo = []
     for st, m in zip(states, msgs, strict=True):
-        staged = st.stage([m])
-        if staged is None:  # the first batch tells the rate: that bed is served alone
-            for o in st.on_raw_batches([m]):
-                o.payload(source="estimator/bench", publish_time_ns=time.time_ns())
-        else:
-            todo.append((st, staged))
-    results = run_chains([st.chain for st, _ in todo], [sg.batch for _, sg in todo])
-    bodies = round_bodies([(st, sg, r) for (st, sg), r in zip(todo, results, strict=True)])
-    for (st, sg), r, body in zip(todo, results, bodies, strict=True):
-        for o in st.finish(sg, r, body):
+        st.received([m])
+    for got in estimate_round([(st, [m]) for st, m in zip(states, msgs, strict=True)]):
+        if isinstance(got, Exception):
+            raise got
+        for o in got:
             o.payload(source="estimator/bench", publish_time_ns=time.time_ns())
 
 

@@ -96,19 +96,10 @@ def build_parser() -> argparse.ArgumentParser:
         " time, so a quiet ward is not delayed (default 5 ms; 0: never wait)",
     )
     p.add_argument(
-        "--spin-busy-pct",
-        type=float,
-        default=100.0,
-        help="a round's wait for company spins (yielding the core to zenoh's threads) instead of sleeping"
-        " when the worker spent at least this share of the last half second in rounds: an idle core makes"
-        " the next round slower, by 20-40 %% on a VM, but spinning was not shown to help over 10 minutes"
-        " (default 100: always sleep; 0: always spin)",
-    )
-    p.add_argument(
         "--no-stacked",
         dest="stacked",
         action="store_false",
-        help="run each bed's muscle model on its own instead of all the round's beds in one stacked pass"
+        help="make each bed a round of its own instead of all the round's beds in one stacked model pass"
         " (the same outputs, bit for bit; more CPU: the benchmark's baseline)",
     )
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
@@ -134,8 +125,6 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
             parser.error(f"--{name.replace('_', '-')} must not be negative, got {getattr(args, name)}")
     if not 0 <= args.gather_ms <= 1000:
         parser.error(f"--gather-ms must be between 0 and 1000, got {args.gather_ms}")
-    if not 0 <= args.spin_busy_pct <= 100:
-        parser.error(f"--spin-busy-pct must be between 0 and 100, got {args.spin_busy_pct}")
     if args.gil_switch_interval_ms <= 0:
         parser.error(f"--gil-switch-interval-ms must be positive, got {args.gil_switch_interval_ms}")
     if args.queue_max_batches < 1:
@@ -156,7 +145,6 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         cache_batches=args.cache_batches,
         gil_switch_interval_s=args.gil_switch_interval_ms / 1e3,
         gather_s=args.gather_ms / 1e3,
-        spin_busy_share=args.spin_busy_pct / 100 if args.spin_busy_pct < 100 else float("inf"),
         stacked=args.stacked,
     )
 

@@ -13,8 +13,6 @@ start-up (docs/adr/0084-estimator-rounds-and-wire-outputs.md).
 from __future__ import annotations
 
 import logging
-import math
-import os
 import queue
 import threading
 import time
@@ -25,7 +23,7 @@ from typing import Any
 from musclemon import keys
 from musclemon.bus.service import Counters
 from musclemon.errors import DecodeError, KeyParseError
-from musclemon.estimator.beds import BedPhase, BedState, ChainFactory, round_bodies
+from musclemon.estimator.beds import BedPhase, BedState, ChainFactory, estimate_round
 from musclemon.estimator.health import SERVICE, Health
 from musclemon.estimator.publishing import BedPublishers, declare_publisher, stamp_and_put
 from musclemon.keys import Stream
@@ -47,27 +45,50 @@ MAX_EVENTS_PER_ROUND = 2000
 """Events taken from the queue per round of the worker (bounds the time before status and retries)."""
 
 
-def run_chains(chains: list[Any], batches: list[tuple]) -> list[Any]:
-    """Each chain's ``process`` of its batch (its result or its exception): the model chains
-    (``BedChain``) in one pass over all their rows (:func:`musclemon.model.chain.process_many`; a bed's
-    results do not depend on the others), other chains one by one."""
-    from musclemon.model.chain import BedChain, process_many
+@dataclass(frozen=True, slots=True)
+class RawIn:
+    """A raw batch taken from a ring; it arrived after ``arrived_after_s`` (monotonic s: the rings'
+    previous drain, since a ring cannot tell when)."""
 
-    out: list[Any] = [None] * len(chains)
-    real = [k for k, c in enumerate(chains) if type(c) is BedChain]
-    stacked = set(real)
-    for k, c in enumerate(chains):
-        if k in stacked:
-            continue
-        seq, t_ns, force, gap = batches[k]
-        try:
-            out[k] = c.process(seq, t_ns, force, gap_before=gap)
-        except Exception as exc:  # this bed's failure only
-            out[k] = exc
-    if real:
-        for k, r in zip(real, process_many([chains[k] for k in real], [batches[k] for k in real]), strict=True):
-            out[k] = r
-    return out
+    key: str
+    payload: bytes
+    arrived_after_s: float
+
+
+@dataclass(frozen=True, slots=True)
+class SetupUpdate:
+    """A Setup published on a bed's setup key."""
+
+    key: str
+    payload: bytes
+
+
+@dataclass(frozen=True, slots=True)
+class SetupReply:
+    """One reply to a setup query: the Setup's bytes, or None and the acquisition's error text."""
+
+    bed: str
+    payload: bytes | None
+    error: str
+
+
+@dataclass(frozen=True, slots=True)
+class SetupDone:
+    """A setup query ended (after its replies, or at its timeout)."""
+
+    bed: str
+
+
+@dataclass(frozen=True, slots=True)
+class Alive:
+    """An acquisition's liveliness token appeared (True) or went away (False)."""
+
+    key: str
+    alive: bool
+
+
+Event = RawIn | SetupUpdate | SetupReply | SetupDone | Alive
+"""What the worker takes, in order: raw batches from the rings, the rest from the callbacks' queue."""
 
 
 def real_chain_factory(setup: Any, nominal_rate_hz: float | None = None) -> Any:
@@ -105,7 +126,6 @@ class EstimatorConfig:
     cache_batches: int = 100
     gil_switch_interval_s: float | None = None
     gather_s: float = 0.005
-    spin_busy_share: float = math.inf  # never: sleeping is the default (ADR 0085)
     stacked: bool = True
     chain_factory: ChainFactory | None = field(default=None, repr=False)
 
@@ -134,7 +154,7 @@ class Estimator:
         self.counters = Counters()
         self.health = Health(ward=config.ward, instance=config.instance, counters=self.counters)
         self.factory: ChainFactory = config.chain_factory or real_chain_factory
-        self.q: queue.Queue[tuple] = queue.Queue()
+        self.q: queue.Queue[Event] = queue.Queue()
         self.beds: dict[str, _BedSlot] = {}
         self._key_bed: dict[str, str | None] = {}
         self._status_pub: Any = None
@@ -147,8 +167,6 @@ class Estimator:
         self._rate_t0 = time.monotonic()
         self._rate_hz = 0.0  # raw batches per second over the last half second or more
         self._drained_at = time.monotonic()  # when _take_raw last looked at the rings
-        self._busy_s = 0.0  # time in rounds since _rate_t0
-        self._busy_share = 0.0  # the worker's share of the last half second or more spent in rounds
         self._status_busy_s = 0.0  # time in rounds since the last status
         import zenoh
 
@@ -159,13 +177,13 @@ class Estimator:
     def _on_setup(self, sample: Any) -> None:
         try:
             if sample.kind == self._put_kind:
-                self.q.put_nowait(("setup", str(sample.key_expr), sample.payload.to_bytes()))
+                self.q.put_nowait(SetupUpdate(str(sample.key_expr), sample.payload.to_bytes()))
         except Exception:
             self.counters.add("callback_errors")
 
     def _on_alive(self, sample: Any) -> None:
         try:
-            self.q.put_nowait(("alive", str(sample.key_expr), sample.kind == self._put_kind))
+            self.q.put_nowait(Alive(str(sample.key_expr), sample.kind == self._put_kind))
         except Exception:
             self.counters.add("callback_errors")
 
@@ -175,15 +193,15 @@ class Estimator:
         def on_reply(reply: Any) -> None:
             try:
                 if reply.ok is not None:
-                    self.q.put_nowait(("setup_reply", bed, reply.ok.payload.to_bytes(), ""))
+                    self.q.put_nowait(SetupReply(bed, reply.ok.payload.to_bytes(), ""))
                 else:
-                    self.q.put_nowait(("setup_reply", bed, None, reply.err.payload.to_string()))
+                    self.q.put_nowait(SetupReply(bed, None, reply.err.payload.to_string()))
             except Exception:
                 self.counters.add("callback_errors")
 
         def on_done() -> None:
             try:
-                self.q.put_nowait(("setup_done", bed))
+                self.q.put_nowait(SetupDone(bed))
             except Exception:
                 self.counters.add("callback_errors")
 
@@ -252,7 +270,7 @@ class Estimator:
             raw = self._take_raw(MAX_EVENTS_PER_ROUND)
             if raw:
                 # every round waits for company until gather_s after its oldest batch can have arrived:
-                # a busy worker's rounds then stay as large as an idle worker's (docs/benchmarks.md)
+                # a busy worker's rounds then stay as large as an idle worker's (ADR 0087)
                 self._gather(raw[0])
                 events += self._take_control()
                 raw += self._take_raw(MAX_EVENTS_PER_ROUND - len(raw))
@@ -265,9 +283,7 @@ class Estimator:
             if events or raw:
                 t0 = time.monotonic()
                 self._handle_round(events + raw)
-                spent = time.monotonic() - t0
-                self._busy_s += spent
-                self._status_busy_s += spent
+                self._status_busy_s += time.monotonic() - t0
             now = time.monotonic()
             if now >= next_housekeeping:
                 self._retry_queries(now)
@@ -277,22 +293,18 @@ class Estimator:
                 next_status = now + self.cfg.status_period_s
         self._publish_status(time.monotonic(), final=True)
 
-    def _take_control(self) -> list[tuple]:
+    def _take_control(self) -> list[Event]:
         """The control events waiting (setup, query replies, liveliness), in their order."""
-        out: list[tuple] = []
+        out: list[Event] = []
         while True:
             try:
                 out.append(self.q.get_nowait())
             except queue.Empty:
                 return out
 
-    def _take_raw(self, limit: int) -> list[tuple]:
-        """Up to ``limit`` raw batches from the ring channels, as ``("raw", key, payload, arrived_after_s)``.
-
-        ``arrived_after_s`` is when the rings were last drained (monotonic s): each batch taken now
-        arrived after it, and a ring cannot tell when.
-        """
-        out: list[tuple] = []
+    def _take_raw(self, limit: int) -> list[Event]:
+        """Up to ``limit`` raw batches from the ring channels, stamped with the rings' previous drain."""
+        out: list[Event] = []
         now = time.monotonic()
         arrived_after, self._drained_at = self._drained_at, now
         for sub in self._raw_subs:
@@ -301,71 +313,64 @@ class Estimator:
                     sample = sub.try_recv()
                     if sample is None:
                         break
-                    out.append(("raw", str(sample.key_expr), sample.payload.to_bytes(), arrived_after))
+                    out.append(RawIn(str(sample.key_expr), sample.payload.to_bytes(), arrived_after))
                 except Exception:  # a sample zenoh cannot hand over: counted, the others go on
                     self.counters.add("callback_errors")
                     log.exception("estimator: taking a raw batch failed")
                     break
         return out
 
-    def _gather(self, first: tuple) -> None:
+    def _gather(self, first: Event) -> None:
         """Let the round wait for more beds' batches, until ``gather_s`` after ``first`` can have arrived.
 
         Only when the input rate says at least :data:`GATHER_MIN_EXPECTED` more batches will arrive in
         that time: then the round's beds share one stacked model pass, which costs far less CPU per
-        batch than small rounds (docs/benchmarks.md); a quiet ward is not delayed for nothing. The wait
-        counts from the earliest moment ``first`` can have arrived (the rings' previous drain), so no
-        batch waits longer than ``gather_s`` for company: batches found after a long round go at once,
-        those found after a short one wait only for the rest of the window, and a busy worker's rounds
-        stay as large as an idle one's instead of shrinking to one or two batches.
+        batch than small rounds; a quiet ward is not delayed for nothing. The wait counts from the
+        earliest moment ``first`` can have arrived (the rings' previous drain), so no batch waits
+        longer than ``gather_s`` for company, and a batch found after a round longer than that goes at
+        once (docs/adr/0087-estimator-one-round-path.md).
         """
         now = time.monotonic()
         if now - self._rate_t0 >= 0.5:
             self._rate_hz = self._arrivals / (now - self._rate_t0)
-            self._busy_share = self._busy_s / (now - self._rate_t0)
-            self._arrivals, self._busy_s, self._rate_t0 = 0, 0.0, now
-        if first[0] != "raw" or self.cfg.gather_s <= 0:
+            self._arrivals, self._rate_t0 = 0, now
+        if not isinstance(first, RawIn) or self.cfg.gather_s <= 0:
             return
         if self._rate_hz * self.cfg.gather_s < GATHER_MIN_EXPECTED:
             return
-        wait = first[3] + self.cfg.gather_s - now
-        if wait <= 0:
-            return
-        if self._busy_share >= self.cfg.spin_busy_share:
-            # a busy worker does not let its core go idle for a window: on a VM the idle vCPU halts and
-            # the next round runs 20-40 % slower (cold caches, docs/benchmarks.md); zenoh's threads
-            # still get the core whenever they are ready (each turn yields it)
-            end = now + wait
-            while time.monotonic() < end and not self.stop.is_set():
-                os.sched_yield()
-            return
-        self.stop.wait(wait)
+        wait = first.arrived_after_s + self.cfg.gather_s - now
+        if wait > 0:
+            self.stop.wait(wait)
 
-    def _handle_round(self, events: list[tuple]) -> None:
-        """Handle events in order; consecutive raw batches are grouped per bed (one chain call each)."""
+    def _handle_round(self, events: list[Event]) -> None:
+        """Handle events in order; the raw batches between two control events form one round."""
         raw: dict[str, list[pb.RawBatch]] = {}
         for ev in events:
-            if ev[0] == "raw":
-                self._arrivals += 1
-                try:
-                    got = self._decode_raw(ev[1], ev[2])
-                except Exception:
-                    self.counters.add("worker_errors")
-                    log.exception("estimator: raw batch on %s failed", ev[1])
-                    continue
-                if got is not None:
-                    raw.setdefault(got[0], []).append(got[1])
-                continue
-            if raw:
-                self._estimate_round(raw)
-                raw = {}
-            self._handle(ev)
+            match ev:
+                case RawIn(key, payload, _):
+                    self._arrivals += 1
+                    try:
+                        got = self._decode_raw(key, payload)
+                    except Exception:
+                        self.counters.add("worker_errors")
+                        log.exception("estimator: raw batch on %s failed", key)
+                        continue
+                    if got is not None:
+                        raw.setdefault(got[0], []).append(got[1])
+                case _:
+                    if raw:  # a control event (a new setup, a bed leaving) applies after the batches before it
+                        self._estimate_round(raw)
+                        raw = {}
+                    self._handle(ev)
         if raw:
             self._estimate_round(raw)
 
     def _estimate_round(self, raw: dict[str, list[pb.RawBatch]]) -> None:
-        """Estimate a round's raw batches: the beds' model chains in one stacked call, then publish bed by bed."""
-        staged: list[tuple[_BedSlot, Any]] = []
+        """One round: every bed's batches through :func:`estimate_round`, then published bed by bed.
+
+        ``stacked`` False (``--no-stacked``, the benchmark's baseline) makes each bed a round of one.
+        """
+        work: list[tuple[_BedSlot, list[pb.RawBatch]]] = []
         for bed, msgs in raw.items():
             try:
                 slot = self._slot(bed)
@@ -373,44 +378,41 @@ class Estimator:
                 self.counters.add("batches_in", len(msgs))
                 if len(msgs) > 1:
                     self.counters.add("coalesced_batches", len(msgs) - 1)
-                st = slot.state.stage(msgs) if self.cfg.stacked else None
-                if st is None:
-                    self._publish(slot, slot.state.on_raw_batches(msgs))
-                elif st.group:
-                    staged.append((slot, st))
-                else:  # every sample a duplicate: nothing to estimate, the counts may have changed
-                    self._publish(slot, [])
+                slot.state.received(msgs)
+                work.append((slot, msgs))
             except Exception:  # never let one bed stop the worker
                 self.counters.add("worker_errors")
                 log.exception("estimator: bed %s failed", bed)
-        if not staged:
-            return
-        results = run_chains([slot.state.chain for slot, _ in staged], [st.batch for _, st in staged])
-        if len(staged) > 1:
-            self.counters.add("stacked_batches", len(staged))
-        # the beds' message bodies in one pass as well, then each bed's messages, published bed by bed
-        bodies = round_bodies([(slot.state, st, r) for (slot, st), r in zip(staged, results, strict=True)])
-        for (slot, st), result, body in zip(staged, results, bodies, strict=True):
-            try:
-                self._publish(slot, slot.state.finish(st, result, body))
-            except Exception:
-                self.counters.add("worker_errors")
-                log.exception("estimator: bed %s failed", slot.state.bed)
+        groups = [work] if self.cfg.stacked else [[w] for w in work]
+        for group in groups:
+            if len(group) > 1:
+                self.counters.add("stacked_batches", len(group))
+            done = estimate_round([(slot.state, msgs) for slot, msgs in group])
+            for (slot, _), got in zip(group, done, strict=True):
+                if isinstance(got, Exception):
+                    self.counters.add("worker_errors")
+                    log.error("estimator: bed %s failed: %s: %s", slot.state.bed, type(got).__name__, got)
+                    got = []
+                try:
+                    self._publish(slot, got)
+                except Exception:
+                    self.counters.add("worker_errors")
+                    log.exception("estimator: publishing bed %s failed", slot.state.bed)
 
-    def _handle(self, ev: tuple) -> None:
+    def _handle(self, ev: Event) -> None:
         try:
-            kind = ev[0]
-            if kind == "setup":
-                self._handle_setup_update(ev[1], ev[2])
-            elif kind == "setup_reply":
-                self._handle_setup_reply(ev[1], ev[2], ev[3])
-            elif kind == "setup_done":
-                self._handle_setup_done(ev[1])
-            elif kind == "alive":
-                self._handle_alive(ev[1], ev[2])
+            match ev:
+                case SetupUpdate(key, payload):
+                    self._handle_setup_update(key, payload)
+                case SetupReply(bed, payload, error):
+                    self._handle_setup_reply(bed, payload, error)
+                case SetupDone(bed):
+                    self._handle_setup_done(bed)
+                case Alive(key, alive):
+                    self._handle_alive(key, alive)
         except Exception:  # never let one event stop the worker
             self.counters.add("worker_errors")
-            log.exception("estimator: event %s failed", ev[0])
+            log.exception("estimator: event %s failed", type(ev).__name__)
 
     def _bed_of(self, key: str, stream: Stream) -> str | None:
         """The bed of a concrete key, if it is this stream of a bed in the shard (cached per key)."""

@@ -16,7 +16,10 @@ from google.protobuf.message import Message
 from musclemon.errors import DecodeError
 from musclemon.messages import musclemon_pb2 as pb
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+"""The contract's version: ``Header.schema_version`` and the proto package ``musclemon.v<N>``."""
+PACKAGE = pb.DESCRIPTOR.package
+"""The proto package this musclemon reads and writes, e.g. ``musclemon.v2``."""
 MAX_PAYLOAD_BYTES = 16 * 1024 * 1024
 """Refuse anything larger before parsing: a batch of 1 s at 1 kHz is about 100 kB."""
 
@@ -39,9 +42,28 @@ _BATCH_ARRAYS: dict[str, tuple[str, ...]] = {
     ),
     "MuscleBatch": ("seq", "t_device_ns", "t_host_ns", "solver_status", "moment_residual_nm", "flags"),
 }
-_SERIES_ARRAYS = tuple(
-    f.name for f in pb.MuscleSeries.DESCRIPTOR.fields if f.is_repeated
+_MUSCLE_ARRAYS = tuple(
+    f.name
+    for f in pb.MuscleBatch.DESCRIPTOR.fields
+    if f.is_repeated and f.name not in _BATCH_ARRAYS["MuscleBatch"] and f.name != "muscle_names"
 )
+"""The MuscleBatch fields with one value per muscle and sample (muscle-major)."""
+
+
+def package_of(type_name: str) -> str:
+    """The package of a full message type name: ``musclemon.v1.RawBatch`` → ``musclemon.v1``."""
+    return type_name.rpartition(".")[0]
+
+
+def version_mismatch(type_name: str) -> str | None:
+    """Why a message type of another musclemon schema version cannot be read here, or None.
+
+    ``musclemon.v1.RawBatch`` gives "schema musclemon.v1; this musclemon reads musclemon.v2".
+    """
+    pkg = package_of(type_name)
+    if pkg != PACKAGE and pkg.startswith("musclemon.v"):
+        return f"schema {pkg}; this musclemon reads {PACKAGE}"
+    return None
 
 
 def message_types() -> list[type[Message]]:
@@ -104,6 +126,8 @@ def decode(payload: bytes | bytearray | memoryview, cls: type[M], *, key: str | 
         env = None  # the body parse below names the problem
     if env is not None and env.HasField("header"):
         h = env.header
+        if h.message_type != expected and (why := version_mismatch(h.message_type)) is not None:
+            raise DecodeError(f"payload is a {h.message_type} of {why}", key=key, expected=expected)
         if h.message_type != expected:
             raise DecodeError(
                 f"payload is a {h.message_type or 'message of unknown type'!s}", key=key, expected=expected
@@ -137,13 +161,15 @@ def _check_arrays(msg: Message, *, key: str | None, expected: str) -> None:
         if m != n:
             raise DecodeError(f"array {f} has {m} elements but seq has {n} (truncated?)", key=key, expected=expected)
     if name == "MuscleBatch":
-        for s in msg.muscles:  # type: ignore[attr-defined]
-            for f in _SERIES_ARRAYS:
-                m = len(getattr(s, f))
-                if m != n:
-                    raise DecodeError(
-                        f"muscle {s.name!r} array {f} has {m} elements but seq has {n}", key=key, expected=expected
-                    )
+        muscles = len(msg.muscle_names)  # type: ignore[attr-defined]
+        for f in _MUSCLE_ARRAYS:
+            m = len(getattr(msg, f))
+            if m != muscles * n:
+                raise DecodeError(
+                    f"array {f} has {m} elements but {muscles} muscles × {n} samples need {muscles * n}",
+                    key=key,
+                    expected=expected,
+                )
     if name == "RawBatch":
         # min() and any(map()) run in C; the loops only name the first bad sample
         if min(msg.t_host_ns) <= 0:  # type: ignore[attr-defined]

@@ -190,9 +190,14 @@ class KinematicsBatch(_message.Message):
     flags: _containers.RepeatedScalarFieldContainer[int]
     def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., device_session: _Optional[int] = ..., seq: _Optional[_Iterable[int]] = ..., t_device_ns: _Optional[_Iterable[int]] = ..., t_host_ns: _Optional[_Iterable[int]] = ..., theta_rad: _Optional[_Iterable[float]] = ..., omega_rad_s: _Optional[_Iterable[float]] = ..., alpha_rad_s2: _Optional[_Iterable[float]] = ..., band_length_m: _Optional[_Iterable[float]] = ..., band_rate_m_s: _Optional[_Iterable[float]] = ..., rope_force_n: _Optional[_Iterable[float]] = ..., rope_power_w: _Optional[_Iterable[float]] = ..., flags: _Optional[_Iterable[int]] = ...) -> None: ...
 
-class MuscleSeries(_message.Message):
-    __slots__ = ("name", "mt_length_m", "moment_arm_m", "force_n", "active_n", "passive_n", "fiber_length_m", "fiber_velocity_m_s", "activation", "active_power_w", "passive_power_w", "work_j", "fiber_length_change_m")
-    NAME_FIELD_NUMBER: _ClassVar[int]
+class MuscleBatch(_message.Message):
+    __slots__ = ("header", "device_session", "seq", "t_device_ns", "t_host_ns", "muscle_names", "mt_length_m", "moment_arm_m", "force_n", "active_n", "passive_n", "fiber_length_m", "fiber_velocity_m_s", "activation", "active_power_w", "passive_power_w", "work_j", "fiber_length_change_m", "solver_status", "moment_residual_nm", "flags")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    DEVICE_SESSION_FIELD_NUMBER: _ClassVar[int]
+    SEQ_FIELD_NUMBER: _ClassVar[int]
+    T_DEVICE_NS_FIELD_NUMBER: _ClassVar[int]
+    T_HOST_NS_FIELD_NUMBER: _ClassVar[int]
+    MUSCLE_NAMES_FIELD_NUMBER: _ClassVar[int]
     MT_LENGTH_M_FIELD_NUMBER: _ClassVar[int]
     MOMENT_ARM_M_FIELD_NUMBER: _ClassVar[int]
     FORCE_N_FIELD_NUMBER: _ClassVar[int]
@@ -205,7 +210,15 @@ class MuscleSeries(_message.Message):
     PASSIVE_POWER_W_FIELD_NUMBER: _ClassVar[int]
     WORK_J_FIELD_NUMBER: _ClassVar[int]
     FIBER_LENGTH_CHANGE_M_FIELD_NUMBER: _ClassVar[int]
-    name: str
+    SOLVER_STATUS_FIELD_NUMBER: _ClassVar[int]
+    MOMENT_RESIDUAL_NM_FIELD_NUMBER: _ClassVar[int]
+    FLAGS_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    device_session: int
+    seq: _containers.RepeatedScalarFieldContainer[int]
+    t_device_ns: _containers.RepeatedScalarFieldContainer[int]
+    t_host_ns: _containers.RepeatedScalarFieldContainer[int]
+    muscle_names: _containers.RepeatedScalarFieldContainer[str]
     mt_length_m: _containers.RepeatedScalarFieldContainer[float]
     moment_arm_m: _containers.RepeatedScalarFieldContainer[float]
     force_n: _containers.RepeatedScalarFieldContainer[float]
@@ -218,29 +231,10 @@ class MuscleSeries(_message.Message):
     passive_power_w: _containers.RepeatedScalarFieldContainer[float]
     work_j: _containers.RepeatedScalarFieldContainer[float]
     fiber_length_change_m: _containers.RepeatedScalarFieldContainer[float]
-    def __init__(self, name: _Optional[str] = ..., mt_length_m: _Optional[_Iterable[float]] = ..., moment_arm_m: _Optional[_Iterable[float]] = ..., force_n: _Optional[_Iterable[float]] = ..., active_n: _Optional[_Iterable[float]] = ..., passive_n: _Optional[_Iterable[float]] = ..., fiber_length_m: _Optional[_Iterable[float]] = ..., fiber_velocity_m_s: _Optional[_Iterable[float]] = ..., activation: _Optional[_Iterable[float]] = ..., active_power_w: _Optional[_Iterable[float]] = ..., passive_power_w: _Optional[_Iterable[float]] = ..., work_j: _Optional[_Iterable[float]] = ..., fiber_length_change_m: _Optional[_Iterable[float]] = ...) -> None: ...
-
-class MuscleBatch(_message.Message):
-    __slots__ = ("header", "device_session", "seq", "t_device_ns", "t_host_ns", "muscles", "solver_status", "moment_residual_nm", "flags")
-    HEADER_FIELD_NUMBER: _ClassVar[int]
-    DEVICE_SESSION_FIELD_NUMBER: _ClassVar[int]
-    SEQ_FIELD_NUMBER: _ClassVar[int]
-    T_DEVICE_NS_FIELD_NUMBER: _ClassVar[int]
-    T_HOST_NS_FIELD_NUMBER: _ClassVar[int]
-    MUSCLES_FIELD_NUMBER: _ClassVar[int]
-    SOLVER_STATUS_FIELD_NUMBER: _ClassVar[int]
-    MOMENT_RESIDUAL_NM_FIELD_NUMBER: _ClassVar[int]
-    FLAGS_FIELD_NUMBER: _ClassVar[int]
-    header: Header
-    device_session: int
-    seq: _containers.RepeatedScalarFieldContainer[int]
-    t_device_ns: _containers.RepeatedScalarFieldContainer[int]
-    t_host_ns: _containers.RepeatedScalarFieldContainer[int]
-    muscles: _containers.RepeatedCompositeFieldContainer[MuscleSeries]
     solver_status: _containers.RepeatedScalarFieldContainer[int]
     moment_residual_nm: _containers.RepeatedScalarFieldContainer[float]
     flags: _containers.RepeatedScalarFieldContainer[int]
-    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., device_session: _Optional[int] = ..., seq: _Optional[_Iterable[int]] = ..., t_device_ns: _Optional[_Iterable[int]] = ..., t_host_ns: _Optional[_Iterable[int]] = ..., muscles: _Optional[_Iterable[_Union[MuscleSeries, _Mapping]]] = ..., solver_status: _Optional[_Iterable[int]] = ..., moment_residual_nm: _Optional[_Iterable[float]] = ..., flags: _Optional[_Iterable[int]] = ...) -> None: ...
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., device_session: _Optional[int] = ..., seq: _Optional[_Iterable[int]] = ..., t_device_ns: _Optional[_Iterable[int]] = ..., t_host_ns: _Optional[_Iterable[int]] = ..., muscle_names: _Optional[_Iterable[str]] = ..., mt_length_m: _Optional[_Iterable[float]] = ..., moment_arm_m: _Optional[_Iterable[float]] = ..., force_n: _Optional[_Iterable[float]] = ..., active_n: _Optional[_Iterable[float]] = ..., passive_n: _Optional[_Iterable[float]] = ..., fiber_length_m: _Optional[_Iterable[float]] = ..., fiber_velocity_m_s: _Optional[_Iterable[float]] = ..., activation: _Optional[_Iterable[float]] = ..., active_power_w: _Optional[_Iterable[float]] = ..., passive_power_w: _Optional[_Iterable[float]] = ..., work_j: _Optional[_Iterable[float]] = ..., fiber_length_change_m: _Optional[_Iterable[float]] = ..., solver_status: _Optional[_Iterable[int]] = ..., moment_residual_nm: _Optional[_Iterable[float]] = ..., flags: _Optional[_Iterable[int]] = ...) -> None: ...
 
 class LoadStats(_message.Message):
     __slots__ = ("name", "work_j", "max_length_change_m", "mean_force_n", "max_force_n", "concentric_work_j", "eccentric_work_j", "net_work_j")

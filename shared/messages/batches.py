@@ -1,0 +1,188 @@
+"""The numeric batches as arrays: the one definition of how KinematicsBatch and MuscleBatch hold them.
+
+Every batch is built and read through the protobuf API (no wire bytes by hand). A MuscleBatch holds
+one packed field per quantity, muscle-major: element ``m * n + i`` is muscle ``muscle_names[m]`` at
+sample ``i`` (docs/adr/0087-messages-v2-one-field-per-quantity.md). The estimator builds with
+:func:`muscle_batch`, and every reader (viewer, report, compare, tests) gets (n, muscles) arrays back
+from :func:`muscle_arrays`, so the layout is written down once.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping, Sequence
+
+import numpy as np
+
+from musclemon.errors import MusclemonError
+from musclemon.messages import musclemon_pb2 as pb
+
+KINEMATICS_QUANTITIES: tuple[str, ...] = (
+    "theta_rad",
+    "omega_rad_s",
+    "alpha_rad_s2",
+    "band_length_m",
+    "band_rate_m_s",
+    "rope_force_n",
+    "rope_power_w",
+)
+"""The (n,) double fields of a KinematicsBatch, in field order."""
+
+MUSCLE_QUANTITIES: tuple[str, ...] = (
+    "mt_length_m",
+    "moment_arm_m",
+    "force_n",
+    "active_n",
+    "passive_n",
+    "fiber_length_m",
+    "fiber_velocity_m_s",
+    "activation",
+    "active_power_w",
+    "passive_power_w",
+    "work_j",
+    "fiber_length_change_m",
+)
+"""The per-muscle fields of a MuscleBatch (muscles × n values each), in field order; the same names as
+the model's (n, muscles) arrays (``musclemon.model.states.SERIES_FIELDS``, a test keeps them equal)."""
+
+
+class BatchShapeError(MusclemonError):
+    """Arrays handed to a batch builder do not have the batch's shape (names the field and the shapes)."""
+
+
+def _samples(n: int, name: str, values: object) -> list:
+    a = np.asarray(values)
+    if a.shape != (n,):
+        raise BatchShapeError(f"{name} has shape {a.shape}, the batch has {n} samples")
+    return a.tolist()
+
+
+def kinematics_batch(
+    *,
+    header: pb.Header,
+    device_session: int,
+    seq: np.ndarray,
+    t_device_ns: np.ndarray,
+    t_host_ns: np.ndarray,
+    quantities: Mapping[str, np.ndarray] | object,
+    flags: np.ndarray,
+) -> pb.KinematicsBatch:
+    """A KinematicsBatch of n samples.
+
+    Parameters
+    ----------
+    header : pb.Header
+        From ``codec.make_header(pb.KinematicsBatch, ...)``.
+    device_session : int
+        The raw batch's device session.
+    seq, t_device_ns, t_host_ns : (n,) int ndarray
+        The raw samples the estimates derive from (t in ns).
+    quantities : mapping or object
+        The (n,) arrays of :data:`KINEMATICS_QUANTITIES` by name (SI units, as the names say), as
+        keys or attributes (an ``EjaemResult`` or its rows).
+    flags : (n,) uint32 ndarray
+        ``EstimateFlag`` bits.
+    """
+    seq_a = np.asarray(seq, np.uint64)
+    n = int(seq_a.shape[0])
+    get = quantities.__getitem__ if isinstance(quantities, Mapping) else lambda k: getattr(quantities, k)
+    return pb.KinematicsBatch(
+        header=header,
+        device_session=int(device_session),
+        seq=seq_a.tolist(),
+        t_device_ns=_samples(n, "t_device_ns", np.asarray(t_device_ns, np.int64)),
+        t_host_ns=_samples(n, "t_host_ns", np.asarray(t_host_ns, np.int64)),
+        flags=_samples(n, "flags", np.asarray(flags, np.uint32)),
+        **{q: _samples(n, q, np.asarray(get(q), float)) for q in KINEMATICS_QUANTITIES},
+    )
+
+
+def muscle_batch(
+    *,
+    header: pb.Header,
+    device_session: int,
+    seq: np.ndarray,
+    t_device_ns: np.ndarray,
+    t_host_ns: np.ndarray,
+    muscle_names: Sequence[str],
+    quantities: Mapping[str, np.ndarray | None],
+    solver_status: np.ndarray,
+    moment_residual_nm: np.ndarray,
+    flags: np.ndarray,
+) -> pb.MuscleBatch:
+    """A MuscleBatch of n samples from (n, muscles) arrays, one column per muscle of ``muscle_names``.
+
+    Parameters
+    ----------
+    header : pb.Header
+        From ``codec.make_header(pb.MuscleBatch, ...)``.
+    device_session : int
+        The raw batch's device session.
+    seq, t_device_ns, t_host_ns : (n,) int ndarray
+        The raw samples the estimates derive from (t in ns).
+    muscle_names : sequence of str
+        The muscles, in the order of the arrays' columns (TRClg … BICs).
+    quantities : mapping of str to (n, muscles) ndarray or None
+        Every field of :data:`MUSCLE_QUANTITIES` (SI units, as the names say); None (or a missing
+        key) is NaN throughout.
+    solver_status : (n,) int ndarray
+        ``SolverStatus`` per sample.
+    moment_residual_nm : (n,) ndarray
+        Moment balance residual per sample (N·m).
+    flags : (n,) uint32 ndarray
+        ``EstimateFlag`` bits.
+
+    Notes
+    -----
+    Each quantity is stored transposed and flattened (muscle-major), so that a muscle's series is
+    one contiguous slice: ``values.T.ravel()``.
+    """
+    seq_a = np.asarray(seq, np.uint64)
+    n = int(seq_a.shape[0])
+    m = len(muscle_names)
+    cols: dict[str, list[float]] = {}
+    for q in MUSCLE_QUANTITIES:
+        v = quantities.get(q)
+        if v is None:
+            cols[q] = [float("nan")] * (n * m)
+            continue
+        a = np.asarray(v, float)
+        if a.shape != (n, m):
+            raise BatchShapeError(f"{q} has shape {a.shape}, expected ({n}, {m}) (samples, muscles)")
+        cols[q] = a.T.ravel().tolist()
+    return pb.MuscleBatch(
+        header=header,
+        device_session=int(device_session),
+        seq=seq_a.tolist(),
+        t_device_ns=_samples(n, "t_device_ns", np.asarray(t_device_ns, np.int64)),
+        t_host_ns=_samples(n, "t_host_ns", np.asarray(t_host_ns, np.int64)),
+        muscle_names=list(muscle_names),
+        solver_status=_samples(n, "solver_status", np.asarray(solver_status).astype(np.uint32, copy=False)),
+        moment_residual_nm=_samples(n, "moment_residual_nm", np.asarray(moment_residual_nm, float)),
+        flags=_samples(n, "flags", np.asarray(flags, np.uint32)),
+        **cols,
+    )
+
+
+def muscle_arrays(msg: pb.MuscleBatch, quantities: Sequence[str] = MUSCLE_QUANTITIES) -> dict[str, np.ndarray]:
+    """The (n, muscles) array of each of ``quantities`` of a MuscleBatch (columns in ``muscle_names``
+    order). A decoded message (``codec.decode``) has the lengths right; this one checks them too."""
+    n = len(msg.seq)
+    m = len(msg.muscle_names)
+    out: dict[str, np.ndarray] = {}
+    for q in quantities:
+        field = getattr(msg, q)
+        if len(field) != n * m:
+            raise BatchShapeError(f"{q} has {len(field)} values, {m} muscles × {n} samples need {n * m}")
+        out[q] = np.fromiter(field, dtype=float, count=n * m).reshape(m, n).T
+    return out
+
+
+def muscle_series(msg: pb.MuscleBatch, name: str, quantity: str) -> np.ndarray:
+    """One muscle's (n,) series of one quantity (``name`` of ``muscle_names``; KeyError if absent)."""
+    names = list(msg.muscle_names)
+    try:
+        j = names.index(name)
+    except ValueError:
+        raise KeyError(f"muscle {name!r} is not in this batch ({', '.join(names)})") from None
+    n = len(msg.seq)
+    return np.asarray(getattr(msg, quantity)[j * n : (j + 1) * n], dtype=float)
