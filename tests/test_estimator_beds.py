@@ -268,7 +268,8 @@ def test_muscle_batch_layout_and_shape_errors():
     msg = muscle_batch(muscles=_Muscles(3), flags=np.zeros(3, np.uint32), **kw)
     codec.decode(codec.encode(msg), pb.MuscleBatch)  # arrays consistent
     assert list(msg.muscle_names) == list(MUSCLE_NAMES)
-    assert list(mb.muscle_series(msg, "BRA", "force_n")) == [3.0, 10.0, 17.0], "column j of the (n, 7) arrays is muscle j"
+    bra = mb.muscle_series(msg, "BRA", "force_n")
+    assert list(bra) == [3.0, 10.0, 17.0], "column j of the (n, 7) arrays is muscle j"
     assert list(msg.force_n[:3]) == [0.0, 7.0, 14.0], "muscle-major: TRClg's three samples come first"
     with pytest.raises(ChainOutputError, match=r"mt_length_m has shape \(3, 6\), expected \(3, 7\)"):
         bad = _Muscles(3, 6)

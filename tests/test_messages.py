@@ -59,9 +59,9 @@ def _sample(cls):
             moment_residual_nm=[0.0, 1e-9],
             flags=[0, 0],
         )
-        s = m.muscles.add(name="BRA")
-        for f in codec._SERIES_ARRAYS:
-            getattr(s, f).extend([0.5, 0.25])
+        m.muscle_names.append("BRA")
+        for f in codec._MUSCLE_ARRAYS:
+            getattr(m, f).extend([0.5, 0.25])
         return m
     if cls is pb.Summary:
         return pb.Summary(
@@ -134,9 +134,19 @@ def test_wrong_type_is_refused(cls) -> None:
 
 def test_wrong_version_is_refused() -> None:
     msg = _sample(pb.RawBatch)
-    msg.header.schema_version = 2
-    with pytest.raises(DecodeError, match="schema version 2"):
+    msg.header.schema_version = 3
+    with pytest.raises(DecodeError, match="schema version 3, this musclemon reads 2"):
         codec.decode(msg.SerializeToString(), pb.RawBatch)
+
+
+def test_a_payload_of_another_schema_package_is_named_by_its_version() -> None:
+    """A musclemon.v1 payload (its header, as v1 wrote it: the same Header fields) is refused by version."""
+    v1 = pb.Envelope(header=pb.Header(schema_version=1, message_type="musclemon.v1.MuscleBatch", ward="w"))
+    why = r"payload is a musclemon\.v1\.MuscleBatch of schema musclemon\.v1; this musclemon reads musclemon\.v2"
+    with pytest.raises(DecodeError, match=why):
+        codec.decode(v1.SerializeToString(), pb.MuscleBatch, key="musclemon/w/bed/1/muscles")
+    assert codec.version_mismatch("musclemon.v2.RawBatch") is None
+    assert codec.version_mismatch("other.v1.Thing") is None, "not a musclemon schema: not a version question"
 
 
 def test_truncated_payloads_are_refused_or_caught_by_the_array_check() -> None:
@@ -171,8 +181,8 @@ def test_inconsistent_arrays_are_refused() -> None:
     with pytest.raises(DecodeError, match="force_n has 3 elements but seq has 2"):
         codec.decode(msg.SerializeToString(), pb.RawBatch)
     mb = _sample(pb.MuscleBatch)
-    mb.muscles[0].activation.append(0.1)
-    with pytest.raises(DecodeError, match="muscle 'BRA' array activation"):
+    mb.activation.append(0.1)
+    with pytest.raises(DecodeError, match="array activation has 3 elements but 1 muscles × 2 samples need 2"):
         codec.decode(mb.SerializeToString(), pb.MuscleBatch)
 
 
@@ -185,17 +195,17 @@ def test_infinite_force_is_refused() -> None:
 
 def test_encode_refuses_a_header_of_another_type() -> None:
     msg = _sample(pb.RawBatch)
-    msg.header.message_type = "musclemon.v1.Alarm"
+    msg.header.message_type = "musclemon.v2.Alarm"
     with pytest.raises(DecodeError, match=r"header\.message_type"):
         codec.encode(msg)
 
 
 def test_decode_for_key_uses_the_contract_table() -> None:
     k = keys.raw_key("w1", "3")
-    assert contract.topic_for_key(k).encoding == "application/protobuf;musclemon.v1.RawBatch"
+    assert contract.topic_for_key(k).encoding == "application/protobuf;musclemon.v2.RawBatch"
     msg = contract.decode_for_key(k, codec.encode(_sample(pb.RawBatch)))
     assert isinstance(msg, pb.RawBatch)
-    with pytest.raises(DecodeError, match=r"payload is a musclemon\.v1\.Alarm"):
+    with pytest.raises(DecodeError, match=r"payload is a musclemon\.v2\.Alarm"):
         contract.decode_for_key(k, codec.encode(_sample(pb.Alarm)))
     with pytest.raises(DecodeError, match="not in the musclemon"):
         contract.decode_for_key("elsewhere/x", b"x")
@@ -211,7 +221,7 @@ def test_schemas_are_valid_file_descriptor_sets() -> None:
         back = descriptor_pb2.FileDescriptorSet.FromString(data)
         names = {m.name for f in back.file for m in f.message_type}
         assert cls.DESCRIPTOR.name in names
-        assert all(f.package == "musclemon.v1" for f in back.file)
+        assert all(f.package == "musclemon.v2" for f in back.file)
 
 
 def test_generated_code_is_up_to_date(tmp_path: Path) -> None:
@@ -226,3 +236,11 @@ def test_generated_code_is_up_to_date(tmp_path: Path) -> None:
         assert filecmp.cmp(tmp_path / name, REPO / "shared" / "messages" / name, shallow=False), (
             f"{name} is stale: run .venv/bin/python tools/gen_messages.py"
         )
+
+
+def test_the_muscle_quantities_are_the_models_arrays_and_the_messages_fields() -> None:
+    from musclemon.messages import batches
+    from musclemon.model.states import SERIES_FIELDS
+
+    assert batches.MUSCLE_QUANTITIES == SERIES_FIELDS
+    assert batches.MUSCLE_QUANTITIES == codec._MUSCLE_ARRAYS

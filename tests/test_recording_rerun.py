@@ -6,8 +6,10 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
+
 from musclemon import keys
-from musclemon.messages import codec
+from musclemon.messages import batches, codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.recording import RecordingWriter
 from tests.test_recording import raw_batch
@@ -20,16 +22,19 @@ def test_rerun_decodes_protobuf_channels_field_by_field(tmp_path: Path) -> None:
     raw = keys.raw_key("w1", "3")
     mus_key = keys.muscles_key("w1", "3")
     with RecordingWriter(mcap) as w:
-        mus = pb.MuscleBatch(
+        # two muscles, two samples: the muscle-major fields of the shape the estimator publishes
+        mus = batches.muscle_batch(
             header=codec.make_header(pb.MuscleBatch, ward="w1", bed="3"),
-            seq=[1],
-            t_device_ns=[1],
-            t_host_ns=[1],
-            solver_status=[1],
-            moment_residual_nm=[0.0],
-            flags=[0],
+            device_session=1,
+            seq=np.array([1, 2]),
+            t_device_ns=np.array([1, 2]),
+            t_host_ns=np.array([1, 2]),
+            muscle_names=["BRA", "BRD"],
+            quantities={"force_n": np.array([[171.93, 60.5], [172.5, 61.0]]), "active_n": np.full((2, 2), 150.0)},
+            solver_status=np.array([1, 1]),
+            moment_residual_nm=np.zeros(2),
+            flags=np.zeros(2, np.uint32),
         )
-        mus.muscles.add(name="BRA", force_n=[171.93], active_n=[150.0])
         w.write_message(mus_key, mus, log_time_ns=10**18)
         for i in range(20):
             w.write(
@@ -54,15 +59,18 @@ def test_rerun_decodes_protobuf_channels_field_by_field(tmp_path: Path) -> None:
     for ch in store.stream():
         if str(ch.entity_path) == f"/{raw}" and not ch.is_static:
             rb = ch.to_record_batch()
-            rows += rb.column(rb.schema.get_field_index("musclemon.v1.RawBatch:message")).to_pylist()
+            rows += rb.column(rb.schema.get_field_index(f"{pb.RawBatch.DESCRIPTOR.full_name}:message")).to_pylist()
     assert len(rows) == 20, "Rerun must import one row per recorded RawBatch"
     msg = rows[7][0]
     assert msg["header"]["batch_seq"] == 7, "Rerun must decode the header through the registered schema"
     assert msg["seq"] == list(range(70, 80)) and msg["force_n"][2] == 1.0, "Rerun must decode the arrays"
-    nested = []
+    decoded = []
     for ch in store.stream():
         if str(ch.entity_path) == f"/{mus_key}" and not ch.is_static:
             rb = ch.to_record_batch()
-            nested += rb.column(rb.schema.get_field_index("musclemon.v1.MuscleBatch:message")).to_pylist()
-    (series,) = nested[0][0]["muscles"]
-    assert series["name"] == "BRA" and series["force_n"] == [171.93], "nested repeated messages decode too"
+            column = rb.schema.get_field_index(f"{pb.MuscleBatch.DESCRIPTOR.full_name}:message")
+            decoded += rb.column(column).to_pylist()
+    m = decoded[0][0]
+    assert m["muscle_names"] == ["BRA", "BRD"], "Rerun must decode the muscle names"
+    assert m["force_n"] == [171.93, 172.5, 60.5, 61.0], "Rerun must decode the muscle-major series (BRA, then BRD)"
+    assert m["header"]["message_type"] == "musclemon.v2.MuscleBatch", "the file names its schema version"

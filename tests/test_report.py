@@ -13,7 +13,7 @@ import numpy as np
 import pytest
 
 from musclemon import keys
-from musclemon.messages import codec
+from musclemon.messages import batches, codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.recording import METADATA_NAME, RecordingWriter
 from musclemon.tools import report
@@ -68,33 +68,36 @@ def write_estimates(path: Path, *, n_batches: int = 60, batch: int = 8) -> Path:
                 flags=[0] * batch,
             )
             w.write_message(keys.kinematics_key(WARD, BED), kin, log_time_ns=t0 + int(tdev[0]))
-            mus = pb.MuscleBatch(
+            cols: dict[str, list] = {}
+            for k in range(len(MUSCLES)):
+                f = (k + 1) * 10 * (1 + np.sin(2 * np.pi * t / 3.0))
+                for q, v in (
+                    ("mt_length_m", np.full(batch, 0.3)),
+                    ("moment_arm_m", np.full(batch, 0.02)),
+                    ("force_n", f),
+                    ("active_n", 0.8 * f),
+                    ("passive_n", 0.2 * f),
+                    ("fiber_length_m", np.full(batch, 0.1)),
+                    ("fiber_velocity_m_s", 0.01 * np.cos(t + k)),
+                    ("activation", np.full(batch, 0.3)),
+                    ("active_power_w", 0.8 * f * 0.01),
+                    ("passive_power_w", 0.2 * f * 0.01),
+                    ("work_j", np.zeros(batch)),
+                    ("fiber_length_change_m", 0.01 * np.sin(t + k)),
+                ):
+                    cols.setdefault(q, []).append(v)
+            mus = batches.muscle_batch(
                 header=_h(pb.MuscleBatch, b),
                 device_session=1,
-                seq=seq.tolist(),
-                t_device_ns=tdev.tolist(),
-                t_host_ns=(tdev + t0).tolist(),
-                solver_status=[1] * batch,
-                moment_residual_nm=[0.0] * batch,
-                flags=[0] * batch,
+                seq=seq,
+                t_device_ns=tdev,
+                t_host_ns=tdev + t0,
+                muscle_names=MUSCLES,
+                quantities={q: np.stack(v, axis=1) for q, v in cols.items()},
+                solver_status=np.ones(batch, int),
+                moment_residual_nm=np.zeros(batch),
+                flags=np.zeros(batch, np.uint32),
             )
-            for k, name in enumerate(MUSCLES):
-                f = (k + 1) * 10 * (1 + np.sin(2 * np.pi * t / 3.0))
-                mus.muscles.add(
-                    name=name,
-                    mt_length_m=[0.3] * batch,
-                    moment_arm_m=[0.02] * batch,
-                    force_n=f.tolist(),
-                    active_n=(0.8 * f).tolist(),
-                    passive_n=(0.2 * f).tolist(),
-                    fiber_length_m=[0.1] * batch,
-                    fiber_velocity_m_s=(0.01 * np.cos(t + k)).tolist(),
-                    activation=[0.3] * batch,
-                    active_power_w=(0.8 * f * 0.01).tolist(),
-                    passive_power_w=(0.2 * f * 0.01).tolist(),
-                    work_j=[0.0] * batch,
-                    fiber_length_change_m=(0.01 * np.sin(t + k)).tolist(),
-                )
             w.write_message(keys.muscles_key(WARD, BED), mus, log_time_ns=t0 + int(tdev[0]) + 1)
         end = int(n_batches * batch / RATE * 1e9)
         for r in (1, 2):

@@ -23,6 +23,7 @@ import rerun as rr
 
 from musclemon.bedsetup import BedSetup
 from musclemon.messages import musclemon_pb2 as pb
+from musclemon.messages.batches import muscle_arrays
 from musclemon.viewer import paths
 from musclemon.viewer.alarms import AlarmChange
 from musclemon.viewer.arm import ArmDrawer, activation_colors
@@ -41,6 +42,20 @@ _MUSCLE_FIELDS = [f for _, f, _ in paths.MUSCLE_SERIES]
 _ACTIVATION = _MUSCLE_FIELDS.index("activation")
 MUSCLE_FORCE_ROW = _MUSCLE_FIELDS.index("force_n")
 """Row of :attr:`WardRecorder.last_muscle_values` holding F_mt, (7, n) in MUSCLES order."""
+
+
+def muscle_values(msg: pb.MuscleBatch) -> np.ndarray:
+    """A MuscleBatch as the viewer's (fields, muscles, n) array: rows in ``paths.MUSCLE_SERIES`` order,
+    muscles in ``paths.MUSCLES`` order, matched by name (a muscle the batch lacks is NaN)."""
+    n = len(msg.seq)
+    vals = np.full((len(_MUSCLE_FIELDS), _N_MUSCLES, n), np.nan)
+    arrays = muscle_arrays(msg, _MUSCLE_FIELDS)
+    for k, name in enumerate(msg.muscle_names):
+        j = _MUSCLE_INDEX.get(name)
+        if j is not None:
+            for i, f in enumerate(_MUSCLE_FIELDS):
+                vals[i, j] = arrays[f][:, k]
+    return vals
 
 MODE_NAMES = {
     pb.GENERATION_MODE_UNSPECIFIED: "unknown",
@@ -283,13 +298,7 @@ class WardRecorder:
         if n == 0:
             return 0
         t = self._shift(st, np.asarray(msg.t_host_ns, dtype=np.int64), now_ns)
-        vals = np.full((len(_MUSCLE_FIELDS), _N_MUSCLES, n), np.nan)
-        for s in msg.muscles:
-            j = _MUSCLE_INDEX.get(s.name)
-            if j is None:
-                continue
-            for i, f in enumerate(_MUSCLE_FIELDS):
-                vals[i, j] = np.fromiter(getattr(s, f), dtype=float, count=n)
+        vals = muscle_values(msg)
         st.mus.append((t, vals))
         self.last_muscle_values = vals
         act = vals[_ACTIVATION, :, -1]

@@ -12,6 +12,7 @@ import numpy as np
 
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
+from musclemon.messages.batches import MUSCLE_QUANTITIES, muscle_batch
 from musclemon.viewer.paths import MUSCLES
 
 REP_PERIOD_S = 3.0
@@ -85,47 +86,39 @@ def muscles(
     t = t0_ns + dt_ns * np.arange(n, dtype=np.int64)
     theta, omega, force = trajectory((t - t0_ns + seq0 * dt_ns) / 1e9, phase=_phase(bed))
     load = 10.0 * force * load_scale  # N of muscle force per N of band force (lever ratio)
-    msg = pb.MuscleBatch(
-        header=codec.make_header(pb.MuscleBatch, ward=ward, bed=bed, source="estimator/test", mode=mode,
-                                 batch_seq=batch_seq),
-        device_session=1,
-        seq=list(range(seq0, seq0 + n)),
-        t_device_ns=(t - 1_000_000_000).tolist(),
-        t_host_ns=t.tolist(),
-        solver_status=[pb.SOLVER_STATUS_SOLVED] * n,
-        moment_residual_nm=[0.0] * n,
-        flags=[0] * n,
-    )
-    for j, name in enumerate(MUSCLES):
+    cols: dict[str, list[np.ndarray]] = {q: [] for q in MUSCLE_QUANTITIES}
+    for j in range(len(MUSCLES)):
         f = load * _SHARE[j] if _FLEXOR[j] else 2.0 + 0.5 * np.abs(omega)
         v = (-1 if _FLEXOR[j] else 1) * 0.02 * omega * (1 + 0.1 * j)
         act = np.clip(f / 400.0, 0, 1)
-        msg.muscles.add(
-            name=name,
-            mt_length_m=(0.3 - 0.02 * theta).tolist(),
-            moment_arm_m=[0.03] * n,
-            force_n=f.tolist(),
-            active_n=(0.9 * f).tolist(),
-            passive_n=(0.1 * f).tolist(),
-            fiber_length_m=(0.1 + 0.01 * theta).tolist(),
-            fiber_velocity_m_s=v.tolist(),
-            activation=act.tolist(),
-            active_power_w=(0.9 * f * v).tolist(),
-            passive_power_w=(0.1 * f * v).tolist(),
-            work_j=np.zeros(n).tolist(),
-            fiber_length_change_m=(0.01 * (theta - THETA_MIN_RAD)).tolist(),
-        )
-    _fill_missing(msg)
-    return msg
-
-
-def _fill_missing(msg: pb.MuscleBatch) -> None:
-    """Zeros for repeated fields this module does not know (fields added to the contract later)."""
-    n = len(msg.seq)
-    for s in msg.muscles:
-        for f in s.DESCRIPTOR.fields:
-            if f.is_repeated and len(getattr(s, f.name)) == 0:
-                getattr(s, f.name).extend([0.0] * n)
+        for q, a in (
+            ("mt_length_m", 0.3 - 0.02 * theta),
+            ("moment_arm_m", np.full(n, 0.03)),
+            ("force_n", f),
+            ("active_n", 0.9 * f),
+            ("passive_n", 0.1 * f),
+            ("fiber_length_m", 0.1 + 0.01 * theta),
+            ("fiber_velocity_m_s", v),
+            ("activation", act),
+            ("active_power_w", 0.9 * f * v),
+            ("passive_power_w", 0.1 * f * v),
+            ("work_j", np.zeros(n)),
+            ("fiber_length_change_m", 0.01 * (theta - THETA_MIN_RAD)),
+        ):
+            cols[q].append(np.broadcast_to(a, (n,)))
+    return muscle_batch(
+        header=codec.make_header(pb.MuscleBatch, ward=ward, bed=bed, source="estimator/test", mode=mode,
+                                 batch_seq=batch_seq),
+        device_session=1,
+        seq=np.arange(seq0, seq0 + n),
+        t_device_ns=t - 1_000_000_000,
+        t_host_ns=t,
+        muscle_names=MUSCLES,
+        quantities={q: np.stack(c, axis=1) for q, c in cols.items()},  # (n, muscles)
+        solver_status=np.full(n, pb.SOLVER_STATUS_SOLVED),
+        moment_residual_nm=np.zeros(n),
+        flags=np.zeros(n, np.uint32),
+    )
 
 
 def repetition(

@@ -37,11 +37,25 @@ _CLASSES = _message_classes()
 
 
 def message_class_for(schema_name: str) -> type[Message]:
-    """The generated class of a musclemon schema name such as ``musclemon.v1.RawBatch``."""
+    """The generated class of a musclemon schema name such as ``musclemon.v2.RawBatch``."""
     try:
         return _CLASSES[schema_name]
     except KeyError:
         raise RecordingError(f"schema {schema_name!r} is not a musclemon message type") from None
+
+
+class SchemaVersionError(RecordingError):
+    """A file recorded with another musclemon schema version than this musclemon reads."""
+
+
+def _check_version(path: Path, schema_name: str, seen: set[str]) -> None:
+    """Refuse a file of another schema version at its first such channel, naming both versions."""
+    if schema_name in seen:
+        return
+    seen.add(schema_name)
+    why = codec.version_mismatch(schema_name)
+    if why is not None:
+        raise SchemaVersionError(f"{path} was recorded with {why}")
 
 
 @dataclass(frozen=True)
@@ -141,6 +155,7 @@ class _Stream:
 def _iter_stream(path: Path, topic_filter: TopicFilter | None) -> Iterator[RecordedMessage]:
     """Messages of a file without its summary: mcap's non-seeking reader with ``log_time_order=False``
     (file order), which yields every complete chunk; the torn tail ends the iteration."""
+    seen: set[str] = set()
     with _open(path) as f:
         _check_magic(path, f)
         it = iter(NonSeekingReader(f, validate_crcs=True).iter_messages(log_time_order=False))
@@ -151,6 +166,7 @@ def _iter_stream(path: Path, topic_filter: TopicFilter | None) -> Iterator[Recor
                 return
             except Exception:  # EndOfFile, CRC, struct errors: the torn tail of a killed writer
                 return
+            _check_version(path, sc.name if sc else "", seen)
             if topic_filter is not None and not topic_filter(ch.topic):
                 continue
             yield RecordedMessage(
@@ -162,6 +178,10 @@ def _iter_seeking(path: Path, topic_filter: TopicFilter | None) -> Iterator[Reco
     n = 0
     with _open(path) as f:
         reader = make_reader(f, validate_crcs=True)
+        summary = reader.get_summary()
+        seen: set[str] = set()
+        for sc in summary.schemas.values() if summary is not None else ():
+            _check_version(path, sc.name, seen)
         it = iter(reader.iter_messages(log_time_order=True))
         while True:
             try:
@@ -258,11 +278,13 @@ def scan(path: str | Path) -> RecordingInfo:
     schemas: dict[int, str] = {}
     channels: dict[int, tuple[str, str]] = {}
     counts: dict[str, int] = {}
+    seen: set[str] = set()
     with _open(p) as f:
         for rec in stream.records(f):
             if isinstance(rec, Header):
                 info.library = rec.library
             elif isinstance(rec, Schema):
+                _check_version(p, rec.name, seen)
                 schemas[rec.id] = rec.name
             elif isinstance(rec, Channel):
                 channels[rec.id] = (rec.topic, schemas.get(rec.schema_id, ""))
@@ -296,6 +318,9 @@ def overview(path: str | Path) -> tuple[int | None, int | None, set[str]]:
     if is_complete(p):
         with _open(p) as f:
             summary = make_reader(f).get_summary()
+        seen: set[str] = set()
+        for sc in summary.schemas.values() if summary is not None else ():
+            _check_version(p, sc.name, seen)
         if summary is not None and summary.statistics is not None:
             st = summary.statistics
             topics = {c.topic for c in summary.channels.values()}

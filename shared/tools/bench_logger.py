@@ -35,11 +35,14 @@ from musclemon._version import __version__
 from musclemon.contract import topic_for_key
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
+from musclemon.messages.batches import MUSCLE_QUANTITIES
 from musclemon.recording import RecordingWriter, read_messages
 from musclemon.recording.naming import recordings_of
 
 WARD = "bench"
 MUSCLES = ("TRClg", "TRClt", "TRCm", "BICs", "BICl", "BRA", "BRD")
+
+EVENT_SCHEMA = pb.Event.DESCRIPTOR.full_name
 
 
 def _free_port() -> int:
@@ -202,7 +205,7 @@ def bench_logger_rate(rate_hz: float | None, seconds: float, tmp: Path) -> dict:
             lat.append(m.log_time_ns - h.publish_time_ns)
             log_times.append(m.log_time_ns)
             payload_bytes += len(m.data)
-        elif m.schema_name == "musclemon.v1.Event" and pb.Event.FromString(m.data).kind in ("gap", "miss", "dropped"):
+        elif m.schema_name == EVENT_SCHEMA and pb.Event.FromString(m.data).kind in ("gap", "miss", "dropped"):
             gaps += 1
     lost = n - len(seqs)
     in_order = seqs == list(range(len(seqs)))
@@ -265,22 +268,10 @@ def bench_bytes_per_bed_hour(seconds: float, tmp: Path) -> dict:
                 moment_residual_nm=noise(),
                 flags=[0] * n,
             )
-            for name in MUSCLES:
-                mus.muscles.add(
-                    name=name,
-                    mt_length_m=noise(),
-                    moment_arm_m=noise(),
-                    force_n=noise(),
-                    active_n=noise(),
-                    passive_n=noise(),
-                    fiber_length_m=noise(),
-                    fiber_velocity_m_s=noise(),
-                    activation=noise(),
-                    active_power_w=noise(),
-                    passive_power_w=noise(),
-                    work_j=noise(),
-                    fiber_length_change_m=noise(),
-                )
+            mus.muscle_names.extend(MUSCLES)
+            for q in MUSCLE_QUANTITIES:  # muscle-major, len(MUSCLES) × n values each
+                for _ in MUSCLES:
+                    getattr(mus, q).extend(noise())
             for key, msg in ((keys.kinematics_key(WARD, "1"), kin), (keys.muscles_key(WARD, "1"), mus)):
                 data = codec.encode(msg)
                 per_stream[key.rsplit("/", 1)[-1]] = per_stream.get(key.rsplit("/", 1)[-1], 0) + len(data)

@@ -23,6 +23,8 @@ from google.protobuf.message import Message
 
 from musclemon import keys
 from musclemon.errors import DecodeError, KeyParseError, MusclemonError
+from musclemon.messages import musclemon_pb2 as pb
+from musclemon.messages.batches import MUSCLE_QUANTITIES
 from musclemon.recording import read_messages
 from musclemon.recording.reader import unique
 
@@ -124,10 +126,20 @@ def first_field_difference(a: Message, b: Message, prefix: str = "") -> str:
                     if d:
                         return d
                 elif not _values_equal(xa, xb):
-                    return f"{name}[{i}]: {xa!r} != {xb!r}"
+                    return f"{name}[{_index_name(a, fd.name, i)}]: {xa!r} != {xb!r}"
         elif not _values_equal(va, vb):
             return f"{name}: {va!r} != {vb!r}"
     return ""
+
+
+def _index_name(msg: Message, field_name: str, i: int) -> str:
+    """Element ``i`` of a repeated field as a reader names it: a MuscleBatch's per-muscle fields are
+    muscle-major (``force_n[BRA, sample 3]``), every other field by its index."""
+    if isinstance(msg, pb.MuscleBatch) and field_name in MUSCLE_QUANTITIES:
+        n, names = len(msg.seq), list(msg.muscle_names)
+        if n and len(names) * n == len(getattr(msg, field_name)):
+            return f"{names[i // n]}, sample {i % n}"
+    return str(i)
 
 
 def compare(
@@ -220,8 +232,13 @@ def main(argv: list[str] | None = None) -> int:
         from musclemon.recording.reader import overview
 
         topics = set()
-        for f in (*a, *b):
-            for t in overview(f)[2]:
+        try:
+            overviews = [overview(f)[2] for f in (*a, *b)]
+        except MusclemonError as exc:
+            print(f"musclemon compare: {exc}", file=sys.stderr)
+            return 2
+        for found in overviews:
+            for t in found:
                 try:
                     p = keys.parse_key(t)
                 except KeyParseError:

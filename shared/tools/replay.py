@@ -42,7 +42,7 @@ from musclemon.keys import Stream
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.recording import RecordedMessage, read_messages
-from musclemon.recording.reader import RecordingInfo, is_complete, overview, scan
+from musclemon.recording.reader import RecordingInfo, SchemaVersionError, is_complete, overview, scan
 
 DEFAULT_STREAMS = (Stream.RAW, Stream.SETUP)
 SPIN_S = 0.001  # spin (instead of sleeping) for the last millisecond before a message is due
@@ -689,6 +689,9 @@ def run(cfg: ReplayConfig, stop: threading.Event) -> int:
     (unless ``cfg.allow_truncated``)."""
     try:
         torn = truncated_files(cfg.files)
+    except SchemaVersionError as exc:  # another version's file: named, as the usage errors are
+        print(f"musclemon replay: {exc}", file=sys.stderr)
+        return 2
     except MusclemonError as exc:
         print(f"musclemon replay: {exc}", file=sys.stderr)
         return 1
@@ -707,6 +710,9 @@ def run(cfg: ReplayConfig, stop: threading.Event) -> int:
             return 0
         with session:
             stats = replay(cfg, stop, session)
+    except SchemaVersionError as exc:  # another version's file: named, as the usage errors are
+        print(f"musclemon replay: {exc}", file=sys.stderr)
+        return 2
     except MusclemonError as exc:
         print(f"musclemon replay: {exc}", file=sys.stderr)
         return 1

@@ -31,8 +31,9 @@ import numpy as np
 from musclemon import keys
 from musclemon.errors import DecodeError, KeyParseError, MusclemonError
 from musclemon.messages import musclemon_pb2 as pb
+from musclemon.messages.batches import muscle_arrays
 from musclemon.recording import METADATA_NAME, SETUP_METADATA_PREFIX, read_messages, read_metadata
-from musclemon.recording.reader import unique
+from musclemon.recording.reader import SchemaVersionError, unique
 
 TABLE2_ORDER = ("rope", "TRClg", "TRCm", "TRClt", "BICs", "BICl", "BRA", "BRD")
 EXTENSORS = ("TRClg", "TRClt", "TRCm")
@@ -53,6 +54,16 @@ _MODE_BANNER = {
     pb.GENERATION_MODE_DEMO: "SIMULATED PATIENT (demo): not a real patient",
     pb.GENERATION_MODE_TEST: "TEST DATA: not a real patient",
 }
+
+_REPORT_MUSCLE_FIELDS = {
+    "active": "active_n",
+    "passive": "passive_n",
+    "velocity": "fiber_velocity_m_s",
+    "active_power": "active_power_w",
+    "passive_power": "passive_power_w",
+    "length_change": "fiber_length_change_m",
+}
+"""The report's per-muscle columns and the MuscleBatch fields they come from."""
 
 
 @dataclass
@@ -142,18 +153,10 @@ def load_session(files: list[Path]) -> Session:
                 power=msg.rope_power_w,
             )
         elif p.stream == keys.Stream.MUSCLES:
-            for ser in msg.muscles:
-                n = len(msg.seq)
-                cols = {
-                    "active": ser.active_n,
-                    "passive": ser.passive_n,
-                    "velocity": ser.fiber_velocity_m_s,
-                    "active_power": ser.active_power_w,
-                    "passive_power": ser.passive_power_w,
-                }
-                dl = getattr(ser, "fiber_length_change_m", None)
-                cols["length_change"] = dl if dl is not None and len(dl) == n else [np.nan] * n
-                bed.muscles.setdefault(ser.name, _Series()).add(msg.t_device_ns, **cols)
+            arrays = muscle_arrays(msg, tuple(_REPORT_MUSCLE_FIELDS.values()))
+            for j, name in enumerate(msg.muscle_names):
+                cols = {col: arrays[q][:, j] for col, q in _REPORT_MUSCLE_FIELDS.items()}
+                bed.muscles.setdefault(name, _Series()).add(msg.t_device_ns, **cols)
         elif p.stream == keys.Stream.SUMMARY:
             kind = msg.WhichOneof("kind")
             if kind == "repetition":
@@ -429,6 +432,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         session = load_session(files)
         text = render_html(session)
+    except SchemaVersionError as exc:  # another version's file: named, as the usage errors are
+        print(f"musclemon report: {exc}", file=sys.stderr)
+        return 2
     except MusclemonError as exc:
         print(f"musclemon report: {exc}", file=sys.stderr)
         return 1
