@@ -274,7 +274,7 @@ def test_serves_several_beds_and_isolates_the_bad_ones(bus, setup_text):
         assert [m.header.batch_seq for m in kin] == list(range(len(kin)))
         assert {m.header.mode for m in col.messages(keys.kinematics_key(WARD, "2"))} == {pb.GENERATION_MODE_REPLAY}
         mus = col.messages(keys.muscles_key(WARD, "1"))[-1]
-        assert [m.name for m in mus.muscles] == ["TRClg", "TRClt", "TRCm", "BRA", "BRD", "BICl", "BICs"]
+        assert list(mus.muscle_names) == ["TRClg", "TRClt", "TRCm", "BRA", "BRD", "BICl", "BICs"]
         theta = np.concatenate([np.array(m.theta_rad) for m in kin])
         assert np.nanmax(theta) - np.nanmin(theta) > 0.2, "the elbow moves"
         # the bad beds: a clear status, no guessed outputs
@@ -488,7 +488,9 @@ def _worker(gather_s: float, rate_hz: float):
 
 
 def _gather_wait_s(est, arrived_s_ago: float, kind: str = "raw") -> float:
-    first = (kind, "k", b"", time.monotonic() - arrived_s_ago) if kind == "raw" else (kind, "k", b"")
+    from musclemon.estimator.service import RawIn, SetupUpdate
+
+    first = RawIn("k", b"", time.monotonic() - arrived_s_ago) if kind == "raw" else SetupUpdate("k", b"")
     t0 = time.monotonic()
     est._gather(first)
     return time.monotonic() - t0
@@ -538,8 +540,8 @@ def test_batches_taken_after_a_round_count_their_wait_from_the_previous_drain():
     time.sleep(0.06)  # the round in between
     ring.samples = [_sample("a", b"x"), _sample("b", b"y")]
     got = est._take_raw(10)
-    assert [g[:3] for g in got] == [("raw", "a", b"x"), ("raw", "b", b"y")]
-    assert before <= got[0][3] <= drained, "stamped with the previous drain, not with now"
+    assert [(g.key, g.payload) for g in got] == [("a", b"x"), ("b", b"y")]
+    assert before <= got[0].arrived_after_s <= drained, "stamped with the previous drain, not with now"
     t0 = time.monotonic()
     est._gather(got[0])
     assert 0.05 <= time.monotonic() - t0 < 0.15, "waits the 200 ms window less the ~60 ms already passed"
@@ -552,37 +554,14 @@ def test_batches_taken_after_a_round_count_their_wait_from_the_previous_drain():
     assert len(est._take_raw(2)) == 2, "at most the limit"
 
 
-def test_a_busy_worker_spins_through_the_window_an_idle_one_sleeps():
-    # An idle core makes the next round slower on a VM, so a busy worker keeps its core through the
-    # window (yielding it to zenoh's threads); a lightly loaded one sleeps. Both wait the same time.
-    def wait(busy_share: float, spin_busy_share: float = 0.25) -> tuple[float, float]:
-        est = _worker(0.2, rate_hz=1000.0)
-        est.cfg.spin_busy_share = spin_busy_share
-        est._busy_share = busy_share
-        t0, c0 = time.monotonic(), time.thread_time()
-        est._gather(("raw", "k", b"", time.monotonic()))
-        return time.monotonic() - t0, time.thread_time() - c0
-
-    wall, cpu = wait(0.6)
-    assert 0.19 <= wall < 0.5 and cpu > 0.02, f"spun: {cpu:.3f} s of CPU in {wall:.3f} s"
-    wall, cpu = wait(0.1)
-    assert 0.19 <= wall < 0.5 and cpu < 0.01, f"slept: {cpu:.3f} s of CPU in {wall:.3f} s"
-    _, cpu = wait(0.99, spin_busy_share=float("inf"))
-    assert cpu < 0.01, "--spin-busy-pct 100 never spins"
-    est = _worker(0.2, rate_hz=1000.0)
-    est._busy_share = 1.0
-    est.stop.set()
-    t0 = time.monotonic()
-    est._gather(("raw", "k", b"", time.monotonic()))
-    assert time.monotonic() - t0 < 0.05, "a stop ends the spin at once"
-
-
-def test_the_busy_share_is_the_time_in_rounds_over_the_last_half_second():
-    est = _worker(0.0, rate_hz=0.0)
-    est._rate_t0 = time.monotonic() - 1.0
-    est._busy_s = 0.4
-    est._gather(("setup", "k", b""))
-    assert est._busy_share == pytest.approx(0.4, rel=0.05) and est._busy_s == 0.0
+def test_the_gather_window_sleeps_and_a_stop_ends_it_at_once():
+    wait = _worker(0.2, rate_hz=1000.0)
+    c0 = time.thread_time()
+    assert 0.19 <= _gather_wait_s(wait, 0.0) < 0.5
+    assert time.thread_time() - c0 < 0.01, "the window is slept, not spun (ADR 0088)"
+    stopped = _worker(0.2, rate_hz=1000.0)
+    stopped.stop.set()
+    assert _gather_wait_s(stopped, 0.0) < 0.05
 
 
 def test_the_status_reports_the_workers_share_of_the_period_in_rounds():

@@ -176,7 +176,7 @@ def batch_seqs(paths, key: str) -> list[int]:
 def events(paths, kind: str | None = None) -> list[pb.Event]:
     out = []
     for m in read_messages(paths):
-        if m.schema_name == "musclemon.v1.Event":
+        if m.schema_name == "musclemon.v2.Event":
             ev = m.decode()
             if kind is None or ev.kind == kind:
                 out.append(ev)
@@ -220,7 +220,7 @@ def test_records_every_stream_unchanged_and_stops_cleanly(service, bus_args, pee
         assert got.get(key) == datas, f"{key}: stored bytes must equal the published bytes"
     assert got[keys.setup_key(WARD, "3")] == [setup]
     schema = {t: s for t, (s, _) in info.topics.items()}
-    assert schema[raw_key] == "musclemon.v1.RawBatch" and schema[keys.alarm_key(WARD, "3")] == "musclemon.v1.Alarm"
+    assert schema[raw_key] == "musclemon.v2.RawBatch" and schema[keys.alarm_key(WARD, "3")] == "musclemon.v2.Alarm"
     meta = dict(info.metadata)
     assert meta[METADATA_NAME]["ward"] == WARD and meta[METADATA_NAME]["software_version"]
     from musclemon.logger.recorder import model_version

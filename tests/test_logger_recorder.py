@@ -33,7 +33,7 @@ def make(tmp_path: Path, **kw) -> tuple[Recorder, Counters, list[pb.Event]]:
 def test_peek_header_reads_only_the_header() -> None:
     data = codec.encode(raw_msg(42))
     h = peek_header(data)
-    assert h is not None and h.batch_seq == 42 and h.message_type == "musclemon.v1.RawBatch"
+    assert h is not None and h.batch_seq == 42 and h.message_type == "musclemon.v2.RawBatch"
     assert peek_header(b"") is None and peek_header(b"\x12\x00") is None
     assert peek_header(b"\x0a\xff\xff\xff\xff\xff\xff") is None, "an endless varint is no header"
     assert peek_header(b"\x0a\x10abc") is None, "a length beyond the payload is no header"
@@ -66,18 +66,23 @@ def test_bad_payloads_and_unknown_keys_are_counted_and_recorded(tmp_path) -> Non
     assert len(errs) == 1 and errs[0].key == RAW and "no header" in errs[0].text
     unknown = events(f, "unknown_key")
     assert unknown and "no message is published on bed_alive keys" in unknown[0].text
-    assert [m.topic for m in read_messages(f) if m.schema_name == "musclemon.v1.RawBatch"] == [RAW]
+    assert [m.topic for m in read_messages(f) if m.schema_name == "musclemon.v2.RawBatch"] == [RAW]
     assert {e.kind for e in published} >= {"file_opened", "decode_error", "unknown_key", "file_closed"}
 
 
 def test_wrong_schema_version_is_refused_by_name(tmp_path) -> None:
     rec, _, _ = make(tmp_path)
     msg = raw_msg(0)
-    msg.header.schema_version = 2
+    msg.header.schema_version = 3
     rec.handle(RAW, msg.SerializeToString(), 10**18)
+    old = raw_msg(1)
+    old.header.message_type, old.header.schema_version = "musclemon.v1.RawBatch", 1  # a v1 acquisition's batch
+    rec.handle(keys.raw_key(WARD, "9"), old.SerializeToString(), 10**18 + 1)  # one event per key
     rec.close()
     (f,) = recordings_of(tmp_path, WARD)
-    assert "schema version 2, this logger reads 1" in events(f, "decode_error")[0].text
+    errs = [e.text for e in events(f, "decode_error")]
+    assert "schema version 3, this logger reads 2" in errs[0]
+    assert "payload is a musclemon.v1.RawBatch of schema musclemon.v1; this musclemon reads musclemon.v2" in errs[1]
 
 
 def test_every_file_carries_the_setups_known_so_far(tmp_path) -> None:
@@ -179,7 +184,7 @@ def test_setup_reply_on_the_querys_wildcard_key_is_filed_under_the_beds_key(tmp_
     rec.handle_setup_reply(wildcard, codec.encode(no_bed), 10**18 + 1)
     rec.close()
     (f,) = recordings_of(tmp_path, WARD)
-    assert [m.topic for m in read_messages(f) if m.schema_name == "musclemon.v1.Setup"] == [keys.setup_key(WARD, "4")]
+    assert [m.topic for m in read_messages(f) if m.schema_name == "musclemon.v2.Setup"] == [keys.setup_key(WARD, "4")]
     assert "setup/4" in dict(scan(f).metadata)
     assert counters.get("unknown_keys") == 1 and "names no bed" in events(f, "unknown_key")[0].text
 

@@ -25,7 +25,7 @@ def test_info_of_a_finished_file(tmp_path, capsys) -> None:
     assert mcap_cli.main(["info", str(p)]) == 0
     out = capsys.readouterr().out
     assert "finished" in out and "messages 12 from 2001-09-09T01:46:40.000+00:00" in out
-    assert f"       12  {RAW}  [musclemon.v1.RawBatch]" in out
+    assert f"       12  {RAW}  [musclemon.v2.RawBatch]" in out
     assert "musclemon: {'ward': 'w1'}" in out
 
 

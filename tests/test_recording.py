@@ -70,7 +70,7 @@ def test_round_trip_keeps_bytes_times_schema_and_metadata(tmp_path: Path) -> Non
     raw = [m for m in got if m.topic == RAW]
     assert [m.data for m in raw] == sent, "stored bytes must be the received bytes, unchanged and in order"
     assert raw[3].log_time_ns == 10**18 + 3000 and raw[3].publish_time_ns == 10**18 + 3000 - 7
-    assert raw[3].schema_name == "musclemon.v1.RawBatch"
+    assert raw[3].schema_name == "musclemon.v2.RawBatch"
     assert raw[3].decode().header.batch_seq == 3
     assert got[1].topic == KIN, "seeking reader returns log-time order"
     assert read_metadata(p) == [(METADATA_NAME, {"ward": "w1", "software_version": "0.1.0"})]
@@ -79,7 +79,7 @@ def test_round_trip_keeps_bytes_times_schema_and_metadata(tmp_path: Path) -> Non
         summary = make_reader(f).get_summary()
     assert summary is not None
     enc = {s.name: s.encoding for s in summary.schemas.values()}
-    assert enc == {"musclemon.v1.RawBatch": "protobuf", "musclemon.v1.KinematicsBatch": "protobuf"}
+    assert enc == {"musclemon.v2.RawBatch": "protobuf", "musclemon.v2.KinematicsBatch": "protobuf"}
     assert {c.message_encoding for c in summary.channels.values()} == {"protobuf"}
     assert {c.topic for c in summary.channels.values()} == {RAW, KIN}
     assert {ci.compression for ci in summary.chunk_indexes} == {"zstd"}
@@ -88,7 +88,7 @@ def test_round_trip_keeps_bytes_times_schema_and_metadata(tmp_path: Path) -> Non
 def test_a_second_message_type_on_a_topic_is_refused(tmp_path: Path) -> None:
     with RecordingWriter(tmp_path / "a.mcap") as w:
         write_raw(w, 1)
-        with pytest.raises(RecordingError, match=r"carries musclemon.v1.RawBatch, refusing a second type .*Alarm"):
+        with pytest.raises(RecordingError, match=r"carries musclemon.v2.RawBatch, refusing a second type .*Alarm"):
             w.write(RAW, pb.Alarm, b"\x0a\x00", log_time_ns=1, publish_time_ns=1)
 
 

@@ -243,7 +243,7 @@ def test_cli_replays_through_the_console_script(tmp_path, service, bus_args, pee
     wait_for(lambda: len(col.on(keys.raw_key("w5", "4"))) == 10, 10, what="10 remapped batches")
     assert "replayed 11 messages on 2 keys" in proc.output
     assert "p99" in proc.output
-    assert message_class_for("musclemon.v1.RawBatch") is pb.RawBatch
+    assert message_class_for("musclemon.v2.RawBatch") is pb.RawBatch
 
 
 # ---- unfinished files (issue 19 part 5) ---------------------------------------------------------

@@ -115,7 +115,7 @@ def test_offline_run_matches_live_summaries_and_piqp_matches_the_closed_form(set
 def test_chain_results_map_onto_the_bus_messages(setup, trial):
     """The estimator's output functions turn a chain result into valid MuscleBatch and Summary messages."""
     outputs = pytest.importorskip("musclemon.estimator.outputs")
-    from musclemon.messages import codec
+    from musclemon.messages import batches, codec
 
     t, _, f = trial
     (r,), summaries = _live(setup, t, f, [t.size])
@@ -134,10 +134,11 @@ def test_chain_results_map_onto_the_bus_messages(setup, trial):
     }
     mb = outputs.muscle_batch(muscles=r.muscles, flags=r.muscles.flags, names=r.muscles.names, **common)
     back = codec.decode(codec.encode(mb), pb.MuscleBatch)
-    assert [s.name for s in back.muscles] == list(r.muscles.names)
-    bra = back.muscles[r.muscles.names.index("BRA")]
-    np.testing.assert_allclose(np.array(bra.force_n), r.muscles.force_n[:, 3])
-    np.testing.assert_allclose(np.array(bra.fiber_length_change_m), r.muscles.fiber_length_change_m[:, 3])
+    assert list(back.muscle_names) == list(r.muscles.names)
+    np.testing.assert_allclose(batches.muscle_series(back, "BRA", "force_n"), r.muscles.force_n[:, 3])
+    np.testing.assert_allclose(
+        batches.muscle_series(back, "BRA", "fiber_length_change_m"), r.muscles.fiber_length_change_m[:, 3]
+    )
     assert list(back.solver_status) == r.muscles.solver_status.tolist()
     kb = outputs.kinematics_batch(kinematics=r.kinematics, flags=r.kinematics.flags, **common)
     codec.decode(codec.encode(kb), pb.KinematicsBatch)

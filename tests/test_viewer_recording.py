@@ -18,6 +18,7 @@ from musclemon import keys
 from musclemon.contract import decode_for_key, topic_for_key
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
+from musclemon.messages.batches import muscle_series
 from musclemon.viewer import main as viewer_main
 from musclemon.viewer import paths
 from musclemon.viewer import synthetic as syn
@@ -187,7 +188,8 @@ def test_saved_recording_holds_every_stream_with_its_values(viewer_factory, peer
     assert names == [list(paths.MUSCLES)], f"the seven series must be named after the muscles, got {names}"
     first = syn.muscles(w, b, seq0=0, n=10, t0_ns=t0)
     bra = paths.MUSCLES.index("BRA")
-    assert force[0][bra] == pytest.approx(first.muscles[bra].force_n[0]), "BRA's force must be the published one"
+    published = muscle_series(first, "BRA", "force_n")[0]
+    assert force[0][bra] == pytest.approx(published), "BRA's force must be the published one"
 
     ov = column(rec[paths.overview_path(w, b, "theta_deg")], "Scalars:scalars")
     assert 3 <= len(ov) <= 7, f"the overview is decimated to 5 Hz: 1 s of data gives about 5 points, got {len(ov)}"

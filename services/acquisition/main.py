@@ -520,7 +520,7 @@ class _Acquisition:
         key = str(query.key_expr)
         try:
             if payload is None:
-                raise DecodeError("query without a payload", key=key, expected="musclemon.v1.CommandRequest")
+                raise DecodeError("query without a payload", key=key, expected=pb.CommandRequest.DESCRIPTOR.full_name)
             req = codec.decode(payload.to_bytes(), pb.CommandRequest, key=key)
             if req.verb != verb:
                 raise DecodeError(f"verb {req.verb!r} sent to the {verb!r} command", key=key)

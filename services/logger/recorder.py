@@ -497,6 +497,8 @@ class Recorder:
 def _header_problem(header: pb.Header | None, expected: str) -> str:
     if header is None:
         return f"not a musclemon message (no header), expected {expected}"
+    if header.message_type != expected and (why := codec.version_mismatch(header.message_type)) is not None:
+        return f"payload is a {header.message_type} of {why}"
     if header.message_type != expected:
         return f"payload is a {header.message_type or 'message of unknown type'}, expected {expected}"
     if header.schema_version != SCHEMA_VERSION:

@@ -71,9 +71,17 @@ def message_types() -> list[type[Message]]:
     out = []
     for name in pb.DESCRIPTOR.message_types_by_name:
         cls = getattr(pb, name)
-        if "header" in cls.DESCRIPTOR.fields_by_name and name != "Envelope":
+        if "header" in cls.DESCRIPTOR.fields_by_name and name not in ("Envelope", "BatchSamples"):
             out.append(cls)
     return out
+
+
+def _version_of(package: str) -> int:
+    """``musclemon.v1`` → 1."""
+    try:
+        return int(package.removeprefix("musclemon.v"))
+    except ValueError:
+        raise ValueError(f"{package!r} is not a musclemon schema package (musclemon.v<N>)") from None
 
 
 def make_header(
@@ -85,11 +93,16 @@ def make_header(
     mode: int = pb.GENERATION_MODE_LIVE,
     batch_seq: int = 0,
     publish_time_ns: int | None = None,
+    package: str = PACKAGE,
 ) -> pb.Header:
-    """A filled Header for a message of type ``cls``."""
+    """A filled Header for a message of type ``cls``.
+
+    ``package`` other than :data:`PACKAGE` names the type as another schema version does (for a message
+    whose shape that version shares: the benchmark's beds feeding the previous version's estimator).
+    """
     return pb.Header(
-        schema_version=SCHEMA_VERSION,
-        message_type=cls.DESCRIPTOR.full_name,
+        schema_version=SCHEMA_VERSION if package == PACKAGE else _version_of(package),
+        message_type=cls.DESCRIPTOR.full_name if package == PACKAGE else f"{package}.{cls.DESCRIPTOR.name}",
         ward=ward,
         bed=bed,
         source=source,
@@ -111,9 +124,16 @@ def encode(msg: Message) -> bytes:
     return msg.SerializeToString(deterministic=True)
 
 
-def decode(payload: bytes | bytearray | memoryview, cls: type[M], *, key: str | None = None) -> M:
-    """Parse and validate a payload as ``cls``; raise :class:`DecodeError` on any problem."""
-    expected = cls.DESCRIPTOR.full_name
+def decode(
+    payload: bytes | bytearray | memoryview, cls: type[M], *, key: str | None = None, package: str = PACKAGE
+) -> M:
+    """Parse and validate a payload as ``cls``; raise :class:`DecodeError` on any problem.
+
+    ``package`` other than :data:`PACKAGE` accepts that schema version's type of the same name (only for
+    a message whose shape that version shares, as :func:`make_header`).
+    """
+    expected = cls.DESCRIPTOR.full_name if package == PACKAGE else f"{package}.{cls.DESCRIPTOR.name}"
+    version = SCHEMA_VERSION if package == PACKAGE else _version_of(package)
     data = bytes(payload)
     if len(data) == 0:
         raise DecodeError("empty payload", key=key, expected=expected)
@@ -132,9 +152,9 @@ def decode(payload: bytes | bytearray | memoryview, cls: type[M], *, key: str | 
             raise DecodeError(
                 f"payload is a {h.message_type or 'message of unknown type'!s}", key=key, expected=expected
             )
-        if h.schema_version != SCHEMA_VERSION:
+        if h.schema_version != version:
             raise DecodeError(
-                f"schema version {h.schema_version}, this musclemon reads {SCHEMA_VERSION}", key=key, expected=expected
+                f"schema version {h.schema_version}, this musclemon reads {version}", key=key, expected=expected
             )
     msg = cls()
     try:

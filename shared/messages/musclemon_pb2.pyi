@@ -136,6 +136,20 @@ class Envelope(_message.Message):
     header: Header
     def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ...) -> None: ...
 
+class BatchSamples(_message.Message):
+    __slots__ = ("header", "device_session", "seq", "t_device_ns", "t_host_ns")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    DEVICE_SESSION_FIELD_NUMBER: _ClassVar[int]
+    SEQ_FIELD_NUMBER: _ClassVar[int]
+    T_DEVICE_NS_FIELD_NUMBER: _ClassVar[int]
+    T_HOST_NS_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    device_session: int
+    seq: _containers.RepeatedScalarFieldContainer[int]
+    t_device_ns: _containers.RepeatedScalarFieldContainer[int]
+    t_host_ns: _containers.RepeatedScalarFieldContainer[int]
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., device_session: _Optional[int] = ..., seq: _Optional[_Iterable[int]] = ..., t_device_ns: _Optional[_Iterable[int]] = ..., t_host_ns: _Optional[_Iterable[int]] = ...) -> None: ...
+
 class RawBatch(_message.Message):
     __slots__ = ("header", "device_id", "nominal_rate_hz", "device_session", "seq", "t_device_ns", "t_host_ns", "adc_counts", "force_n", "flags")
     HEADER_FIELD_NUMBER: _ClassVar[int]

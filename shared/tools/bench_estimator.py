@@ -10,7 +10,10 @@ For each N (default 1, 10, 100, then 150, 200, 300, ... until the estimator no l
   the others;
 - measured: sustained output samples/s, latency from the raw batch's ``header.publish_time_ns``
   (the acquisition's publish) to the estimator's MuscleBatch ``header.publish_time_ns`` (its last
-  output of that batch; same host clock) as p50/p99, and the estimator's CPU and RSS every second.
+  output of that batch; same host clock) as p50/p99; each sample's age when its estimate is
+  published (the MuscleBatch's publish time minus the sample's ``t_host_ns``: what a nurse sees,
+  the acquisition's batching included; the beds stamp a batch's samples one period apart up to its
+  publish) as p50/p99; and the estimator's CPU and RSS every second.
 
 "Keeps up" means: at least 99 % of the offered samples came out in the measurement window, no batch
 was dropped, and p99 latency stayed below 1 s (the estimator is not falling behind). The latency
@@ -74,6 +77,8 @@ class StepResult:
     samples_over_time: list[tuple[float, float, float]] = field(default_factory=list)  # (t_s, cpu %, rss MiB)
     latency_windows: list[tuple[float, float, float]] = field(default_factory=list)  # (end t_s, p50 ms, p99 ms)
     worker_busy_pct: float = math.nan  # the worker's share of the time in rounds (its status), mean
+    sample_age_p50_ms: float = math.nan  # a sample's age when its estimate is published (t_host_ns to muscles)
+    sample_age_p99_ms: float = math.nan
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -100,12 +105,6 @@ def build_parser() -> argparse.ArgumentParser:
         type=float,
         default=None,
         help="the estimator's --gather-ms (wait this long after a round's first batch, so more beds share it)",
-    )
-    p.add_argument(
-        "--spin-busy-pct",
-        type=float,
-        default=None,
-        help="the estimator's --spin-busy-pct (100: its gather windows always sleep, the baseline of spinning)",
     )
     p.add_argument(
         "--compare-unstacked",
@@ -140,16 +139,27 @@ def simulated_forces(setup: Any, n_samples: int, rate_hz: float) -> list[np.ndar
 class _Beds:
     """N beds in the bench's session, publishing on a schedule from one thread."""
 
-    def __init__(self, session: Any, n: int, setup_text: str, forces: list[np.ndarray], args: argparse.Namespace):
+    def __init__(
+        self,
+        session: Any,
+        n: int,
+        setup_text: str,
+        forces: list[np.ndarray],
+        args: argparse.Namespace,
+        *,
+        package: str | None = None,
+    ):
         import zenoh
         import zenoh.ext as zx
 
         from musclemon import keys
         from musclemon.contract import STREAM_TOPICS
         from musclemon.keys import Stream
+        from musclemon.messages import codec
 
         self.n = n
         self.args = args
+        self.package = package or codec.PACKAGE  # the estimator's schema (RawBatch and Setup are alike in v1, v2)
         self.forces = forces
         self.session = session
         self.setup_text = setup_text
@@ -199,7 +209,9 @@ class _Beds:
             key = str(q.key_expr)
             bed = key.split("/")[3]
             msg = pb.Setup(
-                header=codec.make_header(pb.Setup, ward=WARD, bed=bed, source="acquisition/bench"),
+                header=codec.make_header(
+                    pb.Setup, ward=WARD, bed=bed, source="acquisition/bench", package=self.package
+                ),
                 toml=self.setup_text,
                 sha256=hashlib.sha256(self.setup_text.encode()).hexdigest(),
                 revision=1,
@@ -222,7 +234,6 @@ class _Beds:
         period_s = bs / a.rate_hz
         dt_ns = round(1e9 / a.rate_hz)
         t0 = time.monotonic()
-        host0 = time.time_ns()
         k = 0
         n_force = len(self.forces[0])
         while not self._stop.is_set():
@@ -236,18 +247,20 @@ class _Beds:
                 off = (i * 997 + seq0) % (n_force - bs)
                 seq = list(range(seq0, seq0 + bs))
                 t_dev = [s * dt_ns for s in seq]
+                t_pub = time.time_ns()
+                # the samples were taken up to now, one period each, as an acquisition publishes a
+                # batch at its last sample: the sample age at the estimate includes the batching
                 msg = pb.RawBatch(
                     device_id=f"bench-{i + 1}",
                     nominal_rate_hz=a.rate_hz,
                     device_session=0,
                     seq=seq,
                     t_device_ns=t_dev,
-                    t_host_ns=[host0 + t for t in t_dev],
+                    t_host_ns=[t_pub - (bs - 1 - j) * dt_ns for j in range(bs)],
                     adc_counts=[0] * bs,
                     force_n=f[off : off + bs].tolist(),
                     flags=[0] * bs,
                 )
-                t_pub = time.time_ns()
                 msg.header.CopyFrom(
                     codec.make_header(
                         pb.RawBatch,
@@ -257,6 +270,7 @@ class _Beds:
                         mode=pb.GENERATION_MODE_TEST,
                         batch_seq=k,
                         publish_time_ns=t_pub,
+                        package=self.package,
                     )
                 )
                 self.sent_t[i][seq0] = t_pub
@@ -282,6 +296,7 @@ class _Outputs:
         from musclemon.keys import Stream
 
         self.beds = beds
+        self.sample_ages_ns: list[np.ndarray] = []  # per MuscleBatch: its publish time − each sample's t_host_ns
         self._q: queue.Queue = queue.Queue()
         self.lock = threading.Lock()
         self.latencies_ns: list[int] = []
@@ -305,7 +320,7 @@ class _Outputs:
         from musclemon.messages import musclemon_pb2 as pb
 
         with contextlib.suppress(Exception):
-            self.status = codec.decode(sample.payload.to_bytes(), pb.Status)
+            self.status = codec.decode(sample.payload.to_bytes(), pb.Status, package=self.beds.package)
             if self.measuring and "worker_busy_pct" in self.status.gauges:
                 self.busy_pct.append(float(self.status.gauges["worker_busy_pct"]))
 
@@ -317,7 +332,7 @@ class _Outputs:
                 payload = self._q.get(timeout=0.1)
             except queue.Empty:
                 continue
-            m = pb.MuscleBatch()
+            m = pb.BatchSamples()  # header and samples alone: a MuscleBatch of either version
             m.ParseFromString(payload)
             bed = m.header.bed
             self.served.add(bed)
@@ -330,11 +345,13 @@ class _Outputs:
                 if t_in is not None:
                     self.latencies_ns.append(m.header.publish_time_ns - t_in)
                     self.latency_at_s.append(time.monotonic())
+                self.sample_ages_ns.append(m.header.publish_time_ns - np.asarray(m.t_host_ns, np.int64))
 
     def start_measuring(self) -> None:
         with self.lock:
             self.latencies_ns = []
             self.latency_at_s = []
+            self.sample_ages_ns = []
             self.busy_pct = []
             self.samples = 0
         for d in self.beds.sent_t:
@@ -349,6 +366,22 @@ class _Outputs:
 
 
 # ---- one step --------------------------------------------------------------------------------------
+
+
+def _schema_package(python: str | None) -> str:
+    """The schema package (``musclemon.v2``) of the installation whose estimator runs."""
+    if python is None:
+        from musclemon.messages import codec
+
+        return codec.PACKAGE
+    out = subprocess.run(
+        [python, "-c", "from musclemon.messages import musclemon_pb2 as pb; print(pb.DESCRIPTOR.package)"],
+        capture_output=True,
+        text=True,
+        timeout=60,
+        check=True,
+    )
+    return out.stdout.strip()
 
 
 def _estimator_cmd(port: int, *extra: str, python: str | None = None) -> list[str]:
@@ -396,7 +429,6 @@ def run_step(
             port,
             *(() if stacked else ("--no-stacked",)),
             *(() if args.gather_ms is None else ("--gather-ms", f"{args.gather_ms:g}")),
-            *(() if args.spin_busy_pct is None else ("--spin-busy-pct", f"{args.spin_busy_pct:g}")),
             python=python,
         ),
         stdout=subprocess.PIPE,
@@ -416,7 +448,7 @@ def run_step(
             if proc.poll() is not None or time.monotonic() > deadline:
                 raise RuntimeError(f"estimator did not start: {lines}")
             time.sleep(0.05)
-        beds = _Beds(session, n, setup_text, forces, args)
+        beds = _Beds(session, n, setup_text, forces, args, package=_schema_package(python))
         outs = _Outputs(session, beds)
         time.sleep(0.5)  # let the estimator learn of the beds' publishers
         beds.start()
@@ -449,6 +481,7 @@ def run_step(
             print(dict(outs.status.counters), dict(outs.status.gauges), flush=True)
         with outs.lock:
             lat = np.asarray(outs.latencies_ns, float) * 1e-6
+            ages = np.concatenate(outs.sample_ages_ns) * 1e-6 if outs.sample_ages_ns else np.zeros(0)
             lat_at = np.asarray(outs.latency_at_s, float) - t_start
             busy = list(outs.busy_pct)
             got = outs.samples
@@ -505,6 +538,8 @@ def run_step(
         samples_over_time=over_time,
         latency_windows=latency_windows(lat_at, lat, LATENCY_WINDOW_S),
         worker_busy_pct=float(np.mean(busy)) if busy else math.nan,
+        sample_age_p50_ms=float(np.percentile(ages, 50)) if ages.size else math.nan,
+        sample_age_p99_ms=float(np.percentile(ages, 99)) if ages.size else math.nan,
     )
 
 
@@ -616,6 +651,7 @@ def _print_step(r: StepResult, target_ms: float) -> None:
         f"sent {r.sent_samples_per_s:8.0f}/s  "
         f"out {r.samples_per_s:8.0f}/s  "
         f"latency p50 {r.latency_p50_ms:7.2f} ms p99 {r.latency_p99_ms:8.2f} ms  "
+        f"sample age p50 {r.sample_age_p50_ms:7.2f} ms p99 {r.sample_age_p99_ms:8.2f} ms  "
         f"CPU {r.cpu_pct_mean:5.1f}% (max {r.cpu_pct_max:5.1f})  RSS {r.rss_mib_start:6.1f}→{r.rss_mib_end:6.1f} MiB  "
         f"dropped {r.dropped_batches}  coalesced {r.coalesced_batches}  bench CPU {r.bench_cpu_pct:.0f}%  "
         f"CPU/batch {r.cpu_ms_per_batch:.2f} ms (≈{r.capacity_beds_per_core:.0f} beds/core)  "

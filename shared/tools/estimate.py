@@ -13,8 +13,8 @@ other column is ignored. The output has one row per input sample::
     solver_status, moment_residual_Nm, flags
 
 (moment arm: the paper's definition, + flexion; ``<M>_force_N`` is the muscle-tendon force; fibre
-velocity + shortening, eq. 9; ``solver_status`` is ``musclemon.v1.SolverStatus`` by name; ``flags`` the
-sample's ``musclemon.v1.EstimateFlag`` names without the ``ESTIMATE_FLAG_`` prefix, joined by ``|``
+velocity + shortening, eq. 9; ``solver_status`` is ``musclemon.v2.SolverStatus`` by name; ``flags`` the
+sample's ``musclemon.v2.EstimateFlag`` names without the ``ESTIMATE_FLAG_`` prefix, joined by ``|``
 in increasing bit order, e.g. ``SLACK|WARMUP``, empty when none). With ``--summary`` the repetitions
 and sets (Table 2, Fig. 13, repetition statistics) go to a JSON file. A progress bar is drawn on
 stderr when it is a terminal.

@@ -688,6 +688,8 @@ def run(cfg: ReplayConfig, stop: threading.Event) -> int:
     """Replay ``cfg.files`` until done or ``stop``: 0, 1 for a damaged recording, 2 for an unfinished one
     (unless ``cfg.allow_truncated``)."""
     try:
+        for f in cfg.files:
+            overview(f)  # a file of another schema version is named before the bus is touched
         torn = truncated_files(cfg.files)
     except SchemaVersionError as exc:  # another version's file: named, as the usage errors are
         print(f"musclemon replay: {exc}", file=sys.stderr)
