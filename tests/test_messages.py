@@ -244,3 +244,17 @@ def test_the_muscle_quantities_are_the_models_arrays_and_the_messages_fields() -
 
     assert batches.MUSCLE_QUANTITIES == SERIES_FIELDS
     assert batches.MUSCLE_QUANTITIES == codec._MUSCLE_ARRAYS
+
+
+def test_another_versions_name_for_a_shared_shape_is_explicit() -> None:
+    """The benchmark's beds feed the previous version's estimator: RawBatch is alike in v1 and v2."""
+    h = codec.make_header(pb.RawBatch, ward="w", bed="1", package="musclemon.v1")
+    assert (h.message_type, h.schema_version) == ("musclemon.v1.RawBatch", 1)
+    msg = _sample(pb.RawBatch)
+    msg.header.CopyFrom(h)
+    with pytest.raises(DecodeError, match=r"header\.message_type is 'musclemon\.v1\.RawBatch'"):
+        codec.encode(msg)
+    data = codec.encode(msg, package="musclemon.v1")
+    assert codec.decode(data, pb.RawBatch, package="musclemon.v1").seq == msg.seq
+    with pytest.raises(DecodeError, match=r"of schema musclemon\.v1; this musclemon reads musclemon\.v2"):
+        codec.decode(data, pb.RawBatch)

@@ -112,15 +112,17 @@ def make_header(
     )
 
 
-def encode(msg: Message) -> bytes:
+def encode(msg: Message, *, package: str = PACKAGE) -> bytes:
     """Serialize ``msg``; its header must already name its own type (see :func:`make_header`).
 
     ``deterministic=True`` orders map fields, so equal messages give equal bytes (exact replay).
+    ``package``: as for :func:`make_header`.
     """
     header = getattr(msg, "header", None)
-    if header is None or header.message_type != msg.DESCRIPTOR.full_name:
+    want = msg.DESCRIPTOR.full_name if package == PACKAGE else f"{package}.{msg.DESCRIPTOR.name}"
+    if header is None or header.message_type != want:
         got = None if header is None else header.message_type
-        raise DecodeError(f"header.message_type is {got!r}", expected=msg.DESCRIPTOR.full_name)
+        raise DecodeError(f"header.message_type is {got!r}", expected=want)
     return msg.SerializeToString(deterministic=True)
 
 

@@ -218,7 +218,7 @@ class _Beds:
                 origin="bench",
             )
             try:
-                q.reply(key, codec.encode(msg))
+                q.reply(key, codec.encode(msg, package=self.package))
             finally:
                 q.drop()
 
@@ -274,7 +274,7 @@ class _Beds:
                     )
                 )
                 self.sent_t[i][seq0] = t_pub
-                self.pubs[i].put(codec.encode(msg))
+                self.pubs[i].put(codec.encode(msg, package=self.package))
                 self.samples_sent += bs
             k += 1
 
