@@ -85,6 +85,12 @@ def kinematics_batch(
     seq_a = np.asarray(seq, np.uint64)
     n = int(seq_a.shape[0])
     get = quantities.__getitem__ if isinstance(quantities, Mapping) else lambda k: getattr(quantities, k)
+    stack = np.empty((len(KINEMATICS_QUANTITIES), n))
+    for k, q in enumerate(KINEMATICS_QUANTITIES):
+        a = np.asarray(get(q), float)
+        if a.shape != (n,):
+            raise BatchShapeError(f"{q} has shape {a.shape}, the batch has {n} samples")
+        stack[k] = a
     return pb.KinematicsBatch(
         header=header,
         device_session=int(device_session),
@@ -92,7 +98,7 @@ def kinematics_batch(
         t_device_ns=_samples(n, "t_device_ns", np.asarray(t_device_ns, np.int64)),
         t_host_ns=_samples(n, "t_host_ns", np.asarray(t_host_ns, np.int64)),
         flags=_samples(n, "flags", np.asarray(flags, np.uint32)),
-        **{q: _samples(n, q, np.asarray(get(q), float)) for q in KINEMATICS_QUANTITIES},
+        **dict(zip(KINEMATICS_QUANTITIES, stack.tolist(), strict=True)),
     )
 
 
@@ -139,16 +145,19 @@ def muscle_batch(
     seq_a = np.asarray(seq, np.uint64)
     n = int(seq_a.shape[0])
     m = len(muscle_names)
-    cols: dict[str, list[float]] = {}
-    for q in MUSCLE_QUANTITIES:
+    # one (quantities, muscles, n) array and one tolist: the conversion per element is the API's cost,
+    # so no per-field Python on top of it
+    stack = np.empty((len(MUSCLE_QUANTITIES), m, n))
+    for k, q in enumerate(MUSCLE_QUANTITIES):
         v = quantities.get(q)
         if v is None:
-            cols[q] = [float("nan")] * (n * m)
+            stack[k] = np.nan
             continue
         a = np.asarray(v, float)
         if a.shape != (n, m):
             raise BatchShapeError(f"{q} has shape {a.shape}, expected ({n}, {m}) (samples, muscles)")
-        cols[q] = a.T.ravel().tolist()
+        stack[k] = a.T
+    cols = dict(zip(MUSCLE_QUANTITIES, stack.reshape(len(MUSCLE_QUANTITIES), m * n).tolist(), strict=True))
     return pb.MuscleBatch(
         header=header,
         device_session=int(device_session),
