@@ -264,7 +264,7 @@ class _Muscles:
 def test_muscle_batch_layout_and_shape_errors():
     seq = np.arange(3, dtype=np.uint64)
     t = np.arange(3, dtype=np.int64) + 1
-    kw = dict(ward="w", bed="1", mode=1, batch_seq=0, device_session=0, seq=seq, t_device_ns=t, t_host_ns=t)
+    kw = dict(ward="w", bed="1", mode=1, batch_seq=0, samples=mb.Samples(0, seq, t, t))
     msg = muscle_batch(muscles=_Muscles(3), flags=np.zeros(3, np.uint32), **kw)
     codec.decode(codec.encode(msg), pb.MuscleBatch)  # arrays consistent
     assert list(msg.muscle_names) == list(MUSCLE_NAMES)
@@ -291,7 +291,7 @@ def test_muscle_batch_round_trips_every_array_bit_for_bit(n):
     seq = np.arange(n, dtype=np.uint64)
     t = np.arange(n, dtype=np.int64) + 1
     flags = rng.integers(0, 4096, n).astype(np.uint32)
-    kw = dict(ward="w", bed="1", mode=1, batch_seq=4, device_session=2, seq=seq, t_device_ns=t, t_host_ns=t)
+    kw = dict(ward="w", bed="1", mode=1, batch_seq=4, samples=mb.Samples(2, seq, t, t))
     got = codec.decode(codec.encode(muscle_batch(muscles=mus, flags=flags, **kw)), pb.MuscleBatch)
     arrays = mb.muscle_arrays(got)
     for name in MUSCLE_FIELDS:
@@ -303,7 +303,7 @@ def test_muscle_batch_round_trips_every_array_bit_for_bit(n):
 def test_a_muscle_batch_without_the_optional_field_has_it_nan():
     mus = _Muscles(2)
     seq = np.arange(2, dtype=np.uint64)
-    kw = dict(ward="w", bed="1", mode=1, batch_seq=0, device_session=0, seq=seq, t_device_ns=seq + 1, t_host_ns=seq + 1)
+    kw = dict(ward="w", bed="1", mode=1, batch_seq=0, samples=mb.Samples(0, seq, seq + 1, seq + 1))
     msg = muscle_batch(muscles=mus, flags=np.zeros(2, np.uint32), **kw)
     assert np.isnan(mb.muscle_arrays(msg, ["fiber_length_change_m"])["fiber_length_change_m"]).all()
     assert len(msg.fiber_length_change_m) == 14
@@ -327,7 +327,7 @@ def test_kinematics_batch_holds_each_quantity_in_its_field(n):
     seq = np.arange(n, dtype=np.uint64)
     t = np.arange(n, dtype=np.int64) + 1
     flags = np.arange(n, dtype=np.uint32)
-    kw = dict(ward="w", bed="1", mode=1, batch_seq=4, device_session=2, seq=seq, t_device_ns=t, t_host_ns=t)
+    kw = dict(ward="w", bed="1", mode=1, batch_seq=4, samples=mb.Samples(2, seq, t, t))
     got = kinematics_batch(kinematics=kin, flags=flags, **kw)
     want = pb.KinematicsBatch(header=got.header, device_session=2)
     want.seq.extend(seq.tolist())

@@ -60,7 +60,7 @@ def _sample(cls):
             flags=[0, 0],
         )
         m.muscle_names.append("BRA")
-        for f in codec._MUSCLE_ARRAYS:
+        for f in codec.MUSCLE_ARRAYS:
             getattr(m, f).extend([0.5, 0.25])
         return m
     if cls is pb.Summary:
@@ -243,7 +243,7 @@ def test_the_muscle_quantities_are_the_models_arrays_and_the_messages_fields() -
     from musclemon.model.states import SERIES_FIELDS
 
     assert batches.MUSCLE_QUANTITIES == SERIES_FIELDS
-    assert batches.MUSCLE_QUANTITIES == codec._MUSCLE_ARRAYS
+    assert batches.MUSCLE_QUANTITIES == codec.MUSCLE_ARRAYS
 
 
 def test_another_versions_name_for_a_shared_shape_is_explicit() -> None:

@@ -25,10 +25,7 @@ def test_rerun_decodes_protobuf_channels_field_by_field(tmp_path: Path) -> None:
         # two muscles, two samples: the muscle-major fields of the shape the estimator publishes
         mus = batches.muscle_batch(
             header=codec.make_header(pb.MuscleBatch, ward="w1", bed="3"),
-            device_session=1,
-            seq=np.array([1, 2]),
-            t_device_ns=np.array([1, 2]),
-            t_host_ns=np.array([1, 2]),
+            samples=batches.Samples(1, np.array([1, 2]), np.array([1, 2]), np.array([1, 2])),
             muscle_names=["BRA", "BRD"],
             quantities={"force_n": np.array([[171.93, 60.5], [172.5, 61.0]]), "active_n": np.full((2, 2), 150.0)},
             solver_status=np.array([1, 1]),

@@ -88,10 +88,7 @@ def write_estimates(path: Path, *, n_batches: int = 60, batch: int = 8) -> Path:
                     cols.setdefault(q, []).append(v)
             mus = batches.muscle_batch(
                 header=_h(pb.MuscleBatch, b),
-                device_session=1,
-                seq=seq,
-                t_device_ns=tdev,
-                t_host_ns=tdev + t0,
+                samples=batches.Samples(1, seq, tdev, tdev + t0),
                 muscle_names=MUSCLES,
                 quantities={q: np.stack(v, axis=1) for q, v in cols.items()},
                 solver_status=np.ones(batch, int),

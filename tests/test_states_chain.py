@@ -127,10 +127,7 @@ def test_chain_results_map_onto_the_bus_messages(setup, trial):
         "bed": "b1",
         "mode": pb.GENERATION_MODE_TEST,
         "batch_seq": 0,
-        "device_session": 1,
-        "seq": seq,
-        "t_device_ns": t_ns,
-        "t_host_ns": t_ns,
+        "samples": batches.Samples(1, seq, t_ns, t_ns),
     }
     mb = outputs.muscle_batch(muscles=r.muscles, flags=r.muscles.flags, names=r.muscles.names, **common)
     back = codec.decode(codec.encode(mb), pb.MuscleBatch)

@@ -36,7 +36,7 @@ from musclemon.errors import SetupError
 from musclemon.estimator import outputs
 from musclemon.estimator.sequence import SequenceTracker
 from musclemon.keys import Stream
-from musclemon.messages import codec
+from musclemon.messages import batches, codec
 from musclemon.messages import musclemon_pb2 as pb
 
 log = logging.getLogger(__name__)
@@ -462,16 +462,9 @@ class BedState:
             n = int(kept.seq.shape[0])
             rows = slice(lo, lo + n)
             lo += n
-            common = dict(
-                ward=self.ward,
-                bed=self.bed,
-                mode=int(msg.header.mode),
-                device_session=int(msg.device_session),
-                seq=kept.seq,
-                t_device_ns=kept.t_device_ns,
-                t_host_ns=kept.t_host_ns,
-                rows=rows,
-            )
+            samples = batches.Samples(int(msg.device_session), kept.seq, kept.t_device_ns, kept.t_host_ns)
+            mode = int(msg.header.mode)
+            common = {"ward": self.ward, "bed": self.bed, "mode": mode, "samples": samples, "rows": rows}
             t_pub = int(msg.header.publish_time_ns)
             k = outputs.kinematics_batch(batch_seq=k_seq + i, kinematics=kin, flags=kin_flags[rows], **common)
             m = outputs.muscle_batch(batch_seq=m_seq + i, muscles=mus, flags=mus_flags[rows], names=names, **common)

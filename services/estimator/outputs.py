@@ -54,10 +54,7 @@ def kinematics_batch(
     bed: str,
     mode: int,
     batch_seq: int,
-    device_session: int,
-    seq: np.ndarray,
-    t_device_ns: np.ndarray,
-    t_host_ns: np.ndarray,
+    samples: batches.Samples,
     kinematics: Any,
     flags: np.ndarray,
     rows: slice = slice(None),
@@ -72,10 +69,8 @@ def kinematics_batch(
         ``GenerationMode`` of the input, carried over (replayed in, replayed out).
     batch_seq : int
         This publisher's message counter on the key.
-    device_session : int
-        The raw batch's device session.
-    seq, t_device_ns, t_host_ns : (n,) int ndarray
-        The raw samples the estimates derive from.
+    samples : batches.Samples
+        The raw samples the estimates derive from (device session, seq, device and host times).
     kinematics : EjaemResult
         Has the arrays of :data:`KINEMATICS_FIELDS` (SI units, names say which); ``rows`` of them
         (n of them) belong to this batch.
@@ -84,16 +79,9 @@ def kinematics_batch(
     rows : slice
         The rows of the chain's arrays that belong to this batch (several batches may share one call).
     """
-    n = int(np.shape(seq)[0])
-    return batches.kinematics_batch(
-        header=_header(pb.KinematicsBatch, ward, bed, mode, batch_seq),
-        device_session=device_session,
-        seq=seq,
-        t_device_ns=t_device_ns,
-        t_host_ns=t_host_ns,
-        quantities={q: _rows(kinematics, q, n, rows) for q in KINEMATICS_FIELDS},
-        flags=flags,
-    )
+    quantities = {q: _rows(kinematics, q, samples.n, rows) for q in KINEMATICS_FIELDS}
+    header = _header(pb.KinematicsBatch, ward, bed, mode, batch_seq)
+    return batches.kinematics_batch(header=header, samples=samples, quantities=quantities, flags=flags)
 
 
 def muscle_batch(
@@ -102,10 +90,7 @@ def muscle_batch(
     bed: str,
     mode: int,
     batch_seq: int,
-    device_session: int,
-    seq: np.ndarray,
-    t_device_ns: np.ndarray,
-    t_host_ns: np.ndarray,
+    samples: batches.Samples,
     muscles: Any,
     flags: np.ndarray,
     names: Sequence[str] = MUSCLE_NAMES,
@@ -121,10 +106,8 @@ def muscle_batch(
         ``GenerationMode`` of the input, carried over (replayed in, replayed out).
     batch_seq : int
         This publisher's message counter on the key.
-    device_session : int
-        The raw batch's device session.
-    seq, t_device_ns, t_host_ns : (n,) int ndarray
-        The raw samples the estimates derive from.
+    samples : batches.Samples
+        The raw samples the estimates derive from (device session, seq, device and host times).
     muscles : MuscleStates
         Has the (n, 7) arrays of :data:`MUSCLE_FIELDS` and the (n,) arrays ``solver_status``
         (``SolverStatus``) and ``moment_residual_nm`` (N·m); ``rows`` of them belong to this batch.
@@ -141,7 +124,7 @@ def muscle_batch(
     ChainOutputError
         A field of the result does not have (n, muscles) values.
     """
-    n = int(np.shape(seq)[0])
+    n = samples.n
     quantities: dict[str, np.ndarray | None] = {}
     for q in MUSCLE_FIELDS:
         if q in OPTIONAL_MUSCLE_FIELDS and getattr(muscles, q, None) is None:
@@ -153,10 +136,7 @@ def muscle_batch(
         quantities[q] = a
     return batches.muscle_batch(
         header=_header(pb.MuscleBatch, ward, bed, mode, batch_seq),
-        device_session=device_session,
-        seq=seq,
-        t_device_ns=t_device_ns,
-        t_host_ns=t_host_ns,
+        samples=samples,
         muscle_names=names,
         quantities=quantities,
         solver_status=_rows(muscles, "solver_status", n, rows),

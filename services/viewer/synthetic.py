@@ -12,7 +12,7 @@ import numpy as np
 
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
-from musclemon.messages.batches import MUSCLE_QUANTITIES, muscle_batch
+from musclemon.messages.batches import MUSCLE_QUANTITIES, Samples, muscle_batch
 from musclemon.viewer.paths import MUSCLES
 
 REP_PERIOD_S = 3.0
@@ -109,10 +109,7 @@ def muscles(
     return muscle_batch(
         header=codec.make_header(pb.MuscleBatch, ward=ward, bed=bed, source="estimator/test", mode=mode,
                                  batch_seq=batch_seq),
-        device_session=1,
-        seq=np.arange(seq0, seq0 + n),
-        t_device_ns=t - 1_000_000_000,
-        t_host_ns=t,
+        samples=Samples(1, np.arange(seq0, seq0 + n), t - 1_000_000_000, t),
         muscle_names=MUSCLES,
         quantities={q: np.stack(c, axis=1) for q, c in cols.items()},  # (n, muscles)
         solver_status=np.full(n, pb.SOLVER_STATUS_SOLVED),

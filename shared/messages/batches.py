@@ -10,37 +10,21 @@ from :func:`muscle_arrays`, so the layout is written down once.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 
 import numpy as np
 
 from musclemon.errors import MusclemonError
+from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 
-KINEMATICS_QUANTITIES: tuple[str, ...] = (
-    "theta_rad",
-    "omega_rad_s",
-    "alpha_rad_s2",
-    "band_length_m",
-    "band_rate_m_s",
-    "rope_force_n",
-    "rope_power_w",
+KINEMATICS_QUANTITIES: tuple[str, ...] = tuple(
+    f.name for f in pb.KinematicsBatch.DESCRIPTOR.fields if f.type == f.TYPE_DOUBLE
 )
-"""The (n,) double fields of a KinematicsBatch, in field order."""
+"""The (n,) double fields of a KinematicsBatch (θ, ω, α, band length and rate, rope force and power), in
+field order: read from the .proto, its one definition."""
 
-MUSCLE_QUANTITIES: tuple[str, ...] = (
-    "mt_length_m",
-    "moment_arm_m",
-    "force_n",
-    "active_n",
-    "passive_n",
-    "fiber_length_m",
-    "fiber_velocity_m_s",
-    "activation",
-    "active_power_w",
-    "passive_power_w",
-    "work_j",
-    "fiber_length_change_m",
-)
+MUSCLE_QUANTITIES: tuple[str, ...] = codec.MUSCLE_ARRAYS
 """The per-muscle fields of a MuscleBatch (muscles × n values each), in field order; the same names as
 the model's (n, muscles) arrays (``musclemon.model.states.SERIES_FIELDS``, a test keeps them equal)."""
 
@@ -56,15 +40,33 @@ def _samples(n: int, name: str, values: object) -> list:
     return a.tolist()
 
 
+@dataclass(frozen=True)
+class Samples:
+    """The raw samples a batch's estimates derive from: its device session and (n,) sequence numbers,
+    device times and host times (ns)."""
+
+    device_session: int
+    seq: np.ndarray
+    t_device_ns: np.ndarray
+    t_host_ns: np.ndarray
+
+    @property
+    def n(self) -> int:
+        return int(np.shape(self.seq)[0])
+
+    def fields(self) -> dict[str, object]:
+        """The batch fields 2-5 (the same in KinematicsBatch and MuscleBatch), shapes checked."""
+        n = self.n
+        return {
+            "device_session": int(self.device_session),
+            "seq": np.asarray(self.seq, np.uint64).tolist(),
+            "t_device_ns": _samples(n, "t_device_ns", np.asarray(self.t_device_ns, np.int64)),
+            "t_host_ns": _samples(n, "t_host_ns", np.asarray(self.t_host_ns, np.int64)),
+        }
+
+
 def kinematics_batch(
-    *,
-    header: pb.Header,
-    device_session: int,
-    seq: np.ndarray,
-    t_device_ns: np.ndarray,
-    t_host_ns: np.ndarray,
-    quantities: Mapping[str, np.ndarray] | object,
-    flags: np.ndarray,
+    *, header: pb.Header, samples: Samples, quantities: Mapping[str, np.ndarray] | object, flags: np.ndarray
 ) -> pb.KinematicsBatch:
     """A KinematicsBatch of n samples.
 
@@ -72,18 +74,15 @@ def kinematics_batch(
     ----------
     header : pb.Header
         From ``codec.make_header(pb.KinematicsBatch, ...)``.
-    device_session : int
-        The raw batch's device session.
-    seq, t_device_ns, t_host_ns : (n,) int ndarray
-        The raw samples the estimates derive from (t in ns).
+    samples : Samples
+        The raw samples the estimates derive from.
     quantities : mapping or object
         The (n,) arrays of :data:`KINEMATICS_QUANTITIES` by name (SI units, as the names say), as
         keys or attributes (an ``EjaemResult`` or its rows).
     flags : (n,) uint32 ndarray
         ``EstimateFlag`` bits.
     """
-    seq_a = np.asarray(seq, np.uint64)
-    n = int(seq_a.shape[0])
+    n = samples.n
     get = quantities.__getitem__ if isinstance(quantities, Mapping) else lambda k: getattr(quantities, k)
     stack = np.empty((len(KINEMATICS_QUANTITIES), n))
     for k, q in enumerate(KINEMATICS_QUANTITIES):
@@ -93,11 +92,8 @@ def kinematics_batch(
         stack[k] = a
     return pb.KinematicsBatch(
         header=header,
-        device_session=int(device_session),
-        seq=seq_a.tolist(),
-        t_device_ns=_samples(n, "t_device_ns", np.asarray(t_device_ns, np.int64)),
-        t_host_ns=_samples(n, "t_host_ns", np.asarray(t_host_ns, np.int64)),
         flags=_samples(n, "flags", np.asarray(flags, np.uint32)),
+        **samples.fields(),
         **dict(zip(KINEMATICS_QUANTITIES, stack.tolist(), strict=True)),
     )
 
@@ -105,10 +101,7 @@ def kinematics_batch(
 def muscle_batch(
     *,
     header: pb.Header,
-    device_session: int,
-    seq: np.ndarray,
-    t_device_ns: np.ndarray,
-    t_host_ns: np.ndarray,
+    samples: Samples,
     muscle_names: Sequence[str],
     quantities: Mapping[str, np.ndarray | None],
     solver_status: np.ndarray,
@@ -121,10 +114,8 @@ def muscle_batch(
     ----------
     header : pb.Header
         From ``codec.make_header(pb.MuscleBatch, ...)``.
-    device_session : int
-        The raw batch's device session.
-    seq, t_device_ns, t_host_ns : (n,) int ndarray
-        The raw samples the estimates derive from (t in ns).
+    samples : Samples
+        The raw samples the estimates derive from.
     muscle_names : sequence of str
         The muscles, in the order of the arrays' columns (TRClg … BICs).
     quantities : mapping of str to (n, muscles) ndarray or None
@@ -142,8 +133,7 @@ def muscle_batch(
     Each quantity is stored transposed and flattened (muscle-major), so that a muscle's series is
     one contiguous slice: ``values.T.ravel()``.
     """
-    seq_a = np.asarray(seq, np.uint64)
-    n = int(seq_a.shape[0])
+    n = samples.n
     m = len(muscle_names)
     # one (quantities, muscles, n) array and one tolist: the conversion per element is the API's cost,
     # so no per-field Python on top of it
@@ -157,18 +147,14 @@ def muscle_batch(
         if a.shape != (n, m):
             raise BatchShapeError(f"{q} has shape {a.shape}, expected ({n}, {m}) (samples, muscles)")
         stack[k] = a.T
-    cols = dict(zip(MUSCLE_QUANTITIES, stack.reshape(len(MUSCLE_QUANTITIES), m * n).tolist(), strict=True))
     return pb.MuscleBatch(
         header=header,
-        device_session=int(device_session),
-        seq=seq_a.tolist(),
-        t_device_ns=_samples(n, "t_device_ns", np.asarray(t_device_ns, np.int64)),
-        t_host_ns=_samples(n, "t_host_ns", np.asarray(t_host_ns, np.int64)),
         muscle_names=list(muscle_names),
         solver_status=_samples(n, "solver_status", np.asarray(solver_status).astype(np.uint32, copy=False)),
         moment_residual_nm=_samples(n, "moment_residual_nm", np.asarray(moment_residual_nm, float)),
         flags=_samples(n, "flags", np.asarray(flags, np.uint32)),
-        **cols,
+        **samples.fields(),
+        **dict(zip(MUSCLE_QUANTITIES, stack.reshape(len(MUSCLE_QUANTITIES), m * n).tolist(), strict=True)),
     )
 
 

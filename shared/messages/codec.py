@@ -27,22 +27,10 @@ M = TypeVar("M", bound=Message)
 
 _BATCH_ARRAYS: dict[str, tuple[str, ...]] = {
     "RawBatch": ("seq", "t_device_ns", "t_host_ns", "adc_counts", "force_n", "flags"),
-    "KinematicsBatch": (
-        "seq",
-        "t_device_ns",
-        "t_host_ns",
-        "theta_rad",
-        "omega_rad_s",
-        "alpha_rad_s2",
-        "band_length_m",
-        "band_rate_m_s",
-        "rope_force_n",
-        "rope_power_w",
-        "flags",
-    ),
+    "KinematicsBatch": tuple(f.name for f in pb.KinematicsBatch.DESCRIPTOR.fields if f.is_repeated),
     "MuscleBatch": ("seq", "t_device_ns", "t_host_ns", "solver_status", "moment_residual_nm", "flags"),
 }
-_MUSCLE_ARRAYS = tuple(
+MUSCLE_ARRAYS = tuple(
     f.name
     for f in pb.MuscleBatch.DESCRIPTOR.fields
     if f.is_repeated and f.name not in _BATCH_ARRAYS["MuscleBatch"] and f.name != "muscle_names"
@@ -184,7 +172,7 @@ def _check_arrays(msg: Message, *, key: str | None, expected: str) -> None:
             raise DecodeError(f"array {f} has {m} elements but seq has {n} (truncated?)", key=key, expected=expected)
     if name == "MuscleBatch":
         muscles = len(msg.muscle_names)  # type: ignore[attr-defined]
-        for f in _MUSCLE_ARRAYS:
+        for f in MUSCLE_ARRAYS:
             m = len(getattr(msg, f))
             if m != muscles * n:
                 raise DecodeError(
