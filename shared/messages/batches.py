@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 
@@ -54,8 +55,9 @@ class Samples:
     def n(self) -> int:
         return int(np.shape(self.seq)[0])
 
-    def fields(self) -> dict[str, object]:
-        """The batch fields 2-5 (the same in KinematicsBatch and MuscleBatch), shapes checked."""
+    @cached_property
+    def _fields(self) -> dict[str, object]:
+        # converted once: a raw batch's KinematicsBatch and MuscleBatch carry the same samples
         n = self.n
         return {
             "device_session": int(self.device_session),
@@ -63,6 +65,10 @@ class Samples:
             "t_device_ns": _samples(n, "t_device_ns", np.asarray(self.t_device_ns, np.int64)),
             "t_host_ns": _samples(n, "t_host_ns", np.asarray(self.t_host_ns, np.int64)),
         }
+
+    def fields(self) -> dict[str, object]:
+        """The batch fields 2-5 (the same in KinematicsBatch and MuscleBatch), shapes checked."""
+        return self._fields
 
 
 def kinematics_batch(
