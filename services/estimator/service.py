@@ -7,7 +7,8 @@ the bed's ``batch_seq`` and counts it (``dropped_batches``), and the chain sees 
 sequence numbers and flags it. The rarer events (setup updates, setup query replies, liveliness) come
 through callbacks that only copy them into one FIFO queue. One worker thread takes the events in order,
 runs the bed's state machine (:mod:`musclemon.estimator.beds`) and publishes; it alone calls zenoh after
-start-up (docs/adr/0084-estimator-rounds-and-wire-outputs.md).
+start-up; every round goes through :func:`musclemon.estimator.beds.estimate_round`
+(docs/adr/0088-estimator-one-round-path.md).
 """
 
 from __future__ import annotations
