@@ -86,7 +86,7 @@ class SequenceTracker:
             if (
                 first == self.last_seq + 1
                 and int(seq[-1]) == first + n - 1
-                and (n < 3 or bool(np.logical_and.reduce(np.diff(seq) == 1)))
+                and (n < 3 or bool(np.logical_and.reduce(seq[1:] - seq[:-1] == 1)))  # slicing: no np.diff wrapper
                 and not bool(np.logical_or.reduce(raw_flags & GAP_RAW_FLAGS))
             ):
                 self.last_seq = first + n - 1
