@@ -16,7 +16,10 @@ from google.protobuf.message import Message
 from musclemon.errors import DecodeError
 from musclemon.messages import musclemon_pb2 as pb
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
+"""The contract's version: ``Header.schema_version`` and the proto package ``musclemon.v<N>``."""
+PACKAGE = pb.DESCRIPTOR.package
+"""The proto package this musclemon reads and writes, e.g. ``musclemon.v2``."""
 MAX_PAYLOAD_BYTES = 16 * 1024 * 1024
 """Refuse anything larger before parsing: a batch of 1 s at 1 kHz is about 100 kB."""
 
@@ -24,24 +27,31 @@ M = TypeVar("M", bound=Message)
 
 _BATCH_ARRAYS: dict[str, tuple[str, ...]] = {
     "RawBatch": ("seq", "t_device_ns", "t_host_ns", "adc_counts", "force_n", "flags"),
-    "KinematicsBatch": (
-        "seq",
-        "t_device_ns",
-        "t_host_ns",
-        "theta_rad",
-        "omega_rad_s",
-        "alpha_rad_s2",
-        "band_length_m",
-        "band_rate_m_s",
-        "rope_force_n",
-        "rope_power_w",
-        "flags",
-    ),
+    "KinematicsBatch": tuple(f.name for f in pb.KinematicsBatch.DESCRIPTOR.fields if f.is_repeated),
     "MuscleBatch": ("seq", "t_device_ns", "t_host_ns", "solver_status", "moment_residual_nm", "flags"),
 }
-_SERIES_ARRAYS = tuple(
-    f.name for f in pb.MuscleSeries.DESCRIPTOR.fields if f.is_repeated
+MUSCLE_ARRAYS = tuple(
+    f.name
+    for f in pb.MuscleBatch.DESCRIPTOR.fields
+    if f.is_repeated and f.name not in _BATCH_ARRAYS["MuscleBatch"] and f.name != "muscle_names"
 )
+"""The MuscleBatch fields with one value per muscle and sample (muscle-major)."""
+
+
+def package_of(type_name: str) -> str:
+    """The package of a full message type name: ``musclemon.v1.RawBatch`` → ``musclemon.v1``."""
+    return type_name.rpartition(".")[0]
+
+
+def version_mismatch(type_name: str) -> str | None:
+    """Why a message type of another musclemon schema version cannot be read here, or None.
+
+    ``musclemon.v1.RawBatch`` gives "schema musclemon.v1; this musclemon reads musclemon.v2".
+    """
+    pkg = package_of(type_name)
+    if pkg != PACKAGE and pkg.startswith("musclemon.v"):
+        return f"schema {pkg}; this musclemon reads {PACKAGE}"
+    return None
 
 
 def message_types() -> list[type[Message]]:
@@ -49,9 +59,17 @@ def message_types() -> list[type[Message]]:
     out = []
     for name in pb.DESCRIPTOR.message_types_by_name:
         cls = getattr(pb, name)
-        if "header" in cls.DESCRIPTOR.fields_by_name and name != "Envelope":
+        if "header" in cls.DESCRIPTOR.fields_by_name and name not in ("Envelope", "BatchSamples"):
             out.append(cls)
     return out
+
+
+def _version_of(package: str) -> int:
+    """``musclemon.v1`` → 1."""
+    try:
+        return int(package.removeprefix("musclemon.v"))
+    except ValueError:
+        raise ValueError(f"{package!r} is not a musclemon schema package (musclemon.v<N>)") from None
 
 
 def make_header(
@@ -63,11 +81,16 @@ def make_header(
     mode: int = pb.GENERATION_MODE_LIVE,
     batch_seq: int = 0,
     publish_time_ns: int | None = None,
+    package: str = PACKAGE,
 ) -> pb.Header:
-    """A filled Header for a message of type ``cls``."""
+    """A filled Header for a message of type ``cls``.
+
+    ``package`` other than :data:`PACKAGE` names the type as another schema version does (for a message
+    whose shape that version shares: the benchmark's beds feeding the previous version's estimator).
+    """
     return pb.Header(
-        schema_version=SCHEMA_VERSION,
-        message_type=cls.DESCRIPTOR.full_name,
+        schema_version=SCHEMA_VERSION if package == PACKAGE else _version_of(package),
+        message_type=cls.DESCRIPTOR.full_name if package == PACKAGE else f"{package}.{cls.DESCRIPTOR.name}",
         ward=ward,
         bed=bed,
         source=source,
@@ -77,21 +100,30 @@ def make_header(
     )
 
 
-def encode(msg: Message) -> bytes:
+def encode(msg: Message, *, package: str = PACKAGE) -> bytes:
     """Serialize ``msg``; its header must already name its own type (see :func:`make_header`).
 
     ``deterministic=True`` orders map fields, so equal messages give equal bytes (exact replay).
+    ``package``: as for :func:`make_header`.
     """
     header = getattr(msg, "header", None)
-    if header is None or header.message_type != msg.DESCRIPTOR.full_name:
+    want = msg.DESCRIPTOR.full_name if package == PACKAGE else f"{package}.{msg.DESCRIPTOR.name}"
+    if header is None or header.message_type != want:
         got = None if header is None else header.message_type
-        raise DecodeError(f"header.message_type is {got!r}", expected=msg.DESCRIPTOR.full_name)
+        raise DecodeError(f"header.message_type is {got!r}", expected=want)
     return msg.SerializeToString(deterministic=True)
 
 
-def decode(payload: bytes | bytearray | memoryview, cls: type[M], *, key: str | None = None) -> M:
-    """Parse and validate a payload as ``cls``; raise :class:`DecodeError` on any problem."""
-    expected = cls.DESCRIPTOR.full_name
+def decode(
+    payload: bytes | bytearray | memoryview, cls: type[M], *, key: str | None = None, package: str = PACKAGE
+) -> M:
+    """Parse and validate a payload as ``cls``; raise :class:`DecodeError` on any problem.
+
+    ``package`` other than :data:`PACKAGE` accepts that schema version's type of the same name (only for
+    a message whose shape that version shares, as :func:`make_header`).
+    """
+    expected = cls.DESCRIPTOR.full_name if package == PACKAGE else f"{package}.{cls.DESCRIPTOR.name}"
+    version = SCHEMA_VERSION if package == PACKAGE else _version_of(package)
     data = bytes(payload)
     if len(data) == 0:
         raise DecodeError("empty payload", key=key, expected=expected)
@@ -104,13 +136,15 @@ def decode(payload: bytes | bytearray | memoryview, cls: type[M], *, key: str | 
         env = None  # the body parse below names the problem
     if env is not None and env.HasField("header"):
         h = env.header
+        if h.message_type != expected and (why := version_mismatch(h.message_type)) is not None:
+            raise DecodeError(f"payload is a {h.message_type} of {why}", key=key, expected=expected)
         if h.message_type != expected:
             raise DecodeError(
                 f"payload is a {h.message_type or 'message of unknown type'!s}", key=key, expected=expected
             )
-        if h.schema_version != SCHEMA_VERSION:
+        if h.schema_version != version:
             raise DecodeError(
-                f"schema version {h.schema_version}, this musclemon reads {SCHEMA_VERSION}", key=key, expected=expected
+                f"schema version {h.schema_version}, this musclemon reads {version}", key=key, expected=expected
             )
     msg = cls()
     try:
@@ -137,13 +171,15 @@ def _check_arrays(msg: Message, *, key: str | None, expected: str) -> None:
         if m != n:
             raise DecodeError(f"array {f} has {m} elements but seq has {n} (truncated?)", key=key, expected=expected)
     if name == "MuscleBatch":
-        for s in msg.muscles:  # type: ignore[attr-defined]
-            for f in _SERIES_ARRAYS:
-                m = len(getattr(s, f))
-                if m != n:
-                    raise DecodeError(
-                        f"muscle {s.name!r} array {f} has {m} elements but seq has {n}", key=key, expected=expected
-                    )
+        muscles = len(msg.muscle_names)  # type: ignore[attr-defined]
+        for f in MUSCLE_ARRAYS:
+            m = len(getattr(msg, f))
+            if m != muscles * n:
+                raise DecodeError(
+                    f"array {f} has {m} elements but {muscles} muscles × {n} samples need {muscles * n}",
+                    key=key,
+                    expected=expected,
+                )
     if name == "RawBatch":
         # min() and any(map()) run in C; the loops only name the first bad sample
         if min(msg.t_host_ns) <= 0:  # type: ignore[attr-defined]
