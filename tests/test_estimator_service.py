@@ -558,7 +558,7 @@ def test_the_gather_window_sleeps_and_a_stop_ends_it_at_once():
     wait = _worker(0.2, rate_hz=1000.0)
     c0 = time.thread_time()
     assert 0.19 <= _gather_wait_s(wait, 0.0) < 0.5
-    assert time.thread_time() - c0 < 0.01, "the window is slept, not spun (ADR 0088)"
+    assert time.thread_time() - c0 < 0.01, "the window is slept, not spun (ADR 0090)"
     stopped = _worker(0.2, rate_hz=1000.0)
     stopped.stop.set()
     assert _gather_wait_s(stopped, 0.0) < 0.05

@@ -549,7 +549,7 @@ def estimate_round(work: list[tuple[BedState, list[pb.RawBatch]]]) -> list[list[
     staged beds' chains run in one :func:`run_chains` call, and each bed builds its messages from its
     result (:meth:`BedState.finish`). A bed whose batches change nominal rate goes on in a next pass
     with the rest. One bed is a round of one: every estimate goes this way
-    (docs/adr/0088-estimator-one-round-path.md).
+    (docs/adr/0090-estimator-one-round-path.md).
 
     Returns, per bed of ``work``, its messages to publish in order, or the exception that stopped it
     (that bed only: the others are unaffected).

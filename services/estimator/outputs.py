@@ -4,7 +4,7 @@ Pure functions of the raw batch and the chain's result (no clock, no randomness)
 the same raw stream gives byte-identical messages; the header's ``publish_time_ns`` and ``source`` are
 provenance and filled in by the publisher (:mod:`musclemon.estimator.publishing`). Every message is
 built through the protobuf API, by :mod:`musclemon.messages.batches` (one packed field per quantity,
-docs/adr/0087-messages-v2-one-field-per-quantity.md).
+docs/adr/0089-messages-v2-one-field-per-quantity.md).
 """
 
 from __future__ import annotations

@@ -8,7 +8,7 @@ sequence numbers and flags it. The rarer events (setup updates, setup query repl
 through callbacks that only copy them into one FIFO queue. One worker thread takes the events in order,
 runs the bed's state machine (:mod:`musclemon.estimator.beds`) and publishes; it alone calls zenoh after
 start-up; every round goes through :func:`musclemon.estimator.beds.estimate_round`
-(docs/adr/0088-estimator-one-round-path.md).
+(docs/adr/0090-estimator-one-round-path.md).
 """
 
 from __future__ import annotations
@@ -271,7 +271,7 @@ class Estimator:
             raw = self._take_raw(MAX_EVENTS_PER_ROUND)
             if raw:
                 # every round waits for company until gather_s after its oldest batch can have arrived:
-                # a busy worker's rounds then stay as large as an idle worker's (ADR 0088)
+                # a busy worker's rounds then stay as large as an idle worker's (ADR 0090)
                 self._gather(raw[0])
                 events += self._take_control()
                 raw += self._take_raw(MAX_EVENTS_PER_ROUND - len(raw))
@@ -329,7 +329,7 @@ class Estimator:
         batch than small rounds; a quiet ward is not delayed for nothing. The wait counts from the
         earliest moment ``first`` can have arrived (the rings' previous drain), so no batch waits
         longer than ``gather_s`` for company, and a batch found after a round longer than that goes at
-        once (docs/adr/0088-estimator-one-round-path.md).
+        once (docs/adr/0090-estimator-one-round-path.md).
         """
         now = time.monotonic()
         if now - self._rate_t0 >= 0.5:

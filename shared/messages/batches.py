@@ -2,7 +2,7 @@
 
 Every batch is built and read through the protobuf API (no wire bytes by hand). A MuscleBatch holds
 one packed field per quantity, muscle-major: element ``m * n + i`` is muscle ``muscle_names[m]`` at
-sample ``i`` (docs/adr/0087-messages-v2-one-field-per-quantity.md). The estimator builds with
+sample ``i`` (docs/adr/0089-messages-v2-one-field-per-quantity.md). The estimator builds with
 :func:`muscle_batch`, and every reader (viewer, report, compare, tests) gets (n, muscles) arrays back
 from :func:`muscle_arrays`, so the layout is written down once.
 """
