@@ -58,7 +58,7 @@ SERIES_FIELDS: tuple[str, ...] = (
     "work_j",
     "fiber_length_change_m",
 )
-"""The (n, m) arrays of :class:`MuscleStates`, named as the fields of ``musclemon.v1.MuscleSeries``."""
+"""The (n, m) arrays of :class:`MuscleStates`, named as the fields of ``musclemon.v2.MuscleBatch``."""
 
 
 @dataclass(frozen=True)
