@@ -1,7 +1,7 @@
 """Sets, repetitions and concentric/eccentric phases; Table-2 statistics per set and per repetition.
 
 A causal, stateful :class:`Segmenter` per bed consumes batches of per-sample records and returns the
-``musclemon.v1.RepetitionSummary`` / ``SetSummary`` messages that completed in the batch.
+``musclemon.v2.RepetitionSummary`` / ``SetSummary`` messages that completed in the batch.
 
 Definitions (docs/muscle-model.md, "Summaries"):
 
