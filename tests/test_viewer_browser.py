@@ -184,3 +184,233 @@ def test_browser_shows_the_ward_with_plotted_data(service, bus_args, peer_factor
         if browser is not None:
             browser.close()
         viewer.stop(signal.SIGTERM)
+
+
+# ---- issue 19: the glanceable ward, and a view that keeps up ---------------------------------------
+
+SHOTS = os.environ.get("MUSCLEMON_SHOTS_DIR")
+"""If set, screenshots are also kept there (the test's tmp_path is removed after a while)."""
+
+
+def _keep(img: np.ndarray, tmp_path, name: str):
+    from PIL import Image
+
+    path = tmp_path / name
+    Image.fromarray(img).save(path)
+    if SHOTS:
+        os.makedirs(SHOTS, exist_ok=True)
+        shutil.copyfile(path, os.path.join(SHOTS, name))
+    return path
+
+
+class _Ward:
+    """Beds published by one peer at 100 Hz in 10-sample batches (synthetic estimator output), live."""
+
+    def __init__(self, pub, beds: list[str], *, near_max: set[str] = frozenset(), backlog_s: float = 5.0) -> None:
+        self.pub, self.beds, self.near_max = pub, beds, near_max
+        self.stop = threading.Event()
+        self.last: dict[str, tuple[float, float]] = {}  # bed -> (θ deg, |F| N) of its last published sample
+        self.tokens = [pub.liveliness().declare_token(keys.bed_alive_key(WARD, b, "acquisition")) for b in beds]
+        self.t0 = time.time_ns() - int(backlog_s * 1e9)
+        self.thread = threading.Thread(target=self._run, daemon=True)
+        self.thread.start()
+
+    def _run(self) -> None:
+        i = 0
+        while not self.stop.is_set():
+            t_batch = self.t0 + i * 100_000_000
+            if t_batch > time.time_ns():
+                self.stop.wait(0.02)
+                continue
+            for b in self.beds:
+                kin = syn.kinematics(WARD, b, seq0=i * 10, n=10, t0_ns=t_batch)
+                mus = syn.muscles(WARD, b, seq0=i * 10, n=10, t0_ns=t_batch,
+                                  load_scale=8.0 if b in self.near_max else 1.0)
+                for key, msg in ((keys.kinematics_key(WARD, b), kin), (keys.muscles_key(WARD, b), mus)):
+                    self.pub.put(key, codec.encode(msg), encoding=topic_for_key(key).encoding)
+                self.last[b] = (float(np.degrees(kin.theta_rad[-1])), float(kin.rope_force_n[-1]))
+            i += 1
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(5)
+        for t in self.tokens:
+            t.undeclare()
+
+
+def _serve(service, bus_args, *extra: str):
+    viewer = service("viewer", "--ward", WARD, "--serve-web", "--bind", "127.0.0.1", "--web-port", "0",
+                     "--grpc-port", "0", "--blueprint-debounce-s", "0.1", *extra, *bus_args)
+    line = viewer.wait_line("ready", 30)
+    return viewer, line.split("web viewer ", 1)[1].split(";", 1)[0].strip()
+
+
+def _halves(img: np.ndarray, rgb: tuple[int, int, int]) -> tuple[int, int]:
+    mask = np.all(np.abs(img.astype(int) - np.array(rgb)) <= 12, axis=-1)
+    half = img.shape[1] // 2
+    return int(mask[:, :half].sum()), int(mask[:, half:].sum())
+
+
+@pytest.mark.slow
+@pytest.mark.browser
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (tools/ensure_test_deps.py installs it)")
+def test_browser_tiles_show_alarm_colour_and_the_last_values(service, bus_args, peer_factory, tmp_path):
+    """Bed 1 (left tile) trains normally, bed 2 (right tile) loads a muscle near its maximum: a HIGH alarm.
+
+    The web viewer must draw bed 2's state strip red and bed 1's green (pixels, not words: no font
+    needed); the tile's numbers are then read back from the saved recording and must be the values last
+    published, with the repetition count and velocity loss of the last repetition summary.
+    """
+    from test_viewer_recording import column, read_rrd
+
+    from musclemon.viewer import tiles
+
+    rrd = tmp_path / "station.rrd"
+    viewer, url = _serve(service, bus_args, "--save", str(rrd))
+    pub = peer_factory()
+    ward = _Ward(pub, ["1", "2"], near_max={"2"})
+    browser = None
+    try:
+        browser = Chromium(url, width=1200, height=800)
+        red, green = tiles.STATE_COLORS["HIGH"], tiles.STATE_COLORS["ok"]
+        seen: dict[str, object] = {}
+
+        def coloured() -> bool:
+            img = browser.screenshot()
+            seen.update(img=img, red=_halves(img, red), green=_halves(img, green))
+            return seen["red"][1] >= 300 and seen["green"][0] >= 300  # type: ignore[index]
+
+        deadline = time.monotonic() + 45
+        while not coloured() and time.monotonic() < deadline:
+            time.sleep(1.0)
+        shot = _keep(seen["img"], tmp_path, "tiles_high_vs_ok.png")  # type: ignore[arg-type]
+        (red_l, red_r), (green_l, green_r) = seen["red"], seen["green"]  # type: ignore[misc]
+        assert red_r >= 300 and green_l >= 300, (
+            f"bed 2 (HIGH alarm, right) must be drawn red {red} and bed 1 (no alarm, left) green {green}:"
+            f" red pixels left/right {red_l}/{red_r}, green {green_l}/{green_r}; see {shot}")
+        assert red_l < red_r / 4 and green_r < green_l / 4, (
+            f"the colours belong to their own beds' tiles: red left/right {red_l}/{red_r}, green"
+            f" {green_l}/{green_r}; see {shot}")
+        # The last values: a repetition summary, then the stream stops; the tiles show what came last.
+        pub.put(keys.summary_key(WARD, "1"), codec.encode(syn.repetition(
+            WARD, "1", rep_index=7, velocity_loss_pct=12.3, t_end_device_ns=time.time_ns() - 1_000_000_000)),
+            encoding=topic_for_key(keys.summary_key(WARD, "1")).encoding)
+        ward.stop.set()
+        ward.thread.join(5)
+        last = dict(ward.last)
+        time.sleep(2.5)  # two tile periods: the tiles are rewritten with the last values
+    finally:
+        ward.close()
+        if browser is not None:
+            browser.close()
+        assert viewer.stop(signal.SIGTERM) == 0
+    texts = [t for t in column(read_rrd(rrd)[paths.status_path(WARD, "1")], "TextDocument:text") if t]
+    final = texts[-1][0] if isinstance(texts[-1], list) else texts[-1]
+    theta, force = last["1"]
+    assert f"angle **{theta:.0f}°**" in final and f"force **{force:.1f} N**" in final, (
+        f"bed 1's tile must show its last published angle {theta:.1f}° and force {force:.2f} N:\n{final}")
+    assert "rep **7**" in final and "velocity loss **12.3 %**" in final, f"the last repetition's numbers:\n{final}"
+
+
+def _chromium_cpu_s(pgid: int) -> float:
+    """CPU seconds (user + system) of every process in Chromium's process group so far."""
+    tick = os.sysconf("SC_CLK_TCK")
+    total = 0
+    for pid in os.listdir("/proc"):
+        if not pid.isdigit():
+            continue
+        try:
+            with open(f"/proc/{pid}/stat") as f:
+                fields = f.read().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if int(fields[2]) == pgid:  # fields after "comm": state ppid pgrp ... utime(11) stime(12)
+            total += int(fields[11]) + int(fields[12])
+    return total / tick
+
+
+def clock_shown(img: np.ndarray, min_pixels: int = 200) -> int | None:
+    """The second (modulo tiles.CLOCK_PERIOD_S) the page's clock code shows, None if it is not drawn.
+
+    A clock pixel has blue tiles.CLOCK_BLUE and red and green on the code's grid (16 + 32 k), within 4:
+    anti-aliased grey text (blue 97 too) falls between the grid's steps.
+    """
+    from musclemon.viewer import tiles
+
+    px = img.reshape(-1, 3).astype(int)
+    px = px[np.abs(px[:, 2] - tiles.CLOCK_BLUE) <= 4]
+    on_grid = np.all(np.abs((px[:, :2] - 16 + 16) % 32 - 16) <= 4, axis=1)
+    px = px[on_grid]
+    if len(px) < min_pixels:
+        return None
+    codes = np.array([tiles.clock_second((r, g, 0)) for r, g in px[:, :2]])
+    values, counts = np.unique(codes, return_counts=True)
+    best = int(np.argmax(counts))
+    return int(values[best]) if counts[best] >= min_pixels else None
+
+
+def measure_lag(service, bus_args, peer_factory, tmp_path, *, beds: int, duration_s: float,
+                width: int = 1600, height: int = 1000) -> dict[str, float]:
+    """Run ``beds`` live beds into the served viewer with Chromium on it; sample the page's lag.
+
+    The lag is read from the station clock's colour code in each screenshot (tiles.clock_color):
+    the second the page has drawn, against the wall clock when the screenshot came back.
+    """
+    from musclemon.viewer import tiles
+
+    viewer, url = _serve(service, bus_args)
+    pub = peer_factory()
+    ward = _Ward(pub, [str(i) for i in range(1, beds + 1)], backlog_s=0.0)
+    browser = None
+    lags: list[float] = []
+    try:
+        browser = Chromium(url, width=width, height=height)
+
+        def clock():
+            img = browser.screenshot()
+            shown = clock_shown(img)
+            return None if shown is None else ((int(time.time()) - shown) % tiles.CLOCK_PERIOD_S, img)
+
+        first = wait_for(clock, 60, interval_s=1.0, what="the station clock drawn in the browser")
+        cpu0, t0 = _chromium_cpu_s(browser.proc.pid), time.monotonic()
+        img = first[1]  # type: ignore[index]
+        while time.monotonic() - t0 < duration_s:
+            got = clock()
+            if got is not None:
+                lag, img = got  # type: ignore[misc]
+                lags.append(float(lag))
+            time.sleep(4.0)
+        cpu = _chromium_cpu_s(browser.proc.pid) - cpu0
+        elapsed = time.monotonic() - t0
+        _keep(img, tmp_path, f"ward_{beds}_beds.png")
+    finally:
+        ward.close()
+        if browser is not None:
+            browser.close()
+        viewer.stop(signal.SIGTERM)
+    return {"beds": beds, "max_lag_s": max(lags) if lags else float("inf"), "samples": len(lags),
+            "chromium_cores": cpu / elapsed, "chromium_cores_per_bed": cpu / elapsed / beds}
+
+
+LAG_BEDS = int(os.environ.get("MUSCLEMON_LAG_BEDS", "12"))
+
+
+@pytest.mark.slow
+@pytest.mark.browser
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (tools/ensure_test_deps.py installs it)")
+def test_browser_overview_keeps_up_briefly(service, bus_args, peer_factory, tmp_path):
+    """The suite's short version: 3 beds for 20 s, the page within 5 s of the station clock."""
+    r = measure_lag(service, bus_args, peer_factory, tmp_path, beds=3, duration_s=20)
+    assert r["samples"] >= 3 and r["max_lag_s"] <= 5, f"the overview fell behind: {r}"
+
+
+@pytest.mark.slow
+@pytest.mark.browser
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (tools/ensure_test_deps.py installs it)")
+@pytest.mark.skipif(not os.environ.get("MUSCLEMON_LONG_BROWSER"),
+                    reason="2 minutes of Chromium: run with MUSCLEMON_LONG_BROWSER=1 (docs/benchmarks.md)")
+def test_browser_overview_keeps_up_for_two_minutes(service, bus_args, peer_factory, tmp_path):
+    """``MUSCLEMON_LAG_BEDS`` beds (default 12) for 2 minutes, the page within 5 s of live throughout."""
+    r = measure_lag(service, bus_args, peer_factory, tmp_path, beds=LAG_BEDS, duration_s=120)
+    print(f"browser lag: {r}")
+    assert r["samples"] >= 20 and r["max_lag_s"] <= 5, f"the overview fell behind: {r}"

@@ -201,8 +201,8 @@ def test_saved_recording_holds_every_stream_with_its_values(viewer_factory, peer
 
     levels = column(rec[paths.alarms_path(w, b)], "TextLog:level")
     texts = column(rec[paths.alarms_path(w, b)], "TextLog:text")
-    assert ["ERROR"] in levels and any("bed offline" in t[0] for t in texts), \
-        f"bed offline is a high-priority alarm, logged at ERROR on the bed's alarm log: {texts}"
+    assert ["HIGH"] in levels and any("bed offline" in t[0] for t in texts), \
+        f"bed offline is a high-priority alarm, logged as HIGH on the bed's alarm log: {texts}"
     assert paths.arm_path(w, b, "muscles") in rec and paths.arm_path(w, b, "band") in rec, \
         "the 3-D arm (muscle paths and band) must be drawn"
     strips = column(rec[paths.arm_path(w, b, "muscles")], "LineStrips3D:strips")
@@ -263,8 +263,8 @@ def test_alarms_raise_clear_and_reach_the_bus(viewer_factory, peer_factory, tmp_
     assert v.close() == 0
     rec = read_rrd(rrd)
     levels = [lv[0] for lv in column(rec[paths.alarms_path(WARD, "1")], "TextLog:level")]
-    assert "ERROR" in levels and "WARN" in levels and "INFO" in levels and "DEBUG" in levels, \
-        f"alarms log at the level of their priority (ERROR/WARN/INFO) and DEBUG when cleared, got {levels}"
+    assert {"HIGH", "MEDIUM", "LOW", "CLEARED"} <= set(levels), \
+        f"alarms log with their priority by its own name, CLEARED when cleared, got {levels}"
 
 
 def test_replayed_beds_are_shown_as_replayed_and_beds_come_and_go(viewer_factory, peer_factory, tmp_path):

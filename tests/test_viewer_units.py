@@ -12,6 +12,7 @@ from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.viewer import blueprint as bp
 from musclemon.viewer import paths
+from musclemon.viewer import synthetic as syn
 from musclemon.viewer.alarms import AlarmMonitor, AlarmSettings, Priority, is_serial_fault_counter
 from musclemon.viewer.arm import ArmDrawer, activation_colors
 from musclemon.viewer.downsample import Decimator
@@ -34,15 +35,19 @@ def test_blueprint_has_a_tile_per_bed_and_a_detail_tab_per_bed():
     d = bp.describe(bp.build_blueprint("w1", ["10", "2", "icu-a", "2"], modes={"2": "replay"}))
     assert d["kind"] == "Tabs"
     overview, *details = d["contents"]
-    assert overview["kind"] == "Grid" and overview["name"] == "Ward w1"
-    tiles = overview["contents"]
+    assert overview["kind"] == "Vertical" and overview["name"] == "Ward w1"
+    clock, grid = overview["contents"]
+    assert [v["origin"] for v in _views(clock)] == ["/w1/station_clock/text", "/w1/station_clock/code"], \
+        "the ward tab starts with the station clock (words and colour code): a lagging page shows an old time"
+    assert grid["kind"] == "Grid"
+    tiles = grid["contents"]
     assert [t["name"] for t in tiles] == ["Bed 2 · REPLAYED", "Bed 10", "Bed icu-a"], \
         "one tile per bed, duplicates ignored, numeric ids in numeric order, replayed beds labelled"
-    origins = [v["origin"] for v in _views(tiles[1])]
-    assert origins == [
-        "/w1/10/status", "/w1/10/overview/theta_deg", "/w1/10/overview/rope_force_n",
-        "/w1/10/overview/group_velocity", "/w1/10/alarms",
-    ], "a tile: status, elbow angle, band force, fibre velocity by group, alarms"
+    views = _views(tiles[1])
+    assert [v["origin"] for v in views] == [
+        "/w1/10/state", "/w1/10/status", "/w1/10/overview/theta_deg", "/w1/10/overview/rope_force_n",
+    ], "a tile: state colour, text (state, numbers, every alarm), elbow angle, band force"
+    assert views[0]["view"] == "BarChartView", "the state colour is a bar the plot painter fills (no font, no GPU view)"
     assert [t["name"] for t in details] == ["Bed 2 · REPLAYED", "Bed 10", "Bed icu-a"]
     detail = {v["origin"]: v["view"] for v in _views(details[1])}
     for leaf in ("active_force", "passive_force", "fiber_velocity", "active_power", "passive_power",
@@ -59,8 +64,8 @@ def test_blueprint_is_a_function_of_the_bed_set_only():
     assert a == b, "the same beds give the same layout, whatever their order of arrival"
     empty = bp.describe(bp.build_blueprint("w1", []))
     assert empty["contents"][0]["origin"] == "/w1/viewer_log", "with no beds the ward log is shown"
-    grid = bp.describe(bp.build_blueprint("w1", [str(i) for i in range(1, 41)]))["contents"][0]
-    assert len(grid["contents"]) == 40 and len(_views(grid)) == 200, "40 beds: 40 tiles of 5 views"
+    grid = bp.describe(bp.build_blueprint("w1", [str(i) for i in range(1, 41)]))["contents"][0]["contents"][1]
+    assert len(grid["contents"]) == 40 and len(_views(grid)) == 160, "40 beds: 40 tiles of 4 views"
     with pytest.raises(InvalidIdError, match="'b/1'"):
         bp.build_blueprint("w1", ["b/1"])
 
@@ -98,12 +103,34 @@ def test_bed_offline_when_liveliness_goes_and_cleared_when_back():
     m.on_alive("1", True, 0)
     assert m.evaluate(1 * S) == []
     m.on_alive("1", False, 2 * S)
-    (ch,) = m.evaluate(2 * S)
-    assert (ch.condition, ch.active, ch.priority, ch.level) == ("bed_offline", True, Priority.HIGH, "ERROR")
-    m.on_alive("1", True, 3 * S)
-    m.on_data("1", 3 * S)
+    assert m.evaluate(2 * S + S // 2) == [], "a lost token waits offline_confirm_s for a planned-stop notice"
     (ch,) = m.evaluate(3 * S)
-    assert (ch.condition, ch.active, ch.level) == ("bed_offline", False, "DEBUG"), "cleared when the token is back"
+    assert (ch.condition, ch.active, ch.priority, ch.level) == ("bed_offline", True, Priority.HIGH, "HIGH")
+    m.on_alive("1", True, 4 * S)
+    m.on_data("1", 4 * S)
+    (ch,) = m.evaluate(4 * S)
+    assert (ch.condition, ch.active, ch.level) == ("bed_offline", False, "CLEARED"), "cleared when the token is back"
+
+
+def test_a_planned_stop_is_no_alarm_and_a_lost_link_is():
+    from musclemon.bus.service import mark_stopping
+
+    m = _monitor(no_data_s=5)
+    for bed in ("1", "2"):
+        m.on_alive(bed, True, 0)
+        m.on_data(bed, 0)
+        m.on_bed_status(bed, syn.bed_status("w1", bed, {}), 0)
+    last = syn.bed_status("w1", "1", {})
+    mark_stopping(last)
+    m.on_bed_status("1", last, 1 * S)  # bed 1's acquisition says it stops, then its token goes
+    m.on_alive("1", False, 1 * S)
+    m.on_alive("2", False, 1 * S)  # bed 2's token goes without a word: a pulled cable, a crash
+    changes = [(c.bed, c.condition, c.active) for c in m.evaluate(3 * S)]
+    assert changes == [("2", "bed_offline", True)], "only the bed that did not say it stops is offline"
+    assert m.stopped("1") and not m.stopped("2")
+    assert [(c.bed, c.condition) for c in m.evaluate(30 * S)] == [], "a stopped bed stays silent on purpose"
+    m.on_alive("1", True, 31 * S)
+    assert not m.stopped("1"), "a bed back online is no longer stopped"
 
 
 def test_no_data_and_estimator_not_serving_name_one_root_cause():
@@ -185,7 +212,7 @@ def test_replayed_beds_raise_no_liveliness_alarms_and_say_replayed():
 def test_alarm_message_is_a_valid_contract_message():
     m = _monitor()
     m.on_alive("1", False, 0)
-    (ch,) = m.evaluate(0)
+    (ch,) = m.evaluate(2 * S)
     msg = ch.to_message(ward="w1", source="viewer/x", batch_seq=4)
     back = codec.decode(codec.encode(msg), pb.Alarm)
     assert (back.condition, back.kind, back.priority, back.active) == (
@@ -238,13 +265,38 @@ def test_group_means_and_activation_colours():
     assert c[3].tolist() == [128, 128, 128], "an unknown activation is grey"
 
 
-def test_tile_text_shows_mode_alarms_and_velocity_loss():
+def test_tile_text_shows_state_numbers_and_every_alarm_in_words():
+    from musclemon.viewer.tiles import STATE_COLORS, Latest, tile_state
+
     rep = pb.RepetitionSummary(rep_index=4, set_index=2, velocity_loss_pct=23.4)
-    md = status_markdown("5", mode="replay", alarms=[("HIGH", "bed offline", "gone")], rep=rep,
-                         set_summary=None, online=False)
-    assert "REPLAYED" in md and "**HIGH** bed offline" in md and "23.4 %" in md
-    md = status_markdown("5", mode="live", alarms=[], rep=None, set_summary=None, online=True)
-    assert "live" in md and "no active alarms" in md and "no repetition" in md
+    now = 1_800_000_000 * S
+    latest = Latest(now - S // 2, 63.4, 18.25)
+    alarms = [("HIGH", "bed offline", "gone"), ("LOW", "serial faults", "2 new")]
+    md = status_markdown("5", mode="replay", alarms=alarms, rep=rep, set_summary=None, online=False,
+                         latest=latest, now_ns=now)
+    assert md.startswith("**HIGH: bed offline (+1 more)**"), md
+    assert "REPLAYED" in md and "- **HIGH** bed offline: gone" in md and "- **LOW** serial faults: 2 new" in md, \
+        "every active alarm is listed with its priority's own name"
+    assert "angle **63°** · force **18.2 N** · rep **4** · velocity loss **23.4 %**" in md, md
+    assert not any(ord(c) > 0x2FFF for c in md), "no emoji or other glyph a station font may lack"
+    md = status_markdown("5", mode="live", alarms=[], rep=None, set_summary=None, online=True, now_ns=now)
+    assert "NO DATA" in md and "live" not in md.lower(), "a bed that never sent data says so, never 'live'"
+    facts = dict(mode="live", online=True, stopped=False, now_ns=now)
+    assert tile_state(alarms=[], latest=latest, **facts).key == "ok"
+    assert tile_state(alarms=[], latest=Latest(now - 4 * S, 0, 0), **facts).key == "stale", \
+        "a newest sample older than a few seconds looks stale"
+    assert tile_state(alarms=alarms[1:], latest=latest, **facts).key == "LOW"
+    assert tile_state(alarms=[], latest=latest, **{**facts, "online": False, "stopped": True}).key == "stopped"
+    assert len({STATE_COLORS[k] for k in ("HIGH", "MEDIUM", "LOW", "ok", "stale", "stopped")}) == 6, \
+        "each state has its own colour"
+
+
+def test_clock_colour_code_round_trips():
+    from musclemon.viewer.tiles import CLOCK_PERIOD_S, clock_color, clock_second
+
+    for k in range(CLOCK_PERIOD_S):
+        r, g, b = clock_color(k * S + S // 3)
+        assert clock_second((r + 3, g - 3, b)) == k, f"second {k} must survive a few levels of rendering error"
 
 
 def test_a_limit_crossing_is_raised_once_even_when_evaluated_late():

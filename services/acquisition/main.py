@@ -29,7 +29,14 @@ from musclemon.acquisition.serial_link import DEFAULT_PORT_GLOBS, SerialLink
 from musclemon.acquisition.setup_store import SetupStore
 from musclemon.acquisition.stream import Processed, SequenceTracker, convert_counts
 from musclemon.bus.config import add_bus_args, config_from_parsed
-from musclemon.bus.service import Counters, Periodic, default_instance, install_stop_handlers, make_status
+from musclemon.bus.service import (
+    Counters,
+    Periodic,
+    default_instance,
+    install_stop_handlers,
+    make_status,
+    mark_stopping,
+)
 from musclemon.bus.session import open_session
 from musclemon.errors import DecodeError, InvalidIdError, MusclemonError, SetupError
 from musclemon.ids import validate_id
@@ -264,6 +271,7 @@ def run(config: AcquisitionConfig, stop: threading.Event) -> int:
         finally:
             acq.flush()
             periodic.join()
+            mark_stopping(acq.counters)  # a planned stop: stations show the bed stopped, not offline
             acq.publish_status()
     return 0
 

@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from musclemon import keys
-from musclemon.bus.service import Counters
+from musclemon.bus.service import Counters, mark_stopping
 from musclemon.errors import DecodeError, KeyParseError
 from musclemon.estimator.beds import BedPhase, BedState, ChainFactory, round_bodies
 from musclemon.estimator.health import SERVICE, Health
@@ -607,6 +607,7 @@ class Estimator:
         self._largest_round, self._status_busy_s = 0, 0.0
         if final:
             msg.text = "stopping: " + msg.text
+            mark_stopping(msg)
         if self._status_pub is not None:
             try:
                 stamp_and_put(self._status_pub, msg, self.source)

@@ -24,7 +24,7 @@ from typing import Any
 
 from musclemon import keys
 from musclemon.bus.config import add_bus_args, config_from_parsed
-from musclemon.bus.service import Counters, default_instance, install_stop_handlers, make_status
+from musclemon.bus.service import Counters, default_instance, install_stop_handlers, make_status, mark_stopping
 from musclemon.bus.session import open_session
 from musclemon.contract import topic_for_key
 from musclemon.errors import InvalidIdError
@@ -357,7 +357,9 @@ def _publish_status(
         text=text,
         batch_seq=seq,
     )
-    if not final:
+    if final:
+        mark_stopping(msg)
+    else:
         rec.write_own(rec.status_key, msg)
     try:
         pub.put(codec.encode(msg))

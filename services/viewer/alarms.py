@@ -39,6 +39,7 @@ from enum import IntEnum
 
 import numpy as np
 
+from musclemon.bus.service import is_stopping
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 
@@ -76,9 +77,9 @@ CONDITIONS: dict[str, ConditionSpec] = {
     )
 }
 
-# Rerun TextLog levels per priority (raised) and for a cleared condition.
-TEXT_LOG_LEVEL = {Priority.HIGH: "ERROR", Priority.MEDIUM: "WARN", Priority.LOW: "INFO"}
-CLEARED_LEVEL = "DEBUG"
+# Rerun TextLog levels: the priorities by their own names (a nurse reads HIGH, not ERROR), and CLEARED.
+TEXT_LOG_LEVEL = {Priority.HIGH: "HIGH", Priority.MEDIUM: "MEDIUM", Priority.LOW: "LOW"}
+CLEARED_LEVEL = "CLEARED"
 
 SERIAL_FAULT_COUNTERS = frozenset(
     {
@@ -122,10 +123,12 @@ class AlarmSettings:
     serial_fault_window_s: float = 60.0
     limit_hold_s: float = 3.0
     near_max_fraction: float = 0.9
+    offline_confirm_s: float = 1.0
+    """A lost token raises bed_offline only after this, so a planned-stop notice racing it is heard."""
 
     def __post_init__(self) -> None:
         for name in ("no_data_s", "offline_grace_s", "estimator_grace_s", "estimator_status_timeout_s",
-                     "serial_fault_window_s", "limit_hold_s"):
+                     "serial_fault_window_s", "limit_hold_s", "offline_confirm_s"):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"alarm setting {name} = {v!r} s must be a positive number of seconds")
@@ -154,7 +157,7 @@ class AlarmChange:
 
     @property
     def level(self) -> str:
-        """Rerun TextLog level: ERROR / WARN / INFO by priority when raised, DEBUG when cleared."""
+        """Rerun TextLog level: HIGH / MEDIUM / LOW by priority when raised, CLEARED when cleared."""
         return TEXT_LOG_LEVEL[self.priority] if self.active else CLEARED_LEVEL
 
     def log_line(self) -> str:
@@ -181,6 +184,7 @@ class _Bed:
     mode: int = pb.GENERATION_MODE_UNSPECIFIED
     alive: bool | None = None
     alive_changed_ns: int = 0
+    stop_announced: bool = False  # its acquisition said it stops on purpose (bus.service.mark_stopping)
     last_data_ns: int | None = None
     serial_total: int | None = None
     serial_increase_ns: int | None = None
@@ -277,6 +281,13 @@ class AlarmMonitor:
         if b.alive != present:
             b.alive = present
             b.alive_changed_ns = now_ns
+        if present:
+            b.stop_announced = False
+
+    def stopped(self, bed: str) -> bool:
+        """True if ``bed``'s acquisition announced a planned stop and its token is gone: not an alarm."""
+        b = self._beds.get(bed)
+        return b is not None and b.stop_announced and b.alive is not True
 
     def on_mode(self, bed: str, mode: int, now_ns: int) -> None:
         self._bed(bed, now_ns).mode = int(mode)
@@ -330,6 +341,8 @@ class AlarmMonitor:
     def on_bed_status(self, bed: str, status: pb.Status, now_ns: int) -> None:
         """The acquisition's per-bed status: serial fault counters (monotonic)."""
         b = self._bed(bed, now_ns)
+        if is_stopping(status):
+            b.stop_announced = True
         faults = {k: int(v) for k, v in status.counters.items() if is_serial_fault_counter(k)}
         total = sum(faults.values())
         if b.serial_total is not None and total > b.serial_total:
@@ -382,9 +395,11 @@ class AlarmMonitor:
         tag = " (replayed data)" if replay else ""
         silent_s = (now - (b.last_data_ns if b.last_data_ns is not None else b.added_ns)) / 1e9
         no_data = silent_s > s.no_data_s
+        if b.stop_announced and b.alive is not True:
+            return out  # a planned stop: the bed is stopped, not offline, and silent on purpose
         if not replay:
-            if b.alive is False:
-                lost_s = (now - b.alive_changed_ns) / 1e9
+            lost_s = (now - b.alive_changed_ns) / 1e9
+            if b.alive is False and lost_s >= s.offline_confirm_s:
                 out["bed_offline"] = f"bed {bed}: acquisition liveliness lost {lost_s:.0f} s ago"
             elif b.alive is None and b.expected and (now - b.added_ns) / 1e9 > s.offline_grace_s:
                 out["bed_offline"] = f"bed {bed}: no acquisition seen since the station started"
@@ -397,7 +412,8 @@ class AlarmMonitor:
             recent = b.serial_increase_ns is not None and (now - b.serial_increase_ns) / 1e9 <= s.serial_fault_window_s
             if recent or "serial_faults" in b.latched:
                 out["serial_faults"] = f"bed {bed}: {b.serial_detail}"
-        known = b.last_data_ns is not None or b.alive is True
+        # A lost token not yet confirmed as offline is not "no data" either: one root cause, one alarm.
+        known = (b.last_data_ns is not None or b.alive is True) and not (b.alive is False and not replay)
         if known and no_data and "bed_offline" not in out and "estimator_not_serving" not in out:
             out["no_data"] = f"bed {bed}: no data for {silent_s:.0f} s{tag}"
         if "force_out_of_range" in b.latched or (b.oor_ns is not None and (now - b.oor_ns) / 1e9 <= s.limit_hold_s):

@@ -61,16 +61,26 @@ def _series(origin: str, name: str, window_s: float, *, legend: bool = True) -> 
     )
 
 
+def _strip(origin: str, name: str) -> rrb.BarChartView:
+    """A solid colour strip: one bar (ingest._solid) on a plain background, no title bar, no legend."""
+    return rrb.BarChartView(origin=origin, name=name, titlebar=False, plot_legend=rrb.PlotLegend(visible=False),
+                            background=rrb.archetypes.PlotBackground(color=(40, 40, 40), show_grid=False))
+
+
 def bed_tile(ward: str, view: BedView, *, window_s: float = OVERVIEW_WINDOW_S) -> rrb.Vertical:
-    """One bed's tile on the ward overview."""
+    """One bed's tile on the ward overview: state colour, text (state, numbers, alarms), angle and force.
+
+    Kept to two plots: on the station's software rendering each plot costs the browser a share of a core
+    per bed (docs/benchmarks.md), and a view that falls behind misleads. Fibre velocities by group and the
+    alarm log are on the bed's own tab; every active alarm is in the tile's text.
+    """
     w, b = ward, view.bed
     return rrb.Vertical(
+        _strip(paths.state_path(w, b), f"{tile_title(view)}: state"),
         rrb.TextDocumentView(origin=paths.status_path(w, b), name=tile_title(view)),
         _series(paths.overview_path(w, b, "theta_deg"), "elbow angle (deg)", window_s, legend=False),
         _series(paths.overview_path(w, b, "rope_force_n"), "band force (N)", window_s, legend=False),
-        _series(paths.overview_path(w, b, "group_velocity"), "fibre velocity by group (m/s)", window_s),
-        rrb.TextLogView(origin=paths.alarms_path(w, b), name="alarms"),
-        row_shares=[1.6, 2.0, 2.0, 2.0, 1.0],
+        row_shares=[0.35, 2.2, 1.6, 1.6],
         name=tile_title(view),
     )
 
@@ -147,11 +157,18 @@ def build_blueprint(
     ordered = [views[b] for b in sorted(views, key=bed_sort_key)]
     if ordered:
         columns = max(1, math.ceil(math.sqrt(len(ordered))))
-        overview: rrb.Container | rrb.View = rrb.Grid(
+        clock = rrb.Horizontal(
+            rrb.TextDocumentView(origin=paths.clock_path(ward, "text"), name="station clock"),
+            _strip(paths.clock_path(ward, "code"), "clock code"),
+            column_shares=[4.0, 1.0],
+            name="station clock",
+        )
+        grid = rrb.Grid(
             *[bed_tile(ward, v, window_s=overview_window_s) for v in ordered],
             grid_columns=columns,
-            name=f"Ward {ward}",
+            name="beds",
         )
+        overview: rrb.Container | rrb.View = rrb.Vertical(clock, grid, row_shares=[1.0, 12.0], name=f"Ward {ward}")
     else:
         overview = rrb.TextLogView(origin=paths.ward_log_path(ward), name=f"Ward {ward}: waiting for beds")
     tabs = [overview, *[bed_detail(ward, v, window_s=detail_window_s) for v in ordered]]

@@ -67,6 +67,7 @@ class ViewerConfig:
     recorder: RecorderSettings = field(default_factory=RecorderSettings)
     status_period_s: float = 2.0
     evaluate_period_s: float = 0.5
+    tile_period_s: float = 1.0  # tiles' numbers and data age are rewritten this often (only if changed)
     blueprint_debounce_s: float = 1.0
     forget_after_s: float = 600.0
     setup_timeout_s: float = 2.0

@@ -14,7 +14,6 @@ timeline, so it plays alongside live beds, and keeps its recorded host time on `
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -28,6 +27,9 @@ from musclemon.viewer.alarms import AlarmChange
 from musclemon.viewer.arm import ArmDrawer, activation_colors
 from musclemon.viewer.config import RecorderSettings
 from musclemon.viewer.downsample import Decimator
+from musclemon.viewer.tiles import Latest, clock_color, clock_markdown, local_clock, status_markdown
+
+__all__ = ["WardRecorder", "group_mean", "scalar_columns", "status_markdown"]
 
 log = logging.getLogger(__name__)
 
@@ -70,6 +72,8 @@ class _BedState:
     last_rep: pb.RepetitionSummary | None = None
     last_set: pb.SetSummary | None = None
     status_text: str = ""
+    state_color: tuple[int, int, int] | None = None
+    latest: Latest | None = None  # the newest sample sent to Rerun (what the tiles show)
     samples: int = 0
     offset_ns: int = 0  # display time − recorded host time (0 unless replayed)
     path: dict[str, str] = field(default_factory=dict)  # entity paths of this bed, built once
@@ -332,7 +336,8 @@ class WardRecorder:
         self.rec.send_columns(
             paths.alarms_path(self.ward, change.bed),
             indexes=[_times(np.array([t_ns]))],
-            columns=rr.TextLog.columns(text=[change.log_line()], level=[change.level]),
+            # The ward's local clock in the row: the viewer's time column is UTC.
+            columns=rr.TextLog.columns(text=[f"{local_clock(t_ns)} {change.log_line()}"], level=[change.level]),
         )
         self.rows_sent += 1
 
@@ -352,6 +357,28 @@ class WardRecorder:
         self.rec.set_time(paths.TIMELINE, timestamp=np.datetime64(int(t_ns), "ns"))
         self.rec.log(paths.status_path(self.ward, bed), rr.TextDocument(markdown, media_type="text/markdown"))
         return True
+
+    def set_state_color(self, bed: str, color: tuple[int, int, int], t_ns: int) -> bool:
+        """Fill the tile's state strip with ``color`` if it changed; True if written."""
+        st = self._state(bed)
+        if color == st.state_color:
+            return False
+        st.state_color = color
+        self.rec.set_time(paths.TIMELINE, timestamp=np.datetime64(int(t_ns), "ns"))
+        self.rec.log(paths.state_path(self.ward, bed), _solid(color))
+        return True
+
+    def log_clock(self, t_ns: int) -> None:
+        """The station clock (words and colour code) at ``t_ns``: shows how far behind a browser is."""
+        rec = self.rec
+        rec.set_time(paths.TIMELINE, timestamp=np.datetime64(int(t_ns), "ns"))
+        rec.log(paths.clock_path(self.ward, "text"), rr.TextDocument(clock_markdown(t_ns), media_type="text/markdown"))
+        rec.log(paths.clock_path(self.ward, "code"), _solid(clock_color(t_ns)))
+
+    def latest(self, bed: str) -> Latest | None:
+        """The newest kinematics sample sent to Rerun for ``bed`` (display time, angle, force)."""
+        st = self._beds.get(bed)
+        return st.latest if st else None
 
     def last_rep(self, bed: str) -> pb.RepetitionSummary | None:
         st = self._beds.get(bed)
@@ -383,6 +410,7 @@ class WardRecorder:
         power = np.concatenate([k[2] for k in st.kin])
         st.kin.clear()
         rec = self.rec
+        st.latest = Latest(int(t[-1]), float(vals[0, -1]), float(vals[2, -1]))
         keep = st.kin_detail.select(t)
         if keep.size:
             idx = _indexes(t[keep], st.offset_ns)
@@ -442,6 +470,12 @@ class WardRecorder:
                 rr.LineStrips3D([frame.band], colors=[paths.BAND_COLOR], radii=[0.003]))
 
 
+def _solid(color: tuple[int, int, int]) -> rr.BarChart:
+    """One bar filling its view in ``color``: a colour the web viewer draws with its plot painter (no font,
+    no GPU view of its own, which software rendering pays for per frame)."""
+    return rr.BarChart(np.array([1.0]), color=color)
+
+
 _ARMS: dict[str, ArmDrawer] = {}
 
 
@@ -473,43 +507,3 @@ def group_mean(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     total = np.where(ok, sel, 0.0).sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(cnt > 0, total / np.maximum(cnt, 1), np.nan)
-
-
-def status_markdown(
-    bed: str,
-    *,
-    mode: str,
-    alarms: Sequence[tuple[str, str, str]],
-    rep: pb.RepetitionSummary | None,
-    set_summary: pb.SetSummary | None,
-    online: bool | None,
-) -> str:
-    """The tile's text, compact (the tile is small): mode, alarms by priority, the latest repetition.
-
-    ``alarms``: (priority name, title, text), highest first. The bed id is in the view's title.
-    """
-    banner = {
-        "replay": "⏪ **REPLAYED DATA**, not a patient now",
-        "demo": "🧪 simulated patient (demo)",
-        "test": "🧪 test data",
-    }.get(mode, "● live" if online else ("○ offline" if online is False else "… waiting for the bed"))
-    lines = [banner + "  "]
-    if alarms:
-        icon = {"HIGH": "🔴", "MEDIUM": "🟠", "LOW": "🟡"}
-        lines += [f"{icon.get(p, '•')} **{p}** {title}: {text}  " for p, title, text in alarms]
-    else:
-        lines.append("no active alarms  ")
-    if rep is not None:
-        lines.append(
-            f"rep {rep.rep_index} (set {rep.set_index}): velocity loss **{rep.velocity_loss_pct:.1f} %**, "
-            f"peak ω {np.degrees(rep.peak_concentric_omega_rad_s):.0f} deg/s, "
-            f"range {np.degrees(rep.range_of_motion_rad):.0f} deg  "
-        )
-    else:
-        lines.append("no repetition completed yet  ")
-    if set_summary is not None:
-        lines.append(
-            f"set {set_summary.set_index}: {set_summary.repetitions} reps, "
-            f"max velocity loss {set_summary.max_velocity_loss_pct:.1f} %"
-        )
-    return "\n".join(lines)

@@ -102,6 +102,11 @@ def status_path(ward: str, bed: str) -> str:
     return f"{bed_root(ward, bed)}/status"
 
 
+def state_path(ward: str, bed: str) -> str:
+    """The tile's state strip: a solid image in the colour of the bed's state (tiles.STATE_COLORS)."""
+    return f"{bed_root(ward, bed)}/state"
+
+
 def alarms_path(ward: str, bed: str) -> str:
     """Alarm log of the bed (TextLog with levels)."""
     return f"{bed_root(ward, bed)}/alarms"
@@ -116,3 +121,9 @@ def arm_path(ward: str, bed: str, part: str = "") -> str:
 def ward_log_path(ward: str) -> str:
     """Ward-level messages of the viewer itself (decode errors, beds joining and leaving)."""
     return f"/{validate_id(ward, what='ward')}/viewer_log"
+
+
+def clock_path(ward: str, part: str = "") -> str:
+    """The station clock at the top of the ward tab: ``text`` (local time) and ``code`` (its colour code)."""
+    base = f"/{validate_id(ward, what='ward')}/station_clock"
+    return f"{base}/{part}" if part else base

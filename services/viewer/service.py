@@ -31,8 +31,9 @@ from musclemon.viewer import blueprint as bp
 from musclemon.viewer import paths
 from musclemon.viewer.alarms import AlarmChange, AlarmMonitor
 from musclemon.viewer.config import ViewerConfig
-from musclemon.viewer.ingest import MUSCLE_FORCE_ROW, WardRecorder, status_markdown
+from musclemon.viewer.ingest import MUSCLE_FORCE_ROW, WardRecorder
 from musclemon.viewer.sinks import Sinks
+from musclemon.viewer.tiles import status_markdown, tile_state
 
 log = logging.getLogger("musclemon.viewer")
 
@@ -135,7 +136,7 @@ class ViewerService:
 
     def work(self) -> None:
         cfg = self.config
-        next_flush = next_eval = next_status = time.monotonic()
+        next_flush = next_eval = next_status = next_tiles = time.monotonic()
         while not self.stop.is_set():
             try:
                 item = self._q.get(timeout=0.02)
@@ -155,6 +156,10 @@ class ViewerService:
             if now >= next_flush:
                 self.recorder.flush()
                 next_flush = now + cfg.recorder.flush_period_s
+            if now >= next_tiles:  # the tiles' numbers and data age move on even when nothing else changes
+                self._dirty_tiles.update(self._shown)
+                self.recorder.log_clock(time.time_ns())
+                next_tiles = now + cfg.tile_period_s
             if now >= next_eval:
                 self._evaluate()
                 next_eval = now + cfg.evaluate_period_s
@@ -331,15 +336,12 @@ class ViewerService:
         if not self.recorder.has_bed(bed):
             return
         alarms = [(spec.priority.name, spec.title, text) for spec, text, _ in self.monitor.active(bed)]
-        md = status_markdown(
-            bed,
-            mode=self.recorder.mode_name(bed),
-            alarms=alarms,
-            rep=self.recorder.last_rep(bed),
-            set_summary=self.recorder.last_set(bed),
-            online=self.monitor.online(bed),
-        )
-        self.recorder.set_status(bed, md, self._bed_time_ns(bed))
+        now = self._bed_time_ns(bed)
+        facts = dict(mode=self.recorder.mode_name(bed), alarms=alarms, online=self.monitor.online(bed),
+                     stopped=self.monitor.stopped(bed), latest=self.recorder.latest(bed), now_ns=now)
+        md = status_markdown(bed, rep=self.recorder.last_rep(bed), set_summary=self.recorder.last_set(bed), **facts)
+        self.recorder.set_state_color(bed, tile_state(**facts).color, now)
+        self.recorder.set_status(bed, md, now)
 
     def _bp_key(self) -> tuple:
         return tuple((b, self.recorder.mode_name(b)) for b in sorted(self._shown, key=bp.bed_sort_key))

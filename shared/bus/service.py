@@ -109,6 +109,27 @@ def make_status(
     return msg
 
 
+STOPPING_GAUGE = "stopping"
+"""Gauge of a service's last status before a planned stop (1): its liveliness token goes next, on purpose."""
+
+
+def mark_stopping(target: Counters | pb.Status) -> None:
+    """Mark a service's final status as a planned stop, before its liveliness token goes.
+
+    Stations and the logger then tell a stop on purpose (a stopped bed) from a lost link (an alarm):
+    both end the token, only a planned stop says so first, on the same session.
+    """
+    if isinstance(target, Counters):
+        target.set_gauge(STOPPING_GAUGE, 1.0)
+    else:
+        target.gauges[STOPPING_GAUGE] = 1.0
+
+
+def is_stopping(status: pb.Status) -> bool:
+    """True if ``status`` is a service's announcement of its planned stop (:func:`mark_stopping`)."""
+    return status.gauges.get(STOPPING_GAUGE, 0.0) >= 1.0
+
+
 class Periodic:
     """Call ``fn`` every ``period_s`` on a daemon thread until ``stop`` is set (exceptions counted)."""
 
