@@ -248,8 +248,23 @@ def test_arm_frames_follow_the_elbow_angle():
         "at full extension the band runs along the forearm: L(0) = S1 − L1 (eq. 2 with θ = 0, H small)"
     np.testing.assert_allclose(anchor[:2], [g.s1_m, g.h_m], atol=0.02,
                                err_msg="display frame: the anchor D sits at (S1, H) from the elbow (Fig. 3)")
-    np.testing.assert_allclose(hand90, [0.0, g.l1_m, 0.0], atol=0.02,
+    np.testing.assert_allclose(hand90[:2], [0.0, g.l1_m], atol=0.02,
                                err_msg="display frame: the forearm at 90° points along +y")
+    assert 0.01 < abs(hand90[2]) < 0.08, "a real 3-D arm: the wrist sits off the sagittal plane along the elbow axis"
+    assert arm.source.startswith("musculoskeletal model"), arm.source
+    spread = np.diff(f0.label_at[:, 1])
+    assert f0.label_at.shape == (7, 3) and np.all(spread <= -0.04), "muscle labels a column apart: no overlap"
+    assert len(f0.leaders) == 7, "a leader line from each label to its muscle"
+
+
+def test_activation_scale_runs_from_rest_to_full_colour():
+    from musclemon.viewer.arm import activation_scale
+
+    pos, colors, labels = activation_scale()
+    assert colors[0].tolist() == activation_colors(np.array([0.0]))[0].tolist()
+    assert colors[-1].tolist() == activation_colors(np.array([1.0]))[0].tolist()
+    assert [lb for lb in labels if lb] == ["a=0", "a=0.5", "a=1"], "three named ticks, no crowding"
+    assert np.all(np.diff(pos[:, 0]) > 0), "the scale is a row"
 
 
 def test_group_means_and_activation_colours():

@@ -1,20 +1,21 @@
 """The 3-D arm of a bed (the paper's Figs. 5b and 13): bones, muscle paths coloured by activation, band.
 
-The bones and muscle paths come from the musculoskeletal model,
-``musclemon.model.patient_model.build_patient_model(setup).arm_polylines(theta_rad)``; names in
-``MUSCLES`` are muscle paths, every other name a bone. When the model cannot give them (module missing,
-or an angle outside its range) a plain 2-link arm is drawn from the setup's ruler geometry instead, and
-:attr:`ArmDrawer.source` says which one is shown. The band runs from the hand to the anchor D of Fig. 3,
-placed in the model's frame from the directions of the forearm at θ = 0 and θ = 90° (eq. 2's frame:
-D = S1 along the extended forearm, H across it). Frames are returned in one display frame whatever the
-source: elbow at the origin, extended forearm along +x, flexed (90°) forearm along +y, metres.
+The bones and muscle paths come from the musculoskeletal model in its sagittal frame,
+``musclemon.model.patient_model.build_patient_model(setup).arm_polylines(theta_rad, frame="sagittal")``;
+names in ``MUSCLES`` are muscle paths, every other name a bone. When the model cannot give them (module
+missing, or an angle outside its range) a plain 2-link arm is drawn from the setup's ruler geometry instead,
+and :attr:`ArmDrawer.source` says which one is shown. The band runs from the hand to the anchor D of
+Fig. 3 at (S1, H). Frames are in one display frame whatever the source (the model's sagittal frame, eq. 2's
+frame): elbow at the origin, extended forearm along +x, flexed (90°) forearm along +y, elbow axis along z,
+metres. Muscle names stand in a fixed column with leader lines, so they never overlap, and a colour
+scale of activation is drawn beside the arm (:func:`activation_scale`).
 """
 
 from __future__ import annotations
 
 import logging
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -49,6 +50,33 @@ class ArmFrame:
     muscles: list[np.ndarray]
     muscle_names: list[str]
     band: np.ndarray  # (2, 3): hand, anchor D
+    label_at: np.ndarray = field(default_factory=lambda: np.zeros((0, 3)))  # (n_muscles, 3) label anchors
+    leaders: list[np.ndarray] = field(default_factory=list)  # label anchor → the muscle's mid point
+
+
+LABEL_X_M = -0.50
+"""Muscle labels stand in a column behind the shoulder, one per LABEL_STEP_M: names never overlap."""
+LABEL_TOP_M = 0.16
+LABEL_STEP_M = 0.045
+
+
+def _labels(muscles: list[np.ndarray]) -> tuple[np.ndarray, list[np.ndarray]]:
+    """Fixed label anchors in a column (MUSCLES order) and a leader line from each to its muscle."""
+    at = np.array([[LABEL_X_M, LABEL_TOP_M - i * LABEL_STEP_M, 0.0] for i in range(len(muscles))])
+    leaders = [np.stack([a, m[len(m) // 2]]) for a, m in zip(at, muscles, strict=True)]
+    return at, leaders
+
+
+def activation_scale(n: int = 11) -> tuple[np.ndarray, np.ndarray, list[str]]:
+    """The colour scale drawn beside the arm: ``n`` points for a = 0 … 1, their colours and labels.
+
+    Returns positions (n, 3) m in the display frame (a row below the upper arm), colours (n, 3) uint8,
+    and labels (only a = 0, 0.5 and 1 named, so they do not overlap).
+    """
+    a = np.linspace(0.0, 1.0, n)
+    pos = np.stack([-0.45 + 0.035 * np.arange(n), np.full(n, -0.20), np.zeros(n)], axis=1)
+    labels = [f"a={v:g}" if v in (0.0, 0.5, 1.0) else "" for v in a]
+    return pos, activation_colors(a), labels
 
 
 class ArmDrawer:
@@ -68,7 +96,7 @@ class ArmDrawer:
             from musclemon.model.patient_model import build_patient_model
 
             self._model = build_patient_model(setup)
-            self._model.arm_polylines(0.5)
+            self._model.arm_polylines(0.5, frame="sagittal")
             self.source = "musculoskeletal model (musclemon.model.patient_model)"
         except Exception as exc:  # any failure of the model falls back to the plain arm, once, said in logs
             log.warning("3-D arm: model unavailable (%s); drawing a 2-link arm", exc)
@@ -78,29 +106,10 @@ class ArmDrawer:
         self._l2 = g.l2_m if g else 0.304
         self._s1 = g.s1_m if g else 1.08
         self._h = g.h_m if g else 0.23
-        self._elbow, self._u0, self._u90 = self._frame()
-        # Display frame, the same for the model and the plain arm: elbow at the origin, the extended
-        # forearm along +x, the forearm at 90° along +y, so the sagittal plane is x-y (eq. 2's frame).
-        u0 = self._u0 / np.linalg.norm(self._u0)
-        u90 = self._u90 - np.dot(self._u90, u0) * u0
-        u90 = u90 / np.linalg.norm(u90)
-        self._to_display = np.stack([u0, u90, np.cross(u0, u90)])  # rows: display axes in model coordinates
-
-    def _frame(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Elbow position and unit directions of the forearm at θ = 0 and θ = 90°."""
-        if self._model is not None:
-            try:
-                p0 = self._model.arm_polylines(0.0)
-                p90 = self._model.arm_polylines(math.pi / 2)
-                fore0, fore90 = self._forearm(p0), self._forearm(p90)
-                if fore0 is not None and fore90 is not None:
-                    e = fore0[0]
-                    u0 = (fore0[-1] - e) / np.linalg.norm(fore0[-1] - e)
-                    u90 = (fore90[-1] - fore90[0]) / np.linalg.norm(fore90[-1] - fore90[0])
-                    return e, u0, u90
-            except Exception as exc:
-                log.warning("3-D arm: model frame unusable (%s)", exc)
-        return np.zeros(3), np.array([1.0, 0.0, 0.0]), np.array([0.0, 0.0, 1.0])
+        # The model's sagittal frame is the display frame (eq. 2's frame): elbow at the origin, the
+        # extended forearm along +x, the forearm at 90° along +y, the elbow axis along z.
+        self._elbow = np.zeros(3)
+        self._u0, self._u90 = np.array([1.0, 0.0, 0.0]), np.array([0.0, 1.0, 0.0])
 
     @staticmethod
     def _forearm(polys: dict[str, np.ndarray]) -> np.ndarray | None:
@@ -126,12 +135,7 @@ class ArmDrawer:
         return hit
 
     def _frame_at(self, theta_rad: float) -> ArmFrame:
-        f = self._model_frame(theta_rad)
-        d = self._display
-        return ArmFrame([d(b) for b in f.bones], f.bone_names, [d(m) for m in f.muscles], f.muscle_names, d(f.band))
-
-    def _display(self, points: np.ndarray) -> np.ndarray:
-        return (np.asarray(points, dtype=float) - self._elbow) @ self._to_display.T
+        return self._model_frame(theta_rad)
 
     def _model_frame(self, theta_rad: float) -> ArmFrame:
         th = float(theta_rad)
@@ -140,14 +144,15 @@ class ArmDrawer:
         band = np.stack([hand, anchor])
         if self._model is not None:
             try:
-                polys = self._model.arm_polylines(th)
+                polys = self._model.arm_polylines(th, frame="sagittal")
                 bones = [(n, np.asarray(p, dtype=float)) for n, p in polys.items() if n not in paths.MUSCLES]
                 muscles = [(n, np.asarray(polys[n], dtype=float)) for n in paths.MUSCLES if n in polys]
                 fore = self._forearm(polys)
                 if fore is not None:
                     band = np.stack([fore[-1], anchor])
-                return ArmFrame([p for _, p in bones], [n for n, _ in bones], [p for _, p in muscles],
-                                [n for n, _ in muscles], band)
+                mus = [p for _, p in muscles]
+                return ArmFrame([p for _, p in bones], [n for n, _ in bones], mus, [n for n, _ in muscles], band,
+                                *_labels(mus))
             except Exception:  # an angle outside the model's range: the plain arm for this frame
                 pass
         return self._simple(th, hand, band)
@@ -171,4 +176,4 @@ class ArmDrawer:
                 start = e - {"TRClg": 0.95, "TRClt": 0.6, "TRCm": 0.4}[name] * self._l2 * u0 - 0.03 * up
                 olecranon = e - 0.03 * fore_dir - 0.01 * fore_n
                 muscles.append(np.stack([start, e - 0.03 * up, olecranon]))
-        return ArmFrame(bones, ["humerus", "forearm"], muscles, list(paths.MUSCLES), band)
+        return ArmFrame(bones, ["humerus", "forearm"], muscles, list(paths.MUSCLES), band, *_labels(muscles))

@@ -86,11 +86,15 @@ def bed_tile(ward: str, view: BedView, *, window_s: float = OVERVIEW_WINDOW_S) -
 
 
 def bed_detail(ward: str, view: BedView, *, window_s: float = DETAIL_WINDOW_S) -> rrb.Horizontal:
-    """One bed's detail tab: Fig. 11 (kinematics, powers), Fig. 12 (fibre states), 3-D arm and alarms."""
+    """One bed's detail tab: Fig. 11 (kinematics, powers), Fig. 12 (fibre states), 3-D arm and alarms.
+
+    The seven-muscle plots stand in a 2 x 4 grid, tall enough for a legend naming all seven muscles and
+    for axes with several ticks; single-series plots are named by their title and carry no legend.
+    """
     w, b = ward, view.bed
     fig11 = rrb.Vertical(
         *[
-            _series(paths.kinematics_path(w, b, leaf), title, window_s)
+            _series(paths.kinematics_path(w, b, leaf), title, window_s, legend=False)
             for leaf, _, _, title, _ in paths.KINEMATICS_SERIES
         ],
         rrb.TimeSeriesView(
@@ -98,32 +102,41 @@ def bed_detail(ward: str, view: BedView, *, window_s: float = DETAIL_WINDOW_S) -
             contents=[paths.power_path(w, b), paths.muscle_path(w, b, "group_power_w")],
             name="power (W): band, flexors, extensors",
             time_ranges=_window(window_s),
+            plot_legend=rrb.PlotLegend(rrb.Corner2D.LeftTop, visible=True),
         ),
         name="Fig. 11: joint and band",
     )
+    titles = {leaf: title for leaf, _, title in paths.MUSCLE_SERIES}
+    rows = (("force", "activation"), ("active_force", "passive_force"), ("fiber_velocity", "fiber_length_change"),
+            ("active_power", "passive_power"))
+    # The top row names all seven muscles (the colours are the same in every plot); the rows below leave
+    # their legends out, which would cover a third of a small plot.
     fig12 = rrb.Vertical(
         *[
-            _series(paths.muscle_path(w, b, leaf), title, window_s)
-            for leaf, _, title in paths.MUSCLE_SERIES
-            if leaf not in ("force", "activation")
+            rrb.Horizontal(*[_series(paths.muscle_path(w, b, leaf), titles[leaf] if i == 0 else
+                                     f"{titles[leaf]}; colours as above", window_s, legend=i == 0)
+                             for leaf in row])
+            for i, row in enumerate(rows)
         ],
-        name="Fig. 12: muscle fibres",
+        row_shares=[1.6, 1.0, 1.0, 1.0],
+        name="Fig. 12: the seven muscles",
     )
     right = rrb.Vertical(
         rrb.Spatial3DView(
             origin=paths.arm_path(w, b),
-            name="arm (muscles coloured by activation)",
-            # From the side, onto the sagittal plane x-y of arm.py's display frame: arm and band in view.
-            eye_controls=rrb.EyeControls3D(position=[0.4, 0.1, 1.7], look_target=[0.4, 0.1, 0.0], eye_up=[0, 1, 0]),
+            name="3-D arm: muscles coloured by activation a (scale: a=0 … a=1)",
+            # Obliquely onto the sagittal plane (x-y): the depth of the muscle paths shows, and the arm, the
+            # column of names and the colour scale are all in view.
+            eye_controls=rrb.EyeControls3D(position=[0.12, -0.02, 0.85], look_target=[-0.14, 0.02, 0.0],
+                                           eye_up=[0, 1, 0]),
         ),
-        _series(paths.muscle_path(w, b, "force"), "muscle-tendon force F_mt (N)", window_s),
-        _series(paths.muscle_path(w, b, "activation"), "activation a (0-1)", window_s),
-        rrb.TimeSeriesView(origin=paths.velocity_loss_path(w, b), name="velocity loss per rep (%)"),
-        rrb.TextLogView(origin=paths.alarms_path(w, b), name="alarms"),
-        row_shares=[3.0, 2.0, 2.0, 1.5, 1.5],
-        name="arm, forces, alarms",
+        rrb.TimeSeriesView(origin=paths.velocity_loss_path(w, b), name="velocity loss per rep (%)",
+                           plot_legend=rrb.PlotLegend(visible=False)),
+        rrb.TextLogView(origin=paths.alarms_path(w, b), name="alarms (ward local time)"),
+        row_shares=[3.0, 1.2, 1.5],
+        name="arm, velocity loss, alarms",
     )
-    return rrb.Horizontal(fig11, fig12, right, column_shares=[1.0, 1.0, 1.2], name=tile_title(view))
+    return rrb.Horizontal(fig11, fig12, right, column_shares=[1.0, 2.0, 1.4], name=tile_title(view))
 
 
 def build_blueprint(
@@ -159,8 +172,8 @@ def build_blueprint(
         columns = max(1, math.ceil(math.sqrt(len(ordered))))
         clock = rrb.Horizontal(
             rrb.TextDocumentView(origin=paths.clock_path(ward, "text"), name="station clock"),
-            _strip(paths.clock_path(ward, "code"), "clock code"),
-            column_shares=[4.0, 1.0],
+            rrb.Spatial2DView(origin=paths.clock_path(ward, "code"), name="clock code"),
+            column_shares=[3.0, 1.0],
             name="station clock",
         )
         grid = rrb.Grid(
@@ -168,7 +181,7 @@ def build_blueprint(
             grid_columns=columns,
             name="beds",
         )
-        overview: rrb.Container | rrb.View = rrb.Vertical(clock, grid, row_shares=[1.0, 12.0], name=f"Ward {ward}")
+        overview: rrb.Container | rrb.View = rrb.Vertical(clock, grid, row_shares=[1.6, 12.0], name=f"Ward {ward}")
     else:
         overview = rrb.TextLogView(origin=paths.ward_log_path(ward), name=f"Ward {ward}: waiting for beds")
     tabs = [overview, *[bed_detail(ward, v, window_s=detail_window_s) for v in ordered]]

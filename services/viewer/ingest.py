@@ -24,7 +24,7 @@ from musclemon.bedsetup import BedSetup
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.viewer import paths
 from musclemon.viewer.alarms import AlarmChange
-from musclemon.viewer.arm import ArmDrawer, activation_colors
+from musclemon.viewer.arm import ArmDrawer, activation_colors, activation_scale
 from musclemon.viewer.config import RecorderSettings
 from musclemon.viewer.downsample import Decimator
 from musclemon.viewer.tiles import Latest, clock_color, clock_markdown, local_clock, status_markdown
@@ -125,7 +125,8 @@ def _bed_paths(ward: str, bed: str) -> dict[str, str]:
     p["mus/group_power_w"] = paths.muscle_path(ward, bed, "group_power_w")
     p.update({f"ov/{leaf}": paths.overview_path(ward, bed, leaf) for leaf in ("theta_deg", "rope_force_n",
                                                                              "group_velocity")})
-    p.update({f"arm/{part}": paths.arm_path(ward, bed, part) for part in ("bones", "muscles", "band")})
+    p.update({f"arm/{part}": paths.arm_path(ward, bed, part)
+              for part in ("bones", "muscles", "band", "labels", "leaders", "scale")})
     return p
 
 
@@ -223,6 +224,9 @@ class WardRecorder:
             ),
             static=True,
         )
+        pos, colors, labels = activation_scale()
+        rec.log(paths.arm_path(w, bed, "scale"),
+                rr.Points3D(pos, colors=colors, radii=[0.012], labels=labels, show_labels=True), static=True)
         rec.log(
             paths.velocity_loss_path(w, bed),
             rr.SeriesPoints(names=["velocity loss (%)"], colors=[paths.VELOCITY_LOSS_COLOR], marker_sizes=[4.0]),
@@ -373,7 +377,9 @@ class WardRecorder:
         rec = self.rec
         rec.set_time(paths.TIMELINE, timestamp=np.datetime64(int(t_ns), "ns"))
         rec.log(paths.clock_path(self.ward, "text"), rr.TextDocument(clock_markdown(t_ns), media_type="text/markdown"))
-        rec.log(paths.clock_path(self.ward, "code"), _solid(clock_color(t_ns)))
+        # An image keeps its exact colour (a bar's fill is blended): a test reads the second back from it.
+        code = np.broadcast_to(np.asarray(clock_color(t_ns), dtype=np.uint8), (2, 16, 3)).copy()
+        rec.log(paths.clock_path(self.ward, "code"), rr.Image(code, color_model="RGB"))
 
     def latest(self, bed: str) -> Latest | None:
         """The newest kinematics sample sent to Rerun for ``bed`` (display time, angle, force)."""
@@ -461,11 +467,15 @@ class WardRecorder:
         frame = st.arm.frame(theta)
         rec = self.rec
         rec.set_time(paths.TIMELINE, timestamp=np.datetime64(t_ns, "ns"))
-        rec.log(st.path["arm/bones"],
-                rr.LineStrips3D(frame.bones, colors=[paths.BONE_COLOR], radii=[0.006], labels=frame.bone_names))
+        rec.log(st.path["arm/bones"], rr.LineStrips3D(frame.bones, colors=[paths.BONE_COLOR], radii=[0.008]))
         act = np.array([st.last_activation[_MUSCLE_INDEX[n]] for n in frame.muscle_names])
-        rec.log(st.path["arm/muscles"],
-                rr.LineStrips3D(frame.muscles, colors=activation_colors(act), radii=[0.004], labels=frame.muscle_names))
+        colors = activation_colors(act)
+        rec.log(st.path["arm/muscles"], rr.LineStrips3D(frame.muscles, colors=colors, radii=[0.005]))
+        # Names in a column with leader lines: labels on the strips themselves pile up along the humerus.
+        names = [f"{n} a={a:.2f}" if np.isfinite(a) else n for n, a in zip(frame.muscle_names, act, strict=True)]
+        rec.log(st.path["arm/labels"], rr.Points3D(frame.label_at, colors=colors, radii=[0.006], labels=names,
+                                                   show_labels=True))
+        rec.log(st.path["arm/leaders"], rr.LineStrips3D(frame.leaders, colors=[(150, 150, 150)], radii=[0.001]))
         rec.log(st.path["arm/band"],
                 rr.LineStrips3D([frame.band], colors=[paths.BAND_COLOR], radii=[0.003]))
 
