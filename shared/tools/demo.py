@@ -6,6 +6,11 @@ process itself is the ward's rendezvous peer on ``tcp/127.0.0.1:<port>``; the se
 through it and then talk directly (gossip). It prints where to look, counts what flows on the bus, and
 on Ctrl-C (or after ``--duration``) stops everything in order — producers first so that the logger
 records all they sent — leaving no process behind: each child also gets SIGTERM if the demo dies.
+
+The beds look like a ward, not like copies of one patient (:data:`ROLES`, in turn): one training mid-set,
+one finishing a set, one resting between sets, one whose cable is pulled now and then. Each plays its
+own simulated trial (its own seed) from its own moment of the exercise plan. "ready" is printed once the
+viewer's web page answers, so the printed address opens at once.
 """
 
 from __future__ import annotations
@@ -32,6 +37,47 @@ from musclemon.ids import validate_id
 _PR_SET_PDEATHSIG = 1
 
 
+@dataclass(frozen=True)
+class Role:
+    """What a simulated bed is doing when the demo starts."""
+
+    name: str
+    start_s: float  # where in the exercise plan's cycle its trial begins (s)
+    rest_between_sets_s: float = 30.0
+    unplug_every_s: float | None = None
+
+
+ROLES = (
+    Role("training, mid-set", start_s=28.0),
+    Role("finishing a set", start_s=46.0),
+    Role("resting between sets", start_s=62.0, rest_between_sets_s=90.0),
+    Role("cable pulled now and then", start_s=1.0, unplug_every_s=25.0),
+)
+"""Roles of beds 1, 2, 3, 4, then again from bed 5 on (a later round starts 13 s further into the plan)."""
+
+
+def role_of(index: int) -> Role:
+    """The role of the ``index``-th bed (0-based)."""
+    base = ROLES[index % len(ROLES)]
+    shift = 13.0 * (index // len(ROLES))
+    return Role(base.name, base.start_s + shift, base.rest_between_sets_s, base.unplug_every_s)
+
+
+def write_trial(path: Path, setup_path: Path, role: Role, *, seed: int, rate_hz: float) -> None:
+    """One cycle of the default exercise plan as ``t_s,force_N`` (the virtual Arduino's ``--trial``), begun at
+    ``role.start_s``: the cycle ends at rest where it began, so the Arduino's loop is seamless."""
+    import numpy as np
+
+    from musclemon.bedsetup import load_setup
+    from musclemon.simulate.patient import ExercisePlan, simulate_trial
+
+    plan = ExercisePlan(rest_between_sets_s=role.rest_between_sets_s)
+    trial = simulate_trial(load_setup(setup_path), plan, rate_hz=rate_hz, seed=seed)
+    force = np.roll(trial.force_n, -round(role.start_s * rate_hz) % len(trial.force_n))
+    t = np.arange(len(force)) / rate_hz
+    np.savetxt(path, np.column_stack([t, force]), delimiter=",", header="t_s,force_N", comments="", fmt="%.5f")
+
+
 @dataclass
 class Child:
     name: str
@@ -39,6 +85,7 @@ class Child:
     proc: subprocess.Popen | None = None
     lines: list[str] = field(default_factory=list)
     ready: threading.Event = field(default_factory=threading.Event)
+    role: str = ""
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -111,6 +158,10 @@ def plan_children(args: argparse.Namespace, run_dir: Path, out_dir: Path) -> tup
         shutil.copyfile(default_setup_path(), setup)
         tty = run_dir / f"bed-{bed}.tty"
         if have_arduino and have_acq:
+            role = role_of(i - 1)
+            trial = setup.with_suffix(".csv")
+            write_trial(trial, setup, role, seed=i, rate_hz=args.rate_hz)
+            faults = ["--unplug-every-s", f"{role.unplug_every_s:g}"] if role.unplug_every_s else []
             children.append(
                 Child(
                     f"arduino-{bed}",
@@ -125,7 +176,11 @@ def plan_children(args: argparse.Namespace, run_dir: Path, out_dir: Path) -> tup
                         bed,
                         "--rate-hz",
                         f"{args.rate_hz:g}",
+                        "--trial",
+                        str(trial),
+                        *faults,
                     ),
+                    role=role.name,
                 )
             )
             children.append(
@@ -251,6 +306,26 @@ def _stop_all(children: list[Child], timeout_s: float = 15.0) -> dict[str, int |
     return codes
 
 
+def _wait_viewer(viewer: Child, web_port: int, stop: threading.Event, timeout_s: float = 90.0) -> bool:
+    """True once the viewer said ready and its web page answers over HTTP (the address then opens at once)."""
+    import urllib.error
+    import urllib.request
+
+    deadline = time.monotonic() + timeout_s
+    while not stop.is_set() and time.monotonic() < deadline:
+        if viewer.proc is not None and viewer.proc.poll() is not None:
+            return False
+        if viewer.ready.is_set():
+            try:
+                with urllib.request.urlopen(f"http://127.0.0.1:{web_port}/", timeout=2) as r:
+                    if r.status == 200:
+                        return True
+            except (urllib.error.URLError, OSError):
+                pass
+        stop.wait(0.2)
+    return False
+
+
 def run(args: argparse.Namespace, stop: threading.Event) -> int:
     import zenoh
 
@@ -294,8 +369,16 @@ def run(args: argparse.Namespace, stop: threading.Event) -> int:
     with session, session.declare_subscriber(keys.ward_expr(args.ward), on_sample):
         for c in children:
             _start(c, args.quiet)
-        print(f"musclemon demo: ward {args.ward!r}, {args.beds} simulated beds, rendezvous tcp/127.0.0.1:{args.port}")
-        if any(c.name == "viewer" for c in children):
+        beds = f"{args.beds} simulated bed{'s' if args.beds != 1 else ''}"
+        print(f"musclemon demo: ward {args.ward!r}, {beds}, rendezvous tcp/127.0.0.1:{args.port}")
+        for c in children:
+            if c.role:
+                print(f"musclemon demo: bed {c.name.split('-', 1)[1]}: {c.role}")
+        viewer = next((c for c in children if c.name == "viewer"), None)
+        if viewer is not None:
+            if not _wait_viewer(viewer, args.web_port, stop):
+                print("musclemon demo: the viewer did not answer; see its output above", flush=True)
+                rc = 1
             print(
                 f"musclemon demo: Rerun web viewer at http://127.0.0.1:{args.web_port}/?url=rerun%2Bhttp%3A%2F%2F"
                 f"127.0.0.1%3A{args.grpc_port}%2Fproxy"
