@@ -245,8 +245,15 @@ def _serve(service, bus_args, *extra: str):
     return viewer, line.split("web viewer ", 1)[1].split(";", 1)[0].strip()
 
 
+def bar_drawn(rgb: tuple[int, int, int]) -> tuple[int, int, int]:
+    """The colour the web viewer fills a bar of colour ``rgb`` with: 3/4 of it over a grey of 160 (measured
+    here on rerun 0.41: (220, 20, 20) is drawn (205, 55, 55), (30, 160, 70) is drawn (63, 160, 93))."""
+    return tuple(round(0.75 * c + 40) for c in rgb)  # type: ignore[return-value]
+
+
 def _halves(img: np.ndarray, rgb: tuple[int, int, int]) -> tuple[int, int]:
-    mask = np.all(np.abs(img.astype(int) - np.array(rgb)) <= 12, axis=-1)
+    """Pixels of a state strip drawn in ``rgb``, in the left and the right half of the screenshot."""
+    mask = np.all(np.abs(img.astype(int) - np.array(bar_drawn(rgb))) <= 12, axis=-1)
     half = img.shape[1] // 2
     return int(mask[:, :half].sum()), int(mask[:, half:].sum())
 
@@ -369,7 +376,10 @@ def measure_lag(service, bus_args, peer_factory, tmp_path, *, beds: int, duratio
         def clock():
             img = browser.screenshot()
             shown = clock_shown(img)
-            return None if shown is None else ((int(time.time()) - shown) % tiles.CLOCK_PERIOD_S, img)
+            if shown is None:
+                return None
+            # Signed, in (-8, 56] s: a page a second ahead (rounding at a second's edge) is not 63 s behind.
+            return (int(time.time()) - shown + 8) % tiles.CLOCK_PERIOD_S - 8, img
 
         first = wait_for(clock, 60, interval_s=1.0, what="the station clock drawn in the browser")
         cpu0, t0 = _chromium_cpu_s(browser.proc.pid), time.monotonic()
@@ -379,7 +389,9 @@ def measure_lag(service, bus_args, peer_factory, tmp_path, *, beds: int, duratio
             if got is not None:
                 lag, img = got  # type: ignore[misc]
                 lags.append(float(lag))
-            time.sleep(4.0)
+                if SHOTS and os.environ.get("MUSCLEMON_SHOTS_ALL"):
+                    _keep(img, tmp_path, f"lag_{beds}_{len(lags):03d}_{int(lag)}.png")
+            time.sleep(2.0)
         cpu = _chromium_cpu_s(browser.proc.pid) - cpu0
         elapsed = time.monotonic() - t0
         _keep(img, tmp_path, f"ward_{beds}_beds.png")
@@ -388,7 +400,7 @@ def measure_lag(service, bus_args, peer_factory, tmp_path, *, beds: int, duratio
         if browser is not None:
             browser.close()
         viewer.stop(signal.SIGTERM)
-    return {"beds": beds, "max_lag_s": max(lags) if lags else float("inf"), "samples": len(lags),
+    return {"beds": beds, "max_lag_s": max(lags) if lags else float("inf"), "samples": len(lags), "lags_s": lags,
             "chromium_cores": cpu / elapsed, "chromium_cores_per_bed": cpu / elapsed / beds}
 
 

@@ -143,7 +143,7 @@ class StatusWatch:
 
 def test_saved_recording_holds_every_stream_with_its_values(viewer_factory, peer_factory, tmp_path):
     rrd = tmp_path / "ward.rrd"
-    v = viewer_factory("--save", str(rrd), "--no-data-s", "30", "--estimator-grace-s", "30")
+    v = viewer_factory("--save", str(rrd), "--detail-rate-hz", "0", "--no-data-s", "30", "--estimator-grace-s", "30")
     pub = peer_factory()
     watch = StatusWatch(pub)
     watch.wait_connected()
@@ -176,7 +176,7 @@ def test_saved_recording_holds_every_stream_with_its_values(viewer_factory, peer
     w, b = WARD, "4"
     theta = column(rec[paths.kinematics_path(w, b, "theta_deg")], "Scalars:scalars")
     expected = np.degrees(np.concatenate([np.asarray(k.theta_rad) for k in sent]))
-    assert len(theta) == 100, f"every kinematics sample should be in the detail series, got {len(theta)}"
+    assert len(theta) == 100, f"--detail-rate-hz 0 keeps every kinematics sample, got {len(theta)}"
     np.testing.assert_allclose(np.ravel(theta), expected, rtol=1e-12,
                                err_msg="elbow angle must be the published θ converted to degrees")
 

@@ -21,9 +21,9 @@ class RecorderSettings:
     """Rates in Hz (≤ 0: every sample), periods in seconds."""
 
     overview_rate_hz: float = 5.0
-    detail_rate_hz: float = 0.0
-    arm_rate_hz: float = 5.0
-    flush_period_s: float = 0.5
+    detail_rate_hz: float = 20.0  # the browser ingests every series, shown or not (docs/benchmarks.md)
+    arm_rate_hz: float = 2.0
+    flush_period_s: float = 1.0
 
 
 @dataclass(frozen=True)

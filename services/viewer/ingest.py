@@ -4,7 +4,7 @@ Batches are buffered per bed and sent with ``send_columns`` every ``flush_period
 shared by every entity of a bed), so the cost per message stays small when 40 beds stream at once
 (docs/benchmarks.md, viewer section). Styling (series names and colours) is logged once per bed as
 static data. The overview series and the 3-D arm are decimated on a time grid (:mod:`.downsample`);
-the detail series keep ``detail_rate_hz`` (default: every sample).
+the detail series keep ``detail_rate_hz`` (default 20 Hz; 0 keeps every sample).
 
 Replayed data (header.mode == GENERATION_MODE_REPLAY) is shifted onto the present on the ``time``
 timeline, so it plays alongside live beds, and keeps its recorded host time on ``recorded_time``

@@ -73,11 +73,11 @@ def build_parser() -> argparse.ArgumentParser:
     r = p.add_argument_group("rates and memory")
     r.add_argument("--overview-rate-hz", type=float, default=5.0,
                    help="samples per second of the overview tiles' series (default 5)")
-    r.add_argument("--detail-rate-hz", type=float, default=0.0,
-                   help="samples per second of the detail series (default 0: every sample)")
-    r.add_argument("--arm-rate-hz", type=float, default=5.0, help="3-D arm frames per second (default 5)")
-    r.add_argument("--flush-period-s", type=float, default=0.5,
-                   help="seconds between sends to Rerun (batches are coalesced; default 0.5)")
+    r.add_argument("--detail-rate-hz", type=float, default=20.0,
+                   help="samples per second of the detail series (default 20; 0: every sample)")
+    r.add_argument("--arm-rate-hz", type=float, default=2.0, help="3-D arm frames per second (default 2)")
+    r.add_argument("--flush-period-s", type=float, default=1.0,
+                   help="seconds between sends to Rerun (batches are coalesced; default 1)")
     r.add_argument("--forget-after-s", type=float, default=600.0,
                    help="drop a bed from the dashboard this long after it went offline and silent (default 600)")
     r.add_argument("--blueprint-debounce-s", type=float, default=1.0,
