@@ -127,7 +127,7 @@ def bed_detail(ward: str, view: BedView, *, window_s: float = DETAIL_WINDOW_S) -
             name="3-D arm: muscles coloured by activation a (scale: a=0 … a=1)",
             # Obliquely onto the sagittal plane (x-y): the depth of the muscle paths shows, and the arm, the
             # column of names and the colour scale are all in view.
-            eye_controls=rrb.EyeControls3D(position=[0.12, -0.02, 0.85], look_target=[-0.14, 0.02, 0.0],
+            eye_controls=rrb.EyeControls3D(position=[0.05, -0.12, 0.62], look_target=[-0.16, 0.0, 0.0],
                                            eye_up=[0, 1, 0]),
         ),
         rrb.TimeSeriesView(origin=paths.velocity_loss_path(w, b), name="velocity loss per rep (%)",
