@@ -340,8 +340,8 @@ class WardRecorder:
         self.rec.send_columns(
             paths.alarms_path(self.ward, change.bed),
             indexes=[_times(np.array([t_ns]))],
-            # The ward's local clock in the row: the viewer's time column is UTC.
-            columns=rr.TextLog.columns(text=[f"{local_clock(t_ns)} {change.log_line()}"], level=[change.level]),
+            # The ward's local clock in the row (the table's time column is UTC), after the line's usual start.
+            columns=rr.TextLog.columns(text=[f"{change.log_line()} (at {local_clock(t_ns)})"], level=[change.level]),
         )
         self.rows_sent += 1
 
