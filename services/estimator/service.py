@@ -22,7 +22,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 from musclemon import keys
-from musclemon.bus.service import Counters
+from musclemon.bus.service import Counters, mark_stopping
 from musclemon.errors import DecodeError, KeyParseError
 from musclemon.estimator.beds import BedPhase, BedState, ChainFactory, estimate_round
 from musclemon.estimator.health import SERVICE, Health
@@ -610,6 +610,7 @@ class Estimator:
         self._largest_round, self._status_busy_s = 0, 0.0
         if final:
             msg.text = "stopping: " + msg.text
+            mark_stopping(msg)
         if self._status_pub is not None:
             try:
                 stamp_and_put(self._status_pub, msg, self.source)

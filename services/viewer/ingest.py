@@ -4,7 +4,7 @@ Batches are buffered per bed and sent with ``send_columns`` every ``flush_period
 shared by every entity of a bed), so the cost per message stays small when 40 beds stream at once
 (docs/benchmarks.md, viewer section). Styling (series names and colours) is logged once per bed as
 static data. The overview series and the 3-D arm are decimated on a time grid (:mod:`.downsample`);
-the detail series keep ``detail_rate_hz`` (default: every sample).
+the detail series keep ``detail_rate_hz`` (default 20 Hz; 0 keeps every sample).
 
 Replayed data (header.mode == GENERATION_MODE_REPLAY) is shifted onto the present on the ``time``
 timeline, so it plays alongside live beds, and keeps its recorded host time on ``recorded_time``
@@ -14,7 +14,6 @@ timeline, so it plays alongside live beds, and keeps its recorded host time on `
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -26,9 +25,12 @@ from musclemon.messages import musclemon_pb2 as pb
 from musclemon.messages.batches import muscle_arrays
 from musclemon.viewer import paths
 from musclemon.viewer.alarms import AlarmChange
-from musclemon.viewer.arm import ArmDrawer, activation_colors
+from musclemon.viewer.arm import ArmDrawer, activation_colors, activation_scale
 from musclemon.viewer.config import RecorderSettings
 from musclemon.viewer.downsample import Decimator
+from musclemon.viewer.tiles import Latest, clock_color, clock_markdown, local_clock, status_markdown
+
+__all__ = ["WardRecorder", "group_mean", "scalar_columns", "status_markdown"]
 
 log = logging.getLogger(__name__)
 
@@ -85,6 +87,8 @@ class _BedState:
     last_rep: pb.RepetitionSummary | None = None
     last_set: pb.SetSummary | None = None
     status_text: str = ""
+    state_color: tuple[int, int, int] | None = None
+    latest: Latest | None = None  # the newest sample sent to Rerun (what the tiles show)
     samples: int = 0
     offset_ns: int = 0  # display time − recorded host time (0 unless replayed)
     path: dict[str, str] = field(default_factory=dict)  # entity paths of this bed, built once
@@ -136,7 +140,8 @@ def _bed_paths(ward: str, bed: str) -> dict[str, str]:
     p["mus/group_power_w"] = paths.muscle_path(ward, bed, "group_power_w")
     p.update({f"ov/{leaf}": paths.overview_path(ward, bed, leaf) for leaf in ("theta_deg", "rope_force_n",
                                                                              "group_velocity")})
-    p.update({f"arm/{part}": paths.arm_path(ward, bed, part) for part in ("bones", "muscles", "band")})
+    p.update({f"arm/{part}": paths.arm_path(ward, bed, part)
+              for part in ("bones", "muscles", "band", "labels", "leaders", "scale")})
     return p
 
 
@@ -234,6 +239,9 @@ class WardRecorder:
             ),
             static=True,
         )
+        pos, colors, labels = activation_scale()
+        rec.log(paths.arm_path(w, bed, "scale"),
+                rr.Points3D(pos, colors=colors, radii=[0.012], labels=labels, show_labels=True), static=True)
         rec.log(
             paths.velocity_loss_path(w, bed),
             rr.SeriesPoints(names=["velocity loss (%)"], colors=[paths.VELOCITY_LOSS_COLOR], marker_sizes=[4.0]),
@@ -341,7 +349,8 @@ class WardRecorder:
         self.rec.send_columns(
             paths.alarms_path(self.ward, change.bed),
             indexes=[_times(np.array([t_ns]))],
-            columns=rr.TextLog.columns(text=[change.log_line()], level=[change.level]),
+            # The ward's local clock in the row (the table's time column is UTC), after the line's usual start.
+            columns=rr.TextLog.columns(text=[f"{change.log_line()} (at {local_clock(t_ns)})"], level=[change.level]),
         )
         self.rows_sent += 1
 
@@ -361,6 +370,30 @@ class WardRecorder:
         self.rec.set_time(paths.TIMELINE, timestamp=np.datetime64(int(t_ns), "ns"))
         self.rec.log(paths.status_path(self.ward, bed), rr.TextDocument(markdown, media_type="text/markdown"))
         return True
+
+    def set_state_color(self, bed: str, color: tuple[int, int, int], t_ns: int) -> bool:
+        """Fill the tile's state strip with ``color`` if it changed; True if written."""
+        st = self._state(bed)
+        if color == st.state_color:
+            return False
+        st.state_color = color
+        self.rec.set_time(paths.TIMELINE, timestamp=np.datetime64(int(t_ns), "ns"))
+        self.rec.log(paths.state_path(self.ward, bed), _solid(color))
+        return True
+
+    def log_clock(self, t_ns: int) -> None:
+        """The station clock (words and colour code) at ``t_ns``: shows how far behind a browser is."""
+        rec = self.rec
+        rec.set_time(paths.TIMELINE, timestamp=np.datetime64(int(t_ns), "ns"))
+        rec.log(paths.clock_path(self.ward, "text"), rr.TextDocument(clock_markdown(t_ns), media_type="text/markdown"))
+        # An image keeps its exact colour (a bar's fill is blended): a test reads the second back from it.
+        code = np.broadcast_to(np.asarray(clock_color(t_ns), dtype=np.uint8), (2, 16, 3)).copy()
+        rec.log(paths.clock_path(self.ward, "code"), rr.Image(code, color_model="RGB"))
+
+    def latest(self, bed: str) -> Latest | None:
+        """The newest kinematics sample sent to Rerun for ``bed`` (display time, angle, force)."""
+        st = self._beds.get(bed)
+        return st.latest if st else None
 
     def last_rep(self, bed: str) -> pb.RepetitionSummary | None:
         st = self._beds.get(bed)
@@ -392,6 +425,7 @@ class WardRecorder:
         power = np.concatenate([k[2] for k in st.kin])
         st.kin.clear()
         rec = self.rec
+        st.latest = Latest(int(t[-1]), float(vals[0, -1]), float(vals[2, -1]))
         keep = st.kin_detail.select(t)
         if keep.size:
             idx = _indexes(t[keep], st.offset_ns)
@@ -442,13 +476,23 @@ class WardRecorder:
         frame = st.arm.frame(theta)
         rec = self.rec
         rec.set_time(paths.TIMELINE, timestamp=np.datetime64(t_ns, "ns"))
-        rec.log(st.path["arm/bones"],
-                rr.LineStrips3D(frame.bones, colors=[paths.BONE_COLOR], radii=[0.006], labels=frame.bone_names))
+        rec.log(st.path["arm/bones"], rr.LineStrips3D(frame.bones, colors=[paths.BONE_COLOR], radii=[0.008]))
         act = np.array([st.last_activation[_MUSCLE_INDEX[n]] for n in frame.muscle_names])
-        rec.log(st.path["arm/muscles"],
-                rr.LineStrips3D(frame.muscles, colors=activation_colors(act), radii=[0.004], labels=frame.muscle_names))
+        colors = activation_colors(act)
+        rec.log(st.path["arm/muscles"], rr.LineStrips3D(frame.muscles, colors=colors, radii=[0.005]))
+        # Names in a column with leader lines: labels on the strips themselves pile up along the humerus.
+        names = [f"{n} a={a:.2f}" if np.isfinite(a) else n for n, a in zip(frame.muscle_names, act, strict=True)]
+        rec.log(st.path["arm/labels"], rr.Points3D(frame.label_at, colors=colors, radii=[0.006], labels=names,
+                                                   show_labels=True))
+        rec.log(st.path["arm/leaders"], rr.LineStrips3D(frame.leaders, colors=[(150, 150, 150)], radii=[0.001]))
         rec.log(st.path["arm/band"],
                 rr.LineStrips3D([frame.band], colors=[paths.BAND_COLOR], radii=[0.003]))
+
+
+def _solid(color: tuple[int, int, int]) -> rr.BarChart:
+    """One bar filling its view in ``color``: a colour the web viewer draws with its plot painter (no font,
+    no GPU view of its own, which software rendering pays for per frame)."""
+    return rr.BarChart(np.array([1.0]), color=color)
 
 
 _ARMS: dict[str, ArmDrawer] = {}
@@ -482,43 +526,3 @@ def group_mean(values: np.ndarray, mask: np.ndarray) -> np.ndarray:
     total = np.where(ok, sel, 0.0).sum(axis=0)
     with np.errstate(invalid="ignore", divide="ignore"):
         return np.where(cnt > 0, total / np.maximum(cnt, 1), np.nan)
-
-
-def status_markdown(
-    bed: str,
-    *,
-    mode: str,
-    alarms: Sequence[tuple[str, str, str]],
-    rep: pb.RepetitionSummary | None,
-    set_summary: pb.SetSummary | None,
-    online: bool | None,
-) -> str:
-    """The tile's text, compact (the tile is small): mode, alarms by priority, the latest repetition.
-
-    ``alarms``: (priority name, title, text), highest first. The bed id is in the view's title.
-    """
-    banner = {
-        "replay": "⏪ **REPLAYED DATA**, not a patient now",
-        "demo": "🧪 simulated patient (demo)",
-        "test": "🧪 test data",
-    }.get(mode, "● live" if online else ("○ offline" if online is False else "… waiting for the bed"))
-    lines = [banner + "  "]
-    if alarms:
-        icon = {"HIGH": "🔴", "MEDIUM": "🟠", "LOW": "🟡"}
-        lines += [f"{icon.get(p, '•')} **{p}** {title}: {text}  " for p, title, text in alarms]
-    else:
-        lines.append("no active alarms  ")
-    if rep is not None:
-        lines.append(
-            f"rep {rep.rep_index} (set {rep.set_index}): velocity loss **{rep.velocity_loss_pct:.1f} %**, "
-            f"peak ω {np.degrees(rep.peak_concentric_omega_rad_s):.0f} deg/s, "
-            f"range {np.degrees(rep.range_of_motion_rad):.0f} deg  "
-        )
-    else:
-        lines.append("no repetition completed yet  ")
-    if set_summary is not None:
-        lines.append(
-            f"set {set_summary.set_index}: {set_summary.repetitions} reps, "
-            f"max velocity loss {set_summary.max_velocity_loss_pct:.1f} %"
-        )
-    return "\n".join(lines)
