@@ -94,15 +94,19 @@ class _Host:
         body = self.raw[self.raw.index(b"\n") + 1 :]
         return body[: body.rindex(b"\n") + 1].splitlines(keepends=True)
 
-    def assert_clean(self, resets: int = 0) -> None:
-        """Nothing rejected but the line cut by opening the port, and one line cut by each reset
-        (ended by the "# boot" comment that comes first after a boot)."""
+    def assert_clean(self, resets: int = 0, dropped_bytes: int = 0) -> None:
+        """Nothing rejected but the line cut by opening the port, one line cut by each reset (ended by
+        the "# boot" comment that comes first after a boot), and one line per byte the emulator's UART
+        dropped because this host did not read in time (a loaded test machine; a real USB bridge does the
+        same)."""
         c = self.parser.counters.as_dict()
         ok = ("lines", "samples", "partial_lines", "garbage_bytes", "comments", "malformed_lines")
         bad = {k: v for k, v in c.items() if k not in ok and v}
         assert not bad, f"the parser rejected firmware output: {bad}"
         assert c["partial_lines"] <= 1, "only the line cut by opening the port may be partial"
-        assert c["malformed_lines"] <= resets, f"{c['malformed_lines']} malformed lines, {resets} resets"
+        assert c["malformed_lines"] <= resets + dropped_bytes, (
+            f"{c['malformed_lines']} malformed lines, {resets} resets, {dropped_bytes} bytes dropped by the UART"
+        )
 
     def close(self) -> None:
         self.ser.close()
@@ -294,7 +298,7 @@ def test_a_stuck_hx711_is_reported_power_cycled_and_streaming_recovers(uno, host
     assert st["stuck_conversions"] >= 100 and st["power_downs"] >= 1 + 3, st
     i0 = h.seq[0]
     assert h.counts == _modelled(u, 0, list(range(i0, i0 + len(h.seq))))
-    h.assert_clean()
+    h.assert_clean(dropped_bytes=u.request_stats(new_window=False).get("uart_tx_dropped", 0))
 
 
 def test_an_hx711_at_10_hz_paces_the_stream(uno, host):
