@@ -684,6 +684,13 @@ def describe_truncated(info: RecordingInfo) -> str:
     )
 
 
+def _failed(exc: MusclemonError) -> int:
+    """Say why replay stops: exit 2 for a file of another schema version (named, as usage errors are), 1 for
+    a damaged recording."""
+    print(f"musclemon replay: {exc}", file=sys.stderr)
+    return 2 if isinstance(exc, SchemaVersionError) else 1
+
+
 def run(cfg: ReplayConfig, stop: threading.Event) -> int:
     """Replay ``cfg.files`` until done or ``stop``: 0, 1 for a damaged recording, 2 for an unfinished one
     (unless ``cfg.allow_truncated``)."""
@@ -691,12 +698,8 @@ def run(cfg: ReplayConfig, stop: threading.Event) -> int:
         for f in cfg.files:
             overview(f)  # a file of another schema version is named before the bus is touched
         torn = truncated_files(cfg.files)
-    except SchemaVersionError as exc:  # another version's file: named, as the usage errors are
-        print(f"musclemon replay: {exc}", file=sys.stderr)
-        return 2
     except MusclemonError as exc:
-        print(f"musclemon replay: {exc}", file=sys.stderr)
-        return 1
+        return _failed(exc)
     for info in torn:
         if not cfg.allow_truncated:
             print(
@@ -712,12 +715,8 @@ def run(cfg: ReplayConfig, stop: threading.Event) -> int:
             return 0
         with session:
             stats = replay(cfg, stop, session)
-    except SchemaVersionError as exc:  # another version's file: named, as the usage errors are
-        print(f"musclemon replay: {exc}", file=sys.stderr)
-        return 2
     except MusclemonError as exc:
-        print(f"musclemon replay: {exc}", file=sys.stderr)
-        return 1
+        return _failed(exc)
     late = ""
     if stats.lateness_ns:
         late = f"; timing error p50 {stats.percentile_ms(50):.3f} ms, p99 {stats.percentile_ms(99):.3f} ms"
