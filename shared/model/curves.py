@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
 
+import numba
 import numpy as np
 from scipy.interpolate import CubicSpline
 
@@ -58,9 +59,9 @@ class Curve:
     _spline: CubicSpline
 
     def __post_init__(self) -> None:
-        # The spline's piecewise cubic, evaluated here directly (scipy's call overhead is ~20 µs a call,
-        # more than the arithmetic on a batch). Same knots, same coefficients and the same operation order
-        # as scipy's PPoly evaluation, so the values are bit-identical (tests/test_hill.py). One column per
+        # The spline's piecewise cubic, evaluated here by a compiled loop (scipy's per-call overhead exceeds
+        # the arithmetic on a live batch). Same knots, same coefficients and the same operation order as
+        # scipy's PPoly evaluation, so the values are bit-identical (tests/test_hill.py). One column per
         # interval: rows (c0, c1, c2, c3, left knot), c0 the cubic coefficient.
         sp = self._spline
         cols = np.empty((5, sp.x.size - 1))
@@ -73,31 +74,59 @@ class Curve:
 
     def __call__(self, x: np.ndarray | float) -> np.ndarray:
         """Evaluate at ``x`` (any shape): clamp to [x_0, x_k], spline, clip at 0."""
-        xc = np.minimum(np.maximum(np.asarray(x, dtype=float), self._lo), self._hi)
-        # interval i with x_i <= x < x_i+1; x = x_k (and NaN) fall in the last one
-        return _pieces(self._cols, xc, np.searchsorted(self._inner, xc, side="right"))
+        return _evaluate(self._cols, self._inner, self._lo, self._hi, x, 1.0)
+
+    def negated(self, x: np.ndarray | float) -> np.ndarray:
+        """The curve at ``−x`` (the force-velocity curve takes OpenSim's sign, the paper's is opposite)."""
+        return _evaluate(self._cols, self._inner, self._lo, self._hi, x, -1.0)
 
 
-def _pieces(cols: np.ndarray, x: np.ndarray, interval: np.ndarray) -> np.ndarray:
-    """The piecewise cubic at clamped ``x`` in ``interval`` (same shape), in power form, clipped at 0.
+def _evaluate(cols: np.ndarray, inner: np.ndarray, lo: float, hi: float, x, sign: float) -> np.ndarray:
+    xa = np.asarray(x, dtype=float)
+    flat = np.ascontiguousarray(xa).reshape(-1)
+    out = np.empty(flat.shape[0])
+    _pieces(cols, inner, lo, hi, flat, sign, out)
+    return out.reshape(xa.shape)
+
+
+@numba.njit(cache=True, nogil=True)
+def _pieces(cols, inner, lo, hi, x, sign, out) -> None:  # pragma: no cover - compiled
+    """The piecewise cubic at ``sign·x``, clamped to [lo, hi], in power form, clipped at 0.
 
     ``cols`` is (5, k): the cubic, square, linear and constant coefficients and the left knot of each of
-    the k intervals (:class:`Curve`); the operation order is scipy's PPoly evaluation.
+    the k intervals (:class:`Curve`); ``inner`` the k − 1 inner knots. Interval i holds x_i <= x < x_i+1
+    (x = x_k and NaN fall in the last one); the operation order is scipy's PPoly evaluation, so the
+    values are bit-identical to scipy's (tests/test_hill.py).
     """
-    s = x - cols[4].take(interval)
-    y = cols[2].take(interval)
-    y *= s
-    y += cols[3].take(interval)
-    s2 = s * s
-    term = cols[1].take(interval)
-    term *= s2
-    y += term
-    s2 *= s
-    term = cols[0].take(interval)
-    term *= s2
-    y += term
-    np.maximum(y, 0.0, out=y)
-    return y
+    n_inner = inner.shape[0]
+    for e in range(x.shape[0]):
+        xc = sign * x[e]
+        if xc < lo:
+            xc = lo
+        if xc > hi:
+            xc = hi
+        if xc != xc:
+            i = n_inner
+        else:
+            a = 0
+            b = n_inner
+            while a < b:  # searchsorted(inner, xc, side="right")
+                mid = (a + b) // 2
+                if inner[mid] <= xc:
+                    a = mid + 1
+                else:
+                    b = mid
+            i = a
+        s = xc - cols[4, i]
+        y = cols[2, i] * s
+        y += cols[3, i]
+        s2 = s * s
+        y += cols[1, i] * s2
+        s2 *= s
+        y += cols[0, i] * s2
+        if y < 0.0:
+            y = 0.0
+        out[e] = y
 
 
 def _make_curve(name: str, x: np.ndarray, y: np.ndarray, source: str) -> Curve:
@@ -169,47 +198,20 @@ class HillCurves:
 
     def force_velocity(self, v_norm: np.ndarray) -> np.ndarray:
         """f(v), v = v_m / v0 with + = shortening (eq. 9): 1 at rest, 0 at v = 1, ≈ 1.77 in fast lengthening."""
-        return self.velocity(-np.asarray(v_norm, dtype=float))
-
-    def __post_init__(self) -> None:
-        fused = None
-        if all(type(c) is Curve for c in (self.active, self.passive, self.velocity)):
-            curves = (self.active, self.passive, self.velocity)
-            sizes = [c._cols.shape[1] for c in curves]
-            fused = (
-                np.concatenate([c._cols for c in curves], axis=1),
-                np.array([c._lo for c in curves])[:, None, None],
-                np.array([c._hi for c in curves])[:, None, None],
-                sizes[0],
-                sizes[0] + sizes[1],
-            )
-        object.__setattr__(self, "_fused", fused)
+        velocity = self.velocity
+        if type(velocity) is Curve:
+            return velocity.negated(v_norm)
+        return velocity(-np.asarray(v_norm, dtype=float))
 
     def all_forces(self, l_norm: np.ndarray, v_norm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(f_A(l), f_P(l), f(v)) of (n, m) arrays at once: the same values as the three methods, in one pass.
+        """(f_A(l), f_P(l), f(v)) of (n, m) arrays at once: the same values as the three methods.
 
         Parameters
         ----------
         l_norm, v_norm : (n, m) ndarray
             l_m / l0 and v_m / v0 (+ shortening), as for the methods above.
         """
-        if self._fused is None or np.ndim(l_norm) != 2 or np.shape(v_norm) != np.shape(l_norm):
-            return self.active_force_length(l_norm), self.passive_force_length(l_norm), self.force_velocity(v_norm)
-        rows, lo, hi, start_p, start_v = self._fused
-        x = np.empty((3, *np.shape(l_norm)))
-        x[0] = l_norm
-        x[1] = l_norm
-        np.negative(v_norm, out=x[2])
-        np.maximum(x, lo, out=x)  # each curve's clamp to its knot range
-        np.minimum(x, hi, out=x)
-        idx = np.empty(x.shape, np.intp)
-        idx[0] = np.searchsorted(self.active._inner, x[0], side="right")
-        idx[1] = np.searchsorted(self.passive._inner, x[1], side="right")
-        idx[2] = np.searchsorted(self.velocity._inner, x[2], side="right")
-        idx[1] += start_p
-        idx[2] += start_v
-        y = _pieces(rows, x, idx)  # the three curves' intervals side by side in one table
-        return y[0], y[1], y[2]
+        return self.active_force_length(l_norm), self.passive_force_length(l_norm), self.force_velocity(v_norm)
 
 
 def default_curves(

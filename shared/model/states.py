@@ -486,7 +486,7 @@ def _rows_pass(preps: list[PreparedModel], inputs: list[KinematicsIn], opt: Mode
     pr = sg.problem
     if opt.solver == "waterfill":  # every row is finite (stand-ins replaced the others): the kernel directly
         sol = so.solve_waterfill_valid(
-            pr.moment_arm_m, pr.required_moment_nm, pr.lower_n, pr.upper_n, pr.offset_n, 0.5 / pr.weight, problem=pr
+            pr.moment_arm_m, pr.required_moment_nm, pr.lower_n, pr.upper_n, pr.offset_n, 0.5 / pr.weight
         )
     else:
         sol = _SOLVERS[opt.solver](pr)

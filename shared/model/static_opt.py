@@ -39,6 +39,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from musclemon.errors import ModelError
@@ -234,42 +235,26 @@ def moment_capacity_nm(p: Problem) -> tuple[np.ndarray, np.ndarray]:
     return np.minimum(lo_m, hi_m).sum(axis=1), np.maximum(lo_m, hi_m).sum(axis=1)
 
 
-def _extreme_forces(p: Problem, direction: np.ndarray) -> np.ndarray:
-    """Forces at λ → ±∞ (direction ±1 per row): the box corner that maximises ±Σ r x at least cost."""
-    r = p.moment_arm_m
-    d = direction[:, None]
-    at_zero_arm = np.clip(-p.offset_n, p.lower_n, p.upper_n)
-    return np.where(r * d > 0, p.upper_n, np.where(r * d < 0, p.lower_n, at_zero_arm))
-
-
 def solve_waterfill(p: Problem) -> Solution:
-    """Exact solution of every problem in the batch from the KKT conditions (vectorized, no iterations).
+    """Exact solution of every problem in the batch from the KKT conditions (one compiled loop over rows).
 
     Notes
     -----
-    Work is O(n m²) with m = 7 muscles: g(λ) is evaluated at all 2m breakpoints of every sample.
-    Rows with non-finite input are ``SKIPPED`` (NaN forces, NaN residual).
+    Per row: one sort of the 2m breakpoints and a running sum, O(m log m) with m = 7 muscles
+    (:func:`_waterfill_rows`). Rows with non-finite input are ``SKIPPED`` (NaN forces, NaN residual).
     """
     ok = _valid_rows(p)
+    hi = np.maximum(p.upper_n, p.lower_n)
     if ok.all():
-        return solve_waterfill_valid(
-            p.moment_arm_m,
-            p.required_moment_nm,
-            p.lower_n,
-            np.maximum(p.upper_n, p.lower_n),
-            p.offset_n,
-            0.5 / p.weight,
-            problem=p,
-        )
+        return solve_waterfill_valid(p.moment_arm_m, p.required_moment_nm, p.lower_n, hi, p.offset_n, 0.5 / p.weight)
     okc = ok[:, None]
     sol = solve_waterfill_valid(
         np.where(okc, p.moment_arm_m, 0.0),
         np.where(ok, p.required_moment_nm, 0.0),
         np.where(okc, p.lower_n, 0.0),
-        np.where(okc, np.maximum(p.upper_n, p.lower_n), 0.0),
+        np.where(okc, hi, 0.0),
         np.where(okc, p.offset_n, 0.0),
         0.5 / p.weight,
-        problem=p,
     )
     sol.status[~ok] = SKIPPED
     sol.force_n[~ok] = np.nan
@@ -284,8 +269,6 @@ def solve_waterfill_valid(
     hi: np.ndarray,
     off: np.ndarray,
     half_inv_weight: np.ndarray,
-    *,
-    problem: Problem | None = None,
 ) -> Solution:
     """The closed form of :func:`solve_waterfill` on rows already known to be finite (its kernel).
 
@@ -297,104 +280,155 @@ def solve_waterfill_valid(
         Required moments, N·m, finite.
     half_inv_weight : (m,) or (n, m) ndarray
         ``0.5 / w`` (w = 1 / A²); per row when the rows are several beds' samples.
-    problem : Problem, optional
-        The unmasked batch, for the least-violation corner of infeasible rows (built from the arrays if
-        None).
-
-    Notes
-    -----
-    Muscle i is free between its breakpoints (lo_i + p_i)/s_i and (hi_i + p_i)/s_i (s_i = r_i / 2w_i);
-    there ``d(r_i x_i)/dλ = r_i s_i ≥ 0`` and elsewhere 0. So g(λ) = Σ r_i x_i(λ) starts at the smallest
-    moment the box allows, g_lo, at the lowest breakpoint, and its slope between sorted breakpoints is the
-    running sum of +r_i s_i (a muscle becomes free) and −r_i s_i (it reaches its other bound): g at every
-    breakpoint costs one sort and two cumulative sums per row, O(m log m), instead of evaluating every
-    muscle at every breakpoint.
     """
     n, m = r.shape
-    slope = r * half_inv_weight  # dx_i/dλ where free ((m,) broadcasts as [None, :])
-    nz = slope != 0.0
-    safe = np.where(nz, slope, 1.0)
-    # each muscle's breakpoints (lo + p)/s and (hi + p)/s, and the change of g's slope there: +r s where it
-    # becomes free, −r s where it leaves (the first of the two when s > 0, the second when s < 0); a muscle
-    # with r = 0 changes nothing
-    brk = np.concatenate((lo, hi), axis=1)
-    brk[:, :m] += off
-    brk[:, m:] += off
-    brk[:, :m] /= safe
-    brk[:, m:] /= safe
-    d0 = r * np.abs(slope)
-    dslope = np.concatenate((d0, -d0), axis=1)
-    order = brk.argsort(axis=1)
-    order += np.arange(0, 2 * m * n, 2 * m)[:, None]
-    brk = brk.take(order)
-    dslope = dslope.take(order)
-    r_lo = r * lo
-    r_hi = r * hi
-    g_lo = np.add.reduce(np.minimum(r_lo, r_hi), axis=1)  # ndarray.sum without its wrapper
-    g_hi = np.add.reduce(np.maximum(r_lo, r_hi), axis=1)
-    np.cumsum(dslope, axis=1, out=dslope)  # the slope of g just above each breakpoint
-    g_at = np.empty((n, 2 * m))
-    g_at[:, 0] = g_lo
-    np.cumsum(dslope[:, :-1] * np.diff(brk, axis=1), axis=1, out=g_at[:, 1:])
-    g_at[:, 1:] += g_lo[:, None]
-
-    tol = FEASIBILITY_TOL_NM * (1.0 + np.abs(b))
-    above = b > g_hi + tol
-    below = b < g_lo - tol
-    bt = np.minimum(np.maximum(b, g_lo), g_hi)
-
-    k = np.add.reduce(g_at < bt[:, None], axis=1, dtype=np.intp)  # first breakpoint with g >= b
-    k1 = np.minimum(np.maximum(k, 1), 2 * m - 1)
-    flat = np.arange(0, 2 * m * n, 2 * m)  # row starts in the flattened (n, 2m) arrays
-    flat += k1
-    b1, g1 = brk.take(flat), g_at.take(flat)
-    flat -= 1
-    b0, g0 = brk.take(flat), g_at.take(flat)
-    dg = g1 - g0
-    pos = dg > 0
-    frac = np.where(pos, (bt - g0) / np.where(pos, dg, 1.0), 0.0)
-    lam = np.where(
-        k <= 0, brk[:, 0], np.where(k >= 2 * m, brk[:, -1], b0 + np.minimum(np.maximum(frac, 0.0), 1.0) * (b1 - b0))
-    )
-    x = lam[:, None] * slope
-    x -= off
-    np.maximum(x, lo, out=x)  # np.clip without its wrapper (same result)
-    np.minimum(x, hi, out=x)
-
-    infeasible = above | below
-    any_infeasible = bool(infeasible.any())
-    if any_infeasible:
-        if problem is None:
-            problem = Problem(r, b, 0.5 / half_inv_weight, lo, hi, off)
-        x = np.where(infeasible[:, None], _extreme_forces(problem, np.where(above, 1.0, -1.0)), x)
-    # polish: on the bracketing piece the free muscles carry exactly the remaining moment
-    x = _polish(x, r, lo, hi, slope, off, bt, infeasible, nz)
-
+    hiw = np.asarray(half_inv_weight, dtype=float)
+    if hiw.ndim == 1:
+        hiw = hiw[None, :]
+    x = np.empty((n, m))
     status = np.empty(n, dtype=np.int32)
-    status.fill(SOLVED)
-    if any_infeasible:
-        status[infeasible] = LEAST_VIOLATION
-    resid = np.einsum("nm,nm->n", x, r) - b
+    resid = np.empty(n)
+    _waterfill_rows(
+        np.asarray(r, dtype=float),
+        np.asarray(b, dtype=float),
+        np.asarray(lo, dtype=float),
+        np.asarray(hi, dtype=float),
+        np.asarray(off, dtype=float),
+        hiw,
+        x,
+        status,
+        resid,
+    )
     return Solution(x, status, resid)
 
 
-def _polish(x, r, lo, hi, slope, off, b, infeasible, nz=None) -> np.ndarray:
-    """One exact re-solve of λ on the active set found, removing interpolation round-off."""
-    if nz is None:
-        nz = slope != 0.0
-    free = (x > lo) & (x < hi) & nz
-    denom = np.add.reduce(np.where(free, r * slope, 0.0), axis=1)
-    # Σ r x of the muscles at a bound, and the offsets' part of the free ones: b − fixed = λ denom
-    fixed = np.add.reduce(np.where(free, -r * off, r * x), axis=1)
-    use = (denom > 0) & ~infeasible
-    lam = np.where(use, (b - fixed) / np.where(use, denom, 1.0), 0.0)
-    x_new = lam[:, None] * slope
-    x_new -= off
-    np.maximum(x_new, lo, out=x_new)
-    np.minimum(x_new, hi, out=x_new)
-    same_set = ((x_new > lo) & (x_new < hi) & nz) == free
-    keep = use & np.logical_and.reduce(same_set, axis=1)
-    return np.where(keep[:, None] & free, x_new, x)
+@numba.njit(cache=True, nogil=True)
+def _extreme_corner(r, lo, hi, off, direction, out) -> None:  # pragma: no cover - compiled
+    """Forces at λ → ±∞ (``direction`` ±1): the box corner that maximises ±Σ r x at least cost.
+
+    A muscle with zero moment arm cannot help and sits at its cost minimum, clip(−p, lo, hi).
+    """
+    for j in range(r.shape[0]):
+        rd = r[j] * direction
+        if rd > 0.0:
+            out[j] = hi[j]
+        elif rd < 0.0:
+            out[j] = lo[j]
+        else:
+            out[j] = min(max(-off[j], lo[j]), hi[j])
+
+
+@numba.njit(cache=True, nogil=True)
+def _waterfill_rows(r, b, lo, hi, off, hiw, x, status, resid) -> None:  # pragma: no cover - compiled
+    """Every row of :func:`solve_waterfill_valid`, written into ``x``, ``status`` and ``resid``.
+
+    Muscle i is free between its breakpoints (lo_i + p_i)/s_i and (hi_i + p_i)/s_i (s_i = r_i / 2w_i);
+    there ``d(r_i x_i)/dλ = r_i s_i ≥ 0`` and elsewhere 0. So g(λ) = Σ r_i x_i(λ) starts at the smallest
+    moment the box allows, g_lo, at the lowest breakpoint, and its slope between sorted breakpoints is the
+    running sum of +r_i s_i (a muscle becomes free) and −r_i s_i (it reaches its other bound). λ follows
+    by linear interpolation on the piece that brackets b; then one exact re-solve of λ on the active set
+    found (the polish) removes the interpolation's round-off. A b outside [g_lo, g_hi] (beyond the
+    tolerance) takes the box corner that pushes hardest towards it (``LEAST_VIOLATION``).
+    """
+    n, m = r.shape
+    m2 = 2 * m
+    per_row_w = hiw.shape[0] > 1
+    slope = np.empty(m)
+    brk = np.empty(m2)
+    dsl = np.empty(m2)
+    order = np.empty(m2, np.intp)
+    g_at = np.empty(m2)
+    x_new = np.empty(m)
+    for i in range(n):
+        wi = i if per_row_w else 0
+        g_lo = 0.0
+        g_hi = 0.0
+        for j in range(m):
+            s_j = r[i, j] * hiw[wi, j]
+            slope[j] = s_j
+            safe = s_j if s_j != 0.0 else 1.0
+            brk[j] = (lo[i, j] + off[i, j]) / safe
+            brk[m + j] = (hi[i, j] + off[i, j]) / safe
+            d0 = r[i, j] * abs(s_j)
+            dsl[j] = d0
+            dsl[m + j] = -d0
+            r_lo = r[i, j] * lo[i, j]
+            r_hi = r[i, j] * hi[i, j]
+            g_lo += min(r_lo, r_hi)
+            g_hi += max(r_lo, r_hi)
+        # insertion sort of the breakpoints (2m = 14: cheaper than a general sort), stable
+        for k in range(m2):
+            order[k] = k
+        for k in range(1, m2):
+            o = order[k]
+            v = brk[o]
+            q = k - 1
+            while q >= 0 and brk[order[q]] > v:
+                order[q + 1] = order[q]
+                q -= 1
+            order[q + 1] = o
+        # g at every breakpoint: slope of g just above each breakpoint is the running sum of dsl
+        g_at[0] = g_lo
+        run_slope = 0.0
+        acc = 0.0
+        for k in range(m2 - 1):
+            run_slope += dsl[order[k]]
+            acc += run_slope * (brk[order[k + 1]] - brk[order[k]])
+            g_at[k + 1] = acc + g_lo
+        bi = b[i]
+        tol = FEASIBILITY_TOL_NM * (1.0 + abs(bi))
+        above = bi > g_hi + tol
+        below = bi < g_lo - tol
+        bt = min(max(bi, g_lo), g_hi)
+        kk = 0
+        for k in range(m2):
+            if g_at[k] < bt:
+                kk += 1
+        if kk <= 0:
+            lam = brk[order[0]]
+        elif kk >= m2:
+            lam = brk[order[m2 - 1]]
+        else:
+            b0 = brk[order[kk - 1]]
+            b1 = brk[order[kk]]
+            dg = g_at[kk] - g_at[kk - 1]
+            frac = (bt - g_at[kk - 1]) / dg if dg > 0.0 else 0.0
+            lam = b0 + min(max(frac, 0.0), 1.0) * (b1 - b0)
+        infeasible = above or below
+        if infeasible:
+            _extreme_corner(r[i], lo[i], hi[i], off[i], 1.0 if above else -1.0, x[i])
+            status[i] = LEAST_VIOLATION
+        else:
+            status[i] = SOLVED
+            for j in range(m):
+                x[i, j] = min(max(lam * slope[j] - off[i, j], lo[i, j]), hi[i, j])
+            # polish: on the bracketing piece the free muscles carry exactly the remaining moment
+            denom = 0.0
+            fixed = 0.0
+            for j in range(m):
+                if lo[i, j] < x[i, j] < hi[i, j] and slope[j] != 0.0:
+                    denom += r[i, j] * slope[j]
+                    fixed -= r[i, j] * off[i, j]
+                else:
+                    fixed += r[i, j] * x[i, j]
+            if denom > 0.0:
+                lam2 = (bt - fixed) / denom
+                same = True
+                for j in range(m):
+                    v = min(max(lam2 * slope[j] - off[i, j], lo[i, j]), hi[i, j])
+                    x_new[j] = v
+                    free_old = lo[i, j] < x[i, j] < hi[i, j] and slope[j] != 0.0
+                    free_new = lo[i, j] < v < hi[i, j] and slope[j] != 0.0
+                    if free_old != free_new:
+                        same = False
+                if same:
+                    for j in range(m):
+                        if lo[i, j] < x[i, j] < hi[i, j] and slope[j] != 0.0:
+                            x[i, j] = x_new[j]
+        res = 0.0
+        for j in range(m):
+            res += x[i, j] * r[i, j]
+        resid[i] = res - bi
 
 
 # ---- piqp, the solver of record -------------------------------------------------------------------------
@@ -485,7 +519,14 @@ def solve_piqp(
         if k == 0 and (least or bt >= g_hi[i] - tol or bt <= g_lo[i] + tol):
             # at or beyond the muscles' capacity the answer is the box corner that pushes hardest towards b
             # (unique; an interior-point method has no interior to work in there)
-            x_out[i] = _extreme_forces(_row(p, i), np.array([1.0 if bt >= g_hi[i] - tol else -1.0]))[0]
+            _extreme_corner(
+                p.moment_arm_m[i],
+                p.lower_n[i],
+                np.maximum(p.upper_n[i], p.lower_n[i]),
+                p.offset_n[i],
+                1.0 if bt >= g_hi[i] - tol else -1.0,
+                x_out[i],
+            )
             status[i] = LEAST_VIOLATION if least else SOLVED
             continue
         if not is_setup:
@@ -516,10 +557,6 @@ def row_subset(p: Problem, rows: slice) -> Problem:
     return Problem(
         p.moment_arm_m[rows], p.required_moment_nm[rows], w, p.lower_n[rows], p.upper_n[rows], p.offset_n[rows]
     )
-
-
-def _row(p: Problem, i: int) -> Problem:
-    return row_subset(p, slice(i, i + 1))
 
 
 def _piqp_penalised(piqp, P, c, A, rhs, lo, hi, eps, rho: float = 1e6) -> np.ndarray:
