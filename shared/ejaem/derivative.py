@@ -22,13 +22,12 @@ Savitzky & Golay (1964), Anal. Chem. 36:1627, doi:10.1021/ac60214a047.
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 GRID_TOL = 2e-3
 """Timestamps within 0.2 % of a step of a uniform grid count as uniform (20 µs at 100 Hz, above the
 4 µs resolution of an Arduino's ``micros()``); the resulting ω error is of that relative order."""
-
-_CHUNK = 20_000  # outputs per vectorized pass: ≤ 20 MB of work arrays for a 21-sample window
 
 _GRIDS: dict[tuple[int, int], tuple[np.ndarray, np.ndarray, int, float, np.ndarray]] = {}
 
@@ -41,12 +40,6 @@ def _grid(offsets: np.ndarray) -> tuple[np.ndarray, np.ndarray, int, float, np.n
         h1, h2 = filter_weights(offsets, 1.0)
         _GRIDS[key] = (h1, h2, col, float(offsets[col]), offsets.astype(float))
     return _GRIDS[key]
-
-
-def _own_column(offsets: np.ndarray) -> slice | None:
-    """The column of offset 0 in a window (as a one-column slice), or None when the window lacks it."""
-    at = int(-offsets[0])
-    return slice(at, at + 1) if 0 <= at < len(offsets) and offsets[at] == 0 else None
 
 
 def window_samples(window_s: float, rate_hz: float) -> int:
@@ -102,100 +95,127 @@ def local_quadratic(
     count : (k,) int ndarray
         Samples used by each fit.
     """
-    if len(out_idx) > _CHUNK:  # bound the (5, k, n) work arrays; rows are independent
-        parts = [
-            local_quadratic(
-                t_ns,
-                y,
-                out_idx[a : a + _CHUNK],
-                None if lo is None else lo[a : a + _CHUNK],
-                hi[a : a + _CHUNK],
-                offsets,
-                scale_s,
-                grid_tol=grid_tol,
-                min_quadratic=min_quadratic,
-            )
-            for a in range(0, len(out_idx), _CHUNK)
-        ]
-        return tuple(np.concatenate([p[i] for p in parts]) for i in range(3))  # type: ignore[return-value]
-    idx = out_idx[:, None] + offsets
-    # (ufunc reductions rather than ndarray.all/max/sum: the same arithmetic without the wrappers, which
-    # cost as much as the arithmetic on a live batch of 10 samples)
-    full = lo is None or (
-        bool(np.logical_and.reduce(out_idx + offsets[0] >= lo))
-        and ((hi is out_idx and offsets[-1] <= 0) or bool(np.logical_and.reduce(out_idx + offsets[-1] <= hi)))
-    )
-    if not full:
-        inside = (idx >= lo[:, None]) & (idx <= hi[:, None])
-        idx = np.clip(idx, 0, len(y) - 1)
-    t_win, y_win = t_ns[idx], y[idx]
-    own = _own_column(offsets)  # the output sample's column of its window, if it has one
-    if own is None:
-        tau_ns = t_win - t_ns[out_idx][:, None]
-        dy = y_win - y[out_idx][:, None]
-    else:
-        tau_ns = t_win - t_win[:, own]
-        dy = y_win - y_win[:, own]
-    # Windows on a uniform grid: Savitzky-Golay weights (exactly the least-squares fit on that grid).
+    k = len(out_idx)
+    d1 = np.empty(k)
+    d2 = np.empty(k)
+    count = np.empty(k, np.int64)
     h1, h2, col, o_ref, off_f = _grid(offsets)
-    step_ns = tau_ns[:, col] / o_ref
-    dev = np.maximum.reduce(np.abs(tau_ns - off_f * step_ns[:, None]), axis=1)
-    grid = dev <= grid_tol * step_ns
-    if not full:
-        grid &= np.logical_and.reduce(inside, axis=1)
-    if np.logical_and.reduce(grid):
-        step_s = step_ns * 1e-9
-        d1 = np.add.reduce(dy * h1, axis=1) / step_s
-        d2 = np.add.reduce(dy * h2, axis=1) / (step_s * step_s)
-        return d1, d2, np.full(len(out_idx), len(offsets))
-    d1 = np.empty(len(out_idx))
-    d2 = np.empty(len(out_idx))
-    count = np.full(len(out_idx), len(offsets))
-    if np.logical_or.reduce(grid):
-        step_s = step_ns[grid] * 1e-9
-        d1[grid] = np.add.reduce(dy[grid] * h1, axis=1) / step_s
-        d2[grid] = np.add.reduce(dy[grid] * h2, axis=1) / (step_s * step_s)
-        # the other windows alone below: every operation is per window, so the same values
-        rest = np.flatnonzero(~grid)
-        tau_ns, dy = tau_ns[rest], dy[rest]
-        if not full:
-            inside = inside[rest]
-    else:
-        rest = slice(None)
-    u = tau_ns * (1e-9 / scale_s)
-    v = np.empty((5, *u.shape))  # w τ^k, k = 0..4, contiguous per power
-    if full:
-        v[0] = 1.0
-        v[1] = u
-    else:
-        v[0] = inside
-        np.multiply(u, inside, out=v[1])
-    np.multiply(v[1], u, out=v[2])
-    np.multiply(v[2], u, out=v[3])
-    np.multiply(v[3], u, out=v[4])
-    s = v.sum(axis=2)  # moments Σ w τ^k, k = 0..4
-    r = (v[:3] * dy).sum(axis=2)  # Σ w Δy τ^k, k = 0..2
-    s0, s1, s2, s3, s4 = s
-    y0, y1, y2 = r
-    # Cramer's rule for [[s0 s1 s2] [s1 s2 s3] [s2 s3 s4]] p = [y0 y1 y2].
-    m00 = s2 * s4 - s3 * s3
-    m01 = s1 * s4 - s3 * s2
-    m02 = s1 * s3 - s2 * s2
-    c12 = s1 * y2 - y1 * s2
-    det = s0 * m00 - s1 * m01 + s2 * m02
-    with np.errstate(invalid="ignore", divide="ignore"):  # det = 0 for windows of < 3 samples
-        p1 = (s0 * (y1 * s4 - s3 * y2) - y0 * m01 + s2 * c12) / det
-        p2 = (s0 * (s2 * y2 - y1 * s3) - s1 * c12 + y0 * m02) / det
-    n_used = s0.astype(np.int64)
-    if not full and np.any(n_used < max(3, min_quadratic)):
-        with np.errstate(invalid="ignore", divide="ignore"):
-            lin = (s0 * y1 - s1 * y0) / (s0 * s2 - s1 * s1)
-        p1 = np.where(n_used >= max(3, min_quadratic), p1, np.where(n_used >= 2, lin, np.nan))
-        p2 = np.where(n_used >= 3, p2, np.nan)
-    d1[rest] = p1 / scale_s
-    d2[rest] = 2.0 * p2 / (scale_s * scale_s)
-    count[rest] = n_used
+    bounded = lo is not None
+    _fits(
+        np.asarray(t_ns, np.int64),
+        np.asarray(y, float),
+        np.asarray(out_idx, np.intp),
+        np.asarray(lo if bounded else _NO_BOUNDS, np.intp),
+        np.asarray(hi if bounded else _NO_BOUNDS, np.intp),
+        bounded,
+        np.asarray(offsets, np.intp),
+        h1,
+        h2,
+        col,
+        o_ref,
+        off_f,
+        float(scale_s),
+        float(grid_tol),
+        int(min_quadratic),
+        d1,
+        d2,
+        count,
+    )
     return d1, d2, count
+
+
+_NO_BOUNDS = np.empty(0, np.intp)
+
+
+@numba.njit(cache=True, nogil=True)
+def _fits(
+    t, y, out_idx, lo, hi, bounded, offsets, h1, h2, col, o_ref, off_f, scale_s, grid_tol, min_quadratic, d1, d2, count
+) -> None:  # pragma: no cover - compiled
+    """Every output of :func:`local_quadratic`: a Savitzky-Golay window on a uniform grid, else the
+    weighted least-squares quadratic in τ / ``scale_s`` (weights 1 inside the segment, 0 outside)
+    solved by Cramer's rule, or a straight line when a bounded window holds fewer than
+    ``max(3, min_quadratic)`` samples."""
+    n_win = offsets.shape[0]
+    n_y = y.shape[0]
+    tau = np.empty(n_win)
+    dy = np.empty(n_win)
+    inside = np.empty(n_win, np.bool_)
+    for i in range(out_idx.shape[0]):
+        o = out_idx[i]
+        all_in = True
+        for q in range(n_win):
+            j = o + offsets[q]
+            ok = True
+            if bounded:
+                ok = lo[i] <= j <= hi[i]
+            inside[q] = ok
+            if ok:
+                tau[q] = t[j] - t[o]
+                dy[q] = y[j] - y[o]
+            else:
+                all_in = False
+                jc = min(max(j, 0), n_y - 1)
+                tau[q] = t[jc] - t[o]
+                dy[q] = y[jc] - y[o]
+        # a window on a uniform grid: the Savitzky-Golay weights (exactly the least-squares fit there)
+        grid = all_in
+        if grid:
+            step = tau[col] / o_ref
+            dev = 0.0
+            for q in range(n_win):
+                dev = max(dev, abs(tau[q] - off_f[q] * step))
+            grid = dev <= grid_tol * step
+        if grid:
+            step_s = step * 1e-9
+            a1 = 0.0
+            a2 = 0.0
+            for q in range(n_win):
+                a1 += dy[q] * h1[q]
+                a2 += dy[q] * h2[q]
+            d1[i] = a1 / step_s
+            d2[i] = a2 / (step_s * step_s)
+            count[i] = n_win
+            continue
+        s0 = s1 = s2 = s3 = s4 = 0.0
+        y0 = y1 = y2 = 0.0
+        for q in range(n_win):
+            if not inside[q]:
+                continue
+            u = tau[q] * (1e-9 / scale_s)
+            u2 = u * u
+            s0 += 1.0
+            s1 += u
+            s2 += u2
+            u3 = u2 * u
+            s3 += u3
+            s4 += u3 * u
+            y0 += dy[q]
+            y1 += dy[q] * u
+            y2 += dy[q] * u2
+        # Cramer's rule for [[s0 s1 s2] [s1 s2 s3] [s2 s3 s4]] p = [y0 y1 y2]
+        m00 = s2 * s4 - s3 * s3
+        m01 = s1 * s4 - s3 * s2
+        m02 = s1 * s3 - s2 * s2
+        c12 = s1 * y2 - y1 * s2
+        det = s0 * m00 - s1 * m01 + s2 * m02
+        if det != 0.0:
+            p1 = (s0 * (y1 * s4 - s3 * y2) - y0 * m01 + s2 * c12) / det
+            p2 = (s0 * (s2 * y2 - y1 * s3) - s1 * c12 + y0 * m02) / det
+        else:  # fewer than three samples
+            p1 = np.nan
+            p2 = np.nan
+        n_used = int(s0)
+        if bounded and n_used < max(3, min_quadratic):
+            if n_used >= 2:
+                den = s0 * s2 - s1 * s1
+                p1 = (s0 * y1 - s1 * y0) / den if den != 0.0 else np.nan
+            else:
+                p1 = np.nan
+            if n_used < 3:
+                p2 = np.nan
+        d1[i] = p1 / scale_s
+        d2[i] = 2.0 * p2 / (scale_s * scale_s)
+        count[i] = n_used
 
 
 def filter_weights(offsets: np.ndarray, rate_hz: float) -> tuple[np.ndarray, np.ndarray]:

@@ -27,6 +27,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from typing import Literal
 
+import numba
 import numpy as np
 
 from musclemon.ejaem.geometry import BedGeometry, band_moment_nm
@@ -634,7 +635,7 @@ def integrate_work(
     bs = [batches[k] for k in live]
     m = cs[0].work_j.shape[0]
     counts = [b.t_s.shape[0] for b in bs]
-    first = [0, *itertools.accumulate(counts)]
+    first = np.array([0, *itertools.accumulate(counts)], np.intp)
     if len(bs) == 1:
         b1 = bs[0]
         t, power, lm = np.asarray(b1.t_s, float), b1.power_w, b1.fiber_length_m
@@ -645,53 +646,84 @@ def integrate_work(
         lm = np.concatenate([b.fiber_length_m for b in bs])
         reset = np.concatenate([np.asarray(b.reset, bool) for b in bs])
         no_inc = np.concatenate([np.asarray(b.no_increment, bool) for b in bs])
-
-    # the previous sample of each row: the row before, or the bed's carried sample (none: itself, dt = 0)
-    p_prev = np.empty_like(power)
-    p_prev[1:] = power[:-1]
-    t_prev = np.empty_like(t)
-    t_prev[1:] = t[:-1]
-    for k, s in enumerate(cs):
-        j = first[k]
-        have = s.last_power_w is not None
-        p_prev[j] = s.last_power_w if have else power[j]
-        t_prev[j] = s.last_t_s if have else t[j]
-    dt = t - t_prev
-    p_prev += power
-    p_prev *= 0.5
-    inc = p_prev * dt[:, None]
-    bad = no_inc | reset | ~(dt > 0)
-    if not np.logical_and.reduce(np.isfinite(np.add.reduce(inc, axis=1))):  # a finite row sum: all finite
-        bad |= ~np.logical_and.reduce(np.isfinite(inc), axis=1)
-    inc[bad] = 0.0
-
-    # a set runs from a set start (or the batch's first row) to the next: its running sum starts from 0 at
-    # a set start and from the bed's carried work otherwise, and adds the increments in order
-    work = np.empty_like(inc)
-    change = np.empty_like(lm)
-    starts = np.flatnonzero(reset).tolist() if np.logical_or.reduce(reset) else []
-    for k, s in enumerate(cs):
-        a0, b0 = first[k], first[k + 1]
-        cuts = [a0, *(j for j in starts if a0 < j < b0), b0]
-        ref = s.ref_length_m
-        for lo_row, hi_row in itertools.pairwise(cuts):
-            seg = np.empty((hi_row - lo_row + 1, m))
-            if reset[lo_row]:
-                seg[0] = 0.0
-                ref = lm[lo_row]
-            else:
-                seg[0] = s.work_j
-            seg[1:] = inc[lo_row:hi_row]
-            np.cumsum(seg, axis=0, out=seg)
-            work[lo_row:hi_row] = seg[1:]
-            np.subtract(lm[lo_row:hi_row], ref, out=change[lo_row:hi_row])
+    nb = len(cs)
+    work0 = np.array([s.work_j for s in cs], float).reshape(nb, m)
+    have_last = np.array([s.last_power_w is not None for s in cs])
+    last_p = np.array([s.last_power_w if s.last_power_w is not None else np.zeros(m) for s in cs], float)
+    last_p = last_p.reshape(nb, m)
+    last_t = np.array([s.last_t_s if s.last_t_s is not None else 0.0 for s in cs], float)
+    ref = np.array([s.ref_length_m for s in cs], float).reshape(nb, m)
+    work = np.empty((t.shape[0], m))
+    change = np.empty((t.shape[0], m))
+    _work_rows(
+        t,
+        np.asarray(power, float),
+        np.asarray(lm, float),
+        reset,
+        no_inc,
+        first,
+        work0,
+        have_last,
+        last_p,
+        last_t,
+        ref,
+        work,
+        change,
+    )
+    for k in range(nb):
+        a0, b0 = int(first[k]), int(first[k + 1])
         p_last = power[b0 - 1]
         finite = bool(np.logical_and.reduce(np.isfinite(p_last)))
         new_states[live[k]] = WorkState(
             work[b0 - 1].copy(),
-            p_last.copy() if finite else None,
+            np.array(p_last, dtype=float) if finite else None,
             float(t[b0 - 1]) if finite else None,
-            np.array(ref, dtype=float, copy=True),
+            ref[k].copy(),
         )
         results[live[k]] = (work[a0:b0], change[a0:b0])
     return results, new_states
+
+
+@numba.njit(cache=True, nogil=True)
+def _work_rows(
+    t, power, lm, reset, no_inc, first, work0, have_last, last_p, last_t, ref, work, change
+) -> None:  # pragma: no cover - compiled
+    """The rows of :func:`integrate_work`, bed k's rows being ``first[k]:first[k+1]``; ``ref`` is updated.
+
+    Each row's increment ½ (P[k−1] + P[k]) (t[k] − t[k−1]) is 0 for the whole row at a reset, a
+    no-increment row, a non-increasing time or when any muscle's increment is not finite; the sum is
+    sequential in row order (the same bits however the stream is cut).
+    """
+    m = power.shape[1]
+    inc = np.empty(m)
+    for k in range(first.shape[0] - 1):
+        w = work0[k].copy()
+        for row in range(first[k], first[k + 1]):
+            if row == first[k]:
+                if have_last[k]:
+                    t_prev = last_t[k]
+                    p_prev = last_p[k]
+                else:
+                    t_prev = t[row]
+                    p_prev = power[row]
+            else:
+                t_prev = t[row - 1]
+                p_prev = power[row - 1]
+            dt = t[row] - t_prev
+            bad = no_inc[row] or reset[row] or not (dt > 0.0)
+            if not bad:
+                for j in range(m):
+                    v = (p_prev[j] + power[row, j]) * 0.5 * dt
+                    inc[j] = v
+                    if not np.isfinite(v):
+                        bad = True
+            if reset[row]:
+                for j in range(m):
+                    w[j] = 0.0
+                    ref[k, j] = lm[row, j]
+            elif not bad:
+                for j in range(m):
+                    w[j] += inc[j]
+            for j in range(m):
+                work[row, j] = w[j]
+                change[row, j] = lm[row, j] - ref[k, j]
