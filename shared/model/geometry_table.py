@@ -1,7 +1,6 @@
 """Ψ4 of eq. (7): l_mt(θ), moment arms and dl_mt/dθ as piecewise cubics on a fine grid of θ.
 
-The exact obstacle-set geometry costs about a millisecond per batch; the estimator needs microseconds.
-So every patient model tabulates the exact geometry once, on a uniform grid of ``step`` (default 0.25°)
+The exact obstacle-set geometry is far too slow for the live estimator, so every patient model tabulates the exact geometry once, on a uniform grid of ``step`` (default 0.25°)
 over the model's range, and evaluates piecewise cubics:
 
 * l_mt: cubic Hermite through the exact lengths *and* their exact slopes dl/dθ = −r_exc, so
@@ -23,6 +22,7 @@ import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy.interpolate import Akima1DInterpolator
 
@@ -48,18 +48,30 @@ class GeometryTable:
     def evaluate(self, theta_rad: np.ndarray) -> np.ndarray:
         """All 28 quantities at θ (n,) → (n, 28); θ is assumed inside the table's range.
 
-        One gather of the interval coefficients and one batched (1×4)·(4×28) product per sample.
+        An angle outside it takes the nearest end interval's cubic; a non-finite one gives a NaN row.
         """
-        x = (theta_rad - self.theta0_rad) * (1.0 / self.step_rad)
-        i = x.astype(np.intp)
-        np.minimum(i, self.n_intervals - 1, out=i)
-        t = (x - i) * self.step_rad
-        p = np.empty((t.shape[0], 1, 4))
-        p[:, 0, 3] = 1.0
-        p[:, 0, 2] = t
-        p[:, 0, 1] = t * t
-        p[:, 0, 0] = p[:, 0, 1] * t
-        return np.matmul(p, self.coef[i])[:, 0]
+        theta = np.ascontiguousarray(theta_rad, dtype=float)
+        out = np.empty((theta.shape[0], self.coef.shape[2]))
+        _evaluate_rows(theta, self.theta0_rad, self.step_rad, self.coef, out)
+        return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _evaluate_rows(theta, theta0_rad, step_rad, coef, out) -> None:  # pragma: no cover - compiled
+    """Each row's interval cubic ``c0 t³ + c1 t² + c2 t + c3`` at t = θ − θ_i, for every column."""
+    n_int = coef.shape[0]
+    inv = 1.0 / step_rad
+    for r in range(theta.shape[0]):
+        x = (theta[r] - theta0_rad) * inv
+        if not np.isfinite(x):
+            out[r, :] = np.nan
+            continue
+        i = min(max(int(x), 0), n_int - 1)
+        t = (x - i) * step_rad
+        t2 = t * t
+        t3 = t2 * t
+        for c in range(coef.shape[2]):
+            out[r, c] = t3 * coef[i, 0, c] + t2 * coef[i, 1, c] + t * coef[i, 2, c] + coef[i, 3, c]
 
 
 def build_table(
