@@ -1,7 +1,8 @@
 """Ψ4 of eq. (7): l_mt(θ), moment arms and dl_mt/dθ as piecewise cubics on a fine grid of θ.
 
-The exact obstacle-set geometry is far too slow for the live estimator, so every patient model tabulates the exact geometry once, on a uniform grid of ``step`` (default 0.25°)
-over the model's range, and evaluates piecewise cubics:
+The exact obstacle-set geometry is far too slow for the live estimator, so every patient model
+tabulates the exact geometry once, on a uniform grid of ``step`` (default 0.25°) over the model's
+range, and evaluates piecewise cubics:
 
 * l_mt: cubic Hermite through the exact lengths *and* their exact slopes dl/dθ = −r_exc, so
   ``dl_dtheta_m`` (its derivative) and ``excursion_moment_arm_m = −dl_dtheta_m`` are consistent with

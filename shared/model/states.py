@@ -400,19 +400,7 @@ def _stage(preps: Sequence[PreparedModel], inputs: Sequence[KinematicsIn], opt: 
 def _kinematic(
     preps: Sequence[PreparedModel], c: _Rows, bounds: np.ndarray, theta: np.ndarray, omega: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, FiberState, np.ndarray]:
-    """What depends on θ and ω only: geometry (eq. 7), dl_mt/dt, fibre state (eq. 6, 8, 9), passive F_mt.
-
-    A bed at rest (slack band: θ = θ0, ω = 0) sends the same θ and ω batch after batch; one bed's last
-    resting result (every ω zero) is kept and handed out again, as copies (callers may write into what
-    they get), when its θ and ω are the same bytes.
-    """
-    memo_key = None
-    if len(preps) == 1 and not np.logical_or.reduce(omega):
-        memo_key = (theta.tobytes(), omega.tobytes())
-        last = preps[0].__dict__.get("_kinematic_memo")
-        if last is not None and last[0] == memo_key:
-            geo, v_mt, fs, passive_mt = last[1]
-            return geo.copy(), v_mt.copy(), FiberState(*(a.copy() for a in _fibre_arrays(fs))), passive_mt.copy()
+    """What depends on θ and ω only: geometry (eq. 7), dl_mt/dt, fibre state (eq. 6, 8, 9), passive F_mt."""
     # Ψ4 (eq. 7): each bed's own table
     if len(preps) == 1:
         geo = preps[0].geometry_columns(theta)
@@ -423,9 +411,6 @@ def _kinematic(
     v_mt = geo[:, 21:28] * omega[:, None]  # eq. (9): dl_mt/dt = (dl_mt/dθ) ω
     fs = fiber_state(geo[:, 0:7], v_mt, c.params, preps[0].curves)  # eq. (6), (8), (9)
     passive_mt = fs.passive_fiber_n * c.params.cos_pennation
-    if memo_key is not None:
-        kept = (geo.copy(), v_mt.copy(), FiberState(*(a.copy() for a in _fibre_arrays(fs))), passive_mt.copy())
-        preps[0].__dict__["_kinematic_memo"] = (memo_key, kept)
     return geo, v_mt, fs, passive_mt
 
 
