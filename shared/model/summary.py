@@ -36,6 +36,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass, field, fields
 
+import numba
 import numpy as np
 
 from musclemon.messages import musclemon_pb2 as pb
@@ -382,36 +383,24 @@ class Segmenter:
             th0 = float(theta[0]) if np.isfinite(theta[0]) else -math.inf
             s.pending = _Pending(start=base, peak=base, peak_theta=th0)
             s.mode = "peak"
-        self._scan(s, base, theta.tolist(), tense.tolist(), out)
+        self._scan(s, base, np.ascontiguousarray(theta, float), np.ascontiguousarray(tense, np.bool_), out)
 
-    def _scan(self, s: _SetState, base: int, theta: list[float], tense: list[bool], out: list) -> None:
+    def _scan(self, s: _SetState, base: int, theta: np.ndarray, tense: np.ndarray, out: list) -> None:
         """Peaks and valleys of an appended part (``base``: its first index in the set's buffer).
 
         A peak is confirmed when θ falls ``hysteresis_rad`` below the running maximum, a valley when it
-        rises as much above the running minimum or the band goes slack. In Python floats: a batch is a
-        few samples, which cost less this way than in a dozen numpy calls. An angle that is not finite
-        (only before the first finite one of the stream: :meth:`_ffill` fills the others) fails every
-        comparison and so is passed over.
+        rises as much above the running minimum or the band goes slack (:func:`_next_peak`,
+        :func:`_next_valley`). An angle that is not finite (only before the first finite one of the
+        stream: :meth:`_ffill` fills the others) fails every comparison and so is passed over.
         """
         h = self.opt.hysteresis_rad
         j = 0
-        n = len(theta)
+        n = theta.shape[0]
         while j < n:
             p = s.pending
             assert p is not None
-            hit = -1
             if s.mode == "peak":
-                run = best = p.peak_theta
-                k_best = -1
-                for i in range(j, n):
-                    x = theta[i]
-                    if x > run:
-                        run = x
-                    if x < run - h:
-                        hit = i
-                        break
-                    if x > best:
-                        best, k_best = x, i
+                hit, k_best, best = _next_peak(theta, j, p.peak_theta, h)
                 if k_best >= 0:
                     p.peak_theta, p.peak = best, base + k_best
                 if hit < 0:
@@ -420,23 +409,7 @@ class Segmenter:
                 s.mode = "valley"
                 p.valley_theta, p.valley = math.inf, -1
             else:
-                run = best = p.valley_theta
-                k_best = -1
-                upto = n
-                for i in range(j, n):
-                    x = theta[i]
-                    if x < run:
-                        run = x
-                    if not tense[i]:  # the band went slack: the valley is here at the latest (this sample counts)
-                        if x < best:
-                            best, k_best = x, i
-                        hit, upto = i, i + 1
-                        break
-                    if x > run + h:
-                        hit, upto = i, i
-                        break
-                    if x < best:
-                        best, k_best = x, i
+                hit, upto, k_best, best = _next_valley(theta, tense, j, p.valley_theta, h)
                 if k_best >= 0:
                     p.valley_theta, p.valley = best, base + k_best
                 if hit < 0:
@@ -537,3 +510,47 @@ class Segmenter:
                 max_velocity_loss_pct=max(r.velocity_loss_pct for r in s.reps),
             )
         )
+
+
+@numba.njit(cache=True, nogil=True)
+def _next_peak(theta, j, start_theta, h):  # pragma: no cover - compiled
+    """From sample ``j``, the first sample ``h`` below the running maximum (−1: none in the part), the
+    index of the highest sample before it (−1: none above ``start_theta``) and that angle."""
+    run = best = start_theta
+    k_best = -1
+    for i in range(j, theta.shape[0]):
+        x = theta[i]
+        if x > run:
+            run = x
+        if x < run - h:
+            return i, k_best, best
+        if x > best:
+            best = x
+            k_best = i
+    return -1, k_best, best
+
+
+@numba.njit(cache=True, nogil=True)
+def _next_valley(theta, tense, j, start_theta, h):  # pragma: no cover - compiled
+    """From sample ``j``, where the valley is confirmed (−1: not in the part), the sample to go on from,
+    the index of the lowest sample up to it (−1: none below ``start_theta``) and that angle.
+
+    A slack band confirms the valley at that sample at the latest (the sample itself counts); a rise of
+    ``h`` above the running minimum confirms it before the rising sample."""
+    run = best = start_theta
+    k_best = -1
+    for i in range(j, theta.shape[0]):
+        x = theta[i]
+        if x < run:
+            run = x
+        if not tense[i]:
+            if x < best:
+                best = x
+                k_best = i
+            return i, i + 1, k_best, best
+        if x > run + h:
+            return i, i, k_best, best
+        if x < best:
+            best = x
+            k_best = i
+    return -1, theta.shape[0], k_best, best
