@@ -5,8 +5,9 @@ band, geometry, thresholds, window), its streaming state (:class:`EjaemState`, a
 and its batch of samples. :func:`step` takes them and returns each bed's :class:`EjaemResult` and its
 new state; a single bed (:class:`~musclemon.ejaem.stream.EjaemStream`) is a round of one bed, and
 :mod:`musclemon.ejaem.offline` uses the same per-sample map (:func:`sample_map`) and outputs
-(:func:`assemble`). Every stage runs once over the rows of the whole round, each row with its own
-bed's constants, each bed's rows kept apart by *pieces* (runs of rows that continue one state):
+(:func:`assemble`). Steps 1, 2, 4 and 5 run once over the rows of the whole round, each row with its
+own bed's constants; step 3 walks each bed's rows in order (a compiled loop, :func:`_bookkeeping`),
+cutting them into *pieces* (runs of rows that continue one state):
 
 1. **Eq. 1, Ψ1** — ``L = L0 + Σ c_k F^k`` by Horner, the coefficients of lower-degree bands
    zero-padded to the round's highest degree (``0 × F + 0 = +0`` and ``+0 × F + c_d = c_d`` for the
@@ -17,7 +18,8 @@ bed's constants, each bed's rows kept apart by *pieces* (runs of rows that conti
    (:func:`~musclemon.ejaem.angle.theta_on_branch_rad`); the slack clamp θ0, L0 (ADR 0012).
 3. **Bookkeeping** — time order and time-fault runs, seq jumps, time gaps, acquisition's gap flag,
    slack ↔ taut restarts, warm-up (module docstring of :mod:`musclemon.ejaem.stream`). A gap flag or
-   a run of N time faults starts a new piece from the reset state.
+   a run of N time faults starts a new piece from the reset state. It writes each accepted sample
+   after its segment's history, with the bounds of its derivative window.
 4. **Eq. 4** — ω, α from the causal local quadratic on device timestamps
    (:func:`~musclemon.ejaem.derivative.local_quadratic`, one call per window length in the round),
    each window inside its piece's segment.
@@ -32,8 +34,8 @@ correctly rounded; per-row constants are the bed's own floats, gathered or broad
 bed's stream is cut into batches: the state carries exactly what the next sample needs (the last
 N − 1 accepted samples of the segment, counts, references).
 
-Early exits skip work that cannot change a value (a mask that is all False, a shift that is the
-identity); there is no second copy of any arithmetic.
+Early exits skip work that cannot change a value (a mask that is all False); there is no second
+copy of any arithmetic.
 
 References
 ----------
@@ -46,6 +48,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from typing import NamedTuple
 
+import numba
 import numpy as np
 
 from musclemon.bedsetup import BedSetup
@@ -81,7 +84,6 @@ WARMUP_LINEAR_FRACTION = 0.55
 a quadratic endpoint fit over 3-11 samples has 35-350 s⁻¹ of noise gain, a line 9.5-71 s⁻¹."""
 
 _T_NONE = np.iinfo(np.int64).min  # "no accepted time yet": every time is after it
-_ONE = np.uint64(1)
 
 # columns of a constants vector (EjaemConstants.vector); the band's coefficients follow from _COEF
 _SLACK_N, _NEG_N, _FMIN_N, _FMAX_N, _DL_MAX_M, _SLOPE_M_N, _L0_M, _K_M2, _R_M2 = range(9)
@@ -318,7 +320,6 @@ _NO_THETA.flags.writeable = False
 INITIAL_STATE = EjaemState(_NO_T, _NO_THETA, 0, None, None, True, False, False, 0)
 """A stream that has seen nothing: the first accepted sample starts a segment."""
 
-_AFTER_GAP = INITIAL_STATE._replace(pending_gap=True)  # after a gap flag or a clock step back
 
 Batch = tuple[np.ndarray, np.ndarray, np.ndarray, "np.ndarray | None"]
 """(seq uint64, t_device_ns int64, force_n float, gap_before bool or None) of one bed, 1-D, equal lengths."""
@@ -464,67 +465,6 @@ def _table(consts: tuple[EjaemConstants, ...]) -> tuple[np.ndarray, int]:
     return table, width - _COEF - 1
 
 
-@dataclass(frozen=True)
-class _Layout:
-    """A round's rows cut into pieces (a bed's rows, cut again at gap flags and clock steps)."""
-
-    starts: np.ndarray  # (P,) first row of each piece
-    starts_l: list[int]
-    sizes: np.ndarray  # (P,) rows per piece
-    ends: np.ndarray  # (P,) last row of each piece
-    ends_l: list[int]
-    bed_of_piece: list[int]
-    last_piece: list[int]  # per bed, its last piece
-    bed_first: frozenset[int]  # piece starts that are a bed's first row
-
-
-_LAYOUTS: dict[tuple[tuple[int, ...], tuple[int, ...]], _Layout] = {}
-
-
-def _layout(bed_sizes: tuple[int, ...], cuts: tuple[int, ...]) -> _Layout:
-    """The pieces of a round of beds with ``bed_sizes`` rows, cut before the rows ``cuts`` (cached)."""
-    key = (bed_sizes, cuts)
-    got = _LAYOUTS.get(key)
-    if got is None:
-        bed_start = np.zeros(len(bed_sizes), np.intp)
-        np.cumsum(bed_sizes[:-1], out=bed_start[1:])
-        n = sum(bed_sizes)
-        starts = np.union1d(bed_start, np.array(cuts, np.intp)) if cuts else bed_start
-        sizes = np.diff(np.append(starts, n))
-        ends = starts + sizes - 1
-        bed_of_piece = np.searchsorted(bed_start, starts, side="right") - 1
-        last_piece = np.append(np.searchsorted(starts, bed_start[1:]), len(starts)) - 1
-        got = _Layout(
-            starts,
-            starts.tolist(),
-            sizes,
-            ends,
-            ends.tolist(),
-            bed_of_piece.tolist(),
-            last_piece.tolist(),
-            frozenset(bed_start.tolist()),
-        )
-        for a in (starts, sizes, ends):
-            a.flags.writeable = False
-        if len(_LAYOUTS) >= 1024:  # compositions seen lately; a ward has few without faults
-            _LAYOUTS.clear()
-        _LAYOUTS[key] = got
-    return got
-
-
-def _seg_max(x: np.ndarray, lay: _Layout, init: np.ndarray, fill: int) -> tuple[np.ndarray, np.ndarray]:
-    """Per piece: the maximum of ``init[p]`` and the piece's elements before each element, and over the
-    whole piece (a segmented running maximum, laid out as one row per piece)."""
-    n_p = len(lay.starts)
-    piece = np.repeat(np.arange(n_p), lay.sizes)
-    col = np.arange(len(x)) - np.repeat(lay.starts, lay.sizes)
-    m = np.full((n_p, int(lay.sizes.max()) + 1), fill, x.dtype)
-    m[:, 0] = init
-    m[piece, col + 1] = x
-    np.maximum.accumulate(m, axis=1, out=m)
-    return m[piece, col], m[np.arange(n_p), lay.sizes]
-
-
 _OFFSETS: dict[int, np.ndarray] = {}
 
 
@@ -572,6 +512,7 @@ def step(
             return results, new_states
     cs = tuple(constants[k] for k in live)
     bs = [batches[k] for k in live]
+    st = [states[k] for k in live]
     n_beds = len(bs)
     if n_beds == 1:
         seq, t, f = bs[0][0], bs[0][1], bs[0][2]
@@ -580,7 +521,8 @@ def step(
         t = np.concatenate([b[1] for b in bs])
         f = np.concatenate([b[2] for b in bs])
     n = len(f)
-    bed_sizes = tuple(len(b[2]) for b in bs)
+    bed_start = np.zeros(n_beds + 1, np.intp)
+    np.cumsum([len(b[2]) for b in bs], out=bed_start[1:])
 
     # per-row constants: one column broadcast when every bed shares one object, else gathered
     c0 = cs[0]
@@ -589,306 +531,109 @@ def step(
         rows = c0.column
         degree = len(c0.vector) - _COEF - 1
         check_min = c0.band.force_min_n > c0.slack_force_n
-        gap_ns: int | np.ndarray = c0.gap_ns
-        n_window: int | np.ndarray = c0.n_window
-        bed_of_row = None
     else:
         table, degree = _table(cs)
         check_min = True  # (whether some bed's range starts above its slack threshold: cheaper to look)
-        bed_of_row = np.repeat(np.arange(n_beds), bed_sizes)
-        rows = table[:, bed_of_row]
-        gap_ns = np.array([c.gap_ns for c in cs], np.int64)[bed_of_row]
-        n_window = np.array([c.n_window for c in cs])[bed_of_row]
+        rows = table[:, np.repeat(np.arange(n_beds), np.diff(bed_start))]
 
     # eq. 1 and 2, every row at once
     theta, length, flags, kind = _map(rows, f, degree, check_min=check_min)
 
-    # pieces: each bed's rows from its state, cut where acquisition flags a gap (a new piece from the
-    # reset state: after a device reset both seq and clock start again)
-    cuts: tuple[int, ...] = ()
+    # 3. bookkeeping, bed by bed and sample by sample (compiled): which samples enter which window
     if any(b[3] is not None for b in bs):
-        gb = np.concatenate([b[3] if b[3] is not None else np.zeros(len(b[2]), bool) for b in bs])
-        cuts = tuple(np.flatnonzero(gb).tolist())
-    fresh = set(cuts)  # piece starts from the reset state, GAP_BEFORE
-    while True:  # once, or again after a run of N time faults cut a piece (the clock stepped back)
-        lay = _layout(bed_sizes, cuts)
-        n_p = len(lay.starts_l)
-        fault_run = None
-        p_state = [
-            states[live[lay.bed_of_piece[p]]] if r in lay.bed_first and r not in fresh else _AFTER_GAP
-            for p, r in enumerate(lay.starts_l)
-        ]
-        last_t0 = [_T_NONE if s.last_t_ns is None else s.last_t_ns for s in p_state]
-        # time order: usable only if after every earlier time of the piece and its last accepted one
-        prev_max = np.empty(n, np.int64)
-        prev_max[1:] = t[:-1]
-        prev_max[lay.starts if n_p > 1 else 0] = last_t0 if n_p > 1 else last_t0[0]
-        time_ok = t > prev_max
-        all_time_ok = bool(np.logical_and.reduce(time_ok))
-        if all_time_ok:  # increasing: the running maximum is the previous time
-            break
-        prev_max, _ = _seg_max(t, lay, np.array(last_t0, np.int64), _T_NONE)
-        time_ok = t > prev_max
-        bad = ~time_ok
-        col = np.arange(n) - np.repeat(lay.starts, lay.sizes)
-        good_col = np.where(bad, -1, col)
-        last_good = np.maximum(_seg_max(good_col, lay, np.full(len(lay.starts), -1), -1)[0], good_col)
-        carry = np.repeat(np.array([s.time_fault_run for s in p_state]), lay.sizes)
-        fault_run = np.where(last_good < 0, col + 1 + carry, col - last_good) * bad
-        hit = fault_run >= n_window
-        if not np.logical_or.reduce(hit):
-            break
-        # N faults in a row: take the new clock there, a new piece from the reset state
-        hit_rows = np.flatnonzero(hit)
-        hit_piece = np.searchsorted(lay.starts, hit_rows, side="right")
-        first_hits = hit_rows[np.flatnonzero(np.diff(hit_piece, prepend=-1))].tolist()
-        fresh.update(first_hits)
-        cuts = tuple(sorted({*cuts, *first_hits}))
-    if not all_time_ok:
-        flags[~time_ok] |= TIME_INVALID
-    if fresh:
-        flags[sorted(fresh)] |= GAP_BEFORE
-
-    # seq: above the highest seq received + 1 is a gap (duplicates and late resends are not)
-    unseen = [r for r, s in zip(lay.starts_l, p_state, strict=True) if s.last_seq is None]
-    last_seq0 = np.array([0 if s.last_seq is None else s.last_seq for s in p_state], np.uint64)
-    prev_seq = np.empty(n, np.uint64)
-    prev_seq[1:] = seq[:-1]
-    prev_seq[lay.starts if n_p > 1 else 0] = last_seq0 if n_p > 1 else last_seq0[0]
-    seq_jump = seq != prev_seq + _ONE
-    if unseen:
-        seq_jump[unseen] = False
-    if np.logical_or.reduce(seq_jump) or (
-        not np.minimum.reduce(seq) and not set(np.flatnonzero(seq == 0).tolist()) <= set(unseen)
-    ):  # not consecutive (or seq 0 after 2⁶⁴ − 1): the running maximum
-        max_before, seq_max = _seg_max(seq, lay, last_seq0, 0)
-        seq_jump = seq != max_before + _ONE
-        if unseen:
-            seq_jump[unseen] = False
+        gap_before = np.concatenate([b[3] if b[3] is not None else np.zeros(len(b[2]), bool) for b in bs])
     else:
-        seq_max = seq[lay.ends]
-    # a time step above the gap threshold, from the last accepted time (the running maximum)
-    step_ns = t - prev_max
-    no_t = prev_max == _T_NONE if not all_time_ok else None
-    if no_t is not None:
-        step_ns[no_t] = 0
+        gap_before = np.zeros(n, bool)
+    hist_start = np.zeros(n_beds + 1, np.intp)
+    np.cumsum([len(s.hist_t_ns) for s in st], out=hist_start[1:])
+    if n_beds == 1:
+        hist_t, hist_th = st[0].hist_t_ns, st[0].hist_theta_rad
     else:
-        no_t_rows = [r for r, s in zip(lay.starts_l, p_state, strict=True) if s.last_t_ns is None]
-        if no_t_rows:
-            step_ns[no_t_rows] = 0
-    event = seq_jump | (step_ns > gap_ns)
-    if not all_time_ok:
-        event &= time_ok
-    any_event = bool(np.logical_or.reduce(event))
-    if any_event:
-        flags[event] |= GAP_BEFORE
-    last_t_end = t[lay.ends] if all_time_ok else np.maximum(prev_max[lay.ends], t[lay.ends])
+        hist_t = np.concatenate([s.hist_t_ns for s in st])
+        hist_th = np.concatenate([s.hist_theta_rad for s in st])
+    scalars = np.array(
+        [
+            [
+                s.seg_count,
+                _T_NONE if s.last_t_ns is None else s.last_t_ns,
+                s.last_seq is not None,
+                s.pending_restart,
+                s.pending_gap,
+                s.last_slack,
+                s.time_fault_run,
+            ]
+            for s in st
+        ],
+        np.int64,
+    )
+    last_seq = np.array([0 if s.last_seq is None else s.last_seq for s in st], np.uint64)
+    n_window = np.array([c.n_window for c in cs], np.int64)
+    gap_ns = np.array([c.gap_ns for c in cs], np.int64)
+    cap = n + int(hist_start[-1])
+    z_t = np.empty(cap, np.int64)
+    z_th = np.empty(cap)
+    out_row = np.empty(n, np.intp)
+    out_pos = np.empty(n, np.intp)
+    out_lo = np.empty(n, np.intp)
+    new_hist = np.empty((n_beds, 2), np.intp)
+    n_out = _bookkeeping(
+        np.asarray(seq, np.uint64),
+        np.asarray(t, np.int64),
+        theta,
+        (flags & np.uint32(SLACK)) != 0,
+        gap_before,
+        flags,
+        bed_start,
+        n_window,
+        gap_ns,
+        hist_start,
+        np.asarray(hist_t, np.int64),
+        np.asarray(hist_th, float),
+        scalars,
+        last_seq,
+        z_t,
+        z_th,
+        out_row,
+        out_pos,
+        out_lo,
+        new_hist,
+    )
 
-    # accepted samples (in time order, a finite angle); restarts at events, starts and slack changes
-    if all_time_ok and kind is not None:
-        acc = None
-        n_acc = n
-    else:
-        acc = np.flatnonzero(time_ok & (theta == theta))
-        n_acc = acc.size
-        if n_acc == n:
-            acc = None
-    p_last_slack = [s.last_slack for s in p_state]
-    p_pending = [s.pending_restart for s in p_state]
-    p_pending_gap = [s.pending_gap for s in p_state]
-    p_hist_t = [s.hist_t_ns for s in p_state]
-    p_hist_th = [s.hist_theta_rad for s in p_state]
-    p_seg = [s.seg_count for s in p_state]
-    if acc is None:
-        omega = alpha = None
-        acc_pieces = list(range(n_p))
-        first_i, last_i = lay.starts_l, lay.ends_l
-    else:
-        omega = np.full(n, np.nan)
-        alpha = np.full(n, np.nan)
-        piece_of_acc = np.searchsorted(lay.starts, acc, side="right") - 1
-        new_piece = np.flatnonzero(np.diff(piece_of_acc, prepend=-1))
-        acc_pieces = piece_of_acc[new_piece].tolist()
-        first_i = new_piece.tolist()
-        last_i = [*(new_piece[1:] - 1).tolist(), n_acc - 1]
-    if n_acc:
-        acc_rows = slice(None) if acc is None else acc
-        restart = None  # (n_acc,) bool once some accepted sample may restart its segment
-        gap_restart = None
-        if any_event:  # an event on a sample not accepted carries over to the next accepted one
-            ev_cum = np.cumsum(event)
-            ev_acc = ev_cum[acc_rows]
-            since = np.empty(n_acc, ev_cum.dtype)
-            since[1:] = ev_acc[:-1]
-            piece_starts = lay.starts[acc_pieces]
-            since[first_i] = ev_cum[piece_starts] - event[piece_starts]
-            restart = ev_acc > since
-            gap_restart = restart.copy()
-        pend = [i for i, p in zip(first_i, acc_pieces, strict=True) if p_pending[p]]
-        if pend:
-            if restart is None:
-                restart = np.zeros(n_acc, bool)
-            restart[pend] = True
-            pend_gap = [i for i, p in zip(first_i, acc_pieces, strict=True) if p_pending[p] and p_pending_gap[p]]
-            if pend_gap:
-                if gap_restart is None:
-                    gap_restart = np.zeros(n_acc, bool)
-                gap_restart[pend_gap] = True
-        # clamped (slack) and observed angles are never mixed in one derivative window
-        if kind is None:
-            slack_acc = (flags[acc_rows] & np.uint32(SLACK)) != 0
-            prev_slack = np.empty(n_acc, bool)
-            prev_slack[1:] = slack_acc[:-1]
-            prev_slack[first_i] = [p_last_slack[p] for p in acc_pieces]
-            changes = slack_acc != prev_slack
-            restart = changes if restart is None else restart | changes
-            slack_end = slack_acc[last_i].tolist()
-        else:  # every row taut, or every row slack: a change only from the state before
-            now_slack = kind == _SLACK_ALL
-            changed = [i for i, p in zip(first_i, acc_pieces, strict=True) if p_last_slack[p] != now_slack]
-            if changed:
-                if restart is None:
-                    restart = np.zeros(n_acc, bool)
-                restart[changed] = True
-            slack_end = [now_slack] * len(acc_pieces)
-        if gap_restart is not None:
-            gap_rows = np.flatnonzero(gap_restart)
-            if gap_rows.size:
-                flags[gap_rows if acc is None else acc[gap_rows]] |= GAP_BEFORE
-
-        # each piece's window array: its history (unless it restarts at once), then its accepted samples
-        any_restart = restart is not None and bool(np.logical_or.reduce(restart))
-        restart_first = restart[first_i].tolist() if any_restart else [False] * len(acc_pieces)
-        n_a = len(acc_pieces)
-        hist_len = [0 if rf else len(p_hist_t[p]) for rf, p in zip(restart_first, acc_pieces, strict=True)]
-        seg0 = [0 if rf else p_seg[p] for rf, p in zip(restart_first, acc_pieces, strict=True)]
-        k_p = [b - a + 1 for a, b in zip(first_i, last_i, strict=True)]
-        t_acc = t if acc is None else t[acc]
-        th_acc = theta if acc is None else theta[acc]
-        if n_a == 1:
-            h = hist_len[0]
-            # (a copy even without history: the state must not share memory with the input or the result)
-            z_t = np.concatenate((p_hist_t[acc_pieces[0]] if h else _NO_T, t_acc))
-            z_th = np.concatenate((p_hist_th[acc_pieces[0]] if h else _NO_THETA, th_acc))
-            pos = np.arange(h, h + n_acc)
-            blk_starts = [0]
-            blk: int | np.ndarray = 0
-            blk_h: int | np.ndarray = h
-            blk_seg: int | np.ndarray = seg0[0]
-        else:
-            blk_size = np.add(hist_len, k_p)
-            blk_starts_arr = np.zeros(n_a, np.intp)
-            np.cumsum(blk_size[:-1], out=blk_starts_arr[1:])
-            rank = np.repeat(np.arange(n_a), k_p)
-            pos = np.arange(n_acc) + (blk_starts_arr + np.array(hist_len) - np.array(first_i))[rank]
-            z_t = np.empty(int(blk_size.sum()), np.int64)
-            z_th = np.empty(len(z_t))
-            z_t[pos] = t_acc
-            z_th[pos] = th_acc
-            with_h = [i for i in range(n_a) if hist_len[i]]
-            if with_h:
-                hh = np.array([hist_len[i] for i in with_h])
-                hpos = np.arange(int(hh.sum())) + np.repeat(blk_starts_arr[with_h] - (np.cumsum(hh) - hh), hh)
-                z_t[hpos] = np.concatenate([p_hist_t[acc_pieces[i]] for i in with_h])
-                z_th[hpos] = np.concatenate([p_hist_th[acc_pieces[i]] for i in with_h])
-            blk_starts = blk_starts_arr.tolist()
-            blk = blk_starts_arr[rank]
-            blk_h = np.array(hist_len)[rank]
-            blk_seg = np.array(seg0)[rank]
-        win = [cs[lay.bed_of_piece[p]].n_window for p in acc_pieces]
-        # the window's segment start (the last restart in its block, else the block's start) and count
-        if any_restart:
-            last_r = np.maximum.accumulate(np.where(restart, pos, -1))
-            started = last_r >= blk
-            lo: np.ndarray | None = np.where(started, last_r, blk)
-            seg_n = np.where(started, pos - lo + 1, blk_seg + (pos - blk - blk_h) + 1)
-            seg_end = seg_n[last_i].tolist()
-            lo_end = lo[last_i].tolist()
-            warm = seg_n < (n_window if bed_of_row is None or acc is None else n_window[acc])
-        else:
-            seg_end = [s + k for s, k in zip(seg0, k_p, strict=True)]
-            lo_end = blk_starts
-            if all(s >= w - 1 for s, w in zip(seg0, win, strict=True)):  # full windows, warm-up over
-                lo = None
-                warm = None
-            else:
-                lo = np.broadcast_to(blk, pos.shape) if n_a == 1 else blk
-                seg_n = blk_seg + (pos - blk - blk_h) + 1
-                warm = seg_n < (n_window if bed_of_row is None or acc is None else n_window[acc])
-        if warm is not None and np.logical_or.reduce(warm):
-            flags[np.flatnonzero(warm) if acc is None else acc[warm]] |= WARMUP
-
-        # eq. 4: one local quadratic per window length in the round
+    # 4. eq. 4: one local quadratic per window length in the round
+    omega = np.full(n, np.nan)
+    alpha = np.full(n, np.nan)
+    if n_out:
+        acc, pos, lo = out_row[:n_out], out_pos[:n_out], out_lo[:n_out]
         if one or len({(c.n_window, c.scale_s, c.min_quadratic) for c in cs}) == 1:
-            om, al, _ = local_quadratic(
-                z_t, z_th, pos, lo, pos, _offsets(c0.n_window), c0.scale_s, min_quadratic=c0.min_quadratic
-            )
+            groups = [(c0, slice(None))]
         else:
-            om = np.empty(n_acc)
-            al = np.empty(n_acc)
             key_of_bed = [(c.n_window, c.scale_s, c.min_quadratic) for c in cs]
-            bed_acc = bed_of_row if acc is None else bed_of_row[acc]
+            bed_of_out = np.searchsorted(bed_start, acc, side="right") - 1
+            groups = []
             for key in dict.fromkeys(key_of_bed):
-                c = cs[key_of_bed.index(key)]
-                sel = np.flatnonzero(np.isin(bed_acc, [i for i, kk in enumerate(key_of_bed) if kk == key]))
-                om[sel], al[sel], _ = local_quadratic(
-                    z_t,
-                    z_th,
-                    pos[sel],
-                    None if lo is None else lo[sel],
-                    pos[sel],
-                    _offsets(c.n_window),
-                    c.scale_s,
-                    min_quadratic=c.min_quadratic,
-                )
-        if acc is None:
-            omega, alpha = om, al
-        else:
-            omega[acc] = om
-            alpha[acc] = al
+                beds_with = [i for i, kk in enumerate(key_of_bed) if kk == key]
+                groups.append((cs[beds_with[0]], np.flatnonzero(np.isin(bed_of_out, beds_with))))
+        for c, sel in groups:
+            om, al, _ = local_quadratic(
+                z_t, z_th, pos[sel], lo[sel], pos[sel], _offsets(c.n_window), c.scale_s, min_quadratic=c.min_quadratic
+            )
+            omega[acc[sel]] = om
+            alpha[acc[sel]] = al
 
-        # the pieces' new histories (the last N − 1 samples of the segment), counts and slack states
-        z_end = [a + h + k for a, h, k in zip(blk_starts, hist_len, k_p, strict=True)]
-        for i, p in enumerate(acc_pieces):
-            keep = max(lo_end[i], z_end[i] - (win[i] - 1))
-            p_hist_t[p] = z_t[keep : z_end[i]]
-            p_hist_th[p] = z_th[keep : z_end[i]]
-            p_seg[p] = seg_end[i]
-            p_last_slack[p] = slack_end[i]
-        # an event after a piece's last accepted sample restarts the next one
-        if any_event:
-            last_rows = np.asarray(last_i) if acc is None else acc[last_i]
-            carry_ev = (ev_cum[lay.ends[acc_pieces]] > ev_cum[last_rows]).tolist()
-            for p, c in zip(acc_pieces, carry_ev, strict=True):
-                p_pending[p] = p_pending_gap[p] = c
-        else:
-            for p in acc_pieces:
-                p_pending[p] = p_pending_gap[p] = False
-    else:
-        omega = np.full(n, np.nan)
-        alpha = np.full(n, np.nan)
-    if any_event and len(acc_pieces) < n_p:  # pieces with no accepted sample: an event restarts later
-        with_acc = set(acc_pieces)
-        for p, ev in enumerate(np.logical_or.reduceat(event, lay.starts).tolist()):
-            if p not in with_acc and ev:
-                p_pending[p] = p_pending_gap[p] = True
-    run_end = [0] * n_p if fault_run is None else fault_run[lay.ends].tolist()
-
-    # each bed's new state: that of its last piece
-    seq_end = seq_max.tolist()
-    t_end = last_t_end.tolist()
+    # each bed's new state
     for i, k in enumerate(live):
-        p = lay.last_piece[i]
+        a, b = new_hist[i]
+        seg, last_t, has_seq, pending, pending_gap, last_slack, fault_run = scalars[i].tolist()
         new_states[k] = EjaemState(
-            p_hist_t[p],
-            p_hist_th[p],
-            p_seg[p],
-            None if t_end[p] == _T_NONE else t_end[p],
-            seq_end[p],
-            p_pending[p],
-            p_pending_gap[p],
-            p_last_slack[p],
-            run_end[p],
+            z_t[a:b].copy(),
+            z_th[a:b].copy(),
+            seg,
+            None if last_t == _T_NONE else last_t,
+            int(last_seq[i]) if has_seq else None,
+            bool(pending),
+            bool(pending_gap),
+            bool(last_slack),
+            fault_run,
         )
 
     res = assemble(rows, theta, omega, alpha, length, f, flags, any_invalid=kind is None)
@@ -899,9 +644,151 @@ def step(
             res.theta_rad, res.omega_rad_s, res.alpha_rad_s2, res.band_length_m,
             res.band_rate_m_s, res.rope_force_n, res.rope_power_w, res.flags,
         )  # fmt: skip
-        a = 0
-        for k, size in zip(live, bed_sizes, strict=True):
-            b = a + size
+        for i, k in enumerate(live):
+            a, b = bed_start[i], bed_start[i + 1]
             results[k] = EjaemResult(th[a:b], om[a:b], al[a:b], ln[a:b], rt[a:b], fo[a:b], pw[a:b], fl[a:b])
-            a = b
     return results, new_states
+
+
+# columns of the state scalars handed to _bookkeeping (EjaemState's fields but the history)
+_SEG, _LAST_T, _HAS_SEQ, _PENDING, _PENDING_GAP, _LAST_SLACK, _FAULT_RUN = range(7)
+
+
+@numba.njit(cache=True, nogil=True)
+def _bookkeeping(
+    seq, t, theta, slack, gap_before, flags, bed_start, n_window, gap_ns, hist_start, hist_t, hist_th,
+    scalars, last_seq, z_t, z_th, out_row, out_pos, out_lo, new_hist,
+):  # pragma: no cover - compiled
+    """Step 3 of the module docstring for every bed of a round, in sample order; returns the count of
+    accepted samples.
+
+    Per bed (rows ``bed_start[k]:bed_start[k+1]``, state in ``scalars[k]``, ``last_seq[k]`` and its
+    history ``hist_*[hist_start[k]:hist_start[k+1]]``), each sample in turn:
+
+    - a ``gap_before`` flag starts a new piece from the reset state (``GAP_BEFORE``);
+    - time: usable when after every earlier time since the piece's start (``TIME_INVALID`` otherwise);
+      N unusable times in a row: the clock stepped back, a new piece from the reset state at that sample;
+    - an event (``GAP_BEFORE``): a seq above the highest received + 1, or a step above ``gap_ns`` from
+      the latest time, on a usable sample; it restarts the segment at the next accepted sample;
+    - accepted (a usable time and a finite θ): it restarts the segment if an event came since the last
+      accepted one, if the state said so (``pending_restart``; ``GAP_BEFORE`` with ``pending_gap``), or
+      if its slack state differs from the last accepted one's; the first N − 1 of a segment are
+      ``WARMUP``.
+
+    The accepted samples are written to ``z_t``/``z_th`` after the bed's history (one block per piece),
+    with their row, position and their window's lower bound (the segment's start in the block);
+    ``scalars``, ``last_seq`` and ``new_hist`` (the new history's range in ``z``) are updated in place.
+    """
+    one = np.uint64(1)
+    zlen = 0
+    k_out = 0
+    for k in range(bed_start.shape[0] - 1):
+        w = n_window[k]
+        seg = scalars[k, _SEG]
+        last_t = scalars[k, _LAST_T]
+        has_seq = scalars[k, _HAS_SEQ] != 0
+        max_seq = last_seq[k]
+        pending = scalars[k, _PENDING] != 0
+        pending_gap = scalars[k, _PENDING_GAP] != 0
+        last_slack = scalars[k, _LAST_SLACK] != 0
+        fault = scalars[k, _FAULT_RUN]
+        # the state's history opens the bed's first block
+        zb = zlen
+        for q in range(hist_start[k], hist_start[k + 1]):
+            z_t[zlen] = hist_t[q]
+            z_th[zlen] = hist_th[q]
+            zlen += 1
+        seg_lo = zb
+        first_acc = True  # no sample of this piece accepted yet
+        ev_since = False  # an event since the last accepted sample (or the piece's start)
+        r = bed_start[k]
+        while r < bed_start[k + 1]:
+            fresh = gap_before[r]
+            time_ok = last_t == _T_NONE_C or t[r] > last_t
+            if not fresh and not time_ok and fault + 1 >= w:
+                fresh = True  # N time faults in a row: take the new clock here
+            if fresh:  # a new piece from the reset state
+                seg = 0
+                last_t = _T_NONE_C
+                has_seq = False
+                max_seq = np.uint64(0)
+                pending = True
+                pending_gap = True
+                last_slack = False
+                fault = 0
+                zb = zlen
+                seg_lo = zb
+                first_acc = True
+                ev_since = False
+                flags[r] |= _GAP_BEFORE_C
+                time_ok = True
+            if time_ok:
+                fault = 0
+                step_ns = 0 if last_t == _T_NONE_C else t[r] - last_t
+                last_t = t[r]
+            else:
+                fault += 1
+                step_ns = 0
+                flags[r] |= _TIME_INVALID_C
+            jump = has_seq and seq[r] != max_seq + one
+            if not has_seq or seq[r] > max_seq:
+                max_seq = seq[r]
+            has_seq = True
+            if time_ok and (jump or step_ns > gap_ns[k]):
+                flags[r] |= _GAP_BEFORE_C
+                ev_since = True
+            if time_ok and theta[r] == theta[r]:
+                restart = ev_since
+                gap_restart = ev_since
+                if first_acc and pending:
+                    restart = True
+                    if pending_gap:
+                        gap_restart = True
+                if slack[r] != last_slack:
+                    restart = True
+                if gap_restart:
+                    flags[r] |= _GAP_BEFORE_C
+                pos = zlen
+                z_t[pos] = t[r]
+                z_th[pos] = theta[r]
+                zlen += 1
+                if restart:
+                    seg_lo = pos
+                    seg = 1
+                else:
+                    seg += 1
+                if seg < w:
+                    flags[r] |= _WARMUP_C
+                out_row[k_out] = r
+                out_pos[k_out] = pos
+                out_lo[k_out] = seg_lo
+                k_out += 1
+                last_slack = slack[r]
+                first_acc = False
+                ev_since = False
+            r += 1
+        # an event after the last accepted sample restarts the next one
+        if first_acc:
+            if ev_since:
+                pending = True
+                pending_gap = True
+        else:
+            pending = ev_since
+            pending_gap = ev_since
+        new_hist[k, 0] = max(seg_lo, zlen - (w - 1))
+        new_hist[k, 1] = zlen
+        scalars[k, _SEG] = seg
+        scalars[k, _LAST_T] = last_t
+        scalars[k, _HAS_SEQ] = has_seq
+        scalars[k, _PENDING] = pending
+        scalars[k, _PENDING_GAP] = pending_gap
+        scalars[k, _LAST_SLACK] = last_slack
+        scalars[k, _FAULT_RUN] = fault
+        last_seq[k] = max_seq
+    return k_out
+
+
+_T_NONE_C = _T_NONE
+_GAP_BEFORE_C = np.uint32(GAP_BEFORE)
+_TIME_INVALID_C = np.uint32(TIME_INVALID)
+_WARMUP_C = np.uint32(WARMUP)
