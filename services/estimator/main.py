@@ -166,9 +166,14 @@ def run(config: Any, stop: threading.Event) -> int:
 
     if config.chain_factory is None:
         try:
-            import musclemon.model.chain  # noqa: F401  (fail now, not on the first bed)
+            from musclemon.model.chain import warm_up  # fail now, not on the first bed
         except ImportError as exc:
             print(f"musclemon estimator: the model chain is not available: {exc}", file=sys.stderr)
+            return 1
+        try:
+            warm_up()  # the compiled loops are loaded before "ready", not on a ward's first batch
+        except Exception as exc:
+            print(f"musclemon estimator: the model chain does not run: {type(exc).__name__}: {exc}", file=sys.stderr)
             return 1
     try:
         session = open_session(config.zenoh_config, stop, what="musclemon estimator")

@@ -222,6 +222,28 @@ class BedChain:
         return self.muscles.segmenter.flush()
 
 
+def warm_up(*, rate_hz: float = DEFAULT_RATE_HZ) -> None:
+    """Run the live chain once on the packaged example bed, so that every compiled loop it uses is
+    compiled or loaded from numba's cache now (docs/adr/0096-compiled-per-row-loops.md), not on a
+    ward's first batch: a round of two beds and a round of one, through slack, taut, a gap and a
+    repetition. A service calls it before it says it is ready."""
+    from musclemon.bedsetup import load_setup
+    from musclemon.data import default_setup_path
+
+    setup = load_setup(default_setup_path())
+    chains = [BedChain(setup, nominal_rate_hz=rate_hz) for _ in range(2)]
+    n = round(4 * rate_hz)
+    t_ns = np.arange(n, dtype=np.int64) * round(1e9 / rate_hz)
+    force = np.clip(30.0 * np.sin(np.linspace(0.0, 2.0 * np.pi, n)), 0.0, None)
+    seq = np.arange(n, dtype=np.uint64)
+    half = n // 2
+    gap = np.zeros(half, bool)
+    gap[half // 2] = True
+    process_many(chains, [(seq[:half], t_ns[:half], force[:half], None)] * 2)
+    process_many(chains[:1], [(seq[half:], t_ns[half:], force[half:], gap[: n - half])])
+    chains[0].flush()
+
+
 BatchIn = tuple[np.ndarray, np.ndarray, np.ndarray, "np.ndarray | None"]
 """(seq, t_device_ns, force_n, gap_before) of one batch, as :meth:`BedChain.process` takes them."""
 
