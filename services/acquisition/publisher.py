@@ -3,7 +3,7 @@
 * raw batches: ``zenoh.ext`` AdvancedPublisher on :func:`musclemon.keys.raw_key` with a cache of at
   least ``cache_s`` seconds of samples, sample-miss detection (heartbeat) and publisher detection,
   reliable and with blocking congestion control, so the logger's AdvancedSubscriber recovers what a
-  network blip cost it (docs/adr/0042-acquisition-bus.md);
+  network blip cost it (docs/adr/0042-acquisition-on-the-bus.md);
 * the liveliness token ``bed_alive_key(ward, bed, "acquisition")``;
 * status on ``bed_status_key(ward, bed, "acquisition")``;
 * the setup: a queryable on ``setup_key`` and a put on every accepted change;

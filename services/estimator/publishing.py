@@ -2,7 +2,7 @@
 
 Outputs go through zenoh's AdvancedPublisher with a cache (``cache_batches`` messages per key),
 sample-miss detection with heartbeat and publisher detection, so that the logger and the viewer can
-recover what they missed during a blip, as they do from the acquisition (docs/adr/0072-estimator-bus.md).
+recover what they missed during a blip, as they do from the acquisition (docs/adr/0072-estimator-bus-and-worker.md).
 Status keys keep only their latest message in the cache: a late subscriber with history gets the
 current status at once.
 

@@ -3,7 +3,7 @@
 The estimator differentiates θ over device time (eq. 4). Across a gap (skipped sequence numbers, a device
 reset, a clock step, a drop in the estimator's own queue) the derivative would be wrong, so the chain is
 told to restart its derivatives at the first sample after it (``gap_before``) and the sample carries
-``ESTIMATE_FLAG_GAP_BEFORE`` (docs/adr/0071-estimator-gaps-and-duplicates.md).
+``ESTIMATE_FLAG_GAP_BEFORE`` (docs/adr/0071-estimator-gaps-restarts-history.md).
 """
 
 from __future__ import annotations

@@ -3,7 +3,7 @@
 Eq. (4) of the paper is a one-step difference, ``ω = (θ(t+dt) − θ(t)) / dt``. It is not causal (it
 needs the next sample) and its noise gain is √2/dt (141 s⁻¹ at 100 Hz). We fit, for every sample i,
 the quadratic ``θ(t_j) ≈ p0 + p1 τ + p2 τ²`` (τ = t_j − t_i) to the samples of a window by least
-squares *on their actual device timestamps*, and take ω = p1 and α = 2 p2 (docs/adr/0011-differentiator.md).
+squares *on their actual device timestamps*, and take ω = p1 and α = 2 p2 (docs/adr/0011-live-differentiator.md).
 
 - **Live (causal)**: the window is the current sample and the N − 1 before it ("endpoint" fit). A
   quadratic is reproduced exactly, so the lag is zero for signals up to constant acceleration; the
