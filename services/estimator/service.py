@@ -618,7 +618,7 @@ class Estimator:
                 self.counters.add("status_errors")
         if not final and self.beds:
             # re-announce the bed statuses (changes go out at once), a fifth of the beds per period, so that a
-            # status period never stalls the worker for long (100 beds: 20 messages, well under 1 ms)
+            # status period never stalls the worker for long (100 beds: 20 messages)
             slots = list(self.beds.values())
             k = max(1, -(-len(slots) // BED_STATUS_ROUNDS))
             start = (self._status_round * k) % len(slots)
