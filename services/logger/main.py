@@ -33,6 +33,7 @@ from musclemon.logger.backfill import MAX_IN_FLIGHT
 from musclemon.logger.recorder import SERVICE, Recorder, RecorderSettings
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
+from musclemon.recording.policy import DEFAULT_POLICY, EstimatePolicy
 
 log = logging.getLogger(__name__)
 
@@ -120,6 +121,14 @@ def build_parser() -> argparse.ArgumentParser:
         default=MAX_IN_FLIGHT,
         help=f"cache queries for holes out at once; the others wait their turn (default {MAX_IN_FLIGHT})",
     )
+    p.add_argument(
+        "--record-estimates",
+        default=DEFAULT_POLICY.value,
+        choices=[e.value for e in EstimatePolicy],
+        help=f"the ward's recording policy (default {DEFAULT_POLICY.value}): 'recompute' writes raw, setups,"
+        " summaries, alarms and status in full and leaves the per-sample estimates (kinematics, muscles) out,"
+        " for readers to recompute; 'full' writes every estimate too (docs/adr/0091-recording-policy.md)",
+    )
     p.add_argument("--instance", default=None, help="instance id in the status keys (default: <host>-<pid>)")
     add_bus_args(p)
     return p
@@ -155,6 +164,7 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         ward=ward,
         instance=instance,
         keys_expr=expr,
+        record_estimates=EstimatePolicy(args.record_estimates),
         rotate_bytes=int(args.rotate_mb * 1024 * 1024),
         rotate_s=float(args.rotate_s),
         chunk_size_bytes=int(args.chunk_kb * 1024),

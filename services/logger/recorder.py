@@ -32,35 +32,13 @@ from musclemon.logger.backfill import MAX_IN_FLIGHT, BackfillBook, Settled
 from musclemon.logger.gaps import Gap, GapTracker, peek_header, tracked
 from musclemon.messages import SCHEMA_VERSION, codec
 from musclemon.messages import musclemon_pb2 as pb
+from musclemon.model.version import model_version
 from musclemon.recording import METADATA_NAME, SETUP_METADATA_PREFIX, RecordingWriter
 from musclemon.recording.naming import unused_path
+from musclemon.recording.policy import DEFAULT_POLICY, EstimatePolicy, policy_metadata, records_key
 
 log = logging.getLogger(__name__)
 SERVICE = "logger"
-
-
-def model_version() -> str:
-    """The muscle model's version: ``musclemon.model.MODEL_VERSION`` if the package declares one, else the
-    software version with a digest of the model's data files (geometry, curves), so two recordings say
-    whether they were made with the same model; ``"unknown"`` if the model package is not installed."""
-    try:
-        import hashlib
-        from importlib import resources
-
-        import musclemon.model as model
-
-        declared = getattr(model, "MODEL_VERSION", None)
-        if declared:
-            return str(declared)
-        digest = hashlib.sha256()
-        data = resources.files("musclemon.model") / "data"
-        for entry in sorted(data.iterdir(), key=lambda e: e.name):
-            if entry.is_file() and not entry.name.endswith(".md"):
-                digest.update(entry.name.encode())
-                digest.update(entry.read_bytes())
-        return f"{__version__}+data.{digest.hexdigest()[:12]}"
-    except Exception:  # the model package is optional on a logger host
-        return "unknown"
 
 
 @dataclass
@@ -71,6 +49,7 @@ class RecorderSettings:
     ward: str
     instance: str
     keys_expr: str
+    record_estimates: EstimatePolicy = DEFAULT_POLICY  # which streams are written (musclemon.recording.policy)
     rotate_bytes: int = 256 * 1024 * 1024
     rotate_s: float = 3600.0
     chunk_size_bytes: int = 256 * 1024
@@ -120,6 +99,7 @@ class Recorder:
         self.backfill = BackfillBook(max_in_flight=settings.backfill_max_queries)
         self._setups: dict[str, pb.Setup] = {}
         self._warned_keys: set[str] = set()
+        self._policy_keeps: dict[str, bool] = {}  # key -> written under the ward's policy
         self.resumed_from: Path | None = None
 
     # ---- lifecycle ----------------------------------------------------------------------------
@@ -155,6 +135,12 @@ class Recorder:
         if key == self.status_key or key == self.event_key:
             return  # written directly by write_own(); the bus echo is not stored twice
         self.counters.add("messages_received")
+        kept = self._policy_keeps.get(key)
+        if kept is None:
+            kept = self._policy_keeps[key] = records_key(self.s.record_estimates, key)
+        if not kept:
+            self.counters.add("messages_not_recorded")  # left out by the ward's policy: readers recompute them
+            return
         if self.writer is None:
             self._buffer_or_drop(key, data, log_time_ns)
             return
@@ -432,6 +418,7 @@ class Recorder:
             "keys": self.s.keys_expr,
             "start_utc_ns": str(start_ns),
             "previous_file": self.files[-1].name if self.files else "",
+            **policy_metadata(self.s.record_estimates),
             **self.s.extra_metadata,
         }
 

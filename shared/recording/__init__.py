@@ -4,6 +4,9 @@
 - :mod:`musclemon.recording.reader`: :func:`read_messages`, :func:`scan`, :func:`recover` (seeking for
   finished files, non-seeking with ``log_time_order=False`` for files of a killed writer).
 - :mod:`musclemon.recording.naming`: file names with the ward and the UTC start time.
+- :mod:`musclemon.recording.policy`: the ward's recording policy (which streams are written in full).
+- :mod:`musclemon.recording.estimates`: :func:`read_with_estimates`, the estimates a policy left out
+  recomputed on reading (docs/adr/0091-recording-policy.md).
 
 Decisions: docs/adr/0050-mcap-recording-format.md.
 """

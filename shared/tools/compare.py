@@ -25,7 +25,7 @@ from musclemon import keys
 from musclemon.errors import DecodeError, KeyParseError, MusclemonError
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.messages.batches import MUSCLE_QUANTITIES
-from musclemon.recording import read_messages
+from musclemon.recording.estimates import read_with_estimates
 from musclemon.recording.reader import unique
 
 PROVENANCE_FIELDS = ("publish_time_ns", "source", "mode")
@@ -75,7 +75,7 @@ def _load(paths: Iterable[Path], include_status: bool, topics: set[str] | None) 
             return False
         return include_status or not _is_status(t)
 
-    for m in unique(read_messages(list(paths), topic_filter=keep)):
+    for m in unique(read_with_estimates(list(paths), topic_filter=keep)):
         try:
             out.setdefault(m.topic, []).append(m.decode())
         except DecodeError:

@@ -22,8 +22,10 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import heapq
 import math
 import sys
+import tempfile
 import threading
 import time
 from collections.abc import Iterator
@@ -41,7 +43,10 @@ from musclemon.ids import validate_id
 from musclemon.keys import Stream
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
+from musclemon.model.version import model_version
 from musclemon.recording import RecordedMessage, read_messages
+from musclemon.recording.estimates import files_to_recompute, recompute
+from musclemon.recording.policy import EstimatePolicy
 from musclemon.recording.reader import RecordingInfo, SchemaVersionError, is_complete, overview, scan
 
 DEFAULT_STREAMS = (Stream.RAW, Stream.SETUP)
@@ -69,6 +74,7 @@ class ReplayConfig:
     keyboard: bool | None = None  # None: when stdin is a terminal
     raw_cache: int = 1000
     allow_truncated: bool = False  # replay the readable part of an unfinished file instead of refusing it
+    estimate_files: list[Path] = field(default_factory=list)  # recomputed estimates merged in (set by run())
 
 
 @dataclass
@@ -176,7 +182,11 @@ def _window(cfg: ReplayConfig) -> tuple[int, int | None, int, set[str]]:
 
 
 def _timeline(cfg: ReplayConfig, topic_filter, start: int, end: int | None) -> Iterator[RecordedMessage]:
-    for m in read_messages(cfg.files, topic_filter=topic_filter):
+    stored = read_messages(cfg.files, topic_filter=topic_filter)
+    if cfg.estimate_files:
+        extra = read_messages(cfg.estimate_files, topic_filter=topic_filter)
+        stored = heapq.merge(stored, extra, key=lambda m: m.log_time_ns)
+    for m in stored:
         if m.log_time_ns < start:
             continue
         if end is not None and m.log_time_ns > end:
@@ -416,6 +426,8 @@ def replay(cfg: ReplayConfig, stop: threading.Event, session: Any) -> ReplayStat
     stats = ReplayStats()
     topic_filter = make_topic_filter(cfg)
     start, end, last, all_topics = _window(cfg)
+    for f in cfg.estimate_files:
+        all_topics |= overview(f)[2]
     topics = {t for t in all_topics if topic_filter(t)}
     raw_keys = sorted({remap_key(t, ward=cfg.remap_ward, beds=cfg.remap_beds) for t in topics if _is(t, Stream.RAW)})
     setup_topics = {t for t in topics if _is(t, Stream.SETUP)}
@@ -691,6 +703,25 @@ def _failed(exc: MusclemonError) -> int:
     return 2 if isinstance(exc, SchemaVersionError) else 1
 
 
+def _recompute_estimates(cfg: ReplayConfig, tmp: Path) -> None:
+    """Before the clock starts: the estimates the files' policy left out, recomputed if they are replayed
+    (``--all``), with the model version used; without ``--all`` the estimator on the bus computes them."""
+    todo = files_to_recompute(cfg.files, make_topic_filter(cfg))
+    if todo:
+        rc = recompute(todo, tmp / "recomputed.mcap")
+        cfg.estimate_files = [tmp / "recomputed.mcap"]
+        print(f"replay: {rc.notice()}", flush=True)
+        return
+    left_out = [f for f in cfg.files if files_to_recompute([f])]
+    if left_out:
+        print(
+            f"replay: {', '.join(f.name for f in left_out)} hold no estimates (recording policy"
+            f" {EstimatePolicy.RECOMPUTE.value}); the estimator on the bus computes them from the replayed raw"
+            f" stream (here the model version would be {model_version()})",
+            flush=True,
+        )
+
+
 def run(cfg: ReplayConfig, stop: threading.Event) -> int:
     """Replay ``cfg.files`` until done or ``stop``: 0, 1 for a damaged recording, 2 for an unfinished one
     (unless ``cfg.allow_truncated``)."""
@@ -713,7 +744,8 @@ def run(cfg: ReplayConfig, stop: threading.Event) -> int:
         session = open_session(cfg.zenoh, stop, what="musclemon replay")
         if session is None:
             return 0
-        with session:
+        with session, tempfile.TemporaryDirectory(prefix="musclemon-replay-") as d:
+            _recompute_estimates(cfg, Path(d))
             stats = replay(cfg, stop, session)
     except MusclemonError as exc:
         return _failed(exc)

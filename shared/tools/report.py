@@ -32,7 +32,8 @@ from musclemon import keys
 from musclemon.errors import DecodeError, KeyParseError, MusclemonError
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.messages.batches import muscle_arrays
-from musclemon.recording import METADATA_NAME, SETUP_METADATA_PREFIX, read_messages, read_metadata
+from musclemon.recording import METADATA_NAME, SETUP_METADATA_PREFIX, read_metadata
+from musclemon.recording.estimates import read_with_estimates
 from musclemon.recording.reader import SchemaVersionError, unique
 
 TABLE2_ORDER = ("rope", "TRClg", "TRCm", "TRClt", "BICs", "BICl", "BRA", "BRD")
@@ -115,7 +116,7 @@ def load_session(files: list[Path]) -> Session:
     for name, data in s.metadata:
         if name == METADATA_NAME and data.get("ward"):
             s.ward = s.ward or data["ward"]
-    for m in unique(read_messages(files)):
+    for m in unique(read_with_estimates(files)):
         try:
             p = keys.parse_key(m.topic)
         except KeyParseError:

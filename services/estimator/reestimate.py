@@ -1,0 +1,197 @@
+"""The estimates a recording left out, recomputed: ``python -m musclemon.estimator.reestimate --out E.mcap FILE...``.
+
+A recording made with the ``recompute`` policy (docs/adr/0091-recording-policy.md) holds the raw streams and
+the setups but not the kinematics and muscle batches. This module runs the recorded raw batches and setups
+through the estimator's own bed path (:class:`musclemon.estimator.beds.BedState`, :func:`estimate_round`:
+sequence tracking, gaps, the model chain, the messages built as the live estimator builds them) and writes
+the KinematicsBatch and MuscleBatch messages into ``--out``, each logged at its raw batch's log time.
+Summaries are not written: the recording holds the live estimator's.
+
+It runs in a process of its own, called by :mod:`musclemon.recording.estimates` (shared code does not import a
+service), and prints one JSON line: the model version it used, the beds and the message count.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from musclemon import keys
+from musclemon.bus.service import Counters
+from musclemon.errors import DecodeError, KeyParseError, MusclemonError
+from musclemon.estimator.beds import BedState, Output
+from musclemon.estimator.service import real_chain_factory
+from musclemon.keys import Stream
+from musclemon.messages import musclemon_pb2 as pb
+from musclemon.model.version import model_version
+from musclemon.recording import METADATA_NAME, SETUP_METADATA_PREFIX, RecordingWriter, read_messages, read_metadata
+from musclemon.recording.policy import ESTIMATE_STREAMS
+from musclemon.recording.reader import unique
+
+SOURCE = "estimator/recomputed"
+ROUND_BATCHES = 64
+"""Raw batches of one bed per round: the chain is batch-invariant, so a long round only runs faster."""
+MAX_PENDING_BATCHES = 1_000_000
+"""Raw batches before a bed's first setup are kept (a file may hold them before the setup's message)."""
+
+
+class _Bed:
+    def __init__(self, ward: str, bed: str, counters: Counters) -> None:
+        self.ward = ward
+        self.state = BedState(ward, bed, real_chain_factory, counters, max_pending_batches=MAX_PENDING_BATCHES)
+        self.waiting: list[tuple[pb.RawBatch, int]] = []  # (raw batch, its log time)
+        self.log_time_of: dict[tuple[int, int], int] = {}  # (device session, seq) -> log time of its raw batch
+
+
+class Reestimator:
+    """Raw batches and setups in recorded order in, the recomputed estimate messages out (via ``write``)."""
+
+    def __init__(self, write) -> None:
+        self._write = write
+        self._beds: dict[tuple[str, str], _Bed] = {}
+        self.counters = Counters()
+        self.messages = 0
+
+    def bed(self, ward: str, bed: str) -> _Bed:
+        b = self._beds.get((ward, bed))
+        if b is None:
+            b = self._beds[(ward, bed)] = _Bed(ward, bed, self.counters)
+        return b
+
+    @property
+    def beds(self) -> list[str]:
+        return sorted(f"{w}/{b}" for w, b in self._beds)
+
+    def setup(self, ward: str, bed: str, msg: pb.Setup, log_time_ns: int) -> None:
+        b = self.bed(ward, bed)
+        self.flush(b)
+        self._emit(b, b.state.on_setup(msg, via="the recording"), log_time_ns)
+
+    def raw(self, ward: str, bed: str, msg: pb.RawBatch, log_time_ns: int) -> None:
+        b = self.bed(ward, bed)
+        b.waiting.append((msg, log_time_ns))
+        if len(b.waiting) >= ROUND_BATCHES:
+            self.flush(b)
+
+    def flush(self, b: _Bed) -> None:
+        if not b.waiting:
+            return
+        msgs = [m for m, _ in b.waiting]
+        for m, t in b.waiting:
+            for s in m.seq:
+                b.log_time_of[(int(m.device_session), int(s))] = t
+        last_t = b.waiting[-1][1]
+        b.waiting.clear()
+        self._emit(b, b.state.on_raw_batches(msgs), last_t)
+
+    def finish(self) -> None:
+        for b in self._beds.values():
+            self.flush(b)
+
+    def _emit(self, b: _Bed, outputs: list[Output], default_log_time_ns: int) -> None:
+        for out in outputs:
+            if out.stream not in ESTIMATE_STREAMS:
+                continue  # the summaries: the recording holds the live estimator's
+            msg = out.message
+            seq = list(msg.seq)  # type: ignore[attr-defined]
+            key = (int(msg.device_session), int(seq[-1])) if seq else None  # type: ignore[attr-defined]
+            t = b.log_time_of.pop(key, default_log_time_ns) if key is not None else default_log_time_ns
+            for s in seq[:-1]:
+                b.log_time_of.pop((int(msg.device_session), int(s)), None)  # type: ignore[attr-defined]
+            data = out.payload(source=SOURCE, publish_time_ns=out.input_publish_time_ns or t)
+            self._write(keys.bed_stream_key(b.ward, b.state.bed, out.stream), type(msg), data, t)
+            self.messages += 1
+        if len(b.log_time_of) > 4 * ROUND_BATCHES * 100:  # samples that never got an estimate (no setup yet)
+            b.log_time_of.clear()
+
+
+def _first_setups(files: list[Path]) -> dict[str, pb.Setup]:
+    """Each bed's first setup among the files' ``setup/<bed>`` metadata records."""
+    out: dict[str, pb.Setup] = {}
+    for f in files:
+        for name, data in read_metadata(f):
+            if name.startswith(SETUP_METADATA_PREFIX) and name[len(SETUP_METADATA_PREFIX) :] not in out:
+                out[name[len(SETUP_METADATA_PREFIX) :]] = pb.Setup(
+                    toml=data.get("toml", ""),
+                    sha256=data.get("sha256", ""),
+                    revision=int(data.get("revision", "0") or 0),
+                    origin=data.get("origin", ""),
+                )
+    return out
+
+
+def _ward_of(files: list[Path]) -> str:
+    for f in files:
+        for name, data in read_metadata(f):
+            if name == METADATA_NAME and data.get("ward"):
+                return data["ward"]
+    return ""
+
+
+def reestimate(files: list[Path], out: Path) -> dict:
+    """Recompute the estimates of ``files`` into ``out``; the JSON summary of what was done."""
+    wanted = {Stream.RAW, Stream.SETUP}
+
+    def keep(topic: str) -> bool:
+        try:
+            p = keys.parse_key(topic)
+        except KeyParseError:
+            return False
+        return p.kind == "stream" and p.stream in wanted
+
+    version = model_version()
+    decode_errors = 0
+    with RecordingWriter(out, chunk_duration_s=3600.0, chunk_size_bytes=4 * 1024 * 1024) as w:
+        w.add_metadata(METADATA_NAME, {"model_version": version, "recomputed_from": ",".join(f.name for f in files)})
+
+        def write(key: str, cls, data: bytes, t: int) -> None:
+            w.write(key, cls, data, log_time_ns=t, publish_time_ns=t)
+
+        r = Reestimator(write)
+        ward = _ward_of(files)
+        first_setups = _first_setups(files)
+        seeded = False
+        for m in unique(read_messages(files, topic_filter=keep)):
+            p = keys.parse_key(m.topic)
+            if not seeded:
+                seeded = True
+                for bed, setup in first_setups.items():
+                    r.setup(ward or p.ward, bed, setup, m.log_time_ns)
+            try:
+                msg = m.decode()
+            except DecodeError:
+                decode_errors += 1
+                continue
+            assert p.bed is not None
+            if p.stream == Stream.SETUP:
+                r.setup(p.ward, p.bed, msg, m.log_time_ns)
+            else:
+                r.raw(p.ward, p.bed, msg, m.log_time_ns)
+        r.finish()
+    return {
+        "model_version": version,
+        "beds": r.beds,
+        "messages": r.messages,
+        "decode_errors": decode_errors,
+        "chain_errors": r.counters.get("chain_errors"),
+    }
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m musclemon.estimator.reestimate", description=__doc__.splitlines()[0])
+    p.add_argument("files", nargs="+", metavar="FILE.mcap")
+    p.add_argument("--out", required=True, metavar="E.mcap", help="where the recomputed estimates go (a new file)")
+    args = p.parse_args(argv)
+    try:
+        summary = reestimate([Path(f) for f in args.files], Path(args.out))
+    except MusclemonError as exc:
+        print(f"musclemon re-estimation: {exc}", file=sys.stderr)
+        return 1
+    print(json.dumps(summary), flush=True)
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

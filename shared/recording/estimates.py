@@ -1,0 +1,154 @@
+"""Reading a recording with its estimates, whatever the policy it was recorded with.
+
+:func:`read_with_estimates` is :func:`musclemon.recording.read_messages` plus the estimates a ``recompute``
+file left out (docs/adr/0091-recording-policy.md): they are recomputed from the file's raw batches and
+setups by the estimator's own bed path, run as ``python -m musclemon.estimator.reestimate`` (shared code
+does not import a service), and merged by log time with what the file holds. ``report``, ``compare`` and
+``replay`` read through it, so they get the same data from a ``full`` and a ``recompute`` file.
+
+Each recomputation is announced (``notify``) with the model version it used; when the file was recorded
+with another model version, the notice says so: the recomputed estimates may then differ from those the
+ward saw live.
+"""
+
+from __future__ import annotations
+
+import heapq
+import importlib.util
+import json
+import subprocess
+import sys
+import tempfile
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from musclemon import keys
+from musclemon.errors import KeyParseError, RecordingError
+from musclemon.recording.policy import EstimatePolicy, omitted_streams, policy_of
+from musclemon.recording.reader import RecordedMessage, TopicFilter, overview, read_messages, read_metadata
+from musclemon.recording.writer import METADATA_NAME
+
+REESTIMATOR = "musclemon.estimator.reestimate"
+"""The module that recomputes estimates (the estimator's bed path, run in a process of its own)."""
+
+
+@dataclass
+class Recomputation:
+    """What one recomputation did: the files, the model version used and those the files name."""
+
+    files: list[Path]
+    model_version: str
+    recorded_model_versions: dict[str, str] = field(default_factory=dict)  # file name -> its metadata's version
+    messages: int = 0
+    beds: list[str] = field(default_factory=list)
+
+    @property
+    def mismatched(self) -> dict[str, str]:
+        """Files recorded with another model version than the one used (file name -> recorded version)."""
+        return {f: v for f, v in self.recorded_model_versions.items() if v != self.model_version}
+
+    def notice(self) -> str:
+        names = ", ".join(f.name for f in self.files)
+        text = (
+            f"estimates of {names} recomputed (recording policy {EstimatePolicy.RECOMPUTE.value}) with model version"
+            f" {self.model_version}: {self.messages} messages for bed(s) {', '.join(self.beds) or 'none'}"
+        )
+        for f, v in self.mismatched.items():
+            text += (
+                f"; WARNING: {f} was recorded with model version {v or 'unknown'}, not {self.model_version}:"
+                " the recomputed estimates may differ from those shown live"
+            )
+        return text
+
+
+def _stderr(text: str) -> None:
+    print(f"musclemon: {text}", file=sys.stderr, flush=True)
+
+
+def _paths(paths: str | Path | Iterable[str | Path]) -> list[Path]:
+    return [Path(paths)] if isinstance(paths, (str, Path)) else [Path(p) for p in paths]
+
+
+def files_to_recompute(paths: list[Path], topic_filter: TopicFilter | None = None) -> list[Path]:
+    """The files whose policy left out estimates that ``topic_filter`` would keep."""
+    out = []
+    for p in paths:
+        omitted = omitted_streams(policy_of(read_metadata(p), path=p))
+        if not omitted:
+            continue
+        if topic_filter is None:
+            out.append(p)
+            continue
+        wanted = False
+        for topic in overview(p)[2]:
+            try:
+                parsed = keys.parse_key(topic)
+            except KeyParseError:
+                continue
+            if parsed.kind == "stream" and parsed.stream == keys.Stream.RAW and parsed.bed is not None:
+                wanted = wanted or any(topic_filter(keys.bed_stream_key(parsed.ward, parsed.bed, s)) for s in omitted)
+        if wanted:
+            out.append(p)
+    return out
+
+
+def recompute(files: list[Path], out: Path) -> Recomputation:
+    """Recompute the estimates of ``files`` into the new file ``out`` (:class:`RecordingError` if impossible)."""
+    if importlib.util.find_spec(REESTIMATOR) is None:
+        raise RecordingError(
+            f"{', '.join(str(f) for f in files)}: the recording policy left the estimates out and the estimator"
+            f" ({REESTIMATOR}) is not installed here to recompute them"
+        )
+    cmd = [sys.executable, "-m", REESTIMATOR, *map(str, files), "--out", str(out)]
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    if done.returncode != 0:
+        why = (done.stderr.strip() or done.stdout.strip())[-2000:]
+        raise RecordingError(f"recomputing the estimates of {', '.join(map(str, files))} failed: {why}")
+    summary = json.loads(done.stdout.strip().splitlines()[-1])
+    recorded = {}
+    for f in files:
+        meta = next((d for n, d in read_metadata(f) if n == METADATA_NAME), {})
+        recorded[f.name] = meta.get("model_version", "")
+    return Recomputation(
+        files=list(files),
+        model_version=str(summary["model_version"]),
+        recorded_model_versions=recorded,
+        messages=int(summary["messages"]),
+        beds=list(summary["beds"]),
+    )
+
+
+def read_with_estimates(
+    paths: str | Path | Iterable[str | Path],
+    *,
+    topic_filter: TopicFilter | None = None,
+    recover: bool | None = None,
+    notify: Callable[[str], None] | None = _stderr,
+    recomputed: list[Recomputation] | None = None,
+) -> Iterator[RecordedMessage]:
+    """Messages of ``paths`` merged by log time, as :func:`read_messages`, with the estimates a file's
+    policy left out recomputed and merged in.
+
+    Parameters
+    ----------
+    notify
+        Called with one line per recomputation (model version used; a mismatch with the file's); None: silent.
+    recomputed
+        If given, each :class:`Recomputation` is appended to it (for callers that show it their own way).
+    """
+    ps = _paths(paths)
+    todo = files_to_recompute(ps, topic_filter)
+    if not todo:
+        yield from read_messages(ps, topic_filter=topic_filter, recover=recover)
+        return
+    with tempfile.TemporaryDirectory(prefix="musclemon-estimates-") as d:
+        out = Path(d) / "recomputed.mcap"
+        rc = recompute(todo, out)
+        if recomputed is not None:
+            recomputed.append(rc)
+        if notify is not None:
+            notify(rc.notice())
+        stored = read_messages(ps, topic_filter=topic_filter, recover=recover)
+        extra = read_messages(out, topic_filter=topic_filter)
+        yield from heapq.merge(stored, extra, key=lambda m: m.log_time_ns)
