@@ -88,6 +88,7 @@ class RecordingInfo:
     readable_bytes: int = 0
     message_count: int = 0
     topics: dict[str, tuple[str, int]] = field(default_factory=dict)  # topic -> (schema name, messages)
+    topic_bytes: dict[str, int] = field(default_factory=dict)  # topic -> message payload bytes (uncompressed)
     start_log_time_ns: int | None = None
     end_log_time_ns: int | None = None
     metadata: list[tuple[str, dict[str, str]]] = field(default_factory=list)
@@ -293,6 +294,7 @@ def scan(path: str | Path) -> RecordingInfo:
                 if ch is None:
                     continue
                 counts[ch[0]] = counts.get(ch[0], 0) + 1
+                info.topic_bytes[ch[0]] = info.topic_bytes.get(ch[0], 0) + len(rec.data)
                 info.message_count += 1
                 t = rec.log_time
                 info.start_log_time_ns = t if info.start_log_time_ns is None else min(t, info.start_log_time_ns)

@@ -8,9 +8,12 @@
    SIGTERM and its file is read back. *Zero loss* means every batch_seq is in the file, in order, and
    the file holds no gap event. The figures are the rate the logger received at (first to last log
    time), MB/s of payload, and the bus-to-file latency (log time − publish time) median and p99.
+   Each rate runs once per recording policy (``--policies``, the logger's ``--record-estimates``).
 3. **Bytes per bed-hour**: one bed's streams at the acquisition's 80 Hz in batches of 8 (raw,
-   kinematics, muscles with 7 series, a status per second), written for ``--bed-seconds`` and scaled
-   to one hour. Values carry full-mantissa noise, as model outputs do, so zstd is not flattered.
+   kinematics, muscles with 7 series, a status per second, a repetition summary every 5 s, the setup),
+   written for ``--bed-seconds`` and scaled to one hour, once per encoding of :data:`CANDIDATES` in the
+   same run (the two logger policies and three measured alternatives). Values carry full-mantissa noise,
+   as model outputs do, so zstd is not flattered.
 """
 
 from __future__ import annotations
@@ -33,6 +36,7 @@ import numpy as np
 from musclemon import keys
 from musclemon._version import __version__
 from musclemon.contract import topic_for_key
+from musclemon.messages import batches as batches_mod
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.messages.batches import MUSCLE_QUANTITIES
@@ -93,7 +97,7 @@ def _zenoh_conf(listen: list[str], connect: list[str]):
     return c
 
 
-def _logger_cmd(out: Path, port: int) -> list[str]:
+def _logger_cmd(out: Path, port: int, policy: str = "full") -> list[str]:
     exe = Path(sys.executable).with_name("musclemon")
     base = [str(exe)] if exe.exists() else [sys.executable, "-m", "musclemon.cli"]
     return [
@@ -104,6 +108,8 @@ def _logger_cmd(out: Path, port: int) -> list[str]:
         "--ward",
         WARD,
         "--no-resume",
+        "--record-estimates",
+        policy,
         "--connect",
         f"tcp/127.0.0.1:{port}",
         "--listen",
@@ -111,7 +117,7 @@ def _logger_cmd(out: Path, port: int) -> list[str]:
     ]
 
 
-def bench_logger_rate(rate_hz: float | None, seconds: float, tmp: Path) -> dict:
+def bench_logger_rate(rate_hz: float | None, seconds: float, tmp: Path, policy: str = "full") -> dict:
     """Publish at ``rate_hz`` (None: as fast as possible) for ``seconds``; read the logger's file back."""
     import zenoh
     import zenoh.ext as zext
@@ -122,7 +128,11 @@ def bench_logger_rate(rate_hz: float | None, seconds: float, tmp: Path) -> dict:
     payloads = [raw_payload(i) for i in range(2000)]
     with zenoh.open(_zenoh_conf([f"tcp/127.0.0.1:{port}"], [])) as session:
         proc = subprocess.Popen(
-            _logger_cmd(out, port), stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
+            _logger_cmd(out, port, policy),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
+            text=True,
+            start_new_session=True,
         )
         try:
             assert proc.stdout is not None
@@ -212,6 +222,7 @@ def bench_logger_rate(rate_hz: float | None, seconds: float, tmp: Path) -> dict:
     span = (max(log_times) - min(log_times)) / 1e9 if len(log_times) > 1 else float("nan")
     lat_ms = np.array(lat) / 1e6 if lat else np.array([np.nan])
     return {
+        "policy": policy,
         "target_msg_per_s": rate_hz,
         "published": n,
         "publish_msg_per_s": n / pub_s,
@@ -227,75 +238,177 @@ def bench_logger_rate(rate_hz: float | None, seconds: float, tmp: Path) -> dict:
     }
 
 
+CANDIDATES: dict[str, str] = {
+    "full": "every stream, estimates in float64 at 80 Hz (policy full: what loggers wrote before)",
+    "float32": "estimates rounded to float32 (in their double fields: zstd gets the zero low bits)",
+    "decimated": "estimates at 10 Hz (1 sample of each 8-sample batch), float64",
+    "decimated+float32": "estimates at 10 Hz, rounded to float32",
+    "recompute": "estimates left out, recomputed on reading (policy recompute, the default)",
+}
+"""The encodings measured side by side; ``full`` and ``recompute`` are policies of the logger
+(musclemon.recording.policy), the others are measured only (docs/adr/0091-recording-policy.md)."""
+
+
+def _as_float32(msg, fields) -> None:
+    for q in fields:
+        values = np.asarray(getattr(msg, q), dtype=float).astype(np.float32).astype(float)
+        msg.ClearField(q)
+        getattr(msg, q).extend(values.tolist())
+
+
+def _decimated(msg, per_sample, per_muscle, n: int, keep: int):
+    """The batch with only sample ``keep`` of its n (per-muscle fields muscle-major, as the .proto says)."""
+    out = type(msg)()
+    out.CopyFrom(msg)
+    for q in per_sample:
+        vals = list(getattr(msg, q))
+        out.ClearField(q)
+        getattr(out, q).append(vals[keep])
+    for q in per_muscle:
+        vals = list(getattr(msg, q))
+        out.ClearField(q)
+        getattr(out, q).extend(vals[m * n + keep] for m in range(len(vals) // n))
+    return out
+
+
 def bench_bytes_per_bed_hour(seconds: float, tmp: Path) -> dict:
+    """MCAP bytes per bed-hour of one bed at 80 Hz for each encoding of :data:`CANDIDATES`, in one run."""
+    from musclemon.recording.policy import EstimatePolicy, records_key
+
     rng = np.random.default_rng(1)
-    p = tmp / "bed.mcap"
     rate, n = 80.0, 8
     batches = int(seconds * rate / n)
     t0 = 1_797_000_000_000_000_000
-    per_stream: dict[str, int] = {}
-    with RecordingWriter(p) as w:
-        for b in range(batches):
-            seq = list(range(b * n, b * n + n))
-            tdev = [int(s / rate * 1e9) for s in seq]
-            thost = [t0 + t for t in tdev]
-            t_log = thost[-1] + 2_000_000
-            raw = raw_payload(b, rng=rng)
-            w.write(keys.raw_key(WARD, "1"), pb.RawBatch, raw, log_time_ns=t_log, publish_time_ns=t_log)
-            noise = lambda: (rng.standard_normal(n) * 0.1 + 1.0).tolist()  # noqa: E731
-            kin = pb.KinematicsBatch(
-                header=codec.make_header(pb.KinematicsBatch, ward=WARD, bed="1", source="estimator/b", batch_seq=b),
-                device_session=1,
-                seq=seq,
-                t_device_ns=tdev,
-                t_host_ns=thost,
-                theta_rad=noise(),
-                omega_rad_s=noise(),
-                alpha_rad_s2=noise(),
-                band_length_m=noise(),
-                band_rate_m_s=noise(),
-                rope_force_n=noise(),
-                rope_power_w=noise(),
-                flags=[0] * n,
+    writers = {c: RecordingWriter(tmp / f"bed-{c}.mcap") for c in CANDIDATES}
+    per_stream: dict[str, dict[str, int]] = {c: {} for c in CANDIDATES}
+    kin_fields = list(batches_mod.KINEMATICS_QUANTITIES)
+    mus_fields = [*MUSCLE_QUANTITIES, "moment_residual_nm"]
+    kin_per_sample = ["seq", "t_device_ns", "t_host_ns", *batches_mod.KINEMATICS_QUANTITIES, "flags"]
+    mus_per_sample = ["seq", "t_device_ns", "t_host_ns", "solver_status", "moment_residual_nm", "flags"]
+
+    def put(c: str, key: str, msg, t: int) -> None:
+        if c in ("full", "recompute") and not records_key(EstimatePolicy(c), key):
+            return  # the logger's own decision (musclemon.recording.policy)
+        data = codec.encode(msg)
+        stream = key.rsplit("/", 1)[-1]
+        per_stream[c][stream] = per_stream[c].get(stream, 0) + len(data)
+        writers[c].write(key, type(msg), data, log_time_ns=t, publish_time_ns=t)
+
+    setup = pb.Setup(
+        header=codec.make_header(pb.Setup, ward=WARD, bed="1", source="acquisition/bench"), toml="x" * 1100, revision=1
+    )
+    for c in CANDIDATES:
+        put(c, keys.setup_key(WARD, "1"), setup, t0)
+    for b in range(batches):
+        seq = list(range(b * n, b * n + n))
+        tdev = [int(s / rate * 1e9) for s in seq]
+        thost = [t0 + t for t in tdev]
+        t_log = thost[-1] + 2_000_000
+        raw = pb.RawBatch.FromString(raw_payload(b, rng=rng))
+        noise = lambda: (rng.standard_normal(n) * 0.1 + 1.0).tolist()  # noqa: E731
+        kin = pb.KinematicsBatch(
+            header=codec.make_header(pb.KinematicsBatch, ward=WARD, bed="1", source="estimator/b", batch_seq=b),
+            device_session=1,
+            seq=seq,
+            t_device_ns=tdev,
+            t_host_ns=thost,
+            theta_rad=noise(),
+            omega_rad_s=noise(),
+            alpha_rad_s2=noise(),
+            band_length_m=noise(),
+            band_rate_m_s=noise(),
+            rope_force_n=noise(),
+            rope_power_w=noise(),
+            flags=[0] * n,
+        )
+        mus = pb.MuscleBatch(
+            header=codec.make_header(pb.MuscleBatch, ward=WARD, bed="1", source="estimator/b", batch_seq=b),
+            device_session=1,
+            seq=seq,
+            t_device_ns=tdev,
+            t_host_ns=thost,
+            solver_status=[1] * n,
+            moment_residual_nm=noise(),
+            flags=[0] * n,
+        )
+        mus.muscle_names.extend(MUSCLES)
+        for q in MUSCLE_QUANTITIES:  # muscle-major, len(MUSCLES) × n values each
+            for _ in MUSCLES:
+                getattr(mus, q).extend(noise())
+        kin32, mus32 = pb.KinematicsBatch(), pb.MuscleBatch()
+        kin32.CopyFrom(kin)
+        mus32.CopyFrom(mus)
+        _as_float32(kin32, kin_fields)
+        _as_float32(mus32, mus_fields)
+        kin_d = _decimated(kin, kin_per_sample, [], n, n - 1)
+        mus_d = _decimated(mus, mus_per_sample, MUSCLE_QUANTITIES, n, n - 1)
+        kin_d32 = _decimated(kin32, kin_per_sample, [], n, n - 1)
+        mus_d32 = _decimated(mus32, mus_per_sample, MUSCLE_QUANTITIES, n, n - 1)
+        estimates = {
+            "full": (kin, mus),
+            "recompute": (kin, mus),
+            "float32": (kin32, mus32),
+            "decimated": (kin_d, mus_d),
+            "decimated+float32": (kin_d32, mus_d32),
+        }
+        for c, (k, m) in estimates.items():
+            put(c, keys.raw_key(WARD, "1"), raw, t_log)
+            put(c, keys.kinematics_key(WARD, "1"), k, t_log + 3_000_000)
+            put(c, keys.muscles_key(WARD, "1"), m, t_log + 3_000_000)
+        if b % 10 == 0:
+            st = pb.Status(
+                header=codec.make_header(pb.Status, ward=WARD, bed="1", source="estimator/b"),
+                service="estimator",
+                instance="b",
+                text="serving",
             )
-            mus = pb.MuscleBatch(
-                header=codec.make_header(pb.MuscleBatch, ward=WARD, bed="1", source="estimator/b", batch_seq=b),
-                device_session=1,
-                seq=seq,
-                t_device_ns=tdev,
-                t_host_ns=thost,
-                solver_status=[1] * n,
-                moment_residual_nm=noise(),
-                flags=[0] * n,
-            )
-            mus.muscle_names.extend(MUSCLES)
-            for q in MUSCLE_QUANTITIES:  # muscle-major, len(MUSCLES) × n values each
-                for _ in MUSCLES:
-                    getattr(mus, q).extend(noise())
-            for key, msg in ((keys.kinematics_key(WARD, "1"), kin), (keys.muscles_key(WARD, "1"), mus)):
-                data = codec.encode(msg)
-                per_stream[key.rsplit("/", 1)[-1]] = per_stream.get(key.rsplit("/", 1)[-1], 0) + len(data)
-                w.write(key, type(msg), data, log_time_ns=t_log + 3_000_000, publish_time_ns=t_log + 3_000_000)
-            per_stream["raw"] = per_stream.get("raw", 0) + len(raw)
-            if b % 10 == 0:
-                st = pb.Status(
-                    header=codec.make_header(pb.Status, ward=WARD, bed="1", source="estimator/b"),
-                    service="estimator",
-                    instance="b",
-                    text="serving",
-                )
-                st.counters.update({"samples_in": b * n, "batches_in": b})
-                w.write_message(keys.bed_status_key(WARD, "1", "estimator"), st, log_time_ns=t_log + 4_000_000)
-    size = p.stat().st_size
-    payload = sum(per_stream.values())
-    return {
-        "seconds_written": seconds,
-        "file_bytes": size,
-        "mb_per_bed_hour": size * 3600 / seconds / 1e6,
-        "payload_mb_per_bed_hour": payload * 3600 / seconds / 1e6,
-        "compression_ratio": payload / size,
-        "payload_share": {k: v / payload for k, v in per_stream.items()},
-    }
+            st.counters.update({"samples_in": b * n, "batches_in": b})
+            for c in CANDIDATES:
+                put(c, keys.bed_status_key(WARD, "1", "estimator"), st, t_log + 4_000_000)
+        if b % 50 == 49:  # a repetition every 5 s, with the rope's and each muscle's Table 2 columns
+            rep = pb.Summary(header=codec.make_header(pb.Summary, ward=WARD, bed="1", source="estimator/b"))
+            rep.repetition.rep_index = b // 50
+            for name in ("rope", *MUSCLES):
+                rep.repetition.loads.add(name=name, work_j=rng.standard_normal(), mean_force_n=rng.standard_normal())
+            for c in CANDIDATES:
+                put(c, keys.summary_key(WARD, "1"), rep, t_log + 4_000_000)
+    out: dict[str, dict] = {}
+    for c, w in writers.items():
+        w.close()
+        size = w.path.stat().st_size
+        payload = sum(per_stream[c].values())
+        out[c] = {
+            "what": CANDIDATES[c],
+            "policy": c in ("full", "recompute"),
+            "seconds_written": seconds,
+            "file_bytes": size,
+            "mb_per_bed_hour": size * 3600 / seconds / 1e6,
+            "payload_mb_per_bed_hour": payload * 3600 / seconds / 1e6,
+            "compression_ratio": payload / size,
+            "payload_share": {k: v / payload for k, v in per_stream[c].items()},
+        }
+    return out
+
+
+def _print_bed_hour(bed: dict) -> None:
+    print("| encoding | logger policy | MB per bed-hour (MCAP) | payload MB | zstd ratio | payload shares |")
+    print("|---|---|---|---|---|---|")
+    for c, r in bed.items():
+        shares = ", ".join(f"{k} {v * 100:.1f}%" for k, v in sorted(r["payload_share"].items(), key=lambda kv: -kv[1]))
+        print(
+            f"| {c} | {'yes' if r['policy'] else 'no (measured only)'} | {r['mb_per_bed_hour']:.1f} | "
+            f"{r['payload_mb_per_bed_hour']:.1f} | {r['compression_ratio']:.2f} | {shares} |"
+        )
+
+
+def _cpu_model() -> str:
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -305,12 +418,17 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=5.0, help="seconds per rate (default 5)")
     p.add_argument("--repeat", type=int, default=3, help="runs per rate; the median run is reported")
     p.add_argument("--bed-seconds", type=float, default=120.0, help="seconds of one bed for bytes per bed-hour")
+    p.add_argument(
+        "--policies",
+        default="full,recompute",
+        help="logger recording policies (--record-estimates) to run the rates with, comma separated",
+    )
     p.add_argument("--json", default=None, metavar="FILE", help="write all results as JSON")
     args = p.parse_args(argv)
 
     print(
         f"musclemon {__version__}, eclipse-zenoh {importlib.metadata.version('eclipse-zenoh')}, "
-        f"python {platform.python_version()}, {platform.machine()}, {os.cpu_count()} cores,"
+        f"python {platform.python_version()}, {platform.machine()}, {_cpu_model()}, {os.cpu_count()} cores,"
         f" load average {os.getloadavg()[0]:.2f}"
     )
     results: dict = {"command": "musclemon bench logger " + " ".join(argv or sys.argv[1:])}
@@ -323,30 +441,32 @@ def main(argv: list[str] | None = None) -> int:
         if args.max:
             rates.append(None)
         results["logger"] = []
-        print("| target msg/s | published msg/s | logger msg/s (median) | MB/s | lost | gaps | latency p50/p99 ms |")
-        print("|---|---|---|---|---|---|---|")
-        for r in rates:
-            runs = [bench_logger_rate(r, args.seconds, tmp) for _ in range(args.repeat)]
-            runs.sort(key=lambda x: x["logger_msg_per_s"])
-            med = runs[len(runs) // 2]
-            results["logger"].append({"target": r, "runs": runs})
-            lost = max(x["lost"] for x in runs)
-            gaps = max(x["gap_events"] for x in runs)
-            order = all(x["in_order"] for x in runs)
-            print(
-                f"| {'max' if r is None else f'{r:.0f}'} | {med['publish_msg_per_s']:.0f} | "
-                f"{med['logger_msg_per_s']:.0f} | {med['logger_mb_per_s']:.2f} | {lost} (worst of {len(runs)}) | "
-                f"{gaps} | {med['latency_ms_p50']:.2f} / {med['latency_ms_p99']:.2f} |"
-                + ("" if order else " OUT OF ORDER")
-            )
+        policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+        print(
+            "| policy | target msg/s | published msg/s | logger msg/s (median) | MB/s | lost | gaps |"
+            " latency p50/p99 ms |"
+        )
+        print("|---|---|---|---|---|---|---|---|")
+        for policy in policies:
+            for r in rates:
+                runs = [bench_logger_rate(r, args.seconds, tmp, policy) for _ in range(args.repeat)]
+                runs.sort(key=lambda x: x["logger_msg_per_s"])
+                med = runs[len(runs) // 2]
+                results["logger"].append({"policy": policy, "target": r, "runs": runs})
+                lost = max(x["lost"] for x in runs)
+                gaps = max(x["gap_events"] for x in runs)
+                order = all(x["in_order"] for x in runs)
+                print(
+                    f"| {policy} | {'max' if r is None else f'{r:.0f}'} | {med['publish_msg_per_s']:.0f} | "
+                    f"{med['logger_msg_per_s']:.0f} | {med['logger_mb_per_s']:.2f} | {lost} (worst of {len(runs)}) | "
+                    f"{gaps} | {med['latency_ms_p50']:.2f} / {med['latency_ms_p99']:.2f} |"
+                    + ("" if order else " OUT OF ORDER"),
+                    flush=True,
+                )
         bed = bench_bytes_per_bed_hour(args.bed_seconds, tmp)
         results["bed_hour"] = bed
-        print(
-            f"one bed, 80 Hz, all streams: {bed['mb_per_bed_hour']:.1f} MB per bed-hour in MCAP "
-            f"(payload {bed['payload_mb_per_bed_hour']:.1f} MB, zstd ratio {bed['compression_ratio']:.2f}; "
-            + ", ".join(f"{k} {v * 100:.0f}%" for k, v in bed["payload_share"].items())
-            + ")"
-        )
+        print(f"one bed at 80 Hz for {args.bed_seconds:g} s, scaled to an hour, each encoding in the same run:")
+        _print_bed_hour(bed)
     print(f"load average at the end {os.getloadavg()[0]:.2f} (other processes on the machine disturb timing)")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1, default=str))

@@ -12,14 +12,16 @@ import sys
 from datetime import UTC, datetime
 from pathlib import Path
 
-from musclemon.errors import MusclemonError
-from musclemon.recording import recover, scan
+from musclemon import keys
+from musclemon.errors import KeyParseError, MusclemonError
+from musclemon.recording import METADATA_NAME, recover, scan
+from musclemon.recording.policy import POLICY_KEY
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="musclemon mcap", description="inspect and recover MCAP recordings")
     sub = p.add_subparsers(dest="cmd", required=True)
-    i = sub.add_parser("info", help="topics, message counts, times, metadata; finished or torn")
+    i = sub.add_parser("info", help="topics, message counts, each stream's share of the bytes, times, metadata")
     i.add_argument("files", nargs="+", metavar="FILE.mcap")
     i.add_argument("--metadata", action="store_true", help="print every metadata value (setups in full)")
     r = sub.add_parser("recover", help="write a finished copy of a torn file (its writer was killed)")
@@ -32,6 +34,23 @@ def _utc(ns: int | None) -> str:
     if ns is None:
         return "-"
     return datetime.fromtimestamp(ns / 1e9, tz=UTC).isoformat(timespec="milliseconds")
+
+
+def _share(part: int, total: int) -> str:
+    return f"{100.0 * part / total:5.1f} %" if total else "    - %"
+
+
+def stream_bytes(topic_bytes: dict[str, int]) -> dict[str, int]:
+    """Payload bytes per stream kind (raw, muscles, bed status, ...), summed over beds and services."""
+    out: dict[str, int] = {}
+    for topic, b in topic_bytes.items():
+        try:
+            p = keys.parse_key(topic)
+            name = p.stream.value if p.kind == "stream" and p.stream is not None else p.kind
+        except KeyParseError:
+            name = "other"
+        out[name] = out.get(name, 0) + b
+    return out
 
 
 def _info(path: Path, full_metadata: bool) -> None:
@@ -52,9 +71,19 @@ def _info(path: Path, full_metadata: bool) -> None:
     )
     if info.complete:
         print(f"  chunks   {info.chunk_count}")
-    print(f"  topics   {len(info.topics)}")
+    total = sum(info.topic_bytes.values())
+    print(f"  topics   {len(info.topics)} (messages, payload bytes and share of all payload bytes)")
     for topic, (schema, n) in sorted(info.topics.items()):
-        print(f"    {n:9d}  {topic}  [{schema}]")
+        b = info.topic_bytes.get(topic, 0)
+        print(f"    {n:9d}  {b:12d} B {_share(b, total)}  {topic}  [{schema}]")
+    print(f"  streams  (payload {total} B; the file's {info.file_bytes} B are these after zstd)")
+    for stream, b in sorted(stream_bytes(info.topic_bytes).items(), key=lambda kv: -kv[1]):
+        print(f"    {_share(b, total)}  {b:12d} B  {stream}")
+    policy = next((d.get(POLICY_KEY) for n, d in info.metadata if n == METADATA_NAME and POLICY_KEY in d), None)
+    print(
+        f"  policy   {policy or 'not named (full)'}"
+        + (" (estimates recomputed on reading)" if policy == "recompute" else "")
+    )
     print(f"  metadata {len(info.metadata)}")
     for name, data in info.metadata:
         if full_metadata:
