@@ -390,6 +390,65 @@ def bench_bytes_per_bed_hour(seconds: float, tmp: Path) -> dict:
     return out
 
 
+def bench_recompute_cost(seconds: float, tmp: Path) -> dict:
+    """Wall and CPU seconds a reader spends recomputing the estimates of one bed's ``seconds`` of a
+    ``recompute`` recording (a simulated patient on the example setup), scaled to one bed-hour."""
+    import hashlib
+    import resource
+    from importlib.resources import files
+
+    from musclemon.bedsetup import parse_setup
+    from musclemon.recording import METADATA_NAME
+    from musclemon.recording.estimates import recompute
+    from musclemon.recording.policy import EstimatePolicy, policy_metadata
+    from musclemon.tools.bench_estimator import simulated_forces
+
+    try:
+        text = (files("musclemon") / "data" / "bed.toml").read_text()
+    except Exception:
+        text = (Path(__file__).resolve().parents[2] / "examples" / "bed.toml").read_text()
+    rate, n = 80.0, 8
+    force = simulated_forces(parse_setup(text), int(seconds * rate) + n, rate)[0]
+    p = tmp / "recompute-cost.mcap"
+    t0 = 1_797_000_000_000_000_000
+    with RecordingWriter(p) as w:
+        w.add_metadata(METADATA_NAME, {"ward": WARD, **policy_metadata(EstimatePolicy.RECOMPUTE)})
+        sha = hashlib.sha256(text.encode()).hexdigest()
+        setup = pb.Setup(header=codec.make_header(pb.Setup, ward=WARD, bed="1"), toml=text, sha256=sha, revision=1)
+        w.write_message(keys.setup_key(WARD, "1"), setup, log_time_ns=t0)
+        for b in range(int(seconds * rate / n)):
+            seq = list(range(b * n, b * n + n))
+            tdev = [round(s * 1e9 / rate) for s in seq]
+            msg = pb.RawBatch(
+                header=codec.make_header(pb.RawBatch, ward=WARD, bed="1", source="acquisition/bench", batch_seq=b),
+                nominal_rate_hz=rate,
+                device_session=1,
+                seq=seq,
+                t_device_ns=tdev,
+                t_host_ns=[t0 + t for t in tdev],
+                adc_counts=[0] * n,
+                force_n=force[b * n : b * n + n].tolist(),
+                flags=[0] * n,
+            )
+            t = t0 + tdev[-1] + 2_000_000
+            w.write_message(keys.raw_key(WARD, "1"), msg, log_time_ns=t)
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    a = time.perf_counter()
+    rc = recompute([p], tmp / "recomputed.mcap")
+    wall = time.perf_counter() - a
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+    return {
+        "seconds_recorded": seconds,
+        "messages": rc.messages,
+        "wall_s": wall,
+        "cpu_s": cpu,
+        "wall_s_per_bed_hour": wall * 3600 / seconds,
+        "cpu_s_per_bed_hour": cpu * 3600 / seconds,
+        "model_version": rc.model_version,
+    }
+
+
 def _print_bed_hour(bed: dict) -> None:
     print("| encoding | logger policy | MB per bed-hour (MCAP) | payload MB | zstd ratio | payload shares |")
     print("|---|---|---|---|---|---|")
@@ -418,6 +477,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seconds", type=float, default=5.0, help="seconds per rate (default 5)")
     p.add_argument("--repeat", type=int, default=3, help="runs per rate; the median run is reported")
     p.add_argument("--bed-seconds", type=float, default=120.0, help="seconds of one bed for bytes per bed-hour")
+    p.add_argument(
+        "--recompute-seconds", type=float, default=120.0, help="seconds of one bed for the cost of recomputing"
+    )
     p.add_argument(
         "--policies",
         default="full,recompute",
@@ -467,6 +529,13 @@ def main(argv: list[str] | None = None) -> int:
         results["bed_hour"] = bed
         print(f"one bed at 80 Hz for {args.bed_seconds:g} s, scaled to an hour, each encoding in the same run:")
         _print_bed_hour(bed)
+        cost = bench_recompute_cost(args.recompute_seconds, tmp)
+        results["recompute_cost"] = cost
+        print(
+            f"reading a recompute file: {cost['messages']} estimate messages of {args.recompute_seconds:g} s recomputed"
+            f" in {cost['wall_s']:.1f} s ({cost['cpu_s']:.1f} s CPU): {cost['wall_s_per_bed_hour']:.0f} s"
+            f" ({cost['cpu_s_per_bed_hour']:.0f} s CPU) per bed-hour, model version {cost['model_version']}"
+        )
     print(f"load average at the end {os.getloadavg()[0]:.2f} (other processes on the machine disturb timing)")
     if args.json:
         Path(args.json).write_text(json.dumps(results, indent=1, default=str))
