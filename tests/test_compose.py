@@ -183,6 +183,8 @@ def test_the_compose_ward_runs_as_processes(tmp_path, where):
 
     made = subprocess.run(pki_run.argv, capture_output=True, text=True, timeout=60)
     assert made.returncode == 0, made.stderr
+    # the estimates in the file are this test's sign that the estimator serves every bed
+    services["logger"].argv += ["--record-estimates", "full"]
     mcap_dir = services["logger"].mounts["/var/lib/musclemon/mcap"]
     ward_id = "w1"
     with Ward(list(services)) if where == "netns" else _Loopback() as ward:

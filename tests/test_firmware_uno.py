@@ -377,7 +377,7 @@ def test_emulated_uno_to_acquisition_estimator_and_logger_every_sample_in_mcap(
     out = tmp_path / "rec"
     u = uno(speed=1.0)
     got = _RawWatch(peer_factory(), keys.raw_key(ward, "1"))
-    log = service("logger", "--out", str(out), "--ward", ward, *bus_args)
+    log = service("logger", "--out", str(out), "--ward", ward, "--record-estimates", "full", *bus_args)
     log.wait_line("ready", 30)
     est = service("estimator", "--ward", ward, "--beds", "1", *bus_args)
     est.wait_line("ready", 60)

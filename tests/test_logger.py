@@ -155,7 +155,9 @@ class StatusWatch:
 
 
 def start_logger(service, out: Path, bus_args: list[str], *extra: str):
-    p = service("logger", "--out", str(out), "--ward", WARD, "--status-period-s", "0.2", *extra, *bus_args)
+    """The logger service; recording every stream (``--record-estimates full``) unless ``extra`` names a policy."""
+    policy = [] if "--record-estimates" in extra else ["--record-estimates", "full"]
+    p = service("logger", "--out", str(out), "--ward", WARD, "--status-period-s", "0.2", *policy, *extra, *bus_args)
     p.wait_line("ready", 20)
     return p
 

@@ -117,6 +117,7 @@ def test_cut_cable_router_restart_and_killed_services_lose_nothing(tmp_path):
     assert made.returncode == 0, made.stderr
     rrd = tmp_path / "viewer.rrd"
     services["viewer"].argv += ["--save", str(rrd)]
+    services["logger"].argv += ["--record-estimates", "full"]  # the estimates' publish times are measured here
     rec = Recording(services["logger"].mounts["/var/lib/musclemon/mcap"])
     figures: dict[str, float] = {}
     with Ward(sorted(set(HOSTS.values()))) as ward:

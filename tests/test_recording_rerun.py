@@ -1,4 +1,4 @@
-"""Rerun decodes our MCAP files: `rerun FILE.mcap --save x.rrd`, then read x.rrd back."""
+"""Rerun decodes our MCAP files, under every recording policy: `rerun FILE.mcap --save x.rrd`, then read x.rrd back."""
 
 from __future__ import annotations
 
@@ -7,21 +7,25 @@ import sys
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from musclemon import keys
 from musclemon.messages import batches, codec
 from musclemon.messages import musclemon_pb2 as pb
-from musclemon.recording import RecordingWriter
+from musclemon.recording import METADATA_NAME, RecordingWriter
+from musclemon.recording.policy import EstimatePolicy, policy_metadata, records_key
 from tests.test_recording import raw_batch
 
 
-def test_rerun_decodes_protobuf_channels_field_by_field(tmp_path: Path) -> None:
+@pytest.mark.parametrize("policy", list(EstimatePolicy))
+def test_rerun_decodes_protobuf_channels_field_by_field(tmp_path: Path, policy: EstimatePolicy) -> None:
     import rerun.chunk as rrc
 
     mcap = tmp_path / "session.mcap"
     raw = keys.raw_key("w1", "3")
     mus_key = keys.muscles_key("w1", "3")
     with RecordingWriter(mcap) as w:
+        w.add_metadata(METADATA_NAME, {"ward": "w1", **policy_metadata(policy)})
         # two muscles, two samples: the muscle-major fields of the shape the estimator publishes
         mus = batches.muscle_batch(
             header=codec.make_header(pb.MuscleBatch, ward="w1", bed="3"),
@@ -32,7 +36,8 @@ def test_rerun_decodes_protobuf_channels_field_by_field(tmp_path: Path) -> None:
             moment_residual_nm=np.zeros(2),
             flags=np.zeros(2, np.uint32),
         )
-        w.write_message(mus_key, mus, log_time_ns=10**18)
+        if records_key(policy, mus_key):  # the logger's decision under this policy
+            w.write_message(mus_key, mus, log_time_ns=10**18)
         for i in range(20):
             w.write(
                 raw,
@@ -67,6 +72,9 @@ def test_rerun_decodes_protobuf_channels_field_by_field(tmp_path: Path) -> None:
             rb = ch.to_record_batch()
             column = rb.schema.get_field_index(f"{pb.MuscleBatch.DESCRIPTOR.full_name}:message")
             decoded += rb.column(column).to_pylist()
+    if policy is EstimatePolicy.RECOMPUTE:
+        assert decoded == [], "a recompute file holds no muscle states for Rerun to import"
+        return
     m = decoded[0][0]
     assert m["muscle_names"] == ["BRA", "BRD"], "Rerun must decode the muscle names"
     assert m["force_n"] == [171.93, 172.5, 60.5, 61.0], "Rerun must decode the muscle-major series (BRA, then BRD)"
