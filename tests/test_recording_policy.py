@@ -1,0 +1,223 @@
+"""The ward's recording policy (docs/adr/0091-recording-policy.md): what the file says, and that every reader
+gets the same data from a ``recompute`` file (the default) as from a ``full`` one.
+
+The end-to-end test records one simulated session with a live estimator over real zenoh on loopback into two
+real loggers at once, one per policy, then reads both files back with ``report``, ``compare``, ``replay``
+and ``mcap info``.
+"""
+
+from __future__ import annotations
+
+import re
+import subprocess
+import threading
+from pathlib import Path
+
+import pytest
+
+from musclemon import keys
+from musclemon.errors import RecordingError
+from musclemon.messages import codec
+from musclemon.messages import musclemon_pb2 as pb
+from musclemon.model.version import model_version
+from musclemon.recording import METADATA_NAME, RecordingWriter, read_messages, read_metadata
+from musclemon.recording.estimates import Recomputation, read_with_estimates
+from musclemon.recording.naming import recordings_of
+from musclemon.recording.policy import (
+    DEFAULT_POLICY,
+    OMITTED_KEY,
+    POLICY_KEY,
+    EstimatePolicy,
+    parse_policy,
+    policy_of,
+    records_key,
+)
+from musclemon.recording.reader import scan
+from musclemon.tools import compare as cmp
+from musclemon.tools import report
+from tests.conftest import musclemon_cmd, wait_for
+from tests.test_logger import WARD, StatusWatch, adv_publisher, setup_msg, start_logger
+from tests.test_replay_regression import (
+    BATCH,
+    BED,
+    _estimator,
+    _estimator_available,
+    _LastSeq,
+    _session_batches,
+    _wait_estimator_subscribed,
+)
+
+KIN, MUS, RAW = keys.kinematics_key(WARD, BED), keys.muscles_key(WARD, BED), keys.raw_key(WARD, BED)
+
+
+def test_policy_names_and_what_each_records() -> None:
+    assert DEFAULT_POLICY is EstimatePolicy.RECOMPUTE, "the ward's default leaves the estimates out"
+    assert parse_policy(" Full ") is EstimatePolicy.FULL
+    with pytest.raises(RecordingError, match=r"--record-estimates: unknown recording policy 'half' \(choose full"):
+        parse_policy("half")
+    for key in (RAW, keys.setup_key(WARD, BED), keys.summary_key(WARD, BED), keys.alarm_key(WARD, BED)):
+        assert records_key(EstimatePolicy.RECOMPUTE, key), f"{key} is kept in full by every policy"
+    assert not records_key(EstimatePolicy.RECOMPUTE, KIN) and not records_key(EstimatePolicy.RECOMPUTE, MUS)
+    assert records_key(EstimatePolicy.FULL, KIN) and records_key(EstimatePolicy.FULL, MUS)
+    assert policy_of([]) is EstimatePolicy.FULL, "a file of an older logger names no policy: it holds everything"
+    with pytest.raises(RecordingError, match=r"x.mcap: metadata musclemon.record_estimates: unknown .* 'some'"):
+        policy_of([(METADATA_NAME, {POLICY_KEY: "some"})], path="x.mcap")
+
+
+def _tables(page: str) -> str:
+    """The report's printed numbers: the page without its images, the file names and the files' time spans
+    (two loggers' files begin and end with their own status messages, whatever their policy)."""
+    page = re.sub(r'<img [^>]*src="data:image/png;base64,[^"]*">', "", page)
+    return re.sub(r"<tr><th>(recordings|from|to)</th><td>[^<]*</td></tr>", "", page)
+
+
+def _with_model_version(src: Path, dst: Path, version: str) -> None:
+    """A copy of ``src`` whose metadata names another model version (as another installation records it)."""
+    with RecordingWriter(dst) as w:
+        for name, data in read_metadata(src):
+            w.add_metadata(name, {**data, "model_version": version} if name == METADATA_NAME else data)
+        for m in read_messages(src):
+            cls = pb.RawBatch if m.topic == RAW else type(m.decode())
+            w.write(m.topic, cls, m.data, log_time_ns=m.log_time_ns, publish_time_ns=m.publish_time_ns)
+
+
+@pytest.mark.slow
+def test_every_reader_gets_the_same_data_from_each_policy(service, bus_args, peer_factory, tmp_path) -> None:
+    why = _estimator_available()
+    if why:
+        pytest.skip(why)
+    batches = _session_batches()
+    last_seq = len(batches) * BATCH - 1
+    setup_data = codec.encode(setup_msg(BED))
+    full_dir, default_dir = tmp_path / "full", tmp_path / "default"
+
+    peer = peer_factory()
+    q = peer.declare_queryable(
+        keys.setup_key(WARD, BED), lambda query: query.reply(keys.setup_key(WARD, BED), setup_data)
+    )
+    # both loggers and the estimator before the first sample: the estimator starts fresh with the files
+    log_full = start_logger(service, full_dir, bus_args, "--instance", "f", "--record-estimates", "full")
+    log_default = service("logger", "--out", str(default_dir), "--ward", WARD, "--instance", "d", *bus_args)
+    log_default.wait_line("ready", 20)
+    est = _estimator(service, bus_args)
+    pub = adv_publisher(peer, RAW)
+    watch = _LastSeq(peer)
+    status = StatusWatch(peer)
+    _wait_estimator_subscribed(peer)
+    peer.put(keys.setup_key(WARD, BED), setup_data)
+    for data in batches:
+        pub.put(data)
+    wait_for(lambda: watch.covers(last_seq), 60, what="estimates of the whole session")
+    n_est = watch.counts["kinematics"] + watch.counts["muscles"]
+    assert watch.counts["kinematics"] == len(batches), f"one estimate per raw batch, got {watch.counts}"
+    status.wait_counter("messages_written", len(batches) + n_est, instance="f")
+    status.wait_counter("messages_not_recorded", n_est, instance="d")
+    status.wait_counter("messages_written", len(batches), instance="d")
+    assert log_full.stop() == 0, log_full.output
+    assert log_default.stop() == 0, log_default.output
+    assert est.stop() == 0, est.output
+    pub.undeclare()
+    q.undeclare()
+    watch.close()
+    status.undeclare()
+    (file_f,) = recordings_of(full_dir, WARD)
+    (file_d,) = recordings_of(default_dir, WARD)
+    summaries_f = [m for m in read_messages(file_f) if m.topic == keys.summary_key(WARD, BED)]
+
+    # ---- the policy is in each file's metadata; the default file holds no estimates, every raw sample
+    meta_f = dict(read_metadata(file_f))[METADATA_NAME]
+    meta_d = dict(read_metadata(file_d))[METADATA_NAME]
+    assert (meta_f[POLICY_KEY], meta_f[OMITTED_KEY]) == ("full", "")
+    assert (meta_d[POLICY_KEY], meta_d[OMITTED_KEY]) == ("recompute", "kinematics,muscles")
+    info_d = scan(file_d)
+    assert KIN not in info_d.topics and MUS not in info_d.topics, "the default policy leaves the estimates out"
+    assert summaries_f, "the live estimator completed repetitions"
+    assert info_d.topics[keys.summary_key(WARD, BED)][1] == len(summaries_f), "summaries are kept in full"
+    for f in (file_f, file_d):
+        seqs = [s for m in read_messages(f, topic_filter=RAW.__eq__) for s in m.decode().seq]
+        assert seqs == list(range(last_seq + 1)), f"{f.name}: every raw sample, by sequence number"
+    assert file_d.stat().st_size < file_f.stat().st_size / 3, "the default policy must cost much less"
+
+    # ---- the shared reader: the recomputed estimates are the live ones, and it names the model version
+    notes: list[str] = []
+    done: list[Recomputation] = []
+    recomputed = [m for m in read_with_estimates(file_d, notify=notes.append, recomputed=done) if m.topic in (KIN, MUS)]
+    assert len(recomputed) == n_est and done[0].model_version == model_version() and not done[0].mismatched
+    assert notes == [done[0].notice()] and f"with model version {model_version()}" in notes[0]
+    c = cmp.compare([file_f], [file_d], topics={KIN, MUS, keys.summary_key(WARD, BED), RAW})
+    assert c.equal, cmp.format_comparison(c)
+    assert (
+        {t.topic: t.count_a for t in c.topics}[MUS]
+        == watch.counts["muscles"]
+        == {t.topic: t.count_b for t in c.topics}[MUS]
+    )
+    out = subprocess.run(
+        musclemon_cmd("compare", str(file_f), str(file_d), "--streams", "kinematics,muscles,summary"),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert out.returncode == 0 and "the recordings hold the same data" in out.stdout, out.stdout + out.stderr
+    assert "recomputed (recording policy recompute)" in out.stderr, "compare says the estimates were recomputed"
+
+    # ---- the session report: the same numbers under both policies
+    pages = {}
+    for name, f in (("full", file_f), ("default", file_d)):
+        html_path = tmp_path / f"{name}.html"
+        assert report.main([str(f), "--out", str(html_path)]) == 0
+        pages[name] = html_path.read_text()
+    assert "<caption>Repetitions</caption>" in pages["full"], "the report shows the session's repetitions"
+    assert pages["full"].count("<tr><td>") == len(summaries_f) == 2, "one row per recorded repetition"
+    assert _tables(pages["default"]) == _tables(pages["full"]), "the report's numbers must not depend on the policy"
+    assert pages["default"].count("data:image/png;base64,") == pages["full"].count("data:image/png;base64,") >= 2
+
+    # ---- mcap info: each stream's share of the bytes, and the policy
+    info = subprocess.run(musclemon_cmd("mcap", "info", str(file_d)), capture_output=True, text=True, timeout=60)
+    assert info.returncode == 0, info.stderr
+    raw_line = next(line for line in info.stdout.splitlines() if line.rstrip().endswith(" raw"))
+    share = float(raw_line.split("%")[0])
+    raw_bytes = sum(len(m.data) for m in read_messages(file_d, topic_filter=RAW.__eq__))
+    total = sum(info_d.topic_bytes.values())
+    assert share == pytest.approx(100 * raw_bytes / total, abs=0.05), raw_line
+    assert "policy   recompute" in info.stdout
+
+    # ---- replay --all re-estimates and names the model version; its estimates reach the bus
+    got: dict[str, int] = {"kin": 0}
+    lock = threading.Lock()
+
+    def on_kin(_sample) -> None:
+        with lock:
+            got["kin"] += 1
+
+    sub = peer.declare_subscriber(KIN, on_kin)
+    rep = subprocess.run(
+        musclemon_cmd(
+            "replay", str(file_d), "--all", "--as-fast-as-possible", "--linger-s", "1", "--no-progress", *bus_args
+        ),
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert rep.returncode == 0, rep.stdout + rep.stderr
+    assert f"recomputed (recording policy recompute) with model version {model_version()}" in rep.stdout, rep.stdout
+    wait_for(lambda: got["kin"] >= len(batches), 20, what="the replayed, recomputed kinematics")
+    sub.undeclare()
+    plain = subprocess.run(
+        musclemon_cmd("replay", str(file_d), "--as-fast-as-possible", "--linger-s", "0.2", "--no-progress", *bus_args),
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert plain.returncode == 0 and "hold no estimates (recording policy recompute)" in plain.stdout, plain.stdout
+
+    # ---- a file of another model version says so when its estimates are recomputed
+    other = tmp_path / "other.mcap"
+    _with_model_version(file_d, other, "0.0.9+data.000000000000")
+    notes.clear()
+    assert sum(1 for m in read_with_estimates(other, notify=notes.append) if m.topic == KIN) == len(batches)
+    assert "WARNING: other.mcap was recorded with model version 0.0.9+data.000000000000, not" in notes[0], notes
+    page = tmp_path / "other.html"
+    rep = subprocess.run(
+        musclemon_cmd("report", str(other), "--out", str(page)), capture_output=True, text=True, timeout=120
+    )
+    assert rep.returncode == 0 and "recorded with model version 0.0.9+data.000000000000" in rep.stderr, rep.stderr
