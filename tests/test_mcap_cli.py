@@ -25,7 +25,11 @@ def test_info_of_a_finished_file(tmp_path, capsys) -> None:
     assert mcap_cli.main(["info", str(p)]) == 0
     out = capsys.readouterr().out
     assert "finished" in out and "messages 12 from 2001-09-09T01:46:40.000+00:00" in out
-    assert f"       12  {RAW}  [musclemon.v2.RawBatch]" in out
+    raw_bytes = scan(p).topic_bytes[RAW]
+    assert raw_bytes > 12 * 100, "twelve raw batches of ten samples"
+    assert f"       12  {raw_bytes:12d} B 100.0 %  {RAW}  [musclemon.v2.RawBatch]" in out
+    assert f"    100.0 %  {raw_bytes:12d} B  raw" in out, "the raw stream is every byte of this file"
+    assert "policy   not named (full)" in out
     assert "musclemon: {'ward': 'w1'}" in out
 
 

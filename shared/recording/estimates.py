@@ -132,6 +132,12 @@ def read_with_estimates(
 
     Parameters
     ----------
+    paths
+        One file or several (rotated files of one session are re-estimated together).
+    topic_filter
+        Keep only topics for which it returns True; files are re-estimated only if an omitted stream passes.
+    recover
+        As for :func:`musclemon.recording.read_messages` (unfinished files are read by recovery by default).
     notify
         Called with one line per recomputation (model version used; a mismatch with the file's); None: silent.
     recomputed
