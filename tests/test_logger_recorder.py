@@ -14,9 +14,10 @@ from musclemon.logger.gaps import GapTracker, peek_header, tracked
 from musclemon.logger.recorder import Recorder, RecorderSettings
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
-from musclemon.recording import read_messages, scan
+from musclemon.recording import METADATA_NAME, read_messages, scan
 from musclemon.recording.naming import recordings_of
-from tests.test_logger import WARD, events, raw_msg, setup_msg
+from musclemon.recording.policy import EstimatePolicy
+from tests.test_logger import WARD, events, other_msgs, raw_msg, setup_msg
 
 RAW = keys.raw_key(WARD, "3")
 
@@ -241,3 +242,27 @@ def test_backfill_fills_a_hole_and_a_rewritten_chunk_does_not_reopen_it(tmp_path
     assert events(files, "gap") == [] and counters.get("gaps") == 0
     # (its `recovered` event was in the abandoned file's open chunk: events are published on the bus too)
     assert counters.get("gaps_recovered") == 1 and counters.get("gaps_detected") == 1
+
+
+@pytest.mark.parametrize("policy", list(EstimatePolicy))
+def test_the_policy_decides_which_streams_are_written_and_names_itself(tmp_path, policy) -> None:
+    rec, counters, _ = make(tmp_path, record_estimates=policy)
+    others = other_msgs()
+    for i in range(3):
+        rec.handle(RAW, codec.encode(raw_msg(i)), 10**18 + i)
+    for j, (key, msg) in enumerate(others.items()):
+        rec.handle(key, codec.encode(msg), 10**18 + 10 + j)
+    rec.close()
+    (f,) = recordings_of(tmp_path, WARD)
+    topics = scan(f).topics
+    estimates = {keys.kinematics_key(WARD, "3"), keys.muscles_key(WARD, "3")}
+    kept = {k for k in others if k not in estimates}
+    assert kept and topics[RAW][1] == 3 and all(topics[k][1] == 1 for k in kept), "every other stream in full"
+    meta = dict(scan(f).metadata)[METADATA_NAME]
+    if policy is EstimatePolicy.RECOMPUTE:
+        assert not estimates & set(topics), "the recompute policy writes no estimate"
+        assert counters.get("messages_not_recorded") == 2
+        assert (meta["record_estimates"], meta["streams_omitted"]) == ("recompute", "kinematics,muscles")
+    else:
+        assert all(topics[k][1] == 1 for k in estimates) and counters.get("messages_not_recorded") == 0
+        assert (meta["record_estimates"], meta["streams_omitted"]) == ("full", "")
