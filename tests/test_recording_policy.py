@@ -11,6 +11,7 @@ from __future__ import annotations
 import re
 import subprocess
 import threading
+import time
 from pathlib import Path
 
 import pytest
@@ -221,3 +222,61 @@ def test_every_reader_gets_the_same_data_from_each_policy(service, bus_args, pee
         musclemon_cmd("report", str(other), "--out", str(page)), capture_output=True, text=True, timeout=120
     )
     assert rep.returncode == 0 and "recorded with model version 0.0.9+data.000000000000" in rep.stderr, rep.stderr
+
+
+@pytest.mark.slow
+def test_a_rotated_file_alone_gets_the_live_estimates(service, bus_args, peer_factory, tmp_path) -> None:
+    """A file opened by rotation mid-session is re-estimated after the files before it (its previous_file
+    chain), so its estimates are those the live estimator published, not a fresh start's."""
+    why = _estimator_available()
+    if why:
+        pytest.skip(why)
+    batches = _session_batches()
+    last_seq = len(batches) * BATCH - 1
+    setup_data = codec.encode(setup_msg(BED))
+    full_dir, rot_dir = tmp_path / "full", tmp_path / "rotated"
+    peer = peer_factory()
+    q = peer.declare_queryable(
+        keys.setup_key(WARD, BED), lambda query: query.reply(keys.setup_key(WARD, BED), setup_data)
+    )
+    log_full = start_logger(service, full_dir, bus_args, "--instance", "f", "--record-estimates", "full")
+    log_rot = start_logger(
+        service, rot_dir, bus_args, "--instance", "r", "--record-estimates", "recompute", "--rotate-s", "0.4"
+    )
+    est = _estimator(service, bus_args)
+    pub = adv_publisher(peer, RAW)
+    watch = _LastSeq(peer)
+    status = StatusWatch(peer)
+    _wait_estimator_subscribed(peer)
+    peer.put(keys.setup_key(WARD, BED), setup_data)
+    t_start = time.monotonic()
+    for i, data in enumerate(batches):  # over about 2 s, so that the rotating logger opens several files
+        wait_for(lambda i=i: time.monotonic() >= t_start + i * 0.025, 5, interval_s=0.002)
+        pub.put(data)
+    wait_for(lambda: watch.covers(last_seq), 60, what="estimates of the whole session")
+    n_est = watch.counts["kinematics"] + watch.counts["muscles"]
+    status.wait_counter("messages_written", len(batches) + n_est, instance="f")
+    status.wait_counter("messages_not_recorded", n_est, instance="r")
+    for p in (log_full, log_rot, est):
+        assert p.stop() == 0, p.output
+    pub.undeclare()
+    q.undeclare()
+    watch.close()
+    status.undeclare()
+    (file_f,) = recordings_of(full_dir, WARD)
+    rotated = recordings_of(rot_dir, WARD)
+    live = {m.decode().seq[0]: m.data for m in read_messages(file_f, topic_filter=MUS.__eq__)}
+    with_raw = [f for f in rotated if RAW in scan(f).topics and scan(f).topics[RAW][1] > 0]
+    assert len(with_raw) >= 3, f"the session must span several files, got {[f.name for f in rotated]}"
+    for f in with_raw[1:]:
+        done: list[Recomputation] = []
+        got = [m for m in read_with_estimates(f, notify=None, recomputed=done) if m.topic == MUS]
+        assert got and done[0].warmup, f"{f.name}: re-estimated after the files before it"
+        n_raw = scan(f).topics[RAW][1]
+        assert len(got) == n_raw, f"{f.name}: one muscle batch per raw batch of this file, none of the others"
+        for m in got:
+            msg = m.decode()
+            mine = pb.MuscleBatch.FromString(live[msg.seq[0]])
+            for h in (msg.header, mine.header):
+                h.source, h.publish_time_ns = "", 0
+            assert msg == mine, f"{f.name}: the muscle batch of seq {msg.seq[0]} differs from the live one"

@@ -14,8 +14,10 @@ service), and prints one JSON line: the model version it used, the beds and the 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import sys
+from collections.abc import Sequence
 from pathlib import Path
 
 from musclemon import keys
@@ -33,6 +35,8 @@ from musclemon.recording.reader import unique
 SOURCE = "estimator/recomputed"
 ROUND_BATCHES = 64
 """Raw batches of one bed per round: the chain is batch-invariant, so a long round only runs faster."""
+MAX_REMEMBERED_SAMPLES = 400_000
+"""Samples whose raw batch's log time is remembered for their estimates (beyond, the oldest are forgotten)."""
 MAX_PENDING_BATCHES = 1_000_000
 """Raw batches before a bed's first setup are kept (a file may hold them before the setup's message)."""
 
@@ -97,14 +101,12 @@ class Reestimator:
             msg = out.message
             seq = list(msg.seq)  # type: ignore[attr-defined]
             key = (int(msg.device_session), int(seq[-1])) if seq else None  # type: ignore[attr-defined]
-            t = b.log_time_of.pop(key, default_log_time_ns) if key is not None else default_log_time_ns
-            for s in seq[:-1]:
-                b.log_time_of.pop((int(msg.device_session), int(s)), None)  # type: ignore[attr-defined]
+            t = b.log_time_of.get(key, default_log_time_ns) if key is not None else default_log_time_ns
             data = out.payload(source=SOURCE, publish_time_ns=out.input_publish_time_ns or t)
-            self._write(keys.bed_stream_key(b.ward, b.state.bed, out.stream), type(msg), data, t)
-            self.messages += 1
-        if len(b.log_time_of) > 4 * ROUND_BATCHES * 100:  # samples that never got an estimate (no setup yet)
-            b.log_time_of.clear()
+            self.messages += self._write(keys.bed_stream_key(b.ward, b.state.bed, out.stream), type(msg), data, t)
+        if len(b.log_time_of) > MAX_REMEMBERED_SAMPLES:  # the oldest first (a dict keeps insertion order)
+            for k in list(itertools.islice(b.log_time_of, len(b.log_time_of) - MAX_REMEMBERED_SAMPLES // 2)):
+                del b.log_time_of[k]
 
 
 def _first_setups(files: list[Path]) -> dict[str, pb.Setup]:
@@ -130,8 +132,15 @@ def _ward_of(files: list[Path]) -> str:
     return ""
 
 
-def reestimate(files: list[Path], out: Path) -> dict:
-    """Recompute the estimates of ``files`` into ``out``; the JSON summary of what was done."""
+def reestimate(
+    files: list[Path], out: Path, *, warmup: Sequence[Path] = (), from_ns: int = 0, warmup_from_ns: int = 0
+) -> dict:
+    """Recompute the estimates of ``files`` into ``out``; the JSON summary of what was done.
+
+    ``warmup`` files (the ones before ``files``) are read first for the beds' state only: nothing logged
+    before ``from_ns`` (UTC ns) is written, and no raw batch logged before ``warmup_from_ns`` is estimated.
+    """
+    files = [*warmup, *files]
     wanted = {Stream.RAW, Stream.SETUP}
 
     def keep(topic: str) -> bool:
@@ -146,8 +155,11 @@ def reestimate(files: list[Path], out: Path) -> dict:
     with RecordingWriter(out, chunk_duration_s=3600.0, chunk_size_bytes=4 * 1024 * 1024) as w:
         w.add_metadata(METADATA_NAME, {"model_version": version, "recomputed_from": ",".join(f.name for f in files)})
 
-        def write(key: str, cls, data: bytes, t: int) -> None:
+        def write(key: str, cls, data: bytes, t: int) -> int:
+            if t < from_ns:
+                return 0  # a warm-up file's estimate: it only brought the state up
             w.write(key, cls, data, log_time_ns=t, publish_time_ns=t)
+            return 1
 
         r = Reestimator(write)
         ward = _ward_of(files)
@@ -159,6 +171,8 @@ def reestimate(files: list[Path], out: Path) -> dict:
                 seeded = True
                 for bed, setup in first_setups.items():
                     r.setup(ward or p.ward, bed, setup, m.log_time_ns)
+            if p.stream == Stream.RAW and m.log_time_ns < warmup_from_ns:
+                continue  # older than the warm-up needs
             try:
                 msg = m.decode()
             except DecodeError:
@@ -183,9 +197,21 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="python -m musclemon.estimator.reestimate", description=__doc__.splitlines()[0])
     p.add_argument("files", nargs="+", metavar="FILE.mcap")
     p.add_argument("--out", required=True, metavar="E.mcap", help="where the recomputed estimates go (a new file)")
+    p.add_argument(
+        "--warmup", action="append", default=[], metavar="FILE", help="an earlier file read for the state only"
+    )
+    p.add_argument("--from-ns", type=int, default=0, help="write nothing logged before this UTC time (ns)")
+    p.add_argument("--warmup-from-ns", type=int, default=0, help="estimate no raw batch logged before this (ns)")
     args = p.parse_args(argv)
     try:
-        summary = reestimate([Path(f) for f in args.files], Path(args.out))
+        warm = [Path(f) for f in args.warmup]
+        summary = reestimate(
+            [Path(f) for f in args.files],
+            Path(args.out),
+            warmup=warm,
+            from_ns=args.from_ns,
+            warmup_from_ns=args.warmup_from_ns,
+        )
     except MusclemonError as exc:
         print(f"musclemon re-estimation: {exc}", file=sys.stderr)
         return 1

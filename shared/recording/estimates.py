@@ -31,6 +31,10 @@ from musclemon.recording.writer import METADATA_NAME
 
 REESTIMATOR = "musclemon.estimator.reestimate"
 """The module that recomputes estimates (the estimator's bed path, run in a process of its own)."""
+WARMUP_S = 1800.0
+"""How far back (s of log time) the files before a rotated file are read to bring the estimator's state
+(derivative filters, the open set) to where the live one was when the file opened."""
+MAX_WARMUP_FILES = 48
 
 
 @dataclass
@@ -42,6 +46,7 @@ class Recomputation:
     recorded_model_versions: dict[str, str] = field(default_factory=dict)  # file name -> its metadata's version
     messages: int = 0
     beds: list[str] = field(default_factory=list)
+    warmup: list[Path] = field(default_factory=list)  # earlier files read for the state only
 
     @property
     def mismatched(self) -> dict[str, str]:
@@ -54,6 +59,8 @@ class Recomputation:
             f"estimates of {names} recomputed (recording policy {EstimatePolicy.RECOMPUTE.value}) with model version"
             f" {self.model_version}: {self.messages} messages for bed(s) {', '.join(self.beds) or 'none'}"
         )
+        if self.warmup:
+            text += f" (the estimator's state brought up on {', '.join(f.name for f in self.warmup)} first)"
         for f, v in self.mismatched.items():
             text += (
                 f"; WARNING: {f} was recorded with model version {v or 'unknown'}, not {self.model_version}:"
@@ -93,14 +100,54 @@ def files_to_recompute(paths: list[Path], topic_filter: TopicFilter | None = Non
     return out
 
 
+def warmup_files(files: list[Path]) -> tuple[list[Path], int | None]:
+    """The files a logger wrote before the earliest of ``files`` (its ``previous_file`` chain, in the same
+    folder, at most :data:`WARMUP_S` back), oldest first, and the earliest file's first log time (ns).
+
+    A rotated file opens while the estimator is mid-stream; re-estimating it alone would start its
+    derivatives and its open set afresh. Reading these first gives the state the live estimator had.
+    """
+    starts = {f: overview(f)[0] for f in files}
+    known = [f for f in files if starts[f] is not None]
+    if not known:
+        return [], None
+    first = min(known, key=lambda f: starts[f])
+    t0 = starts[first]
+    assert t0 is not None
+    out: list[Path] = []
+    names = {f.resolve() for f in files}
+    cur = first
+    while len(out) < MAX_WARMUP_FILES:
+        starts.setdefault(cur, overview(cur)[0])
+        meta = next((d for n, d in read_metadata(cur) if n == METADATA_NAME), {})
+        prev_name = meta.get("previous_file", "")
+        prev = cur.parent / prev_name if prev_name else None
+        if prev is None or not prev.is_file() or prev.resolve() in names:
+            break
+        t_prev, t_prev_end, _ = overview(prev)
+        if t_prev is None or t_prev_end is None or t_prev >= t0 or (starts.get(cur) or t0) - t_prev_end > 60e9:
+            break  # not the file that ended where this one began
+        out.insert(0, prev)
+        names.add(prev.resolve())
+        if (t0 - t_prev) / 1e9 >= WARMUP_S:
+            break
+        cur = prev
+    return out, t0
+
+
 def recompute(files: list[Path], out: Path) -> Recomputation:
-    """Recompute the estimates of ``files`` into the new file ``out`` (:class:`RecordingError` if impossible)."""
+    """Recompute the estimates of ``files`` into the new file ``out`` (:class:`RecordingError` if impossible);
+    the files before them (:func:`warmup_files`) are read first for the estimator's state only."""
     if importlib.util.find_spec(REESTIMATOR) is None:
         raise RecordingError(
             f"{', '.join(str(f) for f in files)}: the recording policy left the estimates out and the estimator"
             f" ({REESTIMATOR}) is not installed here to recompute them"
         )
+    warmup, t0 = warmup_files(files)
     cmd = [sys.executable, "-m", REESTIMATOR, *map(str, files), "--out", str(out)]
+    if warmup and t0 is not None:
+        cmd += [*(a for w in warmup for a in ("--warmup", str(w))), "--from-ns", str(t0)]
+        cmd += ["--warmup-from-ns", str(t0 - int(WARMUP_S * 1e9))]
     done = subprocess.run(cmd, capture_output=True, text=True)
     if done.returncode != 0:
         why = (done.stderr.strip() or done.stdout.strip())[-2000:]
@@ -116,6 +163,7 @@ def recompute(files: list[Path], out: Path) -> Recomputation:
         recorded_model_versions=recorded,
         messages=int(summary["messages"]),
         beds=list(summary["beds"]),
+        warmup=warmup,
     )
 
 
