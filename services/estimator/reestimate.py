@@ -33,7 +33,7 @@ from musclemon.recording.policy import ESTIMATE_STREAMS
 from musclemon.recording.reader import unique
 
 SOURCE = "estimator/recomputed"
-ROUND_BATCHES = 64
+ROUND_BATCHES = 512
 """Raw batches of one bed per round: the chain is batch-invariant, so a long round only runs faster."""
 MAX_REMEMBERED_SAMPLES = 400_000
 """Samples whose raw batch's log time is remembered for their estimates (beyond, the oldest are forgotten)."""
