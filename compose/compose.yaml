@@ -100,6 +100,7 @@ services:
   logger:
     <<: *musclemon
     command: [musclemon, logger, --ward, w1, --out, /var/lib/musclemon/mcap,
+              --record-estimates, recompute,  # the ward's recording policy (docs/adr/0091-recording-policy.md)
               --config, /etc/musclemon/pki/logger-w1.json5]
     volumes:
       - pki:/etc/musclemon/pki:ro
