@@ -167,6 +167,22 @@ def recompute(files: list[Path], out: Path) -> Recomputation:
     )
 
 
+def read_merged(
+    paths: list[Path],
+    estimate_files: list[Path],
+    *,
+    topic_filter: TopicFilter | None = None,
+    recover: bool | None = None,
+) -> Iterator[RecordedMessage]:
+    """The messages of ``paths`` and of recomputed ``estimate_files`` (written by :func:`recompute`), merged by
+    log time; for callers that recompute once and read several times (``replay --loop``)."""
+    stored = read_messages(paths, topic_filter=topic_filter, recover=recover)
+    if not estimate_files:
+        return stored
+    extra = read_messages(estimate_files, topic_filter=topic_filter)
+    return heapq.merge(stored, extra, key=lambda m: m.log_time_ns)
+
+
 def read_with_estimates(
     paths: str | Path | Iterable[str | Path],
     *,
@@ -203,6 +219,4 @@ def read_with_estimates(
             recomputed.append(rc)
         if notify is not None:
             notify(rc.notice())
-        stored = read_messages(ps, topic_filter=topic_filter, recover=recover)
-        extra = read_messages(out, topic_filter=topic_filter)
-        yield from heapq.merge(stored, extra, key=lambda m: m.log_time_ns)
+        yield from read_merged(ps, [out], topic_filter=topic_filter, recover=recover)

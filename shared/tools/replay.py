@@ -22,7 +22,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import heapq
 import math
 import sys
 import tempfile
@@ -45,7 +44,7 @@ from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.model.version import model_version
 from musclemon.recording import RecordedMessage, read_messages
-from musclemon.recording.estimates import files_to_recompute, recompute
+from musclemon.recording.estimates import files_to_recompute, read_merged, recompute
 from musclemon.recording.policy import EstimatePolicy
 from musclemon.recording.reader import RecordingInfo, SchemaVersionError, is_complete, overview, scan
 
@@ -182,11 +181,7 @@ def _window(cfg: ReplayConfig) -> tuple[int, int | None, int, set[str]]:
 
 
 def _timeline(cfg: ReplayConfig, topic_filter, start: int, end: int | None) -> Iterator[RecordedMessage]:
-    stored = read_messages(cfg.files, topic_filter=topic_filter)
-    if cfg.estimate_files:
-        extra = read_messages(cfg.estimate_files, topic_filter=topic_filter)
-        stored = heapq.merge(stored, extra, key=lambda m: m.log_time_ns)
-    for m in stored:
+    for m in read_merged(cfg.files, cfg.estimate_files, topic_filter=topic_filter):
         if m.log_time_ns < start:
             continue
         if end is not None and m.log_time_ns > end:
