@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import re
 import subprocess
+import sys
 import threading
 import time
 from pathlib import Path
@@ -63,6 +64,23 @@ def test_policy_names_and_what_each_records() -> None:
     assert policy_of([]) is EstimatePolicy.FULL, "a file of an older logger names no policy: it holds everything"
     with pytest.raises(RecordingError, match=r"x.mcap: metadata musclemon.record_estimates: unknown .* 'some'"):
         policy_of([(METADATA_NAME, {POLICY_KEY: "some"})], path="x.mcap")
+
+
+def test_a_recompute_file_without_the_estimator_is_an_error_naming_it(tmp_path, monkeypatch) -> None:
+    import musclemon.recording.estimates as est
+
+    path = tmp_path / "r.mcap"
+    with RecordingWriter(path) as w:
+        w.add_metadata(METADATA_NAME, {"ward": WARD, POLICY_KEY: "recompute", OMITTED_KEY: "kinematics,muscles"})
+        w.write_message(keys.setup_key(WARD, BED), setup_msg(BED), log_time_ns=10**18)
+        w.write_message(RAW, pb.RawBatch(header=codec.make_header(pb.RawBatch, ward=WARD, bed=BED)), log_time_ns=10**18)
+    assert est.files_to_recompute([path]) == [path]
+    assert est.files_to_recompute([path], RAW.__eq__) == [], "a reader of raw only recomputes nothing"
+    assert est.files_to_recompute([path], KIN.__eq__) == [path]
+    monkeypatch.setattr(est, "REESTIMATOR", "musclemon.no_such_estimator")
+    assert [m.topic for m in est.read_with_estimates(path, topic_filter=RAW.__eq__)] == [RAW]
+    with pytest.raises(RecordingError, match=r"r.mcap: the recording policy left the estimates out and the estimator"):
+        list(est.read_with_estimates(path))
 
 
 def _tables(page: str) -> str:
@@ -171,6 +189,25 @@ def test_every_reader_gets_the_same_data_from_each_policy(service, bus_args, pee
     assert pages["full"].count("<tr><td>") == len(summaries_f) == 2, "one row per recorded repetition"
     assert _tables(pages["default"]) == _tables(pages["full"]), "the report's numbers must not depend on the policy"
     assert pages["default"].count("data:image/png;base64,") == pages["full"].count("data:image/png;base64,") >= 2
+
+    # ---- Rerun imports the real logger's file of each policy
+    import rerun.chunk as rrc
+
+    rerun = Path(sys.executable).with_name("rerun")
+    for f in (file_f, file_d):
+        rrd = tmp_path / f"{f.parent.name}.rrd"
+        done_rr = subprocess.run(
+            [str(rerun), str(f), "--save", str(rrd), "--bind", "127.0.0.1", "--port", "0"],
+            capture_output=True,
+            text=True,
+            timeout=120,
+        )
+        assert done_rr.returncode == 0 and rrd.exists(), done_rr.stderr
+        rows = 0
+        for ch in rrc.RrdReader(rrd).stream().collect().stream():
+            if str(ch.entity_path) == f"/{RAW}" and not ch.is_static:
+                rows += ch.to_record_batch().num_rows
+        assert rows == len(batches), f"Rerun must import every RawBatch of the {f.parent.name} policy's file"
 
     # ---- mcap info: each stream's share of the bytes, and the policy
     info = subprocess.run(musclemon_cmd("mcap", "info", str(file_d)), capture_output=True, text=True, timeout=60)
