@@ -17,12 +17,14 @@ import argparse
 import itertools
 import json
 import sys
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
+
+from google.protobuf.message import Message
 
 from musclemon import keys
 from musclemon.bus.service import Counters
-from musclemon.errors import DecodeError, KeyParseError, MusclemonError
+from musclemon.errors import DecodeError, KeyParseError, MusclemonError, RecordingError
 from musclemon.estimator.beds import BedState, Output
 from musclemon.estimator.service import real_chain_factory
 from musclemon.keys import Stream
@@ -42,6 +44,8 @@ MAX_PENDING_BATCHES = 1_000_000
 
 
 class _Bed:
+    """One bed's estimator state, its raw batches waiting for a round, and their log times."""
+
     def __init__(self, ward: str, bed: str, counters: Counters) -> None:
         self.ward = ward
         self.state = BedState(ward, bed, real_chain_factory, counters, max_pending_batches=MAX_PENDING_BATCHES)
@@ -52,7 +56,8 @@ class _Bed:
 class Reestimator:
     """Raw batches and setups in recorded order in, the recomputed estimate messages out (via ``write``)."""
 
-    def __init__(self, write) -> None:
+    def __init__(self, write: Callable[[str, type[Message], bytes, int], int]) -> None:
+        """``write(key, message class, bytes, log time ns)`` stores one message and returns 1 (0 if skipped)."""
         self._write = write
         self._beds: dict[tuple[str, str], _Bed] = {}
         self.counters = Counters()
@@ -114,13 +119,18 @@ def _first_setups(files: list[Path]) -> dict[str, pb.Setup]:
     out: dict[str, pb.Setup] = {}
     for f in files:
         for name, data in read_metadata(f):
-            if name.startswith(SETUP_METADATA_PREFIX) and name[len(SETUP_METADATA_PREFIX) :] not in out:
-                out[name[len(SETUP_METADATA_PREFIX) :]] = pb.Setup(
-                    toml=data.get("toml", ""),
-                    sha256=data.get("sha256", ""),
-                    revision=int(data.get("revision", "0") or 0),
-                    origin=data.get("origin", ""),
-                )
+            bed = name[len(SETUP_METADATA_PREFIX) :]
+            if not name.startswith(SETUP_METADATA_PREFIX) or bed in out:
+                continue
+            rev = data.get("revision", "0") or "0"
+            if not rev.isdigit():
+                raise RecordingError(f"{f}: metadata {name}.revision {rev!r} is not a revision number")
+            out[bed] = pb.Setup(
+                toml=data.get("toml", ""),
+                sha256=data.get("sha256", ""),
+                revision=int(rev),
+                origin=data.get("origin", ""),
+            )
     return out
 
 

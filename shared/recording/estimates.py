@@ -47,6 +47,8 @@ class Recomputation:
     messages: int = 0
     beds: list[str] = field(default_factory=list)
     warmup: list[Path] = field(default_factory=list)  # earlier files read for the state only
+    decode_errors: int = 0  # recorded raw batches or setups that could not be decoded (skipped)
+    chain_errors: int = 0  # estimation failures (the bed's chain restarted, as live)
 
     @property
     def mismatched(self) -> dict[str, str]:
@@ -59,6 +61,8 @@ class Recomputation:
             f"estimates of {names} recomputed (recording policy {EstimatePolicy.RECOMPUTE.value}) with model version"
             f" {self.model_version}: {self.messages} messages for bed(s) {', '.join(self.beds) or 'none'}"
         )
+        if self.decode_errors or self.chain_errors:
+            text += f" ({self.decode_errors} undecodable messages skipped, {self.chain_errors} estimation failures)"
         if self.warmup:
             text += f" (the estimator's state brought up on {', '.join(f.name for f in self.warmup)} first)"
         for f, v in self.mismatched.items():
@@ -164,6 +168,8 @@ def recompute(files: list[Path], out: Path) -> Recomputation:
         messages=int(summary["messages"]),
         beds=list(summary["beds"]),
         warmup=warmup,
+        decode_errors=int(summary.get("decode_errors", 0)),
+        chain_errors=int(summary.get("chain_errors", 0)),
     )
 
 
