@@ -118,17 +118,18 @@ def test_every_reader_gets_the_same_data_from_each_policy(service, bus_args, pee
     log_full = start_logger(service, full_dir, bus_args, "--instance", "f", "--record-estimates", "full")
     log_default = service("logger", "--out", str(default_dir), "--ward", WARD, "--instance", "d", *bus_args)
     log_default.wait_line("ready", 20)
+    watch = _LastSeq(peer)  # before the estimator: it knows this subscriber from its first output on
     est = _estimator(service, bus_args)
     pub = adv_publisher(peer, RAW)
-    watch = _LastSeq(peer)
     status = StatusWatch(peer)
     _wait_estimator_subscribed(peer)
     peer.put(keys.setup_key(WARD, BED), setup_data)
-    for data in batches:
+    t_start = time.monotonic()
+    for i, data in enumerate(batches):  # paced as the regression test paces them
+        wait_for(lambda i=i: time.monotonic() >= t_start + i * 0.005, 5, interval_s=0.001)
         pub.put(data)
     wait_for(lambda: watch.covers(last_seq), 60, what="estimates of the whole session")
-    n_est = watch.counts["kinematics"] + watch.counts["muscles"]
-    assert watch.counts["kinematics"] == len(batches), f"one estimate per raw batch, got {watch.counts}"
+    n_est = 2 * len(batches)  # the estimator publishes one kinematics and one muscle batch per raw batch
     status.wait_counter("messages_written", len(batches) + n_est, instance="f")
     status.wait_counter("messages_not_recorded", n_est, instance="d")
     status.wait_counter("messages_written", len(batches), instance="d")
@@ -142,6 +143,8 @@ def test_every_reader_gets_the_same_data_from_each_policy(service, bus_args, pee
     (file_f,) = recordings_of(full_dir, WARD)
     (file_d,) = recordings_of(default_dir, WARD)
     summaries_f = [m for m in read_messages(file_f) if m.topic == keys.summary_key(WARD, BED)]
+    counts_f = scan(file_f).topics
+    assert counts_f[KIN][1] == counts_f[MUS][1] == len(batches), "the full file holds one estimate per raw batch"
 
     # ---- the policy is in each file's metadata; the default file holds no estimates, every raw sample
     meta_f = dict(read_metadata(file_f))[METADATA_NAME]
@@ -165,11 +168,7 @@ def test_every_reader_gets_the_same_data_from_each_policy(service, bus_args, pee
     assert notes == [done[0].notice()] and f"with model version {model_version()}" in notes[0]
     c = cmp.compare([file_f], [file_d], topics={KIN, MUS, keys.summary_key(WARD, BED), RAW})
     assert c.equal, cmp.format_comparison(c)
-    assert (
-        {t.topic: t.count_a for t in c.topics}[MUS]
-        == watch.counts["muscles"]
-        == {t.topic: t.count_b for t in c.topics}[MUS]
-    )
+    assert {t.topic: t.count_a for t in c.topics}[MUS] == len(batches) == {t.topic: t.count_b for t in c.topics}[MUS]
     out = subprocess.run(
         musclemon_cmd("compare", str(file_f), str(file_d), "--streams", "kinematics,muscles,summary"),
         capture_output=True,
@@ -280,9 +279,9 @@ def test_a_rotated_file_alone_gets_the_live_estimates(service, bus_args, peer_fa
     log_rot = start_logger(
         service, rot_dir, bus_args, "--instance", "r", "--record-estimates", "recompute", "--rotate-s", "0.4"
     )
+    watch = _LastSeq(peer)  # before the estimator: it knows this subscriber from its first output on
     est = _estimator(service, bus_args)
     pub = adv_publisher(peer, RAW)
-    watch = _LastSeq(peer)
     status = StatusWatch(peer)
     _wait_estimator_subscribed(peer)
     peer.put(keys.setup_key(WARD, BED), setup_data)
@@ -291,7 +290,7 @@ def test_a_rotated_file_alone_gets_the_live_estimates(service, bus_args, peer_fa
         wait_for(lambda i=i: time.monotonic() >= t_start + i * 0.025, 5, interval_s=0.002)
         pub.put(data)
     wait_for(lambda: watch.covers(last_seq), 60, what="estimates of the whole session")
-    n_est = watch.counts["kinematics"] + watch.counts["muscles"]
+    n_est = 2 * len(batches)  # the estimator publishes one kinematics and one muscle batch per raw batch
     status.wait_counter("messages_written", len(batches) + n_est, instance="f")
     status.wait_counter("messages_not_recorded", n_est, instance="r")
     for p in (log_full, log_rot, est):
