@@ -187,7 +187,10 @@ def test_every_reader_gets_the_same_data_from_each_policy(service, bus_args, pee
     assert "<caption>Repetitions</caption>" in pages["full"], "the report shows the session's repetitions"
     assert pages["full"].count("<tr><td>") == len(summaries_f) == 2, "one row per recorded repetition"
     assert _tables(pages["default"]) == _tables(pages["full"]), "the report's numbers must not depend on the policy"
-    assert pages["default"].count("data:image/png;base64,") == pages["full"].count("data:image/png;base64,") >= 2
+    images = {name: re.findall(r'src="(data:image/png;base64,[^"]*)"', page) for name, page in pages.items()}
+    assert len(images["full"]) >= 2 and images["default"] == images["full"], (
+        "the plots of Figs. 11-12 drawn from the recomputed estimates must be those drawn from the live ones"
+    )
 
     # ---- Rerun imports the real logger's file of each policy
     import rerun.chunk as rrc
