@@ -319,3 +319,36 @@ def test_a_rotated_file_alone_gets_the_live_estimates(service, bus_args, peer_fa
             for h in (msg.header, mine.header):
                 h.source, h.publish_time_ns = "", 0
             assert msg == mine, f"{f.name}: the muscle batch of seq {msg.seq[0]} differs from the live one"
+
+
+def test_each_bed_is_re_estimated_from_its_own_setup_record(tmp_path) -> None:
+    """Setups known only from the file's ``setup/<bed>`` metadata (a rotated file holds no setup message), two
+    beds interleaved, a third with no setup at all: no estimate is guessed for it."""
+    why = _estimator_available()
+    if why:
+        pytest.skip(why)
+    from musclemon.recording import SETUP_METADATA_PREFIX
+
+    batches = [pb.RawBatch.FromString(b) for b in _session_batches()[:30]]
+    path = tmp_path / "two-beds.mcap"
+    setup = setup_msg(BED)
+    with RecordingWriter(path) as w:
+        w.add_metadata(METADATA_NAME, {"ward": WARD, POLICY_KEY: "recompute", OMITTED_KEY: "kinematics,muscles"})
+        for bed in (BED, "4"):
+            record = {"toml": setup.toml, "sha256": setup.sha256, "revision": "1", "origin": "test"}
+            w.add_metadata(SETUP_METADATA_PREFIX + bed, record)
+        for i, msg in enumerate(batches):
+            for k, bed in enumerate((BED, "4", "5")):
+                msg.header.bed = bed
+                t = 10**18 + i * 100_000_000 + k
+                w.write_message(keys.raw_key(WARD, bed), msg, log_time_ns=t, publish_time_ns=t)
+    notes: list[str] = []
+    got: dict[str, list[pb.KinematicsBatch]] = {}
+    for m in read_with_estimates(path, notify=notes.append):
+        if keys.parse_key(m.topic).stream == keys.Stream.KINEMATICS:
+            got.setdefault(keys.parse_key(m.topic).bed, []).append(m.decode())
+    assert sorted(got) == [BED, "4"], "bed 5 has no setup: it gets no estimate"
+    assert len(got[BED]) == len(got["4"]) == len(batches), "one estimate per raw batch of each bed"
+    for a, b in zip(got[BED], got["4"], strict=True):
+        assert b.header.bed == "4" and list(a.theta_rad) == list(b.theta_rad), "the same raw, the same setup"
+    assert "for bed(s) w1/3, w1/4, w1/5" in notes[0], notes
