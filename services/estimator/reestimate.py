@@ -25,7 +25,7 @@ from google.protobuf.message import Message
 from musclemon import keys
 from musclemon.bus.service import Counters
 from musclemon.errors import DecodeError, KeyParseError, MusclemonError, RecordingError
-from musclemon.estimator.beds import BedState, Output
+from musclemon.estimator.beds import BedState, Output, estimate_round
 from musclemon.estimator.service import real_chain_factory
 from musclemon.keys import Stream
 from musclemon.messages import musclemon_pb2 as pb
@@ -75,29 +75,39 @@ class Reestimator:
 
     def setup(self, ward: str, bed: str, msg: pb.Setup, log_time_ns: int) -> None:
         b = self.bed(ward, bed)
-        self.flush(b)
+        self.flush()
         self._emit(b, b.state.on_setup(msg, via="the recording"), log_time_ns)
 
     def raw(self, ward: str, bed: str, msg: pb.RawBatch, log_time_ns: int) -> None:
         b = self.bed(ward, bed)
         b.waiting.append((msg, log_time_ns))
         if len(b.waiting) >= ROUND_BATCHES:
-            self.flush(b)
+            self.flush()
 
-    def flush(self, b: _Bed) -> None:
-        if not b.waiting:
+    def flush(self) -> None:
+        """Every bed's waiting batches in one round (:func:`estimate_round`: the beds' chains stacked, each
+        bed's results independent of the others), as the live service runs its rounds."""
+        work: list[tuple[_Bed, list[pb.RawBatch], int]] = []
+        for b in self._beds.values():
+            if not b.waiting:
+                continue
+            for m, t in b.waiting:
+                for s in m.seq:
+                    b.log_time_of[(int(m.device_session), int(s))] = t
+            msgs = [m for m, _ in b.waiting]
+            b.state.received(msgs)
+            work.append((b, msgs, b.waiting[-1][1]))
+            b.waiting = []
+        if not work:
             return
-        msgs = [m for m, _ in b.waiting]
-        for m, t in b.waiting:
-            for s in m.seq:
-                b.log_time_of[(int(m.device_session), int(s))] = t
-        last_t = b.waiting[-1][1]
-        b.waiting.clear()
-        self._emit(b, b.state.on_raw_batches(msgs), last_t)
+        results = estimate_round([(b.state, msgs) for b, msgs, _ in work])
+        for (b, _, last_t), got in zip(work, results, strict=True):
+            if isinstance(got, Exception):
+                raise got
+            self._emit(b, got, last_t)
 
     def finish(self) -> None:
-        for b in self._beds.values():
-            self.flush(b)
+        self.flush()
 
     def _emit(self, b: _Bed, outputs: list[Output], default_log_time_ns: int) -> None:
         for out in outputs:
