@@ -13,7 +13,10 @@
    kinematics, muscles with 7 series, a status per second, a repetition summary every 5 s, the setup),
    written for ``--bed-seconds`` and scaled to one hour, once per encoding of :data:`CANDIDATES` in the
    same run (the two logger policies and three measured alternatives). Values carry full-mantissa noise,
-   as model outputs do, so zstd is not flattered.
+   as model outputs do, so zstd is not flattered. Chunks close every 0.5 s of recorded time, as a logger
+   recording this one bed alone closes them (a ward's logger fills its chunks with many beds).
+4. **Reading a ``recompute`` file**: the CPU of recomputing a simulated patient's estimates, and those real
+   estimates stored as published, as float32, as XOR-delta columns under zstd, or left out.
 """
 
 from __future__ import annotations
@@ -292,7 +295,8 @@ def bench_bytes_per_bed_hour(seconds: float, tmp: Path) -> dict:
         data = codec.encode(msg)
         stream = key.rsplit("/", 1)[-1]
         per_stream[c][stream] = per_stream[c].get(stream, 0) + len(data)
-        writers[c].write(key, type(msg), data, log_time_ns=t, publish_time_ns=t)
+        # chunks close by the recorded time (now_ns): 0.5 s of one bed, as a logger recording this bed alone
+        writers[c].write(key, type(msg), data, log_time_ns=t, publish_time_ns=t, now_ns=t)
 
     setup = pb.Setup(
         header=codec.make_header(pb.Setup, ward=WARD, bed="1", source="acquisition/bench"), toml="x" * 1100, revision=1
@@ -439,6 +443,8 @@ def bench_recompute_cost(seconds: float, tmp: Path) -> dict:
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     cpu = (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
     return {
+        "raw_file": str(p),
+        "estimates_file": str(tmp / "recomputed.mcap"),
         "seconds_recorded": seconds,
         "messages": rc.messages,
         "wall_s": wall,
@@ -447,6 +453,71 @@ def bench_recompute_cost(seconds: float, tmp: Path) -> dict:
         "cpu_s_per_bed_hour": cpu * 3600 / seconds,
         "model_version": rc.model_version,
     }
+
+
+def _xor_delta_columns(msgs: list[pb.KinematicsBatch | pb.MuscleBatch]) -> bytes:
+    """The float64 quantities of ``msgs`` (one window, in time order) as columns: each series' values one
+    after the other, each value XOR-ed with the one before (Gorilla-style) and the bytes shuffled by
+    significance, so that zstd sees the shared high bytes of a smooth signal together."""
+    parts: list[bytes] = []
+    if not msgs:
+        return b""
+    for q in (*batches_mod.KINEMATICS_QUANTITIES,) if isinstance(msgs[0], pb.KinematicsBatch) else MUSCLE_QUANTITIES:
+        rows = [np.asarray(getattr(m, q), dtype=float) for m in msgs]
+        n_series = max(1, len(rows[0]) // max(1, len(msgs[0].seq)))
+        cols = np.concatenate([r.reshape(n_series, -1) for r in rows], axis=1)  # (series, samples)
+        bits = cols.view(np.uint64)
+        delta = bits.copy()
+        delta[:, 1:] ^= bits[:, :-1]
+        parts.append(np.ascontiguousarray(delta.view(np.uint8).reshape(-1, 8).T).tobytes())
+    return b"".join(parts)
+
+
+def bench_real_estimates(raw_file: Path, estimates_file: Path, seconds: float, tmp: Path) -> dict:
+    """MCAP bytes per bed-hour of the *real* estimates (the estimator's output for a simulated patient, from
+    :func:`bench_recompute_cost`) stored four ways, chunked by 0.5 s of recorded time as a logger of one bed:
+    as published (full), rounded to float32, left out (recompute), and XOR-delta columns under zstd (the
+    size a columnar encoding could reach: the columns' compressed bytes, no MCAP framing)."""
+    import zstandard
+
+    from musclemon.recording import read_messages
+
+    stored = list(read_messages(raw_file))
+    est = list(read_messages(estimates_file))
+    merged = sorted([*stored, *est], key=lambda m: m.log_time_ns)
+    kin_fields = list(batches_mod.KINEMATICS_QUANTITIES)
+    mus_fields = [*MUSCLE_QUANTITIES, "moment_residual_nm"]
+    out: dict[str, float] = {}
+    for name in ("full", "float32", "recompute"):
+        path = tmp / f"real-{name}.mcap"
+        with RecordingWriter(path) as w:
+            for m in merged if name != "recompute" else stored:
+                data = m.data
+                msg = m.decode()
+                if name == "float32" and isinstance(msg, (pb.KinematicsBatch, pb.MuscleBatch)):
+                    _as_float32(msg, kin_fields if isinstance(msg, pb.KinematicsBatch) else mus_fields)
+                    data = codec.encode(msg)
+                w.write(
+                    m.topic,
+                    type(msg),
+                    data,
+                    log_time_ns=m.log_time_ns,
+                    publish_time_ns=m.publish_time_ns,
+                    now_ns=m.log_time_ns,
+                )
+        out[name] = path.stat().st_size * 3600 / seconds / 1e6
+    windows: dict[tuple[str, int], list] = {}
+    for m in est:
+        windows.setdefault((m.topic, m.log_time_ns // 500_000_000), []).append(m.decode())
+    cz = zstandard.ZstdCompressor()
+    col_bytes = 0
+    for msgs in windows.values():
+        per_sample = b"".join(
+            np.asarray(getattr(m, f), dtype=np.int64).tobytes() for m in msgs for f in ("seq", "t_device_ns", "flags")
+        )
+        col_bytes += len(cz.compress(_xor_delta_columns(msgs) + per_sample))
+    out["xor_delta_columns"] = out["recompute"] + col_bytes * 3600 / seconds / 1e6
+    return out
 
 
 def _print_bed_hour(bed: dict) -> None:
@@ -535,6 +606,12 @@ def main(argv: list[str] | None = None) -> int:
             f"reading a recompute file: {cost['messages']} estimate messages of {args.recompute_seconds:g} s recomputed"
             f" in {cost['wall_s']:.1f} s ({cost['cpu_s']:.1f} s CPU): {cost['wall_s_per_bed_hour']:.0f} s"
             f" ({cost['cpu_s_per_bed_hour']:.0f} s CPU) per bed-hour, model version {cost['model_version']}"
+        )
+        real = bench_real_estimates(Path(cost["raw_file"]), Path(cost["estimates_file"]), args.recompute_seconds, tmp)
+        results["real_estimates"] = real
+        print(
+            "the real estimates of that patient, MB per bed-hour (0.5 s chunks of one bed): "
+            + ", ".join(f"{k} {v:.1f}" for k, v in real.items())
         )
     print(f"load average at the end {os.getloadavg()[0]:.2f} (other processes on the machine disturb timing)")
     if args.json:
