@@ -352,3 +352,15 @@ def test_each_bed_is_re_estimated_from_its_own_setup_record(tmp_path) -> None:
     for a, b in zip(got[BED], got["4"], strict=True):
         assert b.header.bed == "4" and list(a.theta_rad) == list(b.theta_rad), "the same raw, the same setup"
     assert "for bed(s) w1/3, w1/4, w1/5" in notes[0], notes
+
+
+def test_bench_bytes_per_bed_hour_puts_the_default_under_30_mb(tmp_path) -> None:
+    """The bench's bed-hour, shortened: the default policy within the issue's 30 MB, `full` as before."""
+    from musclemon.tools.bench_logger import bench_bytes_per_bed_hour
+
+    got = bench_bytes_per_bed_hour(30.0, tmp_path)
+    assert set(got) == {"full", "float32", "decimated", "decimated+float32", "recompute"}
+    assert got["recompute"]["mb_per_bed_hour"] < 30.0 < got["decimated"]["mb_per_bed_hour"], got["recompute"]
+    assert got["full"]["mb_per_bed_hour"] > 150.0, "every estimate in float64 at 80 Hz is the old ~214 MB"
+    assert set(got["recompute"]["payload_share"]) == {"raw", "setup", "summary", "estimator"}, "no estimate"
+    assert got["recompute"]["payload_share"]["raw"] > 0.9
