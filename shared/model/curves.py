@@ -214,10 +214,15 @@ class HillCurves:
         return self.active_force_length(l_norm), self.passive_force_length(l_norm), self.force_velocity(v_norm)
 
 
+@lru_cache(maxsize=32)
 def default_curves(
     *, active: str = DEFAULT_ACTIVE, passive: str = DEFAULT_PASSIVE, velocity: str = DEFAULT_VELOCITY
 ) -> HillCurves:
-    """The Hill curves by CSV name (default: the Delp 1990 / SIMM Gordon-type set)."""
+    """The Hill curves by CSV name (default: the Delp 1990 / SIMM Gordon-type set).
+
+    One (immutable) object per choice of names: the beds of a round share it, and the muscle-state
+    kernel stacks the beds that share their curves into one pass (``muscle_states_many``).
+    """
     table = packaged_curves()
     missing = [n for n in (active, passive, velocity) if n not in table]
     if missing:
