@@ -27,6 +27,12 @@ documented in docs/setup-format.md; ``examples/bed.toml`` is a complete example)
     body_mass_kg = 70.0
     side = "right"                # "right" | "left"
     forearm_rotation_deg = 0.0    # optional; 0 = neutral, + supination, − pronation
+
+    [prescription]                # optional: the exercise prescription, for the set-end cues
+    repetitions_per_set = 8       # optional; a whole number 1-50
+    velocity_loss_stop_pct = 20   # optional; % (5-75): end the set at this velocity loss
+    target_rom_deg = 80           # optional; degrees (15-150): the range of motion each repetition should reach
+    velocity_loss_measure = "body"  # optional; "body" (elbow ω, the default) | "muscle" (brachialis)
 """
 
 from __future__ import annotations
@@ -55,7 +61,7 @@ FORMAT_VERSION = 1
 MIN_CALIBRATION_POINTS = 4
 _MM = 1e-3
 
-_TOP_KEYS = {"format_version", "geometry", "band", "loadcell", "patient", "notes"}
+_TOP_KEYS = {"format_version", "geometry", "band", "loadcell", "patient", "notes", "prescription"}
 _GEOMETRY_KEYS = ("S1_mm", "S2_mm", "L1_mm", "L2_mm", "L0_mm", "H_mm")
 _BAND_KEYS = {"calibration", "fit_degree", "fit"}
 _FIT_KEYS = {"degree", "coefficients", "force_min_N", "force_max_N", "rms_residual_mm"}
@@ -159,6 +165,21 @@ class Patient:
 
 
 @dataclass(frozen=True)
+class Prescription:
+    """The exercise prescription the set-end cues follow (docs/prescription.md, docs/adr/0094-set-end-cues.md).
+
+    Each part is optional (None: no cue of that kind). ``velocity_loss_measure`` is ``"body"`` (the
+    loss of mean concentric elbow angular velocity) or ``"muscle"`` (the loss of mean concentric
+    brachialis fibre shortening velocity).
+    """
+
+    repetitions_per_set: int | None = None
+    velocity_loss_stop_pct: float | None = None
+    target_rom_rad: float | None = None
+    velocity_loss_measure: str = "body"
+
+
+@dataclass(frozen=True)
 class BedSetup:
     """One bed's validated setup in SI. ``text`` is the TOML it was read from (carried on the bus)."""
 
@@ -168,6 +189,7 @@ class BedSetup:
     loadcell: LoadCellCalibration | None = None
     notes: str = ""
     warnings: tuple[str, ...] = field(default=(), compare=False)
+    prescription: Prescription | None = None
 
     @property
     def taut_angle_rad(self) -> float:
@@ -262,10 +284,12 @@ def setup_from_dict(doc: dict, *, source: str = "<setup>") -> BedSetup:
     notes = doc.get("notes", "")
     if not isinstance(notes, str):
         problems.append(f"notes must be a string, got {notes!r}")
+    rx_doc = _table(doc, "prescription", problems, required=False)
+    prescription = _parse_prescription(rx_doc, problems) if rx_doc is not None else None
     if problems:
         raise SetupError(problems, source=source)
     assert geometry is not None and band is not None and patient is not None
-    return BedSetup(geometry, band, patient, loadcell, str(notes), tuple(warnings))
+    return BedSetup(geometry, band, patient, loadcell, str(notes), tuple(warnings), prescription)
 
 
 def _parse_geometry(sec: dict | None, problems: list[str], warnings: list[str]) -> BedGeometry | None:
@@ -445,9 +469,7 @@ def _parse_loadcell(sec: dict, problems: list[str]) -> LoadCellCalibration | Non
         return None
     lo, hi = LOADCELL_COUNTS_RANGE
     if off is not None and not lo <= off <= hi:
-        problems.append(
-            f"loadcell.offset_counts = {off:g} is outside what a 24-bit ADC reads ({lo} to {hi} counts)"
-        )
+        problems.append(f"loadcell.offset_counts = {off:g} is outside what a 24-bit ADC reads ({lo} to {hi} counts)")
         off = None
     slo, shi = LOADCELL_SCALE_RANGE
     if scale is not None and not slo <= abs(scale) <= shi:
@@ -477,7 +499,7 @@ def _parse_patient(sec: dict | None, problems: list[str]) -> Patient | None:
         mass = None
     side = sec.get("side")
     if side not in ("right", "left"):
-        problems.append(f"patient.side must be \"right\" or \"left\", got {side!r}")
+        problems.append(f'patient.side must be "right" or "left", got {side!r}')
         side = None
     rot = _num(sec, "forearm_rotation_deg", "patient", problems, required=False)
     if rot is not None and not -90.0 <= rot <= 90.0:
@@ -491,6 +513,72 @@ def _parse_patient(sec: dict | None, problems: list[str]) -> Patient | None:
     if mass is None or side is None:
         return None
     return Patient(mass, str(side), math.radians(rot or 0.0), height)
+
+
+_PRESCRIPTION_KEYS = ("repetitions_per_set", "velocity_loss_stop_pct", "target_rom_deg", "velocity_loss_measure")
+VELOCITY_LOSS_MEASURES = ("body", "muscle")
+REPETITIONS_RANGE = (1, 50)
+"""Repetitions per set a prescription may ask for."""
+VELOCITY_LOSS_STOP_RANGE_PCT = (5.0, 75.0)
+"""Plausible velocity-loss stop thresholds, %: velocity-based training prescribes 10-50 %
+(González-Badillo & Sánchez-Medina 2011; Pareja-Blanco et al. 2017, doi:10.1111/sms.12678)."""
+TARGET_ROM_RANGE_DEG = (15.0, 150.0)
+"""Plausible target range of motion, degrees: from the segmentation's least repetition
+(``SegmenterOptions.min_rom_rad``, 15°) to the model's largest angle (150°)."""
+
+
+def _parse_prescription(sec: dict, problems: list[str]) -> Prescription | None:
+    _unknown(sec, _PRESCRIPTION_KEYS, "prescription", problems)
+    before = len(problems)
+    reps = sec.get("repetitions_per_set")
+    rlo, rhi = REPETITIONS_RANGE
+    if reps is not None and (isinstance(reps, bool) or not isinstance(reps, int) or not rlo <= reps <= rhi):
+        problems.append(f"prescription.repetitions_per_set must be a whole number from {rlo} to {rhi}, got {reps!r}")
+    loss = _num(sec, "velocity_loss_stop_pct", "prescription", problems, required=False)
+    vlo, vhi = VELOCITY_LOSS_STOP_RANGE_PCT
+    if loss is not None and not vlo <= loss <= vhi:
+        hint = (
+            f": was it given as a fraction? Write {loss * 100:g} for {loss * 100:g} %"
+            if vlo <= loss * 100 <= vhi
+            else ""
+        )
+        problems.append(f"prescription.velocity_loss_stop_pct = {loss:g} % is outside {vlo:g}-{vhi:g} %{hint}")
+    rom = _num(sec, "target_rom_deg", "prescription", problems, required=False)
+    tlo, thi = TARGET_ROM_RANGE_DEG
+    if rom is not None and not tlo <= rom <= thi:
+        hint = _unit_hint(rom, tlo, thi, ((180.0 / math.pi, "radians"),))
+        problems.append(f"prescription.target_rom_deg = {rom:g} degrees is outside {tlo:g}-{thi:g} degrees{hint}")
+    measure = sec.get("velocity_loss_measure", "body")
+    if measure not in VELOCITY_LOSS_MEASURES:
+        problems.append(f'prescription.velocity_loss_measure must be "body" or "muscle", got {measure!r}')
+    if "velocity_loss_measure" in sec and "velocity_loss_stop_pct" not in sec:
+        problems.append("prescription.velocity_loss_measure is given without prescription.velocity_loss_stop_pct")
+    if not any(k in sec for k in ("repetitions_per_set", "velocity_loss_stop_pct", "target_rom_deg")):
+        problems.append(
+            "prescription has none of repetitions_per_set, velocity_loss_stop_pct, target_rom_deg"
+            " (remove the [prescription] table for no cues)"
+        )
+    if len(problems) > before:
+        return None
+    return Prescription(
+        repetitions_per_set=reps,
+        velocity_loss_stop_pct=loss,
+        target_rom_rad=None if rom is None else math.radians(rom),
+        velocity_loss_measure=str(measure),
+    )
+
+
+def _prescription_to_dict(rx: Prescription) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    if rx.repetitions_per_set is not None:
+        out["repetitions_per_set"] = rx.repetitions_per_set
+    if rx.velocity_loss_stop_pct is not None:
+        out["velocity_loss_stop_pct"] = rx.velocity_loss_stop_pct
+    if rx.target_rom_rad is not None:
+        out["target_rom_deg"] = round(math.degrees(rx.target_rom_rad), 9)
+    if rx.velocity_loss_stop_pct is not None:
+        out["velocity_loss_measure"] = rx.velocity_loss_measure
+    return out
 
 
 # ---- writing -------------------------------------------------------------------------------------
@@ -543,6 +631,8 @@ def setup_to_dict(s: BedSetup) -> dict[str, Any]:
         doc["loadcell"] = lc
     if s.notes:
         doc["notes"] = s.notes
+    if s.prescription is not None:
+        doc["prescription"] = _prescription_to_dict(s.prescription)
     return doc
 
 

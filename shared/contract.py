@@ -42,6 +42,7 @@ STREAM_TOPICS: dict[Stream, Topic] = {
     Stream.MUSCLES: Topic("muscles", pb.MuscleBatch),
     Stream.SUMMARY: Topic("summary", pb.Summary),
     Stream.ALARM: Topic("alarm", pb.Alarm),
+    Stream.CUE: Topic("cue", pb.Cue),
 }
 
 KIND_TOPICS: dict[str, Topic] = {

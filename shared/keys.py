@@ -2,7 +2,7 @@
 
 Layout (each ``<id>`` validated by :func:`musclemon.ids.validate_id`)::
 
-    musclemon/<ward>/bed/<bed>/<stream>                 raw, setup, kinematics, muscles, summary, alarm
+    musclemon/<ward>/bed/<bed>/<stream>                 raw, setup, kinematics, muscles, summary, alarm, cue
     musclemon/<ward>/bed/<bed>/status/<service>         per-bed status of one service
     musclemon/<ward>/bed/<bed>/alive/<service>          liveliness token of a bed's service
     musclemon/<ward>/bed/<bed>/cmd/<verb>               queryable commands (retare, setup)
@@ -34,6 +34,7 @@ class Stream(StrEnum):
     MUSCLES = "muscles"
     SUMMARY = "summary"
     ALARM = "alarm"
+    CUE = "cue"
 
 
 class Verb(StrEnum):
@@ -78,6 +79,11 @@ def summary_key(ward: str, bed: str) -> str:
 
 def alarm_key(ward: str, bed: str) -> str:
     return bed_stream_key(ward, bed, Stream.ALARM)
+
+
+def cue_key(ward: str, bed: str) -> str:
+    """The estimator's set-end cues of one bed (docs/adr/0094-set-end-cues.md)."""
+    return bed_stream_key(ward, bed, Stream.CUE)
 
 
 def bed_status_key(ward: str, bed: str, service: str) -> str:

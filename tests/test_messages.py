@@ -87,6 +87,22 @@ def _sample(cls):
             text="bed 3 offline",
             since_ns=5,
         )
+    if cls is pb.Cue:
+        return pb.Cue(
+            header=h,
+            kind=pb.CUE_KIND_VELOCITY_LOSS,
+            active=False,
+            set_number=1,
+            repetition_number=4,
+            measure=pb.VELOCITY_LOSS_MEASURE_MUSCLE,
+            velocity_loss_pct=23.5,
+            velocity_loss_stop_pct=20.0,
+            range_of_motion_rad=1.6,
+            repetitions=4,
+            raised_t_device_ns=9_000_000_000,
+            cleared_t_device_ns=21_000_000_000,
+            text="end the set",
+        )
     if cls is pb.Event:
         return pb.Event(header=h, kind="gap", key="musclemon/w1/bed/3/raw", first_seq=5, last_seq=9)
     if cls is pb.CommandRequest:
@@ -109,6 +125,7 @@ def test_every_contract_message_type_is_covered() -> None:
         "Setup",
         "Status",
         "Alarm",
+        "Cue",
         "Event",
         "CommandRequest",
         "CommandReply",

@@ -483,12 +483,26 @@ class BedState:
         return out + summaries
 
     def _summaries(self, summaries: Any, *, mode: int, t_pub: int) -> list[Output]:
+        """The chain's summaries on the summary key and its set-end cues on the cue key."""
+        if not summaries:
+            return []
+        items = list(summaries)
+        cues = [c for c in items if isinstance(c, pb.Cue)]
         msgs = outputs.summary_messages(
-            ward=self.ward, bed=self.bed, mode=mode, first_batch_seq=self._out_seq[Stream.SUMMARY], summaries=summaries
+            ward=self.ward,
+            bed=self.bed,
+            mode=mode,
+            first_batch_seq=self._out_seq[Stream.SUMMARY],
+            summaries=[s for s in items if not isinstance(s, pb.Cue)] if cues else items,
+        )
+        cue_msgs = outputs.cue_messages(
+            ward=self.ward, bed=self.bed, mode=mode, first_batch_seq=self._out_seq[Stream.CUE], cues=cues
         )
         self._out_seq[Stream.SUMMARY] += len(msgs)
+        self._out_seq[Stream.CUE] += len(cue_msgs)
         self._count("summaries", len(msgs))
-        return [Output(Stream.SUMMARY, m, t_pub) for m in msgs]
+        self._count("cues", len(cue_msgs))
+        return [Output(Stream.SUMMARY, m, t_pub) for m in msgs] + [Output(Stream.CUE, m, t_pub) for m in cue_msgs]
 
     def _chain_failed(self, seq0: int, exc: Exception) -> None:
         self._count("chain_errors")

@@ -1,4 +1,4 @@
-"""Turn one chain result into the bus messages of a bed: KinematicsBatch, MuscleBatch and Summary.
+"""Turn one chain result into the bus messages of a bed: KinematicsBatch, MuscleBatch, Summary and Cue.
 
 Pure functions of the raw batch and the chain's result (no clock, no randomness), so that a replay of
 the same raw stream gives byte-identical messages; the header's ``publish_time_ns`` and ``source`` are
@@ -28,7 +28,7 @@ MUSCLE_FIELDS = batches.MUSCLE_QUANTITIES
 OPTIONAL_MUSCLE_FIELDS: tuple[str, ...] = ("fiber_length_change_m",)
 """NaN when the chain does not provide them."""
 
-OUTPUT_STREAMS: tuple[Stream, ...] = (Stream.KINEMATICS, Stream.MUSCLES, Stream.SUMMARY)
+OUTPUT_STREAMS: tuple[Stream, ...] = (Stream.KINEMATICS, Stream.MUSCLES, Stream.SUMMARY, Stream.CUE)
 """What the estimator publishes per bed."""
 
 
@@ -166,5 +166,16 @@ def summary_messages(
             msg.set.CopyFrom(item)
         else:
             raise ChainOutputError(f"chain summary of type {type(item).__name__} is neither a repetition nor a set")
+        out.append(msg)
+    return out
+
+
+def cue_messages(*, ward: str, bed: str, mode: int, first_batch_seq: int, cues: Iterable[pb.Cue]) -> list[pb.Cue]:
+    """The chain's set-end cue events (:mod:`musclemon.model.cues`) with their headers, in order."""
+    out: list[pb.Cue] = []
+    for k, c in enumerate(cues):
+        msg = pb.Cue()
+        msg.CopyFrom(c)
+        msg.header.CopyFrom(_header(pb.Cue, ward, bed, mode, first_batch_seq + k))
         out.append(msg)
     return out

@@ -1,4 +1,4 @@
-"""The estimator's publishers: per bed its kinematics, muscles, summary and status keys.
+"""The estimator's publishers: per bed its kinematics, muscles, summary, cue and status keys.
 
 Outputs go through zenoh's AdvancedPublisher with a cache (``cache_batches`` messages per key),
 sample-miss detection with heartbeat and publisher detection, so that the logger and the viewer can
@@ -19,7 +19,7 @@ from google.protobuf.message import Message
 from musclemon import keys
 from musclemon.contract import topic_for_key
 from musclemon.estimator.beds import Output
-from musclemon.keys import Stream
+from musclemon.estimator.outputs import OUTPUT_STREAMS
 from musclemon.messages import codec
 
 HEARTBEAT_S = 1.0
@@ -50,7 +50,7 @@ class BedPublishers:
         self.source = source
         self._pubs = {
             stream: declare_publisher(session, keys.bed_stream_key(ward, bed, stream), cache_messages=cache_batches)
-            for stream in (Stream.KINEMATICS, Stream.MUSCLES, Stream.SUMMARY)
+            for stream in OUTPUT_STREAMS
         }
         self._status = declare_publisher(session, keys.bed_status_key(ward, bed, "estimator"), cache_messages=1)
 

@@ -20,7 +20,7 @@ from musclemon.messages import musclemon_pb2 as pb
 from musclemon.recording import read_messages
 from musclemon.recording.naming import recordings_of
 
-GAP_STREAMS = frozenset({Stream.RAW, Stream.KINEMATICS, Stream.MUSCLES, Stream.SUMMARY})
+GAP_STREAMS = frozenset({Stream.RAW, Stream.KINEMATICS, Stream.MUSCLES, Stream.SUMMARY, Stream.CUE})
 """Streams whose messages are counted without holes (a jump is a loss)."""
 
 
@@ -37,7 +37,7 @@ class Gap:
 
 
 def tracked(key: str) -> bool:
-    """True for keys of the gap-free data streams (raw, kinematics, muscles, summary)."""
+    """True for keys of the gap-free data streams (raw, kinematics, muscles, summary, cue)."""
     try:
         p = parse_key(key)
     except ValueError:

@@ -48,6 +48,19 @@ class SolverStatus(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     SOLVER_STATUS_FAILED: _ClassVar[SolverStatus]
     SOLVER_STATUS_SKIPPED: _ClassVar[SolverStatus]
 
+class CueKind(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    CUE_KIND_UNSPECIFIED: _ClassVar[CueKind]
+    CUE_KIND_VELOCITY_LOSS: _ClassVar[CueKind]
+    CUE_KIND_SHORT_RANGE: _ClassVar[CueKind]
+    CUE_KIND_SET_COMPLETE: _ClassVar[CueKind]
+
+class VelocityLossMeasure(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
+    __slots__ = ()
+    VELOCITY_LOSS_MEASURE_UNSPECIFIED: _ClassVar[VelocityLossMeasure]
+    VELOCITY_LOSS_MEASURE_BODY: _ClassVar[VelocityLossMeasure]
+    VELOCITY_LOSS_MEASURE_MUSCLE: _ClassVar[VelocityLossMeasure]
+
 class Level(int, metaclass=_enum_type_wrapper.EnumTypeWrapper):
     __slots__ = ()
     LEVEL_UNSPECIFIED: _ClassVar[Level]
@@ -97,6 +110,13 @@ SOLVER_STATUS_SOLVED: SolverStatus
 SOLVER_STATUS_LEAST_VIOLATION: SolverStatus
 SOLVER_STATUS_FAILED: SolverStatus
 SOLVER_STATUS_SKIPPED: SolverStatus
+CUE_KIND_UNSPECIFIED: CueKind
+CUE_KIND_VELOCITY_LOSS: CueKind
+CUE_KIND_SHORT_RANGE: CueKind
+CUE_KIND_SET_COMPLETE: CueKind
+VELOCITY_LOSS_MEASURE_UNSPECIFIED: VelocityLossMeasure
+VELOCITY_LOSS_MEASURE_BODY: VelocityLossMeasure
+VELOCITY_LOSS_MEASURE_MUSCLE: VelocityLossMeasure
 LEVEL_UNSPECIFIED: Level
 LEVEL_DEBUG: Level
 LEVEL_INFO: Level
@@ -281,7 +301,7 @@ class GroupVelocity(_message.Message):
     def __init__(self, group: _Optional[int] = ..., mean_fiber_velocity_m_s: _Optional[float] = ..., peak_shortening_velocity_m_s: _Optional[float] = ...) -> None: ...
 
 class RepetitionSummary(_message.Message):
-    __slots__ = ("set_index", "rep_index", "t_start_device_ns", "t_end_device_ns", "range_of_motion_rad", "peak_concentric_omega_rad_s", "mean_concentric_omega_rad_s", "velocity_loss_pct", "time_under_tension_s", "peak_rope_force_n", "concentric_duration_s", "eccentric_duration_s", "loads", "theta_min_rad", "theta_max_rad", "mean_rope_force_n")
+    __slots__ = ("set_index", "rep_index", "t_start_device_ns", "t_end_device_ns", "range_of_motion_rad", "peak_concentric_omega_rad_s", "mean_concentric_omega_rad_s", "velocity_loss_pct", "time_under_tension_s", "peak_rope_force_n", "concentric_duration_s", "eccentric_duration_s", "loads", "theta_min_rad", "theta_max_rad", "mean_rope_force_n", "mean_concentric_bra_velocity_m_s", "bra_velocity_loss_pct")
     SET_INDEX_FIELD_NUMBER: _ClassVar[int]
     REP_INDEX_FIELD_NUMBER: _ClassVar[int]
     T_START_DEVICE_NS_FIELD_NUMBER: _ClassVar[int]
@@ -298,6 +318,8 @@ class RepetitionSummary(_message.Message):
     THETA_MIN_RAD_FIELD_NUMBER: _ClassVar[int]
     THETA_MAX_RAD_FIELD_NUMBER: _ClassVar[int]
     MEAN_ROPE_FORCE_N_FIELD_NUMBER: _ClassVar[int]
+    MEAN_CONCENTRIC_BRA_VELOCITY_M_S_FIELD_NUMBER: _ClassVar[int]
+    BRA_VELOCITY_LOSS_PCT_FIELD_NUMBER: _ClassVar[int]
     set_index: int
     rep_index: int
     t_start_device_ns: int
@@ -314,10 +336,12 @@ class RepetitionSummary(_message.Message):
     theta_min_rad: float
     theta_max_rad: float
     mean_rope_force_n: float
-    def __init__(self, set_index: _Optional[int] = ..., rep_index: _Optional[int] = ..., t_start_device_ns: _Optional[int] = ..., t_end_device_ns: _Optional[int] = ..., range_of_motion_rad: _Optional[float] = ..., peak_concentric_omega_rad_s: _Optional[float] = ..., mean_concentric_omega_rad_s: _Optional[float] = ..., velocity_loss_pct: _Optional[float] = ..., time_under_tension_s: _Optional[float] = ..., peak_rope_force_n: _Optional[float] = ..., concentric_duration_s: _Optional[float] = ..., eccentric_duration_s: _Optional[float] = ..., loads: _Optional[_Iterable[_Union[LoadStats, _Mapping]]] = ..., theta_min_rad: _Optional[float] = ..., theta_max_rad: _Optional[float] = ..., mean_rope_force_n: _Optional[float] = ...) -> None: ...
+    mean_concentric_bra_velocity_m_s: float
+    bra_velocity_loss_pct: float
+    def __init__(self, set_index: _Optional[int] = ..., rep_index: _Optional[int] = ..., t_start_device_ns: _Optional[int] = ..., t_end_device_ns: _Optional[int] = ..., range_of_motion_rad: _Optional[float] = ..., peak_concentric_omega_rad_s: _Optional[float] = ..., mean_concentric_omega_rad_s: _Optional[float] = ..., velocity_loss_pct: _Optional[float] = ..., time_under_tension_s: _Optional[float] = ..., peak_rope_force_n: _Optional[float] = ..., concentric_duration_s: _Optional[float] = ..., eccentric_duration_s: _Optional[float] = ..., loads: _Optional[_Iterable[_Union[LoadStats, _Mapping]]] = ..., theta_min_rad: _Optional[float] = ..., theta_max_rad: _Optional[float] = ..., mean_rope_force_n: _Optional[float] = ..., mean_concentric_bra_velocity_m_s: _Optional[float] = ..., bra_velocity_loss_pct: _Optional[float] = ...) -> None: ...
 
 class SetSummary(_message.Message):
-    __slots__ = ("set_index", "t_start_device_ns", "t_end_device_ns", "repetitions", "loads", "groups", "peak_omega_rad_s", "max_velocity_loss_pct")
+    __slots__ = ("set_index", "t_start_device_ns", "t_end_device_ns", "repetitions", "loads", "groups", "peak_omega_rad_s", "max_velocity_loss_pct", "t_closed_device_ns")
     SET_INDEX_FIELD_NUMBER: _ClassVar[int]
     T_START_DEVICE_NS_FIELD_NUMBER: _ClassVar[int]
     T_END_DEVICE_NS_FIELD_NUMBER: _ClassVar[int]
@@ -326,6 +350,7 @@ class SetSummary(_message.Message):
     GROUPS_FIELD_NUMBER: _ClassVar[int]
     PEAK_OMEGA_RAD_S_FIELD_NUMBER: _ClassVar[int]
     MAX_VELOCITY_LOSS_PCT_FIELD_NUMBER: _ClassVar[int]
+    T_CLOSED_DEVICE_NS_FIELD_NUMBER: _ClassVar[int]
     set_index: int
     t_start_device_ns: int
     t_end_device_ns: int
@@ -334,7 +359,8 @@ class SetSummary(_message.Message):
     groups: _containers.RepeatedCompositeFieldContainer[GroupVelocity]
     peak_omega_rad_s: float
     max_velocity_loss_pct: float
-    def __init__(self, set_index: _Optional[int] = ..., t_start_device_ns: _Optional[int] = ..., t_end_device_ns: _Optional[int] = ..., repetitions: _Optional[int] = ..., loads: _Optional[_Iterable[_Union[LoadStats, _Mapping]]] = ..., groups: _Optional[_Iterable[_Union[GroupVelocity, _Mapping]]] = ..., peak_omega_rad_s: _Optional[float] = ..., max_velocity_loss_pct: _Optional[float] = ...) -> None: ...
+    t_closed_device_ns: int
+    def __init__(self, set_index: _Optional[int] = ..., t_start_device_ns: _Optional[int] = ..., t_end_device_ns: _Optional[int] = ..., repetitions: _Optional[int] = ..., loads: _Optional[_Iterable[_Union[LoadStats, _Mapping]]] = ..., groups: _Optional[_Iterable[_Union[GroupVelocity, _Mapping]]] = ..., peak_omega_rad_s: _Optional[float] = ..., max_velocity_loss_pct: _Optional[float] = ..., t_closed_device_ns: _Optional[int] = ...) -> None: ...
 
 class Summary(_message.Message):
     __slots__ = ("header", "repetition", "set")
@@ -345,6 +371,40 @@ class Summary(_message.Message):
     repetition: RepetitionSummary
     set: SetSummary
     def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., repetition: _Optional[_Union[RepetitionSummary, _Mapping]] = ..., set: _Optional[_Union[SetSummary, _Mapping]] = ...) -> None: ...
+
+class Cue(_message.Message):
+    __slots__ = ("header", "kind", "active", "set_number", "repetition_number", "measure", "velocity_loss_pct", "velocity_loss_stop_pct", "range_of_motion_rad", "target_range_of_motion_rad", "repetitions", "prescribed_repetitions", "raised_t_device_ns", "cleared_t_device_ns", "text")
+    HEADER_FIELD_NUMBER: _ClassVar[int]
+    KIND_FIELD_NUMBER: _ClassVar[int]
+    ACTIVE_FIELD_NUMBER: _ClassVar[int]
+    SET_NUMBER_FIELD_NUMBER: _ClassVar[int]
+    REPETITION_NUMBER_FIELD_NUMBER: _ClassVar[int]
+    MEASURE_FIELD_NUMBER: _ClassVar[int]
+    VELOCITY_LOSS_PCT_FIELD_NUMBER: _ClassVar[int]
+    VELOCITY_LOSS_STOP_PCT_FIELD_NUMBER: _ClassVar[int]
+    RANGE_OF_MOTION_RAD_FIELD_NUMBER: _ClassVar[int]
+    TARGET_RANGE_OF_MOTION_RAD_FIELD_NUMBER: _ClassVar[int]
+    REPETITIONS_FIELD_NUMBER: _ClassVar[int]
+    PRESCRIBED_REPETITIONS_FIELD_NUMBER: _ClassVar[int]
+    RAISED_T_DEVICE_NS_FIELD_NUMBER: _ClassVar[int]
+    CLEARED_T_DEVICE_NS_FIELD_NUMBER: _ClassVar[int]
+    TEXT_FIELD_NUMBER: _ClassVar[int]
+    header: Header
+    kind: CueKind
+    active: bool
+    set_number: int
+    repetition_number: int
+    measure: VelocityLossMeasure
+    velocity_loss_pct: float
+    velocity_loss_stop_pct: float
+    range_of_motion_rad: float
+    target_range_of_motion_rad: float
+    repetitions: int
+    prescribed_repetitions: int
+    raised_t_device_ns: int
+    cleared_t_device_ns: int
+    text: str
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., kind: _Optional[_Union[CueKind, str]] = ..., active: _Optional[bool] = ..., set_number: _Optional[int] = ..., repetition_number: _Optional[int] = ..., measure: _Optional[_Union[VelocityLossMeasure, str]] = ..., velocity_loss_pct: _Optional[float] = ..., velocity_loss_stop_pct: _Optional[float] = ..., range_of_motion_rad: _Optional[float] = ..., target_range_of_motion_rad: _Optional[float] = ..., repetitions: _Optional[int] = ..., prescribed_repetitions: _Optional[int] = ..., raised_t_device_ns: _Optional[int] = ..., cleared_t_device_ns: _Optional[int] = ..., text: _Optional[str] = ...) -> None: ...
 
 class Setup(_message.Message):
     __slots__ = ("header", "toml", "sha256", "revision", "origin")

@@ -20,9 +20,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from musclemon.bedsetup import Prescription
 from musclemon.ejaem.stream import EjaemResult, EjaemStream
 from musclemon.errors import ModelError
 from musclemon.messages import musclemon_pb2 as pb
+from musclemon.model.cues import CueTracker
 from musclemon.model.states import (
     ModelOptions,
     MuscleStates,
@@ -62,7 +64,9 @@ class ChainResult:
         fiber_velocity_m_s, activation, active_power_w, passive_power_w, work_j, fiber_length_change_m),
         (n,) solver_status, moment_residual_nm and flags (the EJAEM's flags or-ed in).
     summaries : list
-        ``pb.RepetitionSummary`` / ``pb.SetSummary`` messages completed in this batch, in order.
+        ``pb.RepetitionSummary`` / ``pb.SetSummary`` messages completed in this batch, in order, then
+        the ``pb.Cue`` events they raised or cleared (a setup with a ``[prescription]``,
+        :mod:`musclemon.model.cues`).
     """
 
     kinematics: EjaemResult
@@ -90,13 +94,25 @@ def kinematics_inputs(kin: EjaemResult) -> tuple[np.ndarray, np.ndarray, np.ndar
 
 
 class _MuscleState:
-    """What a bed's muscle part carries between batches: its segmentation and its work integral."""
+    """What a bed's muscle part carries between batches: its segmentation, its set-end cues (when the
+    setup has a prescription) and its work integral."""
 
-    def __init__(self, prep: PreparedModel, options: ChainOptions) -> None:
+    def __init__(self, prep: PreparedModel, options: ChainOptions, prescription: Prescription | None = None) -> None:
         self.prep = prep
         self.options = options
         self.segmenter = Segmenter(prep.params.names, options.segmenter)
+        self.cues = CueTracker(prescription) if prescription is not None else None
         self.work = WorkState.start(len(prep.params.names))
+
+    def with_cues(self, summaries: list) -> list:
+        """The summaries, then the cue events they cause (per repetition, not per sample)."""
+        if self.cues is None or not summaries:
+            return summaries
+        return [*summaries, *self.cues.update(summaries)]
+
+    def flush(self) -> list:
+        """Close the open set: its summaries and the cues that clears."""
+        return self.with_cues(self.segmenter.flush())
 
     def segment(self, t_device_ns: np.ndarray, kin: EjaemResult, states: MuscleStates) -> tuple[WorkBatch, list]:
         """The EJAEM's flags onto the states, the segmentation of the batch, and its work-integral input."""
@@ -117,7 +133,7 @@ class _MuscleState:
         )
         starts, summaries = self.segmenter.feed(rec)
         no_inc = (kin_flags & _NO_INCREMENT) != 0
-        return WorkBatch(t_ns * 1e-9, power, states.fiber_length_m, starts, no_inc), summaries
+        return WorkBatch(t_ns * 1e-9, power, states.fiber_length_m, starts, no_inc), self.with_cues(summaries)
 
 
 def _muscles_of_round(
@@ -188,7 +204,7 @@ class BedChain:
         self.options = options or ChainOptions()
         self.prep = prepare_model(setup)
         self.ejaem = EjaemStream(setup, nominal_rate_hz=nominal_rate_hz)
-        self.muscles = _MuscleState(self.prep, self.options)
+        self.muscles = _MuscleState(self.prep, self.options, setup.prescription)
 
     @property
     def names(self) -> tuple[str, ...]:
@@ -218,8 +234,8 @@ class BedChain:
         return r
 
     def flush(self) -> list:
-        """End of the stream (bed going offline): close the open set and return its summaries."""
-        return self.muscles.segmenter.flush()
+        """End of the stream (bed going offline): close the open set and return its summaries (and cues)."""
+        return self.muscles.flush()
 
 
 BatchIn = tuple[np.ndarray, np.ndarray, np.ndarray, "np.ndarray | None"]
@@ -312,11 +328,11 @@ def run_offline(setup, t_s: np.ndarray, force_n: np.ndarray, *, options: ChainOp
         raise ModelError(f"t_s[{bad}] = {float(t[bad]):g} is not a finite time")
     opts = options or ChainOptions()
     kin = _offline_kinematics(setup, t, f)
-    muscles = _MuscleState(prepare_model(setup), opts)
+    muscles = _MuscleState(prepare_model(setup), opts, setup.prescription)
     t_ns = np.round(t * 1e9).astype(np.int64)
     r = _muscles_of_round([muscles], [t_ns], [kin])[0]
     if isinstance(r, Exception):
         raise r
     states, summaries = r
-    summaries = list(summaries) + muscles.segmenter.flush()
+    summaries = list(summaries) + muscles.flush()
     return OfflineResult(t, kin, states, summaries)

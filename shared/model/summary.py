@@ -20,6 +20,9 @@ Definitions (docs/muscle-model.md, "Summaries"):
   from there to the repetition's end.
 - **Velocity loss**: ``100 (1 − ω̄ / ω̄_best)`` with ω̄ the mean concentric angular velocity and
   ω̄_best the highest of the set so far (González-Badillo & Sánchez-Medina 2011, the paper's ref. 36).
+- **Muscle-level velocity loss**: the same rule (:func:`velocity_loss_pct`) over v̄_BRA, the mean
+  brachialis fibre shortening velocity of the concentric phase (eq. 9, + shortening), against the
+  highest of the set so far (docs/adr/0094-set-end-cues.md).
 
 Table 2's sign convention: elongation along the rope or the path is positive, so forces (which pull
 towards shortening) are negative, a length change is the signed extreme of ``l − l(start)``, and work is
@@ -48,7 +51,6 @@ MUSCLE_FIELDS = ("force_n", "fiber_length_m", "fiber_velocity_m_s", "power_w")
 PREROLL_S = 2.0
 """Idle samples kept before a set opens: the set (and its first repetition) begins on the bottom plateau
 they contain, not at the first sample above the tension threshold."""
-
 
 
 @dataclass(frozen=True)
@@ -93,6 +95,18 @@ class Records:
 
 
 # ---- statistics of a span ------------------------------------------------------------------------------
+
+
+def velocity_loss_pct(mean: float, best: float) -> float:
+    """Velocity loss ``100 (1 − mean / best)``, %, never negative; 0 when ``best`` is not positive.
+
+    The one rule for both measures of a repetition: mean concentric elbow ω against the set's best
+    (body level), and mean concentric brachialis shortening velocity against the set's best (muscle
+    level). González-Badillo & Sánchez-Medina (2011), doi:10.1055/s-0031-1271788.
+    """
+    if not best > 0 or not math.isfinite(mean):
+        return 0.0
+    return max(100.0 * (1.0 - mean / best), 0.0)
 
 
 def _signed_extreme(x: np.ndarray) -> float:
@@ -204,6 +218,7 @@ class _SetState:
     reps: list[pb.RepetitionSummary] = field(default_factory=list)
     rep_spans: list[tuple[int, int]] = field(default_factory=list)
     best_mean_omega: float = 0.0
+    best_mean_bra_velocity: float = 0.0
     mode: str = "peak"  # looking for a peak, or for a valley
     pending: _Pending | None = None
     last_tense_ns: int = 0
@@ -252,6 +267,7 @@ class Segmenter:
     def __init__(self, names: tuple[str, ...], options: SegmenterOptions | None = None) -> None:
         self.names = tuple(names)
         self.opt = options or SegmenterOptions()
+        self._bra_column = self.names.index("BRA") if "BRA" in self.names else None
         self._set: _SetState | None = None
         self._next_set_index = 0
         self._last_theta = math.nan
@@ -308,7 +324,7 @@ class Segmenter:
                 self._append(rec.slice(i, stop), theta[i:stop], tense[i:stop], out)
                 s.last_tense_ns = int(last_tense[stop - i - 1])
             if end_rel.size:
-                self._close_set(out)
+                self._close_set(out, int(rec.t_device_ns[stop]))
                 i = stop
             else:
                 i = n
@@ -317,8 +333,9 @@ class Segmenter:
     def flush(self) -> list:
         """End of stream: close the open set (and its pending repetition)."""
         out: list = []
-        if self._set is not None:
-            self._close_set(out)
+        s = self._set
+        if s is not None:
+            self._close_set(out, int(s.records().t_device_ns[-1]) if s.length else s.start_ns)
         return out
 
     # ---- internals ----
@@ -486,7 +503,11 @@ class Segmenter:
         conc = conc[np.isfinite(conc)]
         mean_conc = float(conc.mean()) if conc.size else 0.0
         s.best_mean_omega = max(s.best_mean_omega, mean_conc)
-        loss = 100.0 * (1.0 - mean_conc / s.best_mean_omega) if s.best_mean_omega > 0 else 0.0
+        bra = self._bra_column
+        v_bra = span.fiber_velocity_m_s[: k_peak + 1, bra] if bra is not None else np.zeros(0)
+        v_bra = v_bra[np.isfinite(v_bra)]
+        mean_bra = float(v_bra.mean()) if v_bra.size else 0.0
+        s.best_mean_bra_velocity = max(s.best_mean_bra_velocity, mean_bra)
         dt = np.diff(t_s)
         taut = np.nan_to_num(f) > self.opt.tension_threshold_n
         tense = taut[1:] | taut[:-1]
@@ -499,7 +520,7 @@ class Segmenter:
             range_of_motion_rad=float(np.nanmax(th) - np.nanmin(th)),
             peak_concentric_omega_rad_s=float(conc.max()) if conc.size else 0.0,
             mean_concentric_omega_rad_s=mean_conc,
-            velocity_loss_pct=max(loss, 0.0),
+            velocity_loss_pct=velocity_loss_pct(mean_conc, s.best_mean_omega),
             time_under_tension_s=float(dt[tense].sum()),
             peak_rope_force_n=float(fin_f.max()) if fin_f.size else 0.0,
             concentric_duration_s=float(t_s[k_peak] - t_s[0]),
@@ -508,9 +529,12 @@ class Segmenter:
             theta_min_rad=float(np.nanmin(th)),
             theta_max_rad=float(np.nanmax(th)),
             mean_rope_force_n=float(fin_f.mean()) if fin_f.size else 0.0,
+            mean_concentric_bra_velocity_m_s=mean_bra,
+            bra_velocity_loss_pct=velocity_loss_pct(mean_bra, s.best_mean_bra_velocity),
         )
 
-    def _close_set(self, out: list) -> None:
+    def _close_set(self, out: list, t_closed_ns: int) -> None:
+        """Close the open set at device time ``t_closed_ns`` (the sample that ended it)."""
         s = self._set
         assert s is not None
         self._set = None
@@ -535,5 +559,6 @@ class Segmenter:
                 groups=group_velocities(span, self.names),
                 peak_omega_rad_s=float(om.max()) if om.size else 0.0,
                 max_velocity_loss_pct=max(r.velocity_loss_pct for r in s.reps),
+                t_closed_device_ns=t_closed_ns,
             )
         )

@@ -52,7 +52,13 @@ ALL_MESSAGES = [
 ]
 READ_MESSAGES = ["declare_subscriber", "declare_liveliness_subscriber", "liveliness_query"]
 WRITE_MESSAGES = ["put", "delete", "declare_queryable", "reply", "liveliness_token"]
-ESTIMATOR_STREAMS = (keys.Stream.KINEMATICS, keys.Stream.MUSCLES, keys.Stream.SUMMARY, keys.Stream.ALARM)
+ESTIMATOR_STREAMS = (
+    keys.Stream.KINEMATICS,
+    keys.Stream.MUSCLES,
+    keys.Stream.SUMMARY,
+    keys.Stream.ALARM,
+    keys.Stream.CUE,
+)
 READ_ONLY_SERVICES = ("logger", "viewer")
 CA_BUNDLE = "cas.pem"  # this ward's CA and the CAs of the wards it meshes with (routers only)
 WARD_FILE = "ward.json"  # what `musclemon pki ward` and `mesh` were asked for, to regenerate
