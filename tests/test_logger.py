@@ -95,6 +95,15 @@ def other_msgs(bed: str = "3") -> dict[str, pb.Message]:
         keys.alarm_key(WARD, bed): pb.Alarm(
             header=h(pb.Alarm, ward=WARD, bed=bed, source="viewer/t"), condition="no_data", active=True
         ),
+        keys.cue_key(WARD, bed): pb.Cue(
+            header=h(pb.Cue, ward=WARD, bed=bed, source="estimator/t"),
+            kind=pb.CUE_KIND_VELOCITY_LOSS,
+            active=True,
+            set_number=1,
+            repetition_number=3,
+            velocity_loss_pct=22.0,
+            velocity_loss_stop_pct=20.0,
+        ),
         keys.bed_status_key(WARD, bed, "acquisition"): pb.Status(
             header=h(pb.Status, ward=WARD, bed=bed, source="acquisition/t"), service="acquisition", instance="t"
         ),
@@ -218,6 +227,10 @@ def test_records_every_stream_unchanged_and_stops_cleanly(service, bus_args, pee
         got.setdefault(m.topic, []).append(m.data)
     for key, datas in sent.items():
         assert got.get(key) == datas, f"{key}: stored bytes must equal the published bytes"
+    from musclemon.contract import STREAM_TOPICS
+
+    streams = {keys.parse_key(k).stream for k in got}
+    assert set(STREAM_TOPICS) <= streams, f"every stream of the contract is recorded: {set(STREAM_TOPICS) - streams}"
     assert got[keys.setup_key(WARD, "3")] == [setup]
     schema = {t: s for t, (s, _) in info.topics.items()}
     assert schema[raw_key] == "musclemon.v2.RawBatch" and schema[keys.alarm_key(WARD, "3")] == "musclemon.v2.Alarm"

@@ -86,6 +86,7 @@ class _BedState:
     setup_digest: str = ""
     last_rep: pb.RepetitionSummary | None = None
     last_set: pb.SetSummary | None = None
+    cues: dict[int, pb.Cue] = field(default_factory=dict)  # standing set-end cues by kind
     status_text: str = ""
     state_color: tuple[int, int, int] | None = None
     latest: Latest | None = None  # the newest sample sent to Rerun (what the tiles show)
@@ -332,6 +333,19 @@ class WardRecorder:
             self.rows_sent += 1
         elif kind == "set":
             st.last_set = msg.set
+
+    def add_cue(self, bed: str, msg: pb.Cue) -> None:
+        """A set-end cue raised (it stands on the tile) or cleared (it goes)."""
+        st = self._state(bed)
+        if msg.active:
+            st.cues[msg.kind] = msg
+        elif msg.kind in st.cues and st.cues[msg.kind].raised_t_device_ns == msg.raised_t_device_ns:
+            del st.cues[msg.kind]
+
+    def cues(self, bed: str) -> list[pb.Cue]:
+        """The bed's standing set-end cues."""
+        st = self._beds.get(bed)
+        return list(st.cues.values()) if st else []
 
     def set_setup(self, bed: str, setup: BedSetup | None, digest: str = "") -> None:
         """The bed's setup (for the 3-D arm's geometry); a new digest rebuilds the arm."""

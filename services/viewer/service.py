@@ -84,7 +84,8 @@ class ViewerService:
 
     def declare(self, stack: ExitStack) -> None:
         w, s = self.config.ward, self.session
-        for stream in (keys.Stream.KINEMATICS, keys.Stream.MUSCLES, keys.Stream.SUMMARY, keys.Stream.SETUP):
+        streams = (keys.Stream.KINEMATICS, keys.Stream.MUSCLES, keys.Stream.SUMMARY, keys.Stream.SETUP, keys.Stream.CUE)
+        for stream in streams:
             stack.enter_context(s.declare_subscriber(keys.stream_expr(w, stream), self._on_sample("data")))
         stack.enter_context(s.declare_subscriber(keys.bed_status_expr(w, ACQUISITION), self._on_sample("bed_status")))
         stack.enter_context(s.declare_subscriber(keys.service_status_expr(w, ESTIMATOR), self._on_sample("svc_status")))
@@ -236,6 +237,9 @@ class ViewerService:
             self._tile_dirty(bed)
         elif parsed.stream == keys.Stream.SETUP:
             self._setup(bed, msg)
+        elif parsed.stream == keys.Stream.CUE:
+            self.recorder.add_cue(bed, msg)
+            self._tile_dirty(bed)
 
     def _decode_error(self, exc: DecodeError) -> None:
         n = self.counters.get("decode_errors") + 1
@@ -338,7 +342,8 @@ class ViewerService:
         alarms = [(spec.priority.name, spec.title, text) for spec, text, _ in self.monitor.active(bed)]
         now = self._bed_time_ns(bed)
         facts = dict(mode=self.recorder.mode_name(bed), alarms=alarms, online=self.monitor.online(bed),
-                     stopped=self.monitor.stopped(bed), latest=self.recorder.latest(bed), now_ns=now)
+                     stopped=self.monitor.stopped(bed), latest=self.recorder.latest(bed), now_ns=now,
+                     cues=self.recorder.cues(bed))
         md = status_markdown(bed, rep=self.recorder.last_rep(bed), set_summary=self.recorder.last_set(bed), **facts)
         self.recorder.set_state_color(bed, tile_state(**facts).color, now)
         self.recorder.set_status(bed, md, now)

@@ -28,7 +28,18 @@ STATE_COLORS: dict[str, tuple[int, int, int]] = {
     "offline": (220, 20, 20),
     "waiting": (110, 110, 110),
     "replay": (150, 80, 200),
+    "cue": (0, 200, 170),
 }
+"""``cue``: a set-end cue stands (docs/adr/0094-set-end-cues.md): teal, unlike every alarm and state."""
+
+CUE_ORDER: tuple[int, ...] = (pb.CUE_KIND_VELOCITY_LOSS, pb.CUE_KIND_SET_COMPLETE, pb.CUE_KIND_SHORT_RANGE)
+"""Which standing cue heads the tile: ending the set first, then a complete set, then a short range."""
+
+
+def cues_in_order(cues: Sequence[pb.Cue]) -> list[pb.Cue]:
+    """Standing cues, the one that heads the tile first (:data:`CUE_ORDER`)."""
+    rank = {k: i for i, k in enumerate(CUE_ORDER)}
+    return sorted(cues, key=lambda c: rank.get(c.kind, len(rank)))
 
 
 @dataclass(frozen=True)
@@ -65,11 +76,14 @@ def tile_state(
     stopped: bool,
     latest: Latest | None,
     now_ns: int,
+    cues: Sequence[pb.Cue] = (),
 ) -> TileState:
-    """The bed's state, worst first: the highest active alarm, then stopped, no data, stale, ok.
+    """The bed's state, worst first: the highest active alarm, then stopped, no data, replayed, stale, a
+    standing set-end cue, ok.
 
     ``alarms``: (priority name, title, text), highest first; ``online``: the acquisition's liveliness
-    (None: never seen); ``stopped``: its acquisition said it stopped on purpose before it left.
+    (None: never seen); ``stopped``: its acquisition said it stopped on purpose before it left;
+    ``cues``: the bed's standing set-end cues (``pb.Cue``).
     """
     if alarms:
         prio, title, _ = alarms[0]
@@ -86,6 +100,10 @@ def tile_state(
         return TileState("replay", "REPLAYED data, not a patient now")
     if age_s > STALE_AFTER_S:
         return TileState("stale", f"STALE: newest sample {age_s:.0f} s old")
+    if cues:
+        first = cues_in_order(cues)[0]
+        more = f" (+{len(cues) - 1} more)" if len(cues) > 1 else ""
+        return TileState("cue", f"{first.text}{more}")
     return TileState("ok", "OK: live, no active alarm")
 
 
@@ -100,6 +118,7 @@ def status_markdown(
     stopped: bool = False,
     latest: Latest | None = None,
     now_ns: int | None = None,
+    cues: Sequence[pb.Cue] = (),
 ) -> str:
     """The tile's text: state in words, the current numbers, data age, then every active alarm.
 
@@ -107,7 +126,9 @@ def status_markdown(
     text view scrolls), so no active alarm is out of reach. The bed id is in the view's title.
     """
     now_ns = time.time_ns() if now_ns is None else now_ns
-    state = tile_state(mode=mode, alarms=alarms, online=online, stopped=stopped, latest=latest, now_ns=now_ns)
+    state = tile_state(
+        mode=mode, alarms=alarms, online=online, stopped=stopped, latest=latest, now_ns=now_ns, cues=cues
+    )
     lines = [f"**{state.headline}**  "]
     if mode == "replay":
         lines.append("REPLAYED DATA, not a patient now  ")
@@ -126,6 +147,9 @@ def status_markdown(
             f"set {set_summary.set_index}: {set_summary.repetitions} reps, "
             f"max velocity loss {set_summary.max_velocity_loss_pct:.1f} %  "
         )
+    if cues:
+        lines.append(f"set-end cues ({len(cues)}):  ")
+        lines += [f"- **{c.text}**  " for c in cues_in_order(cues)]
     if alarms:
         lines.append(f"active alarms ({len(alarms)}):  ")
         lines += [f"- **{p}** {title}: {text}" for p, title, text in alarms]

@@ -373,7 +373,7 @@ class Summary(_message.Message):
     def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., repetition: _Optional[_Union[RepetitionSummary, _Mapping]] = ..., set: _Optional[_Union[SetSummary, _Mapping]] = ...) -> None: ...
 
 class Cue(_message.Message):
-    __slots__ = ("header", "kind", "active", "set_number", "repetition_number", "measure", "velocity_loss_pct", "velocity_loss_stop_pct", "range_of_motion_rad", "target_range_of_motion_rad", "repetitions", "prescribed_repetitions", "raised_t_device_ns", "cleared_t_device_ns", "text")
+    __slots__ = ("header", "kind", "active", "set_number", "repetition_number", "measure", "velocity_loss_pct", "velocity_loss_stop_pct", "range_of_motion_rad", "target_range_of_motion_rad", "repetitions", "prescribed_repetitions", "raised_t_device_ns", "cleared_t_device_ns", "text", "cleared_by_repetition_number")
     HEADER_FIELD_NUMBER: _ClassVar[int]
     KIND_FIELD_NUMBER: _ClassVar[int]
     ACTIVE_FIELD_NUMBER: _ClassVar[int]
@@ -389,6 +389,7 @@ class Cue(_message.Message):
     RAISED_T_DEVICE_NS_FIELD_NUMBER: _ClassVar[int]
     CLEARED_T_DEVICE_NS_FIELD_NUMBER: _ClassVar[int]
     TEXT_FIELD_NUMBER: _ClassVar[int]
+    CLEARED_BY_REPETITION_NUMBER_FIELD_NUMBER: _ClassVar[int]
     header: Header
     kind: CueKind
     active: bool
@@ -404,7 +405,8 @@ class Cue(_message.Message):
     raised_t_device_ns: int
     cleared_t_device_ns: int
     text: str
-    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., kind: _Optional[_Union[CueKind, str]] = ..., active: _Optional[bool] = ..., set_number: _Optional[int] = ..., repetition_number: _Optional[int] = ..., measure: _Optional[_Union[VelocityLossMeasure, str]] = ..., velocity_loss_pct: _Optional[float] = ..., velocity_loss_stop_pct: _Optional[float] = ..., range_of_motion_rad: _Optional[float] = ..., target_range_of_motion_rad: _Optional[float] = ..., repetitions: _Optional[int] = ..., prescribed_repetitions: _Optional[int] = ..., raised_t_device_ns: _Optional[int] = ..., cleared_t_device_ns: _Optional[int] = ..., text: _Optional[str] = ...) -> None: ...
+    cleared_by_repetition_number: int
+    def __init__(self, header: _Optional[_Union[Header, _Mapping]] = ..., kind: _Optional[_Union[CueKind, str]] = ..., active: _Optional[bool] = ..., set_number: _Optional[int] = ..., repetition_number: _Optional[int] = ..., measure: _Optional[_Union[VelocityLossMeasure, str]] = ..., velocity_loss_pct: _Optional[float] = ..., velocity_loss_stop_pct: _Optional[float] = ..., range_of_motion_rad: _Optional[float] = ..., target_range_of_motion_rad: _Optional[float] = ..., repetitions: _Optional[int] = ..., prescribed_repetitions: _Optional[int] = ..., raised_t_device_ns: _Optional[int] = ..., cleared_t_device_ns: _Optional[int] = ..., text: _Optional[str] = ..., cleared_by_repetition_number: _Optional[int] = ...) -> None: ...
 
 class Setup(_message.Message):
     __slots__ = ("header", "toml", "sha256", "revision", "origin")

@@ -61,7 +61,10 @@ def cue_text(cue: pb.Cue) -> str:
         text = f"SET COMPLETE: {cue.repetitions} of {cue.prescribed_repetitions} repetitions done"
     else:
         text = "cue"
-    return f"{text} ({where})" + ("" if cue.active else ", cleared")
+    if cue.active:
+        return f"{text} ({where})"
+    by = cue.cleared_by_repetition_number
+    return f"{text} ({where}), cleared " + (f"by repetition {by}" if by else "when the set ended")
 
 
 def describe_prescription(rx: Prescription) -> str:
@@ -122,7 +125,7 @@ class CueTracker:
             if rep.range_of_motion_rad < rx.target_rom_rad:
                 self._raise(pb.CUE_KIND_SHORT_RANGE, rep, loss, out, again=True)
             else:
-                self._clear(pb.CUE_KIND_SHORT_RANGE, rep.t_end_device_ns, out)
+                self._clear(pb.CUE_KIND_SHORT_RANGE, rep.t_end_device_ns, out, by_repetition=rep.rep_index + 1)
         if rx.repetitions_per_set is not None and n >= rx.repetitions_per_set:
             self._raise(pb.CUE_KIND_SET_COMPLETE, rep, loss, out)
 
@@ -152,7 +155,8 @@ class CueTracker:
         self._done.add(kind)
         out.append(cue)
 
-    def _clear(self, kind: int, t_ns: int, out: list[pb.Cue]) -> None:
+    def _clear(self, kind: int, t_ns: int, out: list[pb.Cue], *, by_repetition: int = 0) -> None:
+        """Clear the standing cue of ``kind`` at device time ``t_ns`` (by a repetition, or the set's end: 0)."""
         raised = self._standing.pop(kind, None)
         if raised is None:
             return
@@ -160,6 +164,7 @@ class CueTracker:
         cue.CopyFrom(raised)
         cue.active = False
         cue.cleared_t_device_ns = t_ns
+        cue.cleared_by_repetition_number = by_repetition
         cue.text = cue_text(cue)
         out.append(cue)
 

@@ -182,7 +182,13 @@ def _iter_seeking(path: Path, topic_filter: TopicFilter | None) -> Iterator[Reco
         seen: set[str] = set()
         for sc in summary.schemas.values() if summary is not None else ():
             _check_version(path, sc.name, seen)
-        it = iter(reader.iter_messages(log_time_order=True))
+        topics = None
+        if topic_filter is not None and summary is not None:
+            # mcap then reads only the chunks that hold these topics (its chunk indexes say which)
+            topics = sorted({c.topic for c in summary.channels.values() if topic_filter(c.topic)})
+            if not topics:
+                return
+        it = iter(reader.iter_messages(topics=topics, log_time_order=True))
         while True:
             try:
                 sc, ch, rec = next(it)

@@ -34,6 +34,7 @@ from musclemon.messages import musclemon_pb2 as pb
 from musclemon.messages.batches import muscle_arrays
 from musclemon.recording import METADATA_NAME, SETUP_METADATA_PREFIX, read_messages, read_metadata
 from musclemon.recording.reader import SchemaVersionError, unique
+from musclemon.tools import report_cues
 
 TABLE2_ORDER = ("rope", "TRClg", "TRCm", "TRClt", "BICs", "BICl", "BRA", "BRD")
 EXTENSORS = ("TRClg", "TRClt", "TRCm")
@@ -407,6 +408,7 @@ def render_html(s: Session) -> str:
                     parts.append(f'<img alt="plot of set {st.set_index}" src="{img}">')
     if not s.beds:
         parts.append("<p>No bed data in these recordings.</p>")
+    parts.append(report_cues.cues_section(s.files))  # the "Set-end cues" section, its own module
     parts.append("</body></html>")
     return "\n".join(parts)
 

@@ -308,6 +308,10 @@ def describe(s: BedSetup) -> str:
     lines.append(
         f"patient: {p.body_mass_kg:g} kg, {p.side} arm, forearm rotation {math.degrees(p.forearm_rotation_rad):g} deg"
     )
+    if s.prescription is not None:
+        from musclemon.model.cues import describe_prescription
+
+        lines.append(describe_prescription(s.prescription))
     lines += [f"warning: {w}" for w in s.warnings]
     lines.append(f"sha256 {s.digest()}")
     return "\n".join(lines)
