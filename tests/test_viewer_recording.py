@@ -307,3 +307,59 @@ def test_replayed_beds_are_shown_as_replayed_and_beds_come_and_go(viewer_factory
     assert any(name == "Bed 9 · REPLAYED" for o, name in with_9[-1]), "its tile is titled REPLAYED"
     assert not any(o.startswith(f"/{WARD}/9/") for o, _ in layouts[-1]), \
         "the last blueprint, sent after bed 9 left, no longer shows it"
+
+
+def _cue(*, active: bool, batch_seq: int) -> pb.Cue:
+    """The velocity-loss cue of repetition 4 of set 2 of bed 6 (as the estimator builds it), raised or cleared."""
+    from musclemon.bedsetup import Prescription
+    from musclemon.model.cues import CueTracker
+
+    tracker = CueTracker(Prescription(velocity_loss_stop_pct=20.0))
+    reps = [pb.RepetitionSummary(set_index=1, rep_index=k, velocity_loss_pct=x, t_end_device_ns=(k + 1) * 10**9)
+            for k, x in enumerate((0.0, 9.0, 15.0, 23.4))]
+    events = tracker.update(reps) + tracker.update([pb.SetSummary(set_index=1, t_closed_device_ns=60 * 10**9)])
+    cue = events[0 if active else 1]
+    cue.header.CopyFrom(codec.make_header(pb.Cue, ward=WARD, bed="6", source="estimator/test", batch_seq=batch_seq))
+    return cue
+
+
+def test_a_standing_cue_is_on_the_tile_in_words_and_colour_until_it_is_cleared(viewer_factory, peer_factory, tmp_path):
+    from musclemon.viewer.tiles import STATE_COLORS
+
+    rrd = tmp_path / "cue.rrd"
+    v = viewer_factory("--save", str(rrd), "--no-data-s", "30", "--estimator-grace-s", "30")
+    pub = peer_factory()
+    watch = StatusWatch(pub)
+    watch.wait_connected()
+    sent = 0
+
+    def fresh_data_then(msg=None) -> None:
+        nonlocal sent
+        k = syn.kinematics(WARD, "6", seq0=sent * 10, n=10, t0_ns=time.time_ns(), batch_seq=sent)
+        _put(pub, keys.kinematics_key(WARD, "6"), k)
+        sent += 1
+        n = watch.counter("messages") + (2 if msg is not None else 1)
+        if msg is not None:
+            _put(pub, keys.cue_key(WARD, "6"), msg)
+        wait_for(lambda: watch.counter("messages") >= n, 10, what="the viewer took the messages")
+        n_status = watch.n_status
+        wait_for(lambda: watch.n_status >= n_status + 4, 10, what="the viewer's tiles evaluated after them")
+
+    fresh_data_then()
+    fresh_data_then(_cue(active=True, batch_seq=0))
+    fresh_data_then(_cue(active=False, batch_seq=1))
+    assert v.close() == 0
+    rec = read_rrd(rrd)
+    texts = [s[0] for s in column(rec[paths.status_path(WARD, "6")], "TextDocument:text")]
+    cue_words = "END THE SET: velocity loss 23.4 % reached the stop at 20 % (set 2, repetition 4)"
+    with_cue = [t for t in texts if cue_words in t]
+    assert with_cue, f"the tile says the cue in words while it stands: {texts}"
+    assert with_cue[0].startswith(f"**{cue_words}**"), "the standing cue is the tile's headline"
+    assert "set-end cues (1):" in with_cue[0]
+    assert texts[-1].startswith("**OK: live, no active alarm**") and cue_words not in texts[-1], (
+        f"a cleared cue leaves the tile: {texts[-1]}"
+    )
+    colors = [c[0] if isinstance(c, list) else c for c in column(rec[paths.state_path(WARD, "6")], "BarChart:color")]
+    rgb = [((c >> 24) & 255, (c >> 16) & 255, (c >> 8) & 255) for c in colors]
+    ok, cue = STATE_COLORS["ok"], STATE_COLORS["cue"]
+    assert rgb == [ok, cue, ok], f"the state strip: ok, then the cue's teal while it stands, then ok again: {rgb}"

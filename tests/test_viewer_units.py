@@ -306,6 +306,29 @@ def test_tile_text_shows_state_numbers_and_every_alarm_in_words():
         "each state has its own colour"
 
 
+def test_a_standing_cue_heads_a_healthy_tile_but_never_hides_an_alarm_a_replay_or_stale_data():
+    from musclemon.viewer.paths import ANGLE_COLOR, FORCE_COLOR, MUSCLE_COLORS
+    from musclemon.viewer.tiles import STATE_COLORS, Latest, tile_state
+
+    now = 1_800_000_000 * S
+    latest = Latest(now - S // 2, 63.4, 18.25)
+    short = pb.Cue(kind=pb.CUE_KIND_SHORT_RANGE, active=True,
+                   text="SHORT RANGE: 55° of motion, target 70° (set 1, repetition 2)")
+    stop = pb.Cue(kind=pb.CUE_KIND_VELOCITY_LOSS, active=True,
+                  text="END THE SET: velocity loss 24.0 % (set 1, repetition 5)")
+    facts = dict(mode="live", online=True, stopped=False, now_ns=now, latest=latest)
+    state = tile_state(alarms=[], cues=[short, stop], **facts)
+    assert (state.key, state.headline) == ("cue", f"{stop.text} (+1 more)"), "ending the set heads the tile"
+    assert tile_state(alarms=[("LOW", "serial faults", "2 new")], cues=[stop], **facts).key == "LOW"
+    assert tile_state(alarms=[], cues=[stop], **{**facts, "mode": "replay"}).key == "replay"
+    assert tile_state(alarms=[], cues=[stop], **{**facts, "latest": Latest(now - 4 * S, 0, 0)}).key == "stale"
+    md = status_markdown("5", mode="live", alarms=[], rep=None, set_summary=None, online=True, latest=latest,
+                         now_ns=now, cues=[short, stop])
+    assert md.startswith(f"**{stop.text} (+1 more)**") and f"- **{short.text}**" in md, md
+    others = {c for k, c in STATE_COLORS.items() if k != "cue"} | {ANGLE_COLOR, FORCE_COLOR, *MUSCLE_COLORS}
+    assert STATE_COLORS["cue"] not in others, "the cue's colour is its own"
+
+
 def test_clock_colour_code_round_trips():
     from musclemon.viewer.tiles import CLOCK_PERIOD_S, clock_color, clock_second
 
