@@ -319,6 +319,60 @@ def test_browser_tiles_show_alarm_colour_and_the_last_values(service, bus_args, 
     assert "rep **7**" in final and "velocity loss **12.3 %**" in final, f"the last repetition's numbers:\n{final}"
 
 
+@pytest.mark.slow
+@pytest.mark.browser
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (tools/ensure_test_deps.py installs it)")
+def test_browser_draws_a_standing_set_end_cue_in_its_own_colour(service, bus_args, peer_factory, tmp_path):
+    """Bed 2 (right tile) has a standing velocity-loss cue (docs/adr/0094-set-end-cues.md), bed 1 (left) none:
+    the web viewer must draw bed 2's state strip in the cue's teal and bed 1's green (pixels, not words)."""
+    from musclemon.messages import musclemon_pb2 as pb
+    from musclemon.viewer import tiles
+
+    viewer, url = _serve(service, bus_args)
+    pub = peer_factory()
+    ward = _Ward(pub, ["1", "2"])
+    cue = pb.Cue(
+        header=codec.make_header(pb.Cue, ward=WARD, bed="2", source="estimator/test"),
+        kind=pb.CUE_KIND_VELOCITY_LOSS,
+        active=True,
+        set_number=1,
+        repetition_number=5,
+        velocity_loss_pct=24.0,
+        velocity_loss_stop_pct=20.0,
+        text="END THE SET: velocity loss 24.0 % reached the stop at 20 % (set 1, repetition 5)",
+    )
+    browser = None
+    try:
+        browser = Chromium(url, width=1200, height=800)
+        teal, green = tiles.STATE_COLORS["cue"], tiles.STATE_COLORS["ok"]
+        seen: dict[str, object] = {}
+
+        def coloured() -> bool:
+            # again and again: the viewer takes a raised cue once, and may not have subscribed at the first put
+            key = keys.cue_key(WARD, "2")
+            pub.put(key, codec.encode(cue), encoding=topic_for_key(key).encoding)
+            img = browser.screenshot()
+            seen.update(img=img, teal=_halves(img, teal), green=_halves(img, green))
+            return seen["teal"][1] >= 300 and seen["green"][0] >= 300  # type: ignore[index]
+
+        deadline = time.monotonic() + 45
+        while not coloured() and time.monotonic() < deadline:
+            time.sleep(1.0)
+        shot = _keep(seen["img"], tmp_path, "tiles_cue_vs_ok.png")  # type: ignore[arg-type]
+        (teal_l, teal_r), (green_l, green_r) = seen["teal"], seen["green"]  # type: ignore[misc]
+        assert teal_r >= 300 and green_l >= 300, (
+            f"bed 2 (a standing cue, right) must be drawn teal {teal} and bed 1 (none, left) green {green}:"
+            f" teal pixels left/right {teal_l}/{teal_r}, green {green_l}/{green_r}; see {shot}")
+        assert teal_l < teal_r / 4 and green_r < green_l / 4, (
+            f"the colours belong to their own beds' tiles: teal {teal_l}/{teal_r}, green {green_l}/{green_r};"
+            f" see {shot}")
+    finally:
+        ward.close()
+        if browser is not None:
+            browser.close()
+        assert viewer.stop(signal.SIGTERM) == 0
+
+
 def _chromium_cpu_s(pgid: int) -> float:
     """CPU seconds (user + system) of every process in Chromium's process group so far."""
     tick = os.sysconf("SC_CLK_TCK")

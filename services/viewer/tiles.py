@@ -149,7 +149,8 @@ def status_markdown(
         )
     if cues:
         lines.append(f"set-end cues ({len(cues)}):  ")
-        lines += [f"- **{c.text}**  " for c in cues_in_order(cues)]
+        lines += [f"- **{c.text}**" for c in cues_in_order(cues)]
+        lines.append("")  # ends the list: the next line is not part of its last item
     if alarms:
         lines.append(f"active alarms ({len(alarms)}):  ")
         lines += [f"- **{p}** {title}: {text}" for p, title, text in alarms]
