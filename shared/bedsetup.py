@@ -521,7 +521,8 @@ REPETITIONS_RANGE = (1, 50)
 """Repetitions per set a prescription may ask for."""
 VELOCITY_LOSS_STOP_RANGE_PCT = (5.0, 75.0)
 """Plausible velocity-loss stop thresholds, %: velocity-based training prescribes 10-50 %
-(González-Badillo & Sánchez-Medina 2011; Pareja-Blanco et al. 2017, doi:10.1111/sms.12678)."""
+(Sánchez-Medina & González-Badillo 2011, doi:10.1249/MSS.0b013e318213f880; Pareja-Blanco et al. 2017,
+doi:10.1111/sms.12678)."""
 TARGET_ROM_RANGE_DEG = (15.0, 150.0)
 """Plausible target range of motion, degrees: from the segmentation's least repetition
 (``SegmenterOptions.min_rom_rad``, 15°) to the model's largest angle (150°)."""

@@ -102,7 +102,7 @@ def velocity_loss_pct(mean: float, best: float) -> float:
 
     The one rule for both measures of a repetition: mean concentric elbow ω against the set's best
     (body level), and mean concentric brachialis shortening velocity against the set's best (muscle
-    level). González-Badillo & Sánchez-Medina (2011), doi:10.1055/s-0031-1271788.
+    level); the module's References.
     """
     if not best > 0 or not math.isfinite(mean):
         return 0.0
