@@ -20,9 +20,13 @@ from musclemon import keys
 from musclemon.contract import topic_for_key
 from musclemon.estimator.beds import Output
 from musclemon.estimator.outputs import OUTPUT_STREAMS
+from musclemon.keys import Stream
 from musclemon.messages import codec
 
 HEARTBEAT_S = 1.0
+LAZY_STREAMS = frozenset({Stream.CUE})
+"""Declared at a bed's first message on them: only a bed with a prescription has cues, and every
+publisher costs each bed's arrival (its cache, miss detection and liveliness token)."""
 
 
 def declare_publisher(session: Any, key: str, *, cache_messages: int) -> Any:
@@ -48,16 +52,22 @@ class BedPublishers:
 
     def __init__(self, session: Any, ward: str, bed: str, *, source: str, cache_batches: int) -> None:
         self.source = source
-        self._pubs = {
-            stream: declare_publisher(session, keys.bed_stream_key(ward, bed, stream), cache_messages=cache_batches)
-            for stream in OUTPUT_STREAMS
-        }
+        self._session, self._ward, self._bed, self._cache = session, ward, bed, cache_batches
+        self._pubs = {stream: self._declare(stream) for stream in OUTPUT_STREAMS if stream not in LAZY_STREAMS}
         self._status = declare_publisher(session, keys.bed_status_key(ward, bed, "estimator"), cache_messages=1)
+
+    def _declare(self, stream: Stream) -> Any:
+        return declare_publisher(
+            self._session, keys.bed_stream_key(self._ward, self._bed, stream), cache_messages=self._cache
+        )
 
     def publish(self, out: Output) -> int:
         """Stamp and put one output; returns its publish time (UTC ns)."""
+        pub = self._pubs.get(out.stream)
+        if pub is None:  # a lazy stream's first message
+            pub = self._pubs[out.stream] = self._declare(out.stream)
         t = time.time_ns()
-        self._pubs[out.stream].put(out.payload(source=self.source, publish_time_ns=t))
+        pub.put(out.payload(source=self.source, publish_time_ns=t))
         return t
 
     def publish_status(self, msg: Message) -> None:
