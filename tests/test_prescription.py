@@ -101,3 +101,22 @@ def test_setup_show_says_the_prescription(tmp_path, capsys) -> None:
         "prescription: 8 repetitions per set, stop at 20 % velocity loss (brachialis shortening velocity),"
         " target range of motion 80 deg"
     ) in out, out
+
+
+def test_the_guide_is_true(tmp_path, capsys) -> None:
+    """docs/prescription.md: its example parses, `setup show` says what the guide quotes, and the quoted
+    errors are the real ones."""
+    guide = (EXAMPLE_SETUP.parent.parent / "docs" / "prescription.md").read_text()
+    block = re.search(r"```toml\n(.*?)```", guide, re.S)
+    assert block is not None and block.group(1).startswith("[prescription]\n")
+    f = tmp_path / "bed.toml"
+    f.write_text(BASE + "\n" + block.group(1))
+    assert setup_cli.main(["show", str(f)]) == 0
+    said = capsys.readouterr().out.splitlines()
+    line = next(x for x in said if x.startswith("prescription: "))
+    assert " ".join(line.split()) in " ".join(guide.split()), f"the guide quotes `setup show`: {line}"
+    for quoted in re.findall(r"`(prescription\.[a-z_]+ = [^`]+)`", guide):
+        field, value = quoted.split(" = ", 1)[0].split(".", 1)[1], quoted.split(" = ", 1)[1].split()[0]
+        with pytest.raises(SetupError) as err:
+            parse_setup(_with(f"{field} = {value}\n"))
+        assert err.value.problems == [quoted], "the guide quotes the error exactly"
