@@ -206,3 +206,59 @@ def setup_names() -> tuple[str, ...]:
     from musclemon.estimator.outputs import MUSCLE_NAMES
 
     return MUSCLE_NAMES
+
+
+# ---- a recording's cues, read back (a real MCAP file) ---------------------------------------------------
+
+
+def test_read_cues_pairs_raise_and_clear_in_a_real_file_and_the_section_lists_them(tmp_path) -> None:
+    from musclemon.recording import RecordingWriter, read_cues
+    from musclemon.tools.report_cues import cues_section
+
+    tr = CueTracker(Prescription(velocity_loss_stop_pct=20.0, repetitions_per_set=2))
+    events = tr.update([_rep(0), _rep(1, loss=22.0)]) + tr.update([_set(2, closed_s=33.0)])
+    assert [(c.kind, c.active) for c in events] == [
+        (pb.CUE_KIND_VELOCITY_LOSS, True),
+        (pb.CUE_KIND_SET_COMPLETE, True),
+        (pb.CUE_KIND_VELOCITY_LOSS, False),
+        (pb.CUE_KIND_SET_COMPLETE, False),
+    ]
+    msgs = cue_messages(ward="w", bed="3", mode=pb.GENERATION_MODE_TEST, first_batch_seq=0, cues=events)
+    t0 = 1_797_000_000_000_000_000
+    for k, m in enumerate(msgs):
+        m.header.publish_time_ns = t0 + k * S
+    # bed 4's recording began while its cue stood: only the clear is in the file
+    orphan = cue_messages(ward="w", bed="4", mode=pb.GENERATION_MODE_TEST, first_batch_seq=7, cues=[events[3]])[0]
+    orphan.header.publish_time_ns = t0 + 9 * S
+    path = tmp_path / "cues.mcap"
+    key3, key4 = keys_for("3"), keys_for("4")
+    with RecordingWriter(path) as w:
+        for k, m in enumerate(msgs):
+            w.write_message(key3, m, log_time_ns=t0 + k * S)
+            if k == 0:
+                w.write_message(key3, m, log_time_ns=t0 + k * S + 1)  # delivered twice: read once
+        w.write_message(key4, orphan, log_time_ns=t0 + 9 * S)
+        w.write(key3, pb.Cue, b"\x0a\x02\x08\x09", log_time_ns=t0 + 10 * S, publish_time_ns=t0 + 10 * S)
+    undecodable: list[str] = []
+    cues = read_cues(path, undecodable=undecodable)
+    assert [(c.bed, c.raised.kind, c.standing) for c in cues] == [
+        ("3", pb.CUE_KIND_VELOCITY_LOSS, False),
+        ("3", pb.CUE_KIND_SET_COMPLETE, False),
+        ("4", pb.CUE_KIND_SET_COMPLETE, False),
+    ]
+    vl = cues[0]
+    assert (vl.raised_utc_ns, vl.cleared_utc_ns) == (t0, t0 + 2 * S)
+    assert vl.raised.active and vl.cleared is not None and vl.cleared.cleared_t_device_ns == 33 * S
+    assert cues[2].raised_utc_ns is None and cues[2].raised.active, "an orphan clear: no raise time"
+    assert len(undecodable) == 1 and "musclemon/w/bed/3/cue" in undecodable[0]
+    page = cues_section([path])
+    assert page.count("<tr><td>") == 3 and "1 cue message(s) could not be decoded" in page
+    row = "<td>3</td><td>1</td><td>2</td><td>velocity loss</td><td>velocity loss 22.0 %</td><td>stop at 20 %</td>"
+    assert row in page
+    assert "(the set ended, 13.0 s after it was raised)" in page
+
+
+def keys_for(bed: str) -> str:
+    from musclemon import keys
+
+    return keys.cue_key("w", bed)

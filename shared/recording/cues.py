@@ -43,19 +43,21 @@ def _is_cue_topic(topic: str) -> bool:
     return p.kind == "stream" and p.stream == keys.Stream.CUE
 
 
-def read_cues(paths: str | Path | Iterable[str | Path]) -> list[RecordedCue]:
+def read_cues(paths: str | Path | Iterable[str | Path], *, undecodable: list[str] | None = None) -> list[RecordedCue]:
     """Every cue of one or several recordings, in the order they were raised.
 
     A clear without its raise (the recording began while the cue stood) is listed with the clear's
-    copy of the raised fields. Messages that fail to decode are skipped (``musclemon mcap info``
-    counts them).
+    copy of the raised fields. A message that fails to decode is left out, and why is appended to
+    ``undecodable`` when given (the report says so).
     """
     out: list[RecordedCue] = []
     open_: dict[tuple, RecordedCue] = {}
     for m in unique(read_messages(paths, topic_filter=_is_cue_topic)):
         try:
             cue = m.decode()
-        except DecodeError:
+        except DecodeError as exc:
+            if undecodable is not None:
+                undecodable.append(str(exc))
             continue
         assert isinstance(cue, pb.Cue)
         p = keys.parse_key(m.topic)

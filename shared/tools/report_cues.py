@@ -48,9 +48,15 @@ def _cleared(rc: RecordedCue) -> str:
     return f"{_utc(rc.cleared_utc_ns)} ({how}, {after_s:.1f} s after it was raised)"
 
 
-def cues_html(cues: list[RecordedCue]) -> str:
-    """The section's HTML: a heading, then the table of ``cues`` or a line saying there were none."""
+def cues_html(cues: list[RecordedCue], undecodable: list[str] | None = None) -> str:
+    """The section's HTML: a heading, then the table of ``cues`` or a line saying there were none, and a
+    warning for cue messages that could not be read."""
     parts = ['<h2 id="set-end-cues">Set-end cues</h2>']
+    if undecodable:
+        parts.append(
+            f'<p class="warn">{len(undecodable)} cue message(s) could not be decoded and are left out'
+            f" (first: {html.escape(undecodable[0])})</p>"
+        )
     if not cues:
         parts.append(
             "<p>No set-end cue in these recordings (a bed's setup raises them only with a [prescription]:"
@@ -78,4 +84,6 @@ def cues_html(cues: list[RecordedCue]) -> str:
 
 def cues_section(files: Iterable[str | Path]) -> str:
     """The "Set-end cues" section of the report of ``files`` (reads only their cue topics)."""
-    return cues_html(read_cues(list(files)))
+    undecodable: list[str] = []
+    cues = read_cues(list(files), undecodable=undecodable)
+    return cues_html(cues, undecodable)
