@@ -54,6 +54,7 @@ PREROLL_S = 2.0
 they contain, not at the first sample above the tension threshold."""
 
 
+
 @dataclass(frozen=True)
 class SegmenterOptions:
     """Thresholds of the segmentation (SI)."""
