@@ -105,6 +105,7 @@ def test_every_message_type_crosses_a_real_zenoh_link(peer_factory) -> None:
         "Summary": keys.summary_key("w1", "3"),
         "Setup": keys.setup_key("w1", "3"),
         "Alarm": keys.alarm_key("w1", "3"),
+        "Cue": keys.cue_key("w1", "3"),
         "Status": keys.service_status_key("w1", "estimator", "i1"),
         "Event": keys.service_event_key("w1", "logger", "i1"),
         "CommandRequest": keys.command_key("w1", "3", keys.Verb.RETARE),

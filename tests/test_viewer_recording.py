@@ -361,5 +361,7 @@ def test_a_standing_cue_is_on_the_tile_in_words_and_colour_until_it_is_cleared(v
     )
     colors = [c[0] if isinstance(c, list) else c for c in column(rec[paths.state_path(WARD, "6")], "BarChart:color")]
     rgb = [((c >> 24) & 255, (c >> 16) & 255, (c >> 8) & 255) for c in colors]
-    ok, cue = STATE_COLORS["ok"], STATE_COLORS["cue"]
-    assert rgb == [ok, cue, ok], f"the state strip: ok, then the cue's teal while it stands, then ok again: {rgb}"
+    ok, cue, waiting = STATE_COLORS["ok"], STATE_COLORS["cue"], STATE_COLORS["waiting"]
+    assert rgb[-3:] == [ok, cue, ok] and set(rgb[:-3]) <= {waiting}, (
+        f"the state strip: (no data yet,) ok, then the cue's teal while it stands, then ok again: {rgb}"
+    )

@@ -113,7 +113,7 @@ class CueTracker:
 
     def _repetition(self, rep: pb.RepetitionSummary, out: list[pb.Cue]) -> None:
         if rep.set_index != self._set_index:
-            if self._set_index is not None:  # the previous set ended without its summary (none had reps)
+            if self._set_index is not None:  # the previous set's summary never came: its cues end here
                 self._end_set(rep.t_start_device_ns, out)
             self._set_index = rep.set_index
         rx = self.rx
