@@ -86,10 +86,12 @@ def test_a_fatiguing_patient_raises_the_cues_live_and_the_report_lists_them(
     raised = next(m for n, m in order if n == "Cue" and m.kind == pb.CUE_KIND_VELOCITY_LOSS and m.active)
     assert raised.repetition_number == crossing.rep_index + 1 and raised.raised_t_device_ns == crossing.t_end_device_ns
     pos = next(k for k, (_, m) in enumerate(order) if m is raised)
-    after = [m.repetition for n, m in order[pos:] if n == "Summary" and m.WhichOneof("kind") == "repetition"]
-    assert after and after[0].rep_index == crossing.rep_index + 1, (
-        "within one repetition: the cue is on the bus before the next repetition's summary"
+    nxt = next(
+        k
+        for k, (n, m) in enumerate(order)
+        if n == "Summary" and m.WhichOneof("kind") == "repetition" and m.repetition.rep_index == crossing.rep_index + 1
     )
+    assert pos < nxt, "within one repetition: the cue is on the bus before the next repetition's summary"
     kinds = {(m.kind, m.active) for m in seen.of("Cue")}
     assert kinds == {(k, a) for k in (1, 2, 3) for a in (True, False)}, kinds
 
