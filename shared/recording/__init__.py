@@ -7,10 +7,12 @@
 - :mod:`musclemon.recording.policy`: the ward's recording policy (which streams are written in full).
 - :mod:`musclemon.recording.estimates`: :func:`read_with_estimates`, the estimates a policy left out
   recomputed on reading (docs/adr/0091-recording-policy.md).
+- :mod:`musclemon.recording.cues`: :func:`read_cues`, the set-end cues of a recording, raised and cleared.
 
 Decisions: docs/adr/0050-mcap-recording-format.md.
 """
 
+from musclemon.recording.cues import RecordedCue, read_cues
 from musclemon.recording.naming import parse_recording_name, recording_name
 from musclemon.recording.reader import (
     RecordedMessage,
@@ -30,11 +32,13 @@ from musclemon.recording.writer import (
 __all__ = [
     "METADATA_NAME",
     "SETUP_METADATA_PREFIX",
+    "RecordedCue",
     "RecordedMessage",
     "RecordingInfo",
     "RecordingWriter",
     "message_class_for",
     "parse_recording_name",
+    "read_cues",
     "read_messages",
     "read_metadata",
     "recording_name",
