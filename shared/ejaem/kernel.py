@@ -44,6 +44,7 @@ Li et al. (2019), BioMed Research International, doi:10.1155/2019/8963289, eq. (
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from typing import NamedTuple
@@ -521,8 +522,7 @@ def step(
         t = np.concatenate([b[1] for b in bs])
         f = np.concatenate([b[2] for b in bs])
     n = len(f)
-    bed_start = np.zeros(n_beds + 1, np.intp)
-    np.cumsum([len(b[2]) for b in bs], out=bed_start[1:])
+    bed_start = np.array([0, *itertools.accumulate(len(b[2]) for b in bs)], np.intp)
 
     # per-row constants: one column broadcast when every bed shares one object, else gathered
     c0 = cs[0]
@@ -544,8 +544,7 @@ def step(
         gap_before = np.concatenate([b[3] if b[3] is not None else np.zeros(len(b[2]), bool) for b in bs])
     else:
         gap_before = np.zeros(n, bool)
-    hist_start = np.zeros(n_beds + 1, np.intp)
-    np.cumsum([len(s.hist_t_ns) for s in st], out=hist_start[1:])
+    hist_start = np.array([0, *itertools.accumulate(len(s.hist_t_ns) for s in st)], np.intp)
     if n_beds == 1:
         hist_t, hist_th = st[0].hist_t_ns, st[0].hist_theta_rad
     else:
