@@ -127,7 +127,7 @@ def local_quadratic(
 _NO_BOUNDS = np.empty(0, np.intp)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
 def _fits(
     t, y, out_idx, lo, hi, bounded, offsets, h1, h2, col, o_ref, off_f, scale_s, grid_tol, min_quadratic, d1, d2, count
 ) -> None:  # pragma: no cover - compiled

@@ -653,7 +653,7 @@ def step(
 _SEG, _LAST_T, _HAS_SEQ, _PENDING, _PENDING_GAP, _LAST_SLACK, _FAULT_RUN = range(7)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
 def _bookkeeping(
     seq, t, theta, slack, gap_before, flags, bed_start, n_window, gap_ns, hist_start, hist_t, hist_th,
     scalars, last_seq, z_t, z_th, out_row, out_pos, out_lo, new_hist,

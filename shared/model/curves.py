@@ -89,7 +89,7 @@ def _evaluate(cols: np.ndarray, inner: np.ndarray, lo: float, hi: float, x, sign
     return out.reshape(xa.shape)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
 def _pieces(cols, inner, lo, hi, x, sign, out) -> None:  # pragma: no cover - compiled
     """The piecewise cubic at ``sign·x``, clamped to [lo, hi], in power form, clipped at 0.
 

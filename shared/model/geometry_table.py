@@ -57,7 +57,7 @@ class GeometryTable:
         return out
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
 def _evaluate_rows(theta, theta0_rad, step_rad, coef, out) -> None:  # pragma: no cover - compiled
     """Each row's interval cubic ``c0 t³ + c1 t² + c2 t + c3`` at t = θ − θ_i, for every column."""
     n_int = coef.shape[0]

@@ -669,7 +669,7 @@ def integrate_work(
     return results, new_states
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
 def _work_rows(
     t, power, lm, reset, no_inc, first, work0, have_last, last_p, last_t, ref, work, change
 ) -> None:  # pragma: no cover - compiled

@@ -302,7 +302,7 @@ def solve_waterfill_valid(
     return Solution(x, status, resid)
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
 def _extreme_corner(r, lo, hi, off, direction, out) -> None:  # pragma: no cover - compiled
     """Forces at λ → ±∞ (``direction`` ±1): the box corner that maximises ±Σ r x at least cost.
 
@@ -318,7 +318,7 @@ def _extreme_corner(r, lo, hi, off, direction, out) -> None:  # pragma: no cover
             out[j] = min(max(-off[j], lo[j]), hi[j])
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
 def _waterfill_rows(r, b, lo, hi, off, hiw, x, status, resid) -> None:  # pragma: no cover - compiled
     """Every row of :func:`solve_waterfill_valid`, written into ``x``, ``status`` and ``resid``.
 

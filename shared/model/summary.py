@@ -538,7 +538,7 @@ class Segmenter:
         )
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
 def _next_peak(theta, j, start_theta, h):  # pragma: no cover - compiled
     """From sample ``j``, the first sample ``h`` below the running maximum (−1: none in the part), the
     index of the highest sample before it (−1: none above ``start_theta``) and that angle."""
@@ -556,7 +556,7 @@ def _next_peak(theta, j, start_theta, h):  # pragma: no cover - compiled
     return -1, k_best, best
 
 
-@numba.njit(cache=True, nogil=True)
+@numba.njit(cache=True)
 def _next_valley(theta, tense, j, start_theta, h):  # pragma: no cover - compiled
     """From sample ``j``, where the valley is confirmed (−1: not in the part), the sample to go on from,
     the index of the lowest sample up to it (−1: none below ``start_theta``) and that angle.
