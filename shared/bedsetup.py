@@ -27,6 +27,7 @@ documented in docs/setup-format.md; ``examples/bed.toml`` is a complete example)
     body_mass_kg = 70.0
     side = "right"                # "right" | "left"
     forearm_rotation_deg = 0.0    # optional; 0 = neutral, + supination, − pronation
+    id = "P-0042"                 # optional; a pseudonymous patient id, never a name (reports show it)
 """
 
 from __future__ import annotations
@@ -34,6 +35,7 @@ from __future__ import annotations
 import hashlib
 import itertools
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from datetime import datetime
@@ -60,7 +62,7 @@ _GEOMETRY_KEYS = ("S1_mm", "S2_mm", "L1_mm", "L2_mm", "L0_mm", "H_mm")
 _BAND_KEYS = {"calibration", "fit_degree", "fit"}
 _FIT_KEYS = {"degree", "coefficients", "force_min_N", "force_max_N", "rms_residual_mm"}
 _LOADCELL_KEYS = {"offset_counts", "scale_counts_per_N", "tare_utc", "known_mass_kg"}
-_PATIENT_KEYS = {"body_mass_kg", "side", "forearm_rotation_deg", "height_m"}
+_PATIENT_KEYS = {"body_mass_kg", "side", "forearm_rotation_deg", "height_m", "id"}
 
 GEOMETRY_RANGES_MM: dict[str, tuple[float, float, str]] = {
     "S1_mm": (200.0, 3000.0, "S1 (elbow to anchor along the bed"),
@@ -86,6 +88,9 @@ LOADCELL_SCALE_RANGE = (0.5, 1.0e6)
 KNOWN_MASS_RANGE_KG = (0.05, 100.0)
 """Plausible calibration mass, kg."""
 BODY_MASS_RANGE_KG = (20.0, 350.0)
+PATIENT_ID_RE = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,39}$")
+"""A pseudonymous patient id: 1-40 letters, digits, '.', '_' or '-', beginning with a letter or digit. No
+spaces, so a name ("Jane Doe") is refused; the id is the key of a patient in reports and progress."""
 HEIGHT_RANGE_M = (0.5, 2.5)
 
 
@@ -156,6 +161,8 @@ class Patient:
     side: str
     forearm_rotation_rad: float = 0.0
     height_m: float | None = None
+    id: str = ""
+    """Pseudonymous patient id (:data:`PATIENT_ID_RE`); "" when the setup names none."""
 
 
 @dataclass(frozen=True)
@@ -445,9 +452,7 @@ def _parse_loadcell(sec: dict, problems: list[str]) -> LoadCellCalibration | Non
         return None
     lo, hi = LOADCELL_COUNTS_RANGE
     if off is not None and not lo <= off <= hi:
-        problems.append(
-            f"loadcell.offset_counts = {off:g} is outside what a 24-bit ADC reads ({lo} to {hi} counts)"
-        )
+        problems.append(f"loadcell.offset_counts = {off:g} is outside what a 24-bit ADC reads ({lo} to {hi} counts)")
         off = None
     slo, shi = LOADCELL_SCALE_RANGE
     if scale is not None and not slo <= abs(scale) <= shi:
@@ -477,7 +482,7 @@ def _parse_patient(sec: dict | None, problems: list[str]) -> Patient | None:
         mass = None
     side = sec.get("side")
     if side not in ("right", "left"):
-        problems.append(f"patient.side must be \"right\" or \"left\", got {side!r}")
+        problems.append(f'patient.side must be "right" or "left", got {side!r}')
         side = None
     rot = _num(sec, "forearm_rotation_deg", "patient", problems, required=False)
     if rot is not None and not -90.0 <= rot <= 90.0:
@@ -488,9 +493,16 @@ def _parse_patient(sec: dict | None, problems: list[str]) -> Patient | None:
     if height is not None and not hlo <= height <= hhi:
         hint = _unit_hint(height, hlo, hhi, ((1e-2, "centimetres"), (1e-3, "millimetres")))
         problems.append(f"patient.height_m = {height:g} is outside {hlo:g}-{hhi:g} m{hint}")
+    pid = sec.get("id", "")
+    if not isinstance(pid, str) or (pid and not PATIENT_ID_RE.match(pid)):
+        problems.append(
+            f"patient.id = {pid!r} is not a pseudonymous id (1-40 letters, digits, '.', '_' or '-', no spaces,"
+            ' e.g. "P-0042"; never the patient\'s name)'
+        )
+        pid = ""
     if mass is None or side is None:
         return None
-    return Patient(mass, str(side), math.radians(rot or 0.0), height)
+    return Patient(mass, str(side), math.radians(rot or 0.0), height, pid)
 
 
 # ---- writing -------------------------------------------------------------------------------------
@@ -518,6 +530,8 @@ def setup_to_dict(s: BedSetup) -> dict[str, Any]:
     }
     if s.patient.height_m is not None:
         doc["patient"]["height_m"] = s.patient.height_m
+    if s.patient.id:
+        doc["patient"]["id"] = s.patient.id
     if s.band.fit_degree is not None:
         doc["band"]["fit_degree"] = s.band.fit_degree
     if s.band.fit is not None:

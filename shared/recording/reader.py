@@ -262,8 +262,19 @@ def unique(messages: Iterable[RecordedMessage], *, window: int = 100_000) -> Ite
 
 
 def read_metadata(path: str | Path) -> list[tuple[str, dict[str, str]]]:
-    """Every metadata record of a file, in file order (finished or not)."""
-    return scan(path).metadata
+    """Every metadata record of a file, in file order (finished or not).
+
+    A finished file's metadata come through its summary's metadata index (no pass over the data);
+    an unfinished one is scanned."""
+    p = Path(path)
+    if is_complete(p):
+        with _open(p) as f:
+            reader = make_reader(f)
+            try:
+                return [(m.name, dict(m.metadata)) for m in reader.iter_metadata()]
+            except Exception as exc:  # a damaged index in a finished file: read it the slow way
+                del exc
+    return scan(p).metadata
 
 
 def scan(path: str | Path) -> RecordingInfo:

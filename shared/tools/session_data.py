@@ -1,0 +1,228 @@
+"""What a session's recordings hold for the report and the progress page, read once into arrays.
+
+Messages come through :func:`musclemon.recording.read_messages` (only the topics used here) and are decoded
+by :meth:`RecordedMessage.decode`; the numeric batches are turned into arrays by
+:mod:`musclemon.messages.batches`, and each quantity is concatenated once per bed at the end (the old
+report concatenated every series again for every plot, docs/adr/0092-report-for-a-person.md).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from musclemon import keys
+from musclemon.bedsetup import parse_setup
+from musclemon.errors import DecodeError, KeyParseError, SetupError
+from musclemon.messages import musclemon_pb2 as pb
+from musclemon.messages.batches import muscle_arrays
+from musclemon.recording import METADATA_NAME, SETUP_METADATA_PREFIX, read_messages, read_metadata
+from musclemon.recording.reader import unique
+
+KIN_FIELDS = {
+    "theta": "theta_rad",
+    "omega": "omega_rad_s",
+    "force": "rope_force_n",
+    "band_rate": "band_rate_m_s",
+    "power": "rope_power_w",
+}
+"""The report's kinematics columns and the KinematicsBatch fields they come from."""
+MUSCLE_FIELDS = {
+    "active": "active_n",
+    "passive": "passive_n",
+    "velocity": "fiber_velocity_m_s",
+    "active_power": "active_power_w",
+    "passive_power": "passive_power_w",
+    "length_change": "fiber_length_change_m",
+}
+"""The report's per-muscle columns and the MuscleBatch fields they come from."""
+_STREAMS = {keys.Stream.KINEMATICS, keys.Stream.MUSCLES, keys.Stream.SUMMARY, keys.Stream.SETUP, keys.Stream.ALARM}
+
+
+@dataclass(frozen=True)
+class SetupSeen:
+    """A setup revision of a bed as recorded: when it came (log time, UTC ns), its digest and patient id."""
+
+    log_time_ns: int
+    sha256: str
+    revision: int
+    patient_id: str
+    error: str = ""  # why its TOML did not parse ("" if it did)
+
+
+@dataclass
+class BedData:
+    """One bed's recorded estimates. Arrays are in log-time order; times in ns."""
+
+    bed: str
+    kin_t_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    kin_host_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    kin: dict[str, np.ndarray] = field(default_factory=dict)
+    muscle_names: tuple[str, ...] = ()
+    mus_t_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    muscles: dict[str, np.ndarray] = field(default_factory=dict)  # column -> (n, muscles)
+    reps: list[pb.RepetitionSummary] = field(default_factory=list)
+    sets: list[pb.SetSummary] = field(default_factory=list)
+    set_log_ns: dict[int, int] = field(default_factory=dict)  # set index -> log time of its summary
+    setups: list[SetupSeen] = field(default_factory=list)
+    alarms: list[tuple[int, pb.Alarm]] = field(default_factory=list)
+    modes: set[int] = field(default_factory=set)
+
+    @property
+    def patient_ids(self) -> list[str]:
+        """The patient ids of the bed's setups, in order of appearance, without repeats ("" = none given)."""
+        out: list[str] = []
+        for s in self.setups:
+            if s.patient_id not in out:
+                out.append(s.patient_id)
+        return out
+
+    @property
+    def setup_changed(self) -> bool:
+        """More than one setup was in force during the recording."""
+        return len({s.sha256 for s in self.setups}) > 1
+
+    def host_time_ns(self, t_device_ns: int) -> int | None:
+        """UTC time of a device time of this bed (the nearest recorded kinematics sample), None if none."""
+        if not len(self.kin_t_ns):
+            return None
+        k = int(np.argmin(np.abs(self.kin_t_ns - t_device_ns)))
+        return int(self.kin_host_ns[k] + (t_device_ns - self.kin_t_ns[k]))
+
+    def patient_at(self, t_device_ns: int) -> str:
+        """The patient id of the setup in force at a device time ("" if the setup names none)."""
+        if not self.setups:
+            return ""
+        t = self.host_time_ns(t_device_ns)
+        pid = self.setups[0].patient_id
+        for s in self.setups:
+            if t is not None and s.log_time_ns <= t:
+                pid = s.patient_id
+        return pid
+
+
+@dataclass
+class _Parts:
+    t: list[np.ndarray] = field(default_factory=list)
+    host: list[np.ndarray] = field(default_factory=list)
+    cols: dict[str, list[np.ndarray]] = field(default_factory=dict)
+
+
+@dataclass
+class Session:
+    """Everything the report shows, from one or several recordings (merged by log time)."""
+
+    files: list[Path]
+    ward: str = ""
+    beds: dict[str, BedData] = field(default_factory=dict)
+    events: list[tuple[int, pb.Event]] = field(default_factory=list)
+    metadata: list[tuple[str, dict[str, str]]] = field(default_factory=list)
+    start_ns: int | None = None
+    end_ns: int | None = None
+    decode_errors: int = 0
+
+
+def _array(values, dtype) -> np.ndarray:
+    # fromiter with a count: a third of np.asarray's time on a protobuf repeated field
+    return np.fromiter(values, dtype=dtype, count=len(values))
+
+
+def _keep(topic: str, cache: dict[str, keys.ParsedKey | None]) -> bool:
+    if topic not in cache:
+        try:
+            p = keys.parse_key(topic)
+        except KeyParseError:
+            p = None
+        if p is not None and not (p.kind == "service_event" or (p.kind == "stream" and p.stream in _STREAMS)):
+            p = None
+        cache[topic] = p
+    return cache[topic] is not None
+
+
+def _setup_seen(log_ns: int, msg_toml: str, sha: str, revision: int, bed: str) -> SetupSeen:
+    try:
+        pid = parse_setup(msg_toml, source=f"setup revision {revision} of bed {bed}").patient.id
+        return SetupSeen(log_ns, sha, revision, pid)
+    except SetupError as exc:
+        return SetupSeen(log_ns, sha, revision, "", str(exc))
+
+
+def load_session(files: list[Path]) -> Session:
+    """Read ``files`` (one session, or rotated files of one) into a :class:`Session`."""
+    s = Session(files=list(files))
+    for f in files:
+        s.metadata += read_metadata(f)
+    for name, data in s.metadata:
+        if name == METADATA_NAME and data.get("ward"):
+            s.ward = s.ward or data["ward"]
+    parsed: dict[str, keys.ParsedKey | None] = {}
+    kin_parts: dict[str, _Parts] = {}
+    mus_parts: dict[str, _Parts] = {}
+    for m in unique(read_messages(files, topic_filter=lambda t: _keep(t, parsed))):
+        p = parsed[m.topic]
+        assert p is not None
+        t_log = m.log_time_ns
+        s.start_ns = t_log if s.start_ns is None else min(s.start_ns, t_log)
+        s.end_ns = t_log if s.end_ns is None else max(s.end_ns, t_log)
+        try:
+            msg = m.decode()
+        except DecodeError:
+            s.decode_errors += 1
+            continue
+        if p.kind == "service_event":
+            s.events.append((t_log, msg))
+            continue
+        s.ward = s.ward or p.ward
+        bed = s.beds.get(p.bed)
+        if bed is None:
+            bed = s.beds[p.bed] = BedData(p.bed)
+        bed.modes.add(int(msg.header.mode))
+        if p.stream == keys.Stream.KINEMATICS:
+            parts = kin_parts.setdefault(p.bed, _Parts())
+            parts.t.append(_array(msg.t_device_ns, np.int64))
+            parts.host.append(_array(msg.t_host_ns, np.int64))
+            for col, q in KIN_FIELDS.items():
+                parts.cols.setdefault(col, []).append(_array(getattr(msg, q), float))
+        elif p.stream == keys.Stream.MUSCLES:
+            if not bed.muscle_names:
+                bed.muscle_names = tuple(msg.muscle_names)
+            if tuple(msg.muscle_names) != bed.muscle_names:
+                s.decode_errors += 1  # another muscle set on the same bed: not mixed into its columns
+                continue
+            parts = mus_parts.setdefault(p.bed, _Parts())
+            parts.t.append(_array(msg.t_device_ns, np.int64))
+            arrays = muscle_arrays(msg, tuple(MUSCLE_FIELDS.values()))
+            for col, q in MUSCLE_FIELDS.items():
+                parts.cols.setdefault(col, []).append(arrays[q])
+        elif p.stream == keys.Stream.SUMMARY:
+            kind = msg.WhichOneof("kind")
+            if kind == "repetition":
+                bed.reps.append(msg.repetition)
+            elif kind == "set":
+                bed.sets.append(msg.set)
+                bed.set_log_ns[int(msg.set.set_index)] = t_log
+        elif p.stream == keys.Stream.SETUP:
+            if not bed.setups or bed.setups[-1].sha256 != msg.sha256:
+                bed.setups.append(_setup_seen(t_log, msg.toml, msg.sha256, int(msg.revision), p.bed))
+        elif p.stream == keys.Stream.ALARM:
+            bed.alarms.append((t_log, msg))
+    for b, parts in kin_parts.items():
+        bed = s.beds[b]
+        bed.kin_t_ns = np.concatenate(parts.t)
+        bed.kin_host_ns = np.concatenate(parts.host)
+        bed.kin = {c: np.concatenate(v) for c, v in parts.cols.items()}
+    for b, parts in mus_parts.items():
+        bed = s.beds[b]
+        bed.mus_t_ns = np.concatenate(parts.t)
+        bed.muscles = {c: np.concatenate(v, axis=0) for c, v in parts.cols.items()}
+    for name, data in s.metadata:  # a bed whose setup message was not recorded: the file's setup record
+        if name.startswith(SETUP_METADATA_PREFIX):
+            b = name[len(SETUP_METADATA_PREFIX) :]
+            if b in s.beds and not s.beds[b].setups:
+                rev = int(data.get("revision", "0") or 0)
+                s.beds[b].setups.append(
+                    _setup_seen(s.start_ns or 0, data.get("toml", ""), data.get("sha256", ""), rev, b)
+                )
+    return s
