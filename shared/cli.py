@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "model": ("musclemon.tools.model_cli", "muscle lengths and moment arms of the model (Figs. 9-10)"),
     "estimate": ("musclemon.tools.estimate", "offline estimation of a recorded trial (CSV in, CSV out)"),
     "report": ("musclemon.tools.report", "session report (HTML) from MCAP recordings"),
+    "progress": ("musclemon.tools.progress", "one patient's training across sessions (HTML trends, CSV)"),
     "compare": ("musclemon.tools.compare", "say where two MCAP recordings differ"),
     "mcap": ("musclemon.tools.mcap_cli", "inspect and recover MCAP files"),
     "bench": ("musclemon.tools.bench", "benchmarks; results go to docs/benchmarks.md"),

@@ -177,3 +177,11 @@ def service() -> Iterator[Callable[..., ServiceProcess]]:
     yield start
     for p in started:
         p.kill()
+
+
+@pytest.fixture(scope="session")
+def patient_sessions(tmp_path_factory):
+    """Five simulated sessions of one patient (and another patient's) as MCAP files: tests/_patient_sessions.py."""
+    from _patient_sessions import make
+
+    return make(tmp_path_factory.mktemp("patient_sessions"))

@@ -4,6 +4,7 @@ real headless Chromium and checked pixel by pixel."""
 from __future__ import annotations
 
 import math
+import os
 import re
 import shutil
 import subprocess
@@ -159,16 +160,17 @@ def test_report_holds_table2_reps_and_embedded_plots(tmp_path) -> None:
     assert "<script" not in text and not re.search(r"""(src|href)=["']?(https?:|file:|//)""", text), (
         "the report must be self-contained"
     )
-    assert len(re.findall(r'src="data:image/png;base64,', text)) == 2, "Figs. 11 and 12 of the one set"
+    # the session overview, then Fig. 11 (6 panels) and Fig. 12 (6 panels) of the one set
+    assert len(re.findall(r"<svg ", text)) == 13
     assert "SIMULATED PATIENT" in text, "demo data must say so"
-    assert "Set 1: 2 repetitions" in text and "max velocity loss 9.5 %" in text
+    assert "Bed 3, set 1: 2 repetitions" in text
     t2 = text[text.index('<table class="t2">') : text.index("</table>", text.index('<table class="t2">'))]
     cells = re.findall(r"<td>([^<]*)</td>", t2)
     # rope, TRClg, TRCm, TRClt, BICs, BICl, BRA, BRD: the paper's column order and values
     assert cells[:8] == ["-6.240", "0.000", "-0.105", "-0.502", "3.060", "2.020", "4.030", "0.308"]
     assert cells[8:16] == ["316.04", "31.61", "30.13", "31.34", "-55.08", "-52.99", "-34.89", "-78.10"]
     assert "<td>2</td><td>80.0</td><td>68.0</td><td>50.0</td><td>9.5</td>" in text, "rep 2 row in degrees"
-    assert "gap musclemon/w1/bed/3/raw: 3 messages lost for good" in text
+    assert "gap on musclemon/w1/bed/3/raw: 3 messages lost for good" in text
     assert "test-model" in text
 
 
@@ -192,7 +194,7 @@ def test_report_without_sets_shows_the_whole_recording(tmp_path) -> None:
         w.write_message(keys.kinematics_key(WARD, BED), kin, log_time_ns=10**18)
     s = report.load_session([rec])
     text = report.render_html(s)
-    assert "No completed set" in text and text.count("data:image/png") == 1
+    assert "No repetition in this recording" in text and text.count("<svg ") == 1, "the overview only"
 
 
 def test_report_bad_input(tmp_path, capsys) -> None:
@@ -205,22 +207,52 @@ def test_report_bad_input(tmp_path, capsys) -> None:
     assert "is not an MCAP file" in capsys.readouterr().err
 
 
+def test_report_for_a_person_numbers_from_1_marks_incomplete_sets_and_defines_every_quantity(
+    patient_sessions, tmp_path
+) -> None:
+    from _patient_sessions import NAME, PATIENT
+
+    from musclemon.tools.training import GLOSSARY
+
+    out = tmp_path / "r.html"
+    assert report.main([str(patient_sessions.files[4]), "--out", str(out), "--tz", "UTC"]) == 0
+    text = out.read_text()
+    assert f"<h2>Bed 2: patient {PATIENT}</h2>" in text and f"<td>{PATIENT}</td>" in text
+    assert NAME not in text and "Jane" not in text, "the setup's notes carry a name: it must not be shown"
+    assert "set 0" not in text.lower() and "Bed 2, set 1: 4 repetitions" in text, "sets numbered from 1"
+    reps = text[text.index('<table class="reps">') : text.index("</table>", text.index('<table class="reps">'))]
+    assert [int(x) for x in re.findall(r"<tr><td>(\d+)</td>", reps)] == [1, 2, 3, 4], "repetitions from 1"
+    assert "Bed 2, set 2: 2 repetitions" in text and "(INCOMPLETE: closed by the stop" in text, (
+        "the set the stop cut short is marked"
+    )
+    sets = text[text.index('<table class="sets">') : text.index("</table>", text.index('<table class="sets">'))]
+    assert sets.count('class="incomplete"') == 1 and "<b>INCOMPLETE</b>" in sets
+    for term in GLOSSARY:
+        assert f"<dt>{term}</dt>" in text.replace("&#x27;", "'"), f"glossary entry {term!r}"
+    assert "J shortening" in text and "J lengthening" in text, "work with direction words"
+    assert "F_A^m" not in text and "For researchers: the paper's Table 2" in text
+    assert "2026-12-15 14:40" in text, "when, in the ward's time"
+
+
+def test_report_says_when_the_setup_changed(patient_sessions, tmp_path) -> None:
+    out = tmp_path / "r.html"
+    assert report.main([str(patient_sessions.files[3]), "--out", str(out), "--tz", "UTC"]) == 0
+    text = out.read_text()
+    assert "The setup changed during this session (revisions 1, 2)" in text
+    assert "the setup changed during the session: revision 2 (patient P-0042)" in text
+
+
 def _chromium() -> str | None:
     return shutil.which("chromium") or shutil.which("chromium-browser")
 
 
-@pytest.mark.browser
-def test_report_renders_in_headless_chromium(tmp_path) -> None:
+def _screenshot(html_path: Path, png: Path, width: int, height: int) -> np.ndarray:
+    """A real headless Chromium's screenshot of a static page, as (height, width, 3) ints 0-255."""
+    import matplotlib.image as mpimg
+
     exe = _chromium()
     if exe is None:
         pytest.skip("chromium is not installed (tools/ensure_test_deps.py installs it during `make test`)")
-    import matplotlib.image as mpimg
-
-    rec = write_estimates(tmp_path / "s.mcap")
-    html_path = tmp_path / "report.html"
-    assert report.main([str(rec), "--out", str(html_path)]) == 0
-    png = tmp_path / "shot.png"
-    profile = tmp_path / "chromium-profile"
     cmd = [
         exe,
         "--headless",
@@ -232,8 +264,8 @@ def test_report_renders_in_headless_chromium(tmp_path) -> None:
         "--disable-quic",
         "--no-first-run",
         "--hide-scrollbars",
-        f"--user-data-dir={profile}",
-        "--window-size=1000,2400",
+        f"--user-data-dir={png.parent / (png.stem + '-profile')}",
+        f"--window-size={width},{height}",
         f"--screenshot={png}",
         html_path.as_uri(),
     ]
@@ -241,16 +273,70 @@ def test_report_renders_in_headless_chromium(tmp_path) -> None:
     assert png.exists(), f"chromium wrote no screenshot (rc {proc.returncode}): {proc.stderr[-2000:]}"
     img = mpimg.imread(png)[..., :3]
     rgb = (img * 255).astype(int) if img.dtype != np.uint8 else img.astype(int)
+    assert rgb.shape[:2] == (height, width), f"viewport {rgb.shape}"
+    return rgb
+
+
+def _mask(rgb: np.ndarray, color: str, tol: int = 30) -> np.ndarray:
+    c = np.array([int(color[i : i + 2], 16) for i in (1, 3, 5)])
+    return np.abs(rgb - c).sum(axis=2) < tol
+
+
+def _keep_figure(png: Path, name: str) -> None:
+    """With MUSCLEMON_UPDATE_FIGURES=1 the screenshot becomes the docs' figure (docs/therapist-guide.md)."""
+    if os.environ.get("MUSCLEMON_UPDATE_FIGURES") == "1":
+        shutil.copyfile(png, Path(__file__).resolve().parent.parent / "docs" / "figures" / name)
+
+
+@pytest.mark.browser
+def test_report_renders_in_headless_chromium(tmp_path) -> None:
+    rec = write_estimates(tmp_path / "s.mcap")
+    html_path = tmp_path / "report.html"
+    assert report.main([str(rec), "--out", str(html_path)]) == 0
+    rgb = _screenshot(html_path, tmp_path / "shot.png", 1000, 2400)
     h, w, _ = rgb.shape
-    assert (h, w) == (2400, 1000), f"viewport {w}x{h}"
+    assert _mask(rgb, "#ffd400").sum() > 5000, "the yellow 'simulated patient' banner must be on screen"
+    theta = int(_mask(rgb, report.THETA_COLOR).sum())
+    assert theta > 300, f"the elbow angle of the overview and Fig. 11 must be drawn ({theta} pixels of its colour)"
+    assert _mask(rgb, "#ff7f0e", 40).sum() > 100, "BRA (and the flexor power) must be drawn"
+    assert _mask(rgb, "#ffffff", 3).sum() < 0.97 * h * w, "the page must not be blank"
 
-    def count(color: str, tol: int = 30) -> int:
-        c = np.array([int(color[i : i + 2], 16) for i in (1, 3, 5)])
-        return int((np.abs(rgb - c).sum(axis=2) < tol).sum())
 
-    assert count("#ffd400") > 5000, "the yellow 'simulated patient' banner must be on screen"
-    theta = count(report.THETA_COLOR)
-    assert theta > 300, f"the θ curve of Fig. 11 must be drawn ({theta} pixels of its colour)"
-    assert count("#ff7f0e", 40) > 100, "BRA (and the flexor power) must be drawn"
-    white = count("#ffffff", 3)
-    assert white < 0.97 * h * w, "the page must not be blank"
+@pytest.mark.browser
+def test_report_and_progress_pages_plot_the_patient_in_chromium(patient_sessions, tmp_path) -> None:
+    from _patient_sessions import PATIENT
+
+    from musclemon.tools import progress
+    from musclemon.tools.report_sections import INCOMPLETE_SHADE
+
+    rep = tmp_path / "report.html"
+    assert report.main([str(patient_sessions.files[4]), "--out", str(rep), "--tz", "UTC"]) == 0
+    png = tmp_path / "report.png"
+    rgb = _screenshot(rep, png, 1150, 1500)
+    # the overview: the elbow angle drawn, the incomplete second set shaded orange behind it
+    theta = _mask(rgb, report.THETA_COLOR)
+    assert theta.sum() > 800, f"elbow angle pixels: {theta.sum()}"
+    shade = _mask(rgb, INCOMPLETE_SHADE, 12)
+    assert shade.sum() > 2000, f"the incomplete set's shading: {shade.sum()} pixels"
+    rows = np.flatnonzero(shade.any(axis=1))
+    cols = np.flatnonzero(shade[rows[0]])
+    in_band = theta[rows[0] : rows[-1] + 1, cols[0] : cols[-1] + 1].sum()
+    assert in_band > 50, "the angle curve runs through the incomplete set's band"
+    _keep_figure(png, "therapist-report.png")
+
+    page = tmp_path / "progress.html"
+    assert progress.main(["--patient", PATIENT, str(patient_sessions.folder), "--out", str(page), "--tz", "UTC"]) == 0
+    png = tmp_path / "progress.png"
+    rgb = _screenshot(page, png, 1150, 1500)
+    fatigue = _mask(rgb, progress.TREND_COLORS["fatigue"], 20)
+    assert fatigue.sum() > 300, f"the fatigue index trend: {fatigue.sum()} pixels"
+    ys, xs = np.nonzero(fatigue)
+    top_x = xs[np.argmin(ys)]
+    mid = (xs.min() + xs.max()) / 2
+    assert abs(top_x - mid) < 0.1 * (xs.max() - xs.min()), (
+        f"the fatigue index peaks at session 3 of 5, the middle of the chart (peak at x={top_x}, middle {mid})"
+    )
+    left, right = ys[xs < xs.min() + 15].min(), ys[xs > xs.max() - 15].min()
+    assert abs(int(left) - int(right)) < 25, "sessions 1 and 5 are equally fresh"
+    assert ys.min() < left - 40, "session 3 is drawn well above sessions 1 and 5"
+    _keep_figure(png, "therapist-progress.png")

@@ -129,13 +129,13 @@ def _array(values, dtype) -> np.ndarray:
     return np.fromiter(values, dtype=dtype, count=len(values))
 
 
-def _keep(topic: str, cache: dict[str, keys.ParsedKey | None]) -> bool:
+def _keep(topic: str, cache: dict[str, keys.ParsedKey | None], streams: set[keys.Stream]) -> bool:
     if topic not in cache:
         try:
             p = keys.parse_key(topic)
         except KeyParseError:
             p = None
-        if p is not None and not (p.kind == "service_event" or (p.kind == "stream" and p.stream in _STREAMS)):
+        if p is not None and not (p.kind == "service_event" or (p.kind == "stream" and p.stream in streams)):
             p = None
         cache[topic] = p
     return cache[topic] is not None
@@ -149,8 +149,11 @@ def _setup_seen(log_ns: int, msg_toml: str, sha: str, revision: int, bed: str) -
         return SetupSeen(log_ns, sha, revision, "", str(exc))
 
 
-def load_session(files: list[Path]) -> Session:
-    """Read ``files`` (one session, or rotated files of one) into a :class:`Session`."""
+def load_session(files: list[Path], *, series: bool = True) -> Session:
+    """Read ``files`` (one session, or rotated files of one) into a :class:`Session`.
+
+    ``series=False`` keeps only the kinematics' times (no muscle batches, no curves): what the progress
+    page needs (summaries, setups, when the data ran)."""
     s = Session(files=list(files))
     for f in files:
         s.metadata += read_metadata(f)
@@ -160,7 +163,8 @@ def load_session(files: list[Path]) -> Session:
     parsed: dict[str, keys.ParsedKey | None] = {}
     kin_parts: dict[str, _Parts] = {}
     mus_parts: dict[str, _Parts] = {}
-    for m in unique(read_messages(files, topic_filter=lambda t: _keep(t, parsed))):
+    streams = _STREAMS if series else _STREAMS - {keys.Stream.MUSCLES}
+    for m in unique(read_messages(files, topic_filter=lambda t: _keep(t, parsed, streams))):
         p = parsed[m.topic]
         assert p is not None
         t_log = m.log_time_ns
@@ -183,7 +187,7 @@ def load_session(files: list[Path]) -> Session:
             parts = kin_parts.setdefault(p.bed, _Parts())
             parts.t.append(_array(msg.t_device_ns, np.int64))
             parts.host.append(_array(msg.t_host_ns, np.int64))
-            for col, q in KIN_FIELDS.items():
+            for col, q in KIN_FIELDS.items() if series else ():
                 parts.cols.setdefault(col, []).append(_array(getattr(msg, q), float))
         elif p.stream == keys.Stream.MUSCLES:
             if not bed.muscle_names:

@@ -52,6 +52,7 @@ class Chart:
     spans: Sequence[tuple[float, float, str]] = field(default_factory=tuple)
     x_ticks: Sequence[tuple[float, str]] | None = None
     zero_line: bool = True
+    y_include: Sequence[float] = ()  # values the y range must cover (0 for a trend read against zero)
     width: int = 900
     height: int = 150
     max_points: int = 300
@@ -129,7 +130,7 @@ def render(chart: Chart) -> str:
     x0, x1 = _range(xs + span_x)
     if chart.x_ticks:  # category-like axis: no padding beyond the first and last tick
         x0, x1 = min(x0, min(t for t, _ in chart.x_ticks) - 0.5), max(x1, max(t for t, _ in chart.x_ticks) + 0.5)
-    y0, y1 = _range(ys)
+    y0, y1 = _range(ys + [np.asarray(chart.y_include, float)])
 
     def px(x: np.ndarray | float) -> np.ndarray:
         return np.rint((left + (np.asarray(x, float) - x0) / (x1 - x0) * pw) * _SCALE)

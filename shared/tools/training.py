@@ -179,17 +179,32 @@ def set_views(
     estimator then closed it because the bed went offline or the session stopped), or when repetitions of
     a set came but no set summary (the recording ended during it).
     """
-    by_set: dict[int, list[pb.RepetitionSummary]] = {}
-    for r in sorted(reps, key=lambda r: (r.set_index, r.rep_index)):
-        by_set.setdefault(int(r.set_index), []).append(r)
-    summaries = {int(s.set_index): s for s in sets}
+    # by time, not by set_index: a new setup restarts the estimator's chain and its set numbers
+    pending = sorted(reps, key=lambda r: r.t_start_device_ns)
+    views: list[SetView] = []
+    for st in sorted(sets, key=lambda s: s.t_start_device_ns):
+        inside = [r for r in pending if st.t_start_device_ns <= r.t_start_device_ns <= st.t_end_device_ns]
+        pending = [r for r in pending if r not in inside]
+        views.append(SetView(0, st, inside))
+    for r in pending:  # repetitions of a set that never got its summary: one set per run of set_index
+        last = views[-1] if views and views[-1].summary is None else None
+        if (
+            last is not None
+            and last.reps
+            and last.reps[-1].set_index == r.set_index
+            and r.t_start_device_ns >= last.reps[-1].t_start_device_ns
+        ):
+            last.reps.append(r)
+        else:
+            views.append(SetView(0, None, [r]))
+    views.sort(key=lambda v: v.t_start_device_ns)
     out = []
-    for k, idx in enumerate(sorted(set(summaries) | set(by_set))):
-        v = SetView(number=k + 1, summary=summaries.get(idx), reps=by_set.get(idx, []))
+    for k, v in enumerate(views):
+        v.number = k + 1
         if len(kin_t_device_ns) and v.t_start_device_ns - int(kin_t_device_ns.min()) < BEGAN_WITHIN_S * 1e9:
             v.incomplete = "it may have begun before the recording (less than a rest's length of data before it)"
         elif v.summary is None:
-            v.incomplete = "the recording ended during this set"
+            v.incomplete = "no set summary: the recording ended (or the setup changed) during this set"
         elif not data_continue_after(kin_t_device_ns, v.t_end_device_ns, COMPLETE_AFTER_S):
             v.incomplete = (
                 "closed by the stop: the recording ended or the bed went offline right after its last repetition"
