@@ -130,7 +130,7 @@ def render(chart: Chart) -> str:
     x0, x1 = _range(xs + span_x)
     if chart.x_ticks:  # category-like axis: no padding beyond the first and last tick
         x0, x1 = min(x0, min(t for t, _ in chart.x_ticks) - 0.5), max(x1, max(t for t, _ in chart.x_ticks) + 0.5)
-    y0, y1 = _range(ys + [np.asarray(chart.y_include, float)])
+    y0, y1 = _range([*ys, np.asarray(chart.y_include, float)])
 
     def px(x: np.ndarray | float) -> np.ndarray:
         return np.rint((left + (np.asarray(x, float) - x0) / (x1 - x0) * pw) * _SCALE)
