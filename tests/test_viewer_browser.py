@@ -46,26 +46,11 @@ class Chromium:
         self._stack = ExitStack()
         port = free_port()
         self.proc = subprocess.Popen(
-            [
-                CHROMIUM,
-                "--headless",
-                "--no-sandbox",
-                "--use-gl=angle",
-                "--use-angle=swiftshader",
-                "--enable-unsafe-swiftshader",
-                "--disable-background-networking",
-                "--disable-component-update",
-                "--disable-sync",
-                "--disable-quic",
-                "--no-first-run",
-                f"--user-data-dir={self.profile}",
-                f"--remote-debugging-port={port}",
-                "--remote-debugging-address=127.0.0.1",
-                url,
-            ],
-            stdout=subprocess.DEVNULL,
-            stderr=subprocess.DEVNULL,
-            start_new_session=True,
+            [CHROMIUM, "--headless", "--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader",
+             "--enable-unsafe-swiftshader", "--disable-background-networking", "--disable-component-update",
+             "--disable-sync", "--disable-quic", "--no-first-run", f"--user-data-dir={self.profile}",
+             f"--remote-debugging-port={port}", "--remote-debugging-address=127.0.0.1", url],
+            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
         )
         self.port, self.size = port, (width, height)
         try:
@@ -82,13 +67,8 @@ class Chromium:
         page = wait_for(lambda: self._page(self.port), 20, what="Chromium's page target")
         self.ws = self._stack.enter_context(connect(page["webSocketDebuggerUrl"], max_size=None, open_timeout=10))
         self._id = 0
-        self.call(
-            "Emulation.setDeviceMetricsOverride",
-            width=self.size[0],
-            height=self.size[1],
-            deviceScaleFactor=1,
-            mobile=False,
-        )
+        self.call("Emulation.setDeviceMetricsOverride", width=self.size[0], height=self.size[1],
+                  deviceScaleFactor=1, mobile=False)
 
     def _page(self, port: int) -> dict | None:
         try:
@@ -141,21 +121,8 @@ def colour_pixels(img: np.ndarray, rgb: tuple[int, int, int], tol: int = 12) -> 
 @pytest.mark.browser
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (tools/ensure_test_deps.py installs it)")
 def test_browser_shows_the_ward_with_plotted_data(service, bus_args, peer_factory, tmp_path):
-    viewer = service(
-        "viewer",
-        "--ward",
-        WARD,
-        "--serve-web",
-        "--bind",
-        "127.0.0.1",
-        "--web-port",
-        "0",
-        "--grpc-port",
-        "0",
-        "--blueprint-debounce-s",
-        "0.1",
-        *bus_args,
-    )
+    viewer = service("viewer", "--ward", WARD, "--serve-web", "--bind", "127.0.0.1", "--web-port", "0",
+                     "--grpc-port", "0", "--blueprint-debounce-s", "0.1", *bus_args)
     line = viewer.wait_line("ready", 30)
     url = line.split("web viewer ", 1)[1].split(";", 1)[0].strip()
     assert url.startswith("http://127.0.0.1:"), f"the web viewer must be served on 127.0.0.1 only: {line}"
@@ -257,9 +224,8 @@ class _Ward:
                 continue
             for b in self.beds:
                 kin = syn.kinematics(WARD, b, seq0=i * 10, n=10, t0_ns=t_batch)
-                mus = syn.muscles(
-                    WARD, b, seq0=i * 10, n=10, t0_ns=t_batch, load_scale=8.0 if b in self.near_max else 1.0
-                )
+                mus = syn.muscles(WARD, b, seq0=i * 10, n=10, t0_ns=t_batch,
+                                  load_scale=8.0 if b in self.near_max else 1.0)
                 for key, msg in ((keys.kinematics_key(WARD, b), kin), (keys.muscles_key(WARD, b), mus)):
                     self.pub.put(key, codec.encode(msg), encoding=topic_for_key(key).encoding)
                 self.last[b] = (float(np.degrees(kin.theta_rad[-1])), float(kin.rope_force_n[-1]))
@@ -273,22 +239,8 @@ class _Ward:
 
 
 def _serve(service, bus_args, *extra: str):
-    viewer = service(
-        "viewer",
-        "--ward",
-        WARD,
-        "--serve-web",
-        "--bind",
-        "127.0.0.1",
-        "--web-port",
-        "0",
-        "--grpc-port",
-        "0",
-        "--blueprint-debounce-s",
-        "0.1",
-        *extra,
-        *bus_args,
-    )
+    viewer = service("viewer", "--ward", WARD, "--serve-web", "--bind", "127.0.0.1", "--web-port", "0",
+                     "--grpc-port", "0", "--blueprint-debounce-s", "0.1", *extra, *bus_args)
     line = viewer.wait_line("ready", 30)
     return viewer, line.split("web viewer ", 1)[1].split(";", 1)[0].strip()
 
@@ -342,22 +294,14 @@ def test_browser_tiles_show_alarm_colour_and_the_last_values(service, bus_args, 
         (red_l, red_r), (green_l, green_r) = seen["red"], seen["green"]  # type: ignore[misc]
         assert red_r >= 300 and green_l >= 300, (
             f"bed 2 (HIGH alarm, right) must be drawn red {red} and bed 1 (no alarm, left) green {green}:"
-            f" red pixels left/right {red_l}/{red_r}, green {green_l}/{green_r}; see {shot}"
-        )
+            f" red pixels left/right {red_l}/{red_r}, green {green_l}/{green_r}; see {shot}")
         assert red_l < red_r / 4 and green_r < green_l / 4, (
             f"the colours belong to their own beds' tiles: red left/right {red_l}/{red_r}, green"
-            f" {green_l}/{green_r}; see {shot}"
-        )
+            f" {green_l}/{green_r}; see {shot}")
         # The last values: a repetition summary, then the stream stops; the tiles show what came last.
-        pub.put(
-            keys.summary_key(WARD, "1"),
-            codec.encode(
-                syn.repetition(
-                    WARD, "1", rep_index=7, velocity_loss_pct=12.3, t_end_device_ns=time.time_ns() - 1_000_000_000
-                )
-            ),
-            encoding=topic_for_key(keys.summary_key(WARD, "1")).encoding,
-        )
+        pub.put(keys.summary_key(WARD, "1"), codec.encode(syn.repetition(
+            WARD, "1", rep_index=7, velocity_loss_pct=12.3, t_end_device_ns=time.time_ns() - 1_000_000_000)),
+            encoding=topic_for_key(keys.summary_key(WARD, "1")).encoding)
         ward.stop.set()
         ward.thread.join(5)
         last = dict(ward.last)
@@ -371,8 +315,7 @@ def test_browser_tiles_show_alarm_colour_and_the_last_values(service, bus_args, 
     final = texts[-1][0] if isinstance(texts[-1], list) else texts[-1]
     theta, force = last["1"]
     assert f"angle **{theta:.0f}°**" in final and f"force **{force:.1f} N**" in final, (
-        f"bed 1's tile must show its last published angle {theta:.1f}° and force {force:.2f} N:\n{final}"
-    )
+        f"bed 1's tile must show its last published angle {theta:.1f}° and force {force:.2f} N:\n{final}")
     assert "rep **7**" in final and "velocity loss **12.3 %**" in final, f"the last repetition's numbers:\n{final}"
 
 
@@ -413,19 +356,9 @@ def clock_shown(img: np.ndarray, min_pixels: int = 200) -> int | None:
     return int(values[best]) if counts[best] >= min_pixels else None
 
 
-def measure_lag(
-    service,
-    bus_args,
-    peer_factory,
-    tmp_path,
-    *,
-    beds: int,
-    duration_s: float,
-    width: int = 1600,
-    height: int = 1000,
-    viewer_args: tuple[str, ...] = (),
-    catch_up_s: float = 90.0,
-) -> dict[str, float]:
+def measure_lag(service, bus_args, peer_factory, tmp_path, *, beds: int, duration_s: float,
+                width: int = 1600, height: int = 1000, viewer_args: tuple[str, ...] = (),
+                catch_up_s: float = 90.0) -> dict[str, float]:
     """Run ``beds`` live beds into the served viewer with Chromium on it; sample the page's lag.
 
     The lag is read from the station clock's colour code in each screenshot (tiles.clock_color):
@@ -488,16 +421,9 @@ def measure_lag(
         if browser is not None:
             browser.close()
         viewer.stop(signal.SIGTERM)
-    return {
-        "beds": beds,
-        "max_lag_s": max(lags) if lags else float("inf"),
-        "samples": len(lags),
-        "lags_s": lags,
-        "behind_at_load_s": behind_at_load,
-        "catch_up_s": catch_up,
-        "chromium_cores": cpu / elapsed,
-        "chromium_cores_per_bed": cpu / elapsed / beds,
-    }
+    return {"beds": beds, "max_lag_s": max(lags) if lags else float("inf"), "samples": len(lags), "lags_s": lags,
+            "behind_at_load_s": behind_at_load, "catch_up_s": catch_up,
+            "chromium_cores": cpu / elapsed, "chromium_cores_per_bed": cpu / elapsed / beds}
 
 
 LAG_BEDS = int(os.environ.get("MUSCLEMON_LAG_BEDS", "1"))
@@ -507,11 +433,8 @@ LAG_BEDS = int(os.environ.get("MUSCLEMON_LAG_BEDS", "1"))
 @pytest.mark.slow
 @pytest.mark.browser
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (tools/ensure_test_deps.py installs it)")
-@pytest.mark.xfail(
-    strict=False,
-    reason="software rendering on this shared 2-vCPU machine holds one bed at best, "
-    "not reliably (docs/benchmarks.md, 'Viewer in the browser'); the figures are in the message",
-)
+@pytest.mark.xfail(strict=False, reason="software rendering on this shared 2-vCPU machine holds one bed at best, "
+                   "not reliably (docs/benchmarks.md, 'Viewer in the browser'); the figures are in the message")
 def test_browser_overview_keeps_up_briefly(service, bus_args, peer_factory, tmp_path):
     """The suite's short version: one live bed, 20 s after the page caught up, within 5 s of the station clock."""
     r = measure_lag(service, bus_args, peer_factory, tmp_path, beds=1, duration_s=20)
@@ -521,10 +444,8 @@ def test_browser_overview_keeps_up_briefly(service, bus_args, peer_factory, tmp_
 @pytest.mark.slow
 @pytest.mark.browser
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (tools/ensure_test_deps.py installs it)")
-@pytest.mark.skipif(
-    not os.environ.get("MUSCLEMON_LONG_BROWSER"),
-    reason="2 minutes of Chromium: run with MUSCLEMON_LONG_BROWSER=1 (docs/benchmarks.md)",
-)
+@pytest.mark.skipif(not os.environ.get("MUSCLEMON_LONG_BROWSER"),
+                    reason="2 minutes of Chromium: run with MUSCLEMON_LONG_BROWSER=1 (docs/benchmarks.md)")
 def test_browser_overview_keeps_up_for_two_minutes(service, bus_args, peer_factory, tmp_path):
     """``MUSCLEMON_LAG_BEDS`` beds (default 1) for 2 minutes, the page within 5 s of live throughout."""
     r = measure_lag(service, bus_args, peer_factory, tmp_path, beds=LAG_BEDS, duration_s=120)

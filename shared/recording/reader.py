@@ -269,11 +269,10 @@ def read_metadata(path: str | Path) -> list[tuple[str, dict[str, str]]]:
     p = Path(path)
     if is_complete(p):
         with _open(p) as f:
-            reader = make_reader(f)
             try:
-                return [(m.name, dict(m.metadata)) for m in reader.iter_metadata()]
-            except Exception as exc:  # a damaged index in a finished file: read it the slow way
-                del exc
+                return [(m.name, dict(m.metadata)) for m in make_reader(f).iter_metadata()]
+            except Exception:  # McapError, struct.error...: a damaged index is read the slow way below
+                pass
     return scan(p).metadata
 
 

@@ -36,8 +36,6 @@ MIN_SAMPLES_PER_S_LARGE = 150_000
 def min_samples_per_s(batch: int) -> int:
     """The samples/s a batch size must reach."""
     return MIN_SAMPLES_PER_S_LARGE if batch >= 800 else MIN_SAMPLES_PER_S
-
-
 MIN_RATIO = 20.0
 
 
