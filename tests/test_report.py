@@ -340,3 +340,13 @@ def test_report_and_progress_pages_plot_the_patient_in_chromium(patient_sessions
     assert abs(int(left) - int(right)) < 25, "sessions 1 and 5 are equally fresh"
     assert ys.min() < left - 40, "session 3 is drawn well above sessions 1 and 5"
     _keep_figure(png, "therapist-progress.png")
+
+
+def test_the_therapist_guide_explains_every_glossary_entry() -> None:
+    from musclemon.tools.training import GLOSSARY
+
+    guide = (Path(__file__).resolve().parent.parent / "docs" / "therapist-guide.md").read_text().lower()
+    missing = [t for t in GLOSSARY if f"**{t.lower()}**" not in guide]
+    assert not missing, f"docs/therapist-guide.md does not explain {missing}"
+    for fig in ("figures/therapist-report.png", "figures/therapist-progress.png"):
+        assert fig in guide and (Path(__file__).resolve().parent.parent / "docs" / fig).is_file(), fig

@@ -16,6 +16,7 @@ BENCHES: dict[str, tuple[str, str]] = {
     "acquisition": ("musclemon.tools.bench_acquisition", "serial parser lines/s and serial-to-bus latency"),
     "logger": ("musclemon.tools.bench_logger", "logger messages/s with zero loss; MCAP bytes per bed-hour"),
     "replay": ("musclemon.tools.bench_replay", "replay timing error against schedule"),
+    "report": ("musclemon.tools.bench_report", "musclemon report: seconds and MB by session size (linear?)"),
     "viewer": ("musclemon.tools.bench_viewer", "viewer ingest rate, CPU per bed, RSS over a shift"),
     "ward": ("musclemon.tools.bench_ward", "N beds through the secured router for S seconds: nothing lost?"),
     "uno": ("musclemon.tools.bench_uno", "the real firmware on an emulated Uno through acquisition: nothing lost?"),
