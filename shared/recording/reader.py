@@ -182,7 +182,11 @@ def _iter_seeking(path: Path, topic_filter: TopicFilter | None) -> Iterator[Reco
         seen: set[str] = set()
         for sc in summary.schemas.values() if summary is not None else ():
             _check_version(path, sc.name, seen)
-        it = iter(reader.iter_messages(log_time_order=True))
+        topics = None
+        if topic_filter is not None and summary is not None:
+            # only the wanted channels reach mcap's log-time queue (its cost grows with what it holds)
+            topics = {c.topic for c in summary.channels.values() if topic_filter(c.topic)}
+        it = iter(reader.iter_messages(topics=topics, log_time_order=True))
         while True:
             try:
                 sc, ch, rec = next(it)

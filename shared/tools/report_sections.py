@@ -145,7 +145,7 @@ def events(ctx: ReportContext) -> str:
 
 def glossary(ctx: ReportContext) -> str:
     items = "".join(f"<dt>{esc(k)}</dt><dd>{esc(v)}</dd>" for k, v in GLOSSARY.items())
-    return f'<h2>Glossary: what each number means</h2><dl class="gloss">{items}</dl>'
+    return f'<h2 id="glossary">Glossary: what each number means</h2><dl class="gloss">{items}</dl>'
 
 
 # ---- bed sections -------------------------------------------------------------------------------------
@@ -383,7 +383,7 @@ def table2_html(st: pb.SetSummary, number: int) -> str:
 
 def research_table2(ctx: ReportContext) -> str:
     parts = [
-        "<h2>For researchers: the paper's Table 2</h2>",
+        '<h2 id="table2">For researchers: the paper\'s Table 2</h2>',
         '<p class="note">In the paper\'s own sign convention: elongation along the band (rope) or the muscle '
         'path is positive, so every force is negative; "work" is the signed extreme of the running sum of '
         "force times length change over the set (docs/adr/0032-repetitions-sets-and-table2.md), not the total "
