@@ -149,6 +149,17 @@ def write_estimates(path: Path, *, n_batches: int = 60, batch: int = 8) -> Path:
             text="3 messages lost for good",
         )
         w.write_message(keys.service_event_key(WARD, "logger", "x"), gap, log_time_ns=t0 + 5)
+        for k, active in enumerate((True, False)):
+            alarm = pb.Alarm(
+                header=_h(pb.Alarm, k),
+                condition="bed_offline",
+                kind=pb.ALARM_KIND_TECHNICAL,
+                priority=pb.ALARM_PRIORITY_HIGH,
+                active=active,
+                text="bed 3 offline" if active else "bed 3 back",
+                since_ns=t0 + 2 * 10**9,
+            )
+            w.write_message(keys.alarm_key(WARD, BED), alarm, log_time_ns=t0 + (2 + k) * 10**9)
     return path
 
 
@@ -171,6 +182,9 @@ def test_report_holds_table2_reps_and_embedded_plots(tmp_path) -> None:
     assert cells[8:16] == ["316.04", "31.61", "30.13", "31.34", "-55.08", "-52.99", "-34.89", "-78.10"]
     assert "<td>2</td><td>80.0</td><td>68.0</td><td>50.0</td><td>9.5</td>" in text, "rep 2 row in degrees"
     assert "gap on musclemon/w1/bed/3/raw: 3 messages lost for good" in text
+    events = text[text.index("<h2>Alarms, gaps and replay marks</h2>") :]
+    raised, cleared = events.index("alarm bed_offline raised: bed 3 offline"), events.index("bed_offline cleared")
+    assert raised < cleared, "the session's alarms, in time order"
     assert "test-model" in text
 
 
