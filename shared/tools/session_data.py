@@ -19,7 +19,7 @@ from musclemon.errors import DecodeError, KeyParseError, SetupError
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.messages.batches import muscle_arrays
 from musclemon.recording import METADATA_NAME, SETUP_METADATA_PREFIX, read_messages, read_metadata
-from musclemon.recording.reader import unique
+from musclemon.recording.reader import RecordedMessage, unique
 
 KIN_FIELDS = {
     "theta": "theta_rad",
@@ -149,6 +149,48 @@ def _setup_seen(log_ns: int, msg_toml: str, sha: str, revision: int, bed: str) -
         return SetupSeen(log_ns, sha, revision, "", str(exc))
 
 
+SET_MARGIN_NS = 2 * 10**9
+"""Muscle batches are decoded from this long before a set's (or repetition's) start to after its end."""
+
+
+def _muscles_in_sets(bed: BedData, msgs: list[RecordedMessage]) -> int:
+    """Decode the bed's muscle batches that fall in its sets (the report plots the muscles only there);
+    returns how many could not be decoded."""
+    spans = [(int(x.t_start_device_ns), int(x.t_end_device_ns)) for x in (*bed.sets, *bed.reps)]
+    windows = []
+    for a, b in spans:
+        ha, hb = bed.host_time_ns(a), bed.host_time_ns(b)
+        if ha is not None and hb is not None:
+            windows.append((ha - SET_MARGIN_NS, hb + SET_MARGIN_NS))
+    if not windows:
+        return 0
+    lo = np.array([w[0] for w in windows])
+    hi = np.array([w[1] for w in windows])
+    parts = _Parts()
+    bad = 0
+    for m in msgs:
+        if not ((lo <= m.log_time_ns) & (m.log_time_ns <= hi)).any():
+            continue
+        try:
+            msg = m.decode()
+        except DecodeError:
+            bad += 1
+            continue
+        if not bed.muscle_names:
+            bed.muscle_names = tuple(msg.muscle_names)
+        if tuple(msg.muscle_names) != bed.muscle_names:
+            bad += 1  # another muscle set on the same bed: not mixed into its columns
+            continue
+        parts.t.append(_array(msg.t_device_ns, np.int64))
+        arrays = muscle_arrays(msg, tuple(MUSCLE_FIELDS.values()))
+        for col, q in MUSCLE_FIELDS.items():
+            parts.cols.setdefault(col, []).append(arrays[q])
+    if parts.t:
+        bed.mus_t_ns = np.concatenate(parts.t)
+        bed.muscles = {c: np.concatenate(v, axis=0) for c, v in parts.cols.items()}
+    return bad
+
+
 def load_session(files: list[Path], *, series: bool = True) -> Session:
     """Read ``files`` (one session, or rotated files of one) into a :class:`Session`.
 
@@ -162,7 +204,7 @@ def load_session(files: list[Path], *, series: bool = True) -> Session:
             s.ward = s.ward or data["ward"]
     parsed: dict[str, keys.ParsedKey | None] = {}
     kin_parts: dict[str, _Parts] = {}
-    mus_parts: dict[str, _Parts] = {}
+    held: dict[str, list[RecordedMessage]] = {}
     streams = _STREAMS if series else _STREAMS - {keys.Stream.MUSCLES}
     for m in unique(read_messages(files, topic_filter=lambda t: _keep(t, parsed, streams))):
         p = parsed[m.topic]
@@ -170,6 +212,9 @@ def load_session(files: list[Path], *, series: bool = True) -> Session:
         t_log = m.log_time_ns
         s.start_ns = t_log if s.start_ns is None else min(s.start_ns, t_log)
         s.end_ns = t_log if s.end_ns is None else max(s.end_ns, t_log)
+        if p.kind == "stream" and p.stream == keys.Stream.MUSCLES:
+            held.setdefault(p.bed, []).append(m)  # decoded below, only within the sets
+            continue
         try:
             msg = m.decode()
         except DecodeError:
@@ -189,17 +234,6 @@ def load_session(files: list[Path], *, series: bool = True) -> Session:
             parts.host.append(_array(msg.t_host_ns, np.int64))
             for col, q in KIN_FIELDS.items() if series else ():
                 parts.cols.setdefault(col, []).append(_array(getattr(msg, q), float))
-        elif p.stream == keys.Stream.MUSCLES:
-            if not bed.muscle_names:
-                bed.muscle_names = tuple(msg.muscle_names)
-            if tuple(msg.muscle_names) != bed.muscle_names:
-                s.decode_errors += 1  # another muscle set on the same bed: not mixed into its columns
-                continue
-            parts = mus_parts.setdefault(p.bed, _Parts())
-            parts.t.append(_array(msg.t_device_ns, np.int64))
-            arrays = muscle_arrays(msg, tuple(MUSCLE_FIELDS.values()))
-            for col, q in MUSCLE_FIELDS.items():
-                parts.cols.setdefault(col, []).append(arrays[q])
         elif p.stream == keys.Stream.SUMMARY:
             kind = msg.WhichOneof("kind")
             if kind == "repetition":
@@ -217,10 +251,8 @@ def load_session(files: list[Path], *, series: bool = True) -> Session:
         bed.kin_t_ns = np.concatenate(parts.t)
         bed.kin_host_ns = np.concatenate(parts.host)
         bed.kin = {c: np.concatenate(v) for c, v in parts.cols.items()}
-    for b, parts in mus_parts.items():
-        bed = s.beds[b]
-        bed.mus_t_ns = np.concatenate(parts.t)
-        bed.muscles = {c: np.concatenate(v, axis=0) for c, v in parts.cols.items()}
+    for b, msgs in held.items():
+        s.decode_errors += _muscles_in_sets(s.beds.setdefault(b, BedData(b)), msgs)
     for name, data in s.metadata:  # a bed whose setup message was not recorded: the file's setup record
         if name.startswith(SETUP_METADATA_PREFIX):
             b = name[len(SETUP_METADATA_PREFIX) :]
