@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from musclemon import keys
+from musclemon._version import __version__
 from musclemon.bedsetup import parse_setup
 from musclemon.bus.service import Counters
 from musclemon.estimator.beds import BedState, Output, estimate_round
@@ -155,6 +156,7 @@ def record_session(
             METADATA_NAME,
             {
                 "ward": ward,
+                "software_version": __version__,
                 "model_version": "simulated session",
                 "schema_version": str(codec.SCHEMA_VERSION),
                 "logger": "simulated session",
