@@ -145,6 +145,15 @@ class SetView:
         return max((r.peak_concentric_omega_rad_s * _DEG for r in self.reps), default=math.nan)
 
     @property
+    def mean_velocity_deg_s(self) -> float:
+        """Mean over the repetitions of their mean concentric velocity (deg/s)."""
+        return float(np.mean([r.mean_concentric_omega_rad_s * _DEG for r in self.reps])) if self.reps else math.nan
+
+    @property
+    def time_under_tension_s(self) -> float:
+        return float(sum(r.time_under_tension_s for r in self.reps)) if self.reps else math.nan
+
+    @property
     def mean_range_of_motion_deg(self) -> float:
         return float(np.mean([r.range_of_motion_rad * _DEG for r in self.reps])) if self.reps else math.nan
 
