@@ -240,7 +240,8 @@ def test_replayed_raw_stream_gives_the_same_estimates(service, bus_args, peer_fa
     html_path = tmp_path / "report.html"
     assert report.main([str(file_a), "--out", str(html_path)]) == 0
     page = html_path.read_text()
-    assert "Bed 3" in page and page.count("data:image/png;base64,") >= 2 and "SIMULATED PATIENT" in page
+    # the bed's overview, then Fig. 11 and Fig. 12 (6 charts each) of its set
+    assert "Bed 3" in page and page.count("<svg ") >= 13 and "SIMULATED PATIENT" in page
     assert "Repetitions" in page, "the two simulated repetitions must be in the report"
     # and the raw streams differ only in provenance (mode), never in data
     raw = cmp.compare([file_a], [file_b], topics={keys.raw_key(WARD, BED)})

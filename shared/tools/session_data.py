@@ -59,6 +59,10 @@ class BedData:
     bed: str
     kin_t_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
     kin_host_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    kin_log_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    """Each kinematics sample's time on the recording's clock (its batch's log time, less the time to the
+    batch's last sample): what relates a sample to the other messages. A replayed session keeps its
+    samples' host times but is logged at replay time."""
     kin: dict[str, np.ndarray] = field(default_factory=dict)
     muscle_names: tuple[str, ...] = ()
     mus_t_ns: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
@@ -84,18 +88,25 @@ class BedData:
         """More than one setup was in force during the recording."""
         return len({s.sha256 for s in self.setups}) > 1
 
-    def host_time_ns(self, t_device_ns: int) -> int | None:
-        """UTC time of a device time of this bed (the nearest recorded kinematics sample), None if none."""
+    def _mapped(self, t_device_ns: int, clock: np.ndarray) -> int | None:
         if not len(self.kin_t_ns):
             return None
         k = int(np.argmin(np.abs(self.kin_t_ns - t_device_ns)))
-        return int(self.kin_host_ns[k] + (t_device_ns - self.kin_t_ns[k]))
+        return int(clock[k] + (t_device_ns - self.kin_t_ns[k]))
+
+    def host_time_ns(self, t_device_ns: int) -> int | None:
+        """UTC time the bed sampled at a device time (the nearest recorded kinematics sample), None if none."""
+        return self._mapped(t_device_ns, self.kin_host_ns)
+
+    def log_time_ns(self, t_device_ns: int) -> int | None:
+        """The recording's log time of a device time (see :attr:`kin_log_ns`), None if none."""
+        return self._mapped(t_device_ns, self.kin_log_ns)
 
     def patient_at(self, t_device_ns: int) -> str:
         """The patient id of the setup in force at a device time ("" if the setup names none)."""
         if not self.setups:
             return ""
-        t = self.host_time_ns(t_device_ns)
+        t = self.log_time_ns(t_device_ns)
         pid = self.setups[0].patient_id
         for s in self.setups:
             if t is not None and s.log_time_ns <= t:
@@ -107,6 +118,7 @@ class BedData:
 class _Parts:
     t: list[np.ndarray] = field(default_factory=list)
     host: list[np.ndarray] = field(default_factory=list)
+    log: list[np.ndarray] = field(default_factory=list)
     cols: dict[str, list[np.ndarray]] = field(default_factory=dict)
 
 
@@ -159,7 +171,7 @@ def _muscles_in_sets(bed: BedData, msgs: list[RecordedMessage]) -> int:
     spans = [(int(x.t_start_device_ns), int(x.t_end_device_ns)) for x in (*bed.sets, *bed.reps)]
     windows = []
     for a, b in spans:
-        ha, hb = bed.host_time_ns(a), bed.host_time_ns(b)
+        ha, hb = bed.log_time_ns(a), bed.log_time_ns(b)
         if ha is not None and hb is not None:
             windows.append((ha - SET_MARGIN_NS, hb + SET_MARGIN_NS))
     if not windows:
@@ -230,8 +242,10 @@ def load_session(files: list[Path], *, series: bool = True) -> Session:
         bed.modes.add(int(msg.header.mode))
         if p.stream == keys.Stream.KINEMATICS:
             parts = kin_parts.setdefault(p.bed, _Parts())
-            parts.t.append(_array(msg.t_device_ns, np.int64))
+            t_dev = _array(msg.t_device_ns, np.int64)
+            parts.t.append(t_dev)
             parts.host.append(_array(msg.t_host_ns, np.int64))
+            parts.log.append(t_log - (t_dev[-1] - t_dev) if len(t_dev) else t_dev)
             for col, q in KIN_FIELDS.items() if series else ():
                 parts.cols.setdefault(col, []).append(_array(getattr(msg, q), float))
         elif p.stream == keys.Stream.SUMMARY:
@@ -250,6 +264,7 @@ def load_session(files: list[Path], *, series: bool = True) -> Session:
         bed = s.beds[b]
         bed.kin_t_ns = np.concatenate(parts.t)
         bed.kin_host_ns = np.concatenate(parts.host)
+        bed.kin_log_ns = np.concatenate(parts.log)
         bed.kin = {c: np.concatenate(v) for c, v in parts.cols.items()}
     for b, msgs in held.items():
         s.decode_errors += _muscles_in_sets(s.beds.setdefault(b, BedData(b)), msgs)
