@@ -14,7 +14,7 @@ td,th{border:1px solid #aaa;padding:3px 7px;text-align:right;vertical-align:top}
 .banner{background:#ffd400;color:#000;font-weight:bold;padding:10px;border:3px solid #000;margin:8px 0}
 .meta td,.meta th,.gloss td,.gloss th{text-align:left} .warn{color:#a00} .incomplete{background:#ffe0cc}
 .note{color:#555;font-size:13px}
-table.progress{font-size:11px} table.progress td{word-break:break-word} svg.chart{display:block;margin:2px 0}
+table.progress{font-size:11px;width:100%} table.progress td,table.progress th{overflow-wrap:anywhere} svg.chart{display:block;margin:2px 0}
 dl.gloss dt{font-weight:bold;margin-top:6px} dl.gloss dd{margin-left:18px}
 """
 
