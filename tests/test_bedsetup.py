@@ -179,3 +179,14 @@ def test_setup_check_refuses_metres_in_a_millimetre_field(tmp_path: Path, capsys
     out = capsys.readouterr().out
     assert out.startswith(f"{bad}: 1 problem:\n"), out
     assert "geometry.S1_mm = 1.08 mm is implausible for S1" in out and "was it given in metres?" in out
+
+
+def test_patient_id_is_optional_validated_and_round_trips(tmp_path: Path) -> None:
+    assert parse_setup(MINIMAL).patient.id == ""
+    s = parse_setup(_with(MINIMAL, 'side = "right"', 'side = "right"\nid = "P-0042"'))
+    assert s.patient.id == "P-0042"
+    save_setup(s, tmp_path / "b.toml")
+    assert load_setup(tmp_path / "b.toml").patient.id == "P-0042", "the id survives a save"
+    for bad in ('"Jane Doe"', "42", '"P/1"'):
+        with pytest.raises(SetupError, match=r"patient\.id = .* is not a pseudonymous id"):
+            parse_setup(_with(MINIMAL, 'side = "right"', f'side = "right"\nid = {bad}'))

@@ -185,7 +185,8 @@ def _iter_seeking(path: Path, topic_filter: TopicFilter | None) -> Iterator[Reco
             _check_version(path, sc.name, seen)
         topics = None
         if topic_filter is not None and summary is not None:
-            # mcap then reads only the chunks that hold these topics (its chunk indexes say which)
+            # only the wanted channels reach mcap's log-time queue, and mcap reads only the chunks that
+            # hold them (its chunk indexes say which)
             topics = sorted({c.topic for c in summary.channels.values() if topic_filter(c.topic)})
             if not topics:
                 return
@@ -269,8 +270,18 @@ def unique(messages: Iterable[RecordedMessage], *, window: int = 100_000) -> Ite
 
 
 def read_metadata(path: str | Path) -> list[tuple[str, dict[str, str]]]:
-    """Every metadata record of a file, in file order (finished or not)."""
-    return scan(path).metadata
+    """Every metadata record of a file, in file order (finished or not).
+
+    A finished file's metadata come through its summary's metadata index (no pass over the data);
+    an unfinished one is scanned."""
+    p = Path(path)
+    if is_complete(p):
+        with _open(p) as f:
+            try:
+                return [(m.name, dict(m.metadata)) for m in make_reader(f).iter_metadata()]
+            except Exception:  # McapError, struct.error...: a damaged index is read the slow way below
+                pass
+    return scan(p).metadata
 
 
 def scan(path: str | Path) -> RecordingInfo:
