@@ -119,7 +119,8 @@ def test_a_fatiguing_patient_raises_the_cues_live_and_the_report_lists_them(
     out = tmp_path / "report.html"
     assert report.main([str(path), "--out", str(out)]) == 0
     page = out.read_text()
-    section = page[page.index('<h2 id="set-end-cues">Set-end cues</h2>') :]
+    start = page.index('<h2 id="set-end-cues">Set-end cues</h2>')
+    section = page[start : page.index("</table>", start)]
     rows = section.split("<tr>")[2:]
     assert len(rows) == 3, section
     vl = next(r for r in rows if "velocity loss</td>" in r)

@@ -84,10 +84,12 @@ def test_a_recompute_file_without_the_estimator_is_an_error_naming_it(tmp_path, 
 
 
 def _tables(page: str) -> str:
-    """The report's printed numbers: the page without its images, the file names and the files' time spans
-    (two loggers' files begin and end with their own status messages, whatever their policy)."""
-    page = re.sub(r'<img [^>]*src="data:image/png;base64,[^"]*">', "", page)
-    return re.sub(r"<tr><th>(recordings|from|to)</th><td>[^<]*</td></tr>", "", page)
+    """The report's printed numbers: the page without its charts, its notes (file names, the recomputation
+    notice) and the files' time spans (two loggers' files begin and end with their own status messages,
+    whatever their policy)."""
+    page = re.sub(r"<svg .*?</svg>", "", page, flags=re.S)
+    page = re.sub(r'<p class="note">.*?</p>', "", page, flags=re.S)
+    return re.sub(r'<table class="meta"><caption>Who, where, when</caption>.*?</table>', "", page, flags=re.S)
 
 
 def _with_model_version(src: Path, dst: Path, version: str) -> None:
@@ -185,9 +187,10 @@ def test_every_reader_gets_the_same_data_from_each_policy(service, bus_args, pee
         assert report.main([str(f), "--out", str(html_path)]) == 0
         pages[name] = html_path.read_text()
     assert "<caption>Repetitions</caption>" in pages["full"], "the report shows the session's repetitions"
-    assert pages["full"].count("<tr><td>") == len(summaries_f) == 2, "one row per recorded repetition"
+    reps_tables = re.findall(r'<table class="reps">.*?</table>', pages["full"], re.S)
+    assert sum(t.count("<tr><td>") for t in reps_tables) == len(summaries_f) == 2, "one row per recorded repetition"
     assert _tables(pages["default"]) == _tables(pages["full"]), "the report's numbers must not depend on the policy"
-    images = {name: re.findall(r'src="(data:image/png;base64,[^"]*)"', page) for name, page in pages.items()}
+    images = {name: re.findall(r"<svg .*?</svg>", page, re.S) for name, page in pages.items()}
     assert len(images["full"]) >= 2 and images["default"] == images["full"], (
         "the plots of Figs. 11-12 drawn from the recomputed estimates must be those drawn from the live ones"
     )

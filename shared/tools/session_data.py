@@ -225,7 +225,7 @@ def load_session(files: list[Path], *, series: bool = True) -> Session:
     def keep(topic: str) -> bool:
         return _keep(topic, parsed, streams)
 
-    for m in unique(read_with_estimates(files, topic_filter=keep, notify=None, recomputed=s.recomputed)):
+    for m in unique(read_with_estimates(files, topic_filter=keep, recomputed=s.recomputed)):
         p = parsed[m.topic]
         assert p is not None
         t_log = m.log_time_ns
