@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -252,6 +253,13 @@ def length_change_m(
     return dl, above
 
 
+@lru_cache(maxsize=256)
+def _fit_of_setup(points: tuple[tuple[float, float], ...], degree: int | None) -> BandFit:
+    """:func:`fit_band` of a setup's calibration points, once per set of points: a ward's beds and a
+    bed's rebuilt chains share the same (immutable) fit instead of cross-validating it again each time."""
+    return fit_band(points, degree)
+
+
 class BandModel:
     """The band of one bed: force ↔ band length (eq. 1), vectorized.
 
@@ -295,7 +303,7 @@ class BandModel:
         """The setup's ``[band.fit]`` if present, else a fit of its calibration points (degree as set)."""
         fit = setup.band.fit
         if fit is None:
-            fit = fit_band(setup.band.points, setup.band.fit_degree)
+            fit = _fit_of_setup(setup.band.points, setup.band.fit_degree)
         return cls(fit, setup.geometry.l0_m)
 
     @property
