@@ -206,8 +206,9 @@ def main(argv: list[str] | None = None) -> int:
         from musclemon.ejaem.stream import EjaemStream
 
         cases = _cases(setup, args.beds, old_stream, old_many, EjaemStream, new_many)
-        lines = Path("/proc/cpuinfo").read_text().splitlines()
-        cpu = next((ln.split(":", 1)[1].strip() for ln in lines if ln.startswith("model name")), "?")
+        from musclemon.tools.machine import cpu_model
+
+        cpu = cpu_model()
         print(f"# tools/ejaem_before_after.py --rev {args.rev} --beds {args.beds} --blocks {args.blocks}")
         print(f"# python {platform.python_version()}, numpy {np.__version__}, {cpu}")
         print(f"| case (10-sample batches) | {args.rev} (µs) | working tree (µs) | ratio (10-90 % of blocks) |")

@@ -33,6 +33,7 @@ from pathlib import Path
 import numpy as np
 
 from musclemon import serial_protocol as sp
+from musclemon.tools.machine import cpu_model
 
 SECTION = "## Acquisition (`musclemon bench acquisition`)"
 
@@ -291,14 +292,7 @@ def _combine(reps: list[dict]) -> dict:
 def _machine() -> str:
     import zenoh
 
-    cpu = platform.processor() or platform.machine()
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     zv = getattr(zenoh, "__version__", None)
     if zv is None:
         from importlib.metadata import version

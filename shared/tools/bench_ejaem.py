@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from musclemon.tools.machine import cpu_model
+
 DEFAULT_SETUP = Path("examples/bed.toml")
 
 
@@ -128,13 +130,6 @@ def run(batches: int, batch: int, setup_path: Path = DEFAULT_SETUP, beds: int = 
     return rows
 
 
-def _cpuinfo() -> list[str]:
-    try:
-        return Path("/proc/cpuinfo").read_text().splitlines()
-    except OSError:
-        return []
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="musclemon bench ejaem", description=__doc__.splitlines()[0])
     p.add_argument("--batches", type=int, default=3000, help="timed batches per case (default 3000)")
@@ -154,7 +149,7 @@ def main(argv: list[str] | None = None) -> int:
     import numpy
 
     print(f"# musclemon bench ejaem --batches {args.batches} --batch {args.batch} --beds {args.beds}")
-    cpu = next((ln.split(":", 1)[1].strip() for ln in _cpuinfo() if ln.startswith("model name")), platform.machine())
+    cpu = cpu_model()
     print(f"# python {platform.python_version()}, numpy {numpy.__version__}, {cpu}, {platform.node()}")
     print(f"| case ({args.batch} samples per batch) | median (µs) | p99 (µs) |")
     print("|---|---:|---:|")

@@ -44,6 +44,8 @@ from typing import Any
 
 import numpy as np
 
+from musclemon.tools.machine import cpu_model
+
 WARD = "bench"
 DEFAULT_STEPS = (1, 10, 100)
 RAMP_AFTER = (150, 200, 300, 400, 600, 800, 1000)
@@ -623,12 +625,7 @@ def _machine() -> str:
         mem = f"{psutil.virtual_memory().total / 2**30:.0f} GiB"
     except Exception:
         mem = "?"
-    cpu = platform.processor() or platform.machine()
-    with contextlib.suppress(OSError):
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
+    cpu = cpu_model()
     zv = getattr(zenoh, "__version__", None)
     if zv is None:
         from importlib.metadata import version

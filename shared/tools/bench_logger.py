@@ -45,6 +45,7 @@ from musclemon.messages import musclemon_pb2 as pb
 from musclemon.messages.batches import MUSCLE_QUANTITIES
 from musclemon.recording import RecordingWriter, read_messages
 from musclemon.recording.naming import recordings_of
+from musclemon.tools.machine import cpu_model
 
 WARD = "bench"
 MUSCLES = ("TRClg", "TRClt", "TRCm", "BICs", "BICl", "BRA", "BRD")
@@ -531,16 +532,6 @@ def _print_bed_hour(bed: dict) -> None:
         )
 
 
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
-
-
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="musclemon bench logger", description=__doc__.splitlines()[0])
     p.add_argument("--rates", default="5000,20000,30000", help="target messages/s, comma separated")
@@ -561,7 +552,7 @@ def main(argv: list[str] | None = None) -> int:
 
     print(
         f"musclemon {__version__}, eclipse-zenoh {importlib.metadata.version('eclipse-zenoh')}, "
-        f"python {platform.python_version()}, {platform.machine()}, {_cpu_model()}, {os.cpu_count()} cores,"
+        f"python {platform.python_version()}, {platform.machine()}, {cpu_model()}, {os.cpu_count()} cores,"
         f" load average {os.getloadavg()[0]:.2f}"
     )
     results: dict = {"command": "musclemon bench logger " + " ".join(argv or sys.argv[1:])}

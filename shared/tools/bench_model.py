@@ -27,6 +27,8 @@ import time
 
 import numpy as np
 
+from musclemon.tools.machine import cpu_model
+
 MIN_SAMPLES_PER_S = 100_000
 """Minimum for the estimator's 80-sample batches (issue 16): about 1200 beds at 80 Hz per core."""
 MIN_SAMPLES_PER_S_LARGE = 150_000
@@ -147,17 +149,6 @@ def _versions() -> dict:
     return out
 
 
-def _cpu_model() -> str:
-    try:
-        with open("/proc/cpuinfo", encoding="utf-8") as f:
-            for line in f:
-                if line.startswith("model name"):
-                    return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
-
-
 def run(args: argparse.Namespace) -> dict:
     cpu = _pin(args.cpu)
     setup, t_ns, force = _trial(args.rate_hz, args.seconds)
@@ -188,7 +179,7 @@ def run(args: argparse.Namespace) -> dict:
         "rate_hz": args.rate_hz,
         "trial_s": args.seconds,
         "cpu_pinned": cpu,
-        "cpu": _cpu_model(),
+        "cpu": cpu_model(),
         "cores_available": os.cpu_count(),
         "versions": _versions(),
         "targets": {"samples_per_s": min_samples_per_s(args.batch), "ratio": MIN_RATIO},

@@ -23,19 +23,10 @@ import time
 from pathlib import Path
 
 from musclemon._version import __version__
+from musclemon.tools.machine import cpu_model
 
 DEFAULT_SIZES = ((3, 300.0), (3, 600.0), (6, 300.0), (3, 1200.0))
 """(beds, seconds) of the recordings timed by default."""
-
-
-def cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or "unknown CPU"
 
 
 def make_recording(path: Path, beds: int, seconds: float) -> None:

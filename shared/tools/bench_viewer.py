@@ -35,6 +35,8 @@ import sys
 import time
 from pathlib import Path
 
+from musclemon.tools.machine import cpu_model
+
 WARD = "bench"
 
 
@@ -172,14 +174,7 @@ def _versions() -> dict:
         zv = version("eclipse-zenoh")
     except Exception:
         zv = "?"
-    cpu = platform.processor() or "?"
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                cpu = line.split(":", 1)[1].strip()
-                break
-    except OSError:
-        pass
+    cpu = cpu_model()
     try:
         load = os.getloadavg()[0]
     except OSError:
