@@ -11,7 +11,7 @@ from _muscle_fixtures import SyntheticModel
 
 from musclemon.errors import ModelError
 from musclemon.model import curves as cv
-from musclemon.model.hill import MuscleParameters, activation, fiber_length_m, fiber_state, fiber_velocity_m_s
+from musclemon.model.hill import MuscleParameters, activation, fiber_state
 
 REFERENCE_CSV = Path(__file__).resolve().parents[2] / "shared" / "reference" / "opensim_muscle_curves.csv"
 
@@ -69,10 +69,10 @@ def _params() -> MuscleParameters:
 def test_rigid_tendon_fibre_length_and_velocity_signs():
     p = _params()
     l_mt = (p.tendon_slack_m + p.l0_m * np.cos(p.pennation_rad))[None, :] + np.array([[0.0], [0.01]])
-    lm = fiber_length_m(l_mt, p)
+    lm = fiber_state(l_mt, np.zeros((2, 7)), p).fiber_length_m
     np.testing.assert_allclose(lm[0], p.l0_m)  # eq. 8
     np.testing.assert_allclose(lm[1] - lm[0], 0.01 / np.cos(p.pennation_rad))
-    v = fiber_velocity_m_s(np.full((1, 7), -0.05), p)  # path shortening at 5 cm/s
+    v = fiber_state(l_mt[:1], np.full((1, 7), -0.05), p).fiber_velocity_m_s  # path shortening at 5 cm/s
     assert (v > 0).all(), "eq. 9: v_m > 0 is shortening"
     np.testing.assert_allclose(v[0], 0.05 / np.cos(p.pennation_rad))
 

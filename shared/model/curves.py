@@ -91,42 +91,49 @@ def _evaluate(cols: np.ndarray, inner: np.ndarray, lo: float, hi: float, x, sign
 
 @numba.njit(cache=True)
 def _pieces(cols, inner, lo, hi, x, sign, out) -> None:  # pragma: no cover - compiled
-    """The piecewise cubic at ``sign·x``, clamped to [lo, hi], in power form, clipped at 0.
+    """:func:`piece_at` of ``sign·x[e]`` into ``out[e]``, for every element."""
+    for e in range(x.shape[0]):
+        out[e] = piece_at(cols, inner, lo, hi, sign * x[e])
+
+
+@numba.njit(cache=True)
+def piece_at(cols, inner, lo, hi, x):  # pragma: no cover - compiled
+    """The piecewise cubic at ``x``, clamped to [lo, hi], in power form, clipped at 0 (one value).
 
     ``cols`` is (5, k): the cubic, square, linear and constant coefficients and the left knot of each of
     the k intervals (:class:`Curve`); ``inner`` the k − 1 inner knots. Interval i holds x_i <= x < x_i+1
     (x = x_k and NaN fall in the last one); the operation order is scipy's PPoly evaluation, so the
-    values are bit-identical to scipy's (tests/test_hill.py).
+    values are bit-identical to scipy's (tests/test_hill.py). The one evaluation of every curve: the
+    curves' methods and the compiled fibre loop (:func:`musclemon.model.hill.fiber_state`) call it.
     """
     n_inner = inner.shape[0]
-    for e in range(x.shape[0]):
-        xc = sign * x[e]
-        if xc < lo:
-            xc = lo
-        if xc > hi:
-            xc = hi
-        if xc != xc:
-            i = n_inner
-        else:
-            a = 0
-            b = n_inner
-            while a < b:  # searchsorted(inner, xc, side="right")
-                mid = (a + b) // 2
-                if inner[mid] <= xc:
-                    a = mid + 1
-                else:
-                    b = mid
-            i = a
-        s = xc - cols[4, i]
-        y = cols[2, i] * s
-        y += cols[3, i]
-        s2 = s * s
-        y += cols[1, i] * s2
-        s2 *= s
-        y += cols[0, i] * s2
-        if y < 0.0:
-            y = 0.0
-        out[e] = y
+    xc = x
+    if xc < lo:
+        xc = lo
+    if xc > hi:
+        xc = hi
+    if xc != xc:
+        i = n_inner
+    else:
+        a = 0
+        b = n_inner
+        while a < b:  # searchsorted(inner, xc, side="right")
+            mid = (a + b) // 2
+            if inner[mid] <= xc:
+                a = mid + 1
+            else:
+                b = mid
+        i = a
+    s = xc - cols[4, i]
+    y = cols[2, i] * s
+    y += cols[3, i]
+    s2 = s * s
+    y += cols[1, i] * s2
+    s2 *= s
+    y += cols[0, i] * s2
+    if y < 0.0:
+        y = 0.0
+    return y
 
 
 def _make_curve(name: str, x: np.ndarray, y: np.ndarray, source: str) -> Curve:
@@ -202,6 +209,12 @@ class HillCurves:
         if type(velocity) is Curve:
             return velocity.negated(v_norm)
         return velocity(-np.asarray(v_norm, dtype=float))
+
+    @property
+    def tables(self) -> tuple:
+        """(cols, inner, lo, hi) of the active, passive and velocity curves, in that order: what the
+        compiled loops pass to :func:`piece_at`."""
+        return tuple(t for c in (self.active, self.passive, self.velocity) for t in (c._cols, c._inner, c._lo, c._hi))
 
     def all_forces(self, l_norm: np.ndarray, v_norm: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(f_A(l), f_P(l), f(v)) of (n, m) arrays at once: the same values as the three methods.

@@ -28,10 +28,11 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from functools import cached_property
 
+import numba
 import numpy as np
 
 from musclemon.errors import ModelError
-from musclemon.model.curves import HillCurves, default_curves
+from musclemon.model.curves import HillCurves, default_curves, piece_at
 
 MIN_FIBER_LENGTH_NORM = 0.01
 MIN_CAPACITY = 1e-9
@@ -133,16 +134,6 @@ class FiberState:
     fiber_length_invalid: np.ndarray
 
 
-def fiber_length_m(mt_length_m: np.ndarray, params: MuscleParameters) -> np.ndarray:
-    """l_m = (l_mt − l_ts) / cos φ, eq. (8) with a rigid tendon; (n, m) in, (n, m) out, m."""
-    return (np.asarray(mt_length_m, float) - params.tendon_slack_m) / params.cos_pennation
-
-
-def fiber_velocity_m_s(mt_velocity_m_s: np.ndarray, params: MuscleParameters) -> np.ndarray:
-    """v_m = −(dl_mt/dt) / cos φ, eq. (9): + = shortening; (n, m) in, (n, m) out, m/s."""
-    return -np.asarray(mt_velocity_m_s, float) / params.cos_pennation
-
-
 def fiber_state(
     mt_length_m: np.ndarray,
     mt_velocity_m_s: np.ndarray,
@@ -155,26 +146,74 @@ def fiber_state(
     ----------
     mt_length_m : (n, m) ndarray, muscle-tendon length l_mt, m.
     mt_velocity_m_s : (n, m) ndarray, dl_mt/dt, m/s (+ lengthening).
-    params : the muscles' architecture.
+    params : the muscles' architecture ((m,) or (n, m) arrays).
     curves : the Hill curves (default :func:`musclemon.model.curves.default_curves`).
+
+    Notes
+    -----
+    One compiled loop over the elements (:func:`_fibre_rows`), the one home of eq. (8)
+    ``l_m = (l_mt − l_ts) / cos φ`` (rigid tendon) and eq. (9) ``v_m = −(dl_mt/dt) / cos φ``
+    (+ shortening), then the curves at the guarded normalised length and velocity
+    (:func:`musclemon.model.curves.piece_at`).
     """
     curves = curves or default_curves()
-    lm = fiber_length_m(mt_length_m, params)
-    vm = fiber_velocity_m_s(mt_velocity_m_s, params)
-    l_norm = lm / params.l0_m
-    invalid = l_norm <= MIN_FIBER_LENGTH_NORM
-    l_eval = np.maximum(l_norm, MIN_FIBER_LENGTH_NORM)
-    fa, fp, fv = curves.all_forces(l_eval, vm / params.v0_m_s)
+    lmt = np.asarray(mt_length_m, float)
+    vmt = np.asarray(mt_velocity_m_s, float)
+    shape = np.broadcast_shapes(lmt.shape, vmt.shape, np.shape(params.l0_m))
+
+    def flat(a: np.ndarray) -> np.ndarray:
+        return np.ascontiguousarray(np.broadcast_to(a, shape), dtype=float).reshape(-1)
+
+    out = np.empty((7, int(np.prod(shape))))
+    invalid = np.empty(out.shape[1], np.bool_)
+    _fibre_rows(
+        flat(lmt),
+        flat(vmt),
+        flat(params.tendon_slack_m),
+        flat(params.cos_pennation),
+        flat(params.l0_m),
+        flat(params.v0_m_s),
+        flat(params.f0_n),
+        *curves.tables,
+        MIN_FIBER_LENGTH_NORM,
+        out,
+        invalid,
+    )
+    lm, vm, fa, fp, fv, passive, capacity = (row.reshape(shape) for row in out)
     return FiberState(
         fiber_length_m=lm,
         fiber_velocity_m_s=vm,
         f_active_length=fa,
         f_passive_length=fp,
         f_velocity=fv,
-        passive_fiber_n=fp * params.f0_n,
-        active_capacity_n=fa * fv * params.f0_n,
-        fiber_length_invalid=invalid,
+        passive_fiber_n=passive,
+        active_capacity_n=capacity,
+        fiber_length_invalid=invalid.reshape(shape),
     )
+
+
+@numba.njit(cache=True)
+def _fibre_rows(
+    lmt, vmt, l_ts, cos_p, l0, v0, f0, ac, ai, alo, ahi, pc, pi, plo, phi, vc, vi, vlo, vhi, min_norm, out, invalid
+) -> None:  # pragma: no cover - compiled
+    """Per element: l_m (eq. 8), v_m (eq. 9), f_A, f_P at max(l_m / l0, ``min_norm``), f at −v_m / v0,
+    F_P = f_P F0 and the capacity f_A f F0, into the rows of ``out``; ``invalid`` where l_m / l0 ≤ ``min_norm``."""
+    for e in range(lmt.shape[0]):
+        lm = (lmt[e] - l_ts[e]) / cos_p[e]
+        vm = -vmt[e] / cos_p[e]
+        l_norm = lm / l0[e]
+        invalid[e] = l_norm <= min_norm
+        l_eval = min_norm if l_norm < min_norm else l_norm  # NaN stays NaN, as np.maximum
+        fa = piece_at(ac, ai, alo, ahi, l_eval)
+        fp = piece_at(pc, pi, plo, phi, l_eval)
+        fv = piece_at(vc, vi, vlo, vhi, -(vm / v0[e]))
+        out[0, e] = lm
+        out[1, e] = vm
+        out[2, e] = fa
+        out[3, e] = fp
+        out[4, e] = fv
+        out[5, e] = fp * f0[e]
+        out[6, e] = fa * fv * f0[e]
 
 
 def activation(active_fiber_n: np.ndarray, active_capacity_n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -632,12 +632,18 @@ def integrate_work(
         reset = np.concatenate([np.asarray(b.reset, bool) for b in bs])
         no_inc = np.concatenate([np.asarray(b.no_increment, bool) for b in bs])
     nb = len(cs)
-    work0 = np.array([s.work_j for s in cs], float).reshape(nb, m)
-    have_last = np.array([s.last_power_w is not None for s in cs])
-    last_p = np.array([s.last_power_w if s.last_power_w is not None else np.zeros(m) for s in cs], float)
-    last_p = last_p.reshape(nb, m)
-    last_t = np.array([s.last_t_s if s.last_t_s is not None else 0.0 for s in cs], float)
-    ref = np.array([s.ref_length_m for s in cs], float).reshape(nb, m)
+    work0 = np.empty((nb, m))
+    have_last = np.empty(nb, np.bool_)
+    last_p = np.zeros((nb, m))
+    last_t = np.zeros(nb)
+    ref = np.empty((nb, m))
+    for k, s in enumerate(cs):  # the carried values, one row per bed
+        work0[k] = s.work_j
+        ref[k] = s.ref_length_m
+        have_last[k] = s.last_power_w is not None
+        if s.last_power_w is not None:
+            last_p[k] = s.last_power_w
+            last_t[k] = s.last_t_s
     work = np.empty((t.shape[0], m))
     change = np.empty((t.shape[0], m))
     _work_rows(
