@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import csv
 from dataclasses import dataclass
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from importlib import resources
 
 import numba
@@ -210,7 +210,7 @@ class HillCurves:
             return velocity.negated(v_norm)
         return velocity(-np.asarray(v_norm, dtype=float))
 
-    @property
+    @cached_property
     def tables(self) -> tuple:
         """(cols, inner, lo, hi) of the active, passive and velocity curves, in that order: what the
         compiled loops pass to :func:`piece_at`."""

@@ -64,6 +64,15 @@ class MuscleParameters:
         """cos φ, the constant-pennation factor of eq. (6) and (8)."""
         return np.cos(self.pennation_rad)
 
+    @cached_property
+    def fibre_table(self) -> np.ndarray:
+        """(5, rows, m): tendon slack (m), cos φ, l0 (m), v0 (m/s) and F0 (N), rows 1 for one bed's (m,)
+        parameters: what the compiled fibre loop of :func:`fiber_state` reads."""
+        cols = (self.tendon_slack_m, self.cos_pennation, self.l0_m, self.v0_m_s, self.f0_n)
+        table = np.stack([np.asarray(c, float).reshape(-1, np.shape(c)[-1]) for c in cols])
+        table.flags.writeable = False
+        return table
+
     @classmethod
     def stack(cls, params: Sequence[MuscleParameters], counts: Sequence[int]) -> MuscleParameters:
         """Per-row parameters: ``params[k]`` repeated ``counts[k]`` times, (sum(counts), m) arrays.
@@ -159,61 +168,52 @@ def fiber_state(
     curves = curves or default_curves()
     lmt = np.asarray(mt_length_m, float)
     vmt = np.asarray(mt_velocity_m_s, float)
-    shape = np.broadcast_shapes(lmt.shape, vmt.shape, np.shape(params.l0_m))
-
-    def flat(a: np.ndarray) -> np.ndarray:
-        return np.ascontiguousarray(np.broadcast_to(a, shape), dtype=float).reshape(-1)
-
-    out = np.empty((7, int(np.prod(shape))))
-    invalid = np.empty(out.shape[1], np.bool_)
-    _fibre_rows(
-        flat(lmt),
-        flat(vmt),
-        flat(params.tendon_slack_m),
-        flat(params.cos_pennation),
-        flat(params.l0_m),
-        flat(params.v0_m_s),
-        flat(params.f0_n),
-        *curves.tables,
-        MIN_FIBER_LENGTH_NORM,
-        out,
-        invalid,
-    )
-    lm, vm, fa, fp, fv, passive, capacity = (row.reshape(shape) for row in out)
+    if lmt.ndim != 2 or vmt.shape != lmt.shape:  # (m,) samples or broadcasting shapes: (n, m) copies
+        lmt, vmt = (np.ascontiguousarray(a) for a in np.broadcast_arrays(np.atleast_2d(lmt), np.atleast_2d(vmt)))
+    n, m = lmt.shape
+    out = np.empty((7, n, m))
+    invalid = np.empty((n, m), np.bool_)
+    _fibre_rows(lmt, vmt, params.fibre_table, *curves.tables, MIN_FIBER_LENGTH_NORM, out, invalid)
     return FiberState(
-        fiber_length_m=lm,
-        fiber_velocity_m_s=vm,
-        f_active_length=fa,
-        f_passive_length=fp,
-        f_velocity=fv,
-        passive_fiber_n=passive,
-        active_capacity_n=capacity,
-        fiber_length_invalid=invalid.reshape(shape),
+        fiber_length_m=out[0],
+        fiber_velocity_m_s=out[1],
+        f_active_length=out[2],
+        f_passive_length=out[3],
+        f_velocity=out[4],
+        passive_fiber_n=out[5],
+        active_capacity_n=out[6],
+        fiber_length_invalid=invalid,
     )
 
 
 @numba.njit(cache=True)
 def _fibre_rows(
-    lmt, vmt, l_ts, cos_p, l0, v0, f0, ac, ai, alo, ahi, pc, pi, plo, phi, vc, vi, vlo, vhi, min_norm, out, invalid
+    lmt, vmt, ptab, ac, ai, alo, ahi, pc, pi, plo, phi, vc, vi, vlo, vhi, min_norm, out, invalid
 ) -> None:  # pragma: no cover - compiled
-    """Per element: l_m (eq. 8), v_m (eq. 9), f_A, f_P at max(l_m / l0, ``min_norm``), f at −v_m / v0,
-    F_P = f_P F0 and the capacity f_A f F0, into the rows of ``out``; ``invalid`` where l_m / l0 ≤ ``min_norm``."""
-    for e in range(lmt.shape[0]):
-        lm = (lmt[e] - l_ts[e]) / cos_p[e]
-        vm = -vmt[e] / cos_p[e]
-        l_norm = lm / l0[e]
-        invalid[e] = l_norm <= min_norm
-        l_eval = min_norm if l_norm < min_norm else l_norm  # NaN stays NaN, as np.maximum
-        fa = piece_at(ac, ai, alo, ahi, l_eval)
-        fp = piece_at(pc, pi, plo, phi, l_eval)
-        fv = piece_at(vc, vi, vlo, vhi, -(vm / v0[e]))
-        out[0, e] = lm
-        out[1, e] = vm
-        out[2, e] = fa
-        out[3, e] = fp
-        out[4, e] = fv
-        out[5, e] = fp * f0[e]
-        out[6, e] = fa * fv * f0[e]
+    """Per element (i, j): l_m (eq. 8), v_m (eq. 9), f_A, f_P at max(l_m / l0, ``min_norm``), f at
+    −v_m / v0, F_P = f_P F0 and the capacity f_A f F0, into ``out[0..6]``; ``invalid`` where
+    l_m / l0 ≤ ``min_norm``. ``ptab`` is :attr:`MuscleParameters.fibre_table`; one row applies to all."""
+    n, m = lmt.shape
+    l_ts, cos_p, l0, v0, f0 = ptab[0], ptab[1], ptab[2], ptab[3], ptab[4]
+    per_row = l_ts.shape[0] > 1
+    for i in range(n):
+        r = i if per_row else 0
+        for j in range(m):
+            lm = (lmt[i, j] - l_ts[r, j]) / cos_p[r, j]
+            vm = -vmt[i, j] / cos_p[r, j]
+            l_norm = lm / l0[r, j]
+            invalid[i, j] = l_norm <= min_norm
+            l_eval = min_norm if l_norm < min_norm else l_norm  # NaN stays NaN, as np.maximum
+            fa = piece_at(ac, ai, alo, ahi, l_eval)
+            fp = piece_at(pc, pi, plo, phi, l_eval)
+            fv = piece_at(vc, vi, vlo, vhi, -(vm / v0[r, j]))
+            out[0, i, j] = lm
+            out[1, i, j] = vm
+            out[2, i, j] = fa
+            out[3, i, j] = fp
+            out[4, i, j] = fv
+            out[5, i, j] = fp * f0[r, j]
+            out[6, i, j] = fa * fv * f0[r, j]
 
 
 def activation(active_fiber_n: np.ndarray, active_capacity_n: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
