@@ -108,7 +108,7 @@ def local_quadratic(
         np.asarray(lo if bounded else _NO_BOUNDS, np.intp),
         np.asarray(hi if bounded else _NO_BOUNDS, np.intp),
         bounded,
-        np.asarray(offsets, np.intp),
+        np.array(offsets, np.intp),  # a writable copy: one compiled signature whatever the caller's flags
         h1,
         h2,
         col,

@@ -586,8 +586,8 @@ def step(
         n_window,
         gap_ns,
         hist_start,
-        np.asarray(hist_t, np.int64),
-        np.asarray(hist_th, float),
+        hist_t if hist_t.flags.writeable else hist_t.copy(),  # one compiled signature: writable arrays
+        hist_th if hist_th.flags.writeable else hist_th.copy(),
         scalars,
         last_seq,
         z_t,
