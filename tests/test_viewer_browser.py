@@ -490,8 +490,9 @@ LAG_BEDS = int(os.environ.get("MUSCLEMON_LAG_BEDS", "1"))
 @pytest.mark.xfail(strict=False, reason="software rendering on this shared 2-vCPU machine holds one bed at best, "
                    "not reliably (docs/benchmarks.md, 'Viewer in the browser'); the figures are in the message")
 def test_browser_overview_keeps_up_briefly(service, bus_args, peer_factory, tmp_path):
-    """The suite's short version: one live bed, 20 s after the page caught up, within 5 s of the station clock."""
-    r = measure_lag(service, bus_args, peer_factory, tmp_path, beds=1, duration_s=20)
+    """The suite's short version: one live bed, caught up within 30 s of loading, then 20 s within 5 s of the
+    station clock (the two-minute test below gives the page 90 s to catch up)."""
+    r = measure_lag(service, bus_args, peer_factory, tmp_path, beds=1, duration_s=20, catch_up_s=30.0)
     assert r["samples"] >= 3 and r["max_lag_s"] <= 5, f"the overview fell behind: {r}"
 
 
