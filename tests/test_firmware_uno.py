@@ -375,12 +375,14 @@ def test_emulated_uno_to_acquisition_estimator_and_logger_every_sample_in_mcap(
     setup = tmp_path / "bed.toml"
     shutil.copyfile(EXAMPLE_SETUP, setup)
     out = tmp_path / "rec"
-    u = uno(speed=1.0)
     got = _RawWatch(peer_factory(), keys.raw_key(ward, "1"))
     log = service("logger", "--out", str(out), "--ward", ward, "--record-estimates", "full", *bus_args)
     log.wait_line("ready", 30)
     est = service("estimator", "--ward", ward, "--beds", "1", *bus_args)
     est.wait_line("ready", 60)
+    # the bed's device is plugged in once the ward's services run: the emulator keeps real time only with a
+    # core to itself, and the estimator's start (loading its compiled model) would take that core
+    u = uno(speed=1.0)
     acq = service("acquisition", "--ward", ward, "--bed", "1", "--port", u.port, "--setup", str(setup),
                   "--data-mode", "test", *bus_args)
     acq.wait_line("acquisition ready", 30)
