@@ -226,16 +226,37 @@ def activation(active_fiber_n: np.ndarray, active_capacity_n: np.ndarray) -> tup
     active_capacity_n : (n, m) array_like
         f_A(l) f(v) F0, N.
 
-    A sample is "clipped" when the unclipped value was outside [0, 1] by more than 1e-9 (the paper's
-    bounds 0 ≤ F ≤ F0 allow more active force than the curves can give at that length and velocity).
+    Each element is :func:`activation_at`, the one home of this rule (the muscle states' compiled pass
+    calls it too).
     """
-    f = np.asarray(active_fiber_n, float)
-    cap = np.asarray(active_capacity_n, float)
-    usable = cap > MIN_CAPACITY
-    raw = f / np.where(usable, cap, 1.0)
-    if not np.logical_and.reduce(usable, axis=None):
-        raw = np.where(usable, raw, np.where(f > 0, np.inf, 0.0))
-    clipped = (raw > 1.0 + 1e-9) | (raw < -1e-9)
-    np.maximum(raw, 0.0, out=raw)
-    np.minimum(raw, 1.0, out=raw)
+    f, cap = (np.ascontiguousarray(a, dtype=float) for a in np.broadcast_arrays(active_fiber_n, active_capacity_n))
+    a = np.empty(f.shape)
+    clipped = np.empty(f.shape, np.bool_)
+    _activation_flat(f.reshape(-1), cap.reshape(-1), a.reshape(-1), clipped.reshape(-1))
+    return a, clipped
+
+
+@numba.njit(cache=True)
+def activation_at(active_fiber_n: float, active_capacity_n: float) -> tuple[float, bool]:  # pragma: no cover
+    """One element of :func:`activation`: (a in [0, 1], clipped).
+
+    A capacity below ``MIN_CAPACITY`` gives 1 when any active force is asked for, else 0. "Clipped" means
+    the unclipped value was outside [0, 1] by more than 1e-9 (the paper's bounds 0 ≤ F ≤ F0 allow more
+    active force than the curves can give at that length and velocity). NaN stays NaN, not clipped.
+    """
+    if active_capacity_n > MIN_CAPACITY:
+        raw = active_fiber_n / active_capacity_n
+    else:
+        raw = np.inf if active_fiber_n > 0.0 else 0.0
+    clipped = raw > 1.0 + 1e-9 or raw < -1e-9
+    if raw < 0.0:
+        raw = 0.0
+    elif raw > 1.0:
+        raw = 1.0
     return raw, clipped
+
+
+@numba.njit(cache=True)
+def _activation_flat(f, cap, a, clipped) -> None:  # pragma: no cover - compiled
+    for k in range(f.shape[0]):
+        a[k], clipped[k] = activation_at(f[k], cap[k])

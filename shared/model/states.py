@@ -35,7 +35,7 @@ from musclemon.errors import ModelError
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.model import static_opt as so
 from musclemon.model.curves import HillCurves, default_curves
-from musclemon.model.hill import FiberState, MuscleParameters, activation, fiber_state
+from musclemon.model.hill import FiberState, MuscleParameters, activation_at, fiber_state
 
 FLAG_ACTIVATION_CLIPPED = int(pb.ESTIMATE_FLAG_ACTIVATION_CLIPPED)
 FLAG_ANGLE_OUT_OF_RANGE = int(pb.ESTIMATE_FLAG_ANGLE_OUT_OF_RANGE)
@@ -360,7 +360,6 @@ def _stage(preps: Sequence[PreparedModel], inputs: Sequence[KinematicsIn], opt: 
         theta, omega, alpha, force = (np.concatenate([kin[j] for kin in inputs]) for j in range(4))
     c = _row_constants(preps, counts)
     p = c.params
-    cos_p = p.cos_pennation
 
     # usable rows: finite inputs and θ inside the model's range; the others are computed at a harmless
     # stand-in (mid-range, at rest) and reported as SKIPPED with NaN values
@@ -375,25 +374,30 @@ def _stage(preps: Sequence[PreparedModel], inputs: Sequence[KinematicsIn], opt: 
     l_mt, r_axis = geo[:, 0:7], geo[:, 14:21]
 
     # eq. (5): Σ F_mt,i r'_i |e'_i| + M' = [I] α, i.e. the moments about the elbow axis, with the passive
-    # part of F_mt known (ADR 0030)
-    b = so.required_active_moment_nm(
-        inertia_kg_m2=c.inertia_kg_m2 if opt.inertia else 0.0,
-        alpha_rad_s2=alpha,
-        band_moment_nm=band_moment_nm(theta, force, c.bed),
-        gravity_moment_nm=so.gravity_moment_nm(theta, mass_kg=c.mass_kg, com_from_elbow_m=c.com_m),
-        passive_force_n=passive_mt,
-        moment_arm_m=r_axis,
+    # part of F_mt known (ADR 0030); b, the bounds and the cost offsets row by row in one compiled pass
+    n, m = l_mt.shape
+    inertia = c.inertia_kg_m2 if opt.inertia else np.zeros(1)
+    b = np.empty(n)
+    upper = np.empty((n, m))
+    offset = np.empty((n, m))
+    passive_over = np.empty((n, m), np.bool_)
+    _problem_rows(
+        inertia,
+        np.ascontiguousarray(alpha),
+        band_moment_nm(theta, force, c.bed),
+        so.gravity_moment_nm(theta, mass_kg=c.mass_kg, com_from_elbow_m=c.com_m),
+        passive_mt,
+        r_axis,
+        p.fibre_table,
+        fs.active_capacity_n,
+        opt.bounds == "paper",
+        opt.cost == "total",
+        b,
+        upper,
+        offset,
+        passive_over,
     )
-    if opt.bounds == "paper":
-        # 0 ≤ F_mt ≤ F0 on the muscle's total force: the active part gets what the passive part leaves
-        room = p.f0_n - passive_mt
-        passive_over = room < 0.0
-        upper = np.maximum(room, 0.0)
-    else:
-        passive_over = np.zeros(l_mt.shape, bool)
-        upper = np.maximum(fs.active_capacity_n * cos_p, 0.0)
-    offset = passive_mt if opt.cost == "total" else np.zeros_like(upper)
-    problem = so.Problem(r_axis, b, c.weight, np.zeros_like(upper), upper, offset)
+    problem = so.Problem(r_axis, b, c.weight, np.zeros((n, m)), upper, offset)
     return _Stage(counts, c, ok, inputs_ok, inside, geo, v_mt, fs, passive_mt, passive_over, problem)
 
 
@@ -468,7 +472,6 @@ def _rows_pass(preps: list[PreparedModel], inputs: list[KinematicsIn], opt: Mode
     """Eq. (5)-(9) over the stacked rows of ``preps``' batches (same curves and muscles)."""
     sg = _stage(preps, inputs, opt)
     fs = sg.fibre
-    cos_p = sg.constants.params.cos_pennation
     pr = sg.problem
     if opt.solver == "waterfill":  # every row is finite (stand-ins replaced the others): the kernel directly
         sol = so.solve_waterfill_valid(
@@ -477,35 +480,36 @@ def _rows_pass(preps: list[PreparedModel], inputs: list[KinematicsIn], opt: Mode
     else:
         sol = _SOLVERS[opt.solver](pr)
 
-    x = sol.force_n  # active contribution to F_mt
-    active_fiber = x / cos_p
-    a, clipped = activation(active_fiber, fs.active_capacity_n)
-    flags = np.zeros(sg.ok.shape[0], dtype=np.uint32)
-    if np.logical_or.reduce(sol.status != so.SOLVED):
-        flags[sol.status == so.LEAST_VIOLATION] |= FLAG_LOAD_EXCEEDS_CAPACITY
-        flags[sol.status == so.FAILED] |= FLAG_SOLVER_FAILED
-    for rows_hit, flag in (
-        (clipped, FLAG_ACTIVATION_CLIPPED),
-        (fs.fiber_length_invalid, FLAG_FIBER_LENGTH_INVALID),
-        (sg.passive_over, FLAG_PASSIVE_EXCEEDS_BOUND),
-    ):
-        hit = np.logical_or.reduce(rows_hit, axis=1)
-        if np.logical_or.reduce(hit):
-            flags[hit] |= flag
+    n, m = pr.moment_arm_m.shape
+    out = np.empty((5, n, m))  # F_A, a, F_mt, P_A, P_P
+    flags = np.empty(n, dtype=np.uint32)
+    _state_rows(
+        np.ascontiguousarray(sol.force_n, float),
+        np.ascontiguousarray(sol.status, np.int32),
+        sg.constants.params.fibre_table,
+        fs.active_capacity_n,
+        sg.passive_mt,
+        fs.passive_fiber_n,
+        fs.fiber_velocity_m_s,
+        fs.fiber_length_invalid,
+        sg.passive_over,
+        out,
+        flags,
+    )
     geo = sg.geometry
     values = {
         "mt_length_m": geo[:, 0:7],
         "moment_arm_m": geo[:, 7:14],
         "axis_moment_arm_m": geo[:, 14:21],
         "mt_velocity_m_s": sg.v_mt,
-        "force_n": x + sg.passive_mt,
-        "active_n": active_fiber,
+        "force_n": out[2],
+        "active_n": out[0],
         "passive_n": fs.passive_fiber_n,
         "fiber_length_m": fs.fiber_length_m,
         "fiber_velocity_m_s": fs.fiber_velocity_m_s,
-        "activation": a,
-        "active_power_w": active_fiber * fs.fiber_velocity_m_s,
-        "passive_power_w": fs.passive_fiber_n * fs.fiber_velocity_m_s,
+        "activation": out[1],
+        "active_power_w": out[3],
+        "passive_power_w": out[4],
     }
     status = sol.status.astype(np.int32)
     resid = sol.moment_residual_nm
@@ -535,6 +539,75 @@ def _rows_pass(preps: list[PreparedModel], inputs: list[KinematicsIn], opt: Mode
             )
         )
     return result
+
+
+@numba.njit(cache=True)
+def _problem_rows(
+    inertia, alpha, band, gravity, passive_mt, r_axis, ptab, capacity, paper, total, b, upper, offset, over
+) -> None:  # pragma: no cover - compiled
+    """Eq. (5)'s problem per row: b (:func:`musclemon.model.static_opt.required_moment_row`), the upper
+    bounds and the cost offsets, and where the passive force alone exceeds the paper's bound.
+
+    ``paper``: 0 ≤ F_mt ≤ F0 on the total force, so the active part gets ``F0 − p`` (flagged where that is
+    negative); else the physiological bound ``f_A f(v) F0 cos φ``. ``total``: the cost is on F_mt (offset
+    p), else on the active part alone. ``inertia`` and ``ptab`` (:attr:`MuscleParameters.fibre_table`)
+    have one row for all or one per row.
+    """
+    n, m = r_axis.shape
+    per_row = ptab.shape[1] > 1
+    per_row_i = inertia.shape[0] > 1
+    cos_p, f0 = ptab[1], ptab[4]
+    for i in range(n):
+        r = i if per_row else 0
+        b[i] = so.required_moment_row(
+            inertia[i if per_row_i else 0], alpha[i], band[i], gravity[i], passive_mt[i], r_axis[i]
+        )
+        for j in range(m):
+            if paper:
+                room = f0[r, j] - passive_mt[i, j]
+                over[i, j] = room < 0.0
+                upper[i, j] = room if room > 0.0 else 0.0
+            else:
+                over[i, j] = False
+                u = capacity[i, j] * cos_p[r, j]
+                upper[i, j] = u if u > 0.0 else 0.0
+            offset[i, j] = passive_mt[i, j] if total else 0.0
+
+
+@numba.njit(cache=True)
+def _state_rows(
+    x, status, ptab, capacity, passive_mt, passive_fibre, velocity, length_invalid, passive_over, out, flags
+) -> None:  # pragma: no cover - compiled
+    """From eq. (5)'s active contributions x = F_A cos φ: per element F_A, a (:func:`activation_at`),
+    F_mt = x + p, P_A = F_A v_m, P_P = F_P v_m into ``out[0..4]``; per row the ``EstimateFlag`` bits of
+    the solver status, clipped activation, invalid fibre length and passive force above the bound."""
+    n, m = x.shape
+    per_row = ptab.shape[1] > 1
+    cos_p = ptab[1]
+    for i in range(n):
+        r = i if per_row else 0
+        st = status[i]
+        fl = 0
+        if st == so.LEAST_VIOLATION:
+            fl |= FLAG_LOAD_EXCEEDS_CAPACITY
+        elif st == so.FAILED:
+            fl |= FLAG_SOLVER_FAILED
+        for j in range(m):
+            af = x[i, j] / cos_p[r, j]
+            a, clipped = activation_at(af, capacity[i, j])
+            v = velocity[i, j]
+            out[0, i, j] = af
+            out[1, i, j] = a
+            out[2, i, j] = x[i, j] + passive_mt[i, j]
+            out[3, i, j] = af * v
+            out[4, i, j] = passive_fibre[i, j] * v
+            if clipped:
+                fl |= FLAG_ACTIVATION_CLIPPED
+            if length_invalid[i, j]:
+                fl |= FLAG_FIBER_LENGTH_INVALID
+            if passive_over[i, j]:
+                fl |= FLAG_PASSIVE_EXCEEDS_BOUND
+        flags[i] = fl
 
 
 # ---- running work and fibre length change ---------------------------------------------------------------

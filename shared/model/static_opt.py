@@ -191,7 +191,7 @@ def gravity_moment_nm(theta_rad: np.ndarray, *, mass_kg: float, com_from_elbow_m
 
 def required_active_moment_nm(
     *,
-    inertia_kg_m2: float,
+    inertia_kg_m2: float | np.ndarray,
     alpha_rad_s2: np.ndarray,
     band_moment_nm: np.ndarray,
     gravity_moment_nm: np.ndarray,
@@ -202,7 +202,7 @@ def required_active_moment_nm(
 
     Parameters
     ----------
-    inertia_kg_m2 : float
+    inertia_kg_m2 : float or (n,) array_like
         [I], the forearm-hand moment of inertia about the elbow axis (0 for the paper's α = 0).
     alpha_rad_s2 : (n,) array_like
         Angular acceleration α, rad/s².
@@ -212,9 +212,37 @@ def required_active_moment_nm(
         Passive muscle-tendon force F_P cos φ, N, which eq. (5) counts in M'.
     moment_arm_m : (n, m) array_like
         Moment arms used in the balance, m.
+
+    Notes
+    -----
+    Each row is :func:`required_moment_row`, the one home of this equation (the muscle states' compiled
+    pass calls it too).
     """
-    passive_moment = np.einsum("nm,nm->n", np.asarray(moment_arm_m, float), np.asarray(passive_force_n, float))
-    return inertia_kg_m2 * np.asarray(alpha_rad_s2, float) - band_moment_nm - gravity_moment_nm - passive_moment
+    r = np.ascontiguousarray(moment_arm_m, dtype=float)
+    n = r.shape[0]
+    cols = [
+        np.ascontiguousarray(np.broadcast_to(np.asarray(v, float), (n,)))
+        for v in (inertia_kg_m2, alpha_rad_s2, band_moment_nm, gravity_moment_nm)
+    ]
+    passive = np.ascontiguousarray(np.broadcast_to(np.asarray(passive_force_n, float), r.shape))
+    out = np.empty(n)
+    _required_rows(*cols, passive, r, out)
+    return out
+
+
+@numba.njit(cache=True)
+def required_moment_row(inertia, alpha, band, gravity, passive_row, r_row) -> float:  # pragma: no cover - compiled
+    """b of eq. (5) for one sample: ``I α − M_band − M_gravity − Σ_i r_i p_i`` (N·m); the sum in muscle order."""
+    s = 0.0
+    for j in range(r_row.shape[0]):
+        s += r_row[j] * passive_row[j]
+    return inertia * alpha - band - gravity - s
+
+
+@numba.njit(cache=True)
+def _required_rows(inertia, alpha, band, gravity, passive, r, out) -> None:  # pragma: no cover - compiled
+    for i in range(r.shape[0]):
+        out[i] = required_moment_row(inertia[i], alpha[i], band[i], gravity[i], passive[i], r[i])
 
 
 # ---- the closed-form (water-filling) solver -------------------------------------------------------------
