@@ -505,5 +505,5 @@ def test_a_bad_result_in_a_round_stays_its_beds(setup_text):
         assert done[1] == [], "bed 1's messages are not built"
         for k in (0, 2, 3):
             assert _by_stream(done[k]) == _by_stream(twins[k].on_raw(msgs[k]))
-    assert beds[1].counts["chain_errors"] == 3 and "force_n has 9 samples" in beds[1].status.text
+    assert beds[1].counts["chain_errors"] == 3 and "force_n has shape (9, 7)" in beds[1].status.text
     assert all(b.counts["chain_errors"] == 0 for b in (beds[0], beds[2], beds[3]))

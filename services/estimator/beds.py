@@ -457,6 +457,8 @@ class BedState:
         k_seq = self._out_seq[Stream.KINEMATICS]
         m_seq = self._out_seq[Stream.MUSCLES]
         out: list[Output] = []
+        k_block = outputs.kinematics_block(kin)  # once per call: each raw batch's messages slice it
+        m_block = outputs.muscle_block(mus, names)
         lo = 0
         for i, (msg, kept) in enumerate(group):
             n = int(kept.seq.shape[0])
@@ -466,8 +468,12 @@ class BedState:
             mode = int(msg.header.mode)
             common = {"ward": self.ward, "bed": self.bed, "mode": mode, "samples": samples, "rows": rows}
             t_pub = int(msg.header.publish_time_ns)
-            k = outputs.kinematics_batch(batch_seq=k_seq + i, kinematics=kin, flags=kin_flags[rows], **common)
-            m = outputs.muscle_batch(batch_seq=m_seq + i, muscles=mus, flags=mus_flags[rows], names=names, **common)
+            k = outputs.kinematics_batch(
+                batch_seq=k_seq + i, kinematics=kin, flags=kin_flags[rows], block=k_block, **common
+            )
+            m = outputs.muscle_batch(
+                batch_seq=m_seq + i, muscles=mus, flags=mus_flags[rows], names=names, block=m_block, **common
+            )
             out.append(Output(Stream.KINEMATICS, k, t_pub))
             out.append(Output(Stream.MUSCLES, m, t_pub))
         last = group[-1][0]

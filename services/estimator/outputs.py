@@ -48,6 +48,48 @@ def _rows(obj: Any, name: str, n: int, rows: slice) -> np.ndarray:
     return a
 
 
+def kinematics_block(kinematics: Any) -> np.ndarray:
+    """The (quantities, N) block of an EJAEM result's :data:`KINEMATICS_FIELDS`: built once per chain call,
+    sliced by the rows of each raw batch (:func:`kinematics_batch`)."""
+    arrays = [np.asarray(getattr(kinematics, q), float) for q in KINEMATICS_FIELDS]
+    try:
+        block = np.stack(arrays)
+    except ValueError:
+        block = None
+    if block is None or block.ndim != 2:
+        n = arrays[0].shape[0] if arrays[0].ndim else 0
+        for q, a in zip(KINEMATICS_FIELDS, arrays, strict=True):
+            if a.shape != (n,):
+                raise ChainOutputError(f"chain result {q} has shape {a.shape}, expected ({n},)")
+    return block
+
+
+def muscle_block(muscles: Any, names: Sequence[str] = MUSCLE_NAMES) -> np.ndarray:
+    """The (quantities, N, muscles) block of a result's :data:`MUSCLE_FIELDS` (a missing optional field
+    NaN): built once per chain call, sliced by the rows of each raw batch (:func:`muscle_batch`).
+
+    Raises
+    ------
+    ChainOutputError
+        A field does not have (N, muscles) values (names the field and its shape).
+    """
+    arrays: list[np.ndarray | None] = [getattr(muscles, q, None) for q in MUSCLE_FIELDS]
+    shape = np.shape(arrays[0])
+    for k, q in enumerate(MUSCLE_FIELDS):
+        if arrays[k] is None and q in OPTIONAL_MUSCLE_FIELDS:
+            arrays[k] = np.full(shape, np.nan)
+    try:
+        block = np.stack(arrays).astype(float, copy=False)
+    except (ValueError, TypeError):
+        block = None
+    if block is None or block.ndim != 3 or block.shape[2] != len(names):
+        n = shape[0] if shape else 0
+        for q, a in zip(MUSCLE_FIELDS, arrays, strict=True):
+            if np.shape(a) != (n, len(names)):
+                raise ChainOutputError(f"chain result {q} has shape {np.shape(a)}, expected ({n}, {len(names)})")
+    return block
+
+
 def kinematics_batch(
     *,
     ward: str,
@@ -58,6 +100,7 @@ def kinematics_batch(
     kinematics: Any,
     flags: np.ndarray,
     rows: slice = slice(None),
+    block: np.ndarray | None = None,
 ) -> pb.KinematicsBatch:
     """The KinematicsBatch of n samples from the EJAEM part of a chain result.
 
@@ -78,10 +121,14 @@ def kinematics_batch(
         ``EstimateFlag`` bits (the chain's, with the service's gap flags or-ed in).
     rows : slice
         The rows of the chain's arrays that belong to this batch (several batches may share one call).
+    block : ndarray, optional
+        :func:`kinematics_block` of ``kinematics``, when the caller built it once for several batches.
     """
-    quantities = {q: _rows(kinematics, q, samples.n, rows) for q in KINEMATICS_FIELDS}
+    values = (kinematics_block(kinematics) if block is None else block)[:, rows]
+    if values.shape[1] != samples.n:
+        raise ChainOutputError(f"chain result has {values.shape[1]} samples for the batch's {samples.n}")
     header = _header(pb.KinematicsBatch, ward, bed, mode, batch_seq)
-    return batches.kinematics_batch(header=header, samples=samples, quantities=quantities, flags=flags)
+    return batches.kinematics_batch_of_block(header=header, samples=samples, values=values, flags=flags)
 
 
 def muscle_batch(
@@ -95,6 +142,7 @@ def muscle_batch(
     flags: np.ndarray,
     names: Sequence[str] = MUSCLE_NAMES,
     rows: slice = slice(None),
+    block: np.ndarray | None = None,
 ) -> pb.MuscleBatch:
     """The MuscleBatch of n samples: each quantity one packed field, muscle-major in ``names`` order.
 
@@ -118,6 +166,8 @@ def muscle_batch(
         Muscle names, in the order of the arrays' columns (TRClg … BICs).
     rows : slice
         As for :func:`kinematics_batch`.
+    block : ndarray, optional
+        :func:`muscle_block` of ``muscles``, when the caller built it once for several batches.
 
     Raises
     ------
@@ -125,20 +175,14 @@ def muscle_batch(
         A field of the result does not have (n, muscles) values.
     """
     n = samples.n
-    quantities: dict[str, np.ndarray | None] = {}
-    for q in MUSCLE_FIELDS:
-        if q in OPTIONAL_MUSCLE_FIELDS and getattr(muscles, q, None) is None:
-            quantities[q] = None
-            continue
-        a = _rows(muscles, q, n, rows)
-        if a.ndim != 2 or a.shape[1] != len(names):
-            raise ChainOutputError(f"chain result {q} has shape {a.shape}, expected ({n}, {len(names)})")
-        quantities[q] = a
-    return batches.muscle_batch(
+    values = (muscle_block(muscles, names) if block is None else block)[:, rows]
+    if values.shape[1] != n:
+        raise ChainOutputError(f"chain result has {values.shape[1]} samples for the batch's {n}")
+    return batches.muscle_batch_of_block(
         header=_header(pb.MuscleBatch, ward, bed, mode, batch_seq),
         samples=samples,
         muscle_names=names,
-        quantities=quantities,
+        values=values,
         solver_status=_rows(muscles, "solver_status", n, rows),
         moment_residual_nm=_rows(muscles, "moment_residual_nm", n, rows),
         flags=flags,

@@ -88,19 +88,28 @@ def kinematics_batch(
     flags : (n,) uint32 ndarray
         ``EstimateFlag`` bits.
     """
-    n = samples.n
     get = quantities.__getitem__ if isinstance(quantities, Mapping) else lambda k: getattr(quantities, k)
-    stack = np.empty((len(KINEMATICS_QUANTITIES), n))
-    for k, q in enumerate(KINEMATICS_QUANTITIES):
-        a = np.asarray(get(q), float)
-        if a.shape != (n,):
-            raise BatchShapeError(f"{q} has shape {a.shape}, the batch has {n} samples")
-        stack[k] = a
+    values = [np.asarray(get(q), float) for q in KINEMATICS_QUANTITIES]
+    for q, a in zip(KINEMATICS_QUANTITIES, values, strict=True):
+        if a.shape != (samples.n,):
+            raise BatchShapeError(f"{q} has shape {a.shape}, the batch has {samples.n} samples")
+    return kinematics_batch_of_block(header=header, samples=samples, values=np.stack(values), flags=flags)
+
+
+def kinematics_batch_of_block(
+    *, header: pb.Header, samples: Samples, values: np.ndarray, flags: np.ndarray
+) -> pb.KinematicsBatch:
+    """A KinematicsBatch from one (quantities, n) block, rows in :data:`KINEMATICS_QUANTITIES` order: one
+    conversion for all its fields (the per-element conversion is the API's cost, so no Python per field)."""
+    n = samples.n
+    nq = len(KINEMATICS_QUANTITIES)
+    if values.shape != (nq, n):
+        raise BatchShapeError(f"kinematics block has shape {values.shape}, expected ({nq}, {n})")
     return pb.KinematicsBatch(
         header=header,
         flags=_samples(n, "flags", np.asarray(flags, np.uint32)),
         **samples.fields(),
-        **dict(zip(KINEMATICS_QUANTITIES, stack.tolist(), strict=True)),
+        **dict(zip(KINEMATICS_QUANTITIES, values.tolist(), strict=True)),
     )
 
 
@@ -133,26 +142,54 @@ def muscle_batch(
         Moment balance residual per sample (N·m).
     flags : (n,) uint32 ndarray
         ``EstimateFlag`` bits.
-
-    Notes
-    -----
-    Each quantity is stored transposed and flattened (muscle-major), so that a muscle's series is
-    one contiguous slice: ``values.T.ravel()``.
     """
     n = samples.n
     m = len(muscle_names)
-    # one (quantities, muscles, n) array and one tolist: the conversion per element is the API's cost,
-    # so no per-field Python on top of it
-    stack = np.empty((len(MUSCLE_QUANTITIES), m, n))
+    block = np.empty((len(MUSCLE_QUANTITIES), n, m))
     for k, q in enumerate(MUSCLE_QUANTITIES):
         v = quantities.get(q)
         if v is None:
-            stack[k] = np.nan
+            block[k] = np.nan
             continue
         a = np.asarray(v, float)
         if a.shape != (n, m):
             raise BatchShapeError(f"{q} has shape {a.shape}, expected ({n}, {m}) (samples, muscles)")
-        stack[k] = a.T
+        block[k] = a
+    return muscle_batch_of_block(
+        header=header,
+        samples=samples,
+        muscle_names=muscle_names,
+        values=block,
+        solver_status=solver_status,
+        moment_residual_nm=moment_residual_nm,
+        flags=flags,
+    )
+
+
+def muscle_batch_of_block(
+    *,
+    header: pb.Header,
+    samples: Samples,
+    muscle_names: Sequence[str],
+    values: np.ndarray,
+    solver_status: np.ndarray,
+    moment_residual_nm: np.ndarray,
+    flags: np.ndarray,
+) -> pb.MuscleBatch:
+    """A MuscleBatch from one (quantities, n, muscles) block, quantities in :data:`MUSCLE_QUANTITIES` order
+    (a view is fine: the estimator slices a whole call's block by the rows of each raw batch).
+
+    Notes
+    -----
+    The one place of the layout: each quantity is stored transposed and flattened (muscle-major), so
+    that a muscle's series is one contiguous slice, ``values[q].T.ravel()``; one transposing copy and one
+    conversion for all the fields.
+    """
+    n = samples.n
+    m = len(muscle_names)
+    nq = len(MUSCLE_QUANTITIES)
+    if values.shape != (nq, n, m):
+        raise BatchShapeError(f"muscle block has shape {values.shape}, expected ({nq}, {n}, {m})")
     return pb.MuscleBatch(
         header=header,
         muscle_names=list(muscle_names),
@@ -160,7 +197,7 @@ def muscle_batch(
         moment_residual_nm=_samples(n, "moment_residual_nm", np.asarray(moment_residual_nm, float)),
         flags=_samples(n, "flags", np.asarray(flags, np.uint32)),
         **samples.fields(),
-        **dict(zip(MUSCLE_QUANTITIES, stack.reshape(len(MUSCLE_QUANTITIES), m * n).tolist(), strict=True)),
+        **dict(zip(MUSCLE_QUANTITIES, values.transpose(0, 2, 1).reshape(nq, m * n).tolist(), strict=True)),
     )
 
 
