@@ -316,16 +316,14 @@ class Segmenter:
             s = self._set
             assert s is not None
             # where does this set end inside the batch? first sample slack for rest_s after the last tense one
-            t = rec.t_device_ns[i:]
-            last_tense = np.maximum.accumulate(np.where(tense[i:], t, s.last_tense_ns))
-            over = (t - last_tense) >= rest_ns
-            too_long = (t - s.start_ns) >= int(self.opt.max_set_s * 1e9)
-            end_rel = np.flatnonzero(over | too_long)
-            stop = i + (int(end_rel[0]) if end_rel.size else n - i)
+            stop, last_tense = _set_end(
+                rec.t_device_ns, tense, i, s.last_tense_ns, rest_ns, s.start_ns + int(self.opt.max_set_s * 1e9)
+            )
+            ends = stop < n
             if stop > i:
                 self._append(rec.slice(i, stop), theta[i:stop], tense[i:stop], out)
-                s.last_tense_ns = int(last_tense[stop - i - 1])
-            if end_rel.size:
+                s.last_tense_ns = last_tense
+            if ends:
                 self._close_set(out, int(rec.t_device_ns[stop]))
                 i = stop
             else:
@@ -536,6 +534,21 @@ class Segmenter:
                 t_closed_device_ns=t_closed_ns,
             )
         )
+
+
+@numba.njit(cache=True)
+def _set_end(t_ns, tense, i, last_tense_ns, rest_ns, max_end_ns):  # pragma: no cover - compiled
+    """From sample ``i`` of an open set: the first sample that ends it (``rest_ns`` or more after the last
+    tense sample, or at ``max_end_ns`` or later; len(t_ns): none in the batch), and the time of the last
+    tense sample before that one (from ``last_tense_ns`` on)."""
+    last = last_tense_ns
+    for k in range(i, t_ns.shape[0]):
+        before = last
+        if tense[k] and t_ns[k] > last:
+            last = t_ns[k]
+        if t_ns[k] - last >= rest_ns or t_ns[k] >= max_end_ns:
+            return k, before
+    return t_ns.shape[0], last
 
 
 @numba.njit(cache=True)
