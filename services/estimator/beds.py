@@ -130,6 +130,31 @@ class _Staged:
         return self.seq, self.t_device_ns, self.force_n, self.gap_before
 
 
+@dataclass(frozen=True)
+class EstimateRows:
+    """One chain call's estimates as columns, one row per kept sample, for a reader that wants arrays
+    rather than one KinematicsBatch and MuscleBatch per raw batch (the re-estimation of a recording,
+    docs/adr/0097-recomputed-estimates-as-columns.md). The values are the ones the messages would carry.
+
+    ``batch_rows`` (batches + 1,) are the row offsets of the call's raw batches; ``raw`` the batches.
+    """
+
+    raw: list[pb.RawBatch]
+    batch_rows: np.ndarray
+    device_session: np.ndarray
+    seq: np.ndarray
+    t_device_ns: np.ndarray
+    t_host_ns: np.ndarray
+    kinematics: Any  # the chain's EjaemResult
+    kin_flags: np.ndarray
+    muscles: Any  # the chain's MuscleStates
+    mus_flags: np.ndarray
+    names: tuple[str, ...]
+
+
+RowsSink = Callable[[EstimateRows], None]
+
+
 @dataclass
 class BedStatus:
     level: int
@@ -151,6 +176,9 @@ class BedState:
     max_pending_batches : int
         Raw batches kept while the bed has no usable setup; older ones are dropped and counted
         (``unserved_batches``).
+    rows_sink : callable, optional
+        Takes each chain call's :class:`EstimateRows` in place of the per-batch KinematicsBatch and
+        MuscleBatch outputs (summaries and cues are still returned as outputs).
     """
 
     def __init__(
@@ -161,8 +189,10 @@ class BedState:
         counters: Counters,
         *,
         max_pending_batches: int = 50,
+        rows_sink: RowsSink | None = None,
     ) -> None:
         self.ward = ward
+        self._rows_sink = rows_sink
         self.bed = bed
         self._factory = chain_factory
         self._counters = counters
@@ -457,8 +487,13 @@ class BedState:
         k_seq = self._out_seq[Stream.KINEMATICS]
         m_seq = self._out_seq[Stream.MUSCLES]
         out: list[Output] = []
+        if self._rows_sink is not None:
+            self._rows_sink(self._rows(group, result, kin_flags, mus_flags, names))
+            group_messages: list[tuple[pb.RawBatch, _Kept]] = []
+        else:
+            group_messages = group
         lo = 0
-        for i, (msg, kept) in enumerate(group):
+        for i, (msg, kept) in enumerate(group_messages):
             n = int(kept.seq.shape[0])
             rows = slice(lo, lo + n)
             lo += n
@@ -481,6 +516,33 @@ class BedState:
         self._out_seq[Stream.MUSCLES] += len(group)
         self._count("solver_failures", failed)
         return out + summaries
+
+    @staticmethod
+    def _rows(
+        group: list[tuple[pb.RawBatch, _Kept]],
+        result: Any,
+        kin_flags: np.ndarray,
+        mus_flags: np.ndarray,
+        names: tuple[str, ...],
+    ) -> EstimateRows:
+        counts = np.array([k.seq.shape[0] for _, k in group], np.int64)
+        n = int(counts.sum())
+        if np.shape(result.kinematics.theta_rad)[0] != n or np.shape(result.muscles.force_n)[0] != n:
+            raise outputs.ChainOutputError(f"chain result has not the call's {n} samples")
+        sessions = np.array([int(m.device_session) for m, _ in group], np.uint64)
+        return EstimateRows(
+            raw=[m for m, _ in group],
+            batch_rows=np.concatenate([[0], np.cumsum(counts)]),
+            device_session=np.repeat(sessions, counts),
+            seq=np.concatenate([k.seq for _, k in group]),
+            t_device_ns=np.concatenate([k.t_device_ns for _, k in group]),
+            t_host_ns=np.concatenate([k.t_host_ns for _, k in group]),
+            kinematics=result.kinematics,
+            kin_flags=kin_flags,
+            muscles=result.muscles,
+            mus_flags=mus_flags,
+            names=names,
+        )
 
     def _summaries(self, summaries: Any, *, mode: int, t_pub: int) -> list[Output]:
         """The chain's summaries on the summary key and its set-end cues on the cue key."""

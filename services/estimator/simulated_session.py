@@ -31,6 +31,7 @@ from musclemon.estimator.service import real_chain_factory
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.recording import METADATA_NAME, SETUP_METADATA_PREFIX, RecordingWriter
+from musclemon.recording.policy import EstimatePolicy, policy_metadata, records_key
 from musclemon.simulate.patient import ExercisePlan, simulate_trial
 
 BATCH_SAMPLES = 8
@@ -144,8 +145,12 @@ def record_session(
     t0_ns: int,
     rate_hz: float = 80.0,
     mode: int = pb.GENERATION_MODE_DEMO,
+    policy: EstimatePolicy = EstimatePolicy.FULL,
 ) -> Path:
-    """Write one recording of ``beds`` trained at the same time from ``t0_ns`` (UTC ns); returns its path."""
+    """Write one recording of ``beds`` trained at the same time from ``t0_ns`` (UTC ns); returns its path.
+
+    ``policy`` is the logger's recording policy (docs/adr/0091-recording-policy.md): ``recompute`` leaves
+    the per-sample estimates out, as the ward's default logger does."""
     msgs: list[tuple[int, str, type, bytes]] = []
     for b in beds:
         msgs += _bed_messages(ward, b, t0_ns=t0_ns, rate_hz=rate_hz, mode=mode)
@@ -161,6 +166,7 @@ def record_session(
                 "schema_version": str(codec.SCHEMA_VERSION),
                 "logger": "simulated session",
                 "start_utc_ns": str(t0_ns),
+                **policy_metadata(policy),
             },
         )
         for b in beds:
@@ -170,6 +176,8 @@ def record_session(
                 {"toml": toml, "sha256": hashlib.sha256(toml.encode()).hexdigest(), "revision": "1", "origin": "sim"},
             )
         for t, key, cls, data in msgs:
+            if not records_key(policy, key):
+                continue
             w.write(key, cls, data, log_time_ns=t, publish_time_ns=t)
     return p
 
@@ -183,6 +191,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--out", required=True, type=Path)
     p.add_argument("--setup", type=Path, default=None, help="setup of every bed (default: the example bed)")
     p.add_argument("--t0-ns", type=int, default=1_797_000_000_000_000_000)
+    p.add_argument(
+        "--record-estimates",
+        choices=[x.value for x in EstimatePolicy],
+        default=EstimatePolicy.FULL.value,
+        help="the logger's recording policy (default full: every stream; recompute: the ward's default)",
+    )
     args = p.parse_args(argv)
     if args.beds < 1 or not args.seconds > 0 or not math.isfinite(args.seconds):
         p.error("--beds and --seconds must be positive")
@@ -196,7 +210,7 @@ def main(argv: list[str] | None = None) -> int:
         BedSession(str(i + 1), toml, ExercisePlan(), seed=i + 1, start_offset_s=13.0 * i, duration_s=args.seconds)
         for i in range(args.beds)
     ]
-    record_session(args.out, beds, ward="demo", t0_ns=args.t0_ns)
+    record_session(args.out, beds, ward="demo", t0_ns=args.t0_ns, policy=EstimatePolicy(args.record_estimates))
     print(args.out)
     return 0
 

@@ -23,6 +23,8 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+import numpy as np
+
 from musclemon import keys
 from musclemon.errors import KeyParseError, RecordingError
 from musclemon.recording.policy import EstimatePolicy, omitted_streams, policy_of
@@ -73,7 +75,8 @@ class Recomputation:
         return text
 
 
-def _stderr(text: str) -> None:
+def notify_stderr(text: str) -> None:
+    """The default ``notify``: one line on standard error."""
     print(f"musclemon: {text}", file=sys.stderr, flush=True)
 
 
@@ -139,24 +142,27 @@ def warmup_files(files: list[Path]) -> tuple[list[Path], int | None]:
     return out, t0
 
 
-def recompute(files: list[Path], out: Path) -> Recomputation:
-    """Recompute the estimates of ``files`` into the new file ``out`` (:class:`RecordingError` if impossible);
-    the files before them (:func:`warmup_files`) are read first for the estimator's state only."""
+def _command(files: list[Path], out: Path, extra: list[str]) -> tuple[list[str], list[Path]]:
+    """The re-estimator's command line for ``files`` and the warm-up files it reads first."""
     if importlib.util.find_spec(REESTIMATOR) is None:
         raise RecordingError(
             f"{', '.join(str(f) for f in files)}: the recording policy left the estimates out and the estimator"
             f" ({REESTIMATOR}) is not installed here to recompute them"
         )
     warmup, t0 = warmup_files(files)
-    cmd = [sys.executable, "-m", REESTIMATOR, *map(str, files), "--out", str(out)]
+    cmd = [sys.executable, "-m", REESTIMATOR, *map(str, files), "--out", str(out), *extra]
     if warmup and t0 is not None:
         cmd += [*(a for w in warmup for a in ("--warmup", str(w))), "--from-ns", str(t0)]
         cmd += ["--warmup-from-ns", str(t0 - int(WARMUP_S * 1e9))]
-    done = subprocess.run(cmd, capture_output=True, text=True)
-    if done.returncode != 0:
-        why = (done.stderr.strip() or done.stdout.strip())[-2000:]
+    return cmd, warmup
+
+
+def _recomputation(files: list[Path], warmup: list[Path], returncode: int, stdout: str, stderr: str) -> Recomputation:
+    """What the re-estimator's run did, from its exit code and output (:class:`RecordingError` if it failed)."""
+    if returncode != 0:
+        why = (stderr.strip() or stdout.strip())[-2000:]
         raise RecordingError(f"recomputing the estimates of {', '.join(map(str, files))} failed: {why}")
-    summary = json.loads(done.stdout.strip().splitlines()[-1])
+    summary = json.loads(stdout.strip().splitlines()[-1])
     recorded = {}
     for f in files:
         meta = next((d for n, d in read_metadata(f) if n == METADATA_NAME), {})
@@ -171,6 +177,92 @@ def recompute(files: list[Path], out: Path) -> Recomputation:
         decode_errors=int(summary.get("decode_errors", 0)),
         chain_errors=int(summary.get("chain_errors", 0)),
     )
+
+
+def recompute(files: list[Path], out: Path) -> Recomputation:
+    """Recompute the estimates of ``files`` into the new file ``out`` (:class:`RecordingError` if impossible);
+    the files before them (:func:`warmup_files`) are read first for the estimator's state only."""
+    cmd, warmup = _command(files, out, [])
+    done = subprocess.run(cmd, capture_output=True, text=True)
+    return _recomputation(files, warmup, done.returncode, done.stdout, done.stderr)
+
+
+@dataclass
+class BedEstimates:
+    """One bed's recomputed estimates as columns (no messages): one row per estimated sample.
+
+    ``arrays`` holds ``device_session``, ``seq``, ``t_device_ns``, ``t_host_ns``, the KinematicsBatch
+    quantities (``theta_rad``, ...), ``kin_flags``, the asked muscle quantities as (n, muscles) arrays,
+    ``solver_status``, ``moment_residual_nm`` and ``mus_flags``, and per raw batch ``batch_rows`` (its
+    rows are ``batch_rows[j]:batch_rows[j + 1]``), ``batch_log_time_ns`` (the log time its messages would
+    have had) and ``batch_mode``. The values are those the per-batch messages would carry.
+    """
+
+    ward: str
+    bed: str
+    muscle_names: tuple[str, ...]
+    arrays: dict[str, np.ndarray]
+
+    def batch_of_rows(self) -> np.ndarray:
+        """(n,) the index of each row's raw batch."""
+        rows = self.arrays["batch_rows"]
+        return np.repeat(np.arange(len(rows) - 1), np.diff(rows))
+
+
+class ColumnsRun:
+    """A recomputation into columns running in its own process (:func:`start_columns`): the caller reads
+    what the files hold meanwhile, then takes the estimates with :meth:`result`."""
+
+    def __init__(self, files: list[Path], muscle_quantities: Iterable[str]) -> None:
+        self.files = files
+        self._dir = tempfile.TemporaryDirectory(prefix="musclemon-estimates-")
+        self._out = Path(self._dir.name) / "recomputed.npz"
+        extra = ["--columns", "--muscle-quantities", ",".join(muscle_quantities)]
+        cmd, self._warmup = _command(files, self._out, extra)
+        self._proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def result(self) -> tuple[Recomputation, list[BedEstimates]]:
+        """Wait for the recomputation: what it did and each bed's estimates (:class:`RecordingError` if it failed)."""
+        try:
+            stdout, stderr = self._proc.communicate()
+            rc = _recomputation(self.files, self._warmup, self._proc.returncode, stdout, stderr)
+            beds: dict[str, dict[str, np.ndarray]] = {}
+            with np.load(self._out) as npz:
+                for name in npz.files:
+                    bed_key, quantity = name.rsplit(":", 1)
+                    beds.setdefault(bed_key, {})[quantity] = npz[name]
+        finally:
+            self._dir.cleanup()
+        out = []
+        for bed_key, arrays in beds.items():
+            ward, bed = bed_key.rsplit("/", 1)
+            names = tuple(str(n) for n in arrays.pop("muscle_names"))
+            out.append(BedEstimates(ward, bed, names, arrays))
+        return rc, out
+
+    def cancel(self) -> None:
+        """Stop the recomputation (the caller failed before it took the result)."""
+        if self._proc.poll() is None:
+            self._proc.kill()
+            self._proc.wait()
+        self._dir.cleanup()
+
+
+def start_columns(
+    paths: str | Path | Iterable[str | Path],
+    muscle_quantities: Iterable[str],
+    *,
+    topic_filter: TopicFilter | None = None,
+) -> ColumnsRun | None:
+    """Start recomputing, as columns, the estimates the policy of ``paths`` left out (None: none to recompute).
+
+    The same re-estimation as :func:`read_with_estimates` (the estimator's bed path, in a process of its
+    own) but no message is built: for readers that want arrays (the report,
+    docs/adr/0097-recomputed-estimates-as-columns.md). The files' own messages are read with
+    :func:`musclemon.recording.read_messages` while it runs.
+    """
+    todo = files_to_recompute(_paths(paths), topic_filter)
+    return ColumnsRun(todo, list(muscle_quantities)) if todo else None
 
 
 def read_merged(
@@ -194,7 +286,7 @@ def read_with_estimates(
     *,
     topic_filter: TopicFilter | None = None,
     recover: bool | None = None,
-    notify: Callable[[str], None] | None = _stderr,
+    notify: Callable[[str], None] | None = notify_stderr,
     recomputed: list[Recomputation] | None = None,
 ) -> Iterator[RecordedMessage]:
     """Messages of ``paths`` merged by log time, as :func:`read_messages`, with the estimates a file's

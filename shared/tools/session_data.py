@@ -1,10 +1,11 @@
 """What a session's recordings hold for the report and the progress page, read once into arrays.
 
-Messages come through :func:`musclemon.recording.estimates.read_with_estimates` (only the topics used here;
-estimates a recording policy left out are recomputed) and are decoded
+Messages are read with :func:`musclemon.recording.read_messages` (only the topics used here) and decoded
 by :meth:`RecordedMessage.decode`; the numeric batches are turned into arrays by
 :mod:`musclemon.messages.batches`, and each quantity is concatenated once per bed at the end (the old
-report concatenated every series again for every plot, docs/adr/0092-report-for-a-person.md).
+report concatenated every series again for every plot, docs/adr/0092-report-for-a-person.md). Estimates
+a recording policy left out are recomputed as columns, not messages, while the file is read
+(:func:`musclemon.recording.estimates.start_columns`, docs/adr/0097-recomputed-estimates-as-columns.md).
 """
 
 from __future__ import annotations
@@ -20,8 +21,8 @@ from musclemon.errors import DecodeError, KeyParseError, SetupError
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.messages.batches import muscle_arrays
 from musclemon.recording import METADATA_NAME, SETUP_METADATA_PREFIX, read_metadata
-from musclemon.recording.estimates import Recomputation, read_with_estimates
-from musclemon.recording.reader import RecordedMessage, unique
+from musclemon.recording.estimates import BedEstimates, Recomputation, notify_stderr, start_columns
+from musclemon.recording.reader import RecordedMessage, read_messages, unique
 
 KIN_FIELDS = {
     "theta": "theta_rad",
@@ -168,9 +169,8 @@ SET_MARGIN_NS = 2 * 10**9
 """Muscle batches are decoded from this long before a set's (or repetition's) start to after its end."""
 
 
-def _muscles_in_sets(bed: BedData, msgs: list[RecordedMessage]) -> int:
-    """Decode the bed's muscle batches that fall in its sets (the report plots the muscles only there);
-    returns how many could not be decoded."""
+def _set_windows(bed: BedData) -> tuple[np.ndarray, np.ndarray] | None:
+    """(lo, hi) log times (ns) around the bed's sets and repetitions, where the report plots the muscles."""
     spans = [(int(x.t_start_device_ns), int(x.t_end_device_ns)) for x in (*bed.sets, *bed.reps)]
     windows = []
     for a, b in spans:
@@ -178,9 +178,17 @@ def _muscles_in_sets(bed: BedData, msgs: list[RecordedMessage]) -> int:
         if ha is not None and hb is not None:
             windows.append((ha - SET_MARGIN_NS, hb + SET_MARGIN_NS))
     if not windows:
+        return None
+    return np.array([w[0] for w in windows]), np.array([w[1] for w in windows])
+
+
+def _muscles_in_sets(bed: BedData, msgs: list[RecordedMessage], columns: list[BedEstimates]) -> int:
+    """Take the bed's muscle batches that fall in its sets (the report plots the muscles only there), from
+    messages and from recomputed columns; returns how many messages could not be decoded."""
+    windows = _set_windows(bed)
+    if windows is None:
         return 0
-    lo = np.array([w[0] for w in windows])
-    hi = np.array([w[1] for w in windows])
+    lo, hi = windows
     parts = _Parts()
     bad = 0
     for m in msgs:
@@ -197,13 +205,44 @@ def _muscles_in_sets(bed: BedData, msgs: list[RecordedMessage]) -> int:
             bad += 1  # another muscle set on the same bed: not mixed into its columns
             continue
         parts.t.append(_array(msg.t_device_ns, np.int64))
+        parts.log.append(np.full(len(msg.seq), m.log_time_ns, np.int64))
         arrays = muscle_arrays(msg, tuple(MUSCLE_FIELDS.values()))
         for col, q in MUSCLE_FIELDS.items():
             parts.cols.setdefault(col, []).append(arrays[q])
+    for est in columns:
+        bed.muscle_names = bed.muscle_names or est.muscle_names
+        if est.muscle_names != bed.muscle_names or not len(est.arrays["batch_log_time_ns"]):
+            continue
+        t_batch = est.arrays["batch_log_time_ns"]
+        in_sets = ((lo[None, :] <= t_batch[:, None]) & (t_batch[:, None] <= hi[None, :])).any(axis=1)
+        rows = in_sets[est.batch_of_rows()]
+        parts.t.append(est.arrays["t_device_ns"][rows])
+        parts.log.append(t_batch[est.batch_of_rows()][rows])
+        for col, q in MUSCLE_FIELDS.items():
+            parts.cols.setdefault(col, []).append(est.arrays[q][rows])
     if parts.t:
-        bed.mus_t_ns = np.concatenate(parts.t)
-        bed.muscles = {c: np.concatenate(v, axis=0) for c, v in parts.cols.items()}
+        order = _log_order(parts.log) if msgs and columns else slice(None)
+        bed.mus_t_ns = np.concatenate(parts.t)[order]
+        bed.muscles = {c: np.concatenate(v, axis=0)[order] for c, v in parts.cols.items()}
     return bad
+
+
+def _log_order(log_parts: list[np.ndarray]) -> np.ndarray:
+    """Rows in log-time order when recorded and recomputed estimates of one bed are joined (mixed policies)."""
+    return np.argsort(np.concatenate(log_parts), kind="stable")
+
+
+def _add_kinematics(parts: _Parts, est: BedEstimates, series: bool) -> None:
+    """A bed's recomputed kinematics columns, each sample placed on the recording's clock as its message's."""
+    a = est.arrays
+    t_dev = a["t_device_ns"]
+    batch = est.batch_of_rows()
+    last = a["batch_rows"][1:] - 1
+    parts.t.append(t_dev)
+    parts.host.append(a["t_host_ns"])
+    parts.log.append(a["batch_log_time_ns"][batch] - (t_dev[last][batch] - t_dev))
+    for col, q in KIN_FIELDS.items() if series else ():
+        parts.cols.setdefault(col, []).append(a[q])
 
 
 def load_session(files: list[Path], *, series: bool = True) -> Session:
@@ -211,21 +250,86 @@ def load_session(files: list[Path], *, series: bool = True) -> Session:
 
     ``series=False`` keeps only the kinematics' times (no muscle batches, no curves): what the progress
     page needs (summaries, setups, when the data ran)."""
-    s = Session(files=list(files))
-    for f in files:
-        s.metadata += read_metadata(f)
-    for name, data in s.metadata:
-        if name == METADATA_NAME and data.get("ward"):
-            s.ward = s.ward or data["ward"]
     parsed: dict[str, keys.ParsedKey | None] = {}
     kin_parts: dict[str, _Parts] = {}
     held: dict[str, list[RecordedMessage]] = {}
     streams = _STREAMS if series else _STREAMS - {keys.Stream.MUSCLES}
-    # estimates a file's recording policy left out are recomputed (and said so on the page)
+
     def keep(topic: str) -> bool:
         return _keep(topic, parsed, streams)
 
-    for m in unique(read_with_estimates(files, topic_filter=keep, recomputed=s.recomputed)):
+    # estimates a file's recording policy left out are recomputed as columns while the file is read (and
+    # said so on the page)
+    wanted = tuple(MUSCLE_FIELDS.values()) if series else ()
+    run = start_columns(files, wanted, topic_filter=keep)
+    s = Session(files=list(files))
+    try:
+        for f in files:
+            s.metadata += read_metadata(f)
+        for name, data in s.metadata:
+            if name == METADATA_NAME and data.get("ward"):
+                s.ward = s.ward or data["ward"]
+        _read_stored(s, files, keep, parsed, kin_parts, held, series)
+    except BaseException:
+        if run is not None:
+            run.cancel()
+        raise
+    columns: dict[str, list[BedEstimates]] = {}
+    if run is not None:
+        rc, recomputed = run.result()
+        s.recomputed.append(rc)
+        notify_stderr(rc.notice())
+        for est in recomputed:
+            _take_columns(s, est, kin_parts, series)
+            columns.setdefault(est.bed, []).append(est)
+    for b, parts in kin_parts.items():
+        bed = s.beds[b]
+        order = _log_order(parts.log) if b in columns and len(parts.log) > len(columns[b]) else slice(None)
+        bed.kin_t_ns = np.concatenate(parts.t)[order]
+        bed.kin_host_ns = np.concatenate(parts.host)[order]
+        bed.kin_log_ns = np.concatenate(parts.log)[order]
+        bed.kin = {c: np.concatenate(v)[order] for c, v in parts.cols.items()}
+    for b in {*held, *columns}:
+        bed = s.beds.setdefault(b, BedData(b))
+        s.decode_errors += _muscles_in_sets(bed, held.get(b, []), columns.get(b, []))
+    for name, data in s.metadata:  # a bed whose setup message was not recorded: the file's setup record
+        if name.startswith(SETUP_METADATA_PREFIX):
+            b = name[len(SETUP_METADATA_PREFIX) :]
+            if b in s.beds and not s.beds[b].setups:
+                rev = int(data.get("revision", "0") or 0)
+                s.beds[b].setups.append(
+                    _setup_seen(s.start_ns or 0, data.get("toml", ""), data.get("sha256", ""), rev, b)
+                )
+    return s
+
+
+def _take_columns(s: Session, est: BedEstimates, kin_parts: dict[str, _Parts], series: bool) -> None:
+    """One bed's recomputed estimates into the session: its kinematics, modes and time span."""
+    t_batch = est.arrays["batch_log_time_ns"]
+    if not len(t_batch):
+        return
+    s.ward = s.ward or est.ward
+    bed = s.beds.get(est.bed)
+    if bed is None:
+        bed = s.beds[est.bed] = BedData(est.bed)
+    bed.modes.update(int(m) for m in np.unique(est.arrays["batch_mode"]))
+    lo, hi = int(t_batch.min()), int(t_batch.max())
+    s.start_ns = lo if s.start_ns is None else min(s.start_ns, lo)
+    s.end_ns = hi if s.end_ns is None else max(s.end_ns, hi)
+    _add_kinematics(kin_parts.setdefault(est.bed, _Parts()), est, series)
+
+
+def _read_stored(
+    s: Session,
+    files: list[Path],
+    keep,
+    parsed: dict[str, keys.ParsedKey | None],
+    kin_parts: dict[str, _Parts],
+    held: dict[str, list[RecordedMessage]],
+    series: bool,
+) -> None:
+    """The messages the files hold (the muscle batches kept in ``held``, decoded later within the sets)."""
+    for m in unique(read_messages(files, topic_filter=keep)):
         p = parsed[m.topic]
         assert p is not None
         t_log = m.log_time_ns
@@ -267,20 +371,3 @@ def load_session(files: list[Path], *, series: bool = True) -> Session:
                 bed.setups.append(_setup_seen(t_log, msg.toml, msg.sha256, int(msg.revision), p.bed))
         elif p.stream == keys.Stream.ALARM:
             bed.alarms.append((t_log, msg))
-    for b, parts in kin_parts.items():
-        bed = s.beds[b]
-        bed.kin_t_ns = np.concatenate(parts.t)
-        bed.kin_host_ns = np.concatenate(parts.host)
-        bed.kin_log_ns = np.concatenate(parts.log)
-        bed.kin = {c: np.concatenate(v) for c, v in parts.cols.items()}
-    for b, msgs in held.items():
-        s.decode_errors += _muscles_in_sets(s.beds.setdefault(b, BedData(b)), msgs)
-    for name, data in s.metadata:  # a bed whose setup message was not recorded: the file's setup record
-        if name.startswith(SETUP_METADATA_PREFIX):
-            b = name[len(SETUP_METADATA_PREFIX) :]
-            if b in s.beds and not s.beds[b].setups:
-                rev = int(data.get("revision", "0") or 0)
-                s.beds[b].setups.append(
-                    _setup_seen(s.start_ns or 0, data.get("toml", ""), data.get("sha256", ""), rev, b)
-                )
-    return s
