@@ -197,20 +197,24 @@ def _ward_of(files: list[Path]) -> str:
 def _feed(r: Reestimator, files: list[Path], warmup_from_ns: int) -> int:
     """The files' setups and raw batches into ``r`` in recorded order; returns the undecodable ones' count."""
     wanted = {Stream.RAW, Stream.SETUP}
+    parsed: dict[str, keys.ParsedKey] = {}  # a file has few topics and many messages: each parsed once
 
     def keep(topic: str) -> bool:
         try:
             p = keys.parse_key(topic)
         except KeyParseError:
             return False
-        return p.kind == "stream" and p.stream in wanted
+        if p.kind == "stream" and p.stream in wanted:
+            parsed[topic] = p
+            return True
+        return False
 
     decode_errors = 0
     ward = _ward_of(files)
     first_setups = _first_setups(files)
     seeded = False
     for m in unique(read_messages(files, topic_filter=keep)):
-        p = keys.parse_key(m.topic)
+        p = parsed.get(m.topic) or keys.parse_key(m.topic)
         if not seeded:
             seeded = True
             for bed, setup in first_setups.items():

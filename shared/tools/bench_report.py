@@ -6,8 +6,10 @@ further into it, as the demo's beds), then ``musclemon report`` runs on each as 
 process per run (interpreter start and imports included): a warm-up, then ``--runs`` timed runs. Reported
 per size: the median wall time and the process's CPU time (user + system, from ``wait4``), the page's
 size, and the ratio to the smallest size's time (the scaling). ``--recording FILE`` adds a recording made
-elsewhere (e.g. the real 5-minute demo's). The minimum (issue 20): a 5-minute 3-bed session in under 5 s
-and under 2 MB, growing linearly.
+elsewhere (e.g. the real 5-minute demo's). Each size is recorded under each of ``--policies`` (the
+logger's recording policy, docs/adr/0091-recording-policy.md: ``recompute``, the default, leaves the
+estimates out and the report recomputes them), timed side by side. The minimum (issue 20): a 5-minute 3-bed
+session in under 5 s and under 2 MB, growing linearly, under the default policy.
 """
 
 from __future__ import annotations
@@ -29,9 +31,9 @@ DEFAULT_SIZES = ((3, 300.0), (3, 600.0), (6, 300.0), (3, 1200.0))
 """(beds, seconds) of the recordings timed by default."""
 
 
-def make_recording(path: Path, beds: int, seconds: float) -> None:
+def make_recording(path: Path, beds: int, seconds: float, policy: str = "full") -> None:
     cmd = [sys.executable, "-m", "musclemon.estimator.simulated_session"]
-    cmd += ["--beds", str(beds), "--seconds", f"{seconds:g}", "--out", str(path)]
+    cmd += ["--beds", str(beds), "--seconds", f"{seconds:g}", "--out", str(path), "--record-estimates", policy]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=3600)
     if done.returncode != 0:
         raise SystemExit(f"bench report: making the recording failed: {done.stderr[-2000:]}")
@@ -78,7 +80,15 @@ def main(argv: list[str] | None = None) -> int:
         help="a recording size such as 3x300 (repeatable; default 3x300, 3x600, 6x300, 3x1200)",
     )
     p.add_argument("--recording", action="append", default=[], type=Path, help="also time this recording")
+    p.add_argument(
+        "--policies",
+        default="full,recompute",
+        help="recording policies of the simulated recordings, timed side by side (default full,recompute)",
+    )
     args = p.parse_args(argv)
+    policies = [x for x in args.policies.split(",") if x]
+    if not policies or set(policies) - {"full", "recompute"}:
+        p.error(f"--policies {args.policies!r}: choose among full, recompute")
     if args.runs < 1:
         p.error("--runs must be at least 1")
     sizes: list[tuple[int, float]] = []
@@ -95,18 +105,21 @@ def main(argv: list[str] | None = None) -> int:
         f"musclemon {__version__}, python {platform.python_version()}, {cpu_model()}, {os.cpu_count()} CPUs, "
         f"load average {os.getloadavg()[0]:.2f}"
     )
-    print(f"command: musclemon bench report --runs {args.runs} " + " ".join(f"--size {b}x{t:g}" for b, t in sizes))
+    sizes_text = " ".join(f"--size {b}x{t:g}" for b, t in sizes)
+    print(f"command: musclemon bench report --runs {args.runs} {sizes_text} --policies {','.join(policies)}")
     print("| recording | MCAP (MB) | report wall (s, median) | report CPU (s, median) | HTML (MB) | CPU ÷ first |")
     print("|---|---|---|---|---|---|")
     base = None
     with tempfile.TemporaryDirectory() as d:
         work = Path(d)
-        todo = [(f"{b} beds × {t / 60:g} min (simulated)", (b, t), None) for b, t in sizes]
+        todo = [
+            (f"{b} beds × {t / 60:g} min (simulated), {pol}", (b, t, pol), None) for b, t in sizes for pol in policies
+        ]
         todo += [(f"{r.name}", None, r) for r in args.recording]
         for label, size, rec in todo:
             if rec is None:
                 assert size is not None
-                rec = work / f"sim_{size[0]}x{size[1]:g}.mcap"
+                rec = work / f"sim_{size[0]}x{size[1]:g}_{size[2]}.mcap"
                 make_recording(rec, *size)
             m = measure(rec, args.runs, work)
             base = base or m["cpu_s"]
