@@ -7,9 +7,11 @@ through it and then talk directly (gossip). It prints where to look, counts what
 on Ctrl-C (or after ``--duration``) stops everything in order — producers first so that the logger
 records all they sent — leaving no process behind: each child also gets SIGTERM if the demo dies.
 
-The beds look like a ward, not like copies of one patient (:data:`ROLES`, in turn): one training mid-set,
-one finishing a set, one resting between sets, one whose cable is pulled now and then. Each plays its
-own simulated trial (its own seed) from its own moment of the exercise plan. "ready" is printed once the
+The beds look like a ward, not like copies of one patient (:data:`ROLES`, in turn): one training early in
+a set, one finishing a set, one resting between sets, one whose cable is pulled now and then. Each plays
+its own simulated trial (its own seed, its own number of repetitions and fatigue) from its own moment of
+the exercise plan, and each bed's setup carries its own exercise prescription (docs/prescription.md), so
+the station shows set-end cues within the first minutes. "ready" is printed once the
 viewer's web page answers, so the printed address opens at once.
 """
 
@@ -27,7 +29,7 @@ import tempfile
 import threading
 import time
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from musclemon.bus.service import install_stop_handlers
@@ -39,19 +41,58 @@ _PR_SET_PDEATHSIG = 1
 
 @dataclass(frozen=True)
 class Role:
-    """What a simulated bed is doing when the demo starts."""
+    """What a simulated bed is doing when the demo starts, the patient it simulates and its prescription."""
 
     name: str
     start_s: float  # where in the exercise plan's cycle its trial begins (s)
     rest_between_sets_s: float = 30.0
     unplug_every_s: float | None = None
+    reps_per_set: int = 8
+    fatigue_velocity_loss_pct: float = 30.0  # the simulated patient's slowing over a set, last rep against first
+    prescription: tuple[tuple[str, int | float | str], ...] = ()  # the setup's [prescription] (docs/prescription.md)
+
+    def plan(self):
+        """The exercise plan its simulated patient follows (a ``musclemon.simulate.patient.ExercisePlan``)."""
+        from musclemon.simulate.patient import ExercisePlan
+
+        return ExercisePlan(
+            reps_per_set=self.reps_per_set,
+            fatigue_velocity_loss_pct=self.fatigue_velocity_loss_pct,
+            rest_between_sets_s=self.rest_between_sets_s,
+        )
 
 
+# Each bed is prescribed what its patient can almost do, so that the station shows the cues in the first
+# minutes: the velocity-loss stop is reached a repetition or two before the set's last (the simulated
+# patient, like a real one, goes on until the set's end), and a full set ends with "set complete".
 ROLES = (
-    Role("training, mid-set", start_s=28.0),
-    Role("finishing a set", start_s=46.0),
-    Role("resting between sets", start_s=62.0, rest_between_sets_s=90.0),
-    Role("cable pulled now and then", start_s=1.0, unplug_every_s=25.0),
+    Role(
+        "training, early in a set",
+        start_s=10.5,
+        prescription=(("repetitions_per_set", 8), ("velocity_loss_stop_pct", 20)),
+    ),
+    Role(
+        "finishing a set",
+        start_s=80.0,
+        reps_per_set=10,
+        fatigue_velocity_loss_pct=32.0,
+        prescription=(("repetitions_per_set", 10), ("velocity_loss_stop_pct", 25), ("target_rom_deg", 70)),
+    ),
+    Role(
+        "resting between sets",
+        start_s=100.0,
+        rest_between_sets_s=90.0,
+        fatigue_velocity_loss_pct=25.0,
+        prescription=(("repetitions_per_set", 8), ("velocity_loss_stop_pct", 30)),
+    ),
+    Role(
+        "cable pulled now and then",
+        start_s=1.0,
+        unplug_every_s=25.0,
+        reps_per_set=10,
+        fatigue_velocity_loss_pct=35.0,
+        prescription=(("repetitions_per_set", 10), ("velocity_loss_stop_pct", 20), ("velocity_loss_measure", "muscle")),
+    ),
 )
 """Roles of beds 1, 2, 3, 4, then again from bed 5 on (a later round starts 13 s further into the plan)."""
 
@@ -59,8 +100,19 @@ ROLES = (
 def role_of(index: int) -> Role:
     """The role of the ``index``-th bed (0-based)."""
     base = ROLES[index % len(ROLES)]
-    shift = 13.0 * (index // len(ROLES))
-    return Role(base.name, base.start_s + shift, base.rest_between_sets_s, base.unplug_every_s)
+    return replace(base, start_s=base.start_s + 13.0 * (index // len(ROLES)))
+
+
+def write_setup(path: Path, role: Role) -> None:
+    """The example bed's setup with the role's ``[prescription]`` (none if the role has none)."""
+    import tomli_w
+
+    from musclemon.data import default_setup_path
+
+    text = default_setup_path().read_text(encoding="utf-8")
+    if role.prescription:
+        text = text.rstrip("\n") + "\n\n" + tomli_w.dumps({"prescription": dict(role.prescription)})
+    path.write_text(text, encoding="utf-8")
 
 
 def write_trial(path: Path, setup_path: Path, role: Role, *, seed: int, rate_hz: float) -> None:
@@ -69,10 +121,9 @@ def write_trial(path: Path, setup_path: Path, role: Role, *, seed: int, rate_hz:
     import numpy as np
 
     from musclemon.bedsetup import load_setup
-    from musclemon.simulate.patient import ExercisePlan, simulate_trial
+    from musclemon.simulate.patient import simulate_trial
 
-    plan = ExercisePlan(rest_between_sets_s=role.rest_between_sets_s)
-    trial = simulate_trial(load_setup(setup_path), plan, rate_hz=rate_hz, seed=seed)
+    trial = simulate_trial(load_setup(setup_path), role.plan(), rate_hz=rate_hz, seed=seed)
     force = np.roll(trial.force_n, -round(role.start_s * rate_hz) % len(trial.force_n))
     t = np.arange(len(force)) / rate_hz
     np.savetxt(path, np.column_stack([t, force]), delimiter=",", header="t_s,force_N", comments="", fmt="%.5f")
@@ -145,8 +196,6 @@ def _cmd(*args: str) -> list[str]:
 
 def plan_children(args: argparse.Namespace, run_dir: Path, out_dir: Path) -> tuple[list[Child], list[str]]:
     """The processes to start, in start order, and the parts this build does not have yet."""
-    from musclemon.data import default_setup_path
-
     bus = ["--connect", f"tcp/127.0.0.1:{args.port}", "--listen", "tcp/127.0.0.1:0"]
     children: list[Child] = []
     missing: list[str] = []
@@ -155,10 +204,10 @@ def plan_children(args: argparse.Namespace, run_dir: Path, out_dir: Path) -> tup
     for i in range(1, args.beds + 1):
         bed = str(i)
         setup = run_dir / f"bed-{bed}.toml"
-        shutil.copyfile(default_setup_path(), setup)
+        role = role_of(i - 1)
+        write_setup(setup, role)
         tty = run_dir / f"bed-{bed}.tty"
         if have_arduino and have_acq:
-            role = role_of(i - 1)
             trial = setup.with_suffix(".csv")
             write_trial(trial, setup, role, seed=i, rate_hz=args.rate_hz)
             faults = ["--unplug-every-s", f"{role.unplug_every_s:g}"] if role.unplug_every_s else []
