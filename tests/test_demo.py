@@ -67,3 +67,35 @@ def test_demo_refuses_bad_arguments(service) -> None:
     assert p.proc.wait(20) == 2
     p.kill()
     assert "--beds must be between 1 and 200" in p.output
+
+
+def test_demo_beds_have_distinct_prescriptions_and_show_a_cue_in_the_first_minute(tmp_path) -> None:
+    import numpy as np
+
+    from musclemon.bedsetup import load_setup
+    from musclemon.messages import musclemon_pb2 as pb
+    from musclemon.model.chain import BedChain
+    from musclemon.simulate.patient import simulate_trial
+    from musclemon.tools.demo import ROLES, role_of, write_setup
+
+    prescriptions = []
+    for i in range(len(ROLES)):
+        path = tmp_path / f"bed-{i + 1}.toml"
+        write_setup(path, role_of(i))
+        p = load_setup(path).prescription
+        assert p is not None and 8 <= p.repetitions_per_set <= 10 and 20 <= p.velocity_loss_stop_pct <= 30
+        prescriptions.append(p)
+    assert len(set(prescriptions)) == len(ROLES), "each demo bed should have its own prescription"
+    # the first bed's trial from where the demo starts it, through the live chain (batch-invariant, so in
+    # one call): its velocity-loss cue comes within 75 s
+    role, rate_hz = role_of(0), 80.0
+    setup = load_setup(tmp_path / "bed-1.toml")
+    trial = simulate_trial(setup, role.plan(), rate_hz=rate_hz, seed=1, duration_s=role.start_s + 75.0)
+    force = trial.force_n[round(role.start_s * rate_hz) :]
+    n = len(force)
+    t_ns = np.arange(n, dtype=np.int64) * round(1e9 / rate_hz)
+    got = BedChain(setup, nominal_rate_hz=rate_hz).process(np.arange(n, dtype=np.uint64), t_ns, force)
+    cues = [c for c in got.summaries if isinstance(c, pb.Cue)]
+    raised = [c for c in cues if c.active and c.kind == pb.CUE_KIND_VELOCITY_LOSS]
+    assert raised, [c.text for c in cues]
+    assert raised[0].raised_t_device_ns < 75e9 and raised[0].velocity_loss_pct >= 20.0

@@ -20,6 +20,7 @@ the estimator's outputs reproducible.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import logging
 from collections import deque
 from collections.abc import Callable
@@ -34,7 +35,7 @@ from musclemon.bedsetup import BedSetup, parse_setup
 from musclemon.bus.service import Counters
 from musclemon.errors import SetupError
 from musclemon.estimator import outputs
-from musclemon.estimator.sequence import SequenceTracker
+from musclemon.estimator.sequence import Segment, SequenceTracker
 from musclemon.keys import Stream
 from musclemon.messages import batches, codec
 from musclemon.messages import musclemon_pb2 as pb
@@ -413,6 +414,7 @@ class BedState:
                 self._tracker.mark_gap()
             return None, []
         group: list[tuple[pb.RawBatch, _Kept]] = []
+        run: list[pb.RawBatch] = []  # consecutive batches of one device session, split together
         for i, m in enumerate(msgs):
             n = len(m.seq)
             if n == 0:
@@ -420,36 +422,82 @@ class BedState:
                 continue
             rate = float(m.nominal_rate_hz)
             if rate > 0 and rate != self._chain_rate:
+                group += self._split_run(run)
+                run = []
                 if group:
                     return _Staged.of(group), msgs[i:]
                 if not self._ensure_chain_rate(rate):
                     return None, []
-            kept = self._split(m)
-            if kept is not None:
-                group.append((m, kept))
+            if run and run[0].device_session != m.device_session:
+                group += self._split_run(run)
+                run = []
+            run.append(m)
+        group += self._split_run(run)
         return (_Staged.of(group) if group else None), []
 
-    def _split(self, msg: pb.RawBatch) -> _Kept | None:
+    def _split_run(self, msgs: list[pb.RawBatch]) -> list[tuple[pb.RawBatch, _Kept]]:
+        """The new samples of consecutive non-empty batches of one device session, per batch.
+
+        The tracker classifies their samples in one call: over one device session, a sample is new and
+        follows a gap the same way whether its batch is split alone or after the others.
+        """
+        if len(msgs) < 2:
+            return [(m, k) for m in msgs if (k := self._split(m, *self._fields(m))) is not None]
+        counts = [len(m.seq) for m in msgs]
+        n = sum(counts)
+
+        def joined(name: str, dtype: type) -> np.ndarray:
+            return np.fromiter(itertools.chain.from_iterable(getattr(m, name) for m in msgs), dtype=dtype, count=n)
+
+        seq, flags = joined("seq", np.uint64), joined("flags", np.uint32)
+        seg = self._tracker.split(int(msgs[0].device_session), seq, flags)
+        t_dev, t_host, force = joined("t_device_ns", np.int64), joined("t_host_ns", np.int64), joined("force_n", float)
+        out = []
+        lo = 0
+        for m, c in zip(msgs, counts, strict=True):
+            rows = slice(lo, lo + c)
+            lo += c
+            part = Segment(seg.keep[rows], seg.gap_before[rows], 0, 0, False)
+            fields = (seq[rows], flags[rows], t_dev[rows], t_host[rows], force[rows])
+            kept = self._kept(part, *fields)
+            if kept is not None:
+                out.append((m, kept))
+        return out
+
+    @staticmethod
+    def _fields(msg: pb.RawBatch) -> tuple[np.ndarray, ...]:
+        """(seq, flags, t_device_ns, t_host_ns, force_n) of one raw batch."""
         n = len(msg.seq)
-        seq = np.fromiter(msg.seq, dtype=np.uint64, count=n)
-        raw_flags = np.fromiter(msg.flags, dtype=np.uint32, count=n)
+        return (
+            np.fromiter(msg.seq, dtype=np.uint64, count=n),
+            np.fromiter(msg.flags, dtype=np.uint32, count=n),
+            np.fromiter(msg.t_device_ns, dtype=np.int64, count=n),
+            np.fromiter(msg.t_host_ns, dtype=np.int64, count=n),
+            np.fromiter(msg.force_n, dtype=float, count=n),
+        )
+
+    def _split(self, msg: pb.RawBatch, seq, raw_flags, t_dev, t_host, force) -> _Kept | None:
         seg = self._tracker.split(int(msg.device_session), seq, raw_flags)
-        self._count("duplicate_samples", seg.n_duplicates)
-        every = seg.n_duplicates == 0
-        if not every and not seg.keep.any():
-            return None
-        self._count("gaps", seg.n_gaps)
+        return self._kept(seg, seq, raw_flags, t_dev, t_host, force)
+
+    def _kept(self, seg: Segment, seq, raw_flags, t_dev, t_host, force) -> _Kept | None:
+        """A batch's new samples from its part of the tracker's classification (duplicates and gaps counted)."""
+        n = int(seq.shape[0])
         keep = seg.keep
-        t_dev = np.fromiter(msg.t_device_ns, dtype=np.int64, count=n)
-        t_host = np.fromiter(msg.t_host_ns, dtype=np.int64, count=n)
-        force = np.fromiter(msg.force_n, dtype=float, count=n)
+        n_dup = n - int(np.count_nonzero(keep))
+        self._count("duplicate_samples", n_dup)
+        every = n_dup == 0
+        if not every and n_dup == n:
+            return None
+        gap = seg.gap_before if every else seg.gap_before[keep]
+        self._count("gaps", int(np.count_nonzero(gap)))
         kept_flags = raw_flags if every else raw_flags[keep]
         return _Kept(
             seq=seq if every else seq[keep],
             t_device_ns=t_dev if every else t_dev[keep],
             t_host_ns=t_host if every else t_host[keep],
             force_n=force if every else force[keep],
-            gap_before=seg.gap_before if every else seg.gap_before[keep],
+            gap_before=gap,
             uncalibrated=bool(np.logical_and.reduce((kept_flags & pb.RAW_FLAG_UNCALIBRATED) != 0)),
         )
 

@@ -68,9 +68,22 @@ class _Bed:
         self.waiting: list[tuple[pb.RawBatch, int]] = []  # (raw batch, its log time)
         self.log_time_of: dict[tuple[int, int], int] = {}  # (device session, seq) -> log time of its raw batch
 
-    def log_time(self, session: int, last_seq: int, default_ns: int) -> int:
-        """The log time of the raw batch whose last estimated sample is ``last_seq`` (as a message would be logged)."""
-        return self.log_time_of.get((session, last_seq), default_ns)
+        self.log_time_of_batch: dict[int, tuple[pb.RawBatch, int]] = {}  # id(raw batch) -> (it, its log time)
+
+    def remember(self, batches: list[tuple[pb.RawBatch, int]]) -> None:
+        """The log times of raw batches about to be estimated: per sample for the messages (an output
+        message is logged at the raw batch of its last sample), per batch for the columns."""
+        if self.columns is not None:
+            self.log_time_of_batch.update((id(m), (m, t)) for m, t in batches)
+            return
+        for m, t in batches:
+            for s in m.seq:
+                self.log_time_of[(int(m.device_session), int(s))] = t
+
+    def batch_log_time(self, msg: pb.RawBatch, default_ns: int) -> int:
+        """The log time of a raw batch the columns hold (forgotten once asked for)."""
+        got = self.log_time_of_batch.pop(id(msg), None)
+        return got[1] if got is not None and got[0] is msg else default_ns
 
 
 class Reestimator:
@@ -117,9 +130,7 @@ class Reestimator:
         for b in self._beds.values():
             if not b.waiting:
                 continue
-            for m, t in b.waiting:
-                for s in m.seq:
-                    b.log_time_of[(int(m.device_session), int(s))] = t
+            b.remember(b.waiting)
             msgs = [m for m, _ in b.waiting]
             b.state.received(msgs)
             work.append((b, msgs, b.waiting[-1][1]))
@@ -157,10 +168,7 @@ class Reestimator:
         if b.columns is None or not b.new_rows:
             return
         for rows in b.new_rows:
-            last = rows.batch_rows[1:] - 1
-            t = [
-                b.log_time(int(rows.device_session[k]), int(rows.seq[k]), default_log_time_ns) for k in last.tolist()
-            ]
+            t = [b.batch_log_time(m, default_log_time_ns) for m in rows.raw]
             b.columns.rows.append(rows)
             b.columns.batch_log_time_ns.append(np.array(t, np.int64))
         b.new_rows.clear()
@@ -197,17 +205,16 @@ def _ward_of(files: list[Path]) -> str:
 def _feed(r: Reestimator, files: list[Path], warmup_from_ns: int) -> int:
     """The files' setups and raw batches into ``r`` in recorded order; returns the undecodable ones' count."""
     wanted = {Stream.RAW, Stream.SETUP}
-    parsed: dict[str, keys.ParsedKey] = {}  # a file has few topics and many messages: each parsed once
+    parsed: dict[str, keys.ParsedKey | None] = {}  # a file has few topics and many messages: each parsed once
 
     def keep(topic: str) -> bool:
-        try:
-            p = keys.parse_key(topic)
-        except KeyParseError:
-            return False
-        if p.kind == "stream" and p.stream in wanted:
-            parsed[topic] = p
-            return True
-        return False
+        if topic not in parsed:
+            try:
+                p: keys.ParsedKey | None = keys.parse_key(topic)
+            except KeyParseError:
+                p = None
+            parsed[topic] = p if p is not None and p.kind == "stream" and p.stream in wanted else None
+        return parsed[topic] is not None
 
     decode_errors = 0
     ward = _ward_of(files)

@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, replace
-from functools import lru_cache
+from functools import cached_property, lru_cache
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -105,8 +105,13 @@ class PatientModel:
         self.table: GeometryTable = build_table(
             self._exact3, self.theta_min_rad, self.theta_max_rad, step_deg=table_step_deg
         )
-        self.table_error: dict[str, float] = max_table_error(self.table, self._exact3)
         self._loa: Akima1DInterpolator | None = None
+
+    @cached_property
+    def table_error(self) -> dict[str, float]:
+        """The table's largest errors against the exact geometry (:func:`max_table_error`); measured when first
+        asked for, as it costs a second exact evaluation that building a bed's chain does not need."""
+        return max_table_error(self.table, self._exact3)
 
     # ---- inputs ----------------------------------------------------------------------------------
 
