@@ -507,3 +507,37 @@ def test_a_bad_result_in_a_round_stays_its_beds(setup_text):
             assert _by_stream(done[k]) == _by_stream(twins[k].on_raw(msgs[k]))
     assert beds[1].counts["chain_errors"] == 3 and "force_n has 9 samples" in beds[1].status.text
     assert all(b.counts["chain_errors"] == 0 for b in (beds[0], beds[2], beds[3]))
+
+
+def test_a_setup_pushed_mid_set_publishes_that_sets_summary_and_numbers_the_sets_on() -> None:
+    """Issue 20's bug: a setup pushed mid-set used to drop the open set's summary and restart set numbers at 0."""
+    from _cue_fixtures import BATCH, RATE_HZ, SETUP_TOML, raw_batches, setup_message
+
+    bed = BedState("w", "1", real_factory, Counters())
+    bed.on_alive(True)
+    bed.on_setup(setup_message("w", "1"), via="query")
+    batches = raw_batches("w", "1", seconds=60.0)  # two passes of a 5-repetition set and its rest
+    mid = round(8.0 * RATE_HZ / BATCH)  # 8 s in: two repetitions of the first set done, the third under way
+    def feed(part):  # rounds of ten raw batches, as a busy estimator takes them
+        return [o for k in range(0, len(part), 10) for o in bed.on_raw_batches(part[k : k + 10])]
+
+    out = feed(batches[:mid])
+    pushed = setup_message("w", "1", SETUP_TOML.replace("repetitions_per_set = 4", "repetitions_per_set = 5"))
+    pushed.revision = 2
+    at_push = bed.on_setup(pushed, via="update")
+    assert bed.setup_revision == 2
+    out += at_push + feed(batches[mid:]) + bed.on_alive(False)
+
+    def sets(outs):
+        return [o.message.set for o in outs if o.stream == Stream.SUMMARY and o.message.WhichOneof("kind") == "set"]
+
+    closed = sets(at_push)
+    assert len(closed) == 1 and closed[0].set_index == 0 and closed[0].repetitions == 2, "the open set is kept"
+    indices = [s.set_index for s in sets(out)]
+    assert indices == list(range(len(indices))) and len(indices) >= 3, f"set numbers go on: {indices}"
+    summaries = [o.message for o in out if o.stream == Stream.SUMMARY]
+    reps = [m.repetition for m in summaries if m.WhichOneof("kind") == "repetition"]
+    assert [r.set_index for r in reps] == sorted(r.set_index for r in reps)
+    cues = [o.message for o in out if o.stream == Stream.CUE]
+    assert {c.set_number for c in cues} <= {i + 1 for i in indices}
+    assert [c.header.batch_seq for c in cues] == list(range(len(cues)))

@@ -194,6 +194,7 @@ class BedState:
     ) -> None:
         self.ward = ward
         self._rows_sink = rows_sink
+        self._carried: list[Output] = []  # summaries of a set closed while staging, published with the round
         self.bed = bed
         self._factory = chain_factory
         self._counters = counters
@@ -314,11 +315,8 @@ class BedState:
         except Exception as exc:  # any failure to build the model is this bed's problem only
             self._reject(rev, sha, f"the model cannot be built for it: {type(exc).__name__}: {exc}", via)
             return []
-        if self.chain is not None and self._chain_used:
-            self._tracker.mark_gap()  # estimates restart with the new setup
-        self.chain = chain
+        closed = self._replace_chain(chain)  # estimates restart with the new setup; the open set ends here
         self._chain_rate = rate
-        self._chain_used = False
         self.setup = setup
         self.setup_revision = rev
         self._setup_sha = sha
@@ -328,11 +326,26 @@ class BedState:
         pending = list(self._pending)
         self._pending.clear()
         if not pending:
-            return []
+            return closed
         got = estimate_round([(self, pending)])[0]  # counted as they arrived
         if isinstance(got, Exception):
             raise got
-        return got
+        return closed + got
+
+    def _replace_chain(self, chain: Chain) -> list[Output]:
+        """Serve with ``chain`` from now on. A used chain's open set is closed first (its summaries and cues
+        are returned for publication) and the new chain numbers its sets after the old one's, so a setup
+        pushed mid-set neither loses that set nor restarts a session's set numbers
+        (docs/adr/0098-a-setup-change-closes-the-open-set.md)."""
+        old, used = self.chain, self._chain_used
+        closed = self.flush() if old is not None and used else []
+        if old is not None and hasattr(chain, "follow") and type(old) is type(chain):
+            chain.follow(old)  # type: ignore[attr-defined]
+        if old is not None and used:
+            self._tracker.mark_gap()
+        self.chain = chain
+        self._chain_used = False
+        return closed
 
     def _reject(self, rev: int, sha: str | None, why: str, via: str) -> None:
         self._count("setups_rejected")
@@ -389,14 +402,12 @@ class BedState:
             return True
         assert self.setup is not None
         try:
-            self.chain = self._factory(self.setup, rate_hz)
+            chain = self._factory(self.setup, rate_hz)
         except Exception as exc:
             self._reject(self.setup_revision or 0, self._setup_sha, f"no model at {rate_hz:g} Hz: {exc}", "rate")
             return False
-        if self._chain_rate is not None and self._chain_used:
-            self._tracker.mark_gap()
+        self._carried += self._replace_chain(chain)  # published with this round's outputs
         self._chain_rate = rate_hz
-        self._chain_used = False
         return True
 
     def stage(self, msgs: list[pb.RawBatch]) -> tuple[_Staged | None, list[pb.RawBatch]]:
@@ -502,7 +513,12 @@ class BedState:
         )
 
     def finish(self, staged: _Staged, result: Any) -> list[Output]:
-        """The messages of a staged call from the chain's result, or the failure handling of its exception."""
+        """The messages of a staged call from the chain's result, or the failure handling of its exception
+        (after the summaries of a set closed by a rebuild of the chain while staging)."""
+        carried, self._carried = self._carried, []
+        return carried + self._finish(staged, result)
+
+    def _finish(self, staged: _Staged, result: Any) -> list[Output]:
         if isinstance(result, Exception):
             self._chain_failed(int(staged.seq[0]), result)
             return []
@@ -622,7 +638,10 @@ class BedState:
         self._tracker.mark_gap()
         assert self.setup is not None
         try:
-            self.chain = self._factory(self.setup, self._chain_rate)
+            chain = self._factory(self.setup, self._chain_rate)
+            if hasattr(chain, "follow") and type(chain) is type(self.chain):
+                chain.follow(self.chain)  # type: ignore[attr-defined]  # the failed chain's set is lost, not its number
+            self.chain = chain
             self._chain_used = False
         except Exception as exc2:
             why = f"the model cannot be rebuilt: {exc2}"

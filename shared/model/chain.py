@@ -237,6 +237,11 @@ class BedChain:
         """End of the stream (bed going offline): close the open set and return its summaries (and cues)."""
         return self.muscles.flush()
 
+    def follow(self, previous: BedChain) -> None:
+        """Go on from ``previous``, the bed's chain this one replaces (a new setup, a rebuild): its sets are
+        numbered after previous's (close previous's open set first: :meth:`flush`)."""
+        self.muscles.segmenter.number_after(previous.muscles.segmenter)
+
 
 def warm_up(*, rate_hz: float = DEFAULT_RATE_HZ) -> None:
     """Run the live chain once on the packaged example bed, so that every compiled loop it uses is

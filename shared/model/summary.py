@@ -285,6 +285,11 @@ class Segmenter:
     def in_set(self) -> bool:
         return self._set is not None
 
+    def number_after(self, previous: Segmenter) -> None:
+        """Number the sets from after ``previous``'s (the bed's segmenter this one replaces), so that a
+        session's sets are numbered on across a new setup."""
+        self._next_set_index = max(self._next_set_index, previous._next_set_index)
+
     def feed(self, rec: Records) -> tuple[np.ndarray, list]:
         """Consume a batch; return (set-start mask (n,), completed summaries in order).
 
