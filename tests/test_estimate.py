@@ -226,3 +226,45 @@ def test_piqp_solver_option_gives_the_same_states(trial_csv, tmp_path):
         cols = [i for i, c in enumerate(rows[0]) if c.endswith("_force_N")]
         outs[solver] = np.array([[float(r[i]) for i in cols] for r in rows[1:]])
     np.testing.assert_allclose(outs["piqp"], outs["waterfill"], rtol=1e-6, atol=1e-5)
+
+
+def test_the_cues_of_the_prescription_go_to_the_cues_csv_and_the_summary(tmp_path, capsys):
+    from _cue_fixtures import REPS, SETUP_TOML, STOP_PCT, TARGET_ROM_DEG, raw_batches
+
+    setup = tmp_path / "bed.toml"
+    setup.write_text(SETUP_TOML)
+    batches = raw_batches("w", "1", seconds=33.0)  # one fatiguing 5-repetition set, then the rest that ends it
+    trial = tmp_path / "trial.csv"
+    t_s = np.concatenate([np.asarray(b.t_device_ns) for b in batches]) * 1e-9
+    force = np.concatenate([np.asarray(b.force_n) for b in batches])
+    np.savetxt(trial, np.column_stack([t_s, force]), delimiter=",", header="t_s,force_N", comments="", fmt="%.6f")
+    cues, summ = tmp_path / "cues.csv", tmp_path / "summary.json"
+    args = ["--setup", str(setup), "--input", str(trial), "--out", str(tmp_path / "s.csv")]
+    assert estimate.main([*args, "--summary", str(summ), "--cues", str(cues)]) == 0, capsys.readouterr().err
+    with cues.open(newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert tuple(rows[0]) == estimate.CUE_COLUMNS
+    by_kind = {r["kind"]: r for r in rows}
+    assert sorted(by_kind) == ["SET_COMPLETE", "SHORT_RANGE", "VELOCITY_LOSS"] and len(rows) == 3
+    done, short, vl = by_kind["SET_COMPLETE"], by_kind["SHORT_RANGE"], by_kind["VELOCITY_LOSS"]
+    want = (f"{REPS}", f"{REPS}", "1")
+    assert (done["repetition_number"], done["prescribed_repetitions"], done["set_number"]) == want
+    assert short["repetition_number"] == "1" and float(short["range_of_motion_deg"]) < TARGET_ROM_DEG
+    assert float(vl["velocity_loss_pct"]) >= STOP_PCT == float(vl["velocity_loss_stop_pct"]) and vl["measure"] == "body"
+    summary = json.loads(summ.read_text())
+    reps = summary["repetitions"]
+    crossing = next(r for r in reps if r["velocity_loss_pct"] >= STOP_PCT)
+    assert int(vl["repetition_number"]) == crossing["rep_index"] + 1
+    assert float(vl["raised_t_s"]) == pytest.approx(int(crossing["t_end_device_ns"]) * 1e-9, abs=1e-6)
+    assert 0 < float(vl["raised_t_s"]) < float(vl["cleared_t_s"]) <= t_s[-1]
+    assert [c["kind"] for c in summary["cues"]] == [r["kind"] for r in rows], "the same cues in the summary"
+    assert summary["cues"][0]["raised_t_s"] == pytest.approx(float(rows[0]["raised_t_s"]), rel=1e-5)
+
+
+def test_a_setup_without_prescription_writes_an_empty_cues_csv_and_says_why(trial_csv, tmp_path, capsys):
+    path, _, _ = trial_csv
+    cues = tmp_path / "cues.csv"
+    args = ["--setup", str(EXAMPLE_SETUP), "--input", str(path), "--out", str(tmp_path / "s.csv"), "--cues", str(cues)]
+    assert estimate.main([*args, "--allow-bad-rows"]) == 0
+    assert cues.read_text().strip() == ",".join(estimate.CUE_COLUMNS)
+    assert "has no [prescription]" in capsys.readouterr().err

@@ -6,7 +6,7 @@ records both on the bed's ``cue`` key. :func:`read_cues` pairs them up again.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -44,27 +44,39 @@ def _is_cue_topic(topic: str) -> bool:
 
 
 def read_cues(paths: str | Path | Iterable[str | Path], *, undecodable: list[str] | None = None) -> list[RecordedCue]:
-    """Every cue of one or several recordings, in the order they were raised.
+    """Every cue of one or several recordings, in the order they were raised (:func:`pair_cues`).
 
-    A clear without its raise (the recording began while the cue stood) is listed with the clear's
-    copy of the raised fields. A message that fails to decode is left out, and why is appended to
-    ``undecodable`` when given (the report says so).
+    A message that fails to decode is left out, and why is appended to ``undecodable`` when given (the
+    report says so).
+    """
+
+    def events() -> Iterator[tuple[str, str, pb.Cue, int | None]]:
+        for m in unique(read_messages(paths, topic_filter=_is_cue_topic)):
+            try:
+                cue = m.decode()
+            except DecodeError as exc:
+                if undecodable is not None:
+                    undecodable.append(str(exc))
+                continue
+            assert isinstance(cue, pb.Cue)
+            p = keys.parse_key(m.topic)
+            yield p.ward, p.bed or "", cue, int(cue.header.publish_time_ns) or m.log_time_ns
+
+    return pair_cues(events())
+
+
+def pair_cues(events: Iterable[tuple[str, str, pb.Cue, int | None]]) -> list[RecordedCue]:
+    """Each cue once, from its raise and clear events ``(ward, bed, cue, UTC ns or None)`` in order.
+
+    A clear without its raise (a recording that began while the cue stood) is listed with the clear's
+    copy of the raised fields.
     """
     out: list[RecordedCue] = []
     open_: dict[tuple, RecordedCue] = {}
-    for m in unique(read_messages(paths, topic_filter=_is_cue_topic)):
-        try:
-            cue = m.decode()
-        except DecodeError as exc:
-            if undecodable is not None:
-                undecodable.append(str(exc))
-            continue
-        assert isinstance(cue, pb.Cue)
-        p = keys.parse_key(m.topic)
-        ident = (p.ward, p.bed, cue.kind, cue.set_number, cue.repetition_number, cue.raised_t_device_ns)
-        t_utc = int(cue.header.publish_time_ns) or m.log_time_ns
+    for ward, bed, cue, t_utc in events:
+        ident = (ward, bed, cue.kind, cue.set_number, cue.repetition_number, cue.raised_t_device_ns)
         if cue.active:
-            rc = RecordedCue(p.ward, p.bed or "", cue, t_utc)
+            rc = RecordedCue(ward, bed, cue, t_utc)
             open_[ident] = rc
             out.append(rc)
             continue
@@ -73,7 +85,7 @@ def read_cues(paths: str | Path | Iterable[str | Path], *, undecodable: list[str
             raised = pb.Cue()
             raised.CopyFrom(cue)
             raised.active, raised.cleared_t_device_ns = True, 0
-            rc = RecordedCue(p.ward, p.bed or "", raised, None)
+            rc = RecordedCue(ward, bed, raised, None)
             out.append(rc)
         rc.cleared, rc.cleared_utc_ns = cue, t_utc
     return out

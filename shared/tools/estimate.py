@@ -2,7 +2,7 @@
 
 Usage::
 
-    musclemon estimate --setup bed.toml --input trial.csv --out states.csv [--summary summary.json]
+    musclemon estimate --setup bed.toml --input trial.csv --out states.csv [--summary summary.json] [--cues cues.csv]
 
 The input needs the columns ``t_s`` (time, s, increasing) and ``force_N`` (band force |F_rope|, N); any
 other column is ignored. The output has one row per input sample::
@@ -16,8 +16,11 @@ other column is ignored. The output has one row per input sample::
 velocity + shortening, eq. 9; ``solver_status`` is ``musclemon.v2.SolverStatus`` by name; ``flags`` the
 sample's ``musclemon.v2.EstimateFlag`` names without the ``ESTIMATE_FLAG_`` prefix, joined by ``|``
 in increasing bit order, e.g. ``SLACK|WARMUP``, empty when none). With ``--summary`` the repetitions
-and sets (Table 2, Fig. 13, repetition statistics) go to a JSON file. A progress bar is drawn on
-stderr when it is a terminal.
+and sets (Table 2, Fig. 13, repetition statistics) go to a JSON file, with a ``cues`` list: the set-end
+cues the setup's ``[prescription]`` raised (docs/prescription.md), each once with when it was raised and
+cleared. ``--cues cues.csv`` writes the same cues as CSV, one row per cue (:data:`CUE_COLUMNS`: times in
+s of the input's ``t_s``, ``cleared_t_s`` empty for a cue standing at the end). A progress bar is drawn
+on stderr when it is a terminal.
 
 **Bad rows.** A force cell that is not a number (or empty), a force outside the band's calibrated
 range (the setup's ``[band]`` calibration points, or its ``[band.fit]`` range), and a force the
@@ -100,7 +103,18 @@ def build_parser() -> argparse.ArgumentParser:
         help="states CSV to write, one row per sample; its last column, flags, holds the sample's EstimateFlag"
         " names joined by | (e.g. SLACK|WARMUP; empty when none)",
     )
-    p.add_argument("--summary", type=Path, help="JSON file for the repetition and set summaries")
+    p.add_argument(
+        "--summary",
+        type=Path,
+        help="JSON file for the repetition and set summaries and the set-end cues (its \"cues\" list)",
+    )
+    p.add_argument(
+        "--cues",
+        type=Path,
+        help="CSV file of the set-end cues the setup's [prescription] raised, one row per cue: "
+        + ",".join(CUE_COLUMNS)
+        + " (times in s of the input's t_s; cleared_t_s empty if the cue stood at the trial's end)",
+    )
     p.add_argument("--solver", choices=("waterfill", "piqp"), default="waterfill", help="static optimization solver")
     p.add_argument("--bounds", choices=("paper", "physiological"), default="paper", help="upper force bound (ADR 0030)")
     p.add_argument("--cost", choices=("total", "active"), default="total", help="stress of F_mt or of its active part")
@@ -375,6 +389,64 @@ def write_states(path: Path, res, *, progress: bool = False, chunk: int = 20_000
     tmp.replace(path)
 
 
+CUE_COLUMNS = (
+    "kind",
+    "set_number",
+    "repetition_number",
+    "raised_t_s",
+    "cleared_t_s",
+    "measure",
+    "velocity_loss_pct",
+    "velocity_loss_stop_pct",
+    "range_of_motion_deg",
+    "target_range_of_motion_deg",
+    "repetitions",
+    "prescribed_repetitions",
+    "text",
+)
+"""The columns of ``--cues`` and the keys of each entry of the summary's ``cues`` list."""
+
+
+def cue_rows(summaries: list) -> list[dict]:
+    """One row per set-end cue (docs/prescription.md) of the chain's summaries: raised and cleared paired."""
+    from musclemon.messages import musclemon_pb2 as pb
+    from musclemon.recording.cues import pair_cues
+
+    rows = []
+    for rc in pair_cues(("", "", c, None) for c in summaries if isinstance(c, pb.Cue)):
+        c = rc.raised
+        cleared = rc.cleared.cleared_t_device_ns if rc.cleared is not None else 0
+        rows.append(
+            {
+                "kind": pb.CueKind.Name(c.kind).removeprefix("CUE_KIND_"),
+                "set_number": int(c.set_number),
+                "repetition_number": int(c.repetition_number),
+                "raised_t_s": c.raised_t_device_ns * 1e-9,
+                "cleared_t_s": cleared * 1e-9 if cleared else None,
+                "measure": pb.VelocityLossMeasure.Name(c.measure).removeprefix("VELOCITY_LOSS_MEASURE_").lower(),
+                "velocity_loss_pct": float(c.velocity_loss_pct),
+                "velocity_loss_stop_pct": float(c.velocity_loss_stop_pct),
+                "range_of_motion_deg": math.degrees(c.range_of_motion_rad),
+                "target_range_of_motion_deg": math.degrees(c.target_range_of_motion_rad),
+                "repetitions": int(c.repetitions),
+                "prescribed_repetitions": int(c.prescribed_repetitions),
+                "text": c.text,
+            }
+        )
+    return rows
+
+
+def write_cues(path: Path, rows: list[dict]) -> None:
+    """The cues as CSV (:data:`CUE_COLUMNS`), written whole or not at all."""
+    tmp = path.with_name(path.name + ".tmp")
+    with tmp.open("w", newline="", encoding="utf-8") as f:
+        w = csv.DictWriter(f, fieldnames=CUE_COLUMNS, lineterminator="\n")
+        w.writeheader()
+        for r in rows:
+            w.writerow({k: ("" if v is None else f"{v:.6g}" if isinstance(v, float) else v) for k, v in r.items()})
+    tmp.replace(path)
+
+
 def summary_dict(res, setup_path: Path, input_path: Path) -> dict:
     from google.protobuf.json_format import MessageToDict
 
@@ -400,6 +472,7 @@ def summary_dict(res, setup_path: Path, input_path: Path) -> dict:
         "solver_status": counts,
         "sets": sets,
         "repetitions": reps,
+        "cues": cue_rows(res.summaries),
     }
 
 
@@ -444,6 +517,8 @@ def main(argv: list[str] | None = None) -> int:
             tmp = args.summary.with_name(args.summary.name + ".tmp")
             tmp.write_text(json.dumps(summary_dict(res, args.setup, args.input), indent=2) + "\n", encoding="utf-8")
             tmp.replace(args.summary)
+        if args.cues is not None:
+            write_cues(args.cues, cue_rows(res.summaries))
     except OSError as exc:
         print(f"musclemon estimate: cannot write {exc.filename}: {exc.strerror}", file=sys.stderr)
         return 2
@@ -455,6 +530,8 @@ def main(argv: list[str] | None = None) -> int:
         f"{n_sets} sets, {sum(1 for s in res.summaries if type(s).__name__ == 'RepetitionSummary')} repetitions",
         file=sys.stderr,
     )
+    if args.cues is not None and setup.prescription is None:
+        print(f"musclemon estimate: {args.setup} has no [prescription]: {args.cues} lists no cue", file=sys.stderr)
     return 0
 
 

@@ -188,7 +188,7 @@ def set_views(
     estimator then closed it because the bed went offline or the session stopped), or when repetitions of
     a set came but no set summary (the recording ended during it).
     """
-    # by time, not by set_index: a new setup restarts the estimator's chain and its set numbers
+    # by time, not by set_index: in recordings made before ADR 0098 a new setup restarted the set numbers
     pending = sorted(reps, key=lambda r: r.t_start_device_ns)
     views: list[SetView] = []
     for st in sorted(sets, key=lambda s: s.t_start_device_ns):
