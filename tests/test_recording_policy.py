@@ -367,3 +367,47 @@ def test_bench_bytes_per_bed_hour_puts_the_default_under_30_mb(tmp_path) -> None
     assert got["full"]["mb_per_bed_hour"] > 150.0, "every estimate in float64 at 80 Hz is the old ~214 MB"
     assert set(got["recompute"]["payload_share"]) == {"raw", "setup", "summary", "estimator"}, "no estimate"
     assert got["recompute"]["payload_share"]["raw"] > 0.9
+
+
+def test_the_report_of_a_recompute_file_has_the_numbers_of_the_full_file(tmp_path) -> None:
+    """A simulated session recorded by the estimator's own round path, and its copy under the default policy:
+    the report's arrays from the recomputed columns (docs/adr/0097) are those of the recorded messages and
+    the printed numbers are the same."""
+    why = _estimator_available()
+    if why:
+        pytest.skip(why)
+    import numpy as np
+
+    from musclemon.data import default_setup_path
+    from musclemon.estimator.simulated_session import BedSession, record_session
+    from musclemon.recording.policy import policy_metadata
+    from musclemon.simulate.patient import ExercisePlan
+    from musclemon.tools.session_data import MUSCLE_FIELDS
+
+    plan = ExercisePlan(reps_per_set=3, rest_between_sets_s=11.0, sets=1)
+    bed = BedSession("2", default_setup_path().read_text(), plan, seed=3, duration_s=40.0)
+    full_path = record_session(tmp_path / "full.mcap", [bed], ward=WARD, t0_ns=10**18)
+    rec_path = tmp_path / "recompute.mcap"
+    with RecordingWriter(rec_path) as w:  # what the default logger keeps of the same session
+        for name, data in read_metadata(full_path):
+            extra = policy_metadata(EstimatePolicy.RECOMPUTE) if name == METADATA_NAME else {}
+            w.add_metadata(name, {**data, **extra})
+        for m in read_messages(full_path):
+            if records_key(EstimatePolicy.RECOMPUTE, m.topic):
+                cls = pb.RawBatch if keys.parse_key(m.topic).stream == keys.Stream.RAW else type(m.decode())
+                w.write(m.topic, cls, m.data, log_time_ns=m.log_time_ns, publish_time_ns=m.publish_time_ns)
+    full, rec = report.load_session([full_path]), report.load_session([rec_path])
+    assert not full.recomputed and len(rec.recomputed) == 1
+    a, b = full.beds["2"], rec.beds["2"]
+    assert len(a.sets) == 1 and len(a.reps) == 3 and list(a.sets) == list(b.sets) and list(a.reps) == list(b.reps)
+    np.testing.assert_array_equal(a.kin_t_ns, b.kin_t_ns)
+    np.testing.assert_array_equal(a.kin_host_ns, b.kin_host_ns)
+    assert np.abs(a.kin_log_ns - b.kin_log_ns).max() <= 1, "the simulation logs its estimates 1 ns after the raw"
+    assert sorted(a.kin) == sorted(b.kin) and a.modes == b.modes
+    for col in a.kin:
+        np.testing.assert_array_equal(a.kin[col], b.kin[col], err_msg=col)
+    np.testing.assert_array_equal(a.mus_t_ns, b.mus_t_ns)
+    assert a.muscle_names == b.muscle_names and sorted(a.muscles) == sorted(b.muscles) == sorted(MUSCLE_FIELDS)
+    for col in a.muscles:
+        np.testing.assert_array_equal(a.muscles[col], b.muscles[col], err_msg=col)
+    assert _tables(report.render_html(full)) == _tables(report.render_html(rec))
