@@ -371,11 +371,14 @@ def test_bench_report_times_a_small_session(capsys) -> None:
     from musclemon.tools import bench, bench_report
 
     assert "report" in bench.BENCHES
-    assert bench_report.main(["--runs", "1", "--size", "1x40"]) == 0
+    assert bench_report.main(["--runs", "1", "--size", "1x40", "--policies", "recompute"]) == 0
     out = capsys.readouterr().out
     row = next(line for line in out.splitlines() if line.startswith("| 1 beds"))
+    assert "recompute" in row, "the default policy's recording: its estimates recomputed by the report"
     cells = [c.strip() for c in row.strip("|").split("|")]
     mcap_mb, wall_s, cpu_s, html_mb = (float(c) for c in cells[1:5])
-    assert 0.5 < mcap_mb < 10 and 0 < cpu_s < 60 and wall_s > 0 and 0.01 < html_mb < 2, row
+    assert 0.05 < mcap_mb < 10 and 0 < cpu_s < 60 and wall_s > 0 and 0.01 < html_mb < 2, row
     with pytest.raises(SystemExit):
         bench_report.main(["--size", "three"])
+    with pytest.raises(SystemExit):
+        bench_report.main(["--policies", "some"])
