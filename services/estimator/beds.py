@@ -20,6 +20,7 @@ the estimator's outputs reproducible.
 from __future__ import annotations
 
 import hashlib
+import itertools
 import logging
 from collections import deque
 from collections.abc import Callable
@@ -34,7 +35,7 @@ from musclemon.bedsetup import BedSetup, parse_setup
 from musclemon.bus.service import Counters
 from musclemon.errors import SetupError
 from musclemon.estimator import outputs
-from musclemon.estimator.sequence import SequenceTracker
+from musclemon.estimator.sequence import Segment, SequenceTracker
 from musclemon.keys import Stream
 from musclemon.messages import batches, codec
 from musclemon.messages import musclemon_pb2 as pb
@@ -130,6 +131,31 @@ class _Staged:
         return self.seq, self.t_device_ns, self.force_n, self.gap_before
 
 
+@dataclass(frozen=True)
+class EstimateRows:
+    """One chain call's estimates as columns, one row per kept sample, for a reader that wants arrays
+    rather than one KinematicsBatch and MuscleBatch per raw batch (the re-estimation of a recording,
+    docs/adr/0097-recomputed-estimates-as-columns.md). The values are the ones the messages would carry.
+
+    ``batch_rows`` (batches + 1,) are the row offsets of the call's raw batches; ``raw`` the batches.
+    """
+
+    raw: list[pb.RawBatch]
+    batch_rows: np.ndarray
+    device_session: np.ndarray
+    seq: np.ndarray
+    t_device_ns: np.ndarray
+    t_host_ns: np.ndarray
+    kinematics: Any  # the chain's EjaemResult
+    kin_flags: np.ndarray
+    muscles: Any  # the chain's MuscleStates
+    mus_flags: np.ndarray
+    names: tuple[str, ...]
+
+
+RowsSink = Callable[[EstimateRows], None]
+
+
 @dataclass
 class BedStatus:
     level: int
@@ -151,6 +177,9 @@ class BedState:
     max_pending_batches : int
         Raw batches kept while the bed has no usable setup; older ones are dropped and counted
         (``unserved_batches``).
+    rows_sink : callable, optional
+        Takes each chain call's :class:`EstimateRows` in place of the per-batch KinematicsBatch and
+        MuscleBatch outputs (summaries and cues are still returned as outputs).
     """
 
     def __init__(
@@ -161,8 +190,11 @@ class BedState:
         counters: Counters,
         *,
         max_pending_batches: int = 50,
+        rows_sink: RowsSink | None = None,
     ) -> None:
         self.ward = ward
+        self._rows_sink = rows_sink
+        self._carried: list[Output] = []  # summaries of a set closed while staging, published with the round
         self.bed = bed
         self._factory = chain_factory
         self._counters = counters
@@ -283,11 +315,8 @@ class BedState:
         except Exception as exc:  # any failure to build the model is this bed's problem only
             self._reject(rev, sha, f"the model cannot be built for it: {type(exc).__name__}: {exc}", via)
             return []
-        if self.chain is not None and self._chain_used:
-            self._tracker.mark_gap()  # estimates restart with the new setup
-        self.chain = chain
+        closed = self._replace_chain(chain)  # estimates restart with the new setup; the open set ends here
         self._chain_rate = rate
-        self._chain_used = False
         self.setup = setup
         self.setup_revision = rev
         self._setup_sha = sha
@@ -297,11 +326,26 @@ class BedState:
         pending = list(self._pending)
         self._pending.clear()
         if not pending:
-            return []
+            return closed
         got = estimate_round([(self, pending)])[0]  # counted as they arrived
         if isinstance(got, Exception):
             raise got
-        return got
+        return closed + got
+
+    def _replace_chain(self, chain: Chain) -> list[Output]:
+        """Serve with ``chain`` from now on. A used chain's open set is closed first (its summaries and cues
+        are returned for publication) and the new chain numbers its sets after the old one's, so a setup
+        pushed mid-set neither loses that set nor restarts a session's set numbers
+        (docs/adr/0098-a-setup-change-closes-the-open-set.md)."""
+        old, used = self.chain, self._chain_used
+        closed = self.flush() if old is not None and used else []
+        if old is not None and hasattr(chain, "follow") and type(old) is type(chain):
+            chain.follow(old)  # type: ignore[attr-defined]
+        if old is not None and used:
+            self._tracker.mark_gap()
+        self.chain = chain
+        self._chain_used = False
+        return closed
 
     def _reject(self, rev: int, sha: str | None, why: str, via: str) -> None:
         self._count("setups_rejected")
@@ -358,14 +402,12 @@ class BedState:
             return True
         assert self.setup is not None
         try:
-            self.chain = self._factory(self.setup, rate_hz)
+            chain = self._factory(self.setup, rate_hz)
         except Exception as exc:
             self._reject(self.setup_revision or 0, self._setup_sha, f"no model at {rate_hz:g} Hz: {exc}", "rate")
             return False
-        if self._chain_rate is not None and self._chain_used:
-            self._tracker.mark_gap()
+        self._carried += self._replace_chain(chain)  # published with this round's outputs
         self._chain_rate = rate_hz
-        self._chain_used = False
         return True
 
     def stage(self, msgs: list[pb.RawBatch]) -> tuple[_Staged | None, list[pb.RawBatch]]:
@@ -383,6 +425,7 @@ class BedState:
                 self._tracker.mark_gap()
             return None, []
         group: list[tuple[pb.RawBatch, _Kept]] = []
+        run: list[pb.RawBatch] = []  # consecutive batches of one device session, split together
         for i, m in enumerate(msgs):
             n = len(m.seq)
             if n == 0:
@@ -390,41 +433,92 @@ class BedState:
                 continue
             rate = float(m.nominal_rate_hz)
             if rate > 0 and rate != self._chain_rate:
+                group += self._split_run(run)
+                run = []
                 if group:
                     return _Staged.of(group), msgs[i:]
                 if not self._ensure_chain_rate(rate):
                     return None, []
-            kept = self._split(m)
-            if kept is not None:
-                group.append((m, kept))
+            if run and run[0].device_session != m.device_session:
+                group += self._split_run(run)
+                run = []
+            run.append(m)
+        group += self._split_run(run)
         return (_Staged.of(group) if group else None), []
 
-    def _split(self, msg: pb.RawBatch) -> _Kept | None:
+    def _split_run(self, msgs: list[pb.RawBatch]) -> list[tuple[pb.RawBatch, _Kept]]:
+        """The new samples of consecutive non-empty batches of one device session, per batch.
+
+        The tracker classifies their samples in one call: over one device session, a sample is new and
+        follows a gap the same way whether its batch is split alone or after the others.
+        """
+        if len(msgs) < 2:
+            return [(m, k) for m in msgs if (k := self._split(m, *self._fields(m))) is not None]
+        counts = [len(m.seq) for m in msgs]
+        n = sum(counts)
+
+        def joined(name: str, dtype: type) -> np.ndarray:
+            return np.fromiter(itertools.chain.from_iterable(getattr(m, name) for m in msgs), dtype=dtype, count=n)
+
+        seq, flags = joined("seq", np.uint64), joined("flags", np.uint32)
+        seg = self._tracker.split(int(msgs[0].device_session), seq, flags)
+        t_dev, t_host, force = joined("t_device_ns", np.int64), joined("t_host_ns", np.int64), joined("force_n", float)
+        out = []
+        lo = 0
+        for m, c in zip(msgs, counts, strict=True):
+            rows = slice(lo, lo + c)
+            lo += c
+            part = Segment(seg.keep[rows], seg.gap_before[rows], 0, 0, False)
+            fields = (seq[rows], flags[rows], t_dev[rows], t_host[rows], force[rows])
+            kept = self._kept(part, *fields)
+            if kept is not None:
+                out.append((m, kept))
+        return out
+
+    @staticmethod
+    def _fields(msg: pb.RawBatch) -> tuple[np.ndarray, ...]:
+        """(seq, flags, t_device_ns, t_host_ns, force_n) of one raw batch."""
         n = len(msg.seq)
-        seq = np.fromiter(msg.seq, dtype=np.uint64, count=n)
-        raw_flags = np.fromiter(msg.flags, dtype=np.uint32, count=n)
+        return (
+            np.fromiter(msg.seq, dtype=np.uint64, count=n),
+            np.fromiter(msg.flags, dtype=np.uint32, count=n),
+            np.fromiter(msg.t_device_ns, dtype=np.int64, count=n),
+            np.fromiter(msg.t_host_ns, dtype=np.int64, count=n),
+            np.fromiter(msg.force_n, dtype=float, count=n),
+        )
+
+    def _split(self, msg: pb.RawBatch, seq, raw_flags, t_dev, t_host, force) -> _Kept | None:
         seg = self._tracker.split(int(msg.device_session), seq, raw_flags)
-        self._count("duplicate_samples", seg.n_duplicates)
-        every = seg.n_duplicates == 0
-        if not every and not seg.keep.any():
-            return None
-        self._count("gaps", seg.n_gaps)
+        return self._kept(seg, seq, raw_flags, t_dev, t_host, force)
+
+    def _kept(self, seg: Segment, seq, raw_flags, t_dev, t_host, force) -> _Kept | None:
+        """A batch's new samples from its part of the tracker's classification (duplicates and gaps counted)."""
+        n = int(seq.shape[0])
         keep = seg.keep
-        t_dev = np.fromiter(msg.t_device_ns, dtype=np.int64, count=n)
-        t_host = np.fromiter(msg.t_host_ns, dtype=np.int64, count=n)
-        force = np.fromiter(msg.force_n, dtype=float, count=n)
+        n_dup = n - int(np.count_nonzero(keep))
+        self._count("duplicate_samples", n_dup)
+        every = n_dup == 0
+        if not every and n_dup == n:
+            return None
+        gap = seg.gap_before if every else seg.gap_before[keep]
+        self._count("gaps", int(np.count_nonzero(gap)))
         kept_flags = raw_flags if every else raw_flags[keep]
         return _Kept(
             seq=seq if every else seq[keep],
             t_device_ns=t_dev if every else t_dev[keep],
             t_host_ns=t_host if every else t_host[keep],
             force_n=force if every else force[keep],
-            gap_before=seg.gap_before if every else seg.gap_before[keep],
+            gap_before=gap,
             uncalibrated=bool(np.logical_and.reduce((kept_flags & pb.RAW_FLAG_UNCALIBRATED) != 0)),
         )
 
     def finish(self, staged: _Staged, result: Any) -> list[Output]:
-        """The messages of a staged call from the chain's result, or the failure handling of its exception."""
+        """The messages of a staged call from the chain's result, or the failure handling of its exception
+        (after the summaries of a set closed by a rebuild of the chain while staging)."""
+        carried, self._carried = self._carried, []
+        return carried + self._finish(staged, result)
+
+    def _finish(self, staged: _Staged, result: Any) -> list[Output]:
         if isinstance(result, Exception):
             self._chain_failed(int(staged.seq[0]), result)
             return []
@@ -457,10 +551,15 @@ class BedState:
         k_seq = self._out_seq[Stream.KINEMATICS]
         m_seq = self._out_seq[Stream.MUSCLES]
         out: list[Output] = []
-        k_block = outputs.kinematics_block(kin)  # once per call: each raw batch's messages slice it
-        m_block = outputs.muscle_block(mus, names)
+        if self._rows_sink is not None:
+            self._rows_sink(self._rows(group, result, kin_flags, mus_flags, names))
+            group_messages: list[tuple[pb.RawBatch, _Kept]] = []
+        else:
+            group_messages = group
+            k_block = outputs.kinematics_block(kin)  # once per call: each raw batch's messages slice it
+            m_block = outputs.muscle_block(mus, names)
         lo = 0
-        for i, (msg, kept) in enumerate(group):
+        for i, (msg, kept) in enumerate(group_messages):
             n = int(kept.seq.shape[0])
             rows = slice(lo, lo + n)
             lo += n
@@ -487,6 +586,33 @@ class BedState:
         self._out_seq[Stream.MUSCLES] += len(group)
         self._count("solver_failures", failed)
         return out + summaries
+
+    @staticmethod
+    def _rows(
+        group: list[tuple[pb.RawBatch, _Kept]],
+        result: Any,
+        kin_flags: np.ndarray,
+        mus_flags: np.ndarray,
+        names: tuple[str, ...],
+    ) -> EstimateRows:
+        counts = np.array([k.seq.shape[0] for _, k in group], np.int64)
+        n = int(counts.sum())
+        if np.shape(result.kinematics.theta_rad)[0] != n or np.shape(result.muscles.force_n)[0] != n:
+            raise outputs.ChainOutputError(f"chain result has not the call's {n} samples")
+        sessions = np.array([int(m.device_session) for m, _ in group], np.uint64)
+        return EstimateRows(
+            raw=[m for m, _ in group],
+            batch_rows=np.concatenate([[0], np.cumsum(counts)]),
+            device_session=np.repeat(sessions, counts),
+            seq=np.concatenate([k.seq for _, k in group]),
+            t_device_ns=np.concatenate([k.t_device_ns for _, k in group]),
+            t_host_ns=np.concatenate([k.t_host_ns for _, k in group]),
+            kinematics=result.kinematics,
+            kin_flags=kin_flags,
+            muscles=result.muscles,
+            mus_flags=mus_flags,
+            names=names,
+        )
 
     def _summaries(self, summaries: Any, *, mode: int, t_pub: int) -> list[Output]:
         """The chain's summaries on the summary key and its set-end cues on the cue key."""
@@ -518,7 +644,10 @@ class BedState:
         self._tracker.mark_gap()
         assert self.setup is not None
         try:
-            self.chain = self._factory(self.setup, self._chain_rate)
+            chain = self._factory(self.setup, self._chain_rate)
+            if hasattr(chain, "follow") and type(chain) is type(self.chain):
+                chain.follow(self.chain)  # type: ignore[attr-defined]  # the failed chain's set is lost, not its number
+            self.chain = chain
             self._chain_used = False
         except Exception as exc2:
             why = f"the model cannot be rebuilt: {exc2}"
