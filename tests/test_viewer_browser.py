@@ -206,8 +206,10 @@ def _keep(img: np.ndarray, tmp_path, name: str):
 class _Ward:
     """Beds published by one peer at 100 Hz in 10-sample batches (synthetic estimator output), live."""
 
-    def __init__(self, pub, beds: list[str], *, near_max: set[str] = frozenset(), backlog_s: float = 5.0) -> None:
+    def __init__(self, pub, beds: list[str], *, near_max: set[str] = frozenset(), backlog_s: float = 5.0,
+                 steady: dict[str, tuple[float, float]] | None = None) -> None:
         self.pub, self.beds, self.near_max = pub, beds, near_max
+        self.steady = steady or {}  # bed -> (θ deg, |F| N) held constant, so a tile's numbers are known
         self.stop = threading.Event()
         self.last: dict[str, tuple[float, float]] = {}  # bed -> (θ deg, |F| N) of its last published sample
         self.tokens = [pub.liveliness().declare_token(keys.bed_alive_key(WARD, b, "acquisition")) for b in beds]
@@ -224,6 +226,10 @@ class _Ward:
                 continue
             for b in self.beds:
                 kin = syn.kinematics(WARD, b, seq0=i * 10, n=10, t0_ns=t_batch)
+                if b in self.steady:
+                    theta_deg, force_n = self.steady[b]
+                    kin.theta_rad[:] = [np.radians(theta_deg)] * 10
+                    kin.rope_force_n[:] = [force_n] * 10
                 mus = syn.muscles(WARD, b, seq0=i * 10, n=10, t0_ns=t_batch,
                                   load_scale=8.0 if b in self.near_max else 1.0)
                 for key, msg in ((keys.kinematics_key(WARD, b), kin), (keys.muscles_key(WARD, b), mus)):
@@ -236,6 +242,11 @@ class _Ward:
         self.thread.join(5)
         for t in self.tokens:
             t.undeclare()
+
+
+STEADY_ANGLE_DEG, STEADY_FORCE_N, STEADY_REP, STEADY_LOSS_PCT = 87.0, 43.2, 7, 12.3
+"""Bed 1's known values in the tile test: numbers that OCR misreads into another plausible number are unlikely
+to be these."""
 
 
 def _serve(service, bus_args, *extra: str):
@@ -258,15 +269,52 @@ def _halves(img: np.ndarray, rgb: tuple[int, int, int]) -> tuple[int, int]:
     return int(mask[:, :half].sum()), int(mask[:, half:].sum())
 
 
+TESSERACT = shutil.which("tesseract")
+TILE_NUMBERS = {
+    "angle": r"angle\W{0,3}(\d+)",
+    "force": r"force\W{0,3}(\d+[.,]\d)",
+    "rep": r"\brep\W{0,3}(\d+)",
+    "velocity loss": r"velocity\s*loss\W{0,3}(\d+[.,]\d)",
+}
+"""What a tile's numbers line says (tiles.status_markdown), as OCR reads it: separators and the degree sign
+may come out as other marks, the digits must not."""
+
+
+def read_tile_numbers(img: np.ndarray) -> tuple[dict[str, str], str]:
+    """The numbers a tile shows, read by OCR from a screenshot (or a crop of one tile), and the text read.
+
+    The viewer draws light text on a dark canvas at about 13 px: upscaled three times and inverted, tesseract
+    reads it as print. A number that cannot be read is left out.
+    """
+    import re
+
+    import pytesseract
+    from PIL import Image, ImageOps
+
+    gray = Image.fromarray(img).convert("L")
+    big = ImageOps.invert(gray.resize((gray.width * 3, gray.height * 3), Image.Resampling.LANCZOS))
+    text = pytesseract.image_to_string(big, config="--psm 11")
+    flat = " ".join(text.split())
+    found = {}
+    for name, pattern in TILE_NUMBERS.items():
+        m = re.search(pattern, flat, flags=re.IGNORECASE)
+        if m:
+            found[name] = m.group(1).replace(",", ".")
+    return found, flat
+
+
 @pytest.mark.slow
 @pytest.mark.browser
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (tools/ensure_test_deps.py installs it)")
+@pytest.mark.skipif(TESSERACT is None, reason="tesseract is not installed (tools/ensure_test_deps.py installs it)")
 def test_browser_tiles_show_alarm_colour_and_the_last_values(service, bus_args, peer_factory, tmp_path):
-    """Bed 1 (left tile) trains normally, bed 2 (right tile) loads a muscle near its maximum: a HIGH alarm.
+    """Bed 1 (left tile) holds a steady angle and force, bed 2 (right tile) loads a muscle near its maximum:
+    a HIGH alarm.
 
     The web viewer must draw bed 2's state strip red and bed 1's green (pixels, not words: no font
-    needed); the tile's numbers are then read back from the saved recording and must be the values last
-    published, with the repetition count and velocity loss of the last repetition summary.
+    needed). Then a repetition summary is published for bed 1, and the numbers its tile shows on screen,
+    read by OCR from the screenshot, must be the values published: angle, force, the repetition count and
+    its velocity loss. The saved recording must hold the same text.
     """
     from test_viewer_recording import column, read_rrd
 
@@ -275,7 +323,8 @@ def test_browser_tiles_show_alarm_colour_and_the_last_values(service, bus_args, 
     rrd = tmp_path / "station.rrd"
     viewer, url = _serve(service, bus_args, "--save", str(rrd))
     pub = peer_factory()
-    ward = _Ward(pub, ["1", "2"], near_max={"2"})
+    steady = (STEADY_ANGLE_DEG, STEADY_FORCE_N)
+    ward = _Ward(pub, ["1", "2"], near_max={"2"}, steady={"1": steady})
     browser = None
     try:
         browser = Chromium(url, width=1200, height=800)
@@ -298,14 +347,28 @@ def test_browser_tiles_show_alarm_colour_and_the_last_values(service, bus_args, 
         assert red_l < red_r / 4 and green_r < green_l / 4, (
             f"the colours belong to their own beds' tiles: red left/right {red_l}/{red_r}, green"
             f" {green_l}/{green_r}; see {shot}")
-        # The last values: a repetition summary, then the stream stops; the tiles show what came last.
         pub.put(keys.summary_key(WARD, "1"), codec.encode(syn.repetition(
-            WARD, "1", rep_index=7, velocity_loss_pct=12.3, t_end_device_ns=time.time_ns() - 1_000_000_000)),
+            WARD, "1", rep_index=STEADY_REP, velocity_loss_pct=STEADY_LOSS_PCT,
+            t_end_device_ns=time.time_ns() - 1_000_000_000)),
             encoding=topic_for_key(keys.summary_key(WARD, "1")).encoding)
-        ward.stop.set()
-        ward.thread.join(5)
+        want = {"angle": f"{STEADY_ANGLE_DEG:.0f}", "force": f"{STEADY_FORCE_N:.1f}", "rep": str(STEADY_REP),
+                "velocity loss": f"{STEADY_LOSS_PCT:.1f}"}
+        read: dict[str, object] = {}
+
+        def numbers_shown() -> bool:
+            img = browser.screenshot()
+            found, text = read_tile_numbers(img[:, : img.shape[1] // 2])  # bed 1's tile is the left one
+            read.update(img=img, found=found, text=text)
+            return found == want
+
+        deadline = time.monotonic() + 30
+        while not numbers_shown() and time.monotonic() < deadline:
+            time.sleep(1.0)
+        shot = _keep(read["img"], tmp_path, "tile_numbers.png")  # type: ignore[arg-type]
+        assert read["found"] == want, (
+            f"bed 1's tile must show the published angle, force, repetition and velocity loss {want}; OCR read"
+            f" {read['found']} from {read['text']!r}; see {shot}")
         last = dict(ward.last)
-        time.sleep(2.5)  # two tile periods: the tiles are rewritten with the last values
     finally:
         ward.close()
         if browser is not None:
@@ -373,21 +436,36 @@ def test_browser_draws_a_standing_set_end_cue_in_its_own_colour(service, bus_arg
         assert viewer.stop(signal.SIGTERM) == 0
 
 
-def _chromium_cpu_s(pgid: int) -> float:
-    """CPU seconds (user + system) of every process in Chromium's process group so far."""
+def _chromium_cpu_by_type(pgid: int) -> dict[str, float]:
+    """CPU seconds (user + system) so far of Chromium's process group, by process type (``renderer`` runs
+    the viewer's wasm, ``gpu-process`` SwiftShader's rasterizing, ``browser`` the rest)."""
     tick = os.sysconf("SC_CLK_TCK")
-    total = 0
+    total: dict[str, float] = {}
     for pid in os.listdir("/proc"):
         if not pid.isdigit():
             continue
         try:
             with open(f"/proc/{pid}/stat") as f:
                 fields = f.read().rsplit(")", 1)[1].split()
+            with open(f"/proc/{pid}/cmdline", "rb") as f:
+                args = f.read().split(b"\0")
         except OSError:
             continue
         if int(fields[2]) == pgid:  # fields after "comm": state ppid pgrp ... utime(11) stime(12)
-            total += int(fields[11]) + int(fields[12])
-    return total / tick
+            kind = next((a[7:].decode() for a in args if a.startswith(b"--type=")), "browser")
+            total[kind] = total.get(kind, 0.0) + (int(fields[11]) + int(fields[12])) / tick
+    return total
+
+
+def _chromium_cpu_s(pgid: int) -> float:
+    """CPU seconds (user + system) of every process in Chromium's process group so far."""
+    return sum(_chromium_cpu_by_type(pgid).values())
+
+
+FRAME_COUNTER_JS = ("window.__mmFrames = 0; (function tick() { window.__mmFrames++; requestAnimationFrame(tick); })();"
+                    " 0")
+"""Counts the page's animation frames: the viewer draws at most one frame per animation frame, so the count
+over a window is the page's frame rate while it has something to draw."""
 
 
 def clock_shown(img: np.ndarray, min_pixels: int = 200) -> int | None:
@@ -458,7 +536,9 @@ def measure_lag(service, bus_args, peer_factory, tmp_path, *, beds: int, duratio
         catch_up = time.monotonic() - t_load
         behind_at_load = lags[0]
         lags.clear()
-        cpu0, t0 = _chromium_cpu_s(browser.proc.pid), time.monotonic()
+        browser.call("Runtime.evaluate", expression=FRAME_COUNTER_JS)
+        by_type0 = _chromium_cpu_by_type(browser.proc.pid)
+        cpu0, t0 = sum(by_type0.values()), time.monotonic()
         while time.monotonic() - t0 < duration_s:
             got = clock()
             if got is not None:
@@ -467,8 +547,11 @@ def measure_lag(service, bus_args, peer_factory, tmp_path, *, beds: int, duratio
                 if SHOTS and os.environ.get("MUSCLEMON_SHOTS_ALL"):
                     _keep(img, tmp_path, f"lag_{beds}_{len(lags):03d}_{int(lag)}.png")
             time.sleep(2.0)
-        cpu = _chromium_cpu_s(browser.proc.pid) - cpu0
+        frames = browser.call("Runtime.evaluate", expression="window.__mmFrames")["result"].get("value", 0)
+        by_type = _chromium_cpu_by_type(browser.proc.pid)
+        cpu = sum(by_type.values()) - cpu0
         elapsed = time.monotonic() - t0
+        split = {k: round((v - by_type0.get(k, 0.0)) / elapsed, 2) for k, v in by_type.items()}
         _keep(img, tmp_path, f"ward_{beds}_beds.png")
     finally:
         ward.close()
@@ -477,7 +560,8 @@ def measure_lag(service, bus_args, peer_factory, tmp_path, *, beds: int, duratio
         viewer.stop(signal.SIGTERM)
     return {"beds": beds, "max_lag_s": max(lags) if lags else float("inf"), "samples": len(lags), "lags_s": lags,
             "behind_at_load_s": behind_at_load, "catch_up_s": catch_up,
-            "chromium_cores": cpu / elapsed, "chromium_cores_per_bed": cpu / elapsed / beds}
+            "chromium_cores": cpu / elapsed, "chromium_cores_per_bed": cpu / elapsed / beds,
+            "cores_by_process": split, "frames_per_s": frames / elapsed}
 
 
 LAG_BEDS = int(os.environ.get("MUSCLEMON_LAG_BEDS", "1"))
@@ -503,6 +587,9 @@ def test_browser_overview_keeps_up_briefly(service, bus_args, peer_factory, tmp_
                     reason="2 minutes of Chromium: run with MUSCLEMON_LONG_BROWSER=1 (docs/benchmarks.md)")
 def test_browser_overview_keeps_up_for_two_minutes(service, bus_args, peer_factory, tmp_path):
     """``MUSCLEMON_LAG_BEDS`` beds (default 1) for 2 minutes, the page within 5 s of live throughout."""
-    r = measure_lag(service, bus_args, peer_factory, tmp_path, beds=LAG_BEDS, duration_s=120)
+    width, height = (int(v) for v in os.environ.get("MUSCLEMON_LAG_VIEWPORT", "1600x1000").split("x"))
+    r = measure_lag(service, bus_args, peer_factory, tmp_path, beds=LAG_BEDS,
+                    duration_s=float(os.environ.get("MUSCLEMON_LAG_SECONDS", "120")), width=width, height=height,
+                    viewer_args=tuple(os.environ.get("MUSCLEMON_LAG_VIEWER_ARGS", "").split()))
     print(f"browser lag: {r}")
     assert r["samples"] >= 20 and r["max_lag_s"] <= 5, f"the overview fell behind: {r}"

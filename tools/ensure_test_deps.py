@@ -1,6 +1,7 @@
 """Install the system packages the test suite needs (g++ for the firmware's host test, chromium for
-browser tests, the AVR toolchain and simavr for the firmware built for the Uno and run on an emulated
-one) when they are missing. Runs as part of `make test`; does nothing when all are present."""
+browser tests and tesseract to read a tile's numbers off their screenshots, the AVR toolchain and simavr
+for the firmware built for the Uno and run on an emulated one) when they are missing. Runs as part of
+`make test`; does nothing when all are present."""
 
 from __future__ import annotations
 
@@ -13,6 +14,7 @@ import sys
 NEEDED = {
     "g++": "g++",
     "chromium": "chromium",
+    "tesseract": "tesseract-ocr",  # with its English data: the browser test reads a tile's numbers by OCR
     # services/acquisition/firmware: make builds the sketch for the Uno and the emulator
     "make": "make",
     "gcc": "gcc",

@@ -67,7 +67,7 @@ def _strip(origin: str, name: str) -> rrb.BarChartView:
                             background=rrb.archetypes.PlotBackground(color=(40, 40, 40), show_grid=False))
 
 
-def bed_tile(ward: str, view: BedView, *, window_s: float = OVERVIEW_WINDOW_S) -> rrb.Vertical:
+def bed_tile(ward: str, view: BedView, *, window_s: float = OVERVIEW_WINDOW_S, plots: int = 2) -> rrb.Vertical:
     """One bed's tile on the ward overview: state colour, text (state, numbers, alarms), angle and force.
 
     Kept to two plots: on the station's software rendering each plot costs the browser a share of a core
@@ -75,12 +75,13 @@ def bed_tile(ward: str, view: BedView, *, window_s: float = OVERVIEW_WINDOW_S) -
     alarm log are on the bed's own tab; every active alarm is in the tile's text.
     """
     w, b = ward, view.bed
+    series = [_series(paths.overview_path(w, b, "theta_deg"), "elbow angle (deg)", window_s, legend=False),
+              _series(paths.overview_path(w, b, "rope_force_n"), "band force (N)", window_s, legend=False)][:plots]
     return rrb.Vertical(
         _strip(paths.state_path(w, b), f"{tile_title(view)}: state"),
         rrb.TextDocumentView(origin=paths.status_path(w, b), name=tile_title(view)),
-        _series(paths.overview_path(w, b, "theta_deg"), "elbow angle (deg)", window_s, legend=False),
-        _series(paths.overview_path(w, b, "rope_force_n"), "band force (N)", window_s, legend=False),
-        row_shares=[0.35, 2.2, 1.6, 1.6],
+        *series,
+        row_shares=[0.35, 2.2, *[1.6] * len(series)],
         name=tile_title(view),
     )
 
@@ -146,6 +147,7 @@ def build_blueprint(
     modes: Mapping[str, str] | None = None,
     overview_window_s: float = OVERVIEW_WINDOW_S,
     detail_window_s: float = DETAIL_WINDOW_S,
+    tile_plots: int = 2,
 ) -> rrb.Blueprint:
     """The whole dashboard for ``beds`` of ``ward``.
 
@@ -177,7 +179,7 @@ def build_blueprint(
             name="station clock",
         )
         grid = rrb.Grid(
-            *[bed_tile(ward, v, window_s=overview_window_s) for v in ordered],
+            *[bed_tile(ward, v, window_s=overview_window_s, plots=tile_plots) for v in ordered],
             grid_columns=columns,
             name="beds",
         )

@@ -24,6 +24,7 @@ class RecorderSettings:
     detail_rate_hz: float = 20.0  # the browser ingests every series, shown or not (docs/benchmarks.md)
     arm_rate_hz: float = 2.0
     flush_period_s: float = 1.0
+    detail_period_s: float = 1.0  # the detail tabs' series and the arm are sent this often
 
 
 @dataclass(frozen=True)
@@ -67,6 +68,7 @@ class ViewerConfig:
     recorder: RecorderSettings = field(default_factory=RecorderSettings)
     status_period_s: float = 2.0
     evaluate_period_s: float = 0.5
+    tile_plots: int = 2  # plots per overview tile (0: numbers only; 1: angle; 2: angle and force)
     tile_period_s: float = 1.0  # tiles' numbers and data age are rewritten this often (only if changed)
     blueprint_debounce_s: float = 1.0
     forget_after_s: float = 600.0

@@ -74,6 +74,8 @@ class _BedState:
     mode: int = pb.GENERATION_MODE_UNSPECIFIED
     kin: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)  # (t_ns, values, power)
     mus: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)  # (t_ns, (fields, 7, n))
+    kin_held: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)  # detail, not yet sent
+    mus_held: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
     kin_detail: Decimator = field(default_factory=lambda: Decimator(0))
     mus_detail: Decimator = field(default_factory=lambda: Decimator(0))
     kin_overview: Decimator = field(default_factory=lambda: Decimator(0))
@@ -419,11 +421,13 @@ class WardRecorder:
 
     # ---- flushing --------------------------------------------------------------------------------
 
-    def flush(self) -> None:
+    def flush(self, *, detail: bool = True) -> None:
+        """Send what is buffered: the overview every call, the detail series only if ``detail`` (the
+        browser pays per chunk it ingests, so the detail tabs' series may be sent less often)."""
         for bed in list(self._beds):
-            self.flush_bed(bed)
+            self.flush_bed(bed, detail=detail)
 
-    def flush_bed(self, bed: str) -> None:
+    def flush_bed(self, bed: str, *, detail: bool = True) -> None:
         st = self._beds.get(bed)
         if st is None:
             return
@@ -431,7 +435,10 @@ class WardRecorder:
             self._flush_kinematics(bed, st)
         if st.mus:
             self._flush_muscles(bed, st)
-        self._draw_arm(bed, st)
+        if detail:
+            self._send_kinematics_detail(st)
+            self._send_muscles_detail(st)
+            self._draw_arm(bed, st)
 
     def _flush_kinematics(self, bed: str, st: _BedState) -> None:
         t = np.concatenate([k[0] for k in st.kin])
@@ -442,12 +449,7 @@ class WardRecorder:
         st.latest = Latest(int(t[-1]), float(vals[0, -1]), float(vals[2, -1]))
         keep = st.kin_detail.select(t)
         if keep.size:
-            idx = _indexes(t[keep], st.offset_ns)
-            for i, (leaf, _, _, _, _) in enumerate(paths.KINEMATICS_SERIES):
-                rec.send_columns(st.path["kin/" + leaf], indexes=idx,
-                                 columns=scalar_columns(vals[i, keep]))
-            rec.send_columns(st.path["power"], indexes=idx, columns=scalar_columns(power[keep]))
-            self.rows_sent += int(keep.size)
+            st.kin_held.append((t[keep], vals[:, keep], power[keep]))
         ov = st.kin_overview.select(t)
         if ov.size:
             idx = _indexes(t[ov], st.offset_ns)
@@ -456,6 +458,20 @@ class WardRecorder:
             rec.send_columns(st.path["ov/rope_force_n"], indexes=idx,
                              columns=scalar_columns(vals[2, ov]))
 
+    def _send_kinematics_detail(self, st: _BedState) -> None:
+        if not st.kin_held:
+            return
+        t = np.concatenate([k[0] for k in st.kin_held])
+        vals = np.concatenate([k[1] for k in st.kin_held], axis=1)
+        power = np.concatenate([k[2] for k in st.kin_held])
+        st.kin_held.clear()
+        rec = self.rec
+        idx = _indexes(t, st.offset_ns)
+        for i, (leaf, _, _, _, _) in enumerate(paths.KINEMATICS_SERIES):
+            rec.send_columns(st.path["kin/" + leaf], indexes=idx, columns=scalar_columns(vals[i]))
+        rec.send_columns(st.path["power"], indexes=idx, columns=scalar_columns(power))
+        self.rows_sent += int(t.size)
+
     def _flush_muscles(self, bed: str, st: _BedState) -> None:
         t = np.concatenate([m[0] for m in st.mus])
         vals = np.concatenate([m[1] for m in st.mus], axis=2)  # (fields, 7, n)
@@ -463,21 +479,28 @@ class WardRecorder:
         rec = self.rec
         keep = st.mus_detail.select(t)
         if keep.size:
-            idx = _indexes(t[keep], st.offset_ns)
-            for i, (leaf, _, _) in enumerate(paths.MUSCLE_SERIES):
-                rec.send_columns(st.path["mus/" + leaf], indexes=idx,
-                                 columns=scalar_columns(vals[i][:, keep].T))
-            p = vals[_MUSCLE_FIELDS.index("active_power_w")] + vals[_MUSCLE_FIELDS.index("passive_power_w")]
-            gp = np.stack([np.nansum(p[_FLEXOR_MASK][:, keep], axis=0), np.nansum(p[_EXTENSOR_MASK][:, keep], axis=0)])
-            rec.send_columns(st.path["mus/group_power_w"], indexes=idx,
-                             columns=scalar_columns(gp.T))
-            self.rows_sent += int(keep.size)
+            st.mus_held.append((t[keep], vals[:, :, keep]))
         ov = st.mus_overview.select(t)
         if ov.size:
             v = vals[_MUSCLE_FIELDS.index("fiber_velocity_m_s")][:, ov]
             groups = np.stack([group_mean(v, m) for m in _GROUP_MASKS])  # (4, k)
             rec.send_columns(st.path["ov/group_velocity"], indexes=_indexes(t[ov], st.offset_ns),
                              columns=scalar_columns(groups.T))
+
+    def _send_muscles_detail(self, st: _BedState) -> None:
+        if not st.mus_held:
+            return
+        t = np.concatenate([m[0] for m in st.mus_held])
+        vals = np.concatenate([m[1] for m in st.mus_held], axis=2)
+        st.mus_held.clear()
+        rec = self.rec
+        idx = _indexes(t, st.offset_ns)
+        for i, (leaf, _, _) in enumerate(paths.MUSCLE_SERIES):
+            rec.send_columns(st.path["mus/" + leaf], indexes=idx, columns=scalar_columns(vals[i].T))
+        p = vals[_MUSCLE_FIELDS.index("active_power_w")] + vals[_MUSCLE_FIELDS.index("passive_power_w")]
+        gp = np.stack([np.nansum(p[_FLEXOR_MASK], axis=0), np.nansum(p[_EXTENSOR_MASK], axis=0)])
+        rec.send_columns(st.path["mus/group_power_w"], indexes=idx, columns=scalar_columns(gp.T))
+        self.rows_sent += int(t.size)
 
     def _draw_arm(self, bed: str, st: _BedState) -> None:
         if st.last_theta is None:

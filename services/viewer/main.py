@@ -78,6 +78,10 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--arm-rate-hz", type=float, default=2.0, help="3-D arm frames per second (default 2)")
     r.add_argument("--flush-period-s", type=float, default=1.0,
                    help="seconds between sends to Rerun (batches are coalesced; default 1)")
+    r.add_argument("--detail-period-s", type=float, default=1.0,
+                   help="seconds between sends of the bed tabs' series and 3-D arm (default 1)")
+    r.add_argument("--tile-plots", type=int, default=2, choices=(0, 1, 2),
+                   help="plots in each overview tile: 0 numbers only, 1 elbow angle, 2 angle and force (default 2)")
     r.add_argument("--forget-after-s", type=float, default=600.0,
                    help="drop a bed from the dashboard this long after it went offline and silent (default 600)")
     r.add_argument("--blueprint-debounce-s", type=float, default=1.0,
@@ -126,7 +130,7 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         v = getattr(args, name)
         if not 0 <= v <= 65535:
             parser.error(f"--{name.replace('_', '-')} {v} is not a TCP port (0-65535)")
-    for name in ("status_period_s", "forget_after_s", "flush_period_s", "blueprint_debounce_s"):
+    for name in ("status_period_s", "forget_after_s", "flush_period_s", "detail_period_s", "blueprint_debounce_s"):
         if not getattr(args, name) > 0:
             parser.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
     if args.queue_max < 1:
@@ -176,7 +180,9 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
             detail_rate_hz=args.detail_rate_hz,
             arm_rate_hz=args.arm_rate_hz,
             flush_period_s=args.flush_period_s,
+            detail_period_s=args.detail_period_s,
         ),
+        tile_plots=args.tile_plots,
         status_period_s=args.status_period_s,
         forget_after_s=args.forget_after_s,
         blueprint_debounce_s=args.blueprint_debounce_s,

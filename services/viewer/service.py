@@ -137,7 +137,7 @@ class ViewerService:
 
     def work(self) -> None:
         cfg = self.config
-        next_flush = next_eval = next_status = next_tiles = time.monotonic()
+        next_flush = next_detail = next_eval = next_status = next_tiles = time.monotonic()
         while not self.stop.is_set():
             try:
                 item = self._q.get(timeout=0.02)
@@ -155,8 +155,11 @@ class ViewerService:
                     item = None
             now = time.monotonic()
             if now >= next_flush:
-                self.recorder.flush()
+                detail = now >= next_detail
+                self.recorder.flush(detail=detail)
                 next_flush = now + cfg.recorder.flush_period_s
+                if detail:
+                    next_detail = now + cfg.recorder.detail_period_s
             if now >= next_tiles:  # the tiles' numbers and data age move on even when nothing else changes
                 self._dirty_tiles.update(self._shown)
                 self.recorder.log_clock(time.time_ns())
@@ -352,7 +355,8 @@ class ViewerService:
         return tuple((b, self.recorder.mode_name(b)) for b in sorted(self._shown, key=bp.bed_sort_key))
 
     def _blueprint(self) -> Any:
-        return bp.build_blueprint(self.config.ward, [bp.BedView(b, m) for b, m in self._bp_key()])
+        return bp.build_blueprint(self.config.ward, [bp.BedView(b, m) for b, m in self._bp_key()],
+                                  tile_plots=self.config.tile_plots)
 
     def _blueprint_changed(self) -> None:
         if self._blueprint_due is None:
