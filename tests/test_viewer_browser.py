@@ -41,7 +41,7 @@ MIN_SERIES_PIXELS = 150
 class Chromium:
     """Headless Chromium on a DevTools port bound to 127.0.0.1, driven over its websocket."""
 
-    def __init__(self, url: str, width: int = 1400, height: int = 900) -> None:
+    def __init__(self, url: str, width: int = 1400, height: int = 900, extra: tuple[str, ...] = ()) -> None:
         self.profile = tempfile.mkdtemp(prefix="musclemon-chromium-")
         self._stack = ExitStack()
         port = free_port()
@@ -49,7 +49,7 @@ class Chromium:
             [CHROMIUM, "--headless", "--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader",
              "--enable-unsafe-swiftshader", "--disable-background-networking", "--disable-component-update",
              "--disable-sync", "--disable-quic", "--no-first-run", f"--user-data-dir={self.profile}",
-             f"--remote-debugging-port={port}", "--remote-debugging-address=127.0.0.1", url],
+             f"--remote-debugging-port={port}", "--remote-debugging-address=127.0.0.1", *extra, url],
             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
         )
         self.port, self.size = port, (width, height)
@@ -88,14 +88,18 @@ class Chromium:
                     raise RuntimeError(f"DevTools {method}: {msg['error']}")
                 return msg.get("result", {})
 
-    def screenshot(self) -> np.ndarray:
+    def screenshot(self, clip: tuple[int, int, int, int] | None = None) -> np.ndarray:
+        """The page as RGB pixels; ``clip`` (x, y, width, height) takes only that part (cheaper to encode)."""
         from PIL import Image
 
+        params: dict = {"format": "png"}
+        if clip is not None:
+            params["clip"] = dict(zip(("x", "y", "width", "height"), clip, strict=True), scale=1)
         try:
-            shot = self.call("Page.captureScreenshot", format="png")
+            shot = self.call("Page.captureScreenshot", **params)
         except (RuntimeError, OSError):  # the target was swapped: attach to the new one, once
             self._attach()
-            shot = self.call("Page.captureScreenshot", format="png")
+            shot = self.call("Page.captureScreenshot", **params)
         data = base64.b64decode(shot["data"])
         return np.asarray(Image.open(io.BytesIO(data)).convert("RGB"))
 
@@ -447,8 +451,8 @@ def _chromium_cpu_by_type(pgid: int) -> dict[str, float]:
         try:
             with open(f"/proc/{pid}/stat") as f:
                 fields = f.read().rsplit(")", 1)[1].split()
-            with open(f"/proc/{pid}/cmdline", "rb") as f:
-                args = f.read().split(b"\0")
+            with open(f"/proc/{pid}/cmdline", "rb") as f:  # Chromium rewrites it as one line with spaces
+                args = f.read().replace(b"\0", b" ").split()
         except OSError:
             continue
         if int(fields[2]) == pgid:  # fields after "comm": state ppid pgrp ... utime(11) stime(12)
@@ -488,6 +492,21 @@ def clock_shown(img: np.ndarray, min_pixels: int = 200) -> int | None:
     return int(values[best]) if counts[best] >= min_pixels else None
 
 
+def clock_box(img: np.ndarray, margin: int = 24) -> tuple[int, int, int, int] | None:
+    """(x, y, width, height) around the clock code's pixels in a screenshot, for clipped screenshots."""
+    from musclemon.viewer import tiles
+
+    px = img.astype(int)
+    mask = (np.abs(px[..., 2] - tiles.CLOCK_BLUE) <= 4) & np.all(np.abs((px[..., :2] - 16 + 16) % 32 - 16) <= 4,
+                                                                  axis=-1)
+    ys, xs = np.nonzero(mask)
+    if len(xs) < 200:
+        return None
+    x0, y0 = max(0, int(xs.min()) - margin), max(0, int(ys.min()) - margin)
+    x1, y1 = min(img.shape[1], int(xs.max()) + margin), min(img.shape[0], int(ys.max()) + margin)
+    return x0, y0, x1 - x0, y1 - y0
+
+
 def measure_lag(service, bus_args, peer_factory, tmp_path, *, beds: int, duration_s: float,
                 width: int = 1600, height: int = 1000, viewer_args: tuple[str, ...] = (),
                 catch_up_s: float = 90.0) -> dict[str, float]:
@@ -506,13 +525,18 @@ def measure_lag(service, bus_args, peer_factory, tmp_path, *, beds: int, duratio
     ward = _Ward(pub, [str(i) for i in range(1, beds + 1)], backlog_s=0.0)
     browser = None
     lags: list[float] = []
+    box: list[tuple[int, int, int, int]] = []  # the clock's part of the page, once found
     try:
         browser = Chromium(url, width=width, height=height)
 
         def clock():
-            img = browser.screenshot()
+            # Only the clock's part once it is found: a full screenshot costs the page a frame's encoding.
+            img = browser.screenshot(box[0] if box else None)
+            if not box and (found := clock_box(img)) is not None:
+                box.append(found)
             shown = clock_shown(img)
             if shown is None:
+                box.clear()  # the layout moved: find the clock again
                 return None
             raw = (int(time.time()) - shown) % tiles.CLOCK_PERIOD_S
             # Unwrapped against the previous sample (the lag moves far less than 32 s between screenshots);
@@ -552,7 +576,7 @@ def measure_lag(service, bus_args, peer_factory, tmp_path, *, beds: int, duratio
         cpu = sum(by_type.values()) - cpu0
         elapsed = time.monotonic() - t0
         split = {k: round((v - by_type0.get(k, 0.0)) / elapsed, 2) for k, v in by_type.items()}
-        _keep(img, tmp_path, f"ward_{beds}_beds.png")
+        _keep(browser.screenshot(), tmp_path, f"ward_{beds}_beds.png")
     finally:
         ward.close()
         if browser is not None:

@@ -76,6 +76,7 @@ class _BedState:
     mus: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)  # (t_ns, (fields, 7, n))
     kin_held: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = field(default_factory=list)  # detail, not yet sent
     mus_held: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    velocity_held: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)  # (t_ns, (k, 4) groups)
     kin_detail: Decimator = field(default_factory=lambda: Decimator(0))
     mus_detail: Decimator = field(default_factory=lambda: Decimator(0))
     kin_overview: Decimator = field(default_factory=lambda: Decimator(0))
@@ -476,18 +477,21 @@ class WardRecorder:
         t = np.concatenate([m[0] for m in st.mus])
         vals = np.concatenate([m[1] for m in st.mus], axis=2)  # (fields, 7, n)
         st.mus.clear()
-        rec = self.rec
         keep = st.mus_detail.select(t)
         if keep.size:
             st.mus_held.append((t[keep], vals[:, :, keep]))
         ov = st.mus_overview.select(t)
-        if ov.size:
+        if ov.size:  # shown on no tile: sent with the detail series
             v = vals[_MUSCLE_FIELDS.index("fiber_velocity_m_s")][:, ov]
-            groups = np.stack([group_mean(v, m) for m in _GROUP_MASKS])  # (4, k)
-            rec.send_columns(st.path["ov/group_velocity"], indexes=_indexes(t[ov], st.offset_ns),
-                             columns=scalar_columns(groups.T))
+            st.velocity_held.append((t[ov], np.stack([group_mean(v, m) for m in _GROUP_MASKS]).T))
 
     def _send_muscles_detail(self, st: _BedState) -> None:
+        if st.velocity_held:
+            t = np.concatenate([v[0] for v in st.velocity_held])
+            groups = np.concatenate([v[1] for v in st.velocity_held])
+            st.velocity_held.clear()
+            self.rec.send_columns(st.path["ov/group_velocity"], indexes=_indexes(t, st.offset_ns),
+                                  columns=scalar_columns(groups))
         if not st.mus_held:
             return
         t = np.concatenate([m[0] for m in st.mus_held])
