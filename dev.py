@@ -5,7 +5,8 @@
     python3.11 dev.py test [pytest options]   # lint and the whole test suite
 
 Both create ``.venv`` and install the project into it on first use; later runs skip the install
-unless pyproject.toml changed, so they are fast and idempotent.
+unless a pyproject.toml changed, so they are fast and idempotent. Every folder of the repository that
+is a distribution (shared/, services/*/, bench/) is installed editable, by path, in one pip call.
 """
 
 from __future__ import annotations
@@ -20,6 +21,9 @@ ROOT = Path(__file__).resolve().parent
 VENV = ROOT / ".venv"
 BIN = VENV / "bin"
 STAMP = VENV / ".installed"
+DISTRIBUTIONS = ("shared", "services/acquisition", "services/estimator", "services/logger", "services/viewer",
+                 "services/replay", "bench")
+"""The folders with a pyproject.toml of their own; the root one ties them together (tests/test_packaging.py)."""
 
 
 def _run(*cmd: str | Path) -> int:
@@ -33,13 +37,20 @@ def ensure_env() -> None:
         print("dev.py: creating .venv", flush=True)
         venv.EnvBuilder(with_pip=True).create(VENV)
     pyproject = ROOT / "pyproject.toml"
-    if STAMP.exists() and STAMP.stat().st_mtime >= pyproject.stat().st_mtime:
+    newest = max((ROOT / d / "pyproject.toml").stat().st_mtime for d in (".", *DISTRIBUTIONS))
+    if STAMP.exists() and STAMP.stat().st_mtime >= newest:
         return
     print("dev.py: installing musclemon and its test tools into .venv", flush=True)
     if _run(BIN / "python", "-m", "pip", "install", "--quiet", "--upgrade", "pip") != 0:
         raise SystemExit("dev.py: could not upgrade pip in .venv")
-    if _run(BIN / "python", "-m", "pip", "install", "--quiet", "-e", ".[test]") != 0:
-        raise SystemExit("dev.py: pip install -e '.[test]' failed (see above)")
+    editable = [arg for d in DISTRIBUTIONS for arg in ("-e", f"./{d}")]
+    # The root project only ties the folders together: its test tools are installed, not the project
+    # itself (it has no code, and an editable install of it would need setuptools' import hook).
+    import tomllib  # here: an older python3 running this file gets the version message above
+
+    test_tools = tomllib.loads(pyproject.read_text(encoding="utf-8"))["project"]["optional-dependencies"]["test"]
+    if _run(BIN / "python", "-m", "pip", "install", "--quiet", *editable, *test_tools) != 0:
+        raise SystemExit("dev.py: pip install of the repository's distributions failed (see above)")
     STAMP.touch()
 
 

@@ -171,7 +171,7 @@ def test_plausible_edges_are_accepted() -> None:
 
 
 def test_setup_check_refuses_metres_in_a_millimetre_field(tmp_path: Path, capsys) -> None:
-    from musclemon.tools import setup_cli
+    from musclemon.operations import setup_cli
 
     bad = tmp_path / "metres.toml"
     bad.write_text(_with(MINIMAL, "S1_mm = 1080", "S1_mm = 1.080"), encoding="utf-8")

@@ -12,7 +12,7 @@ import pytest
 from musclemon.bedsetup import load_setup
 from musclemon.ejaem.loadcell import calibrate_loadcell, find_plateaus, noise_sigma_counts, retare, tare
 from musclemon.errors import CalibrationError
-from musclemon.tools import calibrate
+from musclemon.operations import calibrate
 
 from conftest import wait_for
 

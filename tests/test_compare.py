@@ -9,7 +9,7 @@ from musclemon import keys
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.recording import RecordingWriter
-from musclemon.tools import compare as cmp
+from musclemon.research import compare as cmp
 from tests.test_logger import WARD, raw_msg
 
 KIN = keys.kinematics_key(WARD, "3")

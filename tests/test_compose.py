@@ -20,8 +20,8 @@ from _compose_plan import COMPOSE_DIR, REPO, load_compose, musclemon_invocations
 from _netns import Ward, netns_available, wait_until
 
 from musclemon import cli, keys
+from musclemon.operations import pki, ward_config
 from musclemon.recording.reader import read_messages
-from musclemon.tools import pki, ward_config
 
 from conftest import free_port
 

@@ -212,8 +212,8 @@ def setup_names() -> tuple[str, ...]:
 
 
 def test_read_cues_pairs_raise_and_clear_in_a_real_file_and_the_section_lists_them(tmp_path) -> None:
+    from musclemon.clinic.report_cues import cues_section
     from musclemon.recording import RecordingWriter, read_cues
-    from musclemon.tools.report_cues import cues_section
 
     tr = CueTracker(Prescription(velocity_loss_stop_pct=20.0, repetitions_per_set=2))
     events = tr.update([_rep(0), _rep(1, loss=22.0)]) + tr.update([_set(2, closed_s=33.0)])

@@ -75,8 +75,8 @@ def test_demo_beds_have_distinct_prescriptions_and_show_a_cue_in_the_first_minut
     from musclemon.bedsetup import load_setup
     from musclemon.messages import musclemon_pb2 as pb
     from musclemon.model.chain import BedChain
+    from musclemon.operations.demo import ROLES, role_of, write_setup
     from musclemon.simulate.patient import simulate_trial
-    from musclemon.tools.demo import ROLES, role_of, write_setup
 
     prescriptions = []
     for i in range(len(ROLES)):

@@ -6,7 +6,8 @@ from pathlib import Path
 
 import pytest
 
-from musclemon.tools import bench, bench_ejaem
+from musclemon.bench import cli as bench
+from musclemon.bench import ejaem as bench_ejaem
 
 EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "bed.toml"
 

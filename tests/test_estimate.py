@@ -14,7 +14,7 @@ from _muscle_fixtures import NAMES, cosine_trial
 
 from musclemon.bedsetup import load_setup
 from musclemon.messages import musclemon_pb2 as pb
-from musclemon.tools import estimate
+from musclemon.research import estimate
 
 from conftest import EXAMPLE_SETUP, musclemon_cmd
 

@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from musclemon.tools import bench_estimator
+from musclemon.bench import estimator as bench_estimator
 
 
 @pytest.mark.slow

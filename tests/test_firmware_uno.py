@@ -3,7 +3,7 @@ flashes, on an emulated ATmega328P (simavr) with a modelled HX711 and UART0 on a
 
 Every assertion compares the firmware's output with what the modelled HX711 handed it, conversion
 by conversion (:attr:`EmulatedUno.read_counts`), or with the Python side of the protocol. Skipped,
-naming the Debian packages, on a machine without the toolchain (tools/ensure_test_deps.py installs
+naming the Debian packages, on a machine without the toolchain (scripts/ensure_test_deps.py installs
 them when it can). tests/test_firmware.py stays the fast unit test of the framing.
 """
 
@@ -462,7 +462,7 @@ def test_acquisition_asks_for_its_rate_again_after_the_device_resets(uno, servic
 
 @pytest.mark.slow
 def test_soak_short_version(built) -> None:
-    from musclemon.tools.bench_uno import run_soak, soak_ok
+    from musclemon.bench.uno import run_soak, soak_ok
 
     r = run_soak(8.0)
     assert soak_ok(r), r

@@ -18,8 +18,10 @@ def _commands() -> list[list[str]]:
 
 
 def _parser(name: str):
+    from musclemon.clinic import report
     from musclemon.logger.main import build_parser as logger_parser
-    from musclemon.tools import compare, mcap_cli, replay, report
+    from musclemon.replay import main as replay
+    from musclemon.research import compare, mcap_cli
 
     return {
         "logger": logger_parser,

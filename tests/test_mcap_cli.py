@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from musclemon.recording import METADATA_NAME, RecordingWriter, read_messages, scan
-from musclemon.tools import mcap_cli
+from musclemon.research import mcap_cli
 from tests.test_recording import RAW, write_raw
 
 

@@ -251,7 +251,7 @@ def test_generated_code_is_up_to_date(tmp_path: Path) -> None:
     gen_messages.generate(tmp_path)
     for name in ("musclemon_pb2.py", "musclemon_pb2.pyi"):
         assert filecmp.cmp(tmp_path / name, REPO / "shared" / "messages" / name, shallow=False), (
-            f"{name} is stale: run .venv/bin/python tools/gen_messages.py"
+            f"{name} is stale: run .venv/bin/python scripts/gen_messages.py"
         )
 
 

@@ -10,7 +10,7 @@ import pytest
 
 from musclemon.bedsetup import load_setup
 from musclemon.model.patient_model import MUSCLES, build_patient_model
-from musclemon.tools import model_cli
+from musclemon.research import model_cli
 from tests.conftest import EXAMPLE_SETUP
 
 

@@ -3,7 +3,7 @@ forearm rotation the setup allows, flexors flex and extensors extend, and the bi
 held against a published curve.
 
 The sweep is the exact obstacle-set geometry on the Ψ4 table's own 0.25° grid, at every 5° of forearm
-rotation from 90° pronation to 90° supination (``patient.forearm_rotation_deg``, shared/bedsetup.py), and
+rotation from 90° pronation to 90° supination (``patient.forearm_rotation_deg``, shared/musclemon/bedsetup.py), and
 the Ψ4 tables themselves at the knots and interval midpoints of that grid.
 """
 

@@ -10,7 +10,7 @@ import pytest
 
 from musclemon.bedsetup import Prescription, parse_setup
 from musclemon.errors import SetupError
-from musclemon.tools import setup_cli
+from musclemon.operations import setup_cli
 
 from conftest import EXAMPLE_SETUP
 

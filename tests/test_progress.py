@@ -9,7 +9,7 @@ import re
 import pytest
 from _patient_sessions import FATIGUE_PCT, NAME, OTHER, PATIENT, PEAK_OMEGA_DEG_S, REPS_PER_SET, SETS
 
-from musclemon.tools import progress
+from musclemon.clinic import progress
 
 
 def _rows(path) -> list[dict[str, str]]:

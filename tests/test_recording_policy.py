@@ -18,6 +18,7 @@ from pathlib import Path
 import pytest
 
 from musclemon import keys
+from musclemon.clinic import report
 from musclemon.errors import RecordingError
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
@@ -35,8 +36,7 @@ from musclemon.recording.policy import (
     records_key,
 )
 from musclemon.recording.reader import scan
-from musclemon.tools import compare as cmp
-from musclemon.tools import report
+from musclemon.research import compare as cmp
 from tests.conftest import musclemon_cmd, wait_for
 from tests.test_logger import WARD, StatusWatch, adv_publisher, setup_msg, start_logger
 from tests.test_replay_regression import (
@@ -359,7 +359,7 @@ def test_each_bed_is_re_estimated_from_its_own_setup_record(tmp_path) -> None:
 
 def test_bench_bytes_per_bed_hour_puts_the_default_under_30_mb(tmp_path) -> None:
     """The bench's bed-hour, shortened: the default policy within the issue's 30 MB, `full` as before."""
-    from musclemon.tools.bench_logger import bench_bytes_per_bed_hour
+    from musclemon.bench.logger import bench_bytes_per_bed_hour
 
     got = bench_bytes_per_bed_hour(30.0, tmp_path)
     assert set(got) == {"full", "float32", "decimated", "decimated+float32", "recompute"}
@@ -378,11 +378,11 @@ def test_the_report_of_a_recompute_file_has_the_numbers_of_the_full_file(tmp_pat
         pytest.skip(why)
     import numpy as np
 
+    from musclemon.clinic.session_data import MUSCLE_FIELDS
     from musclemon.data import default_setup_path
     from musclemon.estimator.simulated_session import BedSession, record_session
     from musclemon.recording.policy import policy_metadata
     from musclemon.simulate.patient import ExercisePlan
-    from musclemon.tools.session_data import MUSCLE_FIELDS
 
     plan = ExercisePlan(reps_per_set=3, rest_between_sets_s=11.0, sets=1)
     bed = BedSession("2", default_setup_path().read_text(), plan, seed=3, duration_s=40.0)

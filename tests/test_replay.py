@@ -14,7 +14,7 @@ from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.recording import RecordingWriter, read_messages
 from musclemon.recording.reader import message_class_for
-from musclemon.tools import replay as rp
+from musclemon.replay import main as rp
 from tests.conftest import wait_for
 from tests.test_logger import WARD, other_msgs, raw_msg, setup_msg
 

@@ -16,7 +16,7 @@ from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.recording import read_messages
 from musclemon.recording.naming import recordings_of
-from musclemon.tools import compare as cmp
+from musclemon.research import compare as cmp
 from tests.conftest import musclemon_cmd, wait_for
 from tests.test_logger import WARD, StatusWatch, adv_publisher, setup_msg, start_logger, wait_subscribed
 
@@ -235,7 +235,7 @@ def test_replayed_raw_stream_gives_the_same_estimates(service, bus_args, peer_fa
     assert c.equal and all(t.count_a > 0 for t in c.topics)
     assert all(t.provenance_differences.get("mode", 0) == t.count_a for t in c.topics), "B is marked REPLAY"
     # the physiotherapist's report reads the real estimator's output
-    from musclemon.tools import report
+    from musclemon.clinic import report
 
     html_path = tmp_path / "report.html"
     assert report.main([str(file_a), "--out", str(html_path)]) == 0

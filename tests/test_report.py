@@ -14,10 +14,10 @@ import numpy as np
 import pytest
 
 from musclemon import keys
+from musclemon.clinic import report
 from musclemon.messages import batches, codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.recording import METADATA_NAME, RecordingWriter
-from musclemon.tools import report
 from tests.test_logger import WARD
 
 BED = "3"
@@ -226,7 +226,7 @@ def test_report_for_a_person_numbers_from_1_marks_incomplete_sets_and_defines_ev
 ) -> None:
     from _patient_sessions import NAME, PATIENT
 
-    from musclemon.tools.training import GLOSSARY
+    from musclemon.clinic.training import GLOSSARY
 
     out = tmp_path / "r.html"
     assert report.main([str(patient_sessions.files[4]), "--out", str(out), "--tz", "UTC"]) == 0
@@ -266,7 +266,7 @@ def _screenshot(html_path: Path, png: Path, width: int, height: int) -> np.ndarr
 
     exe = _chromium()
     if exe is None:
-        pytest.skip("chromium is not installed (tools/ensure_test_deps.py installs it during `make test`)")
+        pytest.skip("chromium is not installed (scripts/ensure_test_deps.py installs it during `make test`)")
     cmd = [
         exe,
         "--headless",
@@ -320,8 +320,8 @@ def test_report_renders_in_headless_chromium(tmp_path) -> None:
 def test_report_and_progress_pages_plot_the_patient_in_chromium(patient_sessions, tmp_path) -> None:
     from _patient_sessions import PATIENT
 
-    from musclemon.tools import progress
-    from musclemon.tools.report_sections import INCOMPLETE_SHADE
+    from musclemon.clinic import progress
+    from musclemon.clinic.report_sections import INCOMPLETE_SHADE
 
     rep = tmp_path / "report.html"
     assert report.main([str(patient_sessions.files[4]), "--out", str(rep), "--tz", "UTC"]) == 0
@@ -357,7 +357,7 @@ def test_report_and_progress_pages_plot_the_patient_in_chromium(patient_sessions
 
 
 def test_the_therapist_guide_explains_every_glossary_entry() -> None:
-    from musclemon.tools.training import GLOSSARY
+    from musclemon.clinic.training import GLOSSARY
 
     guide = (Path(__file__).resolve().parent.parent / "docs" / "therapist-guide.md").read_text().lower()
     missing = [t for t in GLOSSARY if f"**{t.lower()}**" not in guide]
@@ -368,7 +368,8 @@ def test_the_therapist_guide_explains_every_glossary_entry() -> None:
 
 @pytest.mark.slow
 def test_bench_report_times_a_small_session(capsys) -> None:
-    from musclemon.tools import bench, bench_report
+    from musclemon.bench import cli as bench
+    from musclemon.bench import report as bench_report
 
     assert "report" in bench.BENCHES
     assert bench_report.main(["--runs", "1", "--size", "1x40", "--policies", "recompute"]) == 0

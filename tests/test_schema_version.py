@@ -15,10 +15,12 @@ from mcap.writer import Writer
 from mcap_protobuf.schema import build_file_descriptor_set
 
 from musclemon import keys
+from musclemon.clinic import report
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.recording.reader import SchemaVersionError, read_messages, scan
-from musclemon.tools import compare, replay, report
+from musclemon.replay import main as replay
+from musclemon.research import compare
 from tests.test_recording import raw_batch
 
 RAW = keys.raw_key("w1", "3")

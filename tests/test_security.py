@@ -18,7 +18,7 @@ import pytest
 import zenoh
 
 from musclemon import keys
-from musclemon.tools import pki, ward_config
+from musclemon.operations import pki, ward_config
 
 from conftest import free_port, wait_for
 
@@ -450,7 +450,7 @@ def test_musclemon_router_serves_the_secured_ward(ward_dir, service):
 
 
 def test_the_router_warns_of_clear_text_off_loopback():
-    from musclemon.tools.router import security_summary
+    from musclemon.operations.router import security_summary
 
     plain = zenoh.Config.from_file(str(Path(__file__).parent.parent / "compose" / "router.json5"))
     text, clear = security_summary(plain)

@@ -9,7 +9,7 @@ import sys
 
 import pytest
 
-from musclemon.tools import bench_ward
+from musclemon.bench import ward as bench_ward
 
 
 @pytest.mark.slow
@@ -18,7 +18,7 @@ def test_a_short_secured_load_run_loses_nothing():
         [
             sys.executable,
             "-m",
-            "musclemon.tools.bench_ward",
+            "musclemon.bench.ward",
             "--beds",
             "3",
             "--seconds",

@@ -12,7 +12,7 @@ from test_security import REFUSE_TIMEOUT_MS, Recorder, _get_until_reply, _wait_s
 
 from musclemon import keys
 from musclemon.errors import ConfigError
-from musclemon.tools import pki
+from musclemon.operations import pki
 
 from conftest import free_port, wait_for
 

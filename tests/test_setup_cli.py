@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 from musclemon.bedsetup import load_setup
-from musclemon.tools import setup_cli
+from musclemon.operations import setup_cli
 from tests import test_acquisition_service as _svc
 from tests.conftest import EXAMPLE_SETUP, free_port, musclemon_cmd, wait_for
 

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from musclemon.bedsetup import load_setup
+from musclemon.research import simulate
 from musclemon.simulate.patient import ExercisePlan, simulate_trial
-from musclemon.tools import simulate
 
 from conftest import musclemon_cmd
 

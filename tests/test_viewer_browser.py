@@ -25,10 +25,10 @@ import numpy as np
 import pytest
 
 from musclemon import keys
+from musclemon.bench import synthetic_ward as syn
 from musclemon.contract import topic_for_key
 from musclemon.messages import codec
 from musclemon.viewer import paths
-from musclemon.viewer import synthetic as syn
 
 from conftest import free_port, wait_for
 
@@ -123,7 +123,7 @@ def colour_pixels(img: np.ndarray, rgb: tuple[int, int, int], tol: int = 12) -> 
 
 @pytest.mark.slow
 @pytest.mark.browser
-@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (tools/ensure_test_deps.py installs it)")
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (scripts/ensure_test_deps.py installs it)")
 def test_browser_shows_the_ward_with_plotted_data(service, bus_args, peer_factory, tmp_path):
     viewer = service("viewer", "--ward", WARD, "--serve-web", "--bind", "127.0.0.1", "--web-port", "0",
                      "--grpc-port", "0", "--blueprint-debounce-s", "0.1", *bus_args)
@@ -309,8 +309,8 @@ def read_tile_numbers(img: np.ndarray) -> tuple[dict[str, str], str]:
 
 @pytest.mark.slow
 @pytest.mark.browser
-@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (tools/ensure_test_deps.py installs it)")
-@pytest.mark.skipif(TESSERACT is None, reason="tesseract is not installed (tools/ensure_test_deps.py installs it)")
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (scripts/ensure_test_deps.py installs it)")
+@pytest.mark.skipif(TESSERACT is None, reason="tesseract is not installed (scripts/ensure_test_deps.py installs it)")
 def test_browser_tiles_show_alarm_colour_and_the_last_values(service, bus_args, peer_factory, tmp_path):
     """Bed 1 (left tile) holds a steady angle and force, bed 2 (right tile) loads a muscle near its maximum:
     a HIGH alarm.
@@ -388,7 +388,7 @@ def test_browser_tiles_show_alarm_colour_and_the_last_values(service, bus_args, 
 
 @pytest.mark.slow
 @pytest.mark.browser
-@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (tools/ensure_test_deps.py installs it)")
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (scripts/ensure_test_deps.py installs it)")
 def test_browser_draws_a_standing_set_end_cue_in_its_own_colour(service, bus_args, peer_factory, tmp_path):
     """Bed 2 (right tile) has a standing velocity-loss cue (docs/adr/0094-set-end-cues.md), bed 1 (left) none:
     the web viewer must draw bed 2's state strip in the cue's teal and bed 1's green (pixels, not words)."""
@@ -594,7 +594,7 @@ LAG_BEDS = int(os.environ.get("MUSCLEMON_LAG_BEDS", "1"))
 
 @pytest.mark.slow
 @pytest.mark.browser
-@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (tools/ensure_test_deps.py installs it)")
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (scripts/ensure_test_deps.py installs it)")
 @pytest.mark.xfail(strict=False, reason="software rendering on this shared 2-vCPU machine holds one bed at best, "
                    "not reliably (docs/benchmarks.md, 'Viewer in the browser'); the figures are in the message")
 def test_browser_overview_keeps_up_briefly(service, bus_args, peer_factory, tmp_path):
@@ -606,7 +606,7 @@ def test_browser_overview_keeps_up_briefly(service, bus_args, peer_factory, tmp_
 
 @pytest.mark.slow
 @pytest.mark.browser
-@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (tools/ensure_test_deps.py installs it)")
+@pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (scripts/ensure_test_deps.py installs it)")
 @pytest.mark.skipif(not os.environ.get("MUSCLEMON_LONG_BROWSER"),
                     reason="2 minutes of Chromium: run with MUSCLEMON_LONG_BROWSER=1 (docs/benchmarks.md)")
 def test_browser_overview_keeps_up_for_two_minutes(service, bus_args, peer_factory, tmp_path):

@@ -1,7 +1,7 @@
 """The viewer end to end, in-process, over real zenoh sessions: what it writes into a saved .rrd.
 
 Messages are published by real peers (the estimator and acquisition are stood in for with
-musclemon.viewer.synthetic); the viewer runs ``run(config, stop)`` with ``--save``; the recording is
+musclemon.bench.synthetic_ward); the viewer runs ``run(config, stop)`` with ``--save``; the recording is
 read back with ``rerun.chunk.RrdReader`` after the viewer has disconnected.
 """
 
@@ -15,13 +15,13 @@ import numpy as np
 import pytest
 
 from musclemon import keys
+from musclemon.bench import synthetic_ward as syn
 from musclemon.contract import decode_for_key, topic_for_key
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.messages.batches import muscle_series
 from musclemon.viewer import main as viewer_main
 from musclemon.viewer import paths
-from musclemon.viewer import synthetic as syn
 
 from conftest import wait_for
 

@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
+from musclemon.bench import synthetic_ward as syn
 from musclemon.errors import InvalidIdError
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.viewer import blueprint as bp
 from musclemon.viewer import paths
-from musclemon.viewer import synthetic as syn
 from musclemon.viewer.alarms import AlarmMonitor, AlarmSettings, Priority, is_serial_fault_counter
 from musclemon.viewer.arm import ArmDrawer, activation_colors
 from musclemon.viewer.downsample import Decimator
@@ -388,7 +388,7 @@ def test_odd_batches_never_stop_the_viewer(tmp_path, monkeypatch):
     import rerun as rr
 
     from musclemon import keys
-    from musclemon.viewer import synthetic as syn
+    from musclemon.bench import synthetic_ward as syn
     from musclemon.viewer.config import ViewerConfig
     from musclemon.viewer.service import ViewerService
 

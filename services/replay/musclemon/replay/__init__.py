@@ -1,0 +1,2 @@
+"""The replay service: publishes recorded MCAP files into the bus again, on their recorded schedule.
+"""

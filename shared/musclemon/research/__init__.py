@@ -1,0 +1,3 @@
+"""Commands for researchers: offline estimation, simulated trials, the model's curves, comparison and
+inspection of recordings.
+"""

@@ -1,1 +1,0 @@
-"""The command-line tools beside the services (setup, calibrate, simulate, model, estimate, replay, ...)."""
