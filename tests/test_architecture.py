@@ -11,7 +11,7 @@ from pathlib import Path
 import pytest
 
 REPO = Path(__file__).resolve().parent.parent
-SERVICES = ("acquisition", "estimator", "logger", "viewer")
+SERVICES = ("acquisition", "estimator", "logger", "viewer", "replay")
 
 
 def _imports(path: Path) -> set[str]:
@@ -43,7 +43,7 @@ def test_services_never_import_one_another(service: str) -> None:
 
 def test_shared_code_never_imports_a_service() -> None:
     for path in _py_files(REPO / "shared"):
-        if path.name == "cli.py" and path.parent.name == "shared":
+        if path.relative_to(REPO).as_posix() == "shared/musclemon/cli.py":
             continue  # the dispatcher names service modules as strings and imports the chosen one at call time
         for mod in _imports(path):
             for svc in SERVICES:
@@ -53,8 +53,6 @@ def test_shared_code_never_imports_a_service() -> None:
 
 
 def test_bed_host_loads_no_model_solver_or_viewer() -> None:
-    if not (REPO / "services" / "acquisition" / "main.py").exists():
-        pytest.skip("acquisition service not built yet")
     code = (
         "import sys, musclemon.acquisition.main as m\n"
         "m.build_parser()\n"
@@ -70,7 +68,7 @@ def test_only_the_keys_module_spells_keys() -> None:
     offenders = []
     for root in (REPO / "shared", REPO / "services"):
         for path in _py_files(root):
-            if path.name == "keys.py" and path.parent.name == "shared":
+            if path.relative_to(REPO).as_posix() == "shared/musclemon/keys.py":
                 continue
             tree = ast.parse(path.read_text(encoding="utf-8"))
             for node in ast.walk(tree):
