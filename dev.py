@@ -64,7 +64,7 @@ def main(argv: list[str]) -> int:
         return 0
     if what == "demo":
         os.execv(str(BIN / "musclemon"), [str(BIN / "musclemon"), "demo", *rest])
-    rc = _run(BIN / "python", ROOT / "tools" / "ensure_test_deps.py")
+    rc = _run(BIN / "python", ROOT / "scripts" / "ensure_test_deps.py")
     rc = rc or _run(BIN / "ruff", "check", ".")
     if rc:
         return rc

@@ -8,10 +8,11 @@ ENV PYTHONUNBUFFERED=1 \
     PIP_DISABLE_PIP_VERSION_CHECK=1
 
 WORKDIR /src
-COPY pyproject.toml README.md ./
 COPY shared ./shared
 COPY services ./services
-RUN pip install . && rm -rf /src
+# One image for every service of the compose file: each folder is its own distribution (docs/adr/0100).
+RUN pip install "./shared[operations]" ./services/acquisition ./services/estimator ./services/logger \
+        ./services/viewer ./services/replay && rm -rf /src
 
 # The example setup each simulated bed starts from (a real bed host keeps its own, measured one).
 COPY examples/bed.toml /usr/share/musclemon/bed.toml

@@ -121,7 +121,11 @@ def test_the_committed_router_configs_are_what_pki_makes(name, tmp_path, capsys)
 def test_the_dockerfile_installs_the_project_on_python_3_11_slim():
     text = (COMPOSE_DIR / "Dockerfile").read_text()
     assert re.search(r"^FROM python:3\.11-slim$", text, re.M)
-    assert "pip install ." in text
+    installed = re.search(r"^RUN pip install (.+?) &&", text.replace("\\\n", " "), re.M)
+    assert installed, "the image installs the services' folders"
+    folders = {w.strip('"').split("[")[0].removeprefix("./") for w in installed.group(1).split()}
+    assert folders == {"shared", "services/acquisition", "services/estimator", "services/logger", "services/viewer",
+                       "services/replay"}, folders
     for src in re.findall(r"^COPY (\S+)", text, re.M):
         assert (REPO / src).exists(), f"Dockerfile copies {src}, which the repository does not have"
     assert re.search(r"^USER musclemon$", text, re.M), "services must not run as root in the image"

@@ -13,7 +13,7 @@ import pytest
 from musclemon import serial_protocol as sp
 from tests.conftest import REPO
 
-FIRMWARE = REPO / "services" / "acquisition" / "firmware"
+FIRMWARE = REPO / "services" / "acquisition" / "musclemon" / "acquisition" / "firmware"
 HOST = FIRMWARE / "host"
 
 

@@ -243,7 +243,7 @@ def test_schemas_are_valid_file_descriptor_sets() -> None:
 
 def test_generated_code_is_up_to_date(tmp_path: Path) -> None:
     pytest.importorskip("grpc_tools")
-    sys.path.insert(0, str(REPO / "tools"))
+    sys.path.insert(0, str(REPO / "scripts"))
     try:
         import gen_messages
     finally:
