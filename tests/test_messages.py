@@ -250,7 +250,7 @@ def test_generated_code_is_up_to_date(tmp_path: Path) -> None:
         sys.path.pop(0)
     gen_messages.generate(tmp_path)
     for name in ("musclemon_pb2.py", "musclemon_pb2.pyi"):
-        assert filecmp.cmp(tmp_path / name, REPO / "shared" / "messages" / name, shallow=False), (
+        assert filecmp.cmp(tmp_path / name, REPO / "shared" / "musclemon" / "messages" / name, shallow=False), (
             f"{name} is stale: run .venv/bin/python scripts/gen_messages.py"
         )
 
