@@ -365,3 +365,27 @@ def test_a_standing_cue_is_on_the_tile_in_words_and_colour_until_it_is_cleared(v
     assert rgb[-3:] == [ok, cue, ok] and set(rgb[:-3]) <= {waiting}, (
         f"the state strip: (no data yet,) ok, then the cue's teal while it stands, then ok again: {rgb}"
     )
+
+
+def test_a_station_opened_late_shows_the_cue_that_stands(viewer_factory, peer_factory, tmp_path):
+    """The cue was raised before the viewer started: the estimator's publisher cache hands it over, so the
+    tile heads with it as soon as the bed's data arrives (issue 20: the station shows the cue while it stands)."""
+    from musclemon.estimator.publishing import declare_publisher
+
+    pub = peer_factory()
+    cue_pub = declare_publisher(pub, keys.cue_key(WARD, "6"), cache_messages=16)  # as the estimator declares it
+    cue_pub.put(codec.encode(_cue(active=True, batch_seq=0)))
+    rrd = tmp_path / "late.rrd"
+    v = viewer_factory("--save", str(rrd), "--no-data-s", "30", "--estimator-grace-s", "30")
+    watch = StatusWatch(pub)
+    watch.wait_connected()
+    for sent in range(3):
+        k = syn.kinematics(WARD, "6", seq0=sent * 10, n=10, t0_ns=time.time_ns(), batch_seq=sent)
+        _put(pub, keys.kinematics_key(WARD, "6"), k)
+        n_status = watch.n_status
+        wait_for(lambda n=n_status: watch.n_status >= n + 3, 10, what="the viewer's tiles evaluated after the data")
+    assert v.close() == 0
+    cue_pub.undeclare()
+    texts = [s[0] for s in column(read_rrd(rrd)[paths.status_path(WARD, "6")], "TextDocument:text")]
+    cue_words = "END THE SET: velocity loss 23.4 % reached the stop at 20 % (set 2, repetition 4)"
+    assert texts and texts[-1].startswith(f"**{cue_words}**"), f"the late station shows the standing cue: {texts}"

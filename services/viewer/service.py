@@ -84,9 +84,17 @@ class ViewerService:
 
     def declare(self, stack: ExitStack) -> None:
         w, s = self.config.ward, self.session
-        streams = (keys.Stream.KINEMATICS, keys.Stream.MUSCLES, keys.Stream.SUMMARY, keys.Stream.SETUP, keys.Stream.CUE)
+        streams = (keys.Stream.KINEMATICS, keys.Stream.MUSCLES, keys.Stream.SUMMARY, keys.Stream.SETUP)
         for stream in streams:
             stack.enter_context(s.declare_subscriber(keys.stream_expr(w, stream), self._on_sample("data")))
+        # A cue stands until it is cleared: a station opened late takes the cues still in the estimator's
+        # publisher cache (raise, then clear, in their order), so a standing cue is on the tile at once.
+        import zenoh.ext as zx
+
+        stack.enter_context(zx.declare_advanced_subscriber(
+            s, keys.stream_expr(w, keys.Stream.CUE), self._on_sample("data"),
+            history=zx.HistoryConfig(detect_late_publishers=True),
+        ))
         stack.enter_context(s.declare_subscriber(keys.bed_status_expr(w, ACQUISITION), self._on_sample("bed_status")))
         stack.enter_context(s.declare_subscriber(keys.service_status_expr(w, ESTIMATOR), self._on_sample("svc_status")))
         lv = s.liveliness()
