@@ -157,6 +157,8 @@ def build_blueprint(
     beds : bed ids (or :class:`BedView`); duplicates are ignored, the order is :func:`bed_sort_key`.
     modes : bed id → mode (``"live"``, ``"replay"``, ``"demo"``, ``"test"``) for plain ids.
     overview_window_s, detail_window_s : seconds of history shown in the tiles and in the detail plots.
+    tile_plots : plots in each overview tile (2: angle and force, 1: angle, 0: numbers only, for a station
+        that renders in software; docs/benchmarks.md).
 
     Returns
     -------
