@@ -1,1 +1,1 @@
-"""Acquisition service: the bedside Arduino over serial onto the bus (README.md in this folder)."""
+"""Acquisition service: the bedside Arduino over serial onto the bus (services/acquisition/README.md)."""

@@ -1,1 +1,4 @@
-"""The logger service: every stream of a ward into MCAP files, gaps recovered or recorded (README.md)."""
+"""The logger service: every stream of a ward into MCAP files, gaps recovered or recorded.
+
+Command, flags and keys: services/logger/README.md.
+"""

@@ -1,1 +1,1 @@
-"""The nurse-station viewer: a live Rerun dashboard with alarms for many beds (README.md)."""
+"""The nurse-station viewer: a live Rerun dashboard with alarms for many beds (services/viewer/README.md)."""
