@@ -1,6 +1,6 @@
 """The EJAEM of an earlier revision against the working tree's, side by side in one process.
 
-Run by hand (the figures of docs/benchmarks.md, "EJAEM stream")::
+Run by hand when the EJAEM changes (its table for ADR 0087 is in git: ``git show 38602b9:docs/benchmarks.md``)::
 
     .venv/bin/python scripts/ejaem_before_after.py --rev cd303b5 [--beds 100] [--blocks 20] [--worker-path]
 

@@ -1,8 +1,8 @@
 """Line and point charts as inline SVG, for the HTML pages of ``musclemon report`` and ``musclemon progress``.
 
-Why not matplotlib: a 6-panel matplotlib figure cost about a second to lay out and rasterize, and a
-PNG of it ~200 KiB; a session report has two per set (docs/adr/0092-report-for-a-person.md). An inline
-SVG chart is text the browser draws: a few ms to write, a few KiB per line once each line is reduced to
+Why not matplotlib: laying out and rasterizing its 6-panel figures, two per set, was most of a session
+report's time, and a PNG of one ~200 KiB (docs/adr/0092-report-for-a-person.md). An inline SVG chart is
+text the browser draws: no layout engine, no rasterizing, a few KiB per line once each line is reduced to
 at most ``max_points`` vertices by keeping every bucket's minimum and maximum (peaks survive).
 
 Coordinates are integers in a viewBox twice the displayed size (half-pixel precision, short text).
