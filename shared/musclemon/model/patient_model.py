@@ -3,7 +3,7 @@
 ``build_patient_model(setup)`` loads the model file, scales it to the setup's L1/L2 (docs/adr/0021),
 sets the forearm rotation from the setup, re-derives the tendon slack lengths Table 1 cannot give on
 these paths (docs/adr/0022), computes the forearm segment from the body mass (Winter 2009) and
-tabulates Ψ4 (eq. 7). ``PatientModel.geometry`` is the fast path (piecewise cubics, microseconds);
+tabulates Ψ4 (eq. 7). ``PatientModel.geometry`` is the fast path (piecewise cubics);
 ``exact_geometry`` recomputes the obstacle-set paths.
 
 Frames (docs/model.md, "Frames"): the model's thorax frame is MoBL's (x anterior, y superior, z to the
