@@ -50,9 +50,9 @@ def test_help_lists_flags_with_units():
     ("extra", "needle"),
     [
         (["--ward", "w*1"], "ward id 'w*1'"),
-        (["--rate-hz", "5000"], "--rate-hz 5000"),
-        (["--batch-max-samples", "0"], "--batch-max-samples must be at least 1"),
-        (["--cache-s", "-1"], "--cache-s must be positive"),
+        (["--rate-hz", "5000"], "argument --rate-hz: must be within 1-"),
+        (["--batch-max-samples", "0"], "argument --batch-max-samples: must be at least 1, got 0"),
+        (["--cache-s", "-1"], "argument --cache-s: must be positive, got -1"),
     ],
 )
 def test_bad_flags_exit_2_naming_the_value(extra, needle, tmp_path):

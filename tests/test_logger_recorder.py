@@ -170,9 +170,9 @@ def test_cli_rejects_non_positive_sizes(capsys) -> None:
     from musclemon.logger.main import build_parser, config_from_args
 
     parser = build_parser()
-    with pytest.raises(SystemExit):
+    with pytest.raises(SystemExit) as e:
         config_from_args(parser, parser.parse_args(["--out", "/tmp/x", "--rotate-mb", "0"]))
-    assert "--rotate-mb must be positive, got 0.0" in capsys.readouterr().err
+    assert e.value.code == 2 and "argument --rotate-mb: must be positive, got 0" in capsys.readouterr().err
 
 
 def test_setup_reply_on_the_querys_wildcard_key_is_filed_under_the_beds_key(tmp_path) -> None:

@@ -118,8 +118,8 @@ def test_default_selection_is_raw_and_setup_only() -> None:
 @pytest.mark.parametrize(
     ("argv", "msg"),
     [
-        (["--rate", "0"], "--rate must be a positive number"),
-        (["--start-offset", "-1"], "--start-offset must be >= 0"),
+        (["--rate", "0"], "argument --rate: must be positive, got 0"),
+        (["--start-offset", "-1"], "argument --start-offset: must not be negative, got -1"),
         (["--remap-bed", "3"], "expected OLD=NEW"),
         (["--remap-ward", "a/b"], "contains '/'"),
         (["--keys", "a//b"], "not a valid key expression"),

@@ -12,9 +12,9 @@ import math
 from collections.abc import Callable
 
 __all__ = [
+    "float_in",
     "fraction",
     "int_in",
-    "float_in",
     "non_negative_float",
     "non_negative_int",
     "port_number",

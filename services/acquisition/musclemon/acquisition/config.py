@@ -1,0 +1,48 @@
+"""What the acquisition runs with: :class:`AcquisitionConfig` (built from the flags by :mod:`.main`)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from musclemon.acquisition.serial_link import DEFAULT_PORT_GLOBS
+from musclemon.bus.service import default_instance
+from musclemon.messages import musclemon_pb2 as pb
+from musclemon.serial_protocol import DEFAULT_BAUD
+
+DEFAULT_BATCH_MAX_SAMPLES = 10
+DEFAULT_BATCH_MAX_LATENCY_MS = 50.0
+DEFAULT_CACHE_S = 60.0
+MODES = {"live": pb.GENERATION_MODE_LIVE, "demo": pb.GENERATION_MODE_DEMO, "test": pb.GENERATION_MODE_TEST}
+
+
+@dataclass
+class AcquisitionConfig:
+    """Everything :func:`run` needs (built by :func:`main` from the flags; tests build it directly)."""
+
+    ward: str
+    bed: str
+    port: str
+    setup_path: Path
+    zenoh_config: Any
+    baud: int = DEFAULT_BAUD
+    rate_hz: float | None = None
+    batch_max_samples: int = DEFAULT_BATCH_MAX_SAMPLES
+    batch_max_latency_s: float = DEFAULT_BATCH_MAX_LATENCY_MS / 1e3
+    cache_s: float = DEFAULT_CACHE_S
+    heartbeat_s: float = 0.5
+    status_period_s: float = 1.0
+    retare_window_s: float = 1.0
+    retare_max_spread_n: float = 2.0
+    stall_s: float = 2.0
+    garbage_timeout_s: float = 3.0
+    backoff_max_s: float = 2.0
+    port_globs: tuple[str, ...] = DEFAULT_PORT_GLOBS
+    device_id: str | None = None
+    probe_timeout_s: float = 2.5
+    autobaud: bool = True
+    state_dir: Path | None = None  # None: musclemon.acquisition.setup_store.default_state_dir()
+    instance: str = field(default_factory=default_instance)
+    mode: str = "live"
+    expected_rate_hz: float = 80.0
