@@ -66,7 +66,7 @@ def test_demo_refuses_bad_arguments(service) -> None:
     p = service("demo", "--beds", "0")
     assert p.proc.wait(20) == 2
     p.kill()
-    assert "--beds must be between 1 and 200" in p.output
+    assert "argument --beds: must be within 1-200" in p.output
 
 
 def test_demo_beds_have_distinct_prescriptions_and_show_a_cue_in_the_first_minute(tmp_path) -> None:

@@ -426,8 +426,8 @@ def test_command_line_starts_says_ready_and_stops_cleanly(service, bus_args):
     [
         (["--beds", "9-1"], "runs backwards"),
         (["--ward", "a/b"], "'/'"),
-        (["--status-period-s", "0"], "must be positive"),
-        (["--queue-max-batches", "0"], "at least 1"),
+        (["--status-period-s", "0"], "argument --status-period-s: must be positive, got 0"),
+        (["--queue-max-batches", "0"], "argument --queue-max-batches: must be at least 1, got 0"),
     ],
 )
 def test_bad_flags_are_refused_naming_the_value(argv, why, capsys):

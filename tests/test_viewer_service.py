@@ -56,7 +56,7 @@ def test_serves_on_loopback_only_and_stops_cleanly(service, bus_args, tmp_path, 
     [
         (["--bind", "nurse-station"], "--bind 'nurse-station' is not an IP address"),
         (["--save", "ward.mcap"], "must end in .rrd"),
-        (["--web-port", "70000"], "--web-port 70000 is not a TCP port"),
+        (["--web-port", "70000"], "argument --web-port: must be a TCP port (0-65535), got 70000"),
         (["--ward", "a/b"], "ward id 'a/b'"),
         (["--beds", "3-1"], "runs backwards"),
         (["--near-max-fraction", "1.5"], "near_max_fraction"),

@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from musclemon.argtypes import int_in
 from musclemon.bedsetup import BandCalibration, BedSetup, load_setup, save_setup, setup_from_dict, setup_to_dict
 from musclemon.errors import CalibrationError, MusclemonError
 
@@ -312,7 +313,9 @@ def build_parser() -> argparse.ArgumentParser:
         "points", type=Path, nargs="?", default=None, help="CSV: length_change_mm,force_N (default: the setup's)"
     )
     b.add_argument("--setup", type=Path, required=True, help="the bed's setup TOML (updated in place)")
-    b.add_argument("--degree", type=int, default=None, help="polynomial degree 1-6 (default: leave-one-out CV)")
+    b.add_argument(
+        "--degree", type=int_in(1, 6), default=None, help="polynomial degree 1-6 (default: leave-one-out CV)"
+    )
     b.add_argument("--plot", type=Path, default=None, help="write the curve and its points to this PNG")
     b.add_argument("--dry-run", action="store_true", help="print the fit but do not change the setup")
     lc = sub.add_parser("loadcell", help="tare (band slack) and scale (known mass) of the load cell")
@@ -347,8 +350,6 @@ def main(argv: list[str] | None = None) -> int:
         return 0
     try:
         if args.what == "band":
-            if args.degree is not None and not 1 <= args.degree <= 6:
-                parser.error(f"--degree must be 1-6, got {args.degree}")
             return _band_main(args)
         return _loadcell_main(args, parser)
     except MusclemonError as exc:

@@ -32,6 +32,7 @@ from collections import Counter
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
+from musclemon.argtypes import int_in, positive_float
 from musclemon.bus.service import install_stop_handlers
 from musclemon.errors import InvalidIdError
 from musclemon.ids import validate_id
@@ -139,21 +140,24 @@ class Child:
     role: str = ""
 
 
+_TCP_PORT = int_in(1, 65535)  # a fixed port: 0 (any free port) cannot be told to the other services
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
         prog="musclemon demo",
         description="Run simulated beds, the estimator, the logger and the viewer over zenoh on loopback. "
         "Ctrl-C stops everything cleanly.",
     )
-    p.add_argument("--beds", type=int, default=3, help="number of simulated beds (default 3)")
+    p.add_argument("--beds", type=int_in(1, 200), default=3, help="number of simulated beds (default 3)")
     p.add_argument("--ward", default="demo", help="ward id (default demo)")
     p.add_argument(
         "--out", default="musclemon-demo", help="folder for the logger's MCAP files (default ./musclemon-demo)"
     )
-    p.add_argument("--duration", type=float, default=None, metavar="S", help="stop cleanly after S seconds")
-    p.add_argument("--port", type=int, default=7447, help="loopback port of the rendezvous peer (default 7447)")
-    p.add_argument("--web-port", type=int, default=9090, help="port of the Rerun web viewer (default 9090)")
-    p.add_argument("--grpc-port", type=int, default=9876, help="port of the Rerun gRPC server (default 9876)")
+    p.add_argument("--duration", type=positive_float, default=None, metavar="S", help="stop cleanly after S seconds")
+    p.add_argument("--port", type=_TCP_PORT, default=7447, help="loopback port of the rendezvous peer (default 7447)")
+    p.add_argument("--web-port", type=_TCP_PORT, default=9090, help="port of the Rerun web viewer (default 9090)")
+    p.add_argument("--grpc-port", type=_TCP_PORT, default=9876, help="port of the Rerun gRPC server (default 9876)")
     p.add_argument("--rate-hz", type=float, default=80.0, help="sample rate of the simulated load cells (default 80)")
     p.add_argument("--no-viewer", action="store_true", help="do not start the viewer")
     p.add_argument("--no-logger", action="store_true", help="do not start the logger")
@@ -166,14 +170,6 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    if not 1 <= args.beds <= 200:
-        parser.error(f"--beds must be between 1 and 200, got {args.beds}")
-    if args.duration is not None and args.duration <= 0:
-        parser.error(f"--duration must be positive, got {args.duration}")
-    for name in ("port", "web_port", "grpc_port"):
-        v = getattr(args, name)
-        if not 1 <= v <= 65535:
-            parser.error(f"--{name.replace('_', '-')} must be a TCP port, got {v}")
     try:
         validate_id(args.ward, what="ward")
     except InvalidIdError as exc:

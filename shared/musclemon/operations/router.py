@@ -15,6 +15,7 @@ import sys
 import threading
 import time
 
+from musclemon.argtypes import positive_float
 from musclemon.bus.config import add_bus_args, config_from_parsed
 from musclemon.bus.service import Counters, default_instance, install_stop_handlers, make_status
 from musclemon.errors import InvalidIdError
@@ -31,7 +32,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     p.add_argument("--ward", default=None, help="ward id: publish the router's status under this ward")
     p.add_argument("--instance", default=None, help="instance id in status keys (default: <host>-<pid>)")
-    p.add_argument("--status-period-s", type=float, default=5.0, help="seconds between status messages")
+    p.add_argument("--status-period-s", type=positive_float, default=5.0, help="seconds between status messages")
     add_bus_args(p)
     return p
 
@@ -46,8 +47,6 @@ def main(argv: list[str] | None = None) -> int:
             validate_id(args.ward, what="ward")
         except InvalidIdError as exc:
             parser.error(str(exc))
-    if args.status_period_s <= 0:
-        parser.error(f"--status-period-s must be positive, got {args.status_period_s}")
     conf = config_from_parsed(parser, args)
     stop = threading.Event()
     install_stop_handlers(stop)

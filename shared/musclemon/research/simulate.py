@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from musclemon.argtypes import float_in
 from musclemon.errors import MusclemonError
 
 TRIAL_COLUMNS = (
@@ -236,7 +237,9 @@ def build_parser() -> argparse.ArgumentParser:
         s = sub.add_parser(name, help=text)
         s.add_argument("--setup", type=Path, required=True, help="the bed's setup TOML")
         s.add_argument("--seed", type=int, default=0, help="seed of tremor phase and noise (default 0)")
-        s.add_argument("--rate-hz", type=float, default=100.0, help="sample rate, Hz (default 100)")
+        s.add_argument(
+            "--rate-hz", type=float_in(1.0, 10_000.0, unit="Hz"), default=100.0, help="sample rate, Hz (default 100)"
+        )
         if name == "trial":
             s.add_argument("--out", type=Path, required=True, help="CSV to write")
             s.add_argument("--duration-s", type=float, default=None, help="length, s (default: one pass of the plan)")
@@ -273,8 +276,6 @@ def main(argv: list[str] | None = None) -> int:
         return _device(args_in[0], args_in[1:])
     parser = build_parser()
     args = parser.parse_args(args_in)
-    if not (math.isfinite(args.rate_hz) and 1.0 <= args.rate_hz <= 10_000.0):
-        parser.error(f"--rate-hz must be within 1-10000 Hz, got {args.rate_hz:g}")
     from musclemon.bedsetup import load_setup
     from musclemon.simulate.patient import simulate_trial
 

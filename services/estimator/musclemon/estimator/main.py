@@ -15,6 +15,7 @@ import threading
 from contextlib import ExitStack
 from typing import Any
 
+from musclemon.argtypes import float_in, non_negative_int, positive_float, positive_int
 from musclemon.bus.config import add_bus_args, config_from_parsed
 from musclemon.bus.service import default_instance, install_stop_handlers
 from musclemon.bus.session import open_session
@@ -40,56 +41,58 @@ def build_parser() -> argparse.ArgumentParser:
         " split a hospital",
     )
     p.add_argument("--instance", default=None, help="instance id in status keys (default: <host>-<pid>)")
-    p.add_argument("--status-period-s", type=float, default=2.0, help="seconds between status messages (default 2)")
+    p.add_argument(
+        "--status-period-s", type=positive_float, default=2.0, help="seconds between status messages (default 2)"
+    )
     p.add_argument(
         "--history-batches",
-        type=int,
+        type=non_negative_int,
         default=5,
         help="raw batches per bed fetched from the acquisition's cache on start (warms the filters; default 5,"
         " 0 = none)",
     )
     p.add_argument(
         "--queue-max-batches",
-        type=int,
+        type=positive_int,
         default=20_000,
         help="input queue bound in raw batches; beyond it batches are dropped, counted and flagged as gaps"
         " (default 20000)",
     )
     p.add_argument(
         "--max-pending-batches",
-        type=int,
+        type=non_negative_int,
         default=50,
         help="raw batches kept per bed while it has no usable setup (default 50)",
     )
-    p.add_argument("--setup-timeout-s", type=float, default=2.0, help="timeout of a setup query (default 2 s)")
+    p.add_argument("--setup-timeout-s", type=positive_float, default=2.0, help="timeout of a setup query (default 2 s)")
     p.add_argument(
         "--setup-retry-s",
-        type=float,
+        type=positive_float,
         default=5.0,
         help="seconds between setup queries of a bed without one (default 5)",
     )
     p.add_argument(
         "--forget-after-s",
-        type=float,
+        type=positive_float,
         default=300.0,
         help="forget a bed this many seconds after its acquisition's liveliness token went (default 300)",
     )
     p.add_argument(
         "--cache-batches",
-        type=int,
+        type=non_negative_int,
         default=100,
         help="output messages kept per key for subscribers that recover after a blip (default 100, 0 = no cache)",
     )
     p.add_argument(
         "--gil-switch-interval-ms",
-        type=float,
+        type=positive_float,
         default=float(os.environ.get("MUSCLEMON_GIL_SWITCH_MS", "1.0")),
         help="Python's thread switch interval: how long a zenoh callback may wait for the interpreter while the"
         " worker computes (default 1 ms; Python's own default is 5 ms)",
     )
     p.add_argument(
         "--gather-ms",
-        type=float,
+        type=float_in(0, 1000, unit="ms"),
         default=5.0,
         help="a round waits for other beds' batches until this long after its oldest batch can have arrived, so"
         " that they share one stacked model pass; only when the input rate promises at least two more in that"
@@ -117,18 +120,6 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         instance = validate_id(args.instance, what="instance") if args.instance else default_instance()
     except InvalidIdError as exc:
         parser.error(str(exc))
-    for name in ("status_period_s", "setup_timeout_s", "setup_retry_s", "forget_after_s"):
-        if getattr(args, name) <= 0:
-            parser.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
-    for name in ("history_batches", "max_pending_batches", "cache_batches"):
-        if getattr(args, name) < 0:
-            parser.error(f"--{name.replace('_', '-')} must not be negative, got {getattr(args, name)}")
-    if not 0 <= args.gather_ms <= 1000:
-        parser.error(f"--gather-ms must be between 0 and 1000, got {args.gather_ms}")
-    if args.gil_switch_interval_ms <= 0:
-        parser.error(f"--gil-switch-interval-ms must be positive, got {args.gil_switch_interval_ms}")
-    if args.queue_max_batches < 1:
-        parser.error(f"--queue-max-batches must be at least 1, got {args.queue_max_batches}")
     conf = config_from_parsed(parser, args)
     return EstimatorConfig(
         ward=args.ward,

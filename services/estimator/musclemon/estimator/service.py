@@ -1,20 +1,19 @@
 """The estimator's runtime: zenoh declarations, the input channels and the worker thread.
 
 Raw batches wait in zenoh's own ring channel (``queue_max_batches`` of them), which the worker drains:
-no Python callback, no thread hop and no GIL hand-over per batch, which cost ~15 % of a core at 100 beds
-(docs/benchmarks.md). When the ring is full zenoh drops its oldest batch; the worker sees the hole in
-the bed's ``batch_seq`` and counts it (``dropped_batches``), and the chain sees the gap in the sample
-sequence numbers and flags it. The rarer events (setup updates, setup query replies, liveliness) come
-through callbacks that only copy them into one FIFO queue. One worker thread takes the events in order,
-runs the bed's state machine (:mod:`musclemon.estimator.beds`) and publishes; it alone calls zenoh after
-start-up; every round goes through :func:`musclemon.estimator.beds.estimate_round`
+no Python callback, no thread hop and no GIL hand-over per batch (what that saves: docs/benchmarks.md).
+When the ring is full zenoh drops its oldest batch; the worker sees the hole in the bed's ``batch_seq``
+and counts it (``dropped_batches``), and the chain sees the gap in the sample sequence numbers and
+flags it. The rarer events (setup updates, setup query replies, liveliness) come through callbacks that
+only copy them into one bounded FIFO (:class:`~musclemon.bus.worker.Inbox`). One worker thread takes the
+events in order, runs the bed's state machine (:mod:`musclemon.estimator.beds`) and publishes; it alone
+calls zenoh after start-up; every round goes through :func:`musclemon.estimator.beds.estimate_round`
 (docs/adr/0090-estimator-one-round-path.md).
 """
 
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 import time
 from contextlib import ExitStack
@@ -23,6 +22,7 @@ from typing import Any
 
 from musclemon import keys
 from musclemon.bus.service import Counters, mark_stopping
+from musclemon.bus.worker import Inbox
 from musclemon.errors import DecodeError, KeyParseError
 from musclemon.estimator.beds import BedPhase, BedState, ChainFactory, estimate_round
 from musclemon.estimator.health import SERVICE, Health
@@ -44,6 +44,8 @@ IDLE_POLL_S = 0.002
 """How often an idle worker looks at the raw ring channels (zenoh's channels cannot wake it)."""
 MAX_EVENTS_PER_ROUND = 2000
 """Events taken from the queue per round of the worker (bounds the time before status and retries)."""
+MAX_CONTROL_EVENTS = 100_000
+"""Control events (setups, replies, liveliness) waiting at most; beyond, dropped and counted."""
 
 
 @dataclass(frozen=True, slots=True)
@@ -155,7 +157,7 @@ class Estimator:
         self.counters = Counters()
         self.health = Health(ward=config.ward, instance=config.instance, counters=self.counters)
         self.factory: ChainFactory = config.chain_factory or real_chain_factory
-        self.q: queue.Queue[Event] = queue.Queue()
+        self.q: Inbox[Event] = Inbox(MAX_CONTROL_EVENTS, self.counters, drop_counter="control_drops")
         self.beds: dict[str, _BedSlot] = {}
         self._key_bed: dict[str, str | None] = {}
         self._status_pub: Any = None
@@ -176,37 +178,25 @@ class Estimator:
     # ---- callbacks: enqueue only -----------------------------------------------------------------
 
     def _on_setup(self, sample: Any) -> None:
-        try:
-            if sample.kind == self._put_kind:
-                self.q.put_nowait(SetupUpdate(str(sample.key_expr), sample.payload.to_bytes()))
-        except Exception:
-            self.counters.add("callback_errors")
+        if sample.kind == self._put_kind:
+            self.q.put(SetupUpdate(str(sample.key_expr), sample.payload.to_bytes()))
 
     def _on_alive(self, sample: Any) -> None:
-        try:
-            self.q.put_nowait(Alive(str(sample.key_expr), sample.kind == self._put_kind))
-        except Exception:
-            self.counters.add("callback_errors")
+        self.q.put(Alive(str(sample.key_expr), sample.kind == self._put_kind))
 
     def _reply_handler(self, bed: str) -> Any:
         import zenoh
 
         def on_reply(reply: Any) -> None:
-            try:
-                if reply.ok is not None:
-                    self.q.put_nowait(SetupReply(bed, reply.ok.payload.to_bytes(), ""))
-                else:
-                    self.q.put_nowait(SetupReply(bed, None, reply.err.payload.to_string()))
-            except Exception:
-                self.counters.add("callback_errors")
+            if reply.ok is not None:
+                self.q.put(SetupReply(bed, reply.ok.payload.to_bytes(), ""))
+            else:
+                self.q.put(SetupReply(bed, None, reply.err.payload.to_string()))
 
         def on_done() -> None:
-            try:
-                self.q.put_nowait(SetupDone(bed))
-            except Exception:
-                self.counters.add("callback_errors")
+            self.q.put(SetupDone(bed))
 
-        return zenoh.handlers.Callback(on_reply, on_done)
+        return zenoh.handlers.Callback(self.q.guard(on_reply), self.q.guard(on_done))
 
     # ---- declarations ----------------------------------------------------------------------------
 
@@ -230,10 +220,10 @@ class Estimator:
             else [keys.stream_expr(w, Stream.SETUP, b) for b in sorted(self.shard)]
         )
         for e in setup_exprs:
-            stack.enter_context(self.session.declare_subscriber(e, self._on_setup))
+            stack.enter_context(self.session.declare_subscriber(e, self.q.guard(self._on_setup)))
         stack.enter_context(
             self.session.liveliness().declare_subscriber(
-                keys.bed_alive_expr(w, ACQUISITION), self._on_alive, history=True
+                keys.bed_alive_expr(w, ACQUISITION), self.q.guard(self._on_alive), history=True
             )
         )
         import zenoh
@@ -275,11 +265,8 @@ class Estimator:
                 self._gather(raw[0])
                 events += self._take_control()
                 raw += self._take_raw(MAX_EVENTS_PER_ROUND - len(raw))
-            elif not events:
-                try:  # idle: a control event wakes the worker at once, a raw batch within IDLE_POLL_S
-                    events = [self.q.get(timeout=IDLE_POLL_S)]
-                except queue.Empty:
-                    pass
+            elif not events:  # idle: a control event wakes the worker at once, a raw batch within IDLE_POLL_S
+                events = self.q.take(MAX_CONTROL_EVENTS, IDLE_POLL_S)
             self._largest_round = max(self._largest_round, len(raw))
             if events or raw:
                 t0 = time.monotonic()
@@ -296,12 +283,7 @@ class Estimator:
 
     def _take_control(self) -> list[Event]:
         """The control events waiting (setup, query replies, liveliness), in their order."""
-        out: list[Event] = []
-        while True:
-            try:
-                out.append(self.q.get_nowait())
-            except queue.Empty:
-                return out
+        return self.q.take(MAX_CONTROL_EVENTS)
 
     def _take_raw(self, limit: int) -> list[Event]:
         """Up to ``limit`` raw batches from the ring channels, stamped with the rings' previous drain."""

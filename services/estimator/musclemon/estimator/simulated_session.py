@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import argparse
 import hashlib
-import math
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +23,7 @@ import numpy as np
 
 from musclemon import keys
 from musclemon._version import __version__
+from musclemon.argtypes import positive_float, positive_int
 from musclemon.bedsetup import parse_setup
 from musclemon.bus.service import Counters
 from musclemon.estimator.beds import BedState, Output, estimate_round
@@ -186,8 +186,8 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="python -m musclemon.estimator.simulated_session", description=__doc__.split("\n\n")[0]
     )
-    p.add_argument("--beds", type=int, default=3)
-    p.add_argument("--seconds", type=float, default=300.0, help="length of the session (s)")
+    p.add_argument("--beds", type=positive_int, default=3)
+    p.add_argument("--seconds", type=positive_float, default=300.0, help="length of the session (s)")
     p.add_argument("--out", required=True, type=Path)
     p.add_argument("--setup", type=Path, default=None, help="setup of every bed (default: the example bed)")
     p.add_argument("--t0-ns", type=int, default=1_797_000_000_000_000_000)
@@ -198,8 +198,6 @@ def main(argv: list[str] | None = None) -> int:
         help="the logger's recording policy (default full: every stream; recompute: the ward's default)",
     )
     args = p.parse_args(argv)
-    if args.beds < 1 or not args.seconds > 0 or not math.isfinite(args.seconds):
-        p.error("--beds and --seconds must be positive")
     if args.setup is not None:
         toml = args.setup.read_text(encoding="utf-8")
     else:

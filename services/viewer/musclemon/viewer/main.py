@@ -15,6 +15,7 @@ import threading
 from contextlib import ExitStack
 from pathlib import Path
 
+from musclemon.argtypes import port_number, positive_float, positive_int
 from musclemon.bus.config import add_bus_args, config_from_parsed
 from musclemon.bus.service import default_instance, install_stop_handlers
 from musclemon.bus.session import open_session
@@ -45,9 +46,9 @@ def build_parser() -> argparse.ArgumentParser:
     g.add_argument("--advertise-host", default=None, metavar="HOST",
                    help="host name or address browsers use to reach the viewer, in the printed URL and the web"
                    " viewer's default data URL (default: the --bind address; 127.0.0.1 for 0.0.0.0)")
-    g.add_argument("--web-port", type=int, default=DEFAULT_WEB_PORT, metavar="P",
+    g.add_argument("--web-port", type=port_number, default=DEFAULT_WEB_PORT, metavar="P",
                    help=f"HTTP port of the web viewer (default {DEFAULT_WEB_PORT}; 0 = a free port)")
-    g.add_argument("--grpc-port", type=int, default=DEFAULT_GRPC_PORT, metavar="P",
+    g.add_argument("--grpc-port", type=port_number, default=DEFAULT_GRPC_PORT, metavar="P",
                    help=f"port of the gRPC server browsers read from (default {DEFAULT_GRPC_PORT}; 0 = a free port)")
     g.add_argument("--server-memory-limit", default="1GiB", metavar="SIZE",
                    help="memory the gRPC server keeps for late browsers; the oldest data goes first (default 1GiB)")
@@ -76,18 +77,20 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--detail-rate-hz", type=float, default=20.0,
                    help="samples per second of the detail series (default 20; 0: every sample)")
     r.add_argument("--arm-rate-hz", type=float, default=2.0, help="3-D arm frames per second (default 2)")
-    r.add_argument("--flush-period-s", type=float, default=1.0,
+    r.add_argument("--flush-period-s", type=positive_float, default=1.0,
                    help="seconds between sends to Rerun (batches are coalesced; default 1)")
-    r.add_argument("--detail-period-s", type=float, default=1.0,
+    r.add_argument("--detail-period-s", type=positive_float, default=1.0,
                    help="seconds between sends of the bed tabs' series and 3-D arm (default 1)")
     r.add_argument("--tile-plots", type=int, default=2, choices=(0, 1, 2),
                    help="plots in each overview tile: 0 numbers only, 1 elbow angle, 2 angle and force (default 2)")
-    r.add_argument("--forget-after-s", type=float, default=600.0,
+    r.add_argument("--forget-after-s", type=positive_float, default=600.0,
                    help="drop a bed from the dashboard this long after it went offline and silent (default 600)")
-    r.add_argument("--blueprint-debounce-s", type=float, default=1.0,
+    r.add_argument("--blueprint-debounce-s", type=positive_float, default=1.0,
                    help="seconds to gather beds joining or leaving before sending a new layout (default 1)")
-    r.add_argument("--status-period-s", type=float, default=2.0, help="seconds between status messages (default 2)")
-    r.add_argument("--queue-max", type=int, default=50_000, help="input queue bound in messages (default 50000)")
+    r.add_argument("--status-period-s", type=positive_float, default=2.0,
+                   help="seconds between status messages (default 2)")
+    r.add_argument("--queue-max", type=positive_int, default=50_000,
+                   help="input queue bound in messages (default 50000)")
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     add_bus_args(p)
     for action in p._actions:  # one --connect for both: the scheme says which (see split_connect)
@@ -126,15 +129,6 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         ipaddress.ip_address(args.bind)
     except ValueError:
         parser.error(f"--bind {args.bind!r} is not an IP address (e.g. 127.0.0.1, or 0.0.0.0 for every interface)")
-    for name in ("web_port", "grpc_port"):
-        v = getattr(args, name)
-        if not 0 <= v <= 65535:
-            parser.error(f"--{name.replace('_', '-')} {v} is not a TCP port (0-65535)")
-    for name in ("status_period_s", "forget_after_s", "flush_period_s", "detail_period_s", "blueprint_debounce_s"):
-        if not getattr(args, name) > 0:
-            parser.error(f"--{name.replace('_', '-')} must be positive, got {getattr(args, name)}")
-    if args.queue_max < 1:
-        parser.error(f"--queue-max must be at least 1, got {args.queue_max}")
     try:
         alarm_settings = AlarmSettings(
             no_data_s=args.no_data_s,

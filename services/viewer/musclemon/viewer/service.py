@@ -1,7 +1,8 @@
 """The viewer's bus side: subscribers that only enqueue, and one thread that decodes, records and alarms.
 
-Callbacks put ``(what, key, payload, t_recv_ns)`` on one bounded queue and count drops when it is full;
-they never block and never call zenoh. :meth:`ViewerService.work` drains the queue, decodes each payload
+Callbacks put ``(what, key, payload, deleted, t_recv_ns)`` in one bounded
+:class:`~musclemon.bus.worker.Inbox` that counts drops when it is full; they never block and never call
+zenoh. :meth:`ViewerService.work` drains it (a :class:`~musclemon.bus.worker.Worker`), decodes each payload
 with :func:`musclemon.contract.decode_for_key` (a :class:`DecodeError` is counted, logged on the ward's
 Rerun log and skipped), feeds :class:`WardRecorder` and :class:`AlarmMonitor`, and on timers flushes to
 Rerun, evaluates alarms, publishes them, refreshes tiles and the blueprint and reports its status.
@@ -10,7 +11,6 @@ Rerun, evaluates alarms, publishes them, refreshes tiles and the blueprint and r
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 import time
 from collections import deque
@@ -23,6 +23,7 @@ import rerun as rr
 from musclemon import keys
 from musclemon.bedsetup import parse_setup
 from musclemon.bus.service import Counters, make_status
+from musclemon.bus.worker import Inbox, Worker
 from musclemon.contract import decode_for_key, topic_for_key
 from musclemon.errors import DecodeError, KeyParseError, SetupError
 from musclemon.messages import codec
@@ -60,7 +61,9 @@ class ViewerService:
         self.recorder = WardRecorder(self.rec, config.ward, config.recorder)
         self.monitor = AlarmMonitor(config.alarms, max_forces_n())
         self.sinks = Sinks(config.sinks, self.rec)
-        self._q: queue.Queue = queue.Queue(maxsize=config.queue_max)
+        self.inbox: Inbox[tuple] = Inbox(config.queue_max, self.counters)
+        self._worker = Worker(self.inbox, self._handle_item, stop, tick=self._timers, batch=2000, name="viewer")
+        self._next_flush = self._next_detail = self._next_eval = self._next_status = self._next_tiles = 0.0
         self._shown: list[str] = []  # beds on the blueprint, in join order
         self._blueprint_key: tuple | None = None
         self._blueprint_due: float | None = None
@@ -107,87 +110,62 @@ class ViewerService:
     def _on_sample(self, what: str):
         import zenoh
 
-        q, counters = self._q, self.counters
+        put = self.inbox.put
 
         def callback(sample: Any) -> None:
-            try:
-                deleted = sample.kind == zenoh.SampleKind.DELETE
-                payload = b"" if deleted else sample.payload.to_bytes()
-                q.put_nowait((what, str(sample.key_expr), payload, deleted, time.monotonic_ns()))
-            except queue.Full:
-                counters.add("queue_drops")
-            except Exception:
-                counters.add("callback_errors")
+            deleted = sample.kind == zenoh.SampleKind.DELETE
+            payload = b"" if deleted else sample.payload.to_bytes()
+            put((what, str(sample.key_expr), payload, deleted, time.monotonic_ns()))
 
-        return callback
+        return self.inbox.guard(callback)
 
-    def _on_reply(self, reply: Any) -> None:
-        try:
-            ok = reply.ok
-            if ok is None:
-                self.counters.add("setup_query_errors")
-                return
-            self._q.put_nowait(("data", str(ok.key_expr), ok.payload.to_bytes(), False, time.monotonic_ns()))
-        except queue.Full:
-            self.counters.add("queue_drops")
-        except Exception:
-            self.counters.add("callback_errors")
+    def _reply(self, reply: Any) -> None:
+        ok = reply.ok
+        if ok is None:
+            self.counters.add("setup_query_errors")
+            return
+        self.inbox.put(("data", str(ok.key_expr), ok.payload.to_bytes(), False, time.monotonic_ns()))
 
     # ---- the work loop ---------------------------------------------------------------------------
 
     def work(self) -> None:
-        cfg = self.config
-        next_flush = next_detail = next_eval = next_status = next_tiles = time.monotonic()
+        """Handle messages and run the timers until ``stop``; then a last flush and evaluation."""
         while not self.stop.is_set():
-            try:
-                item = self._q.get(timeout=0.02)
-            except queue.Empty:
-                item = None
-            n = 0
-            while item is not None:
-                self._handle_safely(item)
-                n += 1
-                if n >= 2000:
-                    break
-                try:
-                    item = self._q.get_nowait()
-                except queue.Empty:
-                    item = None
-            now = time.monotonic()
-            if now >= next_flush:
-                detail = now >= next_detail
-                self.recorder.flush(detail=detail)
-                next_flush = now + cfg.recorder.flush_period_s
-                if detail:
-                    next_detail = now + cfg.recorder.detail_period_s
-            if now >= next_tiles:  # the tiles' numbers and data age move on even when nothing else changes
-                self._dirty_tiles.update(self._shown)
-                self.recorder.log_clock(time.time_ns())
-                next_tiles = now + cfg.tile_period_s
-            if now >= next_eval:
-                self._evaluate()
-                next_eval = now + cfg.evaluate_period_s
-            if self._blueprint_due is not None and now >= self._blueprint_due:
-                self._send_blueprint()
-            if now >= next_status:
-                self._publish_status()
-                next_status = now + cfg.status_period_s
-                dead = self.sinks.check()
-                if dead:
-                    log.error("%s", dead)
-                    self.counters.add("sink_failures")
+            self._worker.step(0.02)
         self.recorder.flush()
         self._evaluate()
 
+    def _timers(self) -> None:
+        cfg, now = self.config, time.monotonic()
+        if now >= self._next_flush:
+            detail = now >= self._next_detail
+            self.recorder.flush(detail=detail)
+            self._next_flush = now + cfg.recorder.flush_period_s
+            if detail:
+                self._next_detail = now + cfg.recorder.detail_period_s
+        if now >= self._next_tiles:  # the tiles' numbers and data age move on even when nothing else changes
+            self._dirty_tiles.update(self._shown)
+            self.recorder.log_clock(time.time_ns())
+            self._next_tiles = now + cfg.tile_period_s
+        if now >= self._next_eval:
+            self._evaluate()
+            self._next_eval = now + cfg.evaluate_period_s
+        if self._blueprint_due is not None and now >= self._blueprint_due:
+            self._send_blueprint()
+        if now >= self._next_status:
+            self._publish_status()
+            self._next_status = now + cfg.status_period_s
+            dead = self.sinks.check()
+            if dead:
+                log.error("%s", dead)
+                self.counters.add("sink_failures")
+
     def _handle_safely(self, item: tuple) -> None:
         """One message; a failure is counted and logged (first ten, then every 1000th), never fatal."""
-        try:
-            self._handle(*item)
-        except Exception:
-            n = self.counters.get("handle_errors") + 1
-            self.counters.add("handle_errors")
-            if n <= 10 or n % 1000 == 0:
-                log.exception("message %d on %s could not be shown", n, item[1])
+        self._worker.handle(item)
+
+    def _handle_item(self, item: tuple) -> None:
+        self._handle(*item)
 
     def _handle(self, what: str, key: str, payload: bytes, deleted: bool, t_recv: int) -> None:
         self.counters.add("messages")
@@ -277,7 +255,7 @@ class ViewerService:
         if bed not in self._setup_asked and self.session is not None:
             self._setup_asked[bed] = time.monotonic()
             try:
-                self.session.get(keys.setup_key(self.config.ward, bed), self._on_reply,
+                self.session.get(keys.setup_key(self.config.ward, bed), self.inbox.guard(self._reply),
                                  timeout=self.config.setup_timeout_s)
             except Exception as exc:  # a closed session during shutdown
                 log.debug("setup query of bed %s failed: %s", bed, exc)
@@ -377,7 +355,7 @@ class ViewerService:
     def _publish_status(self) -> None:
         c = self.counters
         c.set_gauge("beds", len(self._shown))
-        c.set_gauge("queue", self._q.qsize())
+        c.set_gauge("queue", self.inbox.qsize())
         active = sum(len(self.monitor.active(b)) for b in self._shown)
         c.set_gauge("active_alarms", active)
         level = pb.LEVEL_WARNING if c.get("queue_drops") or c.get("sink_failures") else pb.LEVEL_INFO
