@@ -471,7 +471,7 @@ def test_a_full_input_ring_drops_counted_and_flagged_batches(bus, setup_text):
 def test_readme_documents_every_flag():
     from pathlib import Path
 
-    readme = (Path(est_main.__file__).parent / "README.md").read_text()
+    readme = (Path(est_main.__file__).parents[2] / "README.md").read_text()
     for action in est_main.build_parser()._actions:
         for opt in action.option_strings:
             if opt.startswith("--") and opt != "--help":

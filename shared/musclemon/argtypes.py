@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 import math
 from collections.abc import Callable
+from typing import TypeVar
 
 __all__ = [
     "float_in",
@@ -21,6 +22,8 @@ __all__ = [
     "positive_float",
     "positive_int",
 ]
+
+T = TypeVar("T", int, float)
 
 
 def _float(text: str) -> float:
@@ -40,79 +43,43 @@ def _int(text: str) -> int:
         raise argparse.ArgumentTypeError(f"not a whole number: {text}") from None
 
 
-def positive_float(text: str) -> float:
-    """A finite number > 0."""
-    v = _float(text)
-    if not v > 0:
-        raise argparse.ArgumentTypeError(f"must be positive, got {text}")
-    return v
+def _checked(convert: Callable[[str], T], ok: Callable[[T], bool], rule: str, name: str) -> Callable[[str], T]:
+    """A type that converts the text, then refuses a value that breaks ``rule`` (``ok`` False)."""
+
+    def parse(text: str) -> T:
+        v = convert(text)
+        if not ok(v):
+            raise argparse.ArgumentTypeError(f"{rule}, got {text}")
+        return v
+
+    parse.__name__ = name
+    return parse
 
 
-def non_negative_float(text: str) -> float:
-    """A finite number >= 0."""
-    v = _float(text)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must not be negative, got {text}")
-    return v
+positive_float = _checked(_float, lambda v: v > 0, "must be positive", "positive_float")
+"""A finite number > 0."""
+non_negative_float = _checked(_float, lambda v: v >= 0, "must not be negative", "non_negative_float")
+"""A finite number >= 0."""
+positive_int = _checked(_int, lambda v: v >= 1, "must be at least 1", "positive_int")
+"""A whole number >= 1."""
+non_negative_int = _checked(_int, lambda v: v >= 0, "must not be negative", "non_negative_int")
+"""A whole number >= 0."""
+port_number = _checked(_int, lambda v: 0 <= v <= 65535, "must be a TCP port (0-65535)", "port_number")
+"""A TCP or UDP port, 0-65535 (0: the system picks one)."""
+fraction = _checked(_float, lambda v: 0.0 <= v <= 1.0, "must be within 0-1", "fraction")
+"""A number within 0-1."""
 
 
-def positive_int(text: str) -> int:
-    """A whole number >= 1."""
-    v = _int(text)
-    if v < 1:
-        raise argparse.ArgumentTypeError(f"must be at least 1, got {text}")
-    return v
-
-
-def non_negative_int(text: str) -> int:
-    """A whole number >= 0."""
-    v = _int(text)
-    if v < 0:
-        raise argparse.ArgumentTypeError(f"must not be negative, got {text}")
-    return v
-
-
-def port_number(text: str) -> int:
-    """A TCP or UDP port, 0-65535 (0: the system picks one)."""
-    v = _int(text)
-    if not 0 <= v <= 65535:
-        raise argparse.ArgumentTypeError(f"must be a TCP port (0-65535), got {text}")
-    return v
-
-
-def fraction(text: str) -> float:
-    """A number within 0-1."""
-    v = _float(text)
-    if not 0.0 <= v <= 1.0:
-        raise argparse.ArgumentTypeError(f"must be within 0-1, got {text}")
-    return v
-
-
-def _bounds(lo: float, hi: float, unit: str) -> str:
-    return f"{lo:g}-{hi:g}" + (f" {unit}" if unit else "")
+def _within(convert: Callable[[str], T], lo: T, hi: T, unit: str, name: str) -> Callable[[str], T]:
+    bounds = f"{lo:g}-{hi:g}" + (f" {unit}" if unit else "")
+    return _checked(convert, lambda v: lo <= v <= hi, f"must be within {bounds}", name)
 
 
 def float_in(lo: float, hi: float, *, unit: str = "") -> Callable[[str], float]:
     """A type for a finite number within ``lo``-``hi`` (both included); ``unit`` is shown in the message."""
-
-    def parse(text: str) -> float:
-        v = _float(text)
-        if not lo <= v <= hi:
-            raise argparse.ArgumentTypeError(f"must be within {_bounds(lo, hi, unit)}, got {text}")
-        return v
-
-    parse.__name__ = f"float_in_{lo:g}_{hi:g}"
-    return parse
+    return _within(_float, lo, hi, unit, f"float_in_{lo:g}_{hi:g}")
 
 
 def int_in(lo: int, hi: int, *, unit: str = "") -> Callable[[str], int]:
     """A type for a whole number within ``lo``-``hi`` (both included)."""
-
-    def parse(text: str) -> int:
-        v = _int(text)
-        if not lo <= v <= hi:
-            raise argparse.ArgumentTypeError(f"must be within {_bounds(lo, hi, unit)}, got {text}")
-        return v
-
-    parse.__name__ = f"int_in_{lo}_{hi}"
-    return parse
+    return _within(_int, lo, hi, unit, f"int_in_{lo}_{hi}")

@@ -13,6 +13,7 @@ import logging
 import queue
 import threading
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Generic, TypeVar
 
 from musclemon.bus.service import Counters
@@ -85,36 +86,26 @@ class Inbox(Generic[T]):
         return out
 
 
+@dataclass(eq=False)
 class Worker(Generic[T]):
-    """The one consumer of an :class:`Inbox`: hands every item to ``handle`` in order until ``stop``.
+    """The one consumer of an :class:`Inbox`: hands every item to ``fn`` in order until ``stop``.
 
     Between batches of at most ``batch`` items it calls ``tick`` (timers, flushes, status). An
-    exception in ``handle`` is counted (``handle_errors``) and logged (the first ten, then every
+    exception in ``fn`` is counted (``handle_errors``) and logged (the first ten, then every
     1000th); the worker goes on. :meth:`run` works in the calling thread, :meth:`start` on its own;
-    after ``stop`` both hand what is still queued to ``handle`` (``drain``) or leave it, and
+    after ``stop`` both hand what is still queued to ``fn`` (``drain``) or leave it, and
     :attr:`left` says how many items were not handled.
     """
 
-    def __init__(
-        self,
-        inbox: Inbox[T],
-        handle: Callable[[T], object],
-        stop: threading.Event,
-        *,
-        tick: Callable[[], object] | None = None,
-        idle_s: float = 0.02,
-        batch: int = 2000,
-        name: str = "worker",
-    ) -> None:
-        self.inbox = inbox
-        self._handle = handle
-        self._tick = tick
-        self.stop = stop
-        self.idle_s = idle_s
-        self.batch = batch
-        self.name = name
-        self.left = 0
-        self._thread: threading.Thread | None = None
+    inbox: Inbox[T]
+    fn: Callable[[T], object]
+    stop: threading.Event
+    tick: Callable[[], object] | None = None
+    idle_s: float = 0.02
+    batch: int = 2000
+    name: str = "worker"
+    left: int = field(default=0, init=False)
+    _thread: threading.Thread | None = field(default=None, init=False, repr=False)
 
     def run(self, *, drain: bool = True) -> int:
         """Work until ``stop`` is set, then drain (or not); returns :attr:`left`."""
@@ -127,14 +118,14 @@ class Worker(Generic[T]):
         items = self.inbox.take(self.batch, timeout_s)
         for item in items:
             self.handle(item)
-        if self._tick is not None:
-            self._tick()
+        if self.tick is not None:
+            self.tick()
         return len(items)
 
     def handle(self, item: T) -> None:
         """One item; a failure is counted and logged, never fatal."""
         try:
-            self._handle(item)
+            self.fn(item)
         except Exception:
             c = self.inbox.counters
             c.add("handle_errors")

@@ -54,12 +54,10 @@ class Item:
 
 
 class LoggerService:
-    """Call :meth:`declare` inside an ExitStack, then :meth:`work` until stop, then :meth:`close`."""
+    """Call :meth:`declare` inside an ExitStack, then :meth:`work` until stop; closing the stack finishes."""
 
     def __init__(self, session: Any, config: LoggerConfig, stop: threading.Event) -> None:
-        self.session = session
-        self.config = config
-        self.stop = stop
+        self.session, self.config, self.stop = session, config, stop
         self.s = config.settings
         self.counters = Counters()
         self.started = time.monotonic_ns()
