@@ -95,11 +95,16 @@ class BedCommands:
             if req.verb != verb:
                 raise DecodeError(f"verb {req.verb!r} sent to the {verb!r} command", key=key)
         except DecodeError as exc:
-            self.counters.add("decode_errors")
-            assert self.bus is not None
-            self._answer(query, self.bus.command_reply(ok=False, error=str(exc)))
+            self._refuse(query, str(exc), counter="decode_errors")
             return None
         return req
+
+    def _refuse(self, query: Any, error: str, *, counter: str | None = None) -> None:
+        """Answer a command with ``ok=False`` and ``error`` (counted in ``counter``, if one is named)."""
+        if counter is not None:
+            self.counters.add(counter)
+        assert self.bus is not None
+        self._answer(query, self.bus.command_reply(ok=False, error=error))
 
     def _on_setup_command(self, query: Any) -> None:
         req = self._decode_request(query, keys.Verb.SETUP.value)
@@ -110,12 +115,10 @@ class BedCommands:
         try:
             new = self.store.accept(req.setup_toml, origin=origin)
         except SetupError as exc:
-            self.counters.add("setups_rejected")
-            self._answer(query, self.bus.command_reply(ok=False, error="setup rejected: " + "; ".join(exc.problems)))
+            self._refuse(query, "setup rejected: " + "; ".join(exc.problems), counter="setups_rejected")
             return
         except OSError as exc:
-            self.counters.add("setups_rejected")
-            self._answer(query, self.bus.command_reply(ok=False, error=f"cannot write {self.store.path}: {exc}"))
+            self._refuse(query, f"cannot write {self.store.path}: {exc}", counter="setups_rejected")
             return
         self.counters.add("setups_accepted")
         self.announce_setup()
@@ -130,19 +133,12 @@ class BedCommands:
         req = self._decode_request(query, keys.Verb.RETARE.value)
         if req is None:
             return
-        assert self.bus is not None
         if self._retare is not None:
-            self._answer(query, self.bus.command_reply(ok=False, error="a re-tare is already running"))
-            return
-        if self.store.setup.loadcell is None:
-            self._answer(
-                query,
-                self.bus.command_reply(
-                    ok=False, error="no [loadcell] calibration to re-tare: run musclemon calibrate loadcell first"
-                ),
-            )
-            return
-        self._retare = _Retare(query, time.monotonic_ns() + int(self.cfg.retare_window_s * 1e9))
+            self._refuse(query, "a re-tare is already running")
+        elif self.store.setup.loadcell is None:
+            self._refuse(query, "no [loadcell] calibration to re-tare: run musclemon calibrate loadcell first")
+        else:
+            self._retare = _Retare(query, time.monotonic_ns() + int(self.cfg.retare_window_s * 1e9))
 
     def _retare_progress(self, now: int) -> None:
         rt = self._retare
@@ -152,29 +148,21 @@ class BedCommands:
         assert self.bus is not None
         counts = np.concatenate(rt.counts) if rt.counts else np.zeros(0)
         lc = self.store.setup.loadcell
+        window = f"{self.cfg.retare_window_s:g} s"
         if lc is None:
-            self._answer(rt.query, self.bus.command_reply(ok=False, error="the load-cell calibration was removed"))
+            self._refuse(rt.query, "the load-cell calibration was removed")
             return
         if counts.size < 3:
-            self.counters.add("retares_rejected")
-            self._answer(
-                rt.query,
-                self.bus.command_reply(
-                    ok=False,
-                    error=f"only {counts.size} samples in {self.cfg.retare_window_s:g} s: is the device connected?",
-                ),
-            )
+            error = f"only {counts.size} samples in {window}: is the device connected?"
+            self._refuse(rt.query, error, counter="retares_rejected")
             return
         spread_n = float(np.ptp(counts)) / abs(lc.scale_counts_per_n)
         if spread_n > self.cfg.retare_max_spread_n:
-            self.counters.add("retares_rejected")
-            self._answer(
+            self._refuse(
                 rt.query,
-                self.bus.command_reply(
-                    ok=False,
-                    error=f"band not at rest: force varied by {spread_n:.2f} N over {self.cfg.retare_window_s:g} s"
-                    f" (limit {self.cfg.retare_max_spread_n:g} N); nothing changed",
-                ),
+                f"band not at rest: force varied by {spread_n:.2f} N over {window}"
+                f" (limit {self.cfg.retare_max_spread_n:g} N); nothing changed",
+                counter="retares_rejected",
             )
             return
         mean = float(counts.mean())
@@ -182,16 +170,12 @@ class BedCommands:
         try:
             self.store.retare(mean, origin="retare over the bus")
         except (SetupError, OSError) as exc:
-            self.counters.add("retares_rejected")
-            self._answer(rt.query, self.bus.command_reply(ok=False, error=str(exc)))
+            self._refuse(rt.query, str(exc), counter="retares_rejected")
             return
         self.counters.add("retares")
         self.announce_setup()
-        self._answer(
-            rt.query,
-            self.bus.command_reply(
-                ok=True,
-                detail=f"offset {old:.1f} -> {mean:.1f} counts (n={counts.size}, spread {spread_n:.3f} N),"
-                f" revision {self.store.revision}",
-            ),
+        detail = (
+            f"offset {old:.1f} -> {mean:.1f} counts (n={counts.size}, spread {spread_n:.3f} N),"
+            f" revision {self.store.revision}"
         )
+        self._answer(rt.query, self.bus.command_reply(ok=True, detail=detail))

@@ -75,9 +75,7 @@ class Acquisition:
     """The service's state and its loop step (one thread; queries answered here, never in callbacks)."""
 
     def __init__(self, config: AcquisitionConfig, store: SetupStore, stop: threading.Event) -> None:
-        self.cfg = config
-        self.store = store
-        self.stop = stop
+        self.cfg, self.store, self.stop = config, store, stop
         self.counters = Counters()
         self.started_ns = time.monotonic_ns()
         self.anchor = WallAnchor()

@@ -34,12 +34,14 @@ class ReplayConfig:
 
 @dataclass
 class ReplayStats:
+    """What a replay did: messages published (per key in ``topics``), skipped, passes, timing."""
+
     messages: int = 0
+    topics: dict[str, int] = field(default_factory=dict)  # messages per published key
     skipped_decode_errors: int = 0
     loops: int = 0
     elapsed_s: float = 0.0
     lateness_ns: list[int] = field(default_factory=list)  # actual − due, per message (timed replays)
-    topics: dict[str, int] = field(default_factory=dict)
 
     def percentile_ms(self, q: float) -> float:
         if not self.lateness_ns:
