@@ -112,7 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> Any:
     """Validate the flags (``parser.error`` naming the value on a bad one) and build the config."""
-    from musclemon.estimator.service import EstimatorConfig
+    from musclemon.estimator.config import EstimatorConfig
 
     try:
         validate_id(args.ward, what="ward")

@@ -28,7 +28,7 @@ from musclemon import keys
 from musclemon.bus.service import Counters
 from musclemon.errors import DecodeError, KeyParseError, MusclemonError, RecordingError
 from musclemon.estimator.beds import BedState, EstimateRows, Output, estimate_round
-from musclemon.estimator.service import real_chain_factory
+from musclemon.estimator.config import real_chain_factory
 from musclemon.keys import Stream
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.messages.batches import KINEMATICS_QUANTITIES, MUSCLE_QUANTITIES

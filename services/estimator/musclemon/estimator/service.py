@@ -17,7 +17,7 @@ import logging
 import threading
 import time
 from contextlib import ExitStack
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from musclemon import keys
@@ -25,6 +25,8 @@ from musclemon.bus.service import Counters, mark_stopping
 from musclemon.bus.worker import Inbox
 from musclemon.errors import DecodeError, KeyParseError
 from musclemon.estimator.beds import BedPhase, BedState, ChainFactory, estimate_round
+from musclemon.estimator.config import EstimatorConfig, real_chain_factory
+from musclemon.estimator.events import Alive, Event, RawIn, SetupDone, SetupReply, SetupUpdate
 from musclemon.estimator.health import SERVICE, Health
 from musclemon.estimator.publishing import BedPublishers, declare_publisher, stamp_and_put
 from musclemon.keys import Stream
@@ -32,6 +34,8 @@ from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 
 log = logging.getLogger("musclemon.estimator")
+
+__all__ = ["Estimator", "EstimatorConfig", "RawIn", "SetupUpdate", "real_chain_factory"]
 
 ACQUISITION = "acquisition"
 HOUSEKEEPING_PERIOD_S = 0.1
@@ -46,91 +50,6 @@ MAX_EVENTS_PER_ROUND = 2000
 """Events taken from the queue per round of the worker (bounds the time before status and retries)."""
 MAX_CONTROL_EVENTS = 100_000
 """Control events (setups, replies, liveliness) waiting at most; beyond, dropped and counted."""
-
-
-@dataclass(frozen=True, slots=True)
-class RawIn:
-    """A raw batch taken from a ring; it arrived after ``arrived_after_s`` (monotonic s: the rings'
-    previous drain, since a ring cannot tell when)."""
-
-    key: str
-    payload: bytes
-    arrived_after_s: float
-
-
-@dataclass(frozen=True, slots=True)
-class SetupUpdate:
-    """A Setup published on a bed's setup key."""
-
-    key: str
-    payload: bytes
-
-
-@dataclass(frozen=True, slots=True)
-class SetupReply:
-    """One reply to a setup query: the Setup's bytes, or None and the acquisition's error text."""
-
-    bed: str
-    payload: bytes | None
-    error: str
-
-
-@dataclass(frozen=True, slots=True)
-class SetupDone:
-    """A setup query ended (after its replies, or at its timeout)."""
-
-    bed: str
-
-
-@dataclass(frozen=True, slots=True)
-class Alive:
-    """An acquisition's liveliness token appeared (True) or went away (False)."""
-
-    key: str
-    alive: bool
-
-
-Event = RawIn | SetupUpdate | SetupReply | SetupDone | Alive
-"""What the worker takes, in order: raw batches from the rings, the rest from the callbacks' queue."""
-
-
-def real_chain_factory(setup: Any, nominal_rate_hz: float | None = None) -> Any:
-    """The model chain of one bed: ``musclemon.model.chain.BedChain`` at the device's nominal rate.
-
-    ``nominal_rate_hz`` None (no raw batch seen yet) builds it at the chain's default rate; the bed
-    rebuilds it when the first batch tells the real rate.
-    """
-    from musclemon.model.chain import BedChain
-
-    if nominal_rate_hz is None:
-        return BedChain(setup)
-    return BedChain(setup, nominal_rate_hz=nominal_rate_hz)
-
-
-@dataclass
-class EstimatorConfig:
-    """Everything :func:`run` needs (times in seconds, sizes in messages).
-
-    ``beds`` None serves every bed of the ward; a list serves only those (a shard).
-    ``chain_factory`` None uses :func:`real_chain_factory`.
-    """
-
-    ward: str
-    zenoh_config: Any
-    instance: str
-    beds: list[str] | None = None
-    status_period_s: float = 2.0
-    history_batches: int = 5
-    queue_max_batches: int = 20_000
-    max_pending_batches: int = 50
-    setup_timeout_s: float = 2.0
-    setup_retry_s: float = 5.0
-    forget_after_s: float = 300.0
-    cache_batches: int = 100
-    gil_switch_interval_s: float | None = None
-    gather_s: float = 0.005
-    stacked: bool = True
-    chain_factory: ChainFactory | None = field(default=None, repr=False)
 
 
 @dataclass
@@ -610,3 +529,4 @@ class Estimator:
                     self._publish_bed_status(slot)
                 except Exception:
                     self.counters.add("status_errors")
+

@@ -27,7 +27,7 @@ from musclemon.argtypes import positive_float, positive_int
 from musclemon.bedsetup import parse_setup
 from musclemon.bus.service import Counters
 from musclemon.estimator.beds import BedState, Output, estimate_round
-from musclemon.estimator.service import real_chain_factory
+from musclemon.estimator.config import real_chain_factory
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.recording import METADATA_NAME, SETUP_METADATA_PREFIX, RecordingWriter

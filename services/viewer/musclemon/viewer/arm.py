@@ -121,8 +121,8 @@ class ArmDrawer:
     def frame(self, theta_rad: float) -> ArmFrame:
         """The arm at elbow angle ``theta_rad`` (0 = full extension), to :data:`ANGLE_STEP_RAD`.
 
-        Frames are cached per step: the model's obstacle-set wrapping takes milliseconds per angle,
-        and a 40-bed ward draws 200 frames a second.
+        Frames are cached per step: the model's obstacle-set wrapping is slow for one angle, and a
+        40-bed ward draws 200 frames a second.
         """
         if not math.isfinite(theta_rad):
             theta_rad = 0.0

@@ -70,8 +70,8 @@ def _strip(origin: str, name: str) -> rrb.BarChartView:
 def bed_tile(ward: str, view: BedView, *, window_s: float = OVERVIEW_WINDOW_S, plots: int = 2) -> rrb.Vertical:
     """One bed's tile on the ward overview: state colour, text (state, numbers, alarms), angle and force.
 
-    Kept to two plots: on the station's software rendering each plot costs the browser a share of a core
-    per bed (docs/benchmarks.md), and a view that falls behind misleads. Fibre velocities by group and the
+    Kept to two plots: on the station's software rendering every plot of every bed loads the browser
+    (measured in docs/benchmarks.md), and a view that falls behind misleads. Fibre velocities by group and the
     alarm log are on the bed's own tab; every active alarm is in the tile's text.
     """
     w, b = ward, view.bed
