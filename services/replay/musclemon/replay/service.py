@@ -118,11 +118,129 @@ def _sleep_until(due_ns: int, stop: threading.Event, on_idle) -> None:
         pass
 
 
+def _initial_setups(
+    cfg: ReplayConfig, setup_topics: set[str], start: int, stats: ReplayStats
+) -> list[tuple[str, bytes]]:
+    """Each bed's setup in force at the start (else its first one), marked: published and served first."""
+    chosen: dict[str, RecordedMessage] = {}
+    for m in read_messages(cfg.files, topic_filter=setup_topics.__contains__):
+        if m.topic not in chosen or m.log_time_ns <= start:
+            chosen[m.topic] = m
+        if m.log_time_ns > start and len(chosen) == len(setup_topics):
+            break
+    out: list[tuple[str, bytes]] = []
+    for m in chosen.values():
+        try:
+            out.append(mark_replayed(m, ward=cfg.remap_ward, beds=cfg.remap_beds))
+        except (DecodeError, KeyParseError):
+            stats.skipped_decode_errors += 1
+    return out
+
+
+def _wait_for_peers(
+    session: Any, cfg: ReplayConfig, wanted: list[str], topics: set[str], stop: threading.Event
+) -> None:
+    """``--wait-subscribers-s`` and ``--wait-alive``: wait, then replay anyway, saying so."""
+    if (
+        cfg.wait_subscribers_s > 0
+        and wanted
+        and not _wait_for_subscribers(session, wanted, cfg.wait_subscribers_s, stop)
+    ):
+        print(
+            f"replay: no subscriber on every one of {', '.join(wanted)} after {cfg.wait_subscribers_s:g} s;"
+            " replaying anyway",
+            file=sys.stderr,
+        )
+    for service in cfg.wait_alive:
+        ward = cfg.remap_ward or next(iter(sorted(keys.parse_key(t).ward for t in topics)), None)
+        if ward is not None and not _wait_alive(session, keys.service_alive_expr(ward, service), cfg, stop):
+            print(f"replay: no {service} alive after {cfg.wait_subscribers_s:g} s; replaying anyway", file=sys.stderr)
+
+
+class _Player:
+    """One replay's publishing side: the publishers, the setups served meanwhile, the counts."""
+
+    def __init__(self, cfg: ReplayConfig, stop: threading.Event, pubs: _Publishers, queryable: Any) -> None:
+        self.cfg, self.stop, self.pubs, self.queryable = cfg, stop, pubs, queryable
+        self.stats = ReplayStats()
+        self.setups: dict[str, bytes] = {}  # the latest setup published per key, served to queries
+        self.preroll_pending: set[str] = set()
+
+    def idle(self) -> None:
+        if self.queryable is not None:
+            _serve_setup_queries(self.queryable, self.setups)
+
+    def published(self, key: str) -> None:
+        self.stats.messages += 1
+        self.stats.topics[key] = self.stats.topics.get(key, 0) + 1
+
+    def preroll(self, setups: list[tuple[str, bytes]]) -> None:
+        """Publish the setups before the timeline, and give subscribers ``preroll_s`` to take them."""
+        for key, data in setups:
+            self.setups[key] = data
+            self.pubs.get(key).put(data)
+            self.published(key)
+        self.preroll_pending = set(self.setups)
+        if setups and not self.cfg.as_fast_as_possible:
+            # an estimator holds a bed's batches only up to a bound while it has no setup
+            _sleep_until(time.monotonic_ns() + int(self.cfg.preroll_s * 1e9), self.stop, self.idle)
+
+    def play(self, reader: Prefetch, progress: Progress, kb: Keyboard | None) -> None:
+        """One pass over the timeline."""
+        cfg, stop, stats = self.cfg, self.stop, self.stats
+        t0 = time.monotonic_ns()
+        first: int | None = None
+        for log_time_ns, key, data in reader:
+            if stop.is_set():
+                break
+            if first is None:
+                first = log_time_ns
+            if key in self.preroll_pending:
+                self.preroll_pending.discard(key)
+                if self.setups.get(key) == data:
+                    continue  # the pre-roll published this very setup already
+            pub = self.pubs.get(key)
+            if not cfg.as_fast_as_possible:
+                due = t0 + int((log_time_ns - first) / cfg.rate)
+                if kb is not None and kb.paused.is_set():
+                    shift = self._pause(kb, progress, (due - t0) / 1e9)
+                    t0 += shift
+                    due += shift
+                _sleep_until(due, stop, self.idle)
+                if stop.is_set():
+                    break
+                pub.put(data)
+                stats.lateness_ns.append(time.monotonic_ns() - due)
+            else:
+                pub.put(data)
+            if key in self.setups:
+                self.setups[key] = data
+            self.published(key)
+            progress.show((time.monotonic_ns() - t0) / 1e9, stats.messages, False)
+            if stats.messages % 256 == 0:
+                self.idle()
+        stats.skipped_decode_errors += reader.skipped
+
+    def _pause(self, kb: Keyboard, progress: Progress, pos_s: float) -> int:
+        """Wait while paused, serving setups; the pause's length (ns), by which the clock moves on."""
+        paused_at = time.monotonic_ns()
+        while kb.paused.is_set() and not self.stop.is_set():
+            progress.show(pos_s, self.stats.messages, True, force=True)
+            time.sleep(0.05)
+            self.idle()
+        return time.monotonic_ns() - paused_at
+
+    def linger(self) -> None:
+        linger_end = time.monotonic() + self.cfg.linger_s
+        while time.monotonic() < linger_end and not self.stop.is_set():
+            self.idle()
+            time.sleep(0.01)
+
+
 def replay(cfg: ReplayConfig, stop: threading.Event, session: Any) -> ReplayStats:
     """Publish the files' selected messages on ``session`` until done or ``stop``; the timing figures."""
     import zenoh
 
-    stats = ReplayStats()
     topic_filter = make_topic_filter(cfg)
     start, end, last, all_topics = window(cfg)
     for f in cfg.estimate_files:
@@ -131,65 +249,20 @@ def replay(cfg: ReplayConfig, stop: threading.Event, session: Any) -> ReplayStat
     raw_keys = sorted(
         {remap_key(t, ward=cfg.remap_ward, beds=cfg.remap_beds) for t in topics if is_stream(t, Stream.RAW)}
     )
-    setup_topics = {t for t in topics if is_stream(t, Stream.SETUP)}
-    # each bed's setup in force at the start (else its first one) is published and served before the timeline
-    chosen: dict[str, RecordedMessage] = {}
-    for m in read_messages(cfg.files, topic_filter=setup_topics.__contains__):
-        if m.topic not in chosen or m.log_time_ns <= start:
-            chosen[m.topic] = m
-        if m.log_time_ns > start and len(chosen) == len(setup_topics):
-            break
-    setups: dict[str, bytes] = {}
-    preroll: list[tuple[str, bytes]] = []
-    for m in chosen.values():
-        try:
-            key, data = mark_replayed(m, ward=cfg.remap_ward, beds=cfg.remap_beds)
-        except (DecodeError, KeyParseError):
-            stats.skipped_decode_errors += 1
-            continue
-        setups[key] = data
-        preroll.append((key, data))
     pubs = _Publishers(session, cfg.raw_cache)
-    queryable = None
+    player = _Player(cfg, stop, pubs, None)
+    setups = _initial_setups(cfg, {t for t in topics if is_stream(t, Stream.SETUP)}, start, player.stats)
     if setups:
-        target_ward = keys.parse_key(next(iter(setups))).ward
-        queryable = session.declare_queryable(
+        target_ward = keys.parse_key(setups[0][0]).ward
+        player.queryable = session.declare_queryable(
             keys.stream_expr(target_ward, Stream.SETUP), zenoh.handlers.FifoChannel(64)
         )
     try:
-        waited = cfg.wait_subscribers_s > 0 and raw_keys
-        wanted = raw_keys + sorted(setups)
-        if waited and not _wait_for_subscribers(session, wanted, cfg.wait_subscribers_s, stop):
-            print(
-                f"replay: no subscriber on every one of {', '.join(wanted)} after {cfg.wait_subscribers_s:g} s;"
-                " replaying anyway",
-                file=sys.stderr,
-            )
-        for service in cfg.wait_alive:
-            ward = cfg.remap_ward or next(iter(sorted(keys.parse_key(t).ward for t in topics)), None)
-            if ward is not None and not _wait_alive(session, keys.service_alive_expr(ward, service), cfg, stop):
-                print(
-                    f"replay: no {service} alive after {cfg.wait_subscribers_s:g} s; replaying anyway", file=sys.stderr
-                )
+        _wait_for_peers(session, cfg, raw_keys + sorted({k for k, _ in setups}) if raw_keys else [], topics, stop)
         for t in sorted(topics):  # declared before the clock starts: a declaration is slow
             with contextlib.suppress(KeyParseError):
                 pubs.get(remap_key(t, ward=cfg.remap_ward, beds=cfg.remap_beds))
-        for key, data in preroll:
-            pubs.get(key).put(data)
-            stats.messages += 1
-            stats.topics[key] = stats.topics.get(key, 0) + 1
-        preroll_pending = set(setups)
-        if preroll and not cfg.as_fast_as_possible:
-            # let subscribers take the setups before the first raw batch (an estimator holds a bed's
-            # batches only up to a bound while it has no setup)
-            _sleep_until(
-                time.monotonic_ns() + int(cfg.preroll_s * 1e9), stop, lambda: _serve_setup_queries(queryable, setups)
-            )
-
-        def idle() -> None:
-            if queryable is not None:
-                _serve_setup_queries(queryable, setups)
-
+        player.preroll(setups)
         total_s = (((end if end is not None else last) - start) / 1e9) / cfg.rate
         progress = Progress(total_s, sys.stderr.isatty() if cfg.progress is None else cfg.progress)
         use_keys = sys.stdin.isatty() if cfg.keyboard is None else cfg.keyboard
@@ -201,57 +274,16 @@ def replay(cfg: ReplayConfig, stop: threading.Event, session: Any) -> ReplayStat
         with contextlib.ExitStack() as es, kb_cm as kb:
             es.callback(sys.setswitchinterval, switch)
             while not stop.is_set():
-                stats.loops += 1
-                t0 = time.monotonic_ns()
-                first: int | None = None
-                reader = Prefetch(cfg, topic_filter, start, end, stop)
-                for log_time_ns, key, data in reader:
-                    if stop.is_set():
-                        break
-                    if first is None:
-                        first = log_time_ns
-                    if key in preroll_pending:
-                        preroll_pending.discard(key)
-                        if setups.get(key) == data:
-                            continue  # the pre-roll published this very setup already
-                    pub = pubs.get(key)
-                    if not cfg.as_fast_as_possible:
-                        due = t0 + int((log_time_ns - first) / cfg.rate)
-                        if kb is not None and kb.paused.is_set():
-                            paused_at = time.monotonic_ns()
-                            while kb.paused.is_set() and not stop.is_set():
-                                progress.show((due - t0) / 1e9, stats.messages, True, force=True)
-                                time.sleep(0.05)
-                                idle()
-                            shift = time.monotonic_ns() - paused_at
-                            t0 += shift
-                            due += shift
-                        _sleep_until(due, stop, idle)
-                        if stop.is_set():
-                            break
-                        pub.put(data)
-                        stats.lateness_ns.append(time.monotonic_ns() - due)
-                    else:
-                        pub.put(data)
-                    if key in setups:
-                        setups[key] = data
-                    stats.messages += 1
-                    stats.topics[key] = stats.topics.get(key, 0) + 1
-                    progress.show((time.monotonic_ns() - t0) / 1e9, stats.messages, False)
-                    if stats.messages % 256 == 0:
-                        idle()
-                stats.skipped_decode_errors += reader.skipped
+                player.stats.loops += 1
+                player.play(Prefetch(cfg, topic_filter, start, end, stop), progress, kb)
                 if not cfg.loop:
                     break
-            progress.show(total_s, stats.messages, False, force=True)
+            progress.show(total_s, player.stats.messages, False, force=True)
             progress.done()
-        stats.elapsed_s = time.monotonic() - t_begin
-        linger_end = time.monotonic() + cfg.linger_s
-        while time.monotonic() < linger_end and not stop.is_set():
-            idle()
-            time.sleep(0.01)
+        player.stats.elapsed_s = time.monotonic() - t_begin
+        player.linger()
     finally:
         pubs.close()
-        if queryable is not None:
-            queryable.undeclare()
-    return stats
+        if player.queryable is not None:
+            player.queryable.undeclare()
+    return player.stats
