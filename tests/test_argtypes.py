@@ -75,3 +75,26 @@ def test_a_parser_exits_2_naming_the_flag(capsys) -> None:
         p.parse_args(["--window-s", "0"])
     assert info.value.code == 2
     assert "argument --window-s: must be positive, got 0" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize(
+    ("module", "argv", "needle"),
+    [
+        ("musclemon.acquisition.main", ["--ward", "w", "--bed", "1", "--port", "p", "--setup", "s", "--stall-s", "0"],
+         "argument --stall-s: must be positive, got 0"),
+        ("musclemon.estimator.main", ["--gather-ms", "2000"],
+         "argument --gather-ms: must be within 0-1000 ms, got 2000"),
+        ("musclemon.logger.main", ["--out", "x", "--max-queue-messages", "0"],
+         "argument --max-queue-messages: must be at least 1, got 0"),
+        ("musclemon.viewer.main", ["--grpc-port", "-1"], "argument --grpc-port: must be a TCP port (0-65535), got -1"),
+        ("musclemon.replay.main", ["f.mcap", "--duration", "nan"], "argument --duration: must be a finite number"),
+    ],
+)
+def test_every_service_parser_exits_2_naming_the_flag(module, argv, needle, capsys) -> None:
+    import importlib
+
+    parser = importlib.import_module(module).build_parser()
+    with pytest.raises(SystemExit) as info:
+        parser.parse_args(argv)
+    assert info.value.code == 2, f"{module}: a bad flag is a usage error"
+    assert needle in capsys.readouterr().err
