@@ -40,7 +40,6 @@ log = logging.getLogger("musclemon.acquisition")
 
 def serve(config: AcquisitionConfig, stop: threading.Event) -> int:
     """Run until ``stop`` is set; returns 0 (every fault on the way is counted, not raised)."""
-
     store = SetupStore(config.setup_path, state_dir=config.state_dir)
     acq = Acquisition(config, store, stop)
     session = open_session(config.zenoh_config, stop, what="musclemon acquisition")
@@ -68,7 +67,6 @@ def serve(config: AcquisitionConfig, stop: threading.Event) -> int:
             mark_stopping(acq.counters)  # a planned stop: stations show the bed stopped, not offline
             acq.publish_status()
     return 0
-
 
 
 class Acquisition:
