@@ -1,30 +1,32 @@
 """The estimator's runtime: zenoh declarations, the input channels and the worker thread.
 
 Raw batches wait in zenoh's own ring channel (``queue_max_batches`` of them), which the worker drains:
-no Python callback, no thread hop and no GIL hand-over per batch, which cost ~15 % of a core at 100 beds
-(docs/benchmarks.md). When the ring is full zenoh drops its oldest batch; the worker sees the hole in
-the bed's ``batch_seq`` and counts it (``dropped_batches``), and the chain sees the gap in the sample
-sequence numbers and flags it. The rarer events (setup updates, setup query replies, liveliness) come
-through callbacks that only copy them into one FIFO queue. One worker thread takes the events in order,
-runs the bed's state machine (:mod:`musclemon.estimator.beds`) and publishes; it alone calls zenoh after
-start-up; every round goes through :func:`musclemon.estimator.beds.estimate_round`
+no Python callback, no thread hop and no GIL hand-over per batch (what that saves: docs/benchmarks.md).
+When the ring is full zenoh drops its oldest batch; the worker sees the hole in the bed's ``batch_seq``
+and counts it (``dropped_batches``), and the chain sees the gap in the sample sequence numbers and
+flags it. The rarer events (setup updates, setup query replies, liveliness) come through callbacks that
+only copy them into one bounded FIFO (:class:`~musclemon.bus.worker.Inbox`). One worker thread takes the
+events in order, runs the bed's state machine (:mod:`musclemon.estimator.beds`) and publishes; it alone
+calls zenoh after start-up; every round goes through :func:`musclemon.estimator.beds.estimate_round`
 (docs/adr/0090-estimator-one-round-path.md).
 """
 
 from __future__ import annotations
 
 import logging
-import queue
 import threading
 import time
 from contextlib import ExitStack
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 from musclemon import keys
 from musclemon.bus.service import Counters, mark_stopping
+from musclemon.bus.worker import Inbox
 from musclemon.errors import DecodeError, KeyParseError
 from musclemon.estimator.beds import BedPhase, BedState, ChainFactory, estimate_round
+from musclemon.estimator.config import EstimatorConfig, real_chain_factory
+from musclemon.estimator.events import Alive, Event, RawIn, SetupDone, SetupReply, SetupUpdate
 from musclemon.estimator.health import SERVICE, Health
 from musclemon.estimator.publishing import BedPublishers, declare_publisher, stamp_and_put
 from musclemon.keys import Stream
@@ -32,6 +34,8 @@ from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 
 log = logging.getLogger("musclemon.estimator")
+
+__all__ = ["Estimator", "EstimatorConfig", "RawIn", "SetupUpdate", "real_chain_factory"]
 
 ACQUISITION = "acquisition"
 HOUSEKEEPING_PERIOD_S = 0.1
@@ -44,91 +48,8 @@ IDLE_POLL_S = 0.002
 """How often an idle worker looks at the raw ring channels (zenoh's channels cannot wake it)."""
 MAX_EVENTS_PER_ROUND = 2000
 """Events taken from the queue per round of the worker (bounds the time before status and retries)."""
-
-
-@dataclass(frozen=True, slots=True)
-class RawIn:
-    """A raw batch taken from a ring; it arrived after ``arrived_after_s`` (monotonic s: the rings'
-    previous drain, since a ring cannot tell when)."""
-
-    key: str
-    payload: bytes
-    arrived_after_s: float
-
-
-@dataclass(frozen=True, slots=True)
-class SetupUpdate:
-    """A Setup published on a bed's setup key."""
-
-    key: str
-    payload: bytes
-
-
-@dataclass(frozen=True, slots=True)
-class SetupReply:
-    """One reply to a setup query: the Setup's bytes, or None and the acquisition's error text."""
-
-    bed: str
-    payload: bytes | None
-    error: str
-
-
-@dataclass(frozen=True, slots=True)
-class SetupDone:
-    """A setup query ended (after its replies, or at its timeout)."""
-
-    bed: str
-
-
-@dataclass(frozen=True, slots=True)
-class Alive:
-    """An acquisition's liveliness token appeared (True) or went away (False)."""
-
-    key: str
-    alive: bool
-
-
-Event = RawIn | SetupUpdate | SetupReply | SetupDone | Alive
-"""What the worker takes, in order: raw batches from the rings, the rest from the callbacks' queue."""
-
-
-def real_chain_factory(setup: Any, nominal_rate_hz: float | None = None) -> Any:
-    """The model chain of one bed: ``musclemon.model.chain.BedChain`` at the device's nominal rate.
-
-    ``nominal_rate_hz`` None (no raw batch seen yet) builds it at the chain's default rate; the bed
-    rebuilds it when the first batch tells the real rate.
-    """
-    from musclemon.model.chain import BedChain
-
-    if nominal_rate_hz is None:
-        return BedChain(setup)
-    return BedChain(setup, nominal_rate_hz=nominal_rate_hz)
-
-
-@dataclass
-class EstimatorConfig:
-    """Everything :func:`run` needs (times in seconds, sizes in messages).
-
-    ``beds`` None serves every bed of the ward; a list serves only those (a shard).
-    ``chain_factory`` None uses :func:`real_chain_factory`.
-    """
-
-    ward: str
-    zenoh_config: Any
-    instance: str
-    beds: list[str] | None = None
-    status_period_s: float = 2.0
-    history_batches: int = 5
-    queue_max_batches: int = 20_000
-    max_pending_batches: int = 50
-    setup_timeout_s: float = 2.0
-    setup_retry_s: float = 5.0
-    forget_after_s: float = 300.0
-    cache_batches: int = 100
-    gil_switch_interval_s: float | None = None
-    gather_s: float = 0.005
-    stacked: bool = True
-    chain_factory: ChainFactory | None = field(default=None, repr=False)
+MAX_CONTROL_EVENTS = 100_000
+"""Control events (setups, replies, liveliness) waiting at most; beyond, dropped and counted."""
 
 
 @dataclass
@@ -155,7 +76,7 @@ class Estimator:
         self.counters = Counters()
         self.health = Health(ward=config.ward, instance=config.instance, counters=self.counters)
         self.factory: ChainFactory = config.chain_factory or real_chain_factory
-        self.q: queue.Queue[Event] = queue.Queue()
+        self.q: Inbox[Event] = Inbox(MAX_CONTROL_EVENTS, self.counters, drop_counter="control_drops")
         self.beds: dict[str, _BedSlot] = {}
         self._key_bed: dict[str, str | None] = {}
         self._status_pub: Any = None
@@ -176,37 +97,25 @@ class Estimator:
     # ---- callbacks: enqueue only -----------------------------------------------------------------
 
     def _on_setup(self, sample: Any) -> None:
-        try:
-            if sample.kind == self._put_kind:
-                self.q.put_nowait(SetupUpdate(str(sample.key_expr), sample.payload.to_bytes()))
-        except Exception:
-            self.counters.add("callback_errors")
+        if sample.kind == self._put_kind:
+            self.q.put(SetupUpdate(str(sample.key_expr), sample.payload.to_bytes()))
 
     def _on_alive(self, sample: Any) -> None:
-        try:
-            self.q.put_nowait(Alive(str(sample.key_expr), sample.kind == self._put_kind))
-        except Exception:
-            self.counters.add("callback_errors")
+        self.q.put(Alive(str(sample.key_expr), sample.kind == self._put_kind))
 
     def _reply_handler(self, bed: str) -> Any:
         import zenoh
 
         def on_reply(reply: Any) -> None:
-            try:
-                if reply.ok is not None:
-                    self.q.put_nowait(SetupReply(bed, reply.ok.payload.to_bytes(), ""))
-                else:
-                    self.q.put_nowait(SetupReply(bed, None, reply.err.payload.to_string()))
-            except Exception:
-                self.counters.add("callback_errors")
+            if reply.ok is not None:
+                self.q.put(SetupReply(bed, reply.ok.payload.to_bytes(), ""))
+            else:
+                self.q.put(SetupReply(bed, None, reply.err.payload.to_string()))
 
         def on_done() -> None:
-            try:
-                self.q.put_nowait(SetupDone(bed))
-            except Exception:
-                self.counters.add("callback_errors")
+            self.q.put(SetupDone(bed))
 
-        return zenoh.handlers.Callback(on_reply, on_done)
+        return zenoh.handlers.Callback(self.q.guard(on_reply), self.q.guard(on_done))
 
     # ---- declarations ----------------------------------------------------------------------------
 
@@ -230,10 +139,10 @@ class Estimator:
             else [keys.stream_expr(w, Stream.SETUP, b) for b in sorted(self.shard)]
         )
         for e in setup_exprs:
-            stack.enter_context(self.session.declare_subscriber(e, self._on_setup))
+            stack.enter_context(self.session.declare_subscriber(e, self.q.guard(self._on_setup)))
         stack.enter_context(
             self.session.liveliness().declare_subscriber(
-                keys.bed_alive_expr(w, ACQUISITION), self._on_alive, history=True
+                keys.bed_alive_expr(w, ACQUISITION), self.q.guard(self._on_alive), history=True
             )
         )
         import zenoh
@@ -275,11 +184,8 @@ class Estimator:
                 self._gather(raw[0])
                 events += self._take_control()
                 raw += self._take_raw(MAX_EVENTS_PER_ROUND - len(raw))
-            elif not events:
-                try:  # idle: a control event wakes the worker at once, a raw batch within IDLE_POLL_S
-                    events = [self.q.get(timeout=IDLE_POLL_S)]
-                except queue.Empty:
-                    pass
+            elif not events:  # idle: a control event wakes the worker at once, a raw batch within IDLE_POLL_S
+                events = self.q.take(MAX_CONTROL_EVENTS, IDLE_POLL_S)
             self._largest_round = max(self._largest_round, len(raw))
             if events or raw:
                 t0 = time.monotonic()
@@ -296,12 +202,7 @@ class Estimator:
 
     def _take_control(self) -> list[Event]:
         """The control events waiting (setup, query replies, liveliness), in their order."""
-        out: list[Event] = []
-        while True:
-            try:
-                out.append(self.q.get_nowait())
-            except queue.Empty:
-                return out
+        return self.q.take(MAX_CONTROL_EVENTS)
 
     def _take_raw(self, limit: int) -> list[Event]:
         """Up to ``limit`` raw batches from the ring channels, stamped with the rings' previous drain."""
@@ -628,3 +529,4 @@ class Estimator:
                     self._publish_bed_status(slot)
                 except Exception:
                     self.counters.add("status_errors")
+
