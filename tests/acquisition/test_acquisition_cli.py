@@ -14,7 +14,10 @@ from musclemon.bedsetup import load_setup
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.simulate.arduino import VirtualArduino
-from tests.conftest import EXAMPLE_SETUP, musclemon_cmd, wait_for
+
+from helpers.paths import EXAMPLE_SETUP
+from helpers.proc import musclemon_cmd
+from helpers.waiting import wait_for
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])

@@ -6,7 +6,8 @@ import re
 
 from musclemon import serial_protocol as sp
 from musclemon.acquisition.main import build_parser
-from tests.conftest import REPO
+
+from helpers.paths import REPO
 
 README = REPO / "services" / "acquisition" / "README.md"
 PROTOCOL = REPO / "docs" / "serial-protocol.md"

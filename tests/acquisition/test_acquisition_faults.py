@@ -11,11 +11,9 @@ import os
 import numpy as np
 
 from musclemon.messages import musclemon_pb2 as pb
-from tests import test_acquisition_service as _svc
-from tests.conftest import wait_for
-from tests.test_acquisition_service import AcqHarness
 
-harness = _svc.harness  # the same fixture: virtual Arduino + service + subscriber
+from helpers.acquisition_harness import AcqHarness
+from helpers.waiting import wait_for
 
 
 def _streaming(h: AcqHarness, n: int = 40) -> int:

@@ -20,10 +20,9 @@ from musclemon import keys
 from musclemon.acquisition.serial_link import FailureLog, SerialLink, os_reason
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
-from tests import test_acquisition_service as _svc
-from tests.conftest import EXAMPLE_SETUP, wait_for
 
-harness = _svc.harness  # virtual Arduino (never started here) + service + subscriber
+from helpers.paths import EXAMPLE_SETUP
+from helpers.waiting import wait_for
 
 LINK_LOGGER = "musclemon.acquisition.serial_link"
 

@@ -11,7 +11,8 @@ import numpy as np
 import pytest
 
 from musclemon import serial_protocol as sp
-from tests.conftest import REPO
+
+from helpers.paths import REPO
 
 FIRMWARE = REPO / "services" / "acquisition" / "firmware"
 HOST = FIRMWARE / "host"

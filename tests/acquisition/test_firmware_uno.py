@@ -20,7 +20,9 @@ from musclemon import keys
 from musclemon import serial_protocol as sp
 from musclemon.bedsetup import load_setup
 from musclemon.simulate.uno import FLASH_BYTES, RAM_BYTES, EmulatedUno, build, missing_toolchain, timing_figures
-from tests.conftest import EXAMPLE_SETUP, wait_for
+
+from helpers.paths import EXAMPLE_SETUP
+from helpers.waiting import wait_for
 
 HELLO = sp.Hello(1, "1.0.0", "HX711", 80.0, "ARD-HX711-01")
 
@@ -152,7 +154,7 @@ def test_builds_for_the_uno_with_a_quarter_of_flash_and_ram_left(built, uno, hos
 def test_build_outputs_stay_out_of_git(built):
     import subprocess
 
-    from tests.conftest import REPO
+    from helpers.paths import REPO
 
     for path in (built.elf, built.emulator):
         r = subprocess.run(["git", "-C", str(REPO), "check-ignore", "-q", str(path)], capture_output=True)

@@ -7,7 +7,8 @@ import shutil
 from pathlib import Path
 
 from musclemon.acquisition.setup_store import SetupStore, default_state_dir, state_path_for
-from tests.conftest import EXAMPLE_SETUP
+
+from helpers.paths import EXAMPLE_SETUP
 
 
 def _checkout(tmp_path: Path) -> Path:

@@ -5,7 +5,7 @@ from __future__ import annotations
 import json
 import subprocess
 
-from conftest import musclemon_cmd
+from helpers.proc import musclemon_cmd
 
 
 def test_bench_model_json_has_the_figures():

@@ -7,9 +7,10 @@ import csv
 import re
 
 import pytest
-from _patient_sessions import FATIGUE_PCT, NAME, OTHER, PATIENT, PEAK_OMEGA_DEG_S, REPS_PER_SET, SETS
 
 from musclemon.clinic import progress
+
+from helpers.patient_sessions import FATIGUE_PCT, NAME, OTHER, PATIENT, PEAK_OMEGA_DEG_S, REPS_PER_SET, SETS
 
 
 def _rows(path) -> list[dict[str, str]]:

@@ -18,7 +18,9 @@ from musclemon.clinic import report
 from musclemon.messages import batches, codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.recording import METADATA_NAME, RecordingWriter
-from tests.test_logger import WARD
+
+from helpers.logger_bus import WARD
+from helpers.paths import REPO
 
 BED = "3"
 RATE = 80.0
@@ -224,9 +226,9 @@ def test_report_bad_input(tmp_path, capsys) -> None:
 def test_report_for_a_person_numbers_from_1_marks_incomplete_sets_and_defines_every_quantity(
     patient_sessions, tmp_path
 ) -> None:
-    from _patient_sessions import NAME, PATIENT
-
     from musclemon.clinic.training import GLOSSARY
+
+    from helpers.patient_sessions import NAME, PATIENT
 
     out = tmp_path / "r.html"
     assert report.main([str(patient_sessions.files[4]), "--out", str(out), "--tz", "UTC"]) == 0
@@ -299,7 +301,7 @@ def _mask(rgb: np.ndarray, color: str, tol: int = 30) -> np.ndarray:
 def _keep_figure(png: Path, name: str) -> None:
     """With MUSCLEMON_UPDATE_FIGURES=1 the screenshot becomes the docs' figure (docs/therapist-guide.md)."""
     if os.environ.get("MUSCLEMON_UPDATE_FIGURES") == "1":
-        shutil.copyfile(png, Path(__file__).resolve().parent.parent / "docs" / "figures" / name)
+        shutil.copyfile(png, REPO / "docs" / "figures" / name)
 
 
 @pytest.mark.browser
@@ -318,10 +320,10 @@ def test_report_renders_in_headless_chromium(tmp_path) -> None:
 
 @pytest.mark.browser
 def test_report_and_progress_pages_plot_the_patient_in_chromium(patient_sessions, tmp_path) -> None:
-    from _patient_sessions import PATIENT
-
     from musclemon.clinic import progress
     from musclemon.clinic.report_sections import INCOMPLETE_SHADE
+
+    from helpers.patient_sessions import PATIENT
 
     rep = tmp_path / "report.html"
     assert report.main([str(patient_sessions.files[4]), "--out", str(rep), "--tz", "UTC"]) == 0
@@ -359,11 +361,11 @@ def test_report_and_progress_pages_plot_the_patient_in_chromium(patient_sessions
 def test_the_therapist_guide_explains_every_glossary_entry() -> None:
     from musclemon.clinic.training import GLOSSARY
 
-    guide = (Path(__file__).resolve().parent.parent / "docs" / "therapist-guide.md").read_text().lower()
+    guide = (REPO / "docs" / "therapist-guide.md").read_text().lower()
     missing = [t for t in GLOSSARY if f"**{t.lower()}**" not in guide]
     assert not missing, f"docs/therapist-guide.md does not explain {missing}"
     for fig in ("figures/therapist-report.png", "figures/therapist-progress.png"):
-        assert fig in guide and (Path(__file__).resolve().parent.parent / "docs" / fig).is_file(), fig
+        assert fig in guide and (REPO / "docs" / fig).is_file(), fig
 
 
 @pytest.mark.slow

@@ -7,7 +7,6 @@ import threading
 import time
 
 import pytest
-from _cue_fixtures import REPS, STOP_PCT, raw_batches, setup_message
 
 from musclemon import keys
 from musclemon.clinic import report
@@ -15,8 +14,10 @@ from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.recording import read_cues, read_messages
 from musclemon.recording.naming import recordings_of
-from tests.conftest import wait_for
-from tests.test_logger import WARD, StatusWatch, adv_publisher, start_logger, wait_subscribed
+
+from helpers.cue_fixtures import REPS, STOP_PCT, raw_batches, setup_message
+from helpers.logger_bus import WARD, StatusWatch, adv_publisher, start_logger, wait_subscribed
+from helpers.waiting import wait_for
 
 BED = "5"
 

@@ -22,7 +22,7 @@ from musclemon.messages import batches as mb
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 
-from conftest import EXAMPLE_SETUP
+from helpers.paths import EXAMPLE_SETUP
 
 RATE_HZ = 100.0
 BOOM_N = 777.0  # a force the failing chain below refuses
@@ -511,7 +511,7 @@ def test_a_bad_result_in_a_round_stays_its_beds(setup_text):
 
 def test_a_setup_pushed_mid_set_publishes_that_sets_summary_and_numbers_the_sets_on() -> None:
     """Issue 20's bug: a setup pushed mid-set used to drop the open set's summary and restart set numbers at 0."""
-    from _cue_fixtures import BATCH, RATE_HZ, SETUP_TOML, raw_batches, setup_message
+    from helpers.cue_fixtures import BATCH, RATE_HZ, SETUP_TOML, raw_batches, setup_message
 
     bed = BedState("w", "1", real_factory, Counters())
     bed.on_alive(True)

@@ -31,7 +31,9 @@ from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.simulate.patient import ExercisePlan, PatientSimulator
 
-from conftest import EXAMPLE_SETUP, wait_for
+from helpers.batches import raw_batch
+from helpers.paths import EXAMPLE_SETUP
+from helpers.waiting import wait_for
 
 RATE_HZ = 100.0
 BATCH = 10
@@ -45,28 +47,6 @@ def patient_force(setup_text: str, n: int, seed: int) -> np.ndarray:
     """Band force (N) of a simulated patient doing repetitions from the start (short lead-in)."""
     sim = PatientSimulator(parse_setup(setup_text), ExercisePlan(lead_in_s=0.3), rate_hz=RATE_HZ, seed=seed)
     return np.asarray(sim.block(n).force_n, dtype=float)
-
-
-def raw_batch(
-    bed: str, seq0: int, force: np.ndarray, *, mode: int, session: int = 0, skip: int = 0, batch_seq: int = 0
-) -> pb.RawBatch:
-    seq = np.arange(seq0, seq0 + len(force)) + skip
-    t_dev = (seq * (1e9 / RATE_HZ)).astype(np.int64) + 10**9
-    msg = pb.RawBatch(
-        header=codec.make_header(
-            pb.RawBatch, ward=WARD, bed=bed, source="acquisition/test", mode=mode, batch_seq=batch_seq
-        ),
-        device_id=f"sim-{bed}",
-        nominal_rate_hz=RATE_HZ,
-        device_session=session,
-    )
-    msg.seq.extend(seq.tolist())
-    msg.t_device_ns.extend(t_dev.tolist())
-    msg.t_host_ns.extend((t_dev + 1_700_000_000 * 10**9).tolist())
-    msg.adc_counts.extend([0] * len(force))
-    msg.force_n.extend(force.tolist())
-    msg.flags.extend([0] * len(force))
-    return msg
 
 
 def setup_message(bed: str, text: str, revision: int = 1) -> pb.Setup:
@@ -117,7 +97,11 @@ class SimBed:
     def publish(self, force: np.ndarray, *, mode: int = pb.GENERATION_MODE_TEST, skip: int = 0) -> None:
         for k in range(0, len(force), BATCH):
             part = force[k : k + BATCH]
-            msg = raw_batch(self.bed, self.seq, part, mode=mode, skip=skip, batch_seq=self.batch_seq)
+            msg = raw_batch(
+                self.batch_seq, part, seq0=self.seq, skip=skip, ward=WARD, bed=self.bed, source="acquisition/test",
+                mode=mode, device_id=f"sim-{self.bed}", rate_hz=RATE_HZ, t_device0_ns=10**9,
+                host_offset_ns=1_700_000_000 * 10**9, adc_counts=[0] * len(part),
+            )
             self.pub.put(codec.encode(msg))
             self.seq += len(part) + skip
             self.batch_seq += 1

@@ -5,7 +5,7 @@ become folders under ``root/volumes``, ``tmpfs`` folders under ``root/tmpfs/<ser
 mounts are the repository's files (a bind-mounted zenoh configuration is copied with the same
 mapping applied to the paths inside it), and the image's own files are the repository's (the
 Dockerfile's COPY lines). Nothing else of a command line changes, host names included: the
-network namespaces give each service its host name table (tests/_netns.py).
+network namespaces give each service its host name table (tests/helpers/netns.py).
 """
 
 from __future__ import annotations
@@ -17,7 +17,8 @@ from pathlib import Path
 
 import yaml
 
-REPO = Path(__file__).resolve().parent.parent
+from helpers.paths import REPO
+
 COMPOSE_DIR = REPO / "compose"
 COMPOSE_FILE = COMPOSE_DIR / "compose.yaml"
 # the image's own files (compose/Dockerfile COPY lines) -> repository files

@@ -11,7 +11,7 @@ from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.simulate.patient import ExercisePlan, PatientSimulator
 
-from conftest import EXAMPLE_SETUP
+from helpers.paths import EXAMPLE_SETUP
 
 RATE_HZ = 100.0
 BATCH = 10

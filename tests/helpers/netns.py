@@ -14,15 +14,15 @@ from __future__ import annotations
 import os
 import re
 import shutil
-import signal
 import socket
 import subprocess
-import threading
 import time
 from collections.abc import Callable
 from pathlib import Path
 
 import pytest
+
+from helpers.proc import Proc
 
 NETNS_ETC = Path("/etc/netns")
 
@@ -47,81 +47,6 @@ def _ip(*args: str) -> None:
         raise RuntimeError(f"ip {' '.join(args)}: {r.stderr.strip()}")
 
 
-class HostProcess:
-    """A command run inside a host's namespace, in its own process group, its output collected."""
-
-    def __init__(self, name: str, argv: list[str], *, env: dict[str, str] | None = None) -> None:
-        self.name = name
-        self.argv = argv
-        self.lines: list[str] = []
-        self.started_at = time.monotonic()
-        self.proc = subprocess.Popen(
-            argv,
-            stdout=subprocess.PIPE,
-            stderr=subprocess.STDOUT,
-            text=True,
-            start_new_session=True,
-            env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
-        )
-        self._reader = threading.Thread(target=self._read, daemon=True)
-        self._reader.start()
-
-    def _read(self) -> None:
-        assert self.proc.stdout is not None
-        for line in self.proc.stdout:
-            self.lines.append(line.rstrip("\n"))
-
-    @property
-    def output(self) -> str:
-        return "\n".join(self.lines[-60:])
-
-    def wait_line(self, needle: str, timeout_s: float = 30.0, *, after: int = 0) -> str:
-        deadline = time.monotonic() + timeout_s
-        while True:
-            for line in self.lines[after:]:
-                if needle in line:
-                    return line
-            if self.proc.poll() is not None:
-                pytest.fail(f"{self.name} exited with {self.proc.returncode} before {needle!r}:\n{self.output}")
-            if time.monotonic() > deadline:
-                pytest.fail(f"{self.name}: no {needle!r} after {timeout_s} s:\n{self.output}")
-            time.sleep(0.02)
-
-    def send(self, sig: int) -> None:
-        try:
-            os.killpg(self.proc.pid, sig)
-        except ProcessLookupError:
-            pass
-
-    def stop(self, sig: int = signal.SIGTERM, timeout_s: float = 20.0) -> int | None:
-        """Signal the group and wait; SIGKILL after ``timeout_s``. Returns the exit code (None if killed)."""
-        if self.proc.poll() is None:
-            self.send(sig)
-        try:
-            return self.proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            return None
-        finally:
-            self.kill()
-
-    def wait(self, timeout_s: float = 20.0) -> int | None:
-        """Wait for an exit already asked for (a second SIGTERM would force some services); then kill."""
-        try:
-            return self.proc.wait(timeout_s)
-        except subprocess.TimeoutExpired:
-            return None
-        finally:
-            self.kill()
-
-    def kill(self) -> None:
-        self.send(signal.SIGKILL)
-        try:
-            self.proc.wait(5)
-        except subprocess.TimeoutExpired:
-            pass
-        self._reader.join(2)
-
-
 class Ward:
     """Hosts (namespaces) on one switch. ``hosts`` are names such as ``router``, ``bed-1``, ``station``."""
 
@@ -133,7 +58,7 @@ class Ward:
         self.ns: dict[str, str] = {h: f"{self.tag}-{h}" for h in hosts}
         self.addr: dict[str, str] = {h: f"{subnet}.{10 + i}" for i, h in enumerate(hosts)}
         self.port: dict[str, str] = {h: f"{self.tag}p{i}" for i, h in enumerate(hosts)}
-        self.procs: list[HostProcess] = []
+        self.procs: list[Proc] = []
         self._made: list[str] = []
 
     def __enter__(self) -> Ward:
@@ -183,8 +108,8 @@ class Ward:
             _ip("-n", self.switch, "link", "set", self.port[h], "master", "br0")
             _ip("-n", self.switch, "link", "set", self.port[h], "up")
 
-    def run(self, host: str, name: str, argv: list[str], **kw) -> HostProcess:
-        p = HostProcess(name, ["ip", "netns", "exec", self.ns[host], *argv], **kw)
+    def run(self, host: str, name: str, argv: list[str], **kw) -> Proc:
+        p = Proc(["ip", "netns", "exec", self.ns[host], *argv], name=name, **kw)
         self.procs.append(p)
         return p
 

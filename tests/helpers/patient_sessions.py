@@ -14,7 +14,7 @@ from pathlib import Path
 
 from musclemon.simulate.patient import ExercisePlan
 
-from conftest import EXAMPLE_SETUP
+from helpers.paths import EXAMPLE_SETUP
 
 PATIENT = "P-0042"
 OTHER = "P-0007"

@@ -3,9 +3,10 @@
 from __future__ import annotations
 
 import re
-from pathlib import Path
 
-ROOT = Path(__file__).resolve().parents[1]
+from helpers.paths import REPO
+
+ROOT = REPO
 ADR = re.compile(r"adr/(\d{4}-[-a-z0-9]+\.md)")
 SOURCES = ("shared", "services", "tests", "tools", "docs", "compose", "README.md")
 

@@ -10,7 +10,8 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parent.parent
+from helpers.paths import REPO
+
 SERVICES = ("acquisition", "estimator", "logger", "viewer")
 
 

@@ -9,7 +9,7 @@ import pytest
 
 from musclemon import cli
 
-from conftest import musclemon_cmd
+from helpers.proc import musclemon_cmd
 
 
 def test_top_level_help_lists_every_command(capsys) -> None:

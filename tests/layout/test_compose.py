@@ -16,16 +16,17 @@ from pathlib import Path
 
 import jsonschema
 import pytest
-from _compose_plan import COMPOSE_DIR, REPO, load_compose, musclemon_invocations, on_loopback, plan
-from _netns import Ward, netns_available, wait_until
 
 from musclemon import cli, keys
 from musclemon.operations import pki, ward_config
 from musclemon.recording.reader import read_messages
 
-from conftest import free_port
+from helpers.compose_plan import COMPOSE_DIR, REPO, load_compose, musclemon_invocations, on_loopback, plan
+from helpers.netns import Ward, netns_available, wait_until
+from helpers.paths import DATA
+from helpers.waiting import free_port
 
-SCHEMA = Path(__file__).parent / "data" / "compose-spec.json"
+SCHEMA = DATA / "compose-spec.json"
 
 
 def _validator():
@@ -146,7 +147,7 @@ def _read_topics(mcap_dir: Path) -> dict[str, int]:
 
 
 class _Loopback:
-    """The host processes of a ward without namespaces (same interface as tests/_netns.Ward)."""
+    """The host processes of a ward without namespaces (same interface as helpers.netns.Ward)."""
 
     def __init__(self) -> None:
         self.procs: list = []
@@ -159,9 +160,9 @@ class _Loopback:
             p.kill()
 
     def run(self, host: str, name: str, argv: list[str]):
-        from _netns import HostProcess
+        from helpers.proc import Proc
 
-        p = HostProcess(name, argv)
+        p = Proc(argv, name=name)
         self.procs.append(p)
         return p
 

@@ -10,7 +10,8 @@ from pathlib import Path
 
 import pytest
 
-REPO = Path(__file__).resolve().parent.parent
+from helpers.paths import REPO
+
 PYPROJECT = tomllib.loads((REPO / "pyproject.toml").read_text(encoding="utf-8"))
 MAPPING = PYPROJECT["tool"]["setuptools"]["package-dir"]
 LISTED = set(PYPROJECT["tool"]["setuptools"]["packages"])

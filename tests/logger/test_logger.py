@@ -7,194 +7,30 @@ import itertools
 import signal
 import threading
 import time
-from pathlib import Path
 
 import pytest
-import zenoh
-import zenoh.ext as zext
 
 from musclemon import keys
-from musclemon.contract import topic_for_key
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.recording import METADATA_NAME, parse_recording_name, read_messages, scan
 from musclemon.recording.naming import recordings_of
-from tests.conftest import musclemon_cmd, wait_for
 
-WARD = "w1"
-SETUP_TOML = (Path(__file__).resolve().parent.parent / "examples" / "bed.toml").read_text()
-
-
-# ---- helpers shared by the logger, replay and compare tests ------------------------------------
-
-
-def raw_msg(i: int, bed: str = "3", *, n: int = 8, source: str = "acquisition/test", ward: str = WARD) -> pb.RawBatch:
-    """Batch ``i`` of a simulated bed: ``n`` samples at 80 Hz, force following a slow sine."""
-    import math
-
-    seq = list(range(i * n, i * n + n))
-    t0 = 1_797_000_000_000_000_000
-    force = [max(0.0, 20.0 * math.sin(2 * math.pi * s / 240.0)) for s in seq]
-    return pb.RawBatch(
-        header=codec.make_header(pb.RawBatch, ward=ward, bed=bed, source=source, batch_seq=i),
-        device_id=f"dev-{bed}",
-        nominal_rate_hz=80.0,
-        device_session=1,
-        seq=seq,
-        t_device_ns=[s * 12_500_000 for s in seq],
-        t_host_ns=[t0 + s * 12_500_000 for s in seq],
-        adc_counts=[83000 + int(2280 * f) for f in force],
-        force_n=force,
-        flags=[0] * n,
-    )
-
-
-def setup_msg(bed: str = "3", ward: str = WARD) -> pb.Setup:
-    import hashlib
-
-    return pb.Setup(
-        header=codec.make_header(pb.Setup, ward=ward, bed=bed, source="acquisition/test"),
-        toml=SETUP_TOML,
-        sha256=hashlib.sha256(SETUP_TOML.encode()).hexdigest(),
-        revision=1,
-        origin="examples/bed.toml",
-    )
-
-
-def other_msgs(bed: str = "3") -> dict[str, pb.Message]:
-    """One message of every other stream of a bed and of the ward, keyed by its key."""
-    h = codec.make_header
-    return {
-        keys.kinematics_key(WARD, bed): pb.KinematicsBatch(
-            header=h(pb.KinematicsBatch, ward=WARD, bed=bed, source="estimator/t"),
-            seq=[1, 2],
-            t_device_ns=[1, 2],
-            t_host_ns=[1, 2],
-            theta_rad=[0.1, 0.2],
-            omega_rad_s=[0.0, 1.0],
-            alpha_rad_s2=[0, 0],
-            band_length_m=[0.9, 0.91],
-            band_rate_m_s=[0, 0],
-            rope_force_n=[1, 2],
-            rope_power_w=[0, 0],
-            flags=[0, 0],
-        ),
-        keys.muscles_key(WARD, bed): pb.MuscleBatch(
-            header=h(pb.MuscleBatch, ward=WARD, bed=bed, source="estimator/t"),
-            seq=[1],
-            t_device_ns=[1],
-            t_host_ns=[1],
-            solver_status=[1],
-            moment_residual_nm=[0.0],
-            flags=[0],
-        ),
-        keys.summary_key(WARD, bed): pb.Summary(
-            header=h(pb.Summary, ward=WARD, bed=bed, source="estimator/t"),
-            set=pb.SetSummary(set_index=1, repetitions=3),
-        ),
-        keys.alarm_key(WARD, bed): pb.Alarm(
-            header=h(pb.Alarm, ward=WARD, bed=bed, source="viewer/t"), condition="no_data", active=True
-        ),
-        keys.cue_key(WARD, bed): pb.Cue(
-            header=h(pb.Cue, ward=WARD, bed=bed, source="estimator/t"),
-            kind=pb.CUE_KIND_VELOCITY_LOSS,
-            active=True,
-            set_number=1,
-            repetition_number=3,
-            velocity_loss_pct=22.0,
-            velocity_loss_stop_pct=20.0,
-        ),
-        keys.bed_status_key(WARD, bed, "acquisition"): pb.Status(
-            header=h(pb.Status, ward=WARD, bed=bed, source="acquisition/t"), service="acquisition", instance="t"
-        ),
-        keys.service_status_key(WARD, "estimator", "e1"): pb.Status(
-            header=h(pb.Status, ward=WARD, source="estimator/e1"), service="estimator", instance="e1"
-        ),
-    }
-
-
-def adv_publisher(session, key: str, cache: int = 1000):
-    """A raw-stream publisher as the acquisition declares it: cache, miss detection, reliable, blocking."""
-    return zext.declare_advanced_publisher(
-        session,
-        key,
-        encoding=zenoh.Encoding(topic_for_key(key).encoding),
-        cache=zext.CacheConfig(max_samples=cache),
-        sample_miss_detection=zext.MissDetectionConfig(heartbeat=0.1),
-        publisher_detection=True,
-        congestion_control=zenoh.CongestionControl.BLOCK,
-        reliability=zenoh.Reliability.RELIABLE,
-    )
-
-
-class StatusWatch:
-    """The latest Status of the logger(s) of a ward, received on a real subscriber."""
-
-    def __init__(self, session) -> None:
-        self.latest: pb.Status | None = None
-        self.by_instance: dict[str, pb.Status] = {}
-        self.all: list[pb.Status] = []
-        self._lock = threading.Lock()
-        self._sub = session.declare_subscriber(keys.service_status_expr(WARD, "logger"), self._on)
-
-    def _on(self, sample) -> None:
-        try:
-            msg = codec.decode(sample.payload.to_bytes(), pb.Status)
-        except Exception:
-            return
-        with self._lock:
-            self.latest = msg
-            self.by_instance[msg.instance] = msg
-            self.all.append(msg)
-
-    def counter(self, name: str, instance: str | None = None) -> int:
-        with self._lock:
-            st = self.latest if instance is None else self.by_instance.get(instance)
-            return int(st.counters.get(name, 0)) if st else -1
-
-    def wait_counter(self, name: str, at_least: int, timeout_s: float = 15.0, instance: str | None = None) -> None:
-        wait_for(
-            lambda: self.counter(name, instance) >= at_least,
-            timeout_s,
-            what=f"logger {instance or ''} status {name} >= {at_least}",
-        )
-
-    def undeclare(self) -> None:
-        self._sub.undeclare()
-
-
-def start_logger(service, out: Path, bus_args: list[str], *extra: str):
-    """The logger service; recording every stream (``--record-estimates full``) unless ``extra`` names a policy."""
-    policy = [] if "--record-estimates" in extra else ["--record-estimates", "full"]
-    p = service("logger", "--out", str(out), "--ward", WARD, "--status-period-s", "0.2", *policy, *extra, *bus_args)
-    p.wait_line("ready", 20)
-    return p
-
-
-def wait_subscribed(pub_session, key: str, timeout_s: float = 10.0) -> None:
-    """Wait until a subscriber (the logger) matches ``key``."""
-    probe = pub_session.declare_publisher(key)
-    try:
-        wait_for(lambda: probe.matching_status.matching, timeout_s, what=f"a subscriber on {key}")
-    finally:
-        probe.undeclare()
-
-
-def batch_seqs(paths, key: str) -> list[int]:
-    return [m.decode().header.batch_seq for m in read_messages(paths, topic_filter=lambda t: t == key)]
-
-
-def events(paths, kind: str | None = None) -> list[pb.Event]:
-    out = []
-    for m in read_messages(paths):
-        if m.schema_name == "musclemon.v2.Event":
-            ev = m.decode()
-            if kind is None or ev.kind == kind:
-                out.append(ev)
-    return out
-
-
-# ---- tests ----------------------------------------------------------------------------------------
+from helpers.batches import sine_raw_batch
+from helpers.logger_bus import (
+    SETUP_TOML,
+    WARD,
+    StatusWatch,
+    adv_publisher,
+    batch_seqs,
+    events,
+    other_msgs,
+    setup_msg,
+    start_logger,
+    wait_subscribed,
+)
+from helpers.proc import musclemon_cmd
+from helpers.waiting import wait_for
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT], ids=["SIGTERM", "SIGINT"])
@@ -209,7 +45,7 @@ def test_records_every_stream_unchanged_and_stops_cleanly(service, bus_args, pee
     setup = codec.encode(setup_msg())
     peer.put(keys.setup_key(WARD, "3"), setup)
     for i in range(40):
-        data = codec.encode(raw_msg(i))
+        data = codec.encode(sine_raw_batch(i))
         pub.put(data)
         sent[raw_key].append(data)
     for key, msg in other_msgs().items():
@@ -278,7 +114,7 @@ def _kill_and_recover(service, bus_args, peer_factory, tmp_path, n: int, *flags:
     pub = adv_publisher(peer, raw_key)
     wait_subscribed(peer, raw_key)
     for i in range(n):
-        pub.put(codec.encode(raw_msg(i)))
+        pub.put(codec.encode(sine_raw_batch(i)))
     watch.wait_counter("messages_written", n)  # all received and handed to the writer...
     if settle_s:
         t_end = time.monotonic() + settle_s
@@ -300,7 +136,7 @@ def test_sigkill_loses_at_most_the_open_chunk_size_bound(service, bus_args, peer
     """Chunks closed at 8 KiB only (the time bound set to 30 s): kill -9 loses the open chunk, no more."""
     n = 300
     lost = _kill_and_recover(service, bus_args, peer_factory, tmp_path, n, "--chunk-kb", "8", "--chunk-s", "30")
-    per_chunk = 8 * 1024 // len(codec.encode(raw_msg(0))) + 1
+    per_chunk = 8 * 1024 // len(codec.encode(sine_raw_batch(0))) + 1
     print(f"SIGKILL, 8 KiB chunks: {n - lost} of {n} raw batches recovered, {lost} lost (<= {per_chunk} per chunk)")
     assert 0 < lost <= per_chunk, f"lost {lost}; the open chunk holds at most {per_chunk} batches"
 
@@ -322,7 +158,7 @@ def test_rotation_by_size_keeps_every_message_in_named_complete_files(
     wait_subscribed(peer, raw_key)
     n = 600
     for i in range(n):
-        pub.put(codec.encode(raw_msg(i)))
+        pub.put(codec.encode(sine_raw_batch(i)))
     watch.wait_counter("messages_written", n)
     assert log.stop() == 0
     files = recordings_of(tmp_path, WARD)
@@ -416,7 +252,7 @@ def test_full_disk_is_an_error_status_and_writing_resumes_in_a_new_file(bus_args
         pub = adv_publisher(peer, raw_key)
         wait_subscribed(peer, raw_key)
         for i in range(600):  # ~150 KiB: more than the limit
-            pub.put(codec.encode(raw_msg(i)))
+            pub.put(codec.encode(sine_raw_batch(i)))
         wait_for(lambda: watch.latest is not None and watch.latest.level == pb.LEVEL_ERROR, 15, what="ERROR status")
         assert "File too large" in watch.latest.text and "disk full" in watch.latest.text, watch.latest.text
         assert proc.poll() is None, "a full disk must not end the service"
@@ -453,8 +289,8 @@ def test_a_full_receive_queue_drops_with_a_count_and_gap_events(service, bus_arg
     wait_subscribed(peer, raw_key)
     n = 3000
     for i in range(n):
-        pub.put(codec.encode(raw_msg(i)))
-    pub.put(codec.encode(raw_msg(n)))
+        pub.put(codec.encode(sine_raw_batch(i)))
+    pub.put(codec.encode(sine_raw_batch(n)))
     wait_for(lambda: watch.counter("messages_dropped_queue_full") > 0, 15, what="drops counted in the status")
     assert log.stop() == 0
     files = recordings_of(tmp_path, WARD)

@@ -13,8 +13,9 @@ from musclemon import keys
 from musclemon.recording import read_messages, scan
 from musclemon.recording.naming import recordings_of
 from musclemon.recording.reader import unique
-from tests.conftest import EXAMPLE_SETUP
-from tests.test_logger import WARD, StatusWatch, events, start_logger
+
+from helpers.logger_bus import WARD, StatusWatch, events, start_logger
+from helpers.paths import EXAMPLE_SETUP
 
 pytestmark = pytest.mark.slow
 

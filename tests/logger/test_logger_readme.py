@@ -4,11 +4,12 @@ from __future__ import annotations
 
 import re
 import shlex
-from pathlib import Path
 
 import pytest
 
-README = Path(__file__).resolve().parent.parent / "services" / "logger" / "README.md"
+from helpers.paths import REPO
+
+README = REPO / "services" / "logger" / "README.md"
 
 
 def _commands() -> list[list[str]]:

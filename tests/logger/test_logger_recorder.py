@@ -17,7 +17,9 @@ from musclemon.messages import musclemon_pb2 as pb
 from musclemon.recording import METADATA_NAME, read_messages, scan
 from musclemon.recording.naming import recordings_of
 from musclemon.recording.policy import EstimatePolicy
-from tests.test_logger import WARD, events, other_msgs, raw_msg, setup_msg
+
+from helpers.batches import sine_raw_batch
+from helpers.logger_bus import WARD, events, other_msgs, setup_msg
 
 RAW = keys.raw_key(WARD, "3")
 
@@ -32,7 +34,7 @@ def make(tmp_path: Path, **kw) -> tuple[Recorder, Counters, list[pb.Event]]:
 
 
 def test_peek_header_reads_only_the_header() -> None:
-    data = codec.encode(raw_msg(42))
+    data = codec.encode(sine_raw_batch(42))
     h = peek_header(data)
     assert h is not None and h.batch_seq == 42 and h.message_type == "musclemon.v2.RawBatch"
     assert peek_header(b"") is None and peek_header(b"\x12\x00") is None
@@ -58,7 +60,7 @@ def test_bad_payloads_and_unknown_keys_are_counted_and_recorded(tmp_path) -> Non
     rec.handle(RAW, codec.encode(setup_msg()), 10**18 + 1)  # a Setup on the raw key
     rec.handle(RAW, b"\xff", 10**18 + 2)  # second bad one on the key: counted only
     rec.handle(keys.bed_alive_key(WARD, "3", "acquisition"), b"x", 10**18 + 3)
-    rec.handle(RAW, codec.encode(raw_msg(0)), 10**18 + 4)
+    rec.handle(RAW, codec.encode(sine_raw_batch(0)), 10**18 + 4)
     rec.close()
     assert counters.get("decode_errors") == 3 and counters.get("unknown_keys") == 1
     assert counters.get("messages_written") == 1
@@ -73,10 +75,10 @@ def test_bad_payloads_and_unknown_keys_are_counted_and_recorded(tmp_path) -> Non
 
 def test_wrong_schema_version_is_refused_by_name(tmp_path) -> None:
     rec, _, _ = make(tmp_path)
-    msg = raw_msg(0)
+    msg = sine_raw_batch(0)
     msg.header.schema_version = 3
     rec.handle(RAW, msg.SerializeToString(), 10**18)
-    old = raw_msg(1)
+    old = sine_raw_batch(1)
     old.header.message_type, old.header.schema_version = "musclemon.v1.RawBatch", 1  # a v1 acquisition's batch
     rec.handle(keys.raw_key(WARD, "9"), old.SerializeToString(), 10**18 + 1)  # one event per key
     rec.close()
@@ -90,7 +92,7 @@ def test_every_file_carries_the_setups_known_so_far(tmp_path) -> None:
     rec, _, _ = make(tmp_path, rotate_bytes=3000, chunk_size_bytes=1000)
     rec.handle(keys.setup_key(WARD, "3"), codec.encode(setup_msg("3")), 10**18)
     for i in range(40):
-        rec.handle(RAW, codec.encode(raw_msg(i)), 10**18 + i + 1)
+        rec.handle(RAW, codec.encode(sine_raw_batch(i)), 10**18 + i + 1)
     rec.close()
     files = recordings_of(tmp_path, WARD)
     assert len(files) >= 3
@@ -108,7 +110,7 @@ def test_a_failing_disk_buffers_then_resumes_with_gap_and_drop_events(tmp_path, 
     rec = Recorder(s, counters, mono_ns=lambda: now[0])
     rec.start()
     for i in range(3):
-        rec.handle(RAW, codec.encode(raw_msg(i)), 10**18 + i)
+        rec.handle(RAW, codec.encode(sine_raw_batch(i)), 10**18 + i)
     w = rec.writer
     real_write = w.write
 
@@ -116,13 +118,13 @@ def test_a_failing_disk_buffers_then_resumes_with_gap_and_drop_events(tmp_path, 
         raise RecordingError(f"cannot write {w.path}: No space left on device (disk full or file size limit reached)")
 
     monkeypatch.setattr(w, "write", broken)
-    rec.handle(RAW, codec.encode(raw_msg(3)), 10**18 + 3)
+    rec.handle(RAW, codec.encode(sine_raw_batch(3)), 10**18 + 3)
     assert rec.level == pb.LEVEL_ERROR and "No space left on device" in rec.text and "retrying every 1 s" in rec.text
     assert rec.writer is None and counters.get("write_errors") >= 1
     # the open chunk (0, 1, 2) and the failed 3 wait in the buffer; 4 fills it to 5; 5..11 are dropped
     assert counters.get("messages_rewritten") == 4
     for i in range(4, 12):
-        rec.handle(RAW, codec.encode(raw_msg(i)), 10**18 + i)
+        rec.handle(RAW, codec.encode(sine_raw_batch(i)), 10**18 + i)
     assert counters.get("messages_dropped") == 7
     rec.tick()  # too early to retry
     assert rec.writer is None
@@ -130,7 +132,7 @@ def test_a_failing_disk_buffers_then_resumes_with_gap_and_drop_events(tmp_path, 
     rec.tick()
     assert rec.writer is not None and rec.level == pb.LEVEL_INFO
     assert real_write is not None
-    rec.handle(RAW, codec.encode(raw_msg(12)), 10**18 + 12)
+    rec.handle(RAW, codec.encode(sine_raw_batch(12)), 10**18 + 12)
     rec.close()
     files = recordings_of(tmp_path, WARD)
     assert len(files) == 2
@@ -146,11 +148,11 @@ def test_a_failing_disk_buffers_then_resumes_with_gap_and_drop_events(tmp_path, 
 def test_start_reads_the_previous_file_to_find_gaps_across_a_restart(tmp_path) -> None:
     rec, _, _ = make(tmp_path)
     for i in range(5):
-        rec.handle(RAW, codec.encode(raw_msg(i)), 10**18 + i)
+        rec.handle(RAW, codec.encode(sine_raw_batch(i)), 10**18 + i)
     rec.close()
     rec2, counters, _ = make(tmp_path)
     assert rec2.resumed_from == recordings_of(tmp_path, WARD)[0]
-    rec2.handle(RAW, codec.encode(raw_msg(9)), 10**18 + 100)
+    rec2.handle(RAW, codec.encode(sine_raw_batch(9)), 10**18 + 100)
     rec2.close()
     (gap,) = events(recordings_of(tmp_path, WARD)[-1], "gap")
     assert (gap.key, gap.first_seq, gap.last_seq) == (RAW, 5, 8) and counters.get("gap_messages") == 4
@@ -194,14 +196,14 @@ def test_resume_reads_a_torn_previous_file(tmp_path) -> None:
     """After a SIGKILL the newest file has no summary; the restarted logger still reads its closed chunks."""
     rec, _, _ = make(tmp_path, chunk_size_bytes=1200)  # ~4 batches a chunk: 30 leave an open chunk
     for i in range(30):
-        rec.handle(RAW, codec.encode(raw_msg(i)), 10**18 + i)
+        rec.handle(RAW, codec.encode(sine_raw_batch(i)), 10**18 + i)
     rec.writer.abandon()  # killed: no finish(); the open chunk is lost
     torn = recordings_of(tmp_path, WARD)[0]
     last = max(m.decode().header.batch_seq for m in read_messages(torn) if m.topic == RAW)
     assert not scan(torn).complete and 0 < last < 29
     rec2, _, _ = make(tmp_path)
     assert rec2.resumed_from == torn
-    rec2.handle(RAW, codec.encode(raw_msg(40)), 10**18 + 100)
+    rec2.handle(RAW, codec.encode(sine_raw_batch(40)), 10**18 + 100)
     rec2.close()
     (gap,) = events(recordings_of(tmp_path, WARD)[-1], "gap")
     assert (gap.first_seq, gap.last_seq) == (last + 1, 39), "the lost open chunk and the pause are one gap"
@@ -216,11 +218,11 @@ def test_backfill_fills_a_hole_and_a_rewritten_chunk_does_not_reopen_it(tmp_path
     rec = Recorder(s, counters, mono_ns=lambda: now[0])
     rec.start()
     for i in (0, 1, 2, 6):  # 3..5 missed
-        rec.handle(RAW, codec.encode(raw_msg(i)), 10**18 + i)
+        rec.handle(RAW, codec.encode(sine_raw_batch(i)), 10**18 + i)
     ((key, query),) = rec.backfill_requests()
     assert key == RAW and counters.get("gaps") == 0, "not lost yet: the caches are asked first"
     for i in (3, 4, 5, 4):  # the cache's copies (4 twice: a second publisher's cache)
-        rec.handle_backfill(RAW, codec.encode(raw_msg(i)), 10**18 + 100 + i)
+        rec.handle_backfill(RAW, codec.encode(sine_raw_batch(i)), 10**18 + 100 + i)
     rec.backfill_done(key, query, 10**18 + 200)
     assert counters.get("messages_recovered") == 3 and counters.get("backfill_unneeded") == 1
     w = rec.writer
@@ -229,11 +231,11 @@ def test_backfill_fills_a_hole_and_a_rewritten_chunk_does_not_reopen_it(tmp_path
         raise RecordingError(f"cannot write {w.path}: No space left on device")
 
     monkeypatch.setattr(w, "write", broken)
-    rec.handle(RAW, codec.encode(raw_msg(7)), 10**18 + 7)  # fails: the open chunk goes back to the buffer
+    rec.handle(RAW, codec.encode(sine_raw_batch(7)), 10**18 + 7)  # fails: the open chunk goes back to the buffer
     assert rec.writer is None
     now[0] = 2 * 10**9
     rec.tick()  # a new file: the open chunk (with the recovered 3..5) is written again
-    rec.handle(RAW, codec.encode(raw_msg(8)), 10**18 + 8)
+    rec.handle(RAW, codec.encode(sine_raw_batch(8)), 10**18 + 8)
     assert rec.backfill_requests() == [], "no hole reopened by the rewrite"
     rec.close()
     files = recordings_of(tmp_path, WARD)
@@ -249,7 +251,7 @@ def test_the_policy_decides_which_streams_are_written_and_names_itself(tmp_path,
     rec, counters, _ = make(tmp_path, record_estimates=policy)
     others = other_msgs()
     for i in range(3):
-        rec.handle(RAW, codec.encode(raw_msg(i)), 10**18 + i)
+        rec.handle(RAW, codec.encode(sine_raw_batch(i)), 10**18 + i)
     for j, (key, msg) in enumerate(others.items()):
         rec.handle(key, codec.encode(msg), 10**18 + 10 + j)
     rec.close()

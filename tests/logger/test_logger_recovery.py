@@ -9,17 +9,11 @@ import zenoh
 from musclemon import keys
 from musclemon.messages import codec
 from musclemon.recording.naming import recordings_of
-from tests.conftest import free_port, wait_for, zenoh_config
-from tests.test_logger import (
-    WARD,
-    StatusWatch,
-    adv_publisher,
-    batch_seqs,
-    events,
-    raw_msg,
-    start_logger,
-    wait_subscribed,
-)
+
+from helpers.batches import sine_raw_batch
+from helpers.logger_bus import WARD, StatusWatch, adv_publisher, batch_seqs, events, start_logger, wait_subscribed
+from helpers.peers import zenoh_config
+from helpers.waiting import free_port, wait_for
 
 RAW = keys.raw_key(WARD, "3")
 
@@ -31,15 +25,15 @@ def _restart_scenario(service, bus_args, peer_factory, tmp_path, cache: int) -> 
     a = start_logger(service, tmp_path, bus_args, "--instance", "a")
     wait_subscribed(peer, RAW)
     for i in range(20):
-        pub.put(codec.encode(raw_msg(i)))
+        pub.put(codec.encode(sine_raw_batch(i)))
     watch.wait_counter("messages_written", 20, instance="a")
     assert a.stop() == 0
     for i in range(20, 60):  # no logger runs
-        pub.put(codec.encode(raw_msg(i)))
+        pub.put(codec.encode(sine_raw_batch(i)))
     b = start_logger(service, tmp_path, bus_args, "--instance", "b")
     want = min(cache, 60)
     watch.wait_counter("messages_written", want, instance="b")
-    pub.put(codec.encode(raw_msg(60)))
+    pub.put(codec.encode(sine_raw_batch(60)))
     watch.wait_counter("messages_written", want + 1, instance="b")
     assert b.stop() == 0
     files = recordings_of(tmp_path, WARD)
@@ -78,11 +72,11 @@ def _cut_scenario(service, tmp_path, cache: int) -> list:
         log = start_logger(service, tmp_path, ["--mode", "client", "--connect", ep])
         wait_subscribed(pub_session, RAW)
         for i in range(10):
-            pub.put(codec.encode(raw_msg(i)))
+            pub.put(codec.encode(sine_raw_batch(i)))
         watch.wait_counter("messages_written", 10)
         router.close()  # the network is cut: both sides lose the router
         for i in range(10, 40):
-            pub.put(codec.encode(raw_msg(i)))
+            pub.put(codec.encode(sine_raw_batch(i)))
         router = _router(port)  # back; clients reconnect, heartbeats reveal the missed samples
         want = 10 + min(cache, 30)
         watch2 = StatusWatch(pub_session)
@@ -132,14 +126,14 @@ def test_a_hole_zenoh_did_not_fill_is_fetched_from_the_publishers_cache(service,
     wait_subscribed(peer, RAW)
     live = peer.declare_publisher(RAW)
     for i in range(5):
-        live.put(codec.encode(raw_msg(i)))
+        live.put(codec.encode(sine_raw_batch(i)))
     watch.wait_counter("messages_written", 5, instance="a")
     cached = _cache_only_publisher(peer, RAW)  # after the logger's history query: never seen by it
     for i in range(5, 12):
-        cached.put(codec.encode(raw_msg(i)))
-    live.put(codec.encode(raw_msg(12)))  # batch_seq 12 after 4: the hole 5..11 is asked of the caches
+        cached.put(codec.encode(sine_raw_batch(i)))
+    live.put(codec.encode(sine_raw_batch(12)))  # batch_seq 12 after 4: the hole 5..11 is asked of the caches
     watch.wait_counter("messages_recovered", 7, instance="a")
-    live.put(codec.encode(raw_msg(13)))
+    live.put(codec.encode(sine_raw_batch(13)))
     watch.wait_counter("messages_written", 14, instance="a")
     assert log.stop() == 0
     watch.undeclare()
@@ -158,9 +152,9 @@ def test_a_hole_no_cache_holds_is_recorded_lost_after_the_query(service, bus_arg
     live = peer.declare_publisher(RAW)
     cached = _cache_only_publisher(peer, RAW)
     for i in (0, 1, 2):
-        live.put(codec.encode(raw_msg(i)))
-    cached.put(codec.encode(raw_msg(4)))  # of the hole 3..5 only 4 is in a cache
-    live.put(codec.encode(raw_msg(6)))
+        live.put(codec.encode(sine_raw_batch(i)))
+    cached.put(codec.encode(sine_raw_batch(4)))  # of the hole 3..5 only 4 is in a cache
+    live.put(codec.encode(sine_raw_batch(6)))
     watch.wait_counter("gaps", 2, instance="a")
     assert log.stop() == 0
     watch.undeclare()

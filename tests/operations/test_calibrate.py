@@ -14,9 +14,10 @@ from musclemon.ejaem.loadcell import calibrate_loadcell, find_plateaus, noise_si
 from musclemon.errors import CalibrationError
 from musclemon.operations import calibrate
 
-from conftest import wait_for
+from helpers.paths import REPO
+from helpers.waiting import wait_for
 
-EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "bed.toml"
+EXAMPLE = REPO / "examples" / "bed.toml"
 G = 9.80665
 
 
@@ -233,7 +234,7 @@ def test_loadcell_live_from_the_bus(bed, bus_args, peer_factory):
 
 def test_the_documented_band_output_is_what_the_command_prints(capsys):
     # docs/ejaem.md quotes `musclemon calibrate band --setup examples/bed.toml --dry-run`: keep it true.
-    doc = (Path(__file__).resolve().parent.parent / "docs" / "ejaem.md").read_text(encoding="utf-8")
+    doc = (REPO / "docs" / "ejaem.md").read_text(encoding="utf-8")
     block = doc.split("On the example setup", 1)[1].split("```", 2)[1]
     quoted = [line.strip() for line in block.splitlines() if line.strip()]
     assert len(quoted) >= 8

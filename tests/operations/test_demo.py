@@ -9,7 +9,7 @@ import signal
 import psutil
 import pytest
 
-from conftest import free_port, wait_for
+from helpers.waiting import free_port, wait_for
 
 HAVE_BEDS = all(
     importlib.util.find_spec(m) is not None for m in ("musclemon.acquisition.main", "musclemon.simulate.arduino")

@@ -17,11 +17,12 @@ import time
 from pathlib import Path
 
 import pytest
-from _compose_plan import plan
-from _netns import Ward, netns_available, wait_until
 
 from musclemon import keys
 from musclemon.recording.reader import read_messages
+
+from helpers.compose_plan import plan
+from helpers.netns import Ward, netns_available, wait_until
 
 WARD = "w1"
 BEDS = ("1", "2", "3")

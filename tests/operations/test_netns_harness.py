@@ -7,7 +7,8 @@ import subprocess
 import sys
 
 import pytest
-from _netns import NETNS_ETC, Ward, netns_available
+
+from helpers.netns import NETNS_ETC, Ward, netns_available
 
 _SKIP = netns_available()
 pytestmark = [pytest.mark.netns, pytest.mark.skipif(_SKIP is not None, reason=_SKIP or "")]

@@ -10,10 +10,11 @@ import pytest
 
 from musclemon.bedsetup import load_setup
 from musclemon.operations import setup_cli
-from tests import test_acquisition_service as _svc
-from tests.conftest import EXAMPLE_SETUP, free_port, musclemon_cmd, wait_for
 
-harness = _svc.harness
+from helpers.acquisition_harness import BED, WARD
+from helpers.paths import EXAMPLE_SETUP
+from helpers.proc import musclemon_cmd
+from helpers.waiting import free_port, wait_for
 
 GEOMETRY_DEFAULTS = "\n" * 6
 POINTS = "0,0\n50 7.3\n100;12.8\n150, 17.2\n200,21.2\n\n"
@@ -134,7 +135,7 @@ def test_push_accepted_by_the_running_acquisition(harness, tmp_path, rendezvous,
     new = tmp_path / "pushed.toml"
     new.write_text(EXAMPLE_SETUP.read_text().replace("body_mass_kg = 70.0", "body_mass_kg = 64.0"))
     bus = ["--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0"]
-    rc = setup_cli.main(["push", str(new), "--ward", _svc.WARD, "--bed", _svc.BED, *bus])
+    rc = setup_cli.main(["push", str(new), "--ward", WARD, "--bed", BED, *bus])
     out = capsys.readouterr().out
     assert rc == 0, out
     assert "accepted by acquisition/" in out and "revision 1" in out
@@ -149,13 +150,13 @@ def test_push_rejected_changes_nothing_and_says_why(harness, tmp_path, rendezvou
     bad = tmp_path / "bad.toml"
     bad.write_text(before.replace('side = "right"', 'side = "both"'))
     bus = ["--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0"]
-    rc = setup_cli.main(["push", str(bad), "--ward", _svc.WARD, "--bed", _svc.BED, "--no-local-check", *bus])
+    rc = setup_cli.main(["push", str(bad), "--ward", WARD, "--bed", BED, "--no-local-check", *bus])
     out = capsys.readouterr().out
     assert rc == 1
     assert "rejected by acquisition/" in out and "patient.side" in out and "nothing changed" in out
     assert h.setup_path.read_text() == before
     # Without --no-local-check the same file is not even sent.
-    assert setup_cli.main(["push", str(bad), "--ward", _svc.WARD, "--bed", _svc.BED, *bus]) == 1
+    assert setup_cli.main(["push", str(bad), "--ward", WARD, "--bed", BED, *bus]) == 1
     assert "not sent" in capsys.readouterr().out
 
 
@@ -187,7 +188,7 @@ def test_pull_fetches_what_the_acquisition_serves(harness, tmp_path, rendezvous,
     h = harness().start()
     out = tmp_path / "pulled.toml"
     bus = ["--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0"]
-    assert setup_cli.main(["pull", "--ward", _svc.WARD, "--bed", _svc.BED, "--out", str(out), *bus]) == 0
+    assert setup_cli.main(["pull", "--ward", WARD, "--bed", BED, "--out", str(out), *bus]) == 0
     assert out.read_text() == h.setup_path.read_text()
     assert "revision 0" in capsys.readouterr().out
 

@@ -15,8 +15,10 @@ from musclemon.messages import musclemon_pb2 as pb
 from musclemon.recording import RecordingWriter, read_messages
 from musclemon.recording.reader import message_class_for
 from musclemon.replay import main as rp
-from tests.conftest import wait_for
-from tests.test_logger import WARD, other_msgs, raw_msg, setup_msg
+
+from helpers.batches import sine_raw_batch
+from helpers.logger_bus import WARD, other_msgs, setup_msg
+from helpers.waiting import wait_for
 
 T0 = 1_797_000_000_000_000_000
 RAW = keys.raw_key(WARD, "3")
@@ -30,7 +32,7 @@ def make_session(path: Path, *, n_raw: int = 30, spacing_ms: float = 20.0) -> Pa
         w.write_message(SETUP, setup_msg(), log_time_ns=T0)
         for i in range(n_raw):
             t = T0 + 1_000_000 + int(i * spacing_ms * 1e6)
-            w.write_message(RAW, raw_msg(i), log_time_ns=t)
+            w.write_message(RAW, sine_raw_batch(i), log_time_ns=t)
         for k, (key, msg) in enumerate(other_msgs().items()):
             w.write_message(key, msg, log_time_ns=T0 + 2_000_000 + k)
     return path
@@ -255,7 +257,7 @@ def make_torn_session(tmp_path: Path, *, n_raw: int = 40) -> tuple[Path, int]:
     with RecordingWriter(whole, chunk_size_bytes=600) as w:
         w.write_message(SETUP, setup_msg(), log_time_ns=T0)
         for i in range(n_raw):
-            w.write_message(RAW, raw_msg(i), log_time_ns=T0 + 1_000_000 + i * 5_000_000)
+            w.write_message(RAW, sine_raw_batch(i), log_time_ns=T0 + 1_000_000 + i * 5_000_000)
     from mcap.reader import make_reader
 
     with whole.open("rb") as f:

@@ -10,9 +10,12 @@ import subprocess
 import threading
 import time
 
+from test_replay import RAW, Collector, make_session
+
 from musclemon import keys
-from tests.conftest import musclemon_cmd, wait_for
-from tests.test_replay import RAW, Collector, make_session
+
+from helpers.proc import musclemon_cmd
+from helpers.waiting import wait_for
 
 
 class _Pty:

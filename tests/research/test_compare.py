@@ -10,7 +10,9 @@ from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.recording import RecordingWriter
 from musclemon.research import compare as cmp
-from tests.test_logger import WARD, raw_msg
+
+from helpers.batches import sine_raw_batch
+from helpers.logger_bus import WARD
 
 KIN = keys.kinematics_key(WARD, "3")
 RAW = keys.raw_key(WARD, "3")
@@ -50,10 +52,11 @@ def write(path: Path, msgs: list[tuple[str, object]]) -> Path:
 
 
 def test_same_data_with_other_provenance_is_equal_and_says_so(tmp_path) -> None:
-    a = write(tmp_path / "a.mcap", [(KIN, kin(i)) for i in range(5)] + [(RAW, raw_msg(0))])
+    a = write(tmp_path / "a.mcap", [(KIN, kin(i)) for i in range(5)] + [(RAW, sine_raw_batch(0))])
     b = write(
         tmp_path / "b.mcap",
-        [(KIN, kin(i, source="estimator/bb", mode=pb.GENERATION_MODE_REPLAY)) for i in range(5)] + [(RAW, raw_msg(0))],
+        [(KIN, kin(i, source="estimator/bb", mode=pb.GENERATION_MODE_REPLAY)) for i in range(5)]
+        + [(RAW, sine_raw_batch(0))],
     )
     c = cmp.compare([a], [b])
     assert c.equal, "publish time, source and mode are provenance, not data; NaN equals NaN"
@@ -76,7 +79,7 @@ def test_a_changed_value_is_named_by_topic_message_and_field(tmp_path) -> None:
 
 
 def test_missing_topics_and_counts(tmp_path) -> None:
-    a = write(tmp_path / "a.mcap", [(KIN, kin(i)) for i in range(5)] + [(RAW, raw_msg(0))])
+    a = write(tmp_path / "a.mcap", [(KIN, kin(i)) for i in range(5)] + [(RAW, sine_raw_batch(0))])
     b = write(
         tmp_path / "b.mcap",
         [(KIN, kin(i)) for i in range(4)]
@@ -109,8 +112,8 @@ def test_first_field_difference_walks_nested_and_map_fields() -> None:
 
 
 def test_cli_exit_codes_and_streams(tmp_path, capsys) -> None:
-    a = write(tmp_path / "a.mcap", [(KIN, kin(i)) for i in range(3)] + [(RAW, raw_msg(0))])
-    b = write(tmp_path / "b.mcap", [(KIN, kin(i)) for i in range(3)] + [(RAW, raw_msg(1))])
+    a = write(tmp_path / "a.mcap", [(KIN, kin(i)) for i in range(3)] + [(RAW, sine_raw_batch(0))])
+    b = write(tmp_path / "b.mcap", [(KIN, kin(i)) for i in range(3)] + [(RAW, sine_raw_batch(1))])
     assert cmp.main([str(a), str(a)]) == 0
     assert cmp.main([str(a), str(b)]) == 1
     out = capsys.readouterr().out

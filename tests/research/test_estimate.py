@@ -10,13 +10,14 @@ import subprocess
 
 import numpy as np
 import pytest
-from _muscle_fixtures import NAMES, cosine_trial
 
 from musclemon.bedsetup import load_setup
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.research import estimate
 
-from conftest import EXAMPLE_SETUP, musclemon_cmd
+from helpers.muscle_fixtures import NAMES, cosine_trial
+from helpers.paths import EXAMPLE_SETUP
+from helpers.proc import musclemon_cmd
 
 EXPECTED_MUSCLE_SUFFIXES = (
     "mt_length_m",
@@ -229,7 +230,7 @@ def test_piqp_solver_option_gives_the_same_states(trial_csv, tmp_path):
 
 
 def test_the_cues_of_the_prescription_go_to_the_cues_csv_and_the_summary(tmp_path, capsys):
-    from _cue_fixtures import REPS, SETUP_TOML, STOP_PCT, TARGET_ROM_DEG, raw_batches
+    from helpers.cue_fixtures import REPS, SETUP_TOML, STOP_PCT, TARGET_ROM_DEG, raw_batches
 
     setup = tmp_path / "bed.toml"
     setup.write_text(SETUP_TOML)

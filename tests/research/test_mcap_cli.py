@@ -6,7 +6,8 @@ from pathlib import Path
 
 from musclemon.recording import METADATA_NAME, RecordingWriter, read_messages, scan
 from musclemon.research import mcap_cli
-from tests.test_recording import RAW, write_raw
+
+from helpers.batches import RAW, write_raw
 
 
 def _torn(path: Path) -> Path:

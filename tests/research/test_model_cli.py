@@ -11,7 +11,8 @@ import pytest
 from musclemon.bedsetup import load_setup
 from musclemon.model.patient_model import MUSCLES, build_patient_model
 from musclemon.research import model_cli
-from tests.conftest import EXAMPLE_SETUP
+
+from helpers.paths import EXAMPLE_SETUP
 
 
 def _read(path):

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import builtins
 import subprocess
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -13,9 +12,10 @@ from musclemon.bedsetup import load_setup
 from musclemon.research import simulate
 from musclemon.simulate.patient import ExercisePlan, simulate_trial
 
-from conftest import musclemon_cmd
+from helpers.paths import REPO
+from helpers.proc import musclemon_cmd
 
-EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "bed.toml"
+EXAMPLE = REPO / "examples" / "bed.toml"
 SHORT = ["--sets", "1", "--reps-per-set", "2", "--rest-between-sets-s", "1"]
 
 

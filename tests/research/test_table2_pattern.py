@@ -14,7 +14,8 @@ import subprocess
 
 import pytest
 
-from conftest import EXAMPLE_SETUP, musclemon_cmd
+from helpers.paths import EXAMPLE_SETUP
+from helpers.proc import musclemon_cmd
 
 TABLE2_MAX_FORCE_N = {"BICs": 74.13, "BICl": 52.42, "BRA": 171.93, "BRD": 5.94}  # magnitudes, paper Table 2
 

@@ -24,7 +24,7 @@ from musclemon.messages import musclemon_pb2 as pb
 from musclemon.simulate.arduino import VirtualArduino
 from musclemon.viewer import paths
 
-from conftest import wait_for
+from helpers.waiting import wait_for
 
 WARD = "ws"
 

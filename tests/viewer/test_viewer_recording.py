@@ -23,7 +23,7 @@ from musclemon.messages.batches import muscle_series
 from musclemon.viewer import main as viewer_main
 from musclemon.viewer import paths
 
-from conftest import wait_for
+from helpers.waiting import wait_for
 
 WARD = "w7"
 

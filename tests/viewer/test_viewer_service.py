@@ -12,7 +12,7 @@ import pytest
 from musclemon.viewer import main as viewer_main
 from musclemon.viewer.sinks import SinkError, pick_port
 
-from conftest import wait_for
+from helpers.waiting import wait_for
 
 
 def _listening(pid: int) -> list[tuple[str, int]]:

@@ -18,6 +18,8 @@ from musclemon.viewer.arm import ArmDrawer, activation_colors
 from musclemon.viewer.downsample import Decimator
 from musclemon.viewer.ingest import group_mean, status_markdown
 
+from helpers.paths import REPO
+
 S = 1_000_000_000  # ns per s
 F0 = {"BRA": 853.9, "BICl": 392.91}
 
@@ -368,11 +370,10 @@ def test_scalar_columns_match_rerun_own(tmp_path):
 
 def test_readme_documents_exactly_the_flags_the_parser_has():
     import re
-    from pathlib import Path
 
     from musclemon.viewer import main as viewer_main
 
-    readme = (Path(__file__).resolve().parent.parent / "services" / "viewer" / "README.md").read_text()
+    readme = (REPO / "services" / "viewer" / "README.md").read_text()
     documented = set(re.findall(r"^\| `(--[a-z0-9-]+)", readme, flags=re.M))
     parser = viewer_main.build_parser()
     own = {o for a in parser._actions for o in a.option_strings if o.startswith("--")}

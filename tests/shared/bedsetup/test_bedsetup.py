@@ -11,7 +11,7 @@ import pytest
 from musclemon.bedsetup import load_setup, parse_setup, save_setup
 from musclemon.errors import SetupError
 
-from conftest import EXAMPLE_SETUP
+from helpers.paths import EXAMPLE_SETUP
 
 # The exact shape the issue says outside tools will write.
 MINIMAL = """

@@ -12,7 +12,7 @@ from musclemon.bedsetup import Prescription, parse_setup
 from musclemon.errors import SetupError
 from musclemon.operations import setup_cli
 
-from conftest import EXAMPLE_SETUP
+from helpers.paths import EXAMPLE_SETUP
 
 BASE = EXAMPLE_SETUP.read_text()
 FULL = 'repetitions_per_set = 8\nvelocity_loss_stop_pct = 20\ntarget_rom_deg = 80\nvelocity_loss_measure = "muscle"\n'

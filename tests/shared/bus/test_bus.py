@@ -9,14 +9,14 @@ from pathlib import Path
 
 import pytest
 import zenoh
-from test_messages import ALL, _sample
 
 from musclemon import contract, keys
 from musclemon.bus.config import DEFAULT_LISTEN, DEFAULT_RENDEZVOUS, add_bus_args, build_config_dict, make_zenoh_config
 from musclemon.errors import ConfigError
 from musclemon.messages import codec
 
-from conftest import wait_for
+from helpers.messages import ALL, sample_message
+from helpers.waiting import wait_for
 
 
 def _parse(*argv: str) -> argparse.Namespace:
@@ -121,7 +121,7 @@ def test_every_message_type_crosses_a_real_zenoh_link(peer_factory) -> None:
             k = key_for[name]
             topic = contract.topic_for_key(k)
             assert topic.message is cls
-            data = codec.encode(_sample(cls))
+            data = codec.encode(sample_message(cls))
             pub_s.put(k, data, encoding=zenoh.Encoding(topic.encoding))
             sent[k] = (cls, data)
         received = {}

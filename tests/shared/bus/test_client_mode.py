@@ -7,7 +7,8 @@ import signal
 
 import pytest
 
-from conftest import EXAMPLE_SETUP, free_port
+from helpers.paths import EXAMPLE_SETUP
+from helpers.waiting import free_port
 
 
 def _service_args(name: str, tmp_path) -> list[str]:

@@ -20,7 +20,8 @@ import zenoh
 from musclemon import keys
 from musclemon.operations import pki, ward_config
 
-from conftest import free_port, wait_for
+from helpers.paths import REPO
+from helpers.waiting import free_port, wait_for
 
 WARD = "w1"
 BEDS = ["3", "4"]
@@ -452,7 +453,7 @@ def test_musclemon_router_serves_the_secured_ward(ward_dir, service):
 def test_the_router_warns_of_clear_text_off_loopback():
     from musclemon.operations.router import security_summary
 
-    plain = zenoh.Config.from_file(str(Path(__file__).parent.parent / "compose" / "router.json5"))
+    plain = zenoh.Config.from_file(str(REPO / "compose" / "router.json5"))
     text, clear = security_summary(plain)
     assert clear == ["tcp/0.0.0.0:7447"] and "access control off" in text
     plain.insert_json5("listen/endpoints", '["tcp/127.0.0.1:7447"]')

@@ -14,7 +14,7 @@ from musclemon import keys
 from musclemon.errors import ConfigError
 from musclemon.operations import pki
 
-from conftest import free_port, wait_for
+from helpers.waiting import free_port, wait_for
 
 
 @pytest.fixture(scope="module")

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -20,7 +19,9 @@ from musclemon.ejaem.geometry import (
 )
 from musclemon.errors import SetupError
 
-EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "bed.toml"
+from helpers.paths import REPO
+
+EXAMPLE = REPO / "examples" / "bed.toml"
 
 
 @pytest.fixture(scope="module")

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,7 +11,9 @@ from musclemon.bedsetup import BandFit, load_setup
 from musclemon.ejaem.band import BandModel, cross_validate, fit_band, length_change_m, residuals_m
 from musclemon.errors import CalibrationError
 
-EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "bed.toml"
+from helpers.paths import REPO
+
+EXAMPLE = REPO / "examples" / "bed.toml"
 
 
 @pytest.fixture(scope="module")

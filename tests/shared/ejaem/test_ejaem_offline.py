@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -16,7 +15,9 @@ from musclemon.ejaem.offline import estimate_kinematics
 from musclemon.ejaem.stream import GAP_BEFORE, INVALID_INPUT, SLACK, TIME_INVALID, WARMUP, EjaemResult, EjaemStream
 from musclemon.errors import ModelError
 
-EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "bed.toml"
+from helpers.paths import REPO
+
+EXAMPLE = REPO / "examples" / "bed.toml"
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -31,7 +30,9 @@ from musclemon.ejaem.stream import (
 from musclemon.errors import ModelError, SetupError
 from musclemon.messages.musclemon_pb2 import EstimateFlag
 
-EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "bed.toml"
+from helpers.paths import REPO
+
+EXAMPLE = REPO / "examples" / "bed.toml"
 RATE = 100.0
 DT_NS = 10_000_000
 

@@ -15,104 +15,8 @@ from musclemon.errors import DecodeError
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 
-REPO = Path(__file__).resolve().parent.parent
-
-
-def _sample(cls):
-    """A message of type ``cls`` with every kind of field filled."""
-    h = codec.make_header(cls, ward="w1", bed="3", source="test/1", mode=pb.GENERATION_MODE_TEST, batch_seq=7)
-    if cls is pb.RawBatch:
-        return pb.RawBatch(
-            header=h,
-            device_id="hx-1",
-            nominal_rate_hz=80.0,
-            device_session=2,
-            seq=[10, 11],
-            t_device_ns=[1_000, 13_500_000],
-            t_host_ns=[1_700_000_000_000_000_000, 1_700_000_000_012_500_000],
-            adc_counts=[-5, 123456],
-            force_n=[0.0, 12.5],
-            flags=[0, pb.RAW_FLAG_GAP_BEFORE],
-        )
-    if cls is pb.KinematicsBatch:
-        return pb.KinematicsBatch(
-            header=h,
-            seq=[1],
-            t_device_ns=[2],
-            t_host_ns=[3],
-            theta_rad=[0.7],
-            omega_rad_s=[0.8],
-            alpha_rad_s2=[0.1],
-            band_length_m=[0.9],
-            band_rate_m_s=[0.05],
-            rope_force_n=[12.0],
-            rope_power_w=[-0.6],
-            flags=[pb.ESTIMATE_FLAG_SLACK],
-        )
-    if cls is pb.MuscleBatch:
-        m = pb.MuscleBatch(
-            header=h,
-            seq=[1, 2],
-            t_device_ns=[1, 2],
-            t_host_ns=[1, 2],
-            solver_status=[1, 2],
-            moment_residual_nm=[0.0, 1e-9],
-            flags=[0, 0],
-        )
-        m.muscle_names.append("BRA")
-        for f in codec.MUSCLE_ARRAYS:
-            getattr(m, f).extend([0.5, 0.25])
-        return m
-    if cls is pb.Summary:
-        return pb.Summary(
-            header=h,
-            repetition=pb.RepetitionSummary(
-                set_index=1, rep_index=2, velocity_loss_pct=12.5, loads=[pb.LoadStats(name="rope", work_j=-6.2)]
-            ),
-        )
-    if cls is pb.Setup:
-        return pb.Setup(header=h, toml="[geometry]\n", sha256="ab", revision=3, origin="test")
-    if cls is pb.Status:
-        st = pb.Status(header=h, service="estimator", instance="i", level=pb.LEVEL_WARNING, text="ok", beds=["3"])
-        st.counters["samples"] = 10
-        st.gauges["samples_per_s"] = 99.5
-        return st
-    if cls is pb.Alarm:
-        return pb.Alarm(
-            header=h,
-            condition="bed_offline",
-            kind=pb.ALARM_KIND_TECHNICAL,
-            priority=pb.ALARM_PRIORITY_HIGH,
-            active=True,
-            text="bed 3 offline",
-            since_ns=5,
-        )
-    if cls is pb.Cue:
-        return pb.Cue(
-            header=h,
-            kind=pb.CUE_KIND_VELOCITY_LOSS,
-            active=False,
-            set_number=1,
-            repetition_number=4,
-            measure=pb.VELOCITY_LOSS_MEASURE_MUSCLE,
-            velocity_loss_pct=23.5,
-            velocity_loss_stop_pct=20.0,
-            range_of_motion_rad=1.6,
-            repetitions=4,
-            raised_t_device_ns=9_000_000_000,
-            cleared_t_device_ns=21_000_000_000,
-            text="end the set",
-        )
-    if cls is pb.Event:
-        return pb.Event(header=h, kind="gap", key="musclemon/w1/bed/3/raw", first_seq=5, last_seq=9)
-    if cls is pb.CommandRequest:
-        return pb.CommandRequest(header=h, verb="retare")
-    if cls is pb.CommandReply:
-        return pb.CommandReply(header=h, ok=False, error="setup rejected: geometry.L1_mm is missing")
-    raise AssertionError(f"no sample for {cls}")
-
-
-ALL = codec.message_types()
+from helpers.messages import ALL, sample_message
+from helpers.paths import REPO
 
 
 def test_every_contract_message_type_is_covered() -> None:
@@ -135,7 +39,7 @@ def test_every_contract_message_type_is_covered() -> None:
 
 @pytest.mark.parametrize("cls", ALL, ids=lambda c: c.DESCRIPTOR.name)
 def test_round_trip(cls) -> None:
-    msg = _sample(cls)
+    msg = sample_message(cls)
     data = codec.encode(msg)
     back = codec.decode(data, cls, key="k")
     assert back == msg
@@ -146,11 +50,11 @@ def test_round_trip(cls) -> None:
 def test_wrong_type_is_refused(cls) -> None:
     other = pb.Alarm if cls is not pb.Alarm else pb.Event
     with pytest.raises(DecodeError, match=f"payload is a {other.DESCRIPTOR.full_name}"):
-        codec.decode(codec.encode(_sample(other)), cls, key="k")
+        codec.decode(codec.encode(sample_message(other)), cls, key="k")
 
 
 def test_wrong_version_is_refused() -> None:
-    msg = _sample(pb.RawBatch)
+    msg = sample_message(pb.RawBatch)
     msg.header.schema_version = 3
     with pytest.raises(DecodeError, match="schema version 3, this musclemon reads 2"):
         codec.decode(msg.SerializeToString(), pb.RawBatch)
@@ -167,7 +71,7 @@ def test_a_payload_of_another_schema_package_is_named_by_its_version() -> None:
 
 
 def test_truncated_payloads_are_refused_or_caught_by_the_array_check() -> None:
-    data = codec.encode(_sample(pb.RawBatch))
+    data = codec.encode(sample_message(pb.RawBatch))
     refused = 0
     for cut in range(1, len(data)):
         try:
@@ -193,25 +97,25 @@ def test_malformed_payloads_raise_one_error_type(payload: bytes, why: str) -> No
 
 
 def test_inconsistent_arrays_are_refused() -> None:
-    msg = _sample(pb.RawBatch)
+    msg = sample_message(pb.RawBatch)
     msg.force_n.append(1.0)
     with pytest.raises(DecodeError, match="force_n has 3 elements but seq has 2"):
         codec.decode(msg.SerializeToString(), pb.RawBatch)
-    mb = _sample(pb.MuscleBatch)
+    mb = sample_message(pb.MuscleBatch)
     mb.activation.append(0.1)
     with pytest.raises(DecodeError, match="array activation has 3 elements but 1 muscles × 2 samples need 2"):
         codec.decode(mb.SerializeToString(), pb.MuscleBatch)
 
 
 def test_infinite_force_is_refused() -> None:
-    msg = _sample(pb.RawBatch)
+    msg = sample_message(pb.RawBatch)
     msg.force_n[0] = math.inf
     with pytest.raises(DecodeError, match="infinite force"):
         codec.decode(msg.SerializeToString(), pb.RawBatch)
 
 
 def test_encode_refuses_a_header_of_another_type() -> None:
-    msg = _sample(pb.RawBatch)
+    msg = sample_message(pb.RawBatch)
     msg.header.message_type = "musclemon.v2.Alarm"
     with pytest.raises(DecodeError, match=r"header\.message_type"):
         codec.encode(msg)
@@ -220,10 +124,10 @@ def test_encode_refuses_a_header_of_another_type() -> None:
 def test_decode_for_key_uses_the_contract_table() -> None:
     k = keys.raw_key("w1", "3")
     assert contract.topic_for_key(k).encoding == "application/protobuf;musclemon.v2.RawBatch"
-    msg = contract.decode_for_key(k, codec.encode(_sample(pb.RawBatch)))
+    msg = contract.decode_for_key(k, codec.encode(sample_message(pb.RawBatch)))
     assert isinstance(msg, pb.RawBatch)
     with pytest.raises(DecodeError, match=r"payload is a musclemon\.v2\.Alarm"):
-        contract.decode_for_key(k, codec.encode(_sample(pb.Alarm)))
+        contract.decode_for_key(k, codec.encode(sample_message(pb.Alarm)))
     with pytest.raises(DecodeError, match="not in the musclemon"):
         contract.decode_for_key("elsewhere/x", b"x")
 
@@ -267,7 +171,7 @@ def test_another_versions_name_for_a_shared_shape_is_explicit() -> None:
     """The benchmark's beds feed the previous version's estimator: RawBatch is alike in v1 and v2."""
     h = codec.make_header(pb.RawBatch, ward="w", bed="1", package="musclemon.v1")
     assert (h.message_type, h.schema_version) == ("musclemon.v1.RawBatch", 1)
-    msg = _sample(pb.RawBatch)
+    msg = sample_message(pb.RawBatch)
     msg.header.CopyFrom(h)
     with pytest.raises(DecodeError, match=r"header\.message_type is 'musclemon\.v1\.RawBatch'"):
         codec.encode(msg)

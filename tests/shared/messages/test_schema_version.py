@@ -21,7 +21,8 @@ from musclemon.messages import musclemon_pb2 as pb
 from musclemon.recording.reader import SchemaVersionError, read_messages, scan
 from musclemon.replay import main as replay
 from musclemon.research import compare
-from tests.test_recording import raw_batch
+
+from helpers.batches import recorded_raw_batch
 
 RAW = keys.raw_key("w1", "3")
 
@@ -36,7 +37,7 @@ def write_v1(path: Path) -> Path:
         sid = w.register_schema("musclemon.v1.RawBatch", "protobuf", fds.SerializeToString())
         cid = w.register_channel(RAW, "protobuf", sid)
         for i in range(3):
-            msg = raw_batch(i)
+            msg = recorded_raw_batch(i)
             msg.header.message_type, msg.header.schema_version = "musclemon.v1.RawBatch", 1
             w.add_message(cid, log_time=10**18 + i, data=msg.SerializeToString(), publish_time=10**18 + i)
         w.finish()

@@ -7,7 +7,6 @@ import math
 
 import numpy as np
 import pytest
-from _cue_fixtures import REPS, STOP_PCT, TARGET_ROM_DEG, raw_batches, setup_message, setup_with_prescription
 
 from musclemon.bedsetup import Prescription
 from musclemon.bus.service import Counters
@@ -18,6 +17,8 @@ from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.model.cues import CueTracker, cue_text
 from musclemon.model.summary import velocity_loss_pct
+
+from helpers.cue_fixtures import REPS, STOP_PCT, TARGET_ROM_DEG, raw_batches, setup_message, setup_with_prescription
 
 S = 1_000_000_000
 

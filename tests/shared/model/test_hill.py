@@ -3,17 +3,18 @@
 from __future__ import annotations
 
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
-from _muscle_fixtures import SyntheticModel
 
 from musclemon.errors import ModelError
 from musclemon.model import curves as cv
 from musclemon.model.hill import MuscleParameters, activation, fiber_state
 
-REFERENCE_CSV = Path(__file__).resolve().parents[2] / "shared" / "reference" / "opensim_muscle_curves.csv"
+from helpers.muscle_fixtures import SyntheticModel
+from helpers.paths import SHARED_REFERENCE
+
+REFERENCE_CSV = SHARED_REFERENCE / "opensim_muscle_curves.csv"
 
 
 def test_packaged_curve_table_is_the_reference_copy():

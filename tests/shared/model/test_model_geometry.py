@@ -19,7 +19,8 @@ from musclemon.model.moment_arms import moment_arms
 from musclemon.model.msm import MUSCLES, load_model
 from musclemon.model.paths import path_geometry, polylines
 from musclemon.model.wrapping import wrap
-from tests.conftest import SHARED_REFERENCE
+
+from helpers.paths import SHARED_REFERENCE
 
 MYOARM = SHARED_REFERENCE / "mujoco_nomesh" / "myoarm_nomesh.xml"
 MYOARM_NAMES = {

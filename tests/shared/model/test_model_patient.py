@@ -21,7 +21,8 @@ from musclemon.model.patient_model import (
     build_patient_model,
     with_architecture,
 )
-from tests.conftest import EXAMPLE_SETUP
+
+from helpers.paths import EXAMPLE_SETUP
 
 
 @pytest.fixture(scope="module")
@@ -89,7 +90,7 @@ def test_the_relaxed_arm_is_not_a_stiff_spring(rotation_deg):
     from musclemon.model.chain import prepare_model
     from musclemon.model.states import relaxed_arm
 
-    from conftest import EXAMPLE_SETUP
+    from helpers.paths import EXAMPLE_SETUP
 
     text = EXAMPLE_SETUP.read_text().replace("forearm_rotation_deg = 0.0", f"forearm_rotation_deg = {rotation_deg}")
     setup = parse_setup(text)

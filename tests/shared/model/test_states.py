@@ -6,12 +6,13 @@ import math
 
 import numpy as np
 import pytest
-from _muscle_fixtures import NAMES, SyntheticModel
 
 from musclemon.ejaem.geometry import BedGeometry, band_moment_nm
 from musclemon.errors import ModelError
 from musclemon.model import states as st
 from musclemon.model import static_opt as so
+
+from helpers.muscle_fixtures import NAMES, SyntheticModel
 
 BED = BedGeometry(s1_m=1.08, s2_m=1.384, l1_m=0.27, l2_m=0.304, l0_m=0.87, h_m=0.23)
 

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from _muscle_fixtures import cosine_trial
 
 from musclemon.bedsetup import load_setup
 from musclemon.messages import musclemon_pb2 as pb
@@ -12,7 +11,8 @@ from musclemon.model import static_opt as so
 from musclemon.model.chain import BedChain, ChainOptions, run_offline
 from musclemon.model.states import SERIES_FIELDS, ModelOptions
 
-from conftest import EXAMPLE_SETUP
+from helpers.muscle_fixtures import cosine_trial
+from helpers.paths import EXAMPLE_SETUP
 
 
 @pytest.fixture(scope="module")

@@ -6,14 +6,14 @@ import math
 
 import numpy as np
 import pytest
-from _muscle_fixtures import NAMES, cosine_trial
 
 from musclemon.bedsetup import load_setup
 from musclemon.ejaem.geometry import band_length_m
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.model.summary import Records, Segmenter, SegmenterOptions, group_velocities
 
-from conftest import EXAMPLE_SETUP
+from helpers.muscle_fixtures import NAMES, cosine_trial
+from helpers.paths import EXAMPLE_SETUP
 
 FLEXORS = [NAMES.index(m) for m in ("BRA", "BRD", "BICl", "BICs")]
 # a fibre length that shortens 3 cm per radian of flexion for flexors and lengthens 2 cm/rad for extensors

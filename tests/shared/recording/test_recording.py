@@ -27,35 +27,9 @@ from musclemon.recording import (
 from musclemon.recording.naming import recordings_of, unused_path
 from musclemon.recording.reader import is_complete
 
-RAW = keys.raw_key("w1", "3")
+from helpers.batches import RAW, recorded_raw_batch, write_raw
+
 KIN = keys.kinematics_key("w1", "3")
-
-
-def raw_batch(i: int, n: int = 10) -> pb.RawBatch:
-    return pb.RawBatch(
-        header=codec.make_header(
-            pb.RawBatch, ward="w1", bed="3", source="acq/t", batch_seq=i, publish_time_ns=10**18 + i
-        ),
-        device_id="dev",
-        nominal_rate_hz=80.0,
-        seq=list(range(i * n, i * n + n)),
-        t_device_ns=[j * 12_500_000 for j in range(i * n, i * n + n)],
-        t_host_ns=[10**18 + j * 12_500_000 for j in range(i * n, i * n + n)],
-        adc_counts=[83000 + j for j in range(n)],
-        force_n=[0.5 * j for j in range(n)],
-        flags=[0] * n,
-    )
-
-
-def write_raw(w: RecordingWriter, count: int, *, t0: int = 10**18, flush_every: int = 0) -> list[bytes]:
-    out = []
-    for i in range(count):
-        data = codec.encode(raw_batch(i))
-        w.write(RAW, pb.RawBatch, data, log_time_ns=t0 + i * 1000, publish_time_ns=t0 + i * 1000 - 7, sequence=i)
-        out.append(data)
-        if flush_every and i % flush_every == flush_every - 1:
-            w.flush()
-    return out
 
 
 def test_round_trip_keeps_bytes_times_schema_and_metadata(tmp_path: Path) -> None:
@@ -95,7 +69,7 @@ def test_a_second_message_type_on_a_topic_is_refused(tmp_path: Path) -> None:
 def test_chunks_are_closed_by_time_as_well_as_size(tmp_path: Path) -> None:
     p = tmp_path / "a.mcap"
     w = RecordingWriter(p, chunk_size_bytes=10**9, chunk_duration_s=0.5)
-    data = codec.encode(raw_batch(0))
+    data = codec.encode(recorded_raw_batch(0))
     w.write(RAW, pb.RawBatch, data, log_time_ns=1, publish_time_ns=1, now_ns=0)
     w.write(RAW, pb.RawBatch, data, log_time_ns=2, publish_time_ns=2, now_ns=400_000_000)
     assert not w.maybe_flush(now_ns=499_999_999), "chunk younger than 0.5 s must stay open"
@@ -271,7 +245,7 @@ def test_unique_drops_a_cache_delivered_twice_across_files(tmp_path: Path) -> No
     from musclemon.recording.reader import unique
 
     a, b = tmp_path / "a.mcap", tmp_path / "b.mcap"
-    sent = [codec.encode(raw_batch(i)) for i in range(30)]
+    sent = [codec.encode(recorded_raw_batch(i)) for i in range(30)]
     with RecordingWriter(a) as w:
         for i in range(20):
             w.write(RAW, pb.RawBatch, sent[i], log_time_ns=1000 + i, publish_time_ns=1000 + i)

@@ -37,17 +37,19 @@ from musclemon.recording.policy import (
 )
 from musclemon.recording.reader import scan
 from musclemon.research import compare as cmp
-from tests.conftest import musclemon_cmd, wait_for
-from tests.test_logger import WARD, StatusWatch, adv_publisher, setup_msg, start_logger
-from tests.test_replay_regression import (
+
+from helpers.live_session import (
     BATCH,
     BED,
-    _estimator,
-    _estimator_available,
-    _LastSeq,
-    _session_batches,
-    _wait_estimator_subscribed,
+    LastSeq,
+    estimator_available,
+    session_batches,
+    start_estimator,
+    wait_estimator_subscribed,
 )
+from helpers.logger_bus import WARD, StatusWatch, adv_publisher, setup_msg, start_logger
+from helpers.proc import musclemon_cmd
+from helpers.waiting import wait_for
 
 KIN, MUS, RAW = keys.kinematics_key(WARD, BED), keys.muscles_key(WARD, BED), keys.raw_key(WARD, BED)
 
@@ -104,10 +106,10 @@ def _with_model_version(src: Path, dst: Path, version: str) -> None:
 
 @pytest.mark.slow
 def test_every_reader_gets_the_same_data_from_each_policy(service, bus_args, peer_factory, tmp_path) -> None:
-    why = _estimator_available()
+    why = estimator_available()
     if why:
         pytest.skip(why)
-    batches = _session_batches()
+    batches = session_batches()
     last_seq = len(batches) * BATCH - 1
     setup_data = codec.encode(setup_msg(BED))
     full_dir, default_dir = tmp_path / "full", tmp_path / "default"
@@ -120,11 +122,11 @@ def test_every_reader_gets_the_same_data_from_each_policy(service, bus_args, pee
     log_full = start_logger(service, full_dir, bus_args, "--instance", "f", "--record-estimates", "full")
     log_default = service("logger", "--out", str(default_dir), "--ward", WARD, "--instance", "d", *bus_args)
     log_default.wait_line("ready", 20)
-    watch = _LastSeq(peer)  # before the estimator: it knows this subscriber from its first output on
-    est = _estimator(service, bus_args)
+    watch = LastSeq(peer)  # before the estimator: it knows this subscriber from its first output on
+    est = start_estimator(service, bus_args)
     pub = adv_publisher(peer, RAW)
     status = StatusWatch(peer)
-    _wait_estimator_subscribed(peer)
+    wait_estimator_subscribed(peer)
     peer.put(keys.setup_key(WARD, BED), setup_data)
     t_start = time.monotonic()
     for i, data in enumerate(batches):  # paced as the regression test paces them
@@ -270,10 +272,10 @@ def test_every_reader_gets_the_same_data_from_each_policy(service, bus_args, pee
 def test_a_rotated_file_alone_gets_the_live_estimates(service, bus_args, peer_factory, tmp_path) -> None:
     """A file opened by rotation mid-session is re-estimated after the files before it (its previous_file
     chain), so its estimates are those the live estimator published, not a fresh start's."""
-    why = _estimator_available()
+    why = estimator_available()
     if why:
         pytest.skip(why)
-    batches = _session_batches()
+    batches = session_batches()
     last_seq = len(batches) * BATCH - 1
     setup_data = codec.encode(setup_msg(BED))
     full_dir, rot_dir = tmp_path / "full", tmp_path / "rotated"
@@ -285,11 +287,11 @@ def test_a_rotated_file_alone_gets_the_live_estimates(service, bus_args, peer_fa
     log_rot = start_logger(
         service, rot_dir, bus_args, "--instance", "r", "--record-estimates", "recompute", "--rotate-s", "0.4"
     )
-    watch = _LastSeq(peer)  # before the estimator: it knows this subscriber from its first output on
-    est = _estimator(service, bus_args)
+    watch = LastSeq(peer)  # before the estimator: it knows this subscriber from its first output on
+    est = start_estimator(service, bus_args)
     pub = adv_publisher(peer, RAW)
     status = StatusWatch(peer)
-    _wait_estimator_subscribed(peer)
+    wait_estimator_subscribed(peer)
     peer.put(keys.setup_key(WARD, BED), setup_data)
     t_start = time.monotonic()
     for i, data in enumerate(batches):  # over about 2 s, so that the rotating logger opens several files
@@ -327,12 +329,12 @@ def test_a_rotated_file_alone_gets_the_live_estimates(service, bus_args, peer_fa
 def test_each_bed_is_re_estimated_from_its_own_setup_record(tmp_path) -> None:
     """Setups known only from the file's ``setup/<bed>`` metadata (a rotated file holds no setup message), two
     beds interleaved, a third with no setup at all: no estimate is guessed for it."""
-    why = _estimator_available()
+    why = estimator_available()
     if why:
         pytest.skip(why)
     from musclemon.recording import SETUP_METADATA_PREFIX
 
-    batches = [pb.RawBatch.FromString(b) for b in _session_batches()[:30]]
+    batches = [pb.RawBatch.FromString(b) for b in session_batches()[:30]]
     path = tmp_path / "two-beds.mcap"
     setup = setup_msg(BED)
     with RecordingWriter(path) as w:
@@ -373,7 +375,7 @@ def test_the_report_of_a_recompute_file_has_the_numbers_of_the_full_file(tmp_pat
     """A simulated session recorded by the estimator's own round path, and its copy under the default policy:
     the report's arrays from the recomputed columns (docs/adr/0097) are those of the recorded messages and
     the printed numbers are the same."""
-    why = _estimator_available()
+    why = estimator_available()
     if why:
         pytest.skip(why)
     import numpy as np

@@ -14,7 +14,8 @@ from musclemon.messages import batches, codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.recording import METADATA_NAME, RecordingWriter
 from musclemon.recording.policy import EstimatePolicy, policy_metadata, records_key
-from tests.test_recording import raw_batch
+
+from helpers.batches import recorded_raw_batch
 
 
 @pytest.mark.parametrize("policy", list(EstimatePolicy))
@@ -42,7 +43,7 @@ def test_rerun_decodes_protobuf_channels_field_by_field(tmp_path: Path, policy: 
             w.write(
                 raw,
                 pb.RawBatch,
-                codec.encode(raw_batch(i)),
+                codec.encode(recorded_raw_batch(i)),
                 log_time_ns=10**18 + i * 10**8,
                 publish_time_ns=10**18 + i * 10**8,
             )

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,7 +20,9 @@ from musclemon.simulate.patient import (
     simulate_trial,
 )
 
-EXAMPLE = Path(__file__).resolve().parent.parent / "examples" / "bed.toml"
+from helpers.paths import REPO
+
+EXAMPLE = REPO / "examples" / "bed.toml"
 RATE = 100.0
 SHORT = ExercisePlan(sets=1, reps_per_set=3, rest_between_sets_s=2.0)  # ~25 s
 

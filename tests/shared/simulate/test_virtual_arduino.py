@@ -13,7 +13,10 @@ import serial
 from musclemon import serial_protocol as sp
 from musclemon.bedsetup import load_setup
 from musclemon.simulate.arduino import VirtualArduino
-from tests.conftest import EXAMPLE_SETUP, musclemon_cmd, wait_for
+
+from helpers.paths import EXAMPLE_SETUP
+from helpers.proc import musclemon_cmd
+from helpers.waiting import wait_for
 
 
 class _Reader:
