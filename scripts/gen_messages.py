@@ -9,7 +9,7 @@ from __future__ import annotations
 import sys
 from pathlib import Path
 
-MESSAGES = Path(__file__).resolve().parent.parent / "shared" / "messages"
+MESSAGES = Path(__file__).resolve().parent.parent / "shared" / "musclemon" / "messages"
 
 
 def generate(out_dir: Path) -> None:

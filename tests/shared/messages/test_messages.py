@@ -147,14 +147,14 @@ def test_schemas_are_valid_file_descriptor_sets() -> None:
 
 def test_generated_code_is_up_to_date(tmp_path: Path) -> None:
     pytest.importorskip("grpc_tools")
-    sys.path.insert(0, str(REPO / "tools"))
+    sys.path.insert(0, str(REPO / "scripts"))
     try:
         import gen_messages
     finally:
         sys.path.pop(0)
     gen_messages.generate(tmp_path)
     for name in ("musclemon_pb2.py", "musclemon_pb2.pyi"):
-        assert filecmp.cmp(tmp_path / name, REPO / "shared" / "messages" / name, shallow=False), (
+        assert filecmp.cmp(tmp_path / name, REPO / "shared" / "musclemon" / "messages" / name, shallow=False), (
             f"{name} is stale: run .venv/bin/python scripts/gen_messages.py"
         )
 
