@@ -23,7 +23,7 @@ BIN = VENV / "bin"
 STAMP = VENV / ".installed"
 DISTRIBUTIONS = ("shared", "services/acquisition", "services/estimator", "services/logger", "services/viewer",
                  "services/replay", "bench")
-"""The folders with a pyproject.toml of their own; the root one ties them together (tests/test_packaging.py)."""
+"""The folders with a pyproject.toml of their own; the root one ties them together (tests/layout/test_packaging.py)."""
 
 
 def _run(*cmd: str | Path) -> int:

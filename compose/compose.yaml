@@ -13,7 +13,7 @@
 # on a pseudo-terminal) and `musclemon acquisition` reading it: a pseudo-terminal cannot be shared
 # between containers. On a real bed host the acquisition reads /dev/ttyACM0 (`devices:`).
 #
-# tests/test_compose.py checks this file against the compose specification's JSON schema and runs
+# tests/layout/test_compose.py checks this file against the compose specification's JSON schema and runs
 # every service's command line as a plain process, one network namespace per service (as root; else on
 # loopback with only the endpoints and the viewer's binding changed).
 

@@ -1,6 +1,6 @@
 """Regenerate shared/musclemon/messages/musclemon_pb2.py(.pyi) from musclemon.proto with grpcio-tools' protoc.
 
-Run after editing the .proto: ``.venv/bin/python scripts/gen_messages.py``. tests/test_messages.py
+Run after editing the .proto: ``.venv/bin/python scripts/gen_messages.py``. tests/shared/messages/test_messages.py
 regenerates into a temporary folder and fails if the committed files differ.
 """
 

@@ -1,7 +1,7 @@
 """The ``musclemon`` command: one subcommand per service and tool.
 
 The dispatcher imports only the chosen subcommand's module, at call time, so that a bed host running
-``musclemon acquisition`` never loads the muscle model, piqp or rerun (tests/test_architecture.py).
+``musclemon acquisition`` never loads the muscle model, piqp or rerun (tests/layout/test_architecture.py).
 Each module has ``main(argv: list[str] | None) -> int``.
 """
 

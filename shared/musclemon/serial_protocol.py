@@ -3,7 +3,7 @@
 One module formats and parses every line, and both the acquisition service and the virtual Arduino
 use it, so they cannot drift apart; the firmware's C++ framing code
 (``services/acquisition/musclemon/acquisition/firmware/musclemon_hx711/musclemon_protocol.h``) is checked against this
-parser by ``tests/test_firmware.py``.
+parser by ``tests/acquisition/test_firmware.py``.
 
 A frame is ASCII: ``<type>,<field>,...*<CRC>\\n`` where CRC is the CRC-16/XMODEM (polynomial
 0x1021, initial value 0, :func:`binascii.crc_hqx`) of the bytes before ``*``, as four upper-case hex

@@ -4,7 +4,7 @@ flashes, on an emulated ATmega328P (simavr) with a modelled HX711 and UART0 on a
 Every assertion compares the firmware's output with what the modelled HX711 handed it, conversion
 by conversion (:attr:`EmulatedUno.read_counts`), or with the Python side of the protocol. Skipped,
 naming the Debian packages, on a machine without the toolchain (scripts/ensure_test_deps.py installs
-them when it can). tests/test_firmware.py stays the fast unit test of the framing.
+them when it can). tests/acquisition/test_firmware.py stays the fast unit test of the framing.
 """
 
 from __future__ import annotations

@@ -345,7 +345,7 @@ def render(parser: dict, lat: list[dict], command: str) -> str:
         "",
         "The baseline parser is as fast as `LineParser` on clean data; `LineParser` also classifies and counts"
         " every dropped byte, places hello/ack/error frames between samples, checks field ranges, and survives"
-        " any input (fuzzed in tests/test_serial_protocol.py).",
+        " any input (fuzzed in tests/shared/messages/test_serial_protocol.py).",
         "",
         "Targets: parser ≥ 200,000 lines/s; p99 < 5 ms at 1 kHz. With the default batching a sample also"
         " waits for its batch (up to 10 samples = 9 ms at 1 kHz), which the second row shows; the first row"

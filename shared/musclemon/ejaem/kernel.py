@@ -26,7 +26,7 @@ cutting them into *pieces* (runs of rows that continue one state):
 5. dL/dt = (dL/dθ) ω (:func:`~musclemon.ejaem.geometry.length_slope_at_m_per_rad`) and
    ``rope_power_w = −|F| dL/dt`` (Table 2's convention).
 
-Why a bed's values do not depend on the other beds of its round (tests/test_ejaem_stream.py checks
+Why a bed's values do not depend on the other beds of its round (tests/shared/ejaem/test_ejaem_stream.py checks
 them byte for byte): every float operation is element-wise (IEEE +, −, ×, ÷ of the same operands,
 correctly rounded; per-row constants are the bed's own floats, gathered or broadcast), ``np.arccos``,
 ``np.sin``, ``np.cos`` of an element do not depend on its neighbours, and every reduction in

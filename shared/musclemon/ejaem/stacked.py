@@ -3,7 +3,7 @@
 One call of the kernel (:func:`musclemon.ejaem.kernel.step`) over the rows of every bed's batch, each
 row with its own bed's constants; each bed gets what its own
 :meth:`EjaemStream.process <musclemon.ejaem.stream.EjaemStream.process>` gives, bit for bit, whatever
-the other beds of the round (tests/test_ejaem_stream.py).
+the other beds of the round (tests/shared/ejaem/test_ejaem_stream.py).
 """
 
 from __future__ import annotations

@@ -4,7 +4,7 @@
 :func:`run_offline` is the same chain over a whole recorded trial (zero-phase derivatives when the
 EJAEM's offline estimator is available), used by ``musclemon estimate``. Both are vectorized over the
 samples of a batch and deterministic: the same input gives the same output, whatever the batching
-(tests/test_states_chain.py).
+(tests/shared/model/test_states_chain.py).
 
 Per sample, the muscle part (:func:`musclemon.model.states.muscle_states`) needs θ, ω, α and |F|. Where
 the EJAEM gives θ but no derivative (its very first sample, a repeated timestamp) the muscles are

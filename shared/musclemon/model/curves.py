@@ -11,7 +11,7 @@ Delp 1990 / Zajac 1989) and shipped unchanged in ``musclemon/model/data/opensim_
   shortening** (OpenSim's convention).
 
 Interpolation is a natural cubic spline through the knots, as OpenSim's ``SimmSpline``; the splines pass
-through every knot exactly (tests/test_hill.py). Outside the knot range the argument is clamped to the
+through every knot exactly (tests/shared/model/test_hill.py). Outside the knot range the argument is clamped to the
 end knot (the knots already extend to l = −5…10 and to |v| = v0, where the curves are flat), and values
 are clipped at 0 from below, so a force is never negative.
 
@@ -61,7 +61,7 @@ class Curve:
     def __post_init__(self) -> None:
         # The spline's piecewise cubic, evaluated here by a compiled loop (scipy's per-call overhead exceeds
         # the arithmetic on a live batch). Same knots, same coefficients and the same operation order as
-        # scipy's PPoly evaluation, so the values are bit-identical (tests/test_hill.py). One column per
+        # scipy's PPoly evaluation, so the values are bit-identical (tests/shared/model/test_hill.py). One column per
         # interval: rows (c0, c1, c2, c3, left knot), c0 the cubic coefficient.
         sp = self._spline
         cols = np.empty((5, sp.x.size - 1))
@@ -103,7 +103,7 @@ def piece_at(cols, inner, lo, hi, x):  # pragma: no cover - compiled
     ``cols`` is (5, k): the cubic, square, linear and constant coefficients and the left knot of each of
     the k intervals (:class:`Curve`); ``inner`` the k − 1 inner knots. Interval i holds x_i <= x < x_i+1
     (x = x_k and NaN fall in the last one); the operation order is scipy's PPoly evaluation, so the
-    values are bit-identical to scipy's (tests/test_hill.py). The one evaluation of every curve: the
+    values are bit-identical to scipy's (tests/shared/model/test_hill.py). The one evaluation of every curve: the
     curves' methods and the compiled fibre loop (:func:`musclemon.model.hill.fiber_state`) call it.
     """
     n_inner = inner.shape[0]

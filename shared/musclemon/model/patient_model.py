@@ -71,7 +71,7 @@ class GeometrySample:
 def myoarm_pro_sup_rad(forearm_rotation_rad: float) -> float:
     """MyoArm's ``pro_sup`` for the setup's forearm rotation (+ supination): MyoArm's sign is the opposite.
 
-    Evidence (tests/test_model_geometry.py): both biceps heads, which supinate, shorten as pro_sup falls.
+    Evidence (tests/shared/model/test_model_geometry.py): both biceps heads, which supinate, shorten as pro_sup falls.
     """
     return -float(forearm_rotation_rad)
 

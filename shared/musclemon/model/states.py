@@ -4,7 +4,7 @@ One implementation, over rows: :func:`muscle_states_many` takes the batches of a
 their samples into one (N, 7) problem in which every row carries its own bed's constants (architecture,
 bed geometry, forearm, PCSA weights), and runs each equation once for all rows. :func:`muscle_states` is
 that function for one bed (a round of one). Every operation is element- or row-wise, so a bed's numbers
-do not depend on which other beds shared its round (tests/test_states.py), which keeps replay exact.
+do not depend on which other beds shared its round (tests/shared/model/test_states.py), which keeps replay exact.
 
 :func:`integrate_work` carries the running work and fibre length change of each bed across batches
 (reset at the start of each set), again over the rows of all beds at once, with each bed's carried value

@@ -22,7 +22,7 @@ Two solvers give the same answer:
   ``x_i(λ) = clip(λ r_i / (2 w_i) − p_i, lo_i, hi_i)``; ``g(λ) = Σ r_i x_i(λ)`` is continuous,
   piecewise linear and non-decreasing, with breakpoints where a muscle reaches a bound, so λ follows
   from evaluating g at the 2m breakpoints and interpolating linearly on the bracketing piece.
-  tests/test_static_opt.py checks it against piqp to 1e-6 relative on thousands of random problems.
+  tests/shared/model/test_static_opt.py checks it against piqp to 1e-6 relative on thousands of random problems.
 
 A moment the muscles cannot supply (b outside [Σ min(r lo, r hi), Σ max(r lo, r hi)]) is solved for the
 closest achievable moment, with status ``LEAST_VIOLATION`` and the residual reported; never an exception.
@@ -58,7 +58,8 @@ FEASIBILITY_TOL_NM = 1e-9
 
 PIQP_EPS = 1e-15
 """piqp's absolute/relative residual and duality-gap tolerance (in the scaled problem): tight enough that piqp
-and the closed form agree to 1e-6 relative (tests/test_static_opt.py); piqp converges in about 16 iterations."""
+and the closed form agree to 1e-6 relative (tests/shared/model/test_static_opt.py); piqp converges in about 16
+iterations."""
 
 _FORCE_SCALE_N = 1000.0  # piqp works on x / 1 kN and weights / max(weight): well-conditioned KKT systems
 

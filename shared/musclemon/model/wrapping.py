@@ -19,7 +19,7 @@ On a cylinder the side point is a fixed direction of the cross-section, so these
 in one half-plane (OpenSim's ``quadrant``) and l_mt and the moment arm are continuous in θ. On a sphere
 the wrap plane turns with the cable and a side point can flip the wrap to the other side (a jump); no
 side rule avoids that with great-circle wraps, so a sphere carries a side point only where the cable
-does not move relative to it (docs/adr/0023-continuous-wrapping.md; tests/test_model_continuity.py).
+does not move relative to it (docs/adr/0023-continuous-wrapping.md; tests/shared/model/test_model_continuity.py).
 
 These rules are those of MuJoCo's ``mju_wrap`` (engine_util_misc.c, Apache-2.0), re-implemented here
 with numpy so that the same model file gives the same lengths without MuJoCo; the validation in

@@ -127,7 +127,7 @@ def scalar_columns(values: np.ndarray) -> list[rr.ComponentColumn]:
     """``rr.Scalars.columns(scalars=values)`` for (n,) or (n, k) float arrays, without its per-call checks.
 
     Same arrow layout (one row of k float64 per sample); about 10x cheaper, which matters at 40 beds
-    (docs/benchmarks.md, viewer section). tests/test_viewer_units.py checks it against rerun's own.
+    (docs/benchmarks.md, viewer section). tests/viewer/test_viewer_units.py checks it against rerun's own.
     """
     v = np.ascontiguousarray(values, dtype=np.float64)
     n = v.shape[0]

@@ -1,7 +1,7 @@
 // musclemon serial protocol, version 1: the device side of docs/serial-protocol.md.
 //
 // Framing only, no Arduino dependency (plain C++ that avr-g++ and the host g++ both compile), so
-// tests/test_firmware.py can build it on the host and parse its output with the Python parser
+// tests/acquisition/test_firmware.py can build it on the host and parse its output with the Python parser
 // (musclemon.serial_protocol): the two cannot drift apart.
 //
 // A frame is ASCII "<type>,<fields>*<CRC>\n"; CRC is CRC-16/XMODEM (poly 0x1021, init 0) of the
