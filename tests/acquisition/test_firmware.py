@@ -14,7 +14,7 @@ from musclemon import serial_protocol as sp
 
 from helpers.paths import REPO
 
-FIRMWARE = REPO / "services" / "acquisition" / "firmware"
+FIRMWARE = REPO / "services" / "acquisition" / "musclemon" / "acquisition" / "firmware"
 HOST = FIRMWARE / "host"
 
 

@@ -32,7 +32,7 @@ from musclemon.messages import musclemon_pb2 as pb
 from musclemon.simulate.patient import ExercisePlan, PatientSimulator
 
 from helpers.batches import raw_batch
-from helpers.paths import EXAMPLE_SETUP
+from helpers.paths import EXAMPLE_SETUP, REPO
 from helpers.waiting import wait_for
 
 RATE_HZ = 100.0
@@ -453,9 +453,8 @@ def test_a_full_input_ring_drops_counted_and_flagged_batches(bus, setup_text):
 
 
 def test_readme_documents_every_flag():
-    from pathlib import Path
 
-    readme = (Path(est_main.__file__).parent / "README.md").read_text()
+    readme = (REPO / "services" / "estimator" / "README.md").read_text()
     for action in est_main.build_parser()._actions:
         for opt in action.option_strings:
             if opt.startswith("--") and opt != "--help":
