@@ -22,6 +22,7 @@ from musclemon.messages import batches as mb
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 
+from helpers.batches import raw_batch
 from helpers.paths import EXAMPLE_SETUP
 
 RATE_HZ = 100.0
@@ -45,21 +46,11 @@ def _force(n: int, start: int = 0) -> np.ndarray:
 
 
 def _raw(seq0: int, n: int, *, session: int = 0, force: np.ndarray | None = None, flags=None) -> pb.RawBatch:
-    seq = np.arange(seq0, seq0 + n)
-    t_dev = (seq * 1e9 / RATE_HZ).astype(np.int64) + 1_000_000_000
-    msg = pb.RawBatch(
-        header=codec.make_header(pb.RawBatch, ward="w", bed="1", source="acquisition/t", mode=pb.GENERATION_MODE_TEST),
-        device_id="dev",
-        nominal_rate_hz=RATE_HZ,
-        device_session=session,
+    return raw_batch(
+        0, _force(n, seq0) if force is None else force, seq0=seq0, ward="w", bed="1", source="acquisition/t",
+        mode=pb.GENERATION_MODE_TEST, session=session, rate_hz=RATE_HZ, t_device0_ns=1_000_000_000, host_offset_ns=5,
+        adc_counts=[0] * n, flags=flags,
     )
-    msg.seq.extend(seq.tolist())
-    msg.t_device_ns.extend(t_dev.tolist())
-    msg.t_host_ns.extend((t_dev + 5).tolist())
-    msg.adc_counts.extend([0] * n)
-    msg.force_n.extend((_force(n, seq0) if force is None else force).tolist())
-    msg.flags.extend([0] * n if flags is None else flags)
-    return msg
 
 
 @pytest.fixture(scope="module")

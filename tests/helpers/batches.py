@@ -30,6 +30,7 @@ def raw_batch(
     t_device0_ns: int = 0,
     host_offset_ns: int = 10**18,
     adc_counts: Sequence[int] | None = None,
+    flags: Sequence[int] | None = None,
     publish_time_ns: int | None = None,
 ) -> pb.RawBatch:
     """Batch ``batch_seq`` of a bed, as the acquisition publishes it.
@@ -56,7 +57,7 @@ def raw_batch(
         t_host_ns=[t + host_offset_ns for t in t_dev],
         adc_counts=[83000 + j for j in range(len(force))] if adc_counts is None else list(adc_counts),
         force_n=force,
-        flags=[0] * len(force),
+        flags=[0] * len(force) if flags is None else list(flags),
     )
 
 

@@ -4,13 +4,12 @@ from __future__ import annotations
 
 import hashlib
 
-import numpy as np
-
 from musclemon.bedsetup import BedSetup, parse_setup
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.simulate.patient import ExercisePlan, PatientSimulator
 
+from helpers.batches import raw_batch
 from helpers.paths import EXAMPLE_SETUP
 
 RATE_HZ = 100.0
@@ -63,31 +62,12 @@ def raw_batches(ward: str, bed: str, *, seconds: float = 27.0, seed: int = 5) ->
     setup = setup_with_prescription()
     n = int(seconds * RATE_HZ) // BATCH * BATCH
     block = PatientSimulator(setup, PLAN, rate_hz=RATE_HZ, seed=seed).block(n)
-    t0_host = 1_797_000_000_000_000_000
-    out = []
-    for b in range(n // BATCH):
-        sl = slice(b * BATCH, (b + 1) * BATCH)
-        seq = np.arange(b * BATCH, (b + 1) * BATCH)
-        t_dev = np.round(seq * 1e9 / RATE_HZ).astype(np.int64) + 1_000_000_000
-        out.append(
-            pb.RawBatch(
-                header=codec.make_header(
-                    pb.RawBatch,
-                    ward=ward,
-                    bed=bed,
-                    source="acquisition/test",
-                    batch_seq=b,
-                    mode=pb.GENERATION_MODE_TEST,
-                ),
-                device_id="sim",
-                nominal_rate_hz=RATE_HZ,
-                device_session=1,
-                seq=seq.tolist(),
-                t_device_ns=t_dev.tolist(),
-                t_host_ns=(t_dev + t0_host).tolist(),
-                adc_counts=[int(c) for c in block.adc_counts[sl]],
-                force_n=[float(f) for f in block.force_n[sl]],
-                flags=[0] * BATCH,
-            )
+    cuts = [slice(b * BATCH, (b + 1) * BATCH) for b in range(n // BATCH)]
+    return [
+        raw_batch(
+            b, block.force_n[sl], ward=ward, bed=bed, source="acquisition/test", mode=pb.GENERATION_MODE_TEST,
+            session=1, device_id="sim", rate_hz=RATE_HZ, t_device0_ns=1_000_000_000,
+            host_offset_ns=1_797_000_000_000_000_000, adc_counts=[int(c) for c in block.adc_counts[sl]],
         )
-    return out
+        for b, sl in enumerate(cuts)
+    ]

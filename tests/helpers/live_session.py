@@ -10,6 +10,7 @@ from musclemon import keys
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
 
+from helpers.batches import raw_batch
 from helpers.logger_bus import WARD, setup_msg, wait_subscribed
 from helpers.waiting import wait_for
 
@@ -46,28 +47,17 @@ def session_batches() -> list[bytes]:
     )
     trial = simulate_trial(setup, plan, rate_hz=80.0, seed=7)
     n = len(trial) // BATCH * BATCH
-    t0 = 1_797_000_000_000_000_000
-    out = []
-    for b in range(n // BATCH):
-        sl = slice(b * BATCH, (b + 1) * BATCH)
-        seq = list(range(b * BATCH, (b + 1) * BATCH))
-        t_dev = [round(t * 1e9) for t in trial.t_s[sl]]
-        msg = pb.RawBatch(
-            header=codec.make_header(
-                pb.RawBatch, ward=WARD, bed=BED, source="acquisition/sim", batch_seq=b, mode=pb.GENERATION_MODE_DEMO
-            ),
-            device_id="sim",
-            nominal_rate_hz=80.0,
-            device_session=1,
-            seq=seq,
-            t_device_ns=t_dev,
-            t_host_ns=[t0 + t for t in t_dev],
-            adc_counts=[int(c) for c in trial.adc_counts[sl]],
-            force_n=[float(f) for f in trial.force_n[sl]],
-            flags=[0] * BATCH,
+    cuts = [slice(b * BATCH, (b + 1) * BATCH) for b in range(n // BATCH)]
+    return [
+        codec.encode(
+            raw_batch(
+                b, trial.force_n[sl], ward=WARD, bed=BED, source="acquisition/sim", mode=pb.GENERATION_MODE_DEMO,
+                session=1, device_id="sim", host_offset_ns=1_797_000_000_000_000_000,
+                adc_counts=[int(c) for c in trial.adc_counts[sl]],
+            )
         )
-        out.append(codec.encode(msg))
-    return out
+        for b, sl in enumerate(cuts)
+    ]
 
 
 class LastSeq:
