@@ -12,9 +12,8 @@ from pathlib import Path
 
 import pytest
 
-from helpers.peers import zenoh_config
+from helpers.peers import free_port, zenoh_config
 from helpers.proc import Proc
-from helpers.waiting import free_port
 
 
 @pytest.fixture(autouse=True)

@@ -24,7 +24,7 @@ from musclemon.recording.reader import read_messages
 from helpers.compose_plan import COMPOSE_DIR, REPO, load_compose, musclemon_invocations, on_loopback, plan
 from helpers.netns import Ward, netns_available, wait_until
 from helpers.paths import DATA
-from helpers.waiting import free_port
+from helpers.peers import free_port
 
 SCHEMA = DATA / "compose-spec.json"
 

@@ -12,8 +12,8 @@ from musclemon.recording.naming import recordings_of
 
 from helpers.batches import sine_raw_batch
 from helpers.logger_bus import WARD, StatusWatch, adv_publisher, batch_seqs, events, start_logger, wait_subscribed
-from helpers.peers import zenoh_config
-from helpers.waiting import free_port, wait_for
+from helpers.peers import free_port, zenoh_config
+from helpers.waiting import wait_for
 
 RAW = keys.raw_key(WARD, "3")
 

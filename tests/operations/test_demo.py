@@ -9,7 +9,8 @@ import signal
 import psutil
 import pytest
 
-from helpers.waiting import free_port, wait_for
+from helpers.peers import free_port
+from helpers.waiting import wait_for
 
 HAVE_BEDS = all(
     importlib.util.find_spec(m) is not None for m in ("musclemon.acquisition.main", "musclemon.simulate.arduino")

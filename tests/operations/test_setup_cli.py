@@ -13,8 +13,9 @@ from musclemon.operations import setup_cli
 
 from helpers.acquisition_harness import BED, WARD
 from helpers.paths import EXAMPLE_SETUP
+from helpers.peers import free_port
 from helpers.proc import musclemon_cmd
-from helpers.waiting import free_port, wait_for
+from helpers.waiting import wait_for
 
 GEOMETRY_DEFAULTS = "\n" * 6
 POINTS = "0,0\n50 7.3\n100;12.8\n150, 17.2\n200,21.2\n\n"

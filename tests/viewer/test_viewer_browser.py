@@ -30,7 +30,8 @@ from musclemon.contract import topic_for_key
 from musclemon.messages import codec
 from musclemon.viewer import paths
 
-from helpers.waiting import free_port, wait_for
+from helpers.peers import free_port
+from helpers.waiting import wait_for
 
 WARD = "wb"
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")

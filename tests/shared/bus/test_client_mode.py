@@ -8,7 +8,7 @@ import signal
 import pytest
 
 from helpers.paths import EXAMPLE_SETUP
-from helpers.waiting import free_port
+from helpers.peers import free_port
 
 
 def _service_args(name: str, tmp_path) -> list[str]:

@@ -21,7 +21,8 @@ from musclemon import keys
 from musclemon.operations import pki, ward_config
 
 from helpers.paths import REPO
-from helpers.waiting import free_port, wait_for
+from helpers.peers import free_port
+from helpers.waiting import wait_for
 
 WARD = "w1"
 BEDS = ["3", "4"]

@@ -14,7 +14,8 @@ from musclemon import keys
 from musclemon.errors import ConfigError
 from musclemon.operations import pki
 
-from helpers.waiting import free_port, wait_for
+from helpers.peers import free_port
+from helpers.waiting import wait_for
 
 
 @pytest.fixture(scope="module")
