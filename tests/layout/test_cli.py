@@ -26,7 +26,7 @@ def test_unknown_command_exits_2(capsys) -> None:
 
 def test_console_script_runs() -> None:
     r = subprocess.run(musclemon_cmd("--version"), capture_output=True, text=True, check=True)
-    from musclemon import __version__
+    from musclemon._version import __version__
 
     assert r.stdout.strip() == __version__
 
