@@ -25,6 +25,7 @@ from helpers.compose_plan import COMPOSE_DIR, REPO, load_compose, musclemon_invo
 from helpers.netns import Ward, netns_available, wait_until
 from helpers.paths import DATA
 from helpers.peers import free_port
+from helpers.proc import Proc
 
 SCHEMA = DATA / "compose-spec.json"
 
@@ -150,7 +151,7 @@ class _Loopback:
     """The host processes of a ward without namespaces (same interface as helpers.netns.Ward)."""
 
     def __init__(self) -> None:
-        self.procs: list = []
+        self.procs: list[Proc] = []
 
     def __enter__(self):
         return self
@@ -159,9 +160,7 @@ class _Loopback:
         for p in self.procs:
             p.kill()
 
-    def run(self, host: str, name: str, argv: list[str]):
-        from helpers.proc import Proc
-
+    def run(self, host: str, name: str, argv: list[str]) -> Proc:
         p = Proc(argv, name=name)
         self.procs.append(p)
         return p
