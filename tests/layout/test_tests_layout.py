@@ -49,10 +49,17 @@ def test_tests_share_code_through_helpers_only() -> None:
     )
 
 
+def test_no_test_file_lies_at_the_top() -> None:
+    top = sorted(p.name for p in TESTS.glob("test_*.py"))
+    assert not top, f"put these in the folder of the code they exercise (tests/README.md): {top}"
+
+
 def test_the_readme_names_every_folder() -> None:
     readme = (TESTS / "README.md").read_text(encoding="utf-8")
     folders = {
-        p.parent.relative_to(TESTS).as_posix() for p in _test_files() if p.parent.name not in NOT_TEST_FOLDERS
+        p.parent.relative_to(TESTS).as_posix()
+        for p in _test_files()
+        if p.parent != TESTS and p.parent.name not in NOT_TEST_FOLDERS
     }
     missing = sorted(f for f in folders if f"`{f}/`" not in readme)
     assert not missing, f"tests/README.md does not list: {missing}"
