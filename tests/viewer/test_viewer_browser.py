@@ -589,9 +589,9 @@ def measure_lag(service, bus_args, peer_factory, tmp_path, *, beds: int, duratio
             "cores_by_process": split, "frames_per_s": frames / elapsed}
 
 
-LAG_BEDS = int(os.environ.get("MUSCLEMON_LAG_BEDS", "3"))
-"""Beds of the two-minute test: 3 with the full tile is what this machine's software rendering held on an idle
-machine (docs/benchmarks.md: 6 with `--tile-plots 0`); the goal is 12."""
+LAG_BEDS = int(os.environ.get("MUSCLEMON_LAG_BEDS", "12"))
+"""Beds of the two-minute test: the issue's goal, which this machine's software rendering holds on an idle
+machine with the default flags (numbers-only tiles above 3 beds; docs/benchmarks.md)."""
 
 
 @pytest.mark.slow
@@ -612,7 +612,7 @@ def test_browser_overview_keeps_up_briefly(service, bus_args, peer_factory, tmp_
 @pytest.mark.skipif(not os.environ.get("MUSCLEMON_LONG_BROWSER"),
                     reason="2 minutes of Chromium: run with MUSCLEMON_LONG_BROWSER=1 (docs/benchmarks.md)")
 def test_browser_overview_keeps_up_for_two_minutes(service, bus_args, peer_factory, tmp_path):
-    """``MUSCLEMON_LAG_BEDS`` beds (default 3) for 2 minutes, the page within 5 s of live throughout."""
+    """``MUSCLEMON_LAG_BEDS`` beds (default 12) for 2 minutes, the page within 5 s of live throughout."""
     width, height = (int(v) for v in os.environ.get("MUSCLEMON_LAG_VIEWPORT", "1600x1000").split("x"))
     r = measure_lag(service, bus_args, peer_factory, tmp_path, beds=LAG_BEDS,
                     duration_s=float(os.environ.get("MUSCLEMON_LAG_SECONDS", "120")), width=width, height=height,

@@ -420,3 +420,21 @@ def test_urls_given_to_browsers():
     assert url_host("0.0.0.0") == "127.0.0.1", "a wildcard bind (a container) is reached on the host's loopback"
     assert url_host("0.0.0.0", "station-3.ward") == "station-3.ward"
     assert url_host("::1") == "[::1]", "IPv6 in brackets"
+
+
+def test_tiles_of_a_larger_ward_are_numbers_only_unless_the_station_chose():
+    from musclemon.viewer import blueprint as bpr
+
+    def plots_per_tile(n_beds: int, **kw) -> set[int]:
+        bp_ = bpr.build_blueprint("w1", [str(i) for i in range(1, n_beds + 1)], **kw)
+        grid = bp_.root_container.contents[0].contents[1]  # the ward tab: clock, then the grid of tiles
+        return {sum(type(v).__name__ == "TimeSeriesView" for v in tile.contents) for tile in grid.contents}
+
+    assert plots_per_tile(bpr.AUTO_PLOTS_MAX_BEDS) == {2}
+    assert plots_per_tile(bpr.AUTO_PLOTS_MAX_BEDS + 1) == {0}
+    assert plots_per_tile(12, tile_plots=1) == {1}
+    from musclemon.viewer import main as vm
+
+    parser = vm.build_parser()
+    assert vm.config_from_args(parser, parser.parse_args(["--ward", "w1"])).tile_plots is None
+    assert vm.config_from_args(parser, parser.parse_args(["--ward", "w1", "--tile-plots", "0"])).tile_plots == 0

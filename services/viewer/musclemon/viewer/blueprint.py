@@ -140,6 +140,17 @@ def bed_detail(ward: str, view: BedView, *, window_s: float = DETAIL_WINDOW_S) -
     return rrb.Horizontal(fig11, fig12, right, column_shares=[1.0, 2.0, 1.4], name=tile_title(view))
 
 
+AUTO_PLOTS_MAX_BEDS = 3
+"""Up to this many beds a tile has its two plots; a larger ward's tiles are numbers only. A station that renders
+in software (no GPU) keeps up with 3 beds with plots and 12 without (docs/benchmarks.md, 'Viewer in the
+browser'); the plots are on each bed's own tab either way."""
+
+
+def auto_tile_plots(n_beds: int) -> int:
+    """Plots per overview tile for a ward of ``n_beds`` when the station did not choose (``--tile-plots auto``)."""
+    return 2 if n_beds <= AUTO_PLOTS_MAX_BEDS else 0
+
+
 def build_blueprint(
     ward: str,
     beds: Sequence[str | BedView],
@@ -147,7 +158,7 @@ def build_blueprint(
     modes: Mapping[str, str] | None = None,
     overview_window_s: float = OVERVIEW_WINDOW_S,
     detail_window_s: float = DETAIL_WINDOW_S,
-    tile_plots: int = 2,
+    tile_plots: int | None = None,
 ) -> rrb.Blueprint:
     """The whole dashboard for ``beds`` of ``ward``.
 
@@ -157,8 +168,8 @@ def build_blueprint(
     beds : bed ids (or :class:`BedView`); duplicates are ignored, the order is :func:`bed_sort_key`.
     modes : bed id → mode (``"live"``, ``"replay"``, ``"demo"``, ``"test"``) for plain ids.
     overview_window_s, detail_window_s : seconds of history shown in the tiles and in the detail plots.
-    tile_plots : plots in each overview tile (2: angle and force, 1: angle, 0: numbers only, for a station
-        that renders in software; docs/benchmarks.md).
+    tile_plots : plots in each overview tile (2: angle and force, 1: angle, 0: numbers only); ``None``
+        chooses by the ward's size, :func:`auto_tile_plots`.
 
     Returns
     -------
@@ -173,6 +184,7 @@ def build_blueprint(
         views.setdefault(v.bed, v)
     ordered = [views[b] for b in sorted(views, key=bed_sort_key)]
     if ordered:
+        plots = auto_tile_plots(len(ordered)) if tile_plots is None else tile_plots
         columns = max(1, math.ceil(math.sqrt(len(ordered))))
         clock = rrb.Horizontal(
             rrb.TextDocumentView(origin=paths.clock_path(ward, "text"), name="station clock"),
@@ -181,7 +193,7 @@ def build_blueprint(
             name="station clock",
         )
         grid = rrb.Grid(
-            *[bed_tile(ward, v, window_s=overview_window_s, plots=tile_plots) for v in ordered],
+            *[bed_tile(ward, v, window_s=overview_window_s, plots=plots) for v in ordered],
             grid_columns=columns,
             name="beds",
         )

@@ -68,7 +68,7 @@ class ViewerConfig:
     recorder: RecorderSettings = field(default_factory=RecorderSettings)
     status_period_s: float = 2.0
     evaluate_period_s: float = 0.5
-    tile_plots: int = 2  # plots per overview tile (0: numbers only; 1: angle; 2: angle and force)
+    tile_plots: int | None = None  # plots per overview tile (0, 1, 2); None: by the ward's size (blueprint)
     tile_period_s: float = 1.0  # tiles' numbers and data age are rewritten this often (only if changed)
     blueprint_debounce_s: float = 1.0
     forget_after_s: float = 600.0

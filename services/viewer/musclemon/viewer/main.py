@@ -81,8 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="seconds between sends to Rerun (batches are coalesced; default 1)")
     r.add_argument("--detail-period-s", type=positive_float, default=1.0,
                    help="seconds between sends of the bed tabs' series and 3-D arm (default 1)")
-    r.add_argument("--tile-plots", type=int, default=2, choices=(0, 1, 2),
-                   help="plots in each overview tile: 0 numbers only, 1 elbow angle, 2 angle and force (default 2)")
+    r.add_argument("--tile-plots", default="auto", choices=("auto", "0", "1", "2"),
+                   help="plots in each overview tile: 0 numbers only, 1 elbow angle, 2 angle and force; auto: 2 "
+                        "up to 3 beds, 0 beyond (default auto)")
     r.add_argument("--forget-after-s", type=positive_float, default=600.0,
                    help="drop a bed from the dashboard this long after it went offline and silent (default 600)")
     r.add_argument("--blueprint-debounce-s", type=positive_float, default=1.0,
@@ -176,7 +177,7 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
             flush_period_s=args.flush_period_s,
             detail_period_s=args.detail_period_s,
         ),
-        tile_plots=args.tile_plots,
+        tile_plots=None if args.tile_plots == "auto" else int(args.tile_plots),
         status_period_s=args.status_period_s,
         forget_after_s=args.forget_after_s,
         blueprint_debounce_s=args.blueprint_debounce_s,
