@@ -597,8 +597,8 @@ machine with the default flags (numbers-only tiles above 3 beds; docs/benchmarks
 @pytest.mark.slow
 @pytest.mark.browser
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (scripts/ensure_test_deps.py installs it)")
-@pytest.mark.xfail(strict=False, reason="software rendering on this shared 2-vCPU machine holds one bed at best, "
-                   "not reliably (docs/benchmarks.md, 'Viewer in the browser'); the figures are in the message")
+@pytest.mark.xfail(strict=False, reason="software rendering on 2 vCPUs keeps up only on an otherwise idle machine "
+                   "(docs/benchmarks.md, 'Viewer in the browser'), and the suite's other tests share it")
 def test_browser_overview_keeps_up_briefly(service, bus_args, peer_factory, tmp_path):
     """The suite's short version: one live bed, caught up within 30 s of loading, then 20 s within 5 s of the
     station clock (the two-minute test below gives the page 90 s to catch up)."""

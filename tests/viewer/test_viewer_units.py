@@ -67,7 +67,9 @@ def test_blueprint_is_a_function_of_the_bed_set_only():
     empty = bp.describe(bp.build_blueprint("w1", []))
     assert empty["contents"][0]["origin"] == "/w1/viewer_log", "with no beds the ward log is shown"
     grid = bp.describe(bp.build_blueprint("w1", [str(i) for i in range(1, 41)]))["contents"][0]["contents"][1]
-    assert len(grid["contents"]) == 40 and len(_views(grid)) == 160, "40 beds: 40 tiles of 4 views"
+    assert len(grid["contents"]) == 40 and len(_views(grid)) == 80, "40 beds: 40 numbers-only tiles of 2 views"
+    grid = bp.describe(bp.build_blueprint("w1", [str(i) for i in range(1, 41)], tile_plots=2))["contents"][0]
+    assert len(_views(grid["contents"][1])) == 160, "40 beds with their plots asked for: 40 tiles of 4 views"
     with pytest.raises(InvalidIdError, match="'b/1'"):
         bp.build_blueprint("w1", ["b/1"])
 
