@@ -376,7 +376,10 @@ class LineParser:
             return None
         if stripped == b"":
             c.garbage_bytes += len(line) + 1
-            c.malformed_lines += 1
+            if fresh:  # the port was opened between a line's "\r" and its "\n"
+                c.partial_lines += 1
+            else:
+                c.malformed_lines += 1
             return None
         m = _FRAME_RE.fullmatch(line)
         if m is None:

@@ -150,6 +150,15 @@ def test_partial_first_line_after_connect_is_not_a_device_error():
     assert p.counters.partial_lines == 2
 
 
+def test_a_port_opened_between_cr_and_lf_cuts_a_partial_line_not_a_malformed_one():
+    p = sp.LineParser()
+    r = p.feed(b"\r\n" + _stream(2))
+    assert len(r) == 2
+    assert p.counters.partial_lines == 1 and p.counters.malformed_lines == 0
+    p.feed(b"\r\n")  # later, an empty line is malformed
+    assert p.counters.malformed_lines == 1
+
+
 def test_adc_range_follows_the_hello():
     p = sp.LineParser(adc="ADS1115")
     assert len(p.feed(sp.format_sample(0, 0, 40000))) == 0
