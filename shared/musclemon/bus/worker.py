@@ -2,7 +2,9 @@
 
 zenoh runs subscriber and reply callbacks on its own threads; a callback that blocks or calls zenoh
 stalls the bus (zenoh-python ``docs/concepts.rst``). So a callback only :meth:`Inbox.put` s what it got:
-that never blocks, a full inbox refuses the item and counts it, and an exception is counted too. One
+that never blocks, a full inbox refuses the item and counts it, and an exception is counted too. A control
+item (a setup reply, a miss report, the end of a backfill: rare, and lost only at the price of a wrong file)
+is never refused: :meth:`Inbox.put_control`. One
 worker (:class:`Worker`, on its own thread or the caller's) takes the items in order, hands each to
 the service, and calls the service's ``tick`` between batches so timers run on a quiet bus as well.
 """
@@ -40,7 +42,7 @@ class Inbox(Generic[T]):
     ) -> None:
         if maxsize < 1:
             raise ValueError(f"an inbox holds at least 1 item, got maxsize {maxsize}")
-        self._q: queue.Queue[T] = queue.Queue(maxsize=maxsize)
+        self._q: queue.SimpleQueue[T] = queue.SimpleQueue()  # bounded by put(); put_control() may go past
         self.maxsize = maxsize
         self.counters = counters if counters is not None else Counters()
         self.drop_counter = drop_counter
@@ -48,12 +50,16 @@ class Inbox(Generic[T]):
 
     def put(self, item: T) -> bool:
         """Queue ``item`` if there is room (never waits); False and one counted drop if not."""
-        try:
-            self._q.put_nowait(item)
-            return True
-        except queue.Full:
+        if self._q.qsize() >= self.maxsize:
             self.counters.add(self.drop_counter)
             return False
+        self._q.put(item)
+        return True
+
+    def put_control(self, item: T) -> None:
+        """Queue ``item`` whatever the inbox holds: for the rare items a service must not lose (a setup
+        reply, a sample-miss report), which a burst of data must not crowd out."""
+        self._q.put(item)
 
     def guard(self, fn: Callable[..., object]) -> Callable[..., None]:
         """``fn`` as a zenoh callback: its exceptions are counted and logged at debug, never raised."""

@@ -18,6 +18,15 @@ def test_a_full_inbox_refuses_without_blocking_and_counts_each_drop() -> None:
     assert inbox.take(10) == [0, 1, 2], "the first three kept, in order"
 
 
+def test_a_control_item_is_queued_even_when_data_filled_the_inbox() -> None:
+    counters = Counters()
+    box: Inbox[str] = Inbox(2, counters, drop_counter="drops")
+    assert box.put("d1") and box.put("d2") and not box.put("d3")
+    box.put_control("setup reply")
+    assert not box.put("d4"), "data still waits for room"
+    assert box.take(10) == ["d1", "d2", "setup reply"] and counters.get("drops") == 2
+
+
 def test_take_keeps_order_and_honours_the_limit() -> None:
     inbox: Inbox[int] = Inbox(100)
     for i in range(10):

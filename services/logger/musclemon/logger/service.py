@@ -84,21 +84,22 @@ class LoggerService:
                 self.source_keys[sid] = key
 
     def _on_miss(self, miss: Any) -> None:
-        self.inbox.put(Item("miss", str(miss.source), int(miss.nb), time.time_ns()))
+        self.inbox.put_control(Item("miss", str(miss.source), int(miss.nb), time.time_ns()))
 
     def _on_setup_reply(self, reply: Any) -> None:
         if reply.ok is not None:
-            self.inbox.put(Item("setup", str(reply.ok.key_expr), reply.ok.payload.to_bytes(), time.time_ns()))
+            self.inbox.put_control(Item("setup", str(reply.ok.key_expr), reply.ok.payload.to_bytes(), time.time_ns()))
 
     def _backfill_handler(self, key: str, query: int) -> Any:
         import zenoh
 
         def on_reply(reply: Any) -> None:
             if reply.ok is not None:
-                self.inbox.put(Item("backfill", str(reply.ok.key_expr), reply.ok.payload.to_bytes(), time.time_ns()))
+                ok = reply.ok
+                self.inbox.put_control(Item("backfill", str(ok.key_expr), ok.payload.to_bytes(), time.time_ns()))
 
         def on_done() -> None:
-            self.inbox.put(Item("backfill_done", key, query, time.time_ns()))
+            self.inbox.put_control(Item("backfill_done", key, query, time.time_ns()))
 
         return zenoh.handlers.Callback(self.inbox.guard(on_reply), self.inbox.guard(on_done))
 
