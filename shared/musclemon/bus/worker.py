@@ -42,7 +42,9 @@ class Inbox(Generic[T]):
     ) -> None:
         if maxsize < 1:
             raise ValueError(f"an inbox holds at least 1 item, got maxsize {maxsize}")
-        self._q: queue.SimpleQueue[T] = queue.SimpleQueue()  # bounded by put(); put_control() may go past
+        # Bounded by put(), so that put_control() may go past the bound. queue.Queue, not SimpleQueue: with
+        # SimpleQueue.get waiting in the main thread, a SIGTERM handled there left the estimator hung.
+        self._q: queue.Queue[T] = queue.Queue()
         self.maxsize = maxsize
         self.counters = counters if counters is not None else Counters()
         self.drop_counter = drop_counter
