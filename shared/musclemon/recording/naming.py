@@ -58,5 +58,6 @@ def recordings_of(folder: Path, ward: str) -> list[Path]:
         except RecordingError:
             continue
         if w == ward:
-            out.append((ts, p.name, p))
+            n = int(_NAME_RE.match(p.name).group("n") or 0)  # type: ignore[union-attr]  # parsed above
+            out.append((ts, n, p))  # by the counter, not the name: "-1.mcap" sorts before ".mcap"
     return [p for _, _, p in sorted(out)]

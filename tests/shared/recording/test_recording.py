@@ -234,6 +234,9 @@ def test_names_carry_ward_and_utc_start(tmp_path: Path) -> None:
     (tmp_path / name).write_bytes(b"")
     assert unused_path(tmp_path, "icu-a", t).name == "musclemon_icu-a_20261214T043012.345Z-1.mcap"
     assert recordings_of(tmp_path, "icu-a") == [tmp_path / name]
+    for n in (1, 2, 10):  # files begun in the same millisecond: oldest first by their counter
+        (tmp_path / recording_name("icu-a", t, n)).write_bytes(b"")
+    assert [p.name for p in recordings_of(tmp_path, "icu-a")] == [recording_name("icu-a", t, n) for n in (0, 1, 2, 10)]
     with pytest.raises(RecordingError, match="not a recording name"):
         parse_recording_name("x.mcap")
     with pytest.raises(ValueError, match="contains '/'"):
