@@ -71,7 +71,7 @@ fraction = _checked(_float, lambda v: 0.0 <= v <= 1.0, "must be within 0-1", "fr
 
 
 def _within(convert: Callable[[str], T], lo: T, hi: T, unit: str, name: str) -> Callable[[str], T]:
-    bounds = f"{lo:g}-{hi:g}" + (f" {unit}" if unit else "")
+    bounds = (f"{lo:g}-{hi:g}" if isinstance(lo, float) else f"{lo}-{hi}") + (f" {unit}" if unit else "")
     return _checked(convert, lambda v: lo <= v <= hi, f"must be within {bounds}", name)
 
 

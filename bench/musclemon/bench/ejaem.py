@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from musclemon.argtypes import int_in, positive_int
 from musclemon.bench.machine import cpu_model
 
 DEFAULT_SETUP = Path("examples/bed.toml")
@@ -132,13 +133,11 @@ def run(batches: int, batch: int, setup_path: Path = DEFAULT_SETUP, beds: int = 
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="musclemon bench ejaem", description=__doc__.splitlines()[0])
-    p.add_argument("--batches", type=int, default=3000, help="timed batches per case (default 3000)")
-    p.add_argument("--batch", type=int, default=10, help="samples per batch (default 10)")
+    p.add_argument("--batches", type=int_in(10, 1_000_000), default=3000, help="timed batches per case (default 3000)")
+    p.add_argument("--batch", type=positive_int, default=10, help="samples per batch (default 10)")
     p.add_argument("--setup", type=Path, default=DEFAULT_SETUP, help=f"bed setup (default {DEFAULT_SETUP})")
-    p.add_argument("--beds", type=int, default=100, help="beds in the ward case's round (default 100)")
+    p.add_argument("--beds", type=positive_int, default=100, help="beds in the ward case's round (default 100)")
     args = p.parse_args(argv)
-    if args.batches < 10 or args.batch < 1 or args.beds < 1:
-        p.error("--batches must be ≥ 10, --batch and --beds ≥ 1")
     from musclemon.errors import MusclemonError
 
     try:

@@ -15,6 +15,7 @@ import hashlib
 import json
 import time
 
+from musclemon.argtypes import positive_float, positive_int
 from musclemon.bedsetup import parse_setup
 from musclemon.bench.estimator import N_SEEDS, WARD, simulated_forces
 from musclemon.bus.service import Counters
@@ -88,13 +89,11 @@ def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(
         prog="python -m musclemon.bench.estimator_hot_path", description=__doc__.split("\n\n")[0]
     )
-    p.add_argument("--beds", type=int, default=10, help="beds per stacked round (default 10)")
-    p.add_argument("--batches", type=int, default=2000, help="raw batches timed per pass (default 2000)")
-    p.add_argument("--rate-hz", type=float, default=100.0)
-    p.add_argument("--batch-samples", type=int, default=10)
+    p.add_argument("--beds", type=positive_int, default=10, help="beds per stacked round (default 10)")
+    p.add_argument("--batches", type=positive_int, default=2000, help="raw batches timed per pass (default 2000)")
+    p.add_argument("--rate-hz", type=positive_float, default=100.0)
+    p.add_argument("--batch-samples", type=positive_int, default=10)
     args = p.parse_args(argv)
-    if args.beds < 1 or args.batches < 1 or args.batch_samples < 1 or not args.rate_hz > 0:
-        p.error("--beds, --batches, --batch-samples and --rate-hz must be positive")
     from importlib.resources import files
 
     setup_text = (files("musclemon") / "data" / "bed.toml").read_text()

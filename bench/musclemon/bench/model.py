@@ -27,6 +27,7 @@ import time
 
 import numpy as np
 
+from musclemon.argtypes import positive_float, positive_int
 from musclemon.bench.machine import cpu_model
 
 MIN_SAMPLES_PER_S = 100_000
@@ -43,10 +44,12 @@ MIN_RATIO = 20.0
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="musclemon bench model", description=__doc__.split("\n")[0])
-    p.add_argument("--batch", type=int, default=80, help="samples per chain call (default 80 = 1 s at 80 Hz)")
-    p.add_argument("--seconds", type=float, default=600.0, help="length of the simulated trial, s (default 600)")
-    p.add_argument("--rate-hz", type=float, default=80.0, help="sample rate of the simulated trial, Hz")
-    p.add_argument("--baseline-samples", type=int, default=400, help="samples the slow baseline runs (default 400)")
+    p.add_argument("--batch", type=positive_int, default=80, help="samples per chain call (default 80 = 1 s at 80 Hz)")
+    p.add_argument("--seconds", type=positive_float, default=600.0,
+                   help="length of the simulated trial, s (default 600)")
+    p.add_argument("--rate-hz", type=positive_float, default=80.0, help="sample rate of the simulated trial, Hz")
+    p.add_argument("--baseline-samples", type=positive_int, default=400,
+                   help="samples the slow baseline runs (default 400)")
     p.add_argument("--warmup-batches", type=int, default=20, help="batches run before timing")
     p.add_argument("--cpu", type=int, default=None, help="CPU to pin to (default: the first one allowed)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
@@ -190,8 +193,6 @@ def run(args: argparse.Namespace) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.batch < 1 or args.baseline_samples < 1 or args.seconds <= 0:
-        build_parser().error("--batch, --baseline-samples and --seconds must be positive")
     batches = int(args.seconds * args.rate_hz) // args.batch
     if batches <= args.warmup_batches:
         build_parser().error(

@@ -25,6 +25,7 @@ import time
 from pathlib import Path
 
 from musclemon._version import __version__
+from musclemon.argtypes import positive_int
 from musclemon.bench.machine import cpu_model
 
 DEFAULT_SIZES = ((3, 300.0), (3, 600.0), (6, 300.0), (3, 1200.0))
@@ -71,7 +72,7 @@ def measure(recording: Path, runs: int, work: Path) -> dict[str, float]:
 
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="musclemon bench report", description=__doc__.splitlines()[0])
-    p.add_argument("--runs", type=int, default=3, help="timed runs per size after a warm-up (default 3)")
+    p.add_argument("--runs", type=positive_int, default=3, help="timed runs per size after a warm-up (default 3)")
     p.add_argument(
         "--size",
         action="append",
@@ -89,8 +90,6 @@ def main(argv: list[str] | None = None) -> int:
     policies = [x for x in args.policies.split(",") if x]
     if not policies or set(policies) - {"full", "recompute"}:
         p.error(f"--policies {args.policies!r}: choose among full, recompute")
-    if args.runs < 1:
-        p.error("--runs must be at least 1")
     sizes: list[tuple[int, float]] = []
     for s in args.size or [f"{b}x{t:g}" for b, t in DEFAULT_SIZES]:
         try:

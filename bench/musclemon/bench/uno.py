@@ -28,6 +28,7 @@ import tempfile
 import time
 from pathlib import Path
 
+from musclemon.argtypes import positive_float
 from musclemon.data import default_setup_path
 
 WARD = "soak"
@@ -167,14 +168,13 @@ def main(argv: list[str] | None = None) -> int:
     from musclemon.simulate.uno import missing_toolchain
 
     p = argparse.ArgumentParser(prog="musclemon bench uno", description=__doc__.splitlines()[0])
-    p.add_argument("--duration-s", type=float, default=600.0, help="streamed seconds of chip time (default 600)")
+    p.add_argument("--duration-s", type=positive_float, default=600.0,
+                   help="streamed seconds of chip time (default 600)")
     p.add_argument("--rate-hz", type=float, default=None, help="ask the firmware for this rate, Hz (default 80)")
     p.add_argument("--hx711-rate-hz", type=float, default=80.0, help="the modelled ADC's conversion rate, Hz")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated patient (default 0)")
     p.add_argument("--json", type=Path, default=None, help="also write the figures to this file")
     args = p.parse_args(argv)
-    if not args.duration_s > 0:
-        p.error(f"--duration-s must be positive, got {args.duration_s!r}")
     missing = missing_toolchain()
     if missing:
         print(f"musclemon bench uno: missing Debian packages {' '.join(missing)}", file=sys.stderr)

@@ -33,6 +33,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from musclemon.argtypes import non_negative_float
 from musclemon.bedsetup import BedSetup, load_setup
 from musclemon.bus.service import install_stop_handlers
 from musclemon.errors import MusclemonError
@@ -441,7 +442,8 @@ def build_parser() -> argparse.ArgumentParser:
         "--hx711-rate-hz", type=float, default=80.0,
         help="the HX711's conversion rate, Hz: 10 or 80 (its RATE pin; default 80)",
     )
-    p.add_argument("--speed", type=float, default=1.0, help="emulated s per wall s: 1 real time, 0 flat out")
+    p.add_argument("--speed", type=non_negative_float, default=1.0,
+                   help="emulated s per wall s: 1 real time, 0 flat out")
     p.add_argument("--trial", type=Path, default=None, help="play a trial CSV (t_s,force_N) in a loop instead")
     p.add_argument("--duration-s", type=float, default=None, help="exit after this much wall time, s")
     p.add_argument("--build-dir", type=Path, default=None, help=f"build folder (default {DEFAULT_BUILD_DIR})")
@@ -458,8 +460,6 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.hx711_rate_hz not in HX711_RATES_HZ and not args.any_adc_rate:
         parser.error(f"--hx711-rate-hz must be 10 or 80 (an HX711's RATE pin), got {args.hx711_rate_hz:g}")
-    if args.speed < 0:
-        parser.error(f"--speed must be ≥ 0, got {args.speed:g}")
     try:
         setup = load_setup(args.setup)
     except MusclemonError as exc:
