@@ -16,6 +16,7 @@ from musclemon.recording import read_cues, read_messages
 from musclemon.recording.naming import recordings_of
 
 from helpers.cue_fixtures import REPS, STOP_PCT, raw_batches, setup_message
+from helpers.live_session import serve_setup
 from helpers.logger_bus import WARD, StatusWatch, adv_publisher, start_logger, wait_subscribed
 from helpers.waiting import wait_for
 
@@ -58,9 +59,7 @@ def test_a_fatiguing_patient_raises_the_cues_live_and_the_report_lists_them(
     batches = [codec.encode(b) for b in raw_batches(WARD, BED, seconds=33.0)]
     setup_data = codec.encode(setup_message(WARD, BED))
     peer = peer_factory()
-    q = peer.declare_queryable(
-        keys.setup_key(WARD, BED), lambda query: query.reply(keys.setup_key(WARD, BED), setup_data)
-    )
+    q = serve_setup(peer, WARD, BED, setup_data)
     est = service("estimator", "--ward", WARD, "--history-batches", "0", "--max-pending-batches", "1000", *bus_args)
     log = start_logger(service, tmp_path, bus_args)
     seen = _Arrivals(peer)

@@ -96,6 +96,12 @@ class LastSeq:
             s.undeclare()
 
 
+def serve_setup(peer, ward: str, bed: str, setup_data: bytes):
+    """A queryable on the bed's setup key that answers ``setup_data``, as the acquisition does (undeclare it)."""
+    key = keys.setup_key(ward, bed)
+    return peer.declare_queryable(key, lambda query: query.reply(key, setup_data))
+
+
 def start_estimator(service, bus_args):
     p = service(
         "estimator",

@@ -21,6 +21,7 @@ from helpers.live_session import (
     BED,
     LastSeq,
     estimator_available,
+    serve_setup,
     session_batches,
     start_estimator,
     wait_estimator_subscribed,
@@ -43,9 +44,7 @@ def test_replayed_raw_stream_gives_the_same_estimates(service, bus_args, peer_fa
 
     # ---- session A: a live acquisition (this test), a live estimator, the logger
     peer = peer_factory()
-    q = peer.declare_queryable(
-        keys.setup_key(WARD, BED), lambda query: query.reply(keys.setup_key(WARD, BED), setup_data)
-    )
+    q = serve_setup(peer, WARD, BED, setup_data)
     est = start_estimator(service, bus_args)
     log_a = start_logger(service, a_dir, bus_args, "--instance", "a")
     pub = adv_publisher(peer, keys.raw_key(WARD, BED))

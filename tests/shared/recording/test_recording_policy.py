@@ -43,6 +43,7 @@ from helpers.live_session import (
     BED,
     LastSeq,
     estimator_available,
+    serve_setup,
     session_batches,
     start_estimator,
     wait_estimator_subscribed,
@@ -115,9 +116,7 @@ def test_every_reader_gets_the_same_data_from_each_policy(service, bus_args, pee
     full_dir, default_dir = tmp_path / "full", tmp_path / "default"
 
     peer = peer_factory()
-    q = peer.declare_queryable(
-        keys.setup_key(WARD, BED), lambda query: query.reply(keys.setup_key(WARD, BED), setup_data)
-    )
+    q = serve_setup(peer, WARD, BED, setup_data)
     # both loggers and the estimator before the first sample: the estimator starts fresh with the files
     log_full = start_logger(service, full_dir, bus_args, "--instance", "f", "--record-estimates", "full")
     log_default = service("logger", "--out", str(default_dir), "--ward", WARD, "--instance", "d", *bus_args)
@@ -280,9 +279,7 @@ def test_a_rotated_file_alone_gets_the_live_estimates(service, bus_args, peer_fa
     setup_data = codec.encode(setup_msg(BED))
     full_dir, rot_dir = tmp_path / "full", tmp_path / "rotated"
     peer = peer_factory()
-    q = peer.declare_queryable(
-        keys.setup_key(WARD, BED), lambda query: query.reply(keys.setup_key(WARD, BED), setup_data)
-    )
+    q = serve_setup(peer, WARD, BED, setup_data)
     log_full = start_logger(service, full_dir, bus_args, "--instance", "f", "--record-estimates", "full")
     log_rot = start_logger(
         service, rot_dir, bus_args, "--instance", "r", "--record-estimates", "recompute", "--rotate-s", "0.4"
