@@ -13,8 +13,10 @@ from collections.abc import Callable
 from typing import TypeVar
 
 __all__ = [
+    "bed_selection",
     "float_in",
     "fraction",
+    "identifier",
     "int_in",
     "non_negative_float",
     "non_negative_int",
@@ -83,3 +85,30 @@ def float_in(lo: float, hi: float, *, unit: str = "") -> Callable[[str], float]:
 def int_in(lo: int, hi: int, *, unit: str = "") -> Callable[[str], int]:
     """A type for a whole number within ``lo``-``hi`` (both included)."""
     return _within(_int, lo, hi, unit, f"int_in_{lo}_{hi}")
+
+
+def identifier(what: str) -> Callable[[str], str]:
+    """A type for a ward, bed, instance or device id (:func:`musclemon.ids.validate_id`): the message says why
+    an id is refused, e.g. ``argument --ward: ward id 'a/b' contains '/', which zenoh key expressions reserve``."""
+    from musclemon.errors import InvalidIdError
+    from musclemon.ids import validate_id
+
+    def parse(text: str) -> str:
+        try:
+            return validate_id(text, what=what)
+        except InvalidIdError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    parse.__name__ = f"{what}_id"
+    return parse
+
+
+def bed_selection(text: str) -> list[str]:
+    """A type for a bed selection such as ``1-20,31,icu-a`` (:func:`musclemon.ids.parse_bed_selection`)."""
+    from musclemon.errors import InvalidIdError
+    from musclemon.ids import parse_bed_selection
+
+    try:
+        return parse_bed_selection(text)
+    except InvalidIdError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None

@@ -32,10 +32,8 @@ from collections import Counter
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from musclemon.argtypes import int_in, positive_float
+from musclemon.argtypes import identifier, int_in, positive_float
 from musclemon.bus.service import install_stop_handlers
-from musclemon.errors import InvalidIdError
-from musclemon.ids import validate_id
 
 _PR_SET_PDEATHSIG = 1
 
@@ -150,7 +148,7 @@ def build_parser() -> argparse.ArgumentParser:
         "Ctrl-C stops everything cleanly.",
     )
     p.add_argument("--beds", type=int_in(1, 200), default=3, help="number of simulated beds (default 3)")
-    p.add_argument("--ward", default="demo", help="ward id (default demo)")
+    p.add_argument("--ward", type=identifier("ward"), default="demo", help="ward id (default demo)")
     p.add_argument(
         "--out", default="musclemon-demo", help="folder for the logger's MCAP files (default ./musclemon-demo)"
     )
@@ -170,10 +168,6 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
-    try:
-        validate_id(args.ward, what="ward")
-    except InvalidIdError as exc:
-        parser.error(str(exc))
     stop = threading.Event()
     install_stop_handlers(stop, watchdog_s=None)  # its orderly stop of the services may take a minute
     return run(args, stop)

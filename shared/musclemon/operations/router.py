@@ -15,11 +15,9 @@ import sys
 import threading
 import time
 
-from musclemon.argtypes import positive_float
+from musclemon.argtypes import identifier, positive_float
 from musclemon.bus.config import add_bus_args, config_from_parsed
 from musclemon.bus.service import Counters, default_instance, install_stop_handlers, make_status
-from musclemon.errors import InvalidIdError
-from musclemon.ids import validate_id
 
 log = logging.getLogger("musclemon.router")
 
@@ -30,8 +28,10 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run the ward's zenoh router. Defaults: router mode, listening on tcp/127.0.0.1:7447 "
         "(give --listen tcp/0.0.0.0:7447 or a TLS endpoint to serve a real network).",
     )
-    p.add_argument("--ward", default=None, help="ward id: publish the router's status under this ward")
-    p.add_argument("--instance", default=None, help="instance id in status keys (default: <host>-<pid>)")
+    p.add_argument("--ward", type=identifier("ward"), default=None,
+                   help="ward id: publish the router's status under this ward")
+    p.add_argument("--instance", type=identifier("instance"), default=None,
+                   help="instance id in status keys (default: <host>-<pid>)")
     p.add_argument("--status-period-s", type=positive_float, default=5.0, help="seconds between status messages")
     add_bus_args(p)
     return p
@@ -42,11 +42,6 @@ def main(argv: list[str] | None = None) -> int:
     args = parser.parse_args(argv)
     if args.mode is None:
         args.mode = "router"
-    if args.ward is not None:
-        try:
-            validate_id(args.ward, what="ward")
-        except InvalidIdError as exc:
-            parser.error(str(exc))
     conf = config_from_parsed(parser, args)
     stop = threading.Event()
     install_stop_handlers(stop)

@@ -77,6 +77,17 @@ def test_a_parser_exits_2_naming_the_flag(capsys) -> None:
     assert "argument --window-s: must be positive, got 0" in capsys.readouterr().err
 
 
+def test_ids_and_bed_selections_are_refused_with_the_reason() -> None:
+    from musclemon.argtypes import bed_selection, identifier
+
+    assert identifier("ward")("icu-a") == "icu-a"
+    with pytest.raises(argparse.ArgumentTypeError, match=r"ward id 'a/b' contains '/'"):
+        identifier("ward")("a/b")
+    assert bed_selection("1-3,icu") == ["1", "2", "3", "icu"]
+    with pytest.raises(argparse.ArgumentTypeError, match="has an empty item"):
+        bed_selection("1,,2")
+
+
 @pytest.mark.parametrize(
     ("module", "argv", "needle"),
     [

@@ -26,11 +26,10 @@ from musclemon.acquisition.config import (
 from musclemon.acquisition.serial_link import DEFAULT_PORT_GLOBS
 from musclemon.acquisition.service import serve
 from musclemon.acquisition.setup_store import SetupStore
-from musclemon.argtypes import float_in, positive_float, positive_int
+from musclemon.argtypes import float_in, identifier, positive_float, positive_int
 from musclemon.bus.config import add_bus_args, config_from_parsed
 from musclemon.bus.service import default_instance, install_stop_handlers
-from musclemon.errors import InvalidIdError, MusclemonError, SetupError
-from musclemon.ids import validate_id
+from musclemon.errors import MusclemonError, SetupError
 from musclemon.serial_protocol import DEFAULT_BAUD, MAX_RATE_HZ, MIN_RATE_HZ
 
 
@@ -39,8 +38,8 @@ def build_parser() -> argparse.ArgumentParser:
         prog="musclemon acquisition",
         description="Read one bed's Arduino (HX711 load cell) over serial and publish its force samples on the bus.",
     )
-    p.add_argument("--ward", required=True, help="ward id")
-    p.add_argument("--bed", required=True, help="bed id")
+    p.add_argument("--ward", type=identifier("ward"), required=True, help="ward id")
+    p.add_argument("--bed", type=identifier("bed"), required=True, help="bed id")
     p.add_argument(
         "--port", required=True, help="serial device (e.g. /dev/ttyACM0), or 'auto' to find it by USB id / hello line"
     )
@@ -111,14 +110,16 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help=f"with --port auto: paths to probe, repeatable (default {' '.join(DEFAULT_PORT_GLOBS)})",
     )
-    p.add_argument("--device-id", default=None, help="with --port auto: accept only this device id")
+    p.add_argument("--device-id", type=identifier("device"), default=None,
+                   help="with --port auto: accept only this device id")
     p.add_argument(
         "--probe-timeout-s",
         type=positive_float,
         default=2.5,
         help="with --port auto: wait this long for a candidate's hello (an Uno reboots on open), s (default 2.5)",
     )
-    p.add_argument("--instance", default=None, help="instance id in message sources (default <host>-<pid>)")
+    p.add_argument("--instance", type=identifier("instance"), default=None,
+                   help="instance id in message sources (default <host>-<pid>)")
     p.add_argument(
         "--data-mode",
         choices=sorted(MODES),
@@ -134,15 +135,6 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     logging.basicConfig(level=args.log_level.upper(), stream=sys.stderr, format="%(levelname)s %(name)s: %(message)s")
-    try:
-        validate_id(args.ward, what="ward")
-        validate_id(args.bed, what="bed")
-        if args.instance:
-            validate_id(args.instance, what="instance")
-        if args.device_id:
-            validate_id(args.device_id, what="device")
-    except InvalidIdError as exc:
-        parser.error(str(exc))
     conf = config_from_parsed(parser, args)
     try:
         SetupStore(args.setup, state_dir=args.state_dir)  # fail early, with every problem, before opening anything

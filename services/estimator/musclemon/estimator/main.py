@@ -15,12 +15,10 @@ import threading
 from contextlib import ExitStack
 from typing import Any
 
-from musclemon.argtypes import float_in, non_negative_int, positive_float, positive_int
+from musclemon.argtypes import bed_selection, float_in, identifier, non_negative_int, positive_float, positive_int
 from musclemon.bus.config import add_bus_args, config_from_parsed
 from musclemon.bus.service import default_instance, install_stop_handlers
 from musclemon.bus.session import open_session
-from musclemon.errors import InvalidIdError
-from musclemon.ids import parse_bed_selection, validate_id
 
 log = logging.getLogger("musclemon.estimator")
 
@@ -32,15 +30,17 @@ def build_parser() -> argparse.ArgumentParser:
         " live for every bed of a ward, or for a shard of its beds, and publish kinematics, muscle states"
         " and repetition/set summaries per bed.",
     )
-    p.add_argument("--ward", default="demo", help="ward id (default demo)")
+    p.add_argument("--ward", type=identifier("ward"), default="demo", help="ward id (default demo)")
     p.add_argument(
         "--beds",
+        type=bed_selection,
         default=None,
         metavar="SELECTION",
         help="serve only these beds, e.g. 1-20,31 (default: every bed of the ward); lets several estimators"
         " split a hospital",
     )
-    p.add_argument("--instance", default=None, help="instance id in status keys (default: <host>-<pid>)")
+    p.add_argument("--instance", type=identifier("instance"), default=None,
+                   help="instance id in status keys (default: <host>-<pid>)")
     p.add_argument(
         "--status-period-s", type=positive_float, default=2.0, help="seconds between status messages (default 2)"
     )
@@ -114,12 +114,7 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     """Validate the flags (``parser.error`` naming the value on a bad one) and build the config."""
     from musclemon.estimator.config import EstimatorConfig
 
-    try:
-        validate_id(args.ward, what="ward")
-        beds = parse_bed_selection(args.beds) if args.beds is not None else None
-        instance = validate_id(args.instance, what="instance") if args.instance else default_instance()
-    except InvalidIdError as exc:
-        parser.error(str(exc))
+    beds, instance = args.beds, args.instance or default_instance()
     conf = config_from_parsed(parser, args)
     return EstimatorConfig(
         ward=args.ward,

@@ -20,14 +20,12 @@ from contextlib import ExitStack
 from pathlib import Path
 
 from musclemon import keys
-from musclemon.argtypes import non_negative_int, positive_float, positive_int
+from musclemon.argtypes import identifier, non_negative_int, positive_float, positive_int
 from musclemon.bus.config import add_bus_args, config_from_parsed
 from musclemon.bus.service import default_instance, install_stop_handlers
 from musclemon.bus.session import open_session
-from musclemon.errors import InvalidIdError
-from musclemon.ids import validate_id
 from musclemon.logger.backfill import MAX_IN_FLIGHT
-from musclemon.logger.recorder import SERVICE, RecorderSettings
+from musclemon.logger.recorder import RecorderSettings
 from musclemon.logger.service import BACKFILL_TIMEOUT_S, LoggerConfig, LoggerService
 from musclemon.recording.policy import DEFAULT_POLICY, EstimatePolicy
 
@@ -42,7 +40,8 @@ def build_parser() -> argparse.ArgumentParser:
         "a network cut; what cannot be recovered is recorded as a gap event.",
     )
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the MCAP files (created if missing)")
-    p.add_argument("--ward", default="demo", help="ward id (default: demo, as the other services)")
+    p.add_argument("--ward", type=identifier("ward"), default="demo",
+                   help="ward id (default: demo, as the other services)")
     p.add_argument(
         "--keys", default=None, metavar="EXPR", help="zenoh key expression to record (default: musclemon/<ward>/**)"
     )
@@ -130,18 +129,14 @@ def build_parser() -> argparse.ArgumentParser:
         " summaries, alarms and status in full and leaves the per-sample estimates (kinematics, muscles) out,"
         " for readers to recompute; 'full' writes every estimate too (docs/adr/0091-recording-policy.md)",
     )
-    p.add_argument("--instance", default=None, help="instance id in the status keys (default: <host>-<pid>)")
+    p.add_argument("--instance", type=identifier("instance"), default=None,
+                   help="instance id in the status keys (default: <host>-<pid>)")
     add_bus_args(p)
     return p
 
 
 def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) -> LoggerConfig:
-    try:
-        ward = validate_id(args.ward, what="ward")
-        instance = args.instance or default_instance()
-        keys.service_status_key(ward, SERVICE, instance)
-    except InvalidIdError as exc:
-        parser.error(str(exc))
+    ward, instance = args.ward, args.instance or default_instance()
     expr = args.keys or keys.ward_expr(ward)
     try:
         import zenoh

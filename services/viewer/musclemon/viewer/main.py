@@ -15,12 +15,10 @@ import threading
 from contextlib import ExitStack
 from pathlib import Path
 
-from musclemon.argtypes import port_number, positive_float, positive_int
+from musclemon.argtypes import bed_selection, identifier, port_number, positive_float, positive_int
 from musclemon.bus.config import add_bus_args, config_from_parsed
 from musclemon.bus.service import default_instance, install_stop_handlers
 from musclemon.bus.session import open_session
-from musclemon.errors import InvalidIdError
-from musclemon.ids import parse_bed_selection, validate_id
 from musclemon.viewer.config import ViewerConfig
 
 log = logging.getLogger("musclemon.viewer")
@@ -34,10 +32,11 @@ def build_parser() -> argparse.ArgumentParser:
         description="Nurse-station dashboard: every bed of a ward live in Rerun, with technical and limit alarms."
         " With no sink flag, serves the web viewer on 127.0.0.1.",
     )
-    p.add_argument("--ward", default="demo", help="ward id (default demo)")
-    p.add_argument("--beds", default=None, metavar="SELECTION",
+    p.add_argument("--ward", type=identifier("ward"), default="demo", help="ward id (default demo)")
+    p.add_argument("--beds", type=bed_selection, default=None, metavar="SELECTION",
                    help="show exactly these beds, e.g. 1-20,31 (default: every bed of the ward as it appears)")
-    p.add_argument("--instance", default=None, help="instance id in status keys (default: <host>-<pid>)")
+    p.add_argument("--instance", type=identifier("instance"), default=None,
+                   help="instance id in status keys (default: <host>-<pid>)")
     g = p.add_argument_group("where the dashboard goes (several allowed)")
     g.add_argument("--serve-web", action="store_true", help="serve the bundled web viewer (the default)")
     g.add_argument("--bind", default=DEFAULT_BIND, metavar="ADDR",
@@ -120,12 +119,7 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
     from musclemon.viewer.alarms import AlarmSettings
     from musclemon.viewer.config import RecorderSettings, SinkPlan
 
-    try:
-        validate_id(args.ward, what="ward")
-        beds = parse_bed_selection(args.beds) if args.beds is not None else None
-        instance = validate_id(args.instance, what="instance") if args.instance else default_instance()
-    except InvalidIdError as exc:
-        parser.error(str(exc))
+    beds, instance = args.beds, args.instance or default_instance()
     try:
         ipaddress.ip_address(args.bind)
     except ValueError:
