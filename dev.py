@@ -43,6 +43,10 @@ def ensure_env() -> None:
     print("dev.py: installing musclemon and its test tools into .venv", flush=True)
     if _run(BIN / "python", "-m", "pip", "install", "--quiet", "--upgrade", "pip") != 0:
         raise SystemExit("dev.py: could not upgrade pip in .venv")
+    # A checkout from before the layout of ADR 0100 installed the root project itself, through an import hook
+    # that still maps `musclemon` to the old folders: take it out first.
+    if any(VENV.glob("lib/python*/site-packages/musclemon-*.dist-info")):
+        _run(BIN / "python", "-m", "pip", "uninstall", "--quiet", "--yes", "musclemon")
     editable = [arg for d in DISTRIBUTIONS for arg in ("-e", f"./{d}")]
     # The root project only ties the folders together: its test tools are installed, not the project
     # itself (it has no code, and an editable install of it would need setuptools' import hook).
