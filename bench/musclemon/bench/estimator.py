@@ -592,7 +592,7 @@ def baseline(setup: Any, forces: list[np.ndarray], args: argparse.Namespace) -> 
     }
 
 
-def round_path(args: argparse.Namespace, *, beds: int = 10) -> dict:
+def round_path(args: argparse.Namespace, *, beds: int = 5) -> dict:
     """The estimator's worker path run hot in a process of its own (``musclemon.bench.estimator_hot_path``):
     CPU ms per raw batch in stacked rounds of ``beds`` beds and bed by bed (a service is run, not imported)."""
     cmd = [

@@ -1,9 +1,11 @@
 """The estimator's worker path run back to back in one process: the floor of its CPU per raw batch.
 
-``python -m musclemon.bench.estimator_hot_path --beds 10 --batches 2000`` builds ``--beds`` beds with the
-example setup and simulated patients, feeds them 10-sample raw batches, and times (process CPU) decode,
-:func:`estimate_round` (staging, the model's ``process_many``, building the messages) and encoding, once
-with the beds sharing each round (the stacked pass) and once bed by bed (rounds of one). It prints one JSON
+``python -m musclemon.bench.estimator_hot_path --beds 10 --batches 2000`` builds a ward of ``--ward-beds``
+beds with the example setup and simulated patients, feeds them 10-sample raw batches, and times (process
+CPU) decode, :func:`estimate_round` (staging, the model's ``process_many``, building the messages) and
+encoding, once in rounds of ``--beds`` beds (the stacked pass) and once bed by bed (rounds of one). The
+rounds take the ward's beds in turn, so that, as in the service, a round's beds are seldom the last
+round's. It prints one JSON
 object; ``musclemon bench estimator`` shows it beside the service's own CPU per batch
 (docs/benchmarks.md).
 """
@@ -27,11 +29,16 @@ from musclemon.messages import musclemon_pb2 as pb
 HOST_T0_NS = 1_797_000_000_000_000_000
 
 
-def measure(setup_text: str, *, beds: int, batches: int, rate_hz: float, batch_samples: int) -> dict[str, float]:
-    """CPU ms per raw batch of the worker path, stacked rounds of ``beds`` and bed by bed."""
+def measure(
+    setup_text: str, *, beds: int, batches: int, rate_hz: float, batch_samples: int, ward_beds: int = 100
+) -> dict[str, float]:
+    """CPU ms per raw batch of the worker path, stacked rounds of ``beds`` and bed by bed, over a ward of
+    ``ward_beds`` (at least ``beds``) taken in turn."""
     bs = batch_samples
     dt_ns = round(1e9 / rate_hz)
+    ward_beds = max(ward_beds, beds)
     rounds = max(20, batches // beds)
+    turns = -(-rounds * beds // ward_beds)  # batches per bed
     forces = simulated_forces(parse_setup(setup_text), (rounds + 10) * bs + 2000, rate_hz)
     setup = pb.Setup(
         header=codec.make_header(pb.Setup, ward=WARD, bed="b", source="acquisition/bench"),
@@ -57,19 +64,23 @@ def measure(setup_text: str, *, beds: int, batches: int, rate_hz: float, batch_s
         return codec.encode(msg)
 
     out: dict[str, float] = {}
-    for per_round, name in ((beds, "stacked"), (1, "alone")):
-        states = [BedState(WARD, f"b{i}", real_chain_factory, Counters()) for i in range(beds)]
-        for st in states:
-            st.on_setup(setup, via="bench")
-        payloads = [[raw(i, k) for i in range(beds)] for k in range(rounds + 10)]
-        spent = 0.0
-        for k, row in enumerate(payloads):
-            t0 = time.process_time()
-            for g in range(0, beds, per_round):
-                _round(states[g : g + per_round], row[g : g + per_round])
-            if k >= 10:  # the first rounds build the chains at the batches' rate
-                spent += time.process_time() - t0
-        out[f"round_path_{name}_ms_per_batch"] = spent / (rounds * beds) * 1e3
+    states = [BedState(WARD, f"b{i}", real_chain_factory, Counters()) for i in range(ward_beds)]
+    for st in states:
+        st.on_setup(setup, via="bench")
+    warm = [[raw(i, k) for i in range(ward_beds)] for k in range(2)]
+    for row in warm:  # the first rounds build the chains at the batches' rate
+        _round(states, row)
+    # bed i's batches in order, the ward's beds in turn: the stream of (bed, payload) a worker meets
+    stream = [(i, raw(i, k)) for k in range(2, 2 + 2 * turns) for i in range(ward_beds)]
+    for (per_round, name), part in zip(
+        ((beds, "stacked"), (1, "alone")), (stream[: len(stream) // 2], stream[len(stream) // 2 :]), strict=True
+    ):
+        part = part[: rounds * beds]
+        t0 = time.process_time()
+        for g in range(0, len(part), per_round):
+            chunk = part[g : g + per_round]
+            _round([states[i] for i, _ in chunk], [p for _, p in chunk])
+        out[f"round_path_{name}_ms_per_batch"] = (time.process_time() - t0) / len(part) * 1e3
     out["round_path_beds_per_round"] = float(beds)
     return out
 
@@ -90,6 +101,7 @@ def main(argv: list[str] | None = None) -> int:
         prog="python -m musclemon.bench.estimator_hot_path", description=__doc__.split("\n\n")[0]
     )
     p.add_argument("--beds", type=positive_int, default=10, help="beds per stacked round (default 10)")
+    p.add_argument("--ward-beds", type=positive_int, default=100, help="beds the rounds take in turn (default 100)")
     p.add_argument("--batches", type=positive_int, default=2000, help="raw batches timed per pass (default 2000)")
     p.add_argument("--rate-hz", type=positive_float, default=100.0)
     p.add_argument("--batch-samples", type=positive_int, default=10)
@@ -98,7 +110,12 @@ def main(argv: list[str] | None = None) -> int:
 
     setup_text = (files("musclemon") / "data" / "bed.toml").read_text()
     res = measure(
-        setup_text, beds=args.beds, batches=args.batches, rate_hz=args.rate_hz, batch_samples=args.batch_samples
+        setup_text,
+        beds=args.beds,
+        batches=args.batches,
+        rate_hz=args.rate_hz,
+        batch_samples=args.batch_samples,
+        ward_beds=args.ward_beds,
     )
     print(json.dumps(res))
     return 0

@@ -129,32 +129,41 @@ def decode(
         raise DecodeError("empty payload", key=key, expected=expected)
     if len(data) > MAX_PAYLOAD_BYTES:
         raise DecodeError(f"payload of {len(data)} bytes exceeds {MAX_PAYLOAD_BYTES}", key=key, expected=expected)
-    env = pb.Envelope()
-    try:
-        env.ParseFromString(data)
-    except (_PbDecodeError, RuntimeError, ValueError):
-        env = None  # the body parse below names the problem
-    if env is not None and env.HasField("header"):
-        h = env.header
-        if h.message_type != expected and (why := version_mismatch(h.message_type)) is not None:
-            raise DecodeError(f"payload is a {h.message_type} of {why}", key=key, expected=expected)
-        if h.message_type != expected:
-            raise DecodeError(
-                f"payload is a {h.message_type or 'message of unknown type'!s}", key=key, expected=expected
-            )
-        if h.schema_version != version:
-            raise DecodeError(
-                f"schema version {h.schema_version}, this musclemon reads {version}", key=key, expected=expected
-            )
+    # every message has its header as field 1 (as Envelope): one parse reads both, and only a payload
+    # that is not a ``cls`` is parsed again, as an Envelope, to name what it is
     msg = cls()
     try:
         msg.ParseFromString(data)
+        failed: Exception | None = None
     except (_PbDecodeError, RuntimeError, ValueError) as exc:
-        raise DecodeError(f"malformed or truncated protobuf ({exc})", key=key, expected=expected) from None
-    if not msg.HasField("header"):
+        failed = exc
+    header = msg.header if failed is None and msg.HasField("header") else None
+    if header is None:
+        env = pb.Envelope()
+        try:
+            env.ParseFromString(data)
+        except (_PbDecodeError, RuntimeError, ValueError):
+            env = None  # the body's error names the problem
+        if env is not None and env.HasField("header"):
+            _check_header(env.header, expected, version, key)
+        if failed is not None:
+            raise DecodeError(f"malformed or truncated protobuf ({failed})", key=key, expected=expected) from None
         raise DecodeError("no header (not a musclemon message, or truncated)", key=key, expected=expected)
+    _check_header(header, expected, version, key)
     _check_arrays(msg, key=key, expected=expected)
     return msg
+
+
+def _check_header(h: pb.Header, expected: str, version: int, key: str | None) -> None:
+    """Raise :class:`DecodeError` unless the header names ``expected`` at schema ``version``."""
+    if h.message_type != expected and (why := version_mismatch(h.message_type)) is not None:
+        raise DecodeError(f"payload is a {h.message_type} of {why}", key=key, expected=expected)
+    if h.message_type != expected:
+        raise DecodeError(f"payload is a {h.message_type or 'message of unknown type'!s}", key=key, expected=expected)
+    if h.schema_version != version:
+        raise DecodeError(
+            f"schema version {h.schema_version}, this musclemon reads {version}", key=key, expected=expected
+        )
 
 
 def _check_arrays(msg: Message, *, key: str | None, expected: str) -> None:

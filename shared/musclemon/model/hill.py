@@ -43,7 +43,7 @@ class MuscleParameters:
     """Architecture of m muscles as (m,) arrays, SI (paper Table 1), or as (n, m) rows of several beds.
 
     The functions of this module broadcast the arrays against (n, m) samples, so one bed's (m,) parameters
-    and a round's per-row (n, m) parameters (:meth:`stack`) go through the same arithmetic.
+    and a round's per-row (n, m) parameters (``musclemon.model.states``' row constants) go through the same arithmetic.
 
     Attributes
     ----------
@@ -72,25 +72,6 @@ class MuscleParameters:
         table = np.stack([np.asarray(c, float).reshape(-1, np.shape(c)[-1]) for c in cols])
         table.flags.writeable = False
         return table
-
-    @classmethod
-    def stack(cls, params: Sequence[MuscleParameters], counts: Sequence[int]) -> MuscleParameters:
-        """Per-row parameters: ``params[k]`` repeated ``counts[k]`` times, (sum(counts), m) arrays.
-
-        All must have the same muscles; the values are the beds' own (``np.repeat`` copies them).
-        """
-        names = params[0].names
-        for p in params:
-            if p.names != names:
-                raise ModelError(f"cannot stack muscle sets {names} and {p.names}")
-        reps = np.asarray(counts, dtype=np.intp)
-        cols = {
-            k: np.repeat(np.array([getattr(p, k) for p in params], dtype=float), reps, axis=0)
-            for k in ("pcsa_m2", "f0_n", "l0_m", "v0_m_s", "tendon_slack_m", "pennation_rad")
-        }
-        out = cls(names, **cols)
-        out.__dict__["cos_pennation"] = np.repeat(np.array([p.cos_pennation for p in params]), reps, axis=0)
-        return out
 
     @classmethod
     def from_architectures(cls, muscles: Sequence) -> MuscleParameters:

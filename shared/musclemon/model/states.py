@@ -314,22 +314,57 @@ def _row_constants(preps: Sequence[PreparedModel], counts: np.ndarray) -> _Rows:
     return rows
 
 
-def _make_rows(preps: Sequence[PreparedModel], counts: np.ndarray) -> _Rows:
-    def per_row(values: list) -> np.ndarray:
-        return np.repeat(np.asarray(values, dtype=float), counts, axis=0)
+_FIBRE_FIELDS = ("tendon_slack_m", "cos_pennation", "l0_m", "v0_m_s", "f0_n")
+"""The blocks of :attr:`MuscleParameters.fibre_table`, in its order: the row vector starts with them."""
+_OTHER_FIELDS = ("pcsa_m2", "pennation_rad")
+_BED_FIELDS = ("s1_m", "s2_m", "l1_m", "l2_m", "l0_m", "h_m")
 
-    beds = [p.bed for p in preps]
+
+def _row_vector(prep: PreparedModel) -> np.ndarray:
+    """One bed's per-row constants as one vector (kept on it): the fibre table's five blocks, PCSA, φ
+    and the eq.-(5) weights (m each), then mass, centre of mass, inertia, the bed's six lengths and the
+    angle range."""
+    got = prep.__dict__.get("_row_vector")
+    if got is None:
+        p = prep.params
+        scalars = [prep.mass_kg, prep.com_m, prep.inertia_kg_m2, *(getattr(prep.bed, f) for f in _BED_FIELDS)]
+        scalars += [prep.model.theta_min_rad, prep.model.theta_max_rad]
+        got = np.concatenate(
+            [
+                *(np.asarray(getattr(p, f), float) for f in (*_FIBRE_FIELDS, *_OTHER_FIELDS)),
+                so.weights_from_pcsa(p.pcsa_m2),
+                np.array([float(x) for x in scalars]),
+            ]
+        )
+        got.flags.writeable = False
+        prep.__dict__["_row_vector"] = got
+    return got
+
+
+def _make_rows(preps: Sequence[PreparedModel], counts: np.ndarray) -> _Rows:
+    """The beds' row vectors stacked and repeated per sample in one step, then cut into the fields (the
+    fibre table in one copy, its blocks the parameters of those names)."""
+    vectors = [_row_vector(p) for p in preps]
+    table = np.repeat(np.stack(vectors), counts, axis=0) if len(vectors) > 1 else vectors[0][None, :]
+    n, m = table.shape[0], len(preps[0].params.names)
+    nf, no = len(_FIBRE_FIELDS), len(_OTHER_FIELDS)
+    fibre = np.ascontiguousarray(table[:, : nf * m].reshape(n, nf, m).transpose(1, 0, 2))
+    fibre.flags.writeable = False
+    others = [np.ascontiguousarray(table[:, (nf + k) * m : (nf + k + 1) * m]) for k in range(no + 1)]
+    scalar = iter(np.ascontiguousarray(table[:, (nf + no + 1) * m :].T))
+    by_name = dict(zip(_FIBRE_FIELDS, fibre, strict=True)) | dict(zip(_OTHER_FIELDS, others, strict=False))
+    params = MuscleParameters(preps[0].params.names, **{k: v for k, v in by_name.items() if k != "cos_pennation"})
+    params.__dict__["cos_pennation"] = by_name["cos_pennation"]
+    params.__dict__["fibre_table"] = fibre
     return _Rows(
-        params=MuscleParameters.stack([p.params for p in preps], counts),
-        weight=per_row([so.weights_from_pcsa(p.params.pcsa_m2) for p in preps]),
-        mass_kg=per_row([p.mass_kg for p in preps]),
-        com_m=per_row([p.com_m for p in preps]),
-        inertia_kg_m2=per_row([p.inertia_kg_m2 for p in preps]),
-        bed=BedGeometry(
-            *(per_row([getattr(b, f) for b in beds]) for f in ("s1_m", "s2_m", "l1_m", "l2_m", "l0_m", "h_m"))
-        ),
-        theta_min_rad=per_row([float(p.model.theta_min_rad) for p in preps]),
-        theta_max_rad=per_row([float(p.model.theta_max_rad) for p in preps]),
+        params=params,
+        weight=others[no],
+        mass_kg=next(scalar),
+        com_m=next(scalar),
+        inertia_kg_m2=next(scalar),
+        bed=BedGeometry(*(next(scalar) for _ in _BED_FIELDS)),
+        theta_min_rad=next(scalar),
+        theta_max_rad=next(scalar),
     )
 
 

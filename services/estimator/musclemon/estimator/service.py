@@ -382,10 +382,13 @@ class Estimator:
         self._raw_batch_seq[bed] = batch_seq
 
     def _publish(self, slot: _BedSlot, outs: list) -> None:
-        t_last = 0
-        for out in outs:
-            t_last = slot.pubs.publish(out)
-            self.counters.add("messages_out")
+        t_last, sent = 0, 0
+        try:
+            for out in outs:
+                t_last = slot.pubs.publish(out)
+                sent += 1
+        finally:  # one count per bed and round, of what did go out
+            self.counters.add("messages_out", sent)
         if outs:
             t_in = outs[-1].input_publish_time_ns
             if t_in > 0:
