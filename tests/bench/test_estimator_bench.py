@@ -7,6 +7,7 @@ import json
 import pytest
 
 from musclemon.bench import estimator as bench_estimator
+from musclemon.bench import estimator_hot_path as bench_estimator_hot_path
 
 
 @pytest.mark.slow
@@ -41,6 +42,13 @@ def test_bench_estimator_one_bed_short_run(tmp_path, capsys):
     assert "baseline (the worker path in-process" in text
     base = res["baseline"]
     assert base["round_path_stacked_ms_per_batch"] > 0 and base["round_path_alone_ms_per_batch"] > 0
+    stages = base["breakdown_us_per_batch"]
+    assert set(stages) == {*bench_estimator_hot_path.STAGES, "rest of the round"}
+    assert all(v > 0 for k, v in stages.items() if k != "rest of the round"), stages
+    assert "by stage (µs per batch, stacked): decode" in text
+    by_thread = step["cpu_ms_per_batch_by_thread"]
+    assert by_thread.get("worker", 0) > 0, "the estimator's main thread (its worker) is measured"
+    assert sum(by_thread.values()) == pytest.approx(step["cpu_ms_per_batch"], rel=0.5)
     assert step["latency_windows"], "the latency per window of the run"
     assert 0 < step["worker_busy_pct"] < 100, "the worker's load, from the estimator's status"
     end_s, p50, p99 = step["latency_windows"][0]

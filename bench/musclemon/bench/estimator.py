@@ -33,6 +33,7 @@ import math
 import os
 import platform
 import queue
+import re
 import signal
 import subprocess
 import sys
@@ -82,6 +83,7 @@ class StepResult:
     worker_busy_pct: float = math.nan  # the worker's share of the time in rounds (its status), mean
     sample_age_p50_ms: float = math.nan  # a sample's age when its estimate is published (t_host_ns to muscles)
     sample_age_p99_ms: float = math.nan
+    cpu_ms_per_batch_by_thread: dict[str, float] = field(default_factory=dict)  # worker, zenoh rx, tx, net, ...
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -469,6 +471,7 @@ def run_step(
         coal0 = int(outs.status.counters.get("coalesced_batches", 0)) if outs.status else 0
         outs.start_measuring()
         ct0 = p.cpu_times()
+        th0 = thread_cpu_s(proc.pid)
         sent0 = beds.samples_sent
         t_start = time.monotonic()
         over_time: list[tuple[float, float, float]] = []
@@ -477,6 +480,7 @@ def run_step(
             over_time.append((time.monotonic() - t_start, p.cpu_percent(None), p.memory_info().rss / 2**20))
         elapsed = time.monotonic() - t_start
         ct1 = p.cpu_times()
+        th1 = thread_cpu_s(proc.pid)
         cpu_s = (ct1.user + ct1.system) - (ct0.user + ct0.system)
         sent = beds.samples_sent - sent0
         bench_cpu = me.cpu_percent(None)
@@ -507,6 +511,7 @@ def run_step(
     rate_out = got / elapsed
     batches_out = got / args.batch_samples
     cpu_ms_per_batch = 1e3 * cpu_s / batches_out if batches_out else math.nan
+    by_thread = {k: 1e3 * (v - th0.get(k, 0.0)) / batches_out for k, v in th1.items()} if batches_out else {}
     # beds one core could serve at this cost: 1 s of CPU per s over (batches per s per bed x CPU per batch)
     capacity = 1e3 / (cpu_ms_per_batch * args.rate_hz / args.batch_samples) if batches_out else math.nan
     p50 = float(np.percentile(lat, 50)) if lat.size else math.nan
@@ -543,6 +548,7 @@ def run_step(
         worker_busy_pct=float(np.mean(busy)) if busy else math.nan,
         sample_age_p50_ms=float(np.percentile(ages, 50)) if ages.size else math.nan,
         sample_age_p99_ms=float(np.percentile(ages, 99)) if ages.size else math.nan,
+        cpu_ms_per_batch_by_thread={k: v for k, v in sorted(by_thread.items(), key=lambda kv: -kv[1]) if v > 0},
     )
 
 
@@ -607,6 +613,7 @@ def round_path(args: argparse.Namespace, *, beds: int = 5) -> dict:
         f"{args.rate_hz:g}",
         "--batch-samples",
         str(args.batch_samples),
+        "--breakdown",
     ]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     if done.returncode != 0:
@@ -639,6 +646,29 @@ def _machine() -> str:
     )
 
 
+def thread_cpu_s(pid: int) -> dict[str, float]:
+    """CPU seconds (user + system) of a process's threads so far, by kind: ``worker`` (the main thread,
+    where the estimator's worker runs) and zenoh's runtimes by name without their number (``rx-0`` and
+    ``rx-1`` are ``rx``). Empty where /proc is not there."""
+    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    out: dict[str, float] = {}
+    try:
+        tids = os.listdir(f"/proc/{pid}/task")
+    except OSError:
+        return out
+    for tid in tids:
+        try:
+            with open(f"/proc/{pid}/task/{tid}/stat") as f:
+                stat = f.read()
+        except OSError:  # the thread ended meanwhile
+            continue
+        comm = stat[stat.index("(") + 1 : stat.rindex(")")]
+        fields = stat[stat.rindex(")") + 2 :].split()
+        kind = "worker" if tid == str(pid) else re.sub(r"-\d+$", "", comm)
+        out[kind] = out.get(kind, 0.0) + (int(fields[11]) + int(fields[12])) / tick  # utime, stime
+    return out
+
+
 def _print_step(r: StepResult, target_ms: float) -> None:
     verdict = "FALLS BEHIND"
     if r.keeps_up:
@@ -657,6 +687,12 @@ def _print_step(r: StepResult, target_ms: float) -> None:
         f"{verdict}",
         flush=True,
     )
+    if r.cpu_ms_per_batch_by_thread:
+        total = sum(r.cpu_ms_per_batch_by_thread.values()) or 1.0
+        parts = ", ".join(
+            f"{k} {1e3 * v:.0f} µs ({100 * v / total:.0f} %)" for k, v in r.cpu_ms_per_batch_by_thread.items()
+        )
+        print(f"         CPU per batch by thread: {parts}", flush=True)
     if len(r.latency_windows) > 1:
         p99s = np.array([w[2] for w in r.latency_windows])
         below = int((p99s < target_ms).sum())
@@ -702,6 +738,14 @@ def main(argv: list[str] | None = None) -> int:
         f" {base['round_path_alone_ms_per_batch']:.2f} ms each bed alone",
         flush=True,
     )
+    if base.get("breakdown_us_per_batch"):
+        stages = base["breakdown_us_per_batch"]
+        total = sum(stages.values()) or 1.0
+        print(
+            "  by stage (µs per batch, stacked): "
+            + ", ".join(f"{k} {v:.0f} ({100 * v / total:.0f} %)" for k, v in stages.items()),
+            flush=True,
+        )
     port = _free_port()
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')

@@ -5,17 +5,21 @@ beds with the example setup and simulated patients, feeds them 10-sample raw bat
 CPU) decode, :func:`estimate_round` (staging, the model's ``process_many``, building the messages) and
 encoding, once in rounds of ``--beds`` beds (the stacked pass) and once bed by bed (rounds of one). The
 rounds take the ward's beds in turn, so that, as in the service, a round's beds are seldom the last
-round's. It prints one JSON
-object; ``musclemon bench estimator`` shows it beside the service's own CPU per batch
+round's. ``--breakdown`` times a third pass, stacked, stage by stage (:data:`STAGES`). It prints one
+JSON object; ``musclemon bench estimator`` shows it beside the service's own CPU per batch
 (docs/benchmarks.md).
 """
 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import functools
 import hashlib
+import importlib
 import json
 import time
+from collections.abc import Iterator
 
 from musclemon.argtypes import positive_float, positive_int
 from musclemon.bedsetup import parse_setup
@@ -28,12 +32,59 @@ from musclemon.messages import musclemon_pb2 as pb
 
 HOST_T0_NS = 1_797_000_000_000_000_000
 
+STAGES: dict[str, tuple[str, str]] = {
+    "decode": ("musclemon.messages.codec", "decode"),
+    "sequence and staging": ("musclemon.estimator.beds", "BedState.stage"),
+    "EJAEM (eq. 1-4)": ("musclemon.ejaem.stacked", "process_many"),
+    "muscle model (eq. 5-9)": ("musclemon.model.chain", "muscle_states_many"),
+    "segmentation": ("musclemon.model.chain", "_MuscleState.segment"),
+    "work integral": ("musclemon.model.chain", "integrate_work"),
+    "messages": ("musclemon.estimator.beds", "BedState.finish"),
+    "encoding": ("musclemon.estimator.beds", "Output.payload"),
+}
+"""The worker path's stages for ``--breakdown``: the functions (module, attribute) whose time each is; they
+do not call one another, so the rest of the round is what none of them spends."""
+
+
+@contextlib.contextmanager
+def _timed_stages(spent: dict[str, float]) -> Iterator[None]:
+    """Wrap each function of :data:`STAGES` with a timer adding to ``spent`` (s); restored on exit."""
+    restore = []
+    for stage, (module, attr) in STAGES.items():
+        owner = importlib.import_module(module)
+        *path, name = attr.split(".")
+        for part in path:
+            owner = getattr(owner, part)
+        original = owner.__dict__[name]
+
+        def timed(*a: object, _f: object = original, _stage: str = stage, **k: object) -> object:
+            t0 = time.perf_counter()
+            try:
+                return _f(*a, **k)
+            finally:
+                spent[_stage] += time.perf_counter() - t0
+
+        setattr(owner, name, functools.wraps(original)(timed))
+        restore.append((owner, name, original))
+    try:
+        yield
+    finally:
+        for owner, name, original in restore:
+            setattr(owner, name, original)
+
 
 def measure(
-    setup_text: str, *, beds: int, batches: int, rate_hz: float, batch_samples: int, ward_beds: int = 100
-) -> dict[str, float]:
+    setup_text: str,
+    *,
+    beds: int,
+    batches: int,
+    rate_hz: float,
+    batch_samples: int,
+    ward_beds: int = 100,
+    breakdown: bool = False,
+) -> dict:
     """CPU ms per raw batch of the worker path, stacked rounds of ``beds`` and bed by bed, over a ward of
-    ``ward_beds`` (at least ``beds``) taken in turn."""
+    ``ward_beds`` (at least ``beds``) taken in turn; with ``breakdown`` also µs per batch by stage."""
     bs = batch_samples
     dt_ns = round(1e9 / rate_hz)
     ward_beds = max(ward_beds, beds)
@@ -71,17 +122,29 @@ def measure(
     for row in warm:  # the first rounds build the chains at the batches' rate
         _round(states, row)
     # bed i's batches in order, the ward's beds in turn: the stream of (bed, payload) a worker meets
-    stream = [(i, raw(i, k)) for k in range(2, 2 + 2 * turns) for i in range(ward_beds)]
-    for (per_round, name), part in zip(
-        ((beds, "stacked"), (1, "alone")), (stream[: len(stream) // 2], stream[len(stream) // 2 :]), strict=True
-    ):
-        part = part[: rounds * beds]
+    passes = 3 if breakdown else 2
+    stream = [(i, raw(i, k)) for k in range(2, 2 + passes * turns) for i in range(ward_beds)]
+    size = rounds * beds
+
+    def run(part: list[tuple[int, bytes]], per_round: int) -> float:
         t0 = time.process_time()
         for g in range(0, len(part), per_round):
             chunk = part[g : g + per_round]
             _round([states[i] for i, _ in chunk], [p for _, p in chunk])
-        out[f"round_path_{name}_ms_per_batch"] = (time.process_time() - t0) / len(part) * 1e3
+        return (time.process_time() - t0) / len(part) * 1e3
+
+    for k, (per_round, name) in enumerate(((beds, "stacked"), (1, "alone"))):
+        out[f"round_path_{name}_ms_per_batch"] = run(stream[k * turns * ward_beds :][:size], per_round)
     out["round_path_beds_per_round"] = float(beds)
+    if breakdown:
+        part = stream[2 * turns * ward_beds :][:size]
+        spent = dict.fromkeys(STAGES, 0.0)
+        t0 = time.perf_counter()
+        with _timed_stages(spent):
+            run(part, beds)
+        total = time.perf_counter() - t0
+        spent["rest of the round"] = total - sum(spent.values())
+        out["breakdown_us_per_batch"] = {k: v / len(part) * 1e6 for k, v in spent.items()}
     return out
 
 
@@ -105,6 +168,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--batches", type=positive_int, default=2000, help="raw batches timed per pass (default 2000)")
     p.add_argument("--rate-hz", type=positive_float, default=100.0)
     p.add_argument("--batch-samples", type=positive_int, default=10)
+    p.add_argument("--breakdown", action="store_true", help="also time a stacked pass stage by stage")
     args = p.parse_args(argv)
     from importlib.resources import files
 
@@ -116,6 +180,7 @@ def main(argv: list[str] | None = None) -> int:
         rate_hz=args.rate_hz,
         batch_samples=args.batch_samples,
         ward_beds=args.ward_beds,
+        breakdown=args.breakdown,
     )
     print(json.dumps(res))
     return 0
