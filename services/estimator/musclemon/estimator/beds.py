@@ -468,7 +468,8 @@ class BedState:
         for m, c in zip(msgs, counts, strict=True):
             rows = slice(lo, lo + c)
             lo += c
-            part = Segment(seg.keep[rows], seg.gap_before[rows], 0, 0, False)
+            keep, gap = seg.keep[rows], seg.gap_before[rows]
+            part = Segment(keep, gap, int(np.count_nonzero(gap)), c - int(np.count_nonzero(keep)), False)
             fields = (seq[rows], flags[rows], t_dev[rows], t_host[rows], force[rows])
             kept = self._kept(part, *fields)
             if kept is not None:
@@ -492,16 +493,17 @@ class BedState:
         return self._kept(seg, seq, raw_flags, t_dev, t_host, force)
 
     def _kept(self, seg: Segment, seq, raw_flags, t_dev, t_host, force) -> _Kept | None:
-        """A batch's new samples from its part of the tracker's classification (duplicates and gaps counted)."""
+        """A batch's new samples from its part of the tracker's classification (its duplicates and gaps
+        counted; a gap is only ever before a kept sample)."""
         n = int(seq.shape[0])
         keep = seg.keep
-        n_dup = n - int(np.count_nonzero(keep))
+        n_dup = seg.n_duplicates
         self._count("duplicate_samples", n_dup)
         every = n_dup == 0
         if not every and n_dup == n:
             return None
         gap = seg.gap_before if every else seg.gap_before[keep]
-        self._count("gaps", int(np.count_nonzero(gap)))
+        self._count("gaps", seg.n_gaps)
         kept_flags = raw_flags if every else raw_flags[keep]
         return _Kept(
             seq=seq if every else seq[keep],
