@@ -185,9 +185,15 @@ class PreparedModel:
 
         θ must be finite and inside the model's range (the caller replaces other angles first).
         """
-        table = getattr(self.model, "table", None)
-        if table is not None and _has_table_geometry(self.model):
-            return table.evaluate(theta_rad)
+        cached = self.__dict__.get("_table_of")  # (model, its table or None): looked up once per model
+        if cached is None or cached[0] is not self.model:
+            table = getattr(self.model, "table", None)
+            cached = self.__dict__["_table_of"] = (
+                self.model,
+                table if table is not None and _has_table_geometry(self.model) else None,
+            )
+        if cached[1] is not None:
+            return cached[1].evaluate(theta_rad)
         g = self.model.geometry(theta_rad)
         return np.hstack(
             [np.asarray(a, float) for a in (g.mt_length_m, g.moment_arm_m, g.excursion_moment_arm_m, g.dl_dtheta_m)]
@@ -270,11 +276,13 @@ def muscle_states_many(
 
 
 def _checked_inputs(k: int, kin: KinematicsIn) -> KinematicsIn:
-    theta, omega, alpha, force = (a if a.ndim == 1 else a.reshape(-1) for a in (np.asarray(x, float) for x in kin))
+    arrays = [np.asarray(x, float) for x in kin]
+    theta, omega, alpha, force = [a if a.ndim == 1 else a.reshape(-1) for a in arrays]
     n = theta.shape[0]
-    for name, a in (("omega_rad_s", omega), ("alpha_rad_s2", alpha), ("rope_force_n", force)):
-        if a.shape != (n,):
-            raise ModelError(f"batch {k}: {name} has shape {a.shape}, expected ({n},) like theta_rad")
+    if omega.shape[0] != n or alpha.shape[0] != n or force.shape[0] != n:
+        for name, a in (("omega_rad_s", omega), ("alpha_rad_s2", alpha), ("rope_force_n", force)):
+            if a.shape != (n,):
+                raise ModelError(f"batch {k}: {name} has shape {a.shape}, expected ({n},) like theta_rad")
     return theta, omega, alpha, force
 
 
