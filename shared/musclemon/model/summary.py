@@ -111,12 +111,13 @@ def velocity_loss_pct(mean: float, best: float) -> float:
     return max(100.0 * (1.0 - mean / best), 0.0)
 
 
-def _signed_extreme(x: np.ndarray) -> float:
-    """The value of largest magnitude, with its sign (0 for an empty or all-NaN array)."""
-    if x.size == 0 or not np.isfinite(x).any():
-        return 0.0
+def _signed_extremes(x: np.ndarray) -> np.ndarray:
+    """Per column of (n, m) ``x``: the value of largest magnitude, with its sign (0 for an empty or
+    all-NaN column)."""
+    if x.shape[0] == 0:
+        return np.zeros(x.shape[1])
     xi = np.where(np.isfinite(x), x, 0.0)
-    return float(xi[int(np.argmax(np.abs(xi)))]) + 0.0
+    return xi[np.argmax(np.abs(xi), axis=0), np.arange(x.shape[1])] + 0.0
 
 
 def _increments(values: np.ndarray, length_or_time: np.ndarray, *, rope: bool) -> np.ndarray:
@@ -142,31 +143,59 @@ def load_stats(rec: Records, names: tuple[str, ...], peak_index: int | None) -> 
     n = len(rec)
     t_s = rec.t_device_ns.astype(float) * 1e-9
     conc = np.nan_to_num(rec.omega_rad_s) > 0 if peak_index is None else np.arange(n) <= peak_index
-    out = []
     f = rec.rope_force_n
-    inc = _increments(f, rec.band_length_m, rope=True)
-    out.append(_stats("rope", inc, rec.band_length_m, f, conc))
-    inc_m = _increments(rec.power_w, t_s, rope=False)
-    for j, name in enumerate(names):
-        out.append(_stats(name, inc_m[:, j], rec.fiber_length_m[:, j], rec.force_n[:, j], conc))
-    return out
+    # the rope is the first column, each muscle one more
+    inc = np.column_stack([_increments(f, rec.band_length_m, rope=True), _increments(rec.power_w, t_s, rope=False)])
+    length = np.column_stack([rec.band_length_m, rec.fiber_length_m])
+    force = np.column_stack([f, rec.force_n])
+    return _stats(("rope", *names), inc, length, force, conc)
 
 
-def _stats(name: str, inc: np.ndarray, length: np.ndarray, force: np.ndarray, conc: np.ndarray) -> pb.LoadStats:
-    running = np.cumsum(inc)
-    finite = length[np.isfinite(length)]
-    change = length - (finite[0] if finite.size else np.nan)
-    fin_f = force[np.isfinite(force)]
-    return pb.LoadStats(
-        name=name,
-        work_j=_signed_extreme(running),
-        max_length_change_m=_signed_extreme(change),
-        mean_force_n=-float(fin_f.mean()) + 0.0 if fin_f.size else 0.0,
-        max_force_n=-float(fin_f.max()) + 0.0 if fin_f.size else 0.0,
-        concentric_work_j=float(inc[conc].sum()) + 0.0,
-        eccentric_work_j=float(inc[~conc].sum()) + 0.0,
-        net_work_j=float(inc.sum()) + 0.0,
-    )
+def _stats(
+    names: tuple[str, ...], inc: np.ndarray, length: np.ndarray, force: np.ndarray, conc: np.ndarray
+) -> list[pb.LoadStats]:
+    """Table-2 statistics of each column of (n, m) work increments, lengths and forces (one per name)."""
+    n, m = inc.shape
+    work = _signed_extremes(np.cumsum(inc, axis=0))
+    have = np.isfinite(length)
+    ref = np.where(have.any(axis=0), length[np.argmax(have, axis=0), np.arange(m)] if n else np.nan, np.nan)
+    change = _signed_extremes(length - ref)  # from the first finite length on
+    # sums along the rows of contiguous (m, ·) arrays: numpy's pairwise sum, as over each column alone
+    inc_t = np.ascontiguousarray(inc.T)
+    net = inc_t.sum(axis=1)
+    concentric = np.ascontiguousarray(inc_t[:, conc]).sum(axis=1)
+    eccentric = np.ascontiguousarray(inc_t[:, ~conc]).sum(axis=1)
+    fin = np.isfinite(force)
+    if n and fin.all():
+        force_t = np.ascontiguousarray(force.T)
+        mean_f, max_f = (-force_t.mean(axis=1) + 0.0).tolist(), (-force_t.max(axis=1) + 0.0).tolist()
+    else:  # the finite forces of each column
+        cols = [force[fin[:, j], j] for j in range(m)]
+        mean_f = [-float(x.mean()) + 0.0 if x.size else 0.0 for x in cols]
+        max_f = [-float(x.max()) + 0.0 if x.size else 0.0 for x in cols]
+    return [
+        pb.LoadStats(
+            name=name,
+            work_j=w,
+            max_length_change_m=dl,
+            mean_force_n=mf,
+            max_force_n=xf,
+            concentric_work_j=c,
+            eccentric_work_j=e,
+            net_work_j=t,
+        )
+        for name, w, dl, mf, xf, c, e, t in zip(
+            names,
+            work.tolist(),
+            change.tolist(),
+            mean_f,
+            max_f,
+            (concentric + 0.0).tolist(),
+            (eccentric + 0.0).tolist(),
+            (net + 0.0).tolist(),
+            strict=True,
+        )
+    ]
 
 
 def group_velocities(rec: Records, names: tuple[str, ...]) -> list[pb.GroupVelocity]:
@@ -192,69 +221,95 @@ def group_velocities(rec: Records, names: tuple[str, ...]) -> list[pb.GroupVeloc
 # ---- the segmenter ---------------------------------------------------------------------------------------
 
 
-@dataclass
-class _Pending:
-    start: int  # index (in the set buffer) of the previous valley: the repetition starts at or after it
-    peak: int = -1
-    peak_theta: float = -math.inf
-    valley: int = -1
-    valley_theta: float = math.inf
-
-
 _BUFFER_FIELDS = (*RECORD_FIELDS, *MUSCLE_FIELDS)
-# _SetState.append and .records rely on this order being Records' own
+# _Columns.append and .records rely on this order being Records' own
 assert tuple(f.name for f in fields(Records)) == _BUFFER_FIELDS
+
+
+class _Columns:
+    """Samples in growable buffers (capacity doubles), one per field of _BUFFER_FIELDS in that order (a
+    list: fewer lookups per append than a dict), plus ``extra`` float columns; the samples kept are
+    ``start:length``. Appending a batch costs the batch and reading the samples so far costs nothing: a
+    repetition closing late in a long set does not copy the whole set again (it did: milliseconds per
+    repetition, growing with the set)."""
+
+    __slots__ = ("_buf", "extra", "length", "start")
+
+    def __init__(self, extra: int = 0) -> None:
+        self._buf: list[np.ndarray] = []
+        self.extra = extra
+        self.start = 0
+        self.length = 0
+
+    def append(self, part: Records, a: int, b: int, *extra: np.ndarray) -> None:
+        """Append samples ``a:b`` of ``part`` (and of the ``extra`` (n,) arrays)."""
+        buf = self._buf
+        if not buf or self.length + b - a > buf[0].shape[0]:
+            self._grow(part, b - a)
+            buf = self._buf
+        lo = self.length
+        end = lo + b - a
+        if a != 0 or b != part.t_device_ns.shape[0]:
+            part = part.slice(a, b)
+            extra = tuple(x[a:b] for x in extra)
+        # one compiled call for the nine fields: this runs for every batch of every bed in a set
+        _copy_fields(*buf[:9], *[getattr(part, k) for k in _BUFFER_FIELDS], lo)
+        for j, x in enumerate(extra):
+            buf[9 + j][lo:end] = x
+        self.length = end
+
+    def _grow(self, part: Records, more: int) -> None:
+        """Room for ``more`` samples; the kept ones move to the front (so a window that drops its old
+        samples does not grow without end)."""
+        lo, n = self.start, self.length - self.start
+        cap = max(1024, 2 * (n + more))
+        old = self._buf
+        srcs = [getattr(part, k) for k in _BUFFER_FIELDS] + [part.theta_rad] * self.extra
+        grown = []
+        for j, src in enumerate(srcs):
+            new = np.empty((cap, *src.shape[1:]), dtype=np.float64 if j >= 9 else src.dtype)
+            if old:
+                new[:n] = old[j][lo : lo + n]
+            grown.append(new)
+        self._buf = grown
+        self.start, self.length = 0, n
+
+    def column(self, j: int) -> np.ndarray:
+        return self._buf[j][self.start : self.length]
+
+    def records(self) -> Records:
+        """The samples kept, as views of the buffers (valid after later appends: those write beyond them)."""
+        a, n = self.start, self.length
+        return Records(*[b[a:n] for b in self._buf[:9]])
 
 
 @dataclass
 class _SetState:
-    """One open set. Its samples live in growable buffers (capacity doubles), so appending a batch costs
-    the batch and reading the set so far costs nothing: a repetition closing late in a long set does not
-    copy the whole set again (it did: milliseconds per repetition, growing with the set)."""
+    """One open set: its samples and its repetitions. Where its scan stands (looking for a peak or a
+    valley, the pending repetition) is in the segmenter's state arrays (:func:`_advance`)."""
 
     index: int
     start_ns: int
-    # one buffer per field of _BUFFER_FIELDS, in that order (a list: fewer lookups per append than a dict)
-    _buf: list[np.ndarray] = field(default_factory=list)
-    length: int = 0
+    samples: _Columns = field(default_factory=_Columns)
     reps: list[pb.RepetitionSummary] = field(default_factory=list)
     rep_spans: list[tuple[int, int]] = field(default_factory=list)
     best_mean_omega: float = 0.0
     best_mean_bra_velocity: float = 0.0
-    mode: str = "peak"  # looking for a peak, or for a valley
-    pending: _Pending | None = None
-    last_tense_ns: int = 0
 
-    def append(self, part: Records) -> None:
-        a = self.length
-        end = a + part.t_device_ns.shape[0]
-        buf = self._buf
-        if not buf or end > buf[0].shape[0]:
-            cap = max(1024, 2 * end)
-            grown = []
-            for j, k in enumerate(_BUFFER_FIELDS):
-                src = getattr(part, k)
-                new = np.empty((cap, *src.shape[1:]), dtype=src.dtype)
-                if buf:
-                    new[:a] = buf[j][:a]
-                grown.append(new)
-            self._buf = buf = grown
-        # unrolled over _BUFFER_FIELDS: this runs for every batch of every bed in a set
-        buf[0][a:end] = part.t_device_ns
-        buf[1][a:end] = part.theta_rad
-        buf[2][a:end] = part.omega_rad_s
-        buf[3][a:end] = part.rope_force_n
-        buf[4][a:end] = part.band_length_m
-        buf[5][a:end] = part.force_n
-        buf[6][a:end] = part.fiber_length_m
-        buf[7][a:end] = part.fiber_velocity_m_s
-        buf[8][a:end] = part.power_w
-        self.length = end
+    @property
+    def length(self) -> int:
+        return self.samples.length
 
     def records(self) -> Records:
-        """The set so far, as views of the buffers (valid after later appends: those write beyond them)."""
-        n = self.length
-        return Records(*[b[:n] for b in self._buf])
+        return self.samples.records()
+
+
+# the segmenter's scan state, shared with _advance: integers (indices are in the open set's buffer) ...
+_MODE, _LAST_TENSE, _MAX_END, _REST, _START, _PEAK, _VALLEY, _OFF = range(8)
+# ... and floats
+_LAST_THETA, _PEAK_THETA, _VALLEY_THETA, _THRESHOLD, _HYSTERESIS = range(5)
+_IDLE, _FIND_PEAK, _FIND_VALLEY = 0, 1, 2  # modes
+_NONE, _OPEN, _CLOSE, _VALLEY_FOUND = 0, 1, 2, 3  # events where _advance stops
 
 
 class Segmenter:
@@ -272,13 +327,14 @@ class Segmenter:
         self._bra_column = self.names.index("BRA") if "BRA" in self.names else None
         self._set: _SetState | None = None
         self._next_set_index = 0
-        self._last_theta = math.nan
-        # the last PREROLL_S of samples outside a set: its parts (the first one from sample _idle_skip on),
-        # with their times and forward-filled angles concatenated (materialized only when a set opens)
-        self._idle: list[Records] | None = None
-        self._idle_skip = 0
-        self._idle_t = np.empty(0, np.int64)
-        self._idle_theta = np.empty(0)
+        self._ist = np.zeros(8, np.int64)
+        self._ist[_REST] = int(self.opt.rest_s * 1e9)
+        self._fst = np.zeros(5)
+        self._fst[_LAST_THETA] = math.nan
+        self._fst[_THRESHOLD] = self.opt.tension_threshold_n
+        self._fst[_HYSTERESIS] = self.opt.hysteresis_rad
+        # the last PREROLL_S of samples outside a set, with their forward-filled angles (column 9)
+        self._idle = _Columns(extra=1)
         self.dropped_sets = 0
 
     @property
@@ -298,42 +354,43 @@ class Segmenter:
         n = len(rec)
         starts = np.zeros(n, dtype=bool)
         out: list = []
-        theta = self._ffill(rec.theta_rad)
-        with np.errstate(invalid="ignore"):  # a NaN force is not tension
-            tense = np.asarray(rec.rope_force_n, float) > self.opt.tension_threshold_n
         if n == 0:
             return starts, out
+        t_ns = np.ascontiguousarray(rec.t_device_ns, np.int64)
+        theta = np.ascontiguousarray(rec.theta_rad, np.float64)
+        force = np.ascontiguousarray(rec.rope_force_n, np.float64)
+        filled = np.empty(n)  # θ forward-filled with the last finite angle (NaN before the first one)
+        ist = self._ist
+        s = self._set
+        if s is not None:
+            ist[_OFF] = s.length
+            s.samples.append(rec, 0, n)
         i = 0
-        rest_ns = int(self.opt.rest_s * 1e9)
-        while i < n:
-            if self._set is None:
-                nxt = np.flatnonzero(tense[i:])
-                j = i + (int(nxt[0]) if nxt.size else n - i)
-                self._remember_idle(rec.slice(i, j), theta[i:j])
-                if nxt.size == 0:
-                    break
-                i = j
-                self._open_set(int(rec.t_device_ns[i]))
-                starts[i] = True
-                pre = self._take_preroll()
-                if pre is not None:
-                    self._append(pre[0], pre[1], np.zeros(len(pre[0]), bool), out)
-            s = self._set
-            assert s is not None
-            # where does this set end inside the batch? first sample slack for rest_s after the last tense one
-            stop, last_tense = _set_end(
-                rec.t_device_ns, tense, i, s.last_tense_ns, rest_ns, s.start_ns + int(self.opt.max_set_s * 1e9)
-            )
-            ends = stop < n
-            if stop > i:
-                self._append(rec.slice(i, stop), theta[i:stop], tense[i:stop], out)
-                s.last_tense_ns = last_tense
-            if ends:
-                self._close_set(out, int(rec.t_device_ns[stop]))
-                i = stop
+        while True:
+            event, k, nxt = _advance(t_ns, theta, force, i, filled, ist, self._fst, False)
+            if event == _VALLEY_FOUND:
+                self._close_rep(out)
+                i = nxt
+            elif event == _CLOSE:
+                s = self._set
+                assert s is not None
+                s.samples.length = int(ist[_OFF]) + k  # the rest of the batch is not the set's
+                self._close_set(out, int(t_ns[k]))
+                i = k
+            elif event == _OPEN:
+                self._remember_idle(rec, filled, i, k)
+                self._open_set(int(t_ns[k]))
+                starts[k] = True
+                self._preroll(out)
+                s = self._set
+                assert s is not None
+                ist[_OFF] = s.length - k
+                s.samples.append(rec, k, n)
+                i = k
             else:
-                i = n
-        return starts, out
+                if self._set is None:
+                    self._remember_idle(rec, filled, i, n)
+                return starts, out
 
     def flush(self) -> list:
         """End of stream: close the open set (and its pending repetition)."""
@@ -345,98 +402,49 @@ class Segmenter:
 
     # ---- internals ----
 
-    def _remember_idle(self, part: Records, theta: np.ndarray) -> None:
-        if len(part) == 0:
+    def _remember_idle(self, rec: Records, filled: np.ndarray, a: int, b: int) -> None:
+        """Samples ``a:b`` of the batch are outside a set: keep the last PREROLL_S of them."""
+        if b <= a:
             return
-        if self._idle is not None:
-            t = np.concatenate([self._idle_t, part.t_device_ns])
-            theta = np.concatenate([self._idle_theta, theta])
-            self._idle.append(part)
-        else:
-            t = part.t_device_ns
-            self._idle = [part]
-            self._idle_skip = 0
-        keep = t >= t[-1] - int(PREROLL_S * 1e9)
-        k = int(np.argmax(keep))
-        self._idle_t = t[k:]
-        self._idle_theta = theta[k:]
-        skip = self._idle_skip + k
-        while skip >= len(self._idle[0]):  # parts entirely before the window go
-            skip -= len(self._idle.pop(0))
-        self._idle_skip = skip
+        idle = self._idle
+        idle.append(rec, a, b, filled)
+        t = idle.column(0)
+        idle.start += int(np.argmax(t >= t[-1] - int(PREROLL_S * 1e9)))
 
-    def _take_preroll(self) -> tuple[Records, np.ndarray] | None:
-        """The idle samples since the arm left the bottom plateau: they start the set's first repetition."""
-        if self._idle is None:
-            return None
-        rec = Records.concat(self._idle)
-        part, theta = rec.slice(self._idle_skip, len(rec)), self._idle_theta
-        self._idle = None
+    def _preroll(self, out: list) -> None:
+        """Open the set with the idle samples since the arm left the bottom plateau (they start its first
+        repetition; the band is slack over them and the set cannot end there)."""
+        idle = self._idle
+        if idle.length == idle.start:
+            return
+        rec, theta = idle.records(), idle.column(9)
+        idle.start = idle.length = 0
         if not np.isfinite(theta).any():
-            return None
+            return
         low = float(np.nanmin(theta))
         k = int(np.flatnonzero(theta <= low + self.opt.plateau_tol_rad)[-1])
-        return part.slice(k, len(part)), theta[k:]
-
-    def _ffill(self, theta: np.ndarray) -> np.ndarray:
-        """θ forward-filled with the last finite angle (NaN before the first one of the stream)."""
-        th = np.asarray(theta, float).copy()
-        if not math.isfinite(float(np.add.reduce(th))):  # a finite sum: every angle finite
-            bad = ~np.isfinite(th)
-            idx = np.where(~bad, np.arange(th.size), -1)
-            idx = np.maximum.accumulate(idx)
-            th = np.where(idx >= 0, th[np.maximum(idx, 0)], self._last_theta)
-        if th.size and np.isfinite(th[-1]):
-            self._last_theta = float(th[-1])
-        return th
-
-    def _open_set(self, t_ns: int) -> None:
-        self._set = _SetState(index=self._next_set_index, start_ns=t_ns, last_tense_ns=t_ns)
-        self._next_set_index += 1
-
-    def _append(self, part: Records, theta: np.ndarray, tense: np.ndarray, out: list) -> None:
-        """Append a part to the open set and find its peaks and valleys (closing repetitions on the way)."""
         s = self._set
         assert s is not None
-        base = s.length
-        s.append(part)
-        if s.pending is None:
-            th0 = float(theta[0]) if np.isfinite(theta[0]) else -math.inf
-            s.pending = _Pending(start=base, peak=base, peak_theta=th0)
-            s.mode = "peak"
-        self._scan(s, base, np.ascontiguousarray(theta, float), np.ascontiguousarray(tense, np.bool_), out)
+        theta = np.ascontiguousarray(theta[k:])
+        s.samples.append(rec, k, len(rec))
+        ist = self._ist
+        ist[_OFF] = -k
+        i = 0
+        while True:
+            event, _, i = _advance(rec.t_device_ns[k:], theta, theta, i, theta, ist, self._fst, True)
+            if event != _VALLEY_FOUND:
+                return
+            self._close_rep(out)
 
-    def _scan(self, s: _SetState, base: int, theta: np.ndarray, tense: np.ndarray, out: list) -> None:
-        """Peaks and valleys of an appended part (``base``: its first index in the set's buffer).
-
-        A peak is confirmed when θ falls ``hysteresis_rad`` below the running maximum, a valley when it
-        rises as much above the running minimum or the band goes slack (:func:`_next_peak`,
-        :func:`_next_valley`). An angle that is not finite (only before the first finite one of the
-        stream: :meth:`_ffill` fills the others) fails every comparison and so is passed over.
-        """
-        h = self.opt.hysteresis_rad
-        j = 0
-        n = theta.shape[0]
-        while j < n:
-            p = s.pending
-            assert p is not None
-            if s.mode == "peak":
-                hit, k_best, best = _next_peak(theta, j, p.peak_theta, h)
-                if k_best >= 0:
-                    p.peak_theta, p.peak = best, base + k_best
-                if hit < 0:
-                    break
-                j = hit
-                s.mode = "valley"
-                p.valley_theta, p.valley = math.inf, -1
-            else:
-                hit, upto, k_best, best = _next_valley(theta, tense, j, p.valley_theta, h)
-                if k_best >= 0:
-                    p.valley_theta, p.valley = best, base + k_best
-                if hit < 0:
-                    break
-                j = max(upto, j + 1)
-                self._close_rep(out)
+    def _open_set(self, t_ns: int) -> None:
+        self._set = _SetState(index=self._next_set_index, start_ns=t_ns)
+        self._next_set_index += 1
+        ist, fst = self._ist, self._fst
+        ist[_MODE] = _FIND_PEAK
+        ist[_LAST_TENSE] = t_ns
+        ist[_MAX_END] = t_ns + int(self.opt.max_set_s * 1e9)
+        ist[_START] = ist[_PEAK] = 0
+        fst[_PEAK_THETA] = -math.inf
 
     def _close_rep(self, out: list) -> None:
         """A valley is confirmed: close the pending repetition if it qualifies, and start the next one.
@@ -444,30 +452,32 @@ class Segmenter:
         Decided on the set's buffer, so batch boundaries never move a repetition's start.
         """
         s = self._set
-        assert s is not None and s.pending is not None
-        p = s.pending
-        th = s.records().theta_rad
-        down = p.peak_theta - p.valley_theta
-        before = th[p.start : p.peak + 1]
-        low = float(np.nanmin(before)) if np.isfinite(before).any() else p.peak_theta
-        if down < self.opt.min_rom_rad and p.valley_theta >= low:
-            s.mode = "peak"  # a small dip on the way up: the same repetition goes on
-            return
-        if p.peak > p.start and p.valley > p.peak and p.peak_theta - low >= self.opt.min_rom_rad:
+        assert s is not None
+        ist, fst = self._ist, self._fst
+        p_start, p_peak, p_valley = int(ist[_START]), int(ist[_PEAK]), int(ist[_VALLEY])
+        peak_theta, valley_theta = float(fst[_PEAK_THETA]), float(fst[_VALLEY_THETA])
+        th = s.samples.column(1)
+        down = peak_theta - valley_theta
+        before = th[p_start : p_peak + 1]
+        low = float(np.nanmin(before)) if np.isfinite(before).any() else peak_theta
+        ist[_MODE] = _FIND_PEAK
+        if down < self.opt.min_rom_rad and valley_theta >= low:
+            return  # a small dip on the way up: the same repetition goes on
+        if p_peak > p_start and p_valley > p_peak and peak_theta - low >= self.opt.min_rom_rad:
             # it starts at the last sample of the bottom plateau (pauses at the bottom are not part of it)
             tol = self.opt.plateau_tol_rad
-            start = p.start + int(np.flatnonzero(before <= low + tol)[-1])
+            start = p_start + int(np.flatnonzero(before <= low + tol)[-1])
             # the phases turn where θ first comes within the plateau tolerance of the peak / the valley
             # (a hold with tremor at the top must not move the turn around)
-            peak = start + int(np.flatnonzero(th[start : p.peak + 1] >= p.peak_theta - tol)[0])
-            after = th[p.peak : p.valley + 1]
-            end = p.peak + int(np.flatnonzero(after <= p.valley_theta + tol)[0])
+            peak = start + int(np.flatnonzero(th[start : p_peak + 1] >= peak_theta - tol)[0])
+            after = th[p_peak : p_valley + 1]
+            end = p_peak + int(np.flatnonzero(after <= valley_theta + tol)[0])
             rep = self._rep_summary(s.records(), start, peak, end)
             s.reps.append(rep)
             s.rep_spans.append((start, end))
             out.append(rep)
-        s.pending = _Pending(start=p.valley, peak=p.valley, peak_theta=p.valley_theta)
-        s.mode = "peak"
+        ist[_START] = ist[_PEAK] = p_valley
+        fst[_PEAK_THETA] = valley_theta
 
     def _rep_summary(self, rec: Records, a: int, peak: int, b: int) -> pb.RepetitionSummary:
         s = self._set
@@ -515,10 +525,11 @@ class Segmenter:
         s = self._set
         assert s is not None
         self._set = None
-        if s.pending is not None and s.mode == "valley" and s.pending.valley >= 0:
+        if self._ist[_MODE] == _FIND_VALLEY and self._ist[_VALLEY] >= 0:
             self._set = s  # close the pending repetition at its lowest point so far
             self._close_rep(out)
             self._set = None
+        self._ist[_MODE] = _IDLE
         if not s.reps:
             self.dropped_sets += 1
             return
@@ -542,59 +553,94 @@ class Segmenter:
 
 
 @numba.njit(cache=True)
-def _set_end(t_ns, tense, i, last_tense_ns, rest_ns, max_end_ns):  # pragma: no cover - compiled
-    """From sample ``i`` of an open set: the first sample that ends it (``rest_ns`` or more after the last
-    tense sample, or at ``max_end_ns`` or later; len(t_ns): none in the batch), and the time of the last
-    tense sample before that one (from ``last_tense_ns`` on)."""
-    last = last_tense_ns
-    for k in range(i, t_ns.shape[0]):
-        before = last
-        if tense[k] and t_ns[k] > last:
-            last = t_ns[k]
-        if t_ns[k] - last >= rest_ns or t_ns[k] >= max_end_ns:
-            return k, before
-    return t_ns.shape[0], last
+def _copy_fields(b0, b1, b2, b3, b4, b5, b6, b7, b8, s0, s1, s2, s3, s4, s5, s6, s7, s8, lo):  # pragma: no cover
+    """``b*[lo:lo + n] = s*`` for the nine fields of a Records (one call instead of nine copies)."""
+    end = lo + s0.shape[0]
+    b0[lo:end] = s0
+    b1[lo:end] = s1
+    b2[lo:end] = s2
+    b3[lo:end] = s3
+    b4[lo:end] = s4
+    b5[lo:end] = s5
+    b6[lo:end] = s6
+    b7[lo:end] = s7
+    b8[lo:end] = s8
 
 
 @numba.njit(cache=True)
-def _next_peak(theta, j, start_theta, h):  # pragma: no cover - compiled
-    """From sample ``j``, the first sample ``h`` below the running maximum (−1: none in the part), the
-    index of the highest sample before it (−1: none above ``start_theta``) and that angle."""
-    run = best = start_theta
-    k_best = -1
-    for i in range(j, theta.shape[0]):
-        x = theta[i]
-        if x > run:
-            run = x
-        if x < run - h:
-            return i, k_best, best
-        if x > best:
-            best = x
-            k_best = i
-    return -1, k_best, best
+def _advance(t_ns, theta, force, i, filled, ist, fst, preroll):  # pragma: no cover - compiled
+    """Scan a batch from sample ``i`` until something needs the segmenter; return (event, k, next).
 
-
-@numba.njit(cache=True)
-def _next_valley(theta, tense, j, start_theta, h):  # pragma: no cover - compiled
-    """From sample ``j``, where the valley is confirmed (−1: not in the part), the sample to go on from,
-    the index of the lowest sample up to it (−1: none below ``start_theta``) and that angle.
-
-    A slack band confirms the valley at that sample at the latest (the sample itself counts); a rise of
-    ``h`` above the running minimum confirms it before the rising sample."""
-    run = best = start_theta
-    k_best = -1
-    for i in range(j, theta.shape[0]):
-        x = theta[i]
-        if x < run:
-            run = x
-        if not tense[i]:
-            if x < best:
-                best = x
-                k_best = i
-            return i, i + 1, k_best, best
-        if x > run + h:
-            return i, i, k_best, best
-        if x < best:
-            best = x
-            k_best = i
-    return -1, theta.shape[0], k_best, best
+    Per sample ``k``: θ forward-filled (into ``filled``), the band tense if |F| > the threshold (a NaN
+    force is not tension); outside a set, the first tense sample opens one (``_OPEN`` at k); in a set,
+    the first sample ``rest_ns`` or more after the last tense one, or at the set's longest end, closes
+    it (``_CLOSE`` at k, not part of the set); else the scan for the pending repetition's peak and valley
+    goes on. A peak is confirmed when θ falls ``hysteresis_rad`` below the highest angle so far, a valley
+    when θ rises as much above the lowest since the peak (before the rising sample) or the band goes
+    slack (at that sample): ``_VALLEY_FOUND`` at k, the scan to go on from ``next``. A valley confirmed
+    by a rise at the very sample the valley scan began with is gone on from past that sample. An angle
+    that is not finite (only before the first finite one of the stream) fails every comparison and so is
+    passed over. ``preroll``: ``theta`` is already filled, the band slack and the set cannot end.
+    The state (``ist``, ``fst``: the segmenter's) is updated up to the sample of the event."""
+    n = theta.shape[0]
+    mode = ist[_MODE]
+    last_tense = ist[_LAST_TENSE]
+    max_end, rest, off = ist[_MAX_END], ist[_REST], ist[_OFF]
+    peak, valley = ist[_PEAK], ist[_VALLEY]
+    last = fst[_LAST_THETA]
+    peak_theta, valley_theta = fst[_PEAK_THETA], fst[_VALLEY_THETA]
+    thr, h = fst[_THRESHOLD], fst[_HYSTERESIS]
+    v_from = i  # where the valley scan began
+    event, k, nxt = _NONE, n, n
+    for k in range(i, n):
+        x = theta[k]
+        tense = False
+        if not preroll:
+            if math.isfinite(x):
+                last = x
+            else:
+                x = last
+            filled[k] = x
+            tense = force[k] > thr
+        if mode == _IDLE:
+            if tense:
+                event = _OPEN
+                break
+            continue
+        if not preroll:
+            t = t_ns[k]
+            if tense and t > last_tense:
+                last_tense = t
+            if t - last_tense >= rest or t >= max_end:
+                event = _CLOSE
+                break
+        if mode == _FIND_PEAK:
+            if x > peak_theta:
+                peak_theta = x
+                peak = k + off
+            elif x < peak_theta - h:
+                mode = _FIND_VALLEY
+                valley_theta = math.inf
+                valley = -1
+                v_from = k
+        if mode == _FIND_VALLEY:
+            if not tense:
+                if x < valley_theta:
+                    valley_theta = x
+                    valley = k + off
+                event, nxt = _VALLEY_FOUND, k + 1
+                break
+            if x > valley_theta + h:
+                event, nxt = _VALLEY_FOUND, max(k, v_from + 1)
+                break
+            if x < valley_theta:
+                valley_theta = x
+                valley = k + off
+    else:
+        k = n
+    ist[_MODE] = mode
+    ist[_LAST_TENSE] = last_tense
+    ist[_PEAK], ist[_VALLEY] = peak, valley
+    fst[_LAST_THETA] = last
+    fst[_PEAK_THETA], fst[_VALLEY_THETA] = peak_theta, valley_theta
+    return event, k, nxt
