@@ -18,6 +18,7 @@ import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 
 from musclemon.bedsetup import Prescription
@@ -116,10 +117,10 @@ class _MuscleState:
 
     def segment(self, t_device_ns: np.ndarray, kin: EjaemResult, states: MuscleStates) -> tuple[WorkBatch, list]:
         """The EJAEM's flags onto the states, the segmentation of the batch, and its work-integral input."""
-        kin_flags = np.asarray(kin.flags, dtype=np.uint32)
-        states.flags |= kin_flags
         t_ns = np.asarray(t_device_ns, np.int64)
-        power = states.active_power_w + states.passive_power_w
+        t_s, no_inc, power = _work_inputs(
+            t_ns, np.asarray(kin.flags, dtype=np.uint32), states.flags, states.active_power_w, states.passive_power_w
+        )
         rec = Records(
             t_ns,
             np.asarray(kin.theta_rad, float),
@@ -132,8 +133,22 @@ class _MuscleState:
             power,
         )
         starts, summaries = self.segmenter.feed(rec)
-        no_inc = (kin_flags & _NO_INCREMENT) != 0
-        return WorkBatch(t_ns * 1e-9, power, states.fiber_length_m, starts, no_inc), self.with_cues(summaries)
+        return WorkBatch(t_s, power, states.fiber_length_m, starts, no_inc), self.with_cues(summaries)
+
+
+@numba.njit(cache=True)
+def _work_inputs(t_ns, kin_flags, flags, active_w, passive_w):  # pragma: no cover - compiled
+    """The EJAEM's flags or-ed into the states' (in place), and for the work integral: t in s, the
+    samples not integrated from the previous one (a gap, a bad time) and P_A + P_P (one compiled call
+    for what were five tiny numpy operations per batch)."""
+    n = t_ns.shape[0]
+    t_s = np.empty(n)
+    no_inc = np.empty(n, np.bool_)
+    for k in range(n):
+        flags[k] |= kin_flags[k]
+        t_s[k] = t_ns[k] * 1e-9
+        no_inc[k] = (kin_flags[k] & _NO_INCREMENT) != 0
+    return t_s, no_inc, active_w + passive_w
 
 
 def _muscles_of_round(

@@ -252,8 +252,20 @@ class _Columns:
         if a != 0 or b != part.t_device_ns.shape[0]:
             part = part.slice(a, b)
             extra = tuple(x[a:b] for x in extra)
-        # one compiled call for the nine fields: this runs for every batch of every bed in a set
-        _copy_fields(*buf[:9], *[getattr(part, k) for k in _BUFFER_FIELDS], lo)
+        # one compiled call for the nine fields (unrolled: this runs for every batch of every bed in a set)
+        _copy_fields(
+            *buf[:9],
+            part.t_device_ns,
+            part.theta_rad,
+            part.omega_rad_s,
+            part.rope_force_n,
+            part.band_length_m,
+            part.force_n,
+            part.fiber_length_m,
+            part.fiber_velocity_m_s,
+            part.power_w,
+            lo,
+        )
         for j, x in enumerate(extra):
             buf[9 + j][lo:end] = x
         self.length = end
