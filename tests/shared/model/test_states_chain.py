@@ -171,6 +171,21 @@ def test_simulated_patient_sets_repetitions_and_fatigue(setup):
     assert all(s.loads[0].max_force_n == pytest.approx(-31.3, abs=0.5) for s in sets)
 
 
+def test_a_simulated_session_is_segmented_alike_whatever_the_batching(setup):
+    """Sets of a simulated patient with rests longer than the segmenter's first buffers and invalid
+    forces here and there: in 10-sample batches and in mixed ones, the summaries (every bit) are the
+    whole stream's at once."""
+    sim = pytest.importorskip("musclemon.simulate.patient")
+    tr = sim.simulate_trial(setup, sim.ExercisePlan(rest_between_sets_s=15.0), rate_hz=100.0, seed=5)
+    f = np.asarray(tr.force_n, float).copy()
+    f[np.random.default_rng(0).choice(f.size, 200, replace=False)] = np.nan
+    _, whole = _live(setup, tr.t_s, f, [f.size])
+    assert [type(m).__name__ for m in whole].count("SetSummary") == 2
+    for sizes in ([10], [1, 7, 37, 250, 3]):
+        _, parts = _live(setup, tr.t_s, f, sizes)
+        assert [m.SerializeToString() for m in parts] == [m.SerializeToString() for m in whole]
+
+
 def test_empty_and_single_sample_batches(setup):
     chain = BedChain(setup, nominal_rate_hz=80.0)
     r = chain.process(np.array([], np.uint64), np.array([], np.int64), np.array([]))
