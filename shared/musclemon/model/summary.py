@@ -511,12 +511,13 @@ class Segmenter:
         taut = np.nan_to_num(f) > self.opt.tension_threshold_n
         tense = taut[1:] | taut[:-1]
         fin_f = f[np.isfinite(f)]
+        lo, hi = float(np.nanmin(th)), float(np.nanmax(th))
         return pb.RepetitionSummary(
             set_index=s.index,
             rep_index=len(s.reps),
             t_start_device_ns=int(span.t_device_ns[0]),
             t_end_device_ns=int(span.t_device_ns[-1]),
-            range_of_motion_rad=float(np.nanmax(th) - np.nanmin(th)),
+            range_of_motion_rad=hi - lo,
             peak_concentric_omega_rad_s=float(conc.max()) if conc.size else 0.0,
             mean_concentric_omega_rad_s=mean_conc,
             velocity_loss_pct=velocity_loss_pct(mean_conc, s.best_mean_omega),
@@ -525,8 +526,8 @@ class Segmenter:
             concentric_duration_s=float(t_s[k_peak] - t_s[0]),
             eccentric_duration_s=float(t_s[-1] - t_s[k_peak]),
             loads=load_stats(span, self.names, k_peak),
-            theta_min_rad=float(np.nanmin(th)),
-            theta_max_rad=float(np.nanmax(th)),
+            theta_min_rad=lo,
+            theta_max_rad=hi,
             mean_rope_force_n=float(fin_f.mean()) if fin_f.size else 0.0,
             mean_concentric_bra_velocity_m_s=mean_bra,
             bra_velocity_loss_pct=velocity_loss_pct(mean_bra, s.best_mean_bra_velocity),
