@@ -272,10 +272,16 @@ class _Columns:
 
     def _grow(self, part: Records, more: int) -> None:
         """Room for ``more`` samples; the kept ones move to the front (so a window that drops its old
-        samples does not grow without end)."""
+        samples does not grow without end), within the buffers while they have room (their memory is
+        touched already: new buffers cost a page fault every few batches)."""
         lo, n = self.start, self.length - self.start
-        cap = max(1024, 2 * (n + more))
         old = self._buf
+        if old and n + more <= old[0].shape[0]:
+            for b in old:
+                b[:n] = b[lo : lo + n]
+            self.start, self.length = 0, n
+            return
+        cap = max(1024, 2 * (n + more))
         srcs = [getattr(part, k) for k in _BUFFER_FIELDS] + [part.theta_rad] * self.extra
         grown = []
         for j, src in enumerate(srcs):
@@ -286,11 +292,20 @@ class _Columns:
         self._buf = grown
         self.start, self.length = 0, n
 
+    def clear(self) -> None:
+        """No samples (the buffers stay, for the next set)."""
+        self.start = self.length = 0
+
+    @property
+    def capacity(self) -> int:
+        return self._buf[0].shape[0] if self._buf else 0
+
     def column(self, j: int) -> np.ndarray:
         return self._buf[j][self.start : self.length]
 
     def records(self) -> Records:
-        """The samples kept, as views of the buffers (valid after later appends: those write beyond them)."""
+        """The samples kept, as views of the buffers: later appends write beyond them, but a clear (the
+        next set) or a move to the front (a window) writes over them."""
         a, n = self.start, self.length
         return Records(*[b[a:n] for b in self._buf[:9]])
 
@@ -315,6 +330,9 @@ class _SetState:
     def records(self) -> Records:
         return self.samples.records()
 
+
+_SPARE_SAMPLES = 1 << 16
+"""A closed set's buffers are kept for the next one up to this capacity (samples; at 100 Hz, 11 min)."""
 
 # the segmenter's scan state, shared with _advance: integers (indices are in the open set's buffer) ...
 _MODE, _LAST_TENSE, _MAX_END, _REST, _START, _PEAK, _VALLEY, _OFF = range(8)
@@ -347,6 +365,7 @@ class Segmenter:
         self._fst[_HYSTERESIS] = self.opt.hysteresis_rad
         # the last PREROLL_S of samples outside a set, with their forward-filled angles (column 9)
         self._idle = _Columns(extra=1)
+        self._spare: _Columns | None = None  # the last set's buffers
         self.dropped_sets = 0
 
     @property
@@ -449,7 +468,8 @@ class Segmenter:
             self._close_rep(out)
 
     def _open_set(self, t_ns: int) -> None:
-        self._set = _SetState(index=self._next_set_index, start_ns=t_ns)
+        samples, self._spare = self._spare or _Columns(), None
+        self._set = _SetState(index=self._next_set_index, start_ns=t_ns, samples=samples)
         self._next_set_index += 1
         ist, fst = self._ist, self._fst
         ist[_MODE] = _FIND_PEAK
@@ -545,6 +565,7 @@ class Segmenter:
         self._ist[_MODE] = _IDLE
         if not s.reps:
             self.dropped_sets += 1
+            self._keep_buffers(s)
             return
         rec = s.records()
         end = s.rep_spans[-1][1]
@@ -563,6 +584,13 @@ class Segmenter:
                 t_closed_device_ns=t_closed_ns,
             )
         )
+        self._keep_buffers(s)
+
+    def _keep_buffers(self, s: _SetState) -> None:
+        """The closed set's buffers serve the next set, unless they grew beyond _SPARE_SAMPLES."""
+        if s.samples.capacity <= _SPARE_SAMPLES:
+            s.samples.clear()
+            self._spare = s.samples
 
 
 @numba.njit(cache=True)
