@@ -479,6 +479,66 @@ def _offsets(n_window: int) -> np.ndarray:
     return got
 
 
+class _Plan(NamedTuple):
+    """What a round's beds and batch lengths fix, whatever their samples and states (see :func:`_plan`)."""
+
+    rows: np.ndarray  # per-row constants, read-only: one column, or each bed's gathered over its rows
+    degree: int  # highest band degree of the round
+    check_min: bool  # whether a taut force can fall below its calibrated range
+    bed_start: np.ndarray  # (n_beds + 1,) intp: the beds' first rows, then n
+    cuts: tuple[int, ...]  # the same as Python ints (to slice the results)
+    n_window: np.ndarray  # (n_beds,) int64
+    gap_ns: np.ndarray  # (n_beds,) int64
+    windows: tuple[tuple[EjaemConstants, np.ndarray | None], ...]  # per window shape: a bed giving it, its beds
+
+
+_PLANS: dict[tuple[tuple[EjaemConstants, ...], tuple[int, ...]], _Plan] = {}
+_PLANS_MAX = 256  # the live estimator's rounds repeat a few compositions; a bound for the others
+
+
+def _plan(cs: tuple[EjaemConstants, ...], lengths: tuple[int, ...]) -> _Plan:
+    """The round's :class:`_Plan`, cached by the constants objects taking part (by identity) and their
+    batch lengths: consecutive live rounds are the same beds with the same batch sizes."""
+    key = (cs, lengths)
+    got = _PLANS.get(key)
+    if got is not None:
+        return got
+    n_beds = len(cs)
+    cuts = (0, *itertools.accumulate(lengths))
+    bed_start = np.array(cuts, np.intp)
+    c0 = cs[0]
+    if all(c is c0 for c in cs):  # one column broadcast
+        rows = c0.column
+        degree = len(c0.vector) - _COEF - 1
+        check_min = c0.band.force_min_n > c0.slack_force_n
+    else:
+        table, degree = _table(cs)
+        check_min = any(c.band.force_min_n > c.slack_force_n for c in cs)
+        rows = table[:, np.repeat(np.arange(n_beds), lengths)]
+        rows.flags.writeable = False
+    shape_of_bed = [(c.n_window, c.scale_s, c.min_quadratic) for c in cs]
+    shapes = dict.fromkeys(shape_of_bed)
+    if len(shapes) == 1:
+        windows: tuple[tuple[EjaemConstants, np.ndarray | None], ...] = ((c0, None),)
+    else:
+        beds_with = {s: [i for i, b in enumerate(shape_of_bed) if b == s] for s in shapes}
+        windows = tuple((cs[b[0]], np.array(b, np.intp)) for b in beds_with.values())
+    got = _Plan(
+        rows,
+        degree,
+        check_min,
+        bed_start,
+        cuts,
+        np.array([c.n_window for c in cs], np.int64),
+        np.array([c.gap_ns for c in cs], np.int64),
+        windows,
+    )
+    if len(_PLANS) >= _PLANS_MAX:
+        _PLANS.clear()
+    _PLANS[key] = got
+    return got
+
+
 def step(
     constants: Sequence[EjaemConstants], states: Sequence[EjaemState], batches: Sequence[Batch]
 ) -> tuple[list[EjaemResult], list[EjaemState]]:
@@ -504,55 +564,51 @@ def step(
     """
     nb = len(batches)
     new_states = list(states)
-    live = [k for k in range(nb) if len(batches[k][2])]
-    results: list[EjaemResult] = [None] * nb  # type: ignore[list-item]
-    if len(live) < nb:  # empty batches: empty results, nothing changes
-        for k in set(range(nb)) - set(live):
-            results[k] = EjaemResult.concatenate([])
+    lengths = tuple(len(b[2]) for b in batches)
+    live: Sequence[int]
+    if 0 in lengths:  # empty batches: empty results, nothing changes
+        live = [k for k in range(nb) if lengths[k]]
+        results: list[EjaemResult] = [EjaemResult.concatenate([]) if not m else None for m in lengths]  # type: ignore[misc]
         if not live:
             return results, new_states
-    cs = tuple(constants[k] for k in live)
-    bs = [batches[k] for k in live]
-    st = [states[k] for k in live]
+        cs = tuple(constants[k] for k in live)
+        bs = [batches[k] for k in live]
+        st = [states[k] for k in live]
+        lengths = tuple(lengths[k] for k in live)
+    else:
+        live = range(nb)
+        results = [None] * nb  # type: ignore[list-item]
+        cs, bs, st = tuple(constants), batches, states
+    plan = _plan(cs, lengths)
+    rows, bed_start = plan.rows, plan.bed_start
     n_beds = len(bs)
     if n_beds == 1:
-        seq, t, f = bs[0][0], bs[0][1], bs[0][2]
-    else:
-        seq = np.concatenate([b[0] for b in bs])
-        t = np.concatenate([b[1] for b in bs])
-        f = np.concatenate([b[2] for b in bs])
-    n = len(f)
-    bed_start = np.array([0, *itertools.accumulate(len(b[2]) for b in bs)], np.intp)
-
-    # per-row constants: one column broadcast when every bed shares one object, else gathered
-    c0 = cs[0]
-    one = all(c is c0 for c in cs)
-    if one:
-        rows = c0.column
-        degree = len(c0.vector) - _COEF - 1
-        check_min = c0.band.force_min_n > c0.slack_force_n
-    else:
-        table, degree = _table(cs)
-        check_min = True  # (whether some bed's range starts above its slack threshold: cheaper to look)
-        rows = table[:, np.repeat(np.arange(n_beds), np.diff(bed_start))]
-
-    # eq. 1 and 2, every row at once
-    theta, length, flags, kind = _map(rows, f, degree, check_min=check_min)
-
-    # 3. bookkeeping, bed by bed and sample by sample (compiled): which samples enter which window
-    if any(b[3] is not None for b in bs):
-        gap_before = np.concatenate([b[3] if b[3] is not None else np.zeros(len(b[2]), bool) for b in bs])
-    else:
-        gap_before = np.zeros(n, bool)
-    hist_start = np.array([0, *itertools.accumulate(len(s.hist_t_ns) for s in st)], np.intp)
-    if n_beds == 1:
+        seq, t, f, gap_before = bs[0]
         hist_t, hist_th = st[0].hist_t_ns, st[0].hist_theta_rad
+        if gap_before is None:
+            gap_before = np.zeros(len(f), bool)
     else:
+        seq, t, f, gb = zip(*bs, strict=True)
+        seq = np.concatenate(seq)
+        t = np.concatenate(t)
+        f = np.concatenate(f)
+        if all(g is None for g in gb):
+            gap_before = np.zeros(len(f), bool)
+        else:
+            gap_before = np.concatenate(
+                [np.zeros(m, bool) if g is None else g for m, g in zip(lengths, gb, strict=True)]
+            )
         hist_t = np.concatenate([s.hist_t_ns for s in st])
         hist_th = np.concatenate([s.hist_theta_rad for s in st])
+    n = len(f)
+
+    # eq. 1 and 2, every row at once
+    theta, length, flags, kind = _map(rows, f, plan.degree, check_min=plan.check_min)
+
+    # 3. bookkeeping, bed by bed and sample by sample (compiled): which samples enter which window
     scalars = np.array(
         [
-            [
+            (
                 s.seg_count,
                 _T_NONE if s.last_t_ns is None else s.last_t_ns,
                 s.last_seq is not None,
@@ -560,78 +616,67 @@ def step(
                 s.pending_gap,
                 s.last_slack,
                 s.time_fault_run,
-            ]
+                len(s.hist_t_ns),
+            )
             for s in st
         ],
         np.int64,
     )
     last_seq = np.array([0 if s.last_seq is None else s.last_seq for s in st], np.uint64)
-    n_window = np.array([c.n_window for c in cs], np.int64)
-    gap_ns = np.array([c.gap_ns for c in cs], np.int64)
-    cap = n + int(hist_start[-1])
+    cap = n + len(hist_t)
     z_t = np.empty(cap, np.int64)
     z_th = np.empty(cap)
-    out_row = np.empty(n, np.intp)
-    out_pos = np.empty(n, np.intp)
-    out_lo = np.empty(n, np.intp)
+    out = np.empty((3, n), np.intp)  # per accepted sample: its row, its position in z, its window's lower bound
     new_hist = np.empty((n_beds, 2), np.intp)
     n_out = _bookkeeping(
         np.asarray(seq, np.uint64),
         np.asarray(t, np.int64),
         theta,
-        (flags & np.uint32(SLACK)) != 0,
         gap_before,
         flags,
         bed_start,
-        n_window,
-        gap_ns,
-        hist_start,
+        plan.n_window,
+        plan.gap_ns,
         hist_t if hist_t.flags.writeable else hist_t.copy(),  # one compiled signature: writable arrays
         hist_th if hist_th.flags.writeable else hist_th.copy(),
         scalars,
         last_seq,
         z_t,
         z_th,
-        out_row,
-        out_pos,
-        out_lo,
+        out,
         new_hist,
     )
 
-    # 4. eq. 4: one local quadratic per window length in the round
-    omega = np.full(n, np.nan)
-    alpha = np.full(n, np.nan)
+    # 4. eq. 4: one local quadratic per window shape in the round
+    if n_out == n:
+        omega = np.empty(n)
+        alpha = np.empty(n)
+    else:
+        omega = np.full(n, np.nan)
+        alpha = np.full(n, np.nan)
     if n_out:
-        acc, pos, lo = out_row[:n_out], out_pos[:n_out], out_lo[:n_out]
-        if one or len({(c.n_window, c.scale_s, c.min_quadratic) for c in cs}) == 1:
-            groups = [(c0, slice(None))]
-        else:
-            key_of_bed = [(c.n_window, c.scale_s, c.min_quadratic) for c in cs]
-            bed_of_out = np.searchsorted(bed_start, acc, side="right") - 1
-            groups = []
-            for key in dict.fromkeys(key_of_bed):
-                beds_with = [i for i, kk in enumerate(key_of_bed) if kk == key]
-                groups.append((cs[beds_with[0]], np.flatnonzero(np.isin(bed_of_out, beds_with))))
-        for c, sel in groups:
+        acc, pos, lo = out[0, :n_out], out[1, :n_out], out[2, :n_out]
+        bed_of_out = None if len(plan.windows) == 1 else np.searchsorted(bed_start, acc, side="right") - 1
+        for c, beds in plan.windows:
+            sel = slice(None) if beds is None else np.flatnonzero(np.isin(bed_of_out, beds))
             om, al, _ = local_quadratic(
                 z_t, z_th, pos[sel], lo[sel], pos[sel], _offsets(c.n_window), c.scale_s, min_quadratic=c.min_quadratic
             )
             omega[acc[sel]] = om
             alpha[acc[sel]] = al
 
-    # each bed's new state
-    for i, k in enumerate(live):
-        a, b = new_hist[i]
-        seg, last_t, has_seq, pending, pending_gap, last_slack, fault_run = scalars[i].tolist()
+    # each bed's new state: its history a view of the round's own buffers (no caller's array, no other state's)
+    for k, (a, b), sc, ls in zip(live, new_hist.tolist(), scalars.tolist(), last_seq.tolist(), strict=True):
+        seg, last_t, has_seq, pending, pending_gap, last_slack, fault_run, _ = sc
         new_states[k] = EjaemState(
-            z_t[a:b].copy(),
-            z_th[a:b].copy(),
+            z_t[a:b],
+            z_th[a:b],
             seg,
             None if last_t == _T_NONE else last_t,
-            int(last_seq[i]) if has_seq else None,
-            bool(pending),
-            bool(pending_gap),
-            bool(last_slack),
+            ls if has_seq else None,
+            pending != 0,
+            pending_gap != 0,
+            last_slack != 0,
             fault_run,
         )
 
@@ -643,26 +688,28 @@ def step(
             res.theta_rad, res.omega_rad_s, res.alpha_rad_s2, res.band_length_m,
             res.band_rate_m_s, res.rope_force_n, res.rope_power_w, res.flags,
         )  # fmt: skip
+        cuts = plan.cuts
         for i, k in enumerate(live):
-            a, b = bed_start[i], bed_start[i + 1]
+            a, b = cuts[i], cuts[i + 1]
             results[k] = EjaemResult(th[a:b], om[a:b], al[a:b], ln[a:b], rt[a:b], fo[a:b], pw[a:b], fl[a:b])
     return results, new_states
 
 
-# columns of the state scalars handed to _bookkeeping (EjaemState's fields but the history)
-_SEG, _LAST_T, _HAS_SEQ, _PENDING, _PENDING_GAP, _LAST_SLACK, _FAULT_RUN = range(7)
+# columns of the state scalars handed to _bookkeeping (EjaemState's fields but the history, then its length)
+_SEG, _LAST_T, _HAS_SEQ, _PENDING, _PENDING_GAP, _LAST_SLACK, _FAULT_RUN, _HIST_LEN = range(8)
 
 
 @numba.njit(cache=True)
 def _bookkeeping(
-    seq, t, theta, slack, gap_before, flags, bed_start, n_window, gap_ns, hist_start, hist_t, hist_th,
-    scalars, last_seq, z_t, z_th, out_row, out_pos, out_lo, new_hist,
+    seq, t, theta, gap_before, flags, bed_start, n_window, gap_ns, hist_t, hist_th, scalars, last_seq, z_t, z_th,
+    out, new_hist,
 ):  # pragma: no cover - compiled
     """Step 3 of the module docstring for every bed of a round, in sample order; returns the count of
     accepted samples.
 
     Per bed (rows ``bed_start[k]:bed_start[k+1]``, state in ``scalars[k]``, ``last_seq[k]`` and its
-    history ``hist_*[hist_start[k]:hist_start[k+1]]``), each sample in turn:
+    history, the next ``scalars[k, _HIST_LEN]`` elements of ``hist_*``), each sample in turn (slack: its
+    ``SLACK`` flag):
 
     - a ``gap_before`` flag starts a new piece from the reset state (``GAP_BEFORE``);
     - time: usable when after every earlier time since the piece's start (``TIME_INVALID`` otherwise);
@@ -675,12 +722,14 @@ def _bookkeeping(
       ``WARMUP``.
 
     The accepted samples are written to ``z_t``/``z_th`` after the bed's history (one block per piece),
-    with their row, position and their window's lower bound (the segment's start in the block);
+    with their row, position and their window's lower bound (the segment's start in the block) in the
+    columns of ``out`` (rows 0, 1, 2);
     ``scalars``, ``last_seq`` and ``new_hist`` (the new history's range in ``z``) are updated in place.
     """
     one = np.uint64(1)
     zlen = 0
     k_out = 0
+    h = 0
     for k in range(bed_start.shape[0] - 1):
         w = n_window[k]
         seg = scalars[k, _SEG]
@@ -693,10 +742,11 @@ def _bookkeeping(
         fault = scalars[k, _FAULT_RUN]
         # the state's history opens the bed's first block
         zb = zlen
-        for q in range(hist_start[k], hist_start[k + 1]):
+        for q in range(h, h + scalars[k, _HIST_LEN]):
             z_t[zlen] = hist_t[q]
             z_th[zlen] = hist_th[q]
             zlen += 1
+        h += scalars[k, _HIST_LEN]
         seg_lo = zb
         first_acc = True  # no sample of this piece accepted yet
         ev_since = False  # an event since the last accepted sample (or the piece's start)
@@ -737,13 +787,14 @@ def _bookkeeping(
                 flags[r] |= _GAP_BEFORE_C
                 ev_since = True
             if time_ok and theta[r] == theta[r]:
+                slack = (flags[r] & _SLACK_C) != 0
                 restart = ev_since
                 gap_restart = ev_since
                 if first_acc and pending:
                     restart = True
                     if pending_gap:
                         gap_restart = True
-                if slack[r] != last_slack:
+                if slack != last_slack:
                     restart = True
                 if gap_restart:
                     flags[r] |= _GAP_BEFORE_C
@@ -758,11 +809,11 @@ def _bookkeeping(
                     seg += 1
                 if seg < w:
                     flags[r] |= _WARMUP_C
-                out_row[k_out] = r
-                out_pos[k_out] = pos
-                out_lo[k_out] = seg_lo
+                out[0, k_out] = r
+                out[1, k_out] = pos
+                out[2, k_out] = seg_lo
                 k_out += 1
-                last_slack = slack[r]
+                last_slack = slack
                 first_acc = False
                 ev_since = False
             r += 1
@@ -788,6 +839,7 @@ def _bookkeeping(
 
 
 _T_NONE_C = _T_NONE
+_SLACK_C = np.uint32(SLACK)
 _GAP_BEFORE_C = np.uint32(GAP_BEFORE)
 _TIME_INVALID_C = np.uint32(TIME_INVALID)
 _WARMUP_C = np.uint32(WARMUP)

@@ -52,21 +52,23 @@ def process_many(streams: Sequence[EjaemStream], batches: Sequence[BatchIn]) -> 
         except ModelError as exc:  # this bed's failure only
             out[k] = exc
     while todo:  # one round, or more when a stream is listed twice (its batches in order)
-        seen: set[int] = set()
-        now, later = [], []
-        for i, k in enumerate(todo):
-            (later if id(streams[k]) in seen else now).append(i)
-            seen.add(id(streams[k]))
-        group = [todo[i] for i in now]
+        if len({id(streams[k]) for k in todo}) == len(todo):  # each stream once: one round
+            group, now, todo = todo, checked, []
+        else:
+            seen: set[int] = set()
+            first, later = [], []
+            for i, k in enumerate(todo):
+                (later if id(streams[k]) in seen else first).append(i)
+                seen.add(id(streams[k]))
+            group, now = [todo[i] for i in first], [checked[i] for i in first]
+            todo, checked = [todo[i] for i in later], [checked[i] for i in later]
         try:
-            results, states = step(
-                [streams[k].constants for k in group], [streams[k].state for k in group], [checked[i] for i in now]
-            )
+            results, states = step([streams[k].constants for k in group], [streams[k].state for k in group], now)
         except Exception:  # find the bed it was: each alone, so the others get their results
             results, states = [], []
-            for k, i in zip(group, now, strict=True):
+            for k, batch in zip(group, now, strict=True):
                 try:
-                    (res,), (st,) = step((streams[k].constants,), (streams[k].state,), (checked[i],))
+                    (res,), (st,) = step((streams[k].constants,), (streams[k].state,), (batch,))
                 except Exception as exc:
                     res, st = exc, streams[k].state
                 results.append(res)
@@ -74,6 +76,4 @@ def process_many(streams: Sequence[EjaemStream], batches: Sequence[BatchIn]) -> 
         for k, res, st in zip(group, results, states, strict=True):
             streams[k].state = st
             out[k] = res
-        todo = [todo[i] for i in later]
-        checked = [checked[i] for i in later]
     return out  # type: ignore[return-value]
