@@ -326,18 +326,22 @@ Batch = tuple[np.ndarray, np.ndarray, np.ndarray, "np.ndarray | None"]
 """(seq uint64, t_device_ns int64, force_n float, gap_before bool or None) of one bed, 1-D, equal lengths."""
 
 
+Rows = np.ndarray | Sequence[np.ndarray]
+"""Per-row constants: a (15 + n_coef, n or 1) array (columns :attr:`EjaemConstants.vector`) or its rows."""
+
 _TAUT, _SLACK_ALL = 1, 2  # what _map knows of a batch: every row taut and unflagged, or every row slack
 
 
 def sample_map(
-    rows: np.ndarray, f: np.ndarray, *, degree: int | None = None
+    rows: Rows, f: np.ndarray, *, degree: int | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """θ (rad), L (m) and flags of forces, each with its row's constants (eq. 1-2, no state).
 
     Parameters
     ----------
-    rows : (15 + n_coef, n) or (15 + n_coef, 1) float ndarray
-        Per-row constants (:attr:`EjaemConstants.vector` as columns; one column broadcasts).
+    rows : (15 + n_coef, n) or (15 + n_coef, 1) float ndarray, or the sequence of its rows
+        Per-row constants (:attr:`EjaemConstants.vector` as columns; one column broadcasts). A round
+        passes its rows as a tuple: a tuple item is cheaper to get than an array's row.
     f : (n,) float ndarray
         Band force |F_rope| (N).
     degree : int, optional
@@ -365,14 +369,14 @@ def sample_map(
 
 
 def _map(
-    rows: np.ndarray, f: np.ndarray, degree: int | None, *, check_min: bool
+    rows: Rows, f: np.ndarray, degree: int | None, *, check_min: bool
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int | None]:
     """:func:`sample_map`, and what it found: :data:`_TAUT`, :data:`_SLACK_ALL` or None (a mix).
 
     ``check_min=False`` when no row's calibrated range starts above its slack threshold (a taut force is
     then never below the range).
     """
-    n_coef = rows.shape[0] - _COEF if degree is None else degree + 1
+    n_coef = len(rows) - _COEF if degree is None else degree + 1
     taut = f > rows[_SLACK_N]  # NaN compares False everywhere
     all_taut = bool(np.logical_and.reduce(taut))
     if not all_taut and not np.logical_or.reduce(taut):  # no band taut: no eq. 1-2 to evaluate
@@ -385,7 +389,7 @@ def _map(
     # slack and invalid rows are overwritten below: evaluate eq. 1 at 0 N there, not at NaN or -inf
     dl, above = length_change_m(
         f if all_taut else np.where(taut, f, 0.0),
-        [rows[_COEF + j] for j in range(n_coef)],
+        rows[_COEF : _COEF + n_coef],
         rows[_FMAX_N],
         rows[_DL_MAX_M],
         rows[_SLOPE_M_N],
@@ -428,7 +432,7 @@ def _map(
 
 
 def assemble(
-    rows: np.ndarray,
+    rows: Rows,
     theta: np.ndarray,
     omega: np.ndarray,
     alpha: np.ndarray,
@@ -482,7 +486,7 @@ def _offsets(n_window: int) -> np.ndarray:
 class _Plan(NamedTuple):
     """What a round's beds and batch lengths fix, whatever their samples and states (see :func:`_plan`)."""
 
-    rows: np.ndarray  # per-row constants, read-only: one column, or each bed's gathered over its rows
+    rows: tuple[np.ndarray, ...]  # the per-row constants' rows (read-only): one bed's broadcast, or gathered
     degree: int  # highest band degree of the round
     check_min: bool  # whether a taut force can fall below its calibrated range
     bed_start: np.ndarray  # (n_beds + 1,) intp: the beds' first rows, then n
@@ -494,11 +498,15 @@ class _Plan(NamedTuple):
 
 _PLANS: dict[tuple[tuple[EjaemConstants, ...], tuple[int, ...]], _Plan] = {}
 _PLANS_MAX = 256  # the live estimator's rounds repeat a few compositions; a bound for the others
+_PLAN_ROWS_MAX = 4096  # larger rounds (a whole recording) are neither cached nor given a gathered column
 
 
 def _plan(cs: tuple[EjaemConstants, ...], lengths: tuple[int, ...]) -> _Plan:
     """The round's :class:`_Plan`, cached by the constants objects taking part (by identity) and their
-    batch lengths: consecutive live rounds are the same beds with the same batch sizes."""
+    batch lengths: consecutive live rounds are the same beds with the same batch sizes.
+
+    Every row gets its constants as full rows, one bed's too: numpy's loops over two arrays of one
+    shape cost a fraction of those broadcasting a (1,) column over a short batch."""
     key = (cs, lengths)
     got = _PLANS.get(key)
     if got is not None:
@@ -506,9 +514,11 @@ def _plan(cs: tuple[EjaemConstants, ...], lengths: tuple[int, ...]) -> _Plan:
     n_beds = len(cs)
     cuts = (0, *itertools.accumulate(lengths))
     bed_start = np.array(cuts, np.intp)
+    small = cuts[-1] <= _PLAN_ROWS_MAX
     c0 = cs[0]
-    if all(c is c0 for c in cs):  # one column broadcast
-        rows = c0.column
+    if all(c is c0 for c in cs):
+        rows = np.repeat(c0.column, cuts[-1], axis=1) if small else c0.column
+        rows.flags.writeable = False
         degree = len(c0.vector) - _COEF - 1
         check_min = c0.band.force_min_n > c0.slack_force_n
     else:
@@ -524,7 +534,7 @@ def _plan(cs: tuple[EjaemConstants, ...], lengths: tuple[int, ...]) -> _Plan:
         beds_with = {s: [i for i, b in enumerate(shape_of_bed) if b == s] for s in shapes}
         windows = tuple((cs[b[0]], np.array(b, np.intp)) for b in beds_with.values())
     got = _Plan(
-        rows,
+        tuple(rows),
         degree,
         check_min,
         bed_start,
@@ -533,9 +543,10 @@ def _plan(cs: tuple[EjaemConstants, ...], lengths: tuple[int, ...]) -> _Plan:
         np.array([c.gap_ns for c in cs], np.int64),
         windows,
     )
-    if len(_PLANS) >= _PLANS_MAX:
-        _PLANS.clear()
-    _PLANS[key] = got
+    if small:
+        if len(_PLANS) >= _PLANS_MAX:
+            _PLANS.clear()
+        _PLANS[key] = got
     return got
 
 
@@ -648,22 +659,26 @@ def step(
     )
 
     # 4. eq. 4: one local quadratic per window shape in the round
-    if n_out == n:
-        omega = np.empty(n)
-        alpha = np.empty(n)
+    if n_out == n and len(plan.windows) == 1:  # every row accepted, in order: the fit gives ω and α as they are
+        c = plan.windows[0][0]
+        pos, lo = out[1], out[2]
+        omega, alpha, _ = local_quadratic(
+            z_t, z_th, pos, lo, pos, _offsets(c.n_window), c.scale_s, min_quadratic=c.min_quadratic
+        )
     else:
         omega = np.full(n, np.nan)
         alpha = np.full(n, np.nan)
-    if n_out:
-        acc, pos, lo = out[0, :n_out], out[1, :n_out], out[2, :n_out]
-        bed_of_out = None if len(plan.windows) == 1 else np.searchsorted(bed_start, acc, side="right") - 1
-        for c, beds in plan.windows:
-            sel = slice(None) if beds is None else np.flatnonzero(np.isin(bed_of_out, beds))
-            om, al, _ = local_quadratic(
-                z_t, z_th, pos[sel], lo[sel], pos[sel], _offsets(c.n_window), c.scale_s, min_quadratic=c.min_quadratic
-            )
-            omega[acc[sel]] = om
-            alpha[acc[sel]] = al
+        if n_out:
+            acc, pos, lo = out[0, :n_out], out[1, :n_out], out[2, :n_out]
+            bed_of_out = None if len(plan.windows) == 1 else np.searchsorted(bed_start, acc, side="right") - 1
+            for c, beds in plan.windows:
+                sel = slice(None) if beds is None else np.flatnonzero(np.isin(bed_of_out, beds))
+                om, al, _ = local_quadratic(
+                    z_t, z_th, pos[sel], lo[sel], pos[sel], _offsets(c.n_window), c.scale_s,
+                    min_quadratic=c.min_quadratic,
+                )  # fmt: skip
+                omega[acc[sel]] = om
+                alpha[acc[sel]] = al
 
     # each bed's new state: its history a view of the round's own buffers (no caller's array, no other state's)
     for k, (a, b), sc, ls in zip(live, new_hist.tolist(), scalars.tolist(), last_seq.tolist(), strict=True):
