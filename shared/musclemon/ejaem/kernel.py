@@ -45,6 +45,7 @@ Li et al. (2019), BioMed Research International, doi:10.1155/2019/8963289, eq. (
 from __future__ import annotations
 
 import itertools
+import operator
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from typing import NamedTuple
@@ -595,7 +596,6 @@ def step(
     n_beds = len(bs)
     if n_beds == 1:
         seq, t, f, gap_before = bs[0]
-        hist_t, hist_th = st[0].hist_t_ns, st[0].hist_theta_rad
         if gap_before is None:
             gap_before = np.zeros(len(f), bool)
     else:
@@ -609,36 +609,49 @@ def step(
             gap_before = np.concatenate(
                 [np.zeros(m, bool) if g is None else g for m, g in zip(lengths, gb, strict=True)]
             )
-        hist_t = np.concatenate([s.hist_t_ns for s in st])
-        hist_th = np.concatenate([s.hist_theta_rad for s in st])
     n = len(f)
 
     # eq. 1 and 2, every row at once
     theta, length, flags, kind = _map(rows, f, plan.degree, check_min=plan.check_min)
 
-    # 3. bookkeeping, bed by bed and sample by sample (compiled): which samples enter which window
-    scalars = np.array(
-        [
-            (
-                s.seg_count,
-                _T_NONE if s.last_t_ns is None else s.last_t_ns,
-                s.last_seq is not None,
-                s.pending_restart,
-                s.pending_gap,
-                s.last_slack,
-                s.time_fault_run,
-                len(s.hist_t_ns),
-            )
-            for s in st
-        ],
-        np.int64,
-    )
-    last_seq = np.array([0 if s.last_seq is None else s.last_seq for s in st], np.uint64)
-    cap = n + len(hist_t)
+    # 3. bookkeeping, bed by bed and sample by sample (compiled): which samples enter which window.
+    # The states' scalars and histories: as the last round left them in its buffers when these are the
+    # states it returned, in its order (the live estimator's rounds); else gathered from the states.
+    global _LAST_ROUND
+    last = _LAST_ROUND
+    if last is not None and len(last[0]) == n_beds and all(map(operator.is_, st, last[0])):
+        _, scalars, last_seq, hist_t, hist_th, n_hist = last
+        scalars, last_seq = scalars.copy(), last_seq.copy()
+    else:
+        if n_beds == 1:
+            hist_t, hist_th = st[0].hist_t_ns, st[0].hist_theta_rad
+        else:
+            hist_t = np.concatenate([s.hist_t_ns for s in st])
+            hist_th = np.concatenate([s.hist_theta_rad for s in st])
+        n_hist = len(hist_t)
+        n_of = [len(s.hist_t_ns) for s in st]
+        scalars = np.array(
+            [
+                (
+                    s.seg_count,
+                    _T_NONE if s.last_t_ns is None else s.last_t_ns,
+                    s.last_seq is not None,
+                    s.pending_restart,
+                    s.pending_gap,
+                    s.last_slack,
+                    s.time_fault_run,
+                    at,
+                    h,
+                )
+                for s, at, h in zip(st, itertools.accumulate(n_of, initial=0), n_of, strict=False)
+            ],
+            np.int64,
+        )
+        last_seq = np.array([0 if s.last_seq is None else s.last_seq for s in st], np.uint64)
+    cap = n + n_hist
     z_t = np.empty(cap, np.int64)
     z_th = np.empty(cap)
     out = np.empty((3, n), np.intp)  # per accepted sample: its row, its position in z, its window's lower bound
-    new_hist = np.empty((n_beds, 2), np.intp)
     n_out = _bookkeeping(
         np.asarray(seq, np.uint64),
         np.asarray(t, np.int64),
@@ -655,7 +668,6 @@ def step(
         z_t,
         z_th,
         out,
-        new_hist,
     )
 
     # 4. eq. 4: one local quadratic per window shape in the round
@@ -681,11 +693,13 @@ def step(
                 alpha[acc[sel]] = al
 
     # each bed's new state: its history a view of the round's own buffers (no caller's array, no other state's)
-    for k, (a, b), sc, ls in zip(live, new_hist.tolist(), scalars.tolist(), last_seq.tolist(), strict=True):
-        seg, last_t, has_seq, pending, pending_gap, last_slack, fault_run, _ = sc
+    n_hist = 0
+    for k, sc, ls in zip(live, scalars.tolist(), last_seq.tolist(), strict=True):
+        seg, last_t, has_seq, pending, pending_gap, last_slack, fault_run, a, h = sc
+        n_hist += h
         new_states[k] = EjaemState(
-            z_t[a:b],
-            z_th[a:b],
+            z_t[a : a + h],
+            z_th[a : a + h],
             seg,
             None if last_t == _T_NONE else last_t,
             ls if has_seq else None,
@@ -694,6 +708,8 @@ def step(
             last_slack != 0,
             fault_run,
         )
+
+    _LAST_ROUND = (tuple(new_states[k] for k in live), scalars, last_seq, z_t, z_th, n_hist)
 
     res = assemble(rows, theta, omega, alpha, length, f, flags, any_invalid=kind is None)
     if n_beds == 1:
@@ -710,21 +726,25 @@ def step(
     return results, new_states
 
 
-# columns of the state scalars handed to _bookkeeping (EjaemState's fields but the history, then its length)
-_SEG, _LAST_T, _HAS_SEQ, _PENDING, _PENDING_GAP, _LAST_SLACK, _FAULT_RUN, _HIST_LEN = range(8)
+# columns of the state scalars handed to _bookkeeping: EjaemState's fields but the history, then where the
+# history starts in hist_* and its length (on return: in z)
+_SEG, _LAST_T, _HAS_SEQ, _PENDING, _PENDING_GAP, _LAST_SLACK, _FAULT_RUN, _HIST_AT, _HIST_LEN = range(9)
+
+_LAST_ROUND: tuple | None = None
+"""The last round's new states, scalars, last_seq, z_t, z_th and total history (read by the next round)."""
 
 
 @numba.njit(cache=True)
 def _bookkeeping(
     seq, t, theta, gap_before, flags, bed_start, n_window, gap_ns, hist_t, hist_th, scalars, last_seq, z_t, z_th,
-    out, new_hist,
+    out,
 ):  # pragma: no cover - compiled
     """Step 3 of the module docstring for every bed of a round, in sample order; returns the count of
     accepted samples.
 
     Per bed (rows ``bed_start[k]:bed_start[k+1]``, state in ``scalars[k]``, ``last_seq[k]`` and its
-    history, the next ``scalars[k, _HIST_LEN]`` elements of ``hist_*``), each sample in turn (slack: its
-    ``SLACK`` flag):
+    history, ``scalars[k, _HIST_LEN]`` elements of ``hist_*`` from ``scalars[k, _HIST_AT]``), each sample
+    in turn (slack: its ``SLACK`` flag):
 
     - a ``gap_before`` flag starts a new piece from the reset state (``GAP_BEFORE``);
     - time: usable when after every earlier time since the piece's start (``TIME_INVALID`` otherwise);
@@ -739,12 +759,11 @@ def _bookkeeping(
     The accepted samples are written to ``z_t``/``z_th`` after the bed's history (one block per piece),
     with their row, position and their window's lower bound (the segment's start in the block) in the
     columns of ``out`` (rows 0, 1, 2);
-    ``scalars``, ``last_seq`` and ``new_hist`` (the new history's range in ``z``) are updated in place.
+    ``scalars`` (the new history's start in ``z`` and length too) and ``last_seq`` are updated in place.
     """
     one = np.uint64(1)
     zlen = 0
     k_out = 0
-    h = 0
     for k in range(bed_start.shape[0] - 1):
         w = n_window[k]
         seg = scalars[k, _SEG]
@@ -757,11 +776,10 @@ def _bookkeeping(
         fault = scalars[k, _FAULT_RUN]
         # the state's history opens the bed's first block
         zb = zlen
-        for q in range(h, h + scalars[k, _HIST_LEN]):
+        for q in range(scalars[k, _HIST_AT], scalars[k, _HIST_AT] + scalars[k, _HIST_LEN]):
             z_t[zlen] = hist_t[q]
             z_th[zlen] = hist_th[q]
             zlen += 1
-        h += scalars[k, _HIST_LEN]
         seg_lo = zb
         first_acc = True  # no sample of this piece accepted yet
         ev_since = False  # an event since the last accepted sample (or the piece's start)
@@ -840,8 +858,9 @@ def _bookkeeping(
         else:
             pending = ev_since
             pending_gap = ev_since
-        new_hist[k, 0] = max(seg_lo, zlen - (w - 1))
-        new_hist[k, 1] = zlen
+        kept = max(seg_lo, zlen - (w - 1))
+        scalars[k, _HIST_AT] = kept
+        scalars[k, _HIST_LEN] = zlen - kept
         scalars[k, _SEG] = seg
         scalars[k, _LAST_T] = last_t
         scalars[k, _HAS_SEQ] = has_seq
