@@ -405,31 +405,62 @@ def _map(
         and (below is None or not np.logical_or.reduce(below))
     ):
         return theta, length, np.zeros(f.shape, np.uint32), _TAUT
-    if all_taut:
-        slack = None
-        invalid = np.isnan(theta)
-    else:
-        slack = (f >= rows[_NEG_N]) & ~taut
-        if np.logical_and.reduce(slack):  # θ0 and L0 everywhere (what the masks below would give)
-            theta = np.where(slack, rows[_THETA0], theta)
-            length = np.where(slack, rows[_L0_M], length)
-            return theta, length, np.full(f.shape, SLACK, np.uint32), _SLACK_ALL
-        invalid = ~(taut | slack) | (taut & np.isnan(theta))
-    out = theta > MAX_ANGLE_RAD
-    if below is not None:
-        out |= below
-    if above is not None:
-        out |= above
-    out &= taut
-    flags = out * np.uint32(FORCE_OUT_OF_RANGE) | invalid * np.uint32(INVALID_INPUT)
-    if slack is not None:
-        flags |= slack * np.uint32(SLACK)
-        theta = np.where(slack, rows[_THETA0], np.where(invalid, np.nan, theta))
-        length = np.where(slack, rows[_L0_M], np.where(invalid, np.nan, length))
-    elif np.logical_or.reduce(invalid):
-        theta = np.where(invalid, np.nan, theta)
-        length = np.where(invalid, np.nan, length)
+    # a mix, or flags to set: each row's masks in one compiled pass (theta, length overwritten in place)
+    none = rows[_SLACK_N][:0]
+    flags = _classify(
+        f,
+        theta,
+        length,
+        rows[_SLACK_N],
+        rows[_NEG_N],
+        rows[_FMIN_N] if check_min else none,
+        rows[_FMAX_N] if above is not None else none,
+        rows[_THETA0],
+        rows[_L0_M],
+        all_taut,
+    )
     return theta, length, flags, None
+
+
+@numba.njit(cache=True)
+def _classify(f, theta, length, slack_n, neg_n, fmin_n, fmax_n, theta0, l0, all_taut):  # pragma: no cover - compiled
+    """The flags of :func:`sample_map` per row, with θ0, L0 where slack and NaN where invalid (in place).
+
+    A row is taut above its slack threshold; slack from ``−tolerance`` (``neg_n``) up to it; invalid
+    when neither (NaN, −inf, below ``−tolerance``) or taut with no angle (θ NaN); ``FORCE_OUT_OF_RANGE``
+    when taut and θ > 150°, above ``fmax_n`` or below ``fmin_n`` (each bound checked when given: an
+    empty array skips it). ``all_taut``: every row is known taut. The constants are per row or one
+    (1,) value for every row.
+    """
+    n = f.shape[0]
+    c = 1 if slack_n.shape[0] == n else 0
+    check_min = fmin_n.shape[0] > 0
+    check_max = fmax_n.shape[0] > 0
+    flags = np.zeros(n, np.uint32)
+    for i in range(n):
+        j = i * c
+        fi = f[i]
+        th = theta[i]
+        if all_taut:
+            taut = True
+            slack = False
+            invalid = th != th
+        else:
+            taut = fi > slack_n[j]
+            slack = not taut and fi >= neg_n[j]
+            invalid = (not taut and not slack) or (taut and th != th)
+        if taut and (th > _MAX_ANGLE_C or (check_max and fi > fmax_n[j]) or (check_min and fi < fmin_n[j])):
+            flags[i] |= _OUT_OF_RANGE_C
+        if invalid:
+            flags[i] |= _INVALID_C
+        if slack:
+            flags[i] |= _SLACK_C
+            theta[i] = theta0[j]
+            length[i] = l0[j]
+        elif invalid:
+            theta[i] = np.nan
+            length[i] = np.nan
+    return flags
 
 
 def assemble(
@@ -874,6 +905,9 @@ def _bookkeeping(
 
 _T_NONE_C = _T_NONE
 _SLACK_C = np.uint32(SLACK)
+_OUT_OF_RANGE_C = np.uint32(FORCE_OUT_OF_RANGE)
+_INVALID_C = np.uint32(INVALID_INPUT)
+_MAX_ANGLE_C = MAX_ANGLE_RAD
 _GAP_BEFORE_C = np.uint32(GAP_BEFORE)
 _TIME_INVALID_C = np.uint32(TIME_INVALID)
 _WARMUP_C = np.uint32(WARMUP)
