@@ -406,20 +406,28 @@ def _map(
     ):
         return theta, length, np.zeros(f.shape, np.uint32), _TAUT
     # a mix, or flags to set: each row's masks in one compiled pass (theta, length overwritten in place)
-    none = rows[_SLACK_N][:0]
+    none = _NO_ROWS
     flags = _classify(
-        f,
+        _writable(f),
         theta,
         length,
-        rows[_SLACK_N],
-        rows[_NEG_N],
-        rows[_FMIN_N] if check_min else none,
-        rows[_FMAX_N] if above is not None else none,
-        rows[_THETA0],
-        rows[_L0_M],
+        _writable(rows[_SLACK_N]),
+        _writable(rows[_NEG_N]),
+        _writable(rows[_FMIN_N]) if check_min else none,
+        _writable(rows[_FMAX_N]) if above is not None else none,
+        _writable(rows[_THETA0]),
+        _writable(rows[_L0_M]),
         all_taut,
     )
     return theta, length, flags, None
+
+
+_NO_ROWS = np.empty(0)  # a bound not checked
+
+
+def _writable(a: np.ndarray) -> np.ndarray:
+    """``a``, or a copy when it is read-only: one compiled signature per loop (ADR 0096)."""
+    return a if a.flags.writeable else a.copy()
 
 
 @numba.njit(cache=True)
@@ -518,7 +526,7 @@ def _offsets(n_window: int) -> np.ndarray:
 class _Plan(NamedTuple):
     """What a round's beds and batch lengths fix, whatever their samples and states (see :func:`_plan`)."""
 
-    rows: tuple[np.ndarray, ...]  # the per-row constants' rows (read-only): one bed's broadcast, or gathered
+    rows: tuple[np.ndarray, ...]  # the per-row constants' rows (writable for _classify; never written)
     degree: int  # highest band degree of the round
     check_min: bool  # whether a taut force can fall below its calibrated range
     bed_start: np.ndarray  # (n_beds + 1,) intp: the beds' first rows, then n
@@ -550,14 +558,12 @@ def _plan(cs: tuple[EjaemConstants, ...], lengths: tuple[int, ...]) -> _Plan:
     c0 = cs[0]
     if all(c is c0 for c in cs):
         rows = np.repeat(c0.column, cuts[-1], axis=1) if small else c0.column
-        rows.flags.writeable = False
         degree = len(c0.vector) - _COEF - 1
         check_min = c0.band.force_min_n > c0.slack_force_n
     else:
         table, degree = _table(cs)
         check_min = any(c.band.force_min_n > c.slack_force_n for c in cs)
-        rows = table[:, np.repeat(np.arange(n_beds), lengths)]
-        rows.flags.writeable = False
+        rows = np.ascontiguousarray(table[:, np.repeat(np.arange(n_beds), lengths)])  # C-ordered rows
     shape_of_bed = [(c.n_window, c.scale_s, c.min_quadratic) for c in cs]
     shapes = dict.fromkeys(shape_of_bed)
     if len(shapes) == 1:
