@@ -432,7 +432,8 @@ def _writable(a: np.ndarray) -> np.ndarray:
 
 @numba.njit(cache=True)
 def _classify(f, theta, length, slack_n, neg_n, fmin_n, fmax_n, theta0, l0, all_taut):  # pragma: no cover - compiled
-    """The flags of :func:`sample_map` per row, with θ0, L0 where slack and NaN where invalid (in place).
+    """The flags of :func:`sample_map` per row (eq. 1-2's domain, ADR 0010 and 0012), with θ0, L0 where
+    slack and NaN where invalid (in place).
 
     A row is taut above its slack threshold; slack from ``−tolerance`` (``neg_n``) up to it; invalid
     when neither (NaN, −inf, below ``−tolerance``) or taut with no angle (θ NaN); ``FORCE_OUT_OF_RANGE``
