@@ -45,6 +45,7 @@ Li et al. (2019), BioMed Research International, doi:10.1155/2019/8963289, eq. (
 from __future__ import annotations
 
 import itertools
+import operator
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from typing import NamedTuple
@@ -326,18 +327,22 @@ Batch = tuple[np.ndarray, np.ndarray, np.ndarray, "np.ndarray | None"]
 """(seq uint64, t_device_ns int64, force_n float, gap_before bool or None) of one bed, 1-D, equal lengths."""
 
 
+Rows = np.ndarray | Sequence[np.ndarray]
+"""Per-row constants: a (15 + n_coef, n or 1) array (columns :attr:`EjaemConstants.vector`) or its rows."""
+
 _TAUT, _SLACK_ALL = 1, 2  # what _map knows of a batch: every row taut and unflagged, or every row slack
 
 
 def sample_map(
-    rows: np.ndarray, f: np.ndarray, *, degree: int | None = None
+    rows: Rows, f: np.ndarray, *, degree: int | None = None
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """θ (rad), L (m) and flags of forces, each with its row's constants (eq. 1-2, no state).
 
     Parameters
     ----------
-    rows : (15 + n_coef, n) or (15 + n_coef, 1) float ndarray
-        Per-row constants (:attr:`EjaemConstants.vector` as columns; one column broadcasts).
+    rows : (15 + n_coef, n) or (15 + n_coef, 1) float ndarray, or the sequence of its rows
+        Per-row constants (:attr:`EjaemConstants.vector` as columns; one column broadcasts). A round
+        passes its rows as a tuple: a tuple item is cheaper to get than an array's row.
     f : (n,) float ndarray
         Band force |F_rope| (N).
     degree : int, optional
@@ -365,14 +370,14 @@ def sample_map(
 
 
 def _map(
-    rows: np.ndarray, f: np.ndarray, degree: int | None, *, check_min: bool
+    rows: Rows, f: np.ndarray, degree: int | None, *, check_min: bool
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, int | None]:
     """:func:`sample_map`, and what it found: :data:`_TAUT`, :data:`_SLACK_ALL` or None (a mix).
 
     ``check_min=False`` when no row's calibrated range starts above its slack threshold (a taut force is
     then never below the range).
     """
-    n_coef = rows.shape[0] - _COEF if degree is None else degree + 1
+    n_coef = len(rows) - _COEF if degree is None else degree + 1
     taut = f > rows[_SLACK_N]  # NaN compares False everywhere
     all_taut = bool(np.logical_and.reduce(taut))
     if not all_taut and not np.logical_or.reduce(taut):  # no band taut: no eq. 1-2 to evaluate
@@ -385,7 +390,7 @@ def _map(
     # slack and invalid rows are overwritten below: evaluate eq. 1 at 0 N there, not at NaN or -inf
     dl, above = length_change_m(
         f if all_taut else np.where(taut, f, 0.0),
-        [rows[_COEF + j] for j in range(n_coef)],
+        rows[_COEF : _COEF + n_coef],
         rows[_FMAX_N],
         rows[_DL_MAX_M],
         rows[_SLOPE_M_N],
@@ -400,35 +405,75 @@ def _map(
         and (below is None or not np.logical_or.reduce(below))
     ):
         return theta, length, np.zeros(f.shape, np.uint32), _TAUT
-    if all_taut:
-        slack = None
-        invalid = np.isnan(theta)
-    else:
-        slack = (f >= rows[_NEG_N]) & ~taut
-        if np.logical_and.reduce(slack):  # θ0 and L0 everywhere (what the masks below would give)
-            theta = np.where(slack, rows[_THETA0], theta)
-            length = np.where(slack, rows[_L0_M], length)
-            return theta, length, np.full(f.shape, SLACK, np.uint32), _SLACK_ALL
-        invalid = ~(taut | slack) | (taut & np.isnan(theta))
-    out = theta > MAX_ANGLE_RAD
-    if below is not None:
-        out |= below
-    if above is not None:
-        out |= above
-    out &= taut
-    flags = out * np.uint32(FORCE_OUT_OF_RANGE) | invalid * np.uint32(INVALID_INPUT)
-    if slack is not None:
-        flags |= slack * np.uint32(SLACK)
-        theta = np.where(slack, rows[_THETA0], np.where(invalid, np.nan, theta))
-        length = np.where(slack, rows[_L0_M], np.where(invalid, np.nan, length))
-    elif np.logical_or.reduce(invalid):
-        theta = np.where(invalid, np.nan, theta)
-        length = np.where(invalid, np.nan, length)
+    # a mix, or flags to set: each row's masks in one compiled pass (theta, length overwritten in place)
+    none = _NO_ROWS
+    flags = _classify(
+        _writable(f),
+        theta,
+        length,
+        _writable(rows[_SLACK_N]),
+        _writable(rows[_NEG_N]),
+        _writable(rows[_FMIN_N]) if check_min else none,
+        _writable(rows[_FMAX_N]) if above is not None else none,
+        _writable(rows[_THETA0]),
+        _writable(rows[_L0_M]),
+        all_taut,
+    )
     return theta, length, flags, None
 
 
+_NO_ROWS = np.empty(0)  # a bound not checked
+
+
+def _writable(a: np.ndarray) -> np.ndarray:
+    """``a``, or a copy when it is read-only: one compiled signature per loop (ADR 0096)."""
+    return a if a.flags.writeable else a.copy()
+
+
+@numba.njit(cache=True)
+def _classify(f, theta, length, slack_n, neg_n, fmin_n, fmax_n, theta0, l0, all_taut):  # pragma: no cover - compiled
+    """The flags of :func:`sample_map` per row (eq. 1-2's domain, ADR 0010 and 0012), with θ0, L0 where
+    slack and NaN where invalid (in place).
+
+    A row is taut above its slack threshold; slack from ``−tolerance`` (``neg_n``) up to it; invalid
+    when neither (NaN, −inf, below ``−tolerance``) or taut with no angle (θ NaN); ``FORCE_OUT_OF_RANGE``
+    when taut and θ > 150°, above ``fmax_n`` or below ``fmin_n`` (each bound checked when given: an
+    empty array skips it). ``all_taut``: every row is known taut. The constants are per row or one
+    (1,) value for every row.
+    """
+    n = f.shape[0]
+    c = 1 if slack_n.shape[0] == n else 0
+    check_min = fmin_n.shape[0] > 0
+    check_max = fmax_n.shape[0] > 0
+    flags = np.zeros(n, np.uint32)
+    for i in range(n):
+        j = i * c
+        fi = f[i]
+        th = theta[i]
+        if all_taut:
+            taut = True
+            slack = False
+            invalid = th != th
+        else:
+            taut = fi > slack_n[j]
+            slack = not taut and fi >= neg_n[j]
+            invalid = (not taut and not slack) or (taut and th != th)
+        if taut and (th > _MAX_ANGLE_C or (check_max and fi > fmax_n[j]) or (check_min and fi < fmin_n[j])):
+            flags[i] |= _OUT_OF_RANGE_C
+        if invalid:
+            flags[i] |= _INVALID_C
+        if slack:
+            flags[i] |= _SLACK_C
+            theta[i] = theta0[j]
+            length[i] = l0[j]
+        elif invalid:
+            theta[i] = np.nan
+            length[i] = np.nan
+    return flags
+
+
 def assemble(
-    rows: np.ndarray,
+    rows: Rows,
     theta: np.ndarray,
     omega: np.ndarray,
     alpha: np.ndarray,
@@ -479,6 +524,71 @@ def _offsets(n_window: int) -> np.ndarray:
     return got
 
 
+class _Plan(NamedTuple):
+    """What a round's beds and batch lengths fix, whatever their samples and states (see :func:`_plan`)."""
+
+    rows: tuple[np.ndarray, ...]  # the per-row constants' rows (writable for _classify; never written)
+    degree: int  # highest band degree of the round
+    check_min: bool  # whether a taut force can fall below its calibrated range
+    bed_start: np.ndarray  # (n_beds + 1,) intp: the beds' first rows, then n
+    cuts: tuple[int, ...]  # the same as Python ints (to slice the results)
+    n_window: np.ndarray  # (n_beds,) int64
+    gap_ns: np.ndarray  # (n_beds,) int64
+    windows: tuple[tuple[EjaemConstants, np.ndarray | None], ...]  # per window shape: a bed giving it, its beds
+
+
+_PLANS: dict[tuple[tuple[EjaemConstants, ...], tuple[int, ...]], _Plan] = {}
+_PLANS_MAX = 256  # the live estimator's rounds repeat a few compositions; a bound for the others
+_PLAN_ROWS_MAX = 4096  # larger rounds (a whole recording) are neither cached nor given a gathered column
+
+
+def _plan(cs: tuple[EjaemConstants, ...], lengths: tuple[int, ...]) -> _Plan:
+    """The round's :class:`_Plan`, cached by the constants objects taking part (by identity) and their
+    batch lengths: consecutive live rounds are the same beds with the same batch sizes.
+
+    Every row gets its constants as full rows, one bed's too: numpy's loops over two arrays of one
+    shape cost a fraction of those broadcasting a (1,) column over a short batch."""
+    key = (cs, lengths)
+    got = _PLANS.get(key)
+    if got is not None:
+        return got
+    n_beds = len(cs)
+    cuts = (0, *itertools.accumulate(lengths))
+    bed_start = np.array(cuts, np.intp)
+    small = cuts[-1] <= _PLAN_ROWS_MAX
+    c0 = cs[0]
+    if all(c is c0 for c in cs):
+        rows = np.repeat(c0.column, cuts[-1], axis=1) if small else c0.column
+        degree = len(c0.vector) - _COEF - 1
+        check_min = c0.band.force_min_n > c0.slack_force_n
+    else:
+        table, degree = _table(cs)
+        check_min = any(c.band.force_min_n > c.slack_force_n for c in cs)
+        rows = np.ascontiguousarray(table[:, np.repeat(np.arange(n_beds), lengths)])  # C-ordered rows
+    shape_of_bed = [(c.n_window, c.scale_s, c.min_quadratic) for c in cs]
+    shapes = dict.fromkeys(shape_of_bed)
+    if len(shapes) == 1:
+        windows: tuple[tuple[EjaemConstants, np.ndarray | None], ...] = ((c0, None),)
+    else:
+        beds_with = {s: [i for i, b in enumerate(shape_of_bed) if b == s] for s in shapes}
+        windows = tuple((cs[b[0]], np.array(b, np.intp)) for b in beds_with.values())
+    got = _Plan(
+        tuple(rows),
+        degree,
+        check_min,
+        bed_start,
+        cuts,
+        np.array([c.n_window for c in cs], np.int64),
+        np.array([c.gap_ns for c in cs], np.int64),
+        windows,
+    )
+    if small:
+        if len(_PLANS) >= _PLANS_MAX:
+            _PLANS.clear()
+        _PLANS[key] = got
+    return got
+
+
 def step(
     constants: Sequence[EjaemConstants], states: Sequence[EjaemState], batches: Sequence[Batch]
 ) -> tuple[list[EjaemResult], list[EjaemState]]:
@@ -504,136 +614,140 @@ def step(
     """
     nb = len(batches)
     new_states = list(states)
-    live = [k for k in range(nb) if len(batches[k][2])]
-    results: list[EjaemResult] = [None] * nb  # type: ignore[list-item]
-    if len(live) < nb:  # empty batches: empty results, nothing changes
-        for k in set(range(nb)) - set(live):
-            results[k] = EjaemResult.concatenate([])
+    lengths = tuple(len(b[2]) for b in batches)
+    live: Sequence[int]
+    if 0 in lengths:  # empty batches: empty results, nothing changes
+        live = [k for k in range(nb) if lengths[k]]
+        results: list[EjaemResult] = [EjaemResult.concatenate([]) if not m else None for m in lengths]  # type: ignore[misc]
         if not live:
             return results, new_states
-    cs = tuple(constants[k] for k in live)
-    bs = [batches[k] for k in live]
-    st = [states[k] for k in live]
+        cs = tuple(constants[k] for k in live)
+        bs = [batches[k] for k in live]
+        st = [states[k] for k in live]
+        lengths = tuple(lengths[k] for k in live)
+    else:
+        live = range(nb)
+        results = [None] * nb  # type: ignore[list-item]
+        cs, bs, st = tuple(constants), batches, states
+    plan = _plan(cs, lengths)
+    rows, bed_start = plan.rows, plan.bed_start
     n_beds = len(bs)
     if n_beds == 1:
-        seq, t, f = bs[0][0], bs[0][1], bs[0][2]
+        seq, t, f, gap_before = bs[0]
+        if gap_before is None:
+            gap_before = np.zeros(len(f), bool)
     else:
-        seq = np.concatenate([b[0] for b in bs])
-        t = np.concatenate([b[1] for b in bs])
-        f = np.concatenate([b[2] for b in bs])
+        seq, t, f, gb = zip(*bs, strict=True)
+        seq = np.concatenate(seq)
+        t = np.concatenate(t)
+        f = np.concatenate(f)
+        if all(g is None for g in gb):
+            gap_before = np.zeros(len(f), bool)
+        else:
+            gap_before = np.concatenate(
+                [np.zeros(m, bool) if g is None else g for m, g in zip(lengths, gb, strict=True)]
+            )
     n = len(f)
-    bed_start = np.array([0, *itertools.accumulate(len(b[2]) for b in bs)], np.intp)
-
-    # per-row constants: one column broadcast when every bed shares one object, else gathered
-    c0 = cs[0]
-    one = all(c is c0 for c in cs)
-    if one:
-        rows = c0.column
-        degree = len(c0.vector) - _COEF - 1
-        check_min = c0.band.force_min_n > c0.slack_force_n
-    else:
-        table, degree = _table(cs)
-        check_min = True  # (whether some bed's range starts above its slack threshold: cheaper to look)
-        rows = table[:, np.repeat(np.arange(n_beds), np.diff(bed_start))]
 
     # eq. 1 and 2, every row at once
-    theta, length, flags, kind = _map(rows, f, degree, check_min=check_min)
+    theta, length, flags, kind = _map(rows, f, plan.degree, check_min=plan.check_min)
 
-    # 3. bookkeeping, bed by bed and sample by sample (compiled): which samples enter which window
-    if any(b[3] is not None for b in bs):
-        gap_before = np.concatenate([b[3] if b[3] is not None else np.zeros(len(b[2]), bool) for b in bs])
+    # 3. bookkeeping, bed by bed and sample by sample (compiled): which samples enter which window.
+    # The states' scalars and histories: as the last round left them in its buffers when these are the
+    # states it returned, in its order (the live estimator's rounds); else gathered from the states.
+    global _LAST_ROUND
+    last = _LAST_ROUND
+    if last is not None and len(last[0]) == n_beds and all(map(operator.is_, st, last[0])):
+        _, scalars, last_seq, hist_t, hist_th, n_hist = last
+        scalars, last_seq = scalars.copy(), last_seq.copy()
     else:
-        gap_before = np.zeros(n, bool)
-    hist_start = np.array([0, *itertools.accumulate(len(s.hist_t_ns) for s in st)], np.intp)
-    if n_beds == 1:
-        hist_t, hist_th = st[0].hist_t_ns, st[0].hist_theta_rad
-    else:
-        hist_t = np.concatenate([s.hist_t_ns for s in st])
-        hist_th = np.concatenate([s.hist_theta_rad for s in st])
-    scalars = np.array(
-        [
+        if n_beds == 1:
+            hist_t, hist_th = st[0].hist_t_ns, st[0].hist_theta_rad
+        else:
+            hist_t = np.concatenate([s.hist_t_ns for s in st])
+            hist_th = np.concatenate([s.hist_theta_rad for s in st])
+        n_hist = len(hist_t)
+        n_of = [len(s.hist_t_ns) for s in st]
+        scalars = np.array(
             [
-                s.seg_count,
-                _T_NONE if s.last_t_ns is None else s.last_t_ns,
-                s.last_seq is not None,
-                s.pending_restart,
-                s.pending_gap,
-                s.last_slack,
-                s.time_fault_run,
-            ]
-            for s in st
-        ],
-        np.int64,
-    )
-    last_seq = np.array([0 if s.last_seq is None else s.last_seq for s in st], np.uint64)
-    n_window = np.array([c.n_window for c in cs], np.int64)
-    gap_ns = np.array([c.gap_ns for c in cs], np.int64)
-    cap = n + int(hist_start[-1])
+                (
+                    s.seg_count,
+                    _T_NONE if s.last_t_ns is None else s.last_t_ns,
+                    s.last_seq is not None,
+                    s.pending_restart,
+                    s.pending_gap,
+                    s.last_slack,
+                    s.time_fault_run,
+                    at,
+                    h,
+                )
+                for s, at, h in zip(st, itertools.accumulate(n_of, initial=0), n_of, strict=False)
+            ],
+            np.int64,
+        )
+        last_seq = np.array([0 if s.last_seq is None else s.last_seq for s in st], np.uint64)
+    cap = n + n_hist
     z_t = np.empty(cap, np.int64)
     z_th = np.empty(cap)
-    out_row = np.empty(n, np.intp)
-    out_pos = np.empty(n, np.intp)
-    out_lo = np.empty(n, np.intp)
-    new_hist = np.empty((n_beds, 2), np.intp)
+    out = np.empty((3, n), np.intp)  # per accepted sample: its row, its position in z, its window's lower bound
     n_out = _bookkeeping(
         np.asarray(seq, np.uint64),
         np.asarray(t, np.int64),
         theta,
-        (flags & np.uint32(SLACK)) != 0,
         gap_before,
         flags,
         bed_start,
-        n_window,
-        gap_ns,
-        hist_start,
+        plan.n_window,
+        plan.gap_ns,
         hist_t if hist_t.flags.writeable else hist_t.copy(),  # one compiled signature: writable arrays
         hist_th if hist_th.flags.writeable else hist_th.copy(),
         scalars,
         last_seq,
         z_t,
         z_th,
-        out_row,
-        out_pos,
-        out_lo,
-        new_hist,
+        out,
     )
 
-    # 4. eq. 4: one local quadratic per window length in the round
-    omega = np.full(n, np.nan)
-    alpha = np.full(n, np.nan)
-    if n_out:
-        acc, pos, lo = out_row[:n_out], out_pos[:n_out], out_lo[:n_out]
-        if one or len({(c.n_window, c.scale_s, c.min_quadratic) for c in cs}) == 1:
-            groups = [(c0, slice(None))]
-        else:
-            key_of_bed = [(c.n_window, c.scale_s, c.min_quadratic) for c in cs]
-            bed_of_out = np.searchsorted(bed_start, acc, side="right") - 1
-            groups = []
-            for key in dict.fromkeys(key_of_bed):
-                beds_with = [i for i, kk in enumerate(key_of_bed) if kk == key]
-                groups.append((cs[beds_with[0]], np.flatnonzero(np.isin(bed_of_out, beds_with))))
-        for c, sel in groups:
-            om, al, _ = local_quadratic(
-                z_t, z_th, pos[sel], lo[sel], pos[sel], _offsets(c.n_window), c.scale_s, min_quadratic=c.min_quadratic
-            )
-            omega[acc[sel]] = om
-            alpha[acc[sel]] = al
+    # 4. eq. 4: one local quadratic per window shape in the round
+    if n_out == n and len(plan.windows) == 1:  # every row accepted, in order: the fit gives ω and α as they are
+        c = plan.windows[0][0]
+        pos, lo = out[1], out[2]
+        omega, alpha, _ = local_quadratic(
+            z_t, z_th, pos, lo, pos, _offsets(c.n_window), c.scale_s, min_quadratic=c.min_quadratic
+        )
+    else:
+        omega = np.full(n, np.nan)
+        alpha = np.full(n, np.nan)
+        if n_out:
+            acc, pos, lo = out[0, :n_out], out[1, :n_out], out[2, :n_out]
+            bed_of_out = None if len(plan.windows) == 1 else np.searchsorted(bed_start, acc, side="right") - 1
+            for c, beds in plan.windows:
+                sel = slice(None) if beds is None else np.flatnonzero(np.isin(bed_of_out, beds))
+                om, al, _ = local_quadratic(
+                    z_t, z_th, pos[sel], lo[sel], pos[sel], _offsets(c.n_window), c.scale_s,
+                    min_quadratic=c.min_quadratic,
+                )  # fmt: skip
+                omega[acc[sel]] = om
+                alpha[acc[sel]] = al
 
-    # each bed's new state
-    for i, k in enumerate(live):
-        a, b = new_hist[i]
-        seg, last_t, has_seq, pending, pending_gap, last_slack, fault_run = scalars[i].tolist()
+    # each bed's new state: its history a view of the round's own buffers (no caller's array, no other state's)
+    n_hist = 0
+    for k, sc, ls in zip(live, scalars.tolist(), last_seq.tolist(), strict=True):
+        seg, last_t, has_seq, pending, pending_gap, last_slack, fault_run, a, h = sc
+        n_hist += h
         new_states[k] = EjaemState(
-            z_t[a:b].copy(),
-            z_th[a:b].copy(),
+            z_t[a : a + h],
+            z_th[a : a + h],
             seg,
             None if last_t == _T_NONE else last_t,
-            int(last_seq[i]) if has_seq else None,
-            bool(pending),
-            bool(pending_gap),
-            bool(last_slack),
+            ls if has_seq else None,
+            pending != 0,
+            pending_gap != 0,
+            last_slack != 0,
             fault_run,
         )
+
+    _LAST_ROUND = (tuple(new_states[k] for k in live), scalars, last_seq, z_t, z_th, n_hist)
 
     res = assemble(rows, theta, omega, alpha, length, f, flags, any_invalid=kind is None)
     if n_beds == 1:
@@ -643,26 +757,32 @@ def step(
             res.theta_rad, res.omega_rad_s, res.alpha_rad_s2, res.band_length_m,
             res.band_rate_m_s, res.rope_force_n, res.rope_power_w, res.flags,
         )  # fmt: skip
+        cuts = plan.cuts
         for i, k in enumerate(live):
-            a, b = bed_start[i], bed_start[i + 1]
+            a, b = cuts[i], cuts[i + 1]
             results[k] = EjaemResult(th[a:b], om[a:b], al[a:b], ln[a:b], rt[a:b], fo[a:b], pw[a:b], fl[a:b])
     return results, new_states
 
 
-# columns of the state scalars handed to _bookkeeping (EjaemState's fields but the history)
-_SEG, _LAST_T, _HAS_SEQ, _PENDING, _PENDING_GAP, _LAST_SLACK, _FAULT_RUN = range(7)
+# columns of the state scalars handed to _bookkeeping: EjaemState's fields but the history, then where the
+# history starts in hist_* and its length (on return: in z)
+_SEG, _LAST_T, _HAS_SEQ, _PENDING, _PENDING_GAP, _LAST_SLACK, _FAULT_RUN, _HIST_AT, _HIST_LEN = range(9)
+
+_LAST_ROUND: tuple | None = None
+"""The last round's new states, scalars, last_seq, z_t, z_th and total history (read by the next round)."""
 
 
 @numba.njit(cache=True)
 def _bookkeeping(
-    seq, t, theta, slack, gap_before, flags, bed_start, n_window, gap_ns, hist_start, hist_t, hist_th,
-    scalars, last_seq, z_t, z_th, out_row, out_pos, out_lo, new_hist,
+    seq, t, theta, gap_before, flags, bed_start, n_window, gap_ns, hist_t, hist_th, scalars, last_seq, z_t, z_th,
+    out,
 ):  # pragma: no cover - compiled
     """Step 3 of the module docstring for every bed of a round, in sample order; returns the count of
     accepted samples.
 
     Per bed (rows ``bed_start[k]:bed_start[k+1]``, state in ``scalars[k]``, ``last_seq[k]`` and its
-    history ``hist_*[hist_start[k]:hist_start[k+1]]``), each sample in turn:
+    history, ``scalars[k, _HIST_LEN]`` elements of ``hist_*`` from ``scalars[k, _HIST_AT]``), each sample
+    in turn (slack: its ``SLACK`` flag):
 
     - a ``gap_before`` flag starts a new piece from the reset state (``GAP_BEFORE``);
     - time: usable when after every earlier time since the piece's start (``TIME_INVALID`` otherwise);
@@ -675,8 +795,9 @@ def _bookkeeping(
       ``WARMUP``.
 
     The accepted samples are written to ``z_t``/``z_th`` after the bed's history (one block per piece),
-    with their row, position and their window's lower bound (the segment's start in the block);
-    ``scalars``, ``last_seq`` and ``new_hist`` (the new history's range in ``z``) are updated in place.
+    with their row, position and their window's lower bound (the segment's start in the block) in the
+    columns of ``out`` (rows 0, 1, 2);
+    ``scalars`` (the new history's start in ``z`` and length too) and ``last_seq`` are updated in place.
     """
     one = np.uint64(1)
     zlen = 0
@@ -693,7 +814,7 @@ def _bookkeeping(
         fault = scalars[k, _FAULT_RUN]
         # the state's history opens the bed's first block
         zb = zlen
-        for q in range(hist_start[k], hist_start[k + 1]):
+        for q in range(scalars[k, _HIST_AT], scalars[k, _HIST_AT] + scalars[k, _HIST_LEN]):
             z_t[zlen] = hist_t[q]
             z_th[zlen] = hist_th[q]
             zlen += 1
@@ -737,13 +858,14 @@ def _bookkeeping(
                 flags[r] |= _GAP_BEFORE_C
                 ev_since = True
             if time_ok and theta[r] == theta[r]:
+                slack = (flags[r] & _SLACK_C) != 0
                 restart = ev_since
                 gap_restart = ev_since
                 if first_acc and pending:
                     restart = True
                     if pending_gap:
                         gap_restart = True
-                if slack[r] != last_slack:
+                if slack != last_slack:
                     restart = True
                 if gap_restart:
                     flags[r] |= _GAP_BEFORE_C
@@ -758,11 +880,11 @@ def _bookkeeping(
                     seg += 1
                 if seg < w:
                     flags[r] |= _WARMUP_C
-                out_row[k_out] = r
-                out_pos[k_out] = pos
-                out_lo[k_out] = seg_lo
+                out[0, k_out] = r
+                out[1, k_out] = pos
+                out[2, k_out] = seg_lo
                 k_out += 1
-                last_slack = slack[r]
+                last_slack = slack
                 first_acc = False
                 ev_since = False
             r += 1
@@ -774,8 +896,9 @@ def _bookkeeping(
         else:
             pending = ev_since
             pending_gap = ev_since
-        new_hist[k, 0] = max(seg_lo, zlen - (w - 1))
-        new_hist[k, 1] = zlen
+        kept = max(seg_lo, zlen - (w - 1))
+        scalars[k, _HIST_AT] = kept
+        scalars[k, _HIST_LEN] = zlen - kept
         scalars[k, _SEG] = seg
         scalars[k, _LAST_T] = last_t
         scalars[k, _HAS_SEQ] = has_seq
@@ -788,6 +911,10 @@ def _bookkeeping(
 
 
 _T_NONE_C = _T_NONE
+_SLACK_C = np.uint32(SLACK)
+_OUT_OF_RANGE_C = np.uint32(FORCE_OUT_OF_RANGE)
+_INVALID_C = np.uint32(INVALID_INPUT)
+_MAX_ANGLE_C = MAX_ANGLE_RAD
 _GAP_BEFORE_C = np.uint32(GAP_BEFORE)
 _TIME_INVALID_C = np.uint32(TIME_INVALID)
 _WARMUP_C = np.uint32(WARMUP)
