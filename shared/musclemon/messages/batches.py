@@ -2,16 +2,16 @@
 
 Every batch is built and read through the protobuf API (no wire bytes by hand). A MuscleBatch holds
 one packed field per quantity, muscle-major: element ``m * n + i`` is muscle ``muscle_names[m]`` at
-sample ``i`` (docs/adr/0089-messages-v2-one-field-per-quantity.md). The estimator builds with
-:func:`muscle_batch`, and every reader (viewer, report, compare, tests) gets (n, muscles) arrays back
-from :func:`muscle_arrays`, so the layout is written down once.
+sample ``i`` (docs/adr/0089-messages-v2-one-field-per-quantity.md). The estimator builds a chain call's
+batches with :func:`muscle_batches_of_block` (others one batch with :func:`muscle_batch`), and every
+reader (viewer, report, compare, tests) gets (n, muscles) arrays back from :func:`muscle_arrays`, so the
+layout is written down once.
 """
 
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from functools import cached_property
 
 import numpy as np
 
@@ -34,8 +34,8 @@ class BatchShapeError(MusclemonError):
     """Arrays handed to a batch builder do not have the batch's shape (names the field and the shapes)."""
 
 
-def _samples(n: int, name: str, values: object) -> list:
-    a = np.asarray(values)
+def _samples(n: int, name: str, values: object, dtype: type | None = None) -> list:
+    a = np.asarray(values, dtype)
     if a.shape != (n,):
         raise BatchShapeError(f"{name} has shape {a.shape}, the batch has {n} samples")
     return a.tolist()
@@ -51,24 +51,28 @@ class Samples:
     t_device_ns: np.ndarray
     t_host_ns: np.ndarray
 
+    def __post_init__(self) -> None:
+        # converted once, here: a raw batch's KinematicsBatch and MuscleBatch carry the same samples
+        seq = np.asarray(self.seq, np.uint64)
+        if seq.ndim != 1:
+            raise BatchShapeError(f"seq has shape {seq.shape}, expected (n,)")
+        n = seq.shape[0]
+        object.__setattr__(self, "_n", n)
+        fields = {
+            "device_session": int(self.device_session),
+            "seq": seq.tolist(),
+            "t_device_ns": _samples(n, "t_device_ns", self.t_device_ns, np.int64),
+            "t_host_ns": _samples(n, "t_host_ns", self.t_host_ns, np.int64),
+        }
+        object.__setattr__(self, "_fields", fields)
+
     @property
     def n(self) -> int:
-        return int(np.shape(self.seq)[0])
-
-    @cached_property
-    def _fields(self) -> dict[str, object]:
-        # converted once: a raw batch's KinematicsBatch and MuscleBatch carry the same samples
-        n = self.n
-        return {
-            "device_session": int(self.device_session),
-            "seq": np.asarray(self.seq, np.uint64).tolist(),
-            "t_device_ns": _samples(n, "t_device_ns", np.asarray(self.t_device_ns, np.int64)),
-            "t_host_ns": _samples(n, "t_host_ns", np.asarray(self.t_host_ns, np.int64)),
-        }
+        return self._n  # type: ignore[attr-defined]
 
     def fields(self) -> dict[str, object]:
         """The batch fields 2-5 (the same in KinematicsBatch and MuscleBatch), shapes checked."""
-        return self._fields
+        return self._fields  # type: ignore[attr-defined]
 
 
 def kinematics_batch(
@@ -99,18 +103,54 @@ def kinematics_batch(
 def kinematics_batch_of_block(
     *, header: pb.Header, samples: Samples, values: np.ndarray, flags: np.ndarray
 ) -> pb.KinematicsBatch:
-    """A KinematicsBatch from one (quantities, n) block, rows in :data:`KINEMATICS_QUANTITIES` order: one
-    conversion for all its fields (the per-element conversion is the API's cost, so no Python per field)."""
-    n = samples.n
+    """A KinematicsBatch from one (quantities, n) block, rows in :data:`KINEMATICS_QUANTITIES` order (one
+    raw batch's :func:`kinematics_batches_of_block`)."""
+    return kinematics_batches_of_block(headers=[header], samples=[samples], values=values, flags=flags)[0]
+
+
+def kinematics_batches_of_block(
+    *, headers: Sequence[pb.Header], samples: Sequence[Samples], values: np.ndarray, flags: np.ndarray
+) -> list[pb.KinematicsBatch]:
+    """One KinematicsBatch per raw batch of a chain call, from the call's (quantities, N) block.
+
+    Parameters
+    ----------
+    headers : sequence of pb.Header
+        One per batch, from ``codec.make_header(pb.KinematicsBatch, ...)``.
+    samples : sequence of Samples
+        The raw samples of each batch; their rows follow one another in the block (N = the sum of their n).
+    values : (quantities, N) ndarray
+        Rows in :data:`KINEMATICS_QUANTITIES` order.
+    flags : (N,) uint32 ndarray
+        ``EstimateFlag`` bits.
+
+    Notes
+    -----
+    The shapes are checked and the arrays converted once for the call (the per-element conversion is
+    the API's cost, so no Python per field); each batch takes list slices of them.
+    """
+    counts = [s.n for s in samples]
+    n = sum(counts)
     nq = len(KINEMATICS_QUANTITIES)
     if values.shape != (nq, n):
         raise BatchShapeError(f"kinematics block has shape {values.shape}, expected ({nq}, {n})")
-    return pb.KinematicsBatch(
-        header=header,
-        flags=_samples(n, "flags", np.asarray(flags, np.uint32)),
-        **samples.fields(),
-        **dict(zip(KINEMATICS_QUANTITIES, values.tolist(), strict=True)),
-    )
+    rows = values.tolist()
+    flag_list = _samples(n, "flags", flags, np.uint32)
+    out: list[pb.KinematicsBatch] = []
+    lo = 0
+    for header, s, c in zip(headers, samples, counts, strict=True):
+        hi = lo + c
+        part = rows if c == n else [r[lo:hi] for r in rows]
+        out.append(
+            pb.KinematicsBatch(
+                header=header,
+                flags=flag_list[lo:hi],
+                **s.fields(),
+                **dict(zip(KINEMATICS_QUANTITIES, part, strict=True)),
+            )
+        )
+        lo = hi
+    return out
 
 
 def muscle_batch(
@@ -177,28 +217,83 @@ def muscle_batch_of_block(
     flags: np.ndarray,
 ) -> pb.MuscleBatch:
     """A MuscleBatch from one (quantities, n, muscles) block, quantities in :data:`MUSCLE_QUANTITIES` order
-    (a view is fine: the estimator slices a whole call's block by the rows of each raw batch).
+    (one raw batch's :func:`muscle_batches_of_block`)."""
+    return muscle_batches_of_block(
+        headers=[header],
+        samples=[samples],
+        muscle_names=muscle_names,
+        values=values,
+        solver_status=solver_status,
+        moment_residual_nm=moment_residual_nm,
+        flags=flags,
+    )[0]
+
+
+def muscle_batches_of_block(
+    *,
+    headers: Sequence[pb.Header],
+    samples: Sequence[Samples],
+    muscle_names: Sequence[str],
+    values: np.ndarray,
+    solver_status: np.ndarray,
+    moment_residual_nm: np.ndarray,
+    flags: np.ndarray,
+) -> list[pb.MuscleBatch]:
+    """One MuscleBatch per raw batch of a chain call, from the call's (quantities, N, muscles) block.
+
+    Parameters
+    ----------
+    headers : sequence of pb.Header
+        One per batch, from ``codec.make_header(pb.MuscleBatch, ...)``.
+    samples : sequence of Samples
+        The raw samples of each batch; their rows follow one another in the block (N = the sum of their n).
+    muscle_names : sequence of str
+        The muscles, in the order of the block's last axis (TRClg … BICs).
+    values : (quantities, N, muscles) ndarray
+        Quantities in :data:`MUSCLE_QUANTITIES` order.
+    solver_status : (N,) int ndarray
+        ``SolverStatus`` per sample.
+    moment_residual_nm : (N,) ndarray
+        Moment balance residual per sample (N·m).
+    flags : (N,) uint32 ndarray
+        ``EstimateFlag`` bits.
 
     Notes
     -----
     The one place of the layout: each quantity is stored transposed and flattened (muscle-major), so
-    that a muscle's series is one contiguous slice, ``values[q].T.ravel()``; one transposing copy and one
-    conversion for all the fields.
+    that a muscle's series is one contiguous slice, ``values[q, rows].T.ravel()``; per batch one
+    transposing copy and one conversion for all the fields. The shapes are checked and the (N,) arrays
+    converted once for the call.
     """
-    n = samples.n
-    m = len(muscle_names)
+    counts = [s.n for s in samples]
+    n = sum(counts)
+    names = list(muscle_names)
+    m = len(names)
     nq = len(MUSCLE_QUANTITIES)
     if values.shape != (nq, n, m):
         raise BatchShapeError(f"muscle block has shape {values.shape}, expected ({nq}, {n}, {m})")
-    return pb.MuscleBatch(
-        header=header,
-        muscle_names=list(muscle_names),
-        solver_status=_samples(n, "solver_status", np.asarray(solver_status).astype(np.uint32, copy=False)),
-        moment_residual_nm=_samples(n, "moment_residual_nm", np.asarray(moment_residual_nm, float)),
-        flags=_samples(n, "flags", np.asarray(flags, np.uint32)),
-        **samples.fields(),
-        **dict(zip(MUSCLE_QUANTITIES, values.transpose(0, 2, 1).reshape(nq, m * n).tolist(), strict=True)),
-    )
+    status = _samples(n, "solver_status", np.asarray(solver_status).astype(np.uint32, copy=False))
+    residual = _samples(n, "moment_residual_nm", moment_residual_nm, np.float64)
+    flag_list = _samples(n, "flags", flags, np.uint32)
+    by_muscle = values.transpose(0, 2, 1)  # (quantities, muscles, N)
+    out: list[pb.MuscleBatch] = []
+    lo = 0
+    for header, s, c in zip(headers, samples, counts, strict=True):
+        hi = lo + c
+        fields = (by_muscle if c == n else by_muscle[:, :, lo:hi]).reshape(nq, m * c).tolist()
+        out.append(
+            pb.MuscleBatch(
+                header=header,
+                muscle_names=names,
+                solver_status=status[lo:hi],
+                moment_residual_nm=residual[lo:hi],
+                flags=flag_list[lo:hi],
+                **s.fields(),
+                **dict(zip(MUSCLE_QUANTITIES, fields, strict=True)),
+            )
+        )
+        lo = hi
+    return out
 
 
 def muscle_arrays(msg: pb.MuscleBatch, quantities: Sequence[str] = MUSCLE_QUANTITIES) -> dict[str, np.ndarray]:

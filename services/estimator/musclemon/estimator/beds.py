@@ -95,6 +95,7 @@ class _Kept:
     t_host_ns: np.ndarray
     force_n: np.ndarray
     gap_before: np.ndarray
+    gaps: int  # samples of gap_before set
     uncalibrated: bool
 
 
@@ -501,7 +502,8 @@ class BedState:
         if not every and n_dup == n:
             return None
         gap = seg.gap_before if every else seg.gap_before[keep]
-        self._count("gaps", int(np.count_nonzero(gap)))
+        gaps = int(np.count_nonzero(gap))
+        self._count("gaps", gaps)
         kept_flags = raw_flags if every else raw_flags[keep]
         return _Kept(
             seq=seq if every else seq[keep],
@@ -509,6 +511,7 @@ class BedState:
             t_host_ns=t_host if every else t_host[keep],
             force_n=force if every else force[keep],
             gap_before=gap,
+            gaps=gaps,
             uncalibrated=bool(np.logical_and.reduce((kept_flags & pb.RAW_FLAG_UNCALIBRATED) != 0)),
         )
 
@@ -543,38 +546,39 @@ class BedState:
     def _messages(self, group: list[tuple[pb.RawBatch, _Kept]], result: Any) -> list[Output]:
         """One KinematicsBatch and one MuscleBatch per raw batch of the call, then its summaries."""
         kin, mus = result.kinematics, result.muscles
-        gap = group[0][1].gap_before if len(group) == 1 else np.concatenate([k.gap_before for _, k in group])
-        gap_bits = np.where(gap, GAP_FLAG, 0).astype(np.uint32)
-        kin_flags = np.asarray(kin.flags, dtype=np.uint32) | gap_bits
-        mus_flags = np.asarray(mus.flags, dtype=np.uint32) | gap_bits
+        kin_flags = np.asarray(kin.flags, dtype=np.uint32)
+        mus_flags = np.asarray(mus.flags, dtype=np.uint32)
+        if any(k.gaps for _, k in group):  # most calls have none
+            gap = group[0][1].gap_before if len(group) == 1 else np.concatenate([k.gap_before for _, k in group])
+            gap_bits = np.where(gap, GAP_FLAG, 0).astype(np.uint32)
+            kin_flags = kin_flags | gap_bits
+            mus_flags = mus_flags | gap_bits
         names = self._names(result)
-        k_seq = self._out_seq[Stream.KINEMATICS]
-        m_seq = self._out_seq[Stream.MUSCLES]
         out: list[Output] = []
         if self._rows_sink is not None:
             self._rows_sink(self._rows(group, result, kin_flags, mus_flags, names))
-            group_messages: list[tuple[pb.RawBatch, _Kept]] = []
         else:
-            group_messages = group
-            k_block = outputs.kinematics_block(kin)  # once per call: each raw batch's messages slice it
-            m_block = outputs.muscle_block(mus, names)
-        lo = 0
-        for i, (msg, kept) in enumerate(group_messages):
-            n = int(kept.seq.shape[0])
-            rows = slice(lo, lo + n)
-            lo += n
-            samples = batches.Samples(int(msg.device_session), kept.seq, kept.t_device_ns, kept.t_host_ns)
-            mode = int(msg.header.mode)
-            common = {"ward": self.ward, "bed": self.bed, "mode": mode, "samples": samples, "rows": rows}
-            t_pub = int(msg.header.publish_time_ns)
-            k = outputs.kinematics_batch(
-                batch_seq=k_seq + i, kinematics=kin, flags=kin_flags[rows], block=k_block, **common
+            # the whole call at once: its blocks, shape checks and conversions are shared by its batches
+            raw = [msg for msg, _ in group]
+            where = {
+                "ward": self.ward,
+                "bed": self.bed,
+                "modes": [int(msg.header.mode) for msg in raw],
+                "samples": [
+                    batches.Samples(int(msg.device_session), kept.seq, kept.t_device_ns, kept.t_host_ns)
+                    for msg, kept in group
+                ],
+            }
+            k_msgs = outputs.kinematics_batches(
+                first_batch_seq=self._out_seq[Stream.KINEMATICS], kinematics=kin, flags=kin_flags, **where
             )
-            m = outputs.muscle_batch(
-                batch_seq=m_seq + i, muscles=mus, flags=mus_flags[rows], names=names, block=m_block, **common
+            m_msgs = outputs.muscle_batches(
+                first_batch_seq=self._out_seq[Stream.MUSCLES], muscles=mus, flags=mus_flags, names=names, **where
             )
-            out.append(Output(Stream.KINEMATICS, k, t_pub))
-            out.append(Output(Stream.MUSCLES, m, t_pub))
+            for msg, k, m in zip(raw, k_msgs, m_msgs, strict=True):
+                t_pub = int(msg.header.publish_time_ns)
+                out.append(Output(Stream.KINEMATICS, k, t_pub))
+                out.append(Output(Stream.MUSCLES, m, t_pub))
         last = group[-1][0]
         self._last_mode = int(last.header.mode)
         summaries = self._summaries(

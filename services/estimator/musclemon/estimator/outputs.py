@@ -41,22 +41,18 @@ def _header(cls: type[Message], ward: str, bed: str, mode: int, batch_seq: int) 
     return codec.make_header(cls, ward=ward, bed=bed, source="", mode=mode, batch_seq=batch_seq, publish_time_ns=0)
 
 
-def _rows(obj: Any, name: str, n: int, rows: slice) -> np.ndarray:
-    a = np.asarray(getattr(obj, name))[rows]
-    if a.shape[0] != n:
-        raise ChainOutputError(f"chain result {name} has {a.shape[0]} samples, the batch {n}")
-    return a
+_OPTIONAL_AT: tuple[int, ...] = tuple(MUSCLE_FIELDS.index(q) for q in OPTIONAL_MUSCLE_FIELDS)
 
 
 def kinematics_block(kinematics: Any) -> np.ndarray:
     """The (quantities, N) block of an EJAEM result's :data:`KINEMATICS_FIELDS`: built once per chain call,
-    sliced by the rows of each raw batch (:func:`kinematics_batch`)."""
-    arrays = [np.asarray(getattr(kinematics, q), float) for q in KINEMATICS_FIELDS]
+    sliced by the rows of each raw batch (:func:`kinematics_batches`)."""
     try:
-        block = np.stack(arrays)
-    except ValueError:
+        block = np.array([getattr(kinematics, q) for q in KINEMATICS_FIELDS], dtype=float)
+    except (ValueError, TypeError):
         block = None
     if block is None or block.ndim != 2:
+        arrays = [np.asarray(getattr(kinematics, q), float) for q in KINEMATICS_FIELDS]
         n = arrays[0].shape[0] if arrays[0].ndim else 0
         for q, a in zip(KINEMATICS_FIELDS, arrays, strict=True):
             if a.shape != (n,):
@@ -66,20 +62,20 @@ def kinematics_block(kinematics: Any) -> np.ndarray:
 
 def muscle_block(muscles: Any, names: Sequence[str] = MUSCLE_NAMES) -> np.ndarray:
     """The (quantities, N, muscles) block of a result's :data:`MUSCLE_FIELDS` (a missing optional field
-    NaN): built once per chain call, sliced by the rows of each raw batch (:func:`muscle_batch`).
+    NaN): built once per chain call, sliced by the rows of each raw batch (:func:`muscle_batches`).
 
     Raises
     ------
     ChainOutputError
         A field does not have (N, muscles) values (names the field and its shape).
     """
-    arrays: list[np.ndarray | None] = [getattr(muscles, q, None) for q in MUSCLE_FIELDS]
+    arrays: list[Any] = [getattr(muscles, q, None) for q in MUSCLE_FIELDS]
     shape = np.shape(arrays[0])
-    for k, q in enumerate(MUSCLE_FIELDS):
-        if arrays[k] is None and q in OPTIONAL_MUSCLE_FIELDS:
+    for k in _OPTIONAL_AT:
+        if arrays[k] is None:
             arrays[k] = np.full(shape, np.nan)
     try:
-        block = np.stack(arrays).astype(float, copy=False)
+        block = np.array(arrays, dtype=float)
     except (ValueError, TypeError):
         block = None
     if block is None or block.ndim != 3 or block.shape[2] != len(names):
@@ -90,45 +86,105 @@ def muscle_block(muscles: Any, names: Sequence[str] = MUSCLE_NAMES) -> np.ndarra
     return block
 
 
-def kinematics_batch(
+def kinematics_batches(
     *,
     ward: str,
     bed: str,
-    mode: int,
-    batch_seq: int,
-    samples: batches.Samples,
+    modes: Sequence[int],
+    first_batch_seq: int,
+    samples: Sequence[batches.Samples],
     kinematics: Any,
     flags: np.ndarray,
-    rows: slice = slice(None),
     block: np.ndarray | None = None,
-) -> pb.KinematicsBatch:
-    """The KinematicsBatch of n samples from the EJAEM part of a chain result.
+) -> list[pb.KinematicsBatch]:
+    """The KinematicsBatch of each raw batch of one chain call, from the EJAEM part of its result.
 
     Parameters
     ----------
     ward, bed : str
-        Ids for the header.
-    mode : int
-        ``GenerationMode`` of the input, carried over (replayed in, replayed out).
-    batch_seq : int
-        This publisher's message counter on the key.
-    samples : batches.Samples
-        The raw samples the estimates derive from (device session, seq, device and host times).
+        Ids for the headers.
+    modes : sequence of int
+        ``GenerationMode`` of each input batch, carried over (replayed in, replayed out).
+    first_batch_seq : int
+        This publisher's message counter on the key for the first batch (the next ones follow).
+    samples : sequence of batches.Samples
+        The raw samples of each batch (device session, seq, device and host times); their rows follow
+        one another in the result's arrays.
     kinematics : EjaemResult
-        Has the arrays of :data:`KINEMATICS_FIELDS` (SI units, names say which); ``rows`` of them
-        (n of them) belong to this batch.
-    flags : (n,) uint32 ndarray
+        Has the (N,) arrays of :data:`KINEMATICS_FIELDS` (SI units, names say which).
+    flags : (N,) uint32 ndarray
         ``EstimateFlag`` bits (the chain's, with the service's gap flags or-ed in).
-    rows : slice
-        The rows of the chain's arrays that belong to this batch (several batches may share one call).
     block : ndarray, optional
-        :func:`kinematics_block` of ``kinematics``, when the caller built it once for several batches.
+        :func:`kinematics_block` of ``kinematics``, when the caller built it already.
     """
-    values = (kinematics_block(kinematics) if block is None else block)[:, rows]
-    if values.shape[1] != samples.n:
-        raise ChainOutputError(f"chain result has {values.shape[1]} samples for the batch's {samples.n}")
-    header = _header(pb.KinematicsBatch, ward, bed, mode, batch_seq)
-    return batches.kinematics_batch_of_block(header=header, samples=samples, values=values, flags=flags)
+    values = kinematics_block(kinematics) if block is None else block
+    headers = [_header(pb.KinematicsBatch, ward, bed, mode, first_batch_seq + i) for i, mode in enumerate(modes)]
+    return batches.kinematics_batches_of_block(headers=headers, samples=samples, values=values, flags=flags)
+
+
+def muscle_batches(
+    *,
+    ward: str,
+    bed: str,
+    modes: Sequence[int],
+    first_batch_seq: int,
+    samples: Sequence[batches.Samples],
+    muscles: Any,
+    flags: np.ndarray,
+    names: Sequence[str] = MUSCLE_NAMES,
+    block: np.ndarray | None = None,
+) -> list[pb.MuscleBatch]:
+    """The MuscleBatch of each raw batch of one chain call: each quantity one packed field, muscle-major
+    in ``names`` order.
+
+    Parameters
+    ----------
+    ward, bed, modes, first_batch_seq, samples
+        As for :func:`kinematics_batches`.
+    muscles : MuscleStates
+        Has the (N, 7) arrays of :data:`MUSCLE_FIELDS` and the (N,) arrays ``solver_status``
+        (``SolverStatus``) and ``moment_residual_nm`` (N·m). A missing field of
+        :data:`OPTIONAL_MUSCLE_FIELDS` is NaN.
+    flags : (N,) uint32 ndarray
+        ``EstimateFlag`` bits.
+    names : sequence of str
+        Muscle names, in the order of the arrays' columns (TRClg … BICs).
+    block : ndarray, optional
+        :func:`muscle_block` of ``muscles``, when the caller built it already.
+
+    Raises
+    ------
+    ChainOutputError
+        A field of the result does not have (N, muscles) values.
+    batches.BatchShapeError
+        The result's arrays do not have the call's N samples.
+    """
+    values = muscle_block(muscles, names) if block is None else block
+    return batches.muscle_batches_of_block(
+        headers=[_header(pb.MuscleBatch, ward, bed, mode, first_batch_seq + i) for i, mode in enumerate(modes)],
+        samples=samples,
+        muscle_names=names,
+        values=values,
+        solver_status=muscles.solver_status,
+        moment_residual_nm=muscles.moment_residual_nm,
+        flags=flags,
+    )
+
+
+def kinematics_batch(
+    *, ward: str, bed: str, mode: int, batch_seq: int, samples: batches.Samples, kinematics: Any, flags: np.ndarray
+) -> pb.KinematicsBatch:
+    """The KinematicsBatch of a call of one raw batch (:func:`kinematics_batches`): ``mode`` and
+    ``batch_seq`` for its header."""
+    return kinematics_batches(
+        ward=ward,
+        bed=bed,
+        modes=[mode],
+        first_batch_seq=batch_seq,
+        samples=[samples],
+        kinematics=kinematics,
+        flags=flags,
+    )[0]
 
 
 def muscle_batch(
@@ -141,52 +197,19 @@ def muscle_batch(
     muscles: Any,
     flags: np.ndarray,
     names: Sequence[str] = MUSCLE_NAMES,
-    rows: slice = slice(None),
-    block: np.ndarray | None = None,
 ) -> pb.MuscleBatch:
-    """The MuscleBatch of n samples: each quantity one packed field, muscle-major in ``names`` order.
-
-    Parameters
-    ----------
-    ward, bed : str
-        Ids for the header.
-    mode : int
-        ``GenerationMode`` of the input, carried over (replayed in, replayed out).
-    batch_seq : int
-        This publisher's message counter on the key.
-    samples : batches.Samples
-        The raw samples the estimates derive from (device session, seq, device and host times).
-    muscles : MuscleStates
-        Has the (n, 7) arrays of :data:`MUSCLE_FIELDS` and the (n,) arrays ``solver_status``
-        (``SolverStatus``) and ``moment_residual_nm`` (N·m); ``rows`` of them belong to this batch.
-        A missing field of :data:`OPTIONAL_MUSCLE_FIELDS` is NaN.
-    flags : (n,) uint32 ndarray
-        ``EstimateFlag`` bits.
-    names : sequence of str
-        Muscle names, in the order of the arrays' columns (TRClg … BICs).
-    rows : slice
-        As for :func:`kinematics_batch`.
-    block : ndarray, optional
-        :func:`muscle_block` of ``muscles``, when the caller built it once for several batches.
-
-    Raises
-    ------
-    ChainOutputError
-        A field of the result does not have (n, muscles) values.
-    """
-    n = samples.n
-    values = (muscle_block(muscles, names) if block is None else block)[:, rows]
-    if values.shape[1] != n:
-        raise ChainOutputError(f"chain result has {values.shape[1]} samples for the batch's {n}")
-    return batches.muscle_batch_of_block(
-        header=_header(pb.MuscleBatch, ward, bed, mode, batch_seq),
-        samples=samples,
-        muscle_names=names,
-        values=values,
-        solver_status=_rows(muscles, "solver_status", n, rows),
-        moment_residual_nm=_rows(muscles, "moment_residual_nm", n, rows),
+    """The MuscleBatch of a call of one raw batch (:func:`muscle_batches`): ``mode`` and ``batch_seq`` for
+    its header."""
+    return muscle_batches(
+        ward=ward,
+        bed=bed,
+        modes=[mode],
+        first_batch_seq=batch_seq,
+        samples=[samples],
+        muscles=muscles,
         flags=flags,
-    )
+        names=names,
+    )[0]
 
 
 def summary_messages(
