@@ -109,14 +109,19 @@ def kinematics_batch_of_block(
 
 
 def kinematics_batches_of_block(
-    *, headers: Sequence[pb.Header], samples: Sequence[Samples], values: np.ndarray, flags: np.ndarray
+    *,
+    headers: Sequence[pb.Header | Mapping[str, object]],
+    samples: Sequence[Samples],
+    values: np.ndarray,
+    flags: np.ndarray,
 ) -> list[pb.KinematicsBatch]:
     """One KinematicsBatch per raw batch of a chain call, from the call's (quantities, N) block.
 
     Parameters
     ----------
-    headers : sequence of pb.Header
-        One per batch, from ``codec.make_header(pb.KinematicsBatch, ...)``.
+    headers : sequence of pb.Header or mapping
+        One per batch, from ``codec.make_header(pb.KinematicsBatch, ...)`` or its fields
+        (``codec.header_fields``).
     samples : sequence of Samples
         The raw samples of each batch; their rows follow one another in the block (N = the sum of their n).
     values : (quantities, N) ndarray
@@ -231,7 +236,7 @@ def muscle_batch_of_block(
 
 def muscle_batches_of_block(
     *,
-    headers: Sequence[pb.Header],
+    headers: Sequence[pb.Header | Mapping[str, object]],
     samples: Sequence[Samples],
     muscle_names: Sequence[str],
     values: np.ndarray,
@@ -243,8 +248,9 @@ def muscle_batches_of_block(
 
     Parameters
     ----------
-    headers : sequence of pb.Header
-        One per batch, from ``codec.make_header(pb.MuscleBatch, ...)``.
+    headers : sequence of pb.Header or mapping
+        One per batch, from ``codec.make_header(pb.MuscleBatch, ...)`` or its fields
+        (``codec.header_fields``).
     samples : sequence of Samples
         The raw samples of each batch; their rows follow one another in the block (N = the sum of their n).
     muscle_names : sequence of str

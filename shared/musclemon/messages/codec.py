@@ -89,15 +89,42 @@ def make_header(
     whose shape that version shares: the benchmark's beds feeding the previous version's estimator).
     """
     return pb.Header(
-        schema_version=SCHEMA_VERSION if package == PACKAGE else _version_of(package),
-        message_type=cls.DESCRIPTOR.full_name if package == PACKAGE else f"{package}.{cls.DESCRIPTOR.name}",
-        ward=ward,
-        bed=bed,
-        source=source,
-        publish_time_ns=time.time_ns() if publish_time_ns is None else publish_time_ns,
-        mode=mode,
-        batch_seq=batch_seq,
+        **header_fields(
+            cls,
+            ward=ward,
+            bed=bed,
+            source=source,
+            mode=mode,
+            batch_seq=batch_seq,
+            publish_time_ns=publish_time_ns,
+            package=package,
+        )
     )
+
+
+def header_fields(
+    cls: type[Message],
+    *,
+    ward: str,
+    bed: str = "",
+    source: str = "",
+    mode: int = pb.GENERATION_MODE_LIVE,
+    batch_seq: int = 0,
+    publish_time_ns: int | None = None,
+    package: str = PACKAGE,
+) -> dict[str, object]:
+    """The fields of :func:`make_header`'s Header by name: a message constructor takes them as its
+    ``header`` (a builder of many messages updates ``mode`` and ``batch_seq`` per message)."""
+    return {
+        "schema_version": SCHEMA_VERSION if package == PACKAGE else _version_of(package),
+        "message_type": cls.DESCRIPTOR.full_name if package == PACKAGE else f"{package}.{cls.DESCRIPTOR.name}",
+        "ward": ward,
+        "bed": bed,
+        "source": source,
+        "publish_time_ns": time.time_ns() if publish_time_ns is None else publish_time_ns,
+        "mode": mode,
+        "batch_seq": batch_seq,
+    }
 
 
 def encode(msg: Message, *, package: str = PACKAGE) -> bytes:

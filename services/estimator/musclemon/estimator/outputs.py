@@ -41,6 +41,15 @@ def _header(cls: type[Message], ward: str, bed: str, mode: int, batch_seq: int) 
     return codec.make_header(cls, ward=ward, bed=bed, source="", mode=mode, batch_seq=batch_seq, publish_time_ns=0)
 
 
+def _headers(
+    cls: type[Message], ward: str, bed: str, modes: Sequence[int], first_batch_seq: int
+) -> list[dict[str, object]]:
+    """The headers of consecutive messages as :func:`_header`'s, as field dicts (the message constructor
+    takes those for its header, so no Header object is built only to be copied)."""
+    base = codec.header_fields(cls, ward=ward, bed=bed, source="", publish_time_ns=0)
+    return [{**base, "mode": mode, "batch_seq": first_batch_seq + i} for i, mode in enumerate(modes)]
+
+
 _OPTIONAL_AT: tuple[int, ...] = tuple(MUSCLE_FIELDS.index(q) for q in OPTIONAL_MUSCLE_FIELDS)
 
 
@@ -118,7 +127,7 @@ def kinematics_batches(
         :func:`kinematics_block` of ``kinematics``, when the caller built it already.
     """
     values = kinematics_block(kinematics) if block is None else block
-    headers = [_header(pb.KinematicsBatch, ward, bed, mode, first_batch_seq + i) for i, mode in enumerate(modes)]
+    headers = _headers(pb.KinematicsBatch, ward, bed, modes, first_batch_seq)
     return batches.kinematics_batches_of_block(headers=headers, samples=samples, values=values, flags=flags)
 
 
@@ -161,7 +170,7 @@ def muscle_batches(
     """
     values = muscle_block(muscles, names) if block is None else block
     return batches.muscle_batches_of_block(
-        headers=[_header(pb.MuscleBatch, ward, bed, mode, first_batch_seq + i) for i, mode in enumerate(modes)],
+        headers=_headers(pb.MuscleBatch, ward, bed, modes, first_batch_seq),
         samples=samples,
         muscle_names=names,
         values=values,
