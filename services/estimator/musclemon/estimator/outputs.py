@@ -104,7 +104,6 @@ def kinematics_batches(
     samples: Sequence[batches.Samples],
     kinematics: Any,
     flags: np.ndarray,
-    block: np.ndarray | None = None,
 ) -> list[pb.KinematicsBatch]:
     """The KinematicsBatch of each raw batch of one chain call, from the EJAEM part of its result.
 
@@ -123,11 +122,9 @@ def kinematics_batches(
         Has the (N,) arrays of :data:`KINEMATICS_FIELDS` (SI units, names say which).
     flags : (N,) uint32 ndarray
         ``EstimateFlag`` bits (the chain's, with the service's gap flags or-ed in).
-    block : ndarray, optional
-        :func:`kinematics_block` of ``kinematics``, when the caller built it already.
     """
-    values = kinematics_block(kinematics) if block is None else block
     headers = _headers(pb.KinematicsBatch, ward, bed, modes, first_batch_seq)
+    values = kinematics_block(kinematics)
     return batches.kinematics_batches_of_block(headers=headers, samples=samples, values=values, flags=flags)
 
 
@@ -141,7 +138,6 @@ def muscle_batches(
     muscles: Any,
     flags: np.ndarray,
     names: Sequence[str] = MUSCLE_NAMES,
-    block: np.ndarray | None = None,
 ) -> list[pb.MuscleBatch]:
     """The MuscleBatch of each raw batch of one chain call: each quantity one packed field, muscle-major
     in ``names`` order.
@@ -158,8 +154,6 @@ def muscle_batches(
         ``EstimateFlag`` bits.
     names : sequence of str
         Muscle names, in the order of the arrays' columns (TRClg … BICs).
-    block : ndarray, optional
-        :func:`muscle_block` of ``muscles``, when the caller built it already.
 
     Raises
     ------
@@ -168,12 +162,11 @@ def muscle_batches(
     batches.BatchShapeError
         The result's arrays do not have the call's N samples.
     """
-    values = muscle_block(muscles, names) if block is None else block
     return batches.muscle_batches_of_block(
         headers=_headers(pb.MuscleBatch, ward, bed, modes, first_batch_seq),
         samples=samples,
         muscle_names=names,
-        values=values,
+        values=muscle_block(muscles, names),
         solver_status=muscles.solver_status,
         moment_residual_nm=muscles.moment_residual_nm,
         flags=flags,
