@@ -331,8 +331,10 @@ class _SetState:
         return self.samples.records()
 
 
-_SPARE_SAMPLES = 1 << 16
-"""A closed set's buffers are kept for the next one up to this capacity (samples; at 100 Hz, 11 min)."""
+_SPARE_SAMPLES = 1 << 12
+"""A closed set's buffers are kept for the next one up to this capacity (samples; at 100 Hz, 41 s, about 1 MB):
+a short set's buffers are reused, a long set's memory goes back (a ward of beds would otherwise each hold their
+longest set's)."""
 
 # the segmenter's scan state, shared with _advance: integers (indices are in the open set's buffer) ...
 _MODE, _LAST_TENSE, _MAX_END, _REST, _START, _PEAK, _VALLEY, _OFF = range(8)
