@@ -42,6 +42,6 @@ class EstimatorConfig:
     forget_after_s: float = 300.0
     cache_batches: int = 100
     gil_switch_interval_s: float | None = None
-    gather_s: float = 0.005
+    gather_s: float = 0.008
     stacked: bool = True
     chain_factory: ChainFactory | None = field(default=None, repr=False)

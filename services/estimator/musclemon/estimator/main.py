@@ -24,6 +24,8 @@ log = logging.getLogger("musclemon.estimator")
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from musclemon.estimator.config import EstimatorConfig  # its defaults are the flags'
+
     p = argparse.ArgumentParser(
         prog="musclemon estimator",
         description="Run the muscle model (EJAEM → musculoskeletal model → static optimization → Hill model)"
@@ -93,10 +95,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--gather-ms",
         type=float_in(0, 1000, unit="ms"),
-        default=5.0,
+        default=1e3 * EstimatorConfig.gather_s,
         help="a round waits for other beds' batches until this long after its oldest batch can have arrived, so"
         " that they share one stacked model pass; only when the input rate promises at least two more in that"
-        " time, so a quiet ward is not delayed (default 5 ms; 0: never wait)",
+        " time, so a quiet ward is not delayed (default %(default)g ms; 0: never wait)",
     )
     p.add_argument(
         "--no-stacked",
