@@ -45,7 +45,6 @@ Li et al. (2019), BioMed Research International, doi:10.1155/2019/8963289, eq. (
 from __future__ import annotations
 
 import itertools
-import operator
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
 from typing import NamedTuple
@@ -538,13 +537,14 @@ class _Plan(NamedTuple):
 
 
 _PLANS: dict[tuple[tuple[EjaemConstants, ...], tuple[int, ...]], _Plan] = {}
-_PLANS_MAX = 256  # the live estimator's rounds repeat a few compositions; a bound for the others
+_PLANS_MAX = 256  # a bound: a live ward's rounds are new compositions, cleared when full
 _PLAN_ROWS_MAX = 4096  # larger rounds (a whole recording) are neither cached nor given a gathered column
 
 
 def _plan(cs: tuple[EjaemConstants, ...], lengths: tuple[int, ...]) -> _Plan:
     """The round's :class:`_Plan`, cached by the constants objects taking part (by identity) and their
-    batch lengths: consecutive live rounds are the same beds with the same batch sizes.
+    batch lengths: a bed's stream alone (replay, re-estimation, a bed by itself) repeats its plan every
+    batch; a live ward's rounds seldom repeat one, and pay one lookup.
 
     Every row gets its constants as full rows, one bed's too: numpy's loops over two arrays of one
     shape cost a fraction of those broadcasting a (1,) column over a short batch."""
@@ -652,40 +652,32 @@ def step(
     # eq. 1 and 2, every row at once
     theta, length, flags, kind = _map(rows, f, plan.degree, check_min=plan.check_min)
 
-    # 3. bookkeeping, bed by bed and sample by sample (compiled): which samples enter which window.
-    # The states' scalars and histories: as the last round left them in its buffers when these are the
-    # states it returned, in its order (the live estimator's rounds); else gathered from the states.
-    global _LAST_ROUND
-    last = _LAST_ROUND
-    if last is not None and len(last[0]) == n_beds and all(map(operator.is_, st, last[0])):
-        _, scalars, last_seq, hist_t, hist_th, n_hist = last
-        scalars, last_seq = scalars.copy(), last_seq.copy()
+    # 3. bookkeeping, bed by bed and sample by sample (compiled): which samples enter which window
+    if n_beds == 1:
+        hist_t, hist_th = st[0].hist_t_ns, st[0].hist_theta_rad
     else:
-        if n_beds == 1:
-            hist_t, hist_th = st[0].hist_t_ns, st[0].hist_theta_rad
-        else:
-            hist_t = np.concatenate([s.hist_t_ns for s in st])
-            hist_th = np.concatenate([s.hist_theta_rad for s in st])
-        n_hist = len(hist_t)
-        n_of = [len(s.hist_t_ns) for s in st]
-        scalars = np.array(
-            [
-                (
-                    s.seg_count,
-                    _T_NONE if s.last_t_ns is None else s.last_t_ns,
-                    s.last_seq is not None,
-                    s.pending_restart,
-                    s.pending_gap,
-                    s.last_slack,
-                    s.time_fault_run,
-                    at,
-                    h,
-                )
-                for s, at, h in zip(st, itertools.accumulate(n_of, initial=0), n_of, strict=False)
-            ],
-            np.int64,
-        )
-        last_seq = np.array([0 if s.last_seq is None else s.last_seq for s in st], np.uint64)
+        hist_t = np.concatenate([s.hist_t_ns for s in st])
+        hist_th = np.concatenate([s.hist_theta_rad for s in st])
+    n_hist = len(hist_t)
+    n_of = [len(s.hist_t_ns) for s in st]
+    scalars = np.array(
+        [
+            (
+                s.seg_count,
+                _T_NONE if s.last_t_ns is None else s.last_t_ns,
+                s.last_seq is not None,
+                s.pending_restart,
+                s.pending_gap,
+                s.last_slack,
+                s.time_fault_run,
+                at,
+                h,
+            )
+            for s, at, h in zip(st, itertools.accumulate(n_of, initial=0), n_of, strict=False)
+        ],
+        np.int64,
+    )
+    last_seq = np.array([0 if s.last_seq is None else s.last_seq for s in st], np.uint64)
     cap = n + n_hist
     z_t = np.empty(cap, np.int64)
     z_th = np.empty(cap)
@@ -747,8 +739,6 @@ def step(
             fault_run,
         )
 
-    _LAST_ROUND = (tuple(new_states[k] for k in live), scalars, last_seq, z_t, z_th, n_hist)
-
     res = assemble(rows, theta, omega, alpha, length, f, flags, any_invalid=kind is None)
     if n_beds == 1:
         results[live[0]] = res
@@ -768,8 +758,6 @@ def step(
 # history starts in hist_* and its length (on return: in z)
 _SEG, _LAST_T, _HAS_SEQ, _PENDING, _PENDING_GAP, _LAST_SLACK, _FAULT_RUN, _HIST_AT, _HIST_LEN = range(9)
 
-_LAST_ROUND: tuple | None = None
-"""The last round's new states, scalars, last_seq, z_t, z_th and total history (read by the next round)."""
 
 
 @numba.njit(cache=True)
