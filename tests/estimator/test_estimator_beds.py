@@ -15,7 +15,7 @@ import pytest
 from musclemon.bedsetup import load_setup
 from musclemon.bus.service import Counters
 from musclemon.estimator.beds import BedPhase, BedState, estimate_round
-from musclemon.estimator.outputs import MUSCLE_NAMES, ChainOutputError, muscle_batch, summary_messages
+from musclemon.estimator.outputs import MUSCLE_NAMES, ChainOutputError, muscle_batches, summary_messages
 from musclemon.estimator.sequence import SequenceTracker
 from musclemon.keys import Stream
 from musclemon.messages import batches as mb
@@ -252,6 +252,12 @@ class _Muscles:
         self.flags = np.zeros(n, np.uint32)
 
 
+def muscle_batch(*, mode: int, batch_seq: int, samples: mb.Samples, **kw) -> pb.MuscleBatch:
+    """The MuscleBatch of a chain call of one raw batch."""
+    (msg,) = muscle_batches(modes=[mode], first_batch_seq=batch_seq, samples=[samples], **kw)
+    return msg
+
+
 def test_muscle_batch_layout_and_shape_errors():
     seq = np.arange(3, dtype=np.uint64)
     t = np.arange(3, dtype=np.int64) + 1
@@ -302,7 +308,7 @@ def test_a_muscle_batch_without_the_optional_field_has_it_nan():
 
 @pytest.mark.parametrize("n", [0, 1, 10, 300])
 def test_kinematics_batch_holds_each_quantity_in_its_field(n):
-    from musclemon.estimator.outputs import KINEMATICS_FIELDS, kinematics_batch
+    from musclemon.estimator.outputs import KINEMATICS_FIELDS, kinematics_batches
 
     rng = np.random.default_rng(n)
 
@@ -318,8 +324,8 @@ def test_kinematics_batch_holds_each_quantity_in_its_field(n):
     seq = np.arange(n, dtype=np.uint64)
     t = np.arange(n, dtype=np.int64) + 1
     flags = np.arange(n, dtype=np.uint32)
-    kw = dict(ward="w", bed="1", mode=1, batch_seq=4, samples=mb.Samples(2, seq, t, t))
-    got = kinematics_batch(kinematics=kin, flags=flags, **kw)
+    kw = dict(ward="w", bed="1", modes=[1], first_batch_seq=4, samples=[mb.Samples(2, seq, t, t)])
+    (got,) = kinematics_batches(kinematics=kin, flags=flags, **kw)
     want = pb.KinematicsBatch(header=got.header, device_session=2)
     want.seq.extend(seq.tolist())
     want.t_device_ns.extend(t.tolist())

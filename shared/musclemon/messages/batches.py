@@ -11,7 +11,7 @@ layout is written down once.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -51,13 +51,16 @@ class Samples:
     t_device_ns: np.ndarray
     t_host_ns: np.ndarray
 
+    n: int = field(init=False, repr=False, compare=False)
+    _fields: dict[str, object] = field(init=False, repr=False, compare=False)
+
     def __post_init__(self) -> None:
         # converted once, here: a raw batch's KinematicsBatch and MuscleBatch carry the same samples
         seq = np.asarray(self.seq, np.uint64)
         if seq.ndim != 1:
             raise BatchShapeError(f"seq has shape {seq.shape}, expected (n,)")
         n = seq.shape[0]
-        object.__setattr__(self, "_n", n)
+        object.__setattr__(self, "n", n)  # frozen: the dataclass's own way to set a derived field
         fields = {
             "device_session": int(self.device_session),
             "seq": seq.tolist(),
@@ -66,13 +69,9 @@ class Samples:
         }
         object.__setattr__(self, "_fields", fields)
 
-    @property
-    def n(self) -> int:
-        return self._n  # type: ignore[attr-defined]
-
     def fields(self) -> dict[str, object]:
         """The batch fields 2-5 (the same in KinematicsBatch and MuscleBatch), shapes checked."""
-        return self._fields  # type: ignore[attr-defined]
+        return self._fields
 
 
 def kinematics_batch(
@@ -97,15 +96,7 @@ def kinematics_batch(
     for q, a in zip(KINEMATICS_QUANTITIES, values, strict=True):
         if a.shape != (samples.n,):
             raise BatchShapeError(f"{q} has shape {a.shape}, the batch has {samples.n} samples")
-    return kinematics_batch_of_block(header=header, samples=samples, values=np.stack(values), flags=flags)
-
-
-def kinematics_batch_of_block(
-    *, header: pb.Header, samples: Samples, values: np.ndarray, flags: np.ndarray
-) -> pb.KinematicsBatch:
-    """A KinematicsBatch from one (quantities, n) block, rows in :data:`KINEMATICS_QUANTITIES` order (one
-    raw batch's :func:`kinematics_batches_of_block`)."""
-    return kinematics_batches_of_block(headers=[header], samples=[samples], values=values, flags=flags)[0]
+    return kinematics_batches_of_block(headers=[header], samples=[samples], values=np.stack(values), flags=flags)[0]
 
 
 def kinematics_batches_of_block(
@@ -200,34 +191,11 @@ def muscle_batch(
         if a.shape != (n, m):
             raise BatchShapeError(f"{q} has shape {a.shape}, expected ({n}, {m}) (samples, muscles)")
         block[k] = a
-    return muscle_batch_of_block(
-        header=header,
-        samples=samples,
-        muscle_names=muscle_names,
-        values=block,
-        solver_status=solver_status,
-        moment_residual_nm=moment_residual_nm,
-        flags=flags,
-    )
-
-
-def muscle_batch_of_block(
-    *,
-    header: pb.Header,
-    samples: Samples,
-    muscle_names: Sequence[str],
-    values: np.ndarray,
-    solver_status: np.ndarray,
-    moment_residual_nm: np.ndarray,
-    flags: np.ndarray,
-) -> pb.MuscleBatch:
-    """A MuscleBatch from one (quantities, n, muscles) block, quantities in :data:`MUSCLE_QUANTITIES` order
-    (one raw batch's :func:`muscle_batches_of_block`)."""
     return muscle_batches_of_block(
         headers=[header],
         samples=[samples],
         muscle_names=muscle_names,
-        values=values,
+        values=block,
         solver_status=solver_status,
         moment_residual_nm=moment_residual_nm,
         flags=flags,

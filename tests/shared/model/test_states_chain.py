@@ -125,11 +125,11 @@ def test_chain_results_map_onto_the_bus_messages(setup, trial):
     common = {
         "ward": "w1",
         "bed": "b1",
-        "mode": pb.GENERATION_MODE_TEST,
-        "batch_seq": 0,
-        "samples": batches.Samples(1, seq, t_ns, t_ns),
+        "modes": [pb.GENERATION_MODE_TEST],
+        "first_batch_seq": 0,
+        "samples": [batches.Samples(1, seq, t_ns, t_ns)],
     }
-    mb = outputs.muscle_batch(muscles=r.muscles, flags=r.muscles.flags, names=r.muscles.names, **common)
+    (mb,) = outputs.muscle_batches(muscles=r.muscles, flags=r.muscles.flags, names=r.muscles.names, **common)
     back = codec.decode(codec.encode(mb), pb.MuscleBatch)
     assert list(back.muscle_names) == list(r.muscles.names)
     np.testing.assert_allclose(batches.muscle_series(back, "BRA", "force_n"), r.muscles.force_n[:, 3])
@@ -137,7 +137,7 @@ def test_chain_results_map_onto_the_bus_messages(setup, trial):
         batches.muscle_series(back, "BRA", "fiber_length_change_m"), r.muscles.fiber_length_change_m[:, 3]
     )
     assert list(back.solver_status) == r.muscles.solver_status.tolist()
-    kb = outputs.kinematics_batch(kinematics=r.kinematics, flags=r.kinematics.flags, **common)
+    (kb,) = outputs.kinematics_batches(kinematics=r.kinematics, flags=r.kinematics.flags, **common)
     codec.decode(codec.encode(kb), pb.KinematicsBatch)
     msgs = outputs.summary_messages(
         ward="w1", bed="b1", mode=pb.GENERATION_MODE_TEST, first_batch_seq=0, summaries=summaries

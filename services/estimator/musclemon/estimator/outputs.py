@@ -173,47 +173,6 @@ def muscle_batches(
     )
 
 
-def kinematics_batch(
-    *, ward: str, bed: str, mode: int, batch_seq: int, samples: batches.Samples, kinematics: Any, flags: np.ndarray
-) -> pb.KinematicsBatch:
-    """The KinematicsBatch of a call of one raw batch (:func:`kinematics_batches`): ``mode`` and
-    ``batch_seq`` for its header."""
-    return kinematics_batches(
-        ward=ward,
-        bed=bed,
-        modes=[mode],
-        first_batch_seq=batch_seq,
-        samples=[samples],
-        kinematics=kinematics,
-        flags=flags,
-    )[0]
-
-
-def muscle_batch(
-    *,
-    ward: str,
-    bed: str,
-    mode: int,
-    batch_seq: int,
-    samples: batches.Samples,
-    muscles: Any,
-    flags: np.ndarray,
-    names: Sequence[str] = MUSCLE_NAMES,
-) -> pb.MuscleBatch:
-    """The MuscleBatch of a call of one raw batch (:func:`muscle_batches`): ``mode`` and ``batch_seq`` for
-    its header."""
-    return muscle_batches(
-        ward=ward,
-        bed=bed,
-        modes=[mode],
-        first_batch_seq=batch_seq,
-        samples=[samples],
-        muscles=muscles,
-        flags=flags,
-        names=names,
-    )[0]
-
-
 def summary_messages(
     *, ward: str, bed: str, mode: int, first_batch_seq: int, summaries: Iterable[Any]
 ) -> list[pb.Summary]:
