@@ -25,7 +25,8 @@ from __future__ import annotations
 import itertools
 from collections.abc import Sequence
 from dataclasses import dataclass, field, fields
-from typing import Literal
+from functools import cached_property
+from typing import TYPE_CHECKING, Literal
 
 import numba
 import numpy as np
@@ -36,6 +37,9 @@ from musclemon.messages import musclemon_pb2 as pb
 from musclemon.model import static_opt as so
 from musclemon.model.curves import HillCurves, default_curves
 from musclemon.model.hill import FiberState, MuscleParameters, activation_at, fiber_state
+
+if TYPE_CHECKING:
+    from musclemon.model.geometry_table import GeometryTable
 
 FLAG_ACTIVATION_CLIPPED = int(pb.ESTIMATE_FLAG_ACTIVATION_CLIPPED)
 FLAG_ANGLE_OUT_OF_RANGE = int(pb.ESTIMATE_FLAG_ANGLE_OUT_OF_RANGE)
@@ -180,20 +184,19 @@ class PreparedModel:
             curves or default_curves(),
         )
 
+    @cached_property
+    def _table(self) -> GeometryTable | None:
+        """The model's Ψ4 table when its ``geometry`` is PatientModel's table lookup (looked up once)."""
+        table = getattr(self.model, "table", None)
+        return table if table is not None and _has_table_geometry(self.model) else None
+
     def geometry_columns(self, theta_rad: np.ndarray) -> np.ndarray:
         """(n, 28): l_mt, the paper's moment arm, the axis (excursion) moment arm and dl_mt/dθ, 7 columns each.
 
         θ must be finite and inside the model's range (the caller replaces other angles first).
         """
-        cached = self.__dict__.get("_table_of")  # (model, its table or None): looked up once per model
-        if cached is None or cached[0] is not self.model:
-            table = getattr(self.model, "table", None)
-            cached = self.__dict__["_table_of"] = (
-                self.model,
-                table if table is not None and _has_table_geometry(self.model) else None,
-            )
-        if cached[1] is not None:
-            return cached[1].evaluate(theta_rad)
+        if self._table is not None:
+            return self._table.evaluate(theta_rad)
         g = self.model.geometry(theta_rad)
         return np.hstack(
             [np.asarray(a, float) for a in (g.mt_length_m, g.moment_arm_m, g.excursion_moment_arm_m, g.dl_dtheta_m)]
@@ -358,15 +361,15 @@ def _make_rows(preps: Sequence[PreparedModel], counts: np.ndarray) -> _Rows:
     nf, no = len(_FIBRE_FIELDS), len(_OTHER_FIELDS)
     fibre = np.ascontiguousarray(table[:, : nf * m].reshape(n, nf, m).transpose(1, 0, 2))
     fibre.flags.writeable = False
-    others = [np.ascontiguousarray(table[:, (nf + k) * m : (nf + k + 1) * m]) for k in range(no + 1)]
+    *others, weight = [np.ascontiguousarray(table[:, (nf + k) * m : (nf + k + 1) * m]) for k in range(no + 1)]
     scalar = iter(np.ascontiguousarray(table[:, (nf + no + 1) * m :].T))
-    by_name = dict(zip(_FIBRE_FIELDS, fibre, strict=True)) | dict(zip(_OTHER_FIELDS, others, strict=False))
+    by_name = dict(zip(_FIBRE_FIELDS, fibre, strict=True)) | dict(zip(_OTHER_FIELDS, others, strict=True))
     params = MuscleParameters(preps[0].params.names, **{k: v for k, v in by_name.items() if k != "cos_pennation"})
     params.__dict__["cos_pennation"] = by_name["cos_pennation"]
     params.__dict__["fibre_table"] = fibre
     return _Rows(
         params=params,
-        weight=others[no],
+        weight=weight,
         mass_kg=next(scalar),
         com_m=next(scalar),
         inertia_kg_m2=next(scalar),
