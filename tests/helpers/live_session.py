@@ -61,16 +61,31 @@ def session_batches() -> list[bytes]:
 
 
 class LastSeq:
-    """Highest raw seq covered by the kinematics and muscle batches seen on the bus."""
+    """Highest raw seq covered by the kinematics and muscle batches seen on the bus, and how many.
+
+    Subscribes as the logger does (an AdvancedSubscriber with history and recovery from the estimator's
+    publisher caches), so that a message zenoh dropped under load still counts, once."""
 
     def __init__(self, session) -> None:
+        import zenoh.ext as zx
+
         self.kin = -1
         self.mus = -1
         self.counts = {"kinematics": 0, "muscles": 0}
         self._lock = threading.Lock()
         self._subs = [
-            session.declare_subscriber(keys.kinematics_key(WARD, BED), lambda s: self._on(s, "kinematics")),
-            session.declare_subscriber(keys.muscles_key(WARD, BED), lambda s: self._on(s, "muscles")),
+            zx.declare_advanced_subscriber(
+                session,
+                key,
+                lambda s, kind=kind: self._on(s, kind),
+                history=zx.HistoryConfig(detect_late_publishers=True),
+                recovery=zx.RecoveryConfig(heartbeat=True),
+                subscriber_detection=True,
+            )
+            for key, kind in (
+                (keys.kinematics_key(WARD, BED), "kinematics"),
+                (keys.muscles_key(WARD, BED), "muscles"),
+            )
         ]
 
     def _on(self, sample, kind: str) -> None:
