@@ -124,3 +124,29 @@ def test_every_named_adr_exists() -> None:
             text = path.read_text(encoding="utf-8", errors="replace")
             dead += [f"{_rel(path)}: {m}" for m in _ADR.findall(text) if m not in have]
     assert not dead, "ADRs named but missing:\n" + "\n".join(dead)
+
+
+_TEST_PATH = re.compile(r"(?<![\w/.-])(tests/(?:[\w-]+/)*[\w-]+\.py)(?:::(\w+))?")
+
+
+def _defines(path: Path, name: str) -> bool:
+    return re.search(rf"^\s*(?:async\s+)?(?:def|class)\s+{name}\b", path.read_text(encoding="utf-8"), re.M) is not None
+
+
+def test_every_test_named_in_the_docs_and_code_exists() -> None:
+    """A number in the docs is held against a test named there (``tests/....py`` or ``tests/....py::test_x``):
+    that test must exist, or the reference points at nothing (moved files left stale names in ADRs)."""
+    sources = [*_markdown_files(), *_python_files()]
+    dead: list[str] = []
+    named = 0
+    for path in sources:
+        for lineno, line in enumerate(path.read_text(encoding="utf-8").splitlines(), 1):
+            for m in _TEST_PATH.finditer(line):
+                named += 1
+                target = ROOT / m.group(1)
+                if not target.is_file():
+                    dead.append(f"{_rel(path)}:{lineno}: {m.group(1)} (no such file)")
+                elif m.group(2) and not _defines(target, m.group(2)):
+                    dead.append(f"{_rel(path)}:{lineno}: {m.group(0)} (no such test)")
+    assert named > 20, "the pattern no longer finds the tests the docs name"
+    assert not dead, "tests named but missing:\n" + "\n".join(dead)
