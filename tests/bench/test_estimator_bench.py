@@ -65,3 +65,28 @@ def test_latency_windows_split_the_run_where_the_tail_is():
     assert got[0][1] == 2.0 and got[0][2] == pytest.approx(np.percentile([1.0, 2.0, 3.0], 99))
     assert got[1][1] == 150.0 and got[2] == (40.0, 7.0, 7.0)
     assert bench_estimator.latency_windows(np.array([]), np.array([]), 10.0) == []
+
+
+def test_pairs_are_read_pair_by_pair():
+    """--pairs: each other estimator's CPU per batch over this tree's in the same pair, not over an average
+    (the VM's speed changes between pairs)."""
+    import dataclasses
+    import math
+
+    def run(estimator, pair, cpu, stacked=True):
+        required = [f for f in dataclasses.fields(bench_estimator.StepResult) if f.default is dataclasses.MISSING]
+        fields = {f.name: math.nan for f in required}
+        fields |= {"beds": 100, "keeps_up": True, "meets_latency_target": True, "dropped_batches": 0,
+                   "coalesced_batches": 0, "cpu_ms_per_batch": cpu}
+        return bench_estimator.StepResult(**fields, estimator=estimator, pair=pair, stacked=stacked)
+
+    runs = [run("this tree", 0, 0.3), run("/tmp/prev", 0, 0.4), run("/tmp/prev", 1, 1.2), run("this tree", 1, 0.6),
+            run("this tree", 0, 0.6, stacked=False)]
+    got = bench_estimator.paired_ratios(runs)
+    assert got["/tmp/prev"] == pytest.approx([4 / 3, 2.0])
+    assert got["--no-stacked"] == pytest.approx([2.0])
+
+
+def test_core_speed_is_timed_on_the_estimators_cpu():
+    ms = bench_estimator.core_speed_ms(0)
+    assert 10 < ms < 5000, "two million additions take tens to hundreds of ms on any core"

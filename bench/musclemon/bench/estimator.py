@@ -22,6 +22,13 @@ target of the issue (p99 < 20 ms) is reported separately.
 Baseline in the same run: the model chain alone, in-process, on the same batches
 (``BedChain.process``, median and p99 per batch from ``perf_counter_ns``), and the bed count it
 predicts for one core.
+
+Side by side (``--compare-python``, ``--compare-unstacked``): every N runs this tree and the other
+estimator ``--pairs`` times each, in turn (A B, B A, A B, ...), and the paired CPU per batch is summed
+up as the median of the ratios of each pair. Before and after every run the estimator's CPU is timed
+on a fixed pure-Python loop (:func:`core_speed_ms`): a VM of this kind changes speed by up to 2.5x
+within minutes, so a run's CPU per batch is read with the core's speed at that time, and a comparison
+only from runs that met the same speed.
 """
 
 from __future__ import annotations
@@ -45,6 +52,7 @@ from typing import Any
 
 import numpy as np
 
+from musclemon.argtypes import positive_int
 from musclemon.bench.machine import cpu_model
 from musclemon.data import default_setup_path
 
@@ -84,6 +92,8 @@ class StepResult:
     sample_age_p50_ms: float = math.nan  # a sample's age when its estimate is published (t_host_ns to muscles)
     sample_age_p99_ms: float = math.nan
     cpu_ms_per_batch_by_thread: dict[str, float] = field(default_factory=dict)  # worker, zenoh rx, tx, net, ...
+    core_speed_ms: float = math.nan  # core_speed_ms() on the estimator's CPU, mean of before and after the run
+    pair: int = 0  # which of the --pairs runs of this N
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -123,6 +133,13 @@ def build_parser() -> argparse.ArgumentParser:
         help="run every N a second time with the estimator of another installation, started by this"
         " interpreter (e.g. the previous commit: git worktree add /tmp/prev HEAD~1 && python3.11"
         " /tmp/prev/dev.py env, then --compare-python /tmp/prev/.venv/bin/python): side by side in one run",
+    )
+    p.add_argument(
+        "--pairs",
+        type=positive_int,
+        default=1,
+        help="with --compare-*: run each estimator this many times per N, in turn (A B, B A, ...), and report"
+        " the median ratio of the pairs' CPU per batch (default 1)",
     )
     return p
 
@@ -416,6 +433,32 @@ def _pin(cpu: int) -> None:
         os.sched_setaffinity(0, {cpu})
 
 
+_CORE_SPEED_LOOP = """
+import time
+best = float("inf")
+for _ in range(3):
+    t0 = time.process_time()
+    s = 0
+    for i in range(2_000_000):
+        s += i
+    best = min(best, time.process_time() - t0)
+print(best * 1e3)
+"""
+
+
+def core_speed_ms(cpu: int) -> float:
+    """CPU ms of a fixed pure-Python loop (two million additions, the best of three) on ``cpu`` (-1: where the
+    OS runs it): how fast that core is now. NaN if the probe cannot run."""
+    pin = (lambda: _pin(cpu)) if hasattr(os, "sched_setaffinity") and cpu >= 0 else None
+    try:
+        done = subprocess.run(
+            [sys.executable, "-c", _CORE_SPEED_LOOP], capture_output=True, text=True, timeout=60, preexec_fn=pin
+        )
+        return float(done.stdout.strip())
+    except (OSError, ValueError, subprocess.TimeoutExpired):
+        return math.nan
+
+
 def run_step(
     n: int,
     args: argparse.Namespace,
@@ -429,6 +472,7 @@ def run_step(
 ) -> StepResult:
     import psutil
 
+    speed_before = core_speed_ms(args.cpu)
     proc = subprocess.Popen(
         _estimator_cmd(
             port,
@@ -507,6 +551,7 @@ def run_step(
             except subprocess.TimeoutExpired:
                 os.killpg(proc.pid, signal.SIGKILL)
                 proc.wait(5)
+    speed = float(np.nanmean([speed_before, core_speed_ms(args.cpu)]))
     offered = n * args.rate_hz
     rate_out = got / elapsed
     batches_out = got / args.batch_samples
@@ -549,6 +594,7 @@ def run_step(
         sample_age_p50_ms=float(np.percentile(ages, 50)) if ages.size else math.nan,
         sample_age_p99_ms=float(np.percentile(ages, 99)) if ages.size else math.nan,
         cpu_ms_per_batch_by_thread={k: v for k, v in sorted(by_thread.items(), key=lambda kv: -kv[1]) if v > 0},
+        core_speed_ms=speed,
     )
 
 
@@ -669,6 +715,37 @@ def thread_cpu_s(pid: int) -> dict[str, float]:
     return out
 
 
+def paired_ratios(runs: list[StepResult]) -> dict[str, list[float]]:
+    """Per other estimator of ``runs`` (one N), its CPU per batch over this tree's in each pair (``pair``)."""
+    mine = {r.pair: r.cpu_ms_per_batch for r in runs if r.estimator == "this tree" and r.stacked}
+    out: dict[str, list[float]] = {}
+    for r in runs:
+        if (r.estimator, r.stacked) != ("this tree", True) and r.pair in mine:
+            name = r.estimator if r.stacked else "--no-stacked"
+            out.setdefault(name, []).append(r.cpu_ms_per_batch / mine[r.pair])
+    return out
+
+
+def _print_pairs(runs: list[StepResult]) -> None:
+    mine = [r for r in runs if r.estimator == "this tree" and r.stacked]
+    cap = np.array([r.capacity_beds_per_core for r in mine])
+    speed = np.array([r.core_speed_ms for r in runs])
+    print(
+        f"         {len(mine)} pairs: this tree {np.min(cap):.0f}-{np.max(cap):.0f} beds/core"
+        f" (median {np.median(cap):.0f}); core speed {np.nanmin(speed):.0f}-{np.nanmax(speed):.0f} ms"
+        " (core_speed_ms: lower is faster)",
+        flush=True,
+    )
+    for name, ratios in paired_ratios(runs).items():
+        q = np.array(ratios)
+        print(
+            f"         [{name}] CPU per batch over this tree's, pair by pair: "
+            + " ".join(f"{x:.2f}" for x in q)
+            + f"; median {np.median(q):.2f}",
+            flush=True,
+        )
+
+
 def _print_step(r: StepResult, target_ms: float) -> None:
     verdict = "FALLS BEHIND"
     if r.keeps_up:
@@ -683,7 +760,7 @@ def _print_step(r: StepResult, target_ms: float) -> None:
         f"CPU {r.cpu_pct_mean:5.1f}% (max {r.cpu_pct_max:5.1f})  RSS {r.rss_mib_start:6.1f}→{r.rss_mib_end:6.1f} MiB  "
         f"dropped {r.dropped_batches}  coalesced {r.coalesced_batches}  bench CPU {r.bench_cpu_pct:.0f}%  "
         f"CPU/batch {r.cpu_ms_per_batch:.2f} ms (≈{r.capacity_beds_per_core:.0f} beds/core)  "
-        f"worker busy {r.worker_busy_pct:.0f}%  "
+        f"worker busy {r.worker_busy_pct:.0f}%  core speed {r.core_speed_ms:.0f} ms  "
         f"{verdict}",
         flush=True,
     )
@@ -753,26 +830,30 @@ def main(argv: list[str] | None = None) -> int:
     conf.insert_json5("connect/endpoints", "[]")
     conf.insert_json5("scouting/multicast/enabled", "false")
     results: list[StepResult] = []
+    variants: list[tuple[str, bool, str | None]] = [("this tree", True, None)]
+    if args.compare_unstacked:
+        variants.append(("this tree", False, None))
+    if args.compare_python:
+        variants.append((args.compare_python, True, args.compare_python))
+    pairs = args.pairs if len(variants) > 1 else 1
     with zenoh.open(conf) as session:
         for n in steps + ramp:
-            r = run_step(n, args, session, port, setup_text, forces)
-            results.append(r)
-            _print_step(r, args.latency_target_ms)
-            if args.compare_unstacked:
-                b = run_step(n, args, session, port, setup_text, forces, stacked=False)
-                b.stacked = False
-                results.append(b)
-                _print_step(b, args.latency_target_ms)
-            if args.compare_python:
-                b = run_step(n, args, session, port, setup_text, forces, python=args.compare_python)
-                b.estimator = args.compare_python
-                results.append(b)
-                _print_step(b, args.latency_target_ms)
-            if n in ramp and not r.keeps_up:
+            runs: list[StepResult] = []
+            for k in range(pairs):
+                for label, stacked, python in variants if k % 2 == 0 else variants[::-1]:
+                    r = run_step(n, args, session, port, setup_text, forces, stacked=stacked, python=python)
+                    r.estimator, r.stacked, r.pair = label, stacked, k
+                    runs.append(r)
+                    _print_step(r, args.latency_target_ms)
+            results += runs
+            if pairs > 1:
+                _print_pairs(runs)
+            if n in ramp and not all(r.keeps_up for r in runs if r.estimator == "this tree" and r.stacked):
                 break
     mine = [r for r in results if r.stacked and r.estimator == "this tree"]
-    up = [r.beds for r in mine if r.keeps_up]
-    lat_ok = [r.beds for r in mine if r.meets_latency_target]
+    # an N counts when every run of it did (--pairs runs it more than once)
+    up = [n for n in {r.beds for r in mine} if all(r.keeps_up for r in mine if r.beds == n)]
+    lat_ok = [n for n in {r.beds for r in mine} if all(r.meets_latency_target for r in mine if r.beds == n)]
     print(
         f"largest N that keeps up: {max(up) if up else 0}; largest N with p99 < {args.latency_target_ms:g} ms: "
         f"{max(lat_ok) if lat_ok else 0}"
