@@ -27,8 +27,8 @@ Side by side (``--compare-python``, ``--compare-unstacked``): every N runs this 
 estimator ``--pairs`` times each, in turn (A B, B A, A B, ...), and the paired CPU per batch is summed
 up as the median of the ratios of each pair. Before and after every run the estimator's CPU is timed
 on a fixed pure-Python loop (:func:`core_speed_ms`): a VM of this kind changes speed by up to 2.5x
-within minutes, so a run's CPU per batch is read with the core's speed at that time, and a comparison
-only from runs that met the same speed.
+within minutes, so a run's CPU per batch is read with the core's speed at that time (the loop does not
+see every slowdown of a process with a ward's state: docs/benchmarks.md, "Estimator").
 """
 
 from __future__ import annotations
