@@ -94,6 +94,8 @@ class StepResult:
     cpu_ms_per_batch_by_thread: dict[str, float] = field(default_factory=dict)  # worker, zenoh rx, tx, net, ...
     core_speed_ms: float = math.nan  # core_speed_ms() on the estimator's CPU, mean of before and after the run
     pair: int = 0  # which of the --pairs runs of this N
+    steal_ms: float = math.nan  # time the hypervisor ran something else on the estimator's CPU in the window
+    steal_over_time: list[tuple[float, float]] = field(default_factory=list)  # (t_s, steal ms since the start)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -516,15 +518,19 @@ def run_step(
         outs.start_measuring()
         ct0 = p.cpu_times()
         th0 = thread_cpu_s(proc.pid)
+        steal0 = steal_s(args.cpu)
         sent0 = beds.samples_sent
         t_start = time.monotonic()
         over_time: list[tuple[float, float, float]] = []
+        steal_at: list[tuple[float, float]] = []
         while (el := time.monotonic() - t_start) < args.duration_s:
             time.sleep(min(1.0, args.duration_s - el))
             over_time.append((time.monotonic() - t_start, p.cpu_percent(None), p.memory_info().rss / 2**20))
+            steal_at.append((over_time[-1][0], 1e3 * (steal_s(args.cpu) - steal0)))
         elapsed = time.monotonic() - t_start
         ct1 = p.cpu_times()
         th1 = thread_cpu_s(proc.pid)
+        steal = steal_s(args.cpu) - steal0
         cpu_s = (ct1.user + ct1.system) - (ct0.user + ct0.system)
         sent = beds.samples_sent - sent0
         bench_cpu = me.cpu_percent(None)
@@ -595,6 +601,8 @@ def run_step(
         sample_age_p99_ms=float(np.percentile(ages, 99)) if ages.size else math.nan,
         cpu_ms_per_batch_by_thread={k: v for k, v in sorted(by_thread.items(), key=lambda kv: -kv[1]) if v > 0},
         core_speed_ms=speed,
+        steal_ms=1e3 * steal,
+        steal_over_time=steal_at,
     )
 
 
@@ -715,6 +723,31 @@ def thread_cpu_s(pid: int) -> dict[str, float]:
     return out
 
 
+def steal_s(cpu: int) -> float:
+    """Steal time so far (s) of ``cpu`` (-1: all CPUs) from /proc/stat: the time the hypervisor gave that vCPU's
+    turn to another guest. A latency tail with steal in its window is the host's; NaN without /proc."""
+    name = "cpu" if cpu < 0 else f"cpu{cpu}"
+    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
+    try:
+        with open("/proc/stat") as f:
+            for line in f:
+                parts = line.split()
+                if parts and parts[0] == name and len(parts) > 8:
+                    return int(parts[8]) / tick
+    except OSError:
+        pass
+    return math.nan
+
+
+def window_steal_ms(steal_at: list[tuple[float, float]], start_s: float, end_s: float) -> float:
+    """Steal (ms) between ``start_s`` and ``end_s`` of a run, from its (t_s, cumulative steal ms) samples."""
+    if not steal_at:
+        return math.nan
+    t = np.array([0.0, *(x for x, _ in steal_at)])
+    v = np.array([0.0, *(y for _, y in steal_at)])
+    return float(np.interp(end_s, t, v) - np.interp(start_s, t, v))
+
+
 def paired_ratios(runs: list[StepResult]) -> dict[str, list[float]]:
     """Per other estimator of ``runs`` (one N), its CPU per batch over this tree's in each pair (``pair``)."""
     mine = {r.pair: r.cpu_ms_per_batch for r in runs if r.estimator == "this tree" and r.stacked}
@@ -760,7 +793,7 @@ def _print_step(r: StepResult, target_ms: float) -> None:
         f"CPU {r.cpu_pct_mean:5.1f}% (max {r.cpu_pct_max:5.1f})  RSS {r.rss_mib_start:6.1f}→{r.rss_mib_end:6.1f} MiB  "
         f"dropped {r.dropped_batches}  coalesced {r.coalesced_batches}  bench CPU {r.bench_cpu_pct:.0f}%  "
         f"CPU/batch {r.cpu_ms_per_batch:.2f} ms (≈{r.capacity_beds_per_core:.0f} beds/core)  "
-        f"worker busy {r.worker_busy_pct:.0f}%  core speed {r.core_speed_ms:.0f} ms  "
+        f"worker busy {r.worker_busy_pct:.0f}%  core speed {r.core_speed_ms:.0f} ms  steal {r.steal_ms:.0f} ms  "
         f"{verdict}",
         flush=True,
     )
@@ -773,9 +806,12 @@ def _print_step(r: StepResult, target_ms: float) -> None:
     if len(r.latency_windows) > 1:
         p99s = np.array([w[2] for w in r.latency_windows])
         below = int((p99s < target_ms).sum())
+        worst_end = r.latency_windows[int(np.argmax(p99s))][0]
+        steal = window_steal_ms(r.steal_over_time, worst_end - LATENCY_WINDOW_S, worst_end)
         print(
             f"         p99 per {LATENCY_WINDOW_S:g} s window: median {np.median(p99s):.1f} ms,"
-            f" worst {p99s.max():.1f} ms, {below} of {p99s.size} windows below {target_ms:g} ms",
+            f" worst {p99s.max():.1f} ms (steal {steal:.0f} ms in it), {below} of {p99s.size} windows below"
+            f" {target_ms:g} ms",
             flush=True,
         )
 
