@@ -385,6 +385,24 @@ def test_shard_serves_only_its_beds_and_follows_setup_updates(bus, setup_text):
         b2.close()
 
 
+def test_a_setup_taken_freezes_the_new_chain_out_of_full_collections(bus, setup_text):
+    """Start-up objects are frozen before "ready"; a bed's chain comes later, so the estimator freezes again
+    once it took the setup: a full collection must not scan every bed's model (about 100 ms with 100
+    beds, docs/benchmarks.md)."""
+    import gc
+
+    s, col, start = bus
+    start()
+    frozen = gc.get_freeze_count()
+    bed = SimBed(s, "5", setup_text)
+    try:
+        wait_for(lambda: col.last_status("5") is not None and "serving" in col.last_status("5").text, 10,
+                 what="bed 5 served")
+        wait_for(lambda: gc.get_freeze_count() > frozen, 5, what="a gc.freeze() after the setup")
+    finally:
+        bed.close()
+
+
 def test_bed_leaving_is_reported(bus, setup_text):
     s, col, start = bus
     start()

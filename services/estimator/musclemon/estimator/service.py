@@ -13,6 +13,7 @@ calls zenoh after start-up; every round goes through :func:`musclemon.estimator.
 
 from __future__ import annotations
 
+import gc
 import logging
 import threading
 import time
@@ -411,6 +412,15 @@ class Estimator:
         slot.pubs.publish_status(msg)
         st.status_changed = False
 
+    @staticmethod
+    def _freeze_new_chain() -> None:
+        """After a setup built a chain: ``gc.freeze()`` (constant time), so that a full collection never
+        scans that bed's model, tables and buffers again, as the start-up objects are frozen in ``main``.
+        With 100 beds' objects in gen 2 a full collection stopped the worker for about 100 ms
+        (docs/benchmarks.md, "Estimator"). The price: cyclic garbage alive at that moment is never
+        collected, a few objects per setup."""
+        gc.freeze()
+
     def _handle_setup_update(self, key: str, payload: bytes) -> None:
         bed = self._bed_of(key, Stream.SETUP)
         if bed is None:
@@ -423,6 +433,7 @@ class Estimator:
         slot = self._slot(bed)
         slot.got_setup = True
         self._publish(slot, slot.state.on_setup(msg, via="update"))
+        self._freeze_new_chain()
 
     def _handle_setup_reply(self, bed: str, payload: bytes | None, err: str) -> None:
         slot = self.beds.get(bed)
@@ -440,6 +451,7 @@ class Estimator:
             return
         slot.got_setup = True
         self._publish(slot, slot.state.on_setup(msg, via="query"))
+        self._freeze_new_chain()
 
     def _handle_setup_done(self, bed: str) -> None:
         slot = self.beds.get(bed)
