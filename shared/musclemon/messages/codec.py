@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import math
 import time
-from typing import TypeVar
+from typing import Any, TypeVar
 
 from google.protobuf.message import DecodeError as _PbDecodeError
 from google.protobuf.message import Message
@@ -72,34 +72,10 @@ def _version_of(package: str) -> int:
         raise ValueError(f"{package!r} is not a musclemon schema package (musclemon.v<N>)") from None
 
 
-def make_header(
-    cls: type[Message],
-    *,
-    ward: str,
-    bed: str = "",
-    source: str = "",
-    mode: int = pb.GENERATION_MODE_LIVE,
-    batch_seq: int = 0,
-    publish_time_ns: int | None = None,
-    package: str = PACKAGE,
-) -> pb.Header:
-    """A filled Header for a message of type ``cls``.
-
-    ``package`` other than :data:`PACKAGE` names the type as another schema version does (for a message
-    whose shape that version shares: the benchmark's beds feeding the previous version's estimator).
-    """
-    return pb.Header(
-        **header_fields(
-            cls,
-            ward=ward,
-            bed=bed,
-            source=source,
-            mode=mode,
-            batch_seq=batch_seq,
-            publish_time_ns=publish_time_ns,
-            package=package,
-        )
-    )
+def make_header(cls: type[Message], **fields: Any) -> pb.Header:
+    """A filled Header for a message of type ``cls``; the keywords are :func:`header_fields`'s (``ward``
+    required; ``bed``, ``source``, ``mode``, ``batch_seq``, ``publish_time_ns``, ``package``)."""
+    return pb.Header(**header_fields(cls, **fields))
 
 
 def header_fields(
@@ -113,8 +89,11 @@ def header_fields(
     publish_time_ns: int | None = None,
     package: str = PACKAGE,
 ) -> dict[str, object]:
-    """The fields of :func:`make_header`'s Header by name: a message constructor takes them as its
-    ``header`` (a builder of many messages updates ``mode`` and ``batch_seq`` per message)."""
+    """The fields of a Header for a message of type ``cls``, by name: :func:`make_header` builds the Header
+    from them, and a message constructor takes them as its ``header`` (a builder of many messages updates
+    ``mode`` and ``batch_seq`` per message). ``publish_time_ns`` None is now; ``package`` other than
+    :data:`PACKAGE` names the type as another schema version does (for a message whose shape that version
+    shares: the benchmark's beds feeding the previous version's estimator)."""
     return {
         "schema_version": SCHEMA_VERSION if package == PACKAGE else _version_of(package),
         "message_type": cls.DESCRIPTOR.full_name if package == PACKAGE else f"{package}.{cls.DESCRIPTOR.name}",
