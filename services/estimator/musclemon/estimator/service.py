@@ -412,13 +412,15 @@ class Estimator:
         slot.pubs.publish_status(msg)
         st.status_changed = False
 
-    @staticmethod
-    def _freeze_new_chain() -> None:
-        """After a setup built a chain: ``gc.freeze()`` (constant time), so that a full collection never
-        scans that bed's model, tables and buffers again, as the start-up objects are frozen in ``main``.
-        With 100 beds' objects in gen 2 a full collection stopped the worker for about 100 ms
-        (docs/benchmarks.md, "Estimator"). The price: cyclic garbage alive at that moment is never
-        collected, a few objects per setup."""
+    def _take_setup(self, slot: _BedSlot, msg: pb.Setup, *, via: str) -> None:
+        """Hand a bed its Setup (an update or a query's reply) and publish what that closes or releases.
+
+        Then ``gc.freeze()`` (constant time): the chain a setup builds is never scanned by a full
+        collection again, as the start-up objects frozen in ``main`` are not; with 100 beds' objects in
+        gen 2 a full collection stopped the worker for about 100 ms (docs/benchmarks.md, "Estimator").
+        The price: cyclic garbage alive at that moment is never collected, a few objects per setup."""
+        slot.got_setup = True
+        self._publish(slot, slot.state.on_setup(msg, via=via))
         gc.freeze()
 
     def _handle_setup_update(self, key: str, payload: bytes) -> None:
@@ -430,10 +432,7 @@ class Estimator:
         except DecodeError as exc:
             self._decode_error(key, exc)
             return
-        slot = self._slot(bed)
-        slot.got_setup = True
-        self._publish(slot, slot.state.on_setup(msg, via="update"))
-        self._freeze_new_chain()
+        self._take_setup(self._slot(bed), msg, via="update")
 
     def _handle_setup_reply(self, bed: str, payload: bytes | None, err: str) -> None:
         slot = self.beds.get(bed)
@@ -449,9 +448,7 @@ class Estimator:
             self._decode_error(key, exc)
             slot.state.on_setup_unavailable(f"the reply on {key} is not a Setup: {exc.reason}")
             return
-        slot.got_setup = True
-        self._publish(slot, slot.state.on_setup(msg, via="query"))
-        self._freeze_new_chain()
+        self._take_setup(slot, msg, via="query")
 
     def _handle_setup_done(self, bed: str) -> None:
         slot = self.beds.get(bed)
