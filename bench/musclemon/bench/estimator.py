@@ -97,6 +97,11 @@ class StepResult:
     steal_ms: float = math.nan  # time the hypervisor ran something else on the estimator's CPU in the window
     steal_over_time: list[tuple[float, float]] = field(default_factory=list)  # (t_s, steal ms since the start)
 
+    @property
+    def is_this_tree(self) -> bool:
+        """This tree's estimator, stacked: the run the others are compared with."""
+        return self.estimator == "this tree" and self.stacked
+
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(
@@ -724,19 +729,13 @@ def thread_cpu_s(pid: int) -> dict[str, float]:
 
 
 def steal_s(cpu: int) -> float:
-    """Steal time so far (s) of ``cpu`` (-1: all CPUs) from /proc/stat: the time the hypervisor gave that vCPU's
-    turn to another guest. A latency tail with steal in its window is the host's; NaN without /proc."""
-    name = "cpu" if cpu < 0 else f"cpu{cpu}"
-    tick = os.sysconf("SC_CLK_TCK") if hasattr(os, "sysconf") else 100
-    try:
-        with open("/proc/stat") as f:
-            for line in f:
-                parts = line.split()
-                if parts and parts[0] == name and len(parts) > 8:
-                    return int(parts[8]) / tick
-    except OSError:
-        pass
-    return math.nan
+    """Steal time so far (s) of ``cpu`` (-1: all CPUs), psutil's reading of /proc/stat: the time the
+    hypervisor gave that vCPU's turn to another guest. A latency tail with steal in its window is the
+    host's; NaN where the system does not count it."""
+    import psutil
+
+    times = psutil.cpu_times(percpu=True)[cpu] if cpu >= 0 else psutil.cpu_times()
+    return float(getattr(times, "steal", math.nan))
 
 
 def window_steal_ms(steal_at: list[tuple[float, float]], start_s: float, end_s: float) -> float:
@@ -750,17 +749,17 @@ def window_steal_ms(steal_at: list[tuple[float, float]], start_s: float, end_s: 
 
 def paired_ratios(runs: list[StepResult]) -> dict[str, list[float]]:
     """Per other estimator of ``runs`` (one N), its CPU per batch over this tree's in each pair (``pair``)."""
-    mine = {r.pair: r.cpu_ms_per_batch for r in runs if r.estimator == "this tree" and r.stacked}
+    mine = {r.pair: r.cpu_ms_per_batch for r in runs if r.is_this_tree}
     out: dict[str, list[float]] = {}
     for r in runs:
-        if (r.estimator, r.stacked) != ("this tree", True) and r.pair in mine:
+        if not r.is_this_tree and r.pair in mine:
             name = r.estimator if r.stacked else "--no-stacked"
             out.setdefault(name, []).append(r.cpu_ms_per_batch / mine[r.pair])
     return out
 
 
 def _print_pairs(runs: list[StepResult]) -> None:
-    mine = [r for r in runs if r.estimator == "this tree" and r.stacked]
+    mine = [r for r in runs if r.is_this_tree]
     cap = np.array([r.capacity_beds_per_core for r in mine])
     speed = np.array([r.core_speed_ms for r in runs])
     print(
@@ -884,9 +883,9 @@ def main(argv: list[str] | None = None) -> int:
             results += runs
             if pairs > 1:
                 _print_pairs(runs)
-            if n in ramp and not all(r.keeps_up for r in runs if r.estimator == "this tree" and r.stacked):
+            if n in ramp and not all(r.keeps_up for r in runs if r.is_this_tree):
                 break
-    mine = [r for r in results if r.stacked and r.estimator == "this tree"]
+    mine = [r for r in results if r.is_this_tree]
     # an N counts when every run of it did (--pairs runs it more than once)
     up = [n for n in {r.beds for r in mine} if all(r.keeps_up for r in mine if r.beds == n)]
     lat_ok = [n for n in {r.beds for r in mine} if all(r.meets_latency_target for r in mine if r.beds == n)]
