@@ -92,7 +92,7 @@ def test_core_speed_is_timed_on_the_estimators_cpu():
     assert 10 < ms < 5000, "two million additions take tens to hundreds of ms on any core"
 
 
-def test_steal_is_read_from_proc_stat_and_split_by_window():
+def test_steal_is_read_and_split_by_window():
     assert bench_estimator.steal_s(0) >= 0.0 and bench_estimator.steal_s(-1) >= bench_estimator.steal_s(0)
     at = [(1.0, 0.0), (2.0, 0.0), (3.0, 300.0), (4.0, 300.0)]
     assert bench_estimator.window_steal_ms(at, 2.0, 3.0) == 300.0
