@@ -129,8 +129,20 @@ def host():
 
 
 def _modelled(u: EmulatedUno, boot: int, seq: list[int]) -> list[int]:
-    base = u.boot_reads[boot]
-    return [u.read_counts[base + s] for s in seq]
+    return u.boot_counts(boot, seq)
+
+
+def _reboot(u: EmulatedUno, h: _Host, samples: int, what: str) -> None:
+    """Reset the Uno and read until the hello of the boot that follows and ``samples`` samples after it.
+
+    First the host reads until it has samples of the running boot: the pty may still hold that boot's
+    hello (it keeps what came before the host opened it), and a hello counted only after the reset
+    would be taken for the new boot's.
+    """
+    h.until(lambda: len(h.seq) > 0, what="the running boot's samples")
+    n = len(h.of(sp.Hello))
+    u.reset()
+    h.until(lambda: len(h.of(sp.Hello)) > n and len(h.after_last_hello()[0]) >= samples, what=what)
 
 
 # ---- the build ------------------------------------------------------------------------------------
@@ -167,22 +179,32 @@ def test_build_outputs_stay_out_of_git(built):
 def test_boot_hello_then_80_hz_samples_with_the_hx711s_very_counts(uno, host):
     u = uno()
     h = host(u.port)
-    u.reset()  # the pty drops what came before the host opened it: reboot to see the boot hello
-    h.until(lambda: h.of(sp.Hello) and len(h.after_last_hello()[0]) >= 240, what="hello and 240 samples")
+    _reboot(u, h, 40, what="hello and 40 samples")  # a boot whose hello comes after the port is open
+    # The reset may cut a word short, and a conversion due before the firmware's power cycle then finds
+    # the chip mid-word (a collision, as on a board): the steady stream is counted from here.
+    before = u.request_stats()
+    h.until(lambda: len(h.after_last_hello()[0]) >= 240, what="240 samples")
     h.assert_clean(resets=1)
     assert h.of(sp.Hello)[-1] == HELLO
     seq, t_us, counts = h.after_last_hello()
     assert seq == list(range(len(seq))), "from 0, every number once"
     dt = np.diff(t_us)
-    # Each sample within one idle pass of loop() of its due time, and no drift at all:
-    # the firmware schedules from the due time, not from when it got round to it.
-    assert np.all(np.abs(dt - 12500) <= 16), f"80 Hz: periods {sorted(set(dt.tolist()))} us"
-    assert abs((t_us[-1] - t_us[0]) - 12500 * (len(t_us) - 1)) <= 16
+    # Each sample within one idle pass of loop() (16 µs) of when it can be taken, and no drift at all: the
+    # firmware schedules from the due time, not from when it got round to it. When it can be taken is the
+    # due time, or the HX711's data-ready where that comes later: the reset sets the phase of the two
+    # clocks, and where a due time falls just before a data-ready, the sample waits for the first pass
+    # after it, which micros() sees in its 4 µs steps.
+    within_us = 16 + 4
+    assert np.all(np.abs(dt - 12500) <= within_us), f"80 Hz: periods {sorted(set(dt.tolist()))} us"
+    assert abs((t_us[-1] - t_us[0]) - 12500 * (len(t_us) - 1)) <= within_us
     assert counts == _modelled(u, 1, seq), "the firmware sends exactly what the HX711 converted"
     lc = load_setup(EXAMPLE_SETUP).loadcell
     assert lc is not None and abs(np.median(counts) - lc.offset_counts) < 40 * abs(lc.scale_counts_per_n)
     st = u.request_stats()
-    assert st["overwritten"] == 0 and st["collisions"] == 0, f"at 80 Hz every conversion is read once: {st}"
+    new = {k: st[k] - before[k] for k in ("conversions", "overwritten", "collisions")}
+    assert new["conversions"] >= 150 and new["overwritten"] == new["collisions"] == 0, (
+        f"at 80 Hz every conversion is read once: {new} since the boot's first samples"
+    )
     assert st["other_gain"] == 0, "always 25 pulses: channel A, gain 128"
 
 
@@ -271,13 +293,12 @@ def test_the_sequence_restarts_at_each_reset_and_every_boot_matches_the_hx711(un
     u = uno()
     h = host(u.port)
     for boot in (1, 2):
-        n = len(h.of(sp.Hello))
-        u.reset()
-        h.until(lambda n=n: len(h.of(sp.Hello)) > n and len(h.after_last_hello()[0]) >= 40, what=f"boot {boot}")
+        _reboot(u, h, 40, what=f"boot {boot}")
         seq, t_us, counts = h.after_last_hello()
         assert seq[0] == 0 and seq == list(range(len(seq))), f"boot {boot} counts from 0"
         assert t_us[0] < 200_000, f"the clock restarts too: first t_us {t_us[0]}"
-        assert counts == _modelled(u, boot, seq), f"boot {boot}: the HX711's values"
+        model = _modelled(u, boot, seq)
+        assert counts == model, f"boot {boot}: the HX711's values"
     h.assert_clean(resets=2)
     assert u.request_stats()["resets"] == 2
 

@@ -340,6 +340,36 @@ class EmulatedUno:
         """Pull the AVR's reset line: the firmware starts over (hello, sequence from 0)."""
         self._control("reset")
 
+    def boot_counts(self, boot: int, seq: list[int], timeout_s: float = 10.0) -> list[int]:
+        """The counts the HX711 handed to the firmware for samples ``seq`` of boot ``boot`` (0: power-up,
+        then one per :meth:`reset`), as :attr:`read_counts` records them.
+
+        The emulator reports its reads on a pipe of its own, which on a loaded machine runs behind the
+        serial line: this waits up to ``timeout_s`` for the reads of every sample of ``seq`` (a host that
+        already has a sample compares it with its read, not with a read still on its way).
+
+        Raises
+        ------
+        MusclemonError
+            The reads were not reported within ``timeout_s``, or reads are not kept (``keep_reads``).
+        """
+        if not self.keep_reads:
+            raise MusclemonError("this emulated Uno does not keep its reads (keep_reads=False)")
+        need = max(seq, default=-1) + 1
+        deadline = time.monotonic() + timeout_s
+        while True:
+            with self._lock:
+                if len(self.boot_reads) > boot and len(self.read_counts) >= self.boot_reads[boot] + need:
+                    base = self.boot_reads[boot]
+                    return [self.read_counts[base + s] for s in seq]
+                have = (len(self.boot_reads) - 1, len(self.read_counts))
+            if time.monotonic() > deadline:
+                raise MusclemonError(
+                    f"the emulated Uno reported {have[1]} reads over {have[0]} resets within {timeout_s:g} s,"
+                    f" not the {need} of boot {boot}"
+                )
+            time.sleep(0.01)
+
     def request_stats(self, timeout_s: float = 5.0, *, new_window: bool = True) -> dict[str, int]:
         """A fresh stats line from the emulator; ``new_window`` starts a new window for its
         ``window_*`` figures (loop maxima, bytes sent) after this line."""

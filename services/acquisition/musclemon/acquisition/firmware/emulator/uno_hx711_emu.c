@@ -24,7 +24,8 @@
 //
 // stdout (one event per line; simavr's own messages go to stderr):
 //   ready <pty> <link|->
-//   R <conversion> <counts> <cycle>     a conversion clocked out in full (25 pulses)
+//   R <conversion> <counts> <cycle>     a conversion clocked out in full (25 pulses, the 25th ended
+//                                        as a read's: SCK low again before it powered the chip down)
 //   B <cycle>                            the AVR was reset (the firmware boots again)
 //   stats key=value ...                  on "stats" and at exit
 #include <errno.h>
@@ -77,6 +78,9 @@ static struct {
   int sck;
   int ready;        // DOUT low: a conversion waits to be read
   int pulses;       // SCK rising edges since DOUT fell
+  int word_done;    // the 25th edge came and SCK is still high: a read's pulse, or a power-down's
+  uint64_t done_conv;   // that word's conversion and value (a new conversion may come before SCK falls)
+  int32_t done_value;
   int32_t value;    // the conversion being clocked out
   uint64_t conv;    // conversions completed
   uint64_t read_conv;
@@ -135,6 +139,9 @@ static avr_cycle_count_t hx_power_down(avr_t* avr, avr_cycle_count_t when, void*
   (void)when;
   (void)param;
   if (!hx.sck || !hx.powered) return 0;
+  // A word cut at its 24th pulse by a reset of the AVR is ended by the power cycle the firmware starts
+  // with: that edge is not a read (the firmware uses no value of it), so it is not reported as one.
+  hx.word_done = 0;
   hx.powered = 0;
   hx.ready = 0;
   hx.pulses = 0;
@@ -173,13 +180,19 @@ static void hx_sck(struct avr_irq_t* irq, uint32_t value, void* param) {
     } else if (hx.pulses == 25) {
       set_dout(1);
       hx.ready = 0;
-      hx.reads++;
-      g_loop_reads++;
-      fprintf(g_events, "R %llu %ld %llu\n", (unsigned long long)(hx.conv - 1), (long)hx.value,
-              (unsigned long long)now_cycles());
+      hx.word_done = 1;  // a read once SCK falls (hx_power_down withdraws it if SCK stays high)
+      hx.done_conv = hx.conv - 1;
+      hx.done_value = hx.value;
     }
   } else {
     avr_cycle_timer_cancel(avr, hx_power_down, NULL);
+    if (hx.word_done) {
+      hx.word_done = 0;
+      hx.reads++;
+      g_loop_reads++;
+      fprintf(g_events, "R %llu %ld %llu\n", (unsigned long long)hx.done_conv, (long)hx.done_value,
+              (unsigned long long)now_cycles());
+    }
     if (!hx.powered) hx_power_up(avr);  // SCK low after a power-down: reset, settle, convert
   }
 }
