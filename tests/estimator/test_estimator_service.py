@@ -317,6 +317,8 @@ def test_replaying_the_same_raw_stream_gives_byte_identical_outputs(bus, setup_t
         bed.publish(force[:250], mode=pb.GENERATION_MODE_REPLAY)
         bed.publish(force[250:], mode=pb.GENERATION_MODE_REPLAY, skip=3)  # a gap of 3 samples
         wait_for(lambda: len(col.samples("9", Stream.MUSCLES)) >= n, 20, what="all muscle samples")
+        # each key's subscriber recovers what it missed on its own: the kinematics may come later
+        wait_for(lambda: len(col.samples("9", Stream.KINEMATICS)) >= n, 20, what="all kinematics samples")
         # a summary is published just after the muscle batch that completes it: wait for it too
         want = len(runs[0]["summary"]) if runs else 1
         wait_for(lambda want=want: len(col.messages(keys.summary_key(WARD, "9"))) >= want, 10, what="the summaries")
