@@ -128,10 +128,6 @@ def host():
         h.close()
 
 
-def _modelled(u: EmulatedUno, boot: int, seq: list[int]) -> list[int]:
-    return u.boot_counts(boot, seq)
-
-
 def _reboot(u: EmulatedUno, h: _Host, samples: int, what: str) -> None:
     """Reset the Uno and read until the hello of the boot that follows and ``samples`` samples after it.
 
@@ -197,7 +193,7 @@ def test_boot_hello_then_80_hz_samples_with_the_hx711s_very_counts(uno, host):
     within_us = 16 + 4
     assert np.all(np.abs(dt - 12500) <= within_us), f"80 Hz: periods {sorted(set(dt.tolist()))} us"
     assert abs((t_us[-1] - t_us[0]) - 12500 * (len(t_us) - 1)) <= within_us
-    assert counts == _modelled(u, 1, seq), "the firmware sends exactly what the HX711 converted"
+    assert counts == u.boot_counts(1, seq), "the firmware sends exactly what the HX711 converted"
     lc = load_setup(EXAMPLE_SETUP).loadcell
     assert lc is not None and abs(np.median(counts) - lc.offset_counts) < 40 * abs(lc.scale_counts_per_n)
     st = u.request_stats()
@@ -286,7 +282,7 @@ def test_every_command_answers_as_docs_serial_protocol_says(uno, host):
     h.assert_clean()
     assert h.seq == list(range(h.seq[0], h.seq[0] + len(h.seq))), "no sample lost across all the commands"
     i0 = h.seq[0]
-    assert h.counts == _modelled(u, 0, list(range(i0, i0 + len(h.seq)))), "and each is the HX711's value"
+    assert h.counts == u.boot_counts(0, list(range(i0, i0 + len(h.seq)))), "and each is the HX711's value"
 
 
 def test_the_sequence_restarts_at_each_reset_and_every_boot_matches_the_hx711(uno, host):
@@ -297,8 +293,7 @@ def test_the_sequence_restarts_at_each_reset_and_every_boot_matches_the_hx711(un
         seq, t_us, counts = h.after_last_hello()
         assert seq[0] == 0 and seq == list(range(len(seq))), f"boot {boot} counts from 0"
         assert t_us[0] < 200_000, f"the clock restarts too: first t_us {t_us[0]}"
-        model = _modelled(u, boot, seq)
-        assert counts == model, f"boot {boot}: the HX711's values"
+        assert counts == u.boot_counts(boot, seq), f"boot {boot}: the HX711's values"
     h.assert_clean(resets=2)
     assert u.request_stats()["resets"] == 2
 
@@ -320,7 +315,7 @@ def test_a_stuck_hx711_is_reported_power_cycled_and_streaming_recovers(uno, host
     # 1.7 s at 80 Hz less 4 settling periods after each power cycle; boot + one power cycle per timeout
     assert st["stuck_conversions"] >= 100 and st["power_downs"] >= 1 + 3, st
     i0 = h.seq[0]
-    assert h.counts == _modelled(u, 0, list(range(i0, i0 + len(h.seq))))
+    assert h.counts == u.boot_counts(0, list(range(i0, i0 + len(h.seq))))
     h.assert_clean(dropped_bytes=u.request_stats(new_window=False).get("uart_tx_dropped", 0))
 
 
