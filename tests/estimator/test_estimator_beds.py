@@ -11,12 +11,14 @@ import math
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as hs
 
 from musclemon.bedsetup import load_setup
 from musclemon.bus.service import Counters
 from musclemon.estimator.beds import BedPhase, BedState, estimate_round
 from musclemon.estimator.outputs import MUSCLE_NAMES, ChainOutputError, muscle_batches, summary_messages
-from musclemon.estimator.sequence import SequenceTracker
+from musclemon.estimator.sequence import SequenceTracker, split_batches
 from musclemon.keys import Stream
 from musclemon.messages import batches as mb
 from musclemon.messages import codec
@@ -97,6 +99,63 @@ def test_sequence_tracker_flags_gaps_duplicates_and_session_changes():
     assert s.gap_before.tolist() == [True, False, False, False]
     s = t.split(1, np.array([3, 2, 12, 12], np.uint64), z)  # backwards and repeated
     assert s.keep.tolist() == [False, False, True, False]
+
+
+_BATCH = hs.tuples(
+    hs.integers(0, 2),  # bed
+    hs.integers(0, 1),  # device session
+    hs.lists(hs.integers(0, 40), min_size=1, max_size=6),  # sequence numbers
+    hs.lists(hs.sampled_from([0, pb.RAW_FLAG_GAP_BEFORE, pb.RAW_FLAG_UNCALIBRATED]), min_size=6, max_size=6),
+    hs.booleans(),  # a gap marked on the bed before this batch
+)
+
+
+@settings(max_examples=150, deadline=None)
+@given(hs.lists(_BATCH, min_size=1, max_size=8), hs.integers(1, 8))
+def test_a_round_classifies_each_beds_batches_as_one_by_one(batches, cut):
+    """Several beds' batches in one pass (a round, in passes of ``cut`` batches) give each batch what its
+    bed's tracker gives it alone, in the bed's order: the same keep, gaps, counts and tracker state."""
+    alone = [SequenceTracker() for _ in range(3)]
+    together = [SequenceTracker() for _ in range(3)]
+    expected = []
+    for bed, session, seq, flags, marked in batches:
+        if marked:
+            alone[bed].mark_gap()
+        s = alone[bed].split(session, np.array(seq, np.uint64), np.array(flags[: len(seq)], np.uint32))
+        common = np.bitwise_and.reduce(np.array(flags[: len(seq)], np.int64)[s.keep]) if s.keep.any() else 0xFFFFFFFF
+        expected.append((s.keep.tolist(), s.gap_before.tolist(), s.n_gaps, s.n_duplicates, s.session_changed, common))
+    passes: list[list[int]] = [[]]
+    for i, (bed, *_, marked) in enumerate(batches):
+        # a mark falls between two batches of its bed: they go in different passes (as the worker marks a
+        # bed between rounds)
+        if len(passes[-1]) == cut or (marked and any(batches[j][0] == bed for j in passes[-1])):
+            passes.append([])
+        passes[-1].append(i)
+    got = {}
+    for p in passes:
+        for i in p:
+            if batches[i][4]:
+                together[batches[i][0]].mark_gap()
+        used = sorted({batches[i][0] for i in p})
+        order = sorted(p, key=lambda i: (used.index(batches[i][0]), i))  # a bed's batches in turn
+        rows = [batches[i] for i in order]
+        bounds = np.array([0, *np.cumsum([len(r[2]) for r in rows])], np.intp)
+        split = split_batches(
+            [together[b] for b in used],
+            [used.index(r[0]) for r in rows],
+            [r[1] for r in rows],
+            np.concatenate([np.array(r[2], np.uint64) for r in rows]),
+            np.concatenate([np.array(r[3][: len(r[2])], np.uint32) for r in rows]),
+            bounds,
+        )
+        for j, i in enumerate(order):
+            lo, hi = bounds[j], bounds[j + 1]
+            kept, gaps, changed, common = split.counts[j].tolist()
+            got[i] = (split.keep[lo:hi].tolist(), split.gap_before[lo:hi].tolist(), gaps, hi - lo - kept,
+                      bool(changed), common)
+    assert [got[i] for i in range(len(batches))] == expected
+    for a, t in zip(alone, together, strict=True):
+        assert (a.session, a.last_seq, a._pending_gap) == (t.session, t.last_seq, t._pending_gap)
 
 
 # ---- the state machine ---------------------------------------------------------------------------
@@ -504,6 +563,29 @@ def test_a_bad_result_in_a_round_stays_its_beds(setup_text):
             assert _by_stream(done[k]) == _by_stream(twins[k].on_raw(msgs[k]))
     assert beds[1].counts["chain_errors"] == 3 and "force_n has shape (9, 7)" in beds[1].status.text
     assert all(b.counts["chain_errors"] == 0 for b in (beds[0], beds[2], beds[3]))
+
+
+def test_a_raw_batch_with_a_short_field_stops_its_bed_only_and_names_the_field(setup_text):
+    """A raw batch whose force_n has fewer values than seq (not decoded: a caller's own message) is that
+    bed's error, naming the batch and the field; the round's other beds are estimated as alone, and the
+    bed's tracker has not taken the batch (its next good batch follows on)."""
+    from musclemon.estimator.beds import RawBatchError
+
+    beds = [BedState("w", str(k), real_factory, Counters()) for k in range(3)]
+    twins = [BedState("w", str(k), real_factory, Counters()) for k in range(3)]
+    for st in beds + twins:
+        st.on_setup(_setup_msg(setup_text), via="query")
+    msgs = [_raw(0, 10) for _ in beds]
+    bad = pb.RawBatch()
+    bad.CopyFrom(msgs[1])
+    del bad.force_n[-1]
+    done = estimate_round([(beds[0], [msgs[0]]), (beds[1], [bad]), (beds[2], [msgs[2]])])
+    assert isinstance(done[1], RawBatchError)
+    assert "force_n has 9 elements, seq has 10" in str(done[1]) and "bed 1" in str(done[1])
+    for k in (0, 2):
+        assert _by_stream(done[k]) == _by_stream(twins[k].on_raw(msgs[k]))
+    assert beds[1].tracker.last_seq is None
+    assert _by_stream(beds[1].on_raw(msgs[1])) == _by_stream(twins[1].on_raw(msgs[1]))
 
 
 def test_a_setup_pushed_mid_set_publishes_that_sets_summary_and_numbers_the_sets_on() -> None:

@@ -34,7 +34,7 @@ HOST_T0_NS = 1_797_000_000_000_000_000
 
 STAGES: dict[str, tuple[str, str]] = {
     "decode": ("musclemon.messages.codec", "decode"),
-    "sequence and staging": ("musclemon.estimator.beds", "BedState.stage"),
+    "sequence and staging": ("musclemon.estimator.beds", "stage_round"),
     "EJAEM (eq. 1-4)": ("musclemon.ejaem.stacked", "process_many"),
     "muscle model (eq. 5-9)": ("musclemon.model.chain", "muscle_states_many"),
     "segmentation": ("musclemon.model.chain", "_MuscleState.segment"),

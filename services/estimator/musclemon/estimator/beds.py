@@ -33,9 +33,9 @@ from google.protobuf.message import Message
 
 from musclemon.bedsetup import BedSetup, parse_setup
 from musclemon.bus.service import Counters
-from musclemon.errors import SetupError
+from musclemon.errors import MusclemonError, SetupError
 from musclemon.estimator import outputs
-from musclemon.estimator.sequence import Segment, SequenceTracker
+from musclemon.estimator.sequence import SequenceTracker, Split, split_batches
 from musclemon.keys import Stream
 from musclemon.messages import batches, codec
 from musclemon.messages import musclemon_pb2 as pb
@@ -130,6 +130,57 @@ class _Staged:
     def batch(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(seq, t_device_ns, force_n, gap_before), as ``Chain.process`` takes them."""
         return self.seq, self.t_device_ns, self.force_n, self.gap_before
+
+
+_RAW_SAMPLE_FIELDS: tuple[str, ...] = ("t_device_ns", "t_host_ns", "force_n", "flags")
+"""The per-sample fields of a RawBatch the estimator reads besides ``seq``."""
+
+
+class RawBatchError(MusclemonError):
+    """A raw batch the estimator cannot take (names the batch, the bed and the field)."""
+
+
+@dataclass(frozen=True)
+class _RoundRows:
+    """The samples of every raw batch a round's pass takes, all beds' in turn, and their classification
+    (:func:`musclemon.estimator.sequence.split_batches`): batch ``b`` is rows ``bounds[b]:bounds[b + 1]``."""
+
+    bounds: np.ndarray
+    seq: np.ndarray
+    t_device_ns: np.ndarray
+    t_host_ns: np.ndarray
+    force_n: np.ndarray
+    split: Split
+
+    @classmethod
+    def of(cls, trackers: list[SequenceTracker], taken: list[list[pb.RawBatch]]) -> _RoundRows:
+        """Each field of every batch read in one call (not one per batch and field), then one
+        classification pass over them, each bed's batches after its tracker's state."""
+        msgs = [m for t in taken for m in t]
+        counts = [len(m.seq) for m in msgs]
+        n = sum(counts)
+
+        def joined(name: str, dtype: type) -> np.ndarray:
+            return np.fromiter(itertools.chain.from_iterable(getattr(m, name) for m in msgs), dtype=dtype, count=n)
+
+        bounds = np.array([0, *itertools.accumulate(counts)], np.intp)
+        seq = joined("seq", np.uint64)
+        split = split_batches(
+            trackers,
+            [k for k, t in enumerate(taken) for _ in t],
+            [m.device_session for m in msgs],
+            seq,
+            joined("flags", np.uint32),
+            bounds,
+        )
+        return cls(
+            bounds, seq, joined("t_device_ns", np.int64), joined("t_host_ns", np.int64), joined("force_n", float), split
+        )
+
+
+def _rows_of(a: np.ndarray, rows: slice, keep: np.ndarray | None) -> np.ndarray:
+    """Rows ``rows`` of a round's array, only those of ``keep`` if given (a view when not)."""
+    return a[rows] if keep is None else a[rows][keep]
 
 
 @dataclass(frozen=True)
@@ -411,12 +462,16 @@ class BedState:
         self._chain_rate = rate_hz
         return True
 
-    def stage(self, msgs: list[pb.RawBatch]) -> tuple[_Staged | None, list[pb.RawBatch]]:
-        """Take raw batches for this bed's chain call of a round; :meth:`finish` completes it.
+    def select(self, msgs: list[pb.RawBatch]) -> tuple[list[pb.RawBatch], list[pb.RawBatch]]:
+        """This bed's part of a round's staging (:func:`stage_round`): the raw batches its chain call takes,
+        and those left for the next pass of the round: from a change of nominal rate on, which needs the
+        chain rebuilt after this call. None are taken while the bed has no chain (they wait, bounded);
+        an empty batch is counted and skipped.
 
-        Returns the call (None: nothing to estimate: no chain yet, so the batches wait; or every sample
-        a duplicate) and the batches left for the next round: those from a change of nominal rate on,
-        which needs the chain rebuilt after this call.
+        Raises
+        ------
+        RawBatchError
+            A batch's per-sample fields do not all have one element per sample (names the field).
         """
         if self.chain is None:
             self._pending.extend(msgs)
@@ -424,9 +479,8 @@ class BedState:
                 self._pending.popleft()
                 self._count("unserved_batches")
                 self._tracker.mark_gap()
-            return None, []
-        group: list[tuple[pb.RawBatch, _Kept]] = []
-        run: list[pb.RawBatch] = []  # consecutive batches of one device session, split together
+            return [], []
+        taken: list[pb.RawBatch] = []
         for i, m in enumerate(msgs):
             n = len(m.seq)
             if n == 0:
@@ -434,88 +488,50 @@ class BedState:
                 continue
             rate = float(m.nominal_rate_hz)
             if rate > 0 and rate != self._chain_rate:
-                group += self._split_run(run)
-                run = []
-                if group:
-                    return _Staged.of(group), msgs[i:]
+                if taken:
+                    return taken, msgs[i:]
                 if not self._ensure_chain_rate(rate):
-                    return None, []
-            if run and run[0].device_session != m.device_session:
-                group += self._split_run(run)
-                run = []
-            run.append(m)
-        group += self._split_run(run)
-        return (_Staged.of(group) if group else None), []
+                    return [], []
+            for name in _RAW_SAMPLE_FIELDS:
+                if len(getattr(m, name)) != n:
+                    raise RawBatchError(
+                        f"raw batch {m.header.batch_seq} of bed {self.bed}: {name} has"
+                        f" {len(getattr(m, name))} elements, seq has {n}"
+                    )
+            taken.append(m)
+        return taken, []
 
-    def _split_run(self, msgs: list[pb.RawBatch]) -> list[tuple[pb.RawBatch, _Kept]]:
-        """The new samples of consecutive non-empty batches of one device session, per batch.
-
-        The tracker classifies their samples in one call: over one device session, a sample is new and
-        follows a gap the same way whether its batch is split alone or after the others.
-        """
-        if len(msgs) < 2:
-            return [(m, k) for m in msgs if (k := self._split(m, *self._fields(m))) is not None]
-        counts = [len(m.seq) for m in msgs]
-        n = sum(counts)
-
-        def joined(name: str, dtype: type) -> np.ndarray:
-            return np.fromiter(itertools.chain.from_iterable(getattr(m, name) for m in msgs), dtype=dtype, count=n)
-
-        seq, flags = joined("seq", np.uint64), joined("flags", np.uint32)
-        seg = self._tracker.split(int(msgs[0].device_session), seq, flags)
-        t_dev, t_host, force = joined("t_device_ns", np.int64), joined("t_host_ns", np.int64), joined("force_n", float)
-        out = []
-        lo = 0
-        for m, c in zip(msgs, counts, strict=True):
-            rows = slice(lo, lo + c)
-            lo += c
-            keep, gap = seg.keep[rows], seg.gap_before[rows]
-            part = Segment(keep, gap, int(np.count_nonzero(gap)), c - int(np.count_nonzero(keep)), False)
-            fields = (seq[rows], flags[rows], t_dev[rows], t_host[rows], force[rows])
-            kept = self._kept(part, *fields)
-            if kept is not None:
-                out.append((m, kept))
-        return out
-
-    @staticmethod
-    def _fields(msg: pb.RawBatch) -> tuple[np.ndarray, ...]:
-        """(seq, flags, t_device_ns, t_host_ns, force_n) of one raw batch."""
-        n = len(msg.seq)
-        return (
-            np.fromiter(msg.seq, dtype=np.uint64, count=n),
-            np.fromiter(msg.flags, dtype=np.uint32, count=n),
-            np.fromiter(msg.t_device_ns, dtype=np.int64, count=n),
-            np.fromiter(msg.t_host_ns, dtype=np.int64, count=n),
-            np.fromiter(msg.force_n, dtype=float, count=n),
-        )
-
-    def _split(self, msg: pb.RawBatch, seq, raw_flags, t_dev, t_host, force) -> _Kept | None:
-        seg = self._tracker.split(int(msg.device_session), seq, raw_flags)
-        return self._kept(seg, seq, raw_flags, t_dev, t_host, force)
-
-    def _kept(self, seg: Segment, seq, raw_flags, t_dev, t_host, force) -> _Kept | None:
-        """A batch's new samples from its part of the tracker's classification (its duplicates and gaps
-        counted; a gap is only ever before a kept sample)."""
-        n = int(seq.shape[0])
-        keep = seg.keep
-        n_dup = seg.n_duplicates
-        self._count("duplicate_samples", n_dup)
-        every = n_dup == 0
-        if not every and n_dup == n:
-            return None
-        gap = seg.gap_before if every else seg.gap_before[keep]
-        gaps = seg.n_gaps
-        self._count("gaps", gaps)
-        kept_flags = raw_flags if every else raw_flags[keep]
-        return _Kept(
-            seq=seq if every else seq[keep],
-            t_device_ns=t_dev if every else t_dev[keep],
-            t_host_ns=t_host if every else t_host[keep],
-            force_n=force if every else force[keep],
-            gap_before=gap,
-            gaps=gaps,
-            uncalibrated=bool(np.logical_and.reduce((kept_flags & pb.RAW_FLAG_UNCALIBRATED) != 0)),
-        )
+    def staged(self, taken: list[pb.RawBatch], rows: _RoundRows, first: int) -> _Staged | None:
+        """This bed's chain call from its batches' rows of the round (``taken`` are batches ``first``,
+        ``first + 1``, … of ``rows``): their new samples, duplicates and gaps counted; None when every
+        sample is a duplicate."""
+        group: list[tuple[pb.RawBatch, _Kept]] = []
+        for j, m in enumerate(taken):
+            b = first + j
+            lo, hi = int(rows.bounds[b]), int(rows.bounds[b + 1])
+            kept, gaps, _, common = rows.split.counts[b].tolist()
+            n_dup = hi - lo - kept
+            self._count("duplicate_samples", n_dup)
+            if kept == 0:
+                continue
+            self._count("gaps", gaps)
+            sl = slice(lo, hi)
+            keep = rows.split.keep[sl] if n_dup else None
+            group.append(
+                (
+                    m,
+                    _Kept(
+                        seq=_rows_of(rows.seq, sl, keep),
+                        t_device_ns=_rows_of(rows.t_device_ns, sl, keep),
+                        t_host_ns=_rows_of(rows.t_host_ns, sl, keep),
+                        force_n=_rows_of(rows.force_n, sl, keep),
+                        gap_before=_rows_of(rows.split.gap_before, sl, keep),
+                        gaps=gaps,
+                        uncalibrated=bool(common & pb.RAW_FLAG_UNCALIBRATED),
+                    ),
+                )
+            )
+        return _Staged.of(group) if group else None
 
     def finish(self, staged: _Staged, result: Any) -> list[Output]:
         """The messages of a staged call from the chain's result, or the failure handling of its exception
@@ -668,6 +684,11 @@ class BedState:
     # ---- reporting -------------------------------------------------------------------------------
 
     @property
+    def tracker(self) -> SequenceTracker:
+        """The bed's sequence tracking (its state is advanced by :func:`stage_round`)."""
+        return self._tracker
+
+    @property
     def pending_batches(self) -> int:
         return len(self._pending)
 
@@ -700,7 +721,7 @@ def run_chains(chains: list[Any], calls: list[tuple]) -> list[Any]:
 def estimate_round(work: list[tuple[BedState, list[pb.RawBatch]]]) -> list[list[Output] | Exception]:
     """The one round path of the estimator: the raw batches of several beds, estimated together.
 
-    Each bed stages its batches (:meth:`BedState.stage`: sequence tracking, duplicates, gaps), the
+    The beds stage their batches together (:func:`stage_round`: sequence tracking, duplicates, gaps), the
     staged beds' chains run in one :func:`run_chains` call, and each bed builds its messages from its
     result (:meth:`BedState.finish`). A bed whose batches change nominal rate goes on in a next pass
     with the rest. One bed is a round of one: every estimate goes this way
@@ -714,12 +735,11 @@ def estimate_round(work: list[tuple[BedState, list[pb.RawBatch]]]) -> list[list[
     while todo:
         calls: list[tuple[int, BedState, _Staged]] = []
         later: list[tuple[int, tuple[BedState, list[pb.RawBatch]]]] = []
-        for k, (bed, msgs) in todo:
-            try:
-                staged, rest = bed.stage(msgs)
-            except Exception as exc:  # this bed's failure only
-                out[k] = exc
+        for k, bed, got in stage_round([w for _, w in todo], [k for k, _ in todo]):
+            if isinstance(got, Exception):  # this bed's failure only
+                out[k] = got
                 continue
+            staged, rest = got
             if staged is not None:
                 calls.append((k, bed, staged))
             if rest:
@@ -734,4 +754,49 @@ def estimate_round(work: list[tuple[BedState, list[pb.RawBatch]]]) -> list[list[
             except Exception as exc:
                 out[k] = exc
         todo = [(k, w) for k, w in later if not isinstance(out[k], Exception)]
+    return out
+
+
+def stage_round(
+    work: list[tuple[BedState, list[pb.RawBatch]]], tags: list[int]
+) -> list[tuple[int, BedState, tuple[_Staged | None, list[pb.RawBatch]] | Exception]]:
+    """A pass of a round's staging: per bed (``tags`` say which), its chain call (None: nothing to estimate)
+    and the batches left for the next pass (:meth:`BedState.select`), or the exception that stopped it.
+
+    The beds' batches are read and classified together (:class:`_RoundRows`: sequence tracking,
+    duplicates, gaps); if that raises, each bed is staged alone, so that only the bed at fault gets the
+    exception.
+    """
+    out: list[tuple[int, BedState, tuple[_Staged | None, list[pb.RawBatch]] | Exception]] = []
+    chosen: list[tuple[int, BedState, list[pb.RawBatch], list[pb.RawBatch]]] = []
+    for tag, (bed, msgs) in zip(tags, work, strict=True):
+        try:
+            taken, rest = bed.select(msgs)
+        except Exception as exc:
+            out.append((tag, bed, exc))
+            continue
+        if taken:
+            chosen.append((tag, bed, taken, rest))
+        else:
+            out.append((tag, bed, (None, rest)))
+    if not chosen:
+        return out
+    try:
+        parts = [(chosen, _RoundRows.of([bed.tracker for _, bed, _, _ in chosen], [t for _, _, t, _ in chosen]))]
+    except Exception:
+        parts = []
+        for c in chosen:
+            tag, bed, taken, _ = c
+            try:
+                parts.append(([c], _RoundRows.of([bed.tracker], [taken])))
+            except Exception as exc:
+                out.append((tag, bed, exc))
+    for group, rows in parts:
+        first = 0
+        for tag, bed, taken, rest in group:
+            try:
+                out.append((tag, bed, (bed.staged(taken, rows, first), rest)))
+            except Exception as exc:
+                out.append((tag, bed, exc))
+            first += len(taken)
     return out

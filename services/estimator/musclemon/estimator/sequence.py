@@ -1,21 +1,29 @@
-"""Sequence tracking of one bed's raw stream: which samples are new, and where the stream has gaps.
+"""Sequence tracking of the beds' raw streams: which samples are new, and where a stream has gaps.
 
 The estimator differentiates θ over device time (eq. 4). Across a gap (skipped sequence numbers, a device
 reset, a clock step, a drop in the estimator's own queue) the derivative would be wrong, so the chain is
 told to restart its derivatives at the first sample after it (``gap_before``) and the sample carries
 ``ESTIMATE_FLAG_GAP_BEFORE`` (docs/adr/0071-estimator-gaps-restarts-history.md).
+
+Each bed has its :class:`SequenceTracker`; a round classifies every batch of every bed in one compiled
+pass (:func:`split_batches`), a bed's batches in their order, and :meth:`SequenceTracker.split` is that
+pass over one batch.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from musclemon.messages import musclemon_pb2 as pb
 
 GAP_RAW_FLAGS = pb.RAW_FLAG_GAP_BEFORE | pb.RAW_FLAG_DEVICE_RESET | pb.RAW_FLAG_CLOCK_STEP
 """Raw flags after which the chain must not differentiate across the previous sample."""
+
+_GAP_RAW_FLAGS = np.uint32(GAP_RAW_FLAGS)
 
 
 @dataclass(frozen=True)
@@ -51,6 +59,8 @@ class SequenceTracker:
     A change of ``device_session`` starts a new segment with a gap before its first sample.
     """
 
+    __slots__ = ("_pending_gap", "last_seq", "session")
+
     def __init__(self) -> None:
         self.session: int | None = None
         self.last_seq: int | None = None
@@ -67,7 +77,7 @@ class SequenceTracker:
         self._pending_gap = True
 
     def split(self, device_session: int, seq: np.ndarray, raw_flags: np.ndarray) -> Segment:
-        """Classify the samples of one batch and advance the tracker.
+        """Classify the samples of one batch and advance the tracker (:func:`split_batches` of one batch).
 
         Parameters
         ----------
@@ -78,38 +88,127 @@ class SequenceTracker:
         raw_flags : (n,) uint32 ndarray
             ``RawFlag`` bits per sample.
         """
-        n = int(seq.shape[0])
-        if n and self.session == int(device_session) and not self._pending_gap and self.last_seq is not None:
-            # the usual batch: the next n numbers of the same session, no flags (the general path below
-            # gives the same Segment, with ten numpy calls more)
-            first = int(seq[0])
-            if (
-                first == self.last_seq + 1
-                and int(seq[-1]) == first + n - 1
-                and (n < 3 or bool(np.logical_and.reduce(seq[1:] - seq[:-1] == 1)))  # slicing: no np.diff wrapper
-                and not bool(np.logical_or.reduce(raw_flags & GAP_RAW_FLAGS))
-            ):
-                self.last_seq = first + n - 1
-                return Segment(np.ones(n, bool), np.zeros(n, bool), 0, 0, False)
-        seq_i = seq.astype(np.int64, copy=False)
-        session_changed = self.session is not None and int(device_session) != self.session
-        prev = -1 if (self.last_seq is None or session_changed) else self.last_seq
-        # highest sequence number seen before each sample (-1: nothing yet in this segment)
-        before = np.maximum.accumulate(np.concatenate(([prev], seq_i[:-1]))) if n else seq_i
-        keep = seq_i > before
-        gap = keep & (before >= 0) & (seq_i > before + 1)
-        gap |= keep & ((raw_flags.astype(np.uint32, copy=False) & GAP_RAW_FLAGS) != 0)
-        if keep.any():
-            first_kept = int(np.argmax(keep))
-            if session_changed or self._pending_gap:
-                gap[first_kept] = True
-            self._pending_gap = False
-            self.last_seq = int(seq_i[keep].max())
-        self.session = int(device_session)
+        n = int(np.shape(seq)[0])
+        split = split_batches([self], [0], [int(device_session)], seq, raw_flags, np.array([0, n], np.intp))
         return Segment(
-            keep=keep,
-            gap_before=gap,
-            n_gaps=int(np.count_nonzero(gap)),
-            n_duplicates=int(n - np.count_nonzero(keep)),
-            session_changed=bool(session_changed),
+            keep=split.keep,
+            gap_before=split.gap_before,
+            n_gaps=int(split.counts[0, 1]),
+            n_duplicates=n - int(split.counts[0, 0]),
+            session_changed=bool(split.counts[0, 2]),
         )
+
+
+@dataclass(frozen=True)
+class Split:
+    """The classification of a round's batches (:func:`split_batches`).
+
+    Attributes
+    ----------
+    keep, gap_before : (N,) bool ndarrays
+        As :class:`Segment`'s, over every batch's rows in turn.
+    counts : (batches, 4) int64 ndarray
+        Per batch: samples kept, gaps, 1 where its device session differs from its bed's previous one, and
+        the raw flags every kept sample has (their bitwise and; all ones when none is kept).
+    """
+
+    keep: np.ndarray
+    gap_before: np.ndarray
+    counts: np.ndarray
+
+
+def split_batches(
+    trackers: Sequence[SequenceTracker],
+    tracker_of_batch: Sequence[int],
+    device_session: Sequence[int],
+    seq: np.ndarray,
+    raw_flags: np.ndarray,
+    bounds: np.ndarray,
+) -> Split:
+    """Classify the samples of several beds' batches in one pass and advance their trackers.
+
+    Batch ``b`` is rows ``bounds[b]:bounds[b + 1]`` of ``seq`` and ``raw_flags``, from device session
+    ``device_session[b]``, of the bed whose tracker is ``trackers[tracker_of_batch[b]]``. A bed's batches
+    are classified in their order, each after the previous one as :meth:`SequenceTracker.split` would
+    take them; beds do not affect one another.
+
+    Parameters
+    ----------
+    trackers : the beds' trackers (each once).
+    tracker_of_batch : (batches,) index into ``trackers`` per batch.
+    device_session : (batches,) ``RawBatch.device_session`` per batch.
+    seq : (N,) uint64 device sequence numbers of every batch in turn.
+    raw_flags : (N,) uint32 ``RawFlag`` bits.
+    bounds : (batches + 1,) row offsets of the batches.
+    """
+    nt = len(trackers)
+    session = np.zeros(nt, np.uint64)
+    state = np.zeros((nt, 3), np.int64)  # has a session, last seq (-1: none), a gap pending
+    for k, t in enumerate(trackers):
+        if t.session is not None:
+            session[k] = t.session
+            state[k, 0] = 1
+        state[k, 1] = -1 if t.last_seq is None else t.last_seq
+        state[k, 2] = t._pending_gap
+    n = int(bounds[-1])
+    keep = np.empty(n, np.bool_)
+    gap = np.empty(n, np.bool_)
+    counts = np.empty((len(tracker_of_batch), 4), np.int64)
+    _classify(
+        np.ascontiguousarray(seq, np.uint64),
+        np.ascontiguousarray(raw_flags, np.uint32),
+        np.ascontiguousarray(bounds, np.intp),
+        np.asarray(tracker_of_batch, np.intp),
+        np.asarray(device_session, np.uint64),
+        session,
+        state,
+        keep,
+        gap,
+        counts,
+    )
+    for k, t in enumerate(trackers):
+        if state[k, 0]:
+            t.session = int(session[k])
+        if state[k, 1] >= 0:
+            t.last_seq = int(state[k, 1])
+        t._pending_gap = bool(state[k, 2])
+    return Split(keep, gap, counts)
+
+
+@numba.njit(cache=True)
+def _classify(
+    seq, raw_flags, bounds, tracker_of, batch_session, session, state, keep, gap, counts
+):  # pragma: no cover - compiled
+    """The tracker's rule, batch by batch: a sample is kept when its number is above the highest seen in
+    its device session; a kept sample follows a gap when numbers were skipped before it, when it has a
+    gap raw flag, or when it is the first kept after a session change or a marked gap."""
+    for b in range(bounds.shape[0] - 1):
+        k = tracker_of[b]
+        changed = state[k, 0] != 0 and batch_session[b] != session[k]
+        best = -1 if changed else state[k, 1]
+        pending = state[k, 2] != 0 or changed
+        kept = 0
+        gaps = 0
+        common = np.int64(0xFFFFFFFF)
+        for i in range(bounds[b], bounds[b + 1]):
+            q = np.int64(seq[i])
+            if q > best:
+                g = (best >= 0 and q > best + 1) or (raw_flags[i] & _GAP_RAW_FLAGS) != 0 or pending
+                pending = False
+                best = q
+                kept += 1
+                keep[i] = True
+                gap[i] = g
+                gaps += g
+                common &= np.int64(raw_flags[i])
+            else:
+                keep[i] = False
+                gap[i] = False
+        session[k] = batch_session[b]
+        state[k, 0] = 1
+        state[k, 1] = best
+        state[k, 2] = pending
+        counts[b, 0] = kept
+        counts[b, 1] = gaps
+        counts[b, 2] = changed
+        counts[b, 3] = common
