@@ -9,6 +9,7 @@ docs/adr/0089-messages-v2-one-field-per-quantity.md).
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Iterable, Sequence
 from typing import Any
 
@@ -41,12 +42,19 @@ def _header(cls: type[Message], ward: str, bed: str, mode: int, batch_seq: int) 
     return codec.make_header(cls, ward=ward, bed=bed, source="", mode=mode, batch_seq=batch_seq, publish_time_ns=0)
 
 
+@functools.lru_cache(maxsize=4096)
+def _header_base(cls: type[Message], ward: str, bed: str) -> dict[str, object]:
+    """A bed's header fields for messages of type ``cls`` but for ``mode`` and ``batch_seq`` (the same for
+    every batch of the bed; read only: :func:`_headers` copies it)."""
+    return codec.header_fields(cls, ward=ward, bed=bed, source="", publish_time_ns=0)
+
+
 def _headers(
     cls: type[Message], ward: str, bed: str, modes: Sequence[int], first_batch_seq: int
 ) -> list[dict[str, object]]:
     """The headers of consecutive messages as :func:`_header`'s, as field dicts (the message constructor
     takes those for its header, so no Header object is built only to be copied)."""
-    base = codec.header_fields(cls, ward=ward, bed=bed, source="", publish_time_ns=0)
+    base = _header_base(cls, ward, bed)
     return [{**base, "mode": mode, "batch_seq": first_batch_seq + i} for i, mode in enumerate(modes)]
 
 
