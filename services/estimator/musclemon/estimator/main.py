@@ -150,6 +150,7 @@ def main(argv: list[str] | None = None) -> int:
 def run(config: Any, stop: threading.Event) -> int:
     """Serve until ``stop`` is set; 0 on a clean stop, 1 if the session or the model cannot start."""
 
+    from musclemon.estimator import sequence
     from musclemon.estimator.service import Estimator
 
     if config.chain_factory is None:
@@ -163,6 +164,7 @@ def run(config: Any, stop: threading.Event) -> int:
         except Exception as exc:
             print(f"musclemon estimator: the model chain does not run: {type(exc).__name__}: {exc}", file=sys.stderr)
             return 1
+    sequence.warm_up()  # the sequence tracking's compiled pass too
     try:
         session = open_session(config.zenoh_config, stop, what="musclemon estimator")
     except Exception as exc:  # zenoh.ZError: e.g. a listen port is taken

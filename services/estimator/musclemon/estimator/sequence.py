@@ -99,6 +99,12 @@ class SequenceTracker:
         )
 
 
+def warm_up() -> None:
+    """Classify one batch, so that the compiled pass is compiled or loaded from numba's cache now, before
+    the service says it is ready, not on a ward's first batch (as ``musclemon.model.chain.warm_up``)."""
+    SequenceTracker().split(0, np.arange(2, dtype=np.uint64), np.zeros(2, np.uint32))
+
+
 @dataclass(frozen=True)
 class Split:
     """The classification of a round's batches (:func:`split_batches`).
