@@ -331,6 +331,10 @@ def test_the_loop_keeps_80_hz_and_303_hz_with_time_and_line_to_spare(uno, host):
     """The emulator's cycle counts: the worst loop against the sample period, the line's occupancy."""
     u = uno(hx711_rate_hz=303.0)  # a faster ADC on the same wires: the firmware's own limit
     h = host(u.port)
+    # The HX711 settles for 4 of its periods after the boot's power cycle (13.2 ms here): a RATE handled
+    # in the first ~4 ms makes its first sample wait so long that the second one's due time falls before
+    # the next conversion, and that sample is late too. Send RATE once the chip has converted.
+    h.until(lambda: len(h.seq) >= 1, what="the boot's first sample")
     figures = {}
     for rate in (80, 303):
         h.send(sp.format_command("RATE", rate))
