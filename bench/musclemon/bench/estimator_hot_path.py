@@ -35,10 +35,10 @@ HOST_T0_NS = 1_797_000_000_000_000_000
 STAGES: dict[str, tuple[str, str]] = {
     "decode": ("musclemon.messages.codec", "decode"),
     "sequence and staging": ("musclemon.estimator.beds", "stage_round"),
-    "EJAEM (eq. 1-4)": ("musclemon.ejaem.stacked", "process_many"),
-    "muscle model (eq. 5-9)": ("musclemon.model.chain", "muscle_states_many"),
+    "EJAEM (eq. 1-4)": ("musclemon.ejaem.stacked", "process_round"),
+    "muscle model (eq. 5-9)": ("musclemon.model.chain", "muscle_state_rows"),
     "segmentation": ("musclemon.model.chain", "_MuscleState.segment"),
-    "work integral": ("musclemon.model.chain", "integrate_work"),
+    "work integral": ("musclemon.model.chain", "integrate_work_rows"),
     "messages": ("musclemon.estimator.beds", "BedState.finish"),
     "encoding": ("musclemon.estimator.beds", "Output.payload"),
 }

@@ -591,7 +591,7 @@ def _plan(cs: tuple[EjaemConstants, ...], lengths: tuple[int, ...]) -> _Plan:
 
 def step(
     constants: Sequence[EjaemConstants], states: Sequence[EjaemState], batches: Sequence[Batch]
-) -> tuple[list[EjaemResult], list[EjaemState]]:
+) -> tuple[list[EjaemResult], list[EjaemState], EjaemResult | None]:
     """One round of the live EJAEM: every bed's batch through eq. 1-4 at once.
 
     Parameters
@@ -606,6 +606,8 @@ def step(
     -------
     results : per bed, its :class:`EjaemResult` (one element per sample; problems are flags).
     states : per bed, its state after the batch.
+    rows : every bed's results one after the other (the per-bed results are views of it), or None when a
+        batch was empty.
 
     Notes
     -----
@@ -620,7 +622,7 @@ def step(
         live = [k for k in range(nb) if lengths[k]]
         results: list[EjaemResult] = [EjaemResult.concatenate([]) if not m else None for m in lengths]  # type: ignore[misc]
         if not live:
-            return results, new_states
+            return results, new_states, None
         cs = tuple(constants[k] for k in live)
         bs = [batches[k] for k in live]
         st = [states[k] for k in live]
@@ -751,7 +753,7 @@ def step(
         for i, k in enumerate(live):
             a, b = cuts[i], cuts[i + 1]
             results[k] = EjaemResult(th[a:b], om[a:b], al[a:b], ln[a:b], rt[a:b], fo[a:b], pw[a:b], fl[a:b])
-    return results, new_states
+    return results, new_states, (res if len(live) == nb else None)
 
 
 # columns of the state scalars handed to _bookkeeping: EjaemState's fields but the history, then where the

@@ -1,4 +1,5 @@
-"""The live EJAEM of several beds in one round: :func:`process_many` (the estimator's entry).
+"""The live EJAEM of several beds in one round: :func:`process_many` (the estimator's entry, through
+:func:`process_round`, which also gives the round's rows).
 
 One call of the kernel (:func:`musclemon.ejaem.kernel.step`) over the rows of every bed's batch, each
 row with its own bed's constants; each bed gets what its own
@@ -40,6 +41,15 @@ def process_many(streams: Sequence[EjaemStream], batches: Sequence[BatchIn]) -> 
     ValueError
         When there are not as many batches as streams (before any stream is touched).
     """
+    return process_round(streams, batches)[0]
+
+
+def process_round(
+    streams: Sequence[EjaemStream], batches: Sequence[BatchIn]
+) -> tuple[list[EjaemResult | Exception], EjaemResult | None]:
+    """:func:`process_many`, and the round's rows: every stream's result one after the other (theirs are
+    views of it) when all came from one kernel call, for a caller that goes on over the rows (the live
+    chain's muscle model); None when not (a malformed batch, a stream listed twice, an empty batch)."""
     if len(streams) != len(batches):
         raise ValueError(f"{len(streams)} streams for {len(batches)} batches")
     out: list[EjaemResult | Exception | None] = [None] * len(streams)
@@ -51,10 +61,13 @@ def process_many(streams: Sequence[EjaemStream], batches: Sequence[BatchIn]) -> 
             todo.append(k)
         except ModelError as exc:  # this bed's failure only
             out[k] = exc
+    rows: EjaemResult | None = None
+    whole = len(todo) == len(streams)
     while todo:  # one round, or more when a stream is listed twice (its batches in order)
         if len({id(streams[k]) for k in todo}) == len(todo):  # each stream once: one round
             group, now, todo = todo, checked, []
         else:
+            whole = False
             seen: set[int] = set()
             first, later = [], []
             for i, k in enumerate(todo):
@@ -63,12 +76,13 @@ def process_many(streams: Sequence[EjaemStream], batches: Sequence[BatchIn]) -> 
             group, now = [todo[i] for i in first], [checked[i] for i in first]
             todo, checked = [todo[i] for i in later], [checked[i] for i in later]
         try:
-            results, states = step([streams[k].constants for k in group], [streams[k].state for k in group], now)
+            results, states, rows = step([streams[k].constants for k in group], [streams[k].state for k in group], now)
         except Exception:  # find the bed it was: each alone, so the others get their results
+            whole = False
             results, states = [], []
             for k, batch in zip(group, now, strict=True):
                 try:
-                    (res,), (st,) = step((streams[k].constants,), (streams[k].state,), (batch,))
+                    (res,), (st,), _ = step((streams[k].constants,), (streams[k].state,), (batch,))
                 except Exception as exc:
                     res, st = exc, streams[k].state
                 results.append(res)
@@ -76,4 +90,4 @@ def process_many(streams: Sequence[EjaemStream], batches: Sequence[BatchIn]) -> 
         for k, res, st in zip(group, results, states, strict=True):
             streams[k].state = st
             out[k] = res
-    return out  # type: ignore[return-value]
+    return out, (rows if whole else None)  # type: ignore[return-value]

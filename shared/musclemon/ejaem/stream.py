@@ -28,7 +28,7 @@ dL/dt, + elongation; ``rope_power_w = −|F_rope| · dL/dt``, the power the band
 negative while the patient stretches the band (concentric flexion), positive while it recoils.
 
 One implementation: :class:`EjaemStream` owns one bed's constants and state and runs the kernel of
-:mod:`musclemon.ejaem.kernel` on a round of one bed; :func:`musclemon.ejaem.stacked.process_many` runs
+:mod:`musclemon.ejaem.kernel` on a round of one bed; :func:`musclemon.ejaem.stacked.process_round` runs
 it on a round of many beds (the estimator's), with the same results bit for bit.
 
 References
@@ -229,5 +229,5 @@ class EjaemStream:
             Only for a malformed batch (arrays of different lengths or not 1-D).
         """
         batch = checked_batch(seq, t_device_ns, force_n, gap_before)
-        (res,), (self.state,) = step((self.constants,), (self.state,), (batch,))
+        (res,), (self.state,), _ = step((self.constants,), (self.state,), (batch,))
         return res

@@ -14,6 +14,7 @@ unknown (invalid force) the sample is SKIPPED.
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -30,10 +31,9 @@ from musclemon.model.states import (
     ModelOptions,
     MuscleStates,
     PreparedModel,
-    WorkBatch,
     WorkState,
-    integrate_work,
-    muscle_states_many,
+    integrate_work_rows,
+    muscle_state_rows,
 )
 from musclemon.model.summary import Records, Segmenter, SegmenterOptions
 
@@ -115,25 +115,25 @@ class _MuscleState:
         """Close the open set: its summaries and the cues that clears."""
         return self.with_cues(self.segmenter.flush())
 
-    def segment(self, t_device_ns: np.ndarray, kin: EjaemResult, states: MuscleStates) -> tuple[WorkBatch, list]:
-        """The EJAEM's flags onto the states, the segmentation of the batch, and its work-integral input."""
-        t_ns = np.asarray(t_device_ns, np.int64)
-        t_s, no_inc, power = _work_inputs(
-            t_ns, np.asarray(kin.flags, dtype=np.uint32), states.flags, states.active_power_w, states.passive_power_w
-        )
+    def segment(
+        self, t_device_ns: np.ndarray, kin: EjaemResult, states: MuscleStates, power_w: np.ndarray
+    ) -> tuple[np.ndarray, list]:
+        """The segmentation of the batch: its set-start mask (n,) and the summaries (and cues) it completes.
+
+        ``power_w`` (n, m): P_A + P_P per sample."""
         rec = Records(
-            t_ns,
-            np.asarray(kin.theta_rad, float),
-            np.asarray(kin.omega_rad_s, float),
-            np.asarray(kin.rope_force_n, float),
-            np.asarray(kin.band_length_m, float),
+            t_device_ns,
+            kin.theta_rad,
+            kin.omega_rad_s,
+            kin.rope_force_n,
+            kin.band_length_m,
             states.force_n,
             states.fiber_length_m,
             states.fiber_velocity_m_s,
-            power,
+            power_w,
         )
         starts, summaries = self.segmenter.feed(rec)
-        return WorkBatch(t_s, power, states.fiber_length_m, starts, no_inc), self.with_cues(summaries)
+        return starts, self.with_cues(summaries)
 
 
 @numba.njit(cache=True)
@@ -152,48 +152,53 @@ def _work_inputs(t_ns, kin_flags, flags, active_w, passive_w):  # pragma: no cov
 
 
 def _muscles_of_round(
-    muscles: Sequence[_MuscleState], t_device_ns: Sequence[np.ndarray], kins: Sequence[EjaemResult]
+    muscles: Sequence[_MuscleState], t_device_ns: np.ndarray, rows: EjaemResult, kins: Sequence[EjaemResult]
 ) -> list[tuple[MuscleStates, list] | Exception]:
-    """Muscle states, segmentation and work of one batch per bed (distinct beds, shared options).
+    """Muscle states, segmentation and work of one batch per bed (distinct beds sharing their options,
+    curves and muscles), over the round's rows: ``rows`` and ``t_device_ns`` (N,) are every bed's EJAEM
+    results and device times one after the other, ``kins`` each bed's.
 
-    Eq. (5)-(9) run once over all the beds' rows; if that pass raises, each bed is computed alone so that
-    only the bed at fault gets the exception.
+    Eq. (5)-(9) and the work integral run once over all the rows, the segmentation bed by bed on its
+    rows. If the muscle pass raises, each bed is computed alone, so that only the bed at fault gets the
+    exception; a bed whose segmentation raises gets its exception (its work is not carried on).
     """
     opts = muscles[0].options.model
-    inputs = [kinematics_inputs(kin) for kin in kins]
+    counts = np.array([len(k) for k in kins], np.intp)
+    first = np.array([0, *itertools.accumulate(counts.tolist())], np.intp)
     try:
-        states: list[MuscleStates | Exception] = list(muscle_states_many([m.prep for m in muscles], inputs, opts))
-    except Exception:
-        states = []
-        for m, kin_in in zip(muscles, inputs, strict=True):
-            try:
-                states.append(muscle_states_many([m.prep], [kin_in], opts)[0])
-            except Exception as exc:
-                states.append(exc)
-    out: list[tuple[MuscleStates, list] | Exception | None] = [None] * len(muscles)
-    ready: list[int] = []
-    batches: list[WorkBatch] = []
-    summaries: list[list] = []
-    for k, (m, t, kin, st) in enumerate(zip(muscles, t_device_ns, kins, states, strict=True)):
-        if isinstance(st, Exception):
-            out[k] = st
-            continue
+        states, every = muscle_state_rows([m.prep for m in muscles], counts, *kinematics_inputs(rows), opts)
+    except Exception as exc:
+        if len(muscles) == 1:
+            return [exc]
+        return [
+            _muscles_of_round([m], t_device_ns[first[k] : first[k + 1]], kin, [kin])[0]
+            for k, (m, kin) in enumerate(zip(muscles, kins, strict=True))
+        ]
+    t_s, no_inc, power = _work_inputs(
+        t_device_ns, np.asarray(rows.flags, np.uint32), every.flags, every.active_power_w, every.passive_power_w
+    )
+    reset = np.zeros(t_s.shape[0], np.bool_)
+    out: list[tuple[MuscleStates, list] | Exception] = []
+    for k, (m, kin, st) in enumerate(zip(muscles, kins, states, strict=True)):
+        a, b = int(first[k]), int(first[k + 1])
         try:
-            batch, summ = m.segment(t, kin, st)
-        except Exception as exc:  # this bed's failure only (no work integral)
-            out[k] = exc
+            starts, summaries = m.segment(t_device_ns[a:b], kin, st, power[a:b])
+        except Exception as exc:  # this bed's failure only (its work is not carried on)
+            out.append(exc)
             continue
-        ready.append(k)
-        batches.append(batch)
-        summaries.append(summ)
-    if ready:
-        work, new = integrate_work([muscles[k].work for k in ready], batches)
-        for j, k in enumerate(ready):
-            st = states[k]
-            st.work_j, st.fiber_length_change_m = work[j]
-            muscles[k].work = new[j]
-            out[k] = (st, summaries[j])
-    return out  # type: ignore[return-value]
+        reset[a:b] = starts
+        out.append((st, summaries))
+    work, change, carried = integrate_work_rows(
+        [m.work for m in muscles], first, t_s, power, every.fiber_length_m, reset, no_inc
+    )
+    for k, (m, r) in enumerate(zip(muscles, out, strict=True)):
+        if isinstance(r, Exception):
+            continue
+        a, b = int(first[k]), int(first[k + 1])
+        st = r[0]
+        st.work_j, st.fiber_length_change_m = work[a:b], change[a:b]
+        m.work = carried[k]
+    return out
 
 
 class BedChain:
@@ -287,32 +292,40 @@ BatchIn = tuple[np.ndarray, np.ndarray, np.ndarray, "np.ndarray | None"]
 def process_many(chains: Sequence[BedChain], batches: Sequence[BatchIn]) -> list[ChainResult | Exception]:
     """One batch per chain through the whole chain, each stage over all the beds at once.
 
-    The EJAEM of every bed in one pass (:func:`musclemon.ejaem.stacked.process_many`), the muscle model
-    of all their samples in one pass (:func:`musclemon.model.states.muscle_states_many`), then each bed's
-    segmentation and all the work integrals in one pass. A bed's results do not depend on the others of
-    the round. A chain that raises gets its exception in its place; the others are unaffected. A chain
-    given twice gets its batches in turn.
+    The EJAEM of every bed in one pass (:func:`musclemon.ejaem.stacked.process_round`), then, over the
+    rows it gives (every bed's samples one after the other), the muscle model in one pass
+    (:func:`musclemon.model.states.muscle_state_rows`), each bed's segmentation on its rows and all the
+    work integrals in one pass (:func:`musclemon.model.states.integrate_work_rows`). A bed's results do
+    not depend on the others of the round. A chain that raises gets its exception in its place; the
+    others are unaffected. A chain given twice gets its batches in turn.
     """
     if len({id(c) for c in chains}) < len(chains):
         return [_one(c, b) for c, b in zip(chains, batches, strict=True)]
-    from musclemon.ejaem.stacked import process_many as ejaem_many
+    from musclemon.ejaem.stacked import process_round
 
     out: list[ChainResult | Exception | None] = [None] * len(chains)
-    kins: dict[int, EjaemResult] = {}
-    for k, kin in enumerate(ejaem_many([chain.ejaem for chain in chains], batches)):
+    kins, rows = process_round([chain.ejaem for chain in chains], batches)
+    groups: dict[tuple[ModelOptions, int, tuple[str, ...]], list[int]] = {}
+    for k, kin in enumerate(kins):
         if isinstance(kin, Exception):  # this bed's failure only
             out[k] = kin
         else:
-            kins[k] = kin
-    by_options: dict[ModelOptions, list[int]] = {}
-    for k in kins:
-        by_options.setdefault(chains[k].options.model, []).append(k)
-    for idx in by_options.values():
+            prep = chains[k].prep
+            groups.setdefault((chains[k].options.model, id(prep.curves), prep.params.names), []).append(k)
+    for idx in groups.values():
+        t_ns = [np.asarray(batches[k][1], np.int64) for k in idx]
+        if rows is None or len(idx) != len(chains):  # the group's rows from its beds' results
+            group_rows = kins[idx[0]] if len(idx) == 1 else EjaemResult.concatenate([kins[k] for k in idx])
+        else:
+            group_rows = rows
         done = _muscles_of_round(
-            [chains[k].muscles for k in idx], [np.asarray(batches[k][1], np.int64) for k in idx], [kins[k] for k in idx]
+            [chains[k].muscles for k in idx],
+            t_ns[0] if len(idx) == 1 else np.concatenate(t_ns),
+            group_rows,  # type: ignore[arg-type]
+            [kins[k] for k in idx],  # type: ignore[misc]
         )
         for k, r in zip(idx, done, strict=True):
-            out[k] = r if isinstance(r, Exception) else ChainResult(kins[k], *r)
+            out[k] = r if isinstance(r, Exception) else ChainResult(kins[k], *r)  # type: ignore[arg-type]
     return out  # type: ignore[return-value]
 
 
@@ -372,7 +385,7 @@ def run_offline(setup, t_s: np.ndarray, force_n: np.ndarray, *, options: ChainOp
     kin = _offline_kinematics(setup, t, f)
     muscles = _MuscleState(prepare_model(setup), opts, setup.prescription)
     t_ns = np.round(t * 1e9).astype(np.int64)
-    r = _muscles_of_round([muscles], [t_ns], [kin])[0]
+    r = _muscles_of_round([muscles], t_ns, kin, [kin])[0]
     if isinstance(r, Exception):
         raise r
     states, summaries = r

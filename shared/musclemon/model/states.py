@@ -1,14 +1,15 @@
 """Per-sample muscle states: geometry → passive forces → static optimization (eq. 5) → Hill model (eq. 6-9).
 
-One implementation, over rows: :func:`muscle_states_many` takes the batches of any number of beds, stacks
-their samples into one (N, 7) problem in which every row carries its own bed's constants (architecture,
-bed geometry, forearm, PCSA weights), and runs each equation once for all rows. :func:`muscle_states` is
-that function for one bed (a round of one). Every operation is element- or row-wise, so a bed's numbers
-do not depend on which other beds shared its round (tests/shared/model/test_states.py), which keeps replay exact.
+One implementation, over rows: :func:`muscle_state_rows` takes the samples of any number of beds one after
+the other as one (N, 7) problem in which every row carries its own bed's constants (architecture, bed
+geometry, forearm, PCSA weights), and runs each equation once for all rows; :func:`muscle_states_many`
+stacks the beds' batches for it, and :func:`muscle_states` is that for one bed (a round of one). Every
+operation is element- or row-wise, so a bed's numbers do not depend on which other beds shared its round
+(tests/shared/model/test_states.py), which keeps replay exact.
 
-:func:`integrate_work` carries the running work and fibre length change of each bed across batches
+:func:`integrate_work_rows` carries the running work and fibre length change of each bed across batches
 (reset at the start of each set), again over the rows of all beds at once, with each bed's carried value
-an explicit :class:`WorkState`.
+an explicit :class:`WorkState`; :func:`integrate_work` stacks the beds' batches for it.
 
 Sign conventions (docs/muscle-model.md):
 
@@ -273,9 +274,43 @@ def muscle_states_many(
     for k, p in enumerate(preps):
         groups.setdefault((id(p.curves), p.params.names), []).append(k)
     for idx in groups.values():
-        for k, st in zip(idx, _rows_pass([preps[k] for k in idx], [arrays[k] for k in idx], opt), strict=True):
+        counts, rows = _stacked([arrays[k] for k in idx])
+        per_bed, _ = muscle_state_rows([preps[k] for k in idx], counts, *rows, opt)
+        for k, st in zip(idx, per_bed, strict=True):
             out[k] = st
     return out  # type: ignore[return-value]
+
+
+def muscle_state_rows(
+    preps: Sequence[PreparedModel],
+    counts: np.ndarray,
+    theta_rad: np.ndarray,
+    omega_rad_s: np.ndarray,
+    alpha_rad_s2: np.ndarray,
+    rope_force_n: np.ndarray,
+    options: ModelOptions | None = None,
+) -> tuple[list[MuscleStates], MuscleStates]:
+    """Eq. (5)-(9) over the rows of several beds' batches, given as one (N,) array per input: bed ``k``'s
+    are the next ``counts[k]`` rows. The beds share their curves and muscles (:func:`muscle_states_many`
+    groups them so).
+
+    Returns
+    -------
+    (per_bed, rows)
+        Each bed's :class:`MuscleStates` (views of the rows'), and the states of all the rows (the same
+        arrays), for a caller that goes on over the rows (the live chain's work integral).
+    """
+    opt = options or ModelOptions()
+    rows = (theta_rad, omega_rad_s, alpha_rad_s2, rope_force_n)
+    return _rows_pass(list(preps), np.asarray(counts, np.intp), rows, opt)
+
+
+def _stacked(arrays: Sequence[KinematicsIn]) -> tuple[np.ndarray, KinematicsIn]:
+    """The batches' row counts and their (θ, ω, α, |F|) one after the other."""
+    counts = np.array([a[0].shape[0] for a in arrays], np.intp)
+    if len(arrays) == 1:
+        return counts, arrays[0]
+    return counts, tuple(np.concatenate([a[j] for a in arrays]) for j in range(4))  # type: ignore[return-value]
 
 
 def _checked_inputs(k: int, kin: KinematicsIn) -> KinematicsIn:
@@ -396,14 +431,10 @@ class _Stage:
     problem: so.Problem
 
 
-def _stage(preps: Sequence[PreparedModel], inputs: Sequence[KinematicsIn], opt: ModelOptions) -> _Stage:
+def _stage(preps: Sequence[PreparedModel], counts: np.ndarray, rows: KinematicsIn, opt: ModelOptions) -> _Stage:
     """Geometry (eq. 7), fibre state (eq. 6, 8, 9) and the problem of eq. (5) over the stacked rows."""
-    counts = np.array([kin[0].shape[0] for kin in inputs], dtype=np.intp)
     bounds = np.array([0, *itertools.accumulate(counts.tolist())], dtype=np.intp)
-    if len(inputs) == 1:
-        theta, omega, alpha, force = inputs[0]
-    else:
-        theta, omega, alpha, force = (np.concatenate([kin[j] for kin in inputs]) for j in range(4))
+    theta, omega, alpha, force = rows
     c = _row_constants(preps, counts)
     p = c.params
 
@@ -476,8 +507,8 @@ def static_optimization_problems(
 
     Rows that are not usable (non-finite input, θ outside the model's range) hold a stand-in problem.
     """
-    arrays = [_checked_inputs(k, kin) for k, kin in enumerate(inputs)]
-    return _stage(preps, arrays, options or ModelOptions()).problem
+    counts, rows = _stacked([_checked_inputs(k, kin) for k, kin in enumerate(inputs)])
+    return _stage(preps, counts, rows, options or ModelOptions()).problem
 
 
 @dataclass(frozen=True)
@@ -503,7 +534,7 @@ def relaxed_arm(prep: PreparedModel, theta_rad: np.ndarray) -> RelaxedArm:
     """The relaxed arm's passive moment and fibre state at ``theta_rad`` (the same stage as the estimates)."""
     th = np.asarray(theta_rad, float).reshape(-1)
     z = np.zeros_like(th)
-    sg = _stage([prep], [_checked_inputs(0, (th, z, z, z))], ModelOptions())
+    sg = _stage([prep], np.array([th.shape[0]], np.intp), _checked_inputs(0, (th, z, z, z)), ModelOptions())
     if not sg.ok.all():
         bad = float(th[~sg.ok][0])
         raise ModelError(f"elbow angle {bad:g} rad is not finite or outside the model's range")
@@ -514,9 +545,11 @@ def relaxed_arm(prep: PreparedModel, theta_rad: np.ndarray) -> RelaxedArm:
 _SOLVERS = {"waterfill": so.solve_waterfill, "piqp": so.solve_piqp, "slsqp": so.solve_slsqp}
 
 
-def _rows_pass(preps: list[PreparedModel], inputs: list[KinematicsIn], opt: ModelOptions) -> list[MuscleStates]:
+def _rows_pass(
+    preps: list[PreparedModel], counts: np.ndarray, rows: KinematicsIn, opt: ModelOptions
+) -> tuple[list[MuscleStates], MuscleStates]:
     """Eq. (5)-(9) over the stacked rows of ``preps``' batches (same curves and muscles)."""
-    sg = _stage(preps, inputs, opt)
+    sg = _stage(preps, counts, rows, opt)
     fs = sg.fibre
     pr = sg.problem
     if opt.solver == "waterfill":  # every row is finite (stand-ins replaced the others): the kernel directly
@@ -569,22 +602,36 @@ def _rows_pass(preps: list[PreparedModel], inputs: list[KinematicsIn], opt: Mode
         status[bad] = so.SKIPPED
         resid = np.where(sg.ok, resid, np.nan)
     m = geo.shape[1] // 4
+    n_rows = geo.shape[0]
+    names = sg.constants.params.names
+    work = np.zeros((n_rows, m))  # filled by integrate_work
+    change = np.zeros((n_rows, m))
+    everything = MuscleStates(
+        names=names,
+        **values,
+        work_j=work,
+        fiber_length_change_m=change,
+        solver_status=status,
+        moment_residual_nm=resid,
+        flags=flags,
+    )
+    if len(preps) == 1:
+        return [everything], everything
     result = []
     for a0, b0 in itertools.pairwise([0, *itertools.accumulate(sg.counts.tolist())]):
         rows = slice(int(a0), int(b0))
-        nk = int(b0 - a0)
         result.append(
             MuscleStates(
-                names=sg.constants.params.names,
+                names=names,
                 **{k: v[rows] for k, v in values.items()},
-                work_j=np.zeros((nk, m)),
-                fiber_length_change_m=np.zeros((nk, m)),
+                work_j=work[rows],
+                fiber_length_change_m=change[rows],
                 solver_status=status[rows],
                 moment_residual_nm=resid[rows],
                 flags=flags[rows],
             )
         )
-    return result
+    return result, everything
 
 
 @numba.njit(cache=True)
@@ -735,9 +782,7 @@ def integrate_work(
             results[k] = (np.zeros((0, m)), np.zeros((0, m)))
     if not live:
         return results, new_states
-    cs = [carried[k] for k in live]
     bs = [batches[k] for k in live]
-    m = cs[0].work_j.shape[0]
     counts = [b.t_s.shape[0] for b in bs]
     first = np.array([0, *itertools.accumulate(counts)], np.intp)
     if len(bs) == 1:
@@ -750,28 +795,57 @@ def integrate_work(
         lm = np.concatenate([b.fiber_length_m for b in bs])
         reset = np.concatenate([np.asarray(b.reset, bool) for b in bs])
         no_inc = np.concatenate([np.asarray(b.no_increment, bool) for b in bs])
-    nb = len(cs)
+    work, change, states = integrate_work_rows([carried[k] for k in live], first, t, power, lm, reset, no_inc)
+    for j, k in enumerate(live):
+        a0, b0 = int(first[j]), int(first[j + 1])
+        new_states[k] = states[j]
+        results[k] = (work[a0:b0], change[a0:b0])
+    return results, new_states
+
+
+def integrate_work_rows(
+    carried: Sequence[WorkState],
+    first: np.ndarray,
+    t_s: np.ndarray,
+    power_w: np.ndarray,
+    fiber_length_m: np.ndarray,
+    reset: np.ndarray,
+    no_increment: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray, list[WorkState]]:
+    """:func:`integrate_work` over the rows of several beds given as one array per input: bed ``k``'s are
+    rows ``first[k]:first[k + 1]``, its carried value ``carried[k]``.
+
+    Returns
+    -------
+    (work_j, fiber_length_change_m, states)
+        (N, m) arrays over the rows, and each bed's new :class:`WorkState`.
+    """
+    m = carried[0].work_j.shape[0]
+    nb = len(carried)
     work0 = np.empty((nb, m))
     have_last = np.empty(nb, np.bool_)
     last_p = np.zeros((nb, m))
     last_t = np.zeros(nb)
     ref = np.empty((nb, m))
-    for k, s in enumerate(cs):  # the carried values, one row per bed
+    for k, s in enumerate(carried):  # the carried values, one row per bed
         work0[k] = s.work_j
         ref[k] = s.ref_length_m
         have_last[k] = s.last_power_w is not None
         if s.last_power_w is not None:
             last_p[k] = s.last_power_w
             last_t[k] = s.last_t_s
-    work = np.empty((t.shape[0], m))
-    change = np.empty((t.shape[0], m))
+    t = np.asarray(t_s, float)
+    power = np.asarray(power_w, float)
+    n = t.shape[0]
+    work = np.empty((n, m))
+    change = np.empty((n, m))
     _work_rows(
         t,
-        np.asarray(power, float),
-        np.asarray(lm, float),
-        reset,
-        no_inc,
-        first,
+        power,
+        np.asarray(fiber_length_m, float),
+        np.asarray(reset, bool),
+        np.asarray(no_increment, bool),
+        np.asarray(first, np.intp),
         work0,
         have_last,
         last_p,
@@ -780,18 +854,23 @@ def integrate_work(
         work,
         change,
     )
+    states = []
     for k in range(nb):
-        a0, b0 = int(first[k]), int(first[k + 1])
+        b0 = int(first[k + 1])
+        if b0 == int(first[k]):  # no rows: nothing changes
+            states.append(carried[k])
+            continue
         p_last = power[b0 - 1]
         finite = bool(np.logical_and.reduce(np.isfinite(p_last)))
-        new_states[live[k]] = WorkState(
-            work[b0 - 1].copy(),
-            np.array(p_last, dtype=float) if finite else None,
-            float(t[b0 - 1]) if finite else None,
-            ref[k].copy(),
+        states.append(
+            WorkState(
+                work[b0 - 1].copy(),
+                np.array(p_last, dtype=float) if finite else None,
+                float(t[b0 - 1]) if finite else None,
+                ref[k].copy(),
+            )
         )
-        results[live[k]] = (work[a0:b0], change[a0:b0])
-    return results, new_states
+    return work, change, states
 
 
 @numba.njit(cache=True)

@@ -233,3 +233,34 @@ def test_a_bed_gets_the_same_bits_whatever_else_shares_its_round(setup, trial):
                 m.SerializeToString() for m in want[k].summaries
             ]
         a = b
+
+
+def test_a_bed_whose_segmentation_fails_gets_its_error_and_the_round_goes_on(setup, trial):
+    """A segmenter that raises (injected on one bed of a round) fails that bed only: the others get what
+    they get alone, work integral included, and the failing bed's running work is not carried on."""
+    from musclemon.model.chain import process_many
+
+    t, _, f = trial
+    t_ns = np.round(t * 1e9).astype(np.int64)
+    alone = [BedChain(setup, nominal_rate_hz=80.0) for _ in range(3)]
+    shared = [BedChain(setup, nominal_rate_hz=80.0) for _ in range(3)]
+    for a in range(0, 400, 40):
+        batch = (np.arange(a, a + 40, dtype=np.uint64), t_ns[a : a + 40], f[a : a + 40], None)
+        for c in alone:
+            c.process(*batch)
+        process_many(shared, [batch] * 3)
+    work_before = shared[1].muscles.work.work_j.copy()
+
+    def broken(rec):
+        raise FloatingPointError("injected")
+
+    shared[1].muscles.segmenter.feed = broken
+    batch = (np.arange(400, 440, dtype=np.uint64), t_ns[400:440], f[400:440], None)
+    got = process_many(shared, [batch] * 3)
+    assert isinstance(got[1], FloatingPointError)
+    np.testing.assert_array_equal(shared[1].muscles.work.work_j, work_before)
+    for k in (0, 2):
+        want = alone[k].process(*batch)
+        for name in ("work_j", "fiber_length_change_m", "force_n", "flags"):
+            np.testing.assert_array_equal(getattr(got[k].muscles, name), getattr(want.muscles, name), name)
+        assert np.any(got[k].muscles.work_j != 0.0), "the trial is under way: the work is not all zero"
