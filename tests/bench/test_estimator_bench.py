@@ -98,3 +98,26 @@ def test_steal_is_read_and_split_by_window():
     assert bench_estimator.window_steal_ms(at, 2.0, 3.0) == 300.0
     assert bench_estimator.window_steal_ms(at, 0.0, 2.0) == 0.0
     assert bench_estimator.window_steal_ms(at, 3.0, 4.0) == 0.0
+
+
+def test_the_hot_path_sleeps_between_rounds_outside_its_timings():
+    """``--idle-ms``: the worker path with a sleep before each round, as the service's; the sleeps are in
+    neither the CPU per batch nor the stage breakdown's wall time."""
+    from musclemon.data import default_setup_path
+
+    idle_s = 0.02
+    res = bench_estimator_hot_path.measure(
+        default_setup_path().read_text(),
+        beds=2,
+        batches=40,
+        rate_hz=100.0,
+        batch_samples=10,
+        ward_beds=4,
+        breakdown=True,
+        idle_s=idle_s,
+    )
+    assert res["round_path_idle_ms"] == 20.0
+    per_batch_sleep_us = idle_s / 2 * 1e6
+    assert 0 < res["round_path_stacked_ms_per_batch"] * 1e3 < per_batch_sleep_us
+    stages = res["breakdown_us_per_batch"]
+    assert 0 < sum(stages.values()) < per_batch_sleep_us, stages

@@ -5,7 +5,8 @@ beds with the example setup and simulated patients, feeds them 10-sample raw bat
 CPU) decode, :func:`estimate_round` (staging, the model's ``process_many``, building the messages) and
 encoding, once in rounds of ``--beds`` beds (the stacked pass) and once bed by bed (rounds of one). The
 rounds take the ward's beds in turn, so that, as in the service, a round's beds are seldom the last
-round's. ``--breakdown`` times a third pass, stacked, stage by stage (:data:`STAGES`). It prints one
+round's. ``--breakdown`` times a third pass, stacked, stage by stage (:data:`STAGES`); ``--idle-ms`` sleeps
+before each round, as the service's worker waits between its rounds. It prints one
 JSON object; ``musclemon bench estimator`` shows it beside the service's own CPU per batch
 (docs/benchmarks.md).
 """
@@ -21,7 +22,7 @@ import json
 import time
 from collections.abc import Iterator
 
-from musclemon.argtypes import positive_float, positive_int
+from musclemon.argtypes import non_negative_float, positive_float, positive_int
 from musclemon.bedsetup import parse_setup
 from musclemon.bench.estimator import N_SEEDS, WARD, simulated_forces
 from musclemon.bus.service import Counters
@@ -82,9 +83,14 @@ def measure(
     batch_samples: int,
     ward_beds: int = 100,
     breakdown: bool = False,
+    idle_s: float = 0.0,
 ) -> dict:
     """CPU ms per raw batch of the worker path, stacked rounds of ``beds`` and bed by bed, over a ward of
-    ``ward_beds`` (at least ``beds``) taken in turn; with ``breakdown`` also µs per batch by stage."""
+    ``ward_beds`` (at least ``beds``) taken in turn; with ``breakdown`` also µs per batch by stage.
+
+    ``idle_s`` > 0: the process sleeps that long before each ``beds`` batches (a stacked round, or the
+    same batches bed by bed), as the service's worker waits between its rounds; the path then runs with
+    the caches the sleep left, as it does in the service (docs/benchmarks.md, "Estimator")."""
     bs = batch_samples
     dt_ns = round(1e9 / rate_hz)
     ward_beds = max(ward_beds, beds)
@@ -126,23 +132,29 @@ def measure(
     stream = [(i, raw(i, k)) for k in range(2, 2 + passes * turns) for i in range(ward_beds)]
     size = rounds * beds
 
-    def run(part: list[tuple[int, bytes]], per_round: int) -> float:
-        t0 = time.process_time()
-        for g in range(0, len(part), per_round):
-            chunk = part[g : g + per_round]
-            _round([states[i] for i, _ in chunk], [p for _, p in chunk])
-        return (time.process_time() - t0) / len(part) * 1e3
+    def run(part: list[tuple[int, bytes]], per_round: int) -> tuple[float, float]:
+        """CPU ms per batch, and the wall time of the rounds alone (s, the sleeps left out)."""
+        cpu = wall = 0.0
+        for g in range(0, len(part), beds):
+            if idle_s > 0:
+                time.sleep(idle_s)
+            c0, w0 = time.process_time(), time.perf_counter()
+            for r in range(g, min(g + beds, len(part)), per_round):
+                chunk = part[r : r + per_round]
+                _round([states[i] for i, _ in chunk], [p for _, p in chunk])
+            cpu += time.process_time() - c0
+            wall += time.perf_counter() - w0
+        return cpu / len(part) * 1e3, wall
 
     for k, (per_round, name) in enumerate(((beds, "stacked"), (1, "alone"))):
-        out[f"round_path_{name}_ms_per_batch"] = run(stream[k * turns * ward_beds :][:size], per_round)
+        out[f"round_path_{name}_ms_per_batch"] = run(stream[k * turns * ward_beds :][:size], per_round)[0]
     out["round_path_beds_per_round"] = float(beds)
+    out["round_path_idle_ms"] = idle_s * 1e3
     if breakdown:
         part = stream[2 * turns * ward_beds :][:size]
         spent = dict.fromkeys(STAGES, 0.0)
-        t0 = time.perf_counter()
         with _timed_stages(spent):
-            run(part, beds)
-        total = time.perf_counter() - t0
+            _, total = run(part, beds)
         spent["rest of the round"] = total - sum(spent.values())
         out["breakdown_us_per_batch"] = {k: v / len(part) * 1e6 for k, v in spent.items()}
     return out
@@ -169,6 +181,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rate-hz", type=positive_float, default=100.0)
     p.add_argument("--batch-samples", type=positive_int, default=10)
     p.add_argument("--breakdown", action="store_true", help="also time a stacked pass stage by stage")
+    p.add_argument(
+        "--idle-ms",
+        type=non_negative_float,
+        default=0.0,
+        help="sleep this long before each round, as the service's worker between its rounds (default 0: hot)",
+    )
     args = p.parse_args(argv)
     from importlib.resources import files
 
@@ -181,6 +199,7 @@ def main(argv: list[str] | None = None) -> int:
         batch_samples=args.batch_samples,
         ward_beds=args.ward_beds,
         breakdown=args.breakdown,
+        idle_s=args.idle_ms / 1e3,
     )
     print(json.dumps(res))
     return 0
