@@ -42,6 +42,9 @@ def test_bench_estimator_one_bed_short_run(tmp_path, capsys):
     assert "baseline (the worker path in-process" in text
     base = res["baseline"]
     assert base["round_path_stacked_ms_per_batch"] > 0 and base["round_path_alone_ms_per_batch"] > 0
+    assert base["cold_round_path_idle_ms"] == 8.0, "the worker path cold too, the estimator's gather window idle"
+    assert base["cold_round_path_stacked_ms_per_batch"] > 0 and base["cold_round_path_alone_ms_per_batch"] > 0
+    assert "8 ms idle before each round, as the service" in text
     stages = base["breakdown_us_per_batch"]
     assert set(stages) == {*bench_estimator_hot_path.STAGES, "rest of the round"}
     assert all(v > 0 for k, v in stages.items() if k != "rest of the round"), stages

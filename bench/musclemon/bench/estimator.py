@@ -657,9 +657,11 @@ def baseline(setup: Any, forces: list[np.ndarray], args: argparse.Namespace) -> 
     }
 
 
-def round_path(args: argparse.Namespace, *, beds: int = 5) -> dict:
-    """The estimator's worker path run hot in a process of its own (``musclemon.bench.estimator_hot_path``):
-    CPU ms per raw batch in stacked rounds of ``beds`` beds and bed by bed (a service is run, not imported)."""
+def round_path(args: argparse.Namespace, *, beds: int = 5, idle_ms: float = 0.0) -> dict:
+    """The estimator's worker path in a process of its own (``musclemon.bench.estimator_hot_path``): CPU ms
+    per raw batch in stacked rounds of ``beds`` beds and bed by bed (a service is run, not imported); hot
+    (``idle_ms`` 0, with the stage breakdown) or sleeping ``idle_ms`` before each round, as the service's
+    worker waits between its rounds."""
     cmd = [
         sys.executable,
         "-m",
@@ -672,7 +674,7 @@ def round_path(args: argparse.Namespace, *, beds: int = 5) -> dict:
         f"{args.rate_hz:g}",
         "--batch-samples",
         str(args.batch_samples),
-        "--breakdown",
+        *(("--idle-ms", f"{idle_ms:g}") if idle_ms > 0 else ("--breakdown",)),
     ]
     done = subprocess.run(cmd, capture_output=True, text=True, timeout=600)
     if done.returncode != 0:
@@ -837,6 +839,11 @@ def main(argv: list[str] | None = None) -> int:
         os.sched_setaffinity(0, others)
     base = baseline(setup, forces, args)
     base |= round_path(args)
+    from musclemon.estimator.config import EstimatorConfig
+
+    idle_ms = EstimatorConfig.gather_s * 1e3 if args.gather_ms is None else args.gather_ms
+    cold = round_path(args, idle_ms=idle_ms)
+    base |= {f"cold_{k}": v for k, v in cold.items() if k.startswith("round_path_")}
     print(f"machine: {_machine()}")
     print(
         f"baseline (chain alone, in-process, {args.batch_samples}-sample batches): median "
@@ -858,6 +865,12 @@ def main(argv: list[str] | None = None) -> int:
             + ", ".join(f"{k} {v:.0f} ({100 * v / total:.0f} %)" for k, v in stages.items()),
             flush=True,
         )
+    print(
+        f"baseline (the worker path in-process, {base['cold_round_path_idle_ms']:g} ms idle before each round,"
+        f" as the service's worker between its rounds): {base['cold_round_path_stacked_ms_per_batch']:.2f} ms stacked,"
+        f" {base['cold_round_path_alone_ms_per_batch']:.2f} ms each bed alone",
+        flush=True,
+    )
     port = _free_port()
     conf = zenoh.Config()
     conf.insert_json5("mode", '"peer"')
