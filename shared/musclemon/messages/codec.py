@@ -172,19 +172,31 @@ def _check_header(h: pb.Header, expected: str, version: int, key: str | None) ->
         )
 
 
+def uneven_sample_array(msg: Message) -> tuple[str, int, int] | None:
+    """The first per-sample array of a batch message (RawBatch, KinematicsBatch, MuscleBatch) whose length
+    is not ``len(seq)``, as (field, its length, len(seq)); None when all are even (or not a batch)."""
+    fields = _BATCH_ARRAYS.get(msg.DESCRIPTOR.name)
+    if fields is None:
+        return None
+    n = len(msg.seq)  # type: ignore[attr-defined]
+    for f in fields:
+        m = len(getattr(msg, f))
+        if m != n:
+            return f, m, n
+    return None
+
+
 def _check_arrays(msg: Message, *, key: str | None, expected: str) -> None:
     name = msg.DESCRIPTOR.name
-    fields = _BATCH_ARRAYS.get(name)
-    if fields is None:
+    if name not in _BATCH_ARRAYS:
         return
     n = len(msg.seq)  # type: ignore[attr-defined]
     if n == 0:
         # An empty batch is never published; a payload cut at a field boundary looks like one.
         raise DecodeError("batch has no samples (truncated?)", key=key, expected=expected)
-    for f in fields:
-        m = len(getattr(msg, f))
-        if m != n:
-            raise DecodeError(f"array {f} has {m} elements but seq has {n} (truncated?)", key=key, expected=expected)
+    if (uneven := uneven_sample_array(msg)) is not None:
+        f, m, n = uneven
+        raise DecodeError(f"array {f} has {m} elements but seq has {n} (truncated?)", key=key, expected=expected)
     if name == "MuscleBatch":
         muscles = len(msg.muscle_names)  # type: ignore[attr-defined]
         for f in MUSCLE_ARRAYS:

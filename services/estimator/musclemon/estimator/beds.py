@@ -132,10 +132,6 @@ class _Staged:
         return self.seq, self.t_device_ns, self.force_n, self.gap_before
 
 
-_RAW_SAMPLE_FIELDS: tuple[str, ...] = ("t_device_ns", "t_host_ns", "force_n", "flags")
-"""The per-sample fields of a RawBatch the estimator reads besides ``seq``."""
-
-
 class RawBatchError(MusclemonError):
     """A raw batch the estimator cannot take (names the batch, the bed and the field)."""
 
@@ -492,12 +488,11 @@ class BedState:
                     return taken, msgs[i:]
                 if not self._ensure_chain_rate(rate):
                     return [], []
-            for name in _RAW_SAMPLE_FIELDS:
-                if len(getattr(m, name)) != n:
-                    raise RawBatchError(
-                        f"raw batch {m.header.batch_seq} of bed {self.bed}: {name} has"
-                        f" {len(getattr(m, name))} elements, seq has {n}"
-                    )
+            if (uneven := codec.uneven_sample_array(m)) is not None:  # decoded messages are even
+                name, got, _ = uneven
+                raise RawBatchError(
+                    f"raw batch {m.header.batch_seq} of bed {self.bed}: {name} has {got} elements, seq has {n}"
+                )
             taken.append(m)
         return taken, []
 
