@@ -104,6 +104,40 @@ def test_setups_served_before_the_logger_started_are_recorded(service, bus_args,
     q.undeclare()
 
 
+def test_a_bed_whose_setup_the_start_query_missed_is_asked_for_on_its_own(
+    service, bus_args, peer_factory, tmp_path
+) -> None:
+    """The acquisition's queryable comes after the logger's start query; a second bed has none at all."""
+    peer = peer_factory()
+    watch = StatusWatch(peer)
+    log = start_logger(service, tmp_path, bus_args)
+    setup_key = keys.setup_key(WARD, "6")
+    data = codec.encode(setup_msg("6"))
+    asked: list[str] = []
+
+    def answer(query) -> None:
+        asked.append(str(query.key_expr))
+        query.reply(setup_key, data)
+
+    q = peer.declare_queryable(setup_key, answer)
+    pubs = {bed: adv_publisher(peer, keys.raw_key(WARD, bed)) for bed in ("6", "7")}
+    for bed, pub in pubs.items():
+        wait_subscribed(peer, keys.raw_key(WARD, bed))
+        for i in range(5):
+            pub.put(codec.encode(sine_raw_batch(i, bed=bed)))
+    watch.wait_counter("messages_written", 11)  # ten batches and bed 6's setup
+    assert log.stop() == 0, log.output
+    assert setup_key in asked, f"bed 6 is asked for on its own key (queries seen: {asked})"
+    (path,) = recordings_of(tmp_path, WARD)
+    meta = dict(scan(path).metadata)
+    assert meta["setup/6"]["sha256"] == setup_msg("6").sha256 and "setup/7" not in meta
+    missing = events(path, "setup_missing")
+    assert [e.key for e in missing] == [keys.setup_key(WARD, "7")], "the file says which bed it cannot recompute"
+    final = watch.by_instance[watch.latest.instance]
+    assert final.counters["setups_missing"] == 1 and final.counters["setup_queries"] >= 3
+    q.undeclare()
+
+
 def _kill_and_recover(service, bus_args, peer_factory, tmp_path, n: int, *flags: str, settle_s: float = 0.0):
     import subprocess
 

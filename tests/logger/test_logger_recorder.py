@@ -103,6 +103,45 @@ def test_every_file_carries_the_setups_known_so_far(tmp_path) -> None:
     assert dict(scan(files[1]).metadata)["musclemon"]["previous_file"] == files[0].name
 
 
+def test_a_bed_seen_without_its_setup_is_asked_for_until_it_comes_and_a_file_without_it_says_so(tmp_path) -> None:
+    """The start query can miss (routing not settled, a short-lived logger): each bed is asked for on its own."""
+    clock = [0]
+    counters = Counters()
+    s = RecorderSettings(
+        out_dir=tmp_path, ward=WARD, instance="t", keys_expr=keys.ward_expr(WARD),
+        setup_retry_s=2.0, rotate_bytes=5000, chunk_size_bytes=1000,
+    )
+    rec = Recorder(s, counters, mono_ns=lambda: clock[0])
+    rec.start()
+    assert rec.setup_requests() == []
+    rec.handle(RAW, codec.encode(sine_raw_batch(0)), 10**18)
+    bed4 = keys.bed_status_key(WARD, "4", "acquisition")
+    rec.handle(bed4, codec.encode(other_msgs("4")[bed4]), 10**18)
+    rec.handle(keys.service_status_key(WARD, "estimator", "e1"), codec.encode(other_msgs()[
+        keys.service_status_key(WARD, "estimator", "e1")]), 10**18)
+    assert rec.setup_requests() == ["3", "4"], "each bed at first sight; a ward-level key names no bed"
+    rec.handle(RAW, codec.encode(sine_raw_batch(1)), 10**18 + 1)
+    assert rec.setup_requests() == [], "not again before setup_retry_s"
+    clock[0] = int(2.5e9)
+    assert rec.setup_requests() == ["3"], "bed 3 is sending again; bed 4 has gone quiet and is not asked"
+    assert rec.missing_setups() == ["3", "4"]
+    rec.handle_setup_reply(keys.setup_key(WARD, "3"), codec.encode(setup_msg("3")), 10**18 + 2)
+    for i in range(2, 60):  # rotates: the next files hold bed 3's setup and no bed 4
+        rec.handle(RAW, codec.encode(sine_raw_batch(i)), 10**18 + i + 1)
+    clock[0] = int(9e9)
+    assert rec.setup_requests() == [] and rec.missing_setups() == []
+    rec.close()
+    files = recordings_of(tmp_path, WARD)
+    assert len(files) >= 2 and counters.get("setup_queries") == 3
+    first = events(files[0], "setup_missing")
+    assert [e.key for e in first] == [keys.setup_key(WARD, "4")], "bed 3's setup came into the first file"
+    assert "bed 4" in first[0].text and "cannot be recomputed" in first[0].text
+    assert dict(scan(files[0]).metadata)["setup/3"]["sha256"] == setup_msg("3").sha256
+    for f in files[1:]:
+        assert events(f, "setup_missing") == [] and "setup/3" in dict(scan(f).metadata)
+    assert counters.get("setups_missing") == 1
+
+
 def test_a_failing_disk_buffers_then_resumes_with_gap_and_drop_events(tmp_path, monkeypatch) -> None:
     now = [0]
     counters = Counters()

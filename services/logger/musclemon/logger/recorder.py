@@ -30,6 +30,7 @@ from musclemon.contract import topic_for_key
 from musclemon.errors import DecodeError, KeyParseError, RecordingError
 from musclemon.logger.backfill import MAX_IN_FLIGHT, BackfillBook, Settled
 from musclemon.logger.gaps import Gap, GapTracker, peek_header, tracked
+from musclemon.logger.setups import SetupBook
 from musclemon.messages import SCHEMA_VERSION, codec
 from musclemon.messages import musclemon_pb2 as pb
 from musclemon.model.version import model_version
@@ -59,6 +60,7 @@ class RecorderSettings:
     resume: bool = True
     backfill: bool = False  # hold gaps open for a query of the publishers' caches (the service sets it)
     backfill_max_queries: int = MAX_IN_FLIGHT  # cache queries out at once
+    setup_retry_s: float = 5.0  # a bed seen without its setup is asked for again this often
     extra_metadata: dict[str, str] = field(default_factory=dict)
 
 
@@ -97,7 +99,8 @@ class Recorder:
         self._event_seq = 0
         self._gaps = GapTracker()
         self.backfill = BackfillBook(max_in_flight=settings.backfill_max_queries)
-        self._setups: dict[str, pb.Setup] = {}
+        self.setups = SetupBook(retry_ns=int(settings.setup_retry_s * 1e9))
+        self._bed_of_key: dict[str, str] = {}  # "" for keys of no bed
         self._warned_keys: set[str] = set()
         self._policy_keeps: dict[str, bool] = {}  # key -> written under the ward's policy
         self.resumed_from: Path | None = None
@@ -121,6 +124,7 @@ class Recorder:
         w = self.writer
         if w is None:
             return
+        self._record_missing_setups()
         self._record_event("file_closed", text=f"{w.path.name}: {w.message_count} messages, shutdown")
         try:
             w.close()
@@ -170,6 +174,16 @@ class Recorder:
             text=f"zenoh: {nb} samples of publisher {source} could not be recovered",
             log_ns=log_time_ns,
         )
+
+    def setup_requests(self) -> list[str]:
+        """The beds whose setup to ask for now (:class:`SetupBook`): seen without one."""
+        beds = self.setups.due(self._mono())
+        self.counters.add("setup_queries", len(beds))
+        return beds
+
+    def missing_setups(self) -> list[str]:
+        """The beds with messages in the open file but no setup in it."""
+        return self.setups.missing_in_file() if self.writer is not None else []
 
     def backfill_requests(self) -> list[tuple[str, int]]:
         """(key, query id) of the cache queries to send now (:class:`BackfillBook`)."""
@@ -276,8 +290,13 @@ class Recorder:
                     self.backfill.add(gap)  # settled (recovered or recorded lost) when its cache query ends
                 else:
                     self._record_gap(gap, log_time_ns)
+        bed = self._bed_of_key.get(key)
+        if bed is None:
+            bed = self._bed_of_key[key] = keys.parse_key(key).bed or ""
         if topic.message is pb.Setup:
-            self._remember_setup(key, data)
+            self._remember_setup(bed, key, data)
+        if bed:
+            self.setups.saw(bed)
         w = self.writer
         if w is None:  # a gap event's write failed just now
             self._buffer_or_drop(key, data, log_time_ns, seen=True)
@@ -305,16 +324,24 @@ class Recorder:
         if w.bytes_written >= self.s.rotate_bytes:
             self._rotate("size")
 
-    def _remember_setup(self, key: str, data: bytes) -> None:
+    def _remember_setup(self, bed: str, key: str, data: bytes) -> None:
         try:
             msg = codec.decode(data, pb.Setup, key=key)
         except DecodeError:
             return
-        bed = keys.parse_key(key).bed or ""
-        old = self._setups.get(bed)
-        self._setups[bed] = msg
-        if old is None or old.sha256 != msg.sha256 or old.revision != msg.revision:
+        if self.setups.got(bed, msg):
             self._write_setup_metadata(bed, msg)
+
+    def _record_missing_setups(self) -> None:
+        """Before a file closes: a ``setup_missing`` event for each bed in it without its setup."""
+        for bed in self.missing_setups():
+            self.counters.add("setups_missing")
+            self._record_event(
+                "setup_missing",
+                key=keys.setup_key(self.s.ward, bed),
+                text=f"bed {bed}: this file holds its messages but not its setup (no acquisition answered "
+                "the setup query); it cannot be recomputed from this file alone",
+            )
 
     def _write_setup_metadata(self, bed: str, msg: pb.Setup) -> None:
         if self.writer is None:
@@ -357,7 +384,8 @@ class Recorder:
             self._chunks_seen = 0
             self._unflushed.clear()
             w.add_metadata(METADATA_NAME, self._file_metadata(start))
-            for bed, msg in sorted(self._setups.items()):
+            self.setups.new_file()
+            for bed, msg in sorted(self.setups.setups.items()):
                 self._write_setup_metadata(bed, msg)
         except RecordingError as exc:
             self._fail(exc)
@@ -377,6 +405,7 @@ class Recorder:
         w = self.writer
         if w is None:
             return
+        self._record_missing_setups()
         self._record_event("file_closed", text=f"{w.path.name}: {w.message_count} messages, rotation by {why}")
         try:
             w.close()

@@ -161,6 +161,7 @@ class LoggerService:
 
     def _tick(self) -> None:
         self._ask_caches()
+        self._ask_setups()
         self.rec.tick()
         now = time.monotonic()
         if now >= self._next_status:
@@ -186,6 +187,32 @@ class LoggerService:
                 log.warning("logger: cache query for %s failed: %s", key, exc)
                 self.rec.backfill_done(key, query, time.time_ns())
 
+    def _ask_setups(self) -> None:
+        for bed in self.rec.setup_requests():
+            try:
+                self.session.get(
+                    keys.setup_key(self.s.ward, bed),
+                    self.inbox.guard(self._on_setup_reply),
+                    timeout=self.config.setup_query_timeout_s,
+                )
+            except Exception as exc:  # asked again after setup_retry_s
+                self.counters.add("setup_query_errors")
+                log.warning("logger: setup query of bed %s failed: %s", bed, exc)
+
+    def _last_setup_queries(self) -> None:
+        """Before the last file closes: one waited-for query per bed whose setup it still lacks, so
+        that a logger stopped soon after start still writes recomputable files."""
+        for bed in self.rec.missing_setups():
+            self.counters.add("setup_queries")
+            try:
+                replies = self.session.get(keys.setup_key(self.s.ward, bed), timeout=self.config.setup_query_timeout_s)
+                for reply in replies:
+                    if reply.ok is not None:
+                        self.rec.handle_setup_reply(str(reply.ok.key_expr), reply.ok.payload.to_bytes(), time.time_ns())
+            except Exception as exc:  # the file then says setup_missing
+                self.counters.add("setup_query_errors")
+                log.warning("logger: last setup query of bed %s failed: %s", bed, exc)
+
     def _flush_events(self) -> None:
         for ev in self.pending_events:
             self._event_pub.put(codec.encode(ev))
@@ -194,6 +221,7 @@ class LoggerService:
     def _finish(self) -> None:
         """After the subscriber is gone: write what is queued, close the file, say so."""
         self._worker.finish(drain=True)
+        self._last_setup_queries()
         self.rec.close()
         self._flush_events()
         self._publish_status(final=True)
