@@ -267,7 +267,10 @@ def test_serves_several_beds_and_isolates_the_bad_ones(bus, setup_text):
         wait_for(lambda: (col.last_status("4") or pb.Status()).level == pb.LEVEL_WARNING, 10, what="bed 4 warning")
         wait_for(lambda: "no acquisition answered" in col.last_status("4").text, 10, what="bed 4 reason")
         assert col.samples("3") == [] and col.samples("4") == []
-        assert col.last_status("1").level == pb.LEVEL_INFO
+        last = col.last_status("1")
+        statuses = col.messages(keys.bed_status_key(WARD, "1", "estimator"))
+        history = [(m.header.source, m.level, m.text) for m in statuses]
+        assert last.level == pb.LEVEL_INFO, f"bed 1's statuses (source, level, text): {history}"
 
         # health
         def health_ok():
