@@ -389,3 +389,34 @@ def test_a_station_opened_late_shows_the_cue_that_stands(viewer_factory, peer_fa
     texts = [s[0] for s in column(read_rrd(rrd)[paths.status_path(WARD, "6")], "TextDocument:text")]
     cue_words = "END THE SET: velocity loss 23.4 % reached the stop at 20 % (set 2, repetition 4)"
     assert texts and texts[-1].startswith(f"**{cue_words}**"), f"the late station shows the standing cue: {texts}"
+
+
+def test_a_shown_bed_whose_setup_query_missed_is_asked_again_until_it_answers(viewer_factory, peer_factory):
+    """The query when a bed joins can miss (no queryable yet, or not yet routed): the viewer asks again."""
+    import hashlib
+
+    from helpers.paths import EXAMPLE_SETUP
+
+    v = viewer_factory("--setup-retry-s", "0.3")
+    pub = peer_factory()
+    watch = StatusWatch(pub)
+    watch.wait_connected()
+    _put(pub, keys.kinematics_key(WARD, "8"), syn.kinematics(WARD, "8", seq0=0, n=10, t0_ns=time.time_ns()))
+    wait_for(lambda: watch.counter("setup_queries") >= 1, 10, what="the query when bed 8 joined")
+    text = EXAMPLE_SETUP.read_text()
+    setup = pb.Setup(header=codec.make_header(pb.Setup, ward=WARD, bed="8", source="acquisition/test"), toml=text,
+                     sha256=hashlib.sha256(text.encode()).hexdigest(), revision=1, origin="test")
+    asked: list[float] = []
+
+    def answer(query) -> None:
+        asked.append(time.monotonic())
+        query.reply(keys.setup_key(WARD, "8"), codec.encode(setup))
+
+    q = pub.declare_queryable(keys.setup_key(WARD, "8"), answer)
+    wait_for(lambda: asked, 10, what="the viewer asking again for bed 8's setup")
+    t_answered = time.monotonic()
+    wait_for(lambda: time.monotonic() > t_answered + 1.5, 5)
+    assert len(asked) == 1, f"once the setup came, bed 8 is not asked again ({len(asked)} queries)"
+    assert watch.counter("bad_setups") == 0 and watch.counter("setup_queries") >= 2
+    q.undeclare()
+    assert v.close() == 0

@@ -73,6 +73,7 @@ class ViewerConfig:
     blueprint_debounce_s: float = 1.0
     forget_after_s: float = 600.0
     setup_timeout_s: float = 2.0
+    setup_retry_s: float = 5.0  # a shown bed without a setup is asked for again this often
     queue_max: int = 50_000
     publish_alarms: bool = True
     application_id: str = "musclemon-viewer"

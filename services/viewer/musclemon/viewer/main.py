@@ -85,6 +85,8 @@ def build_parser() -> argparse.ArgumentParser:
                         "up to 3 beds, 0 beyond (default auto)")
     r.add_argument("--forget-after-s", type=positive_float, default=600.0,
                    help="drop a bed from the dashboard this long after it went offline and silent (default 600)")
+    r.add_argument("--setup-retry-s", type=positive_float, default=5.0,
+                   help="ask again this often for the setup of a shown bed that has none yet (default 5)")
     r.add_argument("--blueprint-debounce-s", type=positive_float, default=1.0,
                    help="seconds to gather beds joining or leaving before sending a new layout (default 1)")
     r.add_argument("--status-period-s", type=positive_float, default=2.0,
@@ -174,6 +176,7 @@ def config_from_args(parser: argparse.ArgumentParser, args: argparse.Namespace) 
         tile_plots=None if args.tile_plots == "auto" else int(args.tile_plots),
         status_period_s=args.status_period_s,
         forget_after_s=args.forget_after_s,
+        setup_retry_s=args.setup_retry_s,
         blueprint_debounce_s=args.blueprint_debounce_s,
         queue_max=args.queue_max,
         publish_alarms=not args.no_publish_alarms,

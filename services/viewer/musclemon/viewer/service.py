@@ -68,7 +68,8 @@ class ViewerService:
         self._blueprint_key: tuple | None = None
         self._blueprint_due: float | None = None
         self._last_seen: dict[str, int] = {}  # bed -> monotonic ns of its latest data
-        self._setup_asked: dict[str, float] = {}
+        self._setup_asked: dict[str, float] = {}  # bed -> when its setup was last asked for (monotonic s)
+        self._setup_known: set[str] = set()
         self._status_seq = 0
         self._alarm_seq = 0
         self.alarm_log: deque[AlarmChange] = deque(maxlen=1000)  # the latest changes (bounded over a shift)
@@ -158,6 +159,7 @@ class ViewerService:
         if now >= self._next_eval:
             self._evaluate()
             self._next_eval = now + cfg.evaluate_period_s
+            self._ask_missing_setups(now)
         if self._blueprint_due is not None and now >= self._blueprint_due:
             self._send_blueprint()
         if now >= self._next_status:
@@ -246,6 +248,7 @@ class ViewerService:
             self.recorder.log_ward(f"bed {bed}: setup refused: {exc}", "WARN", time.time_ns())
             return
         self.recorder.set_setup(bed, setup, msg.sha256 or setup.digest())
+        self._setup_known.add(bed)
 
     # ---- beds ------------------------------------------------------------------------------------
 
@@ -260,13 +263,27 @@ class ViewerService:
             self._tile_dirty(bed)
             self.recorder.log_ward(f"bed {bed} joined", "INFO", time.time_ns())
             self.counters.add("beds_joined")
-        if bed not in self._setup_asked and self.session is not None:
-            self._setup_asked[bed] = time.monotonic()
-            try:
-                self.session.get(keys.setup_key(self.config.ward, bed), self.inbox.guard(self._reply),
-                                 timeout=self.config.setup_timeout_s)
-            except Exception as exc:  # a closed session during shutdown
-                log.debug("setup query of bed %s failed: %s", bed, exc)
+        if bed not in self._setup_asked:
+            self._ask_setup(bed)
+
+    def _ask_setup(self, bed: str) -> None:
+        if self.session is None:
+            return
+        self._setup_asked[bed] = time.monotonic()
+        self.counters.add("setup_queries")
+        try:
+            self.session.get(keys.setup_key(self.config.ward, bed), self.inbox.guard(self._reply),
+                             timeout=self.config.setup_timeout_s)
+        except Exception as exc:  # a closed session during shutdown
+            log.debug("setup query of bed %s failed: %s", bed, exc)
+
+    def _ask_missing_setups(self, now: float) -> None:
+        """A shown bed whose setup has not come is asked for again: one query can miss (a router that has
+        not yet told this session of the acquisition's queryable); without it the arm has the default
+        geometry, not the patient's."""
+        for bed in self._shown:
+            if bed not in self._setup_known and now - self._setup_asked.get(bed, 0.0) >= self.config.setup_retry_s:
+                self._ask_setup(bed)
 
     def _forget(self, now_ns: int) -> None:
         if self.config.beds is not None:  # a listed bed stays, offline or not
@@ -283,6 +300,7 @@ class ViewerService:
                 self._shown.remove(bed)
                 self._last_seen.pop(bed, None)
                 self._setup_asked.pop(bed, None)
+                self._setup_known.discard(bed)
                 self.recorder.log_ward(f"bed {bed} left (offline and silent)", "INFO", time.time_ns())
                 self.counters.add("beds_left")
                 self._blueprint_changed()
