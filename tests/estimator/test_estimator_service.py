@@ -248,8 +248,13 @@ def test_serves_several_beds_and_isolates_the_bad_ones(bus, setup_text):
     nosetup.publish(patient_force(setup_text, n, 4))
     s.put(keys.raw_key(WARD, "5"), b"\x08garbage")  # not a RawBatch: counted, nothing else happens
     try:
-        wait_for(lambda: len(col.samples("1", Stream.MUSCLES)) >= n, 20, what="bed 1 muscles")
-        wait_for(lambda: len(col.samples("2", Stream.MUSCLES)) >= n, 20, what="bed 2 muscles")
+        # Outputs go out with drop congestion control and a cache: a subscriber that missed some in the
+        # burst (a starved transmit queue, or samples held while its history query runs) recovers them
+        # in a while, so each stream is waited for, not only the last one published.
+        for bed, stream in itertools.product(("1", "2"), (Stream.MUSCLES, Stream.KINEMATICS)):
+            if not _waited(lambda b=bed, st=stream: len(col.samples(b, st)) >= n, 20):
+                pytest.fail(f"bed {bed}: {len(col.samples(bed, stream))} of {n} samples' {stream.value}; "
+                            f"{_status_history(col, bed)}; the service: {col.service_status()}")
         assert col.samples("1") == list(range(n)), "every sample once, in order"
         assert col.samples("1", Stream.MUSCLES) == list(range(n))
         kin = col.messages(keys.kinematics_key(WARD, "1"))
@@ -267,10 +272,10 @@ def test_serves_several_beds_and_isolates_the_bad_ones(bus, setup_text):
         wait_for(lambda: (col.last_status("4") or pb.Status()).level == pb.LEVEL_WARNING, 10, what="bed 4 warning")
         wait_for(lambda: "no acquisition answered" in col.last_status("4").text, 10, what="bed 4 reason")
         assert col.samples("3") == [] and col.samples("4") == []
-        last = col.last_status("1")
-        statuses = col.messages(keys.bed_status_key(WARD, "1", "estimator"))
-        history = [(m.header.source, m.level, m.text) for m in statuses]
-        assert last.level == pb.LEVEL_INFO, f"bed 1's statuses (source, level, text): {history}"
+        # a status change lost in the burst is healed by the periodic re-announcement of every bed's status
+        if not _waited(lambda: col.last_status("1").level == pb.LEVEL_INFO, 10):
+            pytest.fail(_status_history(col, "1"))
+        assert col.last_status("1").text.startswith("bed 1: serving: setup revision 1")
 
         # health
         def health_ok():
@@ -289,6 +294,23 @@ def test_serves_several_beds_and_isolates_the_bad_ones(bus, setup_text):
         for b in beds:
             b.close()
     assert est.close() == 0
+
+
+def _waited(cond, timeout_s: float) -> bool:
+    deadline = time.monotonic() + timeout_s
+    while not cond():
+        if time.monotonic() > deadline:
+            return False
+        time.sleep(0.02)
+    return True
+
+
+def _status_history(col: Collector, bed: str) -> str:
+    """A bed's estimator statuses as received (source, level, text, counters), for a failing assertion."""
+    msgs = col.messages(keys.bed_status_key(WARD, bed, "estimator"))
+    changes = [k for k, _ in itertools.groupby((m.header.source, m.level, m.text) for m in msgs)]
+    last = dict(msgs[-1].counters) if msgs else {}
+    return f"bed {bed}'s statuses (source, level, text), each change: {changes}; the last one's counters: {last}"
 
 
 def _body(msg) -> bytes:

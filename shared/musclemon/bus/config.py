@@ -2,8 +2,9 @@
 
 Embedded defaults (the demo needs nothing else): peer mode, listening on an ephemeral loopback port,
 connecting to the ward's rendezvous endpoint ``tcp/127.0.0.1:7447`` and retrying for ever, multicast
-scouting off. Peers that meet through the rendezvous learn of each other by gossip and connect
-directly, so the rendezvous may leave (docs/adr/0003-bus-defaults.md).
+scouting off, a transmit data queue of 16 batches (:data:`TX_DATA_QUEUE_BATCHES`). Peers that meet
+through the rendezvous learn of each other by gossip and connect directly, so the rendezvous may
+leave (docs/adr/0003-bus-defaults.md).
 """
 
 from __future__ import annotations
@@ -18,6 +19,13 @@ from musclemon.errors import ConfigError
 DEFAULT_RENDEZVOUS = "tcp/127.0.0.1:7447"
 DEFAULT_LISTEN = "tcp/127.0.0.1:0"
 MODES = ("peer", "client", "router")
+TX_DATA_QUEUE_KEY = "transport/link/tx/queue/size/data"
+TX_DATA_QUEUE_BATCHES = 16
+"""Batches (64 kB each, allocated when used) a link's data queue holds before a drop-congestion put is
+dropped, against zenoh's 2. The estimator's outputs (drop congestion, so that a stalled subscriber never
+stalls a ward) come in bursts: a round that catches up after a setup or a pause publishes hundreds of
+7 kB MuscleBatches at once, and 128 kB filled in the ms its transmit thread waited for the CPU lost
+them for good (docs/adr/0003-bus-defaults.md)."""
 
 
 def add_bus_args(parser: argparse.ArgumentParser) -> None:
@@ -88,6 +96,8 @@ def build_config_dict(args: argparse.Namespace) -> dict[str, Any]:
             conf["listen/endpoints"] = [DEFAULT_RENDEZVOUS]
     if "scouting/multicast/enabled" not in file_set:
         conf["scouting/multicast/enabled"] = False
+    if TX_DATA_QUEUE_KEY not in file_set:
+        conf[TX_DATA_QUEUE_KEY] = TX_DATA_QUEUE_BATCHES
     if "connect/timeout_ms" not in file_set:
         conf["connect/timeout_ms"] = -1  # retry for ever: services start in any order
         conf["connect/exit_on_failure"] = False
@@ -118,7 +128,14 @@ def _check_endpoint(ep: Any) -> None:
         raise ConfigError(f"endpoint {ep!r}: unknown protocol {proto!r}")
 
 
-_FILE_KEYS = ("mode", "connect/endpoints", "listen/endpoints", "scouting/multicast/enabled", "connect/timeout_ms")
+_FILE_KEYS = (
+    "mode",
+    "connect/endpoints",
+    "listen/endpoints",
+    "scouting/multicast/enabled",
+    "connect/timeout_ms",
+    TX_DATA_QUEUE_KEY,
+)
 
 
 def _settings_in_file(path: str) -> set[str]:

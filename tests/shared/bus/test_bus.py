@@ -11,7 +11,15 @@ import pytest
 import zenoh
 
 from musclemon import contract, keys
-from musclemon.bus.config import DEFAULT_LISTEN, DEFAULT_RENDEZVOUS, add_bus_args, build_config_dict, make_zenoh_config
+from musclemon.bus.config import (
+    DEFAULT_LISTEN,
+    DEFAULT_RENDEZVOUS,
+    TX_DATA_QUEUE_BATCHES,
+    TX_DATA_QUEUE_KEY,
+    add_bus_args,
+    build_config_dict,
+    make_zenoh_config,
+)
 from musclemon.errors import ConfigError
 from musclemon.messages import codec
 
@@ -32,6 +40,17 @@ def test_embedded_defaults_are_a_loopback_peer_without_multicast() -> None:
     assert conf["listen/endpoints"] == [DEFAULT_LISTEN]
     assert conf["scouting/multicast/enabled"] is False
     assert conf["connect/timeout_ms"] == -1
+
+
+def test_the_transmit_data_queue_holds_a_burst_unless_the_file_says_otherwise(tmp_path: Path) -> None:
+    cfg = make_zenoh_config(_parse())
+    assert json.loads(cfg.get_json(TX_DATA_QUEUE_KEY)) == TX_DATA_QUEUE_BATCHES == 16
+    assert json.loads(zenoh.Config().get_json(TX_DATA_QUEUE_KEY)) == 2, "zenoh's own default, which bursts overflow"
+    f = tmp_path / "z.json5"
+    f.write_text("{ transport: { link: { tx: { queue: { size: { data: 4 } } } } } }", encoding="utf-8")
+    assert json.loads(make_zenoh_config(_parse("--config", str(f))).get_json(TX_DATA_QUEUE_KEY)) == 4
+    s = zenoh.open(make_zenoh_config(_parse("--listen", "tcp/127.0.0.1:0", "--connect", "tcp/127.0.0.1:1")))
+    s.close()  # zenoh takes the value
 
 
 def test_flags_override_defaults() -> None:
