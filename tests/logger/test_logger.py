@@ -138,6 +138,31 @@ def test_a_bed_whose_setup_the_start_query_missed_is_asked_for_on_its_own(
     q.undeclare()
 
 
+def test_the_last_setup_queries_are_waited_for_together_when_nobody_answers(
+    service, bus_args, peer_factory, tmp_path
+) -> None:
+    """A queryable that holds the queries and never replies: ten beds' last queries cost one timeout, not ten."""
+    peer = peer_factory()
+    watch = StatusWatch(peer)
+    held: list = []
+    q = peer.declare_queryable(keys.stream_expr(WARD, keys.Stream.SETUP), held.append)  # kept: no final reply
+    log = start_logger(service, tmp_path, bus_args)
+    beds = [str(b) for b in range(10, 20)]
+    for bed in beds:
+        pub = adv_publisher(peer, keys.raw_key(WARD, bed))
+        wait_subscribed(peer, keys.raw_key(WARD, bed))
+        pub.put(codec.encode(sine_raw_batch(0, bed=bed)))
+    watch.wait_counter("messages_written", len(beds))
+    t0 = time.monotonic()
+    assert log.stop() == 0, log.output
+    took = time.monotonic() - t0
+    assert took < 8.0, f"stopping took {took:.1f} s: the last queries (2 s timeout each) were waited for one by one"
+    (path,) = recordings_of(tmp_path, WARD)
+    assert sorted(keys.parse_key(e.key).bed for e in events(path, "setup_missing")) == sorted(beds)
+    assert scan(path).complete
+    q.undeclare()
+
+
 def _kill_and_recover(service, bus_args, peer_factory, tmp_path, n: int, *flags: str, settle_s: float = 0.0):
     import subprocess
 

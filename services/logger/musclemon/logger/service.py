@@ -200,16 +200,25 @@ class LoggerService:
                 log.warning("logger: setup query of bed %s failed: %s", bed, exc)
 
     def _last_setup_queries(self) -> None:
-        """Before the last file closes: one waited-for query per bed whose setup it still lacks, so
-        that a logger stopped soon after start still writes recomputable files."""
+        """Before the last file closes: a query for each bed whose setup it still lacks, all sent at once
+        and waited for together (at most ``setup_query_timeout_s`` in all), so that a logger stopped soon
+        after start still writes recomputable files."""
+        pending = []
         for bed in self.rec.missing_setups():
             self.counters.add("setup_queries")
             try:
-                replies = self.session.get(keys.setup_key(self.s.ward, bed), timeout=self.config.setup_query_timeout_s)
+                pending.append((bed, self.session.get(
+                    keys.setup_key(self.s.ward, bed), timeout=self.config.setup_query_timeout_s
+                )))
+            except Exception as exc:  # the file then says setup_missing
+                self.counters.add("setup_query_errors")
+                log.warning("logger: last setup query of bed %s failed: %s", bed, exc)
+        for bed, replies in pending:
+            try:
                 for reply in replies:
                     if reply.ok is not None:
                         self.rec.handle_setup_reply(str(reply.ok.key_expr), reply.ok.payload.to_bytes(), time.time_ns())
-            except Exception as exc:  # the file then says setup_missing
+            except Exception as exc:
                 self.counters.add("setup_query_errors")
                 log.warning("logger: last setup query of bed %s failed: %s", bed, exc)
 
