@@ -54,6 +54,31 @@ def test_gap_tracker_ranges_and_resets() -> None:
     assert tracked(RAW) and not tracked(keys.setup_key(WARD, "3")) and not tracked("x/y")
 
 
+def _at(i: int, publish_ns: int, mode: int = pb.GENERATION_MODE_LIVE) -> bytes:
+    msg = sine_raw_batch(i)
+    msg.header.publish_time_ns = publish_ns
+    msg.header.mode = mode
+    return codec.encode(msg)
+
+
+def test_a_late_message_is_written_where_it_belongs_and_a_restart_is_still_a_restart(tmp_path) -> None:
+    """A history reply that comes after the first live samples (a subscriber starting under load): the older
+    messages are late, not a restarted count, so no false gap, and the file reads in order."""
+    rec, counters, _ = make(tmp_path)
+    t0, dt = 10**18, 10**8
+    for i in [*range(12, 30), *range(0, 12), *range(30, 36)]:  # 12..29 live first, then the history 0..11
+        rec.handle(RAW, _at(i, t0 + i * dt), t0 + 40 * dt + i)
+    rec.handle(RAW, _at(0, t0 + 100 * dt), t0 + 100 * dt)  # published after the last: a restart
+    rec.handle(RAW, _at(1, t0 + 101 * dt), t0 + 101 * dt)
+    for i in (0, 1, 2):  # a replay looping over recorded publish times: a loop, not late
+        rec.handle(RAW, _at(i, t0 + i * dt, pb.GENERATION_MODE_REPLAY), t0 + 200 * dt + i)
+    rec.close()
+    (f,) = recordings_of(tmp_path, WARD)
+    seqs = [m.decode().header.batch_seq for m in read_messages(f) if m.topic == RAW]
+    assert seqs == [*range(36), 0, 1, 0, 1, 2], "by log time: the late ones before 12, the restart and the loop after"
+    assert counters.get("late_messages") == 12 and events(f, "gap") == []
+
+
 def test_bad_payloads_and_unknown_keys_are_counted_and_recorded(tmp_path) -> None:
     rec, counters, published = make(tmp_path)
     rec.handle(RAW, b"\xff\xfe", 10**18)  # not protobuf

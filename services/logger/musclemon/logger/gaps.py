@@ -3,7 +3,10 @@
 Zenoh's AdvancedSubscriber delivers each publisher's samples in order and fills holes from the
 publisher's cache; what it cannot fill never arrives. So a jump of ``batch_seq`` from one written
 message to the next of the same (key, source) is a loss for good, and its exact range is known. A
-smaller ``batch_seq`` means the publisher restarted its count (or a replay looped): no gap.
+smaller ``batch_seq`` means the publisher restarted its count (or a replay looped): no gap. But not
+quite always in order: when the subscriber starts under load, the reply to its history query can come
+after the first live samples. A smaller ``batch_seq`` published *before* the last message (live mode)
+is such a late message (:meth:`GapTracker.late`), not a restart: the count goes on from the last.
 
 The tracker can be seeded from the newest earlier recording of the ward, so that a logger restarted
 after the publisher's cache window records the hole between its files instead of starting blind.
@@ -50,11 +53,20 @@ class GapTracker:
 
     def __init__(self) -> None:
         self._last: dict[tuple[str, str], int] = {}
+        self._last_publish_ns: dict[tuple[str, str], int] = {}  # 0: unknown (seeded from a file)
 
-    def see(self, key: str, source: str, batch_seq: int) -> Gap | None:
+    def late(self, key: str, source: str, batch_seq: int, publish_time_ns: int) -> bool:
+        """A message behind the last one of its (key, source), published before it: delivered late (not
+        a restart, whose first message is published after the last). Such a message is not :meth:`see`n."""
+        k = (key, source)
+        last = self._last.get(k)
+        return last is not None and batch_seq <= last and 0 < publish_time_ns < self._last_publish_ns.get(k, 0)
+
+    def see(self, key: str, source: str, batch_seq: int, publish_time_ns: int = 0) -> Gap | None:
         k = (key, source)
         last = self._last.get(k)
         self._last[k] = batch_seq
+        self._last_publish_ns[k] = publish_time_ns
         if last is None or batch_seq <= last:
             return None
         if batch_seq == last + 1:

@@ -282,8 +282,15 @@ class Recorder:
                 )
             return
         assert header is not None
+        if tracked(key) and not seen and self._late(key, header):
+            # logged at its publish time, where it belongs, so that readers merging by log time see the
+            # stream in order (as a message recovered from a cache is); it may fill an open gap
+            self.counters.add("late_messages")
+            if self.backfill.offer(key, header.source, header.batch_seq):
+                self.counters.add("messages_recovered")
+            log_time_ns, seen = header.publish_time_ns, True
         if tracked(key) and not seen:
-            gap = self._gaps.see(key, header.source, header.batch_seq)
+            gap = self._gaps.see(key, header.source, header.batch_seq, header.publish_time_ns)
             if gap is not None:
                 if self.s.backfill:
                     self.counters.add("gaps_detected")
@@ -323,6 +330,13 @@ class Recorder:
         self.counters.add("bytes_written", len(data))
         if w.bytes_written >= self.s.rotate_bytes:
             self._rotate("size")
+
+    def _late(self, key: str, header: pb.Header) -> bool:
+        """A live message older than the last of its publisher (:meth:`GapTracker.late`); a replay re-sends
+        recorded publish times, so its step back is a loop, not a late message."""
+        return header.mode != pb.GENERATION_MODE_REPLAY and self._gaps.late(
+            key, header.source, header.batch_seq, header.publish_time_ns
+        )
 
     def _remember_setup(self, bed: str, key: str, data: bytes) -> None:
         try:
