@@ -55,12 +55,16 @@ class GapTracker:
         self._last: dict[tuple[str, str], int] = {}
         self._last_publish_ns: dict[tuple[str, str], int] = {}  # 0: unknown (seeded from a file)
 
-    def late(self, key: str, source: str, batch_seq: int, publish_time_ns: int) -> bool:
-        """A message behind the last one of its (key, source), published before it: delivered late (not
-        a restart, whose first message is published after the last). Such a message is not :meth:`see`n."""
-        k = (key, source)
+    def late(self, key: str, header: pb.Header) -> bool:
+        """A live message behind the last one of its (key, source), published before it: delivered late
+        (not a restart, whose first message is published after the last). A replay re-sends recorded
+        publish times, so its step back is a loop, not late. A late message is not :meth:`see`n."""
+        if header.mode == pb.GENERATION_MODE_REPLAY:
+            return False
+        k = (key, header.source)
         last = self._last.get(k)
-        return last is not None and batch_seq <= last and 0 < publish_time_ns < self._last_publish_ns.get(k, 0)
+        t = header.publish_time_ns
+        return last is not None and header.batch_seq <= last and 0 < t < self._last_publish_ns.get(k, 0)
 
     def see(self, key: str, source: str, batch_seq: int, publish_time_ns: int = 0) -> Gap | None:
         k = (key, source)

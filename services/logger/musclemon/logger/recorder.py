@@ -26,7 +26,7 @@ from google.protobuf.message import Message
 from musclemon import keys
 from musclemon._version import __version__
 from musclemon.bus.service import Counters
-from musclemon.contract import topic_for_key
+from musclemon.contract import Topic, topic_for_key
 from musclemon.errors import DecodeError, KeyParseError, RecordingError
 from musclemon.logger.backfill import MAX_IN_FLIGHT, BackfillBook, Settled
 from musclemon.logger.gaps import Gap, GapTracker, peek_header, tracked
@@ -100,7 +100,7 @@ class Recorder:
         self._gaps = GapTracker()
         self.backfill = BackfillBook(max_in_flight=settings.backfill_max_queries)
         self.setups = SetupBook(retry_ns=int(settings.setup_retry_s * 1e9))
-        self._bed_of_key: dict[str, str] = {}  # "" for keys of no bed
+        self._key_facts: dict[str, _KeyFacts] = {}  # per contract key, parsed once
         self._warned_keys: set[str] = set()
         self._policy_keeps: dict[str, bool] = {}  # key -> written under the ward's policy
         self.resumed_from: Path | None = None
@@ -261,13 +261,14 @@ class Recorder:
     def _write_sample(self, key: str, data: bytes, log_time_ns: int, *, seen: bool = False) -> None:
         """Write one message; ``seen``: the gap tracker has had it already (a rewrite) or must not (recovered)."""
         try:
-            topic = topic_for_key(key)
+            facts = self._facts(key)
         except KeyParseError as exc:
             self.counters.add("unknown_keys")
             if key not in self._warned_keys:
                 self._warned_keys.add(key)
                 self._record_event("unknown_key", key=key, text=str(exc), log_ns=log_time_ns)
             return
+        topic = facts.topic
         header = peek_header(data)
         problem = _header_problem(header, topic.schema_name)
         if problem:
@@ -282,14 +283,14 @@ class Recorder:
                 )
             return
         assert header is not None
-        if tracked(key) and not seen and self._late(key, header):
+        if facts.tracked and not seen and self._gaps.late(key, header):
             # logged at its publish time, where it belongs, so that readers merging by log time see the
             # stream in order (as a message recovered from a cache is); it may fill an open gap
             self.counters.add("late_messages")
             if self.backfill.offer(key, header.source, header.batch_seq):
                 self.counters.add("messages_recovered")
             log_time_ns, seen = header.publish_time_ns, True
-        if tracked(key) and not seen:
+        if facts.tracked and not seen:
             gap = self._gaps.see(key, header.source, header.batch_seq, header.publish_time_ns)
             if gap is not None:
                 if self.s.backfill:
@@ -297,9 +298,7 @@ class Recorder:
                     self.backfill.add(gap)  # settled (recovered or recorded lost) when its cache query ends
                 else:
                     self._record_gap(gap, log_time_ns)
-        bed = self._bed_of_key.get(key)
-        if bed is None:
-            bed = self._bed_of_key[key] = keys.parse_key(key).bed or ""
+        bed = facts.bed
         if topic.message is pb.Setup:
             self._remember_setup(bed, key, data)
         if bed:
@@ -331,12 +330,12 @@ class Recorder:
         if w.bytes_written >= self.s.rotate_bytes:
             self._rotate("size")
 
-    def _late(self, key: str, header: pb.Header) -> bool:
-        """A live message older than the last of its publisher (:meth:`GapTracker.late`); a replay re-sends
-        recorded publish times, so its step back is a loop, not a late message."""
-        return header.mode != pb.GENERATION_MODE_REPLAY and self._gaps.late(
-            key, header.source, header.batch_seq, header.publish_time_ns
-        )
+    def _facts(self, key: str) -> _KeyFacts:
+        """The topic, bed and gap tracking of a key (:class:`KeyParseError` outside the contract)."""
+        facts = self._key_facts.get(key)
+        if facts is None:
+            facts = self._key_facts[key] = _KeyFacts(topic_for_key(key), keys.parse_key(key).bed or "", tracked(key))
+        return facts
 
     def _remember_setup(self, bed: str, key: str, data: bytes) -> None:
         try:
@@ -522,6 +521,13 @@ class Recorder:
         except RecordingError as exc:
             self.writer = w
             self._fail(exc)
+
+
+@dataclass(frozen=True, slots=True)
+class _KeyFacts:
+    topic: Topic
+    bed: str  # "" for a key of no bed
+    tracked: bool  # a gap-free stream (musclemon.logger.gaps.tracked)
 
 
 def _header_problem(header: pb.Header | None, expected: str) -> str:
