@@ -21,8 +21,15 @@ ROOT = Path(__file__).resolve().parent
 VENV = ROOT / ".venv"
 BIN = VENV / "bin"
 STAMP = VENV / ".installed"
-DISTRIBUTIONS = ("shared", "services/acquisition", "services/estimator", "services/logger", "services/viewer",
-                 "services/replay", "bench")
+DISTRIBUTIONS = (
+    "shared",
+    "services/acquisition",
+    "services/estimator",
+    "services/logger",
+    "services/viewer",
+    "services/replay",
+    "bench",
+)
 """The folders with a pyproject.toml of their own; the root one ties them together (tests/layout/test_packaging.py)."""
 
 
@@ -70,6 +77,7 @@ def main(argv: list[str]) -> int:
         os.execv(str(BIN / "musclemon"), [str(BIN / "musclemon"), "demo", *rest])
     rc = _run(BIN / "python", ROOT / "scripts" / "ensure_test_deps.py")
     rc = rc or _run(BIN / "ruff", "check", ".")
+    rc = rc or _run(BIN / "ruff", "format", "--check", ".")
     if rc:
         return rc
     return _run(BIN / "python", "-m", "pytest", *rest)

@@ -476,9 +476,7 @@ def _parse_loadcell(sec: dict, problems: list[str]) -> LoadCellCalibration | Non
         return None
     lo, hi = LOADCELL_COUNTS_RANGE
     if off is not None and not lo <= off <= hi:
-        problems.append(
-            f"loadcell.offset_counts = {off:g} is outside what a 24-bit ADC reads ({lo} to {hi} counts)"
-        )
+        problems.append(f"loadcell.offset_counts = {off:g} is outside what a 24-bit ADC reads ({lo} to {hi} counts)")
         off = None
     slo, shi = LOADCELL_SCALE_RANGE
     if scale is not None and not slo <= abs(scale) <= shi:
@@ -508,7 +506,7 @@ def _parse_patient(sec: dict | None, problems: list[str]) -> Patient | None:
         mass = None
     side = sec.get("side")
     if side not in ("right", "left"):
-        problems.append(f"patient.side must be \"right\" or \"left\", got {side!r}")
+        problems.append(f'patient.side must be "right" or "left", got {side!r}')
         side = None
     rot = _num(sec, "forearm_rotation_deg", "patient", problems, required=False)
     if rot is not None and not -90.0 <= rot <= 90.0:

@@ -215,9 +215,7 @@ def parse_key(key: str) -> ParsedKey:
                 except ValueError:
                     raise KeyParseError(f"key {key!r}: unknown stream {rest[0]!r}") from None
             if len(rest) == 2 and rest[0] in ("status", "alive"):
-                return ParsedKey(
-                    ward, f"bed_{rest[0]}", bed=bed, service=validate_id(rest[1], what="service")
-                )
+                return ParsedKey(ward, f"bed_{rest[0]}", bed=bed, service=validate_id(rest[1], what="service"))
             if len(rest) == 2 and rest[0] == "cmd":
                 try:
                     return ParsedKey(ward, "command", bed=bed, verb=Verb(rest[1]))

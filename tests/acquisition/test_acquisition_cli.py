@@ -28,8 +28,18 @@ def test_runs_publishes_and_exits_zero_on_signal(sig, service, bus_args, rendezv
     got: list[pb.RawBatch] = []
     sub = session.declare_subscriber(keys.raw_key("w1", "7"), zenoh.handlers.FifoChannel(10000))
     with VirtualArduino(load_setup(setup), link=tmp_path / "tty", time_scale=5.0, autostart=False):
-        p = service("acquisition", "--ward", "w1", "--bed", "7", "--port", str(tmp_path / "tty"), "--setup",
-                    str(setup), *bus_args)
+        p = service(
+            "acquisition",
+            "--ward",
+            "w1",
+            "--bed",
+            "7",
+            "--port",
+            str(tmp_path / "tty"),
+            "--setup",
+            str(setup),
+            *bus_args,
+        )
         p.wait_line("ready")
 
         def enough() -> bool:
@@ -69,7 +79,9 @@ def test_invalid_setup_file_exits_2_with_every_problem(tmp_path):
     bad.write_text('[patient]\nside = "up"\n')
     p = subprocess.run(
         musclemon_cmd("acquisition", "--ward", "w1", "--bed", "1", "--port", "/dev/null", "--setup", str(bad)),
-        capture_output=True, text=True, timeout=60,
+        capture_output=True,
+        text=True,
+        timeout=60,
     )
     assert p.returncode == 2
     assert "section [geometry] is missing" in p.stderr and "patient.side" in p.stderr

@@ -11,15 +11,23 @@ from helpers.paths import REPO
 
 README = REPO / "services" / "acquisition" / "README.md"
 PROTOCOL = REPO / "docs" / "serial-protocol.md"
-BUS_FLAGS = {"--mode", "--connect", "--listen", "--config", "--no-multicast-scouting", "--multicast-scouting",
-             "--cfg", "--print-config"}
+BUS_FLAGS = {
+    "--mode",
+    "--connect",
+    "--listen",
+    "--config",
+    "--no-multicast-scouting",
+    "--multicast-scouting",
+    "--cfg",
+    "--print-config",
+}
 
 
 def test_readme_flag_table_matches_the_parser():
     text = README.read_text()
     documented = set(re.findall(r"^\| `(--[a-z0-9-]+)` \|", text, flags=re.M))
     parser = {s for a in build_parser()._actions for s in a.option_strings if s.startswith("--")} - {"--help"}
-    assert documented == parser - BUS_FLAGS, (documented ^ (parser - BUS_FLAGS))
+    assert documented == parser - BUS_FLAGS, documented ^ (parser - BUS_FLAGS)
     for flag in BUS_FLAGS:
         assert f"`{flag}`" in text
 
@@ -44,8 +52,7 @@ def test_protocol_examples_parse():
             sp.parse_command(raw)
         else:
             sp.parse_line(raw)
-    assert sp.parse_line(b"H,1,1.0.0,HX711,80,ARD-HX711-01*858F") == sp.Hello(1, "1.0.0", "HX711", 80.0,
-                                                                                 "ARD-HX711-01")
+    assert sp.parse_line(b"H,1,1.0.0,HX711,80,ARD-HX711-01*858F") == sp.Hello(1, "1.0.0", "HX711", 80.0, "ARD-HX711-01")
 
 
 def test_longest_sample_line_is_the_documented_38_bytes():

@@ -169,8 +169,9 @@ def test_port_auto_ignores_a_port_that_is_not_our_device(harness, tmp_path):
     master, slave = pty.openpty()
     try:
         os.symlink(os.ttyname(slave), tmp_path / "ttyMM0")
-        h = harness(dev={"link": tmp_path / "ttyMM5"}, port="auto", port_globs=(str(tmp_path / "ttyMM*"),),
-                    probe_timeout_s=0.5)
+        h = harness(
+            dev={"link": tmp_path / "ttyMM5"}, port="auto", port_globs=(str(tmp_path / "ttyMM*"),), probe_timeout_s=0.5
+        )
         h.start()
         _streaming(h)
         assert h.wait_counter("probe_failures") >= 1
@@ -235,8 +236,13 @@ def test_port_auto_with_device_id_picks_that_device_among_two(harness, tmp_path)
 
     other = VirtualArduino(None, device_id="virt-other", link=tmp_path / "ttyMM0", autostart=False).start()
     try:
-        h = harness(dev={"link": tmp_path / "ttyMM1"}, port="auto", port_globs=(str(tmp_path / "ttyMM*"),),
-                    device_id="virt-1", probe_timeout_s=0.5)
+        h = harness(
+            dev={"link": tmp_path / "ttyMM1"},
+            port="auto",
+            port_globs=(str(tmp_path / "ttyMM*"),),
+            device_id="virt-1",
+            probe_timeout_s=0.5,
+        )
         h.start()
         _streaming(h)
         assert {b.device_id for b in h.batches} == {"virt-1"}

@@ -31,8 +31,9 @@ def test_known_usb_ids_come_first_then_globs_without_duplicates(monkeypatch, tmp
 
 def test_missing_port_backoff_doubles_up_to_the_limit(tmp_path):
     stop = threading.Event()
-    link = SerialLink(str(tmp_path / "absent"), stop=stop, read_timeout_s=0.002, backoff_initial_s=0.01,
-                      backoff_max_s=0.04)
+    link = SerialLink(
+        str(tmp_path / "absent"), stop=stop, read_timeout_s=0.002, backoff_initial_s=0.01, backoff_max_s=0.04
+    )
     t0 = time.monotonic()
     while time.monotonic() - t0 < 0.5:
         data, _ = link.read()

@@ -109,11 +109,15 @@ def test_missing_port_is_logged_at_once_summarised_and_carried_by_the_status(har
     want = f"serial: cannot open {port}: [Errno 2] No such file or directory"
     with caplog.at_level(logging.INFO, logger=LINK_LOGGER):
         h.start(device=False)
-        wait_for(lambda: any(r.getMessage().startswith(want) for r in caplog.records), 2,
-                 what="the failure logged at once")
+        wait_for(
+            lambda: any(r.getMessage().startswith(want) for r in caplog.records), 2, what="the failure logged at once"
+        )
         # the station sees the reason, not only a counter
-        wait_for(lambda: (h.drain(), h.statuses and want.removeprefix("serial: ") in h.statuses[-1].text)[1], 5,
-                 what="status text naming the port and the reason")
+        wait_for(
+            lambda: (h.drain(), h.statuses and want.removeprefix("serial: ") in h.statuses[-1].text)[1],
+            5,
+            what="status text naming the port and the reason",
+        )
         assert h.statuses[-1].level == pb.LEVEL_ERROR
         assert h.statuses[-1].text.startswith(f"serial disconnected: cannot open {port}: [Errno 2]")
         # ~30 retries over 3 s: one line at once, then the summaries after 1 s and 3 s (and no more)
@@ -126,8 +130,9 @@ def test_missing_port_is_logged_at_once_summarised_and_carried_by_the_status(har
         assert " attempts over " in h.statuses[-1].text, h.statuses[-1].text
         h.dev.start()  # the device appears: one line saying so, with how long it took
         h.wait_samples(20)
-        wait_for(lambda: any("failed attempts over" in r.getMessage() for r in caplog.records), 5,
-                 what="the recovery line")
+        wait_for(
+            lambda: any("failed attempts over" in r.getMessage() for r in caplog.records), 5, what="the recovery line"
+        )
     rec = next(r.getMessage() for r in caplog.records if "failed attempts over" in r.getMessage())
     assert rec.startswith(f"serial: connected to {port} after ")
 
@@ -139,8 +144,20 @@ def test_the_console_script_prints_the_reason_at_once_and_publishes_it(service, 
     port = str(tmp_path / "ttyACM9")
     sub = session.declare_subscriber(keys.bed_status_key("w1", "9", "acquisition"), zenoh.handlers.FifoChannel(1000))
     try:
-        p = service("acquisition", "--ward", "w1", "--bed", "9", "--port", port, "--setup", str(setup),
-                    "--status-period-s", "0.2", *bus_args)
+        p = service(
+            "acquisition",
+            "--ward",
+            "w1",
+            "--bed",
+            "9",
+            "--port",
+            port,
+            "--setup",
+            str(setup),
+            "--status-period-s",
+            "0.2",
+            *bus_args,
+        )
         p.wait_line("ready")
         line = p.wait_line("cannot open", timeout_s=5)
         assert line == (

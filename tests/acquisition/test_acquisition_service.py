@@ -59,8 +59,9 @@ def test_ready_line_token_setup_queryable_and_status(harness, capsys):
     h = harness().start()
     out: list[str] = []
     # The token is declared just before the line is printed: wait for the line itself.
-    wait_for(lambda: (out.append(capsys.readouterr().out), "acquisition ready" in "".join(out))[1], 5,
-             what="the ready line")
+    wait_for(
+        lambda: (out.append(capsys.readouterr().out), "acquisition ready" in "".join(out))[1], 5, what="the ready line"
+    )
     h.wait_samples(10)
     replies = list(h.session.get(keys.setup_key(WARD, BED), timeout=5))
     msg = codec.decode(replies[0].ok.payload.to_bytes(), pb.Setup)
@@ -113,7 +114,8 @@ def test_late_subscriber_recovers_history_from_the_publisher_cache(harness):
 
 def _request(h: AcqHarness, verb: keys.Verb, toml: str = "") -> pb.CommandReply:
     req = pb.CommandRequest(
-        header=codec.make_header(pb.CommandRequest, ward=WARD, bed=BED, source="test/1"), verb=verb.value,
+        header=codec.make_header(pb.CommandRequest, ward=WARD, bed=BED, source="test/1"),
+        verb=verb.value,
         setup_toml=toml,
     )
     replies = list(h.session.get(keys.command_key(WARD, BED, verb), payload=codec.encode(req), timeout=10))

@@ -24,8 +24,18 @@ def firmware_exe(tmp_path_factory) -> Path:
     if gxx is None:
         pytest.skip("g++ is not installed")
     exe = tmp_path_factory.mktemp("fw") / "musclemon_fw_host"
-    cmd = [gxx, "-std=c++17", "-O1", "-Wall", "-Wextra", "-Werror", f"-I{HOST}", str(HOST / "host_main.cpp"),
-           "-o", str(exe)]
+    cmd = [
+        gxx,
+        "-std=c++17",
+        "-O1",
+        "-Wall",
+        "-Wextra",
+        "-Werror",
+        f"-I{HOST}",
+        str(HOST / "host_main.cpp"),
+        "-o",
+        str(exe),
+    ]
     p = subprocess.run(cmd, capture_output=True, text=True, timeout=120)
     assert p.returncode == 0, f"the sketch does not compile:\n{p.stderr}"
     return exe
@@ -33,8 +43,9 @@ def firmware_exe(tmp_path_factory) -> Path:
 
 def _run(exe: Path, duration_us: int, commands: list[tuple[int, str]] = (), start_us: int = 0) -> bytes:
     stdin = "".join(f"@{t} {c}\n" for t, c in commands)
-    p = subprocess.run([str(exe), str(duration_us), str(start_us)], input=stdin.encode(), capture_output=True,
-                       timeout=60)
+    p = subprocess.run(
+        [str(exe), str(duration_us), str(start_us)], input=stdin.encode(), capture_output=True, timeout=60
+    )
     assert p.returncode == 0, p.stderr
     return p.stdout
 

@@ -211,8 +211,10 @@ def test_lines_are_byte_identical_to_the_python_formatter_with_a_crc_on_every_li
     for cmd in ("HELLO", "TARE"):
         h.send(sp.format_command(cmd))
     h.send("C,JUMP")
-    h.until(lambda: h.of(sp.Hello) and h.of(sp.DeviceError) and h.of(sp.Ack) and len(h.seq) > 100,
-            what="a hello, an ack, an error and samples")
+    h.until(
+        lambda: h.of(sp.Hello) and h.of(sp.DeviceError) and h.of(sp.Ack) and len(h.seq) > 100,
+        what="a hello, an ack, an error and samples",
+    )
     lines = h.complete_lines()
     kinds = {ln[:1] for ln in lines}
     assert {b"S", b"H", b"A", b"E"} <= kinds, kinds
@@ -263,13 +265,21 @@ def test_every_command_answers_as_docs_serial_protocol_says(uno, host):
     pos = next(p for p, e in reversed(h.events) if e == tare)
     assert tare.verb == "TARE" and tare.ok
     assert int(tare.detail) == int(sum(h.counts[pos - 16 : pos]) / 16), "the mean of the 16 samples before it"
-    for rate, ack in ((304, sp.Ack("RATE", False, "baud")), (303, sp.Ack("RATE", True, "303")),
-                      (80, sp.Ack("RATE", True, "80"))):
+    for rate, ack in (
+        (304, sp.Ack("RATE", False, "baud")),
+        (303, sp.Ack("RATE", True, "303")),
+        (80, sp.Ack("RATE", True, "80")),
+    ):
         n = len(h.of(sp.Ack))
         h.send(sp.format_command("RATE", rate))
         assert answered(n) == ack, f"RATE {rate}"
-    for line, text in (("C,START*0000", "checksum"), ("C,JUMP", "unknown"), ("C,RATE,12.5", "argument"),
-                       ("C,RATE,0", "argument"), ("C,STOP,now", "argument")):
+    for line, text in (
+        ("C,START*0000", "checksum"),
+        ("C,JUMP", "unknown"),
+        ("C,RATE,12.5", "argument"),
+        ("C,RATE,0", "argument"),
+        ("C,STOP,now", "argument"),
+    ):
         n = len(h.of(sp.DeviceError))
         h.send(line)
         assert answered(n, sp.DeviceError) == sp.DeviceError("BAD_COMMAND", text), line
@@ -405,8 +415,20 @@ def test_emulated_uno_to_acquisition_estimator_and_logger_every_sample_in_mcap(
     # the bed's device is plugged in once the ward's services run: the emulator keeps real time only with a
     # core to itself, and the estimator's start (loading its compiled model) would take that core
     u = uno(speed=1.0)
-    acq = service("acquisition", "--ward", ward, "--bed", "1", "--port", u.port, "--setup", str(setup),
-                  "--data-mode", "test", *bus_args)
+    acq = service(
+        "acquisition",
+        "--ward",
+        ward,
+        "--bed",
+        "1",
+        "--port",
+        u.port,
+        "--setup",
+        str(setup),
+        "--data-mode",
+        "test",
+        *bus_args,
+    )
     acq.wait_line("acquisition ready", 30)
     wait_for(lambda: u.reads >= 80, 30, what="the first second of samples")
     u.reset()  # the session under test: from seq 0, as a Uno reboots when its port opens
@@ -462,8 +484,22 @@ def test_acquisition_asks_for_its_rate_again_after_the_device_resets(uno, servic
     shutil.copyfile(EXAMPLE_SETUP, setup)
     u = uno(speed=1.0)
     got = _RawWatch(peer_factory(), keys.raw_key("fw", "1"))
-    acq = service("acquisition", "--ward", "fw", "--bed", "1", "--port", u.port, "--setup", str(setup),
-                  "--rate-hz", "40", "--data-mode", "test", *bus_args)
+    acq = service(
+        "acquisition",
+        "--ward",
+        "fw",
+        "--bed",
+        "1",
+        "--port",
+        u.port,
+        "--setup",
+        str(setup),
+        "--rate-hz",
+        "40",
+        "--data-mode",
+        "test",
+        *bus_args,
+    )
     acq.wait_line("acquisition ready", 30)
 
     def last_session() -> list[pb.RawBatch]:
@@ -474,8 +510,11 @@ def test_acquisition_asks_for_its_rate_again_after_the_device_resets(uno, servic
     wait_for(lambda: sum(len(b.seq) for b in last_session()) >= 20, 30, what="samples at 40 Hz")
     session = last_session()[0].device_session
     u.reset()  # the firmware boots at its own 80 Hz
-    wait_for(lambda: last_session()[0].device_session > session and sum(len(b.seq) for b in last_session()) >= 60,
-             30, what="60 samples after the reset")
+    wait_for(
+        lambda: last_session()[0].device_session > session and sum(len(b.seq) for b in last_session()) >= 60,
+        30,
+        what="60 samples after the reset",
+    )
     t = np.array([t for b in last_session() for t in b.t_device_ns])
     assert np.all(np.abs(np.diff(t[-30:]) - 25_000_000) <= 20_000), "40 Hz again after the reset"
     assert acq.stop() == 0, acq.output

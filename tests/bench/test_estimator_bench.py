@@ -79,12 +79,23 @@ def test_pairs_are_read_pair_by_pair():
     def run(estimator, pair, cpu, stacked=True):
         required = [f for f in dataclasses.fields(bench_estimator.StepResult) if f.default is dataclasses.MISSING]
         fields = {f.name: math.nan for f in required}
-        fields |= {"beds": 100, "keeps_up": True, "meets_latency_target": True, "dropped_batches": 0,
-                   "coalesced_batches": 0, "cpu_ms_per_batch": cpu}
+        fields |= {
+            "beds": 100,
+            "keeps_up": True,
+            "meets_latency_target": True,
+            "dropped_batches": 0,
+            "coalesced_batches": 0,
+            "cpu_ms_per_batch": cpu,
+        }
         return bench_estimator.StepResult(**fields, estimator=estimator, pair=pair, stacked=stacked)
 
-    runs = [run("this tree", 0, 0.3), run("/tmp/prev", 0, 0.4), run("/tmp/prev", 1, 1.2), run("this tree", 1, 0.6),
-            run("this tree", 0, 0.6, stacked=False)]
+    runs = [
+        run("this tree", 0, 0.3),
+        run("/tmp/prev", 0, 0.4),
+        run("/tmp/prev", 1, 1.2),
+        run("this tree", 1, 0.6),
+        run("this tree", 0, 0.6, stacked=False),
+    ]
     got = bench_estimator.paired_ratios(runs)
     assert got["/tmp/prev"] == pytest.approx([4 / 3, 2.0])
     assert got["--no-stacked"] == pytest.approx([2.0])

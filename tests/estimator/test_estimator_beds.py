@@ -49,9 +49,19 @@ def _force(n: int, start: int = 0) -> np.ndarray:
 
 def _raw(seq0: int, n: int, *, session: int = 0, force: np.ndarray | None = None, flags=None) -> pb.RawBatch:
     return raw_batch(
-        0, _force(n, seq0) if force is None else force, seq0=seq0, ward="w", bed="1", source="acquisition/t",
-        mode=pb.GENERATION_MODE_TEST, session=session, rate_hz=RATE_HZ, t_device0_ns=1_000_000_000, host_offset_ns=5,
-        adc_counts=[0] * n, flags=flags,
+        0,
+        _force(n, seq0) if force is None else force,
+        seq0=seq0,
+        ward="w",
+        bed="1",
+        source="acquisition/t",
+        mode=pb.GENERATION_MODE_TEST,
+        session=session,
+        rate_hz=RATE_HZ,
+        t_device0_ns=1_000_000_000,
+        host_offset_ns=5,
+        adc_counts=[0] * n,
+        flags=flags,
     )
 
 
@@ -151,8 +161,14 @@ def test_a_round_classifies_each_beds_batches_as_one_by_one(batches, cut):
         for j, i in enumerate(order):
             lo, hi = bounds[j], bounds[j + 1]
             kept, gaps, changed, common = split.counts[j].tolist()
-            got[i] = (split.keep[lo:hi].tolist(), split.gap_before[lo:hi].tolist(), gaps, hi - lo - kept,
-                      bool(changed), common)
+            got[i] = (
+                split.keep[lo:hi].tolist(),
+                split.gap_before[lo:hi].tolist(),
+                gaps,
+                hi - lo - kept,
+                bool(changed),
+                common,
+            )
     assert [got[i] for i in range(len(batches))] == expected
     for a, t in zip(alone, together, strict=True):
         assert (a.session, a.last_seq, a._pending_gap) == (t.session, t.last_seq, t._pending_gap)
@@ -597,6 +613,7 @@ def test_a_setup_pushed_mid_set_publishes_that_sets_summary_and_numbers_the_sets
     bed.on_setup(setup_message("w", "1"), via="query")
     batches = raw_batches("w", "1", seconds=60.0)  # two passes of a 5-repetition set and its rest
     mid = round(8.0 * RATE_HZ / BATCH)  # 8 s in: two repetitions of the first set done, the third under way
+
     def feed(part):  # rounds of ten raw batches, as a busy estimator takes them
         return [o for k in range(0, len(part), 10) for o in bed.on_raw_batches(part[k : k + 10])]
 

@@ -98,9 +98,19 @@ class SimBed:
         for k in range(0, len(force), BATCH):
             part = force[k : k + BATCH]
             msg = raw_batch(
-                self.batch_seq, part, seq0=self.seq, skip=skip, ward=WARD, bed=self.bed, source="acquisition/test",
-                mode=mode, device_id=f"sim-{self.bed}", rate_hz=RATE_HZ, t_device0_ns=10**9,
-                host_offset_ns=1_700_000_000 * 10**9, adc_counts=[0] * len(part),
+                self.batch_seq,
+                part,
+                seq0=self.seq,
+                skip=skip,
+                ward=WARD,
+                bed=self.bed,
+                source="acquisition/test",
+                mode=mode,
+                device_id=f"sim-{self.bed}",
+                rate_hz=RATE_HZ,
+                t_device0_ns=10**9,
+                host_offset_ns=1_700_000_000 * 10**9,
+                adc_counts=[0] * len(part),
             )
             self.pub.put(codec.encode(msg))
             self.seq += len(part) + skip
@@ -253,8 +263,10 @@ def test_serves_several_beds_and_isolates_the_bad_ones(bus, setup_text):
         # in a while, so each stream is waited for, not only the last one published.
         for bed, stream in itertools.product(("1", "2"), (Stream.MUSCLES, Stream.KINEMATICS)):
             if not _waited(lambda b=bed, st=stream: len(col.samples(b, st)) >= n, 20):
-                pytest.fail(f"bed {bed}: {len(col.samples(bed, stream))} of {n} samples' {stream.value}; "
-                            f"{_status_history(col, bed)}; the service: {col.service_status()}")
+                pytest.fail(
+                    f"bed {bed}: {len(col.samples(bed, stream))} of {n} samples' {stream.value}; "
+                    f"{_status_history(col, bed)}; the service: {col.service_status()}"
+                )
         assert col.samples("1") == list(range(n)), "every sample once, in order"
         assert col.samples("1", Stream.MUSCLES) == list(range(n))
         kin = col.messages(keys.kinematics_key(WARD, "1"))
@@ -423,8 +435,9 @@ def test_a_setup_taken_freezes_the_new_chain_out_of_full_collections(bus, setup_
     frozen = gc.get_freeze_count()
     bed = SimBed(s, "5", setup_text)
     try:
-        wait_for(lambda: col.last_status("5") is not None and "serving" in col.last_status("5").text, 10,
-                 what="bed 5 served")
+        wait_for(
+            lambda: col.last_status("5") is not None and "serving" in col.last_status("5").text, 10, what="bed 5 served"
+        )
         wait_for(lambda: gc.get_freeze_count() > frozen, 5, what="a gc.freeze() after the setup")
     finally:
         bed.close()

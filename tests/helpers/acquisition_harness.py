@@ -33,8 +33,15 @@ WARD, BED = "w1", "b1"
 class AcqHarness:
     """A virtual Arduino + the acquisition service + a subscriber, all torn down by :meth:`close`."""
 
-    def __init__(self, tmp_path: Path, rendezvous: tuple[int, Any], *, setup_text: str | None = None,
-                 dev: dict | None = None, **cfg: Any) -> None:
+    def __init__(
+        self,
+        tmp_path: Path,
+        rendezvous: tuple[int, Any],
+        *,
+        setup_text: str | None = None,
+        dev: dict | None = None,
+        **cfg: Any,
+    ) -> None:
         self.tmp = tmp_path
         port, self.session = rendezvous
         self.setup_path = tmp_path / "bed.toml"

@@ -46,7 +46,12 @@ def raw_batch(
     t_dev = [int(s * period_ns) + t_device0_ns for s in seq]
     return pb.RawBatch(
         header=codec.make_header(
-            pb.RawBatch, ward=ward, bed=bed, source=source, mode=mode, batch_seq=batch_seq,
+            pb.RawBatch,
+            ward=ward,
+            bed=bed,
+            source=source,
+            mode=mode,
+            batch_seq=batch_seq,
             publish_time_ns=publish_time_ns,
         ),
         device_id=device_id,
@@ -73,8 +78,15 @@ def sine_raw_batch(
     seq0 = i * n
     force = [max(0.0, 20.0 * math.sin(2 * math.pi * s / 240.0)) for s in range(seq0, seq0 + n)]
     return raw_batch(
-        i, force, ward=ward, bed=bed, source=source, session=1, device_id=f"dev-{bed}",
-        host_offset_ns=1_797_000_000_000_000_000, adc_counts=[83000 + int(2280 * f) for f in force],
+        i,
+        force,
+        ward=ward,
+        bed=bed,
+        source=source,
+        session=1,
+        device_id=f"dev-{bed}",
+        host_offset_ns=1_797_000_000_000_000_000,
+        adc_counts=[83000 + int(2280 * f) for f in force],
     )
 
 

@@ -65,9 +65,18 @@ def raw_batches(ward: str, bed: str, *, seconds: float = 27.0, seed: int = 5) ->
     cuts = [slice(b * BATCH, (b + 1) * BATCH) for b in range(n // BATCH)]
     return [
         raw_batch(
-            b, block.force_n[sl], ward=ward, bed=bed, source="acquisition/test", mode=pb.GENERATION_MODE_TEST,
-            session=1, device_id="sim", rate_hz=RATE_HZ, t_device0_ns=1_000_000_000,
-            host_offset_ns=1_797_000_000_000_000_000, adc_counts=[int(c) for c in block.adc_counts[sl]],
+            b,
+            block.force_n[sl],
+            ward=ward,
+            bed=bed,
+            source="acquisition/test",
+            mode=pb.GENERATION_MODE_TEST,
+            session=1,
+            device_id="sim",
+            rate_hz=RATE_HZ,
+            t_device0_ns=1_000_000_000,
+            host_offset_ns=1_797_000_000_000_000_000,
+            adc_counts=[int(c) for c in block.adc_counts[sl]],
         )
         for b, sl in enumerate(cuts)
     ]

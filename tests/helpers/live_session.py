@@ -17,6 +17,7 @@ from helpers.waiting import wait_for
 BED = "3"
 BATCH = 8
 
+
 def estimator_available() -> str:
     if importlib.util.find_spec("musclemon.estimator.main") is None:
         return "the estimator service (musclemon.estimator.main) is not built yet"
@@ -51,8 +52,15 @@ def session_batches() -> list[bytes]:
     return [
         codec.encode(
             raw_batch(
-                b, trial.force_n[sl], ward=WARD, bed=BED, source="acquisition/sim", mode=pb.GENERATION_MODE_DEMO,
-                session=1, device_id="sim", host_offset_ns=1_797_000_000_000_000_000,
+                b,
+                trial.force_n[sl],
+                ward=WARD,
+                bed=BED,
+                source="acquisition/sim",
+                mode=pb.GENERATION_MODE_DEMO,
+                session=1,
+                device_id="sim",
+                host_offset_ns=1_797_000_000_000_000_000,
                 adc_counts=[int(c) for c in trial.adc_counts[sl]],
             )
         )

@@ -126,8 +126,14 @@ def test_the_dockerfile_installs_the_project_on_python_3_11_slim():
     installed = re.search(r"^RUN pip install (.+?) &&", text.replace("\\\n", " "), re.M)
     assert installed, "the image installs the services' folders"
     folders = {w.strip('"').split("[")[0].removeprefix("./") for w in installed.group(1).split()}
-    assert folders == {"shared", "services/acquisition", "services/estimator", "services/logger", "services/viewer",
-                       "services/replay"}, folders
+    assert folders == {
+        "shared",
+        "services/acquisition",
+        "services/estimator",
+        "services/logger",
+        "services/viewer",
+        "services/replay",
+    }, folders
     for src in re.findall(r"^COPY (\S+)", text, re.M):
         assert (REPO / src).exists(), f"Dockerfile copies {src}, which the repository does not have"
     assert re.search(r"^USER musclemon$", text, re.M), "services must not run as root in the image"

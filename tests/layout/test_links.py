@@ -86,16 +86,25 @@ def _rel(path: Path) -> str:
 def test_the_link_sources_are_found() -> None:
     """A moved folder must not turn this test into one that checks nothing."""
     md = {_rel(p) for p in _markdown_files()}
-    assert {"README.md", "docs/deployment.md", "docs/benchmarks.md", "shared/README.md", "bench/README.md",
-            "services/acquisition/README.md"} <= md, sorted(md)
+    assert {
+        "README.md",
+        "docs/deployment.md",
+        "docs/benchmarks.md",
+        "shared/README.md",
+        "bench/README.md",
+        "services/acquisition/README.md",
+    } <= md, sorted(md)
     assert any(p.startswith("docs/adr/") for p in md)
     assert len(_python_files()) > 100
 
 
 @pytest.mark.parametrize("path", _markdown_files(), ids=_rel)
 def test_every_relative_markdown_link_resolves(path: Path) -> None:
-    dead = [f"{_rel(path)}:{n}: {t}" for n, t in _markdown_links(path.read_text(encoding="utf-8"))
-            if not _EXTERNAL.match(t) and not _resolves(t, path.parent)]
+    dead = [
+        f"{_rel(path)}:{n}: {t}"
+        for n, t in _markdown_links(path.read_text(encoding="utf-8"))
+        if not _EXTERNAL.match(t) and not _resolves(t, path.parent)
+    ]
     assert not dead, "dead links:\n" + "\n".join(dead)
 
 

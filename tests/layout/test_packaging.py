@@ -37,8 +37,13 @@ def _modules(folder: str) -> list[Path]:
 
 def test_the_distributions_are_the_folders_of_the_layout() -> None:
     assert set(DISTRIBUTIONS) == {
-        "shared", "services/acquisition", "services/estimator", "services/logger", "services/viewer",
-        "services/replay", "bench",
+        "shared",
+        "services/acquisition",
+        "services/estimator",
+        "services/logger",
+        "services/viewer",
+        "services/replay",
+        "bench",
     }
     names = set()
     for folder in DISTRIBUTIONS:
@@ -86,9 +91,20 @@ def test_wheel_holds_every_module_and_data_file(folder: str, tmp_path: Path) -> 
     src = tmp_path / "src"
     shutil.copytree(REPO / folder, src, ignore=shutil.ignore_patterns("__pycache__", "build", "*.egg-info"))
     r = subprocess.run(
-        [sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w", str(tmp_path),
-         str(src)],
-        capture_output=True, text=True,
+        [
+            sys.executable,
+            "-m",
+            "pip",
+            "wheel",
+            "--no-deps",
+            "--no-build-isolation",
+            "-q",
+            "-w",
+            str(tmp_path),
+            str(src),
+        ],
+        capture_output=True,
+        text=True,
     )
     assert r.returncode == 0, r.stderr
     assert "warning" not in r.stderr.lower(), r.stderr
@@ -123,13 +139,15 @@ def test_a_bed_host_installs_the_acquisition_alone(tmp_path: Path) -> None:
         [str(env_dir / "bin" / "musclemon"), "acquisition", "--help"], capture_output=True, text=True, env=env
     )
     assert help_run.returncode == 0 and "--port" in help_run.stdout, help_run.stderr
-    listed = subprocess.run([str(py), "-m", "pip", "list", "--format=freeze"], capture_output=True, text=True,
-                            env=env, check=True).stdout.lower()
+    listed = subprocess.run(
+        [str(py), "-m", "pip", "list", "--format=freeze"], capture_output=True, text=True, env=env, check=True
+    ).stdout.lower()
     installed = {line.split("==")[0] for line in listed.splitlines()}
     assert "musclemon-acquisition" in installed and "pyserial" in installed
     present = [h for h in HEAVY if h in installed]
     assert not present, f"a bed host installed {present}"
     # and a command of another host says it is not installed here, by name
-    other = subprocess.run([str(env_dir / "bin" / "musclemon"), "viewer", "--help"], capture_output=True, text=True,
-                           env=env)
+    other = subprocess.run(
+        [str(env_dir / "bin" / "musclemon"), "viewer", "--help"], capture_output=True, text=True, env=env
+    )
     assert other.returncode == 2 and "not available" in other.stderr, other.stderr

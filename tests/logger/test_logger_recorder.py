@@ -133,8 +133,13 @@ def test_a_bed_seen_without_its_setup_is_asked_for_until_it_comes_and_a_file_wit
     clock = [0]
     counters = Counters()
     s = RecorderSettings(
-        out_dir=tmp_path, ward=WARD, instance="t", keys_expr=keys.ward_expr(WARD),
-        setup_retry_s=2.0, rotate_bytes=5000, chunk_size_bytes=1000,
+        out_dir=tmp_path,
+        ward=WARD,
+        instance="t",
+        keys_expr=keys.ward_expr(WARD),
+        setup_retry_s=2.0,
+        rotate_bytes=5000,
+        chunk_size_bytes=1000,
     )
     rec = Recorder(s, counters, mono_ns=lambda: clock[0])
     rec.start()
@@ -142,8 +147,11 @@ def test_a_bed_seen_without_its_setup_is_asked_for_until_it_comes_and_a_file_wit
     rec.handle(RAW, codec.encode(sine_raw_batch(0)), 10**18)
     bed4 = keys.bed_status_key(WARD, "4", "acquisition")
     rec.handle(bed4, codec.encode(other_msgs("4")[bed4]), 10**18)
-    rec.handle(keys.service_status_key(WARD, "estimator", "e1"), codec.encode(other_msgs()[
-        keys.service_status_key(WARD, "estimator", "e1")]), 10**18)
+    rec.handle(
+        keys.service_status_key(WARD, "estimator", "e1"),
+        codec.encode(other_msgs()[keys.service_status_key(WARD, "estimator", "e1")]),
+        10**18,
+    )
     assert rec.setup_requests() == ["3", "4"], "each bed at first sight; a ward-level key names no bed"
     rec.handle(RAW, codec.encode(sine_raw_batch(1)), 10**18 + 1)
     assert rec.setup_requests() == [], "not again before setup_retry_s"

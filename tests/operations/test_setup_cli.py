@@ -102,8 +102,9 @@ def test_new_refuses_to_overwrite_without_force(tmp_path):
 def test_new_as_a_subprocess_in_a_pipe(tmp_path):
     out = tmp_path / "piped.toml"
     answers = GEOMETRY_DEFAULTS + "\n" + POINTS + "\n" + "\n\n\n"
-    p = subprocess.run(musclemon_cmd("setup", "new", str(out)), input=answers, text=True, capture_output=True,
-                       timeout=60)
+    p = subprocess.run(
+        musclemon_cmd("setup", "new", str(out)), input=answers, text=True, capture_output=True, timeout=60
+    )
     assert p.returncode == 0, p.stderr
     assert load_setup(out).patient.body_mass_kg == 70.0
 
@@ -114,8 +115,13 @@ def test_check_explains_every_problem(tmp_path, capsys):
     assert setup_cli.main(["check", str(EXAMPLE_SETUP), str(bad)]) == 1
     out = capsys.readouterr().out
     assert f"{EXAMPLE_SETUP}: ok" in out
-    for needle in ("geometry.S1_mm must be a positive length", "geometry.H_mm is missing", "section [band] is missing",
-                   "patient.side must be", "patient.body_mass_kg = 7 is outside"):
+    for needle in (
+        "geometry.S1_mm must be a positive length",
+        "geometry.H_mm is missing",
+        "section [band] is missing",
+        "patient.side must be",
+        "patient.body_mass_kg = 7 is outside",
+    ):
         assert needle in out
     assert "9 problems" in out
 

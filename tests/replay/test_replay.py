@@ -285,8 +285,17 @@ def test_an_unfinished_file_is_refused_with_exit_2_saying_what_is_readable(tmp_p
 def test_allow_truncated_replays_every_readable_message(tmp_path, service, bus_args, peer_factory) -> None:
     torn, readable = make_torn_session(tmp_path)
     col = Collector(peer_factory(), keys.ward_expr(WARD))
-    proc = service("replay", str(torn), "--allow-truncated", "--as-fast-as-possible", "--wait-subscribers-s", "10",
-                   "--linger-s", "0", *bus_args)
+    proc = service(
+        "replay",
+        str(torn),
+        "--allow-truncated",
+        "--as-fast-as-possible",
+        "--wait-subscribers-s",
+        "10",
+        "--linger-s",
+        "0",
+        *bus_args,
+    )
     assert proc.proc.wait(30) == 0, proc.output
     wait_for(lambda: len(col.on(RAW)) == readable - 1, 10, what=f"{readable - 1} raw batches")
     assert f"musclemon replay: warning: {torn} was not finished" in proc.output

@@ -101,9 +101,13 @@ def test_first_field_difference_walks_nested_and_map_fields() -> None:
     x = pb.MuscleBatch(seq=[1, 2], muscle_names=["BRA", "BRD"], force_n=[1.0, 2.0, 3.0, 4.0])
     y = pb.MuscleBatch(seq=[1, 2], muscle_names=["BRA", "BRD"], force_n=[1.0, 2.0, 3.0, 4.5])
     assert cmp.first_field_difference(x, y) == "force_n[BRD, sample 1]: 4.0 != 4.5", "muscle-major, named"
-    assert cmp.first_field_difference(pb.Summary(repetition=pb.RepetitionSummary(loads=[pb.LoadStats(work_j=1.0)])),
-                                      pb.Summary(repetition=pb.RepetitionSummary(loads=[pb.LoadStats(work_j=2.0)]))
-                                      ) == "repetition.loads[0].work_j: 1.0 != 2.0"
+    assert (
+        cmp.first_field_difference(
+            pb.Summary(repetition=pb.RepetitionSummary(loads=[pb.LoadStats(work_j=1.0)])),
+            pb.Summary(repetition=pb.RepetitionSummary(loads=[pb.LoadStats(work_j=2.0)])),
+        )
+        == "repetition.loads[0].work_j: 1.0 != 2.0"
+    )
     s1, s2 = pb.Status(), pb.Status()
     s1.counters["gaps"] = 1
     s2.counters["gaps"] = 2

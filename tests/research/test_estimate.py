@@ -220,8 +220,17 @@ def test_piqp_solver_option_gives_the_same_states(trial_csv, tmp_path):
     outs = {}
     for solver in ("waterfill", "piqp"):
         out = tmp_path / f"{solver}.csv"
-        args = ["--setup", str(EXAMPLE_SETUP), "--input", str(path), "--out", str(out), "--solver", solver,
-                "--allow-bad-rows"]
+        args = [
+            "--setup",
+            str(EXAMPLE_SETUP),
+            "--input",
+            str(path),
+            "--out",
+            str(out),
+            "--solver",
+            solver,
+            "--allow-bad-rows",
+        ]
         assert estimate.main(args) == 0
         rows = list(csv.reader(out.open()))
         cols = [i for i, c in enumerate(rows[0]) if c.endswith("_force_N")]

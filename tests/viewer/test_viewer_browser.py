@@ -47,11 +47,27 @@ class Chromium:
         self._stack = ExitStack()
         port = free_port()
         self.proc = subprocess.Popen(
-            [CHROMIUM, "--headless", "--no-sandbox", "--use-gl=angle", "--use-angle=swiftshader",
-             "--enable-unsafe-swiftshader", "--disable-background-networking", "--disable-component-update",
-             "--disable-sync", "--disable-quic", "--no-first-run", f"--user-data-dir={self.profile}",
-             f"--remote-debugging-port={port}", "--remote-debugging-address=127.0.0.1", *extra, url],
-            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+            [
+                CHROMIUM,
+                "--headless",
+                "--no-sandbox",
+                "--use-gl=angle",
+                "--use-angle=swiftshader",
+                "--enable-unsafe-swiftshader",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+                "--disable-quic",
+                "--no-first-run",
+                f"--user-data-dir={self.profile}",
+                f"--remote-debugging-port={port}",
+                "--remote-debugging-address=127.0.0.1",
+                *extra,
+                url,
+            ],
+            stdout=subprocess.DEVNULL,
+            stderr=subprocess.DEVNULL,
+            start_new_session=True,
         )
         self.port, self.size = port, (width, height)
         try:
@@ -68,8 +84,13 @@ class Chromium:
         page = wait_for(lambda: self._page(self.port), 20, what="Chromium's page target")
         self.ws = self._stack.enter_context(connect(page["webSocketDebuggerUrl"], max_size=None, open_timeout=10))
         self._id = 0
-        self.call("Emulation.setDeviceMetricsOverride", width=self.size[0], height=self.size[1],
-                  deviceScaleFactor=1, mobile=False)
+        self.call(
+            "Emulation.setDeviceMetricsOverride",
+            width=self.size[0],
+            height=self.size[1],
+            deviceScaleFactor=1,
+            mobile=False,
+        )
 
     def _page(self, port: int) -> dict | None:
         try:
@@ -126,8 +147,21 @@ def colour_pixels(img: np.ndarray, rgb: tuple[int, int, int], tol: int = 12) -> 
 @pytest.mark.browser
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (scripts/ensure_test_deps.py installs it)")
 def test_browser_shows_the_ward_with_plotted_data(service, bus_args, peer_factory, tmp_path):
-    viewer = service("viewer", "--ward", WARD, "--serve-web", "--bind", "127.0.0.1", "--web-port", "0",
-                     "--grpc-port", "0", "--blueprint-debounce-s", "0.1", *bus_args)
+    viewer = service(
+        "viewer",
+        "--ward",
+        WARD,
+        "--serve-web",
+        "--bind",
+        "127.0.0.1",
+        "--web-port",
+        "0",
+        "--grpc-port",
+        "0",
+        "--blueprint-debounce-s",
+        "0.1",
+        *bus_args,
+    )
     line = viewer.wait_line("ready", 30)
     url = line.split("web viewer ", 1)[1].split(";", 1)[0].strip()
     assert url.startswith("http://127.0.0.1:"), f"the web viewer must be served on 127.0.0.1 only: {line}"
@@ -211,8 +245,15 @@ def _keep(img: np.ndarray, tmp_path, name: str):
 class _Ward:
     """Beds published by one peer at 100 Hz in 10-sample batches (synthetic estimator output), live."""
 
-    def __init__(self, pub, beds: list[str], *, near_max: set[str] = frozenset(), backlog_s: float = 5.0,
-                 steady: dict[str, tuple[float, float]] | None = None) -> None:
+    def __init__(
+        self,
+        pub,
+        beds: list[str],
+        *,
+        near_max: set[str] = frozenset(),
+        backlog_s: float = 5.0,
+        steady: dict[str, tuple[float, float]] | None = None,
+    ) -> None:
         self.pub, self.beds, self.near_max = pub, beds, near_max
         self.steady = steady or {}  # bed -> (θ deg, |F| N) held constant, so a tile's numbers are known
         self.stop = threading.Event()
@@ -235,8 +276,9 @@ class _Ward:
                     theta_deg, force_n = self.steady[b]
                     kin.theta_rad[:] = [np.radians(theta_deg)] * 10
                     kin.rope_force_n[:] = [force_n] * 10
-                mus = syn.muscles(WARD, b, seq0=i * 10, n=10, t0_ns=t_batch,
-                                  load_scale=8.0 if b in self.near_max else 1.0)
+                mus = syn.muscles(
+                    WARD, b, seq0=i * 10, n=10, t0_ns=t_batch, load_scale=8.0 if b in self.near_max else 1.0
+                )
                 for key, msg in ((keys.kinematics_key(WARD, b), kin), (keys.muscles_key(WARD, b), mus)):
                     self.pub.put(key, codec.encode(msg), encoding=topic_for_key(key).encoding)
                 self.last[b] = (float(np.degrees(kin.theta_rad[-1])), float(kin.rope_force_n[-1]))
@@ -255,8 +297,22 @@ to be these."""
 
 
 def _serve(service, bus_args, *extra: str):
-    viewer = service("viewer", "--ward", WARD, "--serve-web", "--bind", "127.0.0.1", "--web-port", "0",
-                     "--grpc-port", "0", "--blueprint-debounce-s", "0.1", *extra, *bus_args)
+    viewer = service(
+        "viewer",
+        "--ward",
+        WARD,
+        "--serve-web",
+        "--bind",
+        "127.0.0.1",
+        "--web-port",
+        "0",
+        "--grpc-port",
+        "0",
+        "--blueprint-debounce-s",
+        "0.1",
+        *extra,
+        *bus_args,
+    )
     line = viewer.wait_line("ready", 30)
     return viewer, line.split("web viewer ", 1)[1].split(";", 1)[0].strip()
 
@@ -348,16 +404,31 @@ def test_browser_tiles_show_alarm_colour_and_the_last_values(service, bus_args, 
         (red_l, red_r), (green_l, green_r) = seen["red"], seen["green"]  # type: ignore[misc]
         assert red_r >= 300 and green_l >= 300, (
             f"bed 2 (HIGH alarm, right) must be drawn red {red} and bed 1 (no alarm, left) green {green}:"
-            f" red pixels left/right {red_l}/{red_r}, green {green_l}/{green_r}; see {shot}")
+            f" red pixels left/right {red_l}/{red_r}, green {green_l}/{green_r}; see {shot}"
+        )
         assert red_l < red_r / 4 and green_r < green_l / 4, (
             f"the colours belong to their own beds' tiles: red left/right {red_l}/{red_r}, green"
-            f" {green_l}/{green_r}; see {shot}")
-        pub.put(keys.summary_key(WARD, "1"), codec.encode(syn.repetition(
-            WARD, "1", rep_index=STEADY_REP, velocity_loss_pct=STEADY_LOSS_PCT,
-            t_end_device_ns=time.time_ns() - 1_000_000_000)),
-            encoding=topic_for_key(keys.summary_key(WARD, "1")).encoding)
-        want = {"angle": f"{STEADY_ANGLE_DEG:.0f}", "force": f"{STEADY_FORCE_N:.1f}", "rep": str(STEADY_REP),
-                "velocity loss": f"{STEADY_LOSS_PCT:.1f}"}
+            f" {green_l}/{green_r}; see {shot}"
+        )
+        pub.put(
+            keys.summary_key(WARD, "1"),
+            codec.encode(
+                syn.repetition(
+                    WARD,
+                    "1",
+                    rep_index=STEADY_REP,
+                    velocity_loss_pct=STEADY_LOSS_PCT,
+                    t_end_device_ns=time.time_ns() - 1_000_000_000,
+                )
+            ),
+            encoding=topic_for_key(keys.summary_key(WARD, "1")).encoding,
+        )
+        want = {
+            "angle": f"{STEADY_ANGLE_DEG:.0f}",
+            "force": f"{STEADY_FORCE_N:.1f}",
+            "rep": str(STEADY_REP),
+            "velocity loss": f"{STEADY_LOSS_PCT:.1f}",
+        }
         read: dict[str, object] = {}
 
         def numbers_shown() -> bool:
@@ -372,7 +443,8 @@ def test_browser_tiles_show_alarm_colour_and_the_last_values(service, bus_args, 
         shot = _keep(read["img"], tmp_path, "tile_numbers.png")  # type: ignore[arg-type]
         assert read["found"] == want, (
             f"bed 1's tile must show the published angle, force, repetition and velocity loss {want}; OCR read"
-            f" {read['found']} from {read['text']!r}; see {shot}")
+            f" {read['found']} from {read['text']!r}; see {shot}"
+        )
         last = dict(ward.last)
     finally:
         ward.close()
@@ -383,7 +455,8 @@ def test_browser_tiles_show_alarm_colour_and_the_last_values(service, bus_args, 
     final = texts[-1][0] if isinstance(texts[-1], list) else texts[-1]
     theta, force = last["1"]
     assert f"angle **{theta:.0f}°**" in final and f"force **{force:.1f} N**" in final, (
-        f"bed 1's tile must show its last published angle {theta:.1f}° and force {force:.2f} N:\n{final}")
+        f"bed 1's tile must show its last published angle {theta:.1f}° and force {force:.2f} N:\n{final}"
+    )
     assert "rep **7**" in final and "velocity loss **12.3 %**" in final, f"the last repetition's numbers:\n{final}"
 
 
@@ -430,10 +503,12 @@ def test_browser_draws_a_standing_set_end_cue_in_its_own_colour(service, bus_arg
         (teal_l, teal_r), (green_l, green_r) = seen["teal"], seen["green"]  # type: ignore[misc]
         assert teal_r >= 300 and green_l >= 300, (
             f"bed 2 (a standing cue, right) must be drawn teal {teal} and bed 1 (none, left) green {green}:"
-            f" teal pixels left/right {teal_l}/{teal_r}, green {green_l}/{green_r}; see {shot}")
+            f" teal pixels left/right {teal_l}/{teal_r}, green {green_l}/{green_r}; see {shot}"
+        )
         assert teal_l < teal_r / 4 and green_r < green_l / 4, (
             f"the colours belong to their own beds' tiles: teal {teal_l}/{teal_r}, green {green_l}/{green_r};"
-            f" see {shot}")
+            f" see {shot}"
+        )
     finally:
         ward.close()
         if browser is not None:
@@ -467,8 +542,7 @@ def _chromium_cpu_s(pgid: int) -> float:
     return sum(_chromium_cpu_by_type(pgid).values())
 
 
-FRAME_COUNTER_JS = ("window.__mmFrames = 0; (function tick() { window.__mmFrames++; requestAnimationFrame(tick); })();"
-                    " 0")
+FRAME_COUNTER_JS = "window.__mmFrames = 0; (function tick() { window.__mmFrames++; requestAnimationFrame(tick); })(); 0"
 """Counts the page's animation frames: the viewer draws at most one frame per animation frame, so the count
 over a window is the page's frame rate while it has something to draw."""
 
@@ -498,8 +572,9 @@ def clock_box(img: np.ndarray, margin: int = 24) -> tuple[int, int, int, int] | 
     from musclemon.viewer import tiles
 
     px = img.astype(int)
-    mask = (np.abs(px[..., 2] - tiles.CLOCK_BLUE) <= 4) & np.all(np.abs((px[..., :2] - 16 + 16) % 32 - 16) <= 4,
-                                                                  axis=-1)
+    mask = (np.abs(px[..., 2] - tiles.CLOCK_BLUE) <= 4) & np.all(
+        np.abs((px[..., :2] - 16 + 16) % 32 - 16) <= 4, axis=-1
+    )
     ys, xs = np.nonzero(mask)
     if len(xs) < 200:
         return None
@@ -508,9 +583,19 @@ def clock_box(img: np.ndarray, margin: int = 24) -> tuple[int, int, int, int] | 
     return x0, y0, x1 - x0, y1 - y0
 
 
-def measure_lag(service, bus_args, peer_factory, tmp_path, *, beds: int, duration_s: float,
-                width: int = 1600, height: int = 1000, viewer_args: tuple[str, ...] = (),
-                catch_up_s: float = 90.0) -> dict[str, float]:
+def measure_lag(
+    service,
+    bus_args,
+    peer_factory,
+    tmp_path,
+    *,
+    beds: int,
+    duration_s: float,
+    width: int = 1600,
+    height: int = 1000,
+    viewer_args: tuple[str, ...] = (),
+    catch_up_s: float = 90.0,
+) -> dict[str, float]:
     """Run ``beds`` live beds into the served viewer with Chromium on it; sample the page's lag.
 
     The lag is read from the station clock's colour code in each screenshot (tiles.clock_color):
@@ -583,10 +668,18 @@ def measure_lag(service, bus_args, peer_factory, tmp_path, *, beds: int, duratio
         if browser is not None:
             browser.close()
         viewer.stop(signal.SIGTERM)
-    return {"beds": beds, "max_lag_s": max(lags) if lags else float("inf"), "samples": len(lags), "lags_s": lags,
-            "behind_at_load_s": behind_at_load, "catch_up_s": catch_up,
-            "chromium_cores": cpu / elapsed, "chromium_cores_per_bed": cpu / elapsed / beds,
-            "cores_by_process": split, "frames_per_s": frames / elapsed}
+    return {
+        "beds": beds,
+        "max_lag_s": max(lags) if lags else float("inf"),
+        "samples": len(lags),
+        "lags_s": lags,
+        "behind_at_load_s": behind_at_load,
+        "catch_up_s": catch_up,
+        "chromium_cores": cpu / elapsed,
+        "chromium_cores_per_bed": cpu / elapsed / beds,
+        "cores_by_process": split,
+        "frames_per_s": frames / elapsed,
+    }
 
 
 LAG_BEDS = int(os.environ.get("MUSCLEMON_LAG_BEDS", "12"))
@@ -597,8 +690,11 @@ machine with the default flags (numbers-only tiles above 3 beds; docs/benchmarks
 @pytest.mark.slow
 @pytest.mark.browser
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (scripts/ensure_test_deps.py installs it)")
-@pytest.mark.xfail(strict=False, reason="software rendering on 2 vCPUs keeps up only on an otherwise idle machine "
-                   "(docs/benchmarks.md, 'Viewer in the browser'), and the suite's other tests share it")
+@pytest.mark.xfail(
+    strict=False,
+    reason="software rendering on 2 vCPUs keeps up only on an otherwise idle machine "
+    "(docs/benchmarks.md, 'Viewer in the browser'), and the suite's other tests share it",
+)
 def test_browser_overview_keeps_up_briefly(service, bus_args, peer_factory, tmp_path):
     """The suite's short version: one live bed, caught up within 30 s of loading, then 20 s within 5 s of the
     station clock (the two-minute test below gives the page 90 s to catch up)."""
@@ -609,13 +705,23 @@ def test_browser_overview_keeps_up_briefly(service, bus_args, peer_factory, tmp_
 @pytest.mark.slow
 @pytest.mark.browser
 @pytest.mark.skipif(CHROMIUM is None, reason="chromium is not installed (scripts/ensure_test_deps.py installs it)")
-@pytest.mark.skipif(not os.environ.get("MUSCLEMON_LONG_BROWSER"),
-                    reason="2 minutes of Chromium: run with MUSCLEMON_LONG_BROWSER=1 (docs/benchmarks.md)")
+@pytest.mark.skipif(
+    not os.environ.get("MUSCLEMON_LONG_BROWSER"),
+    reason="2 minutes of Chromium: run with MUSCLEMON_LONG_BROWSER=1 (docs/benchmarks.md)",
+)
 def test_browser_overview_keeps_up_for_two_minutes(service, bus_args, peer_factory, tmp_path):
     """``MUSCLEMON_LAG_BEDS`` beds (default 12) for 2 minutes, the page within 5 s of live throughout."""
     width, height = (int(v) for v in os.environ.get("MUSCLEMON_LAG_VIEWPORT", "1600x1000").split("x"))
-    r = measure_lag(service, bus_args, peer_factory, tmp_path, beds=LAG_BEDS,
-                    duration_s=float(os.environ.get("MUSCLEMON_LAG_SECONDS", "120")), width=width, height=height,
-                    viewer_args=tuple(os.environ.get("MUSCLEMON_LAG_VIEWER_ARGS", "").split()))
+    r = measure_lag(
+        service,
+        bus_args,
+        peer_factory,
+        tmp_path,
+        beds=LAG_BEDS,
+        duration_s=float(os.environ.get("MUSCLEMON_LAG_SECONDS", "120")),
+        width=width,
+        height=height,
+        viewer_args=tuple(os.environ.get("MUSCLEMON_LAG_VIEWER_ARGS", "").split()),
+    )
     print(f"browser lag: {r}")
     assert r["samples"] >= 20 and r["max_lag_s"] <= 5, f"the overview fell behind: {r}"

@@ -53,15 +53,30 @@ def test_sigterm_is_shown_stopped_and_sigkill_offline(service, bus_args, rendezv
     shutil.copyfile(default_setup_path(), setup)
     procs = {}
     try:
-        with (VirtualArduino(load_setup(setup), link=tmp_path / "tty1", autostart=False),
-              VirtualArduino(load_setup(setup), link=tmp_path / "tty2", seed=2, autostart=False)):
+        with (
+            VirtualArduino(load_setup(setup), link=tmp_path / "tty1", autostart=False),
+            VirtualArduino(load_setup(setup), link=tmp_path / "tty2", seed=2, autostart=False),
+        ):
             for bed in ("1", "2"):
-                procs[bed] = service("acquisition", "--ward", WARD, "--bed", bed, "--port", str(tmp_path / f"tty{bed}"),
-                                     "--setup", str(setup), *bus_args)
+                procs[bed] = service(
+                    "acquisition",
+                    "--ward",
+                    WARD,
+                    "--bed",
+                    bed,
+                    "--port",
+                    str(tmp_path / f"tty{bed}"),
+                    "--setup",
+                    str(setup),
+                    *bus_args,
+                )
             for p in procs.values():
                 p.wait_line("ready", 30)
-            wait_for(lambda: all(len(statuses[b]) >= 2 for b in ("1", "2")), 20,
-                     what="both beds reporting on the bus (the station sees them)")
+            wait_for(
+                lambda: all(len(statuses[b]) >= 2 for b in ("1", "2")),
+                20,
+                what="both beds reporting on the bus (the station sees them)",
+            )
             assert procs["1"].stop(signal.SIGTERM) == 0, procs["1"].output
             procs["2"].stop(signal.SIGKILL)
 

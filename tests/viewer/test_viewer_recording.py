@@ -157,20 +157,33 @@ def test_saved_recording_holds_every_stream_with_its_values(viewer_factory, peer
         k = syn.kinematics(WARD, "4", seq0=i * 10, n=10, t0_ns=t0 + i * 100_000_000, batch_seq=i)
         sent.append(k)
         _put(pub, keys.kinematics_key(WARD, "4"), k)
-        _put(pub, keys.muscles_key(WARD, "4"), syn.muscles(WARD, "4", seq0=i * 10, n=10,
-                                                            t0_ns=t0 + i * 100_000_000, batch_seq=i))
-    _put(pub, keys.summary_key(WARD, "4"),
-         syn.repetition(WARD, "4", rep_index=3, velocity_loss_pct=17.5, t_end_device_ns=t0))
+        _put(
+            pub,
+            keys.muscles_key(WARD, "4"),
+            syn.muscles(WARD, "4", seq0=i * 10, n=10, t0_ns=t0 + i * 100_000_000, batch_seq=i),
+        )
+    _put(
+        pub,
+        keys.summary_key(WARD, "4"),
+        syn.repetition(WARD, "4", rep_index=3, velocity_loss_pct=17.5, t_end_device_ns=t0),
+    )
     pub.put(keys.kinematics_key(WARD, "4"), b"\x08\x01not a batch")  # counted, reported, skipped
     bad = syn.setup_message(WARD, "4")
     bad.toml = "[geometry]\nS1_mm = -5\n"
     _put(pub, keys.setup_key(WARD, "4"), bad)  # refused, counted; the arm keeps the good setup
-    wait_for(lambda: watch.counter("samples") >= 100 and watch.counter("decode_errors") >= 1
-             and watch.counter("bad_setups") >= 1, 10,
-             what="viewer status reporting 100 samples, 1 decode error and 1 refused setup")
+    wait_for(
+        lambda: (
+            watch.counter("samples") >= 100 and watch.counter("decode_errors") >= 1 and watch.counter("bad_setups") >= 1
+        ),
+        10,
+        what="viewer status reporting 100 samples, 1 decode error and 1 refused setup",
+    )
     token.undeclare()
-    wait_for(lambda: any(a.condition == "bed_offline" and a.active for a in watch.alarms), 10,
-             what="bed_offline alarm on the bus after the liveliness token went")
+    wait_for(
+        lambda: any(a.condition == "bed_offline" and a.active for a in watch.alarms),
+        10,
+        what="bed_offline alarm on the bus after the liveliness token went",
+    )
     assert v.close() == 0, "viewer run() must return 0 on a clean stop"
 
     rec = read_rrd(rrd)
@@ -178,12 +191,14 @@ def test_saved_recording_holds_every_stream_with_its_values(viewer_factory, peer
     theta = column(rec[paths.kinematics_path(w, b, "theta_deg")], "Scalars:scalars")
     expected = np.degrees(np.concatenate([np.asarray(k.theta_rad) for k in sent]))
     assert len(theta) == 100, f"--detail-rate-hz 0 keeps every kinematics sample, got {len(theta)}"
-    np.testing.assert_allclose(np.ravel(theta), expected, rtol=1e-12,
-                               err_msg="elbow angle must be the published θ converted to degrees")
+    np.testing.assert_allclose(
+        np.ravel(theta), expected, rtol=1e-12, err_msg="elbow angle must be the published θ converted to degrees"
+    )
 
     force = column(rec[paths.muscle_path(w, b, "force")], "Scalars:scalars")
-    assert len(force) == 100 and all(len(row) == 7 for row in force), \
+    assert len(force) == 100 and all(len(row) == 7 for row in force), (
         "muscles/force should hold 100 rows of seven series (one per muscle)"
+    )
     names = column(rec[paths.muscle_path(w, b, "force")], "SeriesLines:names", static=True)
     assert names == [list(paths.MUSCLES)], f"the seven series must be named after the muscles, got {names}"
     first = syn.muscles(w, b, seq0=0, n=10, t0_ns=t0)
@@ -203,22 +218,37 @@ def test_saved_recording_holds_every_stream_with_its_values(viewer_factory, peer
 
     levels = column(rec[paths.alarms_path(w, b)], "TextLog:level")
     texts = column(rec[paths.alarms_path(w, b)], "TextLog:text")
-    assert ["HIGH"] in levels and any("bed offline" in t[0] for t in texts), \
+    assert ["HIGH"] in levels and any("bed offline" in t[0] for t in texts), (
         f"bed offline is a high-priority alarm, logged as HIGH on the bed's alarm log: {texts}"
-    assert paths.arm_path(w, b, "muscles") in rec and paths.arm_path(w, b, "band") in rec, \
+    )
+    assert paths.arm_path(w, b, "muscles") in rec and paths.arm_path(w, b, "band") in rec, (
         "the 3-D arm (muscle paths and band) must be drawn"
+    )
     strips = column(rec[paths.arm_path(w, b, "muscles")], "LineStrips3D:strips")
     assert strips and len(strips[0]) == 7, "seven muscle paths are drawn"
     ward_log = column(rec[paths.ward_log_path(w)], "TextLog:text")
     assert any("decode error" in t[0] for t in ward_log), "a bad payload is reported on the ward log"
-    assert any("setup refused" in t[0] and "S1" in t[0] for t in ward_log), \
+    assert any("setup refused" in t[0] and "S1" in t[0] for t in ward_log), (
         f"a setup that fails validation is reported with the field it names: {ward_log}"
+    )
 
 
 def test_alarms_raise_clear_and_reach_the_bus(viewer_factory, peer_factory, tmp_path):
     rrd = tmp_path / "alarms.rrd"
-    v = viewer_factory("--save", str(rrd), "--beds", "1,2", "--no-data-s", "0.6", "--limit-hold-s", "0.5",
-                       "--offline-grace-s", "0.5", "--estimator-grace-s", "0.3")
+    v = viewer_factory(
+        "--save",
+        str(rrd),
+        "--beds",
+        "1,2",
+        "--no-data-s",
+        "0.6",
+        "--limit-hold-s",
+        "0.5",
+        "--offline-grace-s",
+        "0.5",
+        "--estimator-grace-s",
+        "0.3",
+    )
     pub = peer_factory()
     watch = StatusWatch(pub)
     watch.wait_connected()
@@ -243,18 +273,23 @@ def test_alarms_raise_clear_and_reach_the_bus(viewer_factory, peer_factory, tmp_
     def raised(bed: str) -> set[str]:
         return {a.condition for a in watch.alarms if a.header.bed == bed and a.active}
 
-    wait_for(lambda: {"force_out_of_range", "muscle_near_max", "serial_faults"} <= raised("1"), 10,
-             what="limit and serial alarms of bed 1")
+    wait_for(
+        lambda: {"force_out_of_range", "muscle_near_max", "serial_faults"} <= raised("1"),
+        10,
+        what="limit and serial alarms of bed 1",
+    )
     # bed 2 is listed but never comes online
     wait_for(lambda: "bed_offline" in active("2"), 10, what="bed_offline for a listed bed never seen")
     # limits clear after the hold time; then no data for bed 1
-    wait_for(lambda: not ({"force_out_of_range", "muscle_near_max"} & active("1")), 10,
-             what="limit alarms cleared")
+    wait_for(lambda: not ({"force_out_of_range", "muscle_near_max"} & active("1")), 10, what="limit alarms cleared")
     wait_for(lambda: "no_data" in active("1"), 10, what="no_data for bed 1")
     # an estimator that stops listing the bed, with the bed silent: estimator_not_serving replaces no_data
     _put(pub, keys.service_status_key(WARD, "estimator", "e1"), syn.estimator_status(WARD, "e1", []))
-    wait_for(lambda: "estimator_not_serving" in active("1") and "no_data" not in active("1"), 10,
-             what="estimator_not_serving for bed 1")
+    wait_for(
+        lambda: "estimator_not_serving" in active("1") and "no_data" not in active("1"),
+        10,
+        what="estimator_not_serving for bed 1",
+    )
     by = {a.condition: a for a in watch.alarms if a.active}
     assert by["muscle_near_max"].priority == pb.ALARM_PRIORITY_HIGH, "muscle near max force is high priority"
     assert by["force_out_of_range"].kind == pb.ALARM_KIND_LIMIT, "force beyond calibration is a limit alarm"
@@ -265,29 +300,42 @@ def test_alarms_raise_clear_and_reach_the_bus(viewer_factory, peer_factory, tmp_
     assert v.close() == 0
     rec = read_rrd(rrd)
     levels = [lv[0] for lv in column(rec[paths.alarms_path(WARD, "1")], "TextLog:level")]
-    assert {"HIGH", "MEDIUM", "LOW", "CLEARED"} <= set(levels), \
+    assert {"HIGH", "MEDIUM", "LOW", "CLEARED"} <= set(levels), (
         f"alarms log with their priority by its own name, CLEARED when cleared, got {levels}"
+    )
 
 
 def test_replayed_beds_are_shown_as_replayed_and_beds_come_and_go(viewer_factory, peer_factory, tmp_path):
     rrd = tmp_path / "replay.rrd"
-    v = viewer_factory("--save", str(rrd), "--forget-after-s", "0.8", "--no-data-s", "0.4",
-                       "--blueprint-debounce-s", "0.1")
+    v = viewer_factory(
+        "--save", str(rrd), "--forget-after-s", "0.8", "--no-data-s", "0.4", "--blueprint-debounce-s", "0.1"
+    )
     pub = peer_factory()
     watch = StatusWatch(pub)
     watch.wait_connected()
     recorded_t0 = time.time_ns() - 3 * 3600 * 1_000_000_000  # recorded three hours ago
     for i in range(3):
-        _put(pub, keys.kinematics_key(WARD, "9"), syn.kinematics(
-            WARD, "9", seq0=i * 10, n=10, t0_ns=recorded_t0 + i * 100_000_000, mode=pb.GENERATION_MODE_REPLAY))
+        _put(
+            pub,
+            keys.kinematics_key(WARD, "9"),
+            syn.kinematics(
+                WARD, "9", seq0=i * 10, n=10, t0_ns=recorded_t0 + i * 100_000_000, mode=pb.GENERATION_MODE_REPLAY
+            ),
+        )
     wait_for(lambda: watch.latest is not None and "9" in watch.latest.beds, 10, what="bed 9 shown")
-    wait_for(lambda: watch.latest is not None and "9" not in watch.latest.beds
-             and watch.counter("beds_left") >= 1, 10, what="bed 9 forgotten when silent and offline")
+    wait_for(
+        lambda: watch.latest is not None and "9" not in watch.latest.beds and watch.counter("beds_left") >= 1,
+        10,
+        what="bed 9 forgotten when silent and offline",
+    )
     # the blueprint without bed 9 follows its departure after the 0.1 s debounce: three more status
     # messages (0.2 s apart) are sent after it, whatever the machine's load
     n_left = watch.n_status
-    wait_for(lambda: watch.n_status >= n_left + 3 and watch.counter("blueprints_sent") >= 2, 10,
-             what="the blueprint following the beds: one with bed 9, one without")
+    wait_for(
+        lambda: watch.n_status >= n_left + 3 and watch.counter("blueprints_sent") >= 2,
+        10,
+        what="the blueprint following the beds: one with bed 9, one without",
+    )
     assert v.close() == 0
     rec = read_rrd(rrd)
     status = column(rec[paths.status_path(WARD, "9")], "TextDocument:text")
@@ -299,14 +347,16 @@ def test_replayed_beds_are_shown_as_replayed_and_beds_come_and_go(viewer_factory
     recorded_ns = rb.column("recorded_time").cast("int64").to_pylist()[0]
     assert abs(shown_ns - time.time_ns()) < 60e9, "replayed data is shifted onto the present on the main timeline"
     assert recorded_ns == recorded_t0, "the recorded time is the original host time, to the nanosecond"
-    assert not any(a.condition == "bed_offline" for a in watch.alarms), \
+    assert not any(a.condition == "bed_offline" for a in watch.alarms), (
         "a replayed bed has no acquisition: no bed_offline alarm for it"
+    )
     layouts = blueprint_views(rrd)
     with_9 = [views for views in layouts if any(o.startswith(f"/{WARD}/9/") for o, _ in views)]
     assert with_9, "a blueprint with bed 9 was sent when it joined"
     assert any(name == "Bed 9 · REPLAYED" for o, name in with_9[-1]), "its tile is titled REPLAYED"
-    assert not any(o.startswith(f"/{WARD}/9/") for o, _ in layouts[-1]), \
+    assert not any(o.startswith(f"/{WARD}/9/") for o, _ in layouts[-1]), (
         "the last blueprint, sent after bed 9 left, no longer shows it"
+    )
 
 
 def _cue(*, active: bool, batch_seq: int) -> pb.Cue:
@@ -315,8 +365,10 @@ def _cue(*, active: bool, batch_seq: int) -> pb.Cue:
     from musclemon.model.cues import CueTracker
 
     tracker = CueTracker(Prescription(velocity_loss_stop_pct=20.0))
-    reps = [pb.RepetitionSummary(set_index=1, rep_index=k, velocity_loss_pct=x, t_end_device_ns=(k + 1) * 10**9)
-            for k, x in enumerate((0.0, 9.0, 15.0, 23.4))]
+    reps = [
+        pb.RepetitionSummary(set_index=1, rep_index=k, velocity_loss_pct=x, t_end_device_ns=(k + 1) * 10**9)
+        for k, x in enumerate((0.0, 9.0, 15.0, 23.4))
+    ]
     events = tracker.update(reps) + tracker.update([pb.SetSummary(set_index=1, t_closed_device_ns=60 * 10**9)])
     cue = events[0 if active else 1]
     cue.header.CopyFrom(codec.make_header(pb.Cue, ward=WARD, bed="6", source="estimator/test", batch_seq=batch_seq))
@@ -404,8 +456,13 @@ def test_a_shown_bed_whose_setup_query_missed_is_asked_again_until_it_answers(vi
     _put(pub, keys.kinematics_key(WARD, "8"), syn.kinematics(WARD, "8", seq0=0, n=10, t0_ns=time.time_ns()))
     wait_for(lambda: watch.counter("setup_queries") >= 1, 10, what="the query when bed 8 joined")
     text = EXAMPLE_SETUP.read_text()
-    setup = pb.Setup(header=codec.make_header(pb.Setup, ward=WARD, bed="8", source="acquisition/test"), toml=text,
-                     sha256=hashlib.sha256(text.encode()).hexdigest(), revision=1, origin="test")
+    setup = pb.Setup(
+        header=codec.make_header(pb.Setup, ward=WARD, bed="8", source="acquisition/test"),
+        toml=text,
+        sha256=hashlib.sha256(text.encode()).hexdigest(),
+        revision=1,
+        origin="test",
+    )
     asked: list[float] = []
 
     def answer(query) -> None:

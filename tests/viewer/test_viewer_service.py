@@ -19,23 +19,28 @@ def _listening(pid: int) -> list[tuple[str, int]]:
     """(address, port) of every TCP socket listening in the process and its children."""
     procs = [psutil.Process(pid), *psutil.Process(pid).children(recursive=True)]
     pids = {p.pid for p in procs}
-    return [(c.laddr.ip, c.laddr.port) for c in psutil.net_connections(kind="tcp")
-            if c.pid in pids and c.status == psutil.CONN_LISTEN]
+    return [
+        (c.laddr.ip, c.laddr.port)
+        for c in psutil.net_connections(kind="tcp")
+        if c.pid in pids and c.status == psutil.CONN_LISTEN
+    ]
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_serves_on_loopback_only_and_stops_cleanly(service, bus_args, tmp_path, sig):
     rrd = tmp_path / "v.rrd"
-    v = service("viewer", "--ward", "ws", "--serve-web", "--web-port", "0", "--grpc-port", "0",
-                "--save", str(rrd), *bus_args)
+    v = service(
+        "viewer", "--ward", "ws", "--serve-web", "--web-port", "0", "--grpc-port", "0", "--save", str(rrd), *bus_args
+    )
     line = v.wait_line("ready", 30)
     assert "web viewer http://127.0.0.1:" in line, f"the ready line names the web viewer URL: {line}"
     url = line.split("web viewer ", 1)[1].split(";", 1)[0].strip()
     with urllib.request.urlopen(url, timeout=5) as r:
         page = r.read().decode("utf-8", "replace")
     assert r.status == 200 and "<html" in page.lower(), "the web viewer's page is served"
-    sockets = wait_for(lambda: [s for s in _listening(v.proc.pid) if s[1] > 0] or None, 5,
-                       what="listening sockets of the viewer")
+    sockets = wait_for(
+        lambda: [s for s in _listening(v.proc.pid) if s[1] > 0] or None, 5, what="listening sockets of the viewer"
+    )
     exposed = [s for s in sockets if s[0] != "127.0.0.1"]
     assert not exposed, f"with the default --bind nothing may listen beyond 127.0.0.1: {sockets}"
     web_port = int(url.split(":")[2].split("/")[0])
@@ -104,8 +109,10 @@ def test_parsing_the_flags_loads_no_rerun():
     import subprocess
     import sys
 
-    code = ("import sys, musclemon.viewer.main as m\n"
-            "p = m.build_parser(); m.config_from_args(p, p.parse_args(['--save', 'x.rrd']))\n"
-            "print('rerun' in sys.modules)")
+    code = (
+        "import sys, musclemon.viewer.main as m\n"
+        "p = m.build_parser(); m.config_from_args(p, p.parse_args(['--save', 'x.rrd']))\n"
+        "print('rerun' in sys.modules)"
+    )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.strip()
     assert out == "False", "nothing heavy happens before parsing: the flags are read without loading rerun"

@@ -39,21 +39,34 @@ def test_blueprint_has_a_tile_per_bed_and_a_detail_tab_per_bed():
     overview, *details = d["contents"]
     assert overview["kind"] == "Vertical" and overview["name"] == "Ward w1"
     clock, grid = overview["contents"]
-    assert [v["origin"] for v in _views(clock)] == ["/w1/station_clock/text", "/w1/station_clock/code"], \
+    assert [v["origin"] for v in _views(clock)] == ["/w1/station_clock/text", "/w1/station_clock/code"], (
         "the ward tab starts with the station clock (words and colour code): a lagging page shows an old time"
+    )
     assert grid["kind"] == "Grid"
     tiles = grid["contents"]
-    assert [t["name"] for t in tiles] == ["Bed 2 · REPLAYED", "Bed 10", "Bed icu-a"], \
+    assert [t["name"] for t in tiles] == ["Bed 2 · REPLAYED", "Bed 10", "Bed icu-a"], (
         "one tile per bed, duplicates ignored, numeric ids in numeric order, replayed beds labelled"
+    )
     views = _views(tiles[1])
     assert [v["origin"] for v in views] == [
-        "/w1/10/state", "/w1/10/status", "/w1/10/overview/theta_deg", "/w1/10/overview/rope_force_n",
+        "/w1/10/state",
+        "/w1/10/status",
+        "/w1/10/overview/theta_deg",
+        "/w1/10/overview/rope_force_n",
     ], "a tile: state colour, text (state, numbers, every alarm), elbow angle, band force"
     assert views[0]["view"] == "BarChartView", "the state colour is a bar the plot painter fills (no font, no GPU view)"
     assert [t["name"] for t in details] == ["Bed 2 · REPLAYED", "Bed 10", "Bed icu-a"]
     detail = {v["origin"]: v["view"] for v in _views(details[1])}
-    for leaf in ("active_force", "passive_force", "fiber_velocity", "active_power", "passive_power",
-                 "fiber_length_change", "force", "activation"):
+    for leaf in (
+        "active_force",
+        "passive_force",
+        "fiber_velocity",
+        "active_power",
+        "passive_power",
+        "fiber_length_change",
+        "force",
+        "activation",
+    ):
         assert f"/w1/10/muscles/{leaf}" in detail, f"Figs. 11-12: the detail tab plots muscles/{leaf}"
     for leaf in ("theta_deg", "omega_deg_s", "rope_force_n", "band_rate_m_s"):
         assert f"/w1/10/kinematics/{leaf}" in detail, f"Fig. 11: the detail tab plots kinematics/{leaf}"
@@ -147,8 +160,9 @@ def test_no_data_and_estimator_not_serving_name_one_root_cause():
     m.on_estimator_status("e1", [], 6 * S)
     assert m.evaluate(7 * S) == [], "the estimator grace has not passed yet"
     changes = {(c.condition, c.active) for c in m.evaluate(9 * S)}
-    assert changes == {("no_data", False), ("estimator_not_serving", True)}, \
+    assert changes == {("no_data", False), ("estimator_not_serving", True)}, (
         "an unserved silent bed raises estimator_not_serving instead of no_data"
+    )
 
 
 def test_listed_bed_never_seen_is_offline_after_the_grace():
@@ -169,8 +183,9 @@ def test_limit_alarms_from_flags_and_forces():
     assert set(changes) == {"force_out_of_range", "muscle_near_max"}
     assert "BRA at 91 %" in changes["muscle_near_max"].text
     assert changes["force_out_of_range"].spec.kind == pb.ALARM_KIND_LIMIT
-    assert {c.condition for c in m.evaluate(4 * S)} == {"force_out_of_range", "muscle_near_max"}, \
+    assert {c.condition for c in m.evaluate(4 * S)} == {"force_out_of_range", "muscle_near_max"}, (
         "limit alarms clear after the hold time"
+    )
     m.on_muscles("1", ["BRA"], np.array([[10.0]]), np.array([pb.SOLVER_STATUS_LEAST_VIOLATION]), 5 * S)
     (ch,) = m.evaluate(5 * S)
     assert ch.condition == "muscle_near_max" and "capacity" in ch.text, "a load beyond capacity is near max too"
@@ -220,7 +235,11 @@ def test_alarm_message_is_a_valid_contract_message():
     msg = ch.to_message(ward="w1", source="viewer/x", batch_seq=4)
     back = codec.decode(codec.encode(msg), pb.Alarm)
     assert (back.condition, back.kind, back.priority, back.active) == (
-        "bed_offline", pb.ALARM_KIND_TECHNICAL, pb.ALARM_PRIORITY_HIGH, True)
+        "bed_offline",
+        pb.ALARM_KIND_TECHNICAL,
+        pb.ALARM_PRIORITY_HIGH,
+        True,
+    )
     assert back.header.bed == "1" and back.header.batch_seq == 4 and back.since_ns == ch.since_ns
     removed = m.remove_bed("1")
     assert [(c.condition, c.active) for c in removed] == [("bed_offline", False)], "removing a bed clears its alarms"
@@ -248,12 +267,18 @@ def test_arm_frames_follow_the_elbow_angle():
     assert not np.allclose(hand0, hand90), "the hand end of the band moves with θ"
     g = arm.setup.geometry
     length0 = np.linalg.norm(anchor - arm.frame(0.0).band[0])
-    assert length0 == pytest.approx(g.s1_m - g.l1_m, rel=0.05), \
+    assert length0 == pytest.approx(g.s1_m - g.l1_m, rel=0.05), (
         "at full extension the band runs along the forearm: L(0) = S1 − L1 (eq. 2 with θ = 0, H small)"
-    np.testing.assert_allclose(anchor[:2], [g.s1_m, g.h_m], atol=0.02,
-                               err_msg="display frame: the anchor D sits at (S1, H) from the elbow (Fig. 3)")
-    np.testing.assert_allclose(hand90[:2], [0.0, g.l1_m], atol=0.02,
-                               err_msg="display frame: the forearm at 90° points along +y")
+    )
+    np.testing.assert_allclose(
+        anchor[:2],
+        [g.s1_m, g.h_m],
+        atol=0.02,
+        err_msg="display frame: the anchor D sits at (S1, H) from the elbow (Fig. 3)",
+    )
+    np.testing.assert_allclose(
+        hand90[:2], [0.0, g.l1_m], atol=0.02, err_msg="display frame: the forearm at 90° points along +y"
+    )
     assert 0.01 < abs(hand90[2]) < 0.08, "a real 3-D arm: the wrist sits off the sagittal plane along the elbow axis"
     assert arm.source.startswith("musculoskeletal model"), arm.source
     spread = np.diff(f0.label_at[:, 1])
@@ -277,8 +302,11 @@ def test_group_means_and_activation_colours():
     g1 = np.array([m in paths.GROUPS[1] for m in paths.MUSCLES])
     bics = paths.MUSCLES.index("BICs")
     bicl = paths.MUSCLES.index("BICl")
-    np.testing.assert_allclose(group_mean(v, g1), [(v[bics, 0] + v[bicl, 0]) / 2, v[bics, 1]],
-                               err_msg="a group's velocity is its muscles' mean (Fig. 13), NaN muscles left out")
+    np.testing.assert_allclose(
+        group_mean(v, g1),
+        [(v[bics, 0] + v[bicl, 0]) / 2, v[bics, 1]],
+        err_msg="a group's velocity is its muscles' mean (Fig. 13), NaN muscles left out",
+    )
     c = activation_colors(np.array([0.0, 1.0, 2.0, np.nan]))
     assert c[0].tolist() == [90, 90, 160] and c[1].tolist() == [235, 20, 20] and c[2].tolist() == c[1].tolist()
     assert c[3].tolist() == [128, 128, 128], "an unknown activation is grey"
@@ -291,23 +319,27 @@ def test_tile_text_shows_state_numbers_and_every_alarm_in_words():
     now = 1_800_000_000 * S
     latest = Latest(now - S // 2, 63.4, 18.25)
     alarms = [("HIGH", "bed offline", "gone"), ("LOW", "serial faults", "2 new")]
-    md = status_markdown("5", mode="replay", alarms=alarms, rep=rep, set_summary=None, online=False,
-                         latest=latest, now_ns=now)
+    md = status_markdown(
+        "5", mode="replay", alarms=alarms, rep=rep, set_summary=None, online=False, latest=latest, now_ns=now
+    )
     assert md.startswith("**HIGH: bed offline (+1 more)**"), md
-    assert "REPLAYED" in md and "- **HIGH** bed offline: gone" in md and "- **LOW** serial faults: 2 new" in md, \
+    assert "REPLAYED" in md and "- **HIGH** bed offline: gone" in md and "- **LOW** serial faults: 2 new" in md, (
         "every active alarm is listed with its priority's own name"
+    )
     assert "angle **63°** · force **18.2 N** · rep **4** · velocity loss **23.4 %**" in md, md
     assert not any(ord(c) > 0x2FFF for c in md), "no emoji or other glyph a station font may lack"
     md = status_markdown("5", mode="live", alarms=[], rep=None, set_summary=None, online=True, now_ns=now)
     assert "NO DATA" in md and "live" not in md.lower(), "a bed that never sent data says so, never 'live'"
     facts = dict(mode="live", online=True, stopped=False, now_ns=now)
     assert tile_state(alarms=[], latest=latest, **facts).key == "ok"
-    assert tile_state(alarms=[], latest=Latest(now - 4 * S, 0, 0), **facts).key == "stale", \
+    assert tile_state(alarms=[], latest=Latest(now - 4 * S, 0, 0), **facts).key == "stale", (
         "a newest sample older than a few seconds looks stale"
+    )
     assert tile_state(alarms=alarms[1:], latest=latest, **facts).key == "LOW"
     assert tile_state(alarms=[], latest=latest, **{**facts, "online": False, "stopped": True}).key == "stopped"
-    assert len({STATE_COLORS[k] for k in ("HIGH", "MEDIUM", "LOW", "ok", "stale", "stopped")}) == 6, \
+    assert len({STATE_COLORS[k] for k in ("HIGH", "MEDIUM", "LOW", "ok", "stale", "stopped")}) == 6, (
         "each state has its own colour"
+    )
 
 
 def test_a_standing_cue_heads_a_healthy_tile_but_never_hides_an_alarm_a_replay_or_stale_data():
@@ -316,18 +348,29 @@ def test_a_standing_cue_heads_a_healthy_tile_but_never_hides_an_alarm_a_replay_o
 
     now = 1_800_000_000 * S
     latest = Latest(now - S // 2, 63.4, 18.25)
-    short = pb.Cue(kind=pb.CUE_KIND_SHORT_RANGE, active=True,
-                   text="SHORT RANGE: 55° of motion, target 70° (set 1, repetition 2)")
-    stop = pb.Cue(kind=pb.CUE_KIND_VELOCITY_LOSS, active=True,
-                  text="END THE SET: velocity loss 24.0 % (set 1, repetition 5)")
+    short = pb.Cue(
+        kind=pb.CUE_KIND_SHORT_RANGE, active=True, text="SHORT RANGE: 55° of motion, target 70° (set 1, repetition 2)"
+    )
+    stop = pb.Cue(
+        kind=pb.CUE_KIND_VELOCITY_LOSS, active=True, text="END THE SET: velocity loss 24.0 % (set 1, repetition 5)"
+    )
     facts = dict(mode="live", online=True, stopped=False, now_ns=now, latest=latest)
     state = tile_state(alarms=[], cues=[short, stop], **facts)
     assert (state.key, state.headline) == ("cue", f"{stop.text} (+1 more)"), "ending the set heads the tile"
     assert tile_state(alarms=[("LOW", "serial faults", "2 new")], cues=[stop], **facts).key == "LOW"
     assert tile_state(alarms=[], cues=[stop], **{**facts, "mode": "replay"}).key == "replay"
     assert tile_state(alarms=[], cues=[stop], **{**facts, "latest": Latest(now - 4 * S, 0, 0)}).key == "stale"
-    md = status_markdown("5", mode="live", alarms=[], rep=None, set_summary=None, online=True, latest=latest,
-                         now_ns=now, cues=[short, stop])
+    md = status_markdown(
+        "5",
+        mode="live",
+        alarms=[],
+        rep=None,
+        set_summary=None,
+        online=True,
+        latest=latest,
+        now_ns=now,
+        cues=[short, stop],
+    )
     assert md.startswith(f"**{stop.text} (+1 more)**") and f"- **{short.text}**" in md, md
     others = {c for k, c in STATE_COLORS.items() if k != "cue"} | {ANGLE_COLOR, FORCE_COLOR, *MUSCLE_COLORS}
     assert STATE_COLORS["cue"] not in others, "the cue's colour is its own"
@@ -344,8 +387,9 @@ def test_clock_colour_code_round_trips():
 def test_a_limit_crossing_is_raised_once_even_when_evaluated_late():
     m = _monitor(limit_hold_s=1, no_data_s=60)
     m.on_kinematics("1", np.array([pb.ESTIMATE_FLAG_FORCE_OUT_OF_RANGE]), 0)
-    assert [(c.condition, c.active) for c in m.evaluate(10 * S)] == [("force_out_of_range", True)], \
+    assert [(c.condition, c.active) for c in m.evaluate(10 * S)] == [("force_out_of_range", True)], (
         "a loaded station evaluating late must still show the crossing"
+    )
     assert [(c.condition, c.active) for c in m.evaluate(11 * S)] == [("force_out_of_range", False)]
 
 
@@ -362,11 +406,15 @@ def test_scalar_columns_match_rerun_own(tmp_path):
     rec.send_columns("/ours", indexes=[t], columns=scalar_columns(values))
     rec.send_columns("/theirs", indexes=[t], columns=rr.Scalars.columns(scalars=values))
     rec.disconnect()
-    got = {c.entity_path: c.to_record_batch() for c in rc.RrdReader(str(tmp_path / "c.rrd")).stream()
-           if c.entity_path in ("/ours", "/theirs")}
+    got = {
+        c.entity_path: c.to_record_batch()
+        for c in rc.RrdReader(str(tmp_path / "c.rrd")).stream()
+        if c.entity_path in ("/ours", "/theirs")
+    }
     ours, theirs = got["/ours"], got["/theirs"]
-    assert ours.column("Scalars:scalars").to_pylist() == theirs.column("Scalars:scalars").to_pylist(), \
+    assert ours.column("Scalars:scalars").to_pylist() == theirs.column("Scalars:scalars").to_pylist(), (
         "the fast column builder must write exactly what rr.Scalars.columns writes"
+    )
     assert ours.schema.field("Scalars:scalars").type == theirs.schema.field("Scalars:scalars").type
 
 
@@ -379,8 +427,17 @@ def test_readme_documents_exactly_the_flags_the_parser_has():
     documented = set(re.findall(r"^\| `(--[a-z0-9-]+)", readme, flags=re.M))
     parser = viewer_main.build_parser()
     own = {o for a in parser._actions for o in a.option_strings if o.startswith("--")}
-    bus = {"--mode", "--listen", "--config", "--no-multicast-scouting", "--multicast-scouting", "--cfg",
-           "--print-config", "--help", "--log-level"}
+    bus = {
+        "--mode",
+        "--listen",
+        "--config",
+        "--no-multicast-scouting",
+        "--multicast-scouting",
+        "--cfg",
+        "--print-config",
+        "--help",
+        "--log-level",
+    }
     assert documented <= own, f"README documents flags the viewer does not have: {documented - own}"
     assert own - bus <= documented, f"flags missing from services/viewer/README.md: {own - bus - documented}"
 

@@ -39,17 +39,21 @@ MIN_SAMPLES_PER_S_LARGE = 150_000
 def min_samples_per_s(batch: int) -> int:
     """The samples/s a batch size must reach."""
     return MIN_SAMPLES_PER_S_LARGE if batch >= 800 else MIN_SAMPLES_PER_S
+
+
 MIN_RATIO = 20.0
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="musclemon bench model", description=__doc__.split("\n")[0])
     p.add_argument("--batch", type=positive_int, default=80, help="samples per chain call (default 80 = 1 s at 80 Hz)")
-    p.add_argument("--seconds", type=positive_float, default=600.0,
-                   help="length of the simulated trial, s (default 600)")
+    p.add_argument(
+        "--seconds", type=positive_float, default=600.0, help="length of the simulated trial, s (default 600)"
+    )
     p.add_argument("--rate-hz", type=positive_float, default=80.0, help="sample rate of the simulated trial, Hz")
-    p.add_argument("--baseline-samples", type=positive_int, default=400,
-                   help="samples the slow baseline runs (default 400)")
+    p.add_argument(
+        "--baseline-samples", type=positive_int, default=400, help="samples the slow baseline runs (default 400)"
+    )
     p.add_argument("--warmup-batches", type=int, default=20, help="batches run before timing")
     p.add_argument("--cpu", type=int, default=None, help="CPU to pin to (default: the first one allowed)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")

@@ -52,8 +52,9 @@ def kinematics(
     if force_n is not None:
         force = np.asarray(force_n, dtype=float)
     return pb.KinematicsBatch(
-        header=codec.make_header(pb.KinematicsBatch, ward=ward, bed=bed, source="estimator/test", mode=mode,
-                                 batch_seq=batch_seq),
+        header=codec.make_header(
+            pb.KinematicsBatch, ward=ward, bed=bed, source="estimator/test", mode=mode, batch_seq=batch_seq
+        ),
         device_session=1,
         seq=list(range(seq0, seq0 + n)),
         t_device_ns=(t - 1_000_000_000).tolist(),
@@ -107,8 +108,9 @@ def muscles(
         ):
             cols[q].append(np.broadcast_to(a, (n,)))
     return muscle_batch(
-        header=codec.make_header(pb.MuscleBatch, ward=ward, bed=bed, source="estimator/test", mode=mode,
-                                 batch_seq=batch_seq),
+        header=codec.make_header(
+            pb.MuscleBatch, ward=ward, bed=bed, source="estimator/test", mode=mode, batch_seq=batch_seq
+        ),
         samples=Samples(1, np.arange(seq0, seq0 + n), t - 1_000_000_000, t),
         muscle_names=MUSCLES,
         quantities={q: np.stack(c, axis=1) for q, c in cols.items()},  # (n, muscles)
@@ -119,16 +121,27 @@ def muscles(
 
 
 def repetition(
-    ward: str, bed: str, *, rep_index: int, velocity_loss_pct: float, t_end_device_ns: int,
+    ward: str,
+    bed: str,
+    *,
+    rep_index: int,
+    velocity_loss_pct: float,
+    t_end_device_ns: int,
     mode: int = pb.GENERATION_MODE_TEST,
 ) -> pb.Summary:
     return pb.Summary(
         header=codec.make_header(pb.Summary, ward=ward, bed=bed, source="estimator/test", mode=mode),
         repetition=pb.RepetitionSummary(
-            set_index=1, rep_index=rep_index, t_start_device_ns=t_end_device_ns - 3_000_000_000,
-            t_end_device_ns=t_end_device_ns, range_of_motion_rad=THETA_MAX_RAD - THETA_MIN_RAD,
-            peak_concentric_omega_rad_s=1.5, mean_concentric_omega_rad_s=0.9,
-            velocity_loss_pct=velocity_loss_pct, time_under_tension_s=2.8, peak_rope_force_n=24.0,
+            set_index=1,
+            rep_index=rep_index,
+            t_start_device_ns=t_end_device_ns - 3_000_000_000,
+            t_end_device_ns=t_end_device_ns,
+            range_of_motion_rad=THETA_MAX_RAD - THETA_MIN_RAD,
+            peak_concentric_omega_rad_s=1.5,
+            mean_concentric_omega_rad_s=0.9,
+            velocity_loss_pct=velocity_loss_pct,
+            time_under_tension_s=2.8,
+            peak_rope_force_n=24.0,
         ),
     )
 
@@ -136,7 +149,10 @@ def repetition(
 def bed_status(ward: str, bed: str, counters: dict[str, int]) -> pb.Status:
     msg = pb.Status(
         header=codec.make_header(pb.Status, ward=ward, bed=bed, source="acquisition/test"),
-        service="acquisition", instance="test", level=pb.LEVEL_INFO, text="ok",
+        service="acquisition",
+        instance="test",
+        level=pb.LEVEL_INFO,
+        text="ok",
     )
     msg.counters.update(counters)
     return msg
@@ -145,7 +161,11 @@ def bed_status(ward: str, bed: str, counters: dict[str, int]) -> pb.Status:
 def estimator_status(ward: str, instance: str, beds: list[str]) -> pb.Status:
     return pb.Status(
         header=codec.make_header(pb.Status, ward=ward, source=f"estimator/{instance}"),
-        service="estimator", instance=instance, level=pb.LEVEL_INFO, text="ok", beds=beds,
+        service="estimator",
+        instance=instance,
+        level=pb.LEVEL_INFO,
+        text="ok",
+        beds=beds,
     )
 
 
@@ -157,7 +177,10 @@ def setup_message(ward: str, bed: str) -> pb.Setup:
     text = default_setup_path().read_text(encoding="utf-8")
     return pb.Setup(
         header=codec.make_header(pb.Setup, ward=ward, bed=bed, source="acquisition/test"),
-        toml=text, sha256=hashlib.sha256(text.encode()).hexdigest(), revision=1, origin="test",
+        toml=text,
+        sha256=hashlib.sha256(text.encode()).hexdigest(),
+        revision=1,
+        origin="test",
     )
 
 

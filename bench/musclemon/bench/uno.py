@@ -42,8 +42,13 @@ def _free_port() -> int:
 
 
 def run_soak(
-    duration_s: float, *, rate_hz: float | None = None, hx711_rate_hz: float = 80.0, seed: int = 0,
-    setup_path: Path | None = None, progress: bool = False,
+    duration_s: float,
+    *,
+    rate_hz: float | None = None,
+    hx711_rate_hz: float = 80.0,
+    seed: int = 0,
+    setup_path: Path | None = None,
+    progress: bool = False,
 ) -> dict:
     """Stream for ``duration_s`` of emulated time (the wall time it took is reported) and compare.
 
@@ -62,8 +67,12 @@ def run_soak(
     shutil.copyfile(setup_path or default_setup_path(), setup)
     port = _free_port()
     conf = zenoh.Config()
-    for k, v in (("mode", "peer"), ("listen/endpoints", [f"tcp/127.0.0.1:{port}"]), ("connect/endpoints", []),
-                 ("scouting/multicast/enabled", False)):
+    for k, v in (
+        ("mode", "peer"),
+        ("listen/endpoints", [f"tcp/127.0.0.1:{port}"]),
+        ("connect/endpoints", []),
+        ("scouting/multicast/enabled", False),
+    ):
         conf.insert_json5(k, json.dumps(v))
     payloads: list[bytes] = []
     callback_errors = [0]
@@ -81,9 +90,26 @@ def run_soak(
         with zenoh.open(conf) as session, session.declare_subscriber(keys.raw_key(WARD, BED), on_sample):
             uno.start()
             cmd = [
-                sys.executable, "-m", "musclemon.cli", "acquisition", "--ward", WARD, "--bed", BED, "--port",
-                str(uno.port), "--setup", str(setup), "--data-mode", "test", "--connect", f"tcp/127.0.0.1:{port}",
-                "--listen", "tcp/127.0.0.1:0", "--log-level", "WARNING",
+                sys.executable,
+                "-m",
+                "musclemon.cli",
+                "acquisition",
+                "--ward",
+                WARD,
+                "--bed",
+                BED,
+                "--port",
+                str(uno.port),
+                "--setup",
+                str(setup),
+                "--data-mode",
+                "test",
+                "--connect",
+                f"tcp/127.0.0.1:{port}",
+                "--listen",
+                "tcp/127.0.0.1:0",
+                "--log-level",
+                "WARNING",
             ]
             if rate_hz is not None:
                 cmd += ["--rate-hz", f"{rate_hz:g}"]
@@ -98,8 +124,11 @@ def run_soak(
             while (left := duration_s - (uno.request_stats(new_window=False)["cycles"] - c0) / F_CPU_HZ) > 0:
                 time.sleep(min(left, 10.0))
                 if progress:
-                    print(f"soak: {time.monotonic() - t0:.0f} s wall, {duration_s - left:.0f} s emulated,"
-                          f" {uno.reads} conversions read", file=sys.stderr)
+                    print(
+                        f"soak: {time.monotonic() - t0:.0f} s wall, {duration_s - left:.0f} s emulated,"
+                        f" {uno.reads} conversions read",
+                        file=sys.stderr,
+                    )
                 if uno.returncode is not None or proc.poll() is not None:
                     raise RuntimeError(f"a process ended early: emulator {uno.returncode}, acquisition {proc.poll()}")
             stats = uno.request_stats()
@@ -107,7 +136,7 @@ def run_soak(
             uno.stuck(3600.0)  # no more conversions: the stream ends here
             time.sleep(1.0)  # the acquisition publishes what it holds (batch latency 50 ms)
             with uno._lock:
-                modelled = uno.read_counts[uno.boot_reads[boot]:]
+                modelled = uno.read_counts[uno.boot_reads[boot] :]
             os.killpg(proc.pid, signal.SIGTERM)
             rc = proc.wait(30)
             time.sleep(0.2)
@@ -129,7 +158,9 @@ def run_soak(
             "in_sequence_from_0": in_order,
             "lost": len(modelled) - len(set(seq)),
             "counts_identical": counts == modelled,
-            "first_mismatch": None if mismatch is None else {
+            "first_mismatch": None
+            if mismatch is None
+            else {
                 "index": mismatch,
                 "published": counts[mismatch : mismatch + 3],
                 "modelled": modelled[mismatch : mismatch + 3],
@@ -159,8 +190,12 @@ def _wait(cond, timeout_s: float, what: str) -> None:
 def soak_ok(r: dict) -> bool:
     """Every conversion read after the reset published once, in order, with its counts."""
     return (
-        r["published"] == r["conversions_read"] > 0 and r["duplicates"] == 0 and r["in_sequence_from_0"]
-        and r["lost"] == 0 and r["counts_identical"] and r["acquisition_exit"] == 0
+        r["published"] == r["conversions_read"] > 0
+        and r["duplicates"] == 0
+        and r["in_sequence_from_0"]
+        and r["lost"] == 0
+        and r["counts_identical"]
+        and r["acquisition_exit"] == 0
     )
 
 
@@ -168,8 +203,9 @@ def main(argv: list[str] | None = None) -> int:
     from musclemon.simulate.uno import missing_toolchain
 
     p = argparse.ArgumentParser(prog="musclemon bench uno", description=__doc__.splitlines()[0])
-    p.add_argument("--duration-s", type=positive_float, default=600.0,
-                   help="streamed seconds of chip time (default 600)")
+    p.add_argument(
+        "--duration-s", type=positive_float, default=600.0, help="streamed seconds of chip time (default 600)"
+    )
     p.add_argument("--rate-hz", type=float, default=None, help="ask the firmware for this rate, Hz (default 80)")
     p.add_argument("--hx711-rate-hz", type=float, default=80.0, help="the modelled ADC's conversion rate, Hz")
     p.add_argument("--seed", type=int, default=0, help="seed of the simulated patient (default 0)")
@@ -184,8 +220,7 @@ def main(argv: list[str] | None = None) -> int:
         raise KeyboardInterrupt  # SIGTERM too: the finally blocks stop the emulator and the acquisition
 
     signal.signal(signal.SIGTERM, _interrupt)
-    r = run_soak(args.duration_s, rate_hz=args.rate_hz, hx711_rate_hz=args.hx711_rate_hz, seed=args.seed,
-                 progress=True)
+    r = run_soak(args.duration_s, rate_hz=args.rate_hz, hx711_rate_hz=args.hx711_rate_hz, seed=args.seed, progress=True)
     r["command"] = "musclemon bench uno " + " ".join(argv if argv is not None else sys.argv[2:])
     text = json.dumps(r, indent=2)
     print(text)

@@ -51,8 +51,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--shift-hours", type=float, default=1.0, help="simulated hours of the shift part (default 1)")
     p.add_argument("--server-memory-limit", default="1GiB", help="gRPC server memory limit (default 1GiB)")
     p.add_argument("--cpu", type=int, default=0, help="CPU the viewer is pinned to (default 0)")
-    p.add_argument("--skip", action="append", default=[], choices=("ingest", "live", "shift"),
-                   help="leave a part out (repeatable)")
+    p.add_argument(
+        "--skip", action="append", default=[], choices=("ingest", "live", "shift"), help="leave a part out (repeatable)"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     return p
 
@@ -85,17 +86,39 @@ def live(args: argparse.Namespace) -> dict:
 
     port = _free_port()
     conf = zenoh.Config()
-    for k, v in (("mode", '"peer"'), ("listen/endpoints", f'["tcp/127.0.0.1:{port}"]'),
-                 ("connect/endpoints", "[]"), ("scouting/multicast/enabled", "false")):
+    for k, v in (
+        ("mode", '"peer"'),
+        ("listen/endpoints", f'["tcp/127.0.0.1:{port}"]'),
+        ("connect/endpoints", "[]"),
+        ("scouting/multicast/enabled", "false"),
+    ):
         conf.insert_json5(k, v)
     exe = Path(sys.executable).with_name("musclemon")
     base = [str(exe)] if exe.exists() else [sys.executable, "-m", "musclemon.cli"]
-    cmd = [*base, "viewer", "--ward", WARD, "--serve-web", "--web-port", "0", "--grpc-port", "0",
-           "--server-memory-limit", args.server_memory_limit, "--status-period-s", "1",
-           "--connect", f"tcp/127.0.0.1:{port}", "--listen", "tcp/127.0.0.1:0", "--no-publish-alarms"]
+    cmd = [
+        *base,
+        "viewer",
+        "--ward",
+        WARD,
+        "--serve-web",
+        "--web-port",
+        "0",
+        "--grpc-port",
+        "0",
+        "--server-memory-limit",
+        args.server_memory_limit,
+        "--status-period-s",
+        "1",
+        "--connect",
+        f"tcp/127.0.0.1:{port}",
+        "--listen",
+        "tcp/127.0.0.1:0",
+        "--no-publish-alarms",
+    ]
     status: dict = {}
     cpus = sorted(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else []
     with zenoh.open(conf) as session:
+
         def on_status(sample) -> None:
             try:
                 status["msg"] = decode_for_key(str(sample.key_expr), sample.payload.to_bytes())
@@ -103,8 +126,9 @@ def live(args: argparse.Namespace) -> dict:
                 pass
 
         sub = session.declare_subscriber(keys.service_status_expr(WARD, "viewer"), on_status)
-        proc = subprocess.Popen(cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
-                                start_new_session=True)
+        proc = subprocess.Popen(
+            cmd, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True, start_new_session=True
+        )
         try:
             vp = psutil.Process(proc.pid)
             if cpus:
@@ -121,10 +145,25 @@ def live(args: argparse.Namespace) -> dict:
                     p.cpu_affinity([args.cpu])
             pub_cpu = next((c for c in cpus if c != args.cpu), None)
             publisher = subprocess.Popen(
-                [sys.executable, "-m", "musclemon.bench.viewer_work", "publish", "--beds", str(args.live_beds),
-                 "--seconds", str(args.live_s + 3), "--batch", str(args.batch), "--port", str(port),
-                 *(["--cpu", str(pub_cpu)] if pub_cpu is not None else [])],
-                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                [
+                    sys.executable,
+                    "-m",
+                    "musclemon.bench.viewer_work",
+                    "publish",
+                    "--beds",
+                    str(args.live_beds),
+                    "--seconds",
+                    str(args.live_s + 3),
+                    "--batch",
+                    str(args.batch),
+                    "--port",
+                    str(port),
+                    *(["--cpu", str(pub_cpu)] if pub_cpu is not None else []),
+                ],
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                text=True,
+            )
             time.sleep(4.0)  # the publisher connects, then 3 s of warm-up load
             cpu0 = sum(sum(p.cpu_times()[:2]) for p in procs)
             w0 = time.monotonic()
@@ -179,24 +218,40 @@ def _versions() -> dict:
         load = os.getloadavg()[0]
     except OSError:
         load = float("nan")
-    return {"musclemon": __version__, "rerun-sdk": rerun.__version__, "eclipse-zenoh": zv,
-            "python": platform.python_version(), "machine": f"{platform.machine()}, {os.cpu_count()} cores",
-            "cpu": cpu, "load_average_1min_at_start": load}
+    return {
+        "musclemon": __version__,
+        "rerun-sdk": rerun.__version__,
+        "eclipse-zenoh": zv,
+        "python": platform.python_version(),
+        "machine": f"{platform.machine()}, {os.cpu_count()} cores",
+        "cpu": cpu,
+        "load_average_1min_at_start": load,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    result: dict = {"versions": _versions(),
-                    "command": "musclemon bench viewer " + " ".join(sys.argv[1:] if argv is None else argv)}
+    result: dict = {
+        "versions": _versions(),
+        "command": "musclemon bench viewer " + " ".join(sys.argv[1:] if argv is None else argv),
+    }
     common = ["--batch", str(args.batch), "--server-memory-limit", args.server_memory_limit]
     if "ingest" not in args.skip:
-        result["ingest"] = _work("ingest", "--ingest-beds", str(args.ingest_beds), "--ingest-rounds",
-                                 str(args.ingest_rounds), *common, cpu=args.cpu)
+        result["ingest"] = _work(
+            "ingest",
+            "--ingest-beds",
+            str(args.ingest_beds),
+            "--ingest-rounds",
+            str(args.ingest_rounds),
+            *common,
+            cpu=args.cpu,
+        )
     if "live" not in args.skip:
         result["live"] = live(args)
     if "shift" not in args.skip:
-        result["shift"] = _work("shift", "--shift-beds", str(args.shift_beds), "--shift-hours",
-                                str(args.shift_hours), *common, cpu=args.cpu)
+        result["shift"] = _work(
+            "shift", "--shift-beds", str(args.shift_beds), "--shift-hours", str(args.shift_hours), *common, cpu=args.cpu
+        )
     if args.json:
         print(json.dumps(result, indent=1))
     else:
@@ -206,30 +261,38 @@ def main(argv: list[str] | None = None) -> int:
 
 def _print(r: dict) -> None:
     v = r["versions"]
-    print(f"machine: {v['machine']} ({v['cpu']}), load {v['load_average_1min_at_start']:.1f} at start;"
-          f" rerun-sdk {v['rerun-sdk']}, eclipse-zenoh {v['eclipse-zenoh']}, python {v['python']}")
+    print(
+        f"machine: {v['machine']} ({v['cpu']}), load {v['load_average_1min_at_start']:.1f} at start;"
+        f" rerun-sdk {v['rerun-sdk']}, eclipse-zenoh {v['eclipse-zenoh']}, python {v['python']}"
+    )
     if "ingest" in r:
         i = r["ingest"]
         for name in ("candidate", "baseline"):
             c = i[name]
-            print(f"ingest {name:9s} ({i['beds']} beds, one core): {c['messages_per_s']:8.0f} messages/s,"
-                  f" {c['samples_per_s']:9.0f} samples/s; round median {c['round_median_ms']:.2f} ms,"
-                  f" p99 {c['round_p99_ms']:.2f} ms; process CPU {c['cpu_messages_per_s']:.0f} messages/s ="
-                  f" {100 * c['cpu_share_at_real_time']:.0f} % of a core at 100 Hz")
+            print(
+                f"ingest {name:9s} ({i['beds']} beds, one core): {c['messages_per_s']:8.0f} messages/s,"
+                f" {c['samples_per_s']:9.0f} samples/s; round median {c['round_median_ms']:.2f} ms,"
+                f" p99 {c['round_p99_ms']:.2f} ms; process CPU {c['cpu_messages_per_s']:.0f} messages/s ="
+                f" {100 * c['cpu_share_at_real_time']:.0f} % of a core at 100 Hz"
+            )
         print(f"ingest ratio candidate/baseline: {i['ratio']:.1f}x")
     if "live" in r:
         lv = r["live"]
-        print(f"live: {lv['beds']} beds at 100 Hz ({lv['messages_per_s_offered']:.0f} messages/s) for"
-              f" {lv['seconds']:.0f} s: viewer CPU {100 * lv['cpu_share_of_one_core']:.0f} % of one core"
-              f" ({lv['cpu_per_bed_pct']:.2f} % per bed), samples {lv['samples_counted']}/{lv['samples_sent']},"
-              f" queue {lv['queue_at_end']:.0f}, drops {lv['queue_drops']}, RSS {lv['rss_mib']:.0f} MiB,"
-              f" kept up: {lv['kept_up']}")
+        print(
+            f"live: {lv['beds']} beds at 100 Hz ({lv['messages_per_s_offered']:.0f} messages/s) for"
+            f" {lv['seconds']:.0f} s: viewer CPU {100 * lv['cpu_share_of_one_core']:.0f} % of one core"
+            f" ({lv['cpu_per_bed_pct']:.2f} % per bed), samples {lv['samples_counted']}/{lv['samples_sent']},"
+            f" queue {lv['queue_at_end']:.0f}, drops {lv['queue_drops']}, RSS {lv['rss_mib']:.0f} MiB,"
+            f" kept up: {lv['kept_up']}"
+        )
     if "shift" in r:
         s = r["shift"]
         series = ", ".join(f"{m:.0f} min {x:.0f}" for m, x in s["rss_mib_by_minute"])
-        print(f"shift: {s['beds']} beds x {s['simulated_hours']:.1f} h at 100 Hz in {s['elapsed_s']:.0f} s"
-              f" ({s['compression']:.0f}x): RSS final {s['rss_mib_final']:.0f} MiB, max {s['rss_mib_max']:.0f} MiB"
-              f" (server memory limit {s['server_memory_limit']}); RSS MiB by minute: {series}")
+        print(
+            f"shift: {s['beds']} beds x {s['simulated_hours']:.1f} h at 100 Hz in {s['elapsed_s']:.0f} s"
+            f" ({s['compression']:.0f}x): RSS final {s['rss_mib_final']:.0f} MiB, max {s['rss_mib_max']:.0f} MiB"
+            f" (server memory limit {s['server_memory_limit']}); RSS MiB by minute: {series}"
+        )
 
 
 if __name__ == "__main__":

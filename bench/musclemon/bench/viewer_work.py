@@ -74,8 +74,13 @@ def _service(memory_limit: str, flush_period_s: float):
     from musclemon.viewer.service import ViewerService
     from musclemon.viewer.sinks import pick_port
 
-    cfg = ViewerConfig(ward=WARD, zenoh_config=None, instance="bench", publish_alarms=False,
-                       recorder=RecorderSettings(flush_period_s=flush_period_s))
+    cfg = ViewerConfig(
+        ward=WARD,
+        zenoh_config=None,
+        instance="bench",
+        publish_alarms=False,
+        recorder=RecorderSettings(flush_period_s=flush_period_s),
+    )
     svc = ViewerService(None, cfg, threading.Event())
     port = pick_port("127.0.0.1", 0)
     svc.rec.set_sinks(rr.GrpcServerSink(bind_ip="127.0.0.1", port=port, server_memory_limit=memory_limit))
@@ -186,8 +191,12 @@ def publish(args: argparse.Namespace) -> dict:
     from musclemon.contract import topic_for_key
 
     conf = zenoh.Config()
-    for k, v in (("mode", '"peer"'), ("listen/endpoints", '["tcp/127.0.0.1:0"]'),
-                 ("connect/endpoints", f'["tcp/127.0.0.1:{args.port}"]'), ("scouting/multicast/enabled", "false")):
+    for k, v in (
+        ("mode", '"peer"'),
+        ("listen/endpoints", '["tcp/127.0.0.1:0"]'),
+        ("connect/endpoints", f'["tcp/127.0.0.1:{args.port}"]'),
+        ("scouting/multicast/enabled", "false"),
+    ):
         conf.insert_json5(k, v)
     beds = [str(i) for i in range(1, args.beds + 1)]
     n_batches = int(args.seconds * RATE_HZ / args.batch)
@@ -212,8 +221,13 @@ def publish(args: argparse.Namespace) -> dict:
             else:
                 late += 1
         wall = time.monotonic() - start
-    return {"beds": len(beds), "samples_sent": len(beds) * n_batches * args.batch,
-            "messages_sent": 2 * len(beds) * n_batches, "seconds": wall, "late_batches": late}
+    return {
+        "beds": len(beds),
+        "samples_sent": len(beds) * n_batches * args.batch,
+        "messages_sent": 2 * len(beds) * n_batches,
+        "seconds": wall,
+        "late_batches": late,
+    }
 
 
 def main(argv: list[str] | None = None) -> int:

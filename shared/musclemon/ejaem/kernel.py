@@ -332,9 +332,7 @@ Rows = np.ndarray | Sequence[np.ndarray]
 _TAUT, _SLACK_ALL = 1, 2  # what _map knows of a batch: every row taut and unflagged, or every row slack
 
 
-def sample_map(
-    rows: Rows, f: np.ndarray, *, degree: int | None = None
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def sample_map(rows: Rows, f: np.ndarray, *, degree: int | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """θ (rad), L (m) and flags of forces, each with its row's constants (eq. 1-2, no state).
 
     Parameters
@@ -761,10 +759,22 @@ def step(
 _SEG, _LAST_T, _HAS_SEQ, _PENDING, _PENDING_GAP, _LAST_SLACK, _FAULT_RUN, _HIST_AT, _HIST_LEN = range(9)
 
 
-
 @numba.njit(cache=True)
 def _bookkeeping(
-    seq, t, theta, gap_before, flags, bed_start, n_window, gap_ns, hist_t, hist_th, scalars, last_seq, z_t, z_th,
+    seq,
+    t,
+    theta,
+    gap_before,
+    flags,
+    bed_start,
+    n_window,
+    gap_ns,
+    hist_t,
+    hist_th,
+    scalars,
+    last_seq,
+    z_t,
+    z_th,
     out,
 ):  # pragma: no cover - compiled
     """Step 3 of the module docstring for every bed of a round, in sample order; returns the count of

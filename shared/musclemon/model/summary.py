@@ -54,7 +54,6 @@ PREROLL_S = 2.0
 they contain, not at the first sample above the tension threshold."""
 
 
-
 @dataclass(frozen=True)
 class SegmenterOptions:
     """Thresholds of the segmentation (SI)."""

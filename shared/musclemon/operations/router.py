@@ -28,10 +28,15 @@ def build_parser() -> argparse.ArgumentParser:
         description="Run the ward's zenoh router. Defaults: router mode, listening on tcp/127.0.0.1:7447 "
         "(give --listen tcp/0.0.0.0:7447 or a TLS endpoint to serve a real network).",
     )
-    p.add_argument("--ward", type=identifier("ward"), default=None,
-                   help="ward id: publish the router's status under this ward")
-    p.add_argument("--instance", type=identifier("instance"), default=None,
-                   help="instance id in status keys (default: <host>-<pid>)")
+    p.add_argument(
+        "--ward", type=identifier("ward"), default=None, help="ward id: publish the router's status under this ward"
+    )
+    p.add_argument(
+        "--instance",
+        type=identifier("instance"),
+        default=None,
+        help="instance id in status keys (default: <host>-<pid>)",
+    )
     p.add_argument("--status-period-s", type=positive_float, default=5.0, help="seconds between status messages")
     add_bus_args(p)
     return p

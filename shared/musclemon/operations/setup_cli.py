@@ -206,8 +206,12 @@ def interview(inp: TextIO, out: TextIO, defaults: dict[str, Any] | None = None) 
             points.append(list(pt))
     out.write("Load cell (Enter to skip: `musclemon calibrate loadcell` can add it later):\n")
     lc_d = d.get("loadcell", {})
-    offset = ask("Offset, ADC counts with the band slack", _number(-(2**31), 2**31, "offset"), unit="counts",
-                 default=lc_d.get("offset_counts"))
+    offset = ask(
+        "Offset, ADC counts with the band slack",
+        _number(-(2**31), 2**31, "offset"),
+        unit="counts",
+        default=lc_d.get("offset_counts"),
+    )
     loadcell = None
     if offset is not None:
         scale = ask("Scale, ADC counts per newton", _nonzero, unit="counts/N", default=lc_d.get("scale_counts_per_N"))
@@ -216,14 +220,23 @@ def interview(inp: TextIO, out: TextIO, defaults: dict[str, Any] | None = None) 
     out.write("Patient:\n")
     p_d = d.get("patient", {})
     patient = {
-        "body_mass_kg": ask("Body mass", _number(20.0, 350.0, "body mass"), unit="kg",
-                            default=float(p_d.get("body_mass_kg", 70.0))),
+        "body_mass_kg": ask(
+            "Body mass", _number(20.0, 350.0, "body mass"), unit="kg", default=float(p_d.get("body_mass_kg", 70.0))
+        ),
         "side": ask("Side trained (right/left)", _side, default=p_d.get("side", "right")),
-        "forearm_rotation_deg": ask("Forearm rotation (0 neutral, + supination)", _number(-90.0, 90.0, "rotation"),
-                                    unit="deg", default=float(p_d.get("forearm_rotation_deg", 0.0))),
+        "forearm_rotation_deg": ask(
+            "Forearm rotation (0 neutral, + supination)",
+            _number(-90.0, 90.0, "rotation"),
+            unit="deg",
+            default=float(p_d.get("forearm_rotation_deg", 0.0)),
+        ),
     }
-    doc: dict[str, Any] = {"format_version": 1, "geometry": geometry, "band": {"calibration": points},
-                           "patient": patient}
+    doc: dict[str, Any] = {
+        "format_version": 1,
+        "geometry": geometry,
+        "band": {"calibration": points},
+        "patient": patient,
+    }
     if loadcell is not None:
         doc["loadcell"] = loadcell
     return doc
@@ -287,9 +300,10 @@ def describe(s: BedSetup) -> str:
     g = s.geometry
     pts = s.band.points
     lines = [
-        "geometry (mm): " + ", ".join(
-            f"{k} {v * 1e3:g}" for k, v in
-            (("S1", g.s1_m), ("S2", g.s2_m), ("L1", g.l1_m), ("L2", g.l2_m), ("L0", g.l0_m), ("H", g.h_m))
+        "geometry (mm): "
+        + ", ".join(
+            f"{k} {v * 1e3:g}"
+            for k, v in (("S1", g.s1_m), ("S2", g.s2_m), ("L1", g.l1_m), ("L2", g.l2_m), ("L0", g.l0_m), ("H", g.h_m))
         ),
         f"band taut from θ0 = {math.degrees(s.taut_angle_rad):.1f} deg",
         f"band calibration: {len(pts)} points, {pts[0][0] * 1e3:g}-{pts[-1][0] * 1e3:g} mm,"

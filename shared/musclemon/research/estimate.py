@@ -106,7 +106,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument(
         "--summary",
         type=Path,
-        help="JSON file for the repetition and set summaries and the set-end cues (its \"cues\" list)",
+        help='JSON file for the repetition and set summaries and the set-end cues (its "cues" list)',
     )
     p.add_argument(
         "--cues",
@@ -271,11 +271,21 @@ def find_bad_rows(trial: Trial, flags: np.ndarray, force_range_n: tuple[float, f
         for ln, cell in trial.unreadable
     ]
     for i in np.flatnonzero(out)[:FIRST_BAD_ROWS]:
-        rows.append((int(trial.line[i]), f"{trial.path}:{trial.line[i]}: column force_N: {trial.force_n[i]:g} N"
-                     f" is outside the band's calibrated range {lo:g}-{hi:g} N"))
+        rows.append(
+            (
+                int(trial.line[i]),
+                f"{trial.path}:{trial.line[i]}: column force_N: {trial.force_n[i]:g} N"
+                f" is outside the band's calibrated range {lo:g}-{hi:g} N",
+            )
+        )
     for i in np.flatnonzero(invalid)[:FIRST_BAD_ROWS]:
-        rows.append((int(trial.line[i]), f"{trial.path}:{trial.line[i]}: column force_N: {trial.force_n[i]:g} N"
-                     " is not a usable force (negative beyond the load cell's noise, or not finite)"))
+        rows.append(
+            (
+                int(trial.line[i]),
+                f"{trial.path}:{trial.line[i]}: column force_N: {trial.force_n[i]:g} N"
+                " is not a usable force (negative beyond the load cell's noise, or not finite)",
+            )
+        )
     rows.sort()
     kinds = tuple(
         (what, n)
@@ -508,8 +518,11 @@ def main(argv: list[str] | None = None) -> int:
         )
         return 2
     if bad:
-        print(f"musclemon estimate: warning: {args.input}: {bad.report(t.size)}\n"
-              "estimating anyway (--allow-bad-rows): those rows are flagged in the flags column", file=sys.stderr)
+        print(
+            f"musclemon estimate: warning: {args.input}: {bad.report(t.size)}\n"
+            "estimating anyway (--allow-bad-rows): those rows are flagged in the flags column",
+            file=sys.stderr,
+        )
     progress = args.progress == "always" or (args.progress == "auto" and sys.stderr.isatty())
     try:
         write_states(args.out, res, progress=progress)

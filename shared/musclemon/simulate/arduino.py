@@ -79,8 +79,15 @@ class _PatientSource:
     from a trial file / the fallback curl pattern through the load-cell calibration plus ADC noise."""
 
     def __init__(
-        self, setup: BedSetup | None, rate_hz: float, seed: int, trial: Path | None, *, offset_counts: float,
-        scale_counts_per_n: float, noise_counts: float,
+        self,
+        setup: BedSetup | None,
+        rate_hz: float,
+        seed: int,
+        trial: Path | None,
+        *,
+        offset_counts: float,
+        scale_counts_per_n: float,
+        noise_counts: float,
     ) -> None:
         self._trial: np.ndarray | None = None
         self._k = 0
@@ -239,14 +246,23 @@ class VirtualArduino:
         self.write_ns: dict[int, int] = {}
         self.commands: list[str] = []
         self.counters: dict[str, int] = {
-            "samples_sent": 0, "samples_dropped": 0, "resets": 0, "unplugs": 0, "garbage_bytes": 0,
+            "samples_sent": 0,
+            "samples_dropped": 0,
+            "resets": 0,
+            "unplugs": 0,
+            "garbage_bytes": 0,
             "unread_drops": 0,
         }
 
     def _make_source(self) -> _PatientSource:
         return _PatientSource(
-            self.setup, self.rate_hz, self.seed, self._trial_path, offset_counts=self.offset_counts,
-            scale_counts_per_n=self.scale_counts_per_n, noise_counts=self.noise_counts,
+            self.setup,
+            self.rate_hz,
+            self.seed,
+            self._trial_path,
+            offset_counts=self.offset_counts,
+            scale_counts_per_n=self.scale_counts_per_n,
+            noise_counts=self.noise_counts,
         )
 
     # ---- lifecycle -------------------------------------------------------------------------------

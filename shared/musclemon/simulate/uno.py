@@ -129,7 +129,9 @@ def build(build_dir: Path | None = None, *, timeout_s: float = 600.0) -> Build:
         try:
             p = subprocess.run(
                 ["make", "-s", "-C", str(FIRMWARE_DIR), f"BUILD={out}", "firmware", "emulator"],
-                capture_output=True, text=True, timeout=timeout_s,
+                capture_output=True,
+                text=True,
+                timeout=timeout_s,
             )
         except subprocess.TimeoutExpired:
             raise FirmwareBuildError(f"make -C {FIRMWARE_DIR} took longer than {timeout_s:g} s") from None
@@ -209,7 +211,10 @@ class EmulatedUno:
             raise MusclemonError(f"speed {speed:g} must be ≥ 0")
         lc = setup.loadcell if setup is not None else None
         self._source = _PatientSource(
-            setup, hx711_rate_hz, seed, trial,
+            setup,
+            hx711_rate_hz,
+            seed,
+            trial,
             offset_counts=lc.offset_counts if lc else DEFAULT_OFFSET_COUNTS,
             scale_counts_per_n=lc.scale_counts_per_n if lc else DEFAULT_SCALE_COUNTS_PER_N,
             noise_counts=2.0,
@@ -268,15 +273,24 @@ class EmulatedUno:
         self.build_info = build(self.build_dir)
         ctl_r, ctl_w = os.pipe()
         cmd = [
-            str(self.build_info.emulator), "--hx711-rate-hz", f"{self.hx711_rate_hz:g}", "--speed", f"{self.speed:g}",
-            "--control-fd", str(ctl_r),
+            str(self.build_info.emulator),
+            "--hx711-rate-hz",
+            f"{self.hx711_rate_hz:g}",
+            "--speed",
+            f"{self.speed:g}",
+            "--control-fd",
+            str(ctl_r),
         ]
         if self.link is not None:
             cmd += ["--link", str(self.link)]
         cmd.append(str(self.elf))
         try:
             self._proc = subprocess.Popen(
-                cmd, stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=subprocess.PIPE, pass_fds=(ctl_r,),
+                cmd,
+                stdin=subprocess.PIPE,
+                stdout=subprocess.PIPE,
+                stderr=subprocess.PIPE,
+                pass_fds=(ctl_r,),
                 start_new_session=True,
             )
         finally:
@@ -469,17 +483,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--link", type=Path, default=None, help="symlink to create pointing at the pty (stable name)")
     p.add_argument("--seed", type=int, default=0, help="seed of the patient and the load-cell noise (default 0)")
     p.add_argument(
-        "--hx711-rate-hz", type=float, default=80.0,
+        "--hx711-rate-hz",
+        type=float,
+        default=80.0,
         help="the HX711's conversion rate, Hz: 10 or 80 (its RATE pin; default 80)",
     )
-    p.add_argument("--speed", type=non_negative_float, default=1.0,
-                   help="emulated s per wall s: 1 real time, 0 flat out")
+    p.add_argument(
+        "--speed", type=non_negative_float, default=1.0, help="emulated s per wall s: 1 real time, 0 flat out"
+    )
     p.add_argument("--trial", type=Path, default=None, help="play a trial CSV (t_s,force_N) in a loop instead")
     p.add_argument("--duration-s", type=float, default=None, help="exit after this much wall time, s")
     p.add_argument("--build-dir", type=Path, default=None, help=f"build folder (default {DEFAULT_BUILD_DIR})")
     p.add_argument("--elf", type=Path, default=None, help="run this firmware ELF instead of the one built here")
     p.add_argument(
-        "--any-adc-rate", action="store_true",
+        "--any-adc-rate",
+        action="store_true",
         help="allow --hx711-rate-hz other than 10 or 80 (a faster ADC on the same wires, for timing limits)",
     )
     return p
@@ -498,8 +516,15 @@ def main(argv: list[str] | None = None) -> int:
     stop = threading.Event()
     install_stop_handlers(stop)
     uno = EmulatedUno(
-        setup, link=args.link, seed=args.seed, hx711_rate_hz=args.hx711_rate_hz, speed=args.speed, trial=args.trial,
-        build_dir=args.build_dir, elf=args.elf, keep_reads=False,
+        setup,
+        link=args.link,
+        seed=args.seed,
+        hx711_rate_hz=args.hx711_rate_hz,
+        speed=args.speed,
+        trial=args.trial,
+        build_dir=args.build_dir,
+        elf=args.elf,
+        keep_reads=False,
     )
     try:
         uno.start()
@@ -515,21 +540,27 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(
         "note: this is the real firmware, its hello does not say 'sim': run the acquisition with --data-mode demo",
-        file=sys.stderr, flush=True,
+        file=sys.stderr,
+        flush=True,
     )
     t0 = time.monotonic()
     try:
         while not stop.wait(0.1):
             if uno.returncode is not None:
-                print(f"musclemon simulate uno: the emulator exited with {uno.returncode}: {uno.stderr_tail()}",
-                      file=sys.stderr)
+                print(
+                    f"musclemon simulate uno: the emulator exited with {uno.returncode}: {uno.stderr_tail()}",
+                    file=sys.stderr,
+                )
                 return 1
             if args.duration_s is not None and time.monotonic() - t0 >= args.duration_s:
                 break
     finally:
         stats = uno.close()
-    print("emulated uno stats: " + json.dumps({**stats, **{k: round(v, 3) for k, v in timing_figures(stats).items()}}
-                                              if stats else {}), flush=True)
+    print(
+        "emulated uno stats: "
+        + json.dumps({**stats, **{k: round(v, 3) for k, v in timing_figures(stats).items()}} if stats else {}),
+        flush=True,
+    )
     return 0
 
 

@@ -118,42 +118,72 @@ _TIGHT_POINTS = "[[0.0, 0.0], [0.04, 5.1], [0.08, 9.8], [0.12, 14.0]]"
 @pytest.mark.parametrize(
     ("edit", "why"),
     [
-        (("S1_mm = 1080", "S1_mm = 1.080"),
-         "geometry.S1_mm = 1.08 mm is implausible for S1 (elbow to anchor along the bed, expected 200-3000 mm):"
-         " was it given in metres?"),
-        (("S2_mm = 1384", "S2_mm = 138.4"),
-         "geometry.S2_mm = 138.4 mm is implausible for S2 (shoulder to anchor along the bed, expected 300-3500 mm):"
-         " was it given in centimetres?"),
-        (("L1_mm = 270", "L1_mm = 0.27"),
-         "geometry.L1_mm = 0.27 mm is implausible for L1 (forearm, elbow to the hand holding the band,"
-         " expected 150-500 mm): was it given in metres?"),
-        (("L2_mm = 304", "L2_mm = 900"),
-         "geometry.L2_mm = 900 mm is implausible for L2 (upper arm, shoulder to elbow, expected 180-450 mm)"),
-        (("L0_mm = 870", "L0_mm = 0.87"),
-         "geometry.L0_mm = 0.87 mm is implausible for L0 (band slack length, expected 100-3000 mm):"
-         " was it given in metres?"),
-        (("H_mm = 230", "H_mm = 2"),
-         "geometry.H_mm = 2 mm is implausible for H (height of the anchor above the elbow, expected 10-1000 mm)"),
-        (("[120.0, 14.0]", "[120.0, 14000.0]"),
-         "band.calibration[3] = [120, 14000]: a force of 14000 N is implausible for an exercise band"
-         " (expected 0-500 N): was it given in mN?"),
-        (("[120.0, 14.0]", "[4000.0, 14.0]"),
-         "band.calibration[3] = [4000, 14]: a length change of 4000 mm is implausible (expected 0-3000 mm)"),
-        (("[[0.0, 0.0], [40.0, 5.1], [80.0, 9.8], [120.0, 14.0]]", _TIGHT_POINTS),
-         "band.calibration spans only 0.12 mm of length change (expected at least 5 mm):"
-         " were the lengths given in metres?"),
-        (("body_mass_kg = 70.0", "body_mass_kg = 70000.0"),
-         "patient.body_mass_kg = 70000 is outside 20-350 kg: was it given in grams?"),
-        (('side = "right"', 'side = "right"\nheight_m = 175'),
-         "patient.height_m = 175 is outside 0.5-2.5 m: was it given in centimetres?"),
-        (('side = "right"', 'side = "right"\n' + _LOADCELL.replace("83000.0", "9e6")),
-         "loadcell.offset_counts = 9e+06 is outside what a 24-bit ADC reads (-8388608 to 8388607 counts)"),
-        (('side = "right"', 'side = "right"\n' + _LOADCELL.replace("2280.0", "0.002")),
-         "loadcell.scale_counts_per_N = 0.002 is implausible (expected a magnitude of 0.5-1e+06 counts/N"),
-        (('side = "right"', 'side = "right"\n' + _LOADCELL + "known_mass_kg = 2000.0\n"),
-         "loadcell.known_mass_kg = 2000 is outside 0.05-100 kg: was it given in grams?"),
-        (('side = "right"', 'side = "right"\n' + _LOADCELL + 'tare_utc = "yesterday"\n'),
-         "loadcell.tare_utc = 'yesterday' is not an ISO 8601 time"),
+        (
+            ("S1_mm = 1080", "S1_mm = 1.080"),
+            "geometry.S1_mm = 1.08 mm is implausible for S1 (elbow to anchor along the bed, expected 200-3000 mm):"
+            " was it given in metres?",
+        ),
+        (
+            ("S2_mm = 1384", "S2_mm = 138.4"),
+            "geometry.S2_mm = 138.4 mm is implausible for S2 (shoulder to anchor along the bed, expected 300-3500 mm):"
+            " was it given in centimetres?",
+        ),
+        (
+            ("L1_mm = 270", "L1_mm = 0.27"),
+            "geometry.L1_mm = 0.27 mm is implausible for L1 (forearm, elbow to the hand holding the band,"
+            " expected 150-500 mm): was it given in metres?",
+        ),
+        (
+            ("L2_mm = 304", "L2_mm = 900"),
+            "geometry.L2_mm = 900 mm is implausible for L2 (upper arm, shoulder to elbow, expected 180-450 mm)",
+        ),
+        (
+            ("L0_mm = 870", "L0_mm = 0.87"),
+            "geometry.L0_mm = 0.87 mm is implausible for L0 (band slack length, expected 100-3000 mm):"
+            " was it given in metres?",
+        ),
+        (
+            ("H_mm = 230", "H_mm = 2"),
+            "geometry.H_mm = 2 mm is implausible for H (height of the anchor above the elbow, expected 10-1000 mm)",
+        ),
+        (
+            ("[120.0, 14.0]", "[120.0, 14000.0]"),
+            "band.calibration[3] = [120, 14000]: a force of 14000 N is implausible for an exercise band"
+            " (expected 0-500 N): was it given in mN?",
+        ),
+        (
+            ("[120.0, 14.0]", "[4000.0, 14.0]"),
+            "band.calibration[3] = [4000, 14]: a length change of 4000 mm is implausible (expected 0-3000 mm)",
+        ),
+        (
+            ("[[0.0, 0.0], [40.0, 5.1], [80.0, 9.8], [120.0, 14.0]]", _TIGHT_POINTS),
+            "band.calibration spans only 0.12 mm of length change (expected at least 5 mm):"
+            " were the lengths given in metres?",
+        ),
+        (
+            ("body_mass_kg = 70.0", "body_mass_kg = 70000.0"),
+            "patient.body_mass_kg = 70000 is outside 20-350 kg: was it given in grams?",
+        ),
+        (
+            ('side = "right"', 'side = "right"\nheight_m = 175'),
+            "patient.height_m = 175 is outside 0.5-2.5 m: was it given in centimetres?",
+        ),
+        (
+            ('side = "right"', 'side = "right"\n' + _LOADCELL.replace("83000.0", "9e6")),
+            "loadcell.offset_counts = 9e+06 is outside what a 24-bit ADC reads (-8388608 to 8388607 counts)",
+        ),
+        (
+            ('side = "right"', 'side = "right"\n' + _LOADCELL.replace("2280.0", "0.002")),
+            "loadcell.scale_counts_per_N = 0.002 is implausible (expected a magnitude of 0.5-1e+06 counts/N",
+        ),
+        (
+            ('side = "right"', 'side = "right"\n' + _LOADCELL + "known_mass_kg = 2000.0\n"),
+            "loadcell.known_mass_kg = 2000 is outside 0.05-100 kg: was it given in grams?",
+        ),
+        (
+            ('side = "right"', 'side = "right"\n' + _LOADCELL + 'tare_utc = "yesterday"\n'),
+            "loadcell.tare_utc = 'yesterday' is not an ISO 8601 time",
+        ),
     ],
 )
 def test_implausible_values_are_refused_naming_field_range_and_unit(edit: tuple[str, str], why: str) -> None:
@@ -164,8 +194,11 @@ def test_implausible_values_are_refused_naming_field_range_and_unit(edit: tuple[
 
 
 def test_plausible_edges_are_accepted() -> None:
-    text = _with(_with(MINIMAL, 'side = "right"', 'side = "right"\nheight_m = 1.75\n' + _LOADCELL),
-                 "body_mass_kg = 70.0", "body_mass_kg = 20.0")
+    text = _with(
+        _with(MINIMAL, 'side = "right"', 'side = "right"\nheight_m = 1.75\n' + _LOADCELL),
+        "body_mass_kg = 70.0",
+        "body_mass_kg = 20.0",
+    )
     s = parse_setup(text)
     assert s.patient.height_m == 1.75 and s.patient.body_mass_kg == 20.0 and s.loadcell is not None
 

@@ -91,12 +91,21 @@ def test_ids_and_bed_selections_are_refused_with_the_reason() -> None:
 @pytest.mark.parametrize(
     ("module", "argv", "needle"),
     [
-        ("musclemon.acquisition.main", ["--ward", "w", "--bed", "1", "--port", "p", "--setup", "s", "--stall-s", "0"],
-         "argument --stall-s: must be positive, got 0"),
-        ("musclemon.estimator.main", ["--gather-ms", "2000"],
-         "argument --gather-ms: must be within 0-1000 ms, got 2000"),
-        ("musclemon.logger.main", ["--out", "x", "--max-queue-messages", "0"],
-         "argument --max-queue-messages: must be at least 1, got 0"),
+        (
+            "musclemon.acquisition.main",
+            ["--ward", "w", "--bed", "1", "--port", "p", "--setup", "s", "--stall-s", "0"],
+            "argument --stall-s: must be positive, got 0",
+        ),
+        (
+            "musclemon.estimator.main",
+            ["--gather-ms", "2000"],
+            "argument --gather-ms: must be within 0-1000 ms, got 2000",
+        ),
+        (
+            "musclemon.logger.main",
+            ["--out", "x", "--max-queue-messages", "0"],
+            "argument --max-queue-messages: must be at least 1, got 0",
+        ),
         ("musclemon.viewer.main", ["--grpc-port", "-1"], "argument --grpc-port: must be a TCP port (0-65535), got -1"),
         ("musclemon.replay.main", ["f.mcap", "--duration", "nan"], "argument --duration: must be a finite number"),
     ],

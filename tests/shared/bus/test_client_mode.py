@@ -16,8 +16,17 @@ def _service_args(name: str, tmp_path) -> list[str]:
         "estimator": ["estimator", "--ward", "w1"],
         "logger": ["logger", "--ward", "w1", "--out", str(tmp_path / "mcap")],
         "viewer": ["viewer", "--ward", "w1", "--save", str(tmp_path / "v.rrd")],
-        "acquisition": ["acquisition", "--ward", "w1", "--bed", "1", "--port", str(tmp_path / "no.tty"),
-                        "--setup", str(tmp_path / "bed.toml")],
+        "acquisition": [
+            "acquisition",
+            "--ward",
+            "w1",
+            "--bed",
+            "1",
+            "--port",
+            str(tmp_path / "no.tty"),
+            "--setup",
+            str(tmp_path / "bed.toml"),
+        ],
     }[name]
 
 

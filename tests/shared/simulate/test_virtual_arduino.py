@@ -163,8 +163,14 @@ def test_fault_lines_are_what_the_parser_counts(device):
         dev.inject_overlong_line(300)
         dev.inject_non_ascii()
         dev.drop(7)
-        r.until(lambda: r.parser.counters.checksum_errors == 2 and r.parser.counters.overlong_lines == 1
-                and r.parser.counters.non_ascii_lines == 1, what="counted faults")
+        r.until(
+            lambda: (
+                r.parser.counters.checksum_errors == 2
+                and r.parser.counters.overlong_lines == 1
+                and r.parser.counters.non_ascii_lines == 1
+            ),
+            what="counted faults",
+        )
         r.until(lambda: len(r.seq) >= 60)
         gaps = np.diff(r.seq)
         assert sorted(gaps[gaps > 1].tolist()) == [3, 8]  # 2 bad checksums, 7 dropped
@@ -176,8 +182,9 @@ def test_fault_lines_are_what_the_parser_counts(device):
 def test_same_seed_same_bytes(tmp_path):
     outs = []
     for i in range(2):
-        d = VirtualArduino(load_setup(EXAMPLE_SETUP), seed=11, time_scale=0, max_samples=200, autostart=False,
-                           link=tmp_path / f"t{i}").start()
+        d = VirtualArduino(
+            load_setup(EXAMPLE_SETUP), seed=11, time_scale=0, max_samples=200, autostart=False, link=tmp_path / f"t{i}"
+        ).start()
         r = _Reader(d.port)
         try:
             r.send("START")
@@ -206,9 +213,23 @@ def test_trial_file_is_played(device, tmp_path):
 def test_command_line_prints_ready_and_serves(tmp_path):
     link = tmp_path / "cli.tty"
     p = subprocess.Popen(
-        musclemon_cmd("simulate", "arduino", "--setup", str(EXAMPLE_SETUP), "--link", str(link), "--seed", "2",
-                      "--rate-hz", "80", "--duration-s", "20"),
-        stdout=subprocess.PIPE, text=True, start_new_session=True,
+        musclemon_cmd(
+            "simulate",
+            "arduino",
+            "--setup",
+            str(EXAMPLE_SETUP),
+            "--link",
+            str(link),
+            "--seed",
+            "2",
+            "--rate-hz",
+            "80",
+            "--duration-s",
+            "20",
+        ),
+        stdout=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
     )
     try:
         line = p.stdout.readline()
@@ -230,20 +251,39 @@ def test_command_line_prints_ready_and_serves(tmp_path):
 def test_command_line_rejects_a_bad_setup_and_rate(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("[geometry]\n")
-    p = subprocess.run(musclemon_cmd("simulate", "arduino", "--setup", str(bad)), capture_output=True, text=True,
-                       timeout=60)
+    p = subprocess.run(
+        musclemon_cmd("simulate", "arduino", "--setup", str(bad)), capture_output=True, text=True, timeout=60
+    )
     assert p.returncode == 2 and "geometry.S1_mm is missing" in p.stderr
-    p = subprocess.run(musclemon_cmd("simulate", "arduino", "--setup", str(EXAMPLE_SETUP), "--rate-hz", "5000"),
-                       capture_output=True, text=True, timeout=60)
+    p = subprocess.run(
+        musclemon_cmd("simulate", "arduino", "--setup", str(EXAMPLE_SETUP), "--rate-hz", "5000"),
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
     assert p.returncode == 2 and "--rate-hz 5000" in p.stderr
 
 
 def test_command_line_fault_schedule_resets_the_device(tmp_path):
     link = tmp_path / "faulty.tty"
     p = subprocess.Popen(
-        musclemon_cmd("simulate", "arduino", "--setup", str(EXAMPLE_SETUP), "--link", str(link), "--rate-hz", "200",
-                      "--reset-every-s", "0.4", "--duration-s", "20"),
-        stdout=subprocess.PIPE, text=True, start_new_session=True,
+        musclemon_cmd(
+            "simulate",
+            "arduino",
+            "--setup",
+            str(EXAMPLE_SETUP),
+            "--link",
+            str(link),
+            "--rate-hz",
+            "200",
+            "--reset-every-s",
+            "0.4",
+            "--duration-s",
+            "20",
+        ),
+        stdout=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
     )
     try:
         assert "virtual arduino ready" in p.stdout.readline()

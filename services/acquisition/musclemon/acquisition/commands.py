@@ -33,7 +33,6 @@ class _Retare:
     counts: list[np.ndarray] = field(default_factory=list)
 
 
-
 class BedCommands:
     """Setup and command queries of one bed, answered from the acquisition's thread."""
 

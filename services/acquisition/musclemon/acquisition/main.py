@@ -110,16 +110,21 @@ def build_parser() -> argparse.ArgumentParser:
         default=None,
         help=f"with --port auto: paths to probe, repeatable (default {' '.join(DEFAULT_PORT_GLOBS)})",
     )
-    p.add_argument("--device-id", type=identifier("device"), default=None,
-                   help="with --port auto: accept only this device id")
+    p.add_argument(
+        "--device-id", type=identifier("device"), default=None, help="with --port auto: accept only this device id"
+    )
     p.add_argument(
         "--probe-timeout-s",
         type=positive_float,
         default=2.5,
         help="with --port auto: wait this long for a candidate's hello (an Uno reboots on open), s (default 2.5)",
     )
-    p.add_argument("--instance", type=identifier("instance"), default=None,
-                   help="instance id in message sources (default <host>-<pid>)")
+    p.add_argument(
+        "--instance",
+        type=identifier("instance"),
+        default=None,
+        help="instance id in message sources (default <host>-<pid>)",
+    )
     p.add_argument(
         "--data-mode",
         choices=sorted(MODES),

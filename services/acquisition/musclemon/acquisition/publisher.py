@@ -138,8 +138,9 @@ class BedBus:
     def publish_raw(self, msg: pb.RawBatch) -> None:
         """Fill the header (batch_seq counts raw messages from 0) and publish."""
         msg.header.CopyFrom(
-            codec.make_header(pb.RawBatch, ward=self.ward, bed=self.bed, source=self.source, mode=self.mode,
-                              batch_seq=self._raw_seq)
+            codec.make_header(
+                pb.RawBatch, ward=self.ward, bed=self.bed, source=self.source, mode=self.mode, batch_seq=self._raw_seq
+            )
         )
         self.raw_pub.put(codec.encode(msg))
         self._raw_seq += 1
@@ -188,8 +189,7 @@ class BedBus:
 
     def command_reply(self, *, ok: bool, error: str = "", detail: str = "") -> pb.CommandReply:
         return pb.CommandReply(
-            header=codec.make_header(pb.CommandReply, ward=self.ward, bed=self.bed, source=self.source,
-                                     mode=self.mode),
+            header=codec.make_header(pb.CommandReply, ward=self.ward, bed=self.bed, source=self.source, mode=self.mode),
             ok=ok,
             error=error,
             detail=detail,

@@ -154,8 +154,13 @@ class FailureLog:
         ep.last_seen_s = now
         if now - ep.last_log_s >= ep.interval_s:
             self.logger.log(
-                level, "%s [repeated %d more times in the last %.0f s, %d in all over %.0f s]",
-                text, ep.since_log, now - ep.last_log_s, ep.total, now - ep.first_s,
+                level,
+                "%s [repeated %d more times in the last %.0f s, %d in all over %.0f s]",
+                text,
+                ep.since_log,
+                now - ep.last_log_s,
+                ep.total,
+                now - ep.first_s,
             )
             ep.since_log = 0
             ep.last_log_s = now
@@ -355,7 +360,9 @@ class SerialLink:
         if failed is not None:
             log.info(
                 "serial: connected to %s after %d failed attempts over %.1f s",
-                self.port_name, failed.total, time.monotonic() - failed.first_s,
+                self.port_name,
+                failed.total,
+                time.monotonic() - failed.first_s,
             )
         else:
             # after a loss that was logged, say so at once; while losses are only counted, count these too

@@ -117,13 +117,20 @@ class Acquisition:
 
     def bus_for(self, session: Any) -> BedBus:
         n = cache_messages(
-            self.cfg.cache_s, max(self.rate_hz, MAX_RATE_HZ if self.cfg.rate_hz is None else self.cfg.rate_hz),
-            self.cfg.batch_max_samples, self.cfg.batch_max_latency_s,
+            self.cfg.cache_s,
+            max(self.rate_hz, MAX_RATE_HZ if self.cfg.rate_hz is None else self.cfg.rate_hz),
+            self.cfg.batch_max_samples,
+            self.cfg.batch_max_latency_s,
         )
         self.counters.set_gauge("cache_messages", n)
         return BedBus(
-            session, ward=self.cfg.ward, bed=self.cfg.bed, instance=self.cfg.instance, cache_samples=n,
-            heartbeat_s=self.cfg.heartbeat_s, mode=self.mode,
+            session,
+            ward=self.cfg.ward,
+            bed=self.cfg.bed,
+            instance=self.cfg.instance,
+            cache_samples=n,
+            heartbeat_s=self.cfg.heartbeat_s,
+            mode=self.mode,
         )
 
     # ---- the loop --------------------------------------------------------------------------------
@@ -323,8 +330,16 @@ class Acquisition:
             c.set_gauge("latency_p99_ms", float(np.percentile(lat, 99)))
         level, text = self._health()
         msg = make_status(
-            ward=self.cfg.ward, bed=self.cfg.bed, service=SERVICE, instance=self.cfg.instance, counters=c,
-            started_ns=self.started_ns, level=level, text=text, beds=[self.cfg.bed], batch_seq=self.bus.status_seq,
+            ward=self.cfg.ward,
+            bed=self.cfg.bed,
+            service=SERVICE,
+            instance=self.cfg.instance,
+            counters=c,
+            started_ns=self.started_ns,
+            level=level,
+            text=text,
+            beds=[self.cfg.bed],
+            batch_seq=self.bus.status_seq,
             mode=self.mode,
         )
         self.bus.publish_status(msg)

@@ -41,8 +41,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="serve only these beds, e.g. 1-20,31 (default: every bed of the ward); lets several estimators"
         " split a hospital",
     )
-    p.add_argument("--instance", type=identifier("instance"), default=None,
-                   help="instance id in status keys (default: <host>-<pid>)")
+    p.add_argument(
+        "--instance",
+        type=identifier("instance"),
+        default=None,
+        help="instance id in status keys (default: <host>-<pid>)",
+    )
     p.add_argument(
         "--status-period-s", type=positive_float, default=2.0, help="seconds between status messages (default 2)"
     )

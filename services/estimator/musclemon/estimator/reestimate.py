@@ -162,7 +162,6 @@ class Reestimator:
             for k in list(itertools.islice(b.log_time_of, len(b.log_time_of) - MAX_REMEMBERED_SAMPLES // 2)):
                 del b.log_time_of[k]
 
-
     def _keep_rows(self, b: _Bed, default_log_time_ns: int) -> None:
         """The last round's columns with their raw batches' log times (what the messages would be logged at)."""
         if b.columns is None or not b.new_rows:

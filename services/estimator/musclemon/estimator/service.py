@@ -541,4 +541,3 @@ class Estimator:
                     self._publish_bed_status(slot)
                 except Exception:
                     self.counters.add("status_errors")
-

@@ -40,8 +40,9 @@ def build_parser() -> argparse.ArgumentParser:
         "a network cut; what cannot be recovered is recorded as a gap event.",
     )
     p.add_argument("--out", required=True, metavar="DIR", help="folder for the MCAP files (created if missing)")
-    p.add_argument("--ward", type=identifier("ward"), default="demo",
-                   help="ward id (default: demo, as the other services)")
+    p.add_argument(
+        "--ward", type=identifier("ward"), default="demo", help="ward id (default: demo, as the other services)"
+    )
     p.add_argument(
         "--keys", default=None, metavar="EXPR", help="zenoh key expression to record (default: musclemon/<ward>/**)"
     )
@@ -129,8 +130,12 @@ def build_parser() -> argparse.ArgumentParser:
         " summaries, alarms and status in full and leaves the per-sample estimates (kinematics, muscles) out,"
         " for readers to recompute; 'full' writes every estimate too (docs/adr/0091-recording-policy.md)",
     )
-    p.add_argument("--instance", type=identifier("instance"), default=None,
-                   help="instance id in the status keys (default: <host>-<pid>)")
+    p.add_argument(
+        "--instance",
+        type=identifier("instance"),
+        default=None,
+        help="instance id in the status keys (default: <host>-<pid>)",
+    )
     add_bus_args(p)
     return p
 

@@ -207,9 +207,9 @@ class LoggerService:
         for bed in self.rec.missing_setups():
             self.counters.add("setup_queries")
             try:
-                pending.append((bed, self.session.get(
-                    keys.setup_key(self.s.ward, bed), timeout=self.config.setup_query_timeout_s
-                )))
+                pending.append(
+                    (bed, self.session.get(keys.setup_key(self.s.ward, bed), timeout=self.config.setup_query_timeout_s))
+                )
             except Exception as exc:  # the file then says setup_missing
                 self.counters.add("setup_query_errors")
                 log.warning("logger: last setup query of bed %s failed: %s", bed, exc)

@@ -1,2 +1,1 @@
-"""The replay service: publishes recorded MCAP files into the bus again, on their recorded schedule.
-"""
+"""The replay service: publishes recorded MCAP files into the bus again, on their recorded schedule."""

@@ -116,8 +116,6 @@ def timeline(cfg: ReplayConfig, topic_filter, start: int, end: int | None) -> It
         yield m
 
 
-
-
 def is_stream(topic: str, stream: Stream) -> bool:
     """True if ``topic`` is a bed's ``stream`` key."""
     try:

@@ -127,8 +127,15 @@ class AlarmSettings:
     """A lost token raises bed_offline only after this, so a planned-stop notice racing it is heard."""
 
     def __post_init__(self) -> None:
-        for name in ("no_data_s", "offline_grace_s", "estimator_grace_s", "estimator_status_timeout_s",
-                     "serial_fault_window_s", "limit_hold_s", "offline_confirm_s"):
+        for name in (
+            "no_data_s",
+            "offline_grace_s",
+            "estimator_grace_s",
+            "estimator_status_timeout_s",
+            "serial_fault_window_s",
+            "limit_hold_s",
+            "offline_confirm_s",
+        ):
             v = getattr(self, name)
             if not (np.isfinite(v) and v > 0):
                 raise ValueError(f"alarm setting {name} = {v!r} s must be a positive number of seconds")
@@ -166,8 +173,9 @@ class AlarmChange:
 
     def to_message(self, *, ward: str, source: str, batch_seq: int = 0) -> pb.Alarm:
         return pb.Alarm(
-            header=codec.make_header(pb.Alarm, ward=ward, bed=self.bed, source=source, mode=self.mode,
-                                     batch_seq=batch_seq),
+            header=codec.make_header(
+                pb.Alarm, ward=ward, bed=self.bed, source=source, mode=self.mode, batch_seq=batch_seq
+            ),
             condition=self.condition,
             kind=int(self.spec.kind),
             priority=int(self.priority),

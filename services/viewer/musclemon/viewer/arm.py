@@ -151,8 +151,9 @@ class ArmDrawer:
                 if fore is not None:
                     band = np.stack([fore[-1], anchor])
                 mus = [p for _, p in muscles]
-                return ArmFrame([p for _, p in bones], [n for n, _ in bones], mus, [n for n, _ in muscles], band,
-                                *_labels(mus))
+                return ArmFrame(
+                    [p for _, p in bones], [n for n, _ in bones], mus, [n for n, _ in muscles], band, *_labels(mus)
+                )
             except Exception:  # an angle outside the model's range: the plain arm for this frame
                 pass
         return self._simple(th, hand, band)

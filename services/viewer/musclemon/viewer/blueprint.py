@@ -63,8 +63,13 @@ def _series(origin: str, name: str, window_s: float, *, legend: bool = True) -> 
 
 def _strip(origin: str, name: str) -> rrb.BarChartView:
     """A solid colour strip: one bar (ingest._solid) on a plain background, no title bar, no legend."""
-    return rrb.BarChartView(origin=origin, name=name, titlebar=False, plot_legend=rrb.PlotLegend(visible=False),
-                            background=rrb.archetypes.PlotBackground(color=(40, 40, 40), show_grid=False))
+    return rrb.BarChartView(
+        origin=origin,
+        name=name,
+        titlebar=False,
+        plot_legend=rrb.PlotLegend(visible=False),
+        background=rrb.archetypes.PlotBackground(color=(40, 40, 40), show_grid=False),
+    )
 
 
 def bed_tile(ward: str, view: BedView, *, window_s: float = OVERVIEW_WINDOW_S, plots: int = 2) -> rrb.Vertical:
@@ -75,8 +80,10 @@ def bed_tile(ward: str, view: BedView, *, window_s: float = OVERVIEW_WINDOW_S, p
     alarm log are on the bed's own tab; every active alarm is in the tile's text.
     """
     w, b = ward, view.bed
-    series = [_series(paths.overview_path(w, b, "theta_deg"), "elbow angle (deg)", window_s, legend=False),
-              _series(paths.overview_path(w, b, "rope_force_n"), "band force (N)", window_s, legend=False)][:plots]
+    series = [
+        _series(paths.overview_path(w, b, "theta_deg"), "elbow angle (deg)", window_s, legend=False),
+        _series(paths.overview_path(w, b, "rope_force_n"), "band force (N)", window_s, legend=False),
+    ][:plots]
     return rrb.Vertical(
         _strip(paths.state_path(w, b), f"{tile_title(view)}: state"),
         rrb.TextDocumentView(origin=paths.status_path(w, b), name=tile_title(view)),
@@ -108,15 +115,27 @@ def bed_detail(ward: str, view: BedView, *, window_s: float = DETAIL_WINDOW_S) -
         name="Fig. 11: joint and band",
     )
     titles = {leaf: title for leaf, _, title in paths.MUSCLE_SERIES}
-    rows = (("force", "activation"), ("active_force", "passive_force"), ("fiber_velocity", "fiber_length_change"),
-            ("active_power", "passive_power"))
+    rows = (
+        ("force", "activation"),
+        ("active_force", "passive_force"),
+        ("fiber_velocity", "fiber_length_change"),
+        ("active_power", "passive_power"),
+    )
     # The top row names all seven muscles (the colours are the same in every plot); the rows below leave
     # their legends out, which would cover a third of a small plot.
     fig12 = rrb.Vertical(
         *[
-            rrb.Horizontal(*[_series(paths.muscle_path(w, b, leaf), titles[leaf] if i == 0 else
-                                     f"{titles[leaf]}; colours as above", window_s, legend=i == 0)
-                             for leaf in row])
+            rrb.Horizontal(
+                *[
+                    _series(
+                        paths.muscle_path(w, b, leaf),
+                        titles[leaf] if i == 0 else f"{titles[leaf]}; colours as above",
+                        window_s,
+                        legend=i == 0,
+                    )
+                    for leaf in row
+                ]
+            )
             for i, row in enumerate(rows)
         ],
         row_shares=[1.6, 1.0, 1.0, 1.0],
@@ -128,11 +147,15 @@ def bed_detail(ward: str, view: BedView, *, window_s: float = DETAIL_WINDOW_S) -
             name="3-D arm: muscles coloured by activation a (scale: a=0 … a=1)",
             # Obliquely onto the sagittal plane (x-y): the depth of the muscle paths shows, and the arm, the
             # column of names and the colour scale are all in view.
-            eye_controls=rrb.EyeControls3D(position=[0.05, -0.12, 0.62], look_target=[-0.16, 0.0, 0.0],
-                                           eye_up=[0, 1, 0]),
+            eye_controls=rrb.EyeControls3D(
+                position=[0.05, -0.12, 0.62], look_target=[-0.16, 0.0, 0.0], eye_up=[0, 1, 0]
+            ),
         ),
-        rrb.TimeSeriesView(origin=paths.velocity_loss_path(w, b), name="velocity loss per rep (%)",
-                           plot_legend=rrb.PlotLegend(visible=False)),
+        rrb.TimeSeriesView(
+            origin=paths.velocity_loss_path(w, b),
+            name="velocity loss per rep (%)",
+            plot_legend=rrb.PlotLegend(visible=False),
+        ),
         rrb.TextLogView(origin=paths.alarms_path(w, b), name="alarms (ward local time)"),
         row_shares=[3.0, 1.2, 1.5],
         name="arm, velocity loss, alarms",

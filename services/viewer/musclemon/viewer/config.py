@@ -49,8 +49,6 @@ class SinkPlan:
         return self.serve_web or self.spawn or self.connect is not None or self.save is not None
 
 
-
-
 @dataclass
 class ViewerConfig:
     """Everything :func:`musclemon.viewer.main.run` needs. Times in seconds.

@@ -59,6 +59,7 @@ def muscle_values(msg: pb.MuscleBatch) -> np.ndarray:
                 vals[i, j] = arrays[f][:, k]
     return vals
 
+
 MODE_NAMES = {
     pb.GENERATION_MODE_UNSPECIFIED: "unknown",
     pb.GENERATION_MODE_LIVE: "live",
@@ -133,8 +134,11 @@ def scalar_columns(values: np.ndarray) -> list[rr.ComponentColumn]:
     n = v.shape[0]
     k = 1 if v.ndim == 1 else int(np.prod(v.shape[1:]))
     offsets = np.arange(0, n * k + 1, k, dtype=np.int32)
-    return [rr.ComponentColumn(_SCALARS_DESCRIPTOR, _ArrowBatch(_SCALARS_DESCRIPTOR, pa.array(v.reshape(-1))),
-                               offsets=offsets)]
+    return [
+        rr.ComponentColumn(
+            _SCALARS_DESCRIPTOR, _ArrowBatch(_SCALARS_DESCRIPTOR, pa.array(v.reshape(-1))), offsets=offsets
+        )
+    ]
 
 
 def _bed_paths(ward: str, bed: str) -> dict[str, str]:
@@ -142,10 +146,15 @@ def _bed_paths(ward: str, bed: str) -> dict[str, str]:
     p.update({f"kin/{leaf}": paths.kinematics_path(ward, bed, leaf) for leaf, *_ in paths.KINEMATICS_SERIES})
     p.update({f"mus/{leaf}": paths.muscle_path(ward, bed, leaf) for leaf, *_ in paths.MUSCLE_SERIES})
     p["mus/group_power_w"] = paths.muscle_path(ward, bed, "group_power_w")
-    p.update({f"ov/{leaf}": paths.overview_path(ward, bed, leaf) for leaf in ("theta_deg", "rope_force_n",
-                                                                             "group_velocity")})
-    p.update({f"arm/{part}": paths.arm_path(ward, bed, part)
-              for part in ("bones", "muscles", "band", "labels", "leaders", "scale")})
+    p.update(
+        {f"ov/{leaf}": paths.overview_path(ward, bed, leaf) for leaf in ("theta_deg", "rope_force_n", "group_velocity")}
+    )
+    p.update(
+        {
+            f"arm/{part}": paths.arm_path(ward, bed, part)
+            for part in ("bones", "muscles", "band", "labels", "leaders", "scale")
+        }
+    )
     return p
 
 
@@ -244,8 +253,11 @@ class WardRecorder:
             static=True,
         )
         pos, colors, labels = activation_scale()
-        rec.log(paths.arm_path(w, bed, "scale"),
-                rr.Points3D(pos, colors=colors, radii=[0.012], labels=labels, show_labels=True), static=True)
+        rec.log(
+            paths.arm_path(w, bed, "scale"),
+            rr.Points3D(pos, colors=colors, radii=[0.012], labels=labels, show_labels=True),
+            static=True,
+        )
         rec.log(
             paths.velocity_loss_path(w, bed),
             rr.SeriesPoints(names=["velocity loss (%)"], colors=[paths.VELOCITY_LOSS_COLOR], marker_sizes=[4.0]),
@@ -454,10 +466,8 @@ class WardRecorder:
         ov = st.kin_overview.select(t)
         if ov.size:
             idx = _indexes(t[ov], st.offset_ns)
-            rec.send_columns(st.path["ov/theta_deg"], indexes=idx,
-                             columns=scalar_columns(vals[0, ov]))
-            rec.send_columns(st.path["ov/rope_force_n"], indexes=idx,
-                             columns=scalar_columns(vals[2, ov]))
+            rec.send_columns(st.path["ov/theta_deg"], indexes=idx, columns=scalar_columns(vals[0, ov]))
+            rec.send_columns(st.path["ov/rope_force_n"], indexes=idx, columns=scalar_columns(vals[2, ov]))
 
     def _send_kinematics_detail(self, st: _BedState) -> None:
         if not st.kin_held:
@@ -490,8 +500,9 @@ class WardRecorder:
             t = np.concatenate([v[0] for v in st.velocity_held])
             groups = np.concatenate([v[1] for v in st.velocity_held])
             st.velocity_held.clear()
-            self.rec.send_columns(st.path["ov/group_velocity"], indexes=_indexes(t, st.offset_ns),
-                                  columns=scalar_columns(groups))
+            self.rec.send_columns(
+                st.path["ov/group_velocity"], indexes=_indexes(t, st.offset_ns), columns=scalar_columns(groups)
+            )
         if not st.mus_held:
             return
         t = np.concatenate([m[0] for m in st.mus_held])
@@ -523,11 +534,12 @@ class WardRecorder:
         rec.log(st.path["arm/muscles"], rr.LineStrips3D(frame.muscles, colors=colors, radii=[0.005]))
         # Names in a column with leader lines: labels on the strips themselves pile up along the humerus.
         names = [f"{n} a={a:.2f}" if np.isfinite(a) else n for n, a in zip(frame.muscle_names, act, strict=True)]
-        rec.log(st.path["arm/labels"], rr.Points3D(frame.label_at, colors=colors, radii=[0.006], labels=names,
-                                                   show_labels=True))
+        rec.log(
+            st.path["arm/labels"],
+            rr.Points3D(frame.label_at, colors=colors, radii=[0.006], labels=names, show_labels=True),
+        )
         rec.log(st.path["arm/leaders"], rr.LineStrips3D(frame.leaders, colors=[(150, 150, 150)], radii=[0.001]))
-        rec.log(st.path["arm/band"],
-                rr.LineStrips3D([frame.band], colors=[paths.BAND_COLOR], radii=[0.003]))
+        rec.log(st.path["arm/band"], rr.LineStrips3D([frame.band], colors=[paths.BAND_COLOR], radii=[0.003]))
 
 
 def _solid(color: tuple[int, int, int]) -> rr.BarChart:

@@ -33,66 +33,158 @@ def build_parser() -> argparse.ArgumentParser:
         " With no sink flag, serves the web viewer on 127.0.0.1.",
     )
     p.add_argument("--ward", type=identifier("ward"), default="demo", help="ward id (default demo)")
-    p.add_argument("--beds", type=bed_selection, default=None, metavar="SELECTION",
-                   help="show exactly these beds, e.g. 1-20,31 (default: every bed of the ward as it appears)")
-    p.add_argument("--instance", type=identifier("instance"), default=None,
-                   help="instance id in status keys (default: <host>-<pid>)")
+    p.add_argument(
+        "--beds",
+        type=bed_selection,
+        default=None,
+        metavar="SELECTION",
+        help="show exactly these beds, e.g. 1-20,31 (default: every bed of the ward as it appears)",
+    )
+    p.add_argument(
+        "--instance",
+        type=identifier("instance"),
+        default=None,
+        help="instance id in status keys (default: <host>-<pid>)",
+    )
     g = p.add_argument_group("where the dashboard goes (several allowed)")
     g.add_argument("--serve-web", action="store_true", help="serve the bundled web viewer (the default)")
-    g.add_argument("--bind", default=DEFAULT_BIND, metavar="ADDR",
-                   help=f"address the web viewer and gRPC server listen on (default {DEFAULT_BIND}: this"
-                   " host only; 0.0.0.0 serves patient data on every interface)")
-    g.add_argument("--advertise-host", default=None, metavar="HOST",
-                   help="host name or address browsers use to reach the viewer, in the printed URL and the web"
-                   " viewer's default data URL (default: the --bind address; 127.0.0.1 for 0.0.0.0)")
-    g.add_argument("--web-port", type=port_number, default=DEFAULT_WEB_PORT, metavar="P",
-                   help=f"HTTP port of the web viewer (default {DEFAULT_WEB_PORT}; 0 = a free port)")
-    g.add_argument("--grpc-port", type=port_number, default=DEFAULT_GRPC_PORT, metavar="P",
-                   help=f"port of the gRPC server browsers read from (default {DEFAULT_GRPC_PORT}; 0 = a free port)")
-    g.add_argument("--server-memory-limit", default="1GiB", metavar="SIZE",
-                   help="memory the gRPC server keeps for late browsers; the oldest data goes first (default 1GiB)")
+    g.add_argument(
+        "--bind",
+        default=DEFAULT_BIND,
+        metavar="ADDR",
+        help=f"address the web viewer and gRPC server listen on (default {DEFAULT_BIND}: this"
+        " host only; 0.0.0.0 serves patient data on every interface)",
+    )
+    g.add_argument(
+        "--advertise-host",
+        default=None,
+        metavar="HOST",
+        help="host name or address browsers use to reach the viewer, in the printed URL and the web"
+        " viewer's default data URL (default: the --bind address; 127.0.0.1 for 0.0.0.0)",
+    )
+    g.add_argument(
+        "--web-port",
+        type=port_number,
+        default=DEFAULT_WEB_PORT,
+        metavar="P",
+        help=f"HTTP port of the web viewer (default {DEFAULT_WEB_PORT}; 0 = a free port)",
+    )
+    g.add_argument(
+        "--grpc-port",
+        type=port_number,
+        default=DEFAULT_GRPC_PORT,
+        metavar="P",
+        help=f"port of the gRPC server browsers read from (default {DEFAULT_GRPC_PORT}; 0 = a free port)",
+    )
+    g.add_argument(
+        "--server-memory-limit",
+        default="1GiB",
+        metavar="SIZE",
+        help="memory the gRPC server keeps for late browsers; the oldest data goes first (default 1GiB)",
+    )
     g.add_argument("--spawn", action="store_true", help="start a native Rerun viewer (needs a display)")
-    g.add_argument("--viewer-memory-limit", default="2GiB", metavar="SIZE",
-                   help="memory limit of a spawned native viewer (default 2GiB)")
+    g.add_argument(
+        "--viewer-memory-limit",
+        default="2GiB",
+        metavar="SIZE",
+        help="memory limit of a spawned native viewer (default 2GiB)",
+    )
     g.add_argument("--save", default=None, metavar="FILE.rrd", help="also write the recording to this file")
-    g.add_argument("--no-footer", action="store_true",
-                   help="write --save without an RRD footer (constant memory over long sessions)")
+    g.add_argument(
+        "--no-footer",
+        action="store_true",
+        help="write --save without an RRD footer (constant memory over long sessions)",
+    )
     a = p.add_argument_group("alarms (seconds)")
     a.add_argument("--no-data-s", type=float, default=5.0, help="no data for this long raises no_data (default 5)")
-    a.add_argument("--offline-grace-s", type=float, default=10.0,
-                   help="a --beds bed never seen online raises bed_offline after this (default 10)")
-    a.add_argument("--estimator-grace-s", type=float, default=5.0,
-                   help="an unserved, silent online bed raises estimator_not_serving after this (default 5)")
-    a.add_argument("--serial-fault-window-s", type=float, default=60.0,
-                   help="serial_faults stays raised this long after a fault counter grew (default 60)")
-    a.add_argument("--limit-hold-s", type=float, default=3.0,
-                   help="limit alarms stay raised this long after the last sample beyond the limit (default 3)")
-    a.add_argument("--near-max-fraction", type=float, default=0.9,
-                   help="muscle_near_max at this fraction of the muscle's F0 (default 0.9)")
+    a.add_argument(
+        "--offline-grace-s",
+        type=float,
+        default=10.0,
+        help="a --beds bed never seen online raises bed_offline after this (default 10)",
+    )
+    a.add_argument(
+        "--estimator-grace-s",
+        type=float,
+        default=5.0,
+        help="an unserved, silent online bed raises estimator_not_serving after this (default 5)",
+    )
+    a.add_argument(
+        "--serial-fault-window-s",
+        type=float,
+        default=60.0,
+        help="serial_faults stays raised this long after a fault counter grew (default 60)",
+    )
+    a.add_argument(
+        "--limit-hold-s",
+        type=float,
+        default=3.0,
+        help="limit alarms stay raised this long after the last sample beyond the limit (default 3)",
+    )
+    a.add_argument(
+        "--near-max-fraction",
+        type=float,
+        default=0.9,
+        help="muscle_near_max at this fraction of the muscle's F0 (default 0.9)",
+    )
     a.add_argument("--no-publish-alarms", action="store_true", help="do not publish alarms on the bus")
     r = p.add_argument_group("rates and memory")
-    r.add_argument("--overview-rate-hz", type=float, default=5.0,
-                   help="samples per second of the overview tiles' series (default 5)")
-    r.add_argument("--detail-rate-hz", type=float, default=20.0,
-                   help="samples per second of the detail series (default 20; 0: every sample)")
+    r.add_argument(
+        "--overview-rate-hz",
+        type=float,
+        default=5.0,
+        help="samples per second of the overview tiles' series (default 5)",
+    )
+    r.add_argument(
+        "--detail-rate-hz",
+        type=float,
+        default=20.0,
+        help="samples per second of the detail series (default 20; 0: every sample)",
+    )
     r.add_argument("--arm-rate-hz", type=float, default=2.0, help="3-D arm frames per second (default 2)")
-    r.add_argument("--flush-period-s", type=positive_float, default=1.0,
-                   help="seconds between sends to Rerun (batches are coalesced; default 1)")
-    r.add_argument("--detail-period-s", type=positive_float, default=1.0,
-                   help="seconds between sends of the bed tabs' series and 3-D arm (default 1)")
-    r.add_argument("--tile-plots", default="auto", choices=("auto", "0", "1", "2"),
-                   help="plots in each overview tile: 0 numbers only, 1 elbow angle, 2 angle and force; auto: 2 "
-                        "up to 3 beds, 0 beyond (default auto)")
-    r.add_argument("--forget-after-s", type=positive_float, default=600.0,
-                   help="drop a bed from the dashboard this long after it went offline and silent (default 600)")
-    r.add_argument("--setup-retry-s", type=positive_float, default=5.0,
-                   help="ask again this often for the setup of a shown bed that has none yet (default 5)")
-    r.add_argument("--blueprint-debounce-s", type=positive_float, default=1.0,
-                   help="seconds to gather beds joining or leaving before sending a new layout (default 1)")
-    r.add_argument("--status-period-s", type=positive_float, default=2.0,
-                   help="seconds between status messages (default 2)")
-    r.add_argument("--queue-max", type=positive_int, default=50_000,
-                   help="input queue bound in messages (default 50000)")
+    r.add_argument(
+        "--flush-period-s",
+        type=positive_float,
+        default=1.0,
+        help="seconds between sends to Rerun (batches are coalesced; default 1)",
+    )
+    r.add_argument(
+        "--detail-period-s",
+        type=positive_float,
+        default=1.0,
+        help="seconds between sends of the bed tabs' series and 3-D arm (default 1)",
+    )
+    r.add_argument(
+        "--tile-plots",
+        default="auto",
+        choices=("auto", "0", "1", "2"),
+        help="plots in each overview tile: 0 numbers only, 1 elbow angle, 2 angle and force; auto: 2 "
+        "up to 3 beds, 0 beyond (default auto)",
+    )
+    r.add_argument(
+        "--forget-after-s",
+        type=positive_float,
+        default=600.0,
+        help="drop a bed from the dashboard this long after it went offline and silent (default 600)",
+    )
+    r.add_argument(
+        "--setup-retry-s",
+        type=positive_float,
+        default=5.0,
+        help="ask again this often for the setup of a shown bed that has none yet (default 5)",
+    )
+    r.add_argument(
+        "--blueprint-debounce-s",
+        type=positive_float,
+        default=1.0,
+        help="seconds to gather beds joining or leaving before sending a new layout (default 1)",
+    )
+    r.add_argument(
+        "--status-period-s", type=positive_float, default=2.0, help="seconds between status messages (default 2)"
+    )
+    r.add_argument(
+        "--queue-max", type=positive_int, default=50_000, help="input queue bound in messages (default 50000)"
+    )
     p.add_argument("--log-level", default="INFO", choices=("DEBUG", "INFO", "WARNING", "ERROR"))
     add_bus_args(p)
     for action in p._actions:  # one --connect for both: the scheme says which (see split_connect)

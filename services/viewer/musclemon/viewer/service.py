@@ -95,17 +95,23 @@ class ViewerService:
         # publisher cache (raise, then clear, in their order), so a standing cue is on the tile at once.
         import zenoh.ext as zx
 
-        stack.enter_context(zx.declare_advanced_subscriber(
-            s, keys.stream_expr(w, keys.Stream.CUE), self._on_sample("data"),
-            history=zx.HistoryConfig(detect_late_publishers=True),
-        ))
+        stack.enter_context(
+            zx.declare_advanced_subscriber(
+                s,
+                keys.stream_expr(w, keys.Stream.CUE),
+                self._on_sample("data"),
+                history=zx.HistoryConfig(detect_late_publishers=True),
+            )
+        )
         stack.enter_context(s.declare_subscriber(keys.bed_status_expr(w, ACQUISITION), self._on_sample("bed_status")))
         stack.enter_context(s.declare_subscriber(keys.service_status_expr(w, ESTIMATOR), self._on_sample("svc_status")))
         lv = s.liveliness()
-        stack.enter_context(lv.declare_subscriber(keys.bed_alive_expr(w, ACQUISITION), self._on_sample("bed_alive"),
-                                                  history=True))
-        stack.enter_context(lv.declare_subscriber(keys.service_alive_expr(w, ESTIMATOR), self._on_sample("svc_alive"),
-                                                  history=True))
+        stack.enter_context(
+            lv.declare_subscriber(keys.bed_alive_expr(w, ACQUISITION), self._on_sample("bed_alive"), history=True)
+        )
+        stack.enter_context(
+            lv.declare_subscriber(keys.service_alive_expr(w, ESTIMATOR), self._on_sample("svc_alive"), history=True)
+        )
         stack.enter_context(lv.declare_token(keys.service_alive_key(w, SERVICE, self.config.instance)))
 
     def close(self) -> None:
@@ -272,8 +278,11 @@ class ViewerService:
         self._setup_asked[bed] = time.monotonic()
         self.counters.add("setup_queries")
         try:
-            self.session.get(keys.setup_key(self.config.ward, bed), self.inbox.guard(self._reply),
-                             timeout=self.config.setup_timeout_s)
+            self.session.get(
+                keys.setup_key(self.config.ward, bed),
+                self.inbox.guard(self._reply),
+                timeout=self.config.setup_timeout_s,
+            )
         except Exception as exc:  # a closed session during shutdown
             log.debug("setup query of bed %s failed: %s", bed, exc)
 
@@ -332,8 +341,9 @@ class ViewerService:
         if self.recorder.has_bed(change.bed):
             self.recorder.log_alarm(change, self._bed_time_ns(change.bed))
         if self.config.publish_alarms and self.session is not None:
-            msg = change.to_message(ward=self.config.ward, source=f"{SERVICE}/{self.config.instance}",
-                                    batch_seq=self._alarm_seq)
+            msg = change.to_message(
+                ward=self.config.ward, source=f"{SERVICE}/{self.config.instance}", batch_seq=self._alarm_seq
+            )
             self._alarm_seq += 1
             key = keys.alarm_key(self.config.ward, change.bed)
             try:
@@ -348,9 +358,15 @@ class ViewerService:
             return
         alarms = [(spec.priority.name, spec.title, text) for spec, text, _ in self.monitor.active(bed)]
         now = self._bed_time_ns(bed)
-        facts = dict(mode=self.recorder.mode_name(bed), alarms=alarms, online=self.monitor.online(bed),
-                     stopped=self.monitor.stopped(bed), latest=self.recorder.latest(bed), now_ns=now,
-                     cues=self.recorder.cues(bed))
+        facts = dict(
+            mode=self.recorder.mode_name(bed),
+            alarms=alarms,
+            online=self.monitor.online(bed),
+            stopped=self.monitor.stopped(bed),
+            latest=self.recorder.latest(bed),
+            now_ns=now,
+            cues=self.recorder.cues(bed),
+        )
         md = status_markdown(bed, rep=self.recorder.last_rep(bed), set_summary=self.recorder.last_set(bed), **facts)
         self.recorder.set_state_color(bed, tile_state(**facts).color, now)
         self.recorder.set_status(bed, md, now)
@@ -359,8 +375,9 @@ class ViewerService:
         return tuple((b, self.recorder.mode_name(b)) for b in sorted(self._shown, key=bp.bed_sort_key))
 
     def _blueprint(self) -> Any:
-        return bp.build_blueprint(self.config.ward, [bp.BedView(b, m) for b, m in self._bp_key()],
-                                  tile_plots=self.config.tile_plots)
+        return bp.build_blueprint(
+            self.config.ward, [bp.BedView(b, m) for b, m in self._bp_key()], tile_plots=self.config.tile_plots
+        )
 
     def _blueprint_changed(self) -> None:
         if self._blueprint_due is None:
@@ -386,8 +403,14 @@ class ViewerService:
         c.set_gauge("active_alarms", active)
         level = pb.LEVEL_WARNING if c.get("queue_drops") or c.get("sink_failures") else pb.LEVEL_INFO
         msg = make_status(
-            ward=self.config.ward, service=SERVICE, instance=self.config.instance, counters=c,
-            started_ns=self.started_ns, level=level, beds=self.shown_beds(), batch_seq=self._status_seq,
+            ward=self.config.ward,
+            service=SERVICE,
+            instance=self.config.instance,
+            counters=c,
+            started_ns=self.started_ns,
+            level=level,
+            beds=self.shown_beds(),
+            batch_seq=self._status_seq,
             text=f"{len(self._shown)} beds shown, {active} active alarms",
         )
         self._status_seq += 1

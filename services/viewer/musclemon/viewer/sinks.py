@@ -125,8 +125,18 @@ class Sinks:
             if sys.platform.startswith("linux") and headless:
                 raise SinkError("--spawn needs a display (DISPLAY or WAYLAND_DISPLAY is not set); use --serve-web")
             port = pick_port(p.bind, p.spawn_port)
-            self._start([rerun_binary(), "--bind", p.bind, "--port", str(port), "--memory-limit",
-                         p.viewer_memory_limit, "--expect-data-soon"])
+            self._start(
+                [
+                    rerun_binary(),
+                    "--bind",
+                    p.bind,
+                    "--port",
+                    str(port),
+                    "--memory-limit",
+                    p.viewer_memory_limit,
+                    "--expect-data-soon",
+                ]
+            )
             _wait_listening(p.bind, port, timeout_s, self._procs[-1], "native viewer")
             try:  # it listens before it opens its window: give a failing window a moment to show
                 self._procs[-1].wait(1.0)
@@ -150,16 +160,29 @@ class Sinks:
         if p.serve_web:
             # The web viewer's files, on the bind address only, pointing browsers at our gRPC server.
             assert self.grpc_url is not None
-            self._start([rerun_binary(), "--serve-web", "--bind", p.bind, "--web-viewer-port",
-                         str(self._web_port), self.grpc_url])
+            self._start(
+                [
+                    rerun_binary(),
+                    "--serve-web",
+                    "--bind",
+                    p.bind,
+                    "--web-viewer-port",
+                    str(self._web_port),
+                    self.grpc_url,
+                ]
+            )
             _wait_http(f"http://{_local(p.bind)}:{self._web_port}/", timeout_s, self._procs[-1])
         return lines
 
     def _start(self, cmd: list[str]) -> None:
         try:
             proc = subprocess.Popen(
-                cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, stdin=subprocess.DEVNULL,
-                start_new_session=True, env={**os.environ, "RERUN_ANALYTICS": "0"},
+                cmd,
+                stdout=subprocess.DEVNULL,
+                stderr=subprocess.DEVNULL,
+                stdin=subprocess.DEVNULL,
+                start_new_session=True,
+                env={**os.environ, "RERUN_ANALYTICS": "0"},
             )
         except OSError as exc:
             raise SinkError(f"cannot start {cmd[0]}: {exc}") from None

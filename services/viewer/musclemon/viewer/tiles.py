@@ -184,5 +184,7 @@ def clock_second(rgb: tuple[int, int, int]) -> int:
 
 def clock_markdown(t_ns: int) -> str:
     """The clock's words: a page that lags shows an old time here (compare with the wall clock)."""
-    return (f"**station clock {local_clock(t_ns)}**, written every second. If it is behind the wall clock, "
-            "this page is behind the beds: reload it.")
+    return (
+        f"**station clock {local_clock(t_ns)}**, written every second. If it is behind the wall clock, "
+        "this page is behind the beds: reload it."
+    )
