@@ -55,6 +55,20 @@ def test_batches_follow_size_and_latency_limits(harness):
     assert [x.header.batch_seq for x in h.batches] == list(range(len(h.batches)))
 
 
+@pytest.mark.parametrize(("rate_hz", "smallest"), [(100.0, 10), (80.0, 8)])
+def test_default_batches_are_the_ten_a_second_the_estimator_is_sized_for(harness, rate_hz, smallest):
+    """The defaults (10 samples or 100 ms) give 100 Hz beds 10-sample batches and 80 Hz beds 8-9: about
+    10 batches a second, the rate the estimator's sizing assumes (docs/adr/0042-acquisition-on-the-bus.md).
+    At the former 50 ms they were 5-6 and 4-5 samples, twice the batches."""
+    h = harness(dev={"rate_hz": rate_hz, "time_scale": 1.0})
+    h.start()
+    h.wait_samples(80)
+    # the median: a batch is cut short by a session change, and by the latency bound when the host is
+    # late to read the port (the virtual device's lines come in bursts then)
+    sizes = [len(b.seq) for b in h.batches[1:]]
+    assert np.median(sizes) >= smallest and max(sizes) <= 10, sizes
+
+
 def test_ready_line_token_setup_queryable_and_status(harness, capsys):
     h = harness().start()
     out: list[str] = []
@@ -71,7 +85,7 @@ def test_ready_line_token_setup_queryable_and_status(harness, capsys):
     st = h.statuses[-1]
     assert st.service == "acquisition" and st.level == pb.LEVEL_INFO and "virt-1" in st.text
     assert st.gauges["connected"] == 1.0
-    # At 80 Hz × 10 a sample waits for its batch at most the 50 ms latency bound (plus processing).
+    # At 80 Hz × 10 a sample waits for its batch at most the 100 ms latency bound (plus processing).
     assert 0.0 <= st.gauges["latency_p50_ms"] <= st.gauges["latency_p99_ms"] < 250.0
 
 

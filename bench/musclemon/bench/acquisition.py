@@ -7,7 +7,7 @@
    a subscriber on a real zenoh session; each sample's latency is the time from the write of its line
    to the pty until its batch arrives on the bus (both clocks are this process's monotonic clock).
    Run once with one sample per batch (the pipeline itself) and once with the service's defaults
-   (10 samples or 50 ms per batch, so a sample also waits for its batch to fill), and once with a
+   (10 samples or 100 ms per batch, so a sample also waits for its batch to fill), and once with a
    bare reader that only puts the sequence numbers (the floor: pty, scheduling and zenoh).
 
 ``--write`` replaces the Acquisition section of docs/benchmarks.md with the figures.

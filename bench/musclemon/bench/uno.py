@@ -134,7 +134,7 @@ def run_soak(
             stats = uno.request_stats()
             wall_s = time.monotonic() - t0
             uno.stuck(3600.0)  # no more conversions: the stream ends here
-            time.sleep(1.0)  # the acquisition publishes what it holds (batch latency 50 ms)
+            time.sleep(1.0)  # the acquisition publishes what it holds (batch latency 100 ms)
             with uno._lock:
                 modelled = uno.read_counts[uno.boot_reads[boot] :]
             os.killpg(proc.pid, signal.SIGTERM)

@@ -12,7 +12,10 @@ from musclemon.messages import musclemon_pb2 as pb
 from musclemon.serial_protocol import DEFAULT_BAUD
 
 DEFAULT_BATCH_MAX_SAMPLES = 10
-DEFAULT_BATCH_MAX_LATENCY_MS = 50.0
+DEFAULT_BATCH_MAX_LATENCY_MS = 100.0
+"""With 10 samples: a 100 Hz bed sends 10 batches a second, the rate the estimator is sized for. Its cost
+is mostly per batch, so 50 ms batches cut the beds a core serves by about a third
+(docs/adr/0042-acquisition-on-the-bus.md)."""
 DEFAULT_CACHE_S = 60.0
 MODES = {"live": pb.GENERATION_MODE_LIVE, "demo": pb.GENERATION_MODE_DEMO, "test": pb.GENERATION_MODE_TEST}
 
