@@ -13,6 +13,7 @@ import zenoh
 import zenoh.ext
 
 from musclemon import keys
+from musclemon.acquisition.config import samples_per_batch
 from musclemon.bedsetup import load_setup, parse_setup
 from musclemon.messages import codec
 from musclemon.messages import musclemon_pb2 as pb
@@ -53,6 +54,17 @@ def test_batches_follow_size_and_latency_limits(harness):
     assert b.device_id == "virt-1" and b.nominal_rate_hz == 80.0
     assert b.header.mode == pb.GENERATION_MODE_DEMO, "a simulated device must never be published as live"
     assert [x.header.batch_seq for x in h.batches] == list(range(len(h.batches)))
+
+
+def test_samples_per_batch_is_the_batching_rule():
+    """The benchmarks batch their simulated beds with ``samples_per_batch``: the size bound, or the samples
+    that arrive until the first one at or past the latency bound."""
+    assert samples_per_batch(100.0) == 10 and samples_per_batch(80.0) == 9 and samples_per_batch(1000.0) == 10
+    assert samples_per_batch(10.0) == 2 and samples_per_batch(1.0) == 1
+    assert samples_per_batch(100.0, max_latency_s=0.05) == 6 and samples_per_batch(80.0, max_latency_s=0.05) == 5
+    assert samples_per_batch(100.0, max_samples=1) == 1
+    with pytest.raises(ValueError, match="rate_hz"):
+        samples_per_batch(0.0)
 
 
 @pytest.mark.parametrize(("rate_hz", "smallest"), [(100.0, 10), (80.0, 8)])

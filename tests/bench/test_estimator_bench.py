@@ -6,6 +6,7 @@ import json
 
 import pytest
 
+from musclemon.acquisition.config import samples_per_batch
 from musclemon.bench import estimator as bench_estimator
 from musclemon.bench import estimator_hot_path as bench_estimator_hot_path
 
@@ -33,6 +34,7 @@ def test_bench_estimator_one_bed_short_run(tmp_path, capsys):
     text = capsys.readouterr().out
     assert "baseline (chain alone" in text and "N=    1" in text
     res = json.loads(out.read_text())
+    assert res["args"]["batch_samples"] == samples_per_batch(100.0) == 10, "the acquisition's batches at 100 Hz"
     step = res["steps"][0]
     assert step["beds"] == 1
     assert step["samples_per_s"] > 50, "one bed at 100 Hz comes out at about 100 samples/s"

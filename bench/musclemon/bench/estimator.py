@@ -52,6 +52,7 @@ from typing import Any
 
 import numpy as np
 
+from musclemon.acquisition.config import samples_per_batch
 from musclemon.argtypes import positive_int
 from musclemon.bench.machine import cpu_model
 from musclemon.data import default_setup_path
@@ -112,7 +113,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--max-beds", type=int, default=1000, help="largest N of the ramp (default 1000)")
     p.add_argument("--rate-hz", type=float, default=100.0, help="samples per second per bed (default 100)")
     p.add_argument(
-        "--batch-samples", type=int, default=10, help="samples per raw batch (default 10, the acquisition's default)"
+        "--batch-samples",
+        type=positive_int,
+        default=None,
+        help="samples per raw batch (default: what the acquisition's defaults send at --rate-hz, 10 at 100 Hz)",
     )
     p.add_argument("--duration-s", type=float, default=20.0, help="measurement window per N (default 20 s)")
     p.add_argument("--warmup-s", type=float, default=5.0, help="run before measuring, after every bed is served")
@@ -819,6 +823,8 @@ def _print_step(r: StepResult, target_ms: float) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
+    if args.batch_samples is None:
+        args.batch_samples = samples_per_batch(args.rate_hz)
     import zenoh
 
     from musclemon.bedsetup import parse_setup

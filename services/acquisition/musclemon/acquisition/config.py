@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -17,6 +18,24 @@ DEFAULT_BATCH_MAX_LATENCY_MS = 100.0
 is mostly per batch, so 50 ms batches cut the beds a core serves by about a third
 (docs/adr/0042-acquisition-on-the-bus.md)."""
 DEFAULT_CACHE_S = 60.0
+
+
+def samples_per_batch(
+    rate_hz: float,
+    max_samples: int = DEFAULT_BATCH_MAX_SAMPLES,
+    max_latency_s: float = DEFAULT_BATCH_MAX_LATENCY_MS / 1e3,
+) -> int:
+    """The samples of each batch the acquisition publishes from a device streaming at ``rate_hz``.
+
+    A batch is sent when it holds ``max_samples``, or at the first sample that arrives ``max_latency_s``
+    or more after its first one (:meth:`musclemon.acquisition.service.Acquisition.step`), so
+    min(max_samples, ⌊rate · latency⌋ + 1): 10 at 100 Hz with the defaults, 9 at 80 Hz. The benchmarks
+    batch their simulated beds with it, so that they measure the batches the acquisition sends."""
+    if rate_hz <= 0:
+        raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+    return max(1, min(max_samples, math.floor(rate_hz * max_latency_s + 1e-9) + 1))
+
+
 MODES = {"live": pb.GENERATION_MODE_LIVE, "demo": pb.GENERATION_MODE_DEMO, "test": pb.GENERATION_MODE_TEST}
 
 
