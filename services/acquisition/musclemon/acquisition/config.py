@@ -18,6 +18,7 @@ DEFAULT_BATCH_MAX_LATENCY_MS = 100.0
 is mostly per batch, so 50 ms batches cut the beds a core serves by about a third
 (docs/adr/0042-acquisition-on-the-bus.md)."""
 DEFAULT_CACHE_S = 60.0
+MODES = {"live": pb.GENERATION_MODE_LIVE, "demo": pb.GENERATION_MODE_DEMO, "test": pb.GENERATION_MODE_TEST}
 
 
 def samples_per_batch(
@@ -34,9 +35,6 @@ def samples_per_batch(
     if rate_hz <= 0:
         raise ValueError(f"rate_hz must be positive, got {rate_hz}")
     return max(1, min(max_samples, math.floor(rate_hz * max_latency_s + 1e-9) + 1))
-
-
-MODES = {"live": pb.GENERATION_MODE_LIVE, "demo": pb.GENERATION_MODE_DEMO, "test": pb.GENERATION_MODE_TEST}
 
 
 @dataclass
