@@ -52,8 +52,8 @@ from typing import Any
 
 import numpy as np
 
-from musclemon.acquisition.config import samples_per_batch
 from musclemon.argtypes import positive_int
+from musclemon.bench.batching import add_batch_argument, resolve_batch
 from musclemon.bench.machine import cpu_model
 from musclemon.data import default_setup_path
 
@@ -112,12 +112,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-ramp", action="store_true", help="stop after the given counts")
     p.add_argument("--max-beds", type=int, default=1000, help="largest N of the ramp (default 1000)")
     p.add_argument("--rate-hz", type=float, default=100.0, help="samples per second per bed (default 100)")
-    p.add_argument(
-        "--batch-samples",
-        type=positive_int,
-        default=None,
-        help="samples per raw batch (default: what the acquisition's defaults send at --rate-hz, 10 at 100 Hz)",
-    )
+    add_batch_argument(p)
     p.add_argument("--duration-s", type=float, default=20.0, help="measurement window per N (default 20 s)")
     p.add_argument("--warmup-s", type=float, default=5.0, help="run before measuring, after every bed is served")
     p.add_argument(
@@ -823,8 +818,7 @@ def _print_step(r: StepResult, target_ms: float) -> None:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    if args.batch_samples is None:
-        args.batch_samples = samples_per_batch(args.rate_hz)
+    args.batch_samples = resolve_batch(args.batch_samples, args.rate_hz)
     import zenoh
 
     from musclemon.bedsetup import parse_setup

@@ -22,9 +22,9 @@ import json
 import time
 from collections.abc import Iterator
 
-from musclemon.acquisition.config import samples_per_batch
 from musclemon.argtypes import non_negative_float, positive_float, positive_int
 from musclemon.bedsetup import parse_setup
+from musclemon.bench.batching import add_batch_argument, resolve_batch
 from musclemon.bench.estimator import N_SEEDS, WARD, simulated_forces
 from musclemon.bus.service import Counters
 from musclemon.estimator.beds import BedState, estimate_round
@@ -180,12 +180,7 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--ward-beds", type=positive_int, default=100, help="beds the rounds take in turn (default 100)")
     p.add_argument("--batches", type=positive_int, default=2000, help="raw batches timed per pass (default 2000)")
     p.add_argument("--rate-hz", type=positive_float, default=100.0)
-    p.add_argument(
-        "--batch-samples",
-        type=positive_int,
-        default=None,
-        help="samples per raw batch (default: what the acquisition's defaults send at --rate-hz, 10 at 100 Hz)",
-    )
+    add_batch_argument(p)
     p.add_argument("--breakdown", action="store_true", help="also time a stacked pass stage by stage")
     p.add_argument(
         "--idle-ms",
@@ -194,8 +189,7 @@ def main(argv: list[str] | None = None) -> int:
         help="sleep this long before each round, as the service's worker between its rounds (default 0: hot)",
     )
     args = p.parse_args(argv)
-    if args.batch_samples is None:
-        args.batch_samples = samples_per_batch(args.rate_hz)
+    args.batch_samples = resolve_batch(args.batch_samples, args.rate_hz)
     from importlib.resources import files
 
     setup_text = (files("musclemon") / "data" / "bed.toml").read_text()

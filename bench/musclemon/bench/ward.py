@@ -38,7 +38,7 @@ import numpy as np
 
 from musclemon import keys
 from musclemon._version import __version__
-from musclemon.acquisition.config import samples_per_batch
+from musclemon.bench.batching import add_batch_argument, resolve_batch
 from musclemon.ids import parse_bed_selection
 
 WARD = "bench"
@@ -364,12 +364,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="musclemon bench ward", description=__doc__.split("\n\n")[0])
     p.add_argument("--beds", type=int, default=100, help="simulated beds (default 100)")
     p.add_argument("--rate-hz", type=float, default=100.0, help="samples per second per bed (default 100)")
-    p.add_argument(
-        "--batch",
-        type=int,
-        default=None,
-        help="samples per raw message (default: what the acquisition's defaults send at --rate-hz, 10 at 100 Hz)",
-    )
+    add_batch_argument(p, "--batch")
     p.add_argument("--seconds", type=float, default=600.0, help="publishing time, s (default 600)")
     p.add_argument("--workers", type=int, default=4, help="publisher processes (default 4)")
     p.add_argument("--linger-s", type=float, default=10.0, help="publishers stay up this long after, s")
@@ -383,8 +378,8 @@ def main(argv: list[str] | None = None) -> int:
     parser = build_parser()
     raw_argv = list(sys.argv[1:] if argv is None else argv)
     args = parser.parse_args(raw_argv)
-    if args.batch is None and args.rate_hz > 0:
-        args.batch = samples_per_batch(args.rate_hz)
+    if args.rate_hz > 0:
+        args.batch = resolve_batch(args.batch, args.rate_hz)
     if args.worker:
         return _worker(args)
     if args.beds < 1 or args.rate_hz <= 0 or args.batch < 1 or args.seconds <= 0 or args.workers < 1:
